@@ -1,0 +1,3 @@
+"""Built-in scene specifications (TOML) and their loader."""
+
+__all__: list[str] = []

@@ -1,0 +1,3 @@
+from trunkslam.cli import main
+
+raise SystemExit(main())
