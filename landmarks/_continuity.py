@@ -1,0 +1,466 @@
+"""Edge grouping based on continuity (thesis section 2.7.2, Eq. 2.25/2.26, tables 2.1-2.3).
+
+Also holds the small regional-attribute helpers (bands of section 2.6.2, contour polarity of 2.6.1)
+used by the grouping steps. PART-1 FALLBACK: part 1 (issue 3) provides ``suitable_band``,
+``band_statistics`` and ``contour_polarity``; until its interface was available these minimal
+private versions are used by all grouping modules (see ``_band``, ``_polarity`` below).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from landmarks._linking import contour_length, end_direction, interpolate_gap
+
+__all__ = [
+    "ContinuityParams",
+    "continuity_strength",
+    "join_geometry",
+    "group_continuity",
+    "TABLE_2_2",
+    "TABLE_2_3",
+    "ACCEPT",
+    "UNKNOWN",
+    "REJECT",
+]
+
+ACCEPT, UNKNOWN, REJECT = 0, 1, 2
+_NAMES = ("accept", "unknown", "reject")
+
+# Table 2.2 (continuity consistency): rows S2 polarity (neg, indet, pos), columns S1 polarity.
+TABLE_2_2 = np.array(
+    [
+        [ACCEPT, UNKNOWN, REJECT],
+        [UNKNOWN, UNKNOWN, UNKNOWN],
+        [REJECT, UNKNOWN, ACCEPT],
+    ]
+)
+# Table 2.3 (confirmation of continuities): rows intensity decision, columns colour decision,
+# both ordered (accept, unknown, reject). Implemented literally, including reject/reject -> accept.
+TABLE_2_3 = np.array(
+    [
+        [ACCEPT, ACCEPT, ACCEPT],
+        [ACCEPT, REJECT, REJECT],
+        [ACCEPT, REJECT, ACCEPT],
+    ]
+)
+
+
+@dataclass(frozen=True)
+class ContinuityParams:
+    """Parameters of continuity grouping (thesis section 2.7.2, table 2.1).
+
+    Attributes
+    ----------
+    l_th : float
+        Maximum gap length l (pixels), table 2.1.
+    theta_th : float
+        Maximum |theta_sd| and |theta_ds| (radians), table 2.1.
+    cl_th : float
+        Maximum |theta_cl| (radians), table 2.1.
+    c_th : float
+        Initial continuity-strength threshold (dimensionless), table 2.1; halved at every
+        iteration down to ``c_min``.
+    c_min : float
+        Smallest strength threshold (0.1 in the thesis).
+    small_gap : float
+        Below this gap (pixels) the angle terms are dropped (Eq. 2.26) and the angle constraints
+        are not applied (5 px in the thesis).
+    mu_th : float
+        Threshold on band mean differences, in grey levels of the colour distance map scaled to
+        0..255 (10 in the thesis; the map here is in [0, 1] and is scaled by 255).
+    band_offset, band_width : int
+        Band parameters o and w of section 2.6.2 (pixels).
+    band_span : int
+        Only the ``band_span`` contour pixels nearest the join form bands R1-R4 (pixels). Choice:
+        the thesis does not say how much of each contour forms the bands; colour drifts along
+        a trunk, so the part next to the join is the relevant one.
+    verify : bool
+        Apply the regional verification (band statistics and tables 2.2/2.3). False for the
+        Asmar baseline, which uses geometry only.
+    max_iterations : int
+        Safety bound on the number of iterations.
+    """
+
+    l_th: float = 40.0  # pixels
+    theta_th: float = np.pi / 4  # radians
+    cl_th: float = np.pi / 6  # radians
+    c_th: float = 1.5  # dimensionless
+    c_min: float = 0.1  # dimensionless
+    small_gap: float = 5.0  # pixels
+    mu_th: float = 10.0  # grey levels (0..255 scale)
+    band_offset: int = 1  # pixels
+    band_width: int = 3  # pixels
+    band_span: int = 30  # pixels
+    verify: bool = True
+    max_iterations: int = 50
+
+    def __post_init__(self) -> None:
+        for name in ("l_th", "theta_th", "cl_th", "c_th", "c_min", "small_gap", "mu_th"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise ValueError(f"ContinuityParams.{name}: expected a positive number, got {val!r}")
+        if self.c_min > self.c_th:
+            raise ValueError(
+                f"ContinuityParams.c_min ({self.c_min}) must not exceed c_th ({self.c_th})"
+            )
+
+
+# ---------------------------------------------------------------------------------------------
+# PART-1 FALLBACK: bands (2.6.2) and polarity (2.6.1). Minimal private versions.
+# ---------------------------------------------------------------------------------------------
+
+
+def _band(
+    contour: np.ndarray,
+    side: str,
+    labelmap: np.ndarray | None,
+    own: int,
+    shape: tuple[int, int],
+    o: int = 1,
+    w: int = 3,
+) -> np.ndarray:
+    """Suitable band on one side of a contour (section 2.6.2), as (M, 2) int (u, v).
+
+    From every row of the contour, ``w`` pixels starting ``o`` pixels away on ``side`` are taken;
+    if a pixel of another contour (``labelmap`` not 0 and not ``own``) is met, the rest of that
+    row's band is dropped (figure 2.19-b).
+    """
+    H, W = shape
+    c = np.round(contour).astype(np.int64)
+    v = c[:, 1]
+    u = c[:, 0]
+    ok = (v >= 0) & (v < H)
+    v, u = v[ok], u[ok]
+    if v.size == 0:
+        return np.empty((0, 2), dtype=np.int64)
+    rows, inv = np.unique(v, return_inverse=True)
+    if side == "left":
+        start = np.full(rows.size, np.iinfo(np.int64).max)
+        np.minimum.at(start, inv, u)
+        cols = start[:, None] - (o + np.arange(w))[None, :]
+    elif side == "right":
+        start = np.full(rows.size, np.iinfo(np.int64).min)
+        np.maximum.at(start, inv, u)
+        cols = start[:, None] + (o + np.arange(w))[None, :]
+    else:
+        raise ValueError(f"side: expected 'left' or 'right', got {side!r}")
+    rr = np.broadcast_to(rows[:, None], cols.shape)
+    inside = (cols >= 0) & (cols < W)
+    if labelmap is not None:
+        lab = np.where(inside, labelmap[rr, np.clip(cols, 0, W - 1)], 0)
+        collide = (lab != 0) & (lab != own)
+        blocked = np.cumsum(collide, axis=1) > 0
+        keep = inside & ~blocked
+    else:
+        keep = inside
+    return np.column_stack([cols[keep], rr[keep]])
+
+
+def _band_stats(band: np.ndarray, image_map: np.ndarray, scale: float = 255.0) -> tuple[float, float, int]:
+    """Mean and standard deviation of ``image_map`` over band pixels, times ``scale``."""
+    if band.shape[0] == 0:
+        return np.nan, np.nan, 0
+    vals = image_map[band[:, 1], band[:, 0]].astype(np.float64) * scale
+    return float(vals.mean()), float(vals.std()), int(vals.size)
+
+
+def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
+    """Edge polarity of a contour (section 2.6.1): +1 if more positive than negative pixels, -1 if
+    more negative, 0 otherwise. ``mask`` is the int8 edge classification mask (+1/-1/0)."""
+    if mask is None:
+        return 0
+    c = np.round(contour).astype(np.int64)
+    H, W = mask.shape
+    ok = (c[:, 0] >= 0) & (c[:, 0] < W) & (c[:, 1] >= 0) & (c[:, 1] < H)
+    vals = mask[c[ok, 1], c[ok, 0]]
+    npos = int(np.count_nonzero(vals > 0))
+    nneg = int(np.count_nonzero(vals < 0))
+    return 1 if npos > nneg else (-1 if nneg > npos else 0)
+
+
+def _label_map(contours: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
+    """Image with contour index + 1 at each contour pixel (0 elsewhere)."""
+    lm = np.zeros(shape, dtype=np.int32)
+    H, W = shape
+    for i, c in enumerate(contours):
+        ci = np.round(c).astype(np.int64)
+        ok = (ci[:, 0] >= 0) & (ci[:, 0] < W) & (ci[:, 1] >= 0) & (ci[:, 1] < H)
+        lm[ci[ok, 1], ci[ok, 0]] = i + 1
+    return lm
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry of a join (Eq. 2.25 / 2.26)
+# ---------------------------------------------------------------------------------------------
+
+
+def _signed_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Directed angle from a to b (radians, in (-pi, pi]); a, b (..., 2)."""
+    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    dot = a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    return np.arctan2(cross, dot)
+
+
+def continuity_strength(theta_sd, theta_ds, l, L_s, L_d, small_gap: float = 5.0):
+    """Continuity strength C of a join (Eq. 2.25, Eq. 2.26 for gaps below ``small_gap``).
+
+    Parameters
+    ----------
+    theta_sd, theta_ds : float or ndarray
+        Directed angles (radians).
+    l : float or ndarray
+        Gap length (pixels); clamped to at least 1 px so that touching contours give a finite C.
+    L_s, L_d : float or ndarray
+        End-point distances of source and destination contours (pixels).
+    small_gap : float
+        Gap below which the angle terms are cancelled (Eq. 2.26).
+
+    Returns
+    -------
+    float or ndarray
+        C (dimensionless).
+
+    References
+    ----------
+    Ali (2010), section 2.7.2, Eq. 2.25 and 2.26.
+    """
+    theta_sd = np.asarray(theta_sd, dtype=np.float64)
+    theta_ds = np.asarray(theta_ds, dtype=np.float64)
+    theta_cl = theta_sd + theta_ds  # theta_cl = theta_sd + theta_ds
+    lc = np.maximum(np.asarray(l, dtype=np.float64), 1.0)
+    m = np.minimum(L_s, L_d)
+    c_full = np.exp(-(theta_sd**2 + theta_ds**2 + theta_cl**2)) * m / lc  # Eq. 2.25
+    c_small = np.exp(-(theta_cl**2)) * m / lc  # Eq. 2.26
+    return np.where(np.asarray(l) < small_gap, c_small, c_full)
+
+
+def join_geometry(src: np.ndarray, dst: np.ndarray, small_gap: float = 5.0) -> dict:
+    """Geometric quantities of the join from the bottom end of ``src`` to the top of ``dst``.
+
+    Returns
+    -------
+    dict
+        ``l`` (px), ``theta_sd``, ``theta_ds``, ``theta_cl`` (rad), ``C`` (Eq. 2.25/2.26).
+
+    Notes
+    -----
+    Contours are ordered top to bottom, so the source's "ending" is its bottom end point p_12 and
+    the destination's "beginning" its top end point p_21. Choice: theta_ds is measured from the
+    connection line oriented source -> destination (v_sd) to v_d. With the thesis's literal
+    v_ds (destination -> source) two collinear contours would give theta_ds = pi; with v_sd they
+    give theta_sd + theta_ds = 0, which is the co-linearity of figure 2.22-a, and co-circular
+    pairs give theta_sd = theta_ds (figure 2.22-b).
+    """
+    p12 = src[-1]
+    p21 = dst[0]
+    vs = end_direction(src, "bottom")
+    vd = end_direction(dst, "top")
+    gap = p21 - p12
+    l = float(np.hypot(*gap))
+    vsd = gap / l if l > 0 else vs
+    theta_sd = float(_signed_angle(vs, vsd))
+    theta_ds = float(_signed_angle(vsd, vd))
+    C = float(
+        continuity_strength(theta_sd, theta_ds, l, contour_length(src), contour_length(dst), small_gap)
+    )
+    return {"l": l, "theta_sd": theta_sd, "theta_ds": theta_ds, "theta_cl": theta_sd + theta_ds, "C": C}
+
+
+def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float):
+    """All (source, destination, C) joins passing the geometric tests of table 2.1 (vectorised)."""
+    n = len(contours)
+    if n < 2:
+        return []
+    tops = np.array([c[0] for c in contours])
+    bots = np.array([c[-1] for c in contours])
+    dtop = np.array([end_direction(c, "top") for c in contours])
+    dbot = np.array([end_direction(c, "bottom") for c in contours])
+    lens = np.array([contour_length(c) for c in contours])
+    gap = tops[None, :, :] - bots[:, None, :]  # [i, j] = top of j - bottom of i
+    l = np.hypot(gap[..., 0], gap[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vsd = np.where(l[..., None] > 0, gap / l[..., None], dbot[:, None, :])
+    theta_sd = _signed_angle(np.broadcast_to(dbot[:, None, :], vsd.shape), vsd)
+    theta_ds = _signed_angle(vsd, np.broadcast_to(dtop[None, :, :], vsd.shape))
+    theta_cl = theta_sd + theta_ds
+    C = continuity_strength(theta_sd, theta_ds, l, lens[:, None], lens[None, :], p.small_gap)
+    small = l < p.small_gap
+    ok = (l < p.l_th) & (C > c_th)  # Table 2.1 (C above the threshold; see group_continuity)
+    ok &= small | ((np.abs(theta_sd) < p.theta_th) & (np.abs(theta_ds) < p.theta_th) & (np.abs(theta_cl) < p.cl_th))
+    # the destination must start below the source's end (top-to-bottom order), allowing the
+    # small overlap of pixels in the same row
+    ok &= tops[None, :, 1] >= bots[:, None, 1] - 1
+    np.fill_diagonal(ok, False)
+    ii, jj = np.nonzero(ok)
+    return [(int(i), int(j), float(C[i, j])) for i, j in zip(ii, jj)]
+
+
+def _decision(p1: int, p2: int, table: np.ndarray) -> int:
+    return int(table[p2 + 1, p1 + 1])
+
+
+def _verify(
+    src: np.ndarray,
+    dst: np.ndarray,
+    i: int,
+    j: int,
+    cdm: np.ndarray,
+    mask_i: np.ndarray | None,
+    mask_c: np.ndarray | None,
+    labelmap: np.ndarray,
+    p: ContinuityParams,
+) -> bool:
+    """Regional verification of a join: strong/weak from bands R1-R6, then tables 2.2 and 2.3."""
+    shape = cdm.shape
+    o, w = p.band_offset, p.band_width
+    s_part = src[-p.band_span :]
+    d_part = dst[: p.band_span]
+    join = interpolate_gap(src[-1], dst[0])
+    R = {}
+    for k, (c, own) in enumerate(((s_part, i + 1), (d_part, j + 1))):
+        R[2 * k + 1] = _band_stats(_band(c, "left", labelmap, own, shape, o, w), cdm)
+        R[2 * k + 2] = _band_stats(_band(c, "right", labelmap, own, shape, o, w), cdm)
+    if join.shape[0]:
+        R[5] = _band_stats(_band(join, "left", labelmap, -1, shape, o, w), cdm)
+        R[6] = _band_stats(_band(join, "right", labelmap, -1, shape, o, w), cdm)
+    else:
+        R[5] = R[6] = (np.nan, np.nan, 0)
+    mu = {k: v[0] for k, v in R.items()}
+    sd = {k: v[1] for k, v in R.items()}
+
+    def close(a, b):  # |mu_a - mu_b| < mu_th; an empty band (no pixels) does not vote
+        return (not np.isfinite(mu[a])) or (not np.isfinite(mu[b])) or abs(mu[a] - mu[b]) < p.mu_th
+
+    def lower(a, b, c):  # sigma_a < max(sigma_b, sigma_c); ties (uniform bands) pass
+        if not np.isfinite(sd[a]):
+            return True
+        ref = np.nanmax([sd[b], sd[c], -np.inf])
+        return sd[a] <= ref or not np.isfinite(ref)
+
+    strong = (
+        close(1, 3) and close(2, 4)  # condition 1
+        and close(1, 5) and close(3, 5) and close(2, 6) and close(4, 6)  # condition 2
+        and lower(5, 1, 3) and lower(6, 2, 4)  # condition 3 (sigma_R5 vs R1/R3, sigma_R6 vs R2/R4)
+    )
+    if not strong:
+        return False
+    d_int = _decision(_polarity(src, mask_i), _polarity(dst, mask_i), TABLE_2_2)
+    d_col = _decision(_polarity(src, mask_c), _polarity(dst, mask_c), TABLE_2_2)
+    return int(TABLE_2_3[d_int, d_col]) == ACCEPT
+
+
+def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int, int]) -> list[np.ndarray]:
+    out = []
+    for g in groups:
+        if len(g) == 1:
+            out.append(contours[g[0]])
+            continue
+        members = sorted(g, key=lambda k: contours[k][0, 1])
+        parts = []
+        for a, b in zip(members[:-1], members[1:]):
+            parts.append(contours[a])
+            parts.append(interpolate_gap(contours[a][-1], contours[b][0]))
+        parts.append(contours[members[-1]])
+        merged = np.concatenate(parts, axis=0)
+        order = np.lexsort((merged[:, 0], merged[:, 1]))
+        out.append(merged[order])
+    return out
+
+
+def group_continuity(
+    contours: list[np.ndarray],
+    cdm: np.ndarray | None = None,
+    mask_intensity: np.ndarray | None = None,
+    mask_cdm: np.ndarray | None = None,
+    params: ContinuityParams | None = None,
+) -> list[np.ndarray]:
+    """Join contours lying on a common quasi-vertical line (thesis section 2.7.2).
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+        Contours ordered top to bottom (from :func:`landmarks._linking.link_edges`).
+    cdm : ndarray (H, W) float in [0, 1], optional
+        Colour distance map, for the band statistics. Required when ``params.verify``.
+    mask_intensity, mask_cdm : ndarray (H, W) int8, optional
+        Edge classification masks (+1/-1/0) of intensity and colour distance (section 2.6.1).
+    params : ContinuityParams, optional
+
+    Returns
+    -------
+    list of ndarray (N, 2)
+        The grouped contours; each joined set is one contour with its gaps filled by straight
+        interpolation.
+
+    Notes
+    -----
+    1. For every ordered pair the join from the bottom of the source to the top of the
+       destination (j1/j2 of figure 2.21; the top-top and bottom-bottom joins are the co-circular
+       ones and are not considered) gets l, theta_sd, theta_ds, theta_cl and C (Eq. 2.25; Eq. 2.26
+       when l < 5 px, without angle constraints). Joins pass when l < l_th, |theta_sd|,
+       |theta_ds| < theta_th, |theta_cl| < cl_th (table 2.1) and C > C_th. Choice: the thesis
+       prints "C < C_th", but it also says the strongest joins are taken first and the threshold
+       is lowered afterwards, which only makes sense for C above the threshold.
+    2. Each passing join is verified (unless ``verify`` is False): strong/weak from the means and
+       standard deviations of the colour distance map in bands R1-R6 (conditions 1-3 of 2.7.2,
+       mu_th), then the polarity decisions of table 2.2 for the intensity and colour edge masks
+       combined by table 2.3.
+    3. Accepted joins are taken greedily in decreasing C, each end point used once; the
+       equivalence sets (union-find) are merged into one contour each.
+    4. Iterate; the strength threshold is halved at every iteration down to 0.1, and the process
+       stops at the first iteration at the minimum threshold that joins nothing.
+
+    References
+    ----------
+    Ali (2010), section 2.7.2, Eq. 2.25, 2.26, tables 2.1-2.3, figures 2.21-2.26.
+    """
+    p = params or ContinuityParams()
+    if not isinstance(contours, list):
+        raise TypeError(f"contours: expected a list of (N, 2) arrays, got {type(contours).__name__}")
+    if p.verify and cdm is None:
+        raise ValueError("cdm: the colour distance map is required when params.verify is True")
+    cur = [np.asarray(c, dtype=np.float64) for c in contours]
+    c_th = p.c_th
+    for _ in range(p.max_iterations):
+        cands = _candidates(cur, p, c_th)
+        labelmap = _label_map(cur, cdm.shape) if (p.verify and cands) else None
+        cands.sort(key=lambda t: -t[2])
+        used_bot, used_top = set(), set()
+        joins: dict[int, int] = {}
+        for i, j, _C in cands:
+            if i in used_bot or j in used_top:
+                continue
+            if p.verify and not _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p):
+                continue
+            # avoid cycles: j must not already lead (through joins) to i
+            k = j
+            cyc = False
+            while k in joins:
+                k = joins[k]
+                if k == i:
+                    cyc = True
+                    break
+            if cyc:
+                continue
+            joins[i] = j
+            used_bot.add(i)
+            used_top.add(j)
+        if not joins:
+            if c_th <= p.c_min:
+                break
+            c_th = max(c_th / 2.0, p.c_min)
+            continue
+        # equivalence sets: follow chains from heads
+        heads = [k for k in range(len(cur)) if k not in used_top]
+        groups = []
+        for h in heads:
+            g = [h]
+            while g[-1] in joins:
+                g.append(joins[g[-1]])
+            groups.append(g)
+        cur = _merge(cur, groups, joins)
+        c_th = max(c_th / 2.0, p.c_min)
+    return cur

@@ -1,0 +1,240 @@
+"""Edge linking (thesis section 2.7.1) and the contour geometry shared by the grouping steps.
+
+A *contour* throughout the grouping modules is a float64 array of shape (N, 2) of pixel
+coordinates (u, v) (OpenCV convention: u to the right, v down), ordered from its top end point
+(smallest v) to its bottom end point (largest v).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = [
+    "LinkingParams",
+    "link_edges",
+    "end_direction",
+    "tls_direction",
+    "contour_length",
+    "interpolate_gap",
+    "sample_rows",
+]
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+
+
+@dataclass(frozen=True)
+class LinkingParams:
+    """Parameters of edge linking (thesis section 2.7.1).
+
+    Attributes
+    ----------
+    min_length : int
+        Contours with fewer pixels than this are discarded (pixels). The thesis says "shorter than a
+        certain threshold" without a number; 10 px keeps bark-texture fragments out while keeping
+        the pieces of a broken trunk edge that continuity grouping (2.7.2) joins again.
+    """
+
+    min_length: int = 10  # pixels
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.min_length, (int, np.integer)) or self.min_length < 2:
+            raise ValueError(
+                f"LinkingParams.min_length: expected an integer >= 2 (pixels), got {self.min_length!r}"
+            )
+
+
+def _check_edge_map(edges: np.ndarray, name: str = "edges") -> np.ndarray:
+    if not isinstance(edges, np.ndarray):
+        raise TypeError(f"{name}: expected a numpy array (H, W) of bool, got {type(edges).__name__}")
+    if edges.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D (H, W) edge map, got shape {edges.shape}")
+    return edges.astype(bool, copy=False)
+
+
+def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[np.ndarray]:
+    """Link edge pixels into contours (thesis section 2.7.1).
+
+    Parameters
+    ----------
+    edges : ndarray of bool, shape (H, W)
+        Thin edge map (e.g. Modified Edge Flow or Gabor quasi-vertical edges).
+    params : LinkingParams, optional
+        Minimum contour length.
+
+    Returns
+    -------
+    list of ndarray, each (N, 2) float64
+        Contours as (u, v) pixel coordinates ordered top to bottom.
+
+    Notes
+    -----
+    1. Eight-connected neighbours are counted for every edge pixel (one 3x3 convolution);
+       a junction is a pixel with three or more neighbours. (The thesis writes "two or more",
+       but a pixel in the middle of a chain has two; three is the count at which a chain forks.)
+    2. Junction pixels are removed and the remaining pixels are labelled in 8-connectivity:
+       every label is a simple branch.
+    3. At each junction (an 8-connected blob of junction pixels) the two longest incident
+       branches are joined through the junction and the others are cut off there ("tracks all
+       possible edges at junctions and chooses the longest of them while pruning others").
+       The cut-off branches stay as separate contours and are removed by step 4 if short.
+    4. Contours with fewer than ``min_length`` pixels are discarded.
+    5. Pixels of a contour are ordered by row, then column. Choice: the edge maps hold
+       quasi-vertical edges (row-wise maxima), so row order is the chain order; it avoids a
+       per-pixel Python walk and keeps linking vectorised.
+
+    References
+    ----------
+    Ali (2010), section 2.7.1, figure 2.20.
+    """
+    p = params or LinkingParams()
+    e = _check_edge_map(edges)
+    if not e.any():
+        return []
+    nb = ndimage.convolve(e.astype(np.uint8), _EIGHT.astype(np.uint8), mode="constant") - 1
+    junction = e & (nb >= 3)
+    branches = e & ~junction
+    lab, n = ndimage.label(branches, structure=_EIGHT)
+    if n == 0:
+        return []
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    parent = np.arange(n + 1)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    jlab, nj = ndimage.label(junction, structure=_EIGHT)
+    final = lab.copy()
+    if nj:
+        # branch labels touching each junction blob: the blob dilated by one pixel (3x3)
+        objs = ndimage.find_objects(jlab)
+        H, W = e.shape
+        for k, sl in enumerate(objs, start=1):
+            r0, r1 = max(sl[0].start - 1, 0), min(sl[0].stop + 1, H)
+            c0, c1 = max(sl[1].start - 1, 0), min(sl[1].stop + 1, W)
+            blob = jlab[r0:r1, c0:c1] == k
+            ring = ndimage.binary_dilation(blob, structure=_EIGHT)
+            touching = np.unique(lab[r0:r1, c0:c1][ring])
+            touching = touching[touching > 0]
+            if touching.size == 0:
+                continue
+            order = touching[np.argsort(-sizes[touching], kind="stable")]
+            keep = order[:2]
+            root = find(int(keep[0]))
+            if keep.size == 2:
+                r2 = find(int(keep[1]))
+                if r2 != root:
+                    parent[r2] = root
+            final[r0:r1, c0:c1][blob] = root  # junction pixels join the kept chain
+    # resolve labels through the union-find
+    roots = np.array([find(i) for i in range(n + 1)])
+    final = roots[final]
+    final[~e] = 0
+    vv, uu = np.nonzero(final)  # row-major: sorted by v then u
+    labs = final[vv, uu]
+    order = np.argsort(labs, kind="stable")
+    labs, vv, uu = labs[order], vv[order], uu[order]
+    cuts = np.flatnonzero(np.diff(labs)) + 1
+    out = []
+    for s_u, s_v in zip(np.split(uu, cuts), np.split(vv, cuts)):
+        if s_u.size >= p.min_length:
+            out.append(np.column_stack([s_u, s_v]).astype(np.float64))
+    return out
+
+
+def tls_direction(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Total-least-squares line through points.
+
+    Returns
+    -------
+    centre : ndarray (2,)
+    direction : ndarray (2,)
+        Unit vector oriented downwards (v increasing; for a horizontal line, u increasing).
+    rms : float
+        Root mean square orthogonal residual (pixels).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    c = pts.mean(axis=0)
+    if pts.shape[0] < 2:
+        return c, np.array([0.0, 1.0]), 0.0
+    d = pts - c
+    cov = d.T @ d
+    w, vec = np.linalg.eigh(cov)
+    t = vec[:, 1]
+    if t[1] < 0 or (t[1] == 0 and t[0] < 0):
+        t = -t
+    rms = float(np.sqrt(max(w[0], 0.0) / pts.shape[0]))
+    return c, t, rms
+
+
+def end_direction(
+    contour: np.ndarray, end: str, n: int | None = None, tol: float = 1.0, min_points: int = 5
+) -> np.ndarray:
+    """Termination direction of a contour at one end (thesis section 2.7.2, theta_sd).
+
+    Parameters
+    ----------
+    contour : ndarray (N, 2)
+        Contour ordered top to bottom.
+    end : {"top", "bottom"}
+        Which end.
+    n : int, optional
+        Number of pixels from the end used for the fit; default half the contour (2.7.2).
+    tol : float
+        Iteration stops when the TLS rms residual is below this (pixels).
+    min_points : int
+        The window is not shrunk below this many pixels.
+
+    Returns
+    -------
+    ndarray (2,)
+        Unit tangent oriented along the contour's own direction (from beginning to end, i.e.
+        downwards), as v_12 in the thesis.
+
+    Notes
+    -----
+    "Iteratively applying total least squares to half of all pixels from its ending ... the
+    iteration stops when the total least square error is smaller than the specified threshold":
+    the window starts at ``n`` pixels and is halved while the rms residual is above ``tol``.
+    """
+    m = contour.shape[0]
+    k = max(min(m, n if n is not None else max(m // 2, 2)), 2)
+    while True:
+        pts = contour[:k] if end == "top" else contour[m - k :]
+        _, t, rms = tls_direction(pts)
+        if rms <= tol or k // 2 < min_points:
+            break
+        k //= 2
+    v12 = contour[-1] - contour[0]
+    if np.dot(t, v12) < 0:
+        t = -t
+    return t
+
+
+def contour_length(contour: np.ndarray) -> float:
+    """Distance between the end points (the thesis's L_s, L_d, l1, l2), pixels."""
+    return float(np.hypot(*(contour[-1] - contour[0])))
+
+
+def interpolate_gap(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Pixels strictly between points p and q on the straight segment (one per pixel step)."""
+    n = int(np.ceil(np.max(np.abs(q - p))))
+    if n <= 1:
+        return np.empty((0, 2))
+    t = np.arange(1, n)[:, None] / n
+    return np.round(p + t * (q - p))
+
+
+def sample_rows(contour: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Column u of the contour at the given rows (linear interpolation, constant extrapolation)."""
+    v = contour[:, 1]
+    u = contour[:, 0]
+    # mean u per distinct row so that np.interp gets increasing abscissae
+    vr, inv = np.unique(v, return_inverse=True)
+    ur = np.bincount(inv, weights=u) / np.bincount(inv)
+    return np.interp(rows, vr, ur)

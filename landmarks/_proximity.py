@@ -1,0 +1,252 @@
+"""Edge grouping based on proximity (thesis section 2.7.4, tables 2.2 and 2.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from landmarks._continuity import (
+    ACCEPT,
+    REJECT,
+    TABLE_2_2,
+    UNKNOWN,
+    _band,
+    _band_stats,
+    _label_map,
+    _polarity,
+)
+from landmarks._linking import contour_length, end_direction, sample_rows
+
+__all__ = ["ProximityParams", "TABLE_2_4", "proximity_distance", "is_weak_contour", "group_proximity"]
+
+# Table 2.4 (confirmation of proximities): rows intensity decision, columns colour decision,
+# both ordered (accept, unknown, reject).
+TABLE_2_4 = np.array(
+    [
+        [ACCEPT, REJECT, ACCEPT],
+        [REJECT, REJECT, REJECT],
+        [ACCEPT, REJECT, ACCEPT],
+    ]
+)
+
+
+@dataclass(frozen=True)
+class ProximityParams:
+    """Parameters of proximity grouping (thesis section 2.7.4).
+
+    Attributes
+    ----------
+    d_th : float
+        Maximum of the smallest of the eight end-point / projection distances (pixels), 15 px.
+    parallel_th : float
+        Maximum orientation difference of the end-point lines for a parallelism relation
+        (radians). The thesis gives no value; pi/12 (15 degrees) is chosen: quasi-vertical bark
+        edges inside one trunk side are close to parallel.
+    mu_th : float
+        Mean-difference threshold of weak-contour test 1 (grey levels, 0..255 scale). The thesis
+        names mu_th without a value here; the continuity value (10) is reused.
+    sigma_th : float
+        sigma_th of weak-contour test 1 (grey levels), 5.
+    sigma_thr : float
+        sigma_thr of weak-contour test 3 (grey levels), 3.
+    band_offset, band_width : int
+        o and w of section 2.6.2 (pixels).
+    end_fit : int
+        Pixels from each end used for the TLS direction when gaps are interpolated (pixels).
+    verify : bool
+        Apply regional verification (always True for the thesis's method).
+    """
+
+    d_th: float = 15.0  # pixels
+    parallel_th: float = np.pi / 12  # radians
+    mu_th: float = 10.0  # grey levels
+    sigma_th: float = 5.0  # grey levels
+    sigma_thr: float = 3.0  # grey levels
+    band_offset: int = 1  # pixels
+    band_width: int = 3  # pixels
+    end_fit: int = 15  # pixels
+    verify: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("d_th", "parallel_th", "mu_th", "sigma_th", "sigma_thr"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise ValueError(f"ProximityParams.{name}: expected a positive number, got {val!r}")
+
+
+def proximity_distance(s1: np.ndarray, s2: np.ndarray) -> float:
+    """Smallest of the eight distances between two contours (figure 2.29).
+
+    Notes
+    -----
+    d1-d4: Euclidean distances between the four end-point pairs. d5-d8: each end point of one
+    contour is projected onto the other; the "corresponding edge point" on the target is taken in
+    the same row (the contours are quasi-vertical). If the row lies outside the target's rows the
+    distance is infinite, as in the thesis.
+    """
+    ends1 = np.array([s1[0], s1[-1]])
+    ends2 = np.array([s2[0], s2[-1]])
+    d = np.hypot(*(ends1[:, None, :] - ends2[None, :, :]).reshape(-1, 2).T)
+    best = float(d.min())
+    for src, tgt in ((ends1, s2), (ends2, s1)):
+        v0, v1 = tgt[0, 1], tgt[-1, 1]
+        for pt in src:
+            if v0 <= pt[1] <= v1:
+                best = min(best, abs(float(sample_rows(tgt, np.array([pt[1]]))[0]) - pt[0]))
+    return best
+
+
+def is_weak_contour(
+    contour: np.ndarray, cdm: np.ndarray, labelmap: np.ndarray | None, own: int, p: ProximityParams
+) -> bool:
+    """Weak/strong classification of one contour (section 2.7.4, tests 1-3).
+
+    Notes
+    -----
+    R_l and R_r are the suitable bands on each side (2.6.2). R_w, "across" the contour, is taken
+    row by row: the strip of 2(o+w)-1 pixels centred on the contour in that row; sigma_Rw is the
+    mean over rows of the standard deviation within the strip. Choice: the thesis does not define
+    R_w beyond figure 2.30; within-row spread is what distinguishes a contour between two similar
+    regions (small) from one between two different regions (large).
+    """
+    H, W = cdm.shape
+    o, w = p.band_offset, p.band_width
+    mu_l, sd_l, nl = _band_stats(_band(contour, "left", labelmap, own, cdm.shape, o, w), cdm)
+    mu_r, sd_r, nr = _band_stats(_band(contour, "right", labelmap, own, cdm.shape, o, w), cdm)
+    if nl == 0 or nr == 0:
+        return False
+    v = np.round(contour[:, 1]).astype(np.int64)
+    rows = np.unique(v[(v >= 0) & (v < H)])
+    uc = np.round(sample_rows(contour, rows)).astype(np.int64)
+    half = o + w - 1
+    cols = np.clip(uc[:, None] + np.arange(-half, half + 1)[None, :], 0, W - 1)
+    strip = cdm[rows[:, None], cols].astype(np.float64) * 255.0
+    sd_w = float(strip.std(axis=1).mean())
+    t1 = abs(mu_l - mu_r) < p.mu_th and max(sd_l, sd_r) < p.sigma_th  # test 1
+    t2 = sd_w < sd_l and sd_w < sd_r  # test 2
+    t3 = sd_w < p.sigma_thr  # test 3
+    return bool(t1 or t2 or t3)
+
+
+def _extend(longest: np.ndarray, v_top: float, v_bot: float, n_fit: int) -> np.ndarray:
+    """Extend a contour to rows v_top..v_bot along its end directions (gap interpolation)."""
+    parts = []
+    if v_top < longest[0, 1] - 0.5:
+        d = end_direction(longest, "top", n=n_fit)
+        rows = np.arange(np.ceil(v_top), longest[0, 1])
+        if abs(d[1]) > 1e-6 and rows.size:
+            t = (rows - longest[0, 1]) / d[1]
+            parts.append(np.column_stack([np.round(longest[0, 0] + t * d[0]), rows]))
+    parts.append(longest)
+    if v_bot > longest[-1, 1] + 0.5:
+        d = end_direction(longest, "bottom", n=n_fit)
+        rows = np.arange(longest[-1, 1] + 1, np.floor(v_bot) + 1)
+        if abs(d[1]) > 1e-6 and rows.size:
+            t = (rows - longest[-1, 1]) / d[1]
+            parts.append(np.column_stack([np.round(longest[-1, 0] + t * d[0]), rows]))
+    return np.concatenate(parts, axis=0)
+
+
+def group_proximity(
+    contours: list[np.ndarray],
+    cdm: np.ndarray,
+    mask_intensity: np.ndarray | None = None,
+    mask_cdm: np.ndarray | None = None,
+    params: ProximityParams | None = None,
+) -> list[np.ndarray]:
+    """Group close, parallel contours into one (thesis section 2.7.4).
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+    cdm : ndarray (H, W) float in [0, 1]
+        Colour distance map.
+    mask_intensity, mask_cdm : ndarray (H, W) int8, optional
+        Edge classification masks.
+    params : ProximityParams, optional
+
+    Returns
+    -------
+    list of ndarray (N, 2)
+
+    Notes
+    -----
+    1. Proximity: the smallest of the eight distances (figure 2.29) below ``d_th`` (15 px).
+    2. Parallelism: orientation difference of the end-point lines below ``parallel_th`` and the
+       row ranges overlap.
+    3. Regional verification: at least one contour weak (tests 1-3, sigma_th = 5,
+       sigma_thr = 3); polarity decisions of table 2.2 for both masks combined by table 2.4.
+    4. Equivalence sets (union-find) are represented by their longest contour, extended along its
+       end directions to the rows covered by the set (gap interpolation).
+
+    References
+    ----------
+    Ali (2010), section 2.7.4, tables 2.2 and 2.4, figures 2.28-2.31.
+    """
+    p = params or ProximityParams()
+    n = len(contours)
+    if n < 2:
+        return list(contours)
+    cdm = np.asarray(cdm)
+    tops = np.array([c[0] for c in contours])
+    bots = np.array([c[-1] for c in contours])
+    vec = bots - tops
+    ang = np.arctan2(vec[:, 0], np.maximum(vec[:, 1], 1e-9))  # angle from the vertical
+    vt, vb = tops[:, 1], bots[:, 1]
+    overlap = (np.minimum(vb[:, None], vb[None, :]) - np.maximum(vt[:, None], vt[None, :])) >= 0
+    parallel = np.abs(ang[:, None] - ang[None, :]) < p.parallel_th
+    # cheap bound: column ranges within d_th
+    umin = np.array([c[:, 0].min() for c in contours])
+    umax = np.array([c[:, 0].max() for c in contours])
+    near = (umin[None, :] - umax[:, None] < p.d_th) & (umin[:, None] - umax[None, :] < p.d_th)
+    cand = np.triu(overlap & parallel & near, k=1)
+    ii, jj = np.nonzero(cand)
+    if ii.size == 0:
+        return list(contours)
+    labelmap = _label_map(contours, cdm.shape) if p.verify else None
+    pol_i = [_polarity(c, mask_intensity) for c in contours]
+    pol_c = [_polarity(c, mask_cdm) for c in contours]
+    weak_cache: dict[int, bool] = {}
+
+    def weak(k: int) -> bool:
+        if k not in weak_cache:
+            weak_cache[k] = is_weak_contour(contours[k], cdm, labelmap, k + 1, p)
+        return weak_cache[k]
+
+    parent = list(range(n))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in zip(ii.tolist(), jj.tolist()):
+        if proximity_distance(contours[i], contours[j]) >= p.d_th:
+            continue
+        if p.verify:
+            if not (weak(i) or weak(j)):
+                continue
+            # S1 = left, S2 = right of the pair
+            a, b = (i, j) if contours[i][:, 0].mean() <= contours[j][:, 0].mean() else (j, i)
+            d_int = int(TABLE_2_2[pol_i[b] + 1, pol_i[a] + 1])
+            d_col = int(TABLE_2_2[pol_c[b] + 1, pol_c[a] + 1])
+            if int(TABLE_2_4[d_int, d_col]) != ACCEPT:
+                continue
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[rj] = ri
+    groups: dict[int, list[int]] = {}
+    for k in range(n):
+        groups.setdefault(find(k), []).append(k)
+    out = []
+    for g in groups.values():
+        if len(g) == 1:
+            out.append(contours[g[0]])
+            continue
+        longest = max(g, key=lambda k: (contours[k].shape[0], contour_length(contours[k])))
+        v_top = min(contours[k][0, 1] for k in g)
+        v_bot = max(contours[k][-1, 1] for k in g)
+        out.append(_extend(contours[longest], v_top, v_bot, p.end_fit))
+    return out

@@ -1,0 +1,448 @@
+"""Edge grouping based on symmetry (thesis section 2.7.5, tables 2.5-2.7, Eq. 2.27)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity
+from landmarks._linking import end_direction
+
+__all__ = [
+    "SymmetryParams",
+    "SymmetricPair",
+    "TABLE_2_5",
+    "TABLE_2_6",
+    "TABLE_2_7",
+    "symmetry_strength",
+    "pair_measures",
+    "trunk_region",
+    "group_symmetry",
+]
+
+# Table 2.5 (colour symmetry consistency), indexed [S1 (left) polarity + 1, S2 (right) polarity + 1]
+# with polarities -1 / 0 / +1. Mask convention: +1 where the colour distance map increases to the
+# right. A tree-coloured trunk is dark in the map, so its left side is -1 and its right side +1:
+# the text of 2.7.5.2 says exactly this pair is accepted and "positive on the left side" is
+# rejected. (The printed table, read with rows = S2, accepts the mirrored pair and contradicts
+# the text and its own example depends on the DooG sign; the text's reading is implemented.)
+TABLE_2_5 = np.array(
+    [
+        [REJECT, UNKNOWN, ACCEPT],  # S1 negative
+        [REJECT, UNKNOWN, UNKNOWN],  # S1 indeterminate
+        [REJECT, REJECT, REJECT],  # S1 positive
+    ]
+)
+# Table 2.6 (intensity symmetry consistency): opposite polarities accept, same reject (symmetric).
+TABLE_2_6 = np.array(
+    [
+        [REJECT, UNKNOWN, ACCEPT],
+        [UNKNOWN, UNKNOWN, UNKNOWN],
+        [ACCEPT, UNKNOWN, REJECT],
+    ]
+)
+# Table 2.7 (confirmation of symmetries): rows intensity decision, columns colour decision,
+# ordered (accept, unknown, reject).
+TABLE_2_7 = np.array(
+    [
+        [ACCEPT, REJECT, ACCEPT],
+        [ACCEPT, REJECT, REJECT],
+        [ACCEPT, REJECT, ACCEPT],
+    ]
+)
+
+
+@dataclass(frozen=True)
+class SymmetryParams:
+    """Parameters of symmetry grouping (thesis section 2.7.5.1-2.7.5.3).
+
+    Attributes
+    ----------
+    max_opening : float
+        Opening angle theta_oa below pi/8 (radians), constraint 1.
+    min_axis_segment : float
+        Symmetry axis segment Ss above 10 px, constraint 2.
+    min_distance : float
+        Distance between the contours above 6 px, constraint 3.
+    min_longer : float
+        Longer contour above 30 px, constraint 4.
+    min_length_ratio : float
+        Shorter contour at least 1/3 of the longer, constraint 5.
+    min_projection : float
+        At least 1/3 of each contour projects onto the axis segment, constraint 6. Choice: "either"
+        is read as "each of the two".
+    min_aspect : float
+        Ratio of axis length to distance above 1, constraint 7.
+    color_threshold : float
+        Colour distance below which a region pixel is tree-coloured (0.4, map in [0, 1]).
+    color_fraction : float
+        Fraction of region pixels that must be tree-coloured (0.8).
+    selection : float
+        Pairs within this fraction of a contour's best strength are selected (1/10).
+    end_fit : int
+        Pixels from each end for the end-contour orientations of delta_e (15 px).
+    use_color : bool
+        Colour check and colour edge mask (False for the Asmar baseline).
+    use_masks : bool
+        Edge-mask tables 2.5-2.7 (False for the Asmar baseline).
+    """
+
+    max_opening: float = np.pi / 8  # radians
+    min_axis_segment: float = 10.0  # pixels
+    min_distance: float = 6.0  # pixels
+    min_longer: float = 30.0  # pixels
+    min_length_ratio: float = 1.0 / 3.0  # dimensionless
+    min_projection: float = 1.0 / 3.0  # dimensionless
+    min_aspect: float = 1.0  # dimensionless
+    color_threshold: float = 0.4  # colour distance, [0, 1]
+    color_fraction: float = 0.8  # dimensionless
+    selection: float = 0.1  # dimensionless
+    end_fit: int = 15  # pixels
+    use_color: bool = True
+    use_masks: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val < 0:
+                raise ValueError(f"SymmetryParams.{name}: expected a non-negative number, got {val!r}")
+        for name in ("min_length_ratio", "min_projection", "color_threshold", "color_fraction", "selection"):
+            val = getattr(self, name)
+            if not (0.0 <= val <= 1.0):
+                raise ValueError(f"SymmetryParams.{name}: expected a number in [0, 1], got {val!r}")
+
+
+@dataclass(frozen=True)
+class SymmetricPair:
+    """A pair of contours grouped by symmetry: a potential trunk (section 2.7.5.3)."""
+
+    left: np.ndarray = field(repr=False)
+    right: np.ndarray = field(repr=False)
+    left_id: int
+    right_id: int
+    strength: float
+    width: float
+    base: tuple[float, float]
+    top: tuple[float, float]
+
+
+def symmetry_strength(AR, d_theta, d_l, d_e, d_sk, d_or, L_s, d_d, d_al):
+    """Symmetry strength S of a pair (Eq. 2.27).
+
+    S = 2 AR - 40 d_theta - 20 d_l - 5 d_e - 3 d_sk + d_or L_s - d_d - d_al
+    (angles in radians, lengths in pixels).
+    """
+    return 2 * AR - 40 * d_theta - 20 * d_l - 5 * d_e - 3 * d_sk + d_or * L_s - d_d - d_al  # Eq. 2.27
+
+
+def _unit(v):
+    n = np.hypot(v[..., 0], v[..., 1])
+    return v / np.maximum(n, 1e-12)[..., None]
+
+
+def _angle(a, b):
+    d = np.clip(a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1], -1.0, 1.0)
+    return np.arccos(d)
+
+
+def _line_intersect(p, d, q, e):
+    """Intersection of lines p + s d and q + t e; returns (point, s, t, parallel)."""
+    cross = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
+    par = np.abs(cross) < 1e-9
+    cs = np.where(par, 1.0, cross)
+    w = q - p
+    s = (w[..., 0] * e[..., 1] - w[..., 1] * e[..., 0]) / cs
+    t = (w[..., 0] * d[..., 1] - w[..., 1] * d[..., 0]) / cs
+    return p + s[..., None] * d, s, t, par
+
+
+def _max_skew(c: np.ndarray) -> float:
+    """Maximum distance of the contour's points to the straight line joining its end points."""
+    d = c[-1] - c[0]
+    n = np.hypot(*d)
+    if n == 0:
+        return 0.0
+    rel = c - c[0]
+    return float(np.max(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / n))
+
+
+def _extended_u(c: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """u of contour c at rows; outside its rows extended along its end-point line (2.7.5.2)."""
+    v, u = c[:, 1], c[:, 0]
+    vr, inv = np.unique(v, return_inverse=True)
+    ur = np.bincount(inv, weights=u) / np.bincount(inv)
+    out = np.interp(rows, vr, ur)
+    d = c[-1] - c[0]
+    slope = d[0] / d[1] if abs(d[1]) > 1e-9 else 0.0
+    above = rows < vr[0]
+    below = rows > vr[-1]
+    out[above] = ur[0] + (rows[above] - vr[0]) * slope
+    out[below] = ur[-1] + (rows[below] - vr[-1]) * slope
+    return out
+
+
+def trunk_region(left: np.ndarray, right: np.ndarray, shape: tuple[int, int]):
+    """Pixels of the potential trunk region between two (extended) contours (2.7.5.2).
+
+    Returns
+    -------
+    rows : ndarray (R,) int, ul, ur : ndarray (R,) float
+        For each row of the union of the two contours' rows, the extended left and right u.
+    """
+    v0 = int(np.floor(min(left[0, 1], right[0, 1])))
+    v1 = int(np.ceil(max(left[-1, 1], right[-1, 1])))
+    rows = np.arange(max(v0, 0), min(v1, shape[0] - 1) + 1)
+    return rows, _extended_u(left, rows.astype(float)), _extended_u(right, rows.astype(float))
+
+
+def _color_fraction(left, right, cdm, thr) -> float:
+    rows, ul, ur = trunk_region(left, right, cdm.shape)
+    if rows.size == 0:
+        return 0.0
+    W = cdm.shape[1]
+    c0 = int(np.clip(np.floor(ul.min()), 0, W - 1))
+    c1 = int(np.clip(np.ceil(ur.max()), 0, W - 1))
+    cols = np.arange(c0, c1 + 1)
+    inside = (cols[None, :] >= ul[:, None]) & (cols[None, :] <= ur[:, None])
+    n = int(inside.sum())
+    if n == 0:
+        return 0.0
+    vals = cdm[rows[:, None], cols[None, :]]
+    return float(np.count_nonzero(inside & (vals < thr))) / n
+
+
+def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15) -> dict:
+    """All geometric attributes of a contour pair and the quantities of Eq. 2.27.
+
+    Parameters
+    ----------
+    s1, s2 : ndarray (N, 2)
+        Left and right contours, ordered top to bottom.
+    end_fit : int
+        Pixels from each end for the end-contour directions (delta_e).
+
+    Returns
+    -------
+    dict
+        ``theta_oa``, ``Ss`` (axis segment, px), ``overlap_class`` ("covered" | "overlapped" |
+        "separated"), ``junction`` ("X" | "T" | "L"), ``proj1``, ``proj2`` (fractions of each
+        contour's projection inside Ss), ``l1``, ``l2``, and ``L_s``, ``d_d``, ``AR``,
+        ``d_theta``, ``d_l``, ``d_e``, ``d_sk``, ``d_al``, ``d_or``, ``S`` (Eq. 2.27).
+
+    Notes
+    -----
+    Section 2.7.5.1: each contour is the straight segment between its end points P1 (top),
+    P2 (bottom) and P3, P4. The axis Ls is the angle bisector through the intersection Pc with
+    direction v_i1 + v_i2 (both unit vectors oriented downwards, the inner bisector); for
+    parallel lines it is the equidistant line. theta_oa is the angle between the lines; Ss is the
+    overlap of the end points' projections on the axis. Section 2.7.5.3: L_s is the distance
+    between the axis's intersections with the lines P1P3 and P2P4; delta_d is the mean
+    horizontal distance of the extended contours over the union of their rows (absolute value);
+    delta_or = min(l1'/l1, l2'/l2) with l' the part of each contour's projection inside Ss.
+    """
+    P1, P2, P3, P4 = s1[0], s1[-1], s2[0], s2[-1]
+    d1, d2 = P2 - P1, P4 - P3
+    l1, l2 = float(np.hypot(*d1)), float(np.hypot(*d2))
+    u1, u2 = _unit(d1), _unit(d2)
+    theta_oa = float(_angle(u1, u2))  # angle between the two lines
+    Pc, s, t, par = _line_intersect(P1, u1, P3, u2)
+    a = _unit(u1 + u2)
+    if par or theta_oa < 1e-6:
+        origin = 0.5 * (0.5 * (P1 + P2) + 0.5 * (P3 + P4))
+        junction = "L"
+    else:
+        origin = Pc
+        in1 = 0.0 <= s / l1 <= 1.0 if l1 > 0 else False
+        in2 = 0.0 <= t / l2 <= 1.0 if l2 > 0 else False
+        junction = "X" if (in1 and in2) else ("T" if (in1 or in2) else "L")
+    tp = np.array([np.dot(P - origin, a) for P in (P1, P2, P3, P4)])
+    lo1, hi1 = sorted(tp[:2])
+    lo2, hi2 = sorted(tp[2:])
+    Ss = max(0.0, min(hi1, hi2) - max(lo1, lo2))
+    if Ss <= 0:
+        oc = "separated"
+    elif (lo1 <= lo2 and hi2 <= hi1) or (lo2 <= lo1 and hi1 <= hi2):
+        oc = "covered"
+    else:
+        oc = "overlapped"
+    proj1 = Ss / (hi1 - lo1) if hi1 > lo1 else 0.0
+    proj2 = Ss / (hi2 - lo2) if hi2 > lo2 else 0.0
+    # L_s: axis against the lines joining corresponding end points (P1-P3 top, P2-P4 bottom)
+    pit, _, _, par_t = _line_intersect(origin, a, P1, _unit(P3 - P1))
+    pib, _, _, par_b = _line_intersect(origin, a, P2, _unit(P4 - P2))
+    L_s = float(np.hypot(*(pit - pib))) if not (par_t or par_b) else Ss  # L_s = norm(p_it - p_ib)
+    rows = np.arange(np.floor(min(P1[1], P3[1])), np.ceil(max(P2[1], P4[1])) + 1)
+    d_d = float(np.abs(np.mean(_extended_u(s2, rows) - _extended_u(s1, rows))))  # delta_d
+    AR = L_s / d_d if d_d > 0 else 0.0  # AR = L_s / delta_d
+    d_theta = theta_oa  # delta_theta = arccos(v_s1 . v_s2)
+    d_l = abs(l1 - l2) / max(l1, l2) if max(l1, l2) > 0 else 0.0  # delta_l
+    b1, b2 = end_direction(s1, "bottom", n=end_fit), end_direction(s2, "bottom", n=end_fit)
+    t1, t2 = end_direction(s1, "top", n=end_fit), end_direction(s2, "top", n=end_fit)
+    d_e = abs(float(_angle(b1, b2))) + abs(float(_angle(t1, t2)))  # delta_e = |d_e1| + |d_e2|
+    d_sk = abs(_max_skew(s1) - _max_skew(s2))  # delta_sk = |sk1 - sk2|
+    d_al = min(abs(P1[1] - P3[1]), abs(P2[1] - P4[1]))  # delta_al = min(|y1-y3|, |y2-y4|)
+    d_or = min(proj1, proj2)  # delta_or = min(l1'/l1, l2'/l2)
+    S = symmetry_strength(AR, d_theta, d_l, d_e, d_sk, d_or, L_s, d_d, d_al)
+    return {
+        "theta_oa": theta_oa, "Ss": Ss, "overlap_class": oc, "junction": junction,
+        "proj1": proj1, "proj2": proj2, "l1": l1, "l2": l2, "L_s": L_s, "d_d": d_d, "AR": AR,
+        "d_theta": d_theta, "d_l": d_l, "d_e": d_e, "d_sk": d_sk, "d_al": float(d_al),
+        "d_or": d_or, "S": float(S),
+    }
+
+
+def _passes_geometry(m: dict, p: SymmetryParams) -> bool:
+    """Symbolic rules and the seven geometric constraints of section 2.7.5.1."""
+    longer, shorter = max(m["l1"], m["l2"]), min(m["l1"], m["l2"])
+    return (
+        m["overlap_class"] in ("covered", "overlapped")
+        and m["junction"] == "L"
+        and m["theta_oa"] < p.max_opening  # (1)
+        and m["Ss"] > p.min_axis_segment  # (2)
+        and m["d_d"] > p.min_distance  # (3)
+        and longer > p.min_longer  # (4)
+        and shorter >= p.min_length_ratio * longer  # (5)
+        and min(m["proj1"], m["proj2"]) >= p.min_projection  # (6)
+        and m["d_d"] > 0 and m["L_s"] / m["d_d"] > p.min_aspect  # (7)
+    )
+
+
+def verify_pair(
+    s1: np.ndarray,
+    s2: np.ndarray,
+    cdm: np.ndarray | None,
+    mask_intensity: np.ndarray | None,
+    mask_cdm: np.ndarray | None,
+    p: SymmetryParams,
+) -> bool:
+    """Consistency with image structure (section 2.7.5.2): colour check, then tables 2.5-2.7."""
+    if p.use_color:
+        if cdm is None:
+            raise ValueError("cdm: the colour distance map is required when use_color is True")
+        if _color_fraction(s1, s2, cdm, p.color_threshold) < p.color_fraction:
+            return False
+    if not p.use_masks:
+        return True
+    d_int = int(TABLE_2_6[_polarity(s1, mask_intensity) + 1, _polarity(s2, mask_intensity) + 1])
+    d_col = int(TABLE_2_5[_polarity(s1, mask_cdm) + 1, _polarity(s2, mask_cdm) + 1]) if p.use_color else UNKNOWN
+    if not p.use_color:
+        return d_int != REJECT
+    return int(TABLE_2_7[d_int, d_col]) == ACCEPT
+
+
+def group_symmetry(
+    contours: list[np.ndarray],
+    cdm: np.ndarray | None = None,
+    mask_intensity: np.ndarray | None = None,
+    mask_cdm: np.ndarray | None = None,
+    params: SymmetryParams | None = None,
+) -> list[SymmetricPair]:
+    """Pair left and right trunk sides by symmetry (thesis section 2.7.5).
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+        Contours after proximity grouping.
+    cdm : ndarray (H, W), optional
+        Colour distance map in [0, 1] (required when ``params.use_color``).
+    mask_intensity, mask_cdm : ndarray (H, W) int8, optional
+        Edge classification masks (+1 where the map increases to the right).
+    params : SymmetryParams, optional
+
+    Returns
+    -------
+    list of SymmetricPair
+        One pair per equivalence set, sorted by decreasing strength.
+
+    Notes
+    -----
+    1. Cheap vectorised pre-filter over all pairs (left contour = smaller mean u): row ranges
+       overlap, opening angle, lengths (constraints 1, 4, 5).
+    2. For the survivors the full attributes (:func:`pair_measures`), the symbolic rules
+       (covered/overlapped, L-junction) and the seven constraints.
+    3. Regional verification (:func:`verify_pair`): at least 80 % of the region pixels below 0.4
+       in the colour distance map, then tables 2.5-2.7. The Asmar baseline skips this.
+    4. Strength by Eq. 2.27; for every contour its best strength; a pair is selected when its
+       strength is within 1/10 of the best of both its contours; contours without a selected
+       pair are dropped. Equivalence sets of selected pairs (union-find); each set is
+       represented by its mutually maximal pair (the strongest pair of the set whose contours
+       are each other's best).
+    5. Base = midpoint of the bottom end points, top = midpoint of the top end points, width =
+       delta_d (2.7.5.3).
+
+    References
+    ----------
+    Ali (2010), section 2.7.5, tables 2.5-2.7, Eq. 2.27, figures 2.32-2.36.
+    """
+    p = params or SymmetryParams()
+    n = len(contours)
+    if n < 2:
+        return []
+    tops = np.array([c[0] for c in contours])
+    bots = np.array([c[-1] for c in contours])
+    d = bots - tops
+    lens = np.hypot(d[:, 0], d[:, 1])
+    un = d / np.maximum(lens, 1e-12)[:, None]
+    mu = np.array([c[:, 0].mean() for c in contours])
+    # vectorised pre-filter over all ordered pairs (i left of j)
+    left_of = mu[:, None] < mu[None, :]
+    rows_overlap = (np.minimum(bots[:, None, 1], bots[None, :, 1]) - np.maximum(tops[:, None, 1], tops[None, :, 1])) > p.min_axis_segment * 0.5
+    cosang = np.clip(un @ un.T, -1, 1)
+    opening = np.arccos(cosang) < p.max_opening
+    longer = np.maximum(lens[:, None], lens[None, :])
+    shorter = np.minimum(lens[:, None], lens[None, :])
+    size_ok = (longer > p.min_longer) & (shorter >= p.min_length_ratio * longer)
+    ii, jj = np.nonzero(left_of & rows_overlap & opening & size_ok)
+    strengths: dict[tuple[int, int], tuple[float, dict]] = {}
+    for i, j in zip(ii.tolist(), jj.tolist()):
+        m = pair_measures(contours[i], contours[j], p.end_fit)
+        if not _passes_geometry(m, p):
+            continue
+        if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p):
+            continue
+        strengths[(i, j)] = (m["S"], m)
+    if not strengths:
+        return []
+    best = np.full(n, -np.inf)
+    for (i, j), (S, _) in strengths.items():
+        best[i] = max(best[i], S)
+        best[j] = max(best[j], S)
+
+    def within(S, b):
+        return S >= b - abs(b) * p.selection
+
+    selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) and within(v[0], best[k[1]])}
+    parent = list(range(n))
+
+    def find(a):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for i, j in selected:
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[rj] = ri
+    sets: dict[int, list[tuple[int, int]]] = {}
+    for k in selected:
+        sets.setdefault(find(k[0]), []).append(k)
+    out = []
+    for pairs in sets.values():
+        # best pair of each contour within the set, then mutual maxima
+        bi: dict[int, tuple[float, tuple[int, int]]] = {}
+        for k in pairs:
+            S = selected[k][0]
+            for c in k:
+                if c not in bi or S > bi[c][0]:
+                    bi[c] = (S, k)
+        mutual = [k for k in pairs if bi[k[0]][1] == k and bi[k[1]][1] == k]
+        k = max(mutual or pairs, key=lambda kk: selected[kk][0])
+        S, m = selected[k]
+        L, R = contours[k[0]], contours[k[1]]
+        base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
+        top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
+        out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(m["d_d"]), base, top))
+    out.sort(key=lambda t: -t.strength)
+    return out

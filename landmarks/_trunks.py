@@ -1,0 +1,202 @@
+"""Choosing the correct tree trunks among the symmetric pairs (thesis section 2.7.5.4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from landmarks._symmetry import SymmetricPair, _extended_u
+
+__all__ = ["ChoiceParams", "choose_trunks", "encloses"]
+
+
+@dataclass(frozen=True)
+class ChoiceParams:
+    """Parameters of the trunk choice heuristics (thesis section 2.7.5.4).
+
+    Attributes
+    ----------
+    tol : float
+        Tolerance of the enclosure and overlap tests (pixels).
+    merge_width_ratio : float
+        Two trunks are "the same object" when their widths differ by less than this fraction
+        of the larger width (dimensionless). The thesis says "minimal" without a number.
+    merge_angle : float
+        ... and their axes differ by less than this angle (radians).
+    merge_align : float
+        ... and the overlapped/facing end points are aligned within this fraction of the width
+        horizontally (dimensionless).
+    merge_gap : float
+        Largest vertical gap (pixels) between non-overlapping pieces that may still be merged
+        (heuristic 4).
+    base_rule_ratio : float
+        A trunk whose base lies above the longest trunk's base and which is shorter than this
+        fraction of the longest is rejected (0.5 in the thesis).
+    min_length_ratio : float
+        Trunks shorter than this fraction of the longest are rejected (dimensionless). The
+        thesis gives "some ratio"; 0.25 keeps the trunks of trees up to about four times
+        farther than the nearest one.
+    apply_base_rule : bool
+        Apply the base rule (thesis: yes).
+    """
+
+    tol: float = 2.0  # pixels
+    merge_width_ratio: float = 0.3  # dimensionless
+    merge_angle: float = 0.1  # radians
+    merge_align: float = 0.5  # dimensionless (fraction of the width)
+    merge_gap: float = 40.0  # pixels
+    base_rule_ratio: float = 0.5  # dimensionless
+    min_length_ratio: float = 0.25  # dimensionless
+    apply_base_rule: bool = True
+
+
+def _length(t: SymmetricPair) -> float:
+    return float(np.hypot(t.base[0] - t.top[0], t.base[1] - t.top[1]))
+
+
+def _rows(t: SymmetricPair) -> tuple[float, float]:
+    return min(t.left[0, 1], t.right[0, 1]), max(t.left[-1, 1], t.right[-1, 1])
+
+
+def _span(t: SymmetricPair, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return _extended_u(t.left, rows), _extended_u(t.right, rows)
+
+
+def encloses(big: SymmetricPair, small: SymmetricPair, tol: float = 2.0) -> bool:
+    """True if the region of ``small`` lies inside the region of ``big`` (heuristic 1)."""
+    b0, b1 = _rows(big)
+    s0, s1 = _rows(small)
+    if s0 < b0 - tol or s1 > b1 + tol:
+        return False
+    rows = np.arange(np.ceil(s0), np.floor(s1) + 1)
+    if rows.size == 0:
+        return False
+    bl, br = _span(big, rows)
+    sl, sr = _span(small, rows)
+    return bool(np.all(sl >= bl - tol) and np.all(sr <= br + tol))
+
+
+def _regions_overlap(a: SymmetricPair, b: SymmetricPair) -> float:
+    """Fraction of the smaller region's rows where the two regions intersect horizontally."""
+    a0, a1 = _rows(a)
+    b0, b1 = _rows(b)
+    lo, hi = max(a0, b0), min(a1, b1)
+    if hi < lo:
+        return 0.0
+    rows = np.arange(np.ceil(lo), np.floor(hi) + 1)
+    if rows.size == 0:
+        return 0.0
+    al, ar = _span(a, rows)
+    bl, br = _span(b, rows)
+    inter = (np.minimum(ar, br) - np.maximum(al, bl)) > 0
+    return float(inter.mean())
+
+
+def _axis_angle(t: SymmetricPair) -> float:
+    return float(np.arctan2(t.base[0] - t.top[0], t.base[1] - t.top[1]))
+
+
+def _same_object(a: SymmetricPair, b: SymmetricPair, p: ChoiceParams) -> bool:
+    """'Difference in geometrical measurements minimal': width, angle, horizontal alignment."""
+    w = max(a.width, b.width)
+    if abs(a.width - b.width) > p.merge_width_ratio * w:
+        return False
+    if abs(_axis_angle(a) - _axis_angle(b)) > p.merge_angle:
+        return False
+    # horizontal alignment of the facing ends: the upper trunk's base against the lower's top
+    up, lo = (a, b) if a.top[1] <= b.top[1] else (b, a)
+    return abs(up.base[0] - lo.top[0]) <= p.merge_align * w or abs(up.top[0] - lo.top[0]) <= p.merge_align * w
+
+
+def _merge(a: SymmetricPair, b: SymmetricPair) -> SymmetricPair:
+    """One trunk from two pieces of the same object: upper piece's top, lower piece's base."""
+    up, lo = (a, b) if a.top[1] <= b.top[1] else (b, a)
+
+    def side(c1, c2):
+        c = np.concatenate([c1, c2[c2[:, 1] > c1[-1, 1]]], axis=0)
+        return c[np.lexsort((c[:, 0], c[:, 1]))]
+
+    left = side(up.left, lo.left)
+    right = side(up.right, lo.right)
+    base = lo.base if lo.base[1] >= up.base[1] else up.base
+    return SymmetricPair(
+        left, right, up.left_id, up.right_id, max(a.strength, b.strength),
+        float((a.width + b.width) / 2), base, up.top,
+    )
+
+
+def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None) -> list[SymmetricPair]:
+    """Apply the trunk-choice heuristics of section 2.7.5.4.
+
+    Parameters
+    ----------
+    pairs : list of SymmetricPair
+    params : ChoiceParams, optional
+
+    Returns
+    -------
+    list of SymmetricPair
+        The accepted trunks, sorted left to right by base u.
+
+    Notes
+    -----
+    1. A trunk completely enclosed by a larger one is rejected.
+    2. Two trunks whose regions overlap (share a region without one enclosing the other) are
+       merged when their geometry (width, axis angle, alignment) differs little; otherwise
+       the smaller is rejected.
+    3. Two trunks sharing a side contour: the smaller is rejected.
+    4. Trunks that do not overlap but are vertically stacked pieces of one object (gap up to
+       ``merge_gap``) with similar geometry are merged.
+    5. Base rule: a trunk whose base is above the longest trunk's base and whose length is
+       less than half of the longest is rejected.
+    6. Trunks shorter than ``min_length_ratio`` of the longest are rejected.
+    "Larger"/"smaller" compare region areas (length x width).
+
+    References
+    ----------
+    Ali (2010), section 2.7.5.4.
+    """
+    p = params or ChoiceParams()
+    cur = list(pairs)
+    area = lambda t: _length(t) * t.width  # noqa: E731
+    changed = True
+    while changed and len(cur) > 1:
+        changed = False
+        cur.sort(key=lambda t: -area(t))
+        for a_i in range(len(cur)):
+            for b_i in range(a_i + 1, len(cur)):
+                a, b = cur[a_i], cur[b_i]  # area(a) >= area(b)
+                new = None
+                if encloses(a, b, p.tol):  # heuristic 1
+                    new = [a]
+                elif {a.left_id, a.right_id} & {b.left_id, b.right_id}:  # heuristic 3
+                    new = [a]
+                elif _regions_overlap(a, b) > 0:  # heuristic 2
+                    new = [_merge(a, b)] if _same_object(a, b, p) else [a]
+                else:
+                    a0, a1 = _rows(a)
+                    b0, b1 = _rows(b)
+                    gap = max(b0 - a1, a0 - b1)
+                    if 0 <= gap <= p.merge_gap and _same_object(a, b, p):  # heuristic 4
+                        new = [_merge(a, b)]
+                if new is not None:
+                    cur = [t for k, t in enumerate(cur) if k not in (a_i, b_i)] + new
+                    changed = True
+                    break
+            if changed:
+                break
+    if not cur:
+        return []
+    lengths = np.array([_length(t) for t in cur])
+    k = int(np.argmax(lengths))
+    Lmax, vbase = lengths[k], cur[k].base[1]
+    out = []
+    for t, L in zip(cur, lengths):
+        if p.apply_base_rule and t.base[1] < vbase - p.tol and L < p.base_rule_ratio * Lmax:  # heuristic 5
+            continue
+        if L < p.min_length_ratio * Lmax:  # heuristic 6
+            continue
+        out.append(t)
+    out.sort(key=lambda t: t.base[0])
+    return out

@@ -1,0 +1,232 @@
+"""Grouping rules of thesis section 2.7 on hand-built contours and synthetic maps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from landmarks._continuity import ContinuityParams, group_continuity, join_geometry
+from landmarks._linking import LinkingParams, end_direction, link_edges
+from landmarks._proximity import group_proximity, proximity_distance
+from landmarks._pruning import PruningParams, prune_contours
+from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry, pair_measures
+from landmarks._trunks import ChoiceParams, choose_trunks
+
+
+def vline(u, v0, v1):
+    v = np.arange(v0, v1 + 1, dtype=float)
+    return np.column_stack([np.full_like(v, u), v])
+
+
+def seg(p, q, step=1.0):
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    n = int(np.ceil(np.hypot(*(q - p)) / step))
+    t = np.linspace(0, 1, n + 1)[:, None]
+    return p + t * (q - p)
+
+
+# ------------------------------------------------------------------ linking (2.7.1)
+
+
+def test_linking_keeps_longest_branches_at_a_junction_and_drops_short_contours():
+    e = np.zeros((120, 60), bool)
+    e[10:110, 30] = True  # long vertical edge
+    for k in range(1, 8):  # short spur from the middle, 7 px
+        e[60 - k, 30 + k] = True
+    e[5:10, 5] = True  # 5 px fragment: shorter than min_length
+    cs = link_edges(e, LinkingParams(min_length=10))
+    assert len(cs) == 1, f"expected one contour, got {len(cs)}"
+    c = cs[0]
+    assert c.shape[0] >= 99, f"main chain has {c.shape[0]} px, expected >= 99"
+    assert np.all(np.diff(c[:, 1]) >= 0), "contour not ordered top to bottom"
+    # the spur is pruned; only the junction pixel where it met the chain may remain
+    assert np.count_nonzero(c[:, 0] != 30) <= 1, f"the spur was not pruned: {c[c[:, 0] != 30]}"
+
+
+def test_linking_rejects_bad_input():
+    with pytest.raises(ValueError, match="2-D"):
+        link_edges(np.zeros((3, 3, 3), bool))
+    with pytest.raises(ValueError, match="min_length"):
+        LinkingParams(min_length=0)
+
+
+# ------------------------------------------------------------------ continuity (2.7.2)
+
+
+def test_collinear_segments_with_10px_gap_are_joined():
+    a = vline(40, 10, 60)
+    b = vline(40, 71, 120)  # gap of 11 rows -> l = 11 px (10 missing pixels)
+    g = join_geometry(a, b)
+    assert abs(g["l"] - 11) < 1e-9 and abs(g["theta_cl"]) < 1e-6, g
+    # Eq. 2.25 by hand: exp(0) * min(50, 49) / 11
+    assert abs(g["C"] - 49 / 11) < 1e-9, (g["C"], 49 / 11)
+    out = group_continuity([a, b], params=ContinuityParams(verify=False))
+    assert len(out) == 1, f"expected the two segments joined, got {len(out)} contours"
+    assert out[0][0, 1] == 10 and out[0][-1, 1] == 120
+    assert out[0].shape[0] == 111, "gap pixels were not interpolated"
+
+
+def test_cocircular_segments_are_not_joined():
+    # two chords tangent to a circle: each turns by 22 deg, the connection line is half way
+    alpha = np.deg2rad(22)
+    a = seg((50, 10), (50, 60))
+    d2 = np.array([np.sin(2 * alpha), np.cos(2 * alpha)])  # direction turned by 2 alpha
+    start = a[-1] + 10 * np.array([np.sin(alpha), np.cos(alpha)])
+    b = seg(start, start + 50 * d2)
+    g = join_geometry(a, b)
+    # co-circular: theta_sd and theta_ds have the same sign, theta_cl = 2 alpha > cl_th = pi/6
+    assert np.sign(g["theta_sd"]) == np.sign(g["theta_ds"]), g
+    assert abs(abs(g["theta_cl"]) - 2 * alpha) < 0.05, (g["theta_cl"], 2 * alpha)
+    out = group_continuity([a, b], params=ContinuityParams(verify=False))
+    assert len(out) == 2, "co-circular contours must not be joined"
+    # a laterally offset but parallel pair (theta_sd = -theta_ds) is co-linear and joins
+    c = vline(56, 71, 120)
+    g2 = join_geometry(a, c)
+    assert abs(g2["theta_cl"]) < 1e-6 and np.sign(g2["theta_sd"]) == -np.sign(g2["theta_ds"])
+
+
+def test_continuity_verification_rejects_a_join_across_different_colours():
+    H, W = 140, 100
+    cdm = np.full((H, W), 0.8, np.float32)
+    cdm[:65, :40] = 0.1  # upper segment: dark (tree) on its left
+    cdm[65:, 40:] = 0.1  # lower segment: dark on its right
+    a, b = vline(40, 10, 60), vline(40, 71, 120)
+    mi = np.zeros((H, W), np.int8)
+    out = group_continuity([a, b], cdm=cdm, mask_intensity=mi, mask_cdm=mi)
+    assert len(out) == 2, "a join between contours with swapped side colours must be rejected"
+    cdm2 = np.full((H, W), 0.8, np.float32)
+    cdm2[:, :40] = 0.1
+    mp = np.zeros((H, W), np.int8)
+    mp[:, 40] = 1  # both contours positive in both masks -> table 2.2 accept
+    out2 = group_continuity([a, b], cdm=cdm2, mask_intensity=mp, mask_cdm=mp)
+    assert len(out2) == 1, "consistent sides and polarities: the join must be accepted"
+
+
+def test_end_direction_of_a_slanted_line():
+    c = seg((10, 0), (30, 100))
+    d = end_direction(c, "bottom")
+    exp = np.array([20, 100]) / np.hypot(20, 100)
+    assert np.allclose(d, exp, atol=1e-3), (d, exp)
+
+
+# ------------------------------------------------------------------ pruning (2.7.3)
+
+
+def test_gabor_pruning_drops_weak_contours():
+    E = np.zeros((100, 100))
+    E[:, 10] = 1.0
+    E[:, 50] = 0.1
+    cs = [vline(10, 0, 99), vline(50, 0, 99)]
+    out = prune_contours(cs, E, PruningParams(ratio=0.25))
+    assert len(out) == 1 and out[0][0, 0] == 10
+    with pytest.raises(ValueError, match="ratio"):
+        PruningParams(ratio=1.5)
+
+
+# ------------------------------------------------------------------ proximity (2.7.4)
+
+
+def test_proximity_distances_and_grouping_of_bark_edges():
+    a = vline(40, 10, 110)
+    b = vline(46, 30, 90)  # bark texture edge 6 px inside, parallel
+    assert abs(proximity_distance(a, b) - 6) < 1e-9
+    far = vline(80, 30, 90)
+    assert proximity_distance(a, far) == 40
+    cdm = np.full((130, 120), 0.8, np.float32)
+    cdm[:, 41:] = 0.1  # a strong edge at u = 40 (tree on the right); b lies inside the tree
+    m = np.zeros(cdm.shape, np.int8)
+    m[:, 40] = 1
+    m[:, 46] = 1
+    out = group_proximity([a, b, far], cdm, m, m)
+    assert len(out) == 2, f"expected b merged into a, got {len(out)} contours"
+    us = sorted(float(c[:, 0].mean()) for c in out)
+    assert us[0] == 40 and us[1] == 80
+
+
+# ------------------------------------------------------------------ symmetry (2.7.5)
+
+
+def test_eq_2_27_on_a_hand_computed_pair():
+    s1 = vline(10, 0, 100)
+    s2 = vline(30, 10, 100)
+    m = pair_measures(s1, s2)
+    # by hand: L_s from v = 5 (top joining line at u = 20) to v = 100 -> 95; delta_d = 20;
+    # AR = 4.75; delta_l = 10/100; delta_or = min(90/100, 90/90) = 0.9; all angles 0; delta_al = 0
+    # S = 2*4.75 - 20*0.1 + 0.9*95 - 20 = 73.0
+    assert abs(m["L_s"] - 95) < 1e-6, m["L_s"]
+    assert abs(m["d_d"] - 20) < 1e-6, m["d_d"]
+    assert abs(m["d_or"] - 0.9) < 1e-6, m["d_or"]
+    assert abs(m["S"] - 73.0) < 1e-6, (m["S"], 73.0)
+    assert m["overlap_class"] == "covered" and m["junction"] == "L"
+
+
+def _trunk_maps(H=160, W=120, u0=40, u1=70, tree=0.1, bg=0.8):
+    cdm = np.full((H, W), bg, np.float32)
+    cdm[:, u0 + 1 : u1] = tree
+    mc = np.zeros((H, W), np.int8)
+    mc[:, u0] = -1  # map falls to the right at the left side
+    mc[:, u1] = 1
+    return cdm, mc
+
+
+def test_symmetry_pairs_a_tree_coloured_region_and_rejects_a_failed_colour_check():
+    s1, s2 = vline(40, 20, 140), vline(70, 25, 140)
+    cdm, mc = _trunk_maps()
+    pairs = group_symmetry([s1, s2], cdm, mc, mc)
+    assert len(pairs) == 1, f"expected one symmetric pair, got {len(pairs)}"
+    t = pairs[0]
+    assert t.base == (55.0, 140.0), t.base
+    assert abs(t.width - 30) < 1e-6
+    # same geometry on a region that is only 70 % tree-coloured: rejected by the colour check
+    cdm2 = cdm.copy()
+    cdm2[20:56, :] = 0.8  # top 30 % of the rows not tree-coloured
+    assert group_symmetry([s1, s2], cdm2, mc, mc) == []
+    # wrong colour polarity (left side positive) with an indeterminate intensity mask:
+    # table 2.5 rejects, table 2.7 (unknown, reject) -> reject
+    zero = np.zeros_like(mc)
+    assert group_symmetry([s1, s2], cdm, zero, -mc) == []
+    # ... while the right colour polarity with an indeterminate intensity mask is accepted
+    assert len(group_symmetry([s1, s2], cdm, zero, mc)) == 1
+    # without colour (Asmar), the geometric pair is kept
+    asm = SymmetryParams(use_color=False, use_masks=False)
+    assert len(group_symmetry([s1, s2], None, None, None, asm)) == 1
+
+
+def test_symmetry_geometric_constraints():
+    cdm, mc = _trunk_maps()
+    # too close (width 5 px < 6 px)
+    assert group_symmetry([vline(40, 20, 140), vline(45, 20, 140)], None, None, None,
+                          SymmetryParams(use_color=False, use_masks=False)) == []
+    # separated along the axis
+    assert group_symmetry([vline(40, 0, 50), vline(70, 90, 150)], None, None, None,
+                          SymmetryParams(use_color=False, use_masks=False)) == []
+    # opening angle above pi/8
+    a = seg((40, 20), (40, 140))
+    b = seg((70, 20), (70 + 120 * np.tan(0.5), 140))
+    assert pair_measures(a, b)["theta_oa"] > np.pi / 8
+    assert group_symmetry([a, b], None, None, None, SymmetryParams(use_color=False, use_masks=False)) == []
+
+
+# ------------------------------------------------------------------ trunk choice (2.7.5.4)
+
+
+def _pair(u0, u1, v0, v1, ids, S=10.0):
+    L, R = vline(u0, v0, v1), vline(u1, v0, v1)
+    return SymmetricPair(L, R, ids[0], ids[1], S, float(u1 - u0), ((u0 + u1) / 2, v1), ((u0 + u1) / 2, v0))
+
+
+def test_enclosed_trunk_is_dropped():
+    big = _pair(20, 60, 10, 150, (0, 1))
+    inner = _pair(30, 45, 40, 120, (2, 3))
+    other = _pair(90, 110, 20, 150, (4, 5))
+    out = choose_trunks([inner, big, other], ChoiceParams())
+    assert len(out) == 2, [t.base for t in out]
+    assert out[0].left_id == 0 and out[1].left_id == 4
+
+
+def test_short_and_high_trunks_are_dropped_by_base_and_length_rules():
+    big = _pair(20, 60, 10, 200, (0, 1))
+    high_short = _pair(100, 110, 10, 80, (2, 3))  # base above, length 70 < 95
+    tiny = _pair(150, 160, 170, 200, (4, 5))  # length 30 < 0.25 * 190
+    out = choose_trunks([big, high_short, tiny])
+    assert [t.left_id for t in out] == [0]
