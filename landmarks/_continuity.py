@@ -1,9 +1,7 @@
 """Edge grouping based on continuity (thesis section 2.7.2, Eq. 2.25/2.26, tables 2.1-2.3).
 
-Also holds the small regional-attribute helpers (bands of section 2.6.2, contour polarity of 2.6.1)
-used by the grouping steps. PART-1 FALLBACK: part 1 (issue 3) provides ``suitable_band``,
-``band_statistics`` and ``contour_polarity``; until its interface was available these minimal
-private versions are used by all grouping modules (see ``_band``, ``_polarity`` below).
+Also holds thin adapters (``_band``, ``_band_stats``, ``_polarity``) from the float contours of
+the grouping steps to part 1's regional attributes (bands of 2.6.2, polarity of 2.6.1).
 """
 
 from __future__ import annotations
@@ -13,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landmarks._linking import contour_length, end_direction, interpolate_gap
+from landmarks._regional import contour_polarity, suitable_band
 
 __all__ = [
     "ContinuityParams",
@@ -109,86 +108,53 @@ class ContinuityParams:
 
 
 # ---------------------------------------------------------------------------------------------
-# PART-1 FALLBACK: bands (2.6.2) and polarity (2.6.1). Minimal private versions.
+# Regional attributes from part 1 (landmarks._regional): thin adapters for float contours.
 # ---------------------------------------------------------------------------------------------
 
 
-def _band(
-    contour: np.ndarray,
-    side: str,
-    labelmap: np.ndarray | None,
-    own: int,
-    shape: tuple[int, int],
-    o: int = 1,
-    w: int = 3,
-) -> np.ndarray:
-    """Suitable band on one side of a contour (section 2.6.2), as (M, 2) int (u, v).
-
-    From every row of the contour, ``w`` pixels starting ``o`` pixels away on ``side`` are taken;
-    if a pixel of another contour (``labelmap`` not 0 and not ``own``) is met, the rest of that
-    row's band is dropped (figure 2.19-b).
-    """
-    H, W = shape
+def _band(contour: np.ndarray, side: str, occupied: np.ndarray | None, shape: tuple[int, int],
+          o: int = 1, w: int = 3) -> np.ndarray:
+    """Suitable band (section 2.6.2) of a contour with the collision rule (part 1's
+    :func:`landmarks._regional.suitable_band`); ``occupied`` marks pixels of all contours."""
     c = np.round(contour).astype(np.int64)
-    v = c[:, 1]
-    u = c[:, 0]
-    ok = (v >= 0) & (v < H)
-    v, u = v[ok], u[ok]
-    if v.size == 0:
-        return np.empty((0, 2), dtype=np.int64)
-    rows, inv = np.unique(v, return_inverse=True)
-    if side == "left":
-        start = np.full(rows.size, np.iinfo(np.int64).max)
-        np.minimum.at(start, inv, u)
-        cols = start[:, None] - (o + np.arange(w))[None, :]
-    elif side == "right":
-        start = np.full(rows.size, np.iinfo(np.int64).min)
-        np.maximum.at(start, inv, u)
-        cols = start[:, None] + (o + np.arange(w))[None, :]
-    else:
-        raise ValueError(f"side: expected 'left' or 'right', got {side!r}")
-    rr = np.broadcast_to(rows[:, None], cols.shape)
-    inside = (cols >= 0) & (cols < W)
-    if labelmap is not None:
-        lab = np.where(inside, labelmap[rr, np.clip(cols, 0, W - 1)], 0)
-        collide = (lab != 0) & (lab != own)
-        blocked = np.cumsum(collide, axis=1) > 0
-        keep = inside & ~blocked
-    else:
-        keep = inside
-    return np.column_stack([cols[keep], rr[keep]])
+    H, W = int(shape[0]), int(shape[1])
+    # work in a window around the contour (part 1's function allocates image-sized arrays)
+    m = int(o) + int(w) + 1
+    u0, u1 = max(int(c[:, 0].min()) - m, 0), min(int(c[:, 0].max()) + m + 1, W)
+    v0, v1 = max(int(c[:, 1].min()), 0), min(int(c[:, 1].max()) + 1, H)
+    if u1 <= u0 or v1 <= v0:
+        return np.zeros((0, 2), np.int64)
+    occ = None if occupied is None else occupied[v0:v1, u0:u1]
+    b = suitable_band(c - np.array([u0, v0]), side, (v1 - v0, u1 - u0), o, w, occupied=occ)
+    return b + np.array([u0, v0])
 
 
 def _band_stats(band: np.ndarray, image_map: np.ndarray, scale: float = 255.0) -> tuple[float, float, int]:
-    """Mean and standard deviation of ``image_map`` over band pixels, times ``scale``."""
+    """Mean and standard deviation of ``image_map`` over band pixels, times ``scale`` (0..255)."""
     if band.shape[0] == 0:
         return np.nan, np.nan, 0
-    vals = image_map[band[:, 1], band[:, 0]].astype(np.float64) * scale
-    return float(vals.mean()), float(vals.std()), int(vals.size)
+    # same definition as part 1's band_statistics (population std), without its per-call
+    # validation of the whole map: this runs hundreds of times per frame
+    vals = image_map[band[:, 1], band[:, 0]].astype(np.float64)
+    return float(vals.mean()) * scale, float(vals.std()) * scale, int(vals.size)
 
 
 def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
-    """Edge polarity of a contour (section 2.6.1): +1 if more positive than negative pixels, -1 if
-    more negative, 0 otherwise. ``mask`` is the int8 edge classification mask (+1/-1/0)."""
+    """Edge polarity (section 2.6.1, part 1's :func:`landmarks._regional.contour_polarity`);
+    0 (indeterminate) when no mask is given."""
     if mask is None:
         return 0
-    c = np.round(contour).astype(np.int64)
-    H, W = mask.shape
-    ok = (c[:, 0] >= 0) & (c[:, 0] < W) & (c[:, 1] >= 0) & (c[:, 1] < H)
-    vals = mask[c[ok, 1], c[ok, 0]]
-    npos = int(np.count_nonzero(vals > 0))
-    nneg = int(np.count_nonzero(vals < 0))
-    return 1 if npos > nneg else (-1 if nneg > npos else 0)
+    return contour_polarity(np.round(contour).astype(np.int64), mask)
 
 
 def _label_map(contours: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
-    """Image with contour index + 1 at each contour pixel (0 elsewhere)."""
-    lm = np.zeros(shape, dtype=np.int32)
+    """Boolean image marking the pixels of all contours (the collision map of 2.6.2)."""
+    lm = np.zeros(shape, dtype=bool)
     H, W = shape
     for i, c in enumerate(contours):
         ci = np.round(c).astype(np.int64)
         ok = (ci[:, 0] >= 0) & (ci[:, 0] < W) & (ci[:, 1] >= 0) & (ci[:, 1] < H)
-        lm[ci[ok, 1], ci[ok, 0]] = i + 1
+        lm[ci[ok, 1], ci[ok, 0]] = True
     return lm
 
 
@@ -269,16 +235,29 @@ def join_geometry(src: np.ndarray, dst: np.ndarray, small_gap: float = 5.0) -> d
     return {"l": l, "theta_sd": theta_sd, "theta_ds": theta_ds, "theta_cl": theta_sd + theta_ds, "C": C}
 
 
-def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float):
+def _features(c: np.ndarray, cache: dict | None):
+    """(top direction, bottom direction, end-point length) of a contour, cached by identity."""
+    if cache is not None:
+        hit = cache.get(id(c))
+        if hit is not None and hit[0] is c:
+            return hit[1]
+    f = (end_direction(c, "top"), end_direction(c, "bottom"), contour_length(c))
+    if cache is not None:
+        cache[id(c)] = (c, f)
+    return f
+
+
+def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, cache: dict | None = None):
     """All (source, destination, C) joins passing the geometric tests of table 2.1 (vectorised)."""
     n = len(contours)
     if n < 2:
         return []
     tops = np.array([c[0] for c in contours])
     bots = np.array([c[-1] for c in contours])
-    dtop = np.array([end_direction(c, "top") for c in contours])
-    dbot = np.array([end_direction(c, "bottom") for c in contours])
-    lens = np.array([contour_length(c) for c in contours])
+    feats = [_features(c, cache) for c in contours]
+    dtop = np.array([f[0] for f in feats])
+    dbot = np.array([f[1] for f in feats])
+    lens = np.array([f[2] for f in feats])
     gap = tops[None, :, :] - bots[:, None, :]  # [i, j] = top of j - bottom of i
     l = np.hypot(gap[..., 0], gap[..., 1])
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -314,22 +293,20 @@ def _verify(
     p: ContinuityParams,
 ) -> bool:
     """Regional verification of a join: strong/weak from bands R1-R6, then tables 2.2 and 2.3."""
+    # the cheap polarity decision first (tables 2.2 and 2.3), then the band statistics
+    d_int = _decision(_polarity(src, mask_i), _polarity(dst, mask_i), TABLE_2_2)
+    d_col = _decision(_polarity(src, mask_c), _polarity(dst, mask_c), TABLE_2_2)
+    if int(TABLE_2_3[d_int, d_col]) != ACCEPT:
+        return False
     shape = cdm.shape
     o, w = p.band_offset, p.band_width
     s_part = src[-p.band_span :]
     d_part = dst[: p.band_span]
-    join = interpolate_gap(src[-1], dst[0])
-    R = {}
-    for k, (c, own) in enumerate(((s_part, i + 1), (d_part, j + 1))):
-        R[2 * k + 1] = _band_stats(_band(c, "left", labelmap, own, shape, o, w), cdm)
-        R[2 * k + 2] = _band_stats(_band(c, "right", labelmap, own, shape, o, w), cdm)
-    if join.shape[0]:
-        R[5] = _band_stats(_band(join, "left", labelmap, -1, shape, o, w), cdm)
-        R[6] = _band_stats(_band(join, "right", labelmap, -1, shape, o, w), cdm)
-    else:
-        R[5] = R[6] = (np.nan, np.nan, 0)
-    mu = {k: v[0] for k, v in R.items()}
-    sd = {k: v[1] for k, v in R.items()}
+    mu: dict[int, float] = {}
+    sd: dict[int, float] = {}
+
+    def put(k, band):
+        mu[k], sd[k], _ = _band_stats(band, cdm)
 
     def close(a, b):  # |mu_a - mu_b| < mu_th; an empty band (no pixels) does not vote
         return (not np.isfinite(mu[a])) or (not np.isfinite(mu[b])) or abs(mu[a] - mu[b]) < p.mu_th
@@ -340,16 +317,21 @@ def _verify(
         ref = np.nanmax([sd[b], sd[c], -np.inf])
         return sd[a] <= ref or not np.isfinite(ref)
 
-    strong = (
-        close(1, 3) and close(2, 4)  # condition 1
-        and close(1, 5) and close(3, 5) and close(2, 6) and close(4, 6)  # condition 2
+    for k, c in enumerate((s_part, d_part)):
+        put(2 * k + 1, _band(c, "left", labelmap, shape, o, w))  # R1, R3
+        put(2 * k + 2, _band(c, "right", labelmap, shape, o, w))  # R2, R4
+    if not (close(1, 3) and close(2, 4)):  # condition 1
+        return False
+    join = interpolate_gap(src[-1], dst[0])
+    if join.shape[0]:
+        put(5, _band(join, "left", labelmap, shape, o, w))  # R5
+        put(6, _band(join, "right", labelmap, shape, o, w))  # R6
+    else:
+        mu[5] = mu[6] = sd[5] = sd[6] = np.nan
+    return bool(
+        close(1, 5) and close(3, 5) and close(2, 6) and close(4, 6)  # condition 2
         and lower(5, 1, 3) and lower(6, 2, 4)  # condition 3 (sigma_R5 vs R1/R3, sigma_R6 vs R2/R4)
     )
-    if not strong:
-        return False
-    d_int = _decision(_polarity(src, mask_i), _polarity(dst, mask_i), TABLE_2_2)
-    d_col = _decision(_polarity(src, mask_c), _polarity(dst, mask_c), TABLE_2_2)
-    return int(TABLE_2_3[d_int, d_col]) == ACCEPT
 
 
 def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int, int]) -> list[np.ndarray]:
@@ -424,8 +406,12 @@ def group_continuity(
         raise ValueError("cdm: the colour distance map is required when params.verify is True")
     cur = [np.asarray(c, dtype=np.float64) for c in contours]
     c_th = p.c_th
+    cache: dict = {}
+    # verification results are kept for unchanged contour pairs across iterations (the
+    # collision map changes only by the few gap pixels of merged joins)
+    vcache: dict = {}
     for _ in range(p.max_iterations):
-        cands = _candidates(cur, p, c_th)
+        cands = _candidates(cur, p, c_th, cache)
         labelmap = _label_map(cur, cdm.shape) if (p.verify and cands) else None
         cands.sort(key=lambda t: -t[2])
         used_bot, used_top = set(), set()
@@ -433,8 +419,16 @@ def group_continuity(
         for i, j, _C in cands:
             if i in used_bot or j in used_top:
                 continue
-            if p.verify and not _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p):
-                continue
+            if p.verify:
+                key = (id(cur[i]), id(cur[j]))
+                hit = vcache.get(key)
+                if hit is not None and hit[0] is cur[i] and hit[1] is cur[j]:
+                    ok = hit[2]
+                else:
+                    ok = _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p)
+                    vcache[key] = (cur[i], cur[j], ok)
+                if not ok:
+                    continue
             # avoid cycles: j must not already lead (through joins) to i
             k = j
             cyc = False

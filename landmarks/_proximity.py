@@ -10,7 +10,6 @@ from landmarks._continuity import (
     ACCEPT,
     REJECT,
     TABLE_2_2,
-    UNKNOWN,
     _band,
     _band_stats,
     _label_map,
@@ -112,8 +111,8 @@ def is_weak_contour(
     """
     H, W = cdm.shape
     o, w = p.band_offset, p.band_width
-    mu_l, sd_l, nl = _band_stats(_band(contour, "left", labelmap, own, cdm.shape, o, w), cdm)
-    mu_r, sd_r, nr = _band_stats(_band(contour, "right", labelmap, own, cdm.shape, o, w), cdm)
+    mu_l, sd_l, nl = _band_stats(_band(contour, "left", labelmap, cdm.shape, o, w), cdm)
+    mu_r, sd_r, nr = _band_stats(_band(contour, "right", labelmap, cdm.shape, o, w), cdm)
     if nl == 0 or nr == 0:
         return False
     v = np.round(contour[:, 1]).astype(np.int64)

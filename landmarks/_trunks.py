@@ -29,7 +29,8 @@ class ChoiceParams:
         horizontally (dimensionless).
     merge_gap : float
         Largest vertical gap (pixels) between non-overlapping pieces that may still be merged
-        (heuristic 4).
+        (heuristic 4). The thesis sets no limit ("big gap"); infinite by default, the geometric
+        similarity decides.
     base_rule_ratio : float
         A trunk whose base lies above the longest trunk's base and which is shorter than this
         fraction of the longest is rejected (0.5 in the thesis).
@@ -45,7 +46,7 @@ class ChoiceParams:
     merge_width_ratio: float = 0.3  # dimensionless
     merge_angle: float = 0.1  # radians
     merge_align: float = 0.5  # dimensionless (fraction of the width)
-    merge_gap: float = 40.0  # pixels
+    merge_gap: float = float("inf")  # pixels
     base_rule_ratio: float = 0.5  # dimensionless
     min_length_ratio: float = 0.25  # dimensionless
     apply_base_rule: bool = True
