@@ -31,11 +31,16 @@ class AsmarParams:
         below which this fraction of pixels lies (0.7, MATLAB's default ``PercentOfPixelsNotEdges``).
     low_ratio : float
         Low threshold = ``low_ratio`` x high threshold (0.4, MATLAB's default).
+    min_high : float
+        Floor of the high threshold (Sobel response of an intensity in [0, 1]; a step of 0.025
+        after smoothing). Choice: a pure quantile threshold turns sensor noise into edges in an
+        image without structure; the floor keeps a featureless image edge-free.
     """
 
     sigma: float = float(np.sqrt(2.0))  # pixels
     not_edge_fraction: float = 0.7  # dimensionless
     low_ratio: float = 0.4  # dimensionless
+    min_high: float = 0.1  # Sobel units (intensity in [0, 1])
 
     def __post_init__(self) -> None:
         if not self.sigma > 0:
@@ -88,7 +93,7 @@ def vertical_canny(intensity: np.ndarray, params: AsmarParams | None = None) -> 
     if vals.size == 0 or float(vals.max()) <= 0:
         return np.zeros(I.shape, bool)
     high = float(np.quantile(mag, p.not_edge_fraction))
-    high = max(high, 1e-6)
+    high = max(high, p.min_high, 1e-6)
     low = p.low_ratio * high
     weak = nms & (mag > low)
     strong = nms & (mag > high)
