@@ -185,14 +185,21 @@ def overlap_matrix(detections, mask: np.ndarray, tree_ids, params: EvalParams | 
     return out
 
 
-def _assign(O: np.ndarray, min_overlap: float) -> list[tuple[int, int]]:
-    """One-to-one assignment maximising the summed overlap among pairs with overlap >= 0.5."""
+def _assign(O: np.ndarray, min_overlap: float, base_dist: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """One-to-one assignment maximising the summed overlap among pairs with overlap >= 0.5.
+
+    Ties (equal overlaps, common when two detections lie on one trunk) are broken in favour of
+    the detection whose base is nearer the trunk's base: a term below 1e-6 is added, too small
+    to change any assignment with different overlaps (overlaps are multiples of 1/20).
+    """
     if O.size == 0:
         return []
     valid = O >= min_overlap
     if not valid.any():
         return []
     W = np.where(valid, O, 0.0)
+    if base_dist is not None:
+        W = W + np.where(valid, 1e-7 / (1.0 + base_dist), 0.0)
     rows, cols = linear_sum_assignment(W, maximize=True)
     return [(int(r), int(c)) for r, c in zip(rows, cols) if valid[r, c]]
 
@@ -228,7 +235,11 @@ def evaluate_frame(detections, mask: np.ndarray, labels: dict, params: EvalParam
     ids = sorted(present | salient)
     dets = list(detections)
     O = overlap_matrix(dets, mask, ids, p)
-    pairs = _assign(O, p.min_overlap)
+    segs = _segments(dets)
+    gt_base = np.array([info[t]["base_uv"] if t in info else [np.nan, np.nan] for t in ids], dtype=np.float64).reshape(-1, 2)
+    dist = np.hypot(*(segs[:, None, 0, :] - gt_base[None, :, :]).transpose(2, 0, 1)) if segs.size else np.zeros((0, len(ids)))
+    dist = np.where(np.isfinite(dist), dist, 1e9)
+    pairs = _assign(O, p.min_overlap, dist)
     res = FrameResult(N=len(salient), assigned=[-1] * len(dets))
     matched = set()
     for d, k in pairs:
