@@ -1,0 +1,354 @@
+"""The closed loop: simulator frames -> trunk detector -> bearings -> SLAM back ends -> metrics.
+
+This is the one module (with the CLI) that joins the packages: it reads a run directory through
+``sim.read_run``, detects trunks with ``landmarks.detect_trunks`` (or the ground-truth oracle of
+:mod:`slam._oracle`), turns the bases into :class:`slam.Observation` through the run's camera model
+and feeds the back ends chosen by name through :func:`slam.make_backend`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from slam._association import AssociationParams
+from slam._backend import BACKENDS, SlamParams, make_backend
+from slam._observations import ObservationParams, observations_from_pixels
+from slam._oracle import OracleParams, oracle_detections
+
+__all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
+           "odometry_covariance", "detect_run", "run_backend", "closed_loop"]
+
+DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """What a closed-loop run does.
+
+    Parameters
+    ----------
+    detector : str
+        "edgeflow", "gabor", "asmar" (``landmarks.detect_trunks`` methods) or "oracle" (ground truth).
+    backends : tuple of str
+        Back ends to run, each of ``slam.BACKENDS``.
+    association : str
+        "auto" (the back ends associate) or "known" (true tree ids are handed over; oracle only).
+    oracle : OracleParams
+        Errors of the oracle detector.
+    observation : ObservationParams
+        Pixel noise of the base points (-> bearing sigma) and the optional range.
+    seed : int
+        Seed of the oracle's noise.
+    odometry_floor_xy_m, odometry_floor_theta_rad : float
+        Floors of the per-step odometry sigmas handed to the back ends (metres, radians): the
+        simulator's noise is zero for a step of zero length, a filter must never be told that.
+    final_batch : bool
+        gtsam: batch Levenberg-Marquardt at the end of the run.
+    """
+
+    detector: str = "edgeflow"
+    backends: tuple = ("ekf", "gtsam")
+    association: str = "auto"
+    oracle: OracleParams = field(default_factory=OracleParams)
+    observation: ObservationParams = field(default_factory=ObservationParams)
+    seed: int = 0
+    odometry_floor_xy_m: float = 1e-3
+    odometry_floor_theta_rad: float = 1e-4
+    final_batch: bool = True
+
+    def __post_init__(self):
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
+        bad = [b for b in self.backends if b not in BACKENDS]
+        if not self.backends or bad:
+            raise ValueError(f"backends: expected a non-empty subset of {BACKENDS}, got {tuple(self.backends)}")
+        if self.association not in ("auto", "known"):
+            raise ValueError(f"association: expected 'auto' or 'known', got {self.association!r}")
+        if self.association == "known" and self.detector != "oracle":
+            raise ValueError("association='known' needs detector='oracle': only the oracle knows which tree "
+                             "a detection belongs to; use association='auto' with a real detector")
+
+
+@dataclass
+class FrameDetections:
+    """The detections of one frame.
+
+    Attributes
+    ----------
+    bases : ndarray (N, 2)
+        Base points (u, v), pixels.
+    tree_ids : list
+        True tree id of each detection when known (oracle), else None.
+    trunks : list or None
+        ``landmarks.Trunk`` objects (real detectors), for drawing and evaluation.
+    ms : float
+        Detection time of the frame, milliseconds (0 when read from the cache).
+    """
+
+    bases: np.ndarray
+    tree_ids: list
+    trunks: list | None = None
+    ms: float = 0.0
+
+
+@dataclass
+class BackendRun:
+    """One back end's result on one run."""
+
+    name: str
+    poses: np.ndarray
+    landmarks: dict
+    n_obs: dict
+    pose_covariances: np.ndarray | None
+    metrics: dict
+    match: dict
+    runtime_s: float
+
+
+@dataclass
+class LoopResult:
+    """Everything a closed-loop run produced (also written to ``out_dir``)."""
+
+    params: LoopParams
+    detections: list
+    detector_score: dict
+    backends: dict
+    timings_ms: dict
+    out_dir: Path | None = None
+
+
+def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: float = 1e-4) -> np.ndarray:
+    """Covariance Q of one measured odometry step under the simulator's noise model.
+
+    The model of ``run.json``'s ``odometry_noise``: e_x, e_y ~ N(0, s_xy^2 d) and
+    e_theta ~ N(0, s_thm^2 d + s_thr^2 |dtheta|) with d the step length. The robot only knows the
+    measured step, so d and dtheta are taken from it.
+
+    Parameters
+    ----------
+    u : array_like (3,)
+        Measured (dx, dy, dtheta) in the previous robot frame.
+    noise : dict
+        ``run.json``'s ``odometry_noise`` (keys xy_sigma_per_sqrt_m, theta_sigma_per_sqrt_m,
+        theta_sigma_per_sqrt_rad).
+    floor_xy, floor_theta : float
+        Minimum standard deviations (m, rad).
+
+    Returns
+    -------
+    ndarray (3, 3)
+    """
+    try:
+        s_xy, s_thm, s_thr = (float(noise[k]) for k in ("xy_sigma_per_sqrt_m", "theta_sigma_per_sqrt_m",
+                                                        "theta_sigma_per_sqrt_rad"))
+    except KeyError as exc:
+        raise ValueError(f"odometry_noise: missing key {exc} (run.json of PROTOCOL.md, written by sim)") from None
+    d = math.hypot(float(u[0]), float(u[1]))
+    var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
+    var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
+    return np.diag([var_xy, var_xy, var_th])
+
+
+def _detection_path(out_dir: Path, i: int) -> Path:
+    return out_dir / "detections" / f"{i:06d}.json"
+
+
+def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progress: bool = True):
+    """Detect trunks on every frame of a run; score them against the run's ground truth.
+
+    Parameters
+    ----------
+    run : sim.Run
+        From ``sim.read_run``.
+    params : LoopParams
+    out_dir : path, optional
+        Real detectors cache their detections as ``out_dir/detections/NNNNNN.json`` (the detection
+        format of PROTOCOL.md); frames already there are read back, so an interrupted run resumes.
+    color_model : landmarks.ColorModel, optional
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    detections : list of FrameDetections
+    score : dict
+        The detector's counts and rates on this run (``landmarks`` evaluation protocol; for the oracle,
+        the counts it produced by construction).
+    """
+    from tqdm import tqdm
+
+    n = run.n_frames
+    rng = np.random.default_rng(params.seed)
+    out: list[FrameDetections] = []
+    frames = tqdm(range(n), desc=f"detect ({params.detector})", unit="frame", disable=not progress,
+                  leave=False)
+    if params.detector == "oracle":
+        C = F = N = 0
+        size = (run.camera.width, run.camera.height)
+        horizon = run.camera.cy - run.camera.fy * math.tan(run.camera.pitch_rad)
+        for i in frames:
+            lab = run.labels(i)
+            dets = oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon)
+            bases = np.array([d.base for d in dets], dtype=float).reshape(-1, 2)
+            out.append(FrameDetections(bases, [d.tree_id for d in dets]))
+            N += sum(1 for t in lab["trunks"] if t.get("salient"))
+            C += sum(1 for d in dets if d.tree_id is not None)
+            F += sum(1 for d in dets if d.tree_id is None)
+        score = {"method": "oracle", "frames": n, "N": N, "C": C, "F": F, "M": max(N - C, 0),
+                 "recall": C / N if N else None, "false_alarm": F / (C + F) if C + F else None}
+        return out, score
+
+    from landmarks import detect_trunks
+    from landmarks._evaluate import DetectorScore, evaluate_frame
+    from landmarks._io import read_detections, write_detections
+
+    total = DetectorScore(method=params.detector)
+    ms_list = []
+    for i in frames:
+        cache = _detection_path(Path(out_dir), i) if out_dir is not None else None
+        if cache is not None and cache.exists():
+            _, trunks = read_detections(cache)
+            ms = 0.0
+        else:
+            img = run.frame(i)
+            t0 = time.perf_counter()
+            trunks = detect_trunks(img, method=params.detector, color_model=color_model)
+            ms = (time.perf_counter() - t0) * 1e3
+            ms_list.append(ms)
+            if cache is not None:
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                write_detections(cache, trunks, image=str(run.frame_path(i)), method=params.detector)
+        bases = np.array([t.base for t in trunks], dtype=float).reshape(-1, 2)
+        out.append(FrameDetections(bases, [None] * len(trunks), trunks, ms))
+        total.add(evaluate_frame(trunks, run.mask(i), run.labels(i)))
+    if ms_list:
+        total.ms_per_frame = float(np.median(ms_list))
+    return out, total.to_dict()
+
+
+def run_backend(name: str, run, detections, params: LoopParams, *, progress: bool = True) -> BackendRun:
+    """Run one back end over a run's odometry and detections and score it.
+
+    Notes
+    -----
+    1. The map frame is anchored at the true first pose (PROTOCOL.md: ATE "first pose anchored at the
+       truth"); the back end knows nothing else of the truth.
+    2. Each frame k > 0: ``predict(odometry[k], Q_k)`` with Q_k from :func:`odometry_covariance`.
+    3. Each frame: the bases become bearings through the run's camera (``observations_from_pixels``),
+       with the true tree ids in known-association mode, and go to ``update``.
+    4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``.
+    """
+    from tqdm import tqdm
+
+    from slam._metrics import evaluate_run
+
+    known = params.association == "known"
+    tree_rows = [t for t in run.trees if t.kind == "tree"]
+    tree_ids = [int(t.tree_id) for t in tree_rows]
+    trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
+    assoc = AssociationParams(mode="known") if known else AssociationParams()
+    sp = SlamParams(association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
+                    final_batch=params.final_batch, use_range=params.observation.use_range)
+    backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
+    noise = run.odometry_noise
+    t0 = time.perf_counter()
+    steps = tqdm(range(run.n_frames), desc=f"slam ({name})", unit="frame", disable=not progress, leave=False)
+    for k in steps:
+        if k > 0:
+            u = run.odometry[k]
+            backend.predict(u, odometry_covariance(u, noise, params.odometry_floor_xy_m,
+                                                   params.odometry_floor_theta_rad))
+        det = detections[k]
+        if len(det.bases) == 0:
+            backend.update([])
+            continue
+        ids = det.tree_ids if known else None
+        if known:   # false alarms of the oracle carry no id: in known mode they are not handed over
+            keep = [j for j, t in enumerate(ids) if t is not None]
+            bases, ids = det.bases[keep], [ids[j] for j in keep]
+        else:
+            bases = det.bases
+        obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids)
+        backend.update(obs)
+    backend.finalize()
+    est = backend.estimate(pose_covariances=True)
+    runtime = time.perf_counter() - t0
+    seen = set()
+    for k in range(run.n_frames):
+        seen.update(int(t["tree_id"]) for t in run.labels(k)["trunks"] if t.get("salient"))
+    seen &= set(tree_ids)
+    m = evaluate_run(est.poses, run.poses, run.odometry[1:], est.landmarks, trees_xy, len(seen),
+                     pose_covariances=est.pose_covariances, runtime_s=runtime)
+    match = {lid: tree_ids[j] for lid, j in m.pop("_match").items()}
+    return BackendRun(name, est.poses, est.landmarks, est.n_obs, est.pose_covariances, m, match, runtime)
+
+
+def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_model=None,
+                progress: bool = True) -> LoopResult:
+    """Detect on every frame of a run, run the back ends, write the SLAM outputs and the report.
+
+    Parameters
+    ----------
+    run : sim.Run or path
+        A run directory (``sim.read_run``) or its path.
+    params : LoopParams
+    out_dir : path, optional
+        Where the outputs go: ``detections/`` (cache), and per back end the SLAM outputs of
+        PROTOCOL.md (``trajectory.tum``, ``landmarks.csv``, ``metrics.json``) in ``out_dir/<backend>/``,
+        then ``report.md`` and its PNG plots. Nothing is written when None.
+    color_model : landmarks.ColorModel, optional
+    progress : bool
+
+    Returns
+    -------
+    LoopResult
+    """
+    from sim import read_run
+
+    if not isinstance(params, LoopParams):
+        raise TypeError(f"params: expected slam.LoopParams, got {type(params).__name__}")
+    if isinstance(run, (str, Path)):
+        run = read_run(run)
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    detections, score = detect_run(run, params, out_dir, color_model=color_model, progress=progress)
+    t_det = (time.perf_counter() - t0) * 1e3
+    results = {}
+    timings = {"detect_ms_per_frame": (float(np.median([d.ms for d in detections if d.ms > 0]))
+                                       if any(d.ms > 0 for d in detections) else 0.0),
+               "detect_total_ms": t_det}
+    for name in params.backends:
+        r = run_backend(name, run, detections, params, progress=progress)
+        results[name] = r
+        timings[f"{name}_ms_per_frame"] = r.runtime_s * 1e3 / max(run.n_frames, 1)
+    result = LoopResult(params, detections, score, results, timings, out_dir)
+    if out_dir is not None:
+        write_loop_outputs(run, result)
+    return result
+
+
+def write_loop_outputs(run, result: LoopResult) -> None:
+    """Write each back end's SLAM outputs (PROTOCOL.md) and the run's summary JSON."""
+    from slam._io import write_slam_outputs
+
+    out_dir = Path(result.out_dir)
+    for name, r in result.backends.items():
+        write_slam_outputs(out_dir / name, run.times, r.poses, r.landmarks, r.n_obs, r.match, r.metrics)
+    summary = {"detector": result.params.detector, "association": result.params.association,
+               "detector_score": result.detector_score, "timings_ms": result.timings_ms,
+               "backends": {n: r.metrics for n, r in result.backends.items()}}
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -1,0 +1,177 @@
+"""The closed-loop report: a Markdown metrics table and the PNG plots a person would rather look at.
+
+- ``trajectory.png``: truth, odometry alone and each back end over the true trees, with the mapped
+  landmarks and their 2-sigma covariance ellipses.
+- ``position_error.png``: position error of each back end and of odometry along the run.
+- ``frames.png``: a strip of frames with their detections drawn (a diamond at each base).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["metrics_table", "write_report", "plot_trajectories", "plot_position_error", "plot_frame_strip"]
+
+_COLOURS = {"truth": "black", "odometry": "tab:gray", "ekf": "tab:blue", "gtsam": "tab:red"}
+
+
+def _fmt(v, digits=3):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.{digits}f}"
+
+
+def metrics_table(result) -> str:
+    """The metrics of every back end and the detector's scores as a Markdown table."""
+    rows = [("ATE RMSE, anchored (m)", "ate_rmse_m"), ("ATE RMSE, SE(2)-aligned (m)", "ate_rmse_aligned_m"),
+            ("RPE (m per m)", "rpe_trans_per_m"), ("map RMSE (m)", "map_rmse_m"), ("landmarks", "landmarks"),
+            ("spurious landmarks", "spurious_landmarks"), ("trees seen", "trees_seen"),
+            ("trees mapped", "trees_mapped"), ("odometry-only ATE (m)", "odometry_ate_rmse_m"),
+            ("mean pose NEES", "nees_pose_mean"), ("back-end ms per frame", "ms_per_step"),
+            ("distance (m)", "distance_m")]
+    names = list(result.backends)
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for label, key in rows:
+        lines.append(f"| {label} | " + " | ".join(_fmt(result.backends[n].metrics.get(key)) for n in names) + " |")
+    s = result.detector_score
+    lines += ["", f"Detector `{s.get('method')}` on this run: N = {s.get('N')}, C = {s.get('C')}, "
+              f"F = {s.get('F')}, M = {s.get('M')}, recall = {_fmt(s.get('recall'))}, "
+              f"false alarm = {_fmt(s.get('false_alarm'))}"
+              + (f", clean = {s.get('clean')} of {s.get('C')}" if "clean" in s else "") + "."]
+    t = result.timings_ms
+    lines += ["", "Time per stage (median ms per frame): "
+              + ", ".join(f"{k.replace('_ms_per_frame', '')} {_fmt(v, 1)}" for k, v in t.items()
+                          if k.endswith("_ms_per_frame")) + "."]
+    return "\n".join(lines)
+
+
+def _ellipse(ax, xy, cov, colour, n_sigma=2.0):
+    from matplotlib.patches import Ellipse
+
+    w, V = np.linalg.eigh(0.5 * (np.asarray(cov) + np.asarray(cov).T))
+    w = np.clip(w, 0, None)
+    angle = math.degrees(math.atan2(V[1, 1], V[0, 1]))
+    ax.add_patch(Ellipse(xy, 2 * n_sigma * math.sqrt(w[1]), 2 * n_sigma * math.sqrt(w[0]), angle=angle,
+                         fill=False, color=colour, lw=0.8))
+
+
+def plot_trajectories(path, run, result) -> Path:
+    """Truth, odometry and each back end's trajectory over the true trees and mapped landmarks."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slam._metrics import dead_reckoning
+
+    fig, ax = plt.subplots(figsize=(8, 7), dpi=110)
+    txy = np.array([[t.x, t.y] for t in run.trees if t.kind == "tree"], dtype=float).reshape(-1, 2)
+    others = [t for t in run.trees if t.kind != "tree"]
+    ax.scatter(txy[:, 0], txy[:, 1], s=40, marker="o", facecolors="none", edgecolors="green", label="true trees")
+    if others:
+        oxy = np.array([[t.x, t.y] for t in others], dtype=float)
+        ax.scatter(oxy[:, 0], oxy[:, 1], s=25, marker="s", facecolors="none", edgecolors="olive",
+                   label="distractors")
+    P = np.asarray(run.poses)
+    ax.plot(P[:, 0], P[:, 1], color=_COLOURS["truth"], lw=1.5, label="truth")
+    odo = dead_reckoning(np.asarray(run.odometry)[1:], P[0])
+    ax.plot(odo[:, 0], odo[:, 1], color=_COLOURS["odometry"], lw=1.0, ls="--", label="odometry only")
+    for name, r in result.backends.items():
+        c = _COLOURS.get(name, None)
+        ax.plot(r.poses[:, 0], r.poses[:, 1], color=c, lw=1.0, label=f"{name}")
+        if r.landmarks:
+            L = np.array([xy for xy, _ in r.landmarks.values()])
+            ax.scatter(L[:, 0], L[:, 1], s=14, marker="x", color=c, label=f"{name} landmarks")
+            for xy, cov in r.landmarks.values():
+                _ellipse(ax, xy, cov, c)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_title("Trajectories and map (ellipses: 2 sigma)")
+    ax.legend(fontsize=7, loc="best")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_position_error(path, run, result) -> Path:
+    """Position error (m) over frames for odometry alone and each back end."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from slam._metrics import dead_reckoning
+
+    P = np.asarray(run.poses)
+    t = np.asarray(run.times)
+    fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
+    odo = dead_reckoning(np.asarray(run.odometry)[1:], P[0])
+    ax.plot(t, np.hypot(*(odo[:, :2] - P[:, :2]).T), color=_COLOURS["odometry"], ls="--", label="odometry only")
+    for name, r in result.backends.items():
+        ax.plot(t, np.hypot(*(r.poses[:, :2] - P[:, :2]).T), color=_COLOURS.get(name), label=name)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("position error (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_frame_strip(path, run, detections, n: int = 6) -> Path:
+    """``n`` evenly spaced frames with their detections drawn, side by side."""
+    import cv2
+
+    idx = np.linspace(0, run.n_frames - 1, min(n, run.n_frames)).round().astype(int)
+    tiles = []
+    for i in idx:
+        img = run.frame(int(i)).copy()
+        det = detections[int(i)]
+        if det.trunks:
+            from landmarks._draw import draw_trunks
+            img = draw_trunks(img, det.trunks)
+        else:
+            for (u, v), tid in zip(det.bases, det.tree_ids):
+                colour = (255, 220, 0) if tid is not None else (255, 0, 255)
+                cv2.drawMarker(img, (int(round(u)), int(round(v))), colour, cv2.MARKER_DIAMOND, 14, 2)
+        cv2.putText(img, f"frame {int(i)}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+        h = 240
+        tiles.append(cv2.resize(img, (int(img.shape[1] * h / img.shape[0]), h), interpolation=cv2.INTER_AREA))
+    strip = np.concatenate(tiles, axis=1)
+    cv2.imwrite(str(path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+    return Path(path)
+
+
+def write_report(run, result, out_dir=None) -> Path:
+    """Write ``report.md`` with the metrics table and the three plots; return its path."""
+    out_dir = Path(out_dir if out_dir is not None else result.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plot_trajectories(out_dir / "trajectory.png", run, result)
+    plot_position_error(out_dir / "position_error.png", run, result)
+    plot_frame_strip(out_dir / "frames.png", run, result.detections)
+    scene = run.scene.get("name", "?") if isinstance(run.scene, dict) else "?"
+    text = "\n".join([
+        f"# trunkslam run: scene `{scene}`, {run.n_frames} frames, detector `{result.params.detector}`, "
+        f"association `{result.params.association}`",
+        "",
+        metrics_table(result),
+        "",
+        "![trajectories](trajectory.png)",
+        "",
+        "![position error](position_error.png)",
+        "",
+        "![frames with detections](frames.png)",
+        "",
+        "SLAM outputs (PROTOCOL.md) per back end: " + ", ".join(f"`{n}/`" for n in result.backends) + ".",
+        ""])
+    p = out_dir / "report.md"
+    p.write_text(text)
+    return p

@@ -1,0 +1,171 @@
+"""Subcommands that join the packages: ``run``, ``repeatability``, ``sweep``, ``demo``."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    """Add the closed-loop subcommands to the ``trunkslam`` parser."""
+    p = subparsers.add_parser("run", help="simulate (or reuse) a run, detect trunks, run SLAM, write a report")
+    _scene_args(p)
+    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar", "oracle"))
+    p.add_argument("--backend", default="both", choices=("ekf", "gtsam", "both"))
+    p.add_argument("--association", default="auto", choices=("auto", "known"),
+                   help="known: hand the back ends the true tree ids (oracle only)")
+    p.add_argument("--pixel-sigma", type=float, default=None,
+                   help="base-point noise sigma the back ends assume (px); with the oracle also the noise added")
+    p.add_argument("--oracle-dropout", type=float, default=0.0, help="oracle: probability of missing a trunk")
+    p.add_argument("--oracle-false-alarms", type=float, default=0.0, help="oracle: mean false alarms per frame")
+    p.add_argument("--color-model", default=None, help="colour model JSON (default: the shipped one)")
+    p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch optimisation")
+    p.set_defaults(func=_cmd_run)
+
+    p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
+    _scene_args(p)
+    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar"))
+    p.add_argument("--color-model", default=None)
+    p.set_defaults(func=_cmd_repeatability)
+
+    p = subparsers.add_parser("sweep", help="grid of closed-loop runs (joblib locally, or a Dask cluster)")
+    p.add_argument("config", help="sweep TOML: scenes, seeds, detectors, backends, pixel_sigma_px, frames, size")
+    p.add_argument("--out", required=True)
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (joblib)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS", help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = subparsers.add_parser("demo", help="the quick start: a short park loop, edgeflow, both back ends")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--frames", type=int, default=300)
+    p.add_argument("--size", default="640x480")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _scene_args(p) -> None:
+    p.add_argument("--scene", default="park", help="built-in scene name or a TOML spec path")
+    p.add_argument("--run", default=None, help="reuse this run directory instead of simulating")
+    p.add_argument("--frames", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--size", default=None, help="WIDTHxHEIGHT, e.g. 640x480")
+    p.add_argument("--out", required=True)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _size(s):
+    if s is None:
+        return None
+    try:
+        w, h = (int(v) for v in str(s).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--size: expected WIDTHxHEIGHT such as 640x480, got {s!r}") from None
+    return w, h
+
+
+def _prepare_run(args, out: Path):
+    """The run directory to use: ``--run``, or ``OUT/run`` (simulated now, or reused if complete)."""
+    from scenes import load_scene
+    from sim import read_run, simulate
+
+    if args.run:
+        return read_run(args.run)
+    spec = load_scene(args.scene)           # a bad scene is refused before any work starts
+    size = _size(args.size)
+    run_dir = out / "run"
+    if (run_dir / "run.json").exists():     # a finished simulation of an interrupted call: reuse it
+        run = read_run(run_dir)
+        want_frames = args.frames if args.frames is not None else spec.traversal.frames
+        want_seed = args.seed if args.seed is not None else spec.seed
+        same = (run.n_frames == want_frames and run.seed == want_seed and run.scene.get("name") == spec.name
+                and (size is None or (run.camera.width, run.camera.height) == size))
+        if same:
+            print(f"reusing {run_dir}", file=sys.stderr)
+            return run
+        raise ValueError(f"{run_dir} holds another run ({run!r}); choose another --out or remove it")
+    simulate(spec, run_dir, frames=args.frames, size=size, seed=args.seed, force=False,
+             progress=not args.quiet)
+    return read_run(run_dir)
+
+
+def _loop_params(args):
+    from slam._closed_loop import LoopParams
+    from slam._observations import ObservationParams
+    from slam._oracle import OracleParams
+
+    backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
+    oracle_sigma = args.pixel_sigma if (args.pixel_sigma is not None and args.detector == "oracle") else 0.0
+    obs = ObservationParams() if args.pixel_sigma is None else ObservationParams(
+        pixel_sigma_px=max(args.pixel_sigma, 0.25))
+    return LoopParams(detector=args.detector, backends=backends, association=args.association,
+                      oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
+                                          false_alarms_per_frame=args.oracle_false_alarms),
+                      observation=obs, seed=args.seed or 0, final_batch=not args.no_batch)
+
+
+def _color_model(path):
+    if path is None:
+        return None
+    from landmarks import ColorModel
+    return ColorModel.load(path)
+
+
+def _cmd_run(args) -> int:
+    from slam._closed_loop import closed_loop
+    from slam._report import metrics_table, write_report
+
+    params = _loop_params(args)              # bad options are refused before any work starts
+    cm = _color_model(args.color_model)
+    out = Path(args.out)
+    run = _prepare_run(args, out)
+    t0 = time.perf_counter()
+    result = closed_loop(run, params, out, color_model=cm, progress=not args.quiet)
+    report = write_report(run, result, out)
+    print(metrics_table(result))
+    print(f"\nreport: {report}  ({time.perf_counter() - t0:.1f} s after simulation)")
+    return 0
+
+
+def _cmd_repeatability(args) -> int:
+    from landmarks._repeatability import repeatability_summary, sightings, write_repeatability
+    from slam._closed_loop import LoopParams, detect_run
+
+    cm = _color_model(args.color_model)
+    out = Path(args.out)
+    run = _prepare_run(args, out)
+    dets, _ = detect_run(run, LoopParams(detector=args.detector, backends=("ekf",)), out, color_model=cm,
+                         progress=not args.quiet)
+    records = sightings(run, [d.trunks for d in dets])
+    summary = repeatability_summary(records)
+    md = write_repeatability(out, summary, records,
+                             title=f"Repeatability of `{args.detector}` on {run!r}")
+    print(json.dumps(summary["overall"], indent=1))
+    print(f"report: {md}")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from slam._sweep import load_sweep_config, run_sweep
+
+    cfg = load_sweep_config(args.config)
+    if args.jobs < 1:
+        raise ValueError(f"--jobs: expected an integer >= 1, got {args.jobs}")
+    rows = run_sweep(cfg, args.out, jobs=args.jobs, dask_address=args.dask)
+    print(f"{len(rows)} rows -> {Path(args.out) / 'sweep.csv'}, plot {Path(args.out) / 'sweep.png'}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    import argparse
+
+    t0 = time.perf_counter()
+    ns = argparse.Namespace(scene="park", run=None, frames=args.frames, seed=None, size=args.size, out=args.out,
+                            quiet=False, detector="edgeflow", backend="both", association="auto",
+                            pixel_sigma=None, oracle_dropout=0.0, oracle_false_alarms=0.0, color_model=None,
+                            no_batch=False)
+    status = _cmd_run(ns)
+    print(f"demo finished in {time.perf_counter() - t0:.0f} s; outputs in {args.out}")
+    return status
