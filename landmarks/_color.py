@@ -1,0 +1,491 @@
+"""Tree colour model (thesis section 2.2.1) and colour distance map (section 2.2.2, Eq. 2.7-2.8).
+
+A Gaussian mixture in RGB (0-255 scale) fitted by EM with k-means initialisation (scikit-learn's
+``GaussianMixture``), its number of components chosen by the Minimum Description Length (Eq. 2.6)
+unless given; saved as a small JSON file. The colour distance map is the minimum Mahalanobis distance
+of each pixel's colour to the components, cleaned by 3x3 opening and closing, diffused (Perona-Malik)
+and normalised to [0, 1] (low = tree-coloured).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._diffusion import DiffusionParams, anisotropic_diffusion
+from ._validate import check_image
+
+__all__ = [
+    "ColorModel",
+    "ColorTrainParams",
+    "CDMParams",
+    "fit_color_model",
+    "mdl_score",
+    "mahalanobis_min",
+    "color_distance_map",
+    "trunk_mask_from_array",
+    "MODEL_FORMAT",
+]
+
+MODEL_FORMAT = "trunkslam-color-model/1"
+_DEFAULT_MODEL = "default_color_model.json"
+
+
+@dataclass(frozen=True)
+class ColorModel:
+    """A Gaussian mixture of tree colours in RGB on a 0-255 scale (thesis section 2.2.1).
+
+    Attributes
+    ----------
+    weights : numpy.ndarray
+        ``(K,)`` mixing weights alpha_j (sum to 1).
+    means : numpy.ndarray
+        ``(K, 3)`` component means mu_j, RGB 0-255.
+    covariances : numpy.ndarray
+        ``(K, 3, 3)`` symmetric positive definite covariances Sigma_j, (0-255 units)^2.
+    provenance : dict
+        Where the model came from (free-form, saved with the model).
+    """
+
+    weights: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+    provenance: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self):
+        w = np.asarray(self.weights, dtype=np.float64)
+        m = np.asarray(self.means, dtype=np.float64)
+        c = np.asarray(self.covariances, dtype=np.float64)
+        if w.ndim != 1 or w.size < 1:
+            raise ValueError(f"weights must have shape (K,) with K >= 1; got shape {w.shape}.")
+        k = w.size
+        if m.shape != (k, 3):
+            raise ValueError(f"means must have shape ({k}, 3) (RGB per component); got {m.shape}.")
+        if c.shape != (k, 3, 3):
+            raise ValueError(f"covariances must have shape ({k}, 3, 3); got {c.shape}.")
+        if not (np.isfinite(w).all() and np.isfinite(m).all() and np.isfinite(c).all()):
+            raise ValueError("colour model contains NaN or infinite values.")
+        if (w < 0).any() or abs(w.sum() - 1.0) > 1e-6:
+            raise ValueError(f"weights must be >= 0 and sum to 1; got {w.tolist()} (sum {w.sum():.6g}).")
+        if not np.allclose(c, np.transpose(c, (0, 2, 1)), atol=1e-6 * max(1.0, np.abs(c).max())):
+            raise ValueError("covariances must be symmetric.")
+        if (np.linalg.eigvalsh(c).min(axis=1) <= 0).any():
+            raise ValueError("covariances must be positive definite.")
+        if not isinstance(self.provenance, dict):
+            raise TypeError(f"provenance must be a dict; got {type(self.provenance).__name__}.")
+        for name, arr in (("weights", w), ("means", m), ("covariances", c)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def n_components(self) -> int:
+        """Number of mixture components K."""
+        return int(self.weights.size)
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable dict (``format`` = :data:`MODEL_FORMAT`)."""
+        return {
+            "format": MODEL_FORMAT,
+            "color_space": "RGB",
+            "scale": "0-255",
+            "n_components": self.n_components,
+            "weights": self.weights.tolist(),
+            "means": self.means.tolist(),
+            "covariances": self.covariances.tolist(),
+            "provenance": self.provenance,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ColorModel":
+        """Build a model from :meth:`to_dict` output; raises ValueError on other formats."""
+        if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
+            got = d.get("format") if isinstance(d, dict) else type(d).__name__
+            raise ValueError(f"not a colour model: expected format {MODEL_FORMAT!r}, got {got!r}.")
+        return cls(np.array(d["weights"]), np.array(d["means"]), np.array(d["covariances"]),
+                   dict(d.get("provenance", {})))
+
+    def save(self, path) -> Path:
+        """Write the model as JSON to ``path`` and return the path."""
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+        return p
+
+    @classmethod
+    def load(cls, path) -> "ColorModel":
+        """Read a model written by :meth:`save`."""
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"colour model file {str(p)!r} does not exist.")
+        try:
+            d = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"colour model file {str(p)!r} is not valid JSON: {e}") from None
+        return cls.from_dict(d)
+
+    @classmethod
+    def default(cls) -> "ColorModel":
+        """The model shipped with the package (``landmarks/data/default_color_model.json``)."""
+        text = resources.files("landmarks").joinpath("data", _DEFAULT_MODEL).read_text()
+        return cls.from_dict(json.loads(text))
+
+
+@dataclass(frozen=True)
+class ColorTrainParams:
+    """Training parameters of the tree colour model (thesis section 2.2.1).
+
+    Attributes
+    ----------
+    median_size : int
+        Side of the median filter applied to training images (px). Thesis: 5 (5x5).
+    min_components, max_components : int
+        Range of K searched by MDL, Eq. 2.6 (count). The thesis does not give the range; 1-8.
+    tol : float
+        EM stopping threshold on the change of the negative log-likelihood, Eq. 2.1, **per sample**
+        (nats). scikit-learn compares the change of the mean log-likelihood, i.e. Eq. 2.1 divided by n.
+    max_iter : int
+        EM iteration cap (count).
+    reg_covar : float
+        Added to the covariance diagonals ((0-255)^2); keeps Sigma_j invertible for near-constant
+        colours (e.g. saturated pixels). 1.0 = a standard deviation floor of 1 grey level.
+    max_pixels : int
+        Training pixels are subsampled uniformly at random to at most this many (count).
+    seed : int
+        Seed of the subsampling and of k-means.
+    """
+
+    median_size: int = 5
+    min_components: int = 1
+    max_components: int = 8
+    tol: float = 1e-4
+    max_iter: int = 300
+    reg_covar: float = 1.0
+    max_pixels: int = 60000
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.median_size < 1 or self.median_size % 2 == 0:
+            raise ValueError(f"median_size must be an odd integer >= 1; got {self.median_size!r}.")
+        if not (1 <= self.min_components <= self.max_components):
+            raise ValueError(
+                f"need 1 <= min_components <= max_components; got {self.min_components}, {self.max_components}."
+            )
+        if self.tol <= 0 or self.max_iter < 1 or self.reg_covar < 0 or self.max_pixels < 10:
+            raise ValueError("tol > 0, max_iter >= 1, reg_covar >= 0 and max_pixels >= 10 are required.")
+
+
+def trunk_mask_from_array(mask: np.ndarray, name: str = "mask") -> np.ndarray:
+    """Turn an annotation mask into a boolean trunk mask.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        ``(H, W)`` bool/integer mask (any non-zero pixel is trunk) or ``(H, W, 3)`` **RGB** colour mask
+        in which (128, 0, 0) is trunk (the convention of ``PROTOCOL.md`` and the cherry set).
+    name : str
+        Name for error messages.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` bool.
+    """
+    if not isinstance(mask, np.ndarray):
+        raise TypeError(f"{name} must be a numpy array; got {type(mask).__name__}.")
+    if mask.ndim == 2:
+        return mask != 0
+    if mask.ndim == 3 and mask.shape[2] == 3:
+        return (mask[..., 0] == 128) & (mask[..., 1] == 0) & (mask[..., 2] == 0)
+    raise ValueError(f"{name} must be (H, W) or (H, W, 3) RGB; got shape {mask.shape}.")
+
+
+def _training_pixels(images, masks, params: ColorTrainParams) -> np.ndarray:
+    if isinstance(images, np.ndarray):
+        images = [images]
+        masks = None if masks is None else [masks]
+    images = list(images)
+    if not images:
+        raise ValueError("images is empty; give at least one training image (or pixels=...).")
+    if masks is not None:
+        masks = list(masks)
+        if len(masks) != len(images):
+            raise ValueError(f"got {len(images)} images but {len(masks)} masks; they must pair up.")
+    chunks = []
+    for i, img in enumerate(images):
+        rgb = check_image(img, f"images[{i}]")
+        u8 = np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8)
+        # Sec. 2.2.1 step 2: 5x5 median filter against noise before sampling tree-coloured pixels
+        u8 = cv2.medianBlur(u8, params.median_size) if params.median_size > 1 else u8
+        if masks is None:
+            sel = u8.reshape(-1, 3)
+        else:
+            m = trunk_mask_from_array(masks[i], f"masks[{i}]")
+            if m.shape != u8.shape[:2]:
+                raise ValueError(f"masks[{i}] has shape {m.shape}, images[{i}] has {u8.shape[:2]}; must match.")
+            sel = u8[m]
+        chunks.append(sel.astype(np.float64))
+    x = np.concatenate(chunks, axis=0)
+    if x.shape[0] < 10:
+        raise ValueError(f"only {x.shape[0]} training pixels selected by the masks; need at least 10.")
+    return x
+
+
+def _n_free_parameters(k: int, d: int = 3) -> int:
+    # Eq. 2.6: kappa_M = (k - 1) + k d + k d (d + 1) / 2
+    return (k - 1) + k * d + k * d * (d + 1) // 2
+
+
+def mdl_score(log_likelihood_total: float, k: int, n: int, d: int = 3) -> float:
+    """Description length of a k-component GMM, Eq. 2.6: kappa_M / 2 log n - sum_i log p(x_i).
+
+    Parameters
+    ----------
+    log_likelihood_total : float
+        sum_i log sum_j alpha_j p(x_i | j) over the n training samples (nats).
+    k, n, d : int
+        Components, samples, dimension.
+
+    Returns
+    -------
+    float
+        The MDL value to minimise over k (nats).
+    """
+    return 0.5 * _n_free_parameters(k, d) * np.log(n) - log_likelihood_total
+
+
+def fit_color_model(images=None, masks=None, *, pixels=None, n_components: int | None = None,
+                    params: ColorTrainParams = ColorTrainParams(), provenance: dict | None = None,
+                    return_scores: bool = False):
+    """Fit the tree colour GMM by EM (k-means start), K by MDL (Eq. 2.6) unless given.
+
+    Parameters
+    ----------
+    images : sequence of numpy.ndarray or numpy.ndarray, optional
+        RGB training images (uint8 or float in [0, 1]). Ignored when ``pixels`` is given.
+    masks : sequence of numpy.ndarray, optional
+        One trunk mask per image (see :func:`trunk_mask_from_array`); without masks every pixel of the
+        images is a training sample (images that are crops of bark).
+    pixels : numpy.ndarray, optional
+        ``(N, 3)`` RGB samples on a 0-255 scale, used directly (no median filter).
+    n_components : int, optional
+        Number of components; ``None`` chooses it by MDL over ``params.min_components`` ..
+        ``params.max_components``.
+    params : ColorTrainParams
+        Training parameters.
+    provenance : dict, optional
+        Stored in the model (where the data came from); counts of pixels and K are added.
+    return_scores : bool
+        Also return ``{k: MDL}`` for every k tried.
+
+    Returns
+    -------
+    ColorModel or (ColorModel, dict)
+
+    Notes
+    -----
+    1. Training images are median filtered 5x5 and the masked pixels collected (section 2.2.1 step 2).
+    2. The samples are subsampled to at most ``params.max_pixels`` (seeded).
+    3. For each k, EM (Eq. 2.2-2.5) from a k-means initialisation, stopped when the change of the
+       negative log-likelihood (Eq. 2.1) per sample is below ``params.tol``.
+    4. k* = argmin_k [kappa_M / 2 log n - sum_i log sum_j alpha_j p(x_i|j)] (Eq. 2.6).
+
+    References
+    ----------
+    Thesis section 2.2.1, Eq. 2.1-2.6.
+    """
+    from sklearn.mixture import GaussianMixture
+
+    if not isinstance(params, ColorTrainParams):
+        raise TypeError(f"params must be a ColorTrainParams; got {type(params).__name__}.")
+    if pixels is not None:
+        x = np.asarray(pixels, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"pixels must have shape (N, 3) (RGB 0-255); got {x.shape}.")
+        if not np.isfinite(x).all():
+            raise ValueError("pixels contains NaN or infinite values.")
+        if x.shape[0] < 10:
+            raise ValueError(f"pixels has {x.shape[0]} rows; need at least 10 samples.")
+        if x.min() < 0 or x.max() > 255:
+            raise ValueError(f"pixels must be on a 0-255 scale; got range [{x.min():.4g}, {x.max():.4g}].")
+    elif images is not None:
+        x = _training_pixels(images, masks, params)
+    else:
+        raise ValueError("give training images (with masks) or pixels=(N, 3) RGB samples.")
+    n_total = x.shape[0]
+    rng = np.random.default_rng(params.seed)
+    if n_total > params.max_pixels:
+        x = x[rng.choice(n_total, params.max_pixels, replace=False)]
+    n = x.shape[0]
+    if n_components is not None:
+        if not isinstance(n_components, (int, np.integer)) or n_components < 1:
+            raise ValueError(f"n_components must be a positive integer or None; got {n_components!r}.")
+        ks = [int(n_components)]
+    else:
+        ks = list(range(params.min_components, params.max_components + 1))
+    best, best_score, scores = None, np.inf, {}
+    for k in ks:
+        if k > n:
+            break
+        gmm = GaussianMixture(n_components=k, covariance_type="full", tol=params.tol,
+                              max_iter=params.max_iter, reg_covar=params.reg_covar,
+                              init_params="kmeans", random_state=params.seed)
+        gmm.fit(x)
+        loglik = float(gmm.score(x)) * n  # sum_i log p(x_i | M)
+        s = mdl_score(loglik, k, n)  # Eq. 2.6
+        scores[k] = s
+        if s < best_score:
+            best, best_score = gmm, s
+    prov = dict(provenance or {})
+    prov.update({"training_pixels": int(n_total), "pixels_used": int(n),
+                 "n_components_selection": "MDL (Eq. 2.6)" if n_components is None else "given",
+                 "mdl_scores": {str(k): float(v) for k, v in scores.items()}})
+    order = np.argsort(-best.weights_)
+    w = best.weights_[order]
+    model = ColorModel(w / w.sum(), best.means_[order], best.covariances_[order], prov)
+    return (model, scores) if return_scores else model
+
+
+def mahalanobis_min(rgb255: np.ndarray, model: ColorModel, squared: bool = False) -> np.ndarray:
+    """Minimum over components of the Mahalanobis distance of each colour (Eq. 2.7-2.8).
+
+    Parameters
+    ----------
+    rgb255 : numpy.ndarray
+        ``(..., 3)`` colours on the 0-255 scale.
+    model : ColorModel
+        The tree colour model.
+    squared : bool
+        Return (c - mu)^T Sigma^-1 (c - mu) as written in Eq. 2.8 (True) or its square root, the
+        Mahalanobis distance in standard deviations (False, default; see :class:`CDMParams`).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(...)`` float32 distances.
+
+    Notes
+    -----
+    With Sigma_j = L_j L_j^T (Cholesky), CD_j = |L_j^-1 (c - mu_j)|^2, and
+    CDM = min_j CD_j (Eq. 2.7). Per component one affine colour transform and one weighted channel
+    sum (``cv2.transform``), float32.
+    """
+    if not isinstance(model, ColorModel):
+        raise TypeError(f"model must be a ColorModel; got {type(model).__name__}.")
+    c = np.asarray(rgb255, dtype=np.float32)
+    if c.shape[-1] != 3:
+        raise ValueError(f"rgb255 must have a last axis of 3 (RGB); got shape {c.shape}.")
+    flat = np.ascontiguousarray(c.reshape(-1, 1, 3))  # an (N, 1) 3-channel image for cv2.transform
+    best = None
+    ones = np.ones((1, 3), np.float32)
+    for mu, cov in zip(model.means, model.covariances):
+        linv = np.linalg.inv(np.linalg.cholesky(cov))  # Sigma^-1 = L^-T L^-1
+        aff = np.hstack([linv, -(linv @ mu)[:, None]]).astype(np.float32)  # y = L^-1 c - L^-1 mu
+        y = cv2.transform(flat, aff)  # L^-1 (c - mu), per pixel (SIMD, no BLAS call)
+        d = cv2.transform(cv2.multiply(y, y), ones)  # Eq. 2.8: |L^-1 (c - mu)|^2
+        best = d if best is None else cv2.min(best, d)  # Eq. 2.7: closest cluster
+    best = best.reshape(-1)
+    if not squared:
+        best = cv2.sqrt(best).reshape(-1)
+    return best.reshape(c.shape[:-1])
+
+
+@dataclass(frozen=True)
+class CDMParams:
+    """Parameters of the colour distance map (thesis section 2.2.2).
+
+    Attributes
+    ----------
+    squared : bool
+        Use Eq. 2.8 literally (squared distance) instead of the Mahalanobis distance itself. Default
+        False: the text calls CD "the Mahalanobis distance" and the square root keeps a usable dynamic
+        range before normalisation (squared distances of sky pixels reach 10^4).
+    clip : float
+        Distances are clipped at this value before normalisation (standard deviations; 6.0).
+    normalization : str
+        ``"fixed"`` (default): CDM = min(d, clip) / clip, the same scale for every image, so that the
+        thresholds of section 2.7.5.2 (e.g. 0.4) mean the same colour distance everywhere (0.4 * 6 =
+        2.4 sigma, inside which ~88 % of a 3-D Gaussian lies). ``"minmax"``: (d - min) / (max - min)
+        per image, the literal "normalised to [0, 1]".
+    morph_size : int
+        Side of the square structuring element of the opening then closing (px). Thesis: 3. 0 = off.
+    diffusion : DiffusionParams
+        Perona-Malik diffusion applied after the morphology [56].
+    """
+
+    squared: bool = False
+    clip: float = 6.0
+    normalization: str = "fixed"
+    morph_size: int = 3
+    diffusion: DiffusionParams = DiffusionParams()
+
+    def __post_init__(self):
+        if not self.clip > 0:
+            raise ValueError(f"clip must be > 0; got {self.clip!r}.")
+        if self.normalization not in ("fixed", "minmax"):
+            raise ValueError(f"normalization must be 'fixed' or 'minmax'; got {self.normalization!r}.")
+        if self.morph_size < 0:
+            raise ValueError(f"morph_size must be >= 0; got {self.morph_size!r}.")
+        if not isinstance(self.diffusion, DiffusionParams):
+            raise TypeError("diffusion must be a DiffusionParams.")
+
+
+def color_distance_map(image: np.ndarray, model: ColorModel | None = None,
+                       params: CDMParams = CDMParams()) -> np.ndarray:
+    """Colour distance map of an RGB image: low values are tree-coloured (section 2.2.2).
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        ``(H, W, 3)`` RGB, uint8 or float in [0, 1].
+    model : ColorModel, optional
+        Tree colour model; ``None`` uses :meth:`ColorModel.default`.
+    params : CDMParams
+        Distance, normalisation, morphology and diffusion parameters.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` float32 in [0, 1].
+
+    Notes
+    -----
+    1. CD_j(c) = (c - mu_j)^T Sigma_j^-1 (c - mu_j), CDM = min_j CD_j (Eq. 2.7-2.8), square root
+       unless ``params.squared``.
+    2. Clip at ``params.clip`` and scale to [0, 1] (see :class:`CDMParams` for why).
+    3. 3x3 opening then 3x3 closing (grey-level morphology, OpenCV) against isolated noise pixels.
+    4. Perona-Malik diffusion [56].
+    5. Normalise to [0, 1] again (diffusion keeps the range; "minmax" re-stretches).
+
+    References
+    ----------
+    Thesis section 2.2.2, Eq. 2.7-2.8.
+    """
+    if not isinstance(params, CDMParams):
+        raise TypeError(f"params must be a CDMParams; got {type(params).__name__}.")
+    rgb = check_image(image)
+    model = ColorModel.default() if model is None else model
+    d = mahalanobis_min(rgb * np.float32(255.0), model, squared=params.squared)
+    np.minimum(d, np.float32(params.clip), out=d)
+    if params.normalization == "fixed":
+        d *= np.float32(1.0 / params.clip)
+    else:
+        d = _minmax(d)
+    if params.morph_size > 0:
+        se = np.ones((params.morph_size, params.morph_size), np.uint8)
+        d = cv2.morphologyEx(d, cv2.MORPH_OPEN, se)  # suppresses bright details < 3x3
+        d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, se)  # suppresses dark details < 3x3
+    d = anisotropic_diffusion(d, params.diffusion)
+    if params.normalization == "minmax":
+        d = _minmax(d)
+    return np.clip(d, 0.0, 1.0, out=d)
+
+
+def _minmax(x: np.ndarray) -> np.ndarray:
+    lo, hi = float(x.min()), float(x.max())
+    if hi - lo < 1e-12:
+        return np.zeros_like(x, dtype=np.float32)
+    return ((x - lo) * np.float32(1.0 / (hi - lo))).astype(np.float32, copy=False)

@@ -1,0 +1,138 @@
+"""Perona-Malik anisotropic diffusion (thesis section 2.1 step 3 and section 2.2.2, reference [56]).
+
+Vectorised: every iteration is a handful of whole-array numpy operations on float32, no per-pixel
+Python loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validate import check_map
+
+__all__ = ["DiffusionParams", "anisotropic_diffusion"]
+
+
+@dataclass(frozen=True)
+class DiffusionParams:
+    """Parameters of Perona-Malik diffusion. The thesis gives no values (it cites [56]); ours are below.
+
+    Attributes
+    ----------
+    iterations : int
+        Number of explicit time steps (count). 0 disables diffusion. Default 5: enough to flatten bark
+        speckle of a few pixels on a 640x480 frame while keeping the stage inside its time budget.
+    step : float
+        Time step lambda (dimensionless); <= 0.25 for stability of the 4-neighbour scheme [56].
+    kappa : float or None
+        Edge-stopping constant K in units of the map (the map is in [0, 1] here). ``None`` (default)
+        estimates it once per call as the ``kappa_quantile`` quantile of the absolute gradient, the
+        "noise estimator" that Perona and Malik [56] recommend (after Canny).
+    kappa_quantile : float
+        Quantile (0-1) of |grad| used when ``kappa`` is None. Default 0.9 as in [56].
+    conduction : str
+        ``"quadratic"``: g = 1 / (1 + (|grad| / K)^2) (default; Perona-Malik's second function, it
+        favours wide regions and needs no exp), or ``"exponential"``: g = exp(-(|grad| / K)^2).
+    """
+
+    iterations: int = 5
+    step: float = 0.2
+    kappa: float | None = None
+    kappa_quantile: float = 0.9
+    conduction: str = "quadratic"
+
+    def __post_init__(self):
+        if not isinstance(self.iterations, (int, np.integer)) or self.iterations < 0:
+            raise ValueError(f"iterations must be an integer >= 0; got {self.iterations!r}.")
+        if not (0.0 < self.step <= 0.25):
+            raise ValueError(f"step must be in (0, 0.25] for a stable scheme; got {self.step!r}.")
+        if self.kappa is not None and not self.kappa > 0:
+            raise ValueError(f"kappa must be > 0 or None (automatic); got {self.kappa!r}.")
+        if not (0.0 < self.kappa_quantile < 1.0):
+            raise ValueError(f"kappa_quantile must be in (0, 1); got {self.kappa_quantile!r}.")
+        if self.conduction not in ("quadratic", "exponential"):
+            raise ValueError(f"conduction must be 'quadratic' or 'exponential'; got {self.conduction!r}.")
+
+
+def _auto_kappa(u: np.ndarray, q: float) -> float:
+    # Gradient magnitude on a subsampled grid: the quantile needs no more than ~20k samples.
+    s = max(1, int(np.sqrt(u.size / 20000.0)))
+    v = u[::s, ::s]
+    gx = np.abs(np.diff(v, axis=1)).ravel()
+    gy = np.abs(np.diff(v, axis=0)).ravel()
+    g = np.concatenate([gx, gy])
+    k = float(np.quantile(g, q)) if g.size else 0.0
+    return k if k > 1e-6 else 1e-3
+
+
+def anisotropic_diffusion(image_map: np.ndarray, params: DiffusionParams = DiffusionParams()) -> np.ndarray:
+    """Smooth a single-channel map with Perona-Malik anisotropic diffusion.
+
+    Parameters
+    ----------
+    image_map : numpy.ndarray
+        ``(H, W)`` real map (here the intensity image or the colour distance map, values in [0, 1]).
+    params : DiffusionParams
+        Number of iterations, time step, edge-stopping constant and conduction function.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` float32 diffused map.
+
+    Notes
+    -----
+    Explicit 4-neighbour scheme of Perona and Malik [56]:
+
+    1. K = ``params.kappa`` or the 90 % quantile of |grad I| of the input (computed once).
+    2. For t = 1..iterations: nabla_N,S,E,W I = differences to the four neighbours (zero flux at
+       the border), c_d = g(|nabla_d I|), I <- I + lambda * sum_d c_d nabla_d I.
+
+    References
+    ----------
+    [56] P. Perona and J. Malik, "Scale-space and edge detection using anisotropic diffusion",
+    IEEE PAMI 12(7), 1990. Thesis sections 2.1 (step 3) and 2.2.2.
+    """
+    if not isinstance(params, DiffusionParams):
+        raise TypeError(f"params must be a DiffusionParams; got {type(params).__name__}.")
+    u = np.array(check_map(image_map, "image_map"), dtype=np.float32, copy=True)
+    if params.iterations == 0:
+        return u
+    kappa = params.kappa if params.kappa is not None else _auto_kappa(u, params.kappa_quantile)
+    inv_k2 = np.float32(1.0 / (kappa * kappa))
+    lam = np.float32(params.step)
+    h, w = u.shape
+    dx = np.empty((h, w - 1), np.float32)  # I(u+1) - I(u): flux between horizontal neighbours
+    dy = np.empty((h - 1, w), np.float32)
+    cx = np.empty_like(dx)
+    cy = np.empty_like(dy)
+    for _ in range(params.iterations):
+        np.subtract(u[:, 1:], u[:, :-1], out=dx)
+        np.subtract(u[1:, :], u[:-1, :], out=dy)
+        # conduction g(|nabla I|), [56] Eq. (12) (exponential) or (13) (quadratic)
+        np.multiply(dx, dx, out=cx)
+        cx *= inv_k2
+        np.multiply(dy, dy, out=cy)
+        cy *= inv_k2
+        if params.conduction == "quadratic":
+            cx += 1.0
+            np.reciprocal(cx, out=cx)
+            cy += 1.0
+            np.reciprocal(cy, out=cy)
+        else:
+            np.negative(cx, out=cx)
+            np.exp(cx, out=cx)
+            np.negative(cy, out=cy)
+            np.exp(cy, out=cy)
+        cx *= dx  # flux c * nabla I
+        cy *= dy
+        cx *= lam
+        cy *= lam
+        # I += lambda * (c_E nabla_E + c_W nabla_W + c_S nabla_S + c_N nabla_N); zero flux at borders
+        u[:, :-1] += cx
+        u[:, 1:] -= cx
+        u[:-1, :] += cy
+        u[1:, :] -= cy
+    return u

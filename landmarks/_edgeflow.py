@@ -1,0 +1,523 @@
+"""The Modified Edge Flow (thesis section 2.4.2, built on Ma and Manjunath's Edge Flow, section 2.4.1).
+
+Edge probabilities from difference-of-offset-Gaussian (DooG) prediction errors of the colour distance
+map and the intensity image, combined by a weighted sum (Eq. 2.18-2.22); the flow direction (Eq. 2.23)
+and the flow vector (Eq. 2.24) from the fused Gabor edge energies; propagation until nothing changes
+(section 2.4.1.3), vectorised over all pixels; vertical boundaries where horizontal flows meet from
+opposite sides; thinned to a binary edge map.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ._validate import check_map
+
+__all__ = [
+    "EdgeFlowParams",
+    "direction_offsets",
+    "edge_probabilities",
+    "flow_field",
+    "propagate_flow",
+    "propagate_rows",
+    "flow_boundaries",
+    "thin",
+    "modified_edge_flow",
+    "edge_flow_probabilities",
+    "edge_flow_from_probabilities",
+]
+
+
+@dataclass(frozen=True)
+class EdgeFlowParams:
+    """Parameters of the Modified Edge Flow (sections 2.4.1-2.4.2; the thesis gives no numbers).
+
+    Attributes
+    ----------
+    sigma : float
+        Scale of the Gaussian smoothing I_sigma of Eq. 2.18-2.19 (px). Default 1.0.
+    offset : float
+        Prediction distance d of Eq. 2.18 (px). Ma and Manjunath take d proportional to sigma; we
+        use d = 4 sigma = 4 px: far enough to look across a blurred edge, short enough not to look
+        across a thin (>= 6 px) trunk to the background on its other side.
+    weight_cdm : float
+        Weight w(colour) of the colour distance map in the weighted sum of probabilities
+        (Eq. 2.22, section 2.4.2 step 2.1); the intensity image gets 1 - weight_cdm. Default 0.5:
+        the thesis gives no preference.
+    propagation : str
+        ``"rows"`` (default) or ``"2d"``. ``"2d"`` runs the propagation of section 2.4.1.3 literally on
+        the full flow vectors, one vectorised iteration per step, until nothing changes (about 20
+        iterations and 100-200 ms on a 640x480 frame here). ``"rows"`` applies the same rule to the
+        horizontal component F_x only, the one the Modified Edge Flow uses (it detects vertical
+        boundaries only, section 2.4.2 change 4): along a row a flow moves while its neighbour flows
+        the same way, so every run of same-sign F_x collapses onto its end (the right end of a run
+        flowing right, the left end of a run flowing left); that stable state is computed in closed
+        form with cumulative sums (a few ms), which the speed budget of the issue needs.
+    max_iterations : int
+        Safety cap on the ``"2d"`` propagation iterations (count); propagation stops earlier when
+        nothing changes (section 2.4.1.3 step 5). Default 200.
+    max_gap : int
+        Opposite horizontal flows meet across at most this many zero-flow pixels (px). Default 1.
+    min_strength : float
+        A boundary is kept if |F_x| on its two sides (the energy that flowed into it) sums to at least
+        ``max(min_strength, min_strength_ratio * q)``, q being the 99th percentile of that sum over all
+        meetings of the image (energy units; the fused energy of two [0, 1] maps). Default 0.05.
+    min_strength_ratio : float
+        Relative part of that threshold (dimensionless). Default 0.15: on textured test scenes true
+        sides collect ~5x the energy of the 90th percentile of texture meetings, so 0.15 of the top
+        removes most texture boundaries and keeps the sides. Not in the thesis, whose grouping (2.7)
+        copes with dense edges; set 0 to keep every meeting.
+    """
+
+    sigma: float = 1.0
+    offset: float = 4.0
+    weight_cdm: float = 0.5
+    propagation: str = "rows"
+    max_iterations: int = 200
+    max_gap: int = 1
+    min_strength: float = 0.05
+    min_strength_ratio: float = 0.15
+
+    def __post_init__(self):
+        if not self.sigma > 0 or not self.offset >= 1:
+            raise ValueError(f"need sigma > 0 and offset >= 1 px; got {self.sigma}, {self.offset}.")
+        if not (0.0 <= self.weight_cdm <= 1.0):
+            raise ValueError(f"weight_cdm must be in [0, 1]; got {self.weight_cdm}.")
+        if self.propagation not in ("rows", "2d"):
+            raise ValueError(f"propagation must be 'rows' or '2d'; got {self.propagation!r}.")
+        if self.max_iterations < 0 or self.max_gap < 0 or self.min_strength < 0 or self.min_strength_ratio < 0:
+            raise ValueError("max_iterations, max_gap and min_strength must be >= 0.")
+
+
+def direction_offsets(n_orientations: int, offset: float) -> list[tuple[int, int]]:
+    """Integer pixel offsets (du, dv) at distance ~``offset`` for the 2K directions theta_i = i pi / K.
+
+    Directions are angles in image coordinates (u right, v down): theta = 0 points to +u.
+    """
+    out = []
+    for i in range(2 * n_orientations):
+        t = i * math.pi / n_orientations
+        out.append((int(round(offset * math.cos(t))), int(round(offset * math.sin(t)))))
+    return out
+
+
+def edge_probabilities(maps, weights, n_orientations: int = 4, sigma: float = 1.0,
+                       offset: float = 4.0) -> np.ndarray:
+    """Edge flow probabilities P(s, theta_i) for the 2K directions, combined over maps.
+
+    Parameters
+    ----------
+    maps : sequence of numpy.ndarray
+        ``(H, W)`` maps (image attributes a: intensity, colour distance map).
+    weights : sequence of float
+        w(a), one per map, summing to 1 (Eq. 2.21-2.22).
+    n_orientations : int
+        K; the probabilities are given for theta_i = i pi / K, i = 0..2K-1.
+    sigma, offset : float
+        Gaussian scale and prediction distance d (px).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(2K, H, W)`` float32; P(s, theta_i) + P(s, theta_i + pi) = 1.
+
+    Notes
+    -----
+    Error_a(s, theta) = |I_sigma(s + d (cos theta, sin theta)) - I_sigma(s)| = |I * DooG_sigma,theta|
+    (Eq. 2.18-2.19); P_a(s, theta) = Error(theta) / (Error(theta) + Error(theta + pi)) (Eq. 2.20),
+    1/2 where both errors vanish; P = sum_a w(a) P_a (Eq. 2.22).
+    """
+    maps = [check_map(m, f"maps[{i}]") for i, m in enumerate(maps)]
+    if len(weights) != len(maps) or abs(sum(weights) - 1.0) > 1e-6:
+        raise ValueError(f"need one weight per map summing to 1; got {list(weights)} for {len(maps)} maps.")
+    k2 = 2 * n_orientations
+    offs = direction_offsets(n_orientations, offset)
+    h, w = maps[0].shape
+    p = np.zeros((k2, h, w), np.float32)
+    r = max(max(abs(du), abs(dv)) for du, dv in offs)
+    eps = np.float32(1e-9)
+    for mp, wa in zip(maps, weights):
+        if wa == 0:
+            continue
+        sm = cv2.GaussianBlur(mp, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)  # I_sigma
+        pad = cv2.copyMakeBorder(sm, r, r, r, r, cv2.BORDER_REPLICATE)
+        for i in range(n_orientations):
+            (du1, dv1), (du2, dv2) = offs[i], offs[i + n_orientations]
+            e1 = cv2.absdiff(pad[r + dv1:r + dv1 + h, r + du1:r + du1 + w], sm)  # Eq. 2.18, theta
+            e2 = cv2.absdiff(pad[r + dv2:r + dv2 + h, r + du2:r + du2 + w], sm)  # theta + pi
+            tot = e1 + e2
+            tot += eps
+            pi = cv2.divide(e1 + np.float32(0.5) * eps, tot)  # Eq. 2.20 (1/2 where both vanish)
+            if wa == 1.0:
+                p[i] = pi
+            else:
+                p[i] += np.float32(wa) * pi  # Eq. 2.22
+        # P(theta + pi) = 1 - P(theta) for each map, hence for the weighted sum
+    p[n_orientations:] = np.float32(sum(weights)) - p[:n_orientations]
+    return p
+
+
+def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
+    """Edge flow vector F(s) from probabilities (Eq. 2.23) and energies (Eq. 2.24).
+
+    Parameters
+    ----------
+    probabilities : numpy.ndarray
+        ``(2K, H, W)`` P(s, theta_i), theta_i = i pi / K.
+    energies : numpy.ndarray
+        ``(K, H, W)`` non-negative edge energies E(s, theta_n), n < K; E(s, theta + pi) = E(s, theta).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` complex64: real part = u component, imaginary part = v component (v down).
+
+    Notes
+    -----
+    Theta(s) = argmax_i sum_{k=0}^{K-1} P(s, theta_{i+k}) (Eq. 2.23: the half circle
+    [theta_i, theta_i + pi) with the largest probability), then
+    F(s) = sum_{k=0}^{K-1} E(s, theta_{i+k}) exp(j theta_{i+k}) (Eq. 2.24).
+    """
+    k2 = probabilities.shape[0]
+    k = k2 // 2
+    if energies.shape[0] != k or probabilities.shape[1:] != energies.shape[1:]:
+        raise ValueError(f"need probabilities (2K, H, W) and energies (K, H, W); got "
+                         f"{probabilities.shape} and {energies.shape}.")
+    p = probabilities
+    # Eq. 2.23: S_i = sum_{k<K} P(theta_{i+k}); with P(theta + pi) = 1 - P(theta):
+    # S_{i+1} = S_i - P_i + P_{i+K} and S_{i+K} = K - S_i, so only S_0..S_{K-1} are needed; the best
+    # start is i or i + K, whichever of S_i and K - S_i is larger.
+    s_cur = np.sum(p[:k], axis=0, dtype=np.float32)
+    # Eq. 2.24 candidates for starts i < K: C_0 = sum_n E_n e^{j theta_n},
+    # C_{i+1} = C_i - E_i e^{j theta_i} + E_i e^{j (theta_i + pi)} = C_i - 2 E_i e^{j theta_i};
+    # a start i + K gives -C_i (E periodic in pi). Real and imaginary parts in float32.
+    cos = np.cos(np.pi * np.arange(k) / k).astype(np.float32)
+    sin = np.sin(np.pi * np.arange(k) / k).astype(np.float32)
+    cx = np.zeros(energies.shape[1:], np.float32)
+    cy = np.zeros(energies.shape[1:], np.float32)
+    for n in range(k):
+        cx += cos[n] * energies[n]
+        cy += sin[n] * energies[n]
+    half = np.float32(k / 2.0)
+    best_val = np.abs(s_cur - half)  # max(S_i, K - S_i) - K/2
+    flip = s_cur < half  # the complementary start i + K wins
+    fx = np.where(flip, -cx, cx)
+    fy = np.where(flip, -cy, cy)
+    for i in range(1, k):
+        s_cur = s_cur - p[i - 1] + p[i - 1 + k]
+        cx = cx - (2 * cos[i - 1]) * energies[i - 1]
+        cy = cy - (2 * sin[i - 1]) * energies[i - 1]
+        val = np.abs(s_cur - half)
+        upd = val > best_val  # strict: ties keep the lowest start index, like argmax
+        np.maximum(best_val, val, out=best_val)
+        fl = s_cur < half
+        np.copyto(fx, np.where(fl, -cx, cx), where=upd)
+        np.copyto(fy, np.where(fl, -cy, cy), where=upd)
+    out = np.empty(fx.shape, np.complex64)
+    out.real = fx
+    out.imag = fy
+    return out
+
+
+_T8 = math.tan(math.pi / 8)
+
+
+def propagate_flow(flow: np.ndarray, max_iterations: int = 200) -> tuple[np.ndarray, int]:
+    """Propagate the edge flow until nothing changes (section 2.4.1.3), vectorised.
+
+    Parameters
+    ----------
+    flow : numpy.ndarray
+        ``(H, W)`` complex flow field (u + j v components).
+    max_iterations : int
+        Safety cap.
+
+    Returns
+    -------
+    (numpy.ndarray, int)
+        Stable ``(H, W)`` complex64 field and the number of iterations run (``max_iterations`` + 1
+        would never be returned; equal to ``max_iterations`` means the cap was hit).
+
+    Notes
+    -----
+    Per iteration, for all pixels s with F_n(s) != 0 at once:
+
+    1. s' = the 8-neighbour in the direction of F_n(s) (angle quantised to 45 degrees).
+    2. If F_n(s') . F_n(s) > 0 (the neighbour flows the same way, angle < 90 degrees) the flow moves:
+       F_{n+1}(s') += F_n(s); else it stays: F_{n+1}(s) += F_n(s). Pixels outside the image count as
+       non-agreeing neighbours.
+    3. Stop when no flow moved.
+
+    The accumulation is a ``numpy.bincount`` over destination indices.
+    """
+    h, w = flow.shape
+    fx = np.ascontiguousarray(flow.real, dtype=np.float64).ravel()
+    fy = np.ascontiguousarray(flow.imag, dtype=np.float64).ravel()
+    n = h * w
+    it = 0
+    while it < max_iterations:
+        src = np.flatnonzero((fx != 0) | (fy != 0))
+        if src.size == 0:
+            break
+        x, y = fx[src], fy[src]
+        ax, ay = np.abs(x), np.abs(y)
+        du = np.where(ax > _T8 * ay, np.sign(x), 0).astype(np.int64)  # quantised direction
+        dv = np.where(ay > _T8 * ax, np.sign(y), 0).astype(np.int64)
+        vs, us = np.divmod(src, w)
+        ut, vt = us + du, vs + dv
+        inside = (ut >= 0) & (ut < w) & (vt >= 0) & (vt < h)
+        tgt = np.where(inside, vt * w + ut, src)
+        agree = inside & ((fx[tgt] * x + fy[tgt] * y) > 0)  # F_n(s') . F_n(s) > 0
+        if not agree.any():
+            break
+        dest = np.where(agree, tgt, src)
+        fx = np.bincount(dest, weights=x, minlength=n)
+        fy = np.bincount(dest, weights=y, minlength=n)
+        it += 1
+    out = (fx + 1j * fy).astype(np.complex64).reshape(h, w)
+    return out, it
+
+
+def propagate_rows(flow: np.ndarray) -> np.ndarray:
+    """Stable state of the propagation rule of section 2.4.1.3 applied to F_x along each row.
+
+    Parameters
+    ----------
+    flow : numpy.ndarray
+        ``(H, W)`` complex flow field; only its real (u) part is used.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` complex64 field whose real part is the stable F_x (imaginary part 0).
+
+    Notes
+    -----
+    In one dimension F_n(s') . F_n(s) > 0 means "same sign". A flow moves to its neighbour while the
+    neighbour flows the same way, so a maximal run of positive F_x ends up summed at its right end and
+    a run of negative F_x at its left end; zeros never move. Computed in closed form: run labels from
+    sign changes, run sums with ``numpy.bincount``.
+    """
+    fx = np.ascontiguousarray(flow.real, dtype=np.float32)
+    h, w = fx.shape
+    sg = np.sign(fx).astype(np.int8)
+    start = np.ones((h, w), bool)
+    start[:, 1:] = sg[:, 1:] != sg[:, :-1]  # a run starts at each sign change and each row start
+    lab = np.cumsum(start.ravel()) - 1
+    sums = np.bincount(lab, weights=fx.ravel())
+    end = np.ones((h, w), bool)
+    end[:, :-1] = start[:, 1:]
+    out = np.zeros(h * w, np.float32)
+    pos_end = (end.ravel()) & (sg.ravel() > 0)  # positive runs collapse to their right end
+    neg_start = (start.ravel()) & (sg.ravel() < 0)  # negative runs to their left end
+    out[pos_end] = sums[lab[pos_end]]
+    out[neg_start] = sums[lab[neg_start]]
+    return out.reshape(h, w).astype(np.complex64)
+
+
+def flow_boundaries(flow: np.ndarray, max_gap: int = 1, min_strength: float = 0.0,
+                    min_strength_ratio: float = 0.0) -> np.ndarray:
+    """Vertical boundaries where horizontal flows meet from opposite sides (sections 2.4.1.3, 2.4.2).
+
+    Parameters
+    ----------
+    flow : numpy.ndarray
+        ``(H, W)`` complex stable flow field.
+    max_gap : int
+        Zero-flow pixels allowed between the two opposite flows (px).
+    min_strength, min_strength_ratio : float
+        A meeting is kept if |F_x(left)| + |F_x(right)| >= max(min_strength, min_strength_ratio * q),
+        q = 99th percentile of that sum over all meetings (see :class:`EdgeFlowParams`).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` bool; each boundary is marked at the pixel of the two with the larger |F_x|.
+
+    Notes
+    -----
+    The x component changes from positive (flowing right) to negative (flowing left) within a row:
+    F_x(u) > 0 and F_x(u + g + 1) < 0 with F_x = 0 in between (g <= max_gap). Horizontal boundaries
+    are not detected (section 2.4.2, change 4).
+    """
+    fx = np.ascontiguousarray(flow.real, dtype=np.float32)
+    h, w = fx.shape
+    out = np.zeros((h, w), bool)
+    pos = fx > 0
+    zero_run = np.ones((h, w), bool)  # pixels between u and u + g + 1 all zero so far
+    cand_v, cand_u, cand_s = [], [], []
+    for g in range(max_gap + 1):
+        span = g + 1
+        if span >= w:
+            break
+        left = fx[:, :w - span]
+        right = fx[:, span:]
+        cond = pos[:, :w - span] & (right < 0) & zero_run[:, :w - span]
+        vv, uu = np.nonzero(cond)
+        lv, rv = left[vv, uu], right[vv, uu]
+        cand_v.append(vv)
+        cand_u.append(np.where(-rv > lv, uu + span, uu))
+        cand_s.append(lv - rv)  # |F_x(left)| + |F_x(right)|
+        if g < max_gap:  # extend the zero run: pixel u + span must be zero for larger gaps
+            zr = np.zeros((h, w), bool)
+            zr[:, :w - span] = zero_run[:, :w - span] & (right == 0)
+            zero_run = zr
+    if not cand_v:
+        return out
+    vv, uu, st = np.concatenate(cand_v), np.concatenate(cand_u), np.concatenate(cand_s)
+    if st.size == 0:
+        return out
+    thr = min_strength
+    if min_strength_ratio > 0:
+        thr = max(thr, min_strength_ratio * float(np.quantile(st, 0.99)))
+    keep = st >= thr
+    out[vv[keep], uu[keep]] = True
+    return out
+
+
+def _zs_luts() -> tuple[np.ndarray, np.ndarray]:
+    # neighbour bits: P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW -> bits 0..7
+    lut1 = np.zeros(256, bool)
+    lut2 = np.zeros(256, bool)
+    for code in range(256):
+        p = [(code >> i) & 1 for i in range(8)]
+        b = sum(p)
+        a = sum(1 for i in range(8) if p[i] == 0 and p[(i + 1) % 8] == 1)
+        p2, p3, p4, p5, p6, p7, p8, p9 = p
+        base = 2 <= b <= 6 and a == 1
+        lut1[code] = base and p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
+        lut2[code] = base and p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0
+    return lut1, lut2
+
+
+_LUT1, _LUT2 = _zs_luts()
+_LUT1_U8, _LUT2_U8 = _LUT1.astype(np.uint8), _LUT2.astype(np.uint8)
+# correlation kernel giving the neighbour code: P2 (N) bit 0, P3 (NE) bit 1, ... P9 (NW) bit 7
+_ZS_KERNEL = np.float32([[128, 1, 2], [64, 0, 4], [32, 16, 8]])
+
+
+def thin(mask: np.ndarray, max_iterations: int = 50) -> np.ndarray:
+    """Zhang-Suen thinning of a binary map to one-pixel-wide curves (vectorised with lookup tables).
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        ``(H, W)`` bool.
+    max_iterations : int
+        Cap on the number of (two-sub-iteration) passes.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` bool skeleton.
+    """
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    if not m.any():
+        return m.astype(bool)
+    for _ in range(max_iterations):
+        changed = False
+        for lut in (_LUT1_U8, _LUT2_U8):
+            code = cv2.filter2D(m, cv2.CV_8U, _ZS_KERNEL, borderType=cv2.BORDER_CONSTANT)  # neighbour bits
+            rem = cv2.LUT(code, lut) & m
+            if rem.any():
+                m &= 1 - rem
+                changed = True
+        if not changed:
+            break
+    return m.astype(bool)
+
+
+def modified_edge_flow(intensity: np.ndarray, cdm: np.ndarray, energies: np.ndarray,
+                       params: EdgeFlowParams = EdgeFlowParams(), return_all: bool = False):
+    """Quasi-vertical edges by the Modified Edge Flow (section 2.4.2).
+
+    Parameters
+    ----------
+    intensity, cdm : numpy.ndarray
+        ``(H, W)`` diffused, normalised intensity image and colour distance map.
+    energies : numpy.ndarray
+        ``(K, H, W)`` fused Gabor edge energies after hysteresis (section 2.3.2), orientation
+        theta_n = n pi / K (n = 0 responds to vertical edges).
+    params : EdgeFlowParams
+    return_all : bool
+        Also return the intermediate maps.
+
+    Returns
+    -------
+    numpy.ndarray or dict
+        ``(H, W)`` bool thinned edge map, or a dict with ``edges``, ``probability`` ((2K, H, W)
+        combined P), ``probability_intensity``, ``probability_cdm`` (P(s, 0) of each map),
+        ``flow`` (initial F), ``flow_stable`` and ``iterations``.
+
+    Notes
+    -----
+    1. Inputs: intensity, CDM, edge energies at K orientations (section 2.4.2 step 1).
+    2.1 P(s, theta) of each map from DooG prediction errors, weighted sum (Eq. 2.18-2.22).
+    2.2 Flow direction Theta(s) (Eq. 2.23) and vector F(s) from the Gabor energies (Eq. 2.24,
+        change 1 of section 2.4.2: Gabor representations instead of Gaussian-derivative energies).
+    3. Propagate until stable (section 2.4.1.3; ``params.propagation`` chooses the literal 2-D
+       iteration or the closed-form stable state of F_x along rows) and mark where F_x turns from
+       + to - along a row, keeping meetings whose summed |F_x| reaches ``min_strength``.
+    4. Thin (Zhang-Suen) to a binary edge map.
+
+    References
+    ----------
+    Thesis sections 2.4.1-2.4.2, Eq. 2.15-2.24; W.Y. Ma and B.S. Manjunath, "EdgeFlow: a technique
+    for boundary detection and image segmentation", IEEE TIP 9(8), 2000 (thesis refs. [54, 55]).
+    """
+    if not isinstance(params, EdgeFlowParams):
+        raise TypeError(f"params must be an EdgeFlowParams; got {type(params).__name__}.")
+    i = check_map(intensity, "intensity")
+    c = check_map(cdm, "cdm", shape=i.shape)
+    e = np.asarray(energies, dtype=np.float32)
+    if e.ndim != 3 or e.shape[1:] != i.shape:
+        raise ValueError(f"energies must have shape (K, {i.shape[0]}, {i.shape[1]}); got {e.shape}.")
+    pr = edge_flow_probabilities(i, c, e.shape[0], params)
+    out = edge_flow_from_probabilities(pr["probability"], e, params)
+    if not return_all:
+        return out["edges"]
+    out.update(pr)
+    return out
+
+
+def edge_flow_probabilities(intensity: np.ndarray, cdm: np.ndarray, n_orientations: int = 4,
+                            params: EdgeFlowParams = EdgeFlowParams()) -> dict:
+    """Step 2.1 of the Modified Edge Flow: P(s, theta) of both maps and their weighted sum.
+
+    Returns
+    -------
+    dict
+        ``probability`` ((2K, H, W) combined, Eq. 2.22), ``probability_intensity`` and
+        ``probability_cdm`` (P(s, 0) of each map, (H, W), for Figure 2.13).
+    """
+    wc = np.float32(params.weight_cdm)
+    prob_i = edge_probabilities([intensity], [1.0], n_orientations, params.sigma, params.offset)
+    prob_c = edge_probabilities([cdm], [1.0], n_orientations, params.sigma, params.offset)
+    p0_i, p0_c = prob_i[0].copy(), prob_c[0].copy()
+    prob_i *= np.float32(1.0) - wc  # Eq. 2.22: P = sum_a w(a) P_a
+    prob_c *= wc
+    prob_i += prob_c
+    return {"probability": prob_i, "probability_intensity": p0_i, "probability_cdm": p0_c}
+
+
+def edge_flow_from_probabilities(probability: np.ndarray, energies: np.ndarray,
+                                 params: EdgeFlowParams = EdgeFlowParams()) -> dict:
+    """Steps 2.2-4 of the Modified Edge Flow from combined probabilities and fused energies.
+
+    Returns
+    -------
+    dict
+        ``edges`` ((H, W) bool, thinned), ``flow`` (initial F, Eq. 2.24), ``flow_stable`` and
+        ``iterations``.
+    """
+    f0 = flow_field(probability, energies)  # Eq. 2.23-2.24
+    if params.propagation == "2d":
+        fs, its = propagate_flow(f0, params.max_iterations)
+    else:
+        fs, its = propagate_rows(f0), 1
+    edges = thin(flow_boundaries(fs, params.max_gap, params.min_strength, params.min_strength_ratio))
+    return {"edges": edges, "flow": f0, "flow_stable": fs, "iterations": its}

@@ -1,0 +1,340 @@
+"""Every intermediate map of the appearance half of the detector (thesis sections 2.1-2.6) for one
+image, with per-stage timings, and PNG panels of them like the thesis's figures 2.4 and 2.10-2.18."""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._color import CDMParams, ColorModel, color_distance_map
+from ._diffusion import DiffusionParams, anisotropic_diffusion
+from ._edgeflow import EdgeFlowParams, edge_flow_from_probabilities, edge_flow_probabilities
+from ._gabor import EdgeEnergyParams, edge_energies
+from ._gabor_edges import GaborEdgeParams, gabor_vertical_edges
+from ._regional import EdgeMaskParams, edge_classification_mask
+from ._validate import check_image
+
+_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="trunkslam-cdm")
+
+__all__ = ["IntensityParams", "StageParams", "Stages", "intensity_image", "compute_stages", "save_stage_panels"]
+
+
+@dataclass(frozen=True)
+class IntensityParams:
+    """The intensity image (section 2.1 step 3).
+
+    Attributes
+    ----------
+    weights : tuple of float
+        RGB weights of the gray-scale conversion (dimensionless). Default ITU-R BT.601 luma
+        (0.299, 0.587, 0.114), the usual "gray-scale"; the thesis does not specify.
+    diffusion : DiffusionParams
+        Perona-Malik smoothing [56].
+    """
+
+    weights: tuple = (0.299, 0.587, 0.114)
+    diffusion: DiffusionParams = DiffusionParams()
+
+    def __post_init__(self):
+        if len(self.weights) != 3 or any(x < 0 for x in self.weights) or sum(self.weights) <= 0:
+            raise ValueError(f"weights must be three non-negative numbers with a positive sum; got {self.weights!r}.")
+
+
+def intensity_image(image: np.ndarray, params: IntensityParams = IntensityParams()) -> np.ndarray:
+    """Gray-scale image, anisotropically diffused and normalised to [0, 1] (section 2.1 step 3).
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        ``(H, W, 3)`` RGB, uint8 or float in [0, 1].
+    params : IntensityParams
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` float32 in [0, 1] (min-max normalised; a constant image gives zeros).
+    """
+    rgb = check_image(image)
+    wts = np.asarray(params.weights, np.float32) / np.float32(sum(params.weights))
+    g = cv2.transform(rgb, wts[None, :])  # weighted sum of R, G, B per pixel
+    g = anisotropic_diffusion(g, params.diffusion)
+    lo, hi = float(g.min()), float(g.max())
+    if hi - lo < 1e-9:
+        return np.zeros_like(g)
+    return ((g - lo) * np.float32(1.0 / (hi - lo))).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class StageParams:
+    """Parameters of every appearance stage, bundled (each a frozen dataclass with thesis defaults).
+
+    Attributes
+    ----------
+    intensity : IntensityParams
+        Section 2.1 step 3.
+    cdm : CDMParams
+        Section 2.2.2.
+    energy : EdgeEnergyParams
+        Section 2.3 (Gabor bank and hysteresis).
+    edgeflow : EdgeFlowParams
+        Section 2.4.2.
+    gabor_edges : GaborEdgeParams
+        Section 2.5.
+    masks : EdgeMaskParams
+        Section 2.6.1.
+    """
+
+    intensity: IntensityParams = IntensityParams()
+    cdm: CDMParams = CDMParams()
+    energy: EdgeEnergyParams = EdgeEnergyParams()
+    edgeflow: EdgeFlowParams = EdgeFlowParams()
+    gabor_edges: GaborEdgeParams = GaborEdgeParams()
+    masks: EdgeMaskParams = EdgeMaskParams()
+
+
+@dataclass
+class Stages:
+    """All intermediate maps of one image (sections 2.1-2.6). Shapes: H x W of the image, K orientations.
+
+    Attributes
+    ----------
+    image : (H, W, 3) float32 RGB in [0, 1].
+    intensity : (H, W) float32, diffused and normalised (section 2.1).
+    cdm : (H, W) float32 colour distance map in [0, 1], low = tree-coloured (section 2.2.2).
+    gabor_intensity, gabor_cdm : (K, H, W) float32 edge energies |O_1n| at the larger scale (2.3.2).
+    gabor_fused_raw : (K, H, W) float32 their sum per orientation, before hysteresis.
+    gabor_fused : (K, H, W) float32 after hysteresis (2.3.2 step 4).
+    vertical_energy : (H, W) float32, ``gabor_fused[0]`` (orientation theta = 0: vertical edges),
+        used by sections 2.5 and 2.7.3.
+    edge_probability : (2K, H, W) float32 combined P(s, theta_i), theta_i = i pi / K (2.4.2 step 2.1).
+    edge_probability_intensity, edge_probability_cdm : (H, W) float32 P(s, 0) per map (Figure 2.13).
+    flow : (H, W) complex64 initial edge flow (Eq. 2.24); ``flow_stable`` after propagation.
+    flow_iterations : int, propagation iterations run.
+    edgeflow_edges : (H, W) bool, Modified Edge Flow edges, thinned (2.4.2).
+    gabor_edges : (H, W) bool, row-wise maxima of ``vertical_energy`` (2.5).
+    doog_intensity, doog_cdm : (H, W) float32 horizontal DooG responses (Figure 2.17).
+    mask_intensity, mask_cdm : (H, W) int8 labels +1 / -1 / 0 (2.6.1, Figure 2.18).
+    timings : dict of str to float, milliseconds per stage and ``total`` (wall clock of the whole
+        call). Stages run on two threads overlap: ``cdm`` overlaps ``intensity``, and
+        ``edgeflow_probabilities`` and ``masks`` overlap ``gabor``, so the parts sum to more than
+        ``total``; ``edgeflow`` is the remainder of the edge flow (Eq. 2.23-2.24, propagation,
+        boundaries, thinning).
+    params : StageParams used.
+    """
+
+    image: np.ndarray
+    intensity: np.ndarray
+    cdm: np.ndarray
+    gabor_intensity: np.ndarray
+    gabor_cdm: np.ndarray
+    gabor_fused_raw: np.ndarray
+    gabor_fused: np.ndarray
+    vertical_energy: np.ndarray
+    edge_probability: np.ndarray
+    edge_probability_intensity: np.ndarray
+    edge_probability_cdm: np.ndarray
+    flow: np.ndarray
+    flow_stable: np.ndarray
+    flow_iterations: int
+    edgeflow_edges: np.ndarray
+    gabor_edges: np.ndarray
+    doog_intensity: np.ndarray
+    doog_cdm: np.ndarray
+    mask_intensity: np.ndarray
+    mask_cdm: np.ndarray
+    timings: dict = field(default_factory=dict)
+    params: StageParams = field(default_factory=StageParams)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return self.intensity.shape
+
+
+def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
+                   params: StageParams | None = None) -> Stages:
+    """Run every appearance stage of the detector on one image and keep all intermediate maps.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        ``(H, W, 3)`` RGB, uint8 or float in [0, 1] (see :func:`landmarks.check_image`).
+    color_model : ColorModel, optional
+        Tree colour model; ``None`` uses the shipped default (:meth:`ColorModel.default`).
+    params : StageParams, optional
+        Parameters of every stage; ``None`` uses the thesis defaults.
+
+    Returns
+    -------
+    Stages
+
+    Notes
+    -----
+    1. Intensity image, diffused, normalised (2.1 step 3).
+    2. Colour distance map (2.2.2, Eq. 2.7-2.8).
+    3. Odd Gabor edge energies of both maps at the larger scale, fused, hysteresis (2.3).
+    4. Modified Edge Flow (2.4.2).
+    5. Gabor-based vertical edges (2.5).
+    6. Edge classification masks of both maps (2.6.1).
+
+    References
+    ----------
+    Thesis sections 2.1-2.6, Figure 2.2.
+    """
+    params = StageParams() if params is None else params
+    if not isinstance(params, StageParams):
+        raise TypeError(f"params must be a StageParams or None; got {type(params).__name__}.")
+    if color_model is not None and not isinstance(color_model, ColorModel):
+        raise TypeError(f"color_model must be a ColorModel or None; got {type(color_model).__name__}.")
+    t = {}
+    t0 = time.perf_counter()
+    rgb = check_image(image)
+    model = ColorModel.default() if color_model is None else color_model
+    t["validate"] = (time.perf_counter() - t0) * 1e3
+
+    # The intensity image and the colour distance map are independent: compute them on two threads
+    # (numpy and OpenCV release the GIL), one per core of the target machine.
+    def _timed(f, *a):
+        ts = time.perf_counter()
+        r = f(*a)
+        return r, (time.perf_counter() - ts) * 1e3
+
+    fut = _POOL.submit(_timed, color_distance_map, rgb, model, params.cdm)
+    inten, t["intensity"] = _timed(intensity_image, rgb, params.intensity)
+    cdm, t["cdm"] = fut.result()
+    t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
+
+    # Edge-flow probabilities and edge masks need only the two maps: run them on the second thread
+    # while this one computes the Gabor energies.
+    def _side():
+        ts = time.perf_counter()
+        pr = edge_flow_probabilities(inten, cdm, params.energy.gabor.n_orientations, params.edgeflow)
+        tp = (time.perf_counter() - ts) * 1e3
+        ts = time.perf_counter()
+        mi_, ri_ = edge_classification_mask(inten, params.masks, return_response=True)
+        mc_, rc_ = edge_classification_mask(cdm, params.masks, return_response=True)
+        return pr, tp, (mi_, ri_, mc_, rc_), (time.perf_counter() - ts) * 1e3
+
+    fut = _POOL.submit(_side)
+    t1 = time.perf_counter()
+    en = edge_energies(inten, cdm, params.energy)
+    t["gabor"] = (time.perf_counter() - t1) * 1e3
+    pr, t["edgeflow_probabilities"], (mi, ri, mc, rc), t["masks"] = fut.result()
+
+    t1 = time.perf_counter()
+    ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
+    ef.update(pr)
+    t["edgeflow"] = (time.perf_counter() - t1) * 1e3
+
+    t1 = time.perf_counter()
+    vert = en["fused"][0]
+    gedges = gabor_vertical_edges(vert, params.gabor_edges)
+    t["gabor_edges"] = (time.perf_counter() - t1) * 1e3
+    t["total"] = (time.perf_counter() - t0) * 1e3
+
+    return Stages(image=rgb, intensity=inten, cdm=cdm, gabor_intensity=en["intensity"], gabor_cdm=en["cdm"],
+                  gabor_fused_raw=en["fused_raw"], gabor_fused=en["fused"], vertical_energy=vert,
+                  edge_probability=ef["probability"], edge_probability_intensity=ef["probability_intensity"],
+                  edge_probability_cdm=ef["probability_cdm"], flow=ef["flow"], flow_stable=ef["flow_stable"],
+                  flow_iterations=int(ef["iterations"]), edgeflow_edges=ef["edges"], gabor_edges=gedges,
+                  doog_intensity=ri, doog_cdm=rc, mask_intensity=mi, mask_cdm=mc, timings=t, params=params)
+
+
+def _overlay(rgb: np.ndarray, edges: np.ndarray, color=(1.0, 0.1, 0.1)) -> np.ndarray:
+    out = rgb.copy()
+    k = cv2.dilate(edges.astype(np.uint8), np.ones((2, 2), np.uint8)).astype(bool)
+    out[k] = color
+    return out
+
+
+def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
+    """Write PNG panels of every stage, like the thesis's figures 2.4 and 2.10-2.18.
+
+    Parameters
+    ----------
+    stages : Stages
+        Output of :func:`compute_stages`.
+    out_dir : str or pathlib.Path
+        Directory (created if needed).
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written, in order: ``fig2_4_color_transform.png`` (image, intensity, CDM),
+        ``fig2_10_gabor_responses.png`` (intensity energies at the K orientations),
+        ``fig2_12_edge_energy_vertical.png`` (vertical energies of intensity, CDM, fused before and
+        after hysteresis), ``fig2_13_edge_probability.png`` (P(s, 0) of intensity, CDM, combined),
+        ``fig2_14_edgeflow_edges.png``, ``fig2_15_gabor_edges.png``,
+        ``fig2_17_edge_masks.png`` (DooG responses) and ``fig2_18_labeled_masks.png``.
+    """
+    if not isinstance(stages, Stages):
+        raise TypeError(f"stages must be a Stages (from compute_stages); got {type(stages).__name__}.")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    h, w = stages.shape
+    k = stages.gabor_fused.shape[0]
+    written = []
+
+    def panel(name, items, suptitle):
+        n = len(items)
+        fig, axes = plt.subplots(1, n, figsize=(3.2 * n * w / max(h, w) + 0.5, 3.2 * h / max(h, w) + 0.8),
+                                 squeeze=False)
+        for ax, (img, title, kw) in zip(axes[0], items):
+            ax.imshow(img, **kw)
+            ax.set_title(title, fontsize=8)
+            ax.axis("off")
+        fig.suptitle(suptitle, fontsize=9)
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+
+    gray = {"cmap": "gray"}
+    panel("fig2_4_color_transform.png",
+          [(stages.image, "(a) image", {}), (stages.intensity, "(b) intensity (diffused)", gray),
+           (stages.cdm, "(c) colour distance map", {"cmap": "gray", "vmin": 0, "vmax": 1})],
+          "Fig. 2.4: colour transformation (dark = tree-coloured)")
+    panel("fig2_10_gabor_responses.png",
+          [(stages.gabor_intensity[n], f"theta = {180 * n / k:.0f} deg", gray) for n in range(k)],
+          "Fig. 2.10: odd Gabor edge energy of the intensity image (larger scale)")
+    panel("fig2_12_edge_energy_vertical.png",
+          [(stages.gabor_intensity[0], "(a) intensity", gray), (stages.gabor_cdm[0], "(b) colour distance", gray),
+           (stages.gabor_fused_raw[0], "(c) fused, before hysteresis", gray),
+           (stages.gabor_fused[0], "(d) fused, after hysteresis", gray)],
+          "Fig. 2.12: edge energy at the vertical orientation")
+    prob0 = stages.edge_probability[0]
+    panel("fig2_13_edge_probability.png",
+          [(stages.edge_probability_intensity, "intensity P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
+           (stages.edge_probability_cdm, "colour P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
+           (prob0, "weighted sum", {"cmap": "gray", "vmin": 0, "vmax": 1})],
+          "Fig. 2.13: edge probability at the vertical orientation")
+    panel("fig2_14_edgeflow_edges.png",
+          [(stages.edgeflow_edges, f"edge map ({stages.flow_iterations} propagation iterations)", gray),
+           (_overlay(stages.image, stages.edgeflow_edges), "overlay", {})],
+          "Fig. 2.14: quasi-vertical edges, Modified Edge Flow")
+    panel("fig2_15_gabor_edges.png",
+          [(stages.vertical_energy, "(a) vertical Gabor energy", gray),
+           (stages.gabor_edges, "(b) row-wise local maxima", gray)],
+          "Fig. 2.15: Gabor-based edges")
+    lim_i = float(np.abs(stages.doog_intensity).max()) or 1.0
+    lim_c = float(np.abs(stages.doog_cdm).max()) or 1.0
+    panel("fig2_17_edge_masks.png",
+          [(stages.doog_intensity, "intensity edge mask", {"cmap": "gray", "vmin": -lim_i, "vmax": lim_i}),
+           (stages.doog_cdm, "colour edge mask", {"cmap": "gray", "vmin": -lim_c, "vmax": lim_c})],
+          "Fig. 2.17: horizontal DooG responses (bright +, dark -)")
+    panel("fig2_18_labeled_masks.png",
+          [(stages.mask_intensity, "intensity: +1 white, 0 gray, -1 black", {"cmap": "gray", "vmin": -1, "vmax": 1}),
+           (stages.mask_cdm, "colour: +1 white, 0 gray, -1 black", {"cmap": "gray", "vmin": -1, "vmax": 1})],
+          "Fig. 2.18: labelled edge masks")
+    return written
