@@ -125,8 +125,8 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
     1. Bark: two textures per species present; each tree gets its own material (texture variant times
        an RGB tint), so colour varies within and between trees.
     2. Ground: a tiling texture, ``trunk_colour_share`` of it painted in the scene's bark colours.
-       With ``match_trunk_luminance`` ground, sky and fog are scaled to the mean bark luminance
-       (Rec. 601), keeping their chroma.
+       With ``match_trunk_luminance`` ground, sky and fog are scaled (keeping their chroma) so that
+       their rendered luminance (Rec. 601) matches the trunks' under the scene's lighting.
     3. Sun: a directional light with optional shadows. Ambient light comes from the headlight
        (ambient = ``lighting.ambient``, a faint 0.06 diffuse): MuJoCo's shadows also remove a light's
        own ambient term, which left shadows pitch black.
@@ -153,9 +153,18 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
     g = tx.ground_texture(gs.kind, rng, trunk_cols[:12], gs.trunk_colour_share)
     sky_top, sky_hor = (np.array(c) for c in _SKY[spec.sky.kind])
     if gs.match_trunk_luminance:
-        g = np.clip(g * (L_trunk / max(tx.luminance(tx.mean_colour(g)), 1e-6)), 0, 1)
-        sky_top = np.clip(sky_top * L_trunk / tx.luminance(sky_top), 0, 1)
-        sky_hor = np.clip(sky_hor * L_trunk / tx.luminance(sky_hor), 0, 1)
+        # Match what is rendered, not only the texture: a vertical trunk receives ambient plus on
+        # average cos(el) / pi of the sun over its visible half, level ground ambient plus sin(el) of
+        # it (+ the faint headlight); the sky is unlit, so it takes the trunk's rendered luminance.
+        li = spec.lighting
+        el = math.radians(li.sun_elevation_deg)
+        e_trunk = li.ambient + 0.06 * 0.7 + li.sun_intensity * math.cos(el) / math.pi
+        e_ground = li.ambient + 0.06 * 0.3 + li.sun_intensity * math.sin(el)
+        target_g = L_trunk * e_trunk / e_ground
+        g = np.clip(g * (target_g / max(tx.luminance(tx.mean_colour(g)), 1e-6)), 0, 1)
+        L_sky = min(L_trunk * e_trunk, 0.95)
+        sky_top = np.clip(sky_top * L_sky / tx.luminance(sky_top), 0, 1)
+        sky_hor = np.clip(sky_hor * L_sky / tx.luminance(sky_hor), 0, 1)
     assets["ground.png"] = tx.to_png(g)
     tex_xml.append('<texture name="ground" type="2d" file="ground.png"/>')
     tile = {"grass": 3.0, "litter": 3.0, "moss": 3.0, "pavement": 4.0}[gs.kind]
