@@ -1,0 +1,69 @@
+import json
+import math
+
+import numpy as np
+import pytest
+
+from slam._closed_loop import LoopParams, closed_loop, detect_run, odometry_covariance
+from slam._oracle import OracleParams
+
+NOISE = {"xy_sigma_per_sqrt_m": 0.02, "theta_sigma_per_sqrt_m": 0.005, "theta_sigma_per_sqrt_rad": 0.02}
+
+
+def test_odometry_covariance_follows_the_simulator_model():
+    u = (0.25, 0.0, 0.1)
+    Q = odometry_covariance(u, NOISE, floor_xy=0.0, floor_theta=0.0)
+    expected = np.diag([0.02 ** 2 * 0.25, 0.02 ** 2 * 0.25, 0.005 ** 2 * 0.25 + 0.02 ** 2 * 0.1])
+    np.testing.assert_allclose(Q, expected, rtol=1e-12)
+    Q0 = odometry_covariance((0, 0, 0), NOISE, 1e-3, 1e-4)
+    assert np.all(np.diag(Q0) > 0), np.diag(Q0)
+    with pytest.raises(ValueError, match="odometry_noise: missing key"):
+        odometry_covariance(u, {})
+
+
+def test_loop_params_refuse_bad_combinations():
+    with pytest.raises(ValueError, match="needs detector='oracle'"):
+        LoopParams(detector="edgeflow", association="known")
+    with pytest.raises(ValueError, match="backends"):
+        LoopParams(backends=("kalman",))
+    with pytest.raises(ValueError, match="detector"):
+        LoopParams(detector="yolo")
+
+
+def test_oracle_loop_writes_protocol_outputs(small_run, tmp_path):
+    params = LoopParams(detector="oracle", association="known")
+    res = closed_loop(small_run, params, tmp_path, progress=False)
+    for name in ("ekf", "gtsam"):
+        d = tmp_path / name
+        lines = (d / "trajectory.tum").read_text().strip().splitlines()
+        assert len(lines) == small_run.n_frames, (len(lines), small_run.n_frames)
+        assert len(lines[0].split()) == 8
+        assert (d / "landmarks.csv").read_text().startswith("landmark_id,x,y,cov_xx,cov_xy,cov_yy,n_obs,tree_id")
+        m = json.loads((d / "metrics.json").read_text())
+        for key in ("ate_rmse_m", "ate_rmse_aligned_m", "map_rmse_m", "spurious_landmarks", "runtime_s"):
+            assert key in m, key
+        assert m["spurious_landmarks"] == 0, m
+    assert res.detector_score["F"] == 0 and res.detector_score["C"] == res.detector_score["N"] > 0
+
+
+def test_detection_cache_resumes(small_run, tmp_path, monkeypatch):
+    """Frames whose detections are on disk are not detected again (an interrupted run resumes)."""
+    import landmarks
+
+    params = LoopParams(detector="gabor", backends=("ekf",))
+    first, score1 = detect_run(small_run, params, tmp_path, progress=False)
+    assert len(list((tmp_path / "detections").glob("*.json"))) == small_run.n_frames
+    (tmp_path / "detections" / "000005.json").unlink()
+    calls = []
+    real = landmarks.detect_trunks
+
+    def counting(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(landmarks, "detect_trunks", counting)
+    second, score2 = detect_run(small_run, params, tmp_path, progress=False)
+    assert len(calls) == 1, f"expected one frame re-detected, got {len(calls)}"
+    assert score1["C"] == score2["C"] and score1["F"] == score2["F"], (score1, score2)
+    for a, b in zip(first, second):
+        np.testing.assert_allclose(a.bases, b.bases, atol=1e-9)
