@@ -86,6 +86,13 @@ class SymmetryParams:
         Colour check and colour edge mask (False for the Asmar baseline).
     use_masks : bool
         Edge-mask tables 2.5-2.7 (False for the Asmar baseline).
+    select_both : bool
+        A pair is selected when its strength is within ``selection`` of the best of both its
+        contours (True) or of either (False). The thesis keeps "the maximum ... for each edge
+        contour" without saying which.
+    one_per_set : bool
+        Each equivalence set is represented by one pair, its strongest mutually maximal pair
+        (True, the thesis's wording), or by all its mutually maximal pairs (False).
     """
 
     max_opening: float = np.pi / 8  # radians
@@ -101,6 +108,8 @@ class SymmetryParams:
     end_fit: int = 15  # pixels
     use_color: bool = True
     use_masks: bool = True
+    select_both: bool = True
+    one_per_set: bool = True
 
     def __post_init__(self) -> None:
         for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect"):
@@ -412,7 +421,10 @@ def group_symmetry(
     def within(S, b):
         return S >= b - abs(b) * p.selection
 
-    selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) and within(v[0], best[k[1]])}
+    if p.select_both:
+        selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) and within(v[0], best[k[1]])}
+    else:
+        selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) or within(v[0], best[k[1]])}
     parent = list(range(n))
 
     def find(a):
@@ -438,11 +450,15 @@ def group_symmetry(
                 if c not in bi or S > bi[c][0]:
                     bi[c] = (S, k)
         mutual = [k for k in pairs if bi[k[0]][1] == k and bi[k[1]][1] == k]
-        k = max(mutual or pairs, key=lambda kk: selected[kk][0])
-        S, m = selected[k]
-        L, R = contours[k[0]], contours[k[1]]
-        base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
-        top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
-        out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(m["d_d"]), base, top))
+        if p.one_per_set or not mutual:
+            reps = [max(mutual or pairs, key=lambda kk: selected[kk][0])]
+        else:
+            reps = mutual
+        for k in reps:
+            S, m = selected[k]
+            L, R = contours[k[0]], contours[k[1]]
+            base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
+            top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
+            out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(m["d_d"]), base, top))
     out.sort(key=lambda t: -t.strength)
     return out

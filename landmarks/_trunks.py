@@ -39,7 +39,11 @@ class ChoiceParams:
         thesis gives "some ratio"; 0.25 keeps the trunks of trees up to about four times
         farther than the nearest one.
     apply_base_rule : bool
-        Apply the base rule (thesis: yes).
+        Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
+        tree twice as far as the nearest has its base higher in the image and is about half as
+        tall, so the rule removes every tree beyond twice the nearest one's distance, while the
+        ground truth of PROTOCOL.md counts such trees as salient (measured on park, seed 1, 20
+        frames, edgeflow: recall 0.564 with the rule, 0.667 without, no false alarm either way).
     """
 
     tol: float = 2.0  # pixels
@@ -49,7 +53,7 @@ class ChoiceParams:
     merge_gap: float = float("inf")  # pixels
     base_rule_ratio: float = 0.5  # dimensionless
     min_length_ratio: float = 0.25  # dimensionless
-    apply_base_rule: bool = True
+    apply_base_rule: bool = False
 
 
 def _length(t: SymmetricPair) -> float:
