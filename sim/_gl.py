@@ -13,7 +13,7 @@ import os
 import subprocess
 import sys
 
-__all__ = ["select_backend", "gl_error", "BACKEND_PACKAGES"]
+__all__ = ["select_backend", "import_mujoco", "make_renderer", "gl_error", "BACKEND_PACKAGES"]
 
 #: Debian/Ubuntu packages that provide each backend's libraries.
 BACKEND_PACKAGES = {
@@ -105,10 +105,21 @@ def select_backend(candidates=("egl", "osmesa")) -> str:
     raise gl_error(list(candidates), detail)
 
 
+def import_mujoco():
+    """``import mujoco`` after :func:`select_backend`; a broken GL backend (``import mujoco`` itself
+    fails then, inside PyOpenGL) becomes :func:`gl_error`."""
+    select_backend()
+    try:
+        import mujoco
+    except (ImportError, AttributeError, OSError) as exc:
+        backend = os.environ.get("MUJOCO_GL", "egl") or "egl"
+        raise gl_error([backend], f"{type(exc).__name__}: {exc}") from exc
+    return mujoco
+
+
 def make_renderer(model, height: int, width: int):
     """``mujoco.Renderer(model, height, width)``, with backend failures turned into :func:`gl_error`."""
-    select_backend()
-    import mujoco
+    mujoco = import_mujoco()
 
     try:
         return mujoco.Renderer(model, height, width)

@@ -1,5 +1,8 @@
 """Run directories (PROTOCOL.md, format ``trunkslam-run/1``): the one writer and the one reader.
 
+Numbers in the CSV files are written with ``repr`` (shortest text that reads back to the same
+float), so poses, odometry and tree geometry round-trip exactly.
+
 Layout::
 
     RUN/run.json  trees.csv  poses.csv  odometry.csv  frames/NNNNNN.png  masks/NNNNNN.png  labels/NNNNNN.json
@@ -53,7 +56,7 @@ def write_trees_csv(run_dir, trees) -> Path:
         w.writerow(TREE_CSV_FIELDS)
         for t in trees:
             row = t.csv_row() if hasattr(t, "csv_row") else t
-            w.writerow([int(row["tree_id"])] + [f"{float(row[k]):.6f}" for k in TREE_CSV_FIELDS[1:7]]
+            w.writerow([int(row["tree_id"])] + [repr(float(row[k])) for k in TREE_CSV_FIELDS[1:7]]
                        + [row["kind"]])
     return p
 
@@ -66,7 +69,7 @@ def write_poses_csv(run_dir, times, poses) -> Path:
         w = csv.writer(f)
         w.writerow(("frame", "t", "x", "y", "theta"))
         for i, (t, q) in enumerate(zip(np.asarray(times, float), P)):
-            w.writerow([i, f"{t:.6f}", f"{q[0]:.9f}", f"{q[1]:.9f}", f"{q[2]:.9f}"])
+            w.writerow([i, repr(float(t)), repr(float(q[0])), repr(float(q[1])), repr(float(q[2]))])
     return p
 
 
@@ -78,7 +81,7 @@ def write_odometry_csv(run_dir, odometry) -> Path:
         w = csv.writer(f)
         w.writerow(("frame", "dx", "dy", "dtheta"))
         for i, z in enumerate(Z):
-            w.writerow([i, f"{z[0]:.9f}", f"{z[1]:.9f}", f"{z[2]:.9f}"])
+            w.writerow([i, repr(float(z[0])), repr(float(z[1])), repr(float(z[2]))])
     return p
 
 

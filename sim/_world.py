@@ -10,7 +10,7 @@ import numpy as np
 from scipy import ndimage
 
 from sim._camera import PinholeCamera, world_to_robot
-from sim._gl import make_renderer, select_backend
+from sim._gl import import_mujoco, make_renderer
 from sim._layout import Layout, make_layout
 from sim._mjcf import build_mjcf
 from sim._traverse import OdometryNoise, Path2D, make_path
@@ -226,7 +226,7 @@ class World:
         return OdometryNoise.from_spec(self.spec.odometry)
 
     def _place(self, pose):
-        import mujoco
+        mujoco = import_mujoco()
 
         x, y, th = (float(v) for v in pose)
         self._data.mocap_pos[0] = (x, y, 0.0)
@@ -257,7 +257,7 @@ class World:
             seg = r.render()
         finally:
             r.disable_segmentation_rendering()
-        import mujoco
+        mujoco = import_mujoco()
 
         objid, objtype = seg[..., 0], seg[..., 1]
         is_geom = objtype == int(mujoco.mjtObj.mjOBJ_GEOM)
@@ -317,9 +317,7 @@ def build_world(spec, seed: int | None = None, size=None) -> World:
     camera = PinholeCamera.from_fovy(cam.width, cam.height, cam.fovy_deg, cam.height_m,
                                      math.radians(cam.pitch_deg))
     mj = build_mjcf(spec, layout, rng_tex, cam.width, cam.height)
-    select_backend()
-    import mujoco
-
+    mujoco = import_mujoco()
     model = mujoco.MjModel.from_xml_string(mj.xml, mj.assets)
     data = mujoco.MjData(model)
     lut = np.zeros(model.ngeom, np.uint16)
