@@ -17,6 +17,7 @@ __all__ = [
     "TABLE_2_7",
     "symmetry_strength",
     "pair_measures",
+    "contour_features",
     "trunk_region",
     "group_symmetry",
 ]
@@ -176,11 +177,25 @@ def _max_skew(c: np.ndarray) -> float:
     return float(np.max(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / n))
 
 
+_ROW_TABLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of a contour and the mean u in each (cached by array identity)."""
+    hit = _ROW_TABLES.get(id(c))
+    if hit is not None and hit[0] is c:
+        return hit[1], hit[2]
+    vr, inv = np.unique(c[:, 1], return_inverse=True)
+    ur = np.bincount(inv, weights=c[:, 0]) / np.bincount(inv)
+    if len(_ROW_TABLES) > 4096:
+        _ROW_TABLES.clear()
+    _ROW_TABLES[id(c)] = (c, vr, ur)
+    return vr, ur
+
+
 def _extended_u(c: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """u of contour c at rows; outside its rows extended along its end-point line (2.7.5.2)."""
-    v, u = c[:, 1], c[:, 0]
-    vr, inv = np.unique(v, return_inverse=True)
-    ur = np.bincount(inv, weights=u) / np.bincount(inv)
+    vr, ur = _row_table(c)
     out = np.interp(rows, vr, ur)
     d = c[-1] - c[0]
     slope = d[0] / d[1] if abs(d[1]) > 1e-9 else 0.0
@@ -221,7 +236,17 @@ def _color_fraction(left, right, cdm, thr) -> float:
     return float(np.count_nonzero(inside & (vals < thr))) / n
 
 
-def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15) -> dict:
+def contour_features(c: np.ndarray, end_fit: int = 15) -> dict:
+    """Per-contour quantities used by :func:`pair_measures` (computed once per contour)."""
+    return {
+        "bottom": end_direction(c, "bottom", n=end_fit),
+        "top": end_direction(c, "top", n=end_fit),
+        "skew": _max_skew(c),
+    }
+
+
+def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | None = None,
+                  f2: dict | None = None) -> dict:
     """All geometric attributes of a contour pair and the quantities of Eq. 2.27.
 
     Parameters
@@ -286,10 +311,10 @@ def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15) -> dict:
     AR = L_s / d_d if d_d > 0 else 0.0  # AR = L_s / delta_d
     d_theta = theta_oa  # delta_theta = arccos(v_s1 . v_s2)
     d_l = abs(l1 - l2) / max(l1, l2) if max(l1, l2) > 0 else 0.0  # delta_l
-    b1, b2 = end_direction(s1, "bottom", n=end_fit), end_direction(s2, "bottom", n=end_fit)
-    t1, t2 = end_direction(s1, "top", n=end_fit), end_direction(s2, "top", n=end_fit)
-    d_e = abs(float(_angle(b1, b2))) + abs(float(_angle(t1, t2)))  # delta_e = |d_e1| + |d_e2|
-    d_sk = abs(_max_skew(s1) - _max_skew(s2))  # delta_sk = |sk1 - sk2|
+    f1 = f1 if f1 is not None else contour_features(s1, end_fit)
+    f2 = f2 if f2 is not None else contour_features(s2, end_fit)
+    d_e = abs(float(_angle(f1["bottom"], f2["bottom"]))) + abs(float(_angle(f1["top"], f2["top"])))  # delta_e = |d_e1| + |d_e2|
+    d_sk = abs(f1["skew"] - f2["skew"])  # delta_sk = |sk1 - sk2|
     d_al = min(abs(P1[1] - P3[1]), abs(P2[1] - P4[1]))  # delta_al = min(|y1-y3|, |y2-y4|)
     d_or = min(proj1, proj2)  # delta_or = min(l1'/l1, l2'/l2)
     S = symmetry_strength(AR, d_theta, d_l, d_e, d_sk, d_or, L_s, d_d, d_al)
@@ -324,8 +349,21 @@ def verify_pair(
     mask_intensity: np.ndarray | None,
     mask_cdm: np.ndarray | None,
     p: SymmetryParams,
+    polarities: tuple[int, int, int, int] | None = None,
 ) -> bool:
-    """Consistency with image structure (section 2.7.5.2): colour check, then tables 2.5-2.7."""
+    """Consistency with image structure (section 2.7.5.2): colour check, then tables 2.5-2.7.
+
+    ``polarities`` = (S1 intensity, S2 intensity, S1 colour, S2 colour), if already known.
+    """
+    if p.use_masks:
+        if polarities is None:
+            polarities = (_polarity(s1, mask_intensity), _polarity(s2, mask_intensity),
+                          _polarity(s1, mask_cdm), _polarity(s2, mask_cdm))
+        pi1, pi2, pc1, pc2 = polarities
+        d_int = int(TABLE_2_6[pi1 + 1, pi2 + 1])
+        d_col = int(TABLE_2_5[pc1 + 1, pc2 + 1]) if p.use_color else UNKNOWN
+        if p.use_color and int(TABLE_2_7[d_int, d_col]) != ACCEPT:
+            return False  # cheap mask decision first
     if p.use_color:
         if cdm is None:
             raise ValueError("cdm: the colour distance map is required when use_color is True")
@@ -333,8 +371,6 @@ def verify_pair(
             return False
     if not p.use_masks:
         return True
-    d_int = int(TABLE_2_6[_polarity(s1, mask_intensity) + 1, _polarity(s2, mask_intensity) + 1])
-    d_col = int(TABLE_2_5[_polarity(s1, mask_cdm) + 1, _polarity(s2, mask_cdm) + 1]) if p.use_color else UNKNOWN
     if not p.use_color:
         return d_int != REJECT
     return int(TABLE_2_7[d_int, d_col]) == ACCEPT
@@ -402,13 +438,37 @@ def group_symmetry(
     longer = np.maximum(lens[:, None], lens[None, :])
     shorter = np.minimum(lens[:, None], lens[None, :])
     size_ok = (longer > p.min_longer) & (shorter >= p.min_length_ratio * longer)
-    ii, jj = np.nonzero(left_of & rows_overlap & opening & size_ok)
+    # loose bounds of constraints 3, 6 and 7 with the mean horizontal distance du standing in for
+    # delta_d and the row overlap for the axis segment (quasi-vertical contours)
+    du = mu[None, :] - mu[:, None]
+    ov = np.minimum(bots[:, None, 1], bots[None, :, 1]) - np.maximum(tops[:, None, 1], tops[None, :, 1])
+    span = np.maximum(bots[:, None, 1], bots[None, :, 1]) - np.minimum(tops[:, None, 1], tops[None, :, 1])
+    dv = np.maximum(d[:, 1], 1.0)
+    proj_ok = (ov >= 0.8 * p.min_projection * dv[:, None]) & (ov >= 0.8 * p.min_projection * dv[None, :])
+    dist_ok = (du > 0.5 * p.min_distance) & (du < 2.0 * span / max(p.min_aspect, 1e-9) + 10.0)
+    ii, jj = np.nonzero(left_of & rows_overlap & opening & size_ok & proj_ok & dist_ok)
     strengths: dict[tuple[int, int], tuple[float, dict]] = {}
+    feats: dict[int, dict] = {}
+
+    pols: dict[tuple[int, int], int] = {}
+
+    def pol(k: int, mask) -> int:
+        key = (k, id(mask))
+        if key not in pols:
+            pols[key] = _polarity(contours[k], mask)
+        return pols[key]
+
+    def feat(k: int) -> dict:
+        if k not in feats:
+            feats[k] = contour_features(contours[k], p.end_fit)
+        return feats[k]
+
     for i, j in zip(ii.tolist(), jj.tolist()):
-        m = pair_measures(contours[i], contours[j], p.end_fit)
+        m = pair_measures(contours[i], contours[j], p.end_fit, feat(i), feat(j))
         if not _passes_geometry(m, p):
             continue
-        if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p):
+        if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
+                           (pol(i, mask_intensity), pol(j, mask_intensity), pol(i, mask_cdm), pol(j, mask_cdm))):
             continue
         strengths[(i, j)] = (m["S"], m)
     if not strengths:
