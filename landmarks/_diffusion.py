@@ -101,35 +101,32 @@ def anisotropic_diffusion(image_map: np.ndarray, params: DiffusionParams = Diffu
     if params.iterations == 0:
         return u
     kappa = params.kappa if params.kappa is not None else _auto_kappa(u, params.kappa_quantile)
-    inv_k2 = np.float32(1.0 / (kappa * kappa))
-    lam = np.float32(params.step)
+    lam = float(params.step)
+    a = np.float32(1.0 / (lam * kappa * kappa))
+    b = np.float32(1.0 / lam)
     h, w = u.shape
     dx = np.empty((h, w - 1), np.float32)  # I(u+1) - I(u): flux between horizontal neighbours
     dy = np.empty((h - 1, w), np.float32)
     cx = np.empty_like(dx)
     cy = np.empty_like(dy)
+    quadratic = params.conduction == "quadratic"
     for _ in range(params.iterations):
         np.subtract(u[:, 1:], u[:, :-1], out=dx)
         np.subtract(u[1:, :], u[:-1, :], out=dy)
-        # conduction g(|nabla I|), [56] Eq. (12) (exponential) or (13) (quadratic)
-        np.multiply(dx, dx, out=cx)
-        cx *= inv_k2
-        np.multiply(dy, dy, out=cy)
-        cy *= inv_k2
-        if params.conduction == "quadratic":
-            cx += 1.0
-            np.reciprocal(cx, out=cx)
-            cy += 1.0
-            np.reciprocal(cy, out=cy)
-        else:
-            np.negative(cx, out=cx)
-            np.exp(cx, out=cx)
-            np.negative(cy, out=cy)
-            np.exp(cy, out=cy)
-        cx *= dx  # flux c * nabla I
-        cy *= dy
-        cx *= lam
-        cy *= lam
+        for d, c in ((dx, cx), (dy, cy)):
+            np.multiply(d, d, out=c)
+            if quadratic:
+                # lambda * g * nabla I with g = 1 / (1 + (|nabla I| / K)^2), [56] Eq. (13):
+                # = nabla I / (1 / lambda + nabla I^2 / (lambda K^2))
+                c *= a
+                c += b
+                np.divide(d, c, out=c)
+            else:
+                # lambda * exp(-(|nabla I| / K)^2) * nabla I, [56] Eq. (12)
+                c *= np.float32(-lam * a)
+                np.exp(c, out=c)
+                c *= d
+                c *= np.float32(lam)
         # I += lambda * (c_E nabla_E + c_W nabla_W + c_S nabla_S + c_N nabla_N); zero flux at borders
         u[:, :-1] += cx
         u[:, 1:] -= cx

@@ -197,26 +197,30 @@ def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
     # a start i + K gives -C_i (E periodic in pi). Real and imaginary parts in float32.
     cos = np.cos(np.pi * np.arange(k) / k).astype(np.float32)
     sin = np.sin(np.pi * np.arange(k) / k).astype(np.float32)
-    cx = np.zeros(energies.shape[1:], np.float32)
-    cy = np.zeros(energies.shape[1:], np.float32)
-    for n in range(k):
+    half = np.float32(k / 2.0)
+    # running best over starts i < K, kept with arithmetic blends (no branchy where/choose):
+    # best value |S_i - K/2|, S at the best start, and the candidate vector C_i there
+    cx = cos[0] * energies[0]
+    cy = sin[0] * energies[0]
+    for n in range(1, k):
         cx += cos[n] * energies[n]
         cy += sin[n] * energies[n]
-    half = np.float32(k / 2.0)
-    best_val = np.abs(s_cur - half)  # max(S_i, K - S_i) - K/2
-    flip = s_cur < half  # the complementary start i + K wins
-    fx = np.where(flip, -cx, cx)
-    fy = np.where(flip, -cy, cy)
+    s_best = s_cur.copy()
+    best_val = np.abs(s_cur - half)
+    fx, fy = cx.copy(), cy.copy()
     for i in range(1, k):
         s_cur = s_cur - p[i - 1] + p[i - 1 + k]
-        cx = cx - (2 * cos[i - 1]) * energies[i - 1]
-        cy = cy - (2 * sin[i - 1]) * energies[i - 1]
+        cx -= (2 * cos[i - 1]) * energies[i - 1]
+        cy -= (2 * sin[i - 1]) * energies[i - 1]
         val = np.abs(s_cur - half)
-        upd = val > best_val  # strict: ties keep the lowest start index, like argmax
+        upd = np.greater(val, best_val).view(np.uint8).astype(np.float32)  # strict: ties keep lower i
         np.maximum(best_val, val, out=best_val)
-        fl = s_cur < half
-        np.copyto(fx, np.where(fl, -cx, cx), where=upd)
-        np.copyto(fy, np.where(fl, -cy, cy), where=upd)
+        s_best += upd * (s_cur - s_best)
+        fx += upd * (cx - fx)
+        fy += upd * (cy - fy)
+    sign = np.float32(1.0) - np.float32(2.0) * np.less(s_best, half).view(np.uint8).astype(np.float32)
+    fx *= sign  # the complementary start i + K (S = K - S_i) gives -C_i
+    fy *= sign
     out = np.empty(fx.shape, np.complex64)
     out.real = fx
     out.imag = fy
@@ -494,14 +498,32 @@ def edge_flow_probabilities(intensity: np.ndarray, cdm: np.ndarray, n_orientatio
         ``probability`` ((2K, H, W) combined, Eq. 2.22), ``probability_intensity`` and
         ``probability_cdm`` (P(s, 0) of each map, (H, W), for Figure 2.13).
     """
-    wc = np.float32(params.weight_cdm)
-    prob_i = edge_probabilities([intensity], [1.0], n_orientations, params.sigma, params.offset)
-    prob_c = edge_probabilities([cdm], [1.0], n_orientations, params.sigma, params.offset)
-    p0_i, p0_c = prob_i[0].copy(), prob_c[0].copy()
-    prob_i *= np.float32(1.0) - wc  # Eq. 2.22: P = sum_a w(a) P_a
-    prob_c *= wc
-    prob_i += prob_c
-    return {"probability": prob_i, "probability_intensity": p0_i, "probability_cdm": p0_c}
+    k = n_orientations
+    offs = direction_offsets(k, params.offset)
+    r = max(max(abs(du), abs(dv)) for du, dv in offs)
+    eps = np.float32(1e-9)
+    h, w = intensity.shape
+    prob = np.empty((2 * k, h, w), np.float32)
+    p0 = []
+    for a, (mp, wa) in enumerate(((intensity, 1.0 - params.weight_cdm), (cdm, params.weight_cdm))):
+        sm = cv2.GaussianBlur(mp, (0, 0), params.sigma, borderType=cv2.BORDER_REPLICATE)  # I_sigma
+        pad = cv2.copyMakeBorder(sm, r, r, r, r, cv2.BORDER_REPLICATE)
+        for i in range(k):
+            (du1, dv1), (du2, dv2) = offs[i], offs[i + k]
+            e1 = cv2.absdiff(pad[r + dv1:r + dv1 + h, r + du1:r + du1 + w], sm)  # Eq. 2.18, theta
+            e2 = cv2.absdiff(pad[r + dv2:r + dv2 + h, r + du2:r + du2 + w], sm)  # theta + pi
+            tot = cv2.add(e1, e2)
+            tot += eps
+            pa = cv2.divide(e1 + np.float32(0.5) * eps, tot)  # Eq. 2.20 (1/2 where both vanish)
+            if i == 0:
+                p0.append(pa.copy())
+            if a == 0:
+                prob[i] = pa
+                prob[i] *= np.float32(wa)
+            else:
+                cv2.scaleAdd(pa, float(wa), prob[i], dst=prob[i])  # Eq. 2.22: P = sum_a w(a) P_a
+    prob[k:] = np.float32(1.0) - prob[:k]  # P(theta + pi) = 1 - P(theta) for each map and the sum
+    return {"probability": prob, "probability_intensity": p0[0], "probability_cdm": p0[1]}
 
 
 def edge_flow_from_probabilities(probability: np.ndarray, energies: np.ndarray,

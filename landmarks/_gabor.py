@@ -58,10 +58,10 @@ class GaborParams:
         Filter at half resolution when the filter's passband lies below 0.25 cycles/px (true for the
         larger scale: it ends near 0.05 + 5 * 0.034 = 0.22 cycles/px): the padded map is reduced by
         ``cv2.pyrDown`` (5-tap binomial, frequency response cos^4(pi f) per axis, sample i = full-res
-        sample 2i), filtered by H(f) / (cos^4(pi f_x) cos^4(pi f_y)) at the same physical frequencies
-        (so the binomial pre-filter is undone inside the passband), and the signed responses are
-        upsampled 2x (bicubic) with exact sample alignment. 4x fewer FFT samples; differs from the
-        full-resolution result by ~1-2 % RMS (tested). Not in the thesis; a speed measure.
+        sample 2i), filtered at the same physical frequencies and upsampled 2x by ``cv2.pyrUp``
+        (the same binomial, aligned), the bank being divided by cos^8(pi f_x) cos^8(pi f_y) so both
+        binomials are undone inside the passband. 4x fewer FFT samples; differs from the
+        full-resolution result by ~1-3 % RMS (tested). Not in the thesis; a speed measure.
     """
 
     u_low: float = 0.05
@@ -182,7 +182,7 @@ def odd_gabor_bank(shape: tuple[int, int], params: GaborParams = GaborParams(), 
     params : GaborParams
     half : bool
         Sample the filters on the ``(H / 2, W / 2)`` grid of the pyrDown-reduced map (frequencies
-        |f| < 0.25 cycles/px of the full grid), divided by the pyrDown response.
+        |f| < 0.25 cycles/px of the full grid), divided by the pyrDown and pyrUp responses.
 
     Returns
     -------
@@ -197,8 +197,8 @@ def odd_gabor_bank(shape: tuple[int, int], params: GaborParams = GaborParams(), 
         fy = np.fft.fftfreq(h)[:, None]
         fx = np.fft.rfftfreq(w)[None, :]
     bank = np.stack([_odd_response(fy, fx, params.scale, n, params) for n in range(params.n_orientations)])
-    if half:  # undo the cos^4 response of the pyrDown binomial inside the passband
-        bank = bank / np.maximum((np.cos(np.pi * fy) ** 4) * (np.cos(np.pi * fx) ** 4), 1e-3)
+    if half:  # undo the cos^4 responses of the pyrDown and pyrUp binomials inside the passband
+        bank = bank / np.maximum((np.cos(np.pi * fy) ** 8) * (np.cos(np.pi * fx) ** 8), 1e-3)
     bank[:, 0, 0] = 0.0  # zero DC
     bank = bank.astype(np.complex64)
     bank.setflags(write=False)
@@ -257,7 +257,6 @@ def gabor_responses(maps, params: GaborParams = GaborParams()) -> np.ndarray:
     p = _pad_width(params)
     half = _can_decimate(params)
     k = params.n_orientations
-    flags = cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP
     if not half:
         hp = sfft.next_fast_len(h + 2 * p, real=True)
         wp = sfft.next_fast_len(w + 2 * p, real=True)
@@ -277,12 +276,12 @@ def gabor_responses(maps, params: GaborParams = GaborParams()) -> np.ndarray:
     if not half:
         return np.ascontiguousarray(res[:, :, top:top + h, left:left + w], dtype=np.float32)
     res = res.astype(np.float32, copy=False)
-    # sample i of the half grid is sample 2i of the padded full grid: src = (dst + pad) / 2
-    m = np.float32([[0.5, 0, left / 2.0], [0, 0.5, top / 2.0]])
+    # cv2.pyrUp puts half-grid sample i at full-grid sample 2i and interpolates with the binomial
+    # kernel (passband response cos^4(pi f) per axis, undone in the bank); crop the padding after.
     out = np.empty((len(maps), k, h, w), np.float32)
     for i in range(len(maps)):
         for j in range(k):
-            cv2.warpAffine(res[i, j], m, (w, h), dst=out[i, j], flags=flags, borderMode=cv2.BORDER_REFLECT_101)
+            out[i, j] = cv2.pyrUp(res[i, j], dstsize=(wp, hp))[top:top + h, left:left + w]
     return out
 
 
@@ -335,7 +334,7 @@ def hysteresis_energy(energy: np.ndarray, params: HysteresisParams = HysteresisP
         ``(H, W)`` float32: the energy where kept, 0 elsewhere.
     """
     e = check_map(energy, "energy")
-    s = max(1, int(np.sqrt(e.size / 40000.0)))
+    s = max(1, int(np.sqrt(e.size / 10000.0)))  # ~10k samples suffice for the quantile
     r = float(np.quantile(e[::s, ::s], params.reference_quantile))
     high = max(params.high_ratio * r, params.high_floor)
     low = high * (params.low_ratio / params.high_ratio) if params.high_ratio > 0 else 0.0
@@ -343,7 +342,7 @@ def hysteresis_energy(energy: np.ndarray, params: HysteresisParams = HysteresisP
     n, labels = cv2.connectedComponents(weak, connectivity=8)
     keep = np.bincount(labels[e >= high], minlength=n) > 0
     keep[0] = False  # background label
-    return np.where(keep[labels], e, np.float32(0.0)).astype(np.float32, copy=False)
+    return e * keep.astype(np.float32)[labels]
 
 
 @dataclass(frozen=True)

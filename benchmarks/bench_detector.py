@@ -1,0 +1,171 @@
+"""Speed and edge-following benchmark of the detector's appearance stages (issue 3, thesis 2.1-2.6).
+
+Speed: median milliseconds per stage and in total over 640x480 frames (the cherry photographs resized
+to 640x480, or the frames of a simulator run directory with --run), plus the process CPU time per
+frame and the load average, because the machine is shared.
+
+    .venv/bin/python benchmarks/bench_detector.py speed [--photos DIR | --run RUN] [--frames 60]
+
+Edge following: on the held-out (odd K) cherry photographs at their native size, for every row of
+the annotated trunk (mask colour (128, 0, 0), largest connected component) each side (the leftmost and
+rightmost trunk pixel) counts as followed if an edge pixel of the map lies within --tol px of it in
+that row; the fraction of followed rows is reported per side, for the Modified Edge Flow, the
+Gabor-based edges, their union and an intensity-only Canny, and at control columns 10 px outside
+each side (the density of unrelated edges).
+
+    .venv/bin/python benchmarks/bench_detector.py follow [--photos DIR] [--tol 2] [--limit N]
+
+Caveat: in about 4 of 10 photos the annotation outline is burnt into the pixels and creates edges
+exactly on the annotated sides; the numbers are optimistic by that much (Canny sees them too).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from landmarks import ColorModel, EdgeFlowParams, StageParams, compute_stages  # noqa: E402
+
+DEFAULT_PHOTOS = ROOT.parent / "shared" / "data" / "cherry"
+
+
+def _stems(photos: Path, odd_only: bool):
+    stems = sorted((p.stem for p in (photos / "images").glob("*.jpg")), key=lambda s: int(s) if s.isdigit() else 0)
+    if odd_only:
+        stems = [s for s in stems if s.isdigit() and int(s) % 2 == 1]
+    return stems
+
+
+def _read(photos: Path, stem: str):
+    img = cv2.cvtColor(cv2.imread(str(photos / "images" / f"{stem}.jpg")), cv2.COLOR_BGR2RGB)
+    m = cv2.cvtColor(cv2.imread(str(photos / "masks" / f"{stem}.png")), cv2.COLOR_BGR2RGB)
+    trunk = (m[..., 0] == 128) & (m[..., 1] == 0) & (m[..., 2] == 0)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(trunk.astype(np.uint8), connectivity=8)
+    if n > 1:
+        trunk = lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return img, trunk
+
+
+def _frames_from_run(run: str, n: int):
+    import sim
+
+    if not hasattr(sim, "read_run"):
+        raise SystemExit("sim.read_run is not available; use --photos")
+    r = sim.read_run(run)
+    frames = getattr(r, "frames", None)
+    out = []
+    for i in range(n):
+        f = r.frame(i) if hasattr(r, "frame") else frames[i]
+        out.append(np.asarray(f))
+    return out
+
+
+def speed(args) -> None:
+    if args.run:
+        frames = _frames_from_run(args.run, args.frames)
+        source = f"simulator run {args.run}"
+    else:
+        photos = Path(args.photos)
+        stems = _stems(photos, odd_only=False)[: args.frames]
+        frames = [cv2.resize(_read(photos, s)[0], (640, 480), interpolation=cv2.INTER_AREA) for s in stems]
+        source = f"{len(frames)} cherry photos resized to 640x480"
+    w, h = frames[0].shape[1], frames[0].shape[0]
+    params = StageParams(edgeflow=EdgeFlowParams(propagation=args.propagation))
+    model = ColorModel.default()
+    compute_stages(frames[0], model, params)  # warm-up: filter-bank cache, imports
+    load0 = os.getloadavg()
+    rows, cpu = [], []
+    for _ in range(args.repeat):
+        for f in frames:
+            c0 = time.process_time()
+            st = compute_stages(f, model, params)
+            cpu.append((time.process_time() - c0) * 1e3)
+            rows.append(st.timings)
+    load1 = os.getloadavg()
+    keys = list(rows[0].keys())
+    print(f"appearance stages (thesis 2.1-2.6), {source} ({w}x{h}), {len(rows)} runs, "
+          f"propagation={args.propagation}, colour model K={model.n_components}")
+    print(f"load average before {load0[0]:.2f} / after {load1[0]:.2f} on {os.cpu_count()} cores")
+    for k in keys:
+        v = np.array([r[k] for r in rows])
+        print(f"  {k:28s} median {np.median(v):7.1f} ms   p10 {np.percentile(v, 10):7.1f}   p90 {np.percentile(v, 90):7.1f}")
+    print(f"  {'process CPU time / frame':28s} median {np.median(cpu):7.1f} ms (both threads)")
+
+
+def _side_fraction(edges: np.ndarray, trunk: np.ndarray, tol: float, shift: float = 0.0):
+    rows = np.nonzero(trunk.any(axis=1))[0]
+    w = trunk.shape[1]
+    cols = np.arange(w)
+    hit_l, hit_r = [], []
+    for v in rows:
+        us = np.nonzero(trunk[v])[0]
+        for side, u, out in ((-1, us[0] - 0.5, hit_l), (1, us[-1] + 0.5, hit_r)):
+            u = u + side * shift
+            near = np.abs(cols - u) <= tol
+            out.append(bool(edges[v, near].any()))
+    return float(np.mean(hit_l)), float(np.mean(hit_r))
+
+
+def follow(args) -> None:
+    photos = Path(args.photos)
+    stems = _stems(photos, odd_only=True)
+    if args.limit:
+        stems = stems[: args.limit]
+    model = ColorModel.default()
+    names = ["edgeflow", "gabor", "union", "canny"]
+    res = {n: [] for n in names}
+    ctrl = {n: [] for n in names}
+    t0 = time.time()
+    for i, s in enumerate(stems):
+        img, trunk = _read(photos, s)
+        st = compute_stages(img, model)
+        gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+        canny = cv2.Canny(cv2.GaussianBlur(gray, (0, 0), 1.4), 30, 90) > 0
+        maps = {"edgeflow": st.edgeflow_edges, "gabor": st.gabor_edges,
+                "union": st.edgeflow_edges | st.gabor_edges, "canny": canny}
+        for n, e in maps.items():
+            res[n] += list(_side_fraction(e, trunk, args.tol))
+            ctrl[n] += list(_side_fraction(e, trunk, args.tol, shift=10.0))
+        if (i + 1) % 20 == 0:
+            print(f"  {i + 1}/{len(stems)} photos, {time.time() - t0:.0f} s", file=sys.stderr)
+    print(f"edge following on {len(stems)} held-out cherry photos (odd K, native size), "
+          f"{2 * len(stems)} trunk sides, tolerance {args.tol} px")
+    print(f"  {'map':10s} {'mean':>6s} {'median':>7s} {'>=50%':>7s} {'>=80%':>7s}   control 10 px outside (mean)")
+    for n in names:
+        a = np.array(res[n])
+        print(f"  {n:10s} {a.mean():6.3f} {np.median(a):7.3f} {np.mean(a >= 0.5):7.3f} {np.mean(a >= 0.8):7.3f}"
+              f"   {np.mean(ctrl[n]):.3f}")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="mode", required=True)
+    a = sub.add_parser("speed")
+    a.add_argument("--photos", default=str(DEFAULT_PHOTOS))
+    a.add_argument("--run", default=None, help="simulator run directory (needs sim.read_run)")
+    a.add_argument("--frames", type=int, default=60)
+    a.add_argument("--repeat", type=int, default=1)
+    a.add_argument("--propagation", choices=["rows", "2d"], default="rows")
+    b = sub.add_parser("follow")
+    b.add_argument("--photos", default=str(DEFAULT_PHOTOS))
+    b.add_argument("--tol", type=float, default=2.0)
+    b.add_argument("--limit", type=int, default=0)
+    args = ap.parse_args(argv)
+    if not args.run if args.mode == "speed" else True:
+        if not Path(args.photos, "images").is_dir():
+            raise SystemExit(f"no photos at {args.photos}; pass --photos DIR (images/K.jpg, masks/K.png)")
+    speed(args) if args.mode == "speed" else follow(args)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
