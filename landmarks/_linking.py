@@ -20,6 +20,7 @@ __all__ = [
     "contour_length",
     "interpolate_gap",
     "sample_rows",
+    "row_table",
 ]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
@@ -230,11 +231,24 @@ def interpolate_gap(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.round(p + t * (q - p))
 
 
+_ROW_TABLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct rows of a contour and the mean u in each (cached by array identity; contours are
+    never modified in place by the grouping steps)."""
+    hit = _ROW_TABLES.get(id(c))
+    if hit is not None and hit[0] is c:
+        return hit[1], hit[2]
+    vr, inv = np.unique(c[:, 1], return_inverse=True)
+    ur = np.bincount(inv, weights=c[:, 0]) / np.bincount(inv)
+    if len(_ROW_TABLES) > 4096:
+        _ROW_TABLES.clear()
+    _ROW_TABLES[id(c)] = (c, vr, ur)
+    return vr, ur
+
+
 def sample_rows(contour: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """Column u of the contour at the given rows (linear interpolation, constant extrapolation)."""
-    v = contour[:, 1]
-    u = contour[:, 0]
-    # mean u per distinct row so that np.interp gets increasing abscissae
-    vr, inv = np.unique(v, return_inverse=True)
-    ur = np.bincount(inv, weights=u) / np.bincount(inv)
+    vr, ur = row_table(contour)  # mean u per distinct row: increasing abscissae for np.interp
     return np.interp(rows, vr, ur)

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity
-from landmarks._linking import end_direction
+from landmarks._linking import end_direction, row_table
 
 __all__ = [
     "SymmetryParams",
@@ -177,25 +177,9 @@ def _max_skew(c: np.ndarray) -> float:
     return float(np.max(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / n))
 
 
-_ROW_TABLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
-def _row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct rows of a contour and the mean u in each (cached by array identity)."""
-    hit = _ROW_TABLES.get(id(c))
-    if hit is not None and hit[0] is c:
-        return hit[1], hit[2]
-    vr, inv = np.unique(c[:, 1], return_inverse=True)
-    ur = np.bincount(inv, weights=c[:, 0]) / np.bincount(inv)
-    if len(_ROW_TABLES) > 4096:
-        _ROW_TABLES.clear()
-    _ROW_TABLES[id(c)] = (c, vr, ur)
-    return vr, ur
-
-
 def _extended_u(c: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """u of contour c at rows; outside its rows extended along its end-point line (2.7.5.2)."""
-    vr, ur = _row_table(c)
+    vr, ur = row_table(c)
     out = np.interp(rows, vr, ur)
     d = c[-1] - c[0]
     slope = d[0] / d[1] if abs(d[1]) > 1e-9 else 0.0
