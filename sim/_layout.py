@@ -300,5 +300,6 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
             else:
                 hz = r * rng.uniform(0.45, 0.8)
                 lay.blobs.append(Blob("rock", (x, y, hz * 0.35), (r, r * rng.uniform(0.6, 1.0), hz),
-                                      quat=_quat_z_to((rng.normal(0, .15), rng.normal(0, .15), 1.0))))
+                                      quat=_quat_z_to((rng.normal(0, .15), rng.normal(0, .15), 1.0)),
+                                      material=int(rng.integers(0, 2))))
     return lay

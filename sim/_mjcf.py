@@ -179,7 +179,10 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
         mat_xml.append(f'<material name="foliage{k}" texture="foliage{k}" specular="0" shininess="0"/>')
     assets["rock.png"] = tx.to_png(tx.rock_texture(rng))
     tex_xml.append('<texture name="rock" type="cube" file="rock.png"/>')
-    mat_xml.append('<material name="rock" texture="rock" specular="0.05" shininess="0.1"/>')
+    mat_xml.append('<material name="rock0" texture="rock" specular="0.05" shininess="0.1"/>')
+    # some rocks take the trunks' mean colour (mossy, bark-stained stones: undergrowth shares it too)
+    tint = np.clip(np.mean(trunk_cols, axis=0) / 0.47, 0, 1) if trunk_cols else np.ones(3)
+    mat_xml.append(f'<material name="rock1" texture="rock" rgba="{_rgba(tint)}" specular="0.05" shininess="0.1"/>')
     n_facade = 3
     for k in range(n_facade):
         assets[f"facade{k}.png"] = tx.to_png(tx.facade_texture(rng))
@@ -222,7 +225,7 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
                         f'material="foliage{b.material}" group="{GROUP_UNDERGROWTH}"/>')
         elif b.kind == "rock":
             body.append(f'<geom name="rock_{i}" type="ellipsoid" size="{_fmt(b.size)}" pos="{_fmt(b.pos)}" '
-                        f'quat="{_fmt(b.quat)}" material="rock" group="{GROUP_UNDERGROWTH}"/>')
+                        f'quat="{_fmt(b.quat)}" material="rock{b.material % 2}" group="{GROUP_UNDERGROWTH}"/>')
     G = GROUP_DISTRACTOR
     for d in layout.distractors:
         n = d.tree_id

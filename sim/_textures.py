@@ -42,11 +42,11 @@ def periodic_noise(rng: np.random.Generator, h: int, w: int, sy: float, sx: floa
 
     White noise times a Gaussian low-pass in the Fourier domain (periodic in both axes).
     """
-    white = rng.standard_normal((h, w))
+    white = rng.standard_normal((h, w), dtype=np.float32)
     fy = np.fft.fftfreq(h)[:, None]
-    fx = np.fft.fftfreq(w)[None, :]
+    fx = np.fft.rfftfreq(w)[None, :]
     g = np.exp(-2.0 * (np.pi ** 2) * ((fy * sy) ** 2 + (fx * sx) ** 2))   # FT of a Gaussian kernel
-    out = np.real(np.fft.ifft2(np.fft.fft2(white) * g))
+    out = np.fft.irfft2(np.fft.rfft2(white) * g, s=(h, w))
     sd = out.std()
     return out / sd if sd > 0 else out
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -42,11 +43,15 @@ class Path2D:
         th = np.arctan2(y2 - y1, x2 - x1)
         return np.column_stack([x, y, th])
 
-    def distance_to(self, pts) -> np.ndarray:
-        """Distance (N,) from points (N, 2) to the polyline (to its dense vertices)."""
+    @cached_property
+    def _kdtree(self):
         from scipy.spatial import cKDTree
 
-        d, _ = cKDTree(self.xy).query(np.asarray(pts, dtype=float).reshape(-1, 2))
+        return cKDTree(self.xy)
+
+    def distance_to(self, pts) -> np.ndarray:
+        """Distance (N,) from points (N, 2) to the polyline (to its dense vertices)."""
+        d, _ = self._kdtree.query(np.asarray(pts, dtype=float).reshape(-1, 2))
         return d
 
 
