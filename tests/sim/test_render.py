@@ -152,24 +152,6 @@ def test_labels_are_consistent_with_mask_and_silhouette(park640):
     assert n >= 8 and best > 0.93, (n, best)
 
 
-def test_same_seed_same_frames_other_seed_other_forest():
-    spec = load_scene("park").with_overrides(size=(160, 120))
-    poses = [(10.0, -3.0, 1.9), (-5.0, 4.0, -0.3)]
-    w1, w2, w3 = build_world(spec), build_world(spec), build_world(spec, seed=spec.seed + 1)
-    try:
-        for p in poses:
-            a, b, c = w1.render(p), w2.render(p), w3.render(p)
-            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
-            assert not np.array_equal(a[0], c[0])
-        xy1 = np.array([(t.x, t.y) for t in w1.trees])
-        xy3 = np.array([(t.x, t.y) for t in w3.trees])
-        assert np.array_equal(xy1, np.array([(t.x, t.y) for t in w2.trees]))
-        assert xy1.shape != xy3.shape or np.abs(xy1 - xy3).max() > 1.0
-    finally:
-        for w in (w1, w2, w3):
-            w.close()
-
-
 def test_lowcontrast_trunks_match_background_intensity_not_chroma():
     w = build_world("lowcontrast", size=(320, 240))
     try:

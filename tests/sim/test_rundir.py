@@ -72,6 +72,7 @@ def test_run_matches_in_memory_world(run_dir):
 
 
 def test_same_seed_identical_files_other_seed_differs(run_dir, tmp_path):
+    """Same seed: byte-identical frames, masks, labels, odometry; another seed: another forest."""
     again = simulate("park", tmp_path / "again", **SMALL)
     other = simulate("park", tmp_path / "other", seed=2, **SMALL)
     for rel in ("trees.csv", "poses.csv", "odometry.csv", "frames/000003.png", "masks/000003.png",
