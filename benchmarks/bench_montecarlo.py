@@ -1,0 +1,127 @@
+"""2-D Monte Carlo of the SLAM back ends (issue 5), no rendering.
+
+A random forest of 50 trees in 60 x 60 m, a circular loop of 120 m in 400 steps, a forward camera with a
+60 degree field of view and 20 m range, odometry noise 2 % of distance and 1 degree per metre, bearing
+sigma 0.5 degree, 10 % of detections missed, 20 % spurious ones added.
+
+Per seed: the limit (batch LM over all bearings with the true association and no spurious detections,
+started at the truth), gtsam and the EKF with their own association, the EKF with known association
+(for the pose NEES), and odometry alone.
+
+    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import gtsam                                                    # noqa: E402
+from gtsam.symbol_shorthand import L, X                         # noqa: E402
+from scipy.stats import chi2                                    # noqa: E402
+
+from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
+                  ate_rmse, dead_reckoning, pose_nees)
+
+
+def limit_ate(w) -> float:
+    """Batch optimum with perfect association and no spurious detections, started at the truth."""
+    p = w.params
+    sb = math.radians(p.bearing_sigma_deg)
+    graph = gtsam.NonlinearFactorGraph()
+    init = gtsam.Values()
+    PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4]))
+    BEARING_NOISE = gtsam.noiseModel.Isotropic.Sigma(1, sb)
+    graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(*w.poses[0]), PRIOR_NOISE))
+    for k, u in enumerate(w.odometry):
+        d = math.hypot(u[0], u[1])
+        s_xy = p.odometry_translation_fraction * d + 1e-3
+        s_th = math.radians(p.odometry_rotation_deg_per_m) * d + 1e-4
+        ODOMETRY_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, s_th]))
+        graph.add(gtsam.BetweenFactorPose2(X(k), X(k + 1), gtsam.Pose2(*u), ODOMETRY_NOISE))
+    for k, pose in enumerate(w.poses):
+        init.insert(X(k), gtsam.Pose2(*pose))
+    sightings = {}
+    for k, frame in enumerate(w.frames):
+        for o in frame:
+            if o.landmark_id is not None:
+                sightings.setdefault(o.landmark_id, []).append((k, o))
+    for j, obs in sightings.items():
+        phi = [math.atan2(w.trees[j][1] - w.poses[k][1], w.trees[j][0] - w.poses[k][0]) for k, _ in obs]
+        spread = np.ptp(np.unwrap(phi)) if len(phi) > 1 else 0.0
+        if len(obs) < 2 or math.degrees(spread) < 2.0:
+            continue                                            # not determined by bearings alone
+        init.insert(L(j), gtsam.Point2(*w.trees[j]))
+        for k, o in obs:
+            graph.add(gtsam.BearingFactor2D(X(k), L(j), gtsam.Rot2(o.bearing), BEARING_NOISE))
+    res = gtsam.LevenbergMarquardtOptimizer(graph, init, gtsam.LevenbergMarquardtParams()).optimize()
+    est = np.array([[res.atPose2(X(k)).x(), res.atPose2(X(k)).y(), res.atPose2(X(k)).theta()]
+                    for k in range(len(w.poses))])
+    return ate_rmse(est, w.poses)
+
+
+def run_backend(w, name, mode, params_kw=None):
+    known = mode == "known"
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
+    sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), **(params_kw or {}))
+    b = make_backend(name, sp)
+    t0 = time.perf_counter()
+    b.update(w.observations(0, known, keep_spurious=not known))
+    for k, u in enumerate(w.odometry):
+        b.predict(u)
+        b.update(w.observations(k + 1, known, keep_spurious=not known))
+    b.finalize()
+    est = b.estimate(pose_covariances=(name == "ekf"))
+    dt = time.perf_counter() - t0
+    nees = float(np.mean(pose_nees(est.poses, est.pose_covariances, w.poses))) if name == "ekf" else math.nan
+    return ate_rmse(est.poses, w.poses), nees, dt, len(est.landmarks)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="100:150", help="a:b (half-open range of seeds)")
+    ap.add_argument("--json", help="write per-seed results here")
+    a = ap.parse_args(argv)
+    s0, s1 = (int(v) for v in a.seeds.split(":"))
+    rows = []
+    for seed in range(s0, s1):
+        w = simulate_world(seed, World2DParams())
+        r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
+             "limit": limit_ate(w)}
+        for name, mode in (("gtsam", "auto"), ("ekf", "auto"), ("ekf", "known")):
+            ate, nees, dt, nl = run_backend(w, name, mode)
+            r[f"{name}_{mode}"] = ate
+            r[f"{name}_{mode}_s"] = dt
+            r[f"{name}_{mode}_landmarks"] = nl
+            if name == "ekf" and mode == "known":
+                r["nees_ekf_known"] = nees
+        rows.append(r)
+        print(f"seed {seed}: odo {r['odometry']:.2f}  limit {r['limit']:.2f}  gtsam/auto {r['gtsam_auto']:.2f}"
+              f"  ekf/auto {r['ekf_auto']:.2f}  ekf/known {r['ekf_known']:.2f}  NEES {r['nees_ekf_known']:.2f}",
+              flush=True)
+    n = len(rows)
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "seed"}
+    med = {k: float(np.median([r[k] for r in rows])) for k in rows[0] if k != "seed"}
+    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    print(f"\n{n} seeds {s0}..{s1 - 1}; mean ATE (m): odometry {mean['odometry']:.3f}, limit {mean['limit']:.3f}, "
+          f"gtsam/auto {mean['gtsam_auto']:.3f} ({mean['gtsam_auto'] / mean['limit']:.2f}x), "
+          f"ekf/auto {mean['ekf_auto']:.3f} ({mean['ekf_auto'] / mean['limit']:.2f}x), "
+          f"ekf/known {mean['ekf_known']:.3f} ({mean['ekf_known'] / mean['limit']:.2f}x)")
+    print(f"median runtime (s): gtsam/auto {med['gtsam_auto_s']:.2f}, ekf/auto {med['ekf_auto_s']:.2f}, "
+          f"ekf/known {med['ekf_known_s']:.2f}")
+    print(f"EKF known-association mean pose NEES {mean['nees_ekf_known']:.2f}; 95 % bounds for the mean of "
+          f"{n} runs x 3 dof, treating each run's time-averaged NEES as chi2(3)/1: [{lo:.2f}, {hi:.2f}]")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"rows": rows, "mean": mean, "median": med}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

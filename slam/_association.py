@@ -1,0 +1,598 @@
+"""Data association shared by the EKF and the factor graph.
+
+Mapped landmarks are matched to observations by chi-square gating on the innovation and global nearest
+neighbour (one-to-one, ``scipy.optimize.linear_sum_assignment``). Observations that match no landmark
+feed candidate tracks; a candidate becomes a landmark only once it has been seen often enough from
+viewpoints with enough parallax to triangulate it, so detections that do not repeat never enter the map.
+In known-association mode the landmark ids come from the caller and only the triangulation test applies.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from slam._observations import Observation
+
+__all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark", "Ray",
+           "predict_observation", "triangulate", "wrap_angle"]
+
+_BIG = 1e12          # cost of a forbidden pairing in the assignment matrix
+
+
+def wrap_angle(a):
+    """Wrap angles to (-pi, pi]: atan2(sin a, cos a)."""
+    return np.arctan2(np.sin(a), np.cos(a))
+
+
+def predict_observation(pose, landmark_xy, with_range: bool = False):
+    """Predicted bearing (and range) of a landmark and the Jacobians of the measurement model.
+
+    Parameters
+    ----------
+    pose : array_like, shape (3,)
+        Robot pose (x, y, theta).
+    landmark_xy : array_like, shape (2,)
+        Landmark position in the world, metres.
+    with_range : bool
+        Also predict the range.
+
+    Returns
+    -------
+    z : ndarray, shape (1,) or (2,)
+        h(x, l) = [wrap(atan2(dy, dx) - theta), (sqrt(dx^2 + dy^2))].
+    H_x : ndarray, shape (1, 3) or (2, 3)
+        dh / d(x, y, theta).
+    H_l : ndarray, shape (1, 2) or (2, 2)
+        dh / d(l_x, l_y).
+    """
+    x, y, th = (float(v) for v in pose)
+    dx, dy = float(landmark_xy[0]) - x, float(landmark_xy[1]) - y
+    q = max(dx * dx + dy * dy, 1e-12)                       # q = dx^2 + dy^2
+    r = math.sqrt(q)
+    b = math.atan2(dy, dx) - th                             # bearing = atan2(dy, dx) - theta
+    b = math.atan2(math.sin(b), math.cos(b))
+    Hb_x = [dy / q, -dx / q, -1.0]                          # d bearing / d (x, y, theta)
+    Hb_l = [-dy / q, dx / q]                                # d bearing / d (l_x, l_y)
+    if not with_range:
+        return np.array([b]), np.array([Hb_x]), np.array([Hb_l])
+    Hr_x = [-dx / r, -dy / r, 0.0]                          # d range / d (x, y, theta)
+    Hr_l = [dx / r, dy / r]
+    return np.array([b, r]), np.array([Hb_x, Hr_x]), np.array([Hb_l, Hr_l])
+
+
+def _z_and_R(obs: Observation, use_range: bool):
+    if use_range:
+        return (np.array([obs.bearing, obs.range]),
+                np.diag([obs.sigma_bearing ** 2, obs.sigma_range ** 2]))
+    return np.array([obs.bearing]), np.array([[obs.sigma_bearing ** 2]])
+
+
+def _residual(z, zhat):
+    y = z - zhat
+    y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))      # bearing residual wrapped to (-pi, pi]
+    return y
+
+
+@dataclass(frozen=True)
+class Ray:
+    """One pending sighting: the step it was made at, the pose estimate then, the observation and its serial."""
+
+    step: int
+    pose: np.ndarray
+    observation: Observation
+    serial: int
+
+
+def _inflated(rays, heading_sigma_per_m):
+    """Rays whose bearing sigma includes the heading drift between each sighting and the last one."""
+    if heading_sigma_per_m <= 0 or len(rays) < 2:
+        return rays
+    t_last = np.asarray(rays[-1].pose[:2], dtype=float)
+    out = []
+    for r in rays:
+        d = float(np.hypot(*(np.asarray(r.pose[:2]) - t_last)))
+        o = r.observation
+        s = math.hypot(o.sigma_bearing, heading_sigma_per_m * d)      # sigma_eff^2 = sigma_b^2 + (a d)^2
+        out.append(Ray(r.step, r.pose, Observation(o.bearing, s, o.range, o.sigma_range, o.landmark_id),
+                       r.serial))
+    return out
+
+
+def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0):
+    """Least-squares landmark position from sightings at fixed poses.
+
+    Parameters
+    ----------
+    rays : sequence of Ray
+        Sightings (bearing, optional range) from known poses.
+    iterations : int
+        Gauss-Newton iterations after the linear initialisation.
+    heading_sigma_per_m : float
+        Relative heading drift of the poses, rad per metre between a sighting and the last one; added to
+        that sighting's bearing variance (the poses are dead-reckoned, not exact).
+
+    Returns
+    -------
+    xy : ndarray, shape (2,) or None
+        The point, or None if the rays do not determine it.
+    cov : ndarray, shape (2, 2) or None
+        (J^T W J)^-1 at the solution (poses taken as exact).
+    chi2_value : float
+        Sum of squared whitened residuals at the solution.
+
+    Notes
+    -----
+    1. Initialise: with ranges, average t_i + r_i [cos phi_i, sin phi_i] (phi_i = theta_i + b_i); without,
+       solve the linear system n_i . (l - t_i) = 0, n_i = (-sin phi_i, cos phi_i), in least squares.
+    2. Gauss-Newton on the whitened bearing (and range) residuals of :func:`predict_observation`.
+    """
+    rays = _inflated(list(rays), heading_sigma_per_m)
+    poses = np.array([r.pose for r in rays], dtype=float)
+    phi = poses[:, 2] + np.array([r.observation.bearing for r in rays])
+    ranged = [r for r in rays if r.observation.has_range]
+    if ranged:
+        pts = [r.pose[:2] + r.observation.range * np.array([math.cos(r.pose[2] + r.observation.bearing),
+                                                             math.sin(r.pose[2] + r.observation.bearing)])
+               for r in ranged]
+        xy = np.mean(pts, axis=0)
+    else:
+        if len(rays) < 2:
+            return None, None, math.inf
+        N = np.column_stack([-np.sin(phi), np.cos(phi)])            # ray normals n_i
+        A = N.T @ N                                                 # sum n_i n_i^T
+        if np.linalg.cond(A) > 1e6:
+            return None, None, math.inf
+        xy = np.linalg.solve(A, np.einsum("ij,ij->i", N, poses[:, :2]) @ N)   # sum n_i n_i^T t_i
+    for _ in range(iterations):
+        JtJ = np.zeros((2, 2))
+        Jty = np.zeros(2)
+        for r in rays:
+            o = r.observation
+            zhat, _, H_l = predict_observation(r.pose, xy, o.has_range)
+            z, R = _z_and_R(o, o.has_range)
+            y = _residual(z, zhat)
+            W = np.linalg.inv(R)
+            JtJ += H_l.T @ W @ H_l                                   # J^T W J
+            Jty += H_l.T @ W @ y                                     # J^T W y
+        if np.linalg.cond(JtJ) > 1e10:
+            return None, None, math.inf
+        step = np.linalg.solve(JtJ, Jty)                            # (J^T W J) dl = J^T W y
+        xy = xy + step
+        if np.linalg.norm(step) < 1e-6:
+            break
+    # final covariance and chi-square at the solution
+    JtJ = np.zeros((2, 2))
+    c2 = 0.0
+    for r in rays:
+        o = r.observation
+        zhat, _, H_l = predict_observation(r.pose, xy, o.has_range)
+        z, R = _z_and_R(o, o.has_range)
+        y = _residual(z, zhat)
+        W = np.linalg.inv(R)
+        JtJ += H_l.T @ W @ H_l
+        c2 += float(y @ W @ y)
+    if np.linalg.cond(JtJ) > 1e10:
+        return None, None, math.inf
+    return xy, np.linalg.inv(JtJ), c2
+
+
+@dataclass(frozen=True)
+class AssociationParams:
+    """Gating, assignment and landmark-initialisation settings.
+
+    Parameters
+    ----------
+    mode : str
+        "auto" (the association is inferred) or "known" (observations carry landmark ids).
+    gate_probability : float
+        Chi-square gate on the innovation, probability (dof = measurement dimension).
+    max_range_m : float
+        Landmarks predicted farther than this are not matched, metres (the sensor's range).
+    min_range_m : float
+        A triangulated point closer than this to any of its viewpoints is rejected, metres.
+    use_range : bool
+        Use observation ranges when present (False: bearings only, whatever the observations carry).
+    min_views : int
+        Bearing-only sightings a candidate needs before it may become a landmark.
+    min_views_range : int
+        Sightings with range a candidate needs (1 lets a single range-bearing sighting initialise).
+    min_parallax_deg : float
+        Bearing-only: smallest spread of viewing directions at the triangulated point, degrees.
+    max_init_sigma_m : float
+        Bearing-only: largest standard deviation (major axis) of a triangulated point that may enter the
+        map, metres (a sighting with a range always constrains the point).
+    candidate_timeout_steps : int
+        A candidate not seen for this many steps is dropped.
+    candidate_bearing_slack_rad : float
+        Single-ray candidates: extra tolerance on the change of world bearing between two sightings, rad.
+    relative_pose_sigma_m : float
+        Drift of the pose estimate over a candidate's life, added to its triangulation covariance, metres.
+    ray_heading_sigma_rad_per_m : float
+        Heading drift of dead reckoning per metre between two sightings of a candidate, rad/m (inflates
+        the bearing sigmas of the triangulation).
+    new_landmark_gate_probability : float
+        A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted.
+    """
+
+    mode: str = "auto"
+    gate_probability: float = 0.99
+    max_range_m: float = 30.0
+    min_range_m: float = 1.0
+    use_range: bool = True
+    min_views: int = 3
+    min_views_range: int = 2
+    min_parallax_deg: float = 5.0
+    max_init_sigma_m: float = 1.5
+    candidate_timeout_steps: int = 40
+    candidate_bearing_slack_rad: float = 0.05
+    relative_pose_sigma_m: float = 0.2
+    ray_heading_sigma_rad_per_m: float = 0.003
+    new_landmark_gate_probability: float = 0.999
+
+    def __post_init__(self):
+        if self.mode not in ("auto", "known"):
+            raise ValueError(f"AssociationParams.mode: expected 'auto' or 'known', got {self.mode!r}")
+        for name in ("gate_probability", "new_landmark_gate_probability"):
+            p = getattr(self, name)
+            if not 0 < p < 1:
+                raise ValueError(f"AssociationParams.{name}: expected a probability in (0, 1), got {p}")
+        for name in ("min_views", "min_views_range", "candidate_timeout_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"AssociationParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if self.min_views < 2:
+            raise ValueError(f"AssociationParams.min_views: a bearing-only landmark needs >= 2 views, "
+                             f"got {self.min_views}")
+        for name in ("max_range_m", "max_init_sigma_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class NewLandmark:
+    """A candidate promoted to the map: its id, triangulated position and covariance, and its sightings."""
+
+    landmark_id: int
+    xy: np.ndarray
+    cov: np.ndarray
+    rays: list
+
+
+@dataclass
+class AssociationResult:
+    """Outcome of one frame.
+
+    matches : list of (observation index, landmark id) for mapped landmarks.
+    new_landmarks : candidates promoted this frame (the current sightings among their rays).
+    pending : observation indices held in candidate tracks.
+    """
+
+    matches: list = field(default_factory=list)
+    new_landmarks: list = field(default_factory=list)
+    pending: list = field(default_factory=list)
+
+
+@dataclass
+class _Candidate:
+    key: int
+    rays: list
+    last_step: int
+    xy: np.ndarray | None = None
+    cov: np.ndarray | None = None
+
+
+class Associator:
+    """Stateful data association: gating + GNN against the map, candidate tracks for the rest.
+
+    Parameters
+    ----------
+    params : AssociationParams
+    landmark_ids : iterable of int, optional
+        Known-association mode: the ids the caller may use; any other id raises ValueError.
+    """
+
+    def __init__(self, params: AssociationParams = AssociationParams(), landmark_ids=None):
+        if not isinstance(params, AssociationParams):
+            raise TypeError(f"params: expected AssociationParams, got {type(params).__name__}")
+        self.params = params
+        self.allowed_ids = None if landmark_ids is None else frozenset(int(i) for i in landmark_ids)
+        self._candidates: dict[int, _Candidate] = {}
+        self._next_key = 0
+        self._next_landmark_id = 0
+        self.rejected_candidates = 0
+
+    # ---------------------------------------------------------------- checks
+    def check_known(self, observations, mapped_ids):
+        """Known mode: every observation needs a landmark id, and an allowed one."""
+        for i, o in enumerate(observations):
+            if o.landmark_id is None:
+                raise ValueError(f"observations[{i}].landmark_id: known-association mode needs a landmark id "
+                                 f"on every observation, got None; use association='auto' for anonymous ones")
+            if o.landmark_id < 0:
+                raise ValueError(f"observations[{i}].landmark_id: expected an id >= 0, got {o.landmark_id}")
+            if self.allowed_ids is not None and o.landmark_id not in self.allowed_ids:
+                raise ValueError(f"observations[{i}].landmark_id: unknown landmark id {o.landmark_id}; "
+                                 f"the back end was given {len(self.allowed_ids)} ids (landmark_ids=...)")
+        ids = [o.landmark_id for o in observations]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"observations: the same landmark id appears twice in one frame: {sorted(ids)}")
+
+    def _use_range(self, o: Observation) -> bool:
+        return self.params.use_range and o.has_range
+
+    # ---------------------------------------------------------------- main entry
+    def associate(self, step, pose, P_pose, landmarks, observations, serials=None,
+                  odo_pose=None) -> AssociationResult:
+        """Associate one frame of observations.
+
+        Parameters
+        ----------
+        step : int
+            Index of the current pose.
+        pose : ndarray, shape (3,)
+            Current pose estimate.
+        P_pose : ndarray, shape (3, 3)
+            Its covariance.
+        landmarks : dict
+            Mapped landmarks: ``{id: (xy (2,), P_ll (2, 2), P_xl (3, 2) or None)}``, P_xl the pose-landmark
+            cross-covariance (None when the back end does not have it; it is then taken as zero).
+        observations : list of Observation
+        odo_pose : ndarray, shape (3,), optional
+            The dead-reckoned (odometry-only) pose of this step. Candidate tracks live in this frame, where
+            consecutive poses are consistent, unlike filter estimates that jump at updates; a promoted
+            landmark is moved to the map frame through the current pose. Defaults to ``pose``.
+        serials : list of int, optional
+            The back end's running number of each observation, kept in the candidate rays so that the
+            back end can tell which earlier sightings a new landmark was built from.
+
+        Returns
+        -------
+        AssociationResult
+        """
+        p = self.params
+        pose = np.asarray(pose, dtype=float)
+        result = AssociationResult()
+        if serials is None:
+            serials = [-1] * len(observations)
+        opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()
+        self._pose, self._opose = pose, opose
+        ids = list(landmarks.keys()) if isinstance(landmarks, dict) else []
+        if p.mode == "known":
+            self.check_known(observations, ids)
+            unmatched = []
+            for i, o in enumerate(observations):
+                if o.landmark_id in landmarks:
+                    result.matches.append((i, o.landmark_id))
+                else:
+                    unmatched.append(i)
+            for i in unmatched:
+                o = observations[i]
+                c = self._candidates.get(o.landmark_id)
+                if c is None:
+                    c = self._candidates[o.landmark_id] = _Candidate(o.landmark_id, [], step)
+                c.rays.append(Ray(step, opose.copy(), o, serials[i]))
+                c.last_step = step
+                result.pending.append(i)
+            self._promote(step, result, landmarks, known=True)
+            self._expire(step)
+            return result
+        # ---------------- auto: gate + GNN against mapped landmarks
+        unmatched = list(range(len(observations)))
+        if ids and observations:
+            cost = np.full((len(observations), len(ids)), _BIG)
+            for j, lid in enumerate(ids):
+                xy, P_ll, P_xl = landmarks[lid]
+                d = np.asarray(xy) - pose[:2]
+                if float(d @ d) > (p.max_range_m * 1.1) ** 2:
+                    continue
+                for i, o in enumerate(observations):
+                    ur = self._use_range(o)
+                    zhat, H_x, H_l = predict_observation(pose, xy, ur)
+                    z, R = _z_and_R(o, ur)
+                    y = _residual(z, zhat)
+                    PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
+                    S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
+                    # S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance
+                    d2 = float(y @ np.linalg.solve(S, y))             # Mahalanobis y^T S^-1 y
+                    if d2 <= chi2.ppf(p.gate_probability, len(z)):
+                        cost[i, j] = d2 + math.log(np.linalg.det(S))  # GNN cost: -2 log N(y; 0, S) + const
+            rows, cols = linear_sum_assignment(cost)
+            taken = set()
+            for i, j in zip(rows, cols):
+                if cost[i, j] < _BIG:
+                    result.matches.append((int(i), ids[j]))
+                    taken.add(int(i))
+            unmatched = [i for i in unmatched if i not in taken]
+        # ---------------- auto: remaining observations against candidate tracks
+        cand = list(self._candidates.values())
+        if unmatched and cand:
+            cost = np.full((len(unmatched), len(cand)), _BIG)
+            for jj, c in enumerate(cand):
+                if c.last_step == step:
+                    continue                                   # one sighting per candidate per frame
+                for ii, i in enumerate(unmatched):
+                    o = observations[i]
+                    cost[ii, jj] = self._candidate_cost(c, opose, o)
+            rows, cols = linear_sum_assignment(cost)
+            taken = set()
+            for ii, jj in zip(rows, cols):
+                if cost[ii, jj] < _BIG:
+                    i = unmatched[ii]
+                    c = cand[jj]
+                    c.rays.append(Ray(step, opose.copy(), observations[i], serials[i]))
+                    c.last_step = step
+                    c.xy, c.cov, _ = triangulate(c.rays, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+                    taken.add(i)
+                    result.pending.append(i)
+            unmatched = [i for i in unmatched if i not in taken]
+        for i in unmatched:
+            o = observations[i]
+            key = self._next_key
+            self._next_key += 1
+            c = _Candidate(key, [Ray(step, opose.copy(), o, serials[i])], step)
+            if o.has_range and p.use_range:
+                c.xy, c.cov, _ = triangulate(c.rays)
+            self._candidates[key] = c
+            result.pending.append(i)
+        self._promote(step, result, landmarks, known=False)
+        self._expire(step)
+        return result
+
+    # ---------------------------------------------------------------- internals
+    def _candidate_cost(self, c: _Candidate, pose, o: Observation) -> float:
+        p = self.params
+        ur = self._use_range(o)
+        if c.xy is not None:
+            d = c.xy - pose[:2]
+            if float(d @ d) > (p.max_range_m * 1.1) ** 2:
+                return _BIG
+            zhat, _, H_l = predict_observation(pose, c.xy, ur)
+            z, R = _z_and_R(o, ur)
+            y = _residual(z, zhat)
+            P = c.cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
+            S = H_l @ P @ H_l.T + R
+            d2 = float(y @ np.linalg.solve(S, y))
+            return d2 if d2 <= chi2.ppf(p.gate_probability, len(z)) else _BIG
+        # a single bearing-only sighting: compare world bearings, allowing for the parallax of the baseline
+        r0 = c.rays[-1]
+        phi0 = r0.pose[2] + r0.observation.bearing
+        phi1 = pose[2] + o.bearing
+        dphi = float(wrap_angle(phi1 - phi0))
+        base = float(np.linalg.norm(pose[:2] - r0.pose[:2]))
+        s = math.hypot(o.sigma_bearing, r0.observation.sigma_bearing)
+        tol = 3.0 * s + p.candidate_bearing_slack_rad + base / 2.0      # parallax <= baseline / 2 m
+        if abs(dphi) > tol:
+            return _BIG
+        # the two rays must not diverge: their intersection, if any, lies in front of both
+        u0 = np.array([math.cos(phi0), math.sin(phi0)])
+        u1 = np.array([math.cos(phi1), math.sin(phi1)])
+        A = np.column_stack([u0, -u1])
+        if abs(np.linalg.det(A)) > 1e-6:
+            s0, s1 = np.linalg.solve(A, pose[:2] - r0.pose[:2])      # t0 + s0 u0 = t1 + s1 u1
+            if (s0 < 0 or s1 < 0) and abs(dphi) > 3.0 * s:
+                return _BIG
+        return (dphi / s) ** 2 / 4.0 + 1.0
+
+    def _ready(self, c: _Candidate):
+        p = self.params
+        rays = c.rays
+        ranged = [r for r in rays if r.observation.has_range and p.use_range]
+        if ranged:
+            if len(rays) < p.min_views_range:
+                return None
+        elif len(rays) < p.min_views:
+            return None
+        if not p.use_range:
+            rays = [Ray(r.step, r.pose, Observation(r.observation.bearing, r.observation.sigma_bearing,
+                                                      landmark_id=r.observation.landmark_id), r.serial)
+                    for r in rays]
+        def consistent(rs):
+            xy, cov, c2 = triangulate(rs, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+            if xy is None:
+                return None
+            dof = sum(2 if r.observation.has_range else 1 for r in rs) - 2
+            if dof > 0 and c2 > chi2.ppf(0.999, dof):
+                return None
+            return xy, cov, c2
+
+        got = consistent(rays)
+        if got is None and len(rays) > (p.min_views_range if ranged else p.min_views):
+            # one bad sighting (an outlier that joined the track) must not poison it: leave one out
+            # (every subset for short tracks; for long ones, drop the largest whitened residual once)
+            if len(rays) <= 8:
+                drops = range(len(rays))
+            else:
+                xy0, _, _ = triangulate(rays, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+                if xy0 is None:
+                    drops = []
+                else:
+                    res = [abs(float(wrap_angle(predict_observation(r.pose, xy0)[0][0] - r.observation.bearing)))
+                           / r.observation.sigma_bearing for r in rays]
+                    drops = [int(np.argmax(res))]
+            best = None
+            for k in drops:
+                g = consistent(rays[:k] + rays[k + 1:])
+                if g is not None and (best is None or g[2] < best[0][2]):
+                    best = (g, k)
+            if best is not None:
+                got, k = best
+                drop = rays[k]
+                c.rays = [r for r in c.rays if not (r.step == drop.step and r.serial == drop.serial)]
+                rays = rays[:k] + rays[k + 1:]
+        if got is None:
+            return None
+        xy, cov, _ = got
+        dist = np.hypot(*(xy[None, :] - np.array([r.pose[:2] for r in rays])).T)
+        if dist.min() < p.min_range_m or dist.max() > p.max_range_m * 1.2:
+            return None                                             # on top of a viewpoint, or out of range
+        if not ranged:
+            phi = np.array([math.atan2(xy[1] - r.pose[1], xy[0] - r.pose[0]) for r in rays])
+            spread = float(np.ptp(wrap_angle(phi - phi[0])))
+            if math.degrees(spread) < p.min_parallax_deg:
+                return None
+            for r in rays:                                          # in front of every viewpoint
+                zhat, _, _ = predict_observation(r.pose, xy)
+                if abs(float(wrap_angle(zhat[0] - r.observation.bearing))) > 5 * r.observation.sigma_bearing:
+                    return None
+        if not ranged and math.sqrt(max(np.linalg.eigvalsh(cov))) > p.max_init_sigma_m:
+            return None                                             # (a range-bearing sighting constrains)
+        return xy, cov
+
+    def _to_map(self, xy, cov):
+        """Odometry frame -> map frame through the current pose: l = T_map T_odo^-1 p."""
+        po, pm = self._opose, self._pose
+        co, so = math.cos(po[2]), math.sin(po[2])
+        d = xy - po[:2]
+        m = np.array([co * d[0] + so * d[1], -so * d[0] + co * d[1]])     # robot frame
+        a = pm[2] - po[2]
+        Rm = np.array([[math.cos(pm[2]), -math.sin(pm[2])], [math.sin(pm[2]), math.cos(pm[2])]])
+        Ra = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        return pm[:2] + Rm @ m, Ra @ cov @ Ra.T
+
+    def _promote(self, step, result, landmarks, known: bool):
+        p = self.params
+        for key in list(self._candidates):
+            c = self._candidates[key]
+            if c.last_step != step:
+                continue
+            ready = self._ready(c)
+            if ready is None:
+                continue
+            xy, cov = ready
+            if len({r.step for r in c.rays}) > 1:
+                cov = cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)   # poses of old sightings drifted
+            xy, cov = self._to_map(xy, cov)
+            if not known:
+                # a point on top of a mapped landmark is that landmark seen again, not a new one
+                clash = False
+                for lid, (lxy, P_ll, _) in landmarks.items():
+                    d = xy - np.asarray(lxy)
+                    if float(d @ d) > 100.0:
+                        continue
+                    if float(d @ np.linalg.solve(cov + P_ll, d)) < chi2.ppf(p.new_landmark_gate_probability, 2):
+                        clash = True
+                        break
+                if clash:
+                    del self._candidates[key]
+                    self.rejected_candidates += 1
+                    continue
+                lid = self._next_landmark_id
+                self._next_landmark_id += 1
+            else:
+                lid = c.key
+            result.new_landmarks.append(NewLandmark(lid, xy, cov, list(c.rays)))
+            del self._candidates[key]
+
+    def _expire(self, step):
+        T = self.params.candidate_timeout_steps
+        for key in [k for k, c in self._candidates.items() if step - c.last_step > T]:
+            del self._candidates[key]
+
+    @property
+    def n_candidates(self) -> int:
+        """Number of live candidate tracks."""
+        return len(self._candidates)

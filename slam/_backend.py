@@ -1,0 +1,232 @@
+"""One interface for the SLAM back ends, chosen by name.
+
+A back end is fed one frame at a time::
+
+    backend = make_backend("gtsam", SlamParams())
+    for odometry, observations in stream:
+        backend.predict(odometry)           # (dx, dy, dtheta) in the robot frame of the previous pose
+        backend.update(observations)        # list of Observation (may be empty)
+    backend.finalize()                      # optional final batch step (gtsam); a no-op for the EKF
+    est = backend.estimate()                # poses (N, 3), landmarks {id: (xy, cov)}, ...
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from slam._association import AssociationParams
+
+__all__ = ["Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend", "BACKENDS"]
+
+BACKENDS = ("ekf", "gtsam")
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Odometry noise model, per step, in the robot frame of the previous pose.
+
+    sigma_xy = translation_fraction * d + min_sigma_xy_m and
+    sigma_theta = rotation_rad_per_m * d + min_sigma_theta_rad, d = sqrt(dx^2 + dy^2).
+
+    Parameters
+    ----------
+    translation_fraction : float
+        Standard deviation of dx and of dy per metre travelled (fraction, 0.02 = 2 %).
+    rotation_rad_per_m : float
+        Standard deviation of dtheta per metre travelled, radians per metre (1 degree per metre).
+    min_sigma_xy_m : float
+        Floor of sigma_xy, metres.
+    min_sigma_theta_rad : float
+        Floor of sigma_theta, radians.
+    """
+
+    translation_fraction: float = 0.02
+    rotation_rad_per_m: float = math.radians(1.0)
+    min_sigma_xy_m: float = 1e-3
+    min_sigma_theta_rad: float = 1e-4
+
+    def __post_init__(self):
+        for name in ("translation_fraction", "rotation_rad_per_m"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"OdometryNoise.{name}: expected a finite value >= 0, got {getattr(self, name)}")
+        for name in ("min_sigma_xy_m", "min_sigma_theta_rad"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ValueError(f"OdometryNoise.{name}: expected a finite value > 0, got {getattr(self, name)}")
+
+    def covariance(self, odometry) -> np.ndarray:
+        """Q_u = diag(sigma_xy^2, sigma_xy^2, sigma_theta^2) of one step ``odometry`` = (dx, dy, dtheta)."""
+        d = math.hypot(float(odometry[0]), float(odometry[1]))
+        s_xy = self.translation_fraction * d + self.min_sigma_xy_m
+        s_th = self.rotation_rad_per_m * d + self.min_sigma_theta_rad
+        return np.diag([s_xy ** 2, s_xy ** 2, s_th ** 2])
+
+
+@dataclass(frozen=True)
+class SlamParams:
+    """Settings of both back ends (each reads the fields it needs).
+
+    Parameters
+    ----------
+    odometry : OdometryNoise
+        Used when ``predict`` gets no covariance.
+    association : AssociationParams
+        Mode ("auto" / "known"), gates, landmark initialisation.
+    use_range : bool
+        Use observation ranges (False: bearing-only, ranges are dropped on entry).
+    initial_pose : tuple of float
+        Pose of the first frame (x m, y m, theta rad); the map frame is anchored there.
+    prior_sigmas : tuple of float
+        Standard deviations of the prior on the first pose (m, m, rad).
+    huber_k : float
+        gtsam: Huber threshold of the observation noise, in standard deviations.
+    relinearize_threshold : float
+        gtsam: iSAM2 relinearisation threshold (on the tangent-space delta).
+    relinearize_skip : int
+        gtsam: iSAM2 checks for relinearisation every this many updates.
+    isam_every_steps : int
+        gtsam: steps buffered between iSAM2 updates when no association needs the estimate (known mode).
+    final_batch : bool
+        gtsam: ``finalize()`` runs batch Levenberg-Marquardt on the whole graph from the iSAM2 estimate.
+    lm_max_iterations : int
+        gtsam: iteration cap of that batch step.
+    """
+
+    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+    association: AssociationParams = field(default_factory=AssociationParams)
+    use_range: bool = False
+    initial_pose: tuple = (0.0, 0.0, 0.0)
+    prior_sigmas: tuple = (1e-3, 1e-3, 1e-4)
+    huber_k: float = 1.345
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    isam_every_steps: int = 1
+    final_batch: bool = True
+    lm_max_iterations: int = 100
+
+    def __post_init__(self):
+        if not isinstance(self.odometry, OdometryNoise):
+            raise TypeError(f"SlamParams.odometry: expected OdometryNoise, got {type(self.odometry).__name__}")
+        if not isinstance(self.association, AssociationParams):
+            raise TypeError(f"SlamParams.association: expected AssociationParams, got "
+                            f"{type(self.association).__name__}")
+        p0 = np.asarray(self.initial_pose, dtype=float)
+        if p0.shape != (3,) or not np.all(np.isfinite(p0)):
+            raise ValueError(f"SlamParams.initial_pose: expected 3 finite numbers (x, y, theta), got "
+                             f"{self.initial_pose}")
+        s = np.asarray(self.prior_sigmas, dtype=float)
+        if s.shape != (3,) or not np.all(s > 0):
+            raise ValueError(f"SlamParams.prior_sigmas: expected 3 positive sigmas, got {self.prior_sigmas}")
+        if not self.huber_k > 0:
+            raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
+        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class Estimate:
+    """What a back end knows now.
+
+    Attributes
+    ----------
+    poses : ndarray, shape (N, 3)
+        One pose per frame so far (EKF: filtered at that frame; gtsam: smoothed).
+    landmarks : dict
+        ``{landmark_id: (xy (2,), cov (2, 2))}``.
+    pose_covariances : ndarray, shape (N, 3, 3) or None
+        Marginal covariance of each pose (EKF: filtered; gtsam: only when asked for).
+    n_obs : dict
+        ``{landmark_id: number of observations used}``.
+    """
+
+    poses: np.ndarray
+    landmarks: dict
+    pose_covariances: np.ndarray | None = None
+    n_obs: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """The interface both back ends implement."""
+
+    def predict(self, odometry, covariance=None) -> None:
+        """Move by ``odometry`` = (dx, dy, dtheta) in the previous robot frame (covariance 3x3 optional)."""
+
+    def update(self, observations) -> list:
+        """Use one frame of observations; return the landmark id given to each (None: not in the map yet)."""
+
+    def estimate(self, pose_covariances: bool = False) -> Estimate:
+        """The current estimate."""
+
+    def finalize(self) -> None:
+        """End of the run (gtsam: optional batch optimisation)."""
+
+
+def check_odometry(odometry, covariance=None):
+    """Validate one odometry step; return (u (3,), Q_u (3, 3) or None)."""
+    u = np.asarray(odometry, dtype=float).reshape(-1)
+    if u.shape != (3,):
+        raise ValueError(f"odometry: expected (dx, dy, dtheta), 3 numbers, got shape {np.shape(odometry)}")
+    if not np.all(np.isfinite(u)):
+        raise ValueError(f"odometry: expected finite (dx m, dy m, dtheta rad), got {u.tolist()}")
+    if covariance is None:
+        return u, None
+    Q = np.asarray(covariance, dtype=float)
+    if Q.shape != (3, 3) or not np.all(np.isfinite(Q)):
+        raise ValueError(f"odometry covariance: expected a finite 3x3 matrix, got shape {Q.shape}")
+    Q = 0.5 * (Q + Q.T)
+    if np.min(np.linalg.eigvalsh(Q)) <= 0:
+        raise ValueError("odometry covariance: expected a positive definite matrix; its eigenvalues are "
+                         f"{np.linalg.eigvalsh(Q).tolist()}")
+    return u, Q
+
+
+def compose(pose, u) -> np.ndarray:
+    """pose (+) u: t' = t + R(theta) [dx, dy], theta' = wrap(theta + dtheta)."""
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    t = th + float(u[2])
+    return np.array([x + c * u[0] - s * u[1], y + s * u[0] + c * u[1], math.atan2(math.sin(t), math.cos(t))])
+
+
+def strip_range(observations, use_range: bool):
+    """Bearing-only mode: drop the ranges of the observations."""
+    from slam._observations import Observation, check_observations
+    obs = check_observations(observations)
+    if use_range:
+        return obs
+    return [o if o.range is None else Observation(o.bearing, o.sigma_bearing, landmark_id=o.landmark_id)
+            for o in obs]
+
+
+def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None) -> Backend:
+    """Create a back end by name.
+
+    Parameters
+    ----------
+    name : str
+        "ekf" (filterpy EKF-SLAM) or "gtsam" (iSAM2 factor graph).
+    params : SlamParams, optional
+        Defaults to ``SlamParams()``.
+    landmark_ids : iterable of int, optional
+        Known association: the landmark ids observations may carry (others raise ValueError).
+
+    Returns
+    -------
+    Backend
+    """
+    if params is None:
+        params = SlamParams()
+    if not isinstance(params, SlamParams):
+        raise TypeError(f"params: expected slam.SlamParams, got {type(params).__name__}")
+    if not isinstance(name, str) or name.lower() not in BACKENDS:
+        raise ValueError(f"backend name: expected one of {BACKENDS}, got {name!r}")
+    if name.lower() == "ekf":
+        from slam._ekf import EkfSlam
+        return EkfSlam(params, landmark_ids)
+    from slam._graph import GraphSlam
+    return GraphSlam(params, landmark_ids)

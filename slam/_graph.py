@@ -1,0 +1,244 @@
+"""Factor-graph SLAM on gtsam: Pose2 / Point2 variables, iSAM2 while driving, batch LM at the end.
+
+Keys: ``X(i)`` is the pose of frame i, ``L(j)`` landmark j (``gtsam.symbol_shorthand``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import gtsam
+from gtsam.symbol_shorthand import L, X
+
+from slam._association import Associator
+from slam._backend import Estimate, SlamParams, check_odometry, compose, strip_range
+
+__all__ = ["GraphSlam"]
+
+
+def _odometry_noise(Q):
+    """Gaussian noise of a BetweenFactorPose2 from the 3x3 covariance of (dx, dy, dtheta)."""
+    if np.count_nonzero(Q - np.diag(np.diag(Q))) == 0:
+        return gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(Q)))
+    return gtsam.noiseModel.Gaussian.Covariance(Q)
+
+
+class GraphSlam:
+    """gtsam back end (``make_backend("gtsam", ...)``).
+
+    Parameters
+    ----------
+    params : SlamParams
+    landmark_ids : iterable of int, optional
+        Known association: allowed landmark ids.
+
+    Notes
+    -----
+    The graph is built step by step:
+
+    1. ``PriorFactorPose2(X(0), initial_pose, PRIOR_NOISE)`` anchors the map frame.
+    2. ``predict``: ``BetweenFactorPose2(X(k), X(k+1), odometry, ODOMETRY_NOISE)``, initial value
+       X(k+1) = X(k) (+) odometry.
+    3. ``update``: association (:class:`slam.Associator`, gating with the iSAM2 joint marginal of the
+       current pose and the landmarks in range); a matched observation adds
+       ``BearingFactor2D(X(k), L(j), bearing, OBS_NOISE)`` (``BearingRangeFactor2D`` with a range), with
+       OBS_NOISE = Huber(k = ``huber_k``) on the observation's sigma(s) so one wrong bearing cannot drag
+       the map; a landmark enters only when its candidate track is triangulable (several views with
+       parallax, or a range), with its triangulated initial value and a factor for each of its sightings,
+       so the linear system never has an unconstrained landmark (no IndeterminantLinearSystemException).
+    4. iSAM2 updates once per frame (every ``isam_every_steps`` frames in known-association mode, which
+       needs no estimate to associate).
+    5. ``finalize``: batch Levenberg-Marquardt over the whole graph, started from the iSAM2 estimate.
+    Marginal covariances come from iSAM2 (or from ``gtsam.Marginals`` after the batch step).
+    """
+
+    def __init__(self, params: SlamParams, landmark_ids=None):
+        self.params = params
+        self.assoc = Associator(params.association, landmark_ids)
+        self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))
+        self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
+        isam_params = gtsam.ISAM2Params()
+        isam_params.setRelinearizeThreshold(params.relinearize_threshold)
+        isam_params.relinearizeSkip = params.relinearize_skip
+        self.isam = gtsam.ISAM2(isam_params)
+        self.step = 0
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        p0 = gtsam.Pose2(*(float(v) for v in params.initial_pose))
+        self._new_factors.add(gtsam.PriorFactorPose2(X(0), p0, self.PRIOR_NOISE))   # 1. prior on X(0)
+        self._new_values.insert(X(0), p0)
+        self._current = p0                         # latest estimate of X(step)
+        self._landmarks: set[int] = set()
+        self.n_obs: dict[int, int] = {}
+        self.serial = 0
+        self._odo = np.asarray(params.initial_pose, dtype=float).copy()   # dead-reckoned pose
+        self.assignments: dict[int, int] = {}
+        self._since_flush = 0
+        self._batch: gtsam.Values | None = None
+        self._batch_graph = None
+
+    # ---------------------------------------------------------------- helpers
+    def _flush(self):
+        if self._new_factors.size() == 0 and self._new_values.size() == 0:
+            return
+        self.isam.update(self._new_factors, self._new_values)
+        self._new_factors = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._current = self.isam.calculateEstimatePose2(X(self.step))
+        self._since_flush = 0
+
+    def _obs_noise(self, o):
+        if o.has_range:
+            base = gtsam.noiseModel.Diagonal.Sigmas(np.array([o.sigma_bearing, o.sigma_range]))
+        else:
+            base = gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing)
+        return gtsam.noiseModel.Robust.Create(self.HUBER, base)            # OBS_NOISE: Huber on sigma(s)
+
+    def _obs_factor(self, step, lid, o):
+        if o.has_range:
+            return gtsam.BearingRangeFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), o.range,
+                                              self._obs_noise(o))
+        return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), self._obs_noise(o))
+
+    def _pose_array(self, pose):
+        return np.array([pose.x(), pose.y(), pose.theta()])
+
+    # ---------------------------------------------------------------- interface
+    def predict(self, odometry, covariance=None) -> None:
+        """Add the next pose with its odometry factor."""
+        u, Q_u = check_odometry(odometry, covariance)
+        if Q_u is None:
+            Q_u = self.params.odometry.covariance(u)
+        self._odo = compose(self._odo, u)
+        delta = gtsam.Pose2(float(u[0]), float(u[1]), float(u[2]))
+        ODOMETRY_NOISE = _odometry_noise(Q_u)
+        self._new_factors.add(gtsam.BetweenFactorPose2(X(self.step), X(self.step + 1), delta,
+                                                       ODOMETRY_NOISE))        # 2. odometry factor
+        self._current = self._current.compose(delta)                          # X(k+1) = X(k) (+) u
+        self.step += 1
+        self._new_values.insert(X(self.step), self._current)
+        self._since_flush += 1
+        self._batch = None
+
+    def _landmark_table(self):
+        """Joint marginals of the current pose and the landmarks in range: {id: (xy, P_ll, P_xl)}."""
+        pose = self._pose_array(self._current)
+        rmax = self.params.association.max_range_m * 1.1
+        near = []
+        for lid in self._landmarks:
+            xy = self.isam.calculateEstimatePoint2(L(lid))
+            if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
+                near.append((lid, np.asarray(xy, dtype=float)))
+        if not near:
+            return {}, None
+        keys = gtsam.KeyVector([X(self.step)] + [L(lid) for lid, _ in near])
+        jm = self.isam.jointMarginalCovariance(keys)
+        P_pose = jm.at(X(self.step), X(self.step))
+        table = {}
+        for lid, xy in near:
+            table[lid] = (xy, jm.at(L(lid), L(lid)), jm.at(X(self.step), L(lid)))
+        return table, P_pose
+
+    def update(self, observations) -> list:
+        """Associate one frame and add its factors; return the landmark id of each observation."""
+        obs = strip_range(observations, self.params.use_range)
+        serials = list(range(self.serial, self.serial + len(obs)))
+        self.serial += len(obs)
+        out = [None] * len(obs)
+        if obs:
+            if self.params.association.mode == "auto":
+                self._flush()
+                table, P_pose = self._landmark_table()
+                # the pose (not the landmark) is the only thing the Pose2 tangent differs in: gtsam's Pose2
+                # covariance is in the body frame; rotate its translation block to the world frame
+                if P_pose is not None:
+                    th = self._current.theta()
+                    Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+                    P_pose = Rw @ P_pose @ Rw.T
+                    table = {k: (xy, P_ll, Rw @ P_xl) for k, (xy, P_ll, P_xl) in table.items()}
+                else:
+                    P_pose = np.zeros((3, 3))
+            else:
+                table = {lid: (None, None, None) for lid in self._landmarks}
+                P_pose = np.zeros((3, 3))
+            pose = self._pose_array(self._current)
+            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo)
+            for i, lid in res.matches:
+                self._new_factors.add(self._obs_factor(self.step, lid, obs[i]))   # 3. observation factor
+                out[i] = lid
+                self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
+                self.assignments[serials[i]] = lid
+            for nl in res.new_landmarks:
+                if nl.landmark_id in self._landmarks:
+                    continue
+                self._new_values.insert(L(nl.landmark_id), gtsam.Point2(*nl.xy))  # triangulated L(j)
+                for r in nl.rays:
+                    self._new_factors.add(self._obs_factor(r.step, nl.landmark_id, r.observation))
+                    self.assignments[r.serial] = nl.landmark_id
+                    if r.step == self.step:
+                        out[serials.index(r.serial)] = nl.landmark_id
+                self._landmarks.add(nl.landmark_id)
+                self.n_obs[nl.landmark_id] = len(nl.rays)
+        if self.params.association.mode == "auto" or self._since_flush >= self.params.isam_every_steps:
+            self._flush()
+        self._batch = None
+        return out
+
+    def finalize(self) -> None:
+        """Flush iSAM2, then (``final_batch``) batch Levenberg-Marquardt from its estimate."""
+        self._flush()
+        if not self.params.final_batch:
+            return
+        graph = self.isam.getFactorsUnsafe()
+        initial = self.isam.calculateEstimate()
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setMaxIterations(self.params.lm_max_iterations)
+        lm.setRelativeErrorTol(1e-8)
+        lm.setAbsoluteErrorTol(1e-8)
+        self._batch_graph = graph
+        self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
+
+    def refine(self, iterations: int = 5) -> None:
+        """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""
+        self._flush()
+        for _ in range(int(iterations)):
+            self.isam.update()
+        self._current = self.isam.calculateEstimatePose2(X(self.step))
+        self._batch = None
+
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        """All factors added so far (flushes pending ones)."""
+        self._flush()
+        return self.isam.getFactorsUnsafe()
+
+    def values(self) -> gtsam.Values:
+        """The current estimate as gtsam Values (batch result after ``finalize``)."""
+        self._flush()
+        return self._batch if self._batch is not None else self.isam.calculateEstimate()
+
+    def estimate(self, pose_covariances: bool = False) -> Estimate:
+        """Smoothed poses of every frame, landmarks with marginal covariances.
+
+        Parameters
+        ----------
+        pose_covariances : bool
+            Also compute the marginal covariance of every pose (costly on long runs). gtsam expresses a
+            Pose2 covariance in the body frame; it is rotated here to world (x, y) axes.
+        """
+        vals = self.values()
+        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        if self._batch is not None:
+            marg = gtsam.Marginals(self._batch_graph, self._batch)
+            cov = marg.marginalCovariance
+        else:
+            cov = self.isam.marginalCovariance
+        lms = {}
+        for lid in sorted(self._landmarks):
+            lms[lid] = (np.asarray(vals.atPoint2(L(lid)), dtype=float), np.asarray(cov(L(lid))))
+        pcov = None
+        if pose_covariances:
+            pcov = np.empty((self.step + 1, 3, 3))
+            for i in range(self.step + 1):
+                th = poses[i, 2]
+                Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+                pcov[i] = Rw @ np.asarray(cov(X(i))) @ Rw.T
+        return Estimate(poses, lms, pcov, dict(self.n_obs))

@@ -1,0 +1,332 @@
+"""Victoria Park (gtsam's ``victoria_park.txt``): real laser detections of trees in a park.
+
+File format (one record a line, pose and landmark ids share one index space):
+
+- ``ODOMETRY i j dx dy dtheta c_xx c_xy c_xt c_yy c_yt c_tt``: motion from pose i to pose j in the frame of
+  pose i with its covariance (upper triangle; gtsam's ``load2D`` reads these as covariances).
+- ``LANDMARK i j x y v1 v2 v3``: landmark j seen from pose i at (x, y) in the robot frame. As in gtsam's
+  ``load2D`` this becomes bearing atan2(y, x) and range sqrt(x^2 + y^2) with sigma_bearing = sqrt(v1 / 10)
+  rad and sigma_range = sqrt(v1) m (v1 = v3: the file's x-y covariance taken at a range of 10 m), so our
+  graph is exactly the one gtsam builds from the file.
+
+6969 poses (renumbered 0..6968 in file order; the file's pose index is kept for the TUM time stamps),
+151 landmarks, 3640 observations.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["VictoriaPark", "load_victoria", "victoria_graph", "reference_solution", "graph_error",
+           "fill_missing_landmarks",
+           "run_victoria", "association_score"]
+
+
+@dataclass
+class VictoriaPark:
+    """The parsed file.
+
+    Attributes
+    ----------
+    path : Path; file_pose_ids : (N,) the file's index of each pose; odometry : (N - 1, 3);
+    odometry_cov : (N - 1, 3, 3); observations : list (N) of lists of (landmark_id, bearing rad, range m,
+    sigma_bearing rad, sigma_range m); landmark_ids : sorted list of int.
+    """
+
+    path: Path
+    file_pose_ids: np.ndarray
+    odometry: np.ndarray
+    odometry_cov: np.ndarray
+    observations: list
+    landmark_ids: list
+
+    @property
+    def n_observations(self) -> int:
+        """Number of LANDMARK records."""
+        return sum(len(o) for o in self.observations)
+
+
+def _find_file(path):
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"Victoria Park file: {p} does not exist; pass the path of victoria_park.txt "
+                             f"(shipped in gtsam's wheel under gtsam/Data) or omit it to use gtsam's copy")
+        return p
+    try:
+        import gtsam
+        found = gtsam.findExampleDataFile("victoria_park.txt")
+    except Exception as exc:                        # gtsam raises RuntimeError when it is not shipped
+        raise ValueError("Victoria Park file: gtsam.findExampleDataFile('victoria_park.txt') found nothing "
+                         f"({exc}); pass --data PATH to a copy of victoria_park.txt") from None
+    return Path(found)
+
+
+def load_victoria(path=None) -> VictoriaPark:
+    """Parse victoria_park.txt (default: gtsam's copy); see the module docstring for the format."""
+    p = _find_file(path)
+    index = {}
+    file_ids = []
+    odo, cov = [], []
+    obs_by_file_pose = {}
+    with open(p) as f:
+        for n, line in enumerate(f, 1):
+            v = line.split()
+            if not v:
+                continue
+            tag = v[0]
+            try:
+                if tag == "ODOMETRY":
+                    i, j = int(v[1]), int(v[2])
+                    dx, dy, dth, cxx, cxy, cxt, cyy, cyt, ctt = (float(s) for s in v[3:12])
+                    if not file_ids:
+                        index[i] = 0
+                        file_ids.append(i)
+                    if i != file_ids[-1]:
+                        raise ValueError(f"{p}:{n}: odometry from pose {i} does not continue the chain "
+                                         f"(last pose {file_ids[-1]})")
+                    index[j] = len(file_ids)
+                    file_ids.append(j)
+                    odo.append((dx, dy, dth))
+                    cov.append([[cxx, cxy, cxt], [cxy, cyy, cyt], [cxt, cyt, ctt]])
+                elif tag == "LANDMARK":
+                    i, j = int(v[1]), int(v[2])
+                    lx, ly, v1, _, v3 = (float(s) for s in v[3:8])
+                    if abs(v1 - v3) < 1e-4:
+                        sb, sr = math.sqrt(v1 / 10.0), math.sqrt(v1)   # gtsam load2D's conversion
+                    else:
+                        sb, sr = 1.0, 1.0
+                    obs_by_file_pose.setdefault(i, []).append(
+                        (j, math.atan2(ly, lx), math.hypot(lx, ly), sb, sr))
+                else:
+                    raise ValueError(f"{p}:{n}: unknown record {tag!r}; expected ODOMETRY or LANDMARK")
+            except (IndexError, ValueError) as exc:
+                if isinstance(exc, ValueError) and str(exc).startswith(str(p)):
+                    raise
+                raise ValueError(f"{p}:{n}: malformed {tag} line: {line.strip()!r}") from None
+    if not file_ids:
+        raise ValueError(f"{p}: no ODOMETRY records")
+    observations = [[] for _ in file_ids]
+    for i, lst in obs_by_file_pose.items():
+        if i not in index:
+            raise ValueError(f"{p}: LANDMARK seen from pose {i}, which no ODOMETRY record defines")
+        observations[index[i]].extend(lst)
+    ids = sorted({o[0] for lst in observations for o in lst})
+    return VictoriaPark(p, np.array(file_ids), np.array(odo), np.array(cov), observations, ids)
+
+
+def victoria_graph(data: VictoriaPark, bearing_only: bool = False):
+    """The full known-association factor graph (plain Gaussian noise, prior on X(0) at the origin).
+
+    Returns
+    -------
+    graph : gtsam.NonlinearFactorGraph
+    """
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+    PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4]))
+    graph = gtsam.NonlinearFactorGraph()
+    graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(0, 0, 0), PRIOR_NOISE))
+    for k, (u, Q) in enumerate(zip(data.odometry, data.odometry_cov)):
+        ODOMETRY_NOISE = gtsam.noiseModel.Gaussian.Covariance(Q)
+        graph.add(gtsam.BetweenFactorPose2(X(k), X(k + 1), gtsam.Pose2(*u), ODOMETRY_NOISE))
+    for k, lst in enumerate(data.observations):
+        for j, b, r, sb, sr in lst:
+            if bearing_only:
+                graph.add(gtsam.BearingFactor2D(X(k), L(j), gtsam.Rot2(b),
+                                                gtsam.noiseModel.Isotropic.Sigma(1, sb)))
+            else:
+                graph.add(gtsam.BearingRangeFactor2D(X(k), L(j), gtsam.Rot2(b), r,
+                                                     gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sr]))))
+    return graph
+
+
+def _values(poses, landmarks):
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+    v = gtsam.Values()
+    for k, p in enumerate(poses):
+        v.insert(X(k), gtsam.Pose2(*p))
+    for j, xy in landmarks.items():
+        v.insert(L(j), gtsam.Point2(*xy))
+    return v
+
+
+def fill_missing_landmarks(data: VictoriaPark, poses, landmarks: dict) -> tuple[dict, int]:
+    """Complete a map {file id: xy}: trees it lacks are triangulated from their observations at ``poses``.
+
+    Returns the completed map and the number of trees filled in.
+    """
+    from slam._association import Ray, triangulate
+    from slam._observations import Observation
+    rays = {}
+    for k, lst in enumerate(data.observations):
+        for j, b, r, sb, sr in lst:
+            if j not in landmarks:
+                rays.setdefault(j, []).append(Ray(k, np.asarray(poses[k]), Observation(b, sb, r, sr), -1))
+    out = dict(landmarks)
+    for j, rs in rays.items():
+        xy, _, _ = triangulate(rs)
+        out[j] = xy
+    return out, len(rays)
+
+
+def graph_error(data: VictoriaPark, poses, landmarks: dict, graph=None) -> float:
+    """gtsam error (chi^2 / 2) of a trajectory and a map {file landmark id: xy} on the full graph.
+
+    Trees missing from the map are filled in by :func:`fill_missing_landmarks` first.
+    """
+    if graph is None:
+        graph = victoria_graph(data)
+    landmarks, _ = fill_missing_landmarks(data, poses, landmarks)
+    return float(graph.error(_values(poses, landmarks)))
+
+
+def _cache_dir(cache_dir):
+    d = Path(cache_dir) if cache_dir is not None else Path.home() / ".cache" / "trunkslam"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def reference_solution(data: VictoriaPark, cache_dir=None, progress: bool = False):
+    """gtsam iSAM2 over the whole file, one update per pose, then batch Levenberg-Marquardt.
+
+    Cached in ``cache_dir`` (default ~/.cache/trunkslam) under the file's SHA-256.
+
+    Returns
+    -------
+    poses : (N, 3); landmarks : {id: xy (2,)}; error : float (gtsam error of the batch optimum);
+    isam_error : float (gtsam error of the iSAM2 estimate before the batch step)
+    """
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+    digest = hashlib.sha256(Path(data.path).read_bytes()).hexdigest()[:16]
+    f = _cache_dir(cache_dir) / f"victoria_reference_{digest}.npz"
+    if f.is_file():
+        z = np.load(f)
+        return (z["poses"], {int(j): xy for j, xy in zip(z["lm_ids"], z["lm_xy"])}, float(z["error"]),
+                float(z["isam_error"]))
+    PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4]))
+    isam = gtsam.ISAM2(gtsam.ISAM2Params())
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(0, 0, 0), PRIOR_NOISE))
+    v.insert(X(0), gtsam.Pose2(0, 0, 0))
+    cur = gtsam.Pose2(0, 0, 0)
+    seen = set()
+    it = range(len(data.file_pose_ids))
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="reference iSAM2", unit="pose")
+    for k in it:
+        if k > 0:
+            u = gtsam.Pose2(*data.odometry[k - 1])
+            g.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), u,
+                                           gtsam.noiseModel.Gaussian.Covariance(data.odometry_cov[k - 1])))
+            cur = cur.compose(u)
+            v.insert(X(k), cur)
+        for j, b, r, sb, sr in data.observations[k]:
+            g.add(gtsam.BearingRangeFactor2D(X(k), L(j), gtsam.Rot2(b), r,
+                                             gtsam.noiseModel.Diagonal.Sigmas(np.array([sb, sr]))))
+            if j not in seen:
+                seen.add(j)
+                v.insert(L(j), cur.transformFrom(gtsam.Point2(r * math.cos(b), r * math.sin(b))))
+        isam.update(g, v)
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        cur = isam.calculateEstimatePose2(X(k))
+    est = isam.calculateEstimate()
+    graph = victoria_graph(data)
+    isam_error = float(graph.error(est))
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setMaxIterations(100)
+    res = gtsam.LevenbergMarquardtOptimizer(graph, est, lm).optimize()
+    poses = np.array([[res.atPose2(X(k)).x(), res.atPose2(X(k)).y(), res.atPose2(X(k)).theta()]
+                      for k in range(len(data.file_pose_ids))])
+    lms = {j: np.asarray(res.atPoint2(L(j)), dtype=float) for j in sorted(seen)}
+    error = float(graph.error(res))
+    np.savez(f, poses=poses, lm_ids=np.array(list(lms)), lm_xy=np.array(list(lms.values())), error=error,
+             isam_error=isam_error)
+    return poses, lms, error, isam_error
+
+
+def association_score(file_ids, assigned):
+    """How the back end's landmarks relate to the file's trees.
+
+    Parameters
+    ----------
+    file_ids : dict serial -> file landmark id (every observation)
+    assigned : dict serial -> back-end landmark id (observations in the map)
+
+    Returns
+    -------
+    dict: ``merged_trees`` (trees sharing a back-end landmark with another tree), ``split_trees`` (trees
+    spread over several back-end landmarks), ``bad_trees`` (merged or split), ``trees_mapped`` (trees
+    with at least one observation in the map), ``unassigned_observations``, ``majority``
+    (back-end id -> file id of most of its observations).
+    """
+    by_lm, by_tree = {}, {}
+    for s, lid in assigned.items():
+        t = file_ids[s]
+        by_lm.setdefault(lid, {}).setdefault(t, 0)
+        by_lm[lid][t] += 1
+        by_tree.setdefault(t, set()).add(lid)
+    merged = set()
+    for lid, trees in by_lm.items():
+        if len(trees) > 1:
+            merged |= set(trees)
+    split = {t for t, lids in by_tree.items() if len(lids) > 1}
+    majority = {lid: max(trees, key=trees.get) for lid, trees in by_lm.items()}
+    return {"merged_trees": len(merged), "split_trees": len(split), "bad_trees": len(merged | split),
+            "trees_mapped": len(by_tree), "unassigned_observations": len(file_ids) - len(assigned),
+            "majority": majority}
+
+
+def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = "known",
+                 bearing_only: bool = False, params=None, progress: bool = False):
+    """Stream the file through a back end.
+
+    In ``auto`` association the landmark ids are hidden from the back end and only score the result.
+
+    Returns
+    -------
+    dict with ``estimate`` (slam.Estimate), ``runtime_s``, ``ms_per_step``, ``file_ids``,
+    ``assignments`` (serial -> back-end landmark id), ``backend`` (the object).
+    """
+    from slam._association import AssociationParams
+    from slam._backend import SlamParams, make_backend
+    from slam._observations import Observation
+    if association not in ("known", "auto"):
+        raise ValueError(f"association: expected 'known' or 'auto', got {association!r}")
+    if params is None:
+        params = SlamParams(association=AssociationParams(mode=association, max_range_m=80.0,
+                                                          min_views_range=1 if association == "known" else 2,
+                                                          gate_probability=0.99),
+                            use_range=not bearing_only,
+                            isam_every_steps=10 if association == "known" else 1)
+    b = make_backend(backend, params, data.landmark_ids if association == "known" else None)
+    file_ids = {}
+    serial = 0
+    it = range(len(data.file_pose_ids))
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc=f"victoria {backend}/{association}", unit="pose")
+    t0 = time.perf_counter()
+    for k in it:
+        if k > 0:
+            b.predict(data.odometry[k - 1], data.odometry_cov[k - 1])
+        obs = []
+        for j, br, r, sb, sr in data.observations[k]:
+            obs.append(Observation(br, sb, r, sr, j if association == "known" else None))
+            file_ids[serial] = j
+            serial += 1
+        b.update(obs)
+    b.finalize()
+    est = b.estimate()
+    dt = time.perf_counter() - t0
+    return {"estimate": est, "runtime_s": dt, "ms_per_step": 1000 * dt / len(data.file_pose_ids),
+            "file_ids": file_ids, "assignments": dict(b.assignments), "backend": b}
