@@ -88,7 +88,7 @@ class CanopySpec:
     """Crowns (clusters of leafy ellipsoids) and branches."""
 
     enabled: bool = _bool(True, "give trees crowns")
-    start_fraction: tuple = _pair((0.55, 0.7), 0.1, 1.0, "crown bottom as a fraction of trunk height")
+    start_fraction: tuple = _pair((0.6, 0.75), 0.1, 1.0, "crown bottom as a fraction of trunk height")
     radius_m: tuple = _pair((1.8, 3.2), 0.3, 10.0, "crown radius", "m")
     branches: tuple = _pair((2.0, 4.0), 0.0, 12.0, "number of visible branches per tree")
 

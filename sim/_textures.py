@@ -162,7 +162,7 @@ def ground_texture(kind: str, rng: np.random.Generator, trunk_colours=(), share:
         raise ValueError(f"kind: expected grass, litter, moss or pavement, got {kind!r}")
     cols = [np.asarray(c, float) for c in trunk_colours]
     if share > 0 and cols:
-        f = _fbm(rng, n, n, 8, 8, octaves=2)
+        f = _fbm(rng, n, n, 4, 4, octaves=2)       # small pieces: bark flakes, twigs, bare patches
         thr = np.quantile(f, 1.0 - share)
         which = rng.integers(0, len(cols), (n // 32 + 1, n // 32 + 1))
         idx = np.kron(which, np.ones((32, 32), int))[:n, :n]
