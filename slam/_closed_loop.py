@@ -109,6 +109,7 @@ class BackendRun:
     metrics: dict
     match: dict
     runtime_s: float
+    online_poses: np.ndarray | None = None
 
 
 @dataclass
@@ -232,7 +233,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     return out, total.to_dict()
 
 
-def run_backend(name: str, run, detections, params: LoopParams, *, progress: bool = True) -> BackendRun:
+def run_backend(name: str, run, detections, params: LoopParams, *, progress: bool = True,
+                record_online: bool = False) -> BackendRun:
     """Run one back end over a run's odometry and detections and score it.
 
     Notes
@@ -243,6 +245,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     3. Each frame: the bases become bearings through the run's camera (``observations_from_pixels``),
        with the true tree ids in known-association mode, and go to ``update``.
     4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``.
+
+    With ``record_online`` the estimate of the current pose after each frame's update is kept too
+    (``BackendRun.online_poses``): what the robot believed at that moment, before any smoothing by
+    later frames, which is what shows a loop closure.
     """
     from tqdm import tqdm
 
@@ -257,9 +263,12 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
                     final_batch=params.final_batch, use_range=params.observation.use_range)
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
     noise = run.odometry_noise
+    online = []
     t0 = time.perf_counter()
     steps = tqdm(range(run.n_frames), desc=f"slam ({name})", unit="frame", disable=not progress, leave=False)
     for k in steps:
+        if record_online and k > 0:
+            online.append(backend.estimate().poses[-1])
         if k > 0:
             u = run.odometry[k]
             backend.predict(u, odometry_covariance(u, noise, params.odometry_floor_xy_m,
@@ -276,6 +285,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             bases = det.bases
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids)
         backend.update(obs)
+    if record_online:
+        online.append(backend.estimate().poses[-1])
     backend.finalize()
     est = backend.estimate(pose_covariances=True)
     runtime = time.perf_counter() - t0
@@ -286,7 +297,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     m = evaluate_run(est.poses, run.poses, run.odometry[1:], est.landmarks, trees_xy, len(seen),
                      pose_covariances=est.pose_covariances, runtime_s=runtime)
     match = {lid: tree_ids[j] for lid, j in m.pop("_match").items()}
-    return BackendRun(name, est.poses, est.landmarks, est.n_obs, est.pose_covariances, m, match, runtime)
+    return BackendRun(name, est.poses, est.landmarks, est.n_obs, est.pose_covariances, m, match, runtime,
+                      np.array(online) if record_online else None)
 
 
 def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_model=None,

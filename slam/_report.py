@@ -68,7 +68,7 @@ def plot_trajectories(path, run, result) -> Path:
 
     from slam._metrics import dead_reckoning
 
-    fig, ax = plt.subplots(figsize=(8, 7), dpi=110)
+    fig, ax = plt.subplots(figsize=(9.5, 7), dpi=110)
     txy = np.array([[t.x, t.y] for t in run.trees if t.kind == "tree"], dtype=float).reshape(-1, 2)
     others = [t for t in run.trees if t.kind != "tree"]
     ax.scatter(txy[:, 0], txy[:, 1], s=40, marker="o", facecolors="none", edgecolors="green", label="true trees")
@@ -92,7 +92,7 @@ def plot_trajectories(path, run, result) -> Path:
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
     ax.set_title("Trajectories and map (ellipses: 2 sigma)")
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
