@@ -93,17 +93,20 @@ def _quat_z_to(d) -> tuple:
     return (math.cos(h), *(ax * math.sin(h)))
 
 
-def _place(rng, n, sample, ok, what: str, hint: str, attempts_per=400):
-    """Dart throwing: draw candidates from ``sample()`` until ``n`` pass ``ok(p, accepted)``."""
+def _place(rng, n, sample, ok, what: str, hint: str, max_misses=3000):
+    """Dart throwing: draw candidates from ``sample()`` until ``n`` pass ``ok(p, accepted)``;
+    give up after ``max_misses`` rejections in a row (the area is full)."""
     acc = []
-    tries = 0
+    misses = 0
     while len(acc) < n:
-        if tries > attempts_per * max(n, 1) + 2000:
+        if misses > max_misses:
             raise ValueError(f"{what}: could place only {len(acc)} of {n}; {hint}")
-        tries += 1
         p = sample()
         if ok(p, acc):
             acc.append(p)
+            misses = 0
+        else:
+            misses += 1
     return acc
 
 
@@ -160,13 +163,12 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
             return (rng.uniform(-ax, ax), rng.uniform(-ay, ay), rng.uniform(*tr.radius_m))
 
         def ok(p, acc):
-            if not path_ok(p, tr.clear_path_m + p[2]):
-                return False
-            for q in acc:
-                dd = math.hypot(p[0] - q[0], p[1] - q[1])
-                if dd < max(spacing, p[2] + q[2] + 0.3):
+            if acc:
+                q = np.asarray(acc)
+                dd = np.hypot(q[:, 0] - p[0], q[:, 1] - p[1])
+                if np.any(dd < np.maximum(spacing, p[2] + q[:, 2] + 0.3)):
                     return False
-            return True
+            return path_ok(p, tr.clear_path_m + p[2])
 
         pos = _place(rng, n, sample, ok, f"{spec.source}: trees.count",
                      f"lower trees.count or trees.min_spacing_m, or enlarge area.size_m "
