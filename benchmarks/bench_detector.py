@@ -13,7 +13,10 @@ that row; the fraction of followed rows is reported per side, for the Modified E
 Gabor-based edges, their union and an intensity-only Canny, and at control columns 10 px outside
 each side (the density of unrelated edges).
 
-    .venv/bin/python benchmarks/bench_detector.py follow [--photos DIR] [--tol 2] [--limit N]
+    .venv/bin/python benchmarks/bench_detector.py follow [--photos DIR | --run RUN] [--tol 2] [--limit N]
+
+With --run, the salient trunks (PROTOCOL.md) of --frames frames spread over a simulator run are used,
+each side being the leftmost / rightmost pixel of the trunk's mask in each row.
 
 Caveat: in about 4 of 10 photos the annotation outline is burnt into the pixels and creates edges
 exactly on the annotated sides; the numbers are optimistic by that much (Canny sees them too).
@@ -61,18 +64,26 @@ def _frames_from_run(run: str, n: int):
     if not hasattr(sim, "read_run"):
         raise SystemExit("sim.read_run is not available; use --photos")
     r = sim.read_run(run)
-    frames = getattr(r, "frames", None)
+    idx = np.linspace(0, len(r) - 1, min(n, len(r))).round().astype(int)
+    return r, idx, [r.frame(int(i)) for i in idx]
+
+
+def _run_trunks(r, i: int):
+    """Salient trunks of frame i of a simulator run: boolean masks (PROTOCOL.md labels)."""
+    mask = r.mask(i)
     out = []
-    for i in range(n):
-        f = r.frame(i) if hasattr(r, "frame") else frames[i]
-        out.append(np.asarray(f))
+    for t in r.labels(i)["trunks"]:
+        if t.get("salient"):
+            m = mask == int(t["tree_id"]) + 1
+            if m.sum() >= 200:
+                out.append(m)
     return out
 
 
 def speed(args) -> None:
     if args.run:
-        frames = _frames_from_run(args.run, args.frames)
-        source = f"simulator run {args.run}"
+        _, _, frames = _frames_from_run(args.run, args.frames)
+        source = f"{len(frames)} frames of simulator run {args.run}"
     else:
         photos = Path(args.photos)
         stems = _stems(photos, odd_only=False)[: args.frames]
@@ -116,29 +127,42 @@ def _side_fraction(edges: np.ndarray, trunk: np.ndarray, tol: float, shift: floa
 
 
 def follow(args) -> None:
-    photos = Path(args.photos)
-    stems = _stems(photos, odd_only=True)
-    if args.limit:
-        stems = stems[: args.limit]
     model = ColorModel.default()
     names = ["edgeflow", "gabor", "union", "canny"]
     res = {n: [] for n in names}
     ctrl = {n: [] for n in names}
     t0 = time.time()
-    for i, s in enumerate(stems):
-        img, trunk = _read(photos, s)
+    if args.run:
+        r, idx, frames = _frames_from_run(args.run, args.frames)
+        items = [(f, _run_trunks(r, int(i))) for i, f in zip(idx, frames)]
+        what = f"{len(items)} frames of simulator run {args.run} (salient trunks)"
+    else:
+        photos = Path(args.photos)
+        stems = _stems(photos, odd_only=True)
+        if args.limit:
+            stems = stems[: args.limit]
+        items = []
+        for s in stems:
+            img, trunk = _read(photos, s)
+            items.append((img, [trunk]))
+        what = f"{len(items)} held-out cherry photos (odd K, native size)"
+    n_sides = 0
+    for i, (img, trunks) in enumerate(items):
+        if not trunks:
+            continue
         st = compute_stages(img, model)
         gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
         canny = cv2.Canny(cv2.GaussianBlur(gray, (0, 0), 1.4), 30, 90) > 0
         maps = {"edgeflow": st.edgeflow_edges, "gabor": st.gabor_edges,
                 "union": st.edgeflow_edges | st.gabor_edges, "canny": canny}
-        for n, e in maps.items():
-            res[n] += list(_side_fraction(e, trunk, args.tol))
-            ctrl[n] += list(_side_fraction(e, trunk, args.tol, shift=10.0))
+        for trunk in trunks:
+            n_sides += 2
+            for n, e in maps.items():
+                res[n] += list(_side_fraction(e, trunk, args.tol))
+                ctrl[n] += list(_side_fraction(e, trunk, args.tol, shift=10.0))
         if (i + 1) % 20 == 0:
-            print(f"  {i + 1}/{len(stems)} photos, {time.time() - t0:.0f} s", file=sys.stderr)
-    print(f"edge following on {len(stems)} held-out cherry photos (odd K, native size), "
-          f"{2 * len(stems)} trunk sides, tolerance {args.tol} px")
+            print(f"  {i + 1}/{len(items)} images, {time.time() - t0:.0f} s", file=sys.stderr)
+    print(f"edge following on {what}, {n_sides} trunk sides, tolerance {args.tol} px")
     print(f"  {'map':10s} {'mean':>6s} {'median':>7s} {'>=50%':>7s} {'>=80%':>7s}   control 10 px outside (mean)")
     for n in names:
         a = np.array(res[n])
@@ -159,8 +183,10 @@ def main(argv=None) -> int:
     b.add_argument("--photos", default=str(DEFAULT_PHOTOS))
     b.add_argument("--tol", type=float, default=2.0)
     b.add_argument("--limit", type=int, default=0)
+    b.add_argument("--run", default=None, help="simulator run directory (salient trunks of its labels)")
+    b.add_argument("--frames", type=int, default=60)
     args = ap.parse_args(argv)
-    if not args.run if args.mode == "speed" else True:
+    if not args.run:
         if not Path(args.photos, "images").is_dir():
             raise SystemExit(f"no photos at {args.photos}; pass --photos DIR (images/K.jpg, masks/K.png)")
     speed(args) if args.mode == "speed" else follow(args)

@@ -334,7 +334,7 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
            (stages.doog_cdm, "colour edge mask", {"cmap": "gray", "vmin": -lim_c, "vmax": lim_c})],
           "Fig. 2.17: horizontal DooG responses (bright +, dark -)")
     panel("fig2_18_labeled_masks.png",
-          [(stages.mask_intensity, "intensity: +1 white, 0 gray, -1 black", {"cmap": "gray", "vmin": -1, "vmax": 1}),
-           (stages.mask_cdm, "colour: +1 white, 0 gray, -1 black", {"cmap": "gray", "vmin": -1, "vmax": 1})],
+          [(stages.mask_intensity, "intensity (+1 white, -1 black)", {"cmap": "gray", "vmin": -1, "vmax": 1}),
+           (stages.mask_cdm, "colour (+1 white, -1 black)", {"cmap": "gray", "vmin": -1, "vmax": 1})],
           "Fig. 2.18: labelled edge masks")
     return written
