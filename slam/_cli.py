@@ -7,3 +7,68 @@ __all__ = ["register"]
 
 def register(subparsers) -> None:
     """Add this package's subcommands to the ``trunkslam`` parser."""
+    p = subparsers.add_parser(
+        "victoria", help="run a SLAM back end over gtsam's Victoria Park data set",
+        description="Stream Victoria Park (gtsam's victoria_park.txt: 6969 poses, 151 trees, 3640 "
+                    "range-bearing observations) through a back end; report runtime, graph error and ATE "
+                    "against the reference (iSAM2 + batch LM, cached) and write trajectory.tum, "
+                    "landmarks.csv, metrics.json (+ victoria.json with the Victoria-only numbers) to --out.")
+    p.add_argument("--backend", choices=("ekf", "gtsam"), required=True)
+    p.add_argument("--association", choices=("known", "auto"), default="known",
+                   help="known: the file's landmark ids; auto: ids hidden, used only to score (default known)")
+    p.add_argument("--bearing-only", action="store_true", help="drop the ranges")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--data", default=None, help="victoria_park.txt (default: gtsam's copy)")
+    p.add_argument("--cache", default=None, help="cache directory of the reference (default ~/.cache/trunkslam)")
+    p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch LM step")
+    p.set_defaults(func=_victoria)
+
+
+def _victoria(args) -> int:
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from slam._io import write_slam_outputs
+    from slam._metrics import evaluate_run
+    from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
+                                run_victoria, victoria_params)
+
+    data = load_victoria(args.data)
+    ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
+    params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch)
+    r = run_victoria(data, args.backend, args.association, args.bearing_only, params=params, progress=True)
+    est = r["estimate"]
+    ref_ids = sorted(ref_lms)
+    ref_xy = np.array([ref_lms[j] for j in ref_ids])
+    m = evaluate_run(est.poses, ref_poses, data.odometry, est.landmarks, ref_xy, len(data.landmark_ids),
+                     None, r["runtime_s"])
+    tree_ids = {lid: ref_ids[t] for lid, t in m.pop("_match").items()}
+    report = {"backend": args.backend, "association": args.association, "bearing_only": args.bearing_only,
+              "final_batch": not args.no_batch, "runtime_s": r["runtime_s"], "ms_per_step": r["ms_per_step"]}
+    if args.association == "known":
+        by_file = {lid: xy for lid, (xy, _) in est.landmarks.items()}
+    else:
+        score = association_score(r["file_ids"], r["assignments"])
+        by_file = {}
+        for lid, fid in score.pop("majority").items():
+            by_file.setdefault(fid, est.landmarks[lid][0])
+        report["association_score"] = score
+    err = graph_error(data, est.poses, by_file)
+    report.update({"graph_error": err, "reference_graph_error": ref_error,
+                   "reference_isam2_graph_error": ref_isam_error, "graph_error_ratio": err / ref_error,
+                   "ate_vs_reference_m": m["ate_rmse_m"], "landmarks": len(est.landmarks),
+                   "trees_in_file": len(data.landmark_ids)})
+    out = write_slam_outputs(args.out, data.file_pose_ids, est.poses, est.landmarks, est.n_obs, tree_ids, m)
+    (Path(out) / "victoria.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"victoria {args.backend}/{args.association}{' bearing-only' if args.bearing_only else ''}: "
+          f"{r['runtime_s']:.1f} s ({r['ms_per_step']:.2f} ms/step), graph error {err:.1f} "
+          f"(reference {ref_error:.1f}, ratio {err / ref_error:.4f}), ATE vs reference {m['ate_rmse_m']:.3f} m, "
+          f"{len(est.landmarks)} landmarks")
+    if "association_score" in report:
+        s = report["association_score"]
+        print(f"association: {s['merged_trees']} trees merged, {s['split_trees']} split ({s['bad_trees']} of "
+              f"{len(data.landmark_ids)} bad), {s['unassigned_observations']} observations left out of the map")
+    print(f"wrote {out}/trajectory.tum, landmarks.csv, metrics.json, victoria.json")
+    return 0

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["VictoriaPark", "load_victoria", "victoria_graph", "reference_solution", "graph_error",
-           "fill_missing_landmarks",
+           "fill_missing_landmarks", "victoria_params",
            "run_victoria", "association_score"]
 
 
@@ -286,6 +286,26 @@ def association_score(file_ids, assigned):
             "majority": majority}
 
 
+def victoria_params(association: str = "known", bearing_only: bool = False, final_batch: bool = True):
+    """The back-end settings used on Victoria Park (SlamParams).
+
+    Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
+    constrains it); auto association needs two consistent sightings before a tree enters the map, and
+    bearing-only needs parallax. Known association buffers 10 poses per iSAM2 update (no estimate is
+    needed to associate); the laser sees trees up to about 80 m. The Huber threshold is 3 sigma (not
+    1.345): the file's noise model is gtsam's generous conversion, so few residuals are outliers, and the
+    final error is judged on the plain Gaussian graph, whose optimum a tighter kernel would move (1.345
+    left the error 0.8 % above the reference, 3.0 leaves it 0.1 % above).
+    """
+    from slam._association import AssociationParams
+    from slam._backend import SlamParams
+    ap = AssociationParams(mode=association, max_range_m=80.0,
+                           min_views_range=1 if association == "known" else 2, gate_probability=0.99)
+    return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,
+                      isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
+                      relinearize_threshold=0.1)
+
+
 def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = "known",
                  bearing_only: bool = False, params=None, progress: bool = False):
     """Stream the file through a back end.
@@ -297,17 +317,12 @@ def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = 
     dict with ``estimate`` (slam.Estimate), ``runtime_s``, ``ms_per_step``, ``file_ids``,
     ``assignments`` (serial -> back-end landmark id), ``backend`` (the object).
     """
-    from slam._association import AssociationParams
-    from slam._backend import SlamParams, make_backend
+    from slam._backend import make_backend
     from slam._observations import Observation
     if association not in ("known", "auto"):
         raise ValueError(f"association: expected 'known' or 'auto', got {association!r}")
     if params is None:
-        params = SlamParams(association=AssociationParams(mode=association, max_range_m=80.0,
-                                                          min_views_range=1 if association == "known" else 2,
-                                                          gate_probability=0.99),
-                            use_range=not bearing_only,
-                            isam_every_steps=10 if association == "known" else 1)
+        params = victoria_params(association, bearing_only)
     b = make_backend(backend, params, data.landmark_ids if association == "known" else None)
     file_ids = {}
     serial = 0
