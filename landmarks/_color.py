@@ -36,7 +36,7 @@ MODEL_FORMAT = "trunkslam-color-model/1"
 _DEFAULT_MODEL = "default_color_model.json"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ColorModel:
     """A Gaussian mixture of tree colours in RGB on a 0-255 scale (thesis section 2.2.1).
 

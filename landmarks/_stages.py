@@ -3,6 +3,7 @@ image, with per-stage timings, and PNG panels of them like the thesis's figures 
 
 from __future__ import annotations
 
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -19,7 +20,14 @@ from ._gabor_edges import GaborEdgeParams, gabor_vertical_edges
 from ._regional import EdgeMaskParams, edge_classification_mask
 from ._validate import check_image
 
-_POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="trunkslam-cdm")
+_POOL: list = [None, None]  # [pid, executor]: one worker thread per process, recreated after fork
+
+
+def _pool() -> ThreadPoolExecutor:
+    if _POOL[0] != os.getpid():
+        _POOL[:] = [os.getpid(), ThreadPoolExecutor(max_workers=1, thread_name_prefix="trunkslam-stages")]
+    return _POOL[1]
+
 
 __all__ = ["IntensityParams", "StageParams", "Stages", "intensity_image", "compute_stages", "save_stage_panels"]
 
@@ -204,7 +212,7 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         r = f(*a)
         return r, (time.perf_counter() - ts) * 1e3
 
-    fut = _POOL.submit(_timed, color_distance_map, rgb, model, params.cdm)
+    fut = _pool().submit(_timed, color_distance_map, rgb, model, params.cdm)
     inten, t["intensity"] = _timed(intensity_image, rgb, params.intensity)
     cdm, t["cdm"] = fut.result()
     t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
@@ -220,7 +228,7 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         mc_, rc_ = edge_classification_mask(cdm, params.masks, return_response=True)
         return pr, tp, (mi_, ri_, mc_, rc_), (time.perf_counter() - ts) * 1e3
 
-    fut = _POOL.submit(_side)
+    fut = _pool().submit(_side)
     t1 = time.perf_counter()
     en = edge_energies(inten, cdm, params.energy)
     t["gabor"] = (time.perf_counter() - t1) * 1e3
@@ -274,10 +282,7 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
     """
     if not isinstance(stages, Stages):
         raise TypeError(f"stages must be a Stages (from compute_stages); got {type(stages).__name__}.")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -287,8 +292,8 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
 
     def panel(name, items, suptitle):
         n = len(items)
-        fig, axes = plt.subplots(1, n, figsize=(3.2 * n * w / max(h, w) + 0.5, 3.2 * h / max(h, w) + 0.8),
-                                 squeeze=False)
+        fig = Figure(figsize=(3.2 * n * w / max(h, w) + 0.5, 3.2 * h / max(h, w) + 0.8))
+        axes = fig.subplots(1, n, squeeze=False)
         for ax, (img, title, kw) in zip(axes[0], items):
             ax.imshow(img, **kw)
             ax.set_title(title, fontsize=8)
@@ -297,7 +302,6 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
         fig.tight_layout()
         p = out / name
         fig.savefig(p, dpi=110)
-        plt.close(fig)
         written.append(p)
 
     gray = {"cmap": "gray"}

@@ -96,3 +96,16 @@ def test_cherry_photo_edges_follow_the_annotated_trunk():
     frac = float(np.mean(hit))
     print(f"cherry {k}: trunk sides followed over {frac:.2f} of their rows")
     assert frac > 0.5
+
+
+def _child_stage_count(_):
+    st = compute_stages(np.full((40, 40, 3), 120, np.uint8))
+    return int(st.gabor_fused.shape[0])
+
+
+def test_compute_stages_works_in_a_forked_child_after_use_in_the_parent(scene):
+    import multiprocessing as mp
+
+    compute_stages(np.full((40, 40, 3), 90, np.uint8))  # the parent's worker thread now exists
+    with mp.get_context("fork").Pool(1) as pool:
+        assert pool.map_async(_child_stage_count, [0]).get(timeout=60) == [4]
