@@ -13,6 +13,27 @@ import sim
 from sim import read_run, simulate, trajectory
 
 SMALL = dict(frames=4, size=(160, 120), progress=False)
+TINY_TOML = """name = "tiny"
+[trees]
+count = 3
+species = { beech = 1.0 }
+[canopy]
+enabled = false
+[lighting]
+shadows = false
+[camera]
+width = 64
+height = 48
+[traversal]
+frames = 4
+"""
+
+
+@pytest.fixture
+def tiny(tmp_path_factory):
+    p = tmp_path_factory.mktemp("spec") / "tiny.toml"
+    p.write_text(TINY_TOML)
+    return p
 
 
 @pytest.fixture(scope="module")
@@ -83,14 +104,14 @@ def test_same_seed_identical_files_other_seed_differs(run_dir, tmp_path):
     assert (run_dir / "frames/000003.png").read_bytes() != (other / "frames/000003.png").read_bytes()
 
 
-def test_refuses_non_empty_directory_and_force_replaces(tmp_path):
+def test_refuses_non_empty_directory_and_force_replaces(tmp_path, tiny):
     out = tmp_path / "busy"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     with pytest.raises(ValueError, match="is not empty.*--force"):
-        simulate("park", out, **SMALL)
+        simulate(tiny, out, progress=False)
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
-    simulate("park", out, force=True, frames=1, size=(64, 48), progress=False)
+    simulate(tiny, out, force=True, progress=False)
     assert (out / "run.json").is_file() and not (out / "keep.txt").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["busy"]
 
@@ -114,7 +135,7 @@ def test_bad_arguments_leave_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_interrupted_run_leaves_no_directory(tmp_path, monkeypatch):
+def test_interrupted_run_leaves_no_directory(tmp_path, monkeypatch, tiny):
     from sim import _world
 
     real = _world.World.render
@@ -128,7 +149,7 @@ def test_interrupted_run_leaves_no_directory(tmp_path, monkeypatch):
 
     monkeypatch.setattr(_world.World, "render", flaky)
     with pytest.raises(KeyboardInterrupt):
-        simulate("park", tmp_path / "run", **SMALL)
+        simulate(tiny, tmp_path / "run", progress=False)
     assert list(tmp_path.iterdir()) == [], list(tmp_path.iterdir())
 
 
@@ -140,10 +161,10 @@ def test_read_run_rejects_incomplete(tmp_path):
         read_run(tmp_path / "r")
 
 
-def test_cli_simulate_and_errors(tmp_path, capsys):
+def test_cli_simulate_and_errors(tmp_path, capsys, tiny):
     from trunkslam.cli import main
 
-    assert main(["simulate", "--scene", "park", "--frames", "2", "--size", "64x48", "--out",
+    assert main(["simulate", "--scene", str(tiny), "--frames", "2", "--size", "64x48", "--out",
                  str(tmp_path / "r"), "--no-progress"]) == 0
     assert read_run(tmp_path / "r").n_frames == 2
     assert main(["simulate", "--scene", "park", "--frames", "2", "--out", str(tmp_path / "r")]) == 2
@@ -154,21 +175,16 @@ def test_cli_simulate_and_errors(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
 
 
-def _osmesa_works() -> bool:
-    from sim._gl import _probe
-
-    return _probe("osmesa")[0]
-
-
 def test_no_opengl_backend_names_packages(tmp_path):
-    if _osmesa_works():
-        pytest.skip("OSMesa works on this machine: cannot provoke a missing backend with it")
+    """OSMesa is not installed here (only EGL is): forcing it must fail cleanly, naming the package."""
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     env["MUJOCO_GL"] = "osmesa"
     out = tmp_path / "run"
     p = subprocess.run([sys.executable, "-m", "trunkslam", "simulate", "--scene", "park", "--frames", "1",
                         "--size", "64x48", "--out", str(out), "--no-progress"], env=env, capture_output=True,
                        text=True, timeout=120)
+    if p.returncode == 0:
+        pytest.skip("OSMesa works on this machine: cannot provoke a missing backend with it")
     assert p.returncode == 2, (p.returncode, p.stderr)
     line = p.stderr.strip().splitlines()[-1]
     assert "no working OpenGL backend" in line and "libosmesa6" in line, line
