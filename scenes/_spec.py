@@ -67,7 +67,8 @@ class AreaSpec:
 class TreesSpec:
     """Trunk layout and shape."""
 
-    count: int = _i(25, 0, 2000, "number of trees")
+    count: int = _i(25, 0, 2000, "number of trees (unless density_per_ha is given)")
+    density_per_ha: float = _f(0.0, 0.0, 5000.0, "trees per hectare; > 0 sets count from area.size_m", "1/ha")
     placement: str = _choice("uniform", ("uniform", "poisson", "rows"),
                              "uniform: independent; poisson: Poisson-disc (min_spacing_m); "
                              "rows: street rows at y = +-row_offset_m")
@@ -343,6 +344,15 @@ def spec_from_dict(data: dict, source: str = "<dict>") -> SceneSpec:
         if name in data:
             kw[name] = _section(cls, data[name], name, source)
     spec = SceneSpec(**kw)
+    if spec.trees.density_per_ha > 0:
+        n = int(round(spec.trees.density_per_ha * spec.area.size_m[0] * spec.area.size_m[1] / 1e4))
+        if "count" in data.get("trees", {}) and data["trees"]["count"] != n:   # (to_dict output agrees)
+            raise ValueError(f"{source}: trees.density_per_ha: give either trees.count or trees.density_per_ha "
+                             f"(> 0), not both (they disagree: {data['trees']['count']} vs {n} trees)")
+        if n > 2000:
+            raise ValueError(f"{source}: trees.density_per_ha: gives {n} trees over area.size_m; expected at "
+                             f"most 2000 (the trees.count range [0, 2000])")
+        spec = dataclasses.replace(spec, trees=dataclasses.replace(spec.trees, count=n))
     if spec.sky.fog and spec.sky.fog_start_m >= spec.sky.fog_end_m:
         raise ValueError(f"{source}: sky.fog_start_m: expected a value below sky.fog_end_m "
                          f"({spec.sky.fog_end_m}), got {spec.sky.fog_start_m}")

@@ -115,3 +115,13 @@ def test_cli_lists_scenes(capsys):
     lines = capsys.readouterr().out.strip().splitlines()
     assert {ln.split()[0] for ln in lines} == set(list_scenes())
     assert all(len(ln.split(None, 1)) == 2 for ln in lines)
+
+
+def test_density_sets_count(tmp_path):
+    p = _write(tmp_path, "[area]\nsize_m = [50.0, 40.0]\n[trees]\ndensity_per_ha = 300.0\n")
+    assert load_scene(p).trees.count == 60
+    p = _write(tmp_path, "[trees]\ncount = 5\ndensity_per_ha = 300.0\n")
+    with pytest.raises(ValueError, match="either trees.count or trees.density_per_ha"):
+        load_scene(p)
+    s = load_scene(_write(tmp_path, "[trees]\ndensity_per_ha = 100.0\n"))
+    assert spec_from_dict(s.to_dict()) == s
