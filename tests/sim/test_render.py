@@ -19,9 +19,9 @@ def park640():
 
 def test_intrinsics_against_a_render():
     """Small spheres at known points: their rendered centroids are the pinhole projections."""
-    import mujoco
+    from sim._gl import import_mujoco, make_renderer
 
-    from sim._gl import make_renderer
+    mujoco = import_mujoco()        # picks the GL backend first when MUJOCO_GL is unset
 
     W, H, fovy, h, pitch = 640, 480, 60.0, 1.3, 12.0
     cam = PinholeCamera.from_fovy(W, H, fovy, h, math.radians(pitch))
@@ -184,9 +184,7 @@ def test_urban_distractors_are_not_trunks():
             _, mask, lab = w.render(poses[k], k)
             assert set((np.unique(mask[mask > 0]) - 1).tolist()) <= tree_ids
             assert {t["tree_id"] for t in lab["trunks"]} <= tree_ids
-        # distractor geoms are in the model and rendered (segmentation sees them) but stay 0 in the mask
-        import mujoco
-
+        # distractor geoms are in the model but map to 0 in the trunk mask
         names = [w.model.geom(i).name for i in range(w.model.ngeom)]
         assert sum(n.startswith(("lamp_", "sign_", "bin_", "facade_")) for n in names) >= 20
         assert all(w._lut[i] == 0 for i, n in enumerate(names) if not n.startswith("trunk_"))
