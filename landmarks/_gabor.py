@@ -359,7 +359,8 @@ class EdgeEnergyParams:
     hysteresis: HysteresisParams = HysteresisParams()
 
 
-def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyParams = EdgeEnergyParams()):
+def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyParams = EdgeEnergyParams(),
+                  apply_hysteresis: bool = True):
     """Edge energies of the intensity image and the CDM, fused and thresholded (section 2.3.2).
 
     Parameters
@@ -367,6 +368,9 @@ def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyPara
     intensity, cdm : numpy.ndarray
         ``(H, W)`` diffused, normalised maps.
     params : EdgeEnergyParams
+    apply_hysteresis : bool
+        False leaves out step 4 (``"fused"`` is then absent), for callers that threshold the
+        orientations themselves with :func:`hysteresis_energy`.
 
     Returns
     -------
@@ -392,5 +396,7 @@ def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyPara
     signed = gabor_responses([i, c], params.gabor)
     e = np.abs(signed)
     fused_raw = e[0] + e[1]  # step 3: point-wise sum per orientation
-    fused = np.stack([hysteresis_energy(f, params.hysteresis) for f in fused_raw])  # step 4
-    return {"signed": signed, "intensity": e[0], "cdm": e[1], "fused_raw": fused_raw, "fused": fused}
+    out = {"signed": signed, "intensity": e[0], "cdm": e[1], "fused_raw": fused_raw}
+    if apply_hysteresis:
+        out["fused"] = np.stack([hysteresis_energy(f, params.hysteresis) for f in fused_raw])  # step 4
+    return out

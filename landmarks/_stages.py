@@ -15,7 +15,7 @@ import numpy as np
 from ._color import CDMParams, ColorModel, color_distance_map
 from ._diffusion import DiffusionParams, anisotropic_diffusion
 from ._edgeflow import EdgeFlowParams, edge_flow_from_probabilities, edge_flow_probabilities
-from ._gabor import EdgeEnergyParams, edge_energies
+from ._gabor import EdgeEnergyParams, edge_energies, hysteresis_energy
 from ._gabor_edges import GaborEdgeParams, gabor_vertical_edges
 from ._regional import EdgeMaskParams, edge_classification_mask
 from ._validate import check_image
@@ -128,10 +128,10 @@ class Stages:
     doog_intensity, doog_cdm : (H, W) float32 horizontal DooG responses (Figure 2.17).
     mask_intensity, mask_cdm : (H, W) int8 labels +1 / -1 / 0 (2.6.1, Figure 2.18).
     timings : dict of str to float, milliseconds per stage and ``total`` (wall clock of the whole
-        call). Stages run on two threads overlap: ``cdm`` overlaps ``intensity``, and
-        ``edgeflow_probabilities`` and ``masks`` overlap ``gabor``, so the parts sum to more than
-        ``total``; ``edgeflow`` is the remainder of the edge flow (Eq. 2.23-2.24, propagation,
-        boundaries, thinning).
+        call). Stages run on two threads overlap: ``cdm`` overlaps ``intensity``,
+        ``edgeflow_probabilities`` overlaps ``gabor`` (which includes the hysteresis, split over
+        both threads) and ``masks`` overlaps ``edgeflow``, so the parts sum to more than ``total``;
+        ``edgeflow`` is the rest of the edge flow (Eq. 2.23-2.24, propagation, boundaries, thinning).
     params : StageParams used.
     """
 
@@ -217,27 +217,45 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     cdm, t["cdm"] = fut.result()
     t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
 
-    # Edge-flow probabilities and edge masks need only the two maps: run them on the second thread
-    # while this one computes the Gabor energies.
-    def _side():
+    # Second thread: edge-flow probabilities and edge masks need only the two maps; they run while
+    # this thread computes the Gabor energies, and half of the orientations' hysteresis runs there too.
+    def _timed_side(f, *a):
         ts = time.perf_counter()
-        pr = edge_flow_probabilities(inten, cdm, params.energy.gabor.n_orientations, params.edgeflow)
-        tp = (time.perf_counter() - ts) * 1e3
-        ts = time.perf_counter()
+        r = f(*a)
+        return r, (time.perf_counter() - ts) * 1e3
+
+    pool = _pool()
+    fut_p = pool.submit(_timed_side, edge_flow_probabilities, inten, cdm,
+                        params.energy.gabor.n_orientations, params.edgeflow)
+    t1 = time.perf_counter()
+    en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False)
+    k = en["fused_raw"].shape[0]
+    fused = np.empty_like(en["fused_raw"])
+    split = k // 2
+
+    def _hyst(lo, hi):
+        for n in range(lo, hi):
+            fused[n] = hysteresis_energy(en["fused_raw"][n], params.energy.hysteresis)  # 2.3.2 step 4
+
+    fut_h = pool.submit(_hyst, split, k)
+    _hyst(0, split)
+    fut_h.result()
+    en["fused"] = fused
+    t["gabor"] = (time.perf_counter() - t1) * 1e3
+    pr, t["edgeflow_probabilities"] = fut_p.result()
+
+    def _masks():
         mi_, ri_ = edge_classification_mask(inten, params.masks, return_response=True)
         mc_, rc_ = edge_classification_mask(cdm, params.masks, return_response=True)
-        return pr, tp, (mi_, ri_, mc_, rc_), (time.perf_counter() - ts) * 1e3
+        return mi_, ri_, mc_, rc_
 
-    fut = _pool().submit(_side)
-    t1 = time.perf_counter()
-    en = edge_energies(inten, cdm, params.energy)
-    t["gabor"] = (time.perf_counter() - t1) * 1e3
-    pr, t["edgeflow_probabilities"], (mi, ri, mc, rc), t["masks"] = fut.result()
+    fut_m = pool.submit(_timed_side, _masks)  # overlaps the rest of the edge flow
 
     t1 = time.perf_counter()
     ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
     ef.update(pr)
     t["edgeflow"] = (time.perf_counter() - t1) * 1e3
+    (mi, ri, mc, rc), t["masks"] = fut_m.result()
 
     t1 = time.perf_counter()
     vert = en["fused"][0]
