@@ -466,8 +466,11 @@ def color_distance_map(image: np.ndarray, model: ColorModel | None = None,
     """
     if not isinstance(params, CDMParams):
         raise TypeError(f"params must be a CDMParams; got {type(params).__name__}.")
-    rgb = check_image(image)
-    model = ColorModel.default() if model is None else model
+    return _cdm_checked(check_image(image), ColorModel.default() if model is None else model, params)
+
+
+def _cdm_checked(rgb: np.ndarray, model: ColorModel, params: CDMParams) -> np.ndarray:
+    """:func:`color_distance_map` of an image already validated by ``check_image``."""
     d = mahalanobis_min(rgb * np.float32(255.0), model, squared=params.squared)
     np.minimum(d, np.float32(params.clip), out=d)
     if params.normalization == "fixed":

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._color import CDMParams, ColorModel, color_distance_map
+from ._color import CDMParams, ColorModel, _cdm_checked
 from ._diffusion import DiffusionParams, anisotropic_diffusion
 from ._edgeflow import EdgeFlowParams, edge_flow_from_probabilities, edge_flow_probabilities
 from ._gabor import EdgeEnergyParams, edge_energies, hysteresis_energy
@@ -67,7 +67,10 @@ def intensity_image(image: np.ndarray, params: IntensityParams = IntensityParams
     numpy.ndarray
         ``(H, W)`` float32 in [0, 1] (min-max normalised; a constant image gives zeros).
     """
-    rgb = check_image(image)
+    return _intensity_checked(check_image(image), params)
+
+
+def _intensity_checked(rgb: np.ndarray, params: IntensityParams) -> np.ndarray:
     wts = np.asarray(params.weights, np.float32) / np.float32(sum(params.weights))
     g = cv2.transform(rgb, wts[None, :])  # weighted sum of R, G, B per pixel
     g = anisotropic_diffusion(g, params.diffusion)
@@ -103,6 +106,14 @@ class StageParams:
     edgeflow: EdgeFlowParams = EdgeFlowParams()
     gabor_edges: GaborEdgeParams = GaborEdgeParams()
     masks: EdgeMaskParams = EdgeMaskParams()
+
+    def __post_init__(self):
+        for name, cls in (("intensity", IntensityParams), ("cdm", CDMParams), ("energy", EdgeEnergyParams),
+                          ("edgeflow", EdgeFlowParams), ("gabor_edges", GaborEdgeParams),
+                          ("masks", EdgeMaskParams)):
+            v = getattr(self, name)
+            if not isinstance(v, cls):
+                raise TypeError(f"StageParams.{name} must be a {cls.__name__}; got {type(v).__name__}.")
 
 
 @dataclass
@@ -212,8 +223,10 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         r = f(*a)
         return r, (time.perf_counter() - ts) * 1e3
 
-    fut = _pool().submit(_timed, color_distance_map, rgb, model, params.cdm)
-    inten, t["intensity"] = _timed(intensity_image, rgb, params.intensity)
+    if not isinstance(model, ColorModel):
+        raise TypeError(f"color_model must be a ColorModel or None; got {type(model).__name__}.")
+    fut = _pool().submit(_timed, _cdm_checked, rgb, model, params.cdm)
+    inten, t["intensity"] = _timed(_intensity_checked, rgb, params.intensity)
     cdm, t["cdm"] = fut.result()
     t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
 

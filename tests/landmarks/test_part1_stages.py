@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from landmarks import EdgeFlowParams, StageParams, Stages, compute_stages, fit_color_model, save_stage_panels
+from landmarks import EdgeFlowParams, EdgeMaskParams, StageParams, Stages, compute_stages, fit_color_model, save_stage_panels
 
 CHERRY = Path(__file__).resolve().parents[3] / "shared" / "data" / "cherry"
 
@@ -70,6 +70,8 @@ def test_params_and_model_are_checked():
         compute_stages(img, params=EdgeFlowParams())
     with pytest.raises(TypeError, match="ColorModel"):
         compute_stages(img, color_model="default")
+    with pytest.raises(TypeError, match="StageParams.edgeflow must be a EdgeFlowParams"):
+        StageParams(edgeflow=EdgeMaskParams())
     with pytest.raises(ValueError, match="propagation"):
         EdgeFlowParams(propagation="3d")
     st = compute_stages(img)  # a flat black image: no edges, nothing breaks
