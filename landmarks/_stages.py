@@ -355,7 +355,9 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
            (prob0, "weighted sum", {"cmap": "gray", "vmin": 0, "vmax": 1})],
           "Fig. 2.13: edge probability at the vertical orientation")
     panel("fig2_14_edgeflow_edges.png",
-          [(stages.edgeflow_edges, f"edge map ({stages.flow_iterations} propagation iterations)", gray),
+          [(stages.edgeflow_edges, "edge map (propagation: " + (
+              "rows, closed form)" if stages.params.edgeflow.propagation == "rows"
+              else f"2-D, {stages.flow_iterations} iterations)"), gray),
            (_overlay(stages.image, stages.edgeflow_edges), "overlay", {})],
           "Fig. 2.14: quasi-vertical edges, Modified Edge Flow")
     panel("fig2_15_gabor_edges.png",
