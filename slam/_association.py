@@ -387,8 +387,8 @@ class Associator:
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
                 d = np.asarray(xy) - pose[:2]
-                if float(d @ d) > (p.max_range_m * 1.1) ** 2:
-                    continue
+                if not p.min_range_m ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+                    continue                        # out of range, or so close that h(x) is singular
                 for i, o in enumerate(observations):
                     ur = self._use_range(o)
                     zhat, H_x, H_l = predict_observation(pose, xy, ur)

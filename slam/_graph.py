@@ -44,7 +44,9 @@ class GraphSlam:
        OBS_NOISE = Huber(k = ``huber_k``) on the observation's sigma(s) so one wrong bearing cannot drag
        the map; a landmark enters only when its candidate track is triangulable (several views with
        parallax, or a range), with its triangulated initial value and a factor for each of its sightings,
-       so the linear system never has an unconstrained landmark (no IndeterminantLinearSystemException).
+       so the linear system never has an unconstrained landmark (no IndeterminantLinearSystemException);
+       a weak ``PriorFactorPoint2`` (``landmark_prior_sigma_m``) keeps it so if its sightings later prove
+       inconsistent.
     4. iSAM2 updates once per frame (every ``isam_every_steps`` frames in known-association mode, which
        needs no estimate to associate).
     5. ``finalize``: batch Levenberg-Marquardt over the whole graph, started from the iSAM2 estimate.
@@ -56,6 +58,8 @@ class GraphSlam:
         self.assoc = Associator(params.association, landmark_ids)
         self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))
         self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
+        if params.landmark_prior_sigma_m is not None:
+            self.LANDMARK_PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, params.landmark_prior_sigma_m)
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(params.relinearize_threshold)
         isam_params.relinearizeSkip = params.relinearize_skip
@@ -171,6 +175,9 @@ class GraphSlam:
                 if nl.landmark_id in self._landmarks:
                     continue
                 self._new_values.insert(L(nl.landmark_id), gtsam.Point2(*nl.xy))  # triangulated L(j)
+                if self.params.landmark_prior_sigma_m is not None:
+                    self._new_factors.add(gtsam.PriorFactorPoint2(L(nl.landmark_id), gtsam.Point2(*nl.xy),
+                                                                  self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
                     self._new_factors.add(self._obs_factor(r.step, nl.landmark_id, r.observation))
                     self.assignments[r.serial] = nl.landmark_id

@@ -1,0 +1,84 @@
+"""Victoria Park benchmark of the SLAM back ends (issue 5).
+
+Runs ``trunkslam victoria`` configurations in this process and prints one table: runtime (median of
+``--repeats``), ms per step, gtsam graph error against the reference (iSAM2 + batch LM over the whole
+file, cached in ~/.cache/trunkslam), ATE against the reference trajectory and, for auto association,
+the number of trees merged or split.
+
+    .venv/bin/python benchmarks/bench_victoria.py                 # all configurations
+    .venv/bin/python benchmarks/bench_victoria.py --only gtsam/known --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from slam._metrics import ate_rmse                              # noqa: E402
+from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,  # noqa: E402
+                            run_victoria)
+
+CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only")
+
+
+def run_one(data, ref, config, repeats):
+    parts = config.split("/")
+    backend, association = parts[0], parts[1]
+    bearing_only = "bearing-only" in parts
+    times, r = [], None
+    for _ in range(repeats):
+        r = run_victoria(data, backend, association, bearing_only)
+        times.append(r["runtime_s"])
+    est = r["estimate"]
+    row = {"config": config, "runtime_s_median": float(np.median(times)), "runtimes_s": times,
+           "ms_per_step": 1000 * float(np.median(times)) / len(data.file_pose_ids),
+           "landmarks": len(est.landmarks), "ate_vs_reference_m": ate_rmse(est.poses, ref[0])}
+    if association == "known":
+        by_file = {j: xy for j, (xy, _) in est.landmarks.items()}
+    else:
+        s = association_score(r["file_ids"], r["assignments"])
+        by_file = {}
+        for lid, fid in s.pop("majority").items():
+            by_file.setdefault(fid, est.landmarks[lid][0])
+        row["association"] = s
+    err = graph_error(data, est.poses, by_file)
+    row.update({"graph_error": err, "graph_error_ratio": err / ref[2]})
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", default=list(CONFIGS), help=f"configurations among {CONFIGS}")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--json", help="write the rows here")
+    a = ap.parse_args(argv)
+    data = load_victoria()
+    t0 = time.perf_counter()
+    ref = reference_solution(data, progress=True)
+    print(f"reference: graph error {ref[2]:.1f} after batch LM ({ref[3]:.1f} after iSAM2 alone); "
+          f"{time.perf_counter() - t0:.1f} s (cached after the first run)")
+    rows = []
+    for c in a.only:
+        row = run_one(data, ref, c, a.repeats)
+        rows.append(row)
+        extra = ""
+        if "association" in row:
+            s = row["association"]
+            extra = (f"  merged {s['merged_trees']} split {s['split_trees']} (bad {s['bad_trees']} of "
+                     f"{len(data.landmark_ids)}), {s['unassigned_observations']} obs unassigned")
+        print(f"{c:28s} {row['runtime_s_median']:6.1f} s {row['ms_per_step']:5.2f} ms/step  error "
+              f"{row['graph_error']:.4g} (x{row['graph_error_ratio']:.4f})  ATE {row['ate_vs_reference_m']:.3f} m  "
+              f"{row['landmarks']} landmarks{extra}", flush=True)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
