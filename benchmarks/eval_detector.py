@@ -41,7 +41,7 @@ def _run_dir(cache: Path, scene: str, seed: int, frames: int) -> Path:
     return d
 
 
-def speed(run_dir: Path, methods, n: int = 30) -> dict:
+def speed(run_dir: Path, methods, n: int = 30, color_model=None) -> dict:
     """Median total and grouping-only milliseconds per frame over the first ``n`` frames."""
     import sim
 
@@ -50,7 +50,7 @@ def speed(run_dir: Path, methods, n: int = 30) -> dict:
     for m in methods:
         tot, grp = [], []
         for i in range(min(n, run.n_frames)):
-            s = run_detector(run.frame(i), method=m)
+            s = run_detector(run.frame(i), method=m, color_model=color_model)
             tot.append(s.timings["total_ms"])
             grp.append(s.timings["total_ms"] - s.timings["edges_ms"])
         out[m] = {"median_total_ms": float(np.median(tot)), "median_grouping_ms": float(np.median(grp)),
@@ -68,26 +68,35 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="/tmp/trunkslam_eval_runs")
     ap.add_argument("--cherry", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "cherry"))
     ap.add_argument("--cherry-limit", type=int, default=None)
+    ap.add_argument("--color-model", default=None,
+                    help="colour model for the simulator runs (default: packaged); see README")
+    ap.add_argument("--cherry-color-model", default=None, help="colour model for the photos (default: packaged)")
     ap.add_argument("--speed-frames", type=int, default=30)
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     a = ap.parse_args(argv)
     methods = a.methods.split(",")
+    from landmarks._color import ColorModel
+
+    sim_cm = ColorModel.load(a.color_model) if a.color_model else None
+    photo_cm = ColorModel.load(a.cherry_color_model) if a.cherry_color_model else None
     cache = Path(a.cache)
     cache.mkdir(parents=True, exist_ok=True)
     results = {"scenes": {}, "speed": {}, "cherry": None}
     for scene in a.scenes.split(","):
         for seed in [int(s) for s in a.seeds.split(",")]:
             d = _run_dir(cache, scene, seed, a.frames)
-            scores = [evaluate_run(d, m, frames=range(0, a.frames, a.step), progress=True) for m in methods]
+            scores = [evaluate_run(d, m, frames=range(0, a.frames, a.step), color_model=sim_cm, progress=True)
+                      for m in methods]
             print(f"\n{scene}, seed {seed}, {len(range(0, a.frames, a.step))} frames")
             print(format_table(scores), flush=True)
             results["scenes"][f"{scene}/seed{seed}"] = {s.method: s.to_dict() for s in scores}
             if not results["speed"]:
-                results["speed"] = speed(d, methods, a.speed_frames)
+                results["speed"] = speed(d, methods, a.speed_frames, sim_cm)
                 print("speed:", json.dumps(results["speed"]), flush=True)
     cherry = Path(a.cherry)
     if (cherry / "images").is_dir():
-        scores = [evaluate_photos(cherry, m, limit=a.cherry_limit, progress=True) for m in methods]
+        scores = [evaluate_photos(cherry, m, color_model=photo_cm, limit=a.cherry_limit, progress=True)
+                  for m in methods]
         print(f"\ncherry photos ({cherry})")
         print(format_table(scores))
         results["cherry"] = {s.method: s.to_dict() for s in scores}

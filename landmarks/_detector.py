@@ -114,10 +114,14 @@ class DetectorParams:
         Parameters of sections 2.7.1-2.7.5.4.
     asmar : AsmarParams
         Vertical Canny of the Asmar baseline.
-    trim_ends : bool
-        Cut contour ends where neither side differs before symmetry grouping
-        (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``); not used by
-        the Asmar baseline.
+    trim_ends : tuple of str
+        Methods whose contour ends are cut where neither side differs, before symmetry grouping
+        (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``). Default
+        both of the thesis's methods: it corrects the Gabor edges that run on past a trunk's end
+        (bases 5-8 px low on drawn bars without it, within 3 px with it) and brings edgeflow's
+        bases on drawn bars from 3.5 to 1 px; on the seed-1 simulator runs (4 scenes, 40 frames,
+        every 3rd, colour model trained on them) edgeflow was unchanged within noise (C 211 vs
+        219, clean 0.60 vs 0.59 with/without).
     """
 
     stages: Any = None
@@ -128,7 +132,7 @@ class DetectorParams:
     symmetry: SymmetryParams = SymmetryParams()
     choice: ChoiceParams = ChoiceParams()
     asmar: AsmarParams = AsmarParams()
-    trim_ends: bool = True
+    trim_ends: tuple = ("edgeflow", "gabor")
 
 
 @dataclass
@@ -196,7 +200,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         t1 = time.perf_counter()
         steps.pruned = prune_contours(steps.continuity, energy, p.pruning)  # 2.7.3
         steps.proximity = group_proximity(steps.pruned, cdm, mi, mc, p.proximity)  # 2.7.4
-        if p.trim_ends:
+        if method in p.trim_ends:
             steps.proximity = trim_contour_ends(
                 steps.proximity, [cdm, stages.intensity], min_length=p.linking.min_length
             )
