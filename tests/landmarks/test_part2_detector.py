@@ -117,3 +117,42 @@ def test_grouping_steps_are_kept(image):
     assert len(s.linked) >= len(s.continuity) >= 1
     assert len(s.symmetric) >= len(s.trunks)
     assert set(s.timings) >= {"edges_ms", "linking_ms", "total_ms"}
+
+
+def test_eval_detector_cli_on_a_photo_folder(tmp_path, image, capsys):
+    from trunkslam.cli import main
+
+    (tmp_path / "images").mkdir()
+    (tmp_path / "masks").mkdir()
+    cv2.imwrite(str(tmp_path / "images" / "0.png"), cv2.cvtColor((image * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    mask = np.zeros(image.shape[:2], np.uint8)
+    uc, w, v0, v1 = BARS[2]
+    mask[v0:v1, uc - w // 2 : uc - w // 2 + w] = 255  # only bar 2 annotated
+    cv2.imwrite(str(tmp_path / "masks" / "0.png"), mask)
+    assert main(["eval-detector", str(tmp_path), "--method", "edgeflow", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    s = doc["methods"]["edgeflow"]
+    assert doc["false_alarm_lower_bound"] is True
+    assert (s["N"], s["C"], s["M"], s["clean"]) == (1, 1, 0, 1), s
+    assert s["F"] == 0, "the other bars lie outside the annotated trunk's columns"
+    assert main(["eval-detector", str(tmp_path), "--method", "edgeflow"]) == 0
+    out = capsys.readouterr().out
+    assert "lower bound" in out and "recall" in out
+
+
+@pytest.mark.slow
+def test_eval_detector_cli_on_a_simulated_run(tmp_path, capsys):
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from sim._simulate import simulate
+
+    from trunkslam.cli import main
+
+    run = simulate("park", tmp_path / "run", frames=3, seed=5, progress=False)
+    assert main(["eval-detector", str(run), "--method", "edgeflow", "--method", "asmar", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for m in ("edgeflow", "asmar"):
+        s = doc["methods"][m]
+        assert s["frames"] == 3 and s["N"] == s["C"] + s["M"], s
+    assert doc["false_alarm_lower_bound"] is False
