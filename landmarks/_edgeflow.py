@@ -56,7 +56,7 @@ class EdgeFlowParams:
         boundaries only, section 2.4.2 change 4): along a row a flow moves while its neighbour flows
         the same way, so every run of same-sign F_x collapses onto its end (the right end of a run
         flowing right, the left end of a run flowing left); that stable state is computed in closed
-        form with cumulative sums (a few ms), which the speed budget of the issue needs.
+        form with run sums (a few ms), which the speed budget of the issue needs.
     max_iterations : int
         Safety cap on the ``"2d"`` propagation iterations (count); propagation stops earlier when
         nothing changes (section 2.4.1.3 step 5). Default 200.
@@ -187,40 +187,45 @@ def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
     if energies.shape[0] != k or probabilities.shape[1:] != energies.shape[1:]:
         raise ValueError(f"need probabilities (2K, H, W) and energies (K, H, W); got "
                          f"{probabilities.shape} and {energies.shape}.")
-    p = probabilities
+    p = np.ascontiguousarray(probabilities, dtype=np.float32)
+    e = np.ascontiguousarray(energies, dtype=np.float32)
     # Eq. 2.23: S_i = sum_{k<K} P(theta_{i+k}); with P(theta + pi) = 1 - P(theta):
-    # S_{i+1} = S_i - P_i + P_{i+K} and S_{i+K} = K - S_i, so only S_0..S_{K-1} are needed; the best
-    # start is i or i + K, whichever of S_i and K - S_i is larger.
-    s_cur = np.sum(p[:k], axis=0, dtype=np.float32)
+    # S_{i+1} = S_i - P_i + P_{i+K} = S_i + 1 - 2 P_i and S_{i+K} = K - S_i, so only S_0..S_{K-1}
+    # are needed; the best start is i or i + K, whichever of S_i and K - S_i is larger.
     # Eq. 2.24 candidates for starts i < K: C_0 = sum_n E_n e^{j theta_n},
     # C_{i+1} = C_i - E_i e^{j theta_i} + E_i e^{j (theta_i + pi)} = C_i - 2 E_i e^{j theta_i};
-    # a start i + K gives -C_i (E periodic in pi). Real and imaginary parts in float32.
-    cos = np.cos(np.pi * np.arange(k) / k).astype(np.float32)
-    sin = np.sin(np.pi * np.arange(k) / k).astype(np.float32)
-    half = np.float32(k / 2.0)
-    # running best over starts i < K, kept with arithmetic blends (no branchy where/choose):
-    # best value |S_i - K/2|, S at the best start, and the candidate vector C_i there
-    cx = cos[0] * energies[0]
-    cy = sin[0] * energies[0]
+    # a start i + K gives -C_i (E periodic in pi). Real and imaginary parts in float32, with
+    # OpenCV's fused element-wise operations (one pass each) and masked copies for the running best.
+    cos = np.cos(np.pi * np.arange(k) / k)
+    sin = np.sin(np.pi * np.arange(k) / k)
+    half = float(k) / 2.0
+    s_cur = p[0].copy()
     for n in range(1, k):
-        cx += cos[n] * energies[n]
-        cy += sin[n] * energies[n]
+        cv2.add(s_cur, p[n], dst=s_cur)
+    cx = e[0] * np.float32(cos[0])
+    cy = e[0] * np.float32(sin[0])
+    for n in range(1, k):
+        cv2.scaleAdd(e[n], float(cos[n]), cx, dst=cx)
+        cv2.scaleAdd(e[n], float(sin[n]), cy, dst=cy)
     s_best = s_cur.copy()
-    best_val = np.abs(s_cur - half)
+    best_val = cv2.absdiff(s_cur, np.full_like(s_cur, half))  # |S_i - K/2| = max(S_i, K - S_i) - K/2
     fx, fy = cx.copy(), cy.copy()
+    halfmap = np.full_like(s_cur, half)
     for i in range(1, k):
-        s_cur = s_cur - p[i - 1] + p[i - 1 + k]
-        cx -= (2 * cos[i - 1]) * energies[i - 1]
-        cy -= (2 * sin[i - 1]) * energies[i - 1]
-        val = np.abs(s_cur - half)
-        upd = np.greater(val, best_val).view(np.uint8).astype(np.float32)  # strict: ties keep lower i
-        np.maximum(best_val, val, out=best_val)
-        s_best += upd * (s_cur - s_best)
-        fx += upd * (cx - fx)
-        fy += upd * (cy - fy)
-    sign = np.float32(1.0) - np.float32(2.0) * np.less(s_best, half).view(np.uint8).astype(np.float32)
-    fx *= sign  # the complementary start i + K (S = K - S_i) gives -C_i
-    fy *= sign
+        s_cur += np.float32(1.0)
+        cv2.scaleAdd(p[i - 1], -2.0, s_cur, dst=s_cur)
+        cv2.scaleAdd(e[i - 1], -2.0 * float(cos[i - 1]), cx, dst=cx)
+        cv2.scaleAdd(e[i - 1], -2.0 * float(sin[i - 1]), cy, dst=cy)
+        val = cv2.absdiff(s_cur, halfmap)
+        upd = cv2.compare(val, best_val, cv2.CMP_GT)  # strict: ties keep the lower start, like argmax
+        cv2.max(best_val, val, dst=best_val)
+        cv2.copyTo(s_cur, upd, s_best)
+        cv2.copyTo(cx, upd, fx)
+        cv2.copyTo(cy, upd, fy)
+    flip = cv2.compare(s_best, halfmap, cv2.CMP_LT)  # the complementary start i + K wins: -C_i
+    zero = np.zeros_like(fx)
+    cv2.subtract(zero, fx, dst=fx, mask=flip)
+    cv2.subtract(zero, fy, dst=fy, mask=flip)
     out = np.empty(fx.shape, np.complex64)
     out.real = fx
     out.imag = fy
@@ -304,22 +309,24 @@ def propagate_rows(flow: np.ndarray) -> np.ndarray:
     In one dimension F_n(s') . F_n(s) > 0 means "same sign". A flow moves to its neighbour while the
     neighbour flows the same way, so a maximal run of positive F_x ends up summed at its right end and
     a run of negative F_x at its left end; zeros never move. Computed in closed form: run labels from
-    sign changes, run sums with ``numpy.bincount``.
+    sign changes, run sums with ``numpy.add.reduceat``.
     """
     fx = np.ascontiguousarray(flow.real, dtype=np.float32)
     h, w = fx.shape
     sg = np.sign(fx).astype(np.int8)
     start = np.ones((h, w), bool)
     start[:, 1:] = sg[:, 1:] != sg[:, :-1]  # a run starts at each sign change and each row start
-    lab = np.cumsum(start.ravel()) - 1
-    sums = np.bincount(lab, weights=fx.ravel())
-    end = np.ones((h, w), bool)
-    end[:, :-1] = start[:, 1:]
-    out = np.zeros(h * w, np.float32)
-    pos_end = (end.ravel()) & (sg.ravel() > 0)  # positive runs collapse to their right end
-    neg_start = (start.ravel()) & (sg.ravel() < 0)  # negative runs to their left end
-    out[pos_end] = sums[lab[pos_end]]
-    out[neg_start] = sums[lab[neg_start]]
+    starts = np.flatnonzero(start)
+    flat = fx.ravel()
+    sums = np.add.reduceat(flat.astype(np.float64), starts)  # sum of each run
+    rs = sg.ravel()[starts]
+    ends = np.empty_like(starts)
+    ends[:-1] = starts[1:] - 1
+    ends[-1] = flat.size - 1
+    out = np.zeros(flat.size, np.float32)
+    pos, neg = rs > 0, rs < 0
+    out[ends[pos]] = sums[pos]  # positive runs collapse to their right end
+    out[starts[neg]] = sums[neg]  # negative runs to their left end
     return out.reshape(h, w).astype(np.complex64)
 
 

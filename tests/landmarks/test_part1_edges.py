@@ -147,3 +147,18 @@ def test_gabor_vertical_edges_are_strict_row_maxima():
     assert e[0].tolist() == [False, False, True, False, False, False, False, False, False]
     with pytest.raises(ValueError, match="single-channel"):
         gabor_vertical_edges(np.zeros((3, 4, 2)))
+
+
+def test_flow_field_equals_brute_force_eq_2_23_2_24():
+    rng = np.random.default_rng(1)
+    k, h, w = 4, 6, 7
+    p = rng.random((k, h, w)).astype(np.float32)
+    p = np.concatenate([p, 1 - p])  # P(theta + pi) = 1 - P(theta)
+    e = rng.random((k, h, w)).astype(np.float32)
+    f = flow_field(p, e)
+    for v in range(h):
+        for u in range(w):
+            sums = [sum(p[(i + j) % (2 * k), v, u] for j in range(k)) for i in range(2 * k)]  # Eq. 2.23
+            i = int(np.argmax(sums))
+            ref = sum(e[(i + j) % k, v, u] * np.exp(1j * np.pi * (i + j) / k) for j in range(k))  # Eq. 2.24
+            assert abs(f[v, u] - ref) < 1e-5, (v, u, f[v, u], ref)
