@@ -158,6 +158,8 @@ class CameraSpec:
     fovy_deg: float = _f(50.0, 10.0, 120.0, "vertical field of view", "deg")
     height_m: float = _f(1.0, 0.1, 5.0, "optical centre above the ground", "m")
     pitch_deg: float = _f(5.0, -30.0, 45.0, "downward pitch (positive looks down)", "deg")
+    antialias_samples: int = _i(0, 0, 8, "multisample anti-aliasing samples (each costs render time on a CPU)")
+    blur_sigma_px: float = _f(0.5, 0.0, 3.0, "Gaussian optical blur of the RGB image (0 = none)", "px")
 
 
 @dataclass(frozen=True)

@@ -279,7 +279,7 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
   <statistic extent="{extent:.6g}" center="0 0 0"/>
   <visual>
     <global offwidth="{width}" offheight="{height}" fovy="{cam.fovy_deg:.6g}"/>
-    <quality shadowsize="2048" offsamples="2" numslices="16" numstacks="12" numquads="1"/>
+    <quality shadowsize="2048" offsamples="{int(cam.antialias_samples)}" numslices="16" numstacks="12" numquads="1"/>
     <headlight active="1" ambient="{_fmt([li.ambient] * 3)}" diffuse="{_fmt([0.06] * 3)}" specular="0 0 0"/>
     <map znear="{0.05 / extent:.6g}" zfar="{400.0 / extent:.6g}" fogstart="{fogstart:.6g}" fogend="{fogend:.6g}"
          haze="0.3" shadowclip="1.0"/>

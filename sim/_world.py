@@ -252,6 +252,9 @@ class World:
         r = self._renderer
         r.update_scene(self._data, camera="cam", scene_option=self._option)
         rgb = r.render().copy()
+        sigma = float(self.spec.camera.blur_sigma_px)
+        if sigma > 0:   # optical blur instead of (CPU-costly) multisampling; the mask stays geometric
+            rgb = cv2.GaussianBlur(rgb, (0, 0), sigma)
         r.enable_segmentation_rendering()
         try:
             seg = r.render()
