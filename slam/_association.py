@@ -22,6 +22,7 @@ __all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark"
            "predict_observation", "triangulate", "wrap_angle"]
 
 _BIG = 1e12          # cost of a forbidden pairing in the assignment matrix
+_MIN_GATING_RANGE_M = 0.25   # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
 
 
 def wrap_angle(a):
@@ -387,7 +388,7 @@ class Associator:
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
                 d = np.asarray(xy) - pose[:2]
-                if not p.min_range_m ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+                if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
                     continue                        # out of range, or so close that h(x) is singular
                 for i, o in enumerate(observations):
                     ur = self._use_range(o)
