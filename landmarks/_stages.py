@@ -143,6 +143,9 @@ class Stages:
         ``edgeflow_probabilities`` overlaps ``gabor`` (which includes the hysteresis, split over
         both threads) and ``masks`` overlaps ``edgeflow``, so the parts sum to more than ``total``;
         ``edgeflow`` is the rest of the edge flow (Eq. 2.23-2.24, propagation, boundaries, thinning).
+        ``cpu_main`` and ``cpu_side`` are the CPU times of the two threads and ``cpu_critical_path``
+        the sum over the three parallel phases of the busier thread's CPU time: the wall time the
+        call would take on two otherwise idle cores (the machine being shared makes wall times noisy).
     params : StageParams used.
     """
 
@@ -211,36 +214,34 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     if color_model is not None and not isinstance(color_model, ColorModel):
         raise TypeError(f"color_model must be a ColorModel or None; got {type(color_model).__name__}.")
     t = {}
+    cpu_main, cpu_side = {}, {}  # thread CPU time (ms) per phase, for the critical-path estimate
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     rgb = check_image(image)
     model = ColorModel.default() if color_model is None else color_model
-    t["validate"] = (time.perf_counter() - t0) * 1e3
-
-    # The intensity image and the colour distance map are independent: compute them on two threads
-    # (numpy and OpenCV release the GIL), one per core of the target machine.
-    def _timed(f, *a):
-        ts = time.perf_counter()
-        r = f(*a)
-        return r, (time.perf_counter() - ts) * 1e3
-
     if not isinstance(model, ColorModel):
         raise TypeError(f"color_model must be a ColorModel or None; got {type(model).__name__}.")
-    fut = _pool().submit(_timed, _cdm_checked, rgb, model, params.cdm)
-    inten, t["intensity"] = _timed(_intensity_checked, rgb, params.intensity)
-    cdm, t["cdm"] = fut.result()
-    t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
+    t["validate"] = (time.perf_counter() - t0) * 1e3
+    cpu_main["validate"] = (time.thread_time() - c0) * 1e3
 
-    # Second thread: edge-flow probabilities and edge masks need only the two maps; they run while
-    # this thread computes the Gabor energies, and half of the orientations' hysteresis runs there too.
-    def _timed_side(f, *a):
-        ts = time.perf_counter()
+    def _run(f, *a):  # result, wall ms, this thread's CPU ms
+        ts, cs = time.perf_counter(), time.thread_time()
         r = f(*a)
-        return r, (time.perf_counter() - ts) * 1e3
+        return r, (time.perf_counter() - ts) * 1e3, (time.thread_time() - cs) * 1e3
 
     pool = _pool()
-    fut_p = pool.submit(_timed_side, edge_flow_probabilities, inten, cdm,
-                        params.energy.gabor.n_orientations, params.edgeflow)
-    t1 = time.perf_counter()
+    # Phase 1. The intensity image and the colour distance map are independent: two threads (numpy
+    # and OpenCV release the GIL), one per core of the target machine.
+    fut = pool.submit(_run, _cdm_checked, rgb, model, params.cdm)
+    inten, t["intensity"], cpu_main["maps"] = _run(_intensity_checked, rgb, params.intensity)
+    cdm, t["cdm"], cpu_side["maps"] = fut.result()
+    t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
+
+    # Phase 2. Gabor energies here; edge-flow probabilities (they need only the two maps) and half
+    # of the orientations' hysteresis on the second thread.
+    fut_p = pool.submit(_run, edge_flow_probabilities, inten, cdm, params.energy.gabor.n_orientations,
+                        params.edgeflow)
+    t1, c1 = time.perf_counter(), time.thread_time()
     en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False)
     k = en["fused_raw"].shape[0]
     fused = np.empty_like(en["fused_raw"])
@@ -250,31 +251,38 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         for n in range(lo, hi):
             fused[n] = hysteresis_energy(en["fused_raw"][n], params.energy.hysteresis)  # 2.3.2 step 4
 
-    fut_h = pool.submit(_hyst, split, k)
+    fut_h = pool.submit(_run, _hyst, split, k)
     _hyst(0, split)
-    fut_h.result()
+    _, _, cpu_h = fut_h.result()
     en["fused"] = fused
     t["gabor"] = (time.perf_counter() - t1) * 1e3
-    pr, t["edgeflow_probabilities"] = fut_p.result()
+    cpu_main["energy"] = (time.thread_time() - c1) * 1e3
+    pr, t["edgeflow_probabilities"], cpu_p = fut_p.result()
+    cpu_side["energy"] = cpu_p + cpu_h
 
+    # Phase 3. The rest of the edge flow here, the edge masks on the second thread.
     def _masks():
         mi_, ri_ = edge_classification_mask(inten, params.masks, return_response=True)
         mc_, rc_ = edge_classification_mask(cdm, params.masks, return_response=True)
         return mi_, ri_, mc_, rc_
 
-    fut_m = pool.submit(_timed_side, _masks)  # overlaps the rest of the edge flow
-
-    t1 = time.perf_counter()
+    fut_m = pool.submit(_run, _masks)
+    t1, c1 = time.perf_counter(), time.thread_time()
     ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
     ef.update(pr)
     t["edgeflow"] = (time.perf_counter() - t1) * 1e3
-    (mi, ri, mc, rc), t["masks"] = fut_m.result()
-
-    t1 = time.perf_counter()
     vert = en["fused"][0]
+    t1 = time.perf_counter()
     gedges = gabor_vertical_edges(vert, params.gabor_edges)
     t["gabor_edges"] = (time.perf_counter() - t1) * 1e3
+    cpu_main["edges"] = (time.thread_time() - c1) * 1e3
+    (mi, ri, mc, rc), t["masks"], cpu_side["edges"] = fut_m.result()
     t["total"] = (time.perf_counter() - t0) * 1e3
+    t["cpu_main"] = sum(cpu_main.values())
+    t["cpu_side"] = sum(cpu_side.values())
+    # what the wall time would be with two idle cores: each phase lasts as long as its busier thread
+    t["cpu_critical_path"] = sum(max(cpu_main.get(ph, 0.0), cpu_side.get(ph, 0.0))
+                                 for ph in ("validate", "maps", "energy", "edges"))
 
     return Stages(image=rgb, intensity=inten, cdm=cdm, gabor_intensity=en["intensity"], gabor_cdm=en["cdm"],
                   gabor_fused_raw=en["fused_raw"], gabor_fused=en["fused"], vertical_energy=vert,
