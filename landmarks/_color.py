@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -129,9 +130,17 @@ class ColorModel:
 
     @classmethod
     def default(cls) -> "ColorModel":
-        """The model shipped with the package (``landmarks/data/default_color_model.json``)."""
-        text = resources.files("landmarks").joinpath("data", _DEFAULT_MODEL).read_text()
-        return cls.from_dict(json.loads(text))
+        """The model shipped with the package (``landmarks/data/default_color_model.json``).
+
+        Read once per process and shared (the model is immutable: frozen, read-only arrays).
+        """
+        return _default_model()
+
+
+@lru_cache(maxsize=1)
+def _default_model() -> ColorModel:
+    text = resources.files("landmarks").joinpath("data", _DEFAULT_MODEL).read_text()
+    return ColorModel.from_dict(json.loads(text))
 
 
 @dataclass(frozen=True)
