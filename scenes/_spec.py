@@ -166,7 +166,8 @@ class CameraSpec:
 class TraversalSpec:
     """The robot's path (closed, repeated if the frames outlast one lap)."""
 
-    path: str = _choice("loop", ("loop", "figure8"), "loop: ellipse; figure8: lemniscate through the centre")
+    path: str = _choice("loop", ("loop", "figure8", "stadium"),
+                        "loop: ellipse; figure8: lemniscate through the centre; stadium: straights and half circles")
     size_m: tuple = _xy((24.0, 18.0), 1.0, 500.0, "path extent in x and y", "m")
     speed_m_s: float = _f(1.0, 0.05, 20.0, "forward speed", "m/s")
     frame_dt_s: float = _f(0.2, 0.01, 10.0, "time between frames", "s")

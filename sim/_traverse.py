@@ -62,7 +62,9 @@ def make_path(shape: str, size_xy, clockwise: bool = False, n: int = 20000) -> P
     ----------
     shape : str
         ``loop``: the ellipse x = a cos t, y = b sin t; ``figure8``: the lemniscate of Gerono
-        x = a sin t, y = b sin 2t, which crosses itself at the origin.
+        x = a sin t, y = b sin 2t, which crosses itself at the origin; ``stadium``: two straights
+        joined by half circles of radius b (a street driven down and back, turning at the ends with
+        a radius the robot can drive, unlike a flat ellipse).
     size_xy : (float, float)
         Full extent (2a, 2b) in metres.
     clockwise : bool
@@ -74,8 +76,34 @@ def make_path(shape: str, size_xy, clockwise: bool = False, n: int = 20000) -> P
         xy = np.column_stack([a * np.cos(t), b * np.sin(t)])
     elif shape == "figure8":
         xy = np.column_stack([a * np.sin(t), b * np.sin(2.0 * t)])
+    elif shape == "stadium":
+        if a < b:
+            raise ValueError(f"size_xy: a stadium needs x extent >= y extent, got {size_xy}")
+        c = a - b
+        L = 4 * c + 2 * np.pi * b
+        s = np.linspace(0.0, L, n + 1)
+        arcs = [(0.0, np.pi / 2, c), (np.pi / 2, 3 * np.pi / 2, -c), (3 * np.pi / 2, 2 * np.pi, c)]
+        qa = b * np.pi / 2                                          # quarter-circle length
+        bounds = np.cumsum([0, qa, 2 * c, 2 * qa, 2 * c, qa])
+        xy = np.zeros((len(s), 2))
+        for k, (s0, s1) in enumerate(zip(bounds[:-1], bounds[1:])):
+            m = (s >= s0) & (s <= s1)
+            u = s[m] - s0
+            if k == 0:
+                phi = u / b
+                xy[m] = np.column_stack([c + b * np.cos(phi), b * np.sin(phi)])
+            elif k == 1:
+                xy[m] = np.column_stack([c - u, np.full(m.sum(), b)])
+            elif k == 2:
+                phi = np.pi / 2 + u / b
+                xy[m] = np.column_stack([-c + b * np.cos(phi), b * np.sin(phi)])
+            elif k == 3:
+                xy[m] = np.column_stack([-c + u, np.full(m.sum(), -b)])
+            else:
+                phi = 3 * np.pi / 2 + u / b
+                xy[m] = np.column_stack([c + b * np.cos(phi), b * np.sin(phi)])
     else:
-        raise ValueError(f"shape: expected 'loop' or 'figure8', got {shape!r}")
+        raise ValueError(f"shape: expected 'loop', 'figure8' or 'stadium', got {shape!r}")
     if clockwise:
         xy = xy[::-1]
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xy, axis=0).T))])

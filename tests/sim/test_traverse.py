@@ -88,5 +88,19 @@ def test_park_is_one_loop_and_forest_revisits():
 
 
 def test_make_path_rejects_unknown_shape():
-    with pytest.raises(ValueError, match="shape: expected 'loop' or 'figure8'"):
+    with pytest.raises(ValueError, match="shape: expected 'loop', 'figure8' or 'stadium'"):
         make_path("spiral", (10, 10))
+
+
+def test_builtin_paths_are_drivable():
+    """No built-in path turns tighter than a 1.4 m radius (urban's street ends are half circles)."""
+    from scenes import list_scenes
+
+    for name in list_scenes():
+        tv = load_scene(name).traversal
+        path = make_path(tv.path, tv.size_m)
+        P = path.at(np.linspace(0, path.length, 4000, endpoint=False))
+        ds = path.length / 4000
+        dth = np.abs(np.angle(np.exp(1j * np.diff(P[:, 2]))))
+        radius = ds / max(dth.max(), 1e-12)
+        assert radius >= 1.4, f"{name}: tightest turn radius {radius:.2f} m"
