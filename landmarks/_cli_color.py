@@ -102,7 +102,7 @@ def _run(args) -> int:
             "image_source": [str(Path(a)) for a in args.images], "mask_source": args.masks,
             "every": args.every, "tool": "trunkslam train-color"}
     model = fit_color_model(images, masks if mdir is not None else None, n_components=args.components,
-                            params=params, provenance=prov)
+                            params=params, provenance=prov, progress=True)
     model.save(args.output)
     print(f"wrote {args.output}: K = {model.n_components} components from "
           f"{model.provenance['training_pixels']} pixels of {len(images)} images")

@@ -268,7 +268,7 @@ def mdl_score(log_likelihood_total: float, k: int, n: int, d: int = 3) -> float:
 
 def fit_color_model(images=None, masks=None, *, pixels=None, n_components: int | None = None,
                     params: ColorTrainParams = ColorTrainParams(), provenance: dict | None = None,
-                    return_scores: bool = False):
+                    return_scores: bool = False, progress: bool = False):
     """Fit the tree colour GMM by EM (k-means start), K by MDL (Eq. 2.6) unless given.
 
     Parameters
@@ -289,6 +289,8 @@ def fit_color_model(images=None, masks=None, *, pixels=None, n_components: int |
         Stored in the model (where the data came from); counts of pixels and K are added.
     return_scores : bool
         Also return ``{k: MDL}`` for every k tried.
+    progress : bool
+        Show a tqdm progress bar over the k tried (the CLI does).
 
     Returns
     -------
@@ -336,6 +338,10 @@ def fit_color_model(images=None, masks=None, *, pixels=None, n_components: int |
     else:
         ks = list(range(params.min_components, params.max_components + 1))
     best, best_score, scores = None, np.inf, {}
+    if progress:
+        from tqdm import tqdm
+
+        ks = tqdm(ks, desc="EM + MDL", unit="K")
     for k in ks:
         if k > n:
             break
