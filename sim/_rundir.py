@@ -171,10 +171,11 @@ class TreeRecord:
     lean_azimuth_deg: float
     kind: str
 
-    def as_tree(self) -> Tree:
-        """The geometric :class:`sim._layout.Tree` (taper unknown from the CSV: 1)."""
+    def as_tree(self, taper: float = 1.0, species: str = "") -> Tree:
+        """The geometric :class:`sim._layout.Tree` (the taper is not in trees.csv: pass
+        ``run.trees_detail[tree_id]["taper"]``)."""
         return Tree(self.tree_id, self.x, self.y, self.radius, self.height, self.lean_deg,
-                    self.lean_azimuth_deg, self.kind)
+                    self.lean_azimuth_deg, self.kind, species, float(taper))
 
 
 class Run:
@@ -190,6 +191,8 @@ class Run:
     scene, odometry_noise : dict
     trees : list of TreeRecord
         All rows; ``[t for t in run.trees if t.kind == "tree"]`` are the trees.
+    trees_detail : dict
+        tree_id -> {"species", "taper"} from ``run.json``'s extra ``trees_detail`` (empty if absent).
     times : (N,) array
     poses : (N, 3) array
         True (x, y, theta).
@@ -212,6 +215,8 @@ class Run:
         self.scene = dict(self.meta.get("scene", {}))
         self.odometry_noise = dict(self.meta.get("odometry_noise", {}))
         self.trees = _read_trees(self.path / "trees.csv")
+        self.trees_detail = {int(d["tree_id"]): {k: v for k, v in d.items() if k != "tree_id"}
+                             for d in self.meta.get("trees_detail", [])}
         P = _read_table(self.path / "poses.csv", ("frame", "t", "x", "y", "theta"))
         O = _read_table(self.path / "odometry.csv", ("frame", "dx", "dy", "dtheta"))
         for name, T in (("poses.csv", P), ("odometry.csv", O)):

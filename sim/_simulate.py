@@ -88,8 +88,10 @@ def simulate(spec, out_dir, *, frames=None, size=None, seed=None, force=False, p
                         pending.pop(0).result()
                 for f in pending:
                     f.result()
+            detail = [{"tree_id": t.tree_id, "species": t.species, "taper": t.taper} for t in world.layout.trees]
             rd.write_run_json(tmp, frames=n, seed=spec.seed, scene=spec.to_dict(), camera=world.camera,
-                              odometry_noise=world.odometry_noise.to_dict())
+                              odometry_noise=world.odometry_noise.to_dict(),
+                              extra={"trees_detail": detail})
         finally:
             world.close()
         return rd.finish_output(tmp, out_dir)

@@ -77,6 +77,14 @@ def test_read_run(run_dir):
     assert m.shape == (120, 160) and m.dtype == np.uint16
     assert lab["frame"] == 2 and {t["tree_id"] + 1 for t in lab["trunks"]} == set(np.unique(m).tolist()) - {0}
     assert run.frame_path(2).name == "000002.png"
+    # the extra run.json detail lets a reader rebuild the exact trunk geometry
+    from sim import build_world
+
+    w = build_world("park", size=(160, 120))
+    w.close()
+    for rec, t in zip(trees, w.layout.trees):
+        d = run.trees_detail[rec.tree_id]
+        assert rec.as_tree(d["taper"], d["species"]) == t
     with pytest.raises(ValueError, match=r"frame index: expected an integer in \[0, 3\]"):
         run.frame(4)
 
