@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from scenes import load_scene
 from sim import PinholeCamera, build_world, silhouette_mask, trajectory, world_to_robot
 from sim._mjcf import camera_xml
 
