@@ -15,9 +15,9 @@ import numpy as np
 from ._color import CDMParams, ColorModel, _cdm_checked
 from ._diffusion import DiffusionParams, anisotropic_diffusion
 from ._edgeflow import EdgeFlowParams, edge_flow_from_probabilities, edge_flow_probabilities
-from ._gabor import EdgeEnergyParams, edge_energies, hysteresis_energy
+from ._gabor import EdgeEnergyParams, edge_energies, hysteresis_energy, odd_gabor_kernel
 from ._gabor_edges import GaborEdgeParams, gabor_vertical_edges
-from ._regional import EdgeMaskParams, edge_classification_mask
+from ._regional import EdgeMaskParams, edge_classification_mask, horizontal_doog
 from ._validate import check_image
 
 _POOL: list = [None, None]  # [pid, executor]: one worker thread per process, recreated after fork
@@ -312,7 +312,9 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
     Returns
     -------
     list of pathlib.Path
-        The files written, in order: ``fig2_4_color_transform.png`` (image, intensity, CDM),
+        The files written, in order: ``fig2_9_odd_gabor_filters.png`` (the K odd filters used),
+        ``fig2_16_doog_filter.png`` (the DooG of the masks), ``fig2_4_color_transform.png`` (image,
+        intensity, CDM),
         ``fig2_10_gabor_responses.png`` (intensity energies at the K orientations),
         ``fig2_12_edge_energy_vertical.png`` (vertical energies of intensity, CDM, fused before and
         after hysteresis), ``fig2_13_edge_probability.png`` (P(s, 0) of intensity, CDM, combined),
@@ -344,6 +346,22 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
         written.append(p)
 
     gray = {"cmap": "gray"}
+    gp = stages.params.energy.gabor
+    kern = [odd_gabor_kernel(gp.scale, n, gp, size=97) for n in range(k)]
+    lim = float(max(np.abs(x).max() for x in kern)) or 1.0
+    panel("fig2_9_odd_gabor_filters.png",
+          [(kern[n], f"theta = {180 * n / k:.0f} deg", {"cmap": "gray", "vmin": -lim, "vmax": lim})
+           for n in range(k)],
+          f"Fig. 2.9: odd Gabor filters, scale m = {gp.scale} (convolution kernels, 97 x 97 px)")
+    mp = stages.params.masks
+    r = int(np.ceil(mp.offset / 2 + 3 * mp.sigma))
+    impulse = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
+    impulse[r, r] = 1.0
+    doog = horizontal_doog(impulse, mp.sigma, mp.offset)  # impulse response = convolution kernel
+    lim = float(np.abs(doog).max()) or 1.0
+    panel("fig2_16_doog_filter.png",
+          [(doog, f"sigma {mp.sigma} px, d {mp.offset} px", {"cmap": "gray", "vmin": -lim, "vmax": lim})],
+          "Fig. 2.16: horizontal DooG of the edge masks (convolution kernel)")
     panel("fig2_4_color_transform.png",
           [(stages.image, "(a) image", {}), (stages.intensity, "(b) intensity (diffused)", gray),
            (stages.cdm, "(c) colour distance map", {"cmap": "gray", "vmin": 0, "vmax": 1})],

@@ -58,8 +58,9 @@ def test_trunk_is_found_by_every_map(scene):
 def test_panels_are_written(scene, tmp_path):
     _, _, st = scene
     files = save_stage_panels(st, tmp_path / "stages")
-    assert len(files) == 8 and all(f.is_file() and f.stat().st_size > 5000 for f in files)
-    assert files[0].name == "fig2_4_color_transform.png"
+    assert len(files) == 10 and all(f.is_file() and f.stat().st_size > 5000 for f in files)
+    assert {f.name for f in files} >= {"fig2_4_color_transform.png", "fig2_14_edgeflow_edges.png",
+                                       "fig2_18_labeled_masks.png", "fig2_9_odd_gabor_filters.png"}
     with pytest.raises(TypeError, match="Stages"):
         save_stage_panels({"cdm": 1}, tmp_path)
 
