@@ -12,7 +12,7 @@ from scipy import ndimage
 from sim._camera import PinholeCamera, world_to_robot
 from sim._gl import import_mujoco, make_renderer
 from sim._layout import Layout, make_layout
-from sim._mjcf import build_mjcf
+from sim._mjcf import TRUNK_SEGMENTS, build_mjcf
 from sim._traverse import OdometryNoise, Path2D, make_path
 
 __all__ = ["World", "build_world", "trunk_labels", "silhouette_mask", "SALIENT_MIN_WIDTH_PX",
@@ -32,7 +32,7 @@ def _streams(seed: int):
     return [np.random.default_rng(s) for s in ss.spawn(3)]
 
 
-def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = 48) -> tuple[np.ndarray, tuple] | None:
+def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = TRUNK_SEGMENTS) -> tuple[np.ndarray, tuple] | None:
     """The unoccluded silhouette of a trunk in the image, as a boolean mask of its bounding box.
 
     Returns
@@ -43,9 +43,10 @@ def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = 48) -> tu
 
     Notes
     -----
-    1. The trunk is the convex hull of its ground circle and top circle (linear taper, straight
-       leaning axis), so its projection is the convex hull of the projections of points on the two
-       circles, after clipping against the near plane Z = 0.05 m.
+    1. The trunk mesh is the convex hull of its ground ring and top ring (linear taper, straight
+       leaning axis; ``segments`` vertices at the mesh's angles, so this is the rendered polygon, not
+       an idealised circle), so its projection is the convex hull of the projected ring vertices,
+       after clipping against the near plane Z = 0.05 m.
     2. Clipping: points of the rings and of the segments joining them (ring edges, generators) with
        Z >= near are kept, and the crossing points of those segments with the plane are added; the
        convex hull of the clipped solid is the hull of those points.
