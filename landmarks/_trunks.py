@@ -36,8 +36,10 @@ class ChoiceParams:
         fraction of the longest is rejected (0.5 in the thesis).
     min_length_ratio : float
         Trunks shorter than this fraction of the longest are rejected (dimensionless). The
-        thesis gives "some ratio"; 0.25 keeps the trunks of trees up to about four times
-        farther than the nearest one.
+        thesis gives "some ratio"; 0.1 was tuned on the seed-1 simulator runs (4 scenes, every
+        4th of 40 frames, edgeflow, colour model trained on those runs): recall 0.585 with 0.25,
+        0.636 with 0.15, 0.682 with 0.1, false alarm 0.22 for all three. A near trunk spans the
+        whole image height, so a larger ratio removes the distant trees the ground truth counts.
     apply_base_rule : bool
         Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
         tree twice as far as the nearest has its base higher in the image and is about half as
@@ -52,7 +54,7 @@ class ChoiceParams:
     merge_align: float = 0.5  # dimensionless (fraction of the width)
     merge_gap: float = float("inf")  # pixels
     base_rule_ratio: float = 0.5  # dimensionless
-    min_length_ratio: float = 0.25  # dimensionless
+    min_length_ratio: float = 0.1  # dimensionless
     apply_base_rule: bool = False
 
 

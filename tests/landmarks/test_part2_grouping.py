@@ -228,8 +228,10 @@ def test_short_and_high_trunks_are_dropped_by_base_and_length_rules():
     big = _pair(20, 60, 10, 200, (0, 1))
     high_short = _pair(100, 110, 10, 80, (2, 3))  # base above, length 70 < 95
     tiny = _pair(150, 160, 170, 200, (4, 5))  # length 30 < 0.25 * 190
-    out = choose_trunks([big, high_short, tiny], ChoiceParams(apply_base_rule=True))
+    out = choose_trunks([big, high_short, tiny], ChoiceParams(apply_base_rule=True, min_length_ratio=0.25))
     assert [t.left_id for t in out] == [0]
     # the base rule is off by default (see ChoiceParams): only the length ratio applies
-    out = choose_trunks([big, high_short, tiny])
+    out = choose_trunks([big, high_short, tiny], ChoiceParams(min_length_ratio=0.25))
     assert [t.left_id for t in out] == [0, 2]
+    # default ratio 0.1: 30 px > 19 px, the tiny trunk stays
+    assert [t.left_id for t in choose_trunks([big, high_short, tiny])] == [0, 2, 4]
