@@ -189,3 +189,16 @@ def test_urban_distractors_are_not_trunks():
         assert all(w._lut[i] == 0 for i, n in enumerate(names) if not n.startswith("trunk_"))
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("name", ["park", "forest", "lowcontrast", "urban", "undergrowth"])
+def test_every_builtin_builds_and_renders_with_another_seed(name):
+    w = build_world(name, seed=7, size=(96, 72))
+    try:
+        _, poses = trajectory(w.spec.traversal)
+        rgb, mask, lab = w.render(poses[len(poses) // 3], 1)
+        assert rgb.shape == (72, 96, 3) and mask.dtype == np.uint16 and lab["frame"] == 1
+        assert rgb.std() > 5, "flat image"
+        assert len([t for t in w.trees if t.kind == "tree"]) == w.spec.trees.count
+    finally:
+        w.close()
