@@ -360,7 +360,7 @@ class EdgeEnergyParams:
 
 
 def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyParams = EdgeEnergyParams(),
-                  apply_hysteresis: bool = True):
+                  apply_hysteresis: bool = True, return_signed: bool = True):
     """Edge energies of the intensity image and the CDM, fused and thresholded (section 2.3.2).
 
     Parameters
@@ -371,6 +371,8 @@ def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyPara
     apply_hysteresis : bool
         False leaves out step 4 (``"fused"`` is then absent), for callers that threshold the
         orientations themselves with :func:`hysteresis_energy`.
+    return_signed : bool
+        False drops ``"signed"`` and takes the magnitudes in place (saves a 2 x K x H x W buffer).
 
     Returns
     -------
@@ -394,9 +396,11 @@ def edge_energies(intensity: np.ndarray, cdm: np.ndarray, params: EdgeEnergyPara
     i = check_map(intensity, "intensity")
     c = check_map(cdm, "cdm", shape=i.shape)
     signed = gabor_responses([i, c], params.gabor)
-    e = np.abs(signed)
+    e = np.abs(signed) if return_signed else np.abs(signed, out=signed)
     fused_raw = e[0] + e[1]  # step 3: point-wise sum per orientation
-    out = {"signed": signed, "intensity": e[0], "cdm": e[1], "fused_raw": fused_raw}
+    out = {"intensity": e[0], "cdm": e[1], "fused_raw": fused_raw}
+    if return_signed:
+        out["signed"] = signed
     if apply_hysteresis:
         out["fused"] = np.stack([hysteresis_energy(f, params.hysteresis) for f in fused_raw])  # step 4
     return out

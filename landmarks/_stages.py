@@ -242,7 +242,7 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     fut_p = pool.submit(_run, edge_flow_probabilities, inten, cdm, params.energy.gabor.n_orientations,
                         params.edgeflow)
     t1, c1 = time.perf_counter(), time.thread_time()
-    en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False)
+    en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False, return_signed=False)
     k = en["fused_raw"].shape[0]
     fused = np.empty_like(en["fused_raw"])
     split = k // 2
