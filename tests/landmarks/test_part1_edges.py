@@ -113,8 +113,7 @@ def test_flows_meet_at_a_step():
     fs = propagate_rows(f)
     assert fs.real[:, 9].min() == pytest.approx(7.0) and fs.real[:, 10].max() == pytest.approx(-7.0)
     b = flow_boundaries(fs)
-    assert b[:, 9:11].all(axis=None) is not None
-    assert set(np.nonzero(b)[1]) <= {9, 10} and b.any(axis=1).all()
+    assert set(np.nonzero(b)[1]) <= {9, 10} and b.sum(axis=1).tolist() == [1] * 5  # one per row
 
 
 def test_flow_field_picks_the_half_circle_of_largest_probability():
