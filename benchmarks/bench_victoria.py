@@ -34,7 +34,8 @@ def run_one(data, ref, config, repeats):
     bearing_only = "bearing-only" in parts
     times, r = [], None
     for _ in range(repeats):
-        r = run_victoria(data, backend, association, bearing_only)
+        r = run_victoria(data, backend, association, bearing_only,
+                         odometry_cov_scale=100.0 if backend == "ekf" else 1.0)   # as the CLI does
         times.append(r["runtime_s"])
     est = r["estimate"]
     row = {"config": config, "runtime_s_median": float(np.median(times)), "runtimes_s": times,

@@ -21,6 +21,9 @@ def register(subparsers) -> None:
     p.add_argument("--data", default=None, help="victoria_park.txt (default: gtsam's copy)")
     p.add_argument("--cache", default=None, help="cache directory of the reference (default ~/.cache/trunkslam)")
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch LM step")
+    p.add_argument("--odometry-cov-scale", type=float, default=None,
+                   help="multiply the file's odometry covariances (default 100 for ekf, whose filter "
+                        "diverges with the file's overconfident odometry; 1 for gtsam, the reference's graph)")
     p.set_defaults(func=_victoria)
 
 
@@ -38,7 +41,13 @@ def _victoria(args) -> int:
     data = load_victoria(args.data)
     ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
     params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch)
-    r = run_victoria(data, args.backend, args.association, args.bearing_only, params=params, progress=True)
+    scale = args.odometry_cov_scale
+    if scale is None:
+        scale = 100.0 if args.backend == "ekf" else 1.0
+    if not scale > 0:
+        raise ValueError(f"--odometry-cov-scale: expected a positive factor, got {scale}")
+    r = run_victoria(data, args.backend, args.association, args.bearing_only, params=params, progress=True,
+                     odometry_cov_scale=scale)
     est = r["estimate"]
     ref_ids = sorted(ref_lms)
     ref_xy = np.array([ref_lms[j] for j in ref_ids])
@@ -46,7 +55,8 @@ def _victoria(args) -> int:
                      None, r["runtime_s"])
     tree_ids = {lid: ref_ids[t] for lid, t in m.pop("_match").items()}
     report = {"backend": args.backend, "association": args.association, "bearing_only": args.bearing_only,
-              "final_batch": not args.no_batch, "runtime_s": r["runtime_s"], "ms_per_step": r["ms_per_step"]}
+              "final_batch": not args.no_batch,
+              "odometry_cov_scale": scale, "runtime_s": r["runtime_s"], "ms_per_step": r["ms_per_step"]}
     if args.association == "known":
         by_file = {lid: xy for lid, (xy, _) in est.landmarks.items()}
     else:

@@ -292,14 +292,14 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
     constrains it); auto association needs two consistent sightings before a tree enters the map, and
     bearing-only needs parallax. Known association buffers 10 poses per iSAM2 update (no estimate is
-    needed to associate); the laser sees trees up to about 80 m. The Huber threshold is 3 sigma (not
+    needed to associate); the file has ranges of 4.6 to 20.7 m, so the sensor range is set to 25 m. The Huber threshold is 3 sigma (not
     1.345): the file's noise model is gtsam's generous conversion, so few residuals are outliers, and the
     final error is judged on the plain Gaussian graph, whose optimum a tighter kernel would move (1.345
     left the error 0.8 % above the reference, 3.0 leaves it 0.1 % above).
     """
     from slam._association import AssociationParams
     from slam._backend import SlamParams
-    ap = AssociationParams(mode=association, max_range_m=80.0,
+    ap = AssociationParams(mode=association, max_range_m=25.0,
                            min_views_range=1 if association == "known" else 2, gate_probability=0.99)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
@@ -307,10 +307,14 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
 
 
 def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = "known",
-                 bearing_only: bool = False, params=None, progress: bool = False):
+                 bearing_only: bool = False, params=None, progress: bool = False,
+                 odometry_cov_scale: float = 1.0):
     """Stream the file through a back end.
 
     In ``auto`` association the landmark ids are hidden from the back end and only score the result.
+    ``odometry_cov_scale`` multiplies the file's odometry covariances (1 keeps the reference's graph;
+    the file's are overconfident: dead reckoning ends 155 m RMS from the reference, and a filter, which
+    cannot relinearise past poses, does better with them inflated, see the README).
 
     Returns
     -------
@@ -333,7 +337,7 @@ def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = 
     t0 = time.perf_counter()
     for k in it:
         if k > 0:
-            b.predict(data.odometry[k - 1], data.odometry_cov[k - 1])
+            b.predict(data.odometry[k - 1], odometry_cov_scale * data.odometry_cov[k - 1])
         obs = []
         for j, br, r, sb, sr in data.observations[k]:
             obs.append(Observation(br, sb, r, sr, j if association == "known" else None))
