@@ -233,19 +233,30 @@ class GraphSlam:
         """
         vals = self.values()
         poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        cov = self.isam.marginalCovariance
         if self._batch is not None:
-            marg = gtsam.Marginals(self._batch_graph, self._batch)
-            cov = marg.marginalCovariance
-        else:
-            cov = self.isam.marginalCovariance
+            try:
+                cov = gtsam.Marginals(self._batch_graph, self._batch).marginalCovariance
+            except RuntimeError:
+                # the batch optimum's Hessian can be (numerically) singular where iSAM2's was not, e.g.
+                # a landmark pushed far along its rays by Huber-weighted wrong sightings: fall back to
+                # iSAM2's marginals, NaN where those fail too
+                pass
+
+        def safe(key, n):
+            try:
+                return np.asarray(cov(key))
+            except RuntimeError:
+                return np.full((n, n), np.nan)
+
         lms = {}
         for lid in sorted(self._landmarks):
-            lms[lid] = (np.asarray(vals.atPoint2(L(lid)), dtype=float), np.asarray(cov(L(lid))))
+            lms[lid] = (np.asarray(vals.atPoint2(L(lid)), dtype=float), safe(L(lid), 2))
         pcov = None
         if pose_covariances:
             pcov = np.empty((self.step + 1, 3, 3))
             for i in range(self.step + 1):
                 th = poses[i, 2]
                 Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
-                pcov[i] = Rw @ np.asarray(cov(X(i))) @ Rw.T
+                pcov[i] = Rw @ safe(X(i), 3) @ Rw.T
         return Estimate(poses, lms, pcov, dict(self.n_obs))
