@@ -26,7 +26,6 @@ __all__ = [
 ]
 
 ACCEPT, UNKNOWN, REJECT = 0, 1, 2
-_NAMES = ("accept", "unknown", "reject")
 
 # Table 2.2 (continuity consistency): rows S2 polarity (neg, indet, pos), columns S1 polarity.
 TABLE_2_2 = np.array(

@@ -97,7 +97,7 @@ def proximity_distance(s1: np.ndarray, s2: np.ndarray) -> float:
 
 
 def is_weak_contour(
-    contour: np.ndarray, cdm: np.ndarray, labelmap: np.ndarray | None, own: int, p: ProximityParams
+    contour: np.ndarray, cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams
 ) -> bool:
     """Weak/strong classification of one contour (section 2.7.4, tests 1-3).
 
@@ -210,7 +210,7 @@ def group_proximity(
 
     def weak(k: int) -> bool:
         if k not in weak_cache:
-            weak_cache[k] = is_weak_contour(contours[k], cdm, labelmap, k + 1, p)
+            weak_cache[k] = is_weak_contour(contours[k], cdm, labelmap, p)
         return weak_cache[k]
 
     parent = list(range(n))
