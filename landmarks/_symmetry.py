@@ -91,6 +91,14 @@ class SymmetryParams:
         A pair is selected when its strength is within ``selection`` of the best of both its
         contours (True) or of either (False). The thesis keeps "the maximum ... for each edge
         contour" without saying which.
+    base_from_extended : bool
+        Base and top are the midpoints of the end points of the *extended* contours of
+        2.7.5.2 (the contours of the potential trunk region, the shorter one prolonged along its
+        end-point line to the other's end rows), rather than of the raw contours. The thesis
+        computes the base from "the pairs of edge contours that constitute this tree trunk
+        region", which is that region's (extended) sides; with the raw contours one side that
+        stops early (occlusion, fading contrast at the ground) lifts the base by half the
+        difference.
     one_per_set : bool
         Each equivalence set is represented by one pair, its strongest mutually maximal pair
         (True, the thesis's wording), or by all its mutually maximal pairs (False).
@@ -111,6 +119,7 @@ class SymmetryParams:
     use_masks: bool = True
     select_both: bool = True
     one_per_set: bool = True
+    base_from_extended: bool = True
 
     def __post_init__(self) -> None:
         for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect"):
@@ -501,8 +510,16 @@ def group_symmetry(
         for k in reps:
             S, m = selected[k]
             L, R = contours[k[0]], contours[k[1]]
-            base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
-            top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
+            if p.base_from_extended:
+                vb = float(max(L[-1, 1], R[-1, 1]))
+                vt = float(min(L[0, 1], R[0, 1]))
+                rows = np.array([vt, vb])
+                ul, ur = _extended_u(L, rows), _extended_u(R, rows)
+                base = (float((ul[1] + ur[1]) / 2), vb)
+                top = (float((ul[0] + ur[0]) / 2), vt)
+            else:
+                base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
+                top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
             out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(m["d_d"]), base, top))
     out.sort(key=lambda t: -t.strength)
     return out

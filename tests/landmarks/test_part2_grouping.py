@@ -235,3 +235,12 @@ def test_short_and_high_trunks_are_dropped_by_base_and_length_rules():
     assert [t.left_id for t in out] == [0, 2]
     # default ratio 0.1: 30 px > 19 px, the tiny trunk stays
     assert [t.left_id for t in choose_trunks([big, high_short, tiny])] == [0, 2, 4]
+
+
+def test_base_is_taken_from_the_extended_contours_when_one_side_stops_early():
+    s1, s2 = vline(40, 20, 140), vline(70, 20, 100)  # right side lost below v = 100
+    cdm, mc = _trunk_maps()
+    (t,) = group_symmetry([s1, s2], cdm, mc, mc)
+    assert t.base == (55.0, 140.0), t.base
+    (r,) = group_symmetry([s1, s2], cdm, mc, mc, SymmetryParams(base_from_extended=False))
+    assert r.base == (55.0, 120.0), r.base  # the raw midpoint, 20 px too high
