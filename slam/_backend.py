@@ -86,8 +86,9 @@ class SlamParams:
     landmark_prior_sigma_m : float
         gtsam: a weak prior on each landmark at its initial value, metres (None: none). A landmark whose
         sightings turn out inconsistent (a wrong association down-weighted by Huber) can slide along its
-        rays until its bearings no longer constrain it; 100 m adds 1e-4 m^-2 of information, far below that
-        of one bearing, and keeps the linear system positive definite.
+        rays until its bearings no longer constrain it; 1000 m adds 1e-6 m^-2 of information, far below
+        that of one bearing, and keeps the linear system positive definite. (100 m was not negligible on
+        Victoria Park, where initial values are up to ~150 m off: it moved the trajectory by 0.7 m.)
     relinearize_threshold : float
         gtsam: iSAM2 relinearisation threshold (on the tangent-space delta).
     relinearize_skip : int
@@ -106,7 +107,7 @@ class SlamParams:
     initial_pose: tuple = (0.0, 0.0, 0.0)
     prior_sigmas: tuple = (1e-3, 1e-3, 1e-4)
     huber_k: float = 1.345
-    landmark_prior_sigma_m: float | None = 100.0
+    landmark_prior_sigma_m: float | None = 1000.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
     isam_every_steps: int = 1
