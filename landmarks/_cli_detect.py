@@ -85,7 +85,8 @@ def _run_detect(args) -> int:
             rgb = read_rgb(name)
             steps = run_detector(rgb, method=args.method, color_model=model)
         except (ValueError, TypeError, OSError) as exc:
-            print(f"trunkslam detect: {name}: {exc}", file=sys.stderr)
+            msg = str(exc)
+            print(f"trunkslam detect: {msg if str(name) in msg else f'{name}: {msg}'}", file=sys.stderr)
             failed += 1
             continue
         stem = Path(name).stem

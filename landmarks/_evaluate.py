@@ -411,9 +411,13 @@ def read_rgb(path) -> np.ndarray:
     """Read an image file as RGB uint8; ValueError with the path if unreadable."""
     import cv2
 
-    a = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such image file")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    a = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if a is None:
-        raise ValueError(f"{path}: cannot read the image (missing, corrupt or not an image)")
+        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image)")
     return cv2.cvtColor(a, cv2.COLOR_BGR2RGB)
 
 
