@@ -239,7 +239,7 @@ def contour_features(c: np.ndarray, end_fit: int = 15) -> dict:
 
 
 def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | None = None,
-                  f2: dict | None = None) -> dict:
+                  f2: dict | None = None, reject_early: "SymmetryParams | None" = None) -> dict | None:
     """All geometric attributes of a contour pair and the quantities of Eq. 2.27.
 
     Parameters
@@ -267,6 +267,8 @@ def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | 
     between the axis's intersections with the lines P1P3 and P2P4; delta_d is the mean
     horizontal distance of the extended contours over the union of their rows (absolute value);
     delta_or = min(l1'/l1, l2'/l2) with l' the part of each contour's projection inside Ss.
+    With ``reject_early`` (a SymmetryParams), None is returned as soon as the symbolic rules or
+    constraints 1, 2 or 6 fail, before the costlier quantities are computed.
     """
     P1, P2, P3, P4 = s1[0], s1[-1], s2[0], s2[-1]
     d1, d2 = P2 - P1, P4 - P3
@@ -295,6 +297,11 @@ def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | 
         oc = "overlapped"
     proj1 = Ss / (hi1 - lo1) if hi1 > lo1 else 0.0
     proj2 = Ss / (hi2 - lo2) if hi2 > lo2 else 0.0
+    if reject_early is not None:  # symbolic rules and constraints 1, 2, 6 need nothing more
+        q = reject_early
+        if (oc == "separated" or junction != "L" or theta_oa >= q.max_opening or Ss <= q.min_axis_segment
+                or min(proj1, proj2) < q.min_projection):
+            return None
     # L_s: axis against the lines joining corresponding end points (P1-P3 top, P2-P4 bottom)
     pit, _, _, par_t = _line_intersect(origin, a, P1, _unit(P3 - P1))
     pib, _, _, par_b = _line_intersect(origin, a, P2, _unit(P4 - P2))
@@ -457,8 +464,8 @@ def group_symmetry(
         return feats[k]
 
     for i, j in zip(ii.tolist(), jj.tolist()):
-        m = pair_measures(contours[i], contours[j], p.end_fit, feat(i), feat(j))
-        if not _passes_geometry(m, p):
+        m = pair_measures(contours[i], contours[j], p.end_fit, feat(i), feat(j), reject_early=p)
+        if m is None or not _passes_geometry(m, p):
             continue
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
                            (pol(i, mask_intensity), pol(j, mask_intensity), pol(i, mask_cdm), pol(j, mask_cdm))):
