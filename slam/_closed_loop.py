@@ -42,7 +42,11 @@ class LoopParams:
     oracle : OracleParams
         Errors of the oracle detector.
     observation : ObservationParams
-        Pixel noise of the base points (-> bearing sigma) and the optional range.
+        Pixel noise of the base points (-> bearing sigma) and the range. The closed loop's default
+        adds the flat-ground range of the base (``use_range=True``): the camera's mount height and pitch
+        are known, and without it a forward-looking camera triangulates trees ahead of it from a few
+        degrees of parallax, which the heading drift of odometry swamps (measured on ``park``: bearing
+        only, 6 of 20 trees mapped with the oracle; with range, 20 of 20). ``--bearing-only`` turns it off.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -56,7 +60,7 @@ class LoopParams:
     backends: tuple = ("ekf", "gtsam")
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
-    observation: ObservationParams = field(default_factory=ObservationParams)
+    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4

@@ -157,7 +157,7 @@ def run_job(job: SweepJob) -> list[dict]:
     from slam._oracle import OracleParams
 
     run = read_run(simulate_job_run(job))
-    obs = ObservationParams(pixel_sigma_px=max(job.pixel_sigma_px, 0.5))
+    obs = ObservationParams(pixel_sigma_px=max(job.pixel_sigma_px, 0.5), use_range=True)
     oracle = OracleParams(pixel_sigma_px=job.pixel_sigma_px, dropout=job.dropout,
                           false_alarms_per_frame=job.false_alarms_per_frame)
     params = LoopParams(detector=job.detector, backends=job.backends, association=job.association,

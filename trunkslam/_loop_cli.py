@@ -24,6 +24,8 @@ def register(subparsers) -> None:
     p.add_argument("--oracle-false-alarms", type=float, default=0.0, help="oracle: mean false alarms per frame")
     p.add_argument("--color-model", default=None, help="colour model JSON (default: the shipped one)")
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch optimisation")
+    p.add_argument("--bearing-only", action="store_true",
+                   help="drop the flat-ground range of the trunk bases (bearings only)")
     p.set_defaults(func=_cmd_run)
 
     p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
@@ -98,8 +100,8 @@ def _loop_params(args):
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
     oracle_sigma = args.pixel_sigma if (args.pixel_sigma is not None and args.detector == "oracle") else 0.0
-    obs = ObservationParams() if args.pixel_sigma is None else ObservationParams(
-        pixel_sigma_px=max(args.pixel_sigma, 0.25))
+    obs = ObservationParams(use_range=not args.bearing_only,
+                            **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),
@@ -165,7 +167,7 @@ def _cmd_demo(args) -> int:
     ns = argparse.Namespace(scene="park", run=None, frames=args.frames, seed=None, size=args.size, out=args.out,
                             quiet=False, detector="edgeflow", backend="both", association="auto",
                             pixel_sigma=None, oracle_dropout=0.0, oracle_false_alarms=0.0, color_model=None,
-                            no_batch=False)
+                            no_batch=False, bearing_only=False)
     status = _cmd_run(ns)
     print(f"demo finished in {time.perf_counter() - t0:.0f} s; outputs in {args.out}")
     return status
