@@ -89,6 +89,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="100:150", help="a:b (half-open range of seeds)")
     ap.add_argument("--json", help="write per-seed results here")
+    ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
+                    help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -96,7 +98,7 @@ def main(argv=None):
         w = simulate_world(seed, World2DParams())
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
-        for name, mode in (("gtsam", "auto"), ("ekf", "auto"), ("ekf", "known")):
+        for name, mode in (c.split("/") for c in a.configs):
             ate, nees, dt, nl = run_backend(w, name, mode)
             r[f"{name}_{mode}"] = ate
             r[f"{name}_{mode}_s"] = dt
@@ -104,21 +106,24 @@ def main(argv=None):
             if name == "ekf" and mode == "known":
                 r["nees_ekf_known"] = nees
         rows.append(r)
-        print(f"seed {seed}: odo {r['odometry']:.2f}  limit {r['limit']:.2f}  gtsam/auto {r['gtsam_auto']:.2f}"
-              f"  ekf/auto {r['ekf_auto']:.2f}  ekf/known {r['ekf_known']:.2f}  NEES {r['nees_ekf_known']:.2f}",
-              flush=True)
+        parts = "  ".join(f"{c} {r[c.replace('/', '_')]:.2f}" for c in a.configs)
+        nees = f"  NEES {r['nees_ekf_known']:.2f}" if "nees_ekf_known" in r else ""
+        print(f"seed {seed}: odo {r['odometry']:.2f}  limit {r['limit']:.2f}  {parts}{nees}", flush=True)
     n = len(rows)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "seed"}
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0] if k != "seed"}
     lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
-    print(f"\n{n} seeds {s0}..{s1 - 1}; mean ATE (m): odometry {mean['odometry']:.3f}, limit {mean['limit']:.3f}, "
-          f"gtsam/auto {mean['gtsam_auto']:.3f} ({mean['gtsam_auto'] / mean['limit']:.2f}x), "
-          f"ekf/auto {mean['ekf_auto']:.3f} ({mean['ekf_auto'] / mean['limit']:.2f}x), "
-          f"ekf/known {mean['ekf_known']:.3f} ({mean['ekf_known'] / mean['limit']:.2f}x)")
-    print(f"median runtime (s): gtsam/auto {med['gtsam_auto_s']:.2f}, ekf/auto {med['ekf_auto_s']:.2f}, "
-          f"ekf/known {med['ekf_known_s']:.2f}")
-    print(f"EKF known-association mean pose NEES {mean['nees_ekf_known']:.2f}; 95 % bounds for the mean of "
-          f"{n} runs x 3 dof, treating each run's time-averaged NEES as chi2(3)/1: [{lo:.2f}, {hi:.2f}]")
+    print(f"\n{n} seeds {s0}..{s1 - 1}; mean (median) ATE, m: odometry {mean['odometry']:.3f} "
+          f"({med['odometry']:.3f}), limit {mean['limit']:.3f} ({med['limit']:.3f})")
+    for c in a.configs:
+        k = c.replace("/", "_")
+        print(f"  {c}: {mean[k]:.3f} ({med[k]:.3f}) = {mean[k] / mean['limit']:.2f}x the limit; "
+              f"below odometry on {sum(r[k] < r['odometry'] for r in rows)} of {n} seeds; "
+              f"median runtime {med[k + '_s']:.2f} s")
+    if "nees_ekf_known" in mean:
+        print(f"EKF known-association pose NEES: mean {mean['nees_ekf_known']:.2f}, median "
+              f"{med['nees_ekf_known']:.2f}; 95 % bounds for the mean of {n} runs x 3 dof (each run's "
+              f"time-averaged NEES taken as one chi2(3) draw): [{lo:.2f}, {hi:.2f}]")
     if a.json:
         Path(a.json).write_text(json.dumps({"rows": rows, "mean": mean, "median": med}, indent=1))
 
