@@ -1,0 +1,108 @@
+"""Fit the shipped colour model (``landmarks/data/default_color_model.json``) from real and rendered bark.
+
+Thesis section 2.2.1: a Gaussian mixture in RGB, EM from k-means, K by MDL (Eq. 2.6). Training pixels:
+the trunk pixels of the even-numbered cherry photographs (``../shared/data/cherry``, odd K held out)
+and the trunk pixels (``masks/``, tree_id + 1 > 0) of every ``--every``-th frame of simulator runs of
+TUNING seeds only (seed 1 of every built-in scene; the figures in the README are reported on seed 2),
+each image 5x5 median filtered as in section 2.2.1. The two sources are subsampled to fixed numbers
+of pixels (``--cherry-pixels``, ``--sim-pixels``), so that the ratio is chosen, not the data's sizes.
+
+    .venv/bin/python benchmarks/fit_default_color.py --runs /tmp/ts_tune/park_s1,... \
+        -o landmarks/data/default_color_model.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _cherry_pixels(folder: Path, params) -> tuple[np.ndarray, int]:
+    import cv2
+
+    from landmarks._color import _training_pixels
+
+    chunks, n = [], 0
+    for img_path in sorted((folder / "images").iterdir(), key=lambda f: int(f.stem) if f.stem.isdigit() else -1):
+        if not img_path.stem.isdigit() or int(img_path.stem) % 2:
+            continue  # odd K: held out for evaluation
+        m = cv2.imread(str(folder / "masks" / f"{img_path.stem}.png"), cv2.IMREAD_UNCHANGED)
+        img = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+        if m is None or img is None:
+            continue
+        if m.ndim == 3:
+            m = cv2.cvtColor(m, cv2.COLOR_BGR2RGB)
+        chunks.append(_training_pixels([cv2.cvtColor(img, cv2.COLOR_BGR2RGB)], [m], params))
+        n += 1
+    return np.concatenate(chunks), n
+
+
+def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
+    import sim
+
+    from landmarks._color import _training_pixels
+
+    chunks, n, names = [], 0, []
+    for d in run_dirs:
+        run = sim.read_run(d)
+        names.append(f"{run.scene.get('name', Path(d).name) if isinstance(run.scene, dict) else Path(d).name} "
+                      f"seed {run.seed}")
+        for i in range(0, run.n_frames, every):
+            m = run.mask(i)
+            if not (m > 0).any():
+                continue
+            chunks.append(_training_pixels([run.frame(i)], [m], params))
+            n += 1
+    return np.concatenate(chunks), n, names
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", required=True, help="comma-separated run directories (tuning seeds only)")
+    ap.add_argument("--every", type=int, default=4, help="use every N-th frame of each run")
+    ap.add_argument("--cherry", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "cherry"))
+    ap.add_argument("--cherry-pixels", type=int, default=30000, help="pixels sampled from the photos")
+    ap.add_argument("--sim-pixels", type=int, default=30000, help="pixels sampled from the renders")
+    ap.add_argument("--max-components", type=int, default=8)
+    ap.add_argument("-o", "--output", required=True)
+    a = ap.parse_args(argv)
+    from landmarks._color import ColorTrainParams, fit_color_model
+
+    params = ColorTrainParams(max_components=a.max_components)
+    rng = np.random.default_rng(0)
+    cherry, n_photos = _cherry_pixels(Path(a.cherry), params)
+    runs = [p for p in a.runs.split(",") if p]
+    rendered, n_frames, names = _run_pixels(runs, a.every, params)
+    parts = [x[rng.choice(len(x), min(k, len(x)), replace=False)]
+             for x, k in ((cherry, a.cherry_pixels), (rendered, a.sim_pixels))]
+    prov = {
+        "description": (
+            "Fitted on two samples of trunk pixels, 5x5 median filtered (section 2.2.1): "
+            f"(a) {len(parts[0])} of the {len(cherry)} trunk pixels (mask colour (128,0,0)) of the "
+            f"{n_photos} even-numbered cherry-orchard photographs (public repository "
+            "MachineLearningVisionRG/AgriVision-Cherry on GitHub, 'Single Cherry Dataset', commit 25ab4bb; "
+            "dormant cherry trees, ZED Mini, January 2022; no licence stated by its authors, only these "
+            "derived numbers are shipped; odd-numbered photographs held out); (b) "
+            f"{len(parts[1])} of the {len(rendered)} trunk pixels (masks/ > 0) of {n_frames} frames "
+            f"(every {a.every}th) of simulator runs of tuning seeds only: {', '.join(names)}. "
+            "Detector figures are reported on other seeds. EM from k-means, K by MDL (Eq. 2.6) over "
+            f"1..{a.max_components}."
+        ),
+        "sources": {"cherry_photos": n_photos, "cherry_pixels": int(len(cherry)),
+                    "sim_frames": n_frames, "sim_pixels": int(len(rendered)), "sim_runs": names},
+        "tool": "benchmarks/fit_default_color.py",
+        "command": "benchmarks/fit_default_color.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+    }
+    model = fit_color_model(pixels=np.concatenate(parts), params=params, provenance=prov, progress=True)
+    model.save(a.output)
+    print(f"K = {model.n_components} -> {a.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
