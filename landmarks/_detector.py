@@ -16,7 +16,8 @@ from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks
 
-__all__ = ["Trunk", "DetectorParams", "METHODS", "detect_trunks", "run_detector", "DetectionSteps"]
+__all__ = ["Trunk", "DetectorParams", "METHODS", "detect_trunks", "run_detector", "DetectionSteps",
+           "to_working_resolution"]
 
 METHODS = ("edgeflow", "gabor", "asmar")
 
@@ -114,6 +115,17 @@ class DetectorParams:
         Parameters of sections 2.7.1-2.7.5.4.
     asmar : AsmarParams
         Vertical Canny of the Asmar baseline.
+    working_width : int or None
+        Width (pixels) at which the detector works; the image is resized to it, keeping the aspect
+        ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
+        640x480, the size every pixel parameter (filter scales, 15 px proximity, 30 px symmetry length,
+        band widths) is tuned for: at 320x240 without it recall fell to 0.38 (edgeflow) and 0.08
+        (gabor) on a park run. None works at the input size.
+    presmooth : float
+        When shrinking by a factor s > 1, a Gaussian of sigma = presmooth * (s - 1) input pixels is
+        applied first (anti-aliasing; 0.5 (s - 1) is close to the ideal decimation filter for the
+        bilinear resampling that follows, and 0 for s <= 1). Enlarging (a smaller input) uses bilinear
+        interpolation alone, which adds no aliasing.
     trim_ends : tuple of str
         Methods whose contour ends are cut where neither side differs, before symmetry grouping
         (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``). Default
@@ -133,11 +145,25 @@ class DetectorParams:
     choice: ChoiceParams = ChoiceParams()
     asmar: AsmarParams = AsmarParams()
     trim_ends: tuple = ("edgeflow", "gabor")
+    working_width: int | None = 640  # pixels
+    presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
+
+    def __post_init__(self) -> None:
+        w = self.working_width
+        if w is not None and (not isinstance(w, (int, np.integer)) or isinstance(w, bool) or w < 16):
+            raise ValueError(f"DetectorParams.working_width: expected None or an integer >= 16 (pixels), got {w!r}")
+        if not (np.isfinite(self.presmooth) and self.presmooth >= 0):
+            raise ValueError(f"DetectorParams.presmooth: expected a finite number >= 0, got {self.presmooth!r}")
 
 
 @dataclass
 class DetectionSteps:
-    """Intermediate results of one detection, for the panels of figure 2.37 and for timing."""
+    """Intermediate results of one detection, for the panels of figure 2.37 and for timing.
+
+    ``image`` and ``trunks`` are in the input's pixels; ``work_image``, ``edges``, the contours of
+    every grouping step and ``work_trunks`` are at the working resolution, ``scale`` = (sx, sy) the
+    working size divided by the input size.
+    """
 
     image: np.ndarray
     edges: np.ndarray
@@ -149,6 +175,59 @@ class DetectionSteps:
     trunks: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
     stages: Any = None
+    work_image: Any = None
+    work_trunks: list = field(default_factory=list)
+    scale: tuple = (1.0, 1.0)
+
+
+def to_working_resolution(rgb: np.ndarray, width: int | None, presmooth: float = 0.5):
+    """Resize an image to the detector's working width (thesis 2.1 step 1), keeping the aspect ratio.
+
+    Parameters
+    ----------
+    rgb : ndarray (H, W, 3) float32
+    width : int or None
+        Target width in pixels (None: unchanged).
+    presmooth : float
+        Anti-aliasing Gaussian sigma per unit of shrink factor minus one (input pixels).
+
+    Returns
+    -------
+    (ndarray, (float, float))
+        The resized image and (sx, sy) = new size / input size.
+
+    Notes
+    -----
+    1. s = W / width; if s == 1 the image is returned unchanged.
+    2. If s > 1 (shrinking), Gaussian blur with sigma = presmooth (s - 1) input pixels.
+    3. Bilinear resize to (width, round(H / s)); a point maps as u' = (u + 0.5) sx - 0.5.
+    """
+    import cv2
+
+    H, W = rgb.shape[:2]
+    if width is None or width == W:
+        return rgb, (1.0, 1.0)
+    h = max(16, int(round(H * width / W)))
+    s = W / width
+    src = rgb
+    if s > 1 and presmooth > 0:
+        sigma = presmooth * (s - 1)
+        src = cv2.GaussianBlur(rgb, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+    out = cv2.resize(src, (int(width), h), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(out, dtype=np.float32), (width / W, h / H)
+
+
+def _map_back(t: Trunk, scale: tuple) -> Trunk:
+    """A trunk found at the working resolution in input pixels (inverse of u' = (u + 0.5) s - 0.5)."""
+    sx, sy = scale
+    if sx == 1.0 and sy == 1.0:
+        return t
+    k = np.array([sx, sy])
+
+    def back(a):
+        return (np.asarray(a, dtype=np.float64) + 0.5) / k - 0.5
+
+    return Trunk(back(t.base), back(t.top), back(t.left), back(t.right), t.width / sx, t.score)
 
 
 def _check_method(method: str) -> str:
@@ -165,9 +244,10 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     p = params or DetectorParams()
     if not isinstance(p, DetectorParams):
         raise TypeError(f"params: expected a DetectorParams, got {type(p).__name__}")
-    rgb = check_image(image, "image")
+    rgb_in = check_image(image, "image")
     t = {}
     t0 = time.perf_counter()
+    rgb, scale = to_working_resolution(rgb_in, p.working_width, p.presmooth)  # thesis 2.1 step 1
     if method == "asmar":
         I = intensity_of(rgb)
         edges = vertical_canny(I, p.asmar)
@@ -180,7 +260,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         edges = stages.edgeflow_edges if method == "edgeflow" else stages.gabor_edges
         cdm, mi, mc, energy = stages.cdm, stages.mask_intensity, stages.mask_cdm, stages.vertical_energy
     t["edges_ms"] = (time.perf_counter() - t0) * 1e3
-    steps = DetectionSteps(image=rgb, edges=edges, stages=stages)
+    steps = DetectionSteps(image=rgb_in, edges=edges, stages=stages, work_image=rgb, scale=scale)
     t1 = time.perf_counter()
     steps.linked = link_edges(edges, p.linking)  # 2.7.1
     t["linking_ms"] = (time.perf_counter() - t1) * 1e3
@@ -209,7 +289,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.symmetric = group_symmetry(steps.proximity, cdm, mi, mc, p.symmetry)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
-    steps.trunks = [Trunk.from_pair(q) for q in choose_trunks(steps.symmetric, p.choice)]  # 2.7.5.4
+    steps.work_trunks = [Trunk.from_pair(q) for q in choose_trunks(steps.symmetric, p.choice)]  # 2.7.5.4
+    steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
     steps.timings = t
@@ -234,10 +315,12 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
     Returns
     -------
     list of Trunk
-        Sorted left to right by base u; empty when no trunk is found.
+        In the input image's pixels, sorted left to right by base u; empty when no trunk is found.
 
     Notes
     -----
+    0. The image is resized to ``params.working_width`` (default 640 px, thesis 2.1 step 1) and the
+       trunks are mapped back to the input's pixels at the end.
     1. Part 1 (``compute_stages``): colour distance map, Gabor energies, edge maps, edge masks.
     2. Edge linking (2.7.1).
     3. Continuity grouping with regional verification (2.7.2).

@@ -89,7 +89,7 @@ def grouping_panels(steps) -> np.ndarray:
     """
     from landmarks._detector import Trunk
 
-    img = steps.image
+    img = steps.work_image if steps.work_image is not None else steps.image  # contours are in working pixels
     edges = _to_u8(img)
     edges = (edges * 0.45).astype(np.uint8)
     edges[np.asarray(steps.edges, bool)] = (255, 255, 255)
@@ -102,7 +102,7 @@ def grouping_panels(steps) -> np.ndarray:
         _label(draw_contours(img, steps.pruned), "(e) Gabor pruning"),
         _label(draw_contours(img, steps.proximity), "(f) proximity"),
         _label(draw_trunks((_to_u8(img) * 0.6).astype(np.uint8), sym, 2), "(g) symmetry"),
-        _label(draw_trunks(img, steps.trunks), "(h) final"),
+        _label(draw_trunks(img, steps.work_trunks), "(h) final"),
     ]
     row1 = np.concatenate(tiles[:4], axis=1)
     row2 = np.concatenate(tiles[4:], axis=1)

@@ -156,3 +156,28 @@ def test_eval_detector_cli_on_a_simulated_run(tmp_path, capsys):
         s = doc["methods"][m]
         assert s["frames"] == 3 and s["N"] == s["C"] + s["M"], s
     assert doc["false_alarm_lower_bound"] is False
+
+
+@pytest.mark.parametrize("size", [(320, 240), (960, 720)])
+def test_other_sizes_work_at_640_and_map_back_to_input_pixels(image, size):
+    W, H = size
+    s = W / image.shape[1]
+    small = cv2.resize(image, (W, H), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    steps = run_detector(small, method="edgeflow")
+    assert steps.work_image.shape[:2] == (480, 640), steps.work_image.shape
+    assert np.allclose(steps.scale, (1 / s, 1 / s)), steps.scale
+    trunks = sorted(steps.trunks, key=lambda t: t.base[0])
+    assert len(trunks) == len(BARS), f"{size}: expected {len(BARS)} trunks, got {[t.base for t in trunks]}"
+    for (uc, w, v0, v1), t in zip(BARS, trunks):
+        exp = (np.array([uc - 0.5, v1 - 1]) + 0.5) * s - 0.5  # the bar's bottom centre in input pixels
+        err = float(np.hypot(*(np.asarray(t.base) - exp)))
+        assert err <= 3.0 * max(s, 1), f"{size}: base {t.base} vs expected {tuple(exp)}: {err:.1f} px"
+        assert abs(t.width - w * s) <= 3 * max(s, 1), f"{size}: width {t.width:.1f} vs {w * s}"
+        assert t.left[:, 0].max() < small.shape[1] and t.left[:, 1].max() < small.shape[0]
+
+
+def test_working_width_is_checked():
+    with pytest.raises(ValueError, match="working_width"):
+        DetectorParams(working_width=8)
+    with pytest.raises(ValueError, match="presmooth"):
+        DetectorParams(presmooth=-1.0)
