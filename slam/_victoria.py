@@ -292,10 +292,11 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
     constrains it); auto association needs two consistent sightings before a tree enters the map, and
     bearing-only needs parallax. Known association buffers 10 poses per iSAM2 update (no estimate is
-    needed to associate); the file has ranges of 4.6 to 20.7 m, so the sensor range is set to 25 m. The Huber threshold is 3 sigma (not
-    1.345): the file's noise model is gtsam's generous conversion, so few residuals are outliers, and the
-    final error is judged on the plain Gaussian graph, whose optimum a tighter kernel would move (1.345
-    left the error 0.8 % above the reference, 3.0 leaves it 0.1 % above).
+    needed to associate); the file has ranges of 4.6 to 20.7 m, so the sensor range is set to 25 m.
+    The Huber threshold is 3 sigma (not 1.345): the file's noise model is gtsam's generous conversion,
+    so few residuals are outliers, and the final error is judged on the plain Gaussian graph, whose
+    optimum a tighter kernel would move (1.345 left the error 0.8 % above the reference, 3.0 leaves it
+    0.1 % above).
     """
     from slam._association import AssociationParams
     from slam._backend import SlamParams
