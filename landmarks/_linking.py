@@ -36,15 +36,31 @@ class LinkingParams:
         Contours with fewer pixels than this are discarded (pixels). The thesis says "shorter than a
         certain threshold" without a number; 10 px keeps bark-texture fragments out while keeping
         the pieces of a broken trunk edge that continuity grouping (2.7.2) joins again.
+    bridge_gap : int
+        Vertical gaps of up to this many rows in an edge are bridged before linking (pixels; 0 = off,
+        the thesis's literal linking): a morphological closing of the edge map with a
+        (2 bridge_gap + 1) x bridge_width rectangle, thinned again (Zhang-Suen). The thesis links
+        8-connected pixels only; the Modified Edge Flow breaks a low-contrast trunk side into dashes
+        of a few pixels, which linking then drops as short contours before continuity grouping can
+        join them (measured below, in ``DetectorParams``).
+    bridge_width : int
+        Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column.
     """
 
     min_length: int = 10  # pixels
+    bridge_gap: int = 0  # pixels
+    bridge_width: int = 1  # pixels
 
     def __post_init__(self) -> None:
         if not isinstance(self.min_length, (int, np.integer)) or self.min_length < 2:
             raise ValueError(
                 f"LinkingParams.min_length: expected an integer >= 2 (pixels), got {self.min_length!r}"
             )
+        for name in ("bridge_gap", "bridge_width"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or v < (0 if name == "bridge_gap" else 1):
+                raise ValueError(f"LinkingParams.{name}: expected an integer >= "
+                                 f"{0 if name == 'bridge_gap' else 1} (pixels), got {v!r}")
 
 
 def _check_edge_map(edges: np.ndarray, name: str = "edges") -> np.ndarray:
@@ -72,6 +88,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
 
     Notes
     -----
+    0. If ``params.bridge_gap`` > 0, gaps of up to that many rows are closed and the map thinned.
     1. Eight-connected neighbours are counted for every edge pixel (one 3x3 convolution);
        a junction is a pixel with three or more neighbours. (The thesis writes "two or more",
        but a pixel in the middle of a chain has two; three is the count at which a chain forks.)
@@ -94,6 +111,15 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     e = _check_edge_map(edges)
     if not e.any():
         return []
+    if p.bridge_gap > 0:  # addition to 2.7.1: close short vertical gaps, then thin back to 1 px
+        import cv2
+
+        from landmarks._edgeflow import thin
+
+        k = np.ones((2 * p.bridge_gap + 1, p.bridge_width), np.uint8)
+        closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
+                                  borderValue=0).astype(bool)
+        e = thin(closed | e)
     nb = ndimage.convolve(e.astype(np.uint8), _EIGHT.astype(np.uint8), mode="constant") - 1
     junction = e & (nb >= 3)
     branches = e & ~junction

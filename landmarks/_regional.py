@@ -229,8 +229,8 @@ def suitable_band(contour_uv, side, shape, o: int = 1, w: int = 3, occupied: np.
     pts = np.stack([np.concatenate(us), np.concatenate(vs)], axis=1)
     if pts.shape[0] == 0:
         return np.zeros((0, 2), np.int64)
-    pts = np.unique(pts[:, ::-1], axis=0)[:, ::-1]  # unique, sorted by v then u
-    return np.ascontiguousarray(pts, dtype=np.int64)
+    idx = np.unique(pts[:, 1] * wd + pts[:, 0])  # unique, sorted by v then u (1-D: faster than axis=0)
+    return np.stack([idx % wd, idx // wd], axis=1).astype(np.int64)
 
 
 @dataclass(frozen=True)
