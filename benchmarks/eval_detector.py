@@ -4,7 +4,7 @@ For every scene and seed a run directory is rendered once (``sim.simulate``, cac
 then every method is scored with the protocol of PROTOCOL.md (``landmarks.evaluate_run``); the cherry
 photos (``../shared/data/cherry``, skipped when absent) are scored with the photo-folder variant.
 Speed: median wall time of ``detect_trunks`` per 640x480 frame (part 1 + grouping) and of the
-grouping alone.
+grouping alone, over the first --speed-frames frames of each scene's first seed.
 
     .venv/bin/python benchmarks/eval_detector.py --scenes park,forest,lowcontrast,urban \
         --seeds 2 --frames 300 --methods edgeflow,gabor,asmar --json out.json
@@ -89,9 +89,9 @@ def main(argv=None) -> int:
             print(f"\n{scene}, seed {seed}, {len(range(0, a.frames, a.step))} frames")
             print(format_table(scores), flush=True)
             results["scenes"][f"{scene}/seed{seed}"] = {s.method: s.to_dict() for s in scores}
-            if not results["speed"]:
-                results["speed"] = speed(d, methods, a.speed_frames, sim_cm)
-                print("speed:", json.dumps(results["speed"]), flush=True)
+            if scene not in results["speed"] and a.speed_frames > 0:
+                results["speed"][scene] = speed(d, methods, a.speed_frames, sim_cm)
+                print(f"speed ({scene}):", json.dumps(results["speed"][scene]), flush=True)
     cherry = Path(a.cherry)
     if (cherry / "images").is_dir():
         scores = [evaluate_photos(cherry, m, color_model=photo_cm, limit=a.cherry_limit, progress=True)

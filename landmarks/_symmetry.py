@@ -78,7 +78,10 @@ class SymmetryParams:
     color_threshold : float
         Colour distance below which a region pixel is tree-coloured (0.4, map in [0, 1]).
     color_fraction : float
-        Fraction of region pixels that must be tree-coloured (0.8).
+        Fraction of region pixels that must be tree-coloured. Thesis: 0.8. Default 0.7, tuned on
+        seed-1 runs of the five built-in scenes (80 frames, every 4th, edgeflow, shipped colour model,
+        linking gap 2): recall 0.708 / 0.717 / 0.723, false alarm 0.256 / 0.255 / 0.258 for 0.8 /
+        0.7 / 0.6 (park recall 0.76 -> 0.83: trunks whose shaded upper part is not tree-coloured).
     selection : float
         Pairs within this fraction of a contour's best strength are selected (1/10).
     end_fit : int
@@ -112,7 +115,7 @@ class SymmetryParams:
     min_projection: float = 1.0 / 3.0  # dimensionless
     min_aspect: float = 1.0  # dimensionless
     color_threshold: float = 0.4  # colour distance, [0, 1]
-    color_fraction: float = 0.8  # dimensionless
+    color_fraction: float = 0.7  # dimensionless
     selection: float = 0.1  # dimensionless
     end_fit: int = 15  # pixels
     use_color: bool = True

@@ -43,6 +43,19 @@ def test_linking_keeps_longest_branches_at_a_junction_and_drops_short_contours()
     assert np.count_nonzero(c[:, 0] != 30) <= 1, f"the spur was not pruned: {c[c[:, 0] != 30]}"
 
 
+def test_linking_bridges_short_vertical_gaps_only_when_asked():
+    e = np.zeros((120, 60), bool)
+    for v0 in range(10, 110, 8):  # a dashed side: 6 px dashes, 2 px gaps
+        e[v0 : v0 + 6, 30] = True
+    e[10:110:12, 10] = True  # isolated dots 12 px apart stay dots
+    assert link_edges(e, LinkingParams(min_length=10, bridge_gap=0)) == [], "dashes are shorter than 10 px"
+    cs = link_edges(e, LinkingParams(min_length=10, bridge_gap=2))
+    assert len(cs) == 1, f"expected the dashes joined into one contour, got {len(cs)}"
+    assert cs[0].shape[0] >= 95 and np.all(cs[0][:, 0] == 30), (cs[0].shape, np.unique(cs[0][:, 0]))
+    with pytest.raises(ValueError, match="bridge_gap"):
+        LinkingParams(bridge_gap=-1)
+
+
 def test_linking_rejects_bad_input():
     with pytest.raises(ValueError, match="2-D"):
         link_edges(np.zeros((3, 3, 3), bool))
@@ -177,10 +190,15 @@ def test_symmetry_pairs_a_tree_coloured_region_and_rejects_a_failed_colour_check
     t = pairs[0]
     assert t.base == (55.0, 140.0), t.base
     assert abs(t.width - 30) < 1e-6
-    # same geometry on a region that is only 70 % tree-coloured: rejected by the colour check
+    # same geometry on a region that is only 70 % tree-coloured: rejected by the thesis's 80 % check
     cdm2 = cdm.copy()
     cdm2[20:56, :] = 0.8  # top 30 % of the rows not tree-coloured
-    assert group_symmetry([s1, s2], cdm2, mc, mc) == []
+    assert group_symmetry([s1, s2], cdm2, mc, mc, SymmetryParams(color_fraction=0.8)) == []
+    assert len(group_symmetry([s1, s2], cdm2, mc, mc, SymmetryParams(color_fraction=0.65))) == 1
+    # ... and 60 % by the default fraction (0.7)
+    cdm3 = cdm.copy()
+    cdm3[20:68, :] = 0.8  # top 40 % of the rows not tree-coloured
+    assert group_symmetry([s1, s2], cdm3, mc, mc) == []
     # wrong colour polarity (left side positive) with an indeterminate intensity mask:
     # table 2.5 rejects, table 2.7 (unknown, reject) -> reject
     zero = np.zeros_like(mc)
