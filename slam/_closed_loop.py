@@ -160,8 +160,33 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
     return np.diag([var_xy, var_xy, var_th])
 
 
-def _detection_path(out_dir: Path, i: int) -> Path:
-    return out_dir / "detections" / f"{i:06d}.json"
+def _detector_fingerprint(method: str, color_model, run) -> str:
+    """What the cached detections depend on: method, detector parameters, colour model, the run's frames."""
+    import hashlib
+
+    from landmarks import ColorModel
+    from landmarks._detector import DetectorParams
+
+    cm = color_model if color_model is not None else ColorModel.default()
+    text = json.dumps({"method": method, "params": repr(DetectorParams()),
+                       "color_model": json.dumps(cm.to_dict(), sort_keys=True, default=str),
+                       "run": str(Path(run.path).resolve()), "frames": run.n_frames}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _open_cache(out_dir, method, color_model, run):
+    """The detection cache folder; emptied when it was made by another detector configuration."""
+    if out_dir is None:
+        return None
+    d = Path(out_dir) / "detections"
+    fp = _detector_fingerprint(method, color_model, run)
+    stamp = d / "detector.sha256"
+    if d.exists() and (not stamp.exists() or stamp.read_text().strip() != fp):
+        for f in d.glob("*.json"):
+            f.unlink()
+    d.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(fp + "\n")
+    return d
 
 
 def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progress: bool = True):
@@ -174,7 +199,9 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     params : LoopParams
     out_dir : path, optional
         Real detectors cache their detections as ``out_dir/detections/NNNNNN.json`` (the detection
-        format of PROTOCOL.md); frames already there are read back, so an interrupted run resumes.
+        format of PROTOCOL.md); frames already there are read back, so an interrupted run resumes. The
+        cache is stamped with a hash of the method, the detector parameters, the colour model and the
+        run, and emptied when any of them changed.
     color_model : landmarks.ColorModel, optional
     progress : bool
         Show a progress bar.
@@ -215,8 +242,9 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
 
     total = DetectorScore(method=params.detector)
     ms_list = []
+    cache_dir = _open_cache(out_dir, params.detector, color_model, run)
     for i in frames:
-        cache = _detection_path(Path(out_dir), i) if out_dir is not None else None
+        cache = cache_dir / f"{i:06d}.json" if cache_dir is not None else None
         if cache is not None and cache.exists():
             _, trunks = read_detections(cache)
             ms = 0.0
@@ -227,7 +255,6 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
             ms = (time.perf_counter() - t0) * 1e3
             ms_list.append(ms)
             if cache is not None:
-                cache.parent.mkdir(parents=True, exist_ok=True)
                 write_detections(cache, trunks, image=str(run.frame_path(i)), method=params.detector)
         bases = np.array([t.base for t in trunks], dtype=float).reshape(-1, 2)
         out.append(FrameDetections(bases, [None] * len(trunks), trunks, ms))

@@ -67,3 +67,14 @@ def test_detection_cache_resumes(small_run, tmp_path, monkeypatch):
     assert score1["C"] == score2["C"] and score1["F"] == score2["F"], (score1, score2)
     for a, b in zip(first, second):
         np.testing.assert_allclose(a.bases, b.bases, atol=1e-9)
+
+
+def test_detection_cache_is_emptied_when_the_detector_changes(small_run, tmp_path):
+    params = LoopParams(detector="gabor", backends=("ekf",))
+    detect_run(small_run, params, tmp_path, progress=False)
+    stale = tmp_path / "detections" / "000003.json"
+    text = stale.read_text()
+    stale.write_text(text.replace('"method": "gabor"', '"method": "gabor", "note": "stale"'))
+    (tmp_path / "detections" / "detector.sha256").write_text("another detector\n")
+    detect_run(small_run, params, tmp_path, progress=False)
+    assert "stale" not in stale.read_text(), "a cache from another detector configuration must not be reused"
