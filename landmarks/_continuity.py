@@ -290,8 +290,12 @@ def _verify(
     mask_c: np.ndarray | None,
     labelmap: np.ndarray,
     p: ContinuityParams,
+    bands: dict | None = None,
 ) -> bool:
-    """Regional verification of a join: strong/weak from bands R1-R6, then tables 2.2 and 2.3."""
+    """Regional verification of a join: strong/weak from bands R1-R6, then tables 2.2 and 2.3.
+
+    ``bands`` caches the end bands R1-R4 of each contour for one collision map (a contour's
+    bottom end takes part in several candidate joins of an iteration)."""
     # the cheap polarity decision first (tables 2.2 and 2.3), then the band statistics
     d_int = _decision(_polarity(src, mask_i), _polarity(dst, mask_i), TABLE_2_2)
     d_col = _decision(_polarity(src, mask_c), _polarity(dst, mask_c), TABLE_2_2)
@@ -316,9 +320,16 @@ def _verify(
         ref = np.nanmax([sd[b], sd[c], -np.inf])
         return sd[a] <= ref or not np.isfinite(ref)
 
-    for k, c in enumerate((s_part, d_part)):
-        put(2 * k + 1, _band(c, "left", labelmap, shape, o, w))  # R1, R3
-        put(2 * k + 2, _band(c, "right", labelmap, shape, o, w))  # R2, R4
+    for k, (full, end, c) in enumerate(((src, "bottom", s_part), (dst, "top", d_part))):
+        for side, r in (("left", 2 * k + 1), ("right", 2 * k + 2)):  # R1, R3 / R2, R4
+            key = (id(full), end, side)
+            hit = None if bands is None else bands.get(key)
+            if hit is not None and hit[0] is full:
+                mu[r], sd[r] = hit[1], hit[2]
+                continue
+            put(r, _band(c, side, labelmap, shape, o, w))
+            if bands is not None:
+                bands[key] = (full, mu[r], sd[r])
     if not (close(1, 3) and close(2, 4)):  # condition 1
         return False
     join = interpolate_gap(src[-1], dst[0])
@@ -412,6 +423,7 @@ def group_continuity(
     for _ in range(p.max_iterations):
         cands = _candidates(cur, p, c_th, cache)
         labelmap = _label_map(cur, cdm.shape) if (p.verify and cands) else None
+        bands: dict = {}  # end bands of this iteration's collision map
         cands.sort(key=lambda t: -t[2])
         used_bot, used_top = set(), set()
         joins: dict[int, int] = {}
@@ -424,7 +436,7 @@ def group_continuity(
                 if hit is not None and hit[0] is cur[i] and hit[1] is cur[j]:
                     ok = hit[2]
                 else:
-                    ok = _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p)
+                    ok = _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p, bands)
                     vcache[key] = (cur[i], cur[j], ok)
                 if not ok:
                     continue
