@@ -216,20 +216,39 @@ def trunk_region(left: np.ndarray, right: np.ndarray, shape: tuple[int, int]):
     return rows, _extended_u(left, rows.astype(float)), _extended_u(right, rows.astype(float))
 
 
+_TREE_ROWS: list = [None, None, None]  # [cdm, threshold, row-wise cumulative count of cdm < threshold]
+
+
+def _tree_row_counts(cdm: np.ndarray, thr: float) -> np.ndarray:
+    """(H, W + 1) int32: number of pixels with cdm < thr in each row left of each column (kept for
+    the last map seen: the symmetry grouping of one image asks for many regions of the same map)."""
+    if _TREE_ROWS[0] is not cdm or _TREE_ROWS[1] != thr:
+        c = np.zeros((cdm.shape[0], cdm.shape[1] + 1), np.int32)
+        np.cumsum(cdm < thr, axis=1, out=c[:, 1:])
+        _TREE_ROWS[:] = [cdm, thr, c]
+    return _TREE_ROWS[2]
+
+
 def _color_fraction(left, right, cdm, thr) -> float:
+    """Fraction of the region's pixels (2.7.5.2) with colour distance below ``thr``.
+
+    The region holds, in each row, the integer columns u with ul <= u <= ur (clipped to the image);
+    counted with row-wise cumulative sums instead of a dense row x column box."""
     rows, ul, ur = trunk_region(left, right, cdm.shape)
     if rows.size == 0:
         return 0.0
     W = cdm.shape[1]
     c0 = int(np.clip(np.floor(ul.min()), 0, W - 1))
     c1 = int(np.clip(np.ceil(ur.max()), 0, W - 1))
-    cols = np.arange(c0, c1 + 1)
-    inside = (cols[None, :] >= ul[:, None]) & (cols[None, :] <= ur[:, None])
-    n = int(inside.sum())
+    a = np.maximum(np.ceil(ul), c0).astype(np.int64)
+    b = np.minimum(np.floor(ur), c1).astype(np.int64)
+    ok = b >= a
+    n = int((b - a + 1)[ok].sum())
     if n == 0:
         return 0.0
-    vals = cdm[rows[:, None], cols[None, :]]
-    return float(np.count_nonzero(inside & (vals < thr))) / n
+    cs = _tree_row_counts(cdm, thr)
+    r = rows[ok]
+    return float((cs[r, b[ok] + 1] - cs[r, a[ok]]).sum()) / n
 
 
 def contour_features(c: np.ndarray, end_fit: int = 15) -> dict:
