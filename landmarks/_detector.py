@@ -115,6 +115,13 @@ class DetectorParams:
         Parameters of sections 2.7.1-2.7.5.4.
     asmar : AsmarParams
         Vertical Canny of the Asmar baseline.
+    trim_threshold : float
+        Difference across a contour (map units) below which a row at a contour end is trimmed
+        (``threshold`` of ``trim_contour_ends``). Default 0.04, tuned on seed-1 runs of the five
+        built-in scenes (80 frames, every 4th, edgeflow): clean / correct 0.48 / 0.51 / 0.54 / 0.54,
+        recall 0.717 / 0.719 / 0.721 / 0.723, false alarm 0.255 / 0.266 / 0.267 / 0.264 for 0.1 (the
+        first choice) / 0.06 / 0.04 / 0.02; 0.1 cut the foggy lower ends of forest trunks (forest
+        clean 0.46 -> 0.59). The drawn bars keep their bases within 1 px.
     working_width : int or None
         Width (pixels) at which the detector works; the image is resized to it, keeping the aspect
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
@@ -145,6 +152,7 @@ class DetectorParams:
     choice: ChoiceParams = ChoiceParams()
     asmar: AsmarParams = AsmarParams()
     trim_ends: tuple = ("edgeflow", "gabor")
+    trim_threshold: float = 0.04  # map units ([0, 1])
     working_width: int | None = 640  # pixels
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
 
@@ -282,7 +290,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.proximity = group_proximity(steps.pruned, cdm, mi, mc, p.proximity)  # 2.7.4
         if method in p.trim_ends:
             steps.proximity = trim_contour_ends(
-                steps.proximity, [cdm, stages.intensity], min_length=p.linking.min_length
+                steps.proximity, [cdm, stages.intensity], threshold=p.trim_threshold,
+                min_length=p.linking.min_length,
             )
         t["prune_proximity_ms"] = (time.perf_counter() - t1) * 1e3
         t1 = time.perf_counter()
