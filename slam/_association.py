@@ -104,7 +104,82 @@ def _inflated(rays, heading_sigma_per_m):
     return out
 
 
-def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0):
+class DriftModel:
+    """Prefix sums of the dead-reckoning noise, for the covariance of sightings made from drifting poses.
+
+    ``add(odo_pose, Q_u)`` is called once per odometry step with the dead-reckoned pose after the step and
+    the covariance of the step (robot frame of the previous pose).
+
+    Notes
+    -----
+    The noise of step j (pose j-1 -> pose j) moves every later pose rigidly: a heading error delta_j
+    rotates them about p_j, a translation error eps_j shifts them. Seen from a landmark anchored at pose
+    k, a sighting from an earlier pose i (i < j <= k) then looks as if the landmark had moved by
+    delta_j J (l - p_j) + eps_j (J the 90 degree rotation). A measurement row with gradient h = dz/dl
+    therefore errs by a_j delta_j + h . eps_j with a_j = w . l - w . p_j, w = J^T h, and two rows r, r'
+    share the noise of the steps after both their sightings:
+
+        Sigma_rr' = sum_j q_j a_rj a_r'j + s_j h_r . h_r'
+
+    with q_j = var(dtheta_j) and s_j = (var dx_j + var dy_j) / 2 (translation noise taken isotropic).
+    Prefix sums of q, q p, q p p^T and s make each entry O(1).
+    """
+
+    def __init__(self):
+        self._n = 0
+        self._A0 = np.zeros(64)               # sum q_j
+        self._A1 = np.zeros((64, 2))          # sum q_j p_j
+        self._A2 = np.zeros((64, 2, 2))       # sum q_j p_j p_j^T
+        self._B = np.zeros(64)                # sum s_j
+
+    @property
+    def steps(self) -> int:
+        """Odometry steps recorded."""
+        return self._n
+
+    def add(self, odo_pose, Q_u):
+        """Record one step: ``odo_pose`` the dead-reckoned pose after it, ``Q_u`` its 3x3 covariance."""
+        n = self._n
+        if n + 2 > len(self._A0):
+            grow = len(self._A0)
+            self._A0 = np.concatenate([self._A0, np.zeros(grow)])
+            self._A1 = np.concatenate([self._A1, np.zeros((grow, 2))])
+            self._A2 = np.concatenate([self._A2, np.zeros((grow, 2, 2))])
+            self._B = np.concatenate([self._B, np.zeros(grow)])
+        pj = np.asarray(odo_pose, dtype=float)[:2]
+        q = float(Q_u[2, 2])
+        self._A0[n + 1] = self._A0[n] + q
+        self._A1[n + 1] = self._A1[n] + q * pj
+        self._A2[n + 1] = self._A2[n] + q * np.outer(pj, pj)
+        self._B[n + 1] = self._B[n] + 0.5 * float(Q_u[0, 0] + Q_u[1, 1])
+        self._n = n + 1
+
+    def covariance(self, steps, H_rows, xy, anchor):
+        """Drift covariance of measurement rows taken at ``steps`` (one per row), landmark ``xy`` anchored
+        at step ``anchor``; ``H_rows`` (m, 2) are the rows' gradients dz/dl."""
+        st = np.clip(np.asarray(steps, dtype=int), 0, self._n)
+        an = int(np.clip(anchor, 0, self._n))
+        lo1, hi1 = np.minimum(st, an), np.maximum(st, an)          # steps (lo, hi] between sighting and anchor
+        lo = np.maximum(lo1[:, None], lo1[None, :])                  # shared by two rows
+        hi = np.minimum(hi1[:, None], hi1[None, :])
+        same = (st[:, None] <= an) == (st[None, :] <= an)            # on the same side of the anchor
+        ok = same & (hi > lo)
+        hi = np.where(ok, hi, lo)
+        dA0 = self._A0[hi] - self._A0[lo]
+        dA1 = self._A1[hi] - self._A1[lo]
+        dA2 = self._A2[hi] - self._A2[lo]
+        dB = self._B[hi] - self._B[lo]
+        H = np.asarray(H_rows, dtype=float)
+        W = H @ np.array([[0.0, -1.0], [1.0, 0.0]])                  # w_r = J^T h_r, as rows
+        c = W @ np.asarray(xy, dtype=float)                          # c_r = w_r . l
+        WA1 = np.einsum("rsk,sk->rs", dA1, W)                        # w_r' . dA1
+        out = (c[:, None] * c[None, :] * dA0 - c[:, None] * WA1 - c[None, :] * WA1.T
+               + np.einsum("rk,rskl,sl->rs", W, dA2, W) + dB * (H @ H.T))
+        return 0.5 * (out + out.T)
+
+
+def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0, drift: DriftModel | None = None,
+                anchor: int | None = None):
     """Least-squares landmark position from sightings at fixed poses.
 
     Parameters
@@ -114,25 +189,34 @@ def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0):
     iterations : int
         Gauss-Newton iterations after the linear initialisation.
     heading_sigma_per_m : float
-        Relative heading drift of the poses, rad per metre between a sighting and the last one; added to
-        that sighting's bearing variance (the poses are dead-reckoned, not exact).
+        Without ``drift``: relative heading drift of the poses, rad per metre between a sighting and the
+        last one, added to that sighting's bearing variance.
+    drift : DriftModel, optional
+        The dead-reckoning noise of the steps between the sightings: the measurement covariance becomes
+        R + Sigma_drift (full, correlated; :class:`DriftModel`), so old sightings from drifted poses weigh
+        less and the covariance returned is that of the point relative to the ``anchor`` pose.
+    anchor : int, optional
+        Step the point is expressed relative to (default: the last sighting's step).
 
     Returns
     -------
     xy : ndarray, shape (2,) or None
         The point, or None if the rays do not determine it.
     cov : ndarray, shape (2, 2) or None
-        (J^T W J)^-1 at the solution (poses taken as exact).
+        (J^T W J)^-1 at the solution, W = (R + Sigma_drift)^-1 (poses taken as exact without ``drift``).
     chi2_value : float
-        Sum of squared whitened residuals at the solution.
+        y^T W y at the solution.
 
     Notes
     -----
     1. Initialise: with ranges, average t_i + r_i [cos phi_i, sin phi_i] (phi_i = theta_i + b_i); without,
        solve the linear system n_i . (l - t_i) = 0, n_i = (-sin phi_i, cos phi_i), in least squares.
-    2. Gauss-Newton on the whitened bearing (and range) residuals of :func:`predict_observation`.
+    2. Gauss-Newton on the whitened bearing (and range) residuals of :func:`predict_observation`
+       (generalised least squares with the drift covariance, re-evaluated at each iterate).
     """
     rays = _inflated(list(rays), heading_sigma_per_m)
+    if anchor is None and rays:
+        anchor = max(r.step for r in rays)
     poses = np.array([r.pose for r in rays], dtype=float)
     phi = poses[:, 2] + np.array([r.observation.bearing for r in rays])
     ranged = [r for r in rays if r.observation.has_range]
@@ -149,37 +233,38 @@ def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0):
         if np.linalg.cond(A) > 1e6:
             return None, None, math.inf
         xy = np.linalg.solve(A, np.einsum("ij,ij->i", N, poses[:, :2]) @ N)   # sum n_i n_i^T t_i
-    for _ in range(iterations):
-        JtJ = np.zeros((2, 2))
-        Jty = np.zeros(2)
+
+    def system(xy):
+        ys, Hs, Rd, steps = [], [], [], []
         for r in rays:
             o = r.observation
             zhat, _, H_l = predict_observation(r.pose, xy, o.has_range)
             z, R = _z_and_R(o, o.has_range)
-            y = _residual(z, zhat)
-            W = np.linalg.inv(R)
-            JtJ += H_l.T @ W @ H_l                                   # J^T W J
-            Jty += H_l.T @ W @ y                                     # J^T W y
+            ys.append(_residual(z, zhat))
+            Hs.append(H_l)
+            Rd.append(np.diag(R))
+            steps += [r.step] * len(z)
+        y, H, Rm = np.concatenate(ys), np.vstack(Hs), np.diag(np.concatenate(Rd))
+        if drift is not None:
+            Rm = Rm + drift.covariance(steps, H, xy, anchor)           # R + Sigma_drift
+        W = np.linalg.inv(Rm)
+        return y, H, W
+
+    for _ in range(iterations):
+        y, H, W = system(xy)
+        JtJ = H.T @ W @ H                                           # J^T W J
         if np.linalg.cond(JtJ) > 1e10:
             return None, None, math.inf
-        step = np.linalg.solve(JtJ, Jty)                            # (J^T W J) dl = J^T W y
+        step = np.linalg.solve(JtJ, H.T @ W @ y)                    # (J^T W J) dl = J^T W y
         xy = xy + step
         if np.linalg.norm(step) < 1e-6:
             break
     # final covariance and chi-square at the solution
-    JtJ = np.zeros((2, 2))
-    c2 = 0.0
-    for r in rays:
-        o = r.observation
-        zhat, _, H_l = predict_observation(r.pose, xy, o.has_range)
-        z, R = _z_and_R(o, o.has_range)
-        y = _residual(z, zhat)
-        W = np.linalg.inv(R)
-        JtJ += H_l.T @ W @ H_l
-        c2 += float(y @ W @ y)
+    y, H, W = system(xy)
+    JtJ = H.T @ W @ H
     if np.linalg.cond(JtJ) > 1e10:
         return None, None, math.inf
-    return xy, np.linalg.inv(JtJ), c2
+    return xy, np.linalg.inv(JtJ), float(y @ W @ y)
 
 
 @dataclass(frozen=True)
@@ -201,12 +286,16 @@ class AssociationParams:
     min_views : int
         Bearing-only sightings a candidate needs before it may become a landmark.
     min_views_range : int
-        Sightings with range a candidate needs (1 lets a single range-bearing sighting initialise).
+        Sightings with range a candidate needs (1 lets a single range-bearing sighting initialise). 3 by
+        default: a range near the horizon is so loose that two false alarms at about the same bearing in
+        nearby frames make a consistent pair (on ``park``, 0.3 false alarms per frame: 10 spurious
+        landmarks: 9 with 2 sightings, 1 with 3).
     min_parallax_deg : float
         Bearing-only: smallest spread of viewing directions at the triangulated point, degrees.
     max_init_sigma_m : float
         Bearing-only: largest standard deviation (major axis) of a triangulated point that may enter the
-        map, metres (a sighting with a range always constrains the point).
+        map, metres (a sighting with a range always constrains the point). The EKF caps it further
+        (``SlamParams.ekf_max_init_sigma_m``).
     candidate_timeout_steps : int
         A candidate not seen for this many steps is dropped.
     candidate_bearing_slack_rad : float
@@ -218,6 +307,13 @@ class AssociationParams:
         the bearing sigmas of the triangulation).
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted.
+    drift_bearing_only : bool
+        Candidate tracks with ranges are weighed and gated with the drift of dead reckoning between their
+        sightings (:class:`DriftModel`, from the odometry covariances the back end is given) instead of
+        the fixed ``ray_heading_sigma_rad_per_m`` and ``relative_pose_sigma_m``. True does the same for
+        bearing-only tracks. Off by default: measured on the small 2-D test world (odometry noise twice
+        what the back end is told), the EKF's own-association ATE went from 0.34 to 0.51-0.66 m with it,
+        whereas on ``park`` with ranges it took the EKF from 0.59 to 0.15 m.
     """
 
     mode: str = "auto"
@@ -226,7 +322,7 @@ class AssociationParams:
     min_range_m: float = 1.0
     use_range: bool = True
     min_views: int = 3
-    min_views_range: int = 2
+    min_views_range: int = 3
     min_parallax_deg: float = 5.0
     max_init_sigma_m: float = 1.5
     candidate_timeout_steps: int = 40
@@ -234,6 +330,7 @@ class AssociationParams:
     relative_pose_sigma_m: float = 0.2
     ray_heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
+    drift_bearing_only: bool = False
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -305,6 +402,25 @@ class Associator:
         self._next_key = 0
         self._next_landmark_id = 0
         self.rejected_candidates = 0
+        self.drift = DriftModel()
+
+    def motion(self, odo_pose, Q_u):
+        """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): candidate tracks
+        then weigh their sightings with the drift of dead reckoning between them (:class:`DriftModel`).
+        Back ends call this from ``predict``; without it the fixed ``ray_heading_sigma_rad_per_m`` and
+        ``relative_pose_sigma_m`` stand in."""
+        self.drift.add(odo_pose, Q_u)
+
+    def _drift_for(self, rays) -> bool:
+        p = self.params
+        return self.drift.steps > 0 and (p.drift_bearing_only or
+                                         any(r.observation.has_range and p.use_range for r in rays))
+
+    def _tri(self, rays, anchor=None):
+        if self._drift_for(rays):
+            return triangulate(rays, drift=self.drift, anchor=anchor,
+                               heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
+        return triangulate(rays, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
 
     # ---------------------------------------------------------------- checks
     def check_known(self, observations, mapped_ids):
@@ -361,6 +477,7 @@ class Associator:
             serials = [-1] * len(observations)
         opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()
         self._pose, self._opose = pose, opose
+        self._step = step
         ids = list(landmarks.keys()) if isinstance(landmarks, dict) else []
         if p.mode == "known":
             self.check_known(observations, ids)
@@ -426,7 +543,7 @@ class Associator:
                     c = cand[jj]
                     c.rays.append(Ray(step, opose.copy(), observations[i], serials[i]))
                     c.last_step = step
-                    c.xy, c.cov, _ = triangulate(c.rays, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+                    c.xy, c.cov, _ = self._tri(c.rays)
                     taken.add(i)
                     result.pending.append(i)
             unmatched = [i for i in unmatched if i not in taken]
@@ -436,7 +553,7 @@ class Associator:
             self._next_key += 1
             c = _Candidate(key, [Ray(step, opose.copy(), o, serials[i])], step)
             if o.has_range and p.use_range:
-                c.xy, c.cov, _ = triangulate(c.rays)
+                c.xy, c.cov, _ = self._tri(c.rays)
             self._candidates[key] = c
             result.pending.append(i)
         self._promote(step, result, landmarks, known=False)
@@ -454,8 +571,13 @@ class Associator:
             zhat, _, H_l = predict_observation(pose, c.xy, ur)
             z, R = _z_and_R(o, ur)
             y = _residual(z, zhat)
-            P = c.cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
-            S = H_l @ P @ H_l.T + R
+            if self._drift_for(c.rays):
+                # triangulation (relative to the last sighting) + drift of dead reckoning since then
+                anchor = max(r.step for r in c.rays)
+                S = H_l @ c.cov @ H_l.T + R + self.drift.covariance([self._step] * len(z), H_l, c.xy, anchor)
+            else:
+                P = c.cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
+                S = H_l @ P @ H_l.T + R
             d2 = float(y @ np.linalg.solve(S, y))
             return d2 if d2 <= chi2.ppf(p.gate_probability, len(z)) else _BIG
         # a single bearing-only sighting: compare world bearings, allowing for the parallax of the baseline
@@ -492,7 +614,7 @@ class Associator:
                                                       landmark_id=r.observation.landmark_id), r.serial)
                     for r in rays]
         def consistent(rs):
-            xy, cov, c2 = triangulate(rs, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+            xy, cov, c2 = self._tri(rs)
             if xy is None:
                 return None
             dof = sum(2 if r.observation.has_range else 1 for r in rs) - 2
@@ -507,7 +629,7 @@ class Associator:
             if len(rays) <= 8:
                 drops = range(len(rays))
             else:
-                xy0, _, _ = triangulate(rays, heading_sigma_per_m=p.ray_heading_sigma_rad_per_m)
+                xy0, _, _ = self._tri(rays)
                 if xy0 is None:
                     drops = []
                 else:
@@ -564,7 +686,7 @@ class Associator:
             if ready is None:
                 continue
             xy, cov = ready
-            if len({r.step for r in c.rays}) > 1:
+            if len({r.step for r in c.rays}) > 1 and not self._drift_for(c.rays):
                 cov = cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)   # poses of old sightings drifted
             xy, cov = self._to_map(xy, cov)
             if not known:

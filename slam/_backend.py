@@ -99,6 +99,23 @@ class SlamParams:
         gtsam: ``finalize()`` runs batch Levenberg-Marquardt on the whole graph from the iSAM2 estimate.
     lm_max_iterations : int
         gtsam: iteration cap of that batch step.
+    ekf_max_init_sigma_m : float
+        EKF: cap on ``association.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
+        while its depth is loose, and the filter linearises at it once and for all (the factor graph
+        relinearises, so it keeps the looser limit); on the 2-D Monte Carlo (seeds 100-107, known
+        association) 1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95.
+    prune_min_observations : int
+        Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
+        from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
+    prune_min_baseline_m : float
+        Auto association, at ``finalize``: a landmark whose consistent sightings were all made within this
+        distance of each other (seen from one place only) is dropped, metres.
+    prune_outlier_sigma : float
+        gtsam, auto association: a sighting whose whitened residual at the batch optimum exceeds this many
+        sigmas is inconsistent with its landmark.
+    prune_max_outlier_fraction : float
+        gtsam, auto association: a landmark with more inconsistent sightings than this fraction is
+        dropped (most likely several trees merged), and the batch step is run again without it.
     """
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -113,6 +130,11 @@ class SlamParams:
     isam_every_steps: int = 1
     final_batch: bool = True
     lm_max_iterations: int = 100
+    ekf_max_init_sigma_m: float = 0.5
+    prune_min_observations: int = 4
+    prune_min_baseline_m: float = 0.3
+    prune_outlier_sigma: float = 3.0
+    prune_max_outlier_fraction: float = 0.5
 
     def __post_init__(self):
         if not isinstance(self.odometry, OdometryNoise):
@@ -169,6 +191,9 @@ class Backend(Protocol):
     def estimate(self, pose_covariances: bool = False) -> Estimate:
         """The current estimate."""
 
+    def current_pose(self) -> np.ndarray:
+        """The estimate of the latest pose (x, y, theta), cheap (no full trajectory)."""
+
     def finalize(self) -> None:
         """End of the run (gtsam: optional batch optimisation)."""
 
@@ -208,6 +233,57 @@ def strip_range(observations, use_range: bool):
         return obs
     return [o if o.range is None else Observation(o.bearing, o.sigma_bearing, landmark_id=o.landmark_id)
             for o in obs]
+
+
+def sighting_residuals(poses, xy, sightings) -> np.ndarray:
+    """Largest whitened residual |z - h(x_k, l)| / sigma of each sighting (step, Observation) of a landmark."""
+    from slam._association import predict_observation
+    out = np.empty(len(sightings))
+    for n, (k, o) in enumerate(sightings):
+        zhat, _, _ = predict_observation(poses[k], xy, o.has_range)
+        rb = math.atan2(math.sin(o.bearing - zhat[0]), math.cos(o.bearing - zhat[0])) / o.sigma_bearing
+        out[n] = abs(rb) if not o.has_range else max(abs(rb), abs(o.range - zhat[1]) / o.sigma_range)
+    return out
+
+
+def landmarks_to_prune(params: SlamParams, poses, landmarks: dict, sightings: dict, check_residuals: bool):
+    """Auto association: the landmarks that are not kept at the end of a run.
+
+    Parameters
+    ----------
+    params : SlamParams
+    poses : (N, 3) estimated poses; landmarks : {id: xy}; sightings : {id: [(step, Observation), ...]}.
+    check_residuals : bool
+        Also judge the residuals (meaningful at a smoothed optimum, not for a filter's past poses).
+
+    Notes
+    -----
+    1. With ``check_residuals``, a sighting is an inlier when its whitened residual is at most
+       ``prune_outlier_sigma``; a landmark with more than ``prune_max_outlier_fraction`` outliers goes.
+    2. A landmark with fewer than ``prune_min_observations`` inliers goes (a false alarm that repeated
+       a few times, never confirmed).
+    3. A landmark whose inlier viewpoints all lie within ``prune_min_baseline_m`` of the first goes
+       (seen from one place only).
+    """
+    drop = []
+    poses = np.asarray(poses, dtype=float)
+    for lid, xy in landmarks.items():
+        s = sightings.get(lid, [])
+        if check_residuals and s:
+            res = sighting_residuals(poses, np.asarray(xy, dtype=float), s)
+            inl = [si for si, r in zip(s, res) if r <= params.prune_outlier_sigma]
+            if len(s) - len(inl) > params.prune_max_outlier_fraction * len(s):
+                drop.append(lid)
+                continue
+        else:
+            inl = s
+        if len(inl) < params.prune_min_observations:
+            drop.append(lid)
+            continue
+        t = poses[[k for k, _ in inl], :2]
+        if float(np.max(np.hypot(*(t - t[0]).T))) < params.prune_min_baseline_m:
+            drop.append(lid)
+    return drop
 
 
 def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None) -> Backend:

@@ -299,7 +299,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     steps = tqdm(range(run.n_frames), desc=f"slam ({name})", unit="frame", disable=not progress, leave=False)
     for k in steps:
         if record_online and k > 0:
-            online.append(backend.estimate().poses[-1])
+            online.append(backend.current_pose())
         if k > 0:
             u = run.odometry[k]
             backend.predict(u, odometry_covariance(u, noise, params.odometry_floor_xy_m,
@@ -317,7 +317,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids)
         backend.update(obs)
     if record_online:
-        online.append(backend.estimate().poses[-1])
+        online.append(backend.current_pose())
     backend.finalize()
     est = backend.estimate(pose_covariances=True)
     runtime = time.perf_counter() - t0

@@ -6,12 +6,13 @@ State x = [x, y, theta, l1x, l1y, l2x, l2y, ...] (metres, radians), covariance P
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from slam._association import Associator, predict_observation
-from slam._backend import Estimate, SlamParams, check_odometry, compose, strip_range
+from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF"]
 
@@ -164,6 +165,15 @@ class SlamEKF(ExtendedKalmanFilter):
         self.dim_x = n + 2
         self._I = np.eye(1)            # filterpy's dense identity is not used (see update_landmarks)
 
+    def remove_landmark(self, landmark_id):
+        """Marginalise a landmark out of the state: drop its two rows of x and rows/columns of P."""
+        c = self.index.pop(landmark_id)
+        keep = np.r_[0:c, c + 2:self.n]
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        self.index = {lid: (k - 2 if k > c else k) for lid, k in self.index.items()}
+        self.dim_x = self.n
+
 
 class EkfSlam:
     """EKF-SLAM back end (``make_backend("ekf", ...)``).
@@ -186,7 +196,10 @@ class EkfSlam:
         self.params = params
         P0 = np.diag(np.square(np.asarray(params.prior_sigmas, dtype=float)))
         self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0)
-        self.assoc = Associator(params.association, landmark_ids)
+        ap = params.association
+        if ap.max_init_sigma_m > params.ekf_max_init_sigma_m:
+            ap = replace(ap, max_init_sigma_m=params.ekf_max_init_sigma_m)
+        self.assoc = Associator(ap, landmark_ids)
         self.step = 0
         self._poses = [self.kf.x[:3, 0].copy()]
         self._pose_covs = [self.kf.P[:3, :3].copy()]
@@ -194,6 +207,8 @@ class EkfSlam:
         self.serial = 0
         self._odo = np.asarray(params.initial_pose, dtype=float).copy()   # dead-reckoned pose
         self.assignments: dict[int, int] = {}          # observation serial -> landmark id
+        self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
+        self.pruned: list[int] = []                     # landmarks dropped by finalize()
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
@@ -201,6 +216,7 @@ class EkfSlam:
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
         self._odo = compose(self._odo, u)
+        self.assoc.motion(self._odo, Q_u)               # drift model of the candidate tracks
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
         self._poses.append(self.kf.x[:3, 0].copy())
@@ -239,6 +255,7 @@ class EkfSlam:
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
+                self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
             for nl in res.new_landmarks:
                 if nl.landmark_id in kf.index:
                     continue
@@ -246,11 +263,16 @@ class EkfSlam:
                 self.n_obs[nl.landmark_id] = len(nl.rays)
                 for r in nl.rays:
                     self.assignments[r.serial] = nl.landmark_id
+                    self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     if r.step == self.step:
                         out[serials.index(r.serial)] = nl.landmark_id
         self._poses[-1] = self.kf.x[:3, 0].copy()
         self._pose_covs[-1] = self.kf.P[:3, :3].copy()
         return out
+
+    def current_pose(self) -> np.ndarray:
+        """The filtered pose of the latest frame (x, y, theta), O(1)."""
+        return self.kf.x[:3, 0].copy()
 
     def estimate(self, pose_covariances: bool = True) -> Estimate:
         """Filtered poses of every frame, current landmark means and marginal covariances."""
@@ -259,4 +281,17 @@ class EkfSlam:
         return Estimate(np.array(self._poses), lms, np.array(self._pose_covs), dict(self.n_obs))
 
     def finalize(self) -> None:
-        """Nothing to do for a filter."""
+        """Auto association: drop the landmarks with too few sightings or seen from one place only
+        (:func:`slam._backend.landmarks_to_prune` without the residual test: a filter's past poses are
+        not smoothed); the trajectory is left as filtered."""
+        if self.params.association.mode != "auto":
+            return
+        kf = self.kf
+        lms = {lid: kf.x[c:c + 2, 0] for lid, c in kf.index.items()}
+        sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
+        for lid in landmarks_to_prune(self.params, np.array(self._poses), lms, sightings, check_residuals=False):
+            kf.remove_landmark(lid)
+            self.n_obs.pop(lid, None)
+            for _, _, serial in self._sightings.pop(lid, []):
+                self.assignments.pop(serial, None)
+            self.pruned.append(lid)

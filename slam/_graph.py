@@ -10,7 +10,7 @@ import gtsam
 from gtsam.symbol_shorthand import L, X
 
 from slam._association import Associator
-from slam._backend import Estimate, SlamParams, check_odometry, compose, strip_range
+from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["GraphSlam"]
 
@@ -79,6 +79,8 @@ class GraphSlam:
         self._since_flush = 0
         self._batch: gtsam.Values | None = None
         self._batch_graph = None
+        self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
+        self.pruned: list[int] = []                     # landmarks dropped by finalize()
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
@@ -113,6 +115,7 @@ class GraphSlam:
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
         self._odo = compose(self._odo, u)
+        self.assoc.motion(self._odo, Q_u)               # drift model of the candidate tracks
         delta = gtsam.Pose2(float(u[0]), float(u[1]), float(u[2]))
         ODOMETRY_NOISE = _odometry_noise(Q_u)
         self._new_factors.add(gtsam.BetweenFactorPose2(X(self.step), X(self.step + 1), delta,
@@ -168,6 +171,7 @@ class GraphSlam:
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo)
             for i, lid in res.matches:
                 self._new_factors.add(self._obs_factor(self.step, lid, obs[i]))   # 3. observation factor
+                self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -180,6 +184,7 @@ class GraphSlam:
                                                                   self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
                     self._new_factors.add(self._obs_factor(r.step, nl.landmark_id, r.observation))
+                    self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     self.assignments[r.serial] = nl.landmark_id
                     if r.step == self.step:
                         out[serials.index(r.serial)] = nl.landmark_id
@@ -203,6 +208,38 @@ class GraphSlam:
         lm.setAbsoluteErrorTol(1e-8)
         self._batch_graph = graph
         self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
+        if self.params.association.mode == "auto":
+            self._prune(lm)
+
+    def _prune(self, lm):
+        """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
+        their factors, and run the batch step again without them."""
+        vals = self._batch
+        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
+        sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
+        drop = landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=True)
+        if not drop:
+            return
+        keys = {L(lid) for lid in drop}
+        graph = gtsam.NonlinearFactorGraph()
+        old = self._batch_graph
+        for i in range(old.size()):
+            f = old.at(i)
+            if f is None or any(k in keys for k in f.keys()):
+                continue
+            graph.add(f)
+        initial = gtsam.Values(vals)
+        for k in keys:
+            initial.erase(k)
+        self._batch_graph = graph
+        self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
+        for lid in drop:
+            self._landmarks.discard(lid)
+            self.n_obs.pop(lid, None)
+            for _, _, serial in self._sightings.pop(lid, []):
+                self.assignments.pop(serial, None)
+        self.pruned.extend(drop)
 
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""
@@ -221,6 +258,14 @@ class GraphSlam:
         """The current estimate as gtsam Values (batch result after ``finalize``)."""
         self._flush()
         return self._batch if self._batch is not None else self.isam.calculateEstimate()
+
+    def current_pose(self) -> np.ndarray:
+        """iSAM2's estimate of the latest pose (x, y, theta) after the last update, O(1) (flushes pending
+        factors first; :meth:`estimate` costs O(N))."""
+        if self._batch is not None:
+            return self._pose_array(self._batch.atPose2(X(self.step)))
+        self._flush()
+        return self._pose_array(self._current)
 
     def estimate(self, pose_covariances: bool = False) -> Estimate:
         """Smoothed poses of every frame, landmarks with marginal covariances.
