@@ -68,9 +68,9 @@ def limit_ate(w) -> float:
     return ate_rmse(est, w.poses)
 
 
-def run_backend(w, name, mode, params_kw=None):
+def run_backend(w, name, mode, params_kw=None, drift=False):
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift)
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), **(params_kw or {}))
     b = make_backend(name, sp)
     t0 = time.perf_counter()
@@ -90,7 +90,8 @@ def main(argv=None):
     ap.add_argument("--seeds", default="100:150", help="a:b (half-open range of seeds)")
     ap.add_argument("--json", help="write per-seed results here")
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
-                    help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known)")
+                    help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
+                         "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -98,16 +99,18 @@ def main(argv=None):
         w = simulate_world(seed, World2DParams())
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
-        for name, mode in (c.split("/") for c in a.configs):
-            ate, nees, dt, nl = run_backend(w, name, mode)
-            r[f"{name}_{mode}"] = ate
-            r[f"{name}_{mode}_s"] = dt
-            r[f"{name}_{mode}_landmarks"] = nl
+        for c in a.configs:
+            name, mode, *extra = c.split("/")
+            key = c.replace("/", "_")
+            ate, nees, dt, nl = run_backend(w, name, mode, drift="drift" in extra)
+            r[key] = ate
+            r[f"{key}_s"] = dt
+            r[f"{key}_landmarks"] = nl
             if name == "ekf" and mode == "known":
-                r["nees_ekf_known"] = nees
+                r[f"nees_{key}"] = nees
         rows.append(r)
         parts = "  ".join(f"{c} {r[c.replace('/', '_')]:.2f}" for c in a.configs)
-        nees = f"  NEES {r['nees_ekf_known']:.2f}" if "nees_ekf_known" in r else ""
+        nees = "".join(f"  NEES({k[5:]}) {v:.2f}" for k, v in r.items() if k.startswith("nees_"))
         print(f"seed {seed}: odo {r['odometry']:.2f}  limit {r['limit']:.2f}  {parts}{nees}", flush=True)
     n = len(rows)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "seed"}
@@ -120,9 +123,9 @@ def main(argv=None):
         print(f"  {c}: {mean[k]:.3f} ({med[k]:.3f}) = {mean[k] / mean['limit']:.2f}x the limit; "
               f"below odometry on {sum(r[k] < r['odometry'] for r in rows)} of {n} seeds; "
               f"median runtime {med[k + '_s']:.2f} s")
-    if "nees_ekf_known" in mean:
-        print(f"EKF known-association pose NEES: mean {mean['nees_ekf_known']:.2f}, median "
-              f"{med['nees_ekf_known']:.2f}; 95 % bounds for the mean of {n} runs x 3 dof (each run's "
+    for k in (k for k in mean if k.startswith("nees_")):
+        print(f"{k[5:]} pose NEES: mean {mean[k]:.2f}, median "
+              f"{med[k]:.2f}; 95 % bounds for the mean of {n} runs x 3 dof (each run's "
               f"time-averaged NEES taken as one chi2(3) draw): [{lo:.2f}, {hi:.2f}]")
     if a.json:
         Path(a.json).write_text(json.dumps({"rows": rows, "mean": mean, "median": med}, indent=1))
