@@ -68,12 +68,18 @@ def part_park(args):
     (out / f"park_s{args.seed}_summary.json").write_text(json.dumps(res, indent=1, default=float))
 
 
-def _revisit_frame(poses, min_gap=100, radius=2.0):
-    """First frame that comes within ``radius`` m of a pose at least ``min_gap`` frames older."""
-    P = np.asarray(poses)[:, :2]
+def _revisit_frame(poses, min_gap=100, radius=2.0, max_heading_deg=45.0):
+    """First frame within ``radius`` m of a pose at least ``min_gap`` frames older, heading the same way.
+
+    The heading condition keeps the crossing of a figure eight (same place, other direction, other
+    trees in view) from counting as a revisit: the camera must see again what it saw then.
+    """
+    P = np.asarray(poses)
     for k in range(min_gap, len(P)):
-        d = np.hypot(*(P[: k - min_gap] - P[k]).T)
-        if len(d) and d.min() < radius:
+        old = P[: k - min_gap]
+        d = np.hypot(*(old[:, :2] - P[k, :2]).T)
+        dth = np.abs(np.arctan2(np.sin(old[:, 2] - P[k, 2]), np.cos(old[:, 2] - P[k, 2])))
+        if len(d) and np.any((d < radius) & (dth < np.radians(max_heading_deg))):
             return k
     return None
 
@@ -97,6 +103,20 @@ def part_forest(args):
            "online_error_before_m": before, "online_error_after_m": after, "closed": after < before,
            "final_ate_m": r.metrics["ate_rmse_m"], "odometry_ate_m": r.metrics["odometry_ate_rmse_m"],
            "detector": score}
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3.5), dpi=110)
+    ax.plot(run.times, err, label="gtsam, online (current pose after each frame)")
+    ax.axvline(run.times[k], color="k", ls="--", label=f"revisit (frame {k})")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("position error (m)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / f"forest_s{args.seed}_online_error.png")
+    plt.close(fig)
     print(json.dumps(res, indent=1, default=float))
     (out / f"forest_s{args.seed}_summary.json").write_text(json.dumps(res, indent=1, default=float))
 
