@@ -71,7 +71,7 @@ def limit_ate(w) -> float:
 def run_backend(w, name, mode, params_kw=None, drift=False):
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift)
-    sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), **(params_kw or {}))
+    sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift, **(params_kw or {}))
     b = make_backend(name, sp)
     t0 = time.perf_counter()
     b.update(w.observations(0, known, keep_spurious=not known))
@@ -91,7 +91,8 @@ def main(argv=None):
     ap.add_argument("--json", help="write per-seed results here")
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
                     help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
-                         "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True)")
+                         "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
+                         "SlamParams(ekf_drift_model=True)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []

@@ -312,8 +312,8 @@ class AssociationParams:
         sightings (:class:`DriftModel`, from the odometry covariances the back end is given) instead of
         the fixed ``ray_heading_sigma_rad_per_m`` and ``relative_pose_sigma_m``. True does the same for
         bearing-only tracks. Off by default: measured on the small 2-D test world (odometry noise twice
-        what the back end is told), the EKF's own-association ATE went from 0.34 to 0.51-0.66 m with it,
-        whereas on ``park`` with ranges it took the EKF from 0.59 to 0.15 m.
+        what the back end is told), the EKF's own-association ATE went from 0.34 to 0.51-0.66 m with it
+        (the EKF feeds the model only with ``SlamParams.ekf_drift_model``).
     """
 
     mode: str = "auto"

@@ -104,6 +104,12 @@ class SlamParams:
         while its depth is loose, and the filter linearises at it once and for all (the factor graph
         relinearises, so it keeps the looser limit); on the 2-D Monte Carlo (seeds 100-107, known
         association) 1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95.
+    ekf_drift_model : bool
+        EKF: feed the odometry covariances to the associator's drift model (:class:`slam._association.
+        DriftModel`); gtsam always does. Off by default, measured on simulated ``park`` runs: with it the
+        EKF went from 0.28 to 0.14 m ATE with the oracle and 0.3 false alarms per frame (300 frames), but
+        from 0.26 to 0.30 m with edgeflow (640 px) and from 0.24 to 1.63 m, 8 spurious landmarks, with
+        edgeflow at 320 x 240 and a noisier gyro, where its tracks took in biased bases.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -131,6 +137,7 @@ class SlamParams:
     final_batch: bool = True
     lm_max_iterations: int = 100
     ekf_max_init_sigma_m: float = 0.5
+    ekf_drift_model: bool = False
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0

@@ -216,7 +216,8 @@ class EkfSlam:
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
         self._odo = compose(self._odo, u)
-        self.assoc.motion(self._odo, Q_u)               # drift model of the candidate tracks
+        if self.params.ekf_drift_model:
+            self.assoc.motion(self._odo, Q_u)           # drift model of the candidate tracks
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
         self._poses.append(self.kf.x[:3, 0].copy())
