@@ -71,7 +71,8 @@ def limit_ate(w) -> float:
 def run_backend(w, name, mode, params_kw=None, drift=False):
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift)
-    sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift, **(params_kw or {}))
+    sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
+                    ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
     b = make_backend(name, sp)
     t0 = time.perf_counter()
     b.update(w.observations(0, known, keep_spurious=not known))
@@ -92,7 +93,7 @@ def main(argv=None):
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
                     help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
-                         "SlamParams(ekf_drift_model=True)")
+                         "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []

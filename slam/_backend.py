@@ -101,9 +101,10 @@ class SlamParams:
         gtsam: iteration cap of that batch step.
     ekf_max_init_sigma_m : float
         EKF: cap on ``association.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
-        while its depth is loose, and the filter linearises at it once and for all (the factor graph
-        relinearises, so it keeps the looser limit); on the 2-D Monte Carlo (seeds 100-107, known
-        association) 1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95.
+        while its depth is loose, and the filter linearises at it once and for all. With the drift model
+        (``ekf_drift_model``) 0.5 m is better: on the 2-D Monte Carlo (seeds 100-107, known association)
+        1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95; without it 0.5 m made the filter diverge on 4 of 25
+        seeds (mean ATE 5.0 m against 3.1 m), so the default stays 1.5 m.
     ekf_drift_model : bool
         EKF: feed the odometry covariances to the associator's drift model (:class:`slam._association.
         DriftModel`); gtsam always does. Off by default, measured on simulated ``park`` runs: with it the
@@ -136,7 +137,7 @@ class SlamParams:
     isam_every_steps: int = 1
     final_batch: bool = True
     lm_max_iterations: int = 100
-    ekf_max_init_sigma_m: float = 0.5
+    ekf_max_init_sigma_m: float = 1.5
     ekf_drift_model: bool = False
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
