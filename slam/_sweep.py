@@ -11,7 +11,7 @@ import csv
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +22,6 @@ __all__ = ["SweepConfig", "SweepJob", "load_sweep_config", "sweep_jobs", "run_jo
 SWEEP_COLUMNS = ("scene", "seed", "detector", "pixel_sigma_px", "backend", "frames", "ate_rmse_m",
                  "ate_rmse_aligned_m", "map_rmse_m", "landmarks", "spurious_landmarks", "trees_mapped",
                  "trees_seen", "odometry_ate_rmse_m", "nees_pose_mean", "recall", "false_alarm", "ms_per_step")
-
-_KEYS = {"scenes", "seeds", "detectors", "backends", "pixel_sigma_px", "frames", "size", "association",
-         "dropout", "false_alarms_per_frame"}
 
 
 @dataclass(frozen=True)
@@ -101,6 +98,9 @@ class SweepJob:
     dropout: float = 0.0
     false_alarms_per_frame: float = 0.0
     runs_dir: str = field(default="", compare=False)
+
+
+_KEYS = frozenset(f.name for f in fields(SweepConfig))   # the TOML keys are the config's fields
 
 
 def load_sweep_config(path) -> SweepConfig:

@@ -12,7 +12,8 @@ __all__ = ["register"]
 
 def register(subparsers) -> None:
     """Add the closed-loop subcommands to the ``trunkslam`` parser."""
-    p = subparsers.add_parser("run", help="simulate (or reuse) a run, detect trunks, run SLAM, write a report")
+    p = run_parser = subparsers.add_parser("run", help="simulate (or reuse) a run, detect trunks, run SLAM, "
+                                                       "write a report")
     _scene_args(p)
     p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar", "oracle"))
     p.add_argument("--backend", default="both", choices=("ekf", "gtsam", "both"))
@@ -45,7 +46,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--frames", type=int, default=300)
     p.add_argument("--size", default="640x480")
-    p.set_defaults(func=_cmd_demo)
+    p.set_defaults(func=_cmd_demo, run_parser=run_parser)
 
 
 def _scene_args(p) -> None:
@@ -161,13 +162,10 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    import argparse
-
     t0 = time.perf_counter()
-    ns = argparse.Namespace(scene="park", run=None, frames=args.frames, seed=None, size=args.size, out=args.out,
-                            quiet=False, detector="edgeflow", backend="both", association="auto",
-                            pixel_sigma=None, oracle_dropout=0.0, oracle_false_alarms=0.0, color_model=None,
-                            no_batch=False, bearing_only=False)
+    # the demo is `trunkslam run` with fixed choices: parse them with run's own parser and defaults
+    ns = args.run_parser.parse_args(["--scene", "park", "--frames", str(args.frames), "--size", args.size,
+                                     "--out", args.out, "--detector", "edgeflow", "--backend", "both"])
     status = _cmd_run(ns)
     print(f"demo finished in {time.perf_counter() - t0:.0f} s; outputs in {args.out}")
     return status
