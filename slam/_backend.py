@@ -99,6 +99,13 @@ class SlamParams:
         gtsam: ``finalize()`` runs batch Levenberg-Marquardt on the whole graph from the iSAM2 estimate.
     lm_max_iterations : int
         gtsam: iteration cap of that batch step.
+    factorization : str
+        gtsam: "CHOLESKY" or "QR", the factorisation of iSAM2, of the batch step and of the marginals.
+        Cholesky squares the condition number; QR does not. Victoria Park bearing-only needs QR: 3900 poses
+        of dead reckoning pass before the first landmark triangulates (bearing sigma 0.2 rad), and that
+        landmark's loop closure across the long, unanchored chain makes iSAM2's Cholesky meet a
+        non-positive pivot (IndeterminantLinearSystemException at x3938) although the system is positive
+        definite: QR factors the same linearisation (checked on the failing update).
     ekf_max_init_sigma_m : float
         EKF: cap on ``association.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
         while its depth is loose, and the filter linearises at it once and for all. With the drift model
@@ -137,6 +144,7 @@ class SlamParams:
     isam_every_steps: int = 1
     final_batch: bool = True
     lm_max_iterations: int = 100
+    factorization: str = "CHOLESKY"
     ekf_max_init_sigma_m: float = 1.5
     ekf_drift_model: bool = False
     prune_min_observations: int = 4
@@ -159,6 +167,8 @@ class SlamParams:
             raise ValueError(f"SlamParams.prior_sigmas: expected 3 positive sigmas, got {self.prior_sigmas}")
         if not self.huber_k > 0:
             raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
+        if self.factorization not in ("CHOLESKY", "QR"):
+            raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")

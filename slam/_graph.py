@@ -63,6 +63,7 @@ class GraphSlam:
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(params.relinearize_threshold)
         isam_params.relinearizeSkip = params.relinearize_skip
+        isam_params.setFactorization(params.factorization)
         self.isam = gtsam.ISAM2(isam_params)
         self.step = 0
         self._new_factors = gtsam.NonlinearFactorGraph()
@@ -206,6 +207,8 @@ class GraphSlam:
         lm.setMaxIterations(self.params.lm_max_iterations)
         lm.setRelativeErrorTol(1e-8)
         lm.setAbsoluteErrorTol(1e-8)
+        if self.params.factorization == "QR":
+            lm.setLinearSolverType("MULTIFRONTAL_QR")
         self._batch_graph = graph
         self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
         if self.params.association.mode == "auto":
@@ -285,7 +288,7 @@ class GraphSlam:
             except RuntimeError:
                 # the batch optimum's Hessian can be (numerically) singular where iSAM2's was not, e.g.
                 # a landmark pushed far along its rays by Huber-weighted wrong sightings: fall back to
-                # iSAM2's marginals, NaN where those fail too
+                # iSAM2's marginals, NaN where those fail too (the Python Marginals has no QR option)
                 pass
 
         def safe(key, n):

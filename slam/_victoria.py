@@ -296,7 +296,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     The Huber threshold is 3 sigma (not 1.345): the file's noise model is gtsam's generous conversion,
     so few residuals are outliers, and the final error is judged on the plain Gaussian graph, whose
     optimum a tighter kernel would move (1.345 left the error 0.8 % above the reference, 3.0 leaves it
-    0.1 % above).
+    0.1 % above). Bearing-only uses QR factorisation (``SlamParams.factorization``): see there.
     """
     from slam._association import AssociationParams
     from slam._backend import SlamParams
@@ -304,7 +304,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
                            min_views_range=1 if association == "known" else 2, gate_probability=0.99)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
-                      relinearize_threshold=0.1)
+                      relinearize_threshold=0.1, factorization="QR" if bearing_only else "CHOLESKY")
 
 
 def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = "known",

@@ -32,3 +32,40 @@ def test_gtsam_known_association_reaches_the_reference(tmp_path):
     print("graph error", err, "reference", ref_err)
     assert err <= 1.01 * ref_err, (err, ref_err)
     assert len(est.landmarks) == 151
+
+
+def test_qr_factorisation_solves_the_long_chain_that_cholesky_cannot():
+    """The update that made bearing-only Victoria Park fail: the first 3941 poses of dead reckoning
+    (odometry factors only) and one landmark closing a loop from poses 3869 and 3940 with the file's
+    0.2 rad bearings, linearised at dead reckoning. The system is positive definite (a prior on X(0),
+    a chain, a weak prior on the landmark), but iSAM2's Cholesky meets a non-positive pivot; QR does not."""
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+    d = load_victoria()
+    n = 3941
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    graph.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(0, 0, 0),
+                                     gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-3, 1e-3, 1e-4]))))
+    pose = gtsam.Pose2(0, 0, 0)
+    values.insert(X(0), pose)
+    for k in range(n - 1):
+        u = gtsam.Pose2(*d.odometry[k])
+        graph.add(gtsam.BetweenFactorPose2(X(k), X(k + 1), u, gtsam.noiseModel.Gaussian.Covariance(d.odometry_cov[k])))
+        pose = pose.compose(u)
+        values.insert(X(k + 1), pose)
+    bearings = {k: b for k in (3869, 3940) for j, b, r, sb, sr in d.observations[k] if j == 3953}
+    assert len(bearings) == 2, bearings
+    values.insert(L(3953), gtsam.Point2(-8.3836, 84.7134))          # triangulated in the dead-reckoned frame
+    graph.add(gtsam.PriorFactorPoint2(L(3953), gtsam.Point2(-8.3836, 84.7134),
+                                      gtsam.noiseModel.Isotropic.Sigma(2, 1000.0)))
+    for k, b in bearings.items():
+        graph.add(gtsam.BearingFactor2D(X(k), L(3953), gtsam.Rot2(b), gtsam.noiseModel.Isotropic.Sigma(1, 0.2)))
+    p = gtsam.ISAM2Params()
+    p.setFactorization("CHOLESKY")
+    with pytest.raises(RuntimeError, match="Indeterminate linear system"):
+        gtsam.ISAM2(p).update(graph, values)
+    p.setFactorization("QR")
+    isam = gtsam.ISAM2(p)
+    isam.update(graph, values)
+    est = isam.calculateEstimate()
+    assert np.all(np.isfinite(np.asarray(est.atPoint2(L(3953))))), est.atPoint2(L(3953))
