@@ -205,30 +205,22 @@ def suitable_band(contour_uv, side, shape, o: int = 1, w: int = 3, occupied: np.
     inb = (c[:, 0] >= 0) & (c[:, 0] < wd) & (c[:, 1] >= 0) & (c[:, 1] < h)
     own[c[inb, 1], c[inb, 0]] = True
     coll = None if occupied is None else occupied & ~own
-    n = c.shape[0]
     kmax = int(o) + int(w)
-    alive = np.ones(n, bool)
-    us, vs = [], []
+    # all steps k = 1 .. o + w at once: (N, kmax) candidate pixels walking away from the contour
+    k = np.arange(1, kmax + 1)
+    U = c[:, 0, None] + s * k[None, :]
+    V = np.broadcast_to(c[:, 1, None], U.shape)
     rows_ok = (c[:, 1] >= 0) & (c[:, 1] < h)
-    for k in range(1, kmax + 1):
-        u = c[:, 0] + s * k
-        v = c[:, 1]
-        inside = rows_ok & (u >= 0) & (u < wd)
-        alive &= inside  # leaving the image ends the walk
-        if coll is not None:
-            hit = np.zeros(n, bool)
-            hit[alive] = coll[v[alive], u[alive]]
-            alive &= ~hit  # collision: this pixel and those after it are deleted
-        if k > o:
-            keep = alive.copy()
-            keep[alive] &= ~own[v[alive], u[alive]]
-            us.append(u[keep])
-            vs.append(v[keep])
-    if not us:
+    inside = rows_ok[:, None] & (U >= 0) & (U < wd)
+    Uc, Vc = np.clip(U, 0, wd - 1), np.clip(V, 0, h - 1)
+    step_ok = inside  # leaving the image ends the walk
+    if coll is not None:
+        step_ok = inside & ~coll[Vc, Uc]  # collision: this pixel and those after it are deleted
+    alive = np.logical_and.accumulate(step_ok, axis=1)
+    keep = alive & (k[None, :] > o) & ~own[Vc, Uc]
+    if not keep.any():
         return np.zeros((0, 2), np.int64)
-    pts = np.stack([np.concatenate(us), np.concatenate(vs)], axis=1)
-    if pts.shape[0] == 0:
-        return np.zeros((0, 2), np.int64)
+    pts = np.stack([U[keep], V[keep]], axis=1)
     idx = np.unique(pts[:, 1] * wd + pts[:, 0])  # unique, sorted by v then u (1-D: faster than axis=0)
     return np.stack([idx % wd, idx // wd], axis=1).astype(np.int64)
 

@@ -235,6 +235,11 @@ def _color_fraction(left, right, cdm, thr) -> float:
     The region holds, in each row, the integer columns u with ul <= u <= ur (clipped to the image);
     counted with row-wise cumulative sums instead of a dense row x column box."""
     rows, ul, ur = trunk_region(left, right, cdm.shape)
+    return _color_fraction_rows(rows, ul, ur, cdm, thr)
+
+
+def _color_fraction_rows(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, cdm: np.ndarray, thr: float) -> float:
+    """:func:`_color_fraction` of the region given by its rows and extended left / right u."""
     if rows.size == 0:
         return 0.0
     W = cdm.shape[1]
@@ -249,6 +254,29 @@ def _color_fraction(left, right, cdm, thr) -> float:
     cs = _tree_row_counts(cdm, thr)
     r = rows[ok]
     return float((cs[r, b[ok] + 1] - cs[r, a[ok]]).sum()) / n
+
+
+class _ExtendedTable:
+    """u of every contour, extended along its end-point line (2.7.5.2), at every integer row of
+    [v_lo, v_hi], with row-wise cumulative sums: the batch form of :func:`_extended_u`."""
+
+    def __init__(self, contours: list[np.ndarray]):
+        self.v_lo = int(np.floor(min(float(c[0, 1]) for c in contours)))
+        self.v_hi = int(np.ceil(max(float(c[-1, 1]) for c in contours)))
+        rows = np.arange(self.v_lo, self.v_hi + 1, dtype=np.float64)
+        self.u = np.stack([_extended_u(c, rows) for c in contours])  # (n, R)
+        self.cs = np.zeros((len(contours), rows.size + 1))
+        np.cumsum(self.u, axis=1, out=self.cs[:, 1:])
+
+    def at(self, k: int, rows: np.ndarray) -> np.ndarray:
+        return self.u[k, rows - self.v_lo]
+
+    def mean_difference(self, i: np.ndarray, j: np.ndarray, r0: np.ndarray, r1: np.ndarray) -> np.ndarray:
+        """mean over rows r0..r1 (inclusive) of u_j - u_i, per pair."""
+        a, b = r0 - self.v_lo, r1 - self.v_lo + 1
+        sj = self.cs[j, b] - self.cs[j, a]
+        si = self.cs[i, b] - self.cs[i, a]
+        return (sj - si) / (b - a)
 
 
 def contour_features(c: np.ndarray, end_fit: int = 15) -> dict:
@@ -348,6 +376,94 @@ def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | 
     }
 
 
+def pair_measures_batch(contours: list[np.ndarray], ii: np.ndarray, jj: np.ndarray, feats: list[dict],
+                        table: "_ExtendedTable", p: "SymmetryParams") -> tuple[np.ndarray, dict]:
+    """:func:`pair_measures` for many pairs at once, with the symbolic rules and constraints 1-7.
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+    ii, jj : ndarray (M,) int
+        Left and right contour of each pair.
+    feats : list of dict
+        :func:`contour_features` of every contour.
+    table : _ExtendedTable
+        Extended u of every contour at every row.
+    p : SymmetryParams
+
+    Returns
+    -------
+    ok : ndarray (M,) bool
+        The pair passes the symbolic rules (covered / overlapped, L junction) and constraints 1-7.
+    m : dict of ndarray (M,)
+        The attributes of :func:`pair_measures` (``overlap_class`` and ``junction`` omitted), and S.
+
+    Notes
+    -----
+    The same equations as :func:`pair_measures`, evaluated as array operations over the pairs
+    (the per-pair version is kept for single pairs and the tests); delta_d is the mean of the
+    extended contours' difference over the union of their rows, from row-wise cumulative sums.
+    """
+    tops = np.array([c[0] for c in contours])
+    bots = np.array([c[-1] for c in contours])
+    P1, P2, P3, P4 = tops[ii], bots[ii], tops[jj], bots[jj]
+    d1, d2 = P2 - P1, P4 - P3
+    l1, l2 = np.hypot(d1[:, 0], d1[:, 1]), np.hypot(d2[:, 0], d2[:, 1])
+    u1, u2 = _unit(d1), _unit(d2)
+    theta_oa = _angle(u1, u2)  # angle between the two lines
+    Pc, s, t, par = _line_intersect(P1, u1, P3, u2)
+    a = _unit(u1 + u2)  # inner angle bisector
+    lpar = par | (theta_oa < 1e-6)
+    mid = 0.5 * (0.5 * (P1 + P2) + 0.5 * (P3 + P4))
+    origin = np.where(lpar[:, None], mid, Pc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f1 = np.where(l1 > 0, s / np.where(l1 > 0, l1, 1.0), np.nan)
+        f2 = np.where(l2 > 0, t / np.where(l2 > 0, l2, 1.0), np.nan)
+    in1 = (f1 >= 0.0) & (f1 <= 1.0)
+    in2 = (f2 >= 0.0) & (f2 <= 1.0)
+    junction_L = lpar | ~(in1 | in2)
+    tp = [np.einsum("ij,ij->i", P - origin, a) for P in (P1, P2, P3, P4)]
+    lo1, hi1 = np.minimum(tp[0], tp[1]), np.maximum(tp[0], tp[1])
+    lo2, hi2 = np.minimum(tp[2], tp[3]), np.maximum(tp[2], tp[3])
+    Ss = np.maximum(0.0, np.minimum(hi1, hi2) - np.maximum(lo1, lo2))
+    separated = Ss <= 0
+    proj1 = np.where(hi1 > lo1, Ss / np.where(hi1 > lo1, hi1 - lo1, 1.0), 0.0)
+    proj2 = np.where(hi2 > lo2, Ss / np.where(hi2 > lo2, hi2 - lo2, 1.0), 0.0)
+    # L_s: axis against the lines joining corresponding end points (P1-P3 top, P2-P4 bottom)
+    pit, _, _, par_t = _line_intersect(origin, a, P1, _unit(P3 - P1))
+    pib, _, _, par_b = _line_intersect(origin, a, P2, _unit(P4 - P2))
+    L_s = np.where(par_t | par_b, Ss, np.hypot(*(pit - pib).T))  # L_s = norm(p_it - p_ib)
+    r0 = np.floor(np.minimum(P1[:, 1], P3[:, 1])).astype(np.int64)
+    r1 = np.ceil(np.maximum(P2[:, 1], P4[:, 1])).astype(np.int64)
+    d_d = np.abs(table.mean_difference(ii, jj, r0, r1))  # delta_d
+    AR = np.where(d_d > 0, L_s / np.where(d_d > 0, d_d, 1.0), 0.0)  # AR = L_s / delta_d
+    d_l = np.where(np.maximum(l1, l2) > 0, np.abs(l1 - l2) / np.maximum(np.maximum(l1, l2), 1e-300), 0.0)
+    fb = np.array([f["bottom"] for f in feats])
+    ft = np.array([f["top"] for f in feats])
+    sk = np.array([f["skew"] for f in feats])
+    d_e = np.abs(_angle(fb[ii], fb[jj])) + np.abs(_angle(ft[ii], ft[jj]))  # delta_e = |d_e1| + |d_e2|
+    d_sk = np.abs(sk[ii] - sk[jj])  # delta_sk = |sk1 - sk2|
+    d_al = np.minimum(np.abs(P1[:, 1] - P3[:, 1]), np.abs(P2[:, 1] - P4[:, 1]))  # delta_al
+    d_or = np.minimum(proj1, proj2)  # delta_or = min(l1'/l1, l2'/l2)
+    S = symmetry_strength(AR, theta_oa, d_l, d_e, d_sk, d_or, L_s, d_d, d_al)
+    longer, shorter = np.maximum(l1, l2), np.minimum(l1, l2)
+    ok = (
+        ~separated  # covered or overlapped
+        & junction_L
+        & (theta_oa < p.max_opening)  # (1)
+        & (Ss > p.min_axis_segment)  # (2)
+        & (d_d > p.min_distance)  # (3)
+        & (longer > p.min_longer)  # (4)
+        & (shorter >= p.min_length_ratio * longer)  # (5)
+        & (np.minimum(proj1, proj2) >= p.min_projection)  # (6)
+        & (d_d > 0) & (AR > p.min_aspect)  # (7)
+    )
+    m = {"theta_oa": theta_oa, "Ss": Ss, "proj1": proj1, "proj2": proj2, "l1": l1, "l2": l2, "L_s": L_s,
+         "d_d": d_d, "AR": AR, "d_theta": theta_oa, "d_l": d_l, "d_e": d_e, "d_sk": d_sk, "d_al": d_al,
+         "d_or": d_or, "S": S, "r0": r0, "r1": r1}
+    return ok, m
+
+
 def _passes_geometry(m: dict, p: SymmetryParams) -> bool:
     """Symbolic rules and the seven geometric constraints of section 2.7.5.1."""
     longer, shorter = max(m["l1"], m["l2"]), min(m["l1"], m["l2"])
@@ -372,10 +488,13 @@ def verify_pair(
     mask_cdm: np.ndarray | None,
     p: SymmetryParams,
     polarities: tuple[int, int, int, int] | None = None,
+    fraction=None,
 ) -> bool:
     """Consistency with image structure (section 2.7.5.2): colour check, then tables 2.5-2.7.
 
-    ``polarities`` = (S1 intensity, S2 intensity, S1 colour, S2 colour), if already known.
+    ``polarities`` = (S1 intensity, S2 intensity, S1 colour, S2 colour), if already known;
+    ``fraction``: a function of no argument returning the region's tree-coloured fraction (default
+    :func:`_color_fraction` of the two contours), called only when the mask decision accepts.
     """
     if p.use_masks:
         if polarities is None:
@@ -389,7 +508,8 @@ def verify_pair(
     if p.use_color:
         if cdm is None:
             raise ValueError("cdm: the colour distance map is required when use_color is True")
-        if _color_fraction(s1, s2, cdm, p.color_threshold) < p.color_fraction:
+        frac = fraction() if fraction is not None else _color_fraction(s1, s2, cdm, p.color_threshold)
+        if frac < p.color_fraction:
             return False
     if not p.use_masks:
         return True
@@ -426,7 +546,8 @@ def group_symmetry(
     -----
     1. Cheap vectorised pre-filter over all pairs (left contour = smaller mean u): row ranges
        overlap, opening angle, lengths (constraints 1, 4, 5).
-    2. For the survivors the full attributes (:func:`pair_measures`), the symbolic rules
+    2. For the survivors the full attributes (:func:`pair_measures_batch`, array operations over
+       the pairs), the symbolic rules
        (covered/overlapped, L-junction) and the seven constraints.
     3. Regional verification (:func:`verify_pair`): at least 80 % of the region pixels below 0.4
        in the colour distance map, then tables 2.5-2.7. The Asmar baseline skips this.
@@ -485,14 +606,24 @@ def group_symmetry(
             feats[k] = contour_features(contours[k], p.end_fit)
         return feats[k]
 
-    for i, j in zip(ii.tolist(), jj.tolist()):
-        m = pair_measures(contours[i], contours[j], p.end_fit, feat(i), feat(j), reject_early=p)
-        if m is None or not _passes_geometry(m, p):
-            continue
+    if ii.size == 0:
+        return []
+    table = _ExtendedTable(contours)
+    ok, mb = pair_measures_batch(contours, ii, jj, [feat(k) for k in range(n)], table, p)
+    H = cdm.shape[0] if cdm is not None else None
+    for q in np.flatnonzero(ok).tolist():
+        i, j = int(ii[q]), int(jj[q])
+
+        def fraction(i=i, j=j, q=q):
+            # the region of trunk_region: rows of both contours, clipped to the image
+            rows = np.arange(max(int(mb["r0"][q]), 0), min(int(mb["r1"][q]), H - 1) + 1)
+            return _color_fraction_rows(rows, table.at(i, rows), table.at(j, rows), cdm, p.color_threshold)
+
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
-                           (pol(i, mask_intensity), pol(j, mask_intensity), pol(i, mask_cdm), pol(j, mask_cdm))):
+                           (pol(i, mask_intensity), pol(j, mask_intensity), pol(i, mask_cdm), pol(j, mask_cdm)),
+                           fraction=fraction if cdm is not None else None):
             continue
-        strengths[(i, j)] = (m["S"], m)
+        strengths[(i, j)] = (float(mb["S"][q]), {"d_d": float(mb["d_d"][q])})
     if not strengths:
         return []
     best = np.full(n, -np.inf)
