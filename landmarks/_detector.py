@@ -122,6 +122,12 @@ class DetectorParams:
         recall 0.717 / 0.719 / 0.721 / 0.723, false alarm 0.255 / 0.266 / 0.267 / 0.264 for 0.1 (the
         first choice) / 0.06 / 0.04 / 0.02; 0.1 cut the foggy lower ends of forest trunks (forest
         clean 0.46 -> 0.59). The drawn bars keep their bases within 1 px.
+    trim_min_piece : int
+        ``min_piece`` of ``trim_contour_ends`` (pixels): short, isolated runs of differing rows at a
+        contour end are trimmed as well (0: off).
+    trim_relative : float
+        ``relative`` of ``trim_contour_ends``: a row differs only if its difference is also at least
+        this fraction of the contour's median difference in the same map (0: off).
     working_width : int or None
         Width (pixels) at which the detector works; the image is resized to it, keeping the aspect
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
@@ -153,6 +159,8 @@ class DetectorParams:
     asmar: AsmarParams = AsmarParams()
     trim_ends: tuple = ("edgeflow", "gabor")
     trim_threshold: float = 0.04  # map units ([0, 1])
+    trim_min_piece: int = 8  # pixels
+    trim_relative: float = 0.15  # dimensionless
     working_width: int | None = 640  # pixels
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
 
@@ -291,7 +299,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         if method in p.trim_ends:
             steps.proximity = trim_contour_ends(
                 steps.proximity, [cdm, stages.intensity], threshold=p.trim_threshold,
-                min_length=p.linking.min_length,
+                min_length=p.linking.min_length, min_piece=p.trim_min_piece,
+                relative=p.trim_relative,
             )
         t["prune_proximity_ms"] = (time.perf_counter() - t1) * 1e3
         t1 = time.perf_counter()

@@ -87,6 +87,8 @@ def trim_contour_ends(
     w: int = 3,
     min_length: int = 2,
     run: int = 3,
+    min_piece: int = 0,
+    relative: float = 0.0,
 ) -> list[np.ndarray]:
     """Cut contour ends at rows where no map differs across the contour.
 
@@ -106,6 +108,21 @@ def trim_contour_ends(
         Contours left with fewer pixels are dropped.
     run : int
         An end starts at the first run of at least ``run`` consecutive edge pixels (noise).
+    min_piece : int
+        An end piece of edge rows shorter than this (pixels) that is separated from the rest of the
+        contour by at least ``run`` non-edge rows is removed too (0: off, the first rule alone). With
+        a colour model that does not saturate the background's colour distance, texture of the ground
+        below a trunk can give a 3-5-row run of differences above ``threshold`` a few rows past the
+        trunk's end, which the first rule keeps: on the drawn bars of the unit test the colour model
+        fitted on simulator seeds 1, 4, 5 left such a run 10-13 rows below a bar (base 13 px low);
+        with 8 the bases are within 1 px again.
+    relative : float
+        A row is an edge row only if its difference is also at least this fraction of the median
+        difference of the same map along the whole contour (0: off, the absolute threshold alone).
+        The colour distance map is smoothed (opening, closing, Perona-Malik), so a trunk leaks 2-3
+        rows past its end; where the background is saturated in the map the leak is invisible, but
+        with a model under which the ground lies near the 6-sigma clip the leak differs by 0.06-0.08
+        across the contour (drawn bars, colour model of simulator seeds 1, 4, 5: base 3 px low).
 
     Returns
     -------
@@ -122,23 +139,44 @@ def trim_contour_ends(
     if not maps:
         return list(contours)
     H, W = maps[0].shape
-    offs = o + np.arange(w)
+    # per map, the difference of the w-pixel means starting o pixels right and left of every pixel
+    # (columns clipped to the image, as edge replication), computed once for all contours
+    diffs = []
+    pad = o + w
+    for m in maps:
+        mp = np.pad(np.asarray(m, dtype=np.float64), ((0, 0), (pad, pad)), mode="edge")
+        cs = np.zeros((H, mp.shape[1] + 1))
+        np.cumsum(mp, axis=1, out=cs[:, 1:])
+        u = np.arange(W) + pad  # column of pixel u in the padded map
+        right = cs[:, u + o + w] - cs[:, u + o]  # columns u + o .. u + o + w - 1
+        left = cs[:, u - o + 1] - cs[:, u - o - w + 1]  # columns u - o - w + 1 .. u - o
+        diffs.append(np.abs(right - left) / w)
     out = []
     for c in contours:
         ci = np.round(c).astype(np.int64)
-        u = ci[:, 0]
+        u = np.clip(ci[:, 0], 0, W - 1)
         v = np.clip(ci[:, 1], 0, H - 1)
-        lc = np.clip(u[:, None] - offs[None, :], 0, W - 1)
-        rc = np.clip(u[:, None] + offs[None, :], 0, W - 1)
         edge = np.zeros(ci.shape[0], bool)
-        for m in maps:
-            diff = np.abs(m[v[:, None], rc].mean(axis=1) - m[v[:, None], lc].mean(axis=1))
-            edge |= diff >= threshold
+        for D in diffs:
+            diff = D[v, u]
+            thr = max(threshold, relative * float(np.median(diff))) if relative > 0 else threshold
+            edge |= diff >= thr
         # isolated noisy rows do not count: an end starts at a run of >= ``run`` edge rows
         edge = ndimage.binary_opening(edge, structure=np.ones(run, bool))
         idx = np.flatnonzero(edge)
         if idx.size == 0:
             continue
+        if min_piece > 0:
+            # pieces of consecutive edge rows; drop short, isolated pieces from either end
+            cut = np.flatnonzero(np.diff(idx) > 1)
+            starts = np.concatenate([[0], cut + 1])
+            ends = np.concatenate([cut, [idx.size - 1]])
+            a, b = 0, starts.size - 1
+            while a < b and idx[ends[a]] - idx[starts[a]] + 1 < min_piece and idx[starts[a + 1]] - idx[ends[a]] - 1 >= run:
+                a += 1
+            while b > a and idx[ends[b]] - idx[starts[b]] + 1 < min_piece and idx[starts[b]] - idx[ends[b - 1]] - 1 >= run:
+                b -= 1
+            idx = idx[starts[a] : ends[b] + 1]
         t = c[idx[0] : idx[-1] + 1]
         if t.shape[0] >= min_length:
             out.append(t)

@@ -262,3 +262,65 @@ def test_base_is_taken_from_the_extended_contours_when_one_side_stops_early():
     assert t.base == (55.0, 140.0), t.base
     (r,) = group_symmetry([s1, s2], cdm, mc, mc, SymmetryParams(base_from_extended=False))
     assert r.base == (55.0, 120.0), r.base  # the raw midpoint, 20 px too high
+
+
+# ------------------------------------------------------------------ batch geometry, contour-end trimming
+
+
+def test_batch_pair_measures_equal_the_per_pair_version():
+    from landmarks._symmetry import _ExtendedTable, contour_features, pair_measures_batch
+
+    rng = np.random.default_rng(3)
+    cs = []
+    for _ in range(12):  # quasi-vertical, slightly curved contours of various lengths and slants
+        u0, v0 = rng.uniform(50, 550), rng.integers(10, 200)
+        n = int(rng.integers(25, 250))
+        v = np.arange(v0, v0 + n, dtype=float)
+        u = np.round(u0 + rng.uniform(-0.25, 0.25) * (v - v0) + 3 * np.sin((v - v0) / 40.0))
+        cs.append(np.column_stack([u, v]))
+    ii, jj = np.nonzero(np.triu(np.ones((12, 12), bool), 1))
+    p = SymmetryParams()
+    ok, mb = pair_measures_batch(cs, ii, jj, [contour_features(c) for c in cs], _ExtendedTable(cs), p)
+    for q, (i, j) in enumerate(zip(ii, jj)):
+        m = pair_measures(cs[i], cs[j])
+        for k in ("theta_oa", "Ss", "proj1", "proj2", "L_s", "d_d", "AR", "d_e", "d_sk", "d_al", "S"):
+            assert mb[k][q] == pytest.approx(m[k], rel=1e-9, abs=1e-9), f"pair {i, j} {k}: batch {mb[k][q]} vs {m[k]}"
+        passes = (m["overlap_class"] != "separated" and m["junction"] == "L" and m["theta_oa"] < p.max_opening
+                  and m["Ss"] > p.min_axis_segment and m["d_d"] > p.min_distance
+                  and max(m["l1"], m["l2"]) > p.min_longer and min(m["l1"], m["l2"]) >= p.min_length_ratio * max(m["l1"], m["l2"])
+                  and min(m["proj1"], m["proj2"]) >= p.min_projection and m["AR"] > p.min_aspect)
+        assert bool(ok[q]) == passes, f"pair {i, j}: batch constraints {ok[q]} vs per pair {passes}"
+    assert ok.any() and not ok.all(), f"the random pairs should include passing and failing ones: {ok.sum()} of {ok.size}"
+
+
+def _trim_map(noise_rows=(), leak=0.0):
+    """A dark bar (value 0.3) on a background of 0.95 ending at row 119; optional noisy rows below."""
+    m = np.full((200, 100), 0.95)
+    m[20:120, 40:60] = 0.3
+    for r in noise_rows:
+        m[r, 40:50] = 0.85  # a patch of darker ground right of the contour at u = 39 only
+    if leak:
+        m[120:123, 40:60] = 0.95 - leak  # smoothing leak just below the bar
+    return m
+
+
+def test_trimming_removes_an_isolated_noisy_run_past_the_end():
+    from landmarks._pruning import trim_contour_ends
+
+    c = vline(39, 20, 160)  # the left side of the bar, run on 40 rows past its end
+    m = _trim_map(noise_rows=range(130, 134))
+    plain = trim_contour_ends([c], [m], threshold=0.04)[0]
+    assert plain[-1, 1] == 133, f"without min_piece the noisy rows 130-133 are kept: end {plain[-1, 1]}, expected 133"
+    t = trim_contour_ends([c], [m], threshold=0.04, min_piece=8)[0]
+    assert t[0, 1] == 20 and t[-1, 1] == 119, f"trimmed to rows {t[0, 1]}..{t[-1, 1]}, expected 20..119"
+
+
+def test_trimming_relative_threshold_removes_a_smoothing_leak():
+    from landmarks._pruning import trim_contour_ends
+
+    c = vline(39, 20, 160)
+    m = _trim_map(leak=0.08)
+    plain = trim_contour_ends([c], [m], threshold=0.04)[0]
+    assert plain[-1, 1] == 122, f"absolute threshold alone keeps the 3 leak rows: end {plain[-1, 1]}, expected 122"
+    t = trim_contour_ends([c], [m], threshold=0.04, relative=0.15)[0]
+    assert t[-1, 1] == 119, f"with relative = 0.15 of the median contrast (0.65): end {t[-1, 1]}, expected 119"

@@ -1,0 +1,234 @@
+"""Why is each salient trunk missed? A per-stage breakdown of the detector's misses on simulator runs.
+
+For every frame scored, the detector is run with every grouping step kept (``run_detector``); each
+salient ground-truth trunk without a correct detection is followed through the stages and assigned
+to the first stage that lost it:
+
+    edges: no side        neither side of the trunk has edge pixels (within --tol px) on >= 30 % of its rows
+    edges: one side       only one side has
+    linking               edge pixels follow both sides, but no linked contour covers >= 30 % of a side
+    continuity / pruning / proximity+trim
+                          a side contour covered the side after the previous step but not after this one
+    symmetry: <reason>    both sides have a contour after proximity (the best-covering one per side);
+                          the pair fails: "geometry: <constraint>" (symbolic rules / constraints 1-7 of
+                          2.7.5.1), "colour check" (fraction of region pixels below 0.4), "masks" (tables
+                          2.5-2.7), or "selection" (passes all, but not selected / not its set's
+                          representative pair)
+    choice                a symmetric pair covers the trunk (overlap >= 0.5) but trunk choice dropped it
+    assignment            a chosen trunk covers it but the Hungarian assignment gave it to another trunk
+
+Correct detections are split into clean / noisy with the signed base error (v: positive = below the
+true base) as fractions of the trunk width, and false alarms are counted.
+
+    .venv/bin/python benchmarks/diagnose_detector.py --runs /tmp/ts_tune/forest_s1,/tmp/ts_tune/park_s1 --step 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from landmarks._detector import DetectorParams, Trunk, run_detector  # noqa: E402
+from landmarks._evaluate import EvalParams, evaluate_frame, overlap_matrix  # noqa: E402
+from landmarks._symmetry import (SymmetryParams, _color_fraction, pair_measures,  # noqa: E402
+                                 verify_pair)
+
+MIN_COVER = 0.3  # fraction of the trunk's rows a side must be followed on
+
+
+def _sides(mask: np.ndarray, tid: int):
+    """Rows of the trunk and its left / right extent per row (working pixels)."""
+    ys, xs = np.nonzero(mask == tid + 1)
+    rows = np.unique(ys)
+    lo = np.full(rows.size, np.inf)
+    hi = np.full(rows.size, -np.inf)
+    idx = np.searchsorted(rows, ys)
+    np.minimum.at(lo, idx, xs)
+    np.maximum.at(hi, idx, xs)
+    return rows, lo, hi + 1.0  # the right side is the boundary after the last trunk pixel
+
+
+def _edge_cover(edges: np.ndarray, rows, lo, hi, tol: int):
+    """Fraction of rows with an edge pixel within tol of the left / right side."""
+    W = edges.shape[1]
+    out = []
+    for side in (lo, hi):
+        hit = 0
+        for r, u in zip(rows, side):
+            a, b = int(max(0, np.floor(u - tol))), int(min(W, np.ceil(u + tol) + 1))
+            hit += bool(edges[r, a:b].any())
+        out.append(hit / max(len(rows), 1))
+    return out
+
+
+def _contour_cover(contours, rows, lo, hi, tol: float):
+    """Best single-contour coverage (fraction of rows) of each side, and that contour's index."""
+    best = [(0.0, -1), (0.0, -1)]
+    rset = {int(r): k for k, r in enumerate(rows)}
+    for ci, c in enumerate(contours):
+        v = np.round(c[:, 1]).astype(int)
+        k = np.array([rset.get(int(x), -1) for x in v])
+        ok = k >= 0
+        if not ok.any():
+            continue
+        for s, side in enumerate((lo, hi)):
+            near = ok.copy()
+            near[ok] = np.abs(c[ok, 0] - side[k[ok]]) <= tol
+            frac = np.unique(k[near]).size / len(rows)
+            if frac > best[s][0]:
+                best[s] = (frac, ci)
+    return best
+
+
+def _geometry_reason(m: dict | None, p: SymmetryParams) -> str | None:
+    if m is None:
+        return "geometry: early (separated / junction / 1 / 2 / 6)"
+    longer, shorter = max(m["l1"], m["l2"]), min(m["l1"], m["l2"])
+    checks = [
+        ("separated", m["overlap_class"] in ("covered", "overlapped")),
+        ("junction not L", m["junction"] == "L"),
+        ("1 opening angle", m["theta_oa"] < p.max_opening),
+        ("2 axis segment", m["Ss"] > p.min_axis_segment),
+        ("3 distance", m["d_d"] > p.min_distance),
+        ("4 longer < 30 px", longer > p.min_longer),
+        ("5 length ratio", shorter >= p.min_length_ratio * longer),
+        ("6 projection", min(m["proj1"], m["proj2"]) >= p.min_projection),
+        ("7 aspect", m["d_d"] > 0 and m["L_s"] / m["d_d"] > p.min_aspect),
+    ]
+    for name, ok in checks:
+        if not ok:
+            return "geometry: " + name
+    return None
+
+
+def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, extra):
+    s = run_detector(img, method=method, color_model=color_model, params=params)
+    if s.scale != (1.0, 1.0):
+        raise ValueError("diagnose_detector: runs must be at the working resolution (640 px wide)")
+    res = evaluate_frame(s.trunks, mask, labels)
+    info = {int(t["tree_id"]): t for t in labels["trunks"]}
+    for d, tid in enumerate(res.assigned):
+        if tid >= 0 and info[tid].get("salient"):
+            k = info[tid]
+            b = np.asarray(s.trunks[d].base) - np.asarray(k["base_uv"])
+            extra["dv"].append(b[1] / k["width_px"])
+            extra["dv_px"].append(b[1])
+            extra["du"].append(b[0] / k["width_px"])
+    counts["correct"] += res.C
+    counts["clean"] += res.clean
+    counts["false alarm"] += res.F
+    hit = {t for t in res.assigned if t >= 0}
+    p = params or DetectorParams()
+    sym = p.symmetry
+    if method == "asmar":
+        sym = SymmetryParams(**{**sym.__dict__, "use_color": False, "use_masks": False})
+    st = s.stages
+    cdm = st.cdm if st is not None else None
+    mi = st.mask_intensity if st is not None else None
+    mc = st.mask_cdm if st is not None else None
+    for tid, k in info.items():
+        if not k.get("salient") or tid in hit:
+            continue
+        counts["missed"] += 1
+        extra["missed_width"].append(k["width_px"])
+        ids = [tid]
+
+        def covered(pairs):
+            if not pairs:
+                return False
+            ts = [q if isinstance(q, Trunk) else Trunk.from_pair(q) for q in pairs]
+            return overlap_matrix(ts, mask, ids, EvalParams()).max() >= 0.5
+
+        if covered(s.work_trunks):
+            counts["assignment"] += 1
+            continue
+        if covered(s.symmetric):
+            counts["choice"] += 1
+            continue
+        rows, lo, hi = _sides(mask, tid)
+        if rows.size == 0:
+            counts["not in mask"] += 1
+            continue
+        ec = _edge_cover(s.edges, rows, lo, hi, tol)
+        if max(ec) < MIN_COVER:
+            counts["edges: no side"] += 1
+            continue
+        if min(ec) < MIN_COVER:
+            counts["edges: one side"] += 1
+            continue
+        stage_lost = None
+        best = None
+        for name, cs in (("linking", s.linked), ("continuity", s.continuity), ("pruning", s.pruned),
+                         ("proximity+trim", s.proximity)):
+            best = _contour_cover(cs, rows, lo, hi, tol)
+            if min(best[0][0], best[1][0]) < MIN_COVER:
+                stage_lost = name
+                break
+        if stage_lost:
+            counts[stage_lost] += 1
+            continue
+        L, R = s.proximity[best[0][1]], s.proximity[best[1][1]]
+        if best[0][1] == best[1][1]:
+            counts["symmetry: one contour on both sides"] += 1
+            continue
+        m = pair_measures(L, R, sym.end_fit)
+        reason = _geometry_reason(m, sym)
+        if reason is None and sym.use_color:
+            frac = _color_fraction(L, R, cdm, sym.color_threshold)
+            if frac < sym.color_fraction:
+                reason = "colour check"
+                extra["colour_fraction"].append(frac)
+        if reason is None and not verify_pair(L, R, cdm, mi, mc, sym):
+            reason = "masks (tables 2.5-2.7)"
+        counts["symmetry: " + (reason or "selection")] += 1
+
+
+def main(argv=None) -> int:
+    import sim
+    from landmarks._color import ColorModel
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", required=True, help="comma-separated run directories")
+    ap.add_argument("--step", type=int, default=4)
+    ap.add_argument("--method", default="edgeflow")
+    ap.add_argument("--tol", type=int, default=2, help="side-following tolerance (px)")
+    ap.add_argument("--color-model", default=None)
+    a = ap.parse_args(argv)
+    cm = ColorModel.load(a.color_model) if a.color_model else None
+    order = ["edges: no side", "edges: one side", "linking", "continuity", "pruning", "proximity+trim"]
+    for rd in a.runs.split(","):
+        run = sim.read_run(rd)
+        counts = collections.Counter()
+        extra = collections.defaultdict(list)
+        for i in range(0, run.n_frames, a.step):
+            diagnose_frame(run.frame(i), run.mask(i), run.labels(i), a.method, None, cm, a.tol, counts, extra)
+        n = counts["correct"] + counts["missed"]
+        print(f"\n{Path(rd).name} ({a.method}, every {a.step}th frame): N {n}, correct {counts['correct']} "
+              f"({counts['correct'] / max(n, 1):.1%}), clean {counts['clean']}, false alarms {counts['false alarm']}")
+        keys = order + sorted(k for k in counts if k.startswith("symmetry")) + ["choice", "assignment", "not in mask"]
+        for k in keys:
+            if counts[k]:
+                print(f"  missed at {k:45s} {counts[k]:4d}  ({counts[k] / max(counts['missed'], 1):.0%} of misses)")
+        if extra["dv"]:
+            dv = np.asarray(extra["dv"])
+            print("  base error v / width: median %.2f, quartiles %.2f %.2f, 10-90 %% %.2f %.2f; |du| / width median %.2f;"
+                  " v error px median %.1f" % (np.median(dv), *np.percentile(dv, [25, 75]), *np.percentile(dv, [10, 90]),
+                                               np.median(np.abs(extra["du"])), np.median(extra["dv_px"])))
+        if extra["missed_width"]:
+            print("  missed trunks' width px: median %.1f" % np.median(extra["missed_width"]))
+        if extra["colour_fraction"]:
+            print("  colour-check failures: region fraction median %.2f" % np.median(extra["colour_fraction"]))
+        sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
