@@ -7,7 +7,7 @@ to the first stage that lost it:
     edges: no side        neither side of the trunk has edge pixels (within --tol px) on >= 30 % of its rows
     edges: one side       only one side has
     linking               edge pixels follow both sides, but no linked contour covers >= 30 % of a side
-    continuity / pruning / proximity+trim
+    continuity / pruning / proximity / trimming
                           a side contour covered the side after the previous step but not after this one
     symmetry: <reason>    both sides have a contour after proximity (the best-covering one per side);
                           the pair fails: "geometry: <constraint>" (symbolic rules / constraints 1-7 of
@@ -148,7 +148,10 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
             return overlap_matrix(ts, mask, ids, EvalParams()).max() >= 0.5
 
         if covered(s.work_trunks):
-            counts["assignment"] += 1
+            ts = s.work_trunks
+            ov = overlap_matrix(ts, mask, ids, EvalParams())[:, 0]
+            wide = max(ts[int(q)].width for q in np.flatnonzero(ov >= 0.5)) > 1.5 * k["width_px"]
+            counts["assignment" + (" (detection > 1.5 x wider)" if wide else "")] += 1
             continue
         if covered(s.symmetric):
             counts["choice"] += 1
@@ -167,7 +170,7 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
         stage_lost = None
         best = None
         for name, cs in (("linking", s.linked), ("continuity", s.continuity), ("pruning", s.pruned),
-                         ("proximity+trim", s.proximity)):
+                         ("proximity", s.untrimmed), ("trimming", s.proximity)):
             best = _contour_cover(cs, rows, lo, hi, tol)
             if min(best[0][0], best[1][0]) < MIN_COVER:
                 stage_lost = name
@@ -188,7 +191,16 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
                 extra["colour_fraction"].append(frac)
         if reason is None and not verify_pair(L, R, cdm, mi, mc, sym):
             reason = "masks (tables 2.5-2.7)"
-        counts["symmetry: " + (reason or "selection")] += 1
+        if reason is None:
+            # selected but not its equivalence set's representative, or a stronger partner?
+            from landmarks._symmetry import group_symmetry
+
+            allp = group_symmetry(s.proximity, cdm, mi, mc, SymmetryParams(**{**sym.__dict__, "one_per_set": False}))
+            key = (best[0][1], best[1][1])
+            rep = any((q.left_id, q.right_id) == key for q in allp)
+            reason = "selection: mutual maximum, not its set's representative" if rep else \
+                "selection: a stronger partner (not within 1/10 / not mutual)"
+        counts["symmetry: " + reason] += 1
 
 
 def main(argv=None) -> int:
@@ -203,7 +215,7 @@ def main(argv=None) -> int:
     ap.add_argument("--color-model", default=None)
     a = ap.parse_args(argv)
     cm = ColorModel.load(a.color_model) if a.color_model else None
-    order = ["edges: no side", "edges: one side", "linking", "continuity", "pruning", "proximity+trim"]
+    order = ["edges: no side", "edges: one side", "linking", "continuity", "pruning", "proximity", "trimming"]
     for rd in a.runs.split(","):
         run = sim.read_run(rd)
         counts = collections.Counter()
@@ -213,7 +225,7 @@ def main(argv=None) -> int:
         n = counts["correct"] + counts["missed"]
         print(f"\n{Path(rd).name} ({a.method}, every {a.step}th frame): N {n}, correct {counts['correct']} "
               f"({counts['correct'] / max(n, 1):.1%}), clean {counts['clean']}, false alarms {counts['false alarm']}")
-        keys = order + sorted(k for k in counts if k.startswith("symmetry")) + ["choice", "assignment", "not in mask"]
+        keys = order + sorted(k for k in counts if k.startswith("symmetry")) + ["choice", "assignment", "assignment (detection > 1.5 x wider)", "not in mask"]
         for k in keys:
             if counts[k]:
                 print(f"  missed at {k:45s} {counts[k]:4d}  ({counts[k] / max(counts['missed'], 1):.0%} of misses)")

@@ -178,7 +178,9 @@ class DetectionSteps:
 
     ``image`` and ``trunks`` are in the input's pixels; ``work_image``, ``edges``, the contours of
     every grouping step and ``work_trunks`` are at the working resolution, ``scale`` = (sx, sy) the
-    working size divided by the input size.
+    working size divided by the input size. ``proximity`` holds the contours after proximity
+    grouping and contour-end trimming (the input of symmetry grouping), ``untrimmed`` the same
+    before trimming.
     """
 
     image: np.ndarray
@@ -187,6 +189,7 @@ class DetectionSteps:
     continuity: list = field(default_factory=list)
     pruned: list = field(default_factory=list)
     proximity: list = field(default_factory=list)
+    untrimmed: list = field(default_factory=list)
     symmetric: list = field(default_factory=list)
     trunks: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
@@ -286,6 +289,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.continuity = group_continuity(steps.linked, params=cont)  # 2.7.2, geometry only
         steps.pruned = steps.continuity  # no Gabor pruning
         steps.proximity = steps.continuity  # no proximity grouping
+        steps.untrimmed = steps.proximity
         sym = SymmetryParams(**{**p.symmetry.__dict__, "use_color": False, "use_masks": False})
         t["continuity_ms"] = (time.perf_counter() - t1) * 1e3
         t1 = time.perf_counter()
@@ -296,6 +300,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         t1 = time.perf_counter()
         steps.pruned = prune_contours(steps.continuity, energy, p.pruning)  # 2.7.3
         steps.proximity = group_proximity(steps.pruned, cdm, mi, mc, p.proximity)  # 2.7.4
+        steps.untrimmed = steps.proximity
         if method in p.trim_ends:
             steps.proximity = trim_contour_ends(
                 steps.proximity, [cdm, stages.intensity], threshold=p.trim_threshold,

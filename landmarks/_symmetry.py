@@ -94,6 +94,18 @@ class SymmetryParams:
         A pair is selected when its strength is within ``selection`` of the best of both its
         contours (True) or of either (False). The thesis keeps "the maximum ... for each edge
         contour" without saying which.
+    max_interior : float
+        NOT IN THE THESIS (1.0 = off, the thesis's rule; default 0.5). A pair is rejected when another contour
+        lies inside its region (at least ``interior_margin`` px from both sides) over more than this
+        fraction of the region's rows: the region then holds a second boundary, typically the
+        region between the outer sides of two neighbouring trunks, whose long sides give it a larger
+        d_or L_s term in Eq. 2.27 than a thin trunk whose one side is broken, so that the thin
+        trunk's own pair is not selected (within 1/10 of each contour's best). Measured on tuning
+        runs (park, forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394, edgeflow): recall
+        0.721 / 0.744 / 0.739, false alarm 0.098 / 0.098 / 0.102, clean 0.704 / 0.693 / 0.694 for
+        1.0 / 0.5 / 0.3 (forest seed 4: recall 0.654 -> 0.750).
+    interior_margin : float
+        Pixels from each side within which a contour does not count as interior.
     base_from_extended : bool
         Base and top are the midpoints of the end points of the *extended* contours of
         2.7.5.2 (the contours of the potential trunk region, the shorter one prolonged along its
@@ -123,6 +135,8 @@ class SymmetryParams:
     select_both: bool = True
     one_per_set: bool = True
     base_from_extended: bool = True
+    max_interior: float = 0.5  # fraction of the region's rows
+    interior_margin: float = 2.0  # pixels
 
     def __post_init__(self) -> None:
         for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect"):
@@ -549,6 +563,8 @@ def group_symmetry(
     2. For the survivors the full attributes (:func:`pair_measures_batch`, array operations over
        the pairs), the symbolic rules
        (covered/overlapped, L-junction) and the seven constraints.
+    2b. Not in the thesis (``max_interior``): pairs whose region holds another contour over more
+       than half of its rows are rejected.
     3. Regional verification (:func:`verify_pair`): at least 80 % of the region pixels below 0.4
        in the colour distance map, then tables 2.5-2.7. The Asmar baseline skips this.
     4. Strength by Eq. 2.27; for every contour its best strength; a pair is selected when its
@@ -611,8 +627,27 @@ def group_symmetry(
     table = _ExtendedTable(contours)
     ok, mb = pair_measures_batch(contours, ii, jj, [feat(k) for k in range(n)], table, p)
     H = cdm.shape[0] if cdm is not None else None
+    if p.max_interior < 1.0:
+        rint = [np.round(c[:, 1]).astype(np.int64) for c in contours]
     for q in np.flatnonzero(ok).tolist():
         i, j = int(ii[q]), int(jj[q])
+        if p.max_interior < 1.0:
+            r0, r1 = int(mb["r0"][q]), int(mb["r1"][q])
+            inner = np.flatnonzero((mu > mu[i] + p.interior_margin) & (mu < mu[j] - p.interior_margin)
+                                   & (tops[:, 1] < r1) & (bots[:, 1] > r0))
+            blocked = False
+            for k in inner.tolist():
+                v = rint[k]
+                sel = (v >= r0) & (v <= r1)
+                if not sel.any():
+                    continue
+                uk, vk = contours[k][sel, 0], v[sel]
+                inside = (uk > table.at(i, vk) + p.interior_margin) & (uk < table.at(j, vk) - p.interior_margin)
+                if np.unique(vk[inside]).size > p.max_interior * (r1 - r0 + 1):
+                    blocked = True
+                    break
+            if blocked:
+                continue
 
         def fraction(i=i, j=j, q=q):
             # the region of trunk_region: rows of both contours, clipped to the image

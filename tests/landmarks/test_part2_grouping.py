@@ -324,3 +324,14 @@ def test_trimming_relative_threshold_removes_a_smoothing_leak():
     assert plain[-1, 1] == 122, f"absolute threshold alone keeps the 3 leak rows: end {plain[-1, 1]}, expected 122"
     t = trim_contour_ends([c], [m], threshold=0.04, relative=0.15)[0]
     assert t[-1, 1] == 119, f"with relative = 0.15 of the median contrast (0.65): end {t[-1, 1]}, expected 119"
+
+
+def test_a_pair_enclosing_another_boundary_is_rejected_so_a_thin_trunk_with_a_broken_side_survives():
+    # trunk A: left side full height, right side broken (upper half only); trunk B 20 px to the right
+    cs = [vline(100, 0, 200), vline(110, 0, 100), vline(130, 0, 200), vline(140, 0, 200)]
+    geo = dict(use_color=False, use_masks=False)
+    literal = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(max_interior=1.0, **geo))}
+    assert (0, 1) not in literal and (2, 3) in literal, (
+        f"thesis rule: A's left side prefers the long pair spanning both trunks, so A is lost; got {literal}")
+    pairs = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(**geo))}
+    assert pairs == {(0, 1), (2, 3)}, f"with max_interior 0.5 expected A (0, 1) and B (2, 3), got {pairs}"
