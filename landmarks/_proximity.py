@@ -17,7 +17,7 @@ from landmarks._continuity import (
 )
 from landmarks._linking import contour_length, end_direction, sample_rows
 
-__all__ = ["ProximityParams", "TABLE_2_4", "proximity_distance", "is_weak_contour", "group_proximity"]
+__all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "is_weak_contour", "group_proximity"]
 
 # Table 2.4 (confirmation of proximities): rows intensity decision, columns colour decision,
 # both ordered (accept, unknown, reject).
@@ -26,6 +26,17 @@ TABLE_2_4 = np.array(
         [ACCEPT, REJECT, ACCEPT],
         [REJECT, REJECT, REJECT],
         [ACCEPT, REJECT, ACCEPT],
+    ]
+)
+# Table 2.4 as its text reads: "accepted according to intensity and rejected according to color ...
+# we decide to reject this pair", which contradicts the printed table's (accept, reject) cell; a
+# pair whose polarities differ in both masks (reject, reject: the two sides of a trunk, opposite
+# polarities in both masks) is rejected as well, so only (accept, accept) accepts.
+TABLE_2_4_TEXT = np.array(
+    [
+        [ACCEPT, REJECT, REJECT],
+        [REJECT, REJECT, REJECT],
+        [REJECT, REJECT, REJECT],
     ]
 )
 
@@ -55,6 +66,12 @@ class ProximityParams:
         Pixels from each end used for the TLS direction when gaps are interpolated (pixels).
     verify : bool
         Apply regional verification (always True for the thesis's method).
+    table : {"text", "literal"}
+        "literal": table 2.4 as printed, which accepts a pair whose polarities differ in both masks
+        (reject, reject) and so merges the left and right sides of a trunk narrower than 15 px into
+        one contour when one of them is weak; "text" (default): the reading of the text's own
+        example (``TABLE_2_4_TEXT``, only (accept, accept) accepts). Measured on tuning runs (park,
+        forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394): see the README.
     """
 
     d_th: float = 15.0  # pixels
@@ -66,8 +83,11 @@ class ProximityParams:
     band_width: int = 3  # pixels
     end_fit: int = 15  # pixels
     verify: bool = True
+    table: str = "text"
 
     def __post_init__(self) -> None:
+        if self.table not in ("text", "literal"):
+            raise ValueError(f"ProximityParams.table: expected 'text' or 'literal', got {self.table!r}")
         for name in ("d_th", "parallel_th", "mu_th", "sigma_th", "sigma_thr"):
             val = getattr(self, name)
             if not np.isfinite(val) or val <= 0:
@@ -204,6 +224,7 @@ def group_proximity(
     if ii.size == 0:
         return list(contours)
     labelmap = _label_map(contours, cdm.shape) if p.verify else None
+    table = TABLE_2_4_TEXT if p.table == "text" else TABLE_2_4
     pol_i = [_polarity(c, mask_intensity) for c in contours]
     pol_c = [_polarity(c, mask_cdm) for c in contours]
     weak_cache: dict[int, bool] = {}
@@ -231,7 +252,7 @@ def group_proximity(
             a, b = (i, j) if contours[i][:, 0].mean() <= contours[j][:, 0].mean() else (j, i)
             d_int = int(TABLE_2_2[pol_i[b] + 1, pol_i[a] + 1])
             d_col = int(TABLE_2_2[pol_c[b] + 1, pol_c[a] + 1])
-            if int(TABLE_2_4[d_int, d_col]) != ACCEPT:
+            if int(table[d_int, d_col]) != ACCEPT:
                 continue
         ri, rj = find(i), find(j)
         if ri != rj:

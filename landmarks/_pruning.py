@@ -138,27 +138,31 @@ def trim_contour_ends(
     """
     if not maps:
         return list(contours)
+    import cv2
+
     H, W = maps[0].shape
-    # per map, the difference of the w-pixel means starting o pixels right and left of every pixel
-    # (columns clipped to the image, as edge replication), computed once for all contours
-    diffs = []
+    if not contours:
+        return []
+    # the difference of the w-pixel means starting o pixels right and left of each contour pixel
+    # (columns clipped to the image, i.e. edge replication), for all contours' pixels at once:
+    # B(u) = mean of columns u .. u + w - 1 of the map padded by o + w columns on each side
+    ci_all = np.round(np.concatenate(contours, axis=0)).astype(np.int64)
+    u_all = np.clip(ci_all[:, 0], 0, W - 1)
+    v_all = np.clip(ci_all[:, 1], 0, H - 1)
     pad = o + w
+    diffs = []
     for m in maps:
-        mp = np.pad(np.asarray(m, dtype=np.float64), ((0, 0), (pad, pad)), mode="edge")
-        cs = np.zeros((H, mp.shape[1] + 1))
-        np.cumsum(mp, axis=1, out=cs[:, 1:])
-        u = np.arange(W) + pad  # column of pixel u in the padded map
-        right = cs[:, u + o + w] - cs[:, u + o]  # columns u + o .. u + o + w - 1
-        left = cs[:, u - o + 1] - cs[:, u - o - w + 1]  # columns u - o - w + 1 .. u - o
-        diffs.append(np.abs(right - left) / w)
+        mp = cv2.copyMakeBorder(np.ascontiguousarray(m, dtype=np.float32), 0, 0, pad, pad, cv2.BORDER_REPLICATE)
+        B = cv2.blur(mp, (w, 1), anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)
+        up = u_all + pad
+        diffs.append(np.abs(B[v_all, up + o] - B[v_all, up - o - w + 1]))  # right mean - left mean
+    splits = np.cumsum([c.shape[0] for c in contours])[:-1]
+    per_map = [np.split(D, splits) for D in diffs]
     out = []
-    for c in contours:
-        ci = np.round(c).astype(np.int64)
-        u = np.clip(ci[:, 0], 0, W - 1)
-        v = np.clip(ci[:, 1], 0, H - 1)
-        edge = np.zeros(ci.shape[0], bool)
-        for D in diffs:
-            diff = D[v, u]
+    for n_c, c in enumerate(contours):
+        edge = np.zeros(c.shape[0], bool)
+        for D in per_map:
+            diff = D[n_c]
             thr = max(threshold, relative * float(np.median(diff))) if relative > 0 else threshold
             edge |= diff >= thr
         # isolated noisy rows do not count: an end starts at a run of >= ``run`` edge rows

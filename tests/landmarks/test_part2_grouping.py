@@ -335,3 +335,19 @@ def test_a_pair_enclosing_another_boundary_is_rejected_so_a_thin_trunk_with_a_br
         f"thesis rule: A's left side prefers the long pair spanning both trunks, so A is lost; got {literal}")
     pairs = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(**geo))}
     assert pairs == {(0, 1), (2, 3)}, f"with max_interior 0.5 expected A (0, 1) and B (2, 3), got {pairs}"
+
+
+def test_proximity_does_not_merge_the_two_sides_of_a_narrow_trunk():
+    from landmarks._proximity import ProximityParams
+
+    left, right = vline(40, 10, 110), vline(50, 10, 110)  # the sides of a 10 px wide trunk
+    cdm = np.full((130, 120), 0.8, np.float32)
+    cdm[:, 41:] = 0.1  # tree-coloured right of the left side: the right side (a faint intensity edge
+    # against a tree-coloured background) is weak in the colour distance map (test 1)
+    m = np.zeros(cdm.shape, np.int8)
+    m[:, 40] = -1  # the map decreases to the right at the left side ...
+    m[:, 50] = 1  # ... and increases at the right side: opposite polarities in both masks
+    literal = group_proximity([left, right], cdm, m, m, ProximityParams(table="literal"))
+    assert len(literal) == 1, f"printed table 2.4 accepts (reject, reject): expected the sides merged, got {len(literal)}"
+    text = group_proximity([left, right], cdm, m, m)
+    assert len(text) == 2, f"text reading of table 2.4: expected both sides kept, got {len(text)} contour(s)"
