@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landmarks._linking import contour_length, end_direction, interpolate_gap
-from landmarks._regional import contour_polarity, suitable_band
+from landmarks._regional import _band_pixels, contour_polarity
 
 __all__ = [
     "ContinuityParams",
@@ -124,7 +124,8 @@ def _band(contour: np.ndarray, side: str, occupied: np.ndarray | None, shape: tu
     if u1 <= u0 or v1 <= v0:
         return np.zeros((0, 2), np.int64)
     occ = None if occupied is None else occupied[v0:v1, u0:u1]
-    b = suitable_band(c - np.array([u0, v0]), side, (v1 - v0, u1 - u0), o, w, occupied=occ)
+    s = -1 if side in ("left", -1) else 1
+    b = _band_pixels(c - np.array([u0, v0]), s, v1 - v0, u1 - u0, int(o), int(w), occ)
     return b + np.array([u0, v0])
 
 

@@ -201,10 +201,15 @@ def suitable_band(contour_uv, side, shape, o: int = 1, w: int = 3, occupied: np.
         occupied = np.asarray(occupied, dtype=bool)
         if occupied.shape != (h, wd):
             raise ValueError(f"occupied must have shape {(h, wd)}; got {occupied.shape}.")
+    return _band_pixels(c, s, h, wd, int(o), int(w), occupied)
+
+
+def _band_pixels(c: np.ndarray, s: int, h: int, wd: int, o: int, w: int, occupied: np.ndarray | None) -> np.ndarray:
+    """:func:`suitable_band` without the input checks (c: (N, 2) int64, s: -1 or +1, occupied:
+    (h, wd) bool or None); the grouping steps call it hundreds of times per frame."""
     own = np.zeros((h, wd), bool)
     inb = (c[:, 0] >= 0) & (c[:, 0] < wd) & (c[:, 1] >= 0) & (c[:, 1] < h)
     own[c[inb, 1], c[inb, 0]] = True
-    coll = None if occupied is None else occupied & ~own
     kmax = int(o) + int(w)
     # all steps k = 1 .. o + w at once: (N, kmax) candidate pixels walking away from the contour
     k = np.arange(1, kmax + 1)
@@ -213,11 +218,14 @@ def suitable_band(contour_uv, side, shape, o: int = 1, w: int = 3, occupied: np.
     rows_ok = (c[:, 1] >= 0) & (c[:, 1] < h)
     inside = rows_ok[:, None] & (U >= 0) & (U < wd)
     Uc, Vc = np.clip(U, 0, wd - 1), np.clip(V, 0, h - 1)
+    own_k = own[Vc, Uc]
     step_ok = inside  # leaving the image ends the walk
-    if coll is not None:
-        step_ok = inside & ~coll[Vc, Uc]  # collision: this pixel and those after it are deleted
+    if occupied is not None:
+        # collision with another contour (own pixels are not collisions): this pixel and those
+        # after it are deleted
+        step_ok = inside & ~(occupied[Vc, Uc] & ~own_k)
     alive = np.logical_and.accumulate(step_ok, axis=1)
-    keep = alive & (k[None, :] > o) & ~own[Vc, Uc]
+    keep = alive & (k[None, :] > o) & ~own_k
     if not keep.any():
         return np.zeros((0, 2), np.int64)
     pts = np.stack([U[keep], V[keep]], axis=1)

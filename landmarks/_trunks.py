@@ -167,6 +167,7 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
     p = params or ChoiceParams()
     cur = list(pairs)
     area = lambda t: _length(t) * t.width  # noqa: E731
+    memo: dict = {}
     changed = True
     while changed and len(cur) > 1:
         changed = False
@@ -175,11 +176,19 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
             for b_i in range(a_i + 1, len(cur)):
                 a, b = cur[a_i], cur[b_i]  # area(a) >= area(b)
                 new = None
-                if encloses(a, b, p.tol):  # heuristic 1
+                key = (id(a), id(b))
+                hit = memo.get(key)
+                if hit is None or hit[0] is not a or hit[1] is not b:
+                    # the pair's geometric tests do not change when other trunks are removed or
+                    # merged: computed once per pair (the loop restarts after every change)
+                    enc = encloses(a, b, p.tol)
+                    hit = (a, b, enc, None if enc else _regions_overlap(a, b))
+                    memo[key] = hit
+                if hit[2]:  # heuristic 1
                     new = [a]
                 elif {a.left_id, a.right_id} & {b.left_id, b.right_id}:  # heuristic 3
                     new = [a]
-                elif _regions_overlap(a, b) > 0:  # heuristic 2
+                elif hit[3] > 0:  # heuristic 2
                     new = [_merge(a, b)] if _same_object(a, b, p) else [a]
                 else:
                     a0, a1 = _rows(a)
