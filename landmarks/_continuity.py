@@ -139,12 +139,25 @@ def _band_stats(band: np.ndarray, image_map: np.ndarray, scale: float = 255.0) -
     return float(vals.mean()) * scale, float(vals.std()) * scale, int(vals.size)
 
 
+_POLARITIES: dict = {}
+
+
 def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
     """Edge polarity (section 2.6.1, part 1's :func:`landmarks._regional.contour_polarity`);
     0 (indeterminate) when no mask is given."""
     if mask is None:
         return 0
-    return contour_polarity(np.round(contour).astype(np.int64), mask)
+    # cached by array identity (contours are never modified in place; the masks are per image):
+    # continuity, proximity and symmetry ask again for the same contours
+    key = (id(contour), id(mask))
+    hit = _POLARITIES.get(key)
+    if hit is not None and hit[0] is contour and hit[1] is mask:
+        return hit[2]
+    r = contour_polarity(np.round(contour).astype(np.int64), mask)
+    if len(_POLARITIES) > 8192:
+        _POLARITIES.clear()
+    _POLARITIES[key] = (contour, mask, r)
+    return r
 
 
 def _label_map(contours: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
