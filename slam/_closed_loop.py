@@ -22,7 +22,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "base_width_px", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -47,6 +47,10 @@ class LoopParams:
         are known, and without it a forward-looking camera triangulates trees ahead of it from a few
         degrees of parallax, which the heading drift of odometry swamps (measured on ``park``: bearing
         only, 6 of 20 trees mapped with the oracle; with range, 20 of 20). ``--bearing-only`` turns it off.
+        It also moves the range of a real detector's base from the trunk's foot to its axis
+        (``range_to_axis=True``, the radius from the trunk's width at the base, :func:`base_width_px`):
+        measured with edgeflow on ``park`` (600 frames, tuning seeds 1 and 3), gtsam ATE 0.107 -> 0.105 m
+        and 0.078 -> 0.054 m, EKF 0.235 -> 0.166 m and 0.291 -> 0.218 m.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -60,7 +64,8 @@ class LoopParams:
     backends: tuple = ("ekf", "gtsam")
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
-    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
+    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True,
+                                                                                     range_to_axis=True))
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4
@@ -158,6 +163,17 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
     var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
     var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
     return np.diag([var_xy, var_xy, var_th])
+
+
+def base_width_px(trunk, rows: int = 5) -> float:
+    """Width of a detected trunk at its base, pixels: median u of the lowest ``rows`` points of its right
+    side contour minus that of its left one (``trunk.width``, the mean over its height, when a side has
+    no points). A tapering trunk is widest at its foot: the mean width was 4 % below it on ``park``."""
+    left, right = np.asarray(trunk.left, dtype=float), np.asarray(trunk.right, dtype=float)
+    if len(left) == 0 or len(right) == 0:
+        return float(trunk.width)
+    w = float(np.median(right[-rows:, 0]) - np.median(left[-rows:, 0]))       # sides ordered top to bottom
+    return w if w >= 0 else float(trunk.width)
 
 
 def _detector_fingerprint(method: str, color_model, run) -> str:
@@ -273,8 +289,9 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     1. The map frame is anchored at the true first pose (PROTOCOL.md: ATE "first pose anchored at the
        truth"); the back end knows nothing else of the truth.
     2. Each frame k > 0: ``predict(odometry[k], Q_k)`` with Q_k from :func:`odometry_covariance`.
-    3. Each frame: the bases become bearings through the run's camera (``observations_from_pixels``),
-       with the true tree ids in known-association mode, and go to ``update``.
+    3. Each frame: the bases become bearings (and ranges) through the run's camera
+       (``observations_from_pixels``, with each real detection's width at its base for the foot -> axis
+       range correction), with the true tree ids in known-association mode, and go to ``update``.
     4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``.
 
     With ``record_online`` the estimate of the current pose after each frame's update is kept too
@@ -312,9 +329,12 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         if known:   # false alarms of the oracle carry no id: in known mode they are not handed over
             keep = [j for j, t in enumerate(ids) if t is not None]
             bases, ids = det.bases[keep], [ids[j] for j in keep]
+            widths = None
         else:
             bases = det.bases
-        obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids)
+            widths = None if det.trunks is None else [base_width_px(t) for t in det.trunks]
+        obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
+                                       widths_px=widths)
         backend.update(obs)
     if record_online:
         online.append(backend.current_pose())

@@ -92,7 +92,11 @@ class ObservationParams:
     Parameters
     ----------
     pixel_sigma_px : float
-        Standard deviation of the detected base point in u and in v, pixels (isotropic).
+        Standard deviation of the detected base point in u (and in v unless ``pixel_sigma_v_px`` is
+        given), pixels.
+    pixel_sigma_v_px : float or None
+        Standard deviation in v, pixels; None: ``pixel_sigma_px`` (isotropic). The range depends on v
+        only (through dr/dv ~ r^2 / (f h)), the bearing mostly on u.
     use_range : bool
         Add a range from the flat-ground back-projection of the base (default False: bearing-only).
     range_sigma_fraction : float
@@ -101,15 +105,24 @@ class ObservationParams:
         Floor of the range standard deviation, metres.
     max_range_m : float
         Ranges beyond this are dropped (the observation stays bearing-only), metres.
+    range_to_axis : bool
+        With ``widths_px`` given to :func:`observations_from_pixels`: add the trunk's radius, estimated
+        from its width at the base, to the flat-ground range. A detector finds the lowest point of the
+        trunk's silhouette, which is the point of the trunk's foot nearest to the camera, one radius in
+        front of the axis that the map holds (measured with edgeflow on ``park`` seed 1: flat-ground
+        ranges were 0.24 m short, median; with the correction +0.04 m). Off for base points that are
+        already on the axis (the oracle's).
     jacobian_step_px : float
         Step of the central differences for the Jacobians w.r.t. (u, v), pixels.
     """
 
     pixel_sigma_px: float = 2.0
+    pixel_sigma_v_px: float | None = None
     use_range: bool = False
     range_sigma_fraction: float = 0.1
     min_range_sigma_m: float = 0.1
     max_range_m: float = 30.0
+    range_to_axis: bool = False
     jacobian_step_px: float = 0.5
 
     def __post_init__(self):
@@ -117,13 +130,17 @@ class ObservationParams:
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ObservationParams.{name}: expected a positive finite number, got {v}")
+        if self.pixel_sigma_v_px is not None and not (math.isfinite(float(self.pixel_sigma_v_px))
+                                                      and float(self.pixel_sigma_v_px) > 0):
+            raise ValueError(f"ObservationParams.pixel_sigma_v_px: expected a positive finite number of "
+                             f"pixels or None, got {self.pixel_sigma_v_px}")
         if not (math.isfinite(self.range_sigma_fraction) and self.range_sigma_fraction >= 0):
             raise ValueError(f"ObservationParams.range_sigma_fraction: expected >= 0, "
                              f"got {self.range_sigma_fraction}")
 
 
 def observations_from_pixels(bases_uv, camera, params: ObservationParams = ObservationParams(),
-                             landmark_ids=None) -> list[Observation]:
+                             landmark_ids=None, widths_px=None) -> list[Observation]:
     """Bearings (and optional ranges) of trunk bases seen at pixels ``bases_uv``.
 
     Parameters
@@ -137,6 +154,8 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
         Pixel noise and range options.
     landmark_ids : sequence of int, optional
         Known landmark ids, one per base (known-association mode).
+    widths_px : sequence of float, optional
+        Width of each trunk at its base, pixels (NaN: unknown); used with ``params.range_to_axis``.
 
     Returns
     -------
@@ -147,12 +166,16 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
     -----
     1. b = camera.pixel_bearing(u, v).
     2. J_b = [db/du, db/dv] by central differences; sigma_b^2 = J_b Sigma_uv J_b^T with
-       Sigma_uv = pixel_sigma_px^2 I (first-order propagation of the pixel noise).
+       Sigma_uv = diag(sigma_u^2, sigma_v^2) (first-order propagation of the pixel noise).
     3. With ``use_range``: r = |camera.ground_point(u, v)| (flat ground), J_r likewise and
        sigma_r^2 = J_r Sigma_uv J_r^T + (range_sigma_fraction r)^2, floored at ``min_range_sigma_m``.
        The ray through the base is nearly parallel to the ground far away, so dr/dv grows like r^2 / (f h):
        the range is much less certain than the bearing and worse with distance. Bases at or above the
        horizon, or farther than ``max_range_m``, keep a bearing only.
+    4. With ``range_to_axis`` and a width w: the trunk subtends alpha = |b(u - w/2, v) - b(u + w/2, v)|;
+       a cylinder of radius R whose axis is at distance d is seen under sin(alpha / 2) = R / d, and the
+       base point is its nearest point, at r = d - R, so R = r s / (1 - s) with s = sin(alpha / 2), and
+       the range becomes r + R. (The error of R, about 5 % of R, is left out of sigma_r: a centimetre.)
     """
     uv = np.asarray(bases_uv, dtype=float)
     if uv.ndim == 1 and uv.size == 2:
@@ -176,7 +199,15 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
         landmark_ids = list(landmark_ids)
         if len(landmark_ids) != n:
             raise ValueError(f"landmark_ids: expected one id per base ({n}), got {len(landmark_ids)}")
+    if widths_px is not None:
+        widths_px = np.asarray(widths_px, dtype=float).reshape(-1)
+        if len(widths_px) != n:
+            raise ValueError(f"widths_px: expected one width per base ({n}), got {len(widths_px)}")
+        if np.any(widths_px[np.isfinite(widths_px)] < 0):
+            raise ValueError("widths_px: expected widths >= 0 pixels (NaN for unknown)")
     h = params.jacobian_step_px
+    s_u = params.pixel_sigma_px
+    s_v = params.pixel_sigma_px if params.pixel_sigma_v_px is None else float(params.pixel_sigma_v_px)
     du, dv = np.array([h, 0.0]), np.array([0.0, h])
 
     def wrap(a):
@@ -185,7 +216,7 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
     b = np.asarray(camera.pixel_bearing(uv), dtype=float)
     db_du = wrap(camera.pixel_bearing(uv + du) - camera.pixel_bearing(uv - du)) / (2 * h)
     db_dv = wrap(camera.pixel_bearing(uv + dv) - camera.pixel_bearing(uv - dv)) / (2 * h)
-    sigma_b = params.pixel_sigma_px * np.hypot(db_du, db_dv)        # sqrt(J Sigma_uv J^T), Sigma_uv = s^2 I
+    sigma_b = np.hypot(s_u * db_du, s_v * db_dv)          # sqrt(J Sigma_uv J^T), Sigma_uv = diag(s_u^2, s_v^2)
     sigma_b = np.maximum(sigma_b, 1e-9)
 
     r = sigma_r = None
@@ -195,9 +226,14 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
                  - np.linalg.norm(camera.ground_point(uv - du), axis=1)) / (2 * h)
         dr_dv = (np.linalg.norm(camera.ground_point(uv + dv), axis=1)
                  - np.linalg.norm(camera.ground_point(uv - dv), axis=1)) / (2 * h)
-        sigma_r = np.sqrt((params.pixel_sigma_px ** 2) * (dr_du ** 2 + dr_dv ** 2)
+        sigma_r = np.sqrt((s_u * dr_du) ** 2 + (s_v * dr_dv) ** 2
                           + (params.range_sigma_fraction * r) ** 2)      # J_r Sigma_uv J_r^T + (k r)^2
         sigma_r = np.maximum(sigma_r, params.min_range_sigma_m)
+        if params.range_to_axis and widths_px is not None:
+            half = np.where(np.isfinite(widths_px), widths_px, 0.0)[:, None] * np.array([0.5, 0.0])
+            alpha = np.abs(wrap(camera.pixel_bearing(uv - half) - camera.pixel_bearing(uv + half)))
+            s_half = np.sin(np.minimum(alpha, np.pi / 2) / 2)
+            r = r + r * s_half / (1.0 - s_half)                          # d = r + R, R = r s / (1 - s)
 
     out = []
     for i in range(n):

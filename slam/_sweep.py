@@ -11,7 +11,7 @@ import csv
 import itertools
 import math
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -153,11 +153,10 @@ def run_job(job: SweepJob) -> list[dict]:
     """Run one job; return one row per back end (keys ``SWEEP_COLUMNS``)."""
     from sim import read_run
     from slam._closed_loop import LoopParams, closed_loop
-    from slam._observations import ObservationParams
     from slam._oracle import OracleParams
 
     run = read_run(simulate_job_run(job))
-    obs = ObservationParams(pixel_sigma_px=max(job.pixel_sigma_px, 0.5), use_range=True)
+    obs = replace(LoopParams().observation, pixel_sigma_px=max(job.pixel_sigma_px, 0.5))   # loop's defaults
     oracle = OracleParams(pixel_sigma_px=job.pixel_sigma_px, dropout=job.dropout,
                           false_alarms_per_frame=job.false_alarms_per_frame)
     params = LoopParams(detector=job.detector, backends=job.backends, association=job.association,

@@ -96,13 +96,14 @@ def _prepare_run(args, out: Path):
 
 def _loop_params(args):
     from slam._closed_loop import LoopParams
-    from slam._observations import ObservationParams
     from slam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
     oracle_sigma = args.pixel_sigma if (args.pixel_sigma is not None and args.detector == "oracle") else 0.0
-    obs = ObservationParams(use_range=not args.bearing_only,
-                            **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
+    from dataclasses import replace
+
+    obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
+                  **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),

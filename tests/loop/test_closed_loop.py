@@ -78,3 +78,27 @@ def test_detection_cache_is_emptied_when_the_detector_changes(small_run, tmp_pat
     (tmp_path / "detections" / "detector.sha256").write_text("another detector\n")
     detect_run(small_run, params, tmp_path, progress=False)
     assert "stale" not in stale.read_text(), "a cache from another detector configuration must not be reused"
+
+
+def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
+    from landmarks import Trunk
+    from slam._closed_loop import base_width_px
+
+    rows = np.arange(100.0, 200.0)                              # top to bottom
+    half = 5.0 + 0.05 * (rows - 100.0)                          # 5 px at the top, ~10 px at the foot
+    left = np.column_stack([300.0 - half, rows])
+    right = np.column_stack([300.0 + half, rows])
+    t = Trunk(base=(300.0, 199.0), top=(300.0, 100.0), left=left, right=right,
+              width=float(np.mean(2 * half)), score=1.0)
+    w = base_width_px(t)
+    want = 2 * np.median(half[-5:])
+    assert abs(w - want) < 1e-9, (w, want)
+    assert w > t.width + 4, (w, t.width)
+    from types import SimpleNamespace
+    crossed = SimpleNamespace(left=right, right=left, width=7.0)     # sides the wrong way round: mean width
+    assert base_width_px(crossed) == 7.0
+
+
+def test_loop_default_moves_real_detector_ranges_to_the_axis():
+    p = LoopParams()
+    assert p.observation.use_range and p.observation.range_to_axis, p.observation

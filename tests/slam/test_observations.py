@@ -61,3 +61,61 @@ def test_bad_inputs_raise():
         Observation(0.1, 0.01, range=5.0)
     with pytest.raises(ValueError, match="range"):
         Observation(0.1, 0.01, range=float("nan"), sigma_range=1.0)
+
+
+def _u_at_bearing(cam, v, b):
+    """The column of row v whose pixel bearing is b (bisection; bearing falls as u grows)."""
+    lo, hi = 0.0, cam.width - 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if cam.pixel_bearing([[mid, v]])[0] > b:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+def test_range_to_axis_adds_the_radius_of_a_cylinder_seen_at_its_foot():
+    cam = _camera()
+    axis, R = np.array([12.0, 1.5]), 0.3
+    d = float(np.hypot(*axis))
+    foot = axis * (d - R) / d                                   # nearest point of the foot, on the line of sight
+    uv, _ = cam.project_robot(np.array([[foot[0], foot[1], 0.0]]))
+    b, half = math.atan2(axis[1], axis[0]), math.asin(R / d)    # tangents from the robot origin
+    v = float(uv[0, 1])
+    width = _u_at_bearing(cam, v, b - half) - _u_at_bearing(cam, v, b + half)
+    p = ObservationParams(use_range=True, range_to_axis=True)
+    o_axis = observations_from_pixels(uv, cam, p, widths_px=[width])[0]
+    o_foot = observations_from_pixels(uv, cam, ObservationParams(use_range=True), widths_px=[width])[0]
+    o_none = observations_from_pixels(uv, cam, p)[0]            # no widths: nothing to correct with
+    assert abs(o_foot.range - (d - R)) < 1e-3, (o_foot.range, d - R)
+    assert abs(o_axis.range - d) < 0.01, (o_axis.range, d)
+    assert o_none.range == pytest.approx(o_foot.range), (o_none.range, o_foot.range)
+    assert abs(o_axis.bearing - b) < 1e-6, (o_axis.bearing, b)
+    o_nan = observations_from_pixels(uv, cam, p, widths_px=[float("nan")])[0]
+    assert o_nan.range == pytest.approx(o_foot.range), (o_nan.range, o_foot.range)
+    with pytest.raises(ValueError, match="widths_px: expected one width per base"):
+        observations_from_pixels(uv, cam, p, widths_px=[1.0, 2.0])
+    with pytest.raises(ValueError, match="widths_px: expected widths >= 0"):
+        observations_from_pixels(uv, cam, p, widths_px=[-1.0])
+
+
+def test_separate_u_and_v_sigmas_match_monte_carlo():
+    cam = _camera()
+    uv = np.array([[480.0, 330.0]])
+    s_u, s_v = 0.7, 3.0
+    o = observations_from_pixels(uv, cam, ObservationParams(pixel_sigma_px=s_u, pixel_sigma_v_px=s_v,
+                                                            use_range=True, range_sigma_fraction=0.0,
+                                                            min_range_sigma_m=1e-3))[0]
+    rng = np.random.default_rng(1)
+    samples = uv + rng.normal(0, 1, (40000, 2)) * [s_u, s_v]
+    mc_b = np.std(cam.pixel_bearing(samples))
+    mc_r = np.std(np.linalg.norm(cam.ground_point(samples), axis=1))
+    assert abs(o.sigma_bearing - mc_b) / mc_b < 0.03, (o.sigma_bearing, mc_b)
+    assert abs(o.sigma_range - mc_r) / mc_r < 0.05, (o.sigma_range, mc_r)
+    iso = observations_from_pixels(uv, cam, ObservationParams(pixel_sigma_px=s_u, use_range=True,
+                                                              range_sigma_fraction=0.0,
+                                                              min_range_sigma_m=1e-3))[0]
+    assert iso.sigma_range < o.sigma_range, (iso.sigma_range, o.sigma_range)
+    with pytest.raises(ValueError, match="pixel_sigma_v_px"):
+        ObservationParams(pixel_sigma_v_px=0.0)
