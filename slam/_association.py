@@ -314,6 +314,27 @@ class AssociationParams:
         bearing-only tracks. Off by default: measured on the small 2-D test world (odometry noise twice
         what the back end is told), the EKF's own-association ATE went from 0.34 to 0.51-0.66 m with it
         (the EKF feeds the model only with ``SlamParams.ekf_drift_model``).
+    gate_sigma_bearing_rad : float, optional
+        Bearing sigma used for association only (gates, candidate tracks, triangulation tests), rad; the
+        back end's factors keep the observation's own sigma. None: the observation's. For a sensor whose
+        stated noise is far looser than its real one (Victoria Park: 0.2 rad stated, residuals at the
+        reference solution 0.048 rad RMS), so that the gates are not tens of degrees wide.
+    gate_sigma_range_m : float, optional
+        Range sigma used for association only, metres (None: the observation's).
+    epipolar_candidates : bool
+        A single-ray bearing-only candidate is extended only by a bearing on the image of its ray between
+        depths ``min_range_m`` and 1.1 ``max_range_m`` (2-D epipolar constraint), instead of a symmetric
+        window of 3 sigma + ``candidate_bearing_slack_rad`` + baseline / 2 (13 degrees at 0.3 m steps).
+    gate_scale_landmark_cov : bool
+        With ``gate_sigma_bearing_rad``: the gate also scales a mapped landmark's covariance (which the
+        back end computed with the stated sigma) by the ratio of the two (``Associator._cov_scale``).
+        Off by default: on Victoria Park it made the gates too tight for the pose drift before the first
+        loop closures (gtsam auto: 114 of 151 trees bad with it, 86 without).
+    reject_ambiguous : bool
+        An observation inside the gate of two or more mapped landmarks is not associated, and one inside
+        the gate of a mapped landmark that the assignment gave to another observation does not start or
+        extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
+        sighting can neither merge two trees nor split one.
     """
 
     mode: str = "auto"
@@ -331,6 +352,11 @@ class AssociationParams:
     ray_heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
     drift_bearing_only: bool = False
+    gate_sigma_bearing_rad: float | None = None
+    gate_sigma_range_m: float | None = None
+    gate_scale_landmark_cov: bool = False
+    reject_ambiguous: bool = False
+    epipolar_candidates: bool = False
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -345,6 +371,10 @@ class AssociationParams:
         if self.min_views < 2:
             raise ValueError(f"AssociationParams.min_views: a bearing-only landmark needs >= 2 views, "
                              f"got {self.min_views}")
+        for name in ("gate_sigma_bearing_rad", "gate_sigma_range_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"AssociationParams.{name}: expected None or a finite value > 0, got {v}")
         for name in ("max_range_m", "max_init_sigma_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
@@ -402,7 +432,9 @@ class Associator:
         self._next_key = 0
         self._next_landmark_id = 0
         self.rejected_candidates = 0
+        self.ambiguous_observations = 0
         self.drift = DriftModel()
+        self._original: dict[int, tuple] = {}      # id(gate observation) -> (gate observation, observation)
 
     def motion(self, odo_pose, Q_u):
         """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): candidate tracks
@@ -421,6 +453,43 @@ class Associator:
             return triangulate(rays, drift=self.drift, anchor=anchor,
                                heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
         return triangulate(rays, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
+
+    def _gate_obs(self, o: Observation) -> Observation:
+        """The observation with the association sigmas (``gate_sigma_*``), remembered for :meth:`_promote`."""
+        p = self.params
+        if p.gate_sigma_bearing_rad is None and p.gate_sigma_range_m is None:
+            return o
+        sb = o.sigma_bearing if p.gate_sigma_bearing_rad is None else p.gate_sigma_bearing_rad
+        sr = o.sigma_range
+        if o.has_range and p.gate_sigma_range_m is not None:
+            sr = p.gate_sigma_range_m
+        g = Observation(o.bearing, sb, o.range, sr, o.landmark_id)
+        self._original[id(g)] = (g, o)
+        return g
+
+    def _cov_scale(self, o: Observation) -> float:
+        """a = gate sigma / stated sigma of the bearing (1 without ``gate_sigma_bearing_rad``).
+
+        A mapped landmark's uncertainty relative to the poses that saw it comes from its sightings, in
+        proportion to their sigma, and the back end computed it with the stated one; the gate uses the
+        joint covariance transformed by diag(I, a I): P_ll -> a^2 P_ll, P_xl -> a P_xl (positive
+        semi-definite as the original). The pose block, from odometry, is kept."""
+        got = self._original.get(id(o))
+        if got is None or not self.params.gate_scale_landmark_cov:
+            return 1.0
+        return o.sigma_bearing / got[1].sigma_bearing
+
+    def _factor_rays(self, rays):
+        """Rays with the observations the caller gave (factor noise), not the association ones."""
+        out = []
+        for r in rays:
+            got = self._original.pop(id(r.observation), None)
+            out.append(r if got is None else Ray(r.step, r.pose, got[1], r.serial))
+        return out
+
+    def _forget(self, rays):
+        for r in rays:
+            self._original.pop(id(r.observation), None)
 
     # ---------------------------------------------------------------- checks
     def check_known(self, observations, mapped_ids):
@@ -473,6 +542,8 @@ class Associator:
         p = self.params
         pose = np.asarray(pose, dtype=float)
         result = AssociationResult()
+        if p.mode == "auto":
+            observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
         if serials is None:
             serials = [-1] * len(observations)
         opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()
@@ -500,6 +571,7 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         unmatched = list(range(len(observations)))
+        aside = set()
         if ids and observations:
             cost = np.full((len(observations), len(ids)), _BIG)
             for j, lid in enumerate(ids):
@@ -512,19 +584,30 @@ class Associator:
                     zhat, H_x, H_l = predict_observation(pose, xy, ur)
                     z, R = _z_and_R(o, ur)
                     y = _residual(z, zhat)
-                    PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
-                    S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
+                    a = self._cov_scale(o)
+                    PxlHl = (a * H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
+                    S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
                     # S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance
                     d2 = float(y @ np.linalg.solve(S, y))             # Mahalanobis y^T S^-1 y
                     if d2 <= chi2.ppf(p.gate_probability, len(z)):
                         cost[i, j] = d2 + math.log(np.linalg.det(S))  # GNN cost: -2 log N(y; 0, S) + const
+            gated = np.sum(cost < _BIG, axis=1)
+            if p.reject_ambiguous:
+                # inside two gates: which landmark it is cannot be told, so neither gets it
+                aside = {int(i) for i in np.flatnonzero(gated >= 2)}
+                cost[list(aside), :] = _BIG
             rows, cols = linear_sum_assignment(cost)
             taken = set()
             for i, j in zip(rows, cols):
                 if cost[i, j] < _BIG:
                     result.matches.append((int(i), ids[j]))
                     taken.add(int(i))
-            unmatched = [i for i in unmatched if i not in taken]
+            if p.reject_ambiguous:
+                # inside a mapped landmark's gate but not given it (another observation was closer): not a
+                # new tree either, or it would start a duplicate of that landmark
+                aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
+                self.ambiguous_observations += len(aside)
+            unmatched = [i for i in unmatched if i not in taken and i not in aside]
         # ---------------- auto: remaining observations against candidate tracks
         cand = list(self._candidates.values())
         if unmatched and cand:
@@ -587,6 +670,8 @@ class Associator:
         dphi = float(wrap_angle(phi1 - phi0))
         base = float(np.linalg.norm(pose[:2] - r0.pose[:2]))
         s = math.hypot(o.sigma_bearing, r0.observation.sigma_bearing)
+        if p.epipolar_candidates:
+            return self._epipolar_cost(r0, pose, phi0, phi1, dphi, base, s)
         tol = 3.0 * s + p.candidate_bearing_slack_rad + base / 2.0      # parallax <= baseline / 2 m
         if abs(dphi) > tol:
             return _BIG
@@ -599,6 +684,31 @@ class Associator:
             if (s0 < 0 or s1 < 0) and abs(dphi) > 3.0 * s:
                 return _BIG
         return (dphi / s) ** 2 / 4.0 + 1.0
+
+    def _epipolar_cost(self, r0, pose, phi0, phi1, dphi, base, s):
+        """Single-ray candidate: the new bearing must lie on the image of the first ray (2-D epipolar
+        constraint), i.e. between the bearings of its points at depths min_range_m and 1.1 max_range_m.
+
+        psi(rho) = atan2(t0 + rho u0 - t1), u0 = (cos phi0, sin phi0), is monotonic in the depth rho; the
+        sigma is that of the two bearings and of the heading drift over the baseline
+        (``ray_heading_sigma_rad_per_m``). Cost: 1 + (distance outside [psi(rho_min), psi(rho_max)] / s)^2
+        + (dphi / s)^2 / 16 (among bearings inside, the smaller change of world bearing wins).
+        """
+        p = self.params
+        s = math.hypot(s, p.ray_heading_sigma_rad_per_m * base)
+        u0 = np.array([math.cos(phi0), math.sin(phi0)])
+        d = np.asarray(r0.pose[:2], dtype=float) - pose[:2]
+        psi = []
+        for rho in (p.min_range_m, 1.1 * p.max_range_m):
+            q = d + rho * u0                                            # t0 + rho u0 - t1
+            psi.append(float(wrap_angle(math.atan2(q[1], q[0]) - phi1)))   # relative to phi1
+        lo, hi = min(psi), max(psi)
+        if hi - lo > math.pi:
+            return _BIG                                                 # the ray passes behind the new pose
+        out = max(lo, 0.0) + max(-hi, 0.0)                              # 0 when phi1 lies in [lo, hi]
+        if out > 3.0 * s:
+            return _BIG
+        return 1.0 + (out / s) ** 2 + (dphi / s) ** 2 / 16.0
 
     def _ready(self, c: _Candidate):
         p = self.params
@@ -692,14 +802,16 @@ class Associator:
             if not known:
                 # a point on top of a mapped landmark is that landmark seen again, not a new one
                 clash = False
+                a = self._cov_scale(c.rays[-1].observation)         # back end's covariance, gate noise
                 for lid, (lxy, P_ll, _) in landmarks.items():
                     d = xy - np.asarray(lxy)
                     if float(d @ d) > 100.0:
                         continue
-                    if float(d @ np.linalg.solve(cov + P_ll, d)) < chi2.ppf(p.new_landmark_gate_probability, 2):
+                    if float(d @ np.linalg.solve(cov + a * a * P_ll, d)) < chi2.ppf(p.new_landmark_gate_probability, 2):
                         clash = True
                         break
                 if clash:
+                    self._forget(c.rays)
                     del self._candidates[key]
                     self.rejected_candidates += 1
                     continue
@@ -707,12 +819,13 @@ class Associator:
                 self._next_landmark_id += 1
             else:
                 lid = c.key
-            result.new_landmarks.append(NewLandmark(lid, xy, cov, list(c.rays)))
+            result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
             del self._candidates[key]
 
     def _expire(self, step):
         T = self.params.candidate_timeout_steps
         for key in [k for k, c in self._candidates.items() if step - c.last_step > T]:
+            self._forget(self._candidates[key].rays)
             del self._candidates[key]
 
     @property

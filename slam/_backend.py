@@ -100,7 +100,8 @@ class SlamParams:
     lm_max_iterations : int
         gtsam: iteration cap of that batch step.
     factorization : str
-        gtsam: "CHOLESKY" or "QR", the factorisation of iSAM2, of the batch step and of the marginals.
+        gtsam: "CHOLESKY" or "QR", the factorisation of iSAM2 and of the batch step (the marginals of the
+        batch optimum stay Cholesky: gtsam's Python Marginals has no QR option; iSAM2's are the fallback).
         Cholesky squares the condition number; QR does not. Victoria Park bearing-only needs QR: 3900 poses
         of dead reckoning pass before the first landmark triangulates (bearing sigma 0.2 rad), and that
         landmark's loop closure across the long, unanchored chain makes iSAM2's Cholesky meet a
@@ -130,6 +131,11 @@ class SlamParams:
     prune_max_outlier_fraction : float
         gtsam, auto association: a landmark with more inconsistent sightings than this fraction is
         dropped (most likely several trees merged), and the batch step is run again without it.
+    outlier_rounds : int
+        gtsam, auto association, at ``finalize``: rounds of removing the inconsistent sightings (whitened
+        residual > ``prune_outlier_sigma`` at the batch optimum) of the landmarks that are kept, each
+        followed by the batch step again. Huber only down-weights a wrong association linearly; a
+        sighting of another tree or a false alarm that joined a track keeps pulling. 0: none.
     """
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -151,6 +157,7 @@ class SlamParams:
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
     prune_max_outlier_fraction: float = 0.5
+    outlier_rounds: int = 0
 
     def __post_init__(self):
         if not isinstance(self.odometry, OdometryNoise):
@@ -169,6 +176,8 @@ class SlamParams:
             raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
         if self.factorization not in ("CHOLESKY", "QR"):
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
+        if int(self.outlier_rounds) < 0:
+            raise ValueError(f"SlamParams.outlier_rounds: expected an integer >= 0, got {self.outlier_rounds}")
         for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")

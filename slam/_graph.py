@@ -10,7 +10,8 @@ import gtsam
 from gtsam.symbol_shorthand import L, X
 
 from slam._association import Associator
-from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
+from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
+                           strip_range)
 
 __all__ = ["GraphSlam"]
 
@@ -82,6 +83,7 @@ class GraphSlam:
         self._batch_graph = None
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
+        self.outlier_sightings_removed = 0              # sightings cut by finalize() (outlier_rounds)
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
@@ -216,33 +218,70 @@ class GraphSlam:
 
     def _prune(self, lm):
         """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
-        their factors, and run the batch step again without them."""
-        vals = self._batch
-        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
-        lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
-        sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
-        drop = landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=True)
-        if not drop:
-            return
-        keys = {L(lid) for lid in drop}
-        graph = gtsam.NonlinearFactorGraph()
-        old = self._batch_graph
-        for i in range(old.size()):
-            f = old.at(i)
-            if f is None or any(k in keys for k in f.keys()):
-                continue
-            graph.add(f)
-        initial = gtsam.Values(vals)
-        for k in keys:
-            initial.erase(k)
-        self._batch_graph = graph
-        self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
-        for lid in drop:
-            self._landmarks.discard(lid)
-            self.n_obs.pop(lid, None)
-            for _, _, serial in self._sightings.pop(lid, []):
-                self.assignments.pop(serial, None)
-        self.pruned.extend(drop)
+        their factors, and run the batch step again without them; then (``outlier_rounds``) remove the
+        inconsistent sightings of the kept landmarks and run the batch step again, round by round.
+
+        Notes
+        -----
+        1. Residuals at the batch optimum: a sighting is inconsistent when its whitened residual
+           |z - h(x_k, l_j)| / sigma exceeds ``prune_outlier_sigma``.
+        2. Landmarks: :func:`slam._backend.landmarks_to_prune` (too few inliers, no baseline, mostly
+           outliers) lose all their factors.
+        3. Each round: the factors of the inconsistent sightings of the other landmarks go (their
+           observations become unassigned); batch LM again from the previous optimum. A landmark left
+           with too few sightings is then dropped by step 2 of the next round.
+        """
+        rounds = int(self.params.outlier_rounds)
+        for r in range(rounds + 1):
+            vals = self._batch
+            poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+            lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
+            sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
+            drop = landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=True)
+            cut = {}                                             # lid -> steps of the sightings removed
+            if r > 0:
+                for lid, s in sightings.items():
+                    if lid in drop or not s:
+                        continue
+                    res = sighting_residuals(poses, lms[lid], s)
+                    bad = {s[n][0] for n in np.flatnonzero(res > self.params.prune_outlier_sigma)}
+                    if bad:
+                        cut[lid] = bad
+            if not drop and not cut:
+                return
+            keys = {L(lid) for lid in drop}
+            pairs = {(X(k), L(lid)) for lid, ks in cut.items() for k in ks}
+            graph = gtsam.NonlinearFactorGraph()
+            old = self._batch_graph
+            for i in range(old.size()):
+                f = old.at(i)
+                if f is None:
+                    continue
+                fk = tuple(f.keys())
+                if any(k in keys for k in fk) or (len(fk) == 2 and fk in pairs):
+                    continue
+                graph.add(f)
+            initial = gtsam.Values(vals)
+            for k in keys:
+                initial.erase(k)
+            self._batch_graph = graph
+            self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
+            for lid in drop:
+                self._landmarks.discard(lid)
+                self.n_obs.pop(lid, None)
+                for _, _, serial in self._sightings.pop(lid, []):
+                    self.assignments.pop(serial, None)
+            self.pruned.extend(drop)
+            for lid, ks in cut.items():
+                keep = []
+                for k, o, serial in self._sightings[lid]:
+                    if k in ks:
+                        self.assignments.pop(serial, None)
+                    else:
+                        keep.append((k, o, serial))
+                self._sightings[lid] = keep
+                self.n_obs[lid] = len(keep)
+                self.outlier_sightings_removed += len(ks)
 
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""

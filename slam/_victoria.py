@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["VictoriaPark", "load_victoria", "victoria_graph", "reference_solution", "graph_error",
-           "fill_missing_landmarks", "victoria_params",
+           "fill_missing_landmarks", "victoria_params", "reference_residuals",
            "run_victoria", "association_score"]
 
 
@@ -254,6 +254,27 @@ def reference_solution(data: VictoriaPark, cache_dir=None, progress: bool = Fals
     return poses, lms, error, isam_error
 
 
+VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
+VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
+
+
+def reference_residuals(data: VictoriaPark, poses, landmarks: dict):
+    """Bearing and range residuals z - h(x_k, l_j) of every observation at a solution.
+
+    Returns
+    -------
+    bearing : ndarray (rad, wrapped); range : ndarray (m)
+    """
+    from slam._association import predict_observation
+    rb, rr = [], []
+    for k, lst in enumerate(data.observations):
+        for j, b, r, sb, sr in lst:
+            zhat, _, _ = predict_observation(poses[k], landmarks[j], True)
+            rb.append(math.atan2(math.sin(b - zhat[0]), math.cos(b - zhat[0])))   # wrapped bearing residual
+            rr.append(r - zhat[1])
+    return np.array(rb), np.array(rr)
+
+
 def association_score(file_ids, assigned):
     """How the back end's landmarks relate to the file's trees.
 
@@ -297,11 +318,23 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     so few residuals are outliers, and the final error is judged on the plain Gaussian graph, whose
     optimum a tighter kernel would move (1.345 left the error 0.8 % above the reference, 3.0 leaves it
     0.1 % above). Bearing-only uses QR factorisation (``SlamParams.factorization``): see there.
+
+    Auto association gates with its own noise (``AssociationParams.gate_sigma_*``), the RMS of the
+    residuals at the reference solution, rounded up: :func:`reference_residuals` gives bearing 0.048 rad,
+    range 0.237 m (the file states 0.2 rad and 0.63 m), and sets ambiguous sightings aside
+    (``reject_ambiguous``). Victoria Park has no held-out part: these two values were set once from the
+    residuals, not tuned on the score.
     """
     from slam._association import AssociationParams
     from slam._backend import SlamParams
+    gate = {}
+    if association == "auto":
+        # association noise from the residuals at the reference solution (not the file's 0.2 rad / 0.63 m):
+        # bearing RMS 0.048 rad (robust sigma 0.033), range RMS 0.237 m (robust 0.14), rounded up
+        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
+                    gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
     ap = AssociationParams(mode=association, max_range_m=25.0,
-                           min_views_range=1 if association == "known" else 2, gate_probability=0.99)
+                           min_views_range=1 if association == "known" else 2, gate_probability=0.99, **gate)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
                       relinearize_threshold=0.1, factorization="QR" if bearing_only else "CHOLESKY")

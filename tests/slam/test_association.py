@@ -33,3 +33,110 @@ def test_qr_and_cholesky_factorisations_give_the_same_estimate():
 def test_unknown_factorisation_is_rejected():
     with pytest.raises(ValueError, match="factorization: expected 'CHOLESKY' or 'QR'"):
         SlamParams(factorization="LU")
+
+
+SB = math.radians(0.5)
+
+
+def _b(pose, xy, sigma=SB, rng=None, landmark_id=None, with_range=False, sigma_range=0.3):
+    """Bearing (and range) of a point from a pose, optionally noisy."""
+    z, _, _ = predict_observation(pose, xy, with_range=with_range)
+    b = float(z[0]) + (rng.normal(0, SB) if rng is not None else 0.0)
+    if with_range:
+        r = float(z[1]) + (rng.normal(0, 0.05) if rng is not None else 0.0)
+        return Observation(b, sigma, r, sigma_range, landmark_id)
+    return Observation(b, sigma, landmark_id=landmark_id)
+
+
+def test_gate_sigma_keeps_two_close_trees_apart_and_factors_keep_the_stated_sigma():
+    """Range-bearing sightings whose stated bearing sigma (0.2 rad, as Victoria Park's) is 40x the real
+    noise, one tree per frame (as in Victoria Park's file): two trees 1.5 m apart at 10 m range are merged
+    with the stated sigma as gate noise and kept apart with gate_sigma_bearing_rad = 0.01 rad (and the
+    landmark covariances scaled to it); the graph's factors keep the stated sigma."""
+    trees = np.array([[10.0, 0.0], [10.0, 1.5]])
+    counts = {}
+    for gate in (None, 0.01):
+        rng = np.random.default_rng(7)
+        ap = AssociationParams(mode="auto", min_views_range=2, gate_sigma_bearing_rad=gate,
+                               gate_sigma_range_m=0.1 if gate else None, gate_scale_landmark_cov=True)
+        b = make_backend("gtsam", SlamParams(association=ap, use_range=True))
+        pose = np.zeros(3)
+        truth = {}
+        for k in range(30):
+            if k:
+                b.predict([0.1, 0.0, 0.0])
+                pose = compose(pose, [0.1, 0.0, 0.0])
+            i = k % 2
+            lid, = b.update([_b(pose, trees[i], sigma=0.2, rng=rng, with_range=True, sigma_range=0.6)])
+            if lid is not None:
+                truth.setdefault(lid, set()).add(i)
+        b.finalize()
+        counts[gate] = truth
+        if gate is not None:
+            sig = {o.sigma_bearing for s in b._sightings.values() for _, o, _ in s}
+            assert sig == {0.2}, f"factor bearing sigmas {sig}, expected the stated {{0.2}}"
+    print(counts)
+    assert any(len(v) > 1 for v in counts[None].values()), f"stated sigma as gate: expected a merge, {counts[None]}"
+    assert len(counts[0.01]) == 2 and all(len(v) == 1 for v in counts[0.01].values()), \
+        f"gate sigma 0.01 rad: expected two pure landmarks, got {counts[0.01]}"
+
+
+def _mapped(xy, P=np.eye(2) * 0.5):
+    return (np.asarray(xy, dtype=float), P, np.zeros((3, 2)))
+
+
+def test_observation_inside_two_gates_is_set_aside_with_reject_ambiguous():
+    """Two mapped landmarks 1 degree apart in bearing with loose covariances: a bearing between them gates
+    both; with reject_ambiguous it is neither matched nor kept for a candidate track."""
+    lms = {0: _mapped([10.0, 0.0]), 1: _mapped([10.0, 10.0 * math.tan(math.radians(1.0))])}
+    o = Observation(math.radians(0.5), SB)
+    for amb, expect in ((False, 1), (True, 0)):
+        from slam._association import Associator
+        A_ = Associator(AssociationParams(mode="auto", reject_ambiguous=amb))
+        res = A_.associate(0, np.zeros(3), np.eye(3) * 1e-6, lms, [o])
+        got = len(res.matches) + len(res.pending)
+        assert len(res.matches) == expect, f"reject_ambiguous={amb}: matches {res.matches}, expected {expect}"
+        if amb:
+            assert got == 0 and A_.ambiguous_observations == 1, (res, A_.ambiguous_observations)
+
+
+def test_epipolar_constraint_refuses_a_bearing_off_the_image_of_the_first_ray():
+    """A single sighting at 17 degrees to the left; after 0.3 m forward the bearing of any point on that ray
+    grows. A bearing 2 degrees smaller is off the ray's image: refused with epipolar_candidates, taken
+    by the symmetric window without; the true next bearing is taken by both."""
+    from slam._association import Associator
+    tree = np.array([8.0, 2.5])
+    p0, p1 = np.zeros(3), np.array([0.3, 0.0, 0.0])
+    true1 = _b(p1, tree)
+    wrong1 = Observation(_b(p0, tree).bearing - math.radians(2.0), SB)
+    for epi in (False, True):
+        for o1, name in ((true1, "true"), (wrong1, "off the ray")):
+            a = Associator(AssociationParams(mode="auto", epipolar_candidates=epi))
+            a.associate(0, p0, np.zeros((3, 3)), {}, [_b(p0, tree)])
+            a.associate(1, p1, np.zeros((3, 3)), {}, [o1])
+            joined = a.n_candidates == 1
+            expect = name == "true" or not epi
+            assert joined == expect, f"epipolar={epi}, {name} bearing: joined {joined}, expected {expect}"
+
+
+def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
+    """gtsam, own association on a small world with 30 % false alarms: after the batch step some kept
+    landmarks have sightings more than 3 sigma off (wrong associations Huber only down-weights); with
+    outlier_rounds = 2 fewer remain, and the removed ones are no longer assigned."""
+    from slam._backend import sighting_residuals
+    w = small_world(3, spurious_fraction=0.3, p_miss=0.1, odometry_translation_fraction=0.03,
+                    odometry_rotation_deg_per_m=2.0)
+    bad = {}
+    for rounds in (0, 2):
+        p = SlamParams(association=AssociationParams(mode="auto", max_range_m=15.0),
+                       initial_pose=tuple(w.poses[0]), outlier_rounds=rounds)
+        b = run_world(w, "gtsam", "auto", params=p)
+        est = b.estimate()
+        n = 0
+        for lid, s in b._sightings.items():
+            res = sighting_residuals(est.poses, est.landmarks[lid][0], [(k, o) for k, o, _ in s])
+            n += int(np.sum(res > p.prune_outlier_sigma))
+        bad[rounds] = (n, b.outlier_sightings_removed, len(b.assignments))
+    print(bad)
+    assert bad[0][0] > 0, f"expected some inconsistent sightings without the rounds, got {bad[0]}"
+    assert bad[2][1] > 0 and bad[2][0] < bad[0][0], f"rounds=2: {bad[2]}, without: {bad[0]}"

@@ -69,3 +69,17 @@ def test_qr_factorisation_solves_the_long_chain_that_cholesky_cannot():
     isam.update(graph, values)
     est = isam.calculateEstimate()
     assert np.all(np.isfinite(np.asarray(est.atPoint2(L(3953))))), est.atPoint2(L(3953))
+
+
+def test_auto_gate_noise_is_the_residual_rms_at_the_reference():
+    """The association noise victoria_params uses in auto mode is the RMS of the residuals at the
+    reference solution, rounded up (at most 10 % above), not the file's stated sigmas."""
+    from slam._victoria import reference_residuals, victoria_params
+    d = load_victoria()
+    poses, lms, _, _ = reference_solution(d)
+    rb, rr = reference_residuals(d, poses, lms)
+    a = victoria_params("auto").association
+    for name, got, rms in (("bearing", a.gate_sigma_bearing_rad, np.sqrt(np.mean(rb ** 2))),
+                           ("range", a.gate_sigma_range_m, np.sqrt(np.mean(rr ** 2)))):
+        assert rms <= got <= 1.1 * rms, f"{name}: gate sigma {got}, residual RMS {rms}"
+    assert victoria_params("known").association.gate_sigma_bearing_rad is None
