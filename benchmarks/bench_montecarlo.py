@@ -68,9 +68,17 @@ def limit_ate(w) -> float:
     return ate_rmse(est, w.poses)
 
 
-def run_backend(w, name, mode, params_kw=None, drift=False):
+# "/init": landmark insertion for this world's odometry (1 degree per metre): heading slack of the candidate
+# triangulation 0.01 rad/m (default 0.003), 2 degrees of parallax and 5 m sigma (defaults 5 and 1.5; the limit
+# keeps landmarks with 2 degrees). Tuned on seeds 0..9 with known association (1.74x -> 1.07x the limit); with
+# the own association it was worse there (6.3x -> 9.0x), so it is not the default.
+INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_per_m=0.01)
+
+
+def run_backend(w, name, mode, params_kw=None, drift=False, init=False):
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift)
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift,
+                           **(INIT if init else {}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
                     ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
     b = make_backend(name, sp)
@@ -93,7 +101,8 @@ def main(argv=None):
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
                     help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
-                         "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5)")
+                         "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
+                         "(gtsam/known/init) the landmark insertion settings INIT")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -104,7 +113,7 @@ def main(argv=None):
         for c in a.configs:
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode, drift="drift" in extra)
+            ate, nees, dt, nl = run_backend(w, name, mode, drift="drift" in extra, init="init" in extra)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
