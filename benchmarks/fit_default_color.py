@@ -3,7 +3,8 @@
 Thesis section 2.2.1: a Gaussian mixture in RGB, EM from k-means, K by MDL (Eq. 2.6). Training pixels:
 the trunk pixels of the even-numbered cherry photographs (``../shared/data/cherry``, odd K held out)
 and the trunk pixels (``masks/``, tree_id + 1 > 0) of every ``--every``-th frame of simulator runs of
-TUNING seeds only (seed 1 of every built-in scene; the figures in the README are reported on seed 2),
+TUNING seeds only (the shipped model: seeds 1, 4 and 5 of every built-in scene; the figures in the README
+are reported on seeds 2 and 3),
 each image 5x5 median filtered as in section 2.2.1. The two sources are subsampled to fixed numbers
 of pixels (``--cherry-pixels``, ``--sim-pixels``), so that the ratio is chosen, not the data's sizes.
 

@@ -127,7 +127,12 @@ class DetectorParams:
         contour end are trimmed as well (0: off).
     trim_relative : float
         ``relative`` of ``trim_contour_ends``: a row differs only if its difference is also at least
-        this fraction of the contour's median difference in the same map (0: off).
+        this fraction of the contour's median difference in the same map (0: off). Default 0.15, the
+        smallest that keeps the drawn bars of the unit test within 3 px with the shipped colour model
+        (0.1 leaves the occluded bar's base 3.04 px off); tuning runs (park, forest, lowcontrast,
+        seeds 1, 4, 5, every 8th frame, edgeflow, with ``trim_min_piece`` 8) recall / false alarm /
+        clean 0.718 / 0.099 / 0.707 (both rules off), 0.723 / 0.107 / 0.705 (0.1), 0.723 / 0.098 /
+        0.695 (0.2), 0.728 / 0.092 / 0.641 (0.3).
     working_width : int or None
         Width (pixels) at which the detector works; the image is resized to it, keeping the aspect
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
