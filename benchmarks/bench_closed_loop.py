@@ -40,7 +40,7 @@ def _sim(scene, out: Path, frames, seed):
 
 def part_park(args):
     from slam._closed_loop import LoopParams, closed_loop
-    from slam._report import metrics_table, write_report
+    from slam._report import landmark_errors, metrics_table, write_report
 
     out = Path(args.out)
     run, render_s = _sim("park", out / f"park_s{args.seed}_{args.frames}", args.frames, args.seed)
@@ -59,6 +59,8 @@ def part_park(args):
            "gtsam_map_rmse_m": g["map_rmse_m"], "gtsam_spurious": g["spurious_landmarks"],
            "gtsam_landmarks": g["landmarks"], "trees_seen": g["trees_seen"], "trees_mapped": g["trees_mapped"],
            "ekf_map_rmse_m": e["map_rmse_m"], "ekf_spurious": e["spurious_landmarks"],
+           "gtsam_worst_landmarks": landmark_errors(run, det.backends["gtsam"])[:6],
+           "limit_worst_landmarks": landmark_errors(run, lim.backends["gtsam"])[:3],
            "detector": det.detector_score,
            "render_s_per_frame": render_s / run.n_frames,
            "loop_s_per_frame_after_render": loop_s / run.n_frames,

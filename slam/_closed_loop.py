@@ -58,6 +58,16 @@ class LoopParams:
         simulator's noise is zero for a step of zero length, a filter must never be told that.
     final_batch : bool
         gtsam: batch Levenberg-Marquardt at the end of the run.
+    bearing_only_min_parallax_deg : float or None
+        gtsam, bearing-only runs: the parallax a candidate track needs before it becomes a landmark,
+        degrees, in place of the associator's 5 (None: the associator's). A camera looking ahead sees a
+        tree at 8-30 m over at most 4-15 degrees of parallax per pass (``park``, seed 1), and the pass
+        ends when the tree leaves the field of view, so at 5 degrees 8 of 20 trees never entered the map
+        even with true bases and true ids. gtsam re-solves every landmark in its batch step, so a landmark
+        that enters loose is fixed later. Measured with edgeflow on ``park`` (600 frames), gtsam ATE at
+        5 / 4 / 3 / 2 degrees: 0.58 / 0.29 / 0.14 / 0.15 m on seed 1, 0.10 / 0.10 / 0.06 / 0.68 m on seed 3
+        (odometry 0.59 and 0.75 m). The EKF keeps 5 degrees: it linearises a landmark once, at the point
+        it enters with, and at 3 degrees went from 0.55 to 0.94 m on seed 1 (1.45 to 0.58 m on seed 3).
     """
 
     detector: str = "edgeflow"
@@ -70,8 +80,13 @@ class LoopParams:
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4
     final_batch: bool = True
+    bearing_only_min_parallax_deg: float | None = 3.0
 
     def __post_init__(self):
+        if self.bearing_only_min_parallax_deg is not None and not (
+                math.isfinite(self.bearing_only_min_parallax_deg) and self.bearing_only_min_parallax_deg > 0):
+            raise ValueError(f"bearing_only_min_parallax_deg: expected a positive angle in degrees or None, "
+                             f"got {self.bearing_only_min_parallax_deg}")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
         bad = [b for b in self.backends if b not in BACKENDS]
@@ -307,6 +322,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     tree_ids = [int(t.tree_id) for t in tree_rows]
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
     assoc = AssociationParams(mode="known") if known else AssociationParams()
+    if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
+        assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
     sp = SlamParams(association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
                     final_batch=params.final_batch, use_range=params.observation.use_range)
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
@@ -329,10 +346,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         if known:   # false alarms of the oracle carry no id: in known mode they are not handed over
             keep = [j for j, t in enumerate(ids) if t is not None]
             bases, ids = det.bases[keep], [ids[j] for j in keep]
-            widths = None
+            trunks = None if det.trunks is None else [det.trunks[j] for j in keep]
         else:
-            bases = det.bases
-            widths = None if det.trunks is None else [base_width_px(t) for t in det.trunks]
+            bases, trunks = det.bases, det.trunks
+        widths = None if trunks is None else [base_width_px(t) for t in trunks]
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
         backend.update(obs)

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["metrics_table", "write_report", "plot_trajectories", "plot_position_error", "plot_frame_strip"]
+__all__ = ["metrics_table", "landmark_errors", "landmark_table", "write_report", "plot_trajectories",
+           "plot_position_error", "plot_frame_strip"]
 
 _COLOURS = {"truth": "black", "odometry": "tab:gray", "ekf": "tab:blue", "gtsam": "tab:red"}
 
@@ -47,6 +48,62 @@ def metrics_table(result) -> str:
     lines += ["", "Time per stage (median ms per frame): "
               + ", ".join(f"{k.replace('_ms_per_frame', '')} {_fmt(v, 1)}" for k, v in t.items()
                           if k.endswith("_ms_per_frame")) + "."]
+    return "\n".join(lines)
+
+
+def landmark_errors(run, backend_run) -> list[dict]:
+    """Every mapped landmark of one back end with the tree it was matched to and its error, worst first.
+
+    Parameters
+    ----------
+    run : sim.Run
+        Ground truth (trees).
+    backend_run : BackendRun
+        One back end's result (``landmarks``, ``match`` from ``slam.evaluate_run``, ``n_obs``).
+
+    Returns
+    -------
+    list of dict
+        Keys landmark_id, tree_id (the matched tree, None for a spurious landmark), nearest_tree_id,
+        error_m (to the matched tree, else to the nearest one), n_obs, sigma_m (major-axis standard
+        deviation of the landmark's covariance). Sorted by error_m, largest first: the landmarks that make
+        the map RMSE.
+    """
+    trees = [t for t in run.trees if t.kind == "tree"]
+    if not trees:
+        return []
+    T = np.array([[t.x, t.y] for t in trees], dtype=float)
+    ids = [int(t.tree_id) for t in trees]
+    by_id = dict(zip(ids, T))
+    rows = []
+    for lid, (xy, cov) in backend_run.landmarks.items():
+        xy = np.asarray(xy, dtype=float)
+        d = np.hypot(*(T - xy).T)
+        j = int(np.argmin(d))
+        tid = backend_run.match.get(lid)
+        err = float(np.hypot(*(by_id[tid] - xy))) if tid is not None else float(d[j])
+        sig = float(math.sqrt(max(np.linalg.eigvalsh(np.asarray(cov, dtype=float)).max(), 0.0)))
+        rows.append({"landmark_id": int(lid), "tree_id": None if tid is None else int(tid),
+                     "nearest_tree_id": ids[j], "error_m": err, "n_obs": int(backend_run.n_obs.get(lid, 0)),
+                     "sigma_m": sig})
+    rows.sort(key=lambda r: -r["error_m"])
+    return rows
+
+
+def landmark_table(run, result, n: int = 8) -> str:
+    """Markdown table of the ``n`` worst landmarks of each back end (:func:`landmark_errors`)."""
+    lines = []
+    for name, r in result.backends.items():
+        rows = landmark_errors(run, r)
+        lines += [f"Worst landmarks of `{name}` ({len(rows)} mapped; error to the matched tree, or to the "
+                  "nearest tree for a spurious one):", "",
+                  "| landmark | tree | error (m) | 1-sigma (m) | sightings |", "|---|---|---|---|---|"]
+        for row in rows[:n]:
+            tree = (str(row["tree_id"]) if row["tree_id"] is not None
+                    else f"spurious (nearest {row['nearest_tree_id']})")
+            lines.append(f"| {row['landmark_id']} | {tree} | {row['error_m']:.2f} | {row['sigma_m']:.2f} | "
+                         f"{row['n_obs']} |")
+        lines.append("")
     return "\n".join(lines)
 
 
@@ -164,6 +221,7 @@ def write_report(run, result, out_dir=None) -> Path:
         "",
         metrics_table(result),
         "",
+        landmark_table(run, result),
         "![trajectories](trajectory.png)",
         "",
         "![position error](position_error.png)",

@@ -102,3 +102,32 @@ def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
 def test_loop_default_moves_real_detector_ranges_to_the_axis():
     p = LoopParams()
     assert p.observation.use_range and p.observation.range_to_axis, p.observation
+
+
+def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypatch):
+    """gtsam bearing-only runs take LoopParams.bearing_only_min_parallax_deg; the EKF and ranged runs keep
+    the associator's default."""
+    import slam._closed_loop as cl
+    from slam._association import AssociationParams
+    from slam._observations import ObservationParams
+    from slam._oracle import OracleParams
+
+    seen = {}
+    real = cl.make_backend
+
+    def spy(name, sp, landmark_ids=None):
+        seen[(name, sp.use_range)] = sp.association.min_parallax_deg
+        return real(name, sp, landmark_ids=landmark_ids)
+
+    monkeypatch.setattr(cl, "make_backend", spy)
+    default = AssociationParams().min_parallax_deg
+    for use_range in (False, True):
+        p = LoopParams(detector="oracle", oracle=OracleParams(), bearing_only_min_parallax_deg=2.5,
+                       observation=ObservationParams(use_range=use_range))
+        dets, _ = detect_run(small_run, p, None, progress=False)
+        for name in ("gtsam", "ekf"):
+            cl.run_backend(name, small_run, dets, p, progress=False)
+    want = {("gtsam", False): 2.5, ("ekf", False): default, ("gtsam", True): default, ("ekf", True): default}
+    assert seen == want, (seen, want)
+    with pytest.raises(ValueError, match="bearing_only_min_parallax_deg"):
+        LoopParams(bearing_only_min_parallax_deg=-1.0)
