@@ -2,7 +2,7 @@
 
 1. ``park``, N frames (default 600) at 640x480: edgeflow + gtsam and EKF against the limit of the same
    run (oracle detector, no noise, known association, gtsam with the final batch step) and against
-   odometry alone; map RMSE, spurious landmarks.
+   odometry alone; map RMSE, spurious landmarks, the worst landmarks; the same detections bearing-only.
 2. ``forest`` with its revisit: the online (not smoothed) gtsam position error just before the robot
    comes back to where it has been, and after it re-observes those trunks.
 3. Time per frame of the whole loop, rendering included.
@@ -39,7 +39,9 @@ def _sim(scene, out: Path, frames, seed):
 
 
 def part_park(args):
-    from slam._closed_loop import LoopParams, closed_loop
+    from dataclasses import replace
+
+    from slam._closed_loop import LoopParams, closed_loop, run_backend
     from slam._report import landmark_errors, metrics_table, write_report
 
     out = Path(args.out)
@@ -51,6 +53,9 @@ def part_park(args):
     lim = closed_loop(run, LoopParams(detector="oracle", association="known", backends=("gtsam",)),
                       out / f"park_s{args.seed}_limit", progress=False)
     g, e, L = det.backends["gtsam"].metrics, det.backends["ekf"].metrics, lim.backends["gtsam"].metrics
+    # bearing-only on the same detections (not the product's default; the study of issue 6)
+    bo_params = LoopParams(detector="edgeflow", observation=replace(LoopParams().observation, use_range=False))
+    bo = {name: run_backend(name, run, det.detections, bo_params, progress=False).metrics for name in ("gtsam", "ekf")}
     res = {"scene": "park", "seed": args.seed, "frames": run.n_frames,
            "edgeflow_gtsam_ate_m": g["ate_rmse_m"], "edgeflow_ekf_ate_m": e["ate_rmse_m"],
            "limit_ate_m": L["ate_rmse_m"], "odometry_ate_m": g["odometry_ate_rmse_m"],
@@ -61,6 +66,10 @@ def part_park(args):
            "ekf_map_rmse_m": e["map_rmse_m"], "ekf_spurious": e["spurious_landmarks"],
            "gtsam_worst_landmarks": landmark_errors(run, det.backends["gtsam"])[:6],
            "limit_worst_landmarks": landmark_errors(run, lim.backends["gtsam"])[:3],
+           "bearing_only_gtsam_ate_m": bo["gtsam"]["ate_rmse_m"], "bearing_only_ekf_ate_m": bo["ekf"]["ate_rmse_m"],
+           "bearing_only_gtsam_map_rmse_m": bo["gtsam"]["map_rmse_m"],
+           "bearing_only_gtsam_trees_mapped": bo["gtsam"]["trees_mapped"],
+           "bearing_only_gtsam_spurious": bo["gtsam"]["spurious_landmarks"],
            "detector": det.detector_score,
            "render_s_per_frame": render_s / run.n_frames,
            "loop_s_per_frame_after_render": loop_s / run.n_frames,
