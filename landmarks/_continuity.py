@@ -163,11 +163,12 @@ def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
 def _label_map(contours: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
     """Boolean image marking the pixels of all contours (the collision map of 2.6.2)."""
     lm = np.zeros(shape, dtype=bool)
+    if not contours:
+        return lm
     H, W = shape
-    for i, c in enumerate(contours):
-        ci = np.round(c).astype(np.int64)
-        ok = (ci[:, 0] >= 0) & (ci[:, 0] < W) & (ci[:, 1] >= 0) & (ci[:, 1] < H)
-        lm[ci[ok, 1], ci[ok, 0]] = True
+    ci = np.round(np.concatenate(contours, axis=0)).astype(np.int64)  # all contours at once
+    ok = (ci[:, 0] >= 0) & (ci[:, 0] < W) & (ci[:, 1] >= 0) & (ci[:, 1] < H)
+    lm[ci[ok, 1], ci[ok, 0]] = True
     return lm
 
 

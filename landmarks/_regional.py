@@ -228,9 +228,11 @@ def _band_pixels(c: np.ndarray, s: int, h: int, wd: int, o: int, w: int, occupie
     keep = alive & (k[None, :] > o) & ~own_k
     if not keep.any():
         return np.zeros((0, 2), np.int64)
-    pts = np.stack([U[keep], V[keep]], axis=1)
-    idx = np.unique(pts[:, 1] * wd + pts[:, 0])  # unique, sorted by v then u (1-D: faster than axis=0)
-    return np.stack([idx % wd, idx // wd], axis=1).astype(np.int64)
+    # unique pixels sorted by v then u: mark them in the (h, wd) window and read it back row-major
+    own[:] = False
+    own[V[keep], U[keep]] = True
+    vs, us = np.nonzero(own)
+    return np.stack([us, vs], axis=1).astype(np.int64)
 
 
 @dataclass(frozen=True)
