@@ -119,6 +119,26 @@ class SlamParams:
         EKF went from 0.28 to 0.14 m ATE with the oracle and 0.3 false alarms per frame (300 frames), but
         from 0.26 to 0.30 m with edgeflow (640 px) and from 0.24 to 1.63 m, 8 spurious landmarks, with
         edgeflow at 320 x 240 and a noisier gyro, where its tracks took in biased bases.
+    ekf_clone_window_steps : int or None
+        EKF: the pose of each frame with a sighting held in a candidate track is cloned into the state and
+        kept this many steps, so that a promoted landmark is initialised from all its sightings with the
+        right correlations (:meth:`slam._ekf.SlamEKF.add_landmark_from_sightings`); 0 inserts it with its
+        triangulation covariance relative to the current pose, the old way, which made the filter
+        overconfident. None (default): 60 with known association, 0 with auto association. Measured on
+        the 2-D Monte Carlo, seeds 0-9, with ``ekf_max_relative_sigma_fraction`` 0.1: known association
+        mean ATE 3.27 -> 1.15 m, mean pose NEES 44 -> 3.4; auto association 2.62 -> 1.87 m, but on the
+        small world of ``tests/slam/test_backends.py`` (auto, seeds 1-4) it lost the loop on seed 1
+        (0.34 -> 0.61 m, odometry 0.61 m), so auto keeps the old way until the association is settled.
+        Candidate tracks rarely live longer than their 40-step timeout; 100 gave the same as 60.
+    ekf_init_iterations : int
+        EKF: relinearisations of that initialisation (an iterated update; 1 = plain EKF).
+    ekf_max_relative_sigma_fraction : float or None
+        EKF: a matched sighting of a landmark whose position relative to the robot is more uncertain than
+        this fraction of its range (sigma_rel > f r) gets R (sigma_rel / (f r))^8: a first-order update
+        about a point that close, relative to its uncertainty, is overconfident (:class:`slam._ekf.EkfSlam`,
+        Notes). None (default): 0.1 with known association, no inflation (inf) with auto association.
+        Tuned on the 2-D Monte Carlo seeds 0-9, known association, mean pose NEES: 0.1: 3.4, 0.2: 8.4,
+        none: 7.4.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -153,6 +173,9 @@ class SlamParams:
     factorization: str = "CHOLESKY"
     ekf_max_init_sigma_m: float = 1.5
     ekf_drift_model: bool = False
+    ekf_clone_window_steps: int | None = None
+    ekf_init_iterations: int = 5
+    ekf_max_relative_sigma_fraction: float | None = None
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -178,7 +201,13 @@ class SlamParams:
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         if int(self.outlier_rounds) < 0:
             raise ValueError(f"SlamParams.outlier_rounds: expected an integer >= 0, got {self.outlier_rounds}")
-        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations"):
+        if self.ekf_clone_window_steps is not None and int(self.ekf_clone_window_steps) < 0:
+            raise ValueError(f"SlamParams.ekf_clone_window_steps: expected None or an integer >= 0, got "
+                             f"{self.ekf_clone_window_steps}")
+        if self.ekf_max_relative_sigma_fraction is not None and not self.ekf_max_relative_sigma_fraction > 0:
+            raise ValueError(f"SlamParams.ekf_max_relative_sigma_fraction: expected None or > 0 (math.inf: "
+                             f"never inflate R), got {self.ekf_max_relative_sigma_fraction}")
+        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
 

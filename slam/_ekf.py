@@ -1,6 +1,8 @@
 """EKF-SLAM on filterpy's ExtendedKalmanFilter: robot pose and landmark positions in one state.
 
-State x = [x, y, theta, l1x, l1y, l2x, l2y, ...] (metres, radians), covariance P over all of it.
+State x = [x, y, theta, l1x, l1y, l2x, l2y, ..., c1x, c1y, c1theta, ...] (metres, radians), covariance P
+over all of it: the robot pose, the mapped landmarks and clones of the poses at which sightings of
+not-yet-mapped landmarks were made (stochastic cloning, used to initialise those landmarks consistently).
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from slam._association import Associator, predict_observation
+from slam._association import Associator, Ray, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF"]
@@ -25,6 +27,11 @@ class SlamEKF(ExtendedKalmanFilter):
     the last update. ``predict_odometry`` and ``update_landmarks`` replace filterpy's dense ``predict`` and
     ``update``, which cost O(n^3) per call on an n-dimensional state; these exploit the sparsity of F and H
     and cost O(n^2), the same equations.
+
+    Besides the landmarks (``index``: id -> column) the state may hold clones of past robot poses
+    (``clones``: step -> column of its x): static copies x_c = x_r made at that step, whose correlations
+    with the rest of the state the filter keeps, so that sightings made from them can be used later
+    (:meth:`add_landmark_from_sightings`).
     """
 
     def __init__(self, pose0, P0):
@@ -32,6 +39,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.x = np.asarray(pose0, dtype=float).reshape(3, 1).copy()
         self.P = np.asarray(P0, dtype=float).copy()
         self.index = {}                                    # landmark id -> column of l_x in x
+        self.clones = {}                                   # step -> column of the cloned pose's x
 
     @property
     def n(self) -> int:
@@ -50,7 +58,8 @@ class SlamEKF(ExtendedKalmanFilter):
 
         Notes
         -----
-        1. x_r' = f(x_r, u): t' = t + R(theta) [dx, dy]^T, theta' = wrap(theta + dtheta); landmarks static.
+        1. x_r' = f(x_r, u): t' = t + R(theta) [dx, dy]^T, theta' = wrap(theta + dtheta); landmarks and
+           pose clones static.
         2. F = df/dx_r = [[1, 0, -s dx - c dy], [0, 1, c dx - s dy], [0, 0, 1]], G = df/du = diag(R(theta), 1).
         3. Q = G Q_u G^T.
         4. P_rr' = F P_rr F^T + Q; P_rm' = F P_rm (the pose-map cross-covariances move with the pose);
@@ -77,6 +86,52 @@ class SlamEKF(ExtendedKalmanFilter):
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
 
+    def update_residual(self, y, R, H_small, cols) -> float:
+        """One EKF update given the innovation: H is zero outside the columns ``cols``.
+
+        Parameters
+        ----------
+        y : ndarray, shape (m,)
+            Innovation z - h(x) (angles already wrapped).
+        R : ndarray, shape (m, m)
+            Measurement covariance.
+        H_small : ndarray, shape (m, k)
+            dh/dx restricted to the columns ``cols``.
+        cols : ndarray of int, shape (k,)
+            Those columns' indices in the state.
+
+        Returns
+        -------
+        float
+            The normalised innovation squared y^T S^-1 y.
+
+        Notes
+        -----
+        1. S = H P H^T + R, K = P H^T S^-1, x <- x + K y.
+        2. P <- (I - K H) P (I - K H)^T + K R K^T, the Joseph form: a sum of symmetric positive
+           semi-definite terms, so rounding cannot make P indefinite over thousands of updates, and valid for
+           any gain. Computed with the sparse H: B = P - K (H P), then P' = B - (B H^T) K^T + K R K^T.
+        3. Headings of the pose and of the clones wrapped to (-pi, pi].
+        """
+        P = self.P
+        PHT = P[:, cols] @ H_small.T                                  # P H^T (n, m)
+        self.S = H_small @ PHT[cols, :] + R                           # S = H P H^T + R
+        self.SI = np.linalg.inv(self.S)
+        self.K = PHT @ self.SI                                        # K = P H^T S^-1
+        self.y = np.asarray(y, dtype=float).reshape(-1, 1)
+        self.x = self.x + self.K @ self.y                             # x <- x + K y
+        for c in [0] + list(self.clones.values()):
+            self.x[c + 2, 0] = math.atan2(math.sin(self.x[c + 2, 0]), math.cos(self.x[c + 2, 0]))
+        B = P - self.K @ PHT.T                                        # B = (I - K H) P  (H P = (P H^T)^T)
+        BHT = B[:, cols] @ H_small.T                                  # B H^T
+        P_new = B - BHT @ self.K.T + self.K @ R @ self.K.T            # (I-KH) P (I-KH)^T + K R K^T
+        self.P = 0.5 * (P_new + P_new.T)
+        self.R = R
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+        yv = self.y[:, 0]
+        return float(yv @ self.SI @ yv)
+
     def update_landmarks(self, z, R, H_small, cols):
         """One EKF update with a measurement that involves the pose and one landmark.
 
@@ -91,43 +146,68 @@ class SlamEKF(ExtendedKalmanFilter):
         cols : ndarray of int, shape (5,)
             Those columns' indices in the state.
 
+        Returns
+        -------
+        float
+            The normalised innovation squared.
+
         Notes
         -----
         1. y = z - h(x) with the bearing residual wrapped to (-pi, pi] (a bearing near +-pi must not
            produce a 2 pi innovation).
-        2. S = H P H^T + R, K = P H^T S^-1, x <- x + K y.
-        3. P <- (I - K H) P (I - K H)^T + K R K^T, the Joseph form: a sum of symmetric positive
-           semi-definite terms, so rounding cannot make P indefinite over thousands of updates, and valid for
-           any gain. Computed with the sparse H: B = P - K (H P), then P' = B - (B H^T) K^T + K R K^T.
+        2. The update of :meth:`update_residual` (Joseph form).
         """
-        P = self.P
-        PHT = P[:, cols] @ H_small.T                                  # P H^T (n, m)
-        self.S = H_small @ PHT[cols, :] + R                           # S = H P H^T + R
-        self.SI = np.linalg.inv(self.S)
-        self.K = PHT @ self.SI                                        # K = P H^T S^-1
         zhat, _, _ = self._h(cols, z.shape[0] == 2)
         y = z - zhat
         y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))             # wrapped bearing residual
-        self.y = y.reshape(-1, 1)
-        self.x = self.x + self.K @ self.y                             # x <- x + K y
-        self.x[2, 0] = math.atan2(math.sin(self.x[2, 0]), math.cos(self.x[2, 0]))
-        B = P - self.K @ PHT.T                                        # B = (I - K H) P  (H P = (P H^T)^T)
-        BHT = B[:, cols] @ H_small.T                                  # B H^T
-        P_new = B - BHT @ self.K.T + self.K @ R @ self.K.T            # (I-KH) P (I-KH)^T + K R K^T
-        self.P = 0.5 * (P_new + P_new.T)
-        self.R = R
         self.z = z.copy()
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
-        return float(y @ self.SI @ y)
+        return self.update_residual(y, R, H_small, cols)
 
     def _h(self, cols, with_range):
-        pose = self.x[:3, 0]
+        pose = self.x[cols[:3], 0]
         l = self.x[cols[3:], 0]
         return predict_observation(pose, l, with_range)
 
+    def _append(self, x_new, P_cross, P_new):
+        """Append rows to the state: mean x_new (k,), cross-covariance P_cross (k, n), covariance P_new."""
+        n = self.n
+        k = len(x_new)
+        P = np.zeros((n + k, n + k))
+        P[:n, :n] = self.P
+        P[n:, :n] = P_cross
+        P[:n, n:] = P_cross.T
+        P[n:, n:] = 0.5 * (P_new + P_new.T)
+        self.P = P
+        self.x = np.vstack([self.x, np.asarray(x_new, dtype=float).reshape(k, 1)])
+        self.dim_x = n + k
+        self._I = np.eye(1)            # filterpy's dense identity is not used (see update_residual)
+        return n
+
+    def _remove(self, spans):
+        """Marginalise state blocks out: drop the rows of x and rows/columns of P of ``spans`` [(col, width)]."""
+        drop = np.zeros(self.n, dtype=bool)
+        for c, w in spans:
+            drop[c:c + w] = True
+        keep = np.flatnonzero(~drop)
+        shift = np.cumsum(drop)                          # columns dropped at or before each column
+        self.x = self.x[keep]
+        self.P = self.P[np.ix_(keep, keep)]
+        self.index = {lid: int(k - shift[k]) for lid, k in self.index.items()}
+        self.clones = {st: int(k - shift[k]) for st, k in self.clones.items()}
+        self.dim_x = self.n
+
+    def add_clone(self, step):
+        """Clone the current robot pose into the state: x_c = x_r, P_cc = P_rr, P_c* = P_r*."""
+        self.clones[step] = self._append(self.x[:3, 0].copy(), self.P[:3, :], self.P[:3, :3])
+
+    def remove_clones(self, steps):
+        """Marginalise the clones of ``steps`` out of the state."""
+        spans = [(self.clones.pop(st), 3) for st in steps if st in self.clones]
+        if spans:
+            self._remove(spans)
+
     def add_landmark(self, landmark_id, xy, cov_rel):
-        """Append a landmark with the cross-covariances of its initialisation.
+        """Append a landmark with the cross-covariances of its initialisation relative to the current pose.
 
         Parameters
         ----------
@@ -142,7 +222,10 @@ class SlamEKF(ExtendedKalmanFilter):
         l = g(x_r, m) = t + R(theta) m with m = R(theta)^T (xy - t) the point in the robot frame.
         G_x = dg/dx_r = [[1, 0, -s m_x - c m_y], [0, 1, c m_x - s m_y]], G_m = R(theta).
         P_ll = G_x P_rr G_x^T + G_m Sigma_m G_m^T (= cov_rel in world axes), P_l* = G_x P_r*:
-        the new landmark inherits the pose's correlation with everything else.
+        the new landmark inherits the pose's correlation with everything else. This treats the relative
+        position as independent of the pose error, which holds for a sighting from the current pose
+        (range-bearing) but not for a point triangulated from earlier poses: their drift is part of the
+        pose error too. :meth:`add_landmark_from_sightings` is the consistent way for those.
         """
         t = self.x[:2, 0]
         th = float(self.x[2, 0])
@@ -151,28 +234,131 @@ class SlamEKF(ExtendedKalmanFilter):
         m = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])     # m = R^T (xy - t)
         G_x = np.array([[1.0, 0.0, -s * m[0] - c * m[1]],
                         [0.0, 1.0, c * m[0] - s * m[1]]])             # G_x = dg/dx_r
-        n = self.n
         P_lx = G_x @ self.P[:3, :]                                    # P_l* = G_x P_r*  (2, n)
         P_ll = G_x @ self.P[:3, :3] @ G_x.T + cov_rel                 # P_ll = G_x P_rr G_x^T + G_m S_m G_m^T
-        P = np.zeros((n + 2, n + 2))
-        P[:n, :n] = self.P
-        P[n:, :n] = P_lx
-        P[:n, n:] = P_lx.T
-        P[n:, n:] = 0.5 * (P_ll + P_ll.T)
-        self.P = P
-        self.x = np.vstack([self.x, np.asarray(xy, dtype=float).reshape(2, 1)])
-        self.index[landmark_id] = n
-        self.dim_x = n + 2
-        self._I = np.eye(1)            # filterpy's dense identity is not used (see update_landmarks)
+        self.index[landmark_id] = self._append(xy, P_lx, P_ll)
+
+    def add_landmark_from_sightings(self, landmark_id, sightings, iterations: int = 5):
+        """Initialise a landmark from sightings made at poses in the state, and use all of them.
+
+        Parameters
+        ----------
+        landmark_id : int
+        sightings : list of (int, Observation)
+            (column of the pose's x in the state: 0 for the current pose or a clone's, the observation).
+        iterations : int
+            Relinearisations of steps 2-4 (an iterated EKF update; 1 = a plain EKF update at l0).
+
+        Returns
+        -------
+        float or None
+            The normalised innovation squared of step 3 (m - 2 degrees of freedom for m measurement rows),
+            or None if the sightings do not determine the point (the state is then unchanged).
+
+        Notes
+        -----
+        The delayed initialisation of a landmark done consistently: the null-space initialisation of the
+        MSCKF and "hybrid" filters (Mourikis and Roumeliotis 2007; Li and Mourikis 2012), with the poses
+        of the sightings kept in the state as clones.
+
+        1. Triangulate l0 from the sightings at the current estimates of their poses
+           (:func:`slam.triangulate`); linearisation point (x_lin, l_lin) = (x0, l0), x0 the prior mean.
+        2. Stack the whitened residuals and Jacobians of all sightings at the linearisation point:
+           r = R^-1/2 (z - h(x_lin, l_lin)) + H_x (x_lin - x0) ~ H_x (x - x0) + H_l (l - l_lin) + n,
+           n ~ N(0, I) (bearings wrapped).
+        3. QR of H_l = [Q1 Q2] [R1; 0]: Q2^T r = H2 (x - x0) + n2, H2 = Q2^T H_x, does not involve the
+           landmark; it is an ordinary EKF update of the state (dimension m - 2; none for two bearings):
+           dx = K Q2^T r, K = P H2^T (H2 P H2^T + I)^-1.
+        4. Q1^T r = R1 (l - l_lin) + H1 (x - x0) + n1, H1 = Q1^T H_x, with n1 independent of n2
+           (Q orthonormal): l = l_lin + R1^-1 (Q1^T r - H1 dx), P_l* = -R1^-1 H1 P+,
+           P_ll = R1^-1 (H1 P+ H1^T + I) R1^-T, P+ the covariance after step 3.
+        5. Relinearise at (x0 + dx, l) and repeat 2-4 (``iterations`` times or until the point moves less
+           than 1e-6 m); apply the last step 3 to the filter (Joseph form) and append the landmark.
+
+        With one iteration and a linear model this is exactly the joint EKF update of the state and a
+        landmark with an infinitely wide prior by all the sightings (a unit test checks it). Each sighting
+        is used once, and the landmark's error is correlated with the pose errors of all the viewpoints,
+        which the relative-covariance initialisation (:meth:`add_landmark`) cannot express.
+
+        References
+        ----------
+        A. I. Mourikis, S. I. Roumeliotis, "A multi-state constraint Kalman filter for vision-aided inertial
+        navigation", ICRA 2007. M. Li, A. I. Mourikis, "Optimization-based estimator design for
+        vision-aided inertial navigation", RSS 2012.
+        """
+        rays = [Ray(0, self.x[c:c + 3, 0].copy(), o, -1) for c, o in sightings]
+        xy0, _, _ = triangulate(rays)
+        if xy0 is None:
+            return None
+        ucols = sorted({c for c, _ in sightings})
+        cols = np.concatenate([np.arange(c, c + 3) for c in ucols])   # state columns of the viewpoints
+        where = {c: 3 * k for k, c in enumerate(ucols)}
+        heads = np.arange(2, len(cols), 3)
+        x0 = self.x[cols, 0].copy()
+        P_cc = self.P[np.ix_(cols, cols)]
+        x_lin, l_lin = x0.copy(), np.asarray(xy0, dtype=float)
+        for _ in range(max(int(iterations), 1)):
+            rs, Hls, Hxs = [], [], []
+            for c, o in sightings:
+                zhat, Hx, Hl = predict_observation(x_lin[where[c]:where[c] + 3], l_lin, o.has_range)
+                z = np.array([o.bearing, o.range]) if o.has_range else np.array([o.bearing])
+                sig = np.array([o.sigma_bearing, o.sigma_range]) if o.has_range else np.array([o.sigma_bearing])
+                y = z - zhat
+                y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))     # wrapped bearing residual
+                rs.append(y / sig)                                    # whitened: R^-1/2 (z - h)
+                Hls.append(Hl / sig[:, None])
+                row = np.zeros((len(z), len(cols)))
+                row[:, where[c]:where[c] + 3] = Hx / sig[:, None]
+                Hxs.append(row)
+            H_x, H_l = np.vstack(Hxs), np.vstack(Hls)
+            d_lin = x_lin - x0
+            d_lin[heads] = np.arctan2(np.sin(d_lin[heads]), np.cos(d_lin[heads]))
+            r = np.concatenate(rs) + H_x @ d_lin                      # r = R^-1/2 (z - h) + H_x (x_lin - x0)
+            m = len(r)
+            Q, Rf = np.linalg.qr(H_l, mode="complete")                # H_l = [Q1 Q2] [R1; 0]
+            R1 = Rf[:2, :2]
+            if abs(np.linalg.det(R1)) < 1e-12 or np.linalg.cond(R1) > 1e8:
+                return None
+            Q1, Q2 = Q[:, :2], Q[:, 2:]
+            H1, H2 = Q1.T @ H_x, Q2.T @ H_x                           # H1 = Q1^T H_x, H2 = Q2^T H_x
+            R1i = np.linalg.inv(R1)
+            if m > 2:
+                S = H2 @ P_cc @ H2.T + np.eye(m - 2)                  # S = H2 P H2^T + I
+                dx = P_cc @ H2.T @ np.linalg.solve(S, Q2.T @ r)       # dx = K Q2^T r (viewpoint columns)
+            else:
+                dx = np.zeros(len(cols))
+            l_at = l_lin
+            l_new = l_lin + R1i @ (Q1.T @ r - H1 @ dx)                # l = l_lin + R1^-1 (Q1^T r - H1 dx)
+            moved = float(np.max(np.abs(l_new - l_lin)))
+            x_lin, l_lin = x0 + dx, l_new
+            if moved < 1e-6:
+                break
+        x_before = self.x[cols, 0].copy()
+        nis = 0.0
+        if m > 2:
+            nis = self.update_residual(Q2.T @ r, np.eye(m - 2), H2, cols)   # Q2^T r = H2 dx + n2
+        dx = self.x[cols, 0] - x_before
+        dx[heads] = np.arctan2(np.sin(dx[heads]), np.cos(dx[heads]))
+        l = l_at + R1i @ (Q1.T @ r - H1 @ dx)                         # l = l_lin + R1^-1 (Q1^T r - H1 dx)
+        H1P = H1 @ self.P[cols, :]                                    # H1 P+  (2, n)
+        P_lx = -R1i @ H1P                                             # P_l* = -R1^-1 H1 P+
+        P_ll = R1i @ (H1P[:, cols] @ H1.T + np.eye(2)) @ R1i.T        # R1^-1 (H1 P+ H1^T + I) R1^-T
+        self.index[landmark_id] = self._append(l, P_lx, P_ll)
+        return nis
+
+    def relative_sigma(self, landmark_id) -> float:
+        """Largest standard deviation of the landmark's position relative to the robot's, metres.
+
+        sqrt(lambda_max(P_ll - P_lt - P_tl + P_tt)), t the robot position: the uncertainty of l - t.
+        """
+        c = self.index[landmark_id]
+        P = self.P
+        P_rel = P[c:c + 2, c:c + 2] - P[c:c + 2, :2] - P[:2, c:c + 2] + P[:2, :2]   # cov(l - t)
+        return math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_rel))), 0.0))
 
     def remove_landmark(self, landmark_id):
         """Marginalise a landmark out of the state: drop its two rows of x and rows/columns of P."""
-        c = self.index.pop(landmark_id)
-        keep = np.r_[0:c, c + 2:self.n]
-        self.x = self.x[keep]
-        self.P = self.P[np.ix_(keep, keep)]
-        self.index = {lid: (k - 2 if k > c else k) for lid, k in self.index.items()}
-        self.dim_x = self.n
+        self._remove([(self.index.pop(landmark_id), 2)])
 
 
 class EkfSlam:
@@ -186,10 +372,33 @@ class EkfSlam:
 
     Notes
     -----
-    Per frame: ``predict`` applies :meth:`SlamEKF.predict_odometry`; ``update`` associates the
-    observations (:class:`slam.Associator`, gating with the joint pose-landmark covariance of the filter),
-    applies one sequential update per matched observation, then initialises the landmarks promoted from
-    candidate tracks (:meth:`SlamEKF.add_landmark`). The trajectory is the filtered pose of each frame.
+    Per frame:
+
+    1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
+    2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
+       pose-landmark covariance of the filter) and applies one sequential update per matched observation.
+       When the landmark's position relative to the robot is uncertain compared with its range,
+       sigma_rel > f r (f = ``SlamParams.ekf_max_relative_sigma_fraction``, sigma_rel from
+       :meth:`SlamEKF.relative_sigma`), the first-order update about the estimate is overconfident (the
+       bearing's Jacobian varies as 1/r and turns with the point), so the R of a bearing-only sighting
+       is inflated to R (sigma_rel / (f r))^8: such a sighting barely counts, yet the landmark is not frozen as it
+       would be if the sighting were dropped (dropping them, tried first, left loosely initialised
+       landmarks at their initial positions on the small test world). The exponent was chosen on the 2-D
+       Monte Carlo, seeds 0-9, known association (mean pose NEES: exponent 2: 10.1, 4: 5.7, 8: 3.4,
+       dropping: 3.1). A sighting with a range pins the relative position itself and is not inflated
+       (on Victoria Park, range sigma 0.63 m, inflating it too left the filter on dead reckoning:
+       ATE 197 m against the reference instead of 3.5 m).
+    3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
+       (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
+       track has been cloned into the state, and a promoted landmark is initialised from all its sightings
+       whose poses are still there
+       (:meth:`SlamEKF.add_landmark_from_sightings`: every sighting used once, correlations right). When
+       fewer than two of its viewpoints are in the state, or with the window 0, it is inserted with the
+       triangulation's covariance relative to the current pose (:meth:`SlamEKF.add_landmark`, the earlier
+       sightings then being discarded).
+    4. Clones older than the window are marginalised out (dropped from x and P).
+
+    The trajectory is the filtered pose of each frame.
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
@@ -209,6 +418,13 @@ class EkfSlam:
         self.assignments: dict[int, int] = {}          # observation serial -> landmark id
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
+        self.init_nis: list[float] = []                 # NIS of each initialisation from clones
+        self.downweighted_updates = 0                   # matched sightings with R inflated (Notes, 2)
+        known = params.association.mode == "known"
+        W = params.ekf_clone_window_steps
+        self._clone_window = int(W) if W is not None else (60 if known else 0)
+        f = params.ekf_max_relative_sigma_fraction
+        self._max_rel_fraction = float(f) if f is not None else (0.1 if known else math.inf)
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
@@ -229,6 +445,22 @@ class EkfSlam:
         for lid, c in kf.index.items():
             out[lid] = (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2])
         return out
+
+    def _insert(self, nl):
+        """Initialise a promoted landmark from its sightings with poses in the state, else relative."""
+        kf = self.kf
+        sightings = []
+        for r in nl.rays:
+            if r.step == self.step:
+                sightings.append((0, r.observation))              # seen from the current pose
+            elif r.step in kf.clones:
+                sightings.append((kf.clones[r.step], r.observation))
+        if self._clone_window > 0 and len({c for c, _ in sightings}) >= 2:
+            nis = kf.add_landmark_from_sightings(nl.landmark_id, sightings, self.params.ekf_init_iterations)
+            if nis is not None:
+                self.init_nis.append(nis)
+                return
+        kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
 
     def update(self, observations) -> list:
         """Associate and apply one frame of observations; return the landmark id of each (None: pending)."""
@@ -252,21 +484,33 @@ class EkfSlam:
                 else:
                     z = np.array([o.bearing])
                     R = np.array([[o.sigma_bearing ** 2]])
+                r_lm = max(math.hypot(*(kf.x[c:c + 2, 0] - kf.x[:2, 0])), 1e-9)
+                ratio = kf.relative_sigma(lid) / (self._max_rel_fraction * r_lm)   # sigma_rel / (f r)
+                if ratio > 1.0 and not with_range:
+                    R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
+                    self.downweighted_updates += 1
                 kf.update_landmarks(z, R, np.hstack([H_x, H_l]), cols)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
                 self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
+            used_now = set()
             for nl in res.new_landmarks:
                 if nl.landmark_id in kf.index:
                     continue
-                kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
+                self._insert(nl)
                 self.n_obs[nl.landmark_id] = len(nl.rays)
                 for r in nl.rays:
                     self.assignments[r.serial] = nl.landmark_id
                     self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     if r.step == self.step:
                         out[serials.index(r.serial)] = nl.landmark_id
+                        used_now.add(serials.index(r.serial))
+            if self._clone_window > 0 and any(i not in used_now for i in res.pending):
+                kf.add_clone(self.step)                     # sightings held in candidate tracks
+        old = [st for st in self.kf.clones if st < self.step - self._clone_window]
+        if old:
+            self.kf.remove_clones(old)                      # marginalised: dropped from x and P
         self._poses[-1] = self.kf.x[:3, 0].copy()
         self._pose_covs[-1] = self.kf.P[:3, :3].copy()
         return out

@@ -114,7 +114,7 @@ def test_ekf_covariance_stays_symmetric_positive_definite_over_10000_steps():
     w = simulate_world(5, World2DParams(fov_deg=120.0, max_range_m=15.0, p_miss=0.1, spurious_fraction=0.0,
                                         bearing_sigma_deg=1.0), trees=trees, poses=poses)
     b = make_backend("ekf", _params(w))
-    worst_asym, worst_eig = 0.0, np.inf
+    worst_asym, worst_eig, worst_full = 0.0, np.inf, np.inf
     for k in range(n + 1):
         if k:
             b.predict(w.odometry[k - 1])
@@ -122,10 +122,17 @@ def test_ekf_covariance_stays_symmetric_positive_definite_over_10000_steps():
         if k % 500 == 0 or k == n:
             P = b.kf.P
             worst_asym = max(worst_asym, np.max(np.abs(P - P.T)))
-            worst_eig = min(worst_eig, np.min(np.linalg.eigvalsh(P)))
-    print("landmarks", len(b.kf.index), "max |P - P^T|", worst_asym, "min eigenvalue", worst_eig)
+            # the filter's covariance: pose and landmarks. Pose clones (kept while a landmark is pending) are
+            # exact copies of the pose when made, so the full P is only positive semi-definite by design.
+            keep = [0, 1, 2] + [c + i for c in b.kf.index.values() for i in (0, 1)]
+            worst_eig = min(worst_eig, np.min(np.linalg.eigvalsh(P[np.ix_(keep, keep)])))
+            ev = np.linalg.eigvalsh(P)
+            worst_full = min(worst_full, ev[0] / ev[-1])
+    print("landmarks", len(b.kf.index), "max |P - P^T|", worst_asym, "min eigenvalue (pose, landmarks)",
+          worst_eig, "min relative eigenvalue of the full P", worst_full)
     assert len(b.kf.index) == 4
     assert worst_asym == 0.0 and worst_eig > 0, (worst_asym, worst_eig)
+    assert worst_full > -1e-12, worst_full
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
