@@ -315,8 +315,9 @@ class AssociationParams:
         what the back end is told), the EKF's own-association ATE went from 0.34 to 0.51-0.66 m with it
         (the EKF feeds the model only with ``SlamParams.ekf_drift_model``).
     gate_sigma_bearing_rad : float, optional
-        Bearing sigma used for association only (gates, candidate tracks, triangulation tests), rad; the
-        back end's factors keep the observation's own sigma. None: the observation's. For a sensor whose
+        Bearing sigma used for association only (gates, candidate tracks, triangulation tests; in known
+        mode the triangulation tests that decide when a landmark enters), rad; the back end's factors keep
+        the observation's own sigma. None: the observation's. For a sensor whose
         stated noise is far looser than its real one (Victoria Park: 0.2 rad stated, residuals at the
         reference solution 0.048 rad RMS), so that the gates are not tens of degrees wide.
     gate_sigma_range_m : float, optional
@@ -542,8 +543,7 @@ class Associator:
         p = self.params
         pose = np.asarray(pose, dtype=float)
         result = AssociationResult()
-        if p.mode == "auto":
-            observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
+        observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
         if serials is None:
             serials = [-1] * len(observations)
         opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()

@@ -333,6 +333,11 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         # bearing RMS 0.048 rad (robust sigma 0.033), range RMS 0.237 m (robust 0.14), rounded up
         gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
                     gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
+    elif bearing_only:
+        # known ids, bearings only: the same association noise decides when a tree's bearings triangulate
+        # it (with the file's 0.2 rad, 3 trees of 151 entered the map and the trajectory stayed dead
+        # reckoning, ATE 155 m against 27 m); the factors keep 0.2 rad
+        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
     ap = AssociationParams(mode=association, max_range_m=25.0,
                            min_views_range=1 if association == "known" else 2, gate_probability=0.99, **gate)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,

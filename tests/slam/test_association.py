@@ -140,3 +140,30 @@ def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
     print(bad)
     assert bad[0][0] > 0, f"expected some inconsistent sightings without the rounds, got {bad[0]}"
     assert bad[2][1] > 0 and bad[2][0] < bad[0][0], f"rounds=2: {bad[2]}, without: {bad[0]}"
+
+
+def test_known_mode_gate_sigma_lets_a_triangulated_tree_in_with_the_stated_factor_noise():
+    """Known association, bearings only, stated sigma 0.1 rad (real noise 0.5 degree): 20 sightings over
+    about 11 degrees of parallax do not triangulate a tree to 1.5 m with the stated sigma, so it stays out;
+    with gate_sigma_bearing_rad = 0.01 it enters, and its factors keep the stated 0.1 rad."""
+    tree = np.array([10.0, 4.0])
+    got = {}
+    for gate in (None, 0.01):
+        rng = np.random.default_rng(1)
+        ap = AssociationParams(mode="known", gate_sigma_bearing_rad=gate)
+        b = make_backend("gtsam", SlamParams(association=ap), landmark_ids=[0])
+        pose = np.zeros(3)
+        for k in range(20):
+            if k:
+                b.predict([0.2, 0.0, 0.0])
+                pose = compose(pose, [0.2, 0.0, 0.0])
+            b.update([_b(pose, tree, sigma=0.1, rng=rng, landmark_id=0)])
+        b.finalize()
+        got[gate] = b
+    assert 0 not in got[None].estimate().landmarks, "stated sigma: the tree should not be triangulated yet"
+    est = got[0.01].estimate()
+    assert 0 in est.landmarks, "gate sigma 0.01 rad: expected the tree in the map"
+    err = float(np.hypot(*(est.landmarks[0][0] - tree)))
+    assert err < 1.0, f"landmark error {err} m, expected < 1 m"
+    sig = {o.sigma_bearing for _, o, _ in got[0.01]._sightings[0]}
+    assert sig == {0.1}, f"factor sigmas {sig}, expected the stated {{0.1}}"

@@ -83,3 +83,4 @@ def test_auto_gate_noise_is_the_residual_rms_at_the_reference():
                            ("range", a.gate_sigma_range_m, np.sqrt(np.mean(rr ** 2)))):
         assert rms <= got <= 1.1 * rms, f"{name}: gate sigma {got}, residual RMS {rms}"
     assert victoria_params("known").association.gate_sigma_bearing_rad is None
+    assert victoria_params("known", bearing_only=True).association.gate_sigma_bearing_rad == a.gate_sigma_bearing_rad
