@@ -73,6 +73,8 @@ def limit_ate(w) -> float:
 # keeps landmarks with 2 degrees). Tuned on seeds 0..9 with known association (1.74x -> 1.07x the limit); with
 # the own association it was worse there (6.3x -> 9.0x), so it is not the default.
 INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_per_m=0.01)
+# EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
+CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 
 
 def run_backend(w, name, mode, params_kw=None, drift=False, init=False):
@@ -102,7 +104,8 @@ def main(argv=None):
                     help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
-                         "(gtsam/known/init) the landmark insertion settings INIT")
+                         "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
+                         "the EKF settings CLONES")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -113,7 +116,8 @@ def main(argv=None):
         for c in a.configs:
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode, drift="drift" in extra, init="init" in extra)
+            ate, nees, dt, nl = run_backend(w, name, mode, CLONES if "clones" in extra else None,
+                                            drift="drift" in extra, init="init" in extra)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
