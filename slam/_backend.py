@@ -137,8 +137,9 @@ class SlamParams:
         this fraction of its range (sigma_rel > f r) gets R (sigma_rel / (f r))^8: a first-order update
         about a point that close, relative to its uncertainty, is overconfident (:class:`slam._ekf.EkfSlam`,
         Notes). None (default): 0.1 with known association, no inflation (inf) with auto association.
-        Tuned on the 2-D Monte Carlo seeds 0-9, known association, mean pose NEES: 0.1: 3.4, 0.2: 8.4,
-        none: 7.4.
+        Tuned on the 2-D Monte Carlo seeds 0-9, known association, with the clone initialisation: mean pose
+        NEES 3.4 with this inflation at 0.1; dropping such sightings instead: 3.0 (0.05), 3.1 (0.1),
+        3.75 (0.15), 8.4 (0.2); neither: 91 (seeds 0-3).
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
