@@ -128,8 +128,10 @@ class DetectorParams:
     trim_relative : float
         ``relative`` of ``trim_contour_ends``: a row differs only if its difference is also at least
         this fraction of the contour's median difference in the same map (0: off). Default 0.15, the
-        smallest that keeps the drawn bars of the unit test within 3 px with the shipped colour model
-        (0.1 leaves the occluded bar's base 3.04 px off); tuning runs (park, forest, lowcontrast,
+        smallest that keeps the drawn bars of the unit test within 3 px with the colour model of
+        simulator seeds 1, 4, 5 (``benchmarks/data/color_cherry_sim_seeds145.json``; 0.1 leaves the
+        occluded bar's base 3.04 px off; with the shipped model the bars are within 1 px at any value);
+        tuning runs with that model (park, forest, lowcontrast,
         seeds 1, 4, 5, every 8th frame, edgeflow, with ``trim_min_piece`` 8) recall / false alarm /
         clean 0.718 / 0.099 / 0.707 (both rules off), 0.723 / 0.107 / 0.705 (0.1), 0.723 / 0.098 /
         0.695 (0.2), 0.728 / 0.092 / 0.641 (0.3).
