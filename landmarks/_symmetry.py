@@ -101,7 +101,8 @@ class SymmetryParams:
         region between the outer sides of two neighbouring trunks, whose long sides give it a larger
         d_or L_s term in Eq. 2.27 than a thin trunk whose one side is broken, so that the thin
         trunk's own pair is not selected (within 1/10 of each contour's best). Measured on tuning
-        runs (park, forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394, edgeflow): recall
+        runs (park, forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394, edgeflow, colour model
+        ``benchmarks/data/color_cherry_sim_seeds145.json``): recall
         0.721 / 0.744 / 0.739, false alarm 0.098 / 0.098 / 0.102, clean 0.704 / 0.693 / 0.694 for
         1.0 / 0.5 / 0.3 (forest seed 4: recall 0.654 -> 0.750).
     interior_margin : float
