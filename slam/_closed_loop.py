@@ -47,10 +47,12 @@ class LoopParams:
         are known, and without it a forward-looking camera triangulates trees ahead of it from a few
         degrees of parallax, which the heading drift of odometry swamps (measured on ``park``: bearing
         only, 6 of 20 trees mapped with the oracle; with range, 20 of 20). ``--bearing-only`` turns it off.
-        It also moves the range of a real detector's base from the trunk's foot to its axis
-        (``range_to_axis=True``, the radius from the trunk's width at the base, :func:`base_width_px`):
-        measured with edgeflow on ``park`` (600 frames, tuning seeds 1 and 3), gtsam ATE 0.107 -> 0.105 m
-        and 0.078 -> 0.054 m, EKF 0.235 -> 0.166 m and 0.291 -> 0.218 m.
+        ``ObservationParams(range_to_axis=True)`` moves the range of a real detector's base from the
+        trunk's foot to its axis (the radius from the trunk's width at the base, :func:`base_width_px`);
+        off by default: measured with edgeflow on ``park`` (600 frames, tuning seeds 1 and 3) it helped
+        (gtsam ATE 0.107 -> 0.105 m and 0.078 -> 0.054 m, EKF 0.235 -> 0.166 m and 0.291 -> 0.218 m), but
+        on ``forest`` (seed 2, 640 frames) gtsam went from 0.34 to 2.12 m (0.82 m with radii capped at
+        0.4 m): its wide detections give wrong widths.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -74,8 +76,7 @@ class LoopParams:
     backends: tuple = ("ekf", "gtsam")
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
-    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True,
-                                                                                     range_to_axis=True))
+    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4

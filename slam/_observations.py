@@ -112,6 +112,11 @@ class ObservationParams:
         front of the axis that the map holds (measured with edgeflow on ``park`` seed 1: flat-ground
         ranges were 0.24 m short, median; with the correction +0.04 m). Off for base points that are
         already on the axis (the oracle's).
+    max_radius_m : float
+        ``range_to_axis``: a width that gives a radius above this is not one trunk's (two merged trunks,
+        a trunk with its shadow) and is not used, metres. Measured with edgeflow on ``forest`` (seed 2):
+        estimated radii median 0.25 m (true median 0.21 m, largest 0.35 m), but 10 % above 0.54 m and
+        1 % above 1.8 m; with them the gtsam ATE went from 0.34 to 2.12 m.
     jacobian_step_px : float
         Step of the central differences for the Jacobians w.r.t. (u, v), pixels.
     """
@@ -123,10 +128,11 @@ class ObservationParams:
     min_range_sigma_m: float = 0.1
     max_range_m: float = 30.0
     range_to_axis: bool = False
+    max_radius_m: float = 0.4
     jacobian_step_px: float = 0.5
 
     def __post_init__(self):
-        for name in ("pixel_sigma_px", "min_range_sigma_m", "max_range_m", "jacobian_step_px"):
+        for name in ("pixel_sigma_px", "min_range_sigma_m", "max_range_m", "max_radius_m", "jacobian_step_px"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ObservationParams.{name}: expected a positive finite number, got {v}")
@@ -175,7 +181,8 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
     4. With ``range_to_axis`` and a width w: the trunk subtends alpha = |b(u - w/2, v) - b(u + w/2, v)|;
        a cylinder of radius R whose axis is at distance d is seen under sin(alpha / 2) = R / d, and the
        base point is its nearest point, at r = d - R, so R = r s / (1 - s) with s = sin(alpha / 2), and
-       the range becomes r + R. (The error of R, about 5 % of R, is left out of sigma_r: a centimetre.)
+       the range becomes r + R, unless R > ``max_radius_m``. (The error of R, about 5 % of R, is left out
+       of sigma_r: a centimetre.)
     """
     uv = np.asarray(bases_uv, dtype=float)
     if uv.ndim == 1 and uv.size == 2:
@@ -233,7 +240,8 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
             half = np.where(np.isfinite(widths_px), widths_px, 0.0)[:, None] * np.array([0.5, 0.0])
             alpha = np.abs(wrap(camera.pixel_bearing(uv - half) - camera.pixel_bearing(uv + half)))
             s_half = np.sin(np.minimum(alpha, np.pi / 2) / 2)
-            r = r + r * s_half / (1.0 - s_half)                          # d = r + R, R = r s / (1 - s)
+            R = r * s_half / (1.0 - s_half)                              # d = r + R, R = r s / (1 - s)
+            r = r + np.where(R <= params.max_radius_m, R, 0.0)               # wider: not one trunk's width
 
     out = []
     for i in range(n):

@@ -99,9 +99,9 @@ def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
     assert base_width_px(crossed) == 7.0
 
 
-def test_loop_default_moves_real_detector_ranges_to_the_axis():
+def test_loop_default_uses_ranges_at_the_foot():
     p = LoopParams()
-    assert p.observation.use_range and p.observation.range_to_axis, p.observation
+    assert p.observation.use_range and not p.observation.range_to_axis, p.observation
 
 
 def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypatch):

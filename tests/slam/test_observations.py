@@ -119,3 +119,14 @@ def test_separate_u_and_v_sigmas_match_monte_carlo():
     assert iso.sigma_range < o.sigma_range, (iso.sigma_range, o.sigma_range)
     with pytest.raises(ValueError, match="pixel_sigma_v_px"):
         ObservationParams(pixel_sigma_v_px=0.0)
+
+
+def test_range_to_axis_ignores_a_width_too_wide_for_one_trunk():
+    cam = _camera()
+    uv, _ = cam.project_robot(np.array([[10.0, 0.0, 0.0]]))
+    p = ObservationParams(use_range=True, range_to_axis=True, max_radius_m=0.4)
+    foot = observations_from_pixels(uv, cam, ObservationParams(use_range=True))[0].range
+    wide = observations_from_pixels(uv, cam, p, widths_px=[150.0])[0].range     # R ~ 1.5 m: two trunks
+    thin = observations_from_pixels(uv, cam, p, widths_px=[20.0])[0].range      # R ~ 0.2 m
+    assert wide == pytest.approx(foot), (wide, foot)
+    assert 0.1 < thin - foot < 0.4, (thin, foot)
