@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from slam._association import AssociationParams
 from slam._backend import BACKENDS, SlamParams, make_backend
 from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
@@ -53,6 +52,11 @@ class LoopParams:
         (gtsam ATE 0.107 -> 0.105 m and 0.078 -> 0.054 m, EKF 0.235 -> 0.166 m and 0.291 -> 0.218 m), but
         on ``forest`` (seed 2, 640 frames) gtsam went from 0.34 to 2.12 m (0.82 m with radii capped at
         0.4 m): its wide detections give wrong widths.
+    slam : SlamParams
+        Settings of the back ends (gates, promotion, pruning, EKF and gtsam options). The loop sets the
+        run-specific fields itself: the association mode (from ``association``), ``initial_pose`` (the
+        true first pose), ``final_batch`` and ``use_range`` (from ``observation``), and, for gtsam
+        bearing-only runs, the promotion parallax below.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -77,6 +81,7 @@ class LoopParams:
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
     observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
+    slam: SlamParams = field(default_factory=SlamParams)
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4
@@ -88,6 +93,8 @@ class LoopParams:
                 math.isfinite(self.bearing_only_min_parallax_deg) and self.bearing_only_min_parallax_deg > 0):
             raise ValueError(f"bearing_only_min_parallax_deg: expected a positive angle in degrees or None, "
                              f"got {self.bearing_only_min_parallax_deg}")
+        if not isinstance(self.slam, SlamParams):
+            raise TypeError(f"LoopParams.slam: expected slam.SlamParams, got {type(self.slam).__name__}")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
         bad = [b for b in self.backends if b not in BACKENDS]
@@ -322,11 +329,11 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     tree_rows = [t for t in run.trees if t.kind == "tree"]
     tree_ids = [int(t.tree_id) for t in tree_rows]
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
-    assoc = AssociationParams(mode="known") if known else AssociationParams()
+    assoc = replace(params.slam.association, mode="known" if known else "auto")
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
         assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
-    sp = SlamParams(association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
-                    final_batch=params.final_batch, use_range=params.observation.use_range)
+    sp = replace(params.slam, association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
+                 final_batch=params.final_batch, use_range=params.observation.use_range)
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
     noise = run.odometry_noise
     online = []
