@@ -488,10 +488,6 @@ class Associator:
             out.append(r if got is None else Ray(r.step, r.pose, got[1], r.serial))
         return out
 
-    def _forget(self, rays):
-        for r in rays:
-            self._original.pop(id(r.observation), None)
-
     # ---------------------------------------------------------------- checks
     def check_known(self, observations, mapped_ids):
         """Known mode: every observation needs a landmark id, and an allowed one."""
@@ -543,6 +539,9 @@ class Associator:
         p = self.params
         pose = np.asarray(pose, dtype=float)
         result = AssociationResult()
+        if self._original:      # keep only the gate observations candidate tracks still hold
+            live = {id(r.observation) for c in self._candidates.values() for r in c.rays}
+            self._original = {k: v for k, v in self._original.items() if k in live}
         observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
         if serials is None:
             serials = [-1] * len(observations)
@@ -811,7 +810,6 @@ class Associator:
                         clash = True
                         break
                 if clash:
-                    self._forget(c.rays)
                     del self._candidates[key]
                     self.rejected_candidates += 1
                     continue
@@ -825,7 +823,6 @@ class Associator:
     def _expire(self, step):
         T = self.params.candidate_timeout_steps
         for key in [k for k, c in self._candidates.items() if step - c.last_step > T]:
-            self._forget(self._candidates[key].rays)
             del self._candidates[key]
 
     @property

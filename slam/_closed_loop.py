@@ -357,7 +357,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             trunks = None if det.trunks is None else [det.trunks[j] for j in keep]
         else:
             bases, trunks = det.bases, det.trunks
-        widths = None if trunks is None else [base_width_px(t) for t in trunks]
+        use_widths = trunks is not None and params.observation.range_to_axis   # only the correction needs them
+        widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
         backend.update(obs)
