@@ -139,6 +139,94 @@ def _band_stats(band: np.ndarray, image_map: np.ndarray, scale: float = 255.0) -
     return float(vals.mean()) * scale, float(vals.std()) * scale, int(vals.size)
 
 
+def _sorted_unique(x: np.ndarray) -> np.ndarray:
+    """np.unique of a 1-D integer array by sort and neighbour comparison (numpy's hash-based
+    unique costs about 50 us per call on the small arrays of the grouping steps)."""
+    x = np.sort(x)
+    if x.size < 2:
+        return x
+    keep = np.empty(x.size, bool)
+    keep[0] = True
+    np.not_equal(x[1:], x[:-1], out=keep[1:])
+    return x[keep]
+
+
+def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | None, image_map: np.ndarray,
+                      o: int = 1, w: int = 3, scale: float = 255.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Suitable bands (2.6.2, collision rule) of many contours and their statistics, in one pass.
+
+    Parameters
+    ----------
+    contours : list of ndarray (N_b, 2)
+        Contour pixels (u, v), rounded to integers here; N_b may be 0 (an empty band).
+    sides : sequence of int
+        -1 (left) or +1 (right) per contour.
+    occupied : ndarray (H, W) bool or None
+        Pixels of all contours (the collision map).
+    image_map : ndarray (H, W)
+        Map whose band statistics are wanted.
+    o, w : int
+        Band offset and width (pixels).
+    scale : float
+        Factor applied to mean and standard deviation (255: grey levels).
+
+    Returns
+    -------
+    (ndarray, ndarray, ndarray)
+        Mean, population standard deviation (both times ``scale``, NaN for an empty band) and
+        pixel count per contour.
+
+    Notes
+    -----
+    The same bands as :func:`_band` (part 1's ``suitable_band``) contour by contour: each contour
+    pixel walks k = 1 .. o + w pixels to its side; a step leaving the image or hitting a pixel of
+    another contour (``occupied`` but not the contour's own) ends the walk; steps k > o that are
+    not the contour's own pixels form the band, each pixel counted once. Every contour's pixels
+    get the key b H W + v W + u (b its index), so the walks, the own-pixel test (a sorted search)
+    and the de-duplication (np.unique, ordered by b, v, u) run over all contours at once; the
+    statistics are per-key-group sums (np.bincount): mu = sum x / n, sigma = sqrt(sum (x - mu)^2 / n).
+    The grouping steps ask for hundreds of bands per frame; one call per contour cost 0.1 ms each.
+    """
+    H, W = image_map.shape
+    B = len(contours)
+    if B == 0:
+        z = np.zeros(0)
+        return z, z.copy(), np.zeros(0, np.int64)
+    lens = np.array([c.shape[0] for c in contours], dtype=np.int64)
+    c = np.round(np.concatenate([np.asarray(x, dtype=np.float64).reshape(-1, 2) for x in contours])).astype(np.int64)
+    b = np.repeat(np.arange(B, dtype=np.int64), lens)
+    s = np.repeat(np.asarray(sides, dtype=np.int64), lens)
+    HW = np.int64(H) * np.int64(W)
+    inb = (c[:, 0] >= 0) & (c[:, 0] < W) & (c[:, 1] >= 0) & (c[:, 1] < H)
+    own_keys = _sorted_unique(b[inb] * HW + c[inb, 1] * W + c[inb, 0])
+    k = np.arange(1, int(o) + int(w) + 1, dtype=np.int64)
+    U = c[:, 0, None] + s[:, None] * k[None, :]
+    rows_ok = (c[:, 1] >= 0) & (c[:, 1] < H)
+    inside = rows_ok[:, None] & (U >= 0) & (U < W)
+    Uc = np.clip(U, 0, W - 1)
+    Vc = np.clip(c[:, 1], 0, H - 1)[:, None]
+    keys = b[:, None] * HW + Vc * W + Uc
+    if own_keys.size:
+        pos = np.minimum(np.searchsorted(own_keys, keys), own_keys.size - 1)
+        own_k = own_keys[pos] == keys
+    else:
+        own_k = np.zeros(keys.shape, bool)
+    step_ok = inside  # leaving the image ends the walk
+    if occupied is not None:
+        step_ok = inside & ~(occupied[Vc, Uc] & ~own_k)  # collision with another contour
+    alive = np.logical_and.accumulate(step_ok, axis=1)
+    keep = alive & (k[None, :] > o) & ~own_k
+    kk = _sorted_unique(keys[keep])  # each band pixel once, ordered by (b, v, u)
+    bid = kk // HW
+    vals = image_map.reshape(-1)[kk % HW].astype(np.float64)
+    n = np.bincount(bid, minlength=B)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.bincount(bid, weights=vals, minlength=B) / n  # mu = sum x / n
+        dev = vals - mu[bid]
+        sd = np.sqrt(np.bincount(bid, weights=dev * dev, minlength=B) / n)  # sigma = sqrt(sum (x - mu)^2 / n)
+    return mu * scale, sd * scale, n
+
+
 _POLARITIES: dict = {}
 
 
@@ -359,6 +447,85 @@ def _verify(
     )
 
 
+def _verify_batch(
+    cur: list[np.ndarray],
+    pairs: list[tuple[int, int]],
+    cdm: np.ndarray,
+    mask_i: np.ndarray | None,
+    mask_c: np.ndarray | None,
+    labelmap: np.ndarray,
+    p: ContinuityParams,
+) -> dict:
+    """:func:`_verify` for many joins of one iteration (one collision map) at once.
+
+    Returns
+    -------
+    dict
+        (i, j) -> bool, the same decisions as ``_verify(cur[i], cur[j], ...)``.
+
+    Notes
+    -----
+    1. Polarity decisions of table 2.2 (intensity and colour masks) combined by table 2.3; a join
+       not accepted there is rejected without band statistics.
+    2. For the remaining joins, the bands R1-R4 (the ``band_span`` pixels of each contour next to
+       the join, left and right) of every distinct contour end and R5, R6 of every join's
+       interpolated gap are measured in one :func:`_band_stats_batch` call.
+    3. Conditions 1-3 of 2.7.2 as in :func:`_verify`.
+    """
+    out: dict = {}
+    todo = []
+    for i, j in pairs:
+        d_int = _decision(_polarity(cur[i], mask_i), _polarity(cur[j], mask_i), TABLE_2_2)
+        d_col = _decision(_polarity(cur[i], mask_c), _polarity(cur[j], mask_c), TABLE_2_2)
+        if int(TABLE_2_3[d_int, d_col]) != ACCEPT:
+            out[(i, j)] = False
+        else:
+            todo.append((i, j))
+    if not todo:
+        return out
+    span = p.band_span
+    ends: dict = {}  # (contour index, end) -> row in the batch of its left band (right = +1)
+    items: list = []
+    sides: list = []
+    for i, j in todo:
+        for key, part in (((i, "bottom"), None), ((j, "top"), None)):
+            if key not in ends:
+                c = cur[key[0]]
+                part = c[-span:] if key[1] == "bottom" else c[:span]
+                ends[key] = len(items)
+                items += [part, part]
+                sides += [-1, 1]
+    joins: dict = {}
+    for i, j in todo:
+        joins[(i, j)] = len(items)
+        g = interpolate_gap(cur[i][-1], cur[j][0])
+        items += [g, g]
+        sides += [-1, 1]
+    mu_all, sd_all, _ = _band_stats_batch(items, sides, labelmap, cdm, p.band_offset, p.band_width)
+
+    for i, j in todo:
+        a, b, r = ends[(i, "bottom")], ends[(j, "top")], joins[(i, j)]
+        idx = {1: a, 2: a + 1, 3: b, 4: b + 1, 5: r, 6: r + 1}  # R1, R2 (source), R3, R4, R5, R6
+        mu = {k: float(mu_all[v]) for k, v in idx.items()}
+        sd = {k: float(sd_all[v]) for k, v in idx.items()}
+
+        def close(x, y):  # |mu_x - mu_y| < mu_th; an empty band (no pixels) does not vote
+            return (not np.isfinite(mu[x])) or (not np.isfinite(mu[y])) or abs(mu[x] - mu[y]) < p.mu_th
+
+        def lower(x, y, z):  # sigma_x < max(sigma_y, sigma_z); ties (uniform bands) pass
+            if not np.isfinite(sd[x]):
+                return True
+            ref = np.nanmax([sd[y], sd[z], -np.inf])
+            return sd[x] <= ref or not np.isfinite(ref)
+
+        out[(i, j)] = bool(
+            close(1, 3) and close(2, 4)  # condition 1
+            and close(1, 5) and close(3, 5) and close(2, 6) and close(4, 6)  # condition 2
+            and lower(5, 1, 3) and lower(6, 2, 4)  # condition 3
+        )
+    return out
+
+
 def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int, int]) -> list[np.ndarray]:
     out = []
     for g in groups:
@@ -438,8 +605,17 @@ def group_continuity(
     for _ in range(p.max_iterations):
         cands = _candidates(cur, p, c_th, cache)
         labelmap = _label_map(cur, cdm.shape) if (p.verify and cands) else None
-        bands: dict = {}  # end bands of this iteration's collision map
         cands.sort(key=lambda t: -t[2])
+        if p.verify:
+            # every candidate join without a cached decision is verified in one batch (pure
+            # function of the pair and this iteration's collision map; only the decisions the
+            # greedy pass below consults are cached, as with one call per join)
+            need = []
+            for i, j, _C in cands:
+                hit = vcache.get((id(cur[i]), id(cur[j])))
+                if not (hit is not None and hit[0] is cur[i] and hit[1] is cur[j]):
+                    need.append((i, j))
+            fresh = _verify_batch(cur, need, cdm, mask_intensity, mask_cdm, labelmap, p)
         used_bot, used_top = set(), set()
         joins: dict[int, int] = {}
         for i, j, _C in cands:
@@ -451,7 +627,7 @@ def group_continuity(
                 if hit is not None and hit[0] is cur[i] and hit[1] is cur[j]:
                     ok = hit[2]
                 else:
-                    ok = _verify(cur[i], cur[j], i, j, cdm, mask_intensity, mask_cdm, labelmap, p, bands)
+                    ok = fresh[(i, j)]
                     vcache[key] = (cur[i], cur[j], ok)
                 if not ok:
                     continue

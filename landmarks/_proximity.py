@@ -12,12 +12,14 @@ from landmarks._continuity import (
     TABLE_2_2,
     _band,
     _band_stats,
+    _band_stats_batch,
     _label_map,
     _polarity,
 )
 from landmarks._linking import contour_length, end_direction, sample_rows
 
-__all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "is_weak_contour", "group_proximity"]
+__all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "is_weak_contour", "weak_contours",
+           "group_proximity"]
 
 # Table 2.4 (confirmation of proximities): rows intensity decision, columns colour decision,
 # both ordered (accept, unknown, reject).
@@ -151,6 +153,64 @@ def is_weak_contour(
     return bool(t1 or t2 or t3)
 
 
+def weak_contours(
+    contours: list[np.ndarray], cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams
+) -> np.ndarray:
+    """:func:`is_weak_contour` for many contours at once (section 2.7.4, tests 1-3).
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+    cdm : ndarray (H, W) float in [0, 1]
+        Colour distance map.
+    labelmap : ndarray (H, W) bool or None
+        Collision map of the bands (pixels of all contours).
+    p : ProximityParams
+
+    Returns
+    -------
+    ndarray of bool
+        True where the contour is weak.
+
+    Notes
+    -----
+    1. R_l and R_r of every contour in one :func:`landmarks._continuity._band_stats_batch` call.
+    2. sigma_Rw: for every distinct row of every contour, the standard deviation of the strip of
+       2 (o + w) - 1 pixels centred on the contour's column in that row; mean over the contour's
+       rows.
+    3. Weak if test 1 (|mu_l - mu_r| < mu_th and max(sigma_l, sigma_r) < sigma_th), test 2
+       (sigma_Rw below both sigma_l and sigma_r) or test 3 (sigma_Rw < sigma_thr), and both bands
+       have pixels.
+    """
+    n = len(contours)
+    if n == 0:
+        return np.zeros(0, bool)
+    H, W = cdm.shape
+    o, w = p.band_offset, p.band_width
+    mu, sd, cnt = _band_stats_batch([c for c in contours for _ in (0, 1)], [-1, 1] * n, labelmap, cdm, o, w)
+    mu_l, mu_r, sd_l, sd_r = mu[0::2], mu[1::2], sd[0::2], sd[1::2]
+    half = o + w - 1
+    rows_all, uc_all, owner = [], [], []
+    for k, c in enumerate(contours):
+        v = np.round(c[:, 1]).astype(np.int64)
+        rows = np.unique(v[(v >= 0) & (v < H)])
+        rows_all.append(rows)
+        uc_all.append(np.round(sample_rows(c, rows)).astype(np.int64))
+        owner.append(np.full(rows.size, k, np.int64))
+    rows = np.concatenate(rows_all)
+    uc = np.concatenate(uc_all)
+    own = np.concatenate(owner)
+    cols = np.clip(uc[:, None] + np.arange(-half, half + 1)[None, :], 0, W - 1)
+    strip = cdm[rows[:, None], cols].astype(np.float64) * 255.0
+    nrow = np.bincount(own, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sd_w = np.bincount(own, weights=strip.std(axis=1), minlength=n) / nrow  # mean over rows
+    t1 = (np.abs(mu_l - mu_r) < p.mu_th) & (np.maximum(sd_l, sd_r) < p.sigma_th)  # test 1
+    t2 = (sd_w < sd_l) & (sd_w < sd_r)  # test 2
+    t3 = sd_w < p.sigma_thr  # test 3
+    return (cnt[0::2] > 0) & (cnt[1::2] > 0) & (t1 | t2 | t3)
+
+
 def _extend(longest: np.ndarray, v_top: float, v_bot: float, n_fit: int) -> np.ndarray:
     """Extend a contour to rows v_top..v_bot along its end directions (gap interpolation)."""
     parts = []
@@ -230,12 +290,17 @@ def group_proximity(
     table = TABLE_2_4_TEXT if p.table == "text" else TABLE_2_4
     pol_i = [_polarity(c, mask_intensity) for c in contours]
     pol_c = [_polarity(c, mask_cdm) for c in contours]
-    weak_cache: dict[int, bool] = {}
+    # proximity (figure 2.29) of every candidate pair first; then the weak / strong tests of all
+    # contours taking part in a close pair, in one batch (a pure function of the contour)
+    close = [(i, j) for i, j in zip(ii.tolist(), jj.tolist())
+             if proximity_distance(contours[i], contours[j]) < p.d_th]
+    weak_of: dict[int, bool] = {}
+    if p.verify and close:
+        ks = sorted({k for ij in close for k in ij})
+        weak_of = dict(zip(ks, weak_contours([contours[k] for k in ks], cdm, labelmap, p).tolist()))
 
     def weak(k: int) -> bool:
-        if k not in weak_cache:
-            weak_cache[k] = is_weak_contour(contours[k], cdm, labelmap, p)
-        return weak_cache[k]
+        return weak_of[k]
 
     parent = list(range(n))
 
@@ -245,9 +310,7 @@ def group_proximity(
             a = parent[a]
         return a
 
-    for i, j in zip(ii.tolist(), jj.tolist()):
-        if proximity_distance(contours[i], contours[j]) >= p.d_th:
-            continue
+    for i, j in close:
         if p.verify:
             if not (weak(i) or weak(j)):
                 continue

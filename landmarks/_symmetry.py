@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity
+from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity, _sorted_unique
 from landmarks._linking import end_direction, row_table
 
 __all__ = [
@@ -644,7 +644,7 @@ def group_symmetry(
                     continue
                 uk, vk = contours[k][sel, 0], v[sel]
                 inside = (uk > table.at(i, vk) + p.interior_margin) & (uk < table.at(j, vk) - p.interior_margin)
-                if np.unique(vk[inside]).size > p.max_interior * (r1 - r0 + 1):
+                if _sorted_unique(vk[inside]).size > p.max_interior * (r1 - r0 + 1):  # distinct rows
                     blocked = True
                     break
             if blocked:

@@ -66,11 +66,37 @@ def _rows(t: SymmetricPair) -> tuple[float, float]:
     return min(t.left[0, 1], t.right[0, 1]), max(t.left[-1, 1], t.right[-1, 1])
 
 
-def _span(t: SymmetricPair, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+class _SpanTable:
+    """Extended u (:func:`_extended_u`) of side contours at every integer row of [v_lo, v_hi],
+    computed once per contour (by identity) for one :func:`choose_trunks` call: the pair tests
+    ask for the same contours' spans over and over."""
+
+    def __init__(self, v_lo: int, v_hi: int):
+        self.v_lo, self.v_hi = int(v_lo), int(v_hi)
+        self.rows = np.arange(self.v_lo, self.v_hi + 1, dtype=np.float64)
+        self.u: dict = {}
+
+    def span(self, t: SymmetricPair, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = rows.astype(np.int64)
+        if r.size == 0 or r[0] < self.v_lo or r[-1] > self.v_hi or not np.array_equal(r, rows):
+            return _span(t, rows)
+        out = []
+        for c in (t.left, t.right):
+            hit = self.u.get(id(c))
+            if hit is None or hit[0] is not c:
+                hit = (c, _extended_u(c, self.rows))  # elementwise: equal to _extended_u(c, rows)
+                self.u[id(c)] = hit
+            out.append(hit[1][r - self.v_lo])
+        return out[0], out[1]
+
+
+def _span(t: SymmetricPair, rows: np.ndarray, table: _SpanTable | None = None) -> tuple[np.ndarray, np.ndarray]:
+    if table is not None:
+        return table.span(t, rows)
     return _extended_u(t.left, rows), _extended_u(t.right, rows)
 
 
-def encloses(big: SymmetricPair, small: SymmetricPair, tol: float = 2.0) -> bool:
+def encloses(big: SymmetricPair, small: SymmetricPair, tol: float = 2.0, table: _SpanTable | None = None) -> bool:
     """True if the region of ``small`` lies inside the region of ``big`` (heuristic 1)."""
     b0, b1 = _rows(big)
     s0, s1 = _rows(small)
@@ -79,12 +105,12 @@ def encloses(big: SymmetricPair, small: SymmetricPair, tol: float = 2.0) -> bool
     rows = np.arange(np.ceil(s0), np.floor(s1) + 1)
     if rows.size == 0:
         return False
-    bl, br = _span(big, rows)
-    sl, sr = _span(small, rows)
+    bl, br = _span(big, rows, table)
+    sl, sr = _span(small, rows, table)
     return bool(np.all(sl >= bl - tol) and np.all(sr <= br + tol))
 
 
-def _regions_overlap(a: SymmetricPair, b: SymmetricPair) -> float:
+def _regions_overlap(a: SymmetricPair, b: SymmetricPair, table: _SpanTable | None = None) -> float:
     """Fraction of the smaller region's rows where the two regions intersect horizontally."""
     a0, a1 = _rows(a)
     b0, b1 = _rows(b)
@@ -94,8 +120,8 @@ def _regions_overlap(a: SymmetricPair, b: SymmetricPair) -> float:
     rows = np.arange(np.ceil(lo), np.floor(hi) + 1)
     if rows.size == 0:
         return 0.0
-    al, ar = _span(a, rows)
-    bl, br = _span(b, rows)
+    al, ar = _span(a, rows, table)
+    bl, br = _span(b, rows, table)
     inter = (np.minimum(ar, br) - np.maximum(al, bl)) > 0
     return float(inter.mean())
 
@@ -168,6 +194,9 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
     cur = list(pairs)
     area = lambda t: _length(t) * t.width  # noqa: E731
     memo: dict = {}
+    table = None
+    if len(cur) > 1:  # merged trunks never reach beyond the rows of their pieces
+        table = _SpanTable(np.floor(min(_rows(t)[0] for t in cur)), np.ceil(max(_rows(t)[1] for t in cur)))
     changed = True
     while changed and len(cur) > 1:
         changed = False
@@ -181,8 +210,8 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
                 if hit is None or hit[0] is not a or hit[1] is not b:
                     # the pair's geometric tests do not change when other trunks are removed or
                     # merged: computed once per pair (the loop restarts after every change)
-                    enc = encloses(a, b, p.tol)
-                    hit = (a, b, enc, None if enc else _regions_overlap(a, b))
+                    enc = encloses(a, b, p.tol, table)
+                    hit = (a, b, enc, None if enc else _regions_overlap(a, b, table))
                     memo[key] = hit
                 if hit[2]:  # heuristic 1
                     new = [a]

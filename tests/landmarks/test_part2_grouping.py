@@ -351,3 +351,67 @@ def test_proximity_does_not_merge_the_two_sides_of_a_narrow_trunk():
     assert len(literal) == 1, f"printed table 2.4 accepts (reject, reject): expected the sides merged, got {len(literal)}"
     text = group_proximity([left, right], cdm, m, m)
     assert len(text) == 2, f"text reading of table 2.4: expected both sides kept, got {len(text)} contour(s)"
+
+
+# ------------------------------------------------------------------ batch forms (speed, same results)
+
+
+def _random_contours(rng, n, H, W, jitter=0.7):
+    cs = []
+    for _ in range(n):
+        m = int(rng.integers(1, 40))
+        v = rng.uniform(-5, H - 5) + np.arange(m)
+        u = rng.uniform(-5, W + 5) + np.cumsum(rng.normal(0, jitter, m))
+        cs.append(np.column_stack([u, v]))
+    return cs
+
+
+def test_batch_band_statistics_equal_the_per_contour_bands():
+    from landmarks._continuity import _band, _band_stats, _band_stats_batch, _label_map
+
+    rng = np.random.default_rng(3)
+    H, W = 60, 50
+    cdm = rng.random((H, W)).astype(np.float32)
+    cdm[:, :10] = 1.0  # a uniform (saturated) strip: zero deviation must stay exactly zero
+    cs = _random_contours(rng, 150, H, W) + [np.zeros((0, 2))]
+    sides = rng.choice([-1, 1], len(cs))
+    occ = _label_map([c for c in cs if len(c)], (H, W))
+    for occupied in (None, occ):
+        mu, sd, n = _band_stats_batch(cs, sides, occupied, cdm, 1, 3)
+        for k, c in enumerate(cs):
+            if len(c) == 0:
+                assert n[k] == 0 and np.isnan(mu[k]), f"empty contour: n {n[k]}, mu {mu[k]}, expected 0, nan"
+                continue
+            m1, s1, n1 = _band_stats(_band(c, "left" if sides[k] < 0 else "right", occupied, (H, W), 1, 3), cdm)
+            assert n[k] == n1, f"contour {k}: {n[k]} band pixels, expected {n1}"
+            if n1:
+                assert mu[k] == m1, f"contour {k}: mean {mu[k]!r}, expected {m1!r}"
+                assert abs(sd[k] - s1) < 1e-9, f"contour {k}: std {sd[k]!r}, expected {s1!r}"
+                if s1 == 0.0:
+                    assert sd[k] == 0.0, f"contour {k}: uniform band gave std {sd[k]!r}, expected 0"
+
+
+def test_batch_verification_and_weak_tests_equal_the_per_item_versions():
+    from landmarks._continuity import _label_map, _verify, _verify_batch
+    from landmarks._proximity import ProximityParams, is_weak_contour, weak_contours
+
+    rng = np.random.default_rng(5)
+    H, W = 80, 70
+    cdm = (rng.random((H, W)) * 0.05).astype(np.float32)
+    cdm[:, 35:] += 0.4  # a colour boundary: joins across it fail, contours on it are strong
+    mask = np.where(rng.random((H, W)) < 0.5, 1, -1).astype(np.int8)
+    mask[:, 30:40] = 1
+    cs = _random_contours(rng, 60, H, W, jitter=0.2)
+    occ = _label_map(cs, (H, W))
+    p = ContinuityParams()
+    pairs = [(i, j) for i in range(len(cs)) for j in range(len(cs)) if i != j][:1500]
+    got = _verify_batch(cs, pairs, cdm, mask, mask, occ, p)
+    want = {(i, j): _verify(cs[i], cs[j], i, j, cdm, mask, mask, occ, p) for i, j in pairs}
+    diff = [k for k in pairs if got[k] != want[k]]
+    assert not diff, f"{len(diff)} of {len(pairs)} joins differ, e.g. {diff[:3]}"
+    assert 0 < sum(want.values()) < len(pairs), f"{sum(want.values())} accepted: the test needs both outcomes"
+    q = ProximityParams()
+    w_batch = weak_contours(cs, cdm, occ, q)
+    w_one = np.array([is_weak_contour(c, cdm, occ, q) for c in cs])
+    assert np.array_equal(w_batch, w_one), f"weak {np.flatnonzero(w_batch)}, expected {np.flatnonzero(w_one)}"
+    assert 0 < w_one.sum() < len(cs), f"{w_one.sum()} weak of {len(cs)}: the test needs both outcomes"
