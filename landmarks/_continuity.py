@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from landmarks._linking import contour_length, end_direction, interpolate_gap
-from landmarks._regional import _band_pixels, contour_polarity
+from landmarks._regional import _band_pixels
 
 __all__ = [
     "ContinuityParams",
@@ -241,7 +241,13 @@ def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
     hit = _POLARITIES.get(key)
     if hit is not None and hit[0] is contour and hit[1] is mask:
         return hit[2]
-    r = contour_polarity(np.round(contour).astype(np.int64), mask)
+    # part 1's contour_polarity without its input checks (the contour is finite and rounded here)
+    c = np.round(contour).astype(np.int64)
+    h, w = mask.shape
+    ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+    lab = mask[c[ok, 1], c[ok, 0]]
+    npos, nneg = int(np.count_nonzero(lab > 0)), int(np.count_nonzero(lab < 0))
+    r = 1 if npos > nneg else (-1 if nneg > npos else 0)  # majority of the pixels' labels (2.6.1)
     if len(_POLARITIES) > 8192:
         _POLARITIES.clear()
     _POLARITIES[key] = (contour, mask, r)

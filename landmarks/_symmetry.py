@@ -629,26 +629,27 @@ def group_symmetry(
     ok, mb = pair_measures_batch(contours, ii, jj, [feat(k) for k in range(n)], table, p)
     H = cdm.shape[0] if cdm is not None else None
     if p.max_interior < 1.0:
-        rint = [np.round(c[:, 1]).astype(np.int64) for c in contours]
+        # every contour pixel once: u, rounded row, owner; a pair's interior test is then a few
+        # array operations over these instead of one loop step per enclosed contour
+        all_u = np.concatenate([c[:, 0] for c in contours])
+        all_v = np.concatenate([np.round(c[:, 1]).astype(np.int64) for c in contours])
+        owner = np.repeat(np.arange(n), [c.shape[0] for c in contours])
+        v_min = int(all_v.min())
+        n_rows = int(all_v.max()) - v_min + 1
     for q in np.flatnonzero(ok).tolist():
         i, j = int(ii[q]), int(jj[q])
         if p.max_interior < 1.0:
             r0, r1 = int(mb["r0"][q]), int(mb["r1"][q])
-            inner = np.flatnonzero((mu > mu[i] + p.interior_margin) & (mu < mu[j] - p.interior_margin)
-                                   & (tops[:, 1] < r1) & (bots[:, 1] > r0))
-            blocked = False
-            for k in inner.tolist():
-                v = rint[k]
-                sel = (v >= r0) & (v <= r1)
-                if not sel.any():
-                    continue
-                uk, vk = contours[k][sel, 0], v[sel]
+            is_inner = ((mu > mu[i] + p.interior_margin) & (mu < mu[j] - p.interior_margin)
+                        & (tops[:, 1] < r1) & (bots[:, 1] > r0))
+            if is_inner.any():
+                sel = np.flatnonzero(is_inner[owner] & (all_v >= r0) & (all_v <= r1))
+                vk, uk = all_v[sel], all_u[sel]
                 inside = (uk > table.at(i, vk) + p.interior_margin) & (uk < table.at(j, vk) - p.interior_margin)
-                if _sorted_unique(vk[inside]).size > p.max_interior * (r1 - r0 + 1):  # distinct rows
-                    blocked = True
-                    break
-            if blocked:
-                continue
+                # distinct rows, per enclosed contour, with a pixel inside the pair's region
+                keys = _sorted_unique(owner[sel][inside] * n_rows + (vk[inside] - v_min))
+                if keys.size and np.bincount(keys // n_rows).max() > p.max_interior * (r1 - r0 + 1):
+                    continue
 
         def fraction(i=i, j=j, q=q):
             # the region of trunk_region: rows of both contours, clipped to the image
