@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from landmarks._asmar import AsmarParams, intensity_of, vertical_canny
+from landmarks._base import BaseParams, extend_bases
 from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
@@ -115,6 +116,10 @@ class DetectorParams:
         Parameters of sections 2.7.1-2.7.5.4.
     asmar : AsmarParams
         Vertical Canny of the Asmar baseline.
+    base : BaseParams
+        Base refinement after the trunk choice (``landmarks._base.extend_bases``, not in the
+        thesis; on by default, ``BaseParams(extend=False)`` is the thesis's base). Not applied to
+        ``"asmar"``, the thesis's comparison method.
     trim_threshold : float
         Difference across a contour (map units) below which a row at a contour end is trimmed
         (``threshold`` of ``trim_contour_ends``). Default 0.04, tuned on seed-1 runs of the five
@@ -164,6 +169,7 @@ class DetectorParams:
     symmetry: SymmetryParams = SymmetryParams()
     choice: ChoiceParams = ChoiceParams()
     asmar: AsmarParams = AsmarParams()
+    base: BaseParams = BaseParams()
     trim_ends: tuple = ("edgeflow", "gabor")
     trim_threshold: float = 0.04  # map units ([0, 1])
     trim_min_piece: int = 8  # pixels
@@ -319,7 +325,10 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.symmetric = group_symmetry(steps.proximity, cdm, mi, mc, p.symmetry)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
-    steps.work_trunks = [Trunk.from_pair(q) for q in choose_trunks(steps.symmetric, p.choice)]  # 2.7.5.4
+    chosen = choose_trunks(steps.symmetric, p.choice)  # 2.7.5.4
+    if method != "asmar" and p.base.extend:
+        chosen = extend_bases(chosen, cdm, stages.intensity, p.base)  # not in the thesis (landmarks._base)
+    steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
@@ -358,6 +367,8 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
     5. Proximity grouping (2.7.4).
     6. Symmetry grouping with the colour check and edge masks (2.7.5.1-2.7.5.3).
     7. Trunk choice (2.7.5.4).
+    8. Optional, not in the thesis (``params.base.extend``): bases moved down while the region below
+       still looks like the trunk (``landmarks._base.extend_bases``).
 
     References
     ----------

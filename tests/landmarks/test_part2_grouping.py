@@ -415,3 +415,51 @@ def test_batch_verification_and_weak_tests_equal_the_per_item_versions():
     w_one = np.array([is_weak_contour(c, cdm, occ, q) for c in cs])
     assert np.array_equal(w_batch, w_one), f"weak {np.flatnonzero(w_batch)}, expected {np.flatnonzero(w_one)}"
     assert 0 < w_one.sum() < len(cs), f"{w_one.sum()} weak of {len(cs)}: the test needs both outcomes"
+
+
+# ------------------------------------------------------------------ base refinement (not in the thesis)
+
+
+def _bar_maps(foot=150, occluder=None):
+    """Colour distance and intensity maps of a dark bar at u 40..70 from v 10 to ``foot`` on a
+    light background; ``occluder`` = (v0, v1) rows where a bush of another colour covers the bar."""
+    H, W = 200, 120
+    cdm = np.full((H, W), 0.9, np.float32)
+    inten = np.full((H, W), 0.7, np.float32)
+    cdm[10 : foot + 1, 40:71] = 0.1
+    inten[10 : foot + 1, 40:71] = 0.3
+    if occluder is not None:
+        cdm[occluder[0] : occluder[1], 30:81] = 0.8
+        inten[occluder[0] : occluder[1], 30:81] = 0.5
+    return cdm, inten
+
+
+def test_base_refinement_follows_the_trunk_down_to_its_foot_and_stops_at_an_occluder():
+    from landmarks._base import BaseParams, extend_bases
+
+    # the side contours stop 25 rows above the foot (v = 150), as where the foot has no edge
+    L, R = vline(39.5, 10, 125), vline(70.5, 10, 125)
+    t = SymmetricPair(L, R, 0, 1, 1.0, 31.0, (55.0, 125.0), (55.0, 10.0))
+    cdm, inten = _bar_maps()
+    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    assert abs(e.base[1] - 150) <= 1 and abs(e.base[0] - 55) <= 1, f"base {e.base}, expected (55, 150) within 1 px"
+    assert e.left[-1, 1] == e.base[1] and e.right[-1, 1] == e.base[1], (
+        f"sides end at {e.left[-1, 1]}, {e.right[-1, 1]}, expected the base row {e.base[1]}")
+    # a bush covering rows 130-160: the base stops at its top (no trunk colour below)
+    cdm, inten = _bar_maps(occluder=(130, 161))
+    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    assert abs(e.base[1] - 129) <= 1, f"base row {e.base[1]}, expected 129 (top of the occluder) within 1 px"
+    # extend=False is the thesis's base: unchanged
+    (e,) = extend_bases([t], cdm, inten, BaseParams(extend=False))
+    assert e is t, "extend=False must return the trunk unchanged"
+
+
+def test_base_params_are_checked():
+    from landmarks._base import BaseParams
+
+    with pytest.raises(ValueError, match="BaseParams.mu_th"):
+        BaseParams(mu_th=0.0)
+    with pytest.raises(ValueError, match="BaseParams.stop_run"):
+        BaseParams(stop_run=0)
+    with pytest.raises(ValueError, match="BaseParams.color_fraction"):
+        BaseParams(color_fraction=1.5)

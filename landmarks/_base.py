@@ -1,0 +1,214 @@
+"""Base refinement: a trunk's sides prolonged downwards while the region still looks like the trunk.
+
+NOT IN THE THESIS as a separate step (on by default; ``BaseParams(extend=False)`` is the thesis).
+Section 2.7.5.4 puts the base at the bottom end points of the two side contours; section 2.7.5.2
+verifies a trunk by
+the regional attributes of the region between its sides. Where the side contours stop above the
+foot (the foot meets foggy litter with far less contrast than the trunk has against the fog above)
+this step applies the same kind of regional verification row by row below the base: the sides are
+prolonged along their fitted end lines as long as the region between them keeps the trunk's colour
+distance and intensity (band means within a threshold of the trunk's own lower part) and stays
+tree-coloured (the colour check of 2.7.5.2 on the row).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from landmarks._linking import end_direction, sample_rows
+
+__all__ = ["BaseParams", "extend_bases"]
+
+
+@dataclass(frozen=True)
+class BaseParams:
+    """Parameters of the base refinement (not in the thesis; ``extend=False`` is the thesis).
+
+    Attributes
+    ----------
+    extend : bool
+        Prolong the sides below the base while the region looks like the trunk (default True;
+        False is the thesis's base). Tuning runs (seeds 1, 4, 5, every 8th frame, edgeflow, shipped
+        colour model), off -> on: forest clean 0.610 -> 0.870, median |base error| 5.0 -> 1.3 px
+        (N 179, recall 0.816 both); park unchanged (0.797, 1.0 px: its bases are at the foot
+        already); urban (every 16th) clean 0.31 -> 0.45, recall 0.711 -> 0.689 (1 of 45);
+        lowcontrast unchanged.
+    ref_rows : int
+        Rows of the trunk region just above the base whose interior gives the reference means
+        (pixels).
+    mu_th : float
+        Largest difference of a row's interior mean from the reference mean, in grey levels of the
+        map scaled to 0..255, for both the colour distance map and the intensity (the continuity
+        threshold mu_th of 2.7.2, 10). Forest tuning runs, clean / median |base error|: 6: 0.774 /
+        1.6 px, 8: 0.829 / 1.4, 10: 0.856 / 1.3, 13: 0.822 / 1.5, 20 (every 16th): 0.675 / 3.0 px
+        (the extension runs into the litter).
+    color_threshold, color_fraction : float
+        The colour check of 2.7.5.2 applied to one row: at least ``color_fraction`` of the row's
+        interior pixels below ``color_threshold`` in the colour distance map.
+    max_rows : float
+        At most this many rows are added, as a multiple of the trunk's width (and at most
+        ``max_rows_px``).
+    max_rows_px : int
+        Absolute bound on the added rows (pixels).
+    stop_run : int
+        The extension ends at the first run of this many failing rows; the base goes to the last
+        passing row before it. Forest tuning runs, clean: 1: 0.849, 2: 0.856, 3: 0.870.
+    margin : int
+        Interior = columns strictly inside the sides, ``margin`` pixels away from each (pixels).
+    end_fit : int
+        Pixels from the bottom end used for each side's TLS end direction (pixels).
+    """
+
+    extend: bool = True
+    ref_rows: int = 20  # pixels
+    mu_th: float = 10.0  # grey levels (0..255 scale)
+    color_threshold: float = 0.4  # map units
+    color_fraction: float = 0.7  # fraction of the row's interior
+    max_rows: float = 3.0  # widths
+    max_rows_px: int = 60  # pixels
+    stop_run: int = 3  # rows
+    margin: int = 1  # pixels
+    end_fit: int = 15  # pixels
+
+    def __post_init__(self) -> None:
+        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit"):
+            val = getattr(self, name)
+            if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
+                raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
+        if not isinstance(self.margin, (int, np.integer)) or self.margin < 0:
+            raise ValueError(f"BaseParams.margin: expected an integer >= 0, got {self.margin!r}")
+        for name in ("mu_th", "max_rows"):
+            val = getattr(self, name)
+            if not np.isfinite(val) or val <= 0:
+                raise ValueError(f"BaseParams.{name}: expected a positive number, got {val!r}")
+        for name in ("color_threshold", "color_fraction"):
+            val = getattr(self, name)
+            if not (0.0 <= val <= 1.0):
+                raise ValueError(f"BaseParams.{name}: expected a number in [0, 1], got {val!r}")
+
+
+def _side_line(c: np.ndarray, fit: int):
+    """Bottom end point and du/dv of the side's TLS end direction (None if not downward)."""
+    d = end_direction(c, "bottom", n=fit)
+    if d[1] <= 1e-6:
+        return None
+    return c[-1], d[0] / d[1]
+
+
+def _row_interiors(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, margin: int, W: int):
+    """Integer column ranges [a, b] strictly inside the sides in each row (clipped to the image)."""
+    a = np.maximum(np.floor(ul).astype(np.int64) + 1 + margin, 0)
+    b = np.minimum(np.ceil(ur).astype(np.int64) - 1 - margin, W - 1)
+    return a, b
+
+
+def _row_means(m: np.ndarray, rows: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Mean of map m over columns a..b of each row (NaN where the range is empty)."""
+    cs = np.zeros((rows.size, m.shape[1] + 1))
+    np.cumsum(m[rows].astype(np.float64), axis=1, out=cs[:, 1:])
+    n = b - a + 1
+    ok = n > 0
+    out = np.full(rows.size, np.nan)
+    r = np.arange(rows.size)[ok]
+    out[ok] = (cs[r, b[ok] + 1] - cs[r, a[ok]]) / n[ok]
+    return out
+
+
+def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None) -> list:
+    """Prolong each trunk's sides below its base while the region still looks like the trunk.
+
+    Parameters
+    ----------
+    pairs : list of SymmetricPair
+        Chosen trunks (section 2.7.5.4), working resolution.
+    cdm : ndarray (H, W) float in [0, 1]
+        Colour distance map.
+    intensity : ndarray (H, W) float in [0, 1]
+        Smoothed intensity of part 1.
+    params : BaseParams, optional
+
+    Returns
+    -------
+    list of SymmetricPair
+        The same trunks; where the region continues, the sides hold the added rows (one pixel
+        per row on the fitted line) and the base is the midpoint of the new bottom end points.
+
+    Notes
+    -----
+    For each trunk, with v_b the lower of the two sides' bottom rows:
+
+    1. Each side's line below its bottom end: the TLS end direction (2.7.2) of its lowest
+       ``end_fit`` pixels, u(v) = u_end + (v - v_end) du/dv; a side ending above v_b is first
+       prolonged to it the same way.
+    2. Reference: the interior (columns strictly between the sides, ``margin`` px in) of the
+       ``ref_rows`` rows above v_b; mu_c, mu_I = mean colour distance and intensity there.
+    3. Row v = v_b + 1, v_b + 2, ... passes if its interior means differ from mu_c and mu_I by
+       less than mu_th (grey levels) and at least ``color_fraction`` of its pixels lie below
+       ``color_threshold`` in the colour distance map (2.7.5.2's colour check, one row).
+    4. The extension stops at the first ``stop_run`` consecutive failing rows, at the image's
+       bottom, or after min(max_rows x width, max_rows_px) rows; the new bottom row is the last
+       passing row (no change if none passes).
+    """
+    p = params or BaseParams()
+    if not p.extend or not pairs:
+        return list(pairs)
+    cdm = np.asarray(cdm)
+    intensity = np.asarray(intensity)
+    if cdm.ndim != 2 or intensity.shape != cdm.shape:
+        raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
+    H, W = cdm.shape
+    out = []
+    for t in pairs:
+        L, R = t.left, t.right
+        lines = [_side_line(L, p.end_fit), _side_line(R, p.end_fit)]
+        vb = int(np.floor(max(L[-1, 1], R[-1, 1])))
+        n_max = int(min(p.max_rows * max(t.width, 1.0), p.max_rows_px, H - 1 - vb))
+        if lines[0] is None or lines[1] is None or n_max < 1:
+            out.append(t)
+            continue
+
+        def u_at(k, rows):
+            (u0, v0), s = lines[k]
+            return u0 + (rows - v0) * s
+
+        def u_side(c, k, rows):  # the side (mean u per row) where it exists, its line below
+            return np.where(rows > c[-1, 1], u_at(k, rows), sample_rows(c, rows))
+
+        ref = np.arange(max(vb - p.ref_rows + 1, 0), vb + 1)
+        a, b = _row_interiors(ref, u_side(L, 0, ref.astype(float)), u_side(R, 1, ref.astype(float)), p.margin, W)
+        mc, mi = _row_means(cdm, ref, a, b), _row_means(intensity, ref, a, b)
+        w_ref = np.maximum(b - a + 1, 0)
+        if w_ref.sum() == 0:
+            out.append(t)
+            continue
+        mu_c = float(np.nansum(mc * w_ref) / w_ref.sum())  # pixel-weighted mean over the reference rows
+        mu_i = float(np.nansum(mi * w_ref) / w_ref.sum())
+        rows = np.arange(vb + 1, vb + 1 + n_max)
+        ul, ur = u_at(0, rows.astype(float)), u_at(1, rows.astype(float))
+        a, b = _row_interiors(rows, ul, ur, p.margin, W)
+        rc, ri = _row_means(cdm, rows, a, b), _row_means(intensity, rows, a, b)
+        tree = _row_means((cdm < p.color_threshold).astype(np.float32), rows, a, b)
+        good = (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
+        good &= np.isfinite(rc)
+        # first run of stop_run failing rows ends the extension
+        bad = ~good
+        run = np.convolve(bad.astype(np.int64), np.ones(p.stop_run, np.int64), "valid")
+        stop = np.flatnonzero(run >= p.stop_run)
+        end = stop[0] if stop.size else rows.size  # rows[:end] may hold isolated failures
+        last = np.flatnonzero(good[:end])
+        if last.size == 0:
+            out.append(t)
+            continue
+        new = rows[: last[-1] + 1].astype(np.float64)
+
+        def prolong(c, k):
+            extra = new[new > c[-1, 1]]
+            return np.concatenate([c, np.column_stack([np.round(u_at(k, extra)), extra])], axis=0) if extra.size else c
+
+        L2, R2 = prolong(L, 0), prolong(R, 1)
+        vnew = float(new[-1])
+        base = (float((u_at(0, np.array([vnew]))[0] + u_at(1, np.array([vnew]))[0]) / 2), vnew)
+        out.append(replace(t, left=L2, right=R2, base=base))
+    return out
