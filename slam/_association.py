@@ -9,6 +9,7 @@ In known-association mode the landmark ids come from the caller and only the tri
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -23,6 +24,12 @@ __all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark"
 
 _BIG = 1e12          # cost of a forbidden pairing in the assignment matrix
 _MIN_GATING_RANGE_M = 0.25   # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
+
+
+@functools.lru_cache(maxsize=None)
+def _chi2_ppf(probability: float, dof: int) -> float:
+    """chi2.ppf, cached (scipy's costs ~0.5 ms a call; the gates ask for a few values millions of times)."""
+    return float(chi2.ppf(probability, dof))
 
 
 def wrap_angle(a):
@@ -214,7 +221,10 @@ def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0, dri
     2. Gauss-Newton on the whitened bearing (and range) residuals of :func:`predict_observation`
        (generalised least squares with the drift covariance, re-evaluated at each iterate).
     """
-    rays = _inflated(list(rays), heading_sigma_per_m)
+    rays = list(rays)
+    if drift is None and len(rays) >= 2 and not any(r.observation.has_range for r in rays):
+        return _triangulate_bearings(rays, iterations, heading_sigma_per_m)
+    rays = _inflated(rays, heading_sigma_per_m)
     if anchor is None and rays:
         anchor = max(r.step for r in rays)
     poses = np.array([r.pose for r in rays], dtype=float)
@@ -265,6 +275,66 @@ def triangulate(rays, iterations: int = 5, heading_sigma_per_m: float = 0.0, dri
     if np.linalg.cond(JtJ) > 1e10:
         return None, None, math.inf
     return xy, np.linalg.inv(JtJ), float(y @ W @ y)
+
+
+def _cond2(A) -> float:
+    """2-norm condition number of a symmetric 2x2 matrix: |lambda_max| / |lambda_min| (as np.linalg.cond)."""
+    m = 0.5 * (A[0, 0] + A[1, 1])
+    r = math.hypot(0.5 * (A[0, 0] - A[1, 1]), A[0, 1])            # eigenvalues m +- r
+    lo = abs(m) - r if abs(m) >= r else r - abs(m)
+    return math.inf if lo <= 0 else (abs(m) + r) / lo
+
+
+def _triangulate_bearings(rays, iterations, heading_sigma_per_m):
+    """:func:`triangulate` for bearing-only rays without the drift model, vectorised over the rays with the
+    2x2 normal equations solved in closed form (the same steps and results, about 5x faster; candidate
+    tracks call it at every extension)."""
+    poses = np.array([r.pose for r in rays], dtype=float)
+    tx, ty, th = poses[:, 0], poses[:, 1], poses[:, 2]
+    b = np.array([r.observation.bearing for r in rays])
+    s = np.array([r.observation.sigma_bearing for r in rays])
+    if heading_sigma_per_m > 0:
+        d = np.hypot(tx - tx[-1], ty - ty[-1])
+        s = np.hypot(s, heading_sigma_per_m * d)                   # sigma_eff^2 = sigma_b^2 + (a d)^2
+    w = 1.0 / (s * s)                                               # W = R^-1, diagonal
+    phi = th + b
+    nx, ny = -np.sin(phi), np.cos(phi)                              # ray normals n_i
+    A = np.array([[nx @ nx, nx @ ny], [nx @ ny, ny @ ny]])          # sum n_i n_i^T
+    if _cond2(A) > 1e6:
+        return None, None, math.inf
+    c = nx * tx + ny * ty                                           # n_i . t_i
+    xy = _solve2(A, np.array([nx @ c, ny @ c]))                     # (sum n n^T) l = sum n n^T t
+
+    def system(xy):
+        dx, dy = xy[0] - tx, xy[1] - ty
+        q = np.maximum(dx * dx + dy * dy, 1e-12)
+        y = b - (np.arctan2(dy, dx) - th)
+        y = np.arctan2(np.sin(y), np.cos(y))                        # y = wrap(z - h(x, l))
+        h1, h2 = -dy / q, dx / q                                    # d bearing / d (l_x, l_y)
+        wh1, wh2 = w * h1, w * h2
+        JtJ = np.array([[wh1 @ h1, wh1 @ h2], [wh1 @ h2, wh2 @ h2]])   # J^T W J
+        return y, JtJ, np.array([wh1 @ y, wh2 @ y])                 # J^T W y
+
+    for _ in range(iterations):
+        y, JtJ, g = system(xy)
+        if _cond2(JtJ) > 1e10:
+            return None, None, math.inf
+        step = _solve2(JtJ, g)                                      # (J^T W J) dl = J^T W y
+        xy = xy + step
+        if math.hypot(step[0], step[1]) < 1e-6:
+            break
+    y, JtJ, _ = system(xy)
+    if _cond2(JtJ) > 1e10:
+        return None, None, math.inf
+    det = JtJ[0, 0] * JtJ[1, 1] - JtJ[0, 1] * JtJ[1, 0]
+    cov = np.array([[JtJ[1, 1], -JtJ[0, 1]], [-JtJ[1, 0], JtJ[0, 0]]]) / det     # (J^T W J)^-1
+    return xy, cov, float(w @ (y * y))
+
+
+def _solve2(A, v):
+    """Solve the 2x2 system A x = v (Cramer's rule)."""
+    det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    return np.array([A[1, 1] * v[0] - A[0, 1] * v[1], A[0, 0] * v[1] - A[1, 0] * v[0]]) / det
 
 
 @dataclass(frozen=True)
@@ -336,6 +406,13 @@ class AssociationParams:
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
+    joint_compatibility : bool
+        Observations are matched to mapped landmarks by joint compatibility branch and bound
+        (:meth:`Associator._jcbb`: the largest set of pairings whose stacked innovation passes the
+        chi-square test with the pose error shared by all of them) instead of global nearest neighbour
+        on single pairings. Where the pose is uncertain (a loop closure) every single gate is wide
+        and the nearest neighbour may pick the tree next to the right one; the frame as a whole is then
+        shifted, which the joint test refuses.
     """
 
     mode: str = "auto"
@@ -358,6 +435,7 @@ class AssociationParams:
     gate_scale_landmark_cov: bool = False
     reject_ambiguous: bool = False
     epipolar_candidates: bool = False
+    joint_compatibility: bool = False
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -509,7 +587,7 @@ class Associator:
 
     # ---------------------------------------------------------------- main entry
     def associate(self, step, pose, P_pose, landmarks, observations, serials=None,
-                  odo_pose=None) -> AssociationResult:
+                  odo_pose=None, landmark_cross=None) -> AssociationResult:
         """Associate one frame of observations.
 
         Parameters
@@ -531,6 +609,9 @@ class Associator:
         serials : list of int, optional
             The back end's running number of each observation, kept in the candidate rays so that the
             back end can tell which earlier sightings a new landmark was built from.
+        landmark_cross : callable, optional
+            ``landmark_cross(id_a, id_b)`` -> (2, 2) covariance of two mapped landmarks
+            (``joint_compatibility``); None takes the landmarks as uncorrelated with each other.
 
         Returns
         -------
@@ -544,7 +625,7 @@ class Associator:
             self._original = {k: v for k, v in self._original.items() if k in live}
         observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
         if serials is None:
-            serials = [-1] * len(observations)
+            serials = [-1 - i for i in range(len(observations))]      # unique within the frame
         opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()
         self._pose, self._opose = pose, opose
         self._step = step
@@ -573,6 +654,7 @@ class Associator:
         aside = set()
         if ids and observations:
             cost = np.full((len(observations), len(ids)), _BIG)
+            rows_of = {}                            # (i, j) -> (y, H_x, H_l, R, a) of a gated pairing
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
                 d = np.asarray(xy) - pose[:2]
@@ -588,10 +670,16 @@ class Associator:
                     S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
                     # S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance
                     d2 = float(y @ np.linalg.solve(S, y))             # Mahalanobis y^T S^-1 y
-                    if d2 <= chi2.ppf(p.gate_probability, len(z)):
+                    if d2 <= _chi2_ppf(p.gate_probability, len(z)):
                         cost[i, j] = d2 + math.log(np.linalg.det(S))  # GNN cost: -2 log N(y; 0, S) + const
+                        rows_of[i, j] = (y, H_x, H_l, R, a)
             gated = np.sum(cost < _BIG, axis=1)
-            if p.reject_ambiguous:
+            if p.joint_compatibility:
+                pairs = self._jcbb(cost, rows_of, ids, landmarks, P_pose, landmark_cross)
+                cost = np.full_like(cost, _BIG)
+                for i, j in pairs:
+                    cost[i, j] = 0.0                # the jointly compatible hypothesis, as an assignment
+            elif p.reject_ambiguous:
                 # inside two gates: which landmark it is cannot be told, so neither gets it
                 aside = {int(i) for i in np.flatnonzero(gated >= 2)}
                 cost[list(aside), :] = _BIG
@@ -643,6 +731,100 @@ class Associator:
         return result
 
     # ---------------------------------------------------------------- internals
+    def _jcbb(self, cost, rows_of, ids, landmarks, P_pose, landmark_cross):
+        """Joint compatibility branch and bound over one frame (``joint_compatibility``).
+
+        Parameters
+        ----------
+        cost : ndarray, shape (m, n)
+            Individual gating: < _BIG where observation i is inside landmark j's gate.
+        rows_of : dict
+            (i, j) -> (y, H_x, H_l, R, a) of each individually compatible pairing.
+        ids : list of int
+            Landmark id of each column.
+        landmarks : dict
+            {id: (xy, P_ll, P_xl)} as given to :meth:`associate`.
+        P_pose : ndarray, shape (3, 3)
+        landmark_cross : callable or None
+            (id_a, id_b) -> P_{l_a l_b}; None: zero.
+
+        Returns
+        -------
+        list of (i, j)
+            The hypothesis with the most pairings whose stacked innovation passes the joint test, fewest
+            joint Mahalanobis distance among those with as many.
+
+        Notes
+        -----
+        1. A hypothesis H pairs some observations with distinct landmarks. Its stacked innovation y_H has
+           covariance S_H = H_H P H_H^T + R_H, H_H = [H_x, H_l] rows over the joint covariance of the pose
+           and the paired landmarks (the pose block is shared: one pose error moves every prediction of
+           the frame together, which a test of single pairings ignores).
+        2. H is jointly compatible when d2_H = y_H^T S_H^-1 y_H <= chi2_p(dim y_H), p =
+           ``gate_probability``.
+        3. Depth-first over the observations: pair observation i with each individually compatible,
+           unused landmark (most compatible first) while H stays jointly compatible, then leave it unpaired
+           if the remaining observations could still beat the best; keep the best (most pairings, then
+           smallest d2_H). At most 5000 nodes (then the best found so far).
+        References: Neira and Tardos, "Data association in stochastic mapping using the joint
+        compatibility test", IEEE Trans. Robotics and Automation 17(6), 2001.
+        """
+        p = self.params
+        m = cost.shape[0]
+        options = [[j for j in np.argsort(cost[i]) if cost[i, j] < _BIG] for i in range(m)]
+        best = {"pairs": [], "d2": math.inf}
+        budget = [5000]
+
+        def joint_d2(H):
+            ys, blocks = [], []
+            for i, j in H:
+                y, H_x, H_l, R, a = rows_of[i, j]
+                ys.append(y)
+                blocks.append((H_x, H_l, R, a, ids[j]))
+            n = [len(b[2]) for b in blocks]
+            off = np.concatenate([[0], np.cumsum(n)])
+            S = np.zeros((off[-1], off[-1]))
+            for u, (Hxu, Hlu, Ru, au, lu) in enumerate(blocks):
+                _, P_lu, P_xlu = landmarks[lu]
+                for v, (Hxv, Hlv, Rv, av, lv) in enumerate(blocks):
+                    _, P_lv, P_xlv = landmarks[lv]
+                    # S_uv = Hx_u Pxx Hx_v^T + Hx_u P_xl_v Hl_v^T + Hl_u P_l_u_x Hx_v^T + Hl_u P_l_u_l_v Hl_v^T
+                    Suv = Hxu @ P_pose @ Hxv.T
+                    if P_xlv is not None:
+                        Suv = Suv + av * Hxu @ P_xlv @ Hlv.T
+                    if P_xlu is not None:
+                        Suv = Suv + au * Hlu @ P_xlu.T @ Hxv.T
+                    if u == v:
+                        Suv = Suv + au * au * Hlu @ P_lu @ Hlu.T + Ru
+                    elif landmark_cross is not None:
+                        Suv = Suv + au * av * Hlu @ np.asarray(landmark_cross(lu, lv)) @ Hlv.T
+                    S[off[u]:off[u + 1], off[v]:off[v + 1]] = Suv
+            y = np.concatenate(ys)
+            return float(y @ np.linalg.solve(S, y)), len(y)
+
+        def search(i, H, d2, used):
+            budget[0] -= 1
+            if i == m:
+                if len(H) > len(best["pairs"]) or (len(H) == len(best["pairs"]) and d2 < best["d2"]):
+                    best["pairs"], best["d2"] = list(H), d2
+                return
+            if budget[0] <= 0:
+                if len(H) > len(best["pairs"]):
+                    best["pairs"], best["d2"] = list(H), d2
+                return
+            for j in options[i]:
+                if j in used:
+                    continue
+                H2 = H + [(i, j)]
+                d2_2, dim = joint_d2(H2)
+                if d2_2 <= _chi2_ppf(p.gate_probability, dim):
+                    search(i + 1, H2, d2_2, used | {j})
+            if len(H) + sum(1 for k in range(i + 1, m) if options[k]) >= len(best["pairs"]):
+                search(i + 1, H, d2, used)              # observation i unpaired (new tree or false alarm)
+
+        search(0, [], 0.0, frozenset())
+        return [(int(i), int(j)) for i, j in best["pairs"]]
+
     def _candidate_cost(self, c: _Candidate, pose, o: Observation) -> float:
         p = self.params
         ur = self._use_range(o)
@@ -661,7 +843,7 @@ class Associator:
                 P = c.cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
                 S = H_l @ P @ H_l.T + R
             d2 = float(y @ np.linalg.solve(S, y))
-            return d2 if d2 <= chi2.ppf(p.gate_probability, len(z)) else _BIG
+            return d2 if d2 <= _chi2_ppf(p.gate_probability, len(z)) else _BIG
         # a single bearing-only sighting: compare world bearings, allowing for the parallax of the baseline
         r0 = c.rays[-1]
         phi0 = r0.pose[2] + r0.observation.bearing
@@ -727,7 +909,7 @@ class Associator:
             if xy is None:
                 return None
             dof = sum(2 if r.observation.has_range else 1 for r in rs) - 2
-            if dof > 0 and c2 > chi2.ppf(0.999, dof):
+            if dof > 0 and c2 > _chi2_ppf(0.999, dof):
                 return None
             return xy, cov, c2
 
@@ -806,7 +988,7 @@ class Associator:
                     d = xy - np.asarray(lxy)
                     if float(d @ d) > 100.0:
                         continue
-                    if float(d @ np.linalg.solve(cov + a * a * P_ll, d)) < chi2.ppf(p.new_landmark_gate_probability, 2):
+                    if float(d @ np.linalg.solve(cov + a * a * P_ll, d)) < _chi2_ppf(p.new_landmark_gate_probability, 2):
                         clash = True
                         break
                 if clash:

@@ -1,13 +1,16 @@
 """Factor-graph SLAM on gtsam: Pose2 / Point2 variables, iSAM2 while driving, batch LM at the end.
 
-Keys: ``X(i)`` is the pose of frame i, ``L(j)`` landmark j (``gtsam.symbol_shorthand``).
+Keys: ``X(i)`` is the pose of frame i, ``L(j)`` landmark j, ``B(j)`` the range bias of landmark j when
+``SlamParams.range_bias_sigma_m`` is set (``gtsam.symbol_shorthand``).
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import gtsam
-from gtsam.symbol_shorthand import L, X
+from gtsam.symbol_shorthand import B, L, X
 
 from slam._association import Associator
 from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
@@ -21,6 +24,14 @@ def _odometry_noise(Q):
     if np.count_nonzero(Q - np.diag(np.diag(Q))) == 0:
         return gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(Q)))
     return gtsam.noiseModel.Gaussian.Covariance(Q)
+
+
+def _unbiased(o, b):
+    """The sighting ``o`` with its range corrected by the landmark's range bias ``b`` (r - b), for residual
+    tests; unchanged without a range or a bias, or when the corrected range would not be positive."""
+    if b is None or not o.has_range or not o.range - b > 0:
+        return o
+    return replace(o, range=o.range - b)
 
 
 class GraphSlam:
@@ -52,6 +63,15 @@ class GraphSlam:
        needs no estimate to associate).
     5. ``finalize``: batch Levenberg-Marquardt over the whole graph, started from the iSAM2 estimate.
     Marginal covariances come from iSAM2 (or from ``gtsam.Marginals`` after the batch step).
+
+    With ``range_bias_sigma_m`` (off by default) a sighting with a range enters as two factors,
+    ``BearingFactor2D`` and ``RangeFactorWithTransformBias2D(X(k), L(j), B(j))``: the range is predicted as
+    |l_j - t_k| + b_j with one bias b_j per landmark, ``PriorFactorDouble(B(j), 0, RANGE_BIAS_PRIOR)``.
+    A detector that places a tree's base consistently off (its foot joined with its shadow, the base found
+    up the trunk) biases all of that tree's flat-ground ranges by about the same metres; as noise, such a
+    bias pulls every pose that sees the tree, as a nuisance variable it is absorbed where the views'
+    parallax can tell it from the landmark's depth. For the gate, a landmark is moved along the ray by its
+    bias (its apparent position) and its covariance widened by sigma_b^2 along the ray.
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
@@ -61,6 +81,9 @@ class GraphSlam:
         self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
         if params.landmark_prior_sigma_m is not None:
             self.LANDMARK_PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, params.landmark_prior_sigma_m)
+        if params.range_bias_sigma_m is not None:
+            self.RANGE_BIAS_PRIOR = gtsam.noiseModel.Isotropic.Sigma(1, params.range_bias_sigma_m)
+        self._biased: set[int] = set()                  # landmarks with a range-bias variable B(j)
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(params.relinearize_threshold)
         isam_params.relinearizeSkip = params.relinearize_skip
@@ -82,6 +105,7 @@ class GraphSlam:
         self._batch: gtsam.Values | None = None
         self._batch_graph = None
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
+        self._jm = None                                 # iSAM2 joint marginal of the last association
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.outlier_sightings_removed = 0              # sightings cut by finalize() (outlier_rounds)
 
@@ -107,6 +131,23 @@ class GraphSlam:
             return gtsam.BearingRangeFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), o.range,
                                               self._obs_noise(o))
         return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), self._obs_noise(o))
+
+    def _add_obs_factors(self, step, lid, o):
+        """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
+        ``range_bias_sigma_m`` and a range, a bearing factor and a range factor with the landmark's bias
+        B(j) (created at its first ranged sighting, with its prior)."""
+        if self.params.range_bias_sigma_m is None or not o.has_range:
+            self._new_factors.add(self._obs_factor(step, lid, o))
+            return
+        if lid not in self._biased:
+            self._biased.add(lid)
+            self._new_values.insert(B(lid), 0.0)
+            self._new_factors.add(gtsam.PriorFactorDouble(B(lid), 0.0, self.RANGE_BIAS_PRIOR))   # b_j ~ N(0, s_b^2)
+        b_noise = gtsam.noiseModel.Robust.Create(self.HUBER, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing))
+        r_noise = gtsam.noiseModel.Robust.Create(self.HUBER, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_range))
+        self._new_factors.add(gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), b_noise))
+        self._new_factors.add(gtsam.RangeFactorWithTransformBias2D(X(step), L(lid), B(lid), o.range, r_noise,
+                                                                   gtsam.Pose2()))   # r = |l - t| + b
 
     def _pose_array(self, pose):
         return np.array([pose.x(), pose.y(), pose.theta()])
@@ -138,14 +179,23 @@ class GraphSlam:
             xy = self.isam.calculateEstimatePoint2(L(lid))
             if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
                 near.append((lid, np.asarray(xy, dtype=float)))
+        self._jm = None
         if not near:
             return {}, None
         keys = gtsam.KeyVector([X(self.step)] + [L(lid) for lid, _ in near])
         jm = self.isam.jointMarginalCovariance(keys)
+        self._jm = jm                                   # landmark-landmark blocks for joint compatibility
         P_pose = jm.at(X(self.step), X(self.step))
         table = {}
+        var_b = None if self.params.range_bias_sigma_m is None else self.params.range_bias_sigma_m ** 2
         for lid, xy in near:
-            table[lid] = (xy, jm.at(L(lid), L(lid)), jm.at(X(self.step), L(lid)))
+            P_ll = jm.at(L(lid), L(lid))
+            if var_b is not None and lid in self._biased:
+                d = xy - pose[:2]
+                u = d / max(float(np.hypot(*d)), 1e-9)
+                xy = xy + self.isam.calculateEstimateDouble(B(lid)) * u     # apparent point: range |l - t| + b
+                P_ll = P_ll + var_b * np.outer(u, u)                        # the prior's variance, an upper bound
+            table[lid] = (xy, P_ll, jm.at(X(self.step), L(lid)))
         return table, P_pose
 
     def update(self, observations) -> list:
@@ -171,9 +221,13 @@ class GraphSlam:
                 table = {lid: (None, None, None) for lid in self._landmarks}
                 P_pose = np.zeros((3, 3))
             pose = self._pose_array(self._current)
-            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo)
+            cross = None
+            if self.params.association.mode == "auto" and getattr(self, "_jm", None) is not None:
+                jm = self._jm
+                cross = lambda a, b: jm.at(L(a), L(b))      # P_{l_a l_b}, world frame (Point2)
+            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross)
             for i, lid in res.matches:
-                self._new_factors.add(self._obs_factor(self.step, lid, obs[i]))   # 3. observation factor
+                self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
@@ -186,7 +240,7 @@ class GraphSlam:
                     self._new_factors.add(gtsam.PriorFactorPoint2(L(nl.landmark_id), gtsam.Point2(*nl.xy),
                                                                   self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
-                    self._new_factors.add(self._obs_factor(r.step, nl.landmark_id, r.observation))
+                    self._add_obs_factors(r.step, nl.landmark_id, r.observation)
                     self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     self.assignments[r.serial] = nl.landmark_id
                     if r.step == self.step:
@@ -236,7 +290,9 @@ class GraphSlam:
             vals = self._batch
             poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
             lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
-            sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
+            bias = {lid: vals.atDouble(B(lid)) for lid in self._biased}
+            sightings = {lid: [(k, _unbiased(o, bias.get(lid))) for k, o, _ in s]
+                         for lid, s in self._sightings.items()}
             drop = landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=True)
             cut = {}                                             # lid -> steps of the sightings removed
             if r > 0:
@@ -249,7 +305,7 @@ class GraphSlam:
                         cut[lid] = bad
             if not drop and not cut:
                 return
-            keys = {L(lid) for lid in drop}
+            keys = {L(lid) for lid in drop} | {B(lid) for lid in drop if lid in self._biased}
             pairs = {(X(k), L(lid)) for lid, ks in cut.items() for k in ks}
             graph = gtsam.NonlinearFactorGraph()
             old = self._batch_graph
@@ -258,7 +314,7 @@ class GraphSlam:
                 if f is None:
                     continue
                 fk = tuple(f.keys())
-                if any(k in keys for k in fk) or (len(fk) == 2 and fk in pairs):
+                if any(k in keys for k in fk) or (len(fk) >= 2 and fk[:2] in pairs):   # (X, L[, B])
                     continue
                 graph.add(f)
             initial = gtsam.Values(vals)
@@ -268,6 +324,7 @@ class GraphSlam:
             self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
             for lid in drop:
                 self._landmarks.discard(lid)
+                self._biased.discard(lid)
                 self.n_obs.pop(lid, None)
                 for _, _, serial in self._sightings.pop(lid, []):
                     self.assignments.pop(serial, None)

@@ -167,3 +167,60 @@ def test_known_mode_gate_sigma_lets_a_triangulated_tree_in_with_the_stated_facto
     assert err < 1.0, f"landmark error {err} m, expected < 1 m"
     sig = {o.sigma_bearing for _, o, _ in got[0.01]._sightings[0]}
     assert sig == {0.1}, f"factor sigmas {sig}, expected the stated {{0.1}}"
+
+
+def test_joint_compatibility_refuses_a_frame_shifted_onto_the_neighbouring_trees():
+    """Four mapped trees at 10 m, bearings 0, 7, -7 and 23 degrees (A, B, C, E), the robot's heading
+    0.1 rad uncertain and truly 0.06 rad off: the bearings of A, C and E are all 0.06 rad larger than
+    predicted (A's 0.065 with noise). Single gates hold A's bearing in A's and in B's gate, and C's in C's
+    and A's; nearest neighbour gives A's bearing to B (residual 0.055 < 0.065). The joint test sees that
+    A -> B, C -> A, E -> E would need two different heading errors and picks A, C, E."""
+    from slam._association import Associator
+    lms = {k: (10.0 * np.array([math.cos(b), math.sin(b)]), 1e-4 * np.eye(2), np.zeros((3, 2)))
+           for k, b in enumerate([0.0, 0.12, -0.12, 0.40])}
+    P = np.diag([1e-4, 1e-4, 0.1 ** 2])
+    obs = [Observation(0.065, 0.005), Observation(-0.06, 0.005), Observation(0.46, 0.005)]
+    got = {}
+    for jc in (False, True):
+        a = Associator(AssociationParams(mode="auto", joint_compatibility=jc))
+        got[jc] = sorted(a.associate(0, np.zeros(3), P, lms, obs).matches)
+    assert got[False][0] == (0, 1), f"nearest neighbour: expected A's bearing given to B, got {got[False]}"
+    assert got[True] == [(0, 0), (1, 2), (2, 3)], f"joint compatibility: got {got[True]}, expected A, C, E"
+
+
+def test_joint_compatibility_uses_the_landmark_cross_covariance():
+    """Two landmarks 3 m apart whose positions are uncertain (1 m) but almost perfectly correlated (they
+    moved together, their separation is known): bearings that put one 0.8 m to the left and the other 0.8 m
+    to the right of their estimates fit each gate alone and jointly when the landmarks are taken as
+    independent, but not with their cross-covariance (the separation would have changed by 1.6 m)."""
+    from slam._association import Associator
+    C = np.eye(2)
+    lms = {0: (np.array([10.0, 0.0]), C, np.zeros((3, 2))), 1: (np.array([10.0, 3.0]), C, np.zeros((3, 2)))}
+    P = np.diag([1e-6, 1e-6, 1e-8])
+    obs = [Observation(math.atan2(0.8, 10.0), 0.005), Observation(math.atan2(2.2, 10.0), 0.005)]
+    n = {}
+    for name, cross in (("independent", None), ("correlated", lambda a, b: 0.99 * C)):
+        a = Associator(AssociationParams(mode="auto", joint_compatibility=True))
+        n[name] = len(a.associate(0, np.zeros(3), P, lms, obs, landmark_cross=cross).matches)
+    assert n["independent"] == 2, f"landmarks taken as independent: {n['independent']} pairings, expected 2"
+    assert n["correlated"] == 1, f"with the cross-covariance: {n['correlated']} pairings, expected 1"
+
+
+def test_vectorised_bearing_triangulation_equals_the_general_one():
+    """triangulate's bearing-only fast path (no drift model) gives the point, covariance and chi-square of
+    the general Gauss-Newton path (forced by an empty drift model, which adds nothing)."""
+    from slam._association import DriftModel, Ray, triangulate
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        n = int(rng.integers(3, 12))
+        poses = np.column_stack([np.cumsum(rng.uniform(0, 0.5, n)), rng.normal(0, 0.3, n), rng.normal(0, 0.2, n)])
+        tree = np.array([rng.uniform(3, 15), rng.uniform(-5, 5)])
+        rays = [Ray(i, poses[i], _b(poses[i], tree, sigma=0.01, rng=rng), i) for i in range(n)]
+        fast = triangulate(rays, heading_sigma_per_m=0.003)
+        slow = triangulate(rays, heading_sigma_per_m=0.003, drift=DriftModel())
+        assert (fast[0] is None) == (slow[0] is None), (fast, slow)
+        if fast[0] is None:
+            continue
+        np.testing.assert_allclose(fast[0], slow[0], atol=1e-9)
+        np.testing.assert_allclose(fast[1], slow[1], rtol=1e-6, atol=1e-12)
+        assert abs(fast[2] - slow[2]) <= 1e-6 * max(1.0, slow[2]), (fast[2], slow[2])
