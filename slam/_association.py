@@ -413,6 +413,11 @@ class AssociationParams:
         on single pairings. Where the pose is uncertain (a loop closure) every single gate is wide
         and the nearest neighbour may pick the tree next to the right one; the frame as a whole is then
         shifted, which the joint test refuses.
+    revisit_min_pairings : int
+        With ``joint_compatibility``: a landmark not associated for more than ``candidate_timeout_steps``
+        (a revisit, a loop closure) is matched only in a frame whose jointly compatible hypothesis pairs
+        at least this many such landmarks; otherwise its sightings are set aside (neither matched nor
+        starting a candidate track, which would duplicate the landmark). 1: no condition.
     """
 
     mode: str = "auto"
@@ -436,6 +441,7 @@ class AssociationParams:
     reject_ambiguous: bool = False
     epipolar_candidates: bool = False
     joint_compatibility: bool = False
+    revisit_min_pairings: int = 1
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -444,7 +450,7 @@ class AssociationParams:
             p = getattr(self, name)
             if not 0 < p < 1:
                 raise ValueError(f"AssociationParams.{name}: expected a probability in (0, 1), got {p}")
-        for name in ("min_views", "min_views_range", "candidate_timeout_steps"):
+        for name in ("min_views", "min_views_range", "candidate_timeout_steps", "revisit_min_pairings"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AssociationParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
         if self.min_views < 2:
@@ -511,6 +517,8 @@ class Associator:
         self._next_key = 0
         self._next_landmark_id = 0
         self.rejected_candidates = 0
+        self.deferred_revisits = 0                 # revisit sightings set aside (revisit_min_pairings)
+        self._last_seen: dict[int, int] = {}       # landmark id -> last step it was associated at
         self.ambiguous_observations = 0
         self.drift = DriftModel()
         self._original: dict[int, tuple] = {}      # id(gate observation) -> (gate observation, observation)
@@ -676,6 +684,15 @@ class Associator:
             gated = np.sum(cost < _BIG, axis=1)
             if p.joint_compatibility:
                 pairs = self._jcbb(cost, rows_of, ids, landmarks, P_pose, landmark_cross)
+                if p.revisit_min_pairings > 1:
+                    # a loop closure rests on several old landmarks at once, or waits: a single old landmark
+                    # in a wide gate may be the tree next to it, and one wrong closure shifts the whole map
+                    old = [(i, j) for i, j in pairs
+                           if step - self._last_seen.get(ids[j], step) > p.candidate_timeout_steps]
+                    if 0 < len(old) < p.revisit_min_pairings:
+                        pairs = [ij for ij in pairs if ij not in old]
+                        aside |= {i for i, _ in old}        # neither matched nor a new tree
+                        self.deferred_revisits += len(old)
                 cost = np.full_like(cost, _BIG)
                 for i, j in pairs:
                     cost[i, j] = 0.0                # the jointly compatible hypothesis, as an assignment
@@ -695,6 +712,8 @@ class Associator:
                 aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
                 self.ambiguous_observations += len(aside)
             unmatched = [i for i in unmatched if i not in taken and i not in aside]
+            for i, lid in result.matches:
+                self._last_seen[lid] = step
         # ---------------- auto: remaining observations against candidate tracks
         cand = list(self._candidates.values())
         if unmatched and cand:
@@ -1000,6 +1019,7 @@ class Associator:
             else:
                 lid = c.key
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
+            self._last_seen[lid] = step
             del self._candidates[key]
 
     def _expire(self, step):

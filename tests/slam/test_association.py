@@ -224,3 +224,26 @@ def test_vectorised_bearing_triangulation_equals_the_general_one():
         np.testing.assert_allclose(fast[0], slow[0], atol=1e-9)
         np.testing.assert_allclose(fast[1], slow[1], rtol=1e-6, atol=1e-12)
         assert abs(fast[2] - slow[2]) <= 1e-6 * max(1.0, slow[2]), (fast[2], slow[2])
+
+
+def test_a_lone_revisit_waits_for_a_second_old_landmark():
+    """Two trees mapped at step 0 and not seen since (a loop): 100 steps later, with the pose 1 m
+    uncertain, a single bearing in one old landmark's gate is set aside with revisit_min_pairings = 2
+    (neither matched nor a candidate track that would duplicate the landmark), and matched without it;
+    bearings of both old landmarks in one frame close the loop with it."""
+    from slam._association import Associator
+    trees = [np.array([10.0, 0.0]), np.array([8.0, 4.0])]
+    P = np.diag([1.0, 1.0, 0.01])
+    got = {}
+    for rv in (1, 2):
+        a = Associator(AssociationParams(mode="auto", joint_compatibility=True, revisit_min_pairings=rv))
+        lms = {k: (t, 0.01 * np.eye(2), np.zeros((3, 2))) for k, t in enumerate(trees)}
+        first = a.associate(0, np.zeros(3), np.zeros((3, 3)), lms, [_b(np.zeros(3), t) for t in trees])
+        assert sorted(first.matches) == [(0, 0), (1, 1)], first.matches
+        lone = a.associate(100, np.zeros(3), P, lms, [_b(np.zeros(3), trees[0])])
+        both = a.associate(101, np.zeros(3), P, lms, [_b(np.zeros(3), t) for t in trees])
+        got[rv] = (lone.matches, lone.pending, sorted(both.matches), a.deferred_revisits)
+    assert got[1][0] == [(0, 0)], f"revisit_min_pairings=1: lone revisit {got[1]}, expected matched"
+    assert got[2][0] == [] and got[2][1] == [] and got[2][3] == 1, \
+        f"revisit_min_pairings=2: lone revisit {got[2]}, expected set aside"
+    assert got[2][2] == [(0, 0), (1, 1)], f"two old landmarks in one frame: {got[2][2]}, expected both matched"
