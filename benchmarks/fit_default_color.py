@@ -10,6 +10,9 @@ of pixels (``--cherry-pixels``, ``--sim-pixels``), so that the ratio is chosen, 
 
     .venv/bin/python benchmarks/fit_default_color.py --runs /tmp/ts_tune/park_s1,... \
         -o landmarks/data/default_color_model.json
+
+With ``--background``, a mixture of the runs' background colours (non-trunk pixels more than 3 px from
+every trunk mask, ``--per-frame`` per frame) for ``DetectorParams.background_model``.
 """
 
 from __future__ import annotations
@@ -62,6 +65,52 @@ def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
     return np.concatenate(chunks), n, names
 
 
+def _background_pixels(run_dirs, every: int, params, per_frame: int, rng) -> tuple[np.ndarray, int, list]:
+    """Non-trunk pixels (more than 3 px from every trunk's mask) of every ``every``-th frame,
+    5x5 median filtered, ``per_frame`` drawn at random from each frame."""
+    import cv2
+    import sim
+
+    chunks, n, names = [], 0, []
+    for d in run_dirs:
+        run = sim.read_run(d)
+        names.append(f"{run.scene.get('name', Path(d).name) if isinstance(run.scene, dict) else Path(d).name} "
+                      f"seed {run.seed}")
+        for i in range(0, run.n_frames, every):
+            img = run.frame(i)
+            u8 = img if img.dtype == np.uint8 else np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)
+            u8 = cv2.medianBlur(u8, params.median_size)
+            near = cv2.dilate((run.mask(i) > 0).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+            sel = u8[~near].astype(np.float64)
+            if len(sel):
+                chunks.append(sel[rng.choice(len(sel), min(per_frame, len(sel)), replace=False)])
+                n += 1
+    return np.concatenate(chunks), n, names
+
+
+def fit_background(a, params, rng) -> int:
+    """--background: a mixture of background colours (sky, ground, foliage) of the tuning runs."""
+    from landmarks._color import fit_color_model
+
+    runs = [p for p in a.runs.split(",") if p]
+    px, n_frames, names = _background_pixels(runs, a.every, params, a.per_frame, rng)
+    px = px[rng.choice(len(px), min(a.sim_pixels, len(px)), replace=False)]
+    prov = {
+        "description": (
+            f"Background colours: {len(px)} pixels, 5x5 median filtered, drawn from the non-trunk pixels "
+            f"(more than 3 px from every trunk mask) of {n_frames} frames (every {a.every}th) of simulator "
+            f"runs of tuning seeds only: {', '.join(names)}. EM from k-means, K by MDL over "
+            f"1..{a.max_components}. Used by DetectorParams.background_model (likelihood-ratio colour check)."
+        ),
+        "sources": {"sim_frames": n_frames, "sim_pixels": int(len(px)), "sim_runs": names},
+        "tool": "benchmarks/fit_default_color.py --background",
+    }
+    model = fit_color_model(pixels=px, params=params, provenance=prov, progress=True)
+    model.save(a.output)
+    print(f"background K = {model.n_components} -> {a.output}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", required=True, help="comma-separated run directories (tuning seeds only)")
@@ -70,12 +119,17 @@ def main(argv=None) -> int:
     ap.add_argument("--cherry-pixels", type=int, default=30000, help="pixels sampled from the photos")
     ap.add_argument("--sim-pixels", type=int, default=30000, help="pixels sampled from the renders")
     ap.add_argument("--max-components", type=int, default=8)
+    ap.add_argument("--background", action="store_true",
+                    help="fit a mixture of background (non-trunk) colours of the runs instead")
+    ap.add_argument("--per-frame", type=int, default=400, help="--background: pixels drawn per frame")
     ap.add_argument("-o", "--output", required=True)
     a = ap.parse_args(argv)
     from landmarks._color import ColorTrainParams, fit_color_model
 
     params = ColorTrainParams(max_components=a.max_components)
     rng = np.random.default_rng(0)
+    if a.background:
+        return fit_background(a, params, rng)
     cherry, n_photos = _cherry_pixels(Path(a.cherry), params)
     runs = [p for p in a.runs.split(",") if p]
     rendered, n_frames, names = _run_pixels(runs, a.every, params)

@@ -408,6 +408,89 @@ def mahalanobis_min(rgb255: np.ndarray, model: ColorModel, squared: bool = False
     return best.reshape(c.shape[:-1])
 
 
+def log_density(rgb255: np.ndarray, model: ColorModel) -> np.ndarray:
+    """Log of the mixture density p(c) = sum_j w_j N(c; mu_j, Sigma_j) of each colour.
+
+    Parameters
+    ----------
+    rgb255 : numpy.ndarray
+        ``(..., 3)`` colours on the 0-255 scale.
+    model : ColorModel
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(...)`` float32 log densities (RGB 0-255 units).
+
+    Notes
+    -----
+    log p(c) = logsumexp_j [log w_j - sum_k log L_j,kk - 1.5 log(2 pi) - 0.5 |L_j^-1 (c - mu_j)|^2]
+    with Sigma_j = L_j L_j^T; the squared distances by one affine transform per component as in
+    :func:`mahalanobis_min`. Used to compare a tree model with a background model (a likelihood
+    ratio, which the minimum Mahalanobis distance of Eq. 2.7 alone cannot express: a background
+    colour close to one broad tree component is "tree-coloured" however much closer it is to the
+    background).
+    """
+    if not isinstance(model, ColorModel):
+        raise TypeError(f"model must be a ColorModel; got {type(model).__name__}.")
+    c = np.asarray(rgb255, dtype=np.float32)
+    if c.shape[-1] != 3:
+        raise ValueError(f"rgb255 must have a last axis of 3 (RGB); got shape {c.shape}.")
+    flat = np.ascontiguousarray(c.reshape(-1, 1, 3))
+    ones = np.ones((1, 3), np.float32)
+    terms = []
+    for w, mu, cov in zip(model.weights, model.means, model.covariances):
+        L = np.linalg.cholesky(cov)
+        linv = np.linalg.inv(L)
+        aff = np.hstack([linv, -(linv @ mu)[:, None]]).astype(np.float32)
+        y = cv2.transform(flat, aff)
+        d2 = cv2.transform(cv2.multiply(y, y), ones).reshape(-1)  # |L^-1 (c - mu)|^2
+        k = np.log(max(float(w), 1e-300)) - float(np.log(np.diag(L)).sum()) - 1.5 * np.log(2 * np.pi)
+        terms.append(np.float32(k) - np.float32(0.5) * d2)
+    t = np.stack(terms)
+    m = t.max(axis=0)
+    out = m + np.log(np.exp(t - m).sum(axis=0))  # log sum_j exp(t_j), stable
+    return out.astype(np.float32).reshape(c.shape[:-1])
+
+
+def background_wins(rgb: np.ndarray, tree: ColorModel, background: ColorModel, margin: float = 0.0,
+                    scale: int = 2) -> np.ndarray:
+    """Pixels whose colour is more likely under the background model than under the tree model.
+
+    Parameters
+    ----------
+    rgb : numpy.ndarray
+        ``(H, W, 3)`` float RGB in [0, 1] (validated by the caller).
+    tree, background : ColorModel
+        Mixtures of tree and of background (sky, ground, foliage) colours.
+    margin : float
+        The background wins where log p_bg - log p_tree > margin (nats).
+    scale : int
+        The ratio is computed on the image shrunk by this factor (area average) and enlarged back
+        (nearest), for speed; 1 = full resolution.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(H, W)`` bool.
+
+    Notes
+    -----
+    1. 5x5 median of the image (as the training pixels, section 2.2.1), shrunk by ``scale``.
+    2. r = log p_bg(c) - log p_tree(c) per pixel (:func:`log_density`); True where r > margin.
+    """
+    H, W = rgb.shape[:2]
+    u8 = np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8)
+    u8 = cv2.medianBlur(u8, 5)
+    small = u8 if scale <= 1 else cv2.resize(u8, (max(W // scale, 1), max(H // scale, 1)), interpolation=cv2.INTER_AREA)
+    f = small.astype(np.float32)
+    r = log_density(f, background) - log_density(f, tree)  # log likelihood ratio
+    win = (r > margin).astype(np.uint8)
+    if scale > 1:
+        win = cv2.resize(win, (W, H), interpolation=cv2.INTER_NEAREST)
+    return win.astype(bool)
+
+
 @dataclass(frozen=True)
 class CDMParams:
     """Parameters of the colour distance map (thesis section 2.2.2).

@@ -116,6 +116,14 @@ class DetectorParams:
         Parameters of sections 2.7.1-2.7.5.4.
     asmar : AsmarParams
         Vertical Canny of the Asmar baseline.
+    background_model : ColorModel or None
+        Mixture of background colours (sky, ground, foliage; not in the thesis). When given, the
+        colour check of 2.7.5.2 counts a pixel as tree-coloured only if, besides its colour distance
+        below the threshold, its colour is more likely under the tree model than under this one
+        (``landmarks._color.background_wins``, log-likelihood ratio above ``background_margin``).
+        None (default) is the thesis's check. Not used by ``"asmar"``.
+    background_margin : float
+        Margin of that likelihood ratio (nats).
     base : BaseParams
         Base refinement after the trunk choice (``landmarks._base.extend_bases``, not in the
         thesis; on by default, ``BaseParams(extend=False)`` is the thesis's base). Not applied to
@@ -169,6 +177,8 @@ class DetectorParams:
     symmetry: SymmetryParams = SymmetryParams()
     choice: ChoiceParams = ChoiceParams()
     asmar: AsmarParams = AsmarParams()
+    background_model: Any = None
+    background_margin: float = 0.0  # nats
     base: BaseParams = BaseParams()
     trim_ends: tuple = ("edgeflow", "gabor")
     trim_threshold: float = 0.04  # map units ([0, 1])
@@ -322,7 +332,14 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
             )
         t["prune_proximity_ms"] = (time.perf_counter() - t1) * 1e3
         t1 = time.perf_counter()
-        steps.symmetric = group_symmetry(steps.proximity, cdm, mi, mc, p.symmetry)  # 2.7.5
+        cdm_check = cdm
+        if p.background_model is not None:
+            from landmarks._color import ColorModel, background_wins
+
+            tree = color_model if color_model is not None else ColorModel.default()
+            bg = background_wins(rgb, tree, p.background_model, p.background_margin)
+            cdm_check = np.where(bg, np.float32(1.0), cdm)  # background-coloured: fails the colour check
+        steps.symmetric = group_symmetry(steps.proximity, cdm_check, mi, mc, p.symmetry)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
     chosen = choose_trunks(steps.symmetric, p.choice)  # 2.7.5.4

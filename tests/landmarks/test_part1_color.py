@@ -160,3 +160,25 @@ def test_default_model_separates_trunk_from_background_on_held_out_photos():
         fracs.append((cdm[trunk].mean(), cdm[~trunk].mean()))
     print("trunk / background mean CDM", fracs)
     assert all(t < b for t, b in fracs)
+
+
+def test_log_density_is_the_mixture_density_and_the_likelihood_ratio_picks_the_nearer_model():
+    from landmarks._color import background_wins, log_density
+
+    tree = ColorModel(np.array([0.3, 0.7]), np.array([[80.0, 60.0, 40.0], [120.0, 100.0, 90.0]]),
+                      np.array([np.diag([100.0, 80.0, 60.0]), np.diag([400.0, 400.0, 400.0])]), {})
+    sky = ColorModel(np.array([1.0]), np.array([[130.0, 170.0, 226.0]]), np.array([np.eye(3) * 50.0]), {})
+    c = np.array([[80.0, 60.0, 40.0], [130.0, 170.0, 226.0], [125.0, 140.0, 160.0]])
+    want = np.log(sum(
+        w * np.exp(-0.5 * np.einsum("ni,ij,nj->n", c - m, np.linalg.inv(S), c - m))
+        / np.sqrt((2 * np.pi) ** 3 * np.linalg.det(S))
+        for w, m, S in zip(tree.weights, tree.means, tree.covariances)))
+    got = log_density(c, tree)
+    assert np.allclose(got, want, atol=1e-3), f"log density {got}, expected {want}"
+    img = np.zeros((8, 8, 3), np.float32)
+    img[:, :4] = np.array([80, 60, 40]) / 255.0  # bark
+    img[:, 4:] = np.array([130, 170, 226]) / 255.0  # clear sky
+    win = background_wins(img, tree, sky, scale=1)
+    assert not win[:, :2].any() and win[:, 6:].all(), f"background wins:\n{win.astype(int)}"
+    with pytest.raises(TypeError, match="ColorModel"):
+        log_density(c, "tree")
