@@ -157,6 +157,10 @@ class SlamParams:
         residual > ``prune_outlier_sigma`` at the batch optimum) of the landmarks that are kept, each
         followed by the batch step again. Huber only down-weights a wrong association linearly; a
         sighting of another tree or a false alarm that joined a track keeps pulling. 0: none.
+    range_bias_sigma_m : float or None
+        gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
+        then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
+        None (default): no bias, one bearing-range factor per sighting.
     """
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -182,6 +186,7 @@ class SlamParams:
     prune_outlier_sigma: float = 3.0
     prune_max_outlier_fraction: float = 0.5
     outlier_rounds: int = 0
+    range_bias_sigma_m: float | None = None
 
     def __post_init__(self):
         if not isinstance(self.odometry, OdometryNoise):
@@ -202,6 +207,10 @@ class SlamParams:
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         if int(self.outlier_rounds) < 0:
             raise ValueError(f"SlamParams.outlier_rounds: expected an integer >= 0, got {self.outlier_rounds}")
+        if self.range_bias_sigma_m is not None and not (math.isfinite(float(self.range_bias_sigma_m))
+                                                        and float(self.range_bias_sigma_m) > 0):
+            raise ValueError(f"SlamParams.range_bias_sigma_m: expected None or a positive number of metres, got "
+                             f"{self.range_bias_sigma_m}")
         if self.ekf_clone_window_steps is not None and int(self.ekf_clone_window_steps) < 0:
             raise ValueError(f"SlamParams.ekf_clone_window_steps: expected None or an integer >= 0, got "
                              f"{self.ekf_clone_window_steps}")

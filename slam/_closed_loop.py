@@ -21,7 +21,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "base_width_px", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -74,6 +74,10 @@ class LoopParams:
         5 / 4 / 3 / 2 degrees: 0.58 / 0.29 / 0.14 / 0.15 m on seed 1, 0.10 / 0.10 / 0.06 / 0.68 m on seed 3
         (odometry 0.59 and 0.75 m). The EKF keeps 5 degrees: it linearises a landmark once, at the point
         it enters with, and at 3 degrees went from 0.55 to 0.94 m on seed 1 (1.45 to 0.58 m on seed 3).
+    resolve_biased_map : bool
+        gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
+        smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
+        whose depth follows its bearings' parallax once its range bias is free.
     """
 
     detector: str = "edgeflow"
@@ -87,6 +91,7 @@ class LoopParams:
     odometry_floor_theta_rad: float = 1e-4
     final_batch: bool = True
     bearing_only_min_parallax_deg: float | None = 3.0
+    resolve_biased_map: bool = True
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -197,6 +202,81 @@ def base_width_px(trunk, rows: int = 5) -> float:
         return float(trunk.width)
     w = float(np.median(right[-rows:, 0]) - np.median(left[-rows:, 0]))       # sides ordered top to bottom
     return w if w >= 0 else float(trunk.width)
+
+
+def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 1.345,
+                      iterations: int = 10) -> dict:
+    """Each landmark re-solved from its own sightings at fixed poses, with unbiased ranges.
+
+    Parameters
+    ----------
+    poses : array_like (N, 3)
+        The back end's poses (x, y, theta) of every frame.
+    sightings : dict
+        Landmark id -> list of (frame index, ``slam.Observation``) assigned to it.
+    landmarks : dict
+        Landmark id -> (xy, covariance) from the back end: the starting points; a landmark without
+        sightings, or whose system is singular, is returned unchanged.
+    huber_k : float
+        Huber threshold on the whitened residuals, standard deviations (the graph's default).
+    iterations : int
+        Gauss-Newton iterations at most (stops when the step is below 0.1 mm).
+
+    Returns
+    -------
+    dict
+        Landmark id -> (xy, covariance); the covariance is the back end's (it includes the uncertainty
+        of the poses, which a re-solve at fixed poses would leave out).
+
+    Notes
+    -----
+    Used after gtsam with ``SlamParams.range_bias_sigma_m``: there the per-landmark range biases take the
+    biased trees' pull off the trajectory, but the landmark itself is placed where its bearings'
+    parallax says, and edgeflow's bearings carry per-tree biases too (0.3-0.8 degrees, changing with
+    range). The map is reported with each bias at its prior mean, zero:
+
+    1. For each landmark l with sightings (k, z): r = wrap(z_b - h_b(x_k, l)) / sigma_b and, with a range,
+       (z_r - |l - t_k|) / sigma_r (``slam._association.predict_observation``).
+    2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
+    3. Repeat from the new l.
+    """
+    from slam._association import predict_observation
+
+    P = np.asarray(poses, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    if not huber_k > 0:
+        raise ValueError(f"huber_k: expected > 0 standard deviations, got {huber_k}")
+    out = {}
+    for lid, (xy, cov) in landmarks.items():
+        s = sightings.get(lid, [])
+        lm = np.asarray(xy, dtype=float).copy()
+        ok = len(s) > 0
+        for _ in range(int(iterations) if ok else 0):
+            A, y = [], []
+            for k, o in s:
+                if not 0 <= k < len(P):
+                    raise ValueError(f"sightings[{lid}]: frame {k} outside the {len(P)} poses")
+                zhat, _, H_l = predict_observation(P[k], lm, o.has_range)
+                e = [math.atan2(math.sin(o.bearing - zhat[0]), math.cos(o.bearing - zhat[0]))]   # wrapped
+                sg = [o.sigma_bearing]
+                if o.has_range:
+                    e.append(o.range - zhat[1])
+                    sg.append(o.sigma_range)
+                r = np.array(e) / np.array(sg)                                   # whitened residual
+                w = np.sqrt(np.minimum(1.0, huber_k / np.maximum(np.abs(r), 1e-12)))   # sqrt Huber weight
+                A.append(w[:, None] * H_l / np.array(sg)[:, None])
+                y.append(w * r)
+            A, y = np.vstack(A), np.concatenate(y)
+            if np.linalg.cond(A.T @ A) > 1e12:
+                ok = False
+                break
+            dl = np.linalg.solve(A.T @ A, A.T @ y)                              # (A^T A) dl = A^T y
+            lm = lm + dl
+            if np.hypot(*dl) < 1e-4:
+                break
+        out[lid] = (lm if ok else np.asarray(xy, dtype=float), cov)
+    return out
 
 
 def _detector_fingerprint(method: str, color_model, run) -> str:
@@ -337,6 +417,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
     noise = run.odometry_noise
     online = []
+    handed = []                                    # (frame, Observation) of every observation, in serial order
     t0 = time.perf_counter()
     steps = tqdm(range(run.n_frames), desc=f"slam ({name})", unit="frame", disable=not progress, leave=False)
     for k in steps:
@@ -361,20 +442,27 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
+        handed.extend((k, o) for o in obs)
         backend.update(obs)
     if record_online:
         online.append(backend.current_pose())
     backend.finalize()
     est = backend.estimate(pose_covariances=True)
+    landmarks = est.landmarks
+    if name == "gtsam" and sp.range_bias_sigma_m is not None and params.resolve_biased_map and sp.use_range:
+        sightings = {}
+        for serial, lid in backend.assignments.items():
+            sightings.setdefault(lid, []).append(handed[serial])
+        landmarks = resolve_landmarks(est.poses, sightings, est.landmarks, huber_k=sp.huber_k)
     runtime = time.perf_counter() - t0
     seen = set()
     for k in range(run.n_frames):
         seen.update(int(t["tree_id"]) for t in run.labels(k)["trunks"] if t.get("salient"))
     seen &= set(tree_ids)
-    m = evaluate_run(est.poses, run.poses, run.odometry[1:], est.landmarks, trees_xy, len(seen),
+    m = evaluate_run(est.poses, run.poses, run.odometry[1:], landmarks, trees_xy, len(seen),
                      pose_covariances=est.pose_covariances, runtime_s=runtime)
     match = {lid: tree_ids[j] for lid, j in m.pop("_match").items()}
-    return BackendRun(name, est.poses, est.landmarks, est.n_obs, est.pose_covariances, m, match, runtime,
+    return BackendRun(name, est.poses, landmarks, est.n_obs, est.pose_covariances, m, match, runtime,
                       np.array(online) if record_online else None)
 
 

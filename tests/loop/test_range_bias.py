@@ -1,0 +1,89 @@
+"""Per-landmark range biases in the gtsam back end and the closed loop's map re-solve."""
+import math
+
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import B
+
+from slam import AssociationParams, Observation
+from slam._backend import SlamParams, compose, make_backend
+from slam._closed_loop import resolve_landmarks
+
+TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])
+BIASED = 2                                  # this tree's ranges all read BIAS metres long
+BIAS = 1.5
+SIGMA_B, SIGMA_R = 0.005, 0.15              # bearing (rad) and range (m) noise of the sightings
+
+
+def _drive(range_bias_sigma_m, seed=3, steps=160):
+    """A 2-D robot on a circle of radius 5 m around the biased tree, twice, seeing every tree within 20 m
+    with bearing and range (known association); returns the back end, the true poses and its estimate."""
+    rng = np.random.default_rng(seed)
+    sp = SlamParams(association=AssociationParams(mode="known"), use_range=True,
+                    range_bias_sigma_m=range_bias_sigma_m, initial_pose=(5.0, 0.0, math.pi / 2))
+    be = make_backend("gtsam", sp, landmark_ids=range(len(TREES)))
+    dth = 4 * math.pi / steps
+    step = (2 * 5.0 * math.sin(dth / 2), 0.0, dth)       # chord of the circle, in the robot frame
+    Q = np.diag([0.02 ** 2, 0.02 ** 2, 0.01 ** 2])
+    truth = [np.array(sp.initial_pose)]
+    for k in range(steps + 1):
+        if k > 0:
+            truth.append(compose(truth[-1], step))
+            be.predict(np.asarray(step) + rng.multivariate_normal(np.zeros(3), Q), Q)
+        x = truth[-1]
+        obs = []
+        for j, (tx, ty) in enumerate(TREES):
+            dx, dy = tx - x[0], ty - x[1]
+            r = math.hypot(dx, dy)
+            if r > 20.0:
+                continue
+            b = math.atan2(dy, dx) - x[2] + rng.normal(0, SIGMA_B)
+            z = r + rng.normal(0, SIGMA_R) + (BIAS if j == BIASED else 0.0)
+            obs.append(Observation(b, SIGMA_B, z, SIGMA_R, landmark_id=j))
+        be.update(obs)
+    be.finalize()
+    return be, np.array(truth), be.estimate()
+
+
+def test_range_bias_variable_absorbs_a_biased_tree():
+    be0, truth, est0 = _drive(None)
+    be1, _, est1 = _drive(0.5)
+    ate0 = float(np.sqrt(np.mean(np.sum((est0.poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
+    ate1 = float(np.sqrt(np.mean(np.sum((est1.poses[:, :2] - truth[:, :2]) ** 2, axis=1))))
+    assert ate1 < 0.5 * ate0, f"ATE with range biases {ate1:.3f} m, without {ate0:.3f} m: expected below half"
+    vals = be1.values()
+    b = [vals.atDouble(B(j)) for j in range(len(TREES))]
+    assert abs(b[BIASED] - BIAS) < 0.3, f"estimated bias of the biased tree {b[BIASED]:.2f} m, expected {BIAS}"
+    others = [abs(v) for j, v in enumerate(b) if j != BIASED]
+    assert max(others) < 0.2, f"biases of the unbiased trees {np.round(b, 2)}, expected |b| < 0.2 m"
+    err = np.hypot(*(est1.landmarks[BIASED][0] - TREES[BIASED]))
+    assert err < 0.3, f"biased tree mapped {err:.2f} m from the truth with its bias free, expected < 0.3 m"
+    assert not be0.values().exists(B(BIASED)), "the default graph has no range-bias keys"
+
+
+def test_range_bias_is_off_by_default_and_checked():
+    assert SlamParams().range_bias_sigma_m is None
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="range_bias_sigma_m"):
+            SlamParams(range_bias_sigma_m=bad)
+
+
+def test_resolve_landmarks_recovers_a_displaced_landmark():
+    rng = np.random.default_rng(0)
+    poses = np.column_stack([np.linspace(0, 10, 30), np.zeros(30), np.zeros(30)])
+    tree = np.array([12.0, 4.0])
+    s = []
+    for k, p in enumerate(poses):
+        dx, dy = tree - p[:2]
+        s.append((k, Observation(math.atan2(dy, dx) + rng.normal(0, 0.002), 0.002,
+                                 math.hypot(dx, dy) + rng.normal(0, 0.05), 0.05)))
+    cov = np.eye(2) * 0.3
+    out = resolve_landmarks(poses, {7: s}, {7: (tree + [1.5, -1.0], cov), 8: (np.array([1.0, 1.0]), cov)})
+    err = np.hypot(*(out[7][0] - tree))
+    assert err < 0.05, f"re-solved landmark {out[7][0]} is {err:.3f} m from {tree}, expected < 0.05 m"
+    np.testing.assert_array_equal(out[7][1], cov)
+    np.testing.assert_array_equal(out[8][0], [1.0, 1.0])            # no sightings: unchanged
+    with pytest.raises(ValueError, match="poses: expected an array of shape"):
+        resolve_landmarks(poses[:, :2], {7: s}, {7: (tree, cov)})
+    with pytest.raises(ValueError, match="outside the 5 poses"):
+        resolve_landmarks(poses[:5], {7: s}, {7: (tree, cov)})
