@@ -73,14 +73,17 @@ def limit_ate(w) -> float:
 # keeps landmarks with 2 degrees). Tuned on seeds 0..9 with known association (1.74x -> 1.07x the limit); with
 # the own association it was worse there (6.3x -> 9.0x), so it is not the default.
 INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_per_m=0.01)
+# "/jc": joint compatibility (JCBB) against the map, and a loop closure only on two old landmarks at once
+# (AssociationParams.joint_compatibility, revisit_min_pairings); chosen on seeds 0..49 (2026-12-14, session 3)
+JC = dict(joint_compatibility=True, revisit_min_pairings=2)
 # EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
 CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 
 
-def run_backend(w, name, mode, params_kw=None, drift=False, init=False):
+def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False):
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift,
-                           **(INIT if init else {}))
+                           **(INIT if init else {}), **(JC if jc else {}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
                     ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
     b = make_backend(name, sp)
@@ -105,7 +108,7 @@ def main(argv=None):
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
-                         "the EKF settings CLONES")
+                         "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -117,7 +120,7 @@ def main(argv=None):
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
             ate, nees, dt, nl = run_backend(w, name, mode, CLONES if "clones" in extra else None,
-                                            drift="drift" in extra, init="init" in extra)
+                                            drift="drift" in extra, init="init" in extra, jc="jc" in extra)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

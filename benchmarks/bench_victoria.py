@@ -12,6 +12,7 @@ the number of trees merged or split.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -23,18 +24,25 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from slam._metrics import ate_rmse                              # noqa: E402
 from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,  # noqa: E402
-                            run_victoria)
+                            run_victoria, victoria_params)
 
-CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only")
+CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc")
+# "/jc": joint compatibility against the map and loop closures on two old landmarks at once (as
+# benchmarks/bench_montecarlo.py's JC; not the CLI's default)
+JC = dict(joint_compatibility=True, revisit_min_pairings=2)
 
 
 def run_one(data, ref, config, repeats):
     parts = config.split("/")
     backend, association = parts[0], parts[1]
     bearing_only = "bearing-only" in parts
+    params = None
+    if "jc" in parts:
+        params = victoria_params(association, bearing_only)
+        params = dataclasses.replace(params, association=dataclasses.replace(params.association, **JC))
     times, r = [], None
     for _ in range(repeats):
-        r = run_victoria(data, backend, association, bearing_only,
+        r = run_victoria(data, backend, association, bearing_only, params=params,
                          odometry_cov_scale=100.0 if backend == "ekf" else 1.0)   # as the CLI does
         times.append(r["runtime_s"])
     est = r["estimate"]
@@ -56,7 +64,8 @@ def run_one(data, ref, config, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", nargs="*", default=list(CONFIGS), help=f"configurations among {CONFIGS}")
+    ap.add_argument("--only", nargs="*", default=list(CONFIGS[:-1]),
+                    help=f"configurations among {CONFIGS} (default: all but the last)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--json", help="write the rows here")
     a = ap.parse_args(argv)
