@@ -140,6 +140,31 @@ class SlamParams:
         Tuned on the 2-D Monte Carlo seeds 0-9, known association, with the clone initialisation: mean pose
         NEES 3.4 with this inflation at 0.1; dropping such sightings instead: 3.0 (0.05), 3.1 (0.1),
         3.75 (0.15), 8.4 (0.2); neither: 91 (seeds 0-3).
+    ekf_drop_rangeless : bool
+        EKF, range-bearing streams (``use_range``): drop the sightings that carry no range (base at or
+        above the horizon, or beyond the sensor's range) before association (:class:`slam._ekf.EkfSlam`,
+        Notes, 0). Measured with edgeflow, EKF ATE without -> with: the ``tests/loop`` small park with the
+        seeds-1, 4, 5 colour model 3.05 -> 0.22 m (gtsam 0.18 m), with the shipped model 0.196 -> 0.221 m;
+        ``park`` 600 frames seed 1 0.207 -> 0.209 m, seed 3 0.295 -> 0.274 m. No effect on bearing-only
+        streams.
+    ekf_update_gate_probability : float or None
+        EKF: a matched sighting of a mature landmark (``ekf_gate_min_sightings``) whose normalised
+        innovation against the filter exceeds the chi-square quantile of this probability is not used.
+        None (default): the associator's gate only. Measured: no clear effect (``park`` seed 1 0.209 ->
+        0.194 m at 0.99, 0.227 m at 0.95; seed 3 0.274 -> 0.287 m / 0.274 m; 2-D Monte Carlo, auto, seeds
+        0-9, with clones: 1.867 -> 1.869 m).
+    ekf_gate_min_sightings : int
+        EKF: sightings a landmark needs before ``ekf_update_gate_probability`` applies to it.
+    ekf_max_missed_frames : int or None
+        EKF, auto association: a landmark predicted in view but not matched in this many frames in a row
+        is deleted (marginalised out; :class:`slam._ekf.EkfSlam`, Notes, 5). None (default): never.
+    ekf_existence_max_sightings : int
+        EKF: only landmarks with fewer sightings than this can be deleted by ``ekf_max_missed_frames``
+        (a tree seen many times that the detector then misses for a while stays).
+    ekf_visible_fraction : float
+        EKF: a landmark is predicted in view when its predicted bearing is within this fraction of the
+        largest |bearing| seen so far (the field of view, learned from the observations) and its range
+        between twice ``association.min_range_m`` and this fraction of ``association.max_range_m``.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -181,6 +206,12 @@ class SlamParams:
     ekf_clone_window_steps: int | None = None
     ekf_init_iterations: int = 5
     ekf_max_relative_sigma_fraction: float | None = None
+    ekf_drop_rangeless: bool = True
+    ekf_update_gate_probability: float | None = None
+    ekf_gate_min_sightings: int = 10
+    ekf_max_missed_frames: int | None = None
+    ekf_existence_max_sightings: int = 1000000
+    ekf_visible_fraction: float = 0.8
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -217,7 +248,18 @@ class SlamParams:
         if self.ekf_max_relative_sigma_fraction is not None and not self.ekf_max_relative_sigma_fraction > 0:
             raise ValueError(f"SlamParams.ekf_max_relative_sigma_fraction: expected None or > 0 (math.inf: "
                              f"never inflate R), got {self.ekf_max_relative_sigma_fraction}")
-        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations"):
+        g = self.ekf_update_gate_probability
+        if g is not None and not 0 < g < 1:
+            raise ValueError(f"SlamParams.ekf_update_gate_probability: expected None or a probability in (0, 1), "
+                             f"got {g}")
+        if self.ekf_max_missed_frames is not None and int(self.ekf_max_missed_frames) < 1:
+            raise ValueError(f"SlamParams.ekf_max_missed_frames: expected None or an integer >= 1, got "
+                             f"{self.ekf_max_missed_frames}")
+        if not 0 < self.ekf_visible_fraction <= 1:
+            raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "
+                             f"{self.ekf_visible_fraction}")
+        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations",
+                     "ekf_gate_min_sightings", "ekf_existence_max_sightings"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
 

@@ -12,6 +12,7 @@ from dataclasses import replace
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.stats import chi2
 
 from slam._association import Associator, Ray, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
@@ -131,6 +132,18 @@ class SlamEKF(ExtendedKalmanFilter):
         self.P_post = self.P.copy()
         yv = self.y[:, 0]
         return float(yv @ self.SI @ yv)
+
+    def innovation(self, z, R, H_small, cols):
+        """Innovation y = z - h(x) (bearing wrapped) and its covariance S = H P H^T + R, without updating.
+
+        Parameters are those of :meth:`update_landmarks`. Returns (y (m,), S (m, m)).
+        """
+        zhat, _, _ = self._h(cols, z.shape[0] == 2)
+        y = z - zhat
+        y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))             # wrapped bearing residual
+        P_c = self.P[np.ix_(cols, cols)]
+        S = H_small @ P_c @ H_small.T + R                             # S = H P H^T + R
+        return y, S
 
     def update_landmarks(self, z, R, H_small, cols):
         """One EKF update with a measurement that involves the pose and one landmark.
@@ -374,6 +387,14 @@ class EkfSlam:
     -----
     Per frame:
 
+    0. In a range-bearing stream (``SlamParams.use_range``) a sighting without a range is dropped before
+       association (``SlamParams.ekf_drop_rangeless``): its base point is at or above the horizon, or
+       beyond the sensor's range, which a trunk's foot on flat ground within range is not; a detector's
+       false alarms on canopy outlines against the sky are exactly that. Their bearings fall near the
+       bearings of the trees below them, and a filter that updates with them (or builds bearing-only
+       landmarks from them) keeps the error for good: on the small park of ``tests/loop`` with the
+       seeds-1, 4, 5 colour model (44 repeated false alarms, 75 rangeless sightings of which 31 false and
+       36 on trunks but tens of pixels above the foot) the EKF's ATE went from 3.05 m to 0.22 m.
     1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
     2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
        pose-landmark covariance of the filter) and applies one sequential update per matched observation.
@@ -387,7 +408,10 @@ class EkfSlam:
        Monte Carlo, seeds 0-9, known association (mean pose NEES: exponent 2: 10.1, 4: 5.7, 8: 3.4,
        dropping: 3.1). A sighting with a range pins the relative position itself and is not inflated
        (on Victoria Park, range sigma 0.63 m, inflating it too left the filter on dead reckoning:
-       ATE 197 m against the reference instead of 3.5 m).
+       ATE 197 m against the reference instead of 3.5 m). With ``SlamParams.ekf_update_gate_probability``
+       a matched sighting of a landmark with at least ``ekf_gate_min_sightings`` sightings is refused
+       when its normalised innovation y^T S^-1 y (S = H P H^T + R from the filter, before the update)
+       exceeds the chi-square quantile: a second, per-update gate after the associator's.
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -397,6 +421,11 @@ class EkfSlam:
        triangulation's covariance relative to the current pose (:meth:`SlamEKF.add_landmark`, the earlier
        sightings then being discarded).
     4. Clones older than the window are marginalised out (dropped from x and P).
+    5. Landmark existence (auto association, ``SlamParams.ekf_max_missed_frames``): a landmark predicted
+       in view (:meth:`_predicted_visible`) and not matched for that many frames in a row, with fewer than
+       ``ekf_existence_max_sightings`` sightings, is deleted: marginalised out of the state (its rows and
+       columns of x and P dropped, which is the exact marginal of a Gaussian) and its sightings forgotten.
+       The filtered poses keep what it did to them.
 
     The trajectory is the filtered pose of each frame.
     """
@@ -420,6 +449,14 @@ class EkfSlam:
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.init_nis: list[float] = []                 # NIS of each initialisation from clones
         self.downweighted_updates = 0                   # matched sightings with R inflated (Notes, 2)
+        self.dropped_rangeless = 0                      # rangeless sightings dropped (Notes, 0)
+        self.rejected_updates = 0                       # matched sightings refused by the update gate (Notes, 2)
+        self.deleted: list[int] = []                    # landmarks deleted as not re-observed (Notes, 5)
+        self._missed: dict[int, int] = {}               # landmark id -> frames predicted visible, not seen
+        self._half_fov = 0.0                            # largest |bearing| observed so far, rad
+        self._drop_rangeless = bool(params.use_range and params.ekf_drop_rangeless)
+        g = params.ekf_update_gate_probability
+        self._update_gate = None if g is None else {1: float(chi2.ppf(g, 1)), 2: float(chi2.ppf(g, 2))}
         known = params.association.mode == "known"
         W = params.ekf_clone_window_steps
         self._clone_window = int(W) if W is not None else (60 if known else 0)
@@ -463,11 +500,21 @@ class EkfSlam:
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
 
     def update(self, observations) -> list:
-        """Associate and apply one frame of observations; return the landmark id of each (None: pending)."""
-        obs = strip_range(observations, self.params.use_range)
-        serials = list(range(self.serial, self.serial + len(obs)))
-        self.serial += len(obs)
+        """Associate and apply one frame of observations; return the landmark id of each (None: pending
+        or not used)."""
+        obs_all = strip_range(observations, self.params.use_range)
+        serials_all = list(range(self.serial, self.serial + len(obs_all)))
+        self.serial += len(obs_all)
+        if obs_all:
+            self._half_fov = max(self._half_fov, max(abs(o.bearing) for o in obs_all))
+        keep = list(range(len(obs_all)))
+        if self._drop_rangeless:
+            keep = [i for i in keep if obs_all[i].has_range]          # Notes, 0
+            self.dropped_rangeless += len(obs_all) - len(keep)
+        obs = [obs_all[i] for i in keep]
+        serials = [serials_all[i] for i in keep]
         out = [None] * len(obs)
+        matched = set()
         if obs:
             kf = self.kf
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
@@ -489,7 +536,14 @@ class EkfSlam:
                 if ratio > 1.0 and not with_range:
                     R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
                     self.downweighted_updates += 1
-                kf.update_landmarks(z, R, np.hstack([H_x, H_l]), cols)
+                H = np.hstack([H_x, H_l])
+                matched.add(lid)
+                if self._update_gate is not None and self.n_obs.get(lid, 0) >= self.params.ekf_gate_min_sightings:
+                    y, S = kf.innovation(z, R, H, cols)
+                    if float(y @ np.linalg.solve(S, y)) > self._update_gate[len(z)]:   # y^T S^-1 y > chi2
+                        self.rejected_updates += 1
+                        continue
+                kf.update_landmarks(z, R, H, cols)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -508,12 +562,54 @@ class EkfSlam:
                         used_now.add(serials.index(r.serial))
             if self._clone_window > 0 and any(i not in used_now for i in res.pending):
                 kf.add_clone(self.step)                     # sightings held in candidate tracks
+            matched |= {nl.landmark_id for nl in res.new_landmarks}
+        if self.params.ekf_max_missed_frames is not None and self.params.association.mode == "auto":
+            self._existence(matched)
         old = [st for st in self.kf.clones if st < self.step - self._clone_window]
         if old:
             self.kf.remove_clones(old)                      # marginalised: dropped from x and P
         self._poses[-1] = self.kf.x[:3, 0].copy()
         self._pose_covs[-1] = self.kf.P[:3, :3].copy()
-        return out
+        out_all = [None] * len(obs_all)
+        for j, i in enumerate(keep):
+            out_all[i] = out[j]
+        return out_all
+
+    def _predicted_visible(self, lid) -> bool:
+        """Whether the landmark should be in view: predicted bearing within ``ekf_visible_fraction`` of the
+        largest |bearing| observed so far (the field of view, learned: a back end knows no camera), range
+        between twice the associator's ``min_range_m`` and ``ekf_visible_fraction`` x its ``max_range_m``."""
+        kf, p = self.kf, self.params
+        c = kf.index[lid]
+        zhat, _, _ = predict_observation(kf.x[:3, 0], kf.x[c:c + 2, 0], True)
+        f = p.ekf_visible_fraction
+        return (abs(float(zhat[0])) <= f * self._half_fov
+                and 2.0 * p.association.min_range_m <= float(zhat[1]) <= f * p.association.max_range_m)
+
+    def _existence(self, matched):
+        """Landmark existence management (Notes, 5): count the frames in which each landmark is predicted
+        in view and not matched (reset by a match); delete the landmarks whose count reaches
+        ``ekf_max_missed_frames`` while they have fewer than ``ekf_existence_max_sightings`` sightings."""
+        p = self.params
+        for lid in list(self.kf.index):
+            if lid in matched:
+                self._missed[lid] = 0
+                continue
+            if not self._predicted_visible(lid):
+                continue
+            self._missed[lid] = self._missed.get(lid, 0) + 1
+            if (self._missed[lid] >= p.ekf_max_missed_frames
+                    and self.n_obs.get(lid, 0) < p.ekf_existence_max_sightings):
+                self._delete(lid)
+                self.deleted.append(lid)
+
+    def _delete(self, lid):
+        """Marginalise a landmark out of the state and forget its sightings (they no longer count)."""
+        self.kf.remove_landmark(lid)
+        self.n_obs.pop(lid, None)
+        self._missed.pop(lid, None)
+        for _, _, serial in self._sightings.pop(lid, []):
+            self.assignments.pop(serial, None)
 
     def current_pose(self) -> np.ndarray:
         """The filtered pose of the latest frame (x, y, theta), O(1)."""
@@ -535,8 +631,5 @@ class EkfSlam:
         lms = {lid: kf.x[c:c + 2, 0] for lid, c in kf.index.items()}
         sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
         for lid in landmarks_to_prune(self.params, np.array(self._poses), lms, sightings, check_residuals=False):
-            kf.remove_landmark(lid)
-            self.n_obs.pop(lid, None)
-            for _, _, serial in self._sightings.pop(lid, []):
-                self.assignments.pop(serial, None)
+            self._delete(lid)
             self.pruned.append(lid)
