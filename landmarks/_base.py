@@ -59,6 +59,16 @@ class BaseParams:
         Interior = columns strictly inside the sides, ``margin`` pixels away from each (pixels).
     end_fit : int
         Pixels from the bottom end used for each side's TLS end direction (pixels).
+    min_contrast : float
+        A row passes only if, in the colour distance map or the intensity, the interior mean differs
+        from the mean of the ``band_width`` pixels just outside one of the sides (``band_offset`` px
+        away) by at least this (map units; 0: off): the trunk must still stand out from what is
+        beside it, so that the extension does not run on into litter of the trunk's own appearance.
+        Forest tuning runs (every 8th frame), clean / median |base error| / bases more than half a
+        width below the foot: 0: 0.870 / 1.3 px / 13, 0.01: 0.884 / 1.2 / 11, 0.02: 0.884 / 1.0 / 11,
+        0.04: 0.829 / 1.3 / 9 (of 196 matched detections).
+    band_offset, band_width : int
+        o and w of section 2.6.2 for those outside bands (pixels).
     """
 
     extend: bool = True
@@ -71,14 +81,21 @@ class BaseParams:
     stop_run: int = 3  # rows
     margin: int = 1  # pixels
     end_fit: int = 15  # pixels
+    min_contrast: float = 0.02  # map units
+    band_offset: int = 1  # pixels
+    band_width: int = 3  # pixels
 
     def __post_init__(self) -> None:
-        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit"):
+        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
-        if not isinstance(self.margin, (int, np.integer)) or self.margin < 0:
-            raise ValueError(f"BaseParams.margin: expected an integer >= 0, got {self.margin!r}")
+        for name in ("margin", "band_offset"):
+            val = getattr(self, name)
+            if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 0:
+                raise ValueError(f"BaseParams.{name}: expected an integer >= 0, got {val!r}")
+        if not (np.isfinite(self.min_contrast) and self.min_contrast >= 0):
+            raise ValueError(f"BaseParams.min_contrast: expected a number >= 0, got {self.min_contrast!r}")
         for name in ("mu_th", "max_rows"):
             val = getattr(self, name)
             if not np.isfinite(val) or val <= 0:
@@ -192,6 +209,19 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         tree = _row_means((cdm < p.color_threshold).astype(np.float32), rows, a, b)
         good = (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
         good &= np.isfinite(rc)
+        if p.min_contrast > 0:
+            o, w = p.band_offset, p.band_width
+            # bands just outside each side: columns [ul - o - w + 1, ul - o] and [ur + o, ur + o + w - 1]
+            la = np.clip(np.floor(ul).astype(np.int64) - o - w + 1, 0, W - 1)
+            lb = np.clip(np.floor(ul).astype(np.int64) - o, 0, W - 1)
+            ra = np.clip(np.ceil(ur).astype(np.int64) + o, 0, W - 1)
+            rb = np.clip(np.ceil(ur).astype(np.int64) + o + w - 1, 0, W - 1)
+            contrast = np.zeros(rows.size)
+            for m_, inner in ((cdm, rc), (intensity, ri)):
+                for a_, b_ in ((la, lb), (ra, rb)):
+                    out_m = _row_means(m_, rows, a_, b_)
+                    contrast = np.fmax(contrast, np.abs(inner - out_m))
+            good &= contrast >= p.min_contrast
         # first run of stop_run failing rows ends the extension
         bad = ~good
         run = np.convolve(bad.astype(np.int64), np.ones(p.stop_run, np.int64), "valid")

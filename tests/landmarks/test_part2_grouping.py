@@ -463,3 +463,19 @@ def test_base_params_are_checked():
         BaseParams(stop_run=0)
     with pytest.raises(ValueError, match="BaseParams.color_fraction"):
         BaseParams(color_fraction=1.5)
+
+
+def test_base_refinement_stops_where_the_trunk_no_longer_stands_out_from_its_surroundings():
+    from landmarks._base import BaseParams, extend_bases
+
+    L, R = vline(39.5, 10, 125), vline(70.5, 10, 125)
+    t = SymmetricPair(L, R, 0, 1, 1.0, 31.0, (55.0, 125.0), (55.0, 10.0))
+    cdm, inten = _bar_maps(foot=150)
+    cdm[151:, :] = 0.1  # below the foot: litter of the trunk's own appearance, as wide as the image
+    inten[151:, :] = 0.3
+    cdm[141:151, :] = 0.1  # the foot's last 10 rows have no contrast either
+    inten[141:151, :] = 0.3
+    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    assert abs(e.base[1] - 140) <= 1, f"base row {e.base[1]}, expected 140 (last row that stands out) within 1 px"
+    (e,) = extend_bases([t], cdm, inten, BaseParams(min_contrast=0.0))
+    assert e.base[1] > 160, f"without the contrast test the base should run into the litter, got row {e.base[1]}"
