@@ -165,6 +165,16 @@ class SlamParams:
         EKF: a landmark is predicted in view when its predicted bearing is within this fraction of the
         largest |bearing| seen so far (the field of view, learned from the observations) and its range
         between twice ``association.min_range_m`` and this fraction of ``association.max_range_m``.
+    ekf_range_bias_sigma_m : float or None
+        EKF, range-bearing streams: each landmark promoted from ranged sightings gets a range-bias state
+        b ~ N(0, sigma^2), metres, and its ranges are predicted as |l - t| + b
+        (:meth:`slam._ekf.SlamEKF.add_range_bias`); the EKF's counterpart of gtsam's
+        ``range_bias_sigma_m`` (edgeflow's flat-ground ranges are off by a per-tree constant: a base
+        found above or below the foot). None (default): no bias. Measured on ``park`` 600 frames
+        (edgeflow, cached detections) EKF ATE none / 0.25 / 0.35 / 0.5 / 1.0 m: seed 1 0.209 / 0.213 /
+        0.223 / 0.236 / 0.288 m, seed 3 0.274 / 0.208 / 0.182 / 0.158 / 0.132 m; the ``tests/loop`` small
+        park 0.220 / 0.215 / 0.210 / 0.202 / 0.190 m (shipped colour model), 0.220 / 0.229 / 0.236 /
+        0.248 / 0.276 m (seeds-1, 4, 5 model).
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -212,6 +222,7 @@ class SlamParams:
     ekf_max_missed_frames: int | None = None
     ekf_existence_max_sightings: int = 1000000
     ekf_visible_fraction: float = 0.8
+    ekf_range_bias_sigma_m: float | None = None
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -255,6 +266,10 @@ class SlamParams:
         if self.ekf_max_missed_frames is not None and int(self.ekf_max_missed_frames) < 1:
             raise ValueError(f"SlamParams.ekf_max_missed_frames: expected None or an integer >= 1, got "
                              f"{self.ekf_max_missed_frames}")
+        rb = self.ekf_range_bias_sigma_m
+        if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
+            raise ValueError(f"SlamParams.ekf_range_bias_sigma_m: expected None or a positive number of metres, "
+                             f"got {rb}")
         if not 0 < self.ekf_visible_fraction <= 1:
             raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "
                              f"{self.ekf_visible_fraction}")

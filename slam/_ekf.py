@@ -41,6 +41,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.P = np.asarray(P0, dtype=float).copy()
         self.index = {}                                    # landmark id -> column of l_x in x
         self.clones = {}                                   # step -> column of the cloned pose's x
+        self.bias = {}                                     # landmark id -> column of its range bias b
 
     @property
     def n(self) -> int:
@@ -207,6 +208,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.P = self.P[np.ix_(keep, keep)]
         self.index = {lid: int(k - shift[k]) for lid, k in self.index.items()}
         self.clones = {st: int(k - shift[k]) for st, k in self.clones.items()}
+        self.bias = {lid: int(k - shift[k]) for lid, k in self.bias.items()}
         self.dim_x = self.n
 
     def add_clone(self, step):
@@ -369,9 +371,32 @@ class SlamEKF(ExtendedKalmanFilter):
         P_rel = P[c:c + 2, c:c + 2] - P[c:c + 2, :2] - P[:2, c:c + 2] + P[:2, :2]   # cov(l - t)
         return math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_rel))), 0.0))
 
+    def add_range_bias(self, landmark_id, sigma_b):
+        """Append a range bias b ~ N(0, sigma_b^2) to a landmark just initialised from ranged sightings.
+
+        Notes
+        -----
+        The range of a sighting is z_r = |l - t| + b + n (a per-tree offset of the flat-ground range: a
+        base found above or below the foot). The landmark was initialised as if b = 0, at l0 = l + b u
+        (u the unit vector from the robot to it: a longer range puts it farther along the ray), so
+        l = l0 - b u: P_ll <- P_ll + sigma_b^2 u u^T, P_lb = -sigma_b^2 u, P_bb = sigma_b^2, and b is
+        uncorrelated with the rest of the state.
+        """
+        c = self.index[landmark_id]
+        d = self.x[c:c + 2, 0] - self.x[:2, 0]
+        u = d / max(float(np.hypot(*d)), 1e-9)
+        s2 = float(sigma_b) ** 2
+        self.P[c:c + 2, c:c + 2] += s2 * np.outer(u, u)               # P_ll + sigma_b^2 u u^T
+        cross = np.zeros((1, self.n))
+        cross[0, c:c + 2] = -s2 * u                                   # P_bl = -sigma_b^2 u^T
+        self.bias[landmark_id] = self._append([0.0], cross, np.array([[s2]]))
+
     def remove_landmark(self, landmark_id):
-        """Marginalise a landmark out of the state: drop its two rows of x and rows/columns of P."""
-        self._remove([(self.index.pop(landmark_id), 2)])
+        """Marginalise a landmark out of the state: drop its rows of x and rows/columns of P (and its bias)."""
+        spans = [(self.index.pop(landmark_id), 2)]
+        if landmark_id in self.bias:
+            spans.append((self.bias.pop(landmark_id), 1))
+        self._remove(spans)
 
 
 class EkfSlam:
@@ -420,6 +445,10 @@ class EkfSlam:
        fewer than two of its viewpoints are in the state, or with the window 0, it is inserted with the
        triangulation's covariance relative to the current pose (:meth:`SlamEKF.add_landmark`, the earlier
        sightings then being discarded).
+       With ``SlamParams.ekf_range_bias_sigma_m`` a landmark promoted from ranged sightings also gets a
+       range-bias state b (:meth:`SlamEKF.add_range_bias`); its ranges are predicted as |l - t| + b
+       (H gains a 1 in b's column), and the associator is handed the point l + b u on the current ray
+       (:meth:`_landmark_table`).
     4. Clones older than the window are marginalised out (dropped from x and P).
     5. Landmark existence (auto association, ``SlamParams.ekf_max_missed_frames``): a landmark predicted
        in view (:meth:`_predicted_visible`) and not matched for that many frames in a row, with fewer than
@@ -477,10 +506,21 @@ class EkfSlam:
         self._pose_covs.append(self.kf.P[:3, :3].copy())
 
     def _landmark_table(self):
+        """{id: (xy, P_ll, P_xl)} for the associator. A landmark with a range bias b is handed over as the
+        point l' = l + b u on its current ray (u from the robot to l): same bearing, range |l - t| + b as
+        predicted by the filter, with P' = J P_[l, b] J^T, J = [I, u] (first order)."""
         kf = self.kf
         out = {}
         for lid, c in kf.index.items():
-            out[lid] = (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2])
+            cb = kf.bias.get(lid)
+            if cb is None:
+                out[lid] = (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2])
+                continue
+            d = kf.x[c:c + 2, 0] - kf.x[:2, 0]
+            u = d / max(float(np.hypot(*d)), 1e-9)
+            J = np.hstack([np.eye(2), u[:, None]])                   # d l' / d [l, b]
+            cc = np.array([c, c + 1, cb])
+            out[lid] = (kf.x[c:c + 2, 0] + kf.x[cb, 0] * u, J @ kf.P[np.ix_(cc, cc)] @ J.T, kf.P[:3, cc] @ J.T)
         return out
 
     def _insert(self, nl):
@@ -538,12 +578,19 @@ class EkfSlam:
                     self.downweighted_updates += 1
                 H = np.hstack([H_x, H_l])
                 matched.add(lid)
+                y, S = kf.innovation(z, R, H, cols)
+                cb = kf.bias.get(lid)
+                if cb is not None and with_range:
+                    cols = np.append(cols, cb)
+                    H = np.hstack([H, np.array([[0.0], [1.0]])])          # d h_r / d b = 1
+                    y = y - np.array([0.0, kf.x[cb, 0]])                   # h_r = |l - t| + b
+                    S = H @ kf.P[np.ix_(cols, cols)] @ H.T + R             # S = H P H^T + R
                 if self._update_gate is not None and self.n_obs.get(lid, 0) >= self.params.ekf_gate_min_sightings:
-                    y, S = kf.innovation(z, R, H, cols)
                     if float(y @ np.linalg.solve(S, y)) > self._update_gate[len(z)]:   # y^T S^-1 y > chi2
                         self.rejected_updates += 1
                         continue
-                kf.update_landmarks(z, R, H, cols)
+                kf.z = z.copy()
+                kf.update_residual(y, R, H, cols)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -553,6 +600,8 @@ class EkfSlam:
                 if nl.landmark_id in kf.index:
                     continue
                 self._insert(nl)
+                if self.params.ekf_range_bias_sigma_m is not None and any(r.observation.has_range for r in nl.rays):
+                    kf.add_range_bias(nl.landmark_id, self.params.ekf_range_bias_sigma_m)
                 self.n_obs[nl.landmark_id] = len(nl.rays)
                 for r in nl.rays:
                     self.assignments[r.serial] = nl.landmark_id

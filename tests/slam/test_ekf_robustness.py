@@ -123,3 +123,39 @@ def test_landmark_that_is_not_reobserved_is_deleted():
     assert np.min(np.linalg.eigvalsh(pruned.kf.P)) > 0 and np.allclose(pruned.kf.P, pruned.kf.P.T)
     with pytest.raises(ValueError, match="ekf_max_missed_frames"):
         SlamParams(ekf_max_missed_frames=0)
+
+
+def test_range_bias_state_absorbs_a_per_tree_range_offset():
+    """Each tree's ranges are off by its own constant (a base found above or below the foot: +1.5, -1.0,
+    +0.8 m); with a range-bias state per landmark the map follows the bearings' parallax instead, and the
+    biases of the trees passed to the side are recovered; P stays symmetric positive definite."""
+    offsets = np.array([1.5, -1.0, 0.8])
+
+    def f(k, pose):
+        rng = np.random.default_rng(400 + k)
+        obs = []
+        for t, off in zip(TREES, offsets):
+            o = _rb(pose, t, rng)
+            if o.range > 2.0:
+                obs.append(Observation(o.bearing, o.sigma_bearing, o.range + off, o.sigma_range))
+        return obs
+
+    def map_error(sigma_b):
+        p = SlamParams(association=AssociationParams(mode="auto"), use_range=True, ekf_range_bias_sigma_m=sigma_b)
+        b = _drive(p, f, 50)[0]
+        xy = {lid: b.kf.x[c:c + 2, 0] for lid, c in b.kf.index.items()}
+        err = {lid: float(np.min(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
+        near = {lid: int(np.argmin(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
+        bias = {near[lid]: float(b.kf.x[c, 0]) for lid, c in b.kf.bias.items()}
+        assert np.min(np.linalg.eigvalsh(b.kf.P)) > 0 and np.allclose(b.kf.P, b.kf.P.T)
+        return float(np.sqrt(np.mean(np.square(list(err.values()))))), bias, len(xy)
+
+    e0, b0, n0 = map_error(None)
+    e1, b1, n1 = map_error(1.0)
+    print("map RMSE without / with the bias state:", e0, e1, "biases", b1)
+    assert n0 == n1 == len(TREES) and b0 == {}, (n0, n1, b0)
+    assert e1 < 0.6 * e0, (e1, e0)
+    # trees 0 and 1 pass 3-4 m to the side (parallax); tree 2, nearly ahead, leaves its bias loose
+    assert all(abs(b1[j] - offsets[j]) < 0.4 for j in (0, 1)), (b1, offsets)
+    with pytest.raises(ValueError, match="ekf_range_bias_sigma_m"):
+        SlamParams(ekf_range_bias_sigma_m=-1.0)
