@@ -18,6 +18,11 @@ each side (the density of unrelated edges).
 With --run, the salient trunks (PROTOCOL.md) of --frames frames spread over a simulator run are used,
 each side being the leftmost / rightmost pixel of the trunk's mask in each row.
 
+Bases: the base error (detected base - true foot, pixels) of the correct detections with the thesis's
+base (2.7.5.4) and with the base refinement (``landmarks._base``), per run:
+
+    .venv/bin/python benchmarks/bench_detector.py bases --runs RUN[,RUN...] [--step 8] [--method edgeflow]
+
 Caveat: in about 4 of 10 photos the annotation outline is burnt into the pixels and creates edges
 exactly on the annotated sides; the numbers are optimistic by that much (Canny sees them too).
 """
@@ -170,6 +175,38 @@ def follow(args) -> None:
               f"   {np.mean(ctrl[n]):.3f}")
 
 
+def bases(args) -> None:
+    """Base errors of the correct detections, with the thesis's base and with the base refinement."""
+    import sim
+    from landmarks._base import BaseParams
+    from landmarks._detector import DetectorParams, run_detector
+    from landmarks._evaluate import evaluate_frame
+
+    print(f"base errors, {args.method}, every {args.step}th frame; dv > 0: detected base below the true foot")
+    for run_dir in args.runs.split(","):
+        run = sim.read_run(run_dir)
+        for name, bp in (("thesis base", BaseParams(extend=False)), ("base refinement", BaseParams())):
+            params = DetectorParams(base=bp)
+            N = C = clean = 0
+            e = []
+            for i in range(0, run.n_frames, args.step):
+                s = run_detector(run.frame(i), method=args.method, params=params)
+                lab = run.labels(i)
+                res = evaluate_frame(s.trunks, run.mask(i), lab)
+                info = {int(t["tree_id"]): t for t in lab["trunks"]}
+                N, C, clean = N + res.N, C + res.C, clean + res.clean
+                for d in res.correct:  # salient trunks matched: the protocol's correct detections
+                    k = info[res.assigned[d]]
+                    du, dv = np.asarray(s.trunks[d].base) - np.asarray(k["base_uv"], dtype=np.float64)
+                    e.append((du, dv, float(k["width_px"])))
+            e = np.array(e).reshape(-1, 3)
+            av = np.abs(e[:, 1])
+            print(f"  {Path(run_dir).name:24s} {name:16s} N {N:4d} recall {C / max(N, 1):.3f} clean {clean / max(C, 1):.3f}  "
+                  f"|dv| px median {np.median(av):.1f} p75 {np.percentile(av, 75):.1f}, <= 3 px {np.mean(av <= 3):.2f}; "
+                  f"dv median {np.median(e[:, 1]):+.1f}; above the foot by > w/2 {int(np.sum(e[:, 1] < -e[:, 2] / 2))}, "
+                  f"below by > w/2 {int(np.sum(e[:, 1] > e[:, 2] / 2))}", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -185,7 +222,14 @@ def main(argv=None) -> int:
     b.add_argument("--limit", type=int, default=0)
     b.add_argument("--run", default=None, help="simulator run directory (salient trunks of its labels)")
     b.add_argument("--frames", type=int, default=60)
+    c = sub.add_parser("bases")
+    c.add_argument("--runs", required=True, help="comma-separated simulator run directories")
+    c.add_argument("--step", type=int, default=8)
+    c.add_argument("--method", default="edgeflow")
     args = ap.parse_args(argv)
+    if args.mode == "bases":
+        bases(args)
+        return 0
     if not args.run:
         if not Path(args.photos, "images").is_dir():
             raise SystemExit(f"no photos at {args.photos}; pass --photos DIR (images/K.jpg, masks/K.png)")

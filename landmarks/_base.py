@@ -59,6 +59,15 @@ class BaseParams:
         Interior = columns strictly inside the sides, ``margin`` pixels away from each (pixels).
     end_fit : int
         Pixels from the bottom end used for each side's TLS end direction (pixels).
+    retract : float
+        Before prolonging, the base may also move up, by at most this multiple of the trunk's width
+        (0: never): scanning down from that height, the bottom goes to the last row before the
+        first ``stop_run`` rows whose interior fails the mean and colour tests (contours that run on
+        past the foot into dark ground of another colour). Off by default: on the tuning runs
+        (every 8th frame; urban and lowcontrast every 16th), clean / median |base error| for 0 /
+        0.25 / 0.5: park 0.797 / 1.0 px, 0.892 / 0.7, 0.905 / 0.6 (bases more than half a width
+        below the foot 11 -> 4 -> 0 of 74, median error +1.0 -> -0.3 px), but forest 0.884 / 1.0 px,
+        0.856 / 1.2, 0.849 / 1.0, urban 2.1 -> 4.1 -> 6.0 px, lowcontrast 5.9 -> 4.0 -> 13.0 px.
     min_contrast : float
         A row passes only if, in the colour distance map or the intensity, the interior mean differs
         from the mean of the ``band_width`` pixels just outside one of the sides (``band_offset`` px
@@ -81,6 +90,7 @@ class BaseParams:
     stop_run: int = 3  # rows
     margin: int = 1  # pixels
     end_fit: int = 15  # pixels
+    retract: float = 0.0  # widths
     min_contrast: float = 0.02  # map units
     band_offset: int = 1  # pixels
     band_width: int = 3  # pixels
@@ -193,7 +203,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         def u_side(c, k, rows):  # the side (mean u per row) where it exists, its line below
             return np.where(rows > c[-1, 1], u_at(k, rows), sample_rows(c, rows))
 
-        ref = np.arange(max(vb - p.ref_rows + 1, 0), vb + 1)
+        n_up = int(np.floor(p.retract * max(t.width, 1.0)))
+        top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
+        n_up = max(min(n_up, vb - top_v - p.ref_rows), 0)
+        v_ref = vb - n_up  # the reference rows lie above the rows that may be removed
+        ref = np.arange(max(v_ref - p.ref_rows + 1, 0), v_ref + 1)
         a, b = _row_interiors(ref, u_side(L, 0, ref.astype(float)), u_side(R, 1, ref.astype(float)), p.margin, W)
         mc, mi = _row_means(cdm, ref, a, b), _row_means(intensity, ref, a, b)
         w_ref = np.maximum(b - a + 1, 0)
@@ -202,8 +216,9 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
             continue
         mu_c = float(np.nansum(mc * w_ref) / w_ref.sum())  # pixel-weighted mean over the reference rows
         mu_i = float(np.nansum(mi * w_ref) / w_ref.sum())
-        rows = np.arange(vb + 1, vb + 1 + n_max)
-        ul, ur = u_at(0, rows.astype(float)), u_at(1, rows.astype(float))
+        rows = np.arange(v_ref + 1, vb + 1 + n_max)
+        ul = u_side(L, 0, rows.astype(float))
+        ur = u_side(R, 1, rows.astype(float))
         a, b = _row_interiors(rows, ul, ur, p.margin, W)
         rc, ri = _row_means(cdm, rows, a, b), _row_means(intensity, rows, a, b)
         tree = _row_means((cdm < p.color_threshold).astype(np.float32), rows, a, b)
@@ -228,17 +243,26 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         stop = np.flatnonzero(run >= p.stop_run)
         end = stop[0] if stop.size else rows.size  # rows[:end] may hold isolated failures
         last = np.flatnonzero(good[:end])
-        if last.size == 0:
+        v_last = int(rows[last[-1]]) if last.size else v_ref
+        if n_up == 0 and last.size == 0:
             out.append(t)
             continue
-        new = rows[: last[-1] + 1].astype(np.float64)
+        if v_last == vb:
+            out.append(t)
+            continue
+        new = rows[rows <= v_last].astype(np.float64)
 
         def prolong(c, k):
-            extra = new[new > c[-1, 1]]
+            c = c[c[:, 1] <= v_last + 0.5]  # rows removed by the retraction
+            extra = new[new > c[-1, 1]] if c.shape[0] else new
             return np.concatenate([c, np.column_stack([np.round(u_at(k, extra)), extra])], axis=0) if extra.size else c
 
         L2, R2 = prolong(L, 0), prolong(R, 1)
-        vnew = float(new[-1])
-        base = (float((u_at(0, np.array([vnew]))[0] + u_at(1, np.array([vnew]))[0]) / 2), vnew)
+        if L2.shape[0] < 2 or R2.shape[0] < 2:
+            out.append(t)
+            continue
+        vnew = float(v_last)
+        ub = np.array([vnew])
+        base = (float((u_side(L, 0, ub)[0] + u_side(R, 1, ub)[0]) / 2), vnew)  # midpoint of the sides at the new bottom
         out.append(replace(t, left=L2, right=R2, base=base))
     return out

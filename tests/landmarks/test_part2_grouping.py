@@ -479,3 +479,19 @@ def test_base_refinement_stops_where_the_trunk_no_longer_stands_out_from_its_sur
     assert abs(e.base[1] - 140) <= 1, f"base row {e.base[1]}, expected 140 (last row that stands out) within 1 px"
     (e,) = extend_bases([t], cdm, inten, BaseParams(min_contrast=0.0))
     assert e.base[1] > 160, f"without the contrast test the base should run into the litter, got row {e.base[1]}"
+
+
+def test_base_retraction_moves_a_base_that_ran_past_the_foot_back_up_only_when_asked():
+    from landmarks._base import BaseParams, extend_bases
+
+    # the sides run on 8 rows past the foot (v = 150) into dark ground of another colour
+    L, R = vline(39.5, 10, 158), vline(70.5, 10, 158)
+    t = SymmetricPair(L, R, 0, 1, 1.0, 31.0, (55.0, 158.0), (55.0, 10.0))
+    cdm, inten = _bar_maps(foot=150)
+    cdm[151:, :] = 0.6
+    inten[151:, :] = 0.2
+    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    assert e.base[1] == 158.0, f"retract = 0 (default) must keep the base at row 158, got {e.base[1]}"
+    (e,) = extend_bases([t], cdm, inten, BaseParams(retract=0.5))
+    assert abs(e.base[1] - 150) <= 1, f"base row {e.base[1]}, expected 150 (the foot) within 1 px"
+    assert e.left[-1, 1] <= 151 and e.right[-1, 1] <= 151, f"sides end at {e.left[-1, 1]}, {e.right[-1, 1]}"
