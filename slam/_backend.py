@@ -174,7 +174,8 @@ class SlamParams:
         (edgeflow, cached detections) EKF ATE none / 0.25 / 0.35 / 0.5 / 1.0 m: seed 1 0.209 / 0.213 /
         0.223 / 0.236 / 0.288 m, seed 3 0.274 / 0.208 / 0.182 / 0.158 / 0.132 m; the ``tests/loop`` small
         park 0.220 / 0.215 / 0.210 / 0.202 / 0.190 m (shipped colour model), 0.220 / 0.229 / 0.236 /
-        0.248 / 0.276 m (seeds-1, 4, 5 model).
+        0.248 / 0.276 m (seeds-1, 4, 5 model); held-out ``park`` seed 2 at 0.5: 0.291 -> 0.318 m. Mixed,
+        so off.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
