@@ -626,6 +626,9 @@ class Associator:
         AssociationResult
         """
         p = self.params
+        if landmark_cross is not None and not callable(landmark_cross):
+            raise TypeError(f"landmark_cross: expected None or a callable (id_a, id_b) -> (2, 2) covariance, "
+                            f"got {type(landmark_cross).__name__}")
         pose = np.asarray(pose, dtype=float)
         result = AssociationResult()
         if self._original:      # keep only the gate observations candidate tracks still hold

@@ -247,3 +247,12 @@ def test_a_lone_revisit_waits_for_a_second_old_landmark():
     assert got[2][0] == [] and got[2][1] == [] and got[2][3] == 1, \
         f"revisit_min_pairings=2: lone revisit {got[2]}, expected set aside"
     assert got[2][2] == [(0, 0), (1, 1)], f"two old landmarks in one frame: {got[2][2]}, expected both matched"
+
+
+def test_landmark_cross_must_be_callable():
+    from slam._association import Associator
+    a = Associator(AssociationParams(mode="auto", joint_compatibility=True))
+    with pytest.raises(TypeError, match="landmark_cross: expected None or a callable"):
+        a.associate(0, np.zeros(3), np.zeros((3, 3)), {}, [], landmark_cross=np.eye(2))
+    with pytest.raises(ValueError, match="revisit_min_pairings: expected an integer >= 1"):
+        AssociationParams(revisit_min_pairings=0)
