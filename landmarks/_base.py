@@ -132,14 +132,18 @@ def _row_interiors(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, margin: int
 
 
 def _row_means(m: np.ndarray, rows: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Mean of map m over columns a..b of each row (NaN where the range is empty)."""
-    cs = np.zeros((rows.size, m.shape[1] + 1))
-    np.cumsum(m[rows].astype(np.float64), axis=1, out=cs[:, 1:])
+    """Mean of map m over columns a..b of each row (NaN where the range is empty); rows is a
+    contiguous increasing range. Row-wise cumulative sums over the columns the ranges span only."""
     n = b - a + 1
     ok = n > 0
     out = np.full(rows.size, np.nan)
+    if not ok.any():
+        return out
+    c0, c1 = int(a[ok].min()), int(b[ok].max())
+    cs = np.zeros((rows.size, c1 - c0 + 2))
+    np.cumsum(m[int(rows[0]) : int(rows[-1]) + 1, c0 : c1 + 1].astype(np.float64), axis=1, out=cs[:, 1:])
     r = np.arange(rows.size)[ok]
-    out[ok] = (cs[r, b[ok] + 1] - cs[r, a[ok]]) / n[ok]
+    out[ok] = (cs[r, b[ok] - c0 + 1] - cs[r, a[ok] - c0]) / n[ok]  # mean = (S(b + 1) - S(a)) / n
     return out
 
 
@@ -186,6 +190,7 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     if cdm.ndim != 2 or intensity.shape != cdm.shape:
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
     H, W = cdm.shape
+    tree_map = (cdm < p.color_threshold).astype(np.float32)  # colour check of 2.7.5.2, per pixel
     out = []
     for t in pairs:
         L, R = t.left, t.right
@@ -221,7 +226,7 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         ur = u_side(R, 1, rows.astype(float))
         a, b = _row_interiors(rows, ul, ur, p.margin, W)
         rc, ri = _row_means(cdm, rows, a, b), _row_means(intensity, rows, a, b)
-        tree = _row_means((cdm < p.color_threshold).astype(np.float32), rows, a, b)
+        tree = _row_means(tree_map, rows, a, b)  # fraction of tree-coloured pixels in the row
         good = (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
         good &= np.isfinite(rc)
         if p.min_contrast > 0:
