@@ -422,7 +422,9 @@ class EkfSlam:
        36 on trunks but tens of pixels above the foot) the EKF's ATE went from 3.05 m to 0.22 m.
     1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
     2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
-       pose-landmark covariance of the filter) and applies one sequential update per matched observation.
+       pose-landmark covariance of the filter; with ``AssociationParams.joint_compatibility`` the
+       landmark-landmark blocks too, :meth:`_landmark_cross`) and applies one sequential update per matched
+       observation.
        When the landmark's position relative to the robot is uncertain compared with its range,
        sigma_rel > f r (f = ``SlamParams.ekf_max_relative_sigma_fraction``, sigma_rel from
        :meth:`SlamEKF.relative_sigma`), the first-order update about the estimate is overconfident (the
@@ -539,6 +541,23 @@ class EkfSlam:
                 return
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
 
+    def _landmark_cross(self, a, b):
+        """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
+        compatibility test; with range biases, of the points l + b u of :meth:`_landmark_table`)."""
+        kf = self.kf
+        blocks = []
+        for lid in (a, b):
+            c = kf.index[lid]
+            cb = kf.bias.get(lid)
+            if cb is None:
+                blocks.append((np.array([c, c + 1]), np.eye(2)))
+            else:
+                d = kf.x[c:c + 2, 0] - kf.x[:2, 0]
+                u = d / max(float(np.hypot(*d)), 1e-9)
+                blocks.append((np.array([c, c + 1, cb]), np.hstack([np.eye(2), u[:, None]])))
+        (ca, Ja), (cb_, Jb) = blocks
+        return Ja @ kf.P[np.ix_(ca, cb_)] @ Jb.T                          # J_a P_ab J_b^T
+
     def update(self, observations) -> list:
         """Associate and apply one frame of observations; return the landmark id of each (None: pending
         or not used)."""
@@ -558,7 +577,8 @@ class EkfSlam:
         if obs:
             kf = self.kf
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
-                                       self._landmark_table(), obs, serials, self._odo)
+                                       self._landmark_table(), obs, serials, self._odo,
+                                       landmark_cross=self._landmark_cross)
             for i, lid in res.matches:
                 o = obs[i]
                 c = kf.index[lid]
