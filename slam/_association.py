@@ -418,6 +418,11 @@ class AssociationParams:
         (a revisit, a loop closure) is matched only in a frame whose jointly compatible hypothesis pairs
         at least this many such landmarks; otherwise its sightings are set aside (neither matched nor
         starting a candidate track, which would duplicate the landmark). 1: no condition.
+    gate_pose_sigma_scale : float
+        Auto association only: the pose's standard deviations relative to the map are multiplied by this
+        in the gates (P_xx -> k^2 P_xx, P_xl -> k P_xl), for a back end whose odometry covariance is
+        overconfident (Victoria Park: at the first revisit the iSAM2 pose is 15 m and 0.39 rad off the
+        reference with sigmas 1.2 m and 0.043 rad, 9-12x). 1: the back end's covariance.
     """
 
     mode: str = "auto"
@@ -442,6 +447,7 @@ class AssociationParams:
     epipolar_candidates: bool = False
     joint_compatibility: bool = False
     revisit_min_pairings: int = 1
+    gate_pose_sigma_scale: float = 1.0
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -460,7 +466,7 @@ class AssociationParams:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"AssociationParams.{name}: expected None or a finite value > 0, got {v}")
-        for name in ("max_range_m", "max_init_sigma_m"):
+        for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
 
@@ -630,6 +636,13 @@ class Associator:
             raise TypeError(f"landmark_cross: expected None or a callable (id_a, id_b) -> (2, 2) covariance, "
                             f"got {type(landmark_cross).__name__}")
         pose = np.asarray(pose, dtype=float)
+        if p.gate_pose_sigma_scale != 1.0 and p.mode == "auto":
+            # association only: the joint covariance congruent with diag(k I_3, I_2): P_xx -> k^2 P_xx,
+            # P_xl -> k P_xl (positive semi-definite as the original; the factors are not touched)
+            k = p.gate_pose_sigma_scale
+            P_pose = k * k * np.asarray(P_pose, dtype=float)
+            landmarks = {lid: (xy, P_ll, None if P_xl is None else k * np.asarray(P_xl))
+                         for lid, (xy, P_ll, P_xl) in landmarks.items()}
         result = AssociationResult()
         if self._original:      # keep only the gate observations candidate tracks still hold
             live = {id(r.observation) for c in self._candidates.values() for r in c.rays}

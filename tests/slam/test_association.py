@@ -256,3 +256,20 @@ def test_landmark_cross_must_be_callable():
         a.associate(0, np.zeros(3), np.zeros((3, 3)), {}, [], landmark_cross=np.eye(2))
     with pytest.raises(ValueError, match="revisit_min_pairings: expected an integer >= 1"):
         AssociationParams(revisit_min_pairings=0)
+
+
+def test_gate_pose_sigma_scale_widens_the_gate_for_an_overconfident_pose():
+    """A landmark 10 m ahead, the pose heading sigma 0.01 rad and the bearing 0.04 rad off (4 sigma: outside
+    the 99 % gate); gate_pose_sigma_scale = 3 takes it (the pose as 3x less certain), the default does not."""
+    from slam._association import Associator
+    lms = {0: (np.array([10.0, 0.0]), 1e-6 * np.eye(2), np.zeros((3, 2)))}
+    P = np.diag([1e-8, 1e-8, 0.01 ** 2])
+    o = Observation(0.04, 1e-4)
+    got = {}
+    for k in (1.0, 3.0):
+        a = Associator(AssociationParams(mode="auto", gate_pose_sigma_scale=k))
+        got[k] = a.associate(0, np.zeros(3), P, lms, [o]).matches
+    assert got[1.0] == [], f"default: {got[1.0]}, expected the bearing outside the gate"
+    assert got[3.0] == [(0, 0)], f"scale 3: {got[3.0]}, expected it matched"
+    with pytest.raises(ValueError, match="gate_pose_sigma_scale: expected > 0"):
+        AssociationParams(gate_pose_sigma_scale=0.0)
