@@ -41,6 +41,7 @@ def _sim(scene, out: Path, frames, seed):
 def part_park(args):
     from dataclasses import replace
 
+    from slam._backend import SlamParams
     from slam._closed_loop import LoopParams, closed_loop, run_backend
     from slam._report import landmark_errors, metrics_table, write_report
 
@@ -50,8 +51,10 @@ def part_park(args):
     det = closed_loop(run, LoopParams(detector="edgeflow"), out / f"park_s{args.seed}_edgeflow")
     loop_s = time.perf_counter() - t0
     write_report(run, det)
-    lim = closed_loop(run, LoopParams(detector="oracle", association="known", backends=("gtsam",)),
-                      out / f"park_s{args.seed}_limit", progress=False)
+    # the limit is the plain graph (no range-bias variables: the oracle's ranges are unbiased), as in
+    # the figures before LoopParams.slam turned them on
+    lim = closed_loop(run, LoopParams(detector="oracle", association="known", backends=("gtsam",),
+                                      slam=SlamParams()), out / f"park_s{args.seed}_limit", progress=False)
     g, e, L = det.backends["gtsam"].metrics, det.backends["ekf"].metrics, lim.backends["gtsam"].metrics
     # bearing-only on the same detections (not the product's default; the study of issue 6)
     bo_params = LoopParams(detector="edgeflow", observation=replace(LoopParams().observation, use_range=False))

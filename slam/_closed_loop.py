@@ -56,7 +56,14 @@ class LoopParams:
         Settings of the back ends (gates, promotion, pruning, EKF and gtsam options). The loop sets the
         run-specific fields itself: the association mode (from ``association``), ``initial_pose`` (the
         true first pose), ``final_batch`` and ``use_range`` (from ``observation``), and, for gtsam
-        bearing-only runs, the promotion parallax below.
+        bearing-only runs, the promotion parallax below. The loop's default gives gtsam a range bias per
+        landmark (``range_bias_sigma_m=0.5``, 2026-12-14): edgeflow's flat-ground ranges are off by a
+        per-tree constant (trees at -4.3, -2.7, +1.6 m on ``park`` seed 1; beyond it the spread is only
+        about 2.5 % of the range). Measured on cached edgeflow detections (gtsam ATE without -> with):
+        ``park`` 600 frames seeds 1 / 3 / 4 0.108 -> 0.086, 0.103 -> 0.076, 0.132 -> 0.101 m (0.25 m: 0.088,
+        0.089, 0.110 m; 1.0 m: 0.085, 0.072 m on seeds 1 / 3); ``forest`` seeds 1 / 3 (640 frames) 0.80 ->
+        1.67 m and 0.37 -> 0.45 m, the revisit closing the loop on both with it (seed 1 without it: not);
+        the 320 x 240 test park of ``tests/loop`` 0.144 -> 0.155 m. ``slam=SlamParams()`` is the plain graph.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -85,7 +92,7 @@ class LoopParams:
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
     observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
-    slam: SlamParams = field(default_factory=SlamParams)
+    slam: SlamParams = field(default_factory=lambda: SlamParams(range_bias_sigma_m=0.5))
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4
