@@ -108,7 +108,8 @@ def main(argv=None):
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
-                         "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC")
+                         "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; parts "
+                         "combine (ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
