@@ -18,6 +18,11 @@ each side (the density of unrelated edges).
 With --run, the salient trunks (PROTOCOL.md) of --frames frames spread over a simulator run are used,
 each side being the leftmost / rightmost pixel of the trunk's mask in each row.
 
+Grouping: the time of the grouping steps alone (part 1's stages computed once per frame beforehand;
+wall medians per step and the thread CPU time, which the other processes on the machine disturb less):
+
+    .venv/bin/python benchmarks/bench_detector.py grouping --run RUN [--frames 20] [--repeat 2] [--method M]
+
 Bases: the base error (detected base - true foot, pixels) of the correct detections with the thesis's
 base (2.7.5.4) and with the base refinement (``landmarks._base``), per run:
 
@@ -207,6 +212,48 @@ def bases(args) -> None:
                   f"below by > w/2 {int(np.sum(e[:, 1] > e[:, 2] / 2))}", flush=True)
 
 
+def grouping(args) -> None:
+    """Grouping steps' time per frame with part 1's stages computed once per frame beforehand."""
+    import sim
+
+    import landmarks._stages as stages_module
+    from landmarks._detector import run_detector
+
+    run = sim.read_run(args.run)
+    frames = [run.frame(i) for i in range(min(args.frames, run.n_frames))]
+    real = stages_module.compute_stages
+    done: dict = {}
+
+    def cached(rgb, color_model=None, params=None):  # the same stages object for the same frame
+        key = hash(rgb.tobytes())  # run_detector hands over a new array every call
+        if key not in done:
+            done[key] = real(rgb, color_model=color_model, params=params)
+        return done[key]
+
+    stages_module.compute_stages = cached
+    try:
+        for f in frames:
+            run_detector(f, method=args.method)  # stages computed here, once
+        load0 = os.getloadavg()
+        rows, cpu = [], []
+        for _ in range(args.repeat):
+            for f in frames:
+                c0 = time.thread_time()
+                rows.append(run_detector(f, method=args.method).timings)
+                cpu.append((time.thread_time() - c0) * 1e3)
+        load1 = os.getloadavg()
+    finally:
+        stages_module.compute_stages = real
+    print(f"grouping steps (thesis 2.7), {args.method}, {len(frames)} frames of {args.run} x {args.repeat}, "
+          f"stages cached; load average before {load0[0]:.2f} / after {load1[0]:.2f}")
+    for k in rows[0]:
+        if k not in ("edges_ms", "total_ms"):
+            print(f"  {k:20s} median {np.median([r[k] for r in rows]):7.1f} ms (wall)")
+    grp = [r["total_ms"] - r["edges_ms"] for r in rows]
+    print(f"  {'grouping total':20s} median {np.median(grp):7.1f} ms (wall)")
+    print(f"  {'thread CPU time':20s} median {np.median(cpu):7.1f} ms")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -226,7 +273,15 @@ def main(argv=None) -> int:
     c.add_argument("--runs", required=True, help="comma-separated simulator run directories")
     c.add_argument("--step", type=int, default=8)
     c.add_argument("--method", default="edgeflow")
+    g = sub.add_parser("grouping")
+    g.add_argument("--run", required=True, help="simulator run directory")
+    g.add_argument("--frames", type=int, default=20)
+    g.add_argument("--repeat", type=int, default=2)
+    g.add_argument("--method", default="edgeflow")
     args = ap.parse_args(argv)
+    if args.mode == "grouping":
+        grouping(args)
+        return 0
     if args.mode == "bases":
         bases(args)
         return 0
