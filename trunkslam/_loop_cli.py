@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch optimisation")
     p.add_argument("--bearing-only", action="store_true",
                    help="drop the flat-ground range of the trunk bases (bearings only)")
+    p.add_argument("--range-bias-sigma", type=float, default=None, metavar="M",
+                   help="gtsam: prior sigma of each landmark's range bias, metres (default: the loop's 0.5; "
+                        "0: the plain graph, no range biases)")
     p.set_defaults(func=_cmd_run)
 
     p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
@@ -104,10 +108,16 @@ def _loop_params(args):
 
     obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
+    slam = LoopParams().slam
+    rb = getattr(args, "range_bias_sigma", None)
+    if rb is not None:
+        if not (math.isfinite(rb) and rb >= 0):
+            raise ValueError(f"--range-bias-sigma: expected a sigma >= 0 in metres (0: no range biases), got {rb}")
+        slam = replace(slam, range_bias_sigma_m=None if rb == 0 else float(rb))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),
-                      observation=obs, seed=args.seed or 0, final_batch=not args.no_batch)
+                      observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch)
 
 
 def _color_model(path):

@@ -160,3 +160,21 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
         assert got == want, (name, got, want)
     with pytest.raises(TypeError, match="LoopParams.slam"):
         LoopParams(slam={"huber_k": 2.0})
+
+
+def test_run_cli_range_bias_option():
+    import argparse
+
+    from trunkslam._loop_cli import _loop_params, register
+
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+
+    def params(*extra):
+        return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
+
+    assert params().slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m == 0.5
+    assert params("--range-bias-sigma", "0").slam.range_bias_sigma_m is None
+    assert params("--range-bias-sigma", "0.25").slam.range_bias_sigma_m == 0.25
+    with pytest.raises(ValueError, match="--range-bias-sigma: expected a sigma >= 0"):
+        params("--range-bias-sigma", "-1")
