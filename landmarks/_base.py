@@ -104,6 +104,8 @@ class BaseParams:
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 0:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 0, got {val!r}")
+        if not (np.isfinite(self.retract) and self.retract >= 0):
+            raise ValueError(f"BaseParams.retract: expected a number >= 0 (widths; 0 = off), got {self.retract!r}")
         if not (np.isfinite(self.min_contrast) and self.min_contrast >= 0):
             raise ValueError(f"BaseParams.min_contrast: expected a number >= 0, got {self.min_contrast!r}")
         for name in ("mu_th", "max_rows"):

@@ -193,6 +193,17 @@ class DetectorParams:
             raise ValueError(f"DetectorParams.working_width: expected None or an integer >= 16 (pixels), got {w!r}")
         if not (np.isfinite(self.presmooth) and self.presmooth >= 0):
             raise ValueError(f"DetectorParams.presmooth: expected a finite number >= 0, got {self.presmooth!r}")
+        if not isinstance(self.base, BaseParams):
+            raise TypeError(f"DetectorParams.base: expected a BaseParams, got {type(self.base).__name__}; "
+                            "use BaseParams(extend=False) for the thesis's base")
+        from landmarks._color import ColorModel   # lazily, as in run_detector
+
+        if self.background_model is not None and not isinstance(self.background_model, ColorModel):
+            raise TypeError(f"DetectorParams.background_model: expected None or a ColorModel, got "
+                            f"{type(self.background_model).__name__}")
+        if not np.isfinite(self.background_margin):
+            raise ValueError(f"DetectorParams.background_margin: expected a finite number (nats), got "
+                             f"{self.background_margin!r}")
 
 
 @dataclass

@@ -466,6 +466,10 @@ class AssociationParams:
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"AssociationParams.{name}: expected None or a finite value > 0, got {v}")
+        if self.revisit_min_pairings > 1 and not self.joint_compatibility:
+            raise ValueError(f"AssociationParams.revisit_min_pairings: {self.revisit_min_pairings} needs "
+                             "joint_compatibility=True (the rule counts the old landmarks of a jointly "
+                             "compatible hypothesis); set joint_compatibility=True or revisit_min_pairings=1")
         for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")

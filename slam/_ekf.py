@@ -25,7 +25,7 @@ class SlamEKF(ExtendedKalmanFilter):
 
     The attributes are filterpy's: ``x`` (n, 1), ``P`` (n, n), ``F`` and ``Q`` (here the 3x3 robot block of
     the last prediction: the map block of F is the identity and of Q zero), ``R``, ``y``, ``S``, ``K`` of
-    the last update. ``predict_odometry`` and ``update_landmarks`` replace filterpy's dense ``predict`` and
+    the last update. ``predict_odometry`` and ``innovation`` + ``update_residual`` replace filterpy's dense ``predict`` and
     ``update``, which cost O(n^3) per call on an n-dimensional state; these exploit the sparsity of F and H
     and cost O(n^2), the same equations.
 
@@ -137,22 +137,10 @@ class SlamEKF(ExtendedKalmanFilter):
     def innovation(self, z, R, H_small, cols):
         """Innovation y = z - h(x) (bearing wrapped) and its covariance S = H P H^T + R, without updating.
 
-        Parameters are those of :meth:`update_landmarks`. Returns (y (m,), S (m, m)).
-        """
-        zhat, _, _ = self._h(cols, z.shape[0] == 2)
-        y = z - zhat
-        y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))             # wrapped bearing residual
-        P_c = self.P[np.ix_(cols, cols)]
-        S = H_small @ P_c @ H_small.T + R                             # S = H P H^T + R
-        return y, S
-
-    def update_landmarks(self, z, R, H_small, cols):
-        """One EKF update with a measurement that involves the pose and one landmark.
-
         Parameters
         ----------
         z : ndarray, shape (m,)
-            Measurement; z[0] is a bearing.
+            Measurement; z[0] is a bearing (m = 1), z[1] a range (m = 2).
         R : ndarray, shape (m, m)
             Its covariance.
         H_small : ndarray, shape (m, 5)
@@ -162,20 +150,18 @@ class SlamEKF(ExtendedKalmanFilter):
 
         Returns
         -------
-        float
-            The normalised innovation squared.
-
-        Notes
-        -----
-        1. y = z - h(x) with the bearing residual wrapped to (-pi, pi] (a bearing near +-pi must not
-           produce a 2 pi innovation).
-        2. The update of :meth:`update_residual` (Joseph form).
+        y : ndarray, shape (m,)
+            The innovation, bearing residual wrapped to (-pi, pi] (a bearing near +-pi must not produce
+            a 2 pi innovation).
+        S : ndarray, shape (m, m)
+            Its covariance.
         """
         zhat, _, _ = self._h(cols, z.shape[0] == 2)
         y = z - zhat
         y[0] = math.atan2(math.sin(y[0]), math.cos(y[0]))             # wrapped bearing residual
-        self.z = z.copy()
-        return self.update_residual(y, R, H_small, cols)
+        P_c = self.P[np.ix_(cols, cols)]
+        S = H_small @ P_c @ H_small.T + R                             # S = H P H^T + R
+        return y, S
 
     def _h(self, cols, with_range):
         pose = self.x[cols[:3], 0]
@@ -597,7 +583,6 @@ class EkfSlam:
                     R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
                     self.downweighted_updates += 1
                 H = np.hstack([H_x, H_l])
-                matched.add(lid)
                 y, S = kf.innovation(z, R, H, cols)
                 cb = kf.bias.get(lid)
                 if cb is not None and with_range:
@@ -609,6 +594,7 @@ class EkfSlam:
                     if float(y @ np.linalg.solve(S, y)) > self._update_gate[len(z)]:   # y^T S^-1 y > chi2
                         self.rejected_updates += 1
                         continue
+                matched.add(lid)                       # existence: only a sighting the filter used counts
                 kf.z = z.copy()
                 kf.update_residual(y, R, H, cols)
                 out[i] = lid

@@ -463,6 +463,21 @@ def test_base_params_are_checked():
         BaseParams(stop_run=0)
     with pytest.raises(ValueError, match="BaseParams.color_fraction"):
         BaseParams(color_fraction=1.5)
+    with pytest.raises(ValueError, match="BaseParams.retract"):
+        BaseParams(retract=float("nan"))
+    with pytest.raises(ValueError, match="BaseParams.min_contrast"):
+        BaseParams(min_contrast=-0.1)
+
+
+def test_detector_params_check_the_base_and_background_fields():
+    from landmarks._detector import DetectorParams
+
+    with pytest.raises(TypeError, match="DetectorParams.base: expected a BaseParams, got NoneType"):
+        DetectorParams(base=None)
+    with pytest.raises(TypeError, match="DetectorParams.background_model: expected None or a ColorModel"):
+        DetectorParams(background_model="sky.json")
+    with pytest.raises(ValueError, match="DetectorParams.background_margin"):
+        DetectorParams(background_margin=float("nan"))
 
 
 def test_base_refinement_stops_where_the_trunk_no_longer_stands_out_from_its_surroundings():

@@ -256,6 +256,8 @@ def test_landmark_cross_must_be_callable():
         a.associate(0, np.zeros(3), np.zeros((3, 3)), {}, [], landmark_cross=np.eye(2))
     with pytest.raises(ValueError, match="revisit_min_pairings: expected an integer >= 1"):
         AssociationParams(revisit_min_pairings=0)
+    with pytest.raises(ValueError, match="revisit_min_pairings: 2 needs joint_compatibility=True"):
+        AssociationParams(revisit_min_pairings=2)
 
 
 def test_gate_pose_sigma_scale_widens_the_gate_for_an_overconfident_pose():
