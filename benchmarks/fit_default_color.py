@@ -46,6 +46,12 @@ def _cherry_pixels(folder: Path, params) -> tuple[np.ndarray, int]:
     return np.concatenate(chunks), n
 
 
+def _run_name(run, d) -> str:
+    """'scene seed K' of a run directory, for the model's provenance."""
+    scene = run.scene.get("name", Path(d).name) if isinstance(run.scene, dict) else Path(d).name
+    return f"{scene} seed {run.seed}"
+
+
 def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
     import sim
 
@@ -54,8 +60,7 @@ def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
     chunks, n, names = [], 0, []
     for d in run_dirs:
         run = sim.read_run(d)
-        names.append(f"{run.scene.get('name', Path(d).name) if isinstance(run.scene, dict) else Path(d).name} "
-                      f"seed {run.seed}")
+        names.append(_run_name(run, d))
         for i in range(0, run.n_frames, every):
             m = run.mask(i)
             if not (m > 0).any():
@@ -74,8 +79,7 @@ def _background_pixels(run_dirs, every: int, params, per_frame: int, rng) -> tup
     chunks, n, names = [], 0, []
     for d in run_dirs:
         run = sim.read_run(d)
-        names.append(f"{run.scene.get('name', Path(d).name) if isinstance(run.scene, dict) else Path(d).name} "
-                      f"seed {run.seed}")
+        names.append(_run_name(run, d))
         for i in range(0, run.n_frames, every):
             img = run.frame(i)
             u8 = img if img.dtype == np.uint8 else np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)

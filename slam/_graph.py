@@ -222,7 +222,7 @@ class GraphSlam:
                 P_pose = np.zeros((3, 3))
             pose = self._pose_array(self._current)
             cross = None
-            if self.params.association.mode == "auto" and getattr(self, "_jm", None) is not None:
+            if self.params.association.mode == "auto" and self._jm is not None:
                 jm = self._jm
                 cross = lambda a, b: jm.at(L(a), L(b))      # P_{l_a l_b}, world frame (Point2)
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross)
