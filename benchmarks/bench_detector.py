@@ -28,6 +28,16 @@ base (2.7.5.4) and with the base refinement (``landmarks._base``), per run:
 
     .venv/bin/python benchmarks/bench_detector.py bases --runs RUN[,RUN...] [--step 8] [--method edgeflow]
 
+Compare: the detector at another commit (``git archive`` of its ``landmarks/`` into a temporary
+directory, imported as ``landmarks_ref``) against the working tree, on the same frames in one
+process, old and new alternated frame by frame: the trunk lists must be equal (every field of every
+trunk within --tol), and the median wall time per frame (whole detector and grouping alone) and the
+thread CPU time of each version are printed with their ratio (the machine is shared: only the ratio
+within one run means something):
+
+    .venv/bin/python benchmarks/bench_detector.py compare --ref COMMIT --runs RUN[,RUN...] [--frames 12]
+        [--methods edgeflow,gabor,asmar] [--tol 1e-9]
+
 Caveat: in about 4 of 10 photos the annotation outline is burnt into the pixels and creates edges
 exactly on the annotated sides; the numbers are optimistic by that much (Canny sees them too).
 """
@@ -254,6 +264,91 @@ def grouping(args) -> None:
     print(f"  {'thread CPU time':20s} median {np.median(cpu):7.1f} ms")
 
 
+def _import_ref(commit: str, dest: Path):
+    """``landmarks/`` at ``commit`` as the package ``landmarks_ref`` (imported from ``dest``)."""
+    import importlib
+    import re
+    import subprocess
+    import tarfile
+    import io
+
+    blob = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "landmarks"], check=True,
+                          capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(blob)) as tf:
+        tf.extractall(dest, filter="data")
+    pkg = dest / "landmarks_ref"
+    (dest / "landmarks").rename(pkg)
+    for f in pkg.glob("*.py"):  # absolute imports and package data point at the copy
+        t = f.read_text()
+        t = re.sub(r"\bfrom landmarks\b", "from landmarks_ref", t)
+        t = re.sub(r"\bimport landmarks\b", "import landmarks_ref", t)
+        t = t.replace('files("landmarks")', 'files("landmarks_ref")')
+        f.write_text(t)
+    sys.path.insert(0, str(dest))
+    return importlib.import_module("landmarks_ref._detector")
+
+
+def _same_trunks(a, b, tol: float) -> bool:
+    if len(a) != len(b):
+        return False
+    for s, t in zip(a, b):
+        if not (np.allclose(s.base, t.base, rtol=0, atol=tol) and np.allclose(s.top, t.top, rtol=0, atol=tol)
+                and abs(s.width - t.width) <= tol and abs(s.score - t.score) <= tol
+                and s.left.shape == t.left.shape and s.right.shape == t.right.shape
+                and np.allclose(s.left, t.left, rtol=0, atol=tol) and np.allclose(s.right, t.right, rtol=0, atol=tol)):
+            return False
+    return True
+
+
+def compare(args) -> int:
+    """Detections and time per frame of the detector at ``args.ref`` against the working tree."""
+    import tempfile
+
+    import sim
+    from landmarks._detector import run_detector
+
+    methods = args.methods.split(",")
+    with tempfile.TemporaryDirectory(prefix="trunkslam_ref_") as tmp:
+        ref = _import_ref(args.ref, Path(tmp))
+        items = []
+        for run_dir in args.runs.split(","):
+            r = sim.read_run(run_dir)
+            idx = np.linspace(0, r.n_frames - 1, min(args.frames, r.n_frames)).round().astype(int)
+            items += [(Path(run_dir).name, int(i), r.frame(int(i))) for i in idx]
+        for m in methods:  # warm-up: filter-bank caches, imports
+            ref.run_detector(items[0][2], method=m)
+            run_detector(items[0][2], method=m)
+        load0 = os.getloadavg()
+        res = {m: {"old": [], "new": [], "diff": []} for m in methods}
+        for k, (name, i, f) in enumerate(items):
+            for m in methods:
+                out = {}
+                order = ("old", "new") if k % 2 == 0 else ("new", "old")  # alternate who goes first
+                for who in order:
+                    fn = ref.run_detector if who == "old" else run_detector
+                    c0 = time.thread_time()
+                    s = fn(f, method=m)
+                    cpu = (time.thread_time() - c0) * 1e3
+                    out[who] = s
+                    res[m][who].append((s.timings["total_ms"], s.timings["total_ms"] - s.timings["edges_ms"], cpu))
+                if not _same_trunks(out["old"].trunks, out["new"].trunks, args.tol):
+                    res[m]["diff"].append(f"{name}#{i}")
+        load1 = os.getloadavg()
+    print(f"compare {args.ref} (old) against the working tree (new): {len(items)} frames "
+          f"({args.runs}), load average before {load0[0]:.2f} / after {load1[0]:.2f} on {os.cpu_count()} cores")
+    bad = 0
+    for m in methods:
+        o, n = np.array(res[m]["old"]), np.array(res[m]["new"])
+        mo, mn = np.median(o, axis=0), np.median(n, axis=0)
+        d = res[m]["diff"]
+        bad += len(d)
+        print(f"  {m:9s} total {mo[0]:6.1f} -> {mn[0]:6.1f} ms ({mn[0] / mo[0]:.2f}x), grouping {mo[1]:6.1f} -> "
+              f"{mn[1]:6.1f} ms ({mn[1] / mo[1]:.2f}x), main-thread CPU {mo[2]:6.1f} -> {mn[2]:6.1f} ms "
+              f"({mn[2] / mo[2]:.2f}x); trunk lists differ in {len(d)} of {len(o)} frames"
+              + (f": {', '.join(d[:12])}" if d else ""))
+    return 1 if bad else 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -278,7 +373,15 @@ def main(argv=None) -> int:
     g.add_argument("--frames", type=int, default=20)
     g.add_argument("--repeat", type=int, default=2)
     g.add_argument("--method", default="edgeflow")
+    k = sub.add_parser("compare")
+    k.add_argument("--ref", default="HEAD", help="commit whose landmarks/ is the reference (default HEAD)")
+    k.add_argument("--runs", required=True, help="comma-separated simulator run directories")
+    k.add_argument("--frames", type=int, default=12, help="frames per run, spread over the run")
+    k.add_argument("--methods", default="edgeflow,gabor,asmar")
+    k.add_argument("--tol", type=float, default=1e-9, help="largest difference of any trunk field")
     args = ap.parse_args(argv)
+    if args.mode == "compare":
+        return compare(args)
     if args.mode == "grouping":
         grouping(args)
         return 0

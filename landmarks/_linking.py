@@ -16,6 +16,7 @@ __all__ = [
     "LinkingParams",
     "link_edges",
     "end_direction",
+    "end_directions",
     "tls_direction",
     "contour_length",
     "interpolate_gap",
@@ -24,6 +25,8 @@ __all__ = [
 ]
 
 _EIGHT = np.ones((3, 3), dtype=bool)
+_EIGHT_U8 = np.ones((3, 3), dtype=np.uint8)
+_add_reduce = np.add.reduce
 
 
 @dataclass(frozen=True)
@@ -123,13 +126,18 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
         closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
                                   borderValue=0).astype(bool)
         e = thin(closed | e)
-    nb = ndimage.convolve(e.astype(np.uint8), _EIGHT.astype(np.uint8), mode="constant") - 1
-    junction = e & (nb >= 3)
-    branches = e & ~junction
-    lab, n = ndimage.label(branches, structure=_EIGHT)
+    import cv2
+
+    e8 = e.astype(np.uint8)
+    ev, eu = np.nonzero(e8)  # every edge pixel, in raster order
+    # eight-neighbour count + 1 (the pixel itself) of every pixel: one 3x3 box sum (exact in uint8)
+    nb = cv2.filter2D(e8, -1, _EIGHT_U8, borderType=cv2.BORDER_CONSTANT)[ev, eu] - np.uint8(1)
+    is_j = nb >= 3  # junction pixels
+    cv_lab, remap, n = _raster_labels(e8, ~is_j, ev, eu)  # simple branches, 1..n in raster order
     if n == 0:
         return []
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    lab = remap[cv_lab[ev, eu]]  # label of every edge pixel (0 at junctions)
+    sizes = np.bincount(lab, minlength=n + 1)
     parent = np.arange(n + 1)
 
     def find(a: int) -> int:
@@ -138,43 +146,82 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
             a = parent[a]
         return a
 
-    jlab, nj = ndimage.label(junction, structure=_EIGHT)
-    final = lab.copy()
-    if nj:
-        # branch labels touching each junction blob: the blob dilated by one pixel (3x3)
-        objs = ndimage.find_objects(jlab)
+    final = lab
+    if is_j.any():
+        cv_j, remap_j, nj = _raster_labels(e8, is_j, ev, eu)  # junction blobs 1..nj in raster order
+        jv, ju = ev[is_j], eu[is_j]
+        jk = remap_j[cv_j[jv, ju]]
+        # (junction blob, branch label) pairs of 8-adjacent pixels, for all blobs at once: the branch
+        # labels touching each blob (the blob dilated by one pixel, 3x3)
         H, W = e.shape
-        for k, sl in enumerate(objs, start=1):
-            r0, r1 = max(sl[0].start - 1, 0), min(sl[0].stop + 1, H)
-            c0, c1 = max(sl[1].start - 1, 0), min(sl[1].stop + 1, W)
-            blob = jlab[r0:r1, c0:c1] == k
-            ring = ndimage.binary_dilation(blob, structure=_EIGHT)
-            touching = np.unique(lab[r0:r1, c0:c1][ring])
-            touching = touching[touching > 0]
-            if touching.size == 0:
-                continue
-            order = touching[np.argsort(-sizes[touching], kind="stable")]
-            keep = order[:2]
-            root = find(int(keep[0]))
-            if keep.size == 2:
-                r2 = find(int(keep[1]))
+        pk, pb = [], []
+        for dv in (-1, 0, 1):
+            for du in (-1, 0, 1):
+                v, u = jv + dv, ju + du
+                ok = (v >= 0) & (v < H) & (u >= 0) & (u < W)
+                bl = remap[cv_lab[v[ok], u[ok]]]
+                t = bl > 0
+                pk.append(jk[ok][t])
+                pb.append(bl[t].astype(np.int64))
+        pk, pb = np.concatenate(pk), np.concatenate(pb)
+        key = np.unique(pk * (n + 1) + pb)  # each (blob, label) once, ordered by blob then label
+        pk, pb = key // (n + 1), key % (n + 1)
+        # per blob: labels by decreasing size, ties by increasing label (a stable sort of the sorted
+        # labels); the two longest incident branches are kept and joined, in blob order
+        order = np.lexsort((pb, -sizes[pb], pk))
+        pk, pb = pk[order], pb[order]
+        first = np.ones(pk.size, bool)
+        first[1:] = pk[1:] != pk[:-1]
+        start = np.flatnonzero(first)
+        second = np.minimum(start + 1, max(pk.size - 1, 0))
+        has2 = (start + 1 < pk.size) & (pk[second] == pk[start])
+        blob_root = np.zeros(nj + 1, np.int64)
+        for k, a, two, b in zip(pk[start].tolist(), pb[start].tolist(), has2.tolist(), pb[second].tolist()):
+            root = find(a)
+            if two:
+                r2 = find(b)
                 if r2 != root:
                     parent[r2] = root
-            final[r0:r1, c0:c1][blob] = root  # junction pixels join the kept chain
-    # resolve labels through the union-find
-    roots = np.array([find(i) for i in range(n + 1)])
-    final = roots[final]
-    final[~e] = 0
-    vv, uu = np.nonzero(final)  # row-major: sorted by v then u
-    labs = final[vv, uu]
-    order = np.argsort(labs, kind="stable")
-    labs, vv, uu = labs[order], vv[order], uu[order]
-    cuts = np.flatnonzero(np.diff(labs)) + 1
-    out = []
-    for s_u, s_v in zip(np.split(uu, cuts), np.split(vv, cuts)):
-        if s_u.size >= p.min_length:
-            out.append(np.column_stack([s_u, s_v]).astype(np.float64))
-    return out
+            blob_root[k] = root  # junction pixels join the kept chain
+        final = lab.astype(np.int64)
+        final[is_j] = blob_root[jk]
+    # resolve labels through the union-find (every label to its root)
+    roots = parent
+    while True:
+        nxt = roots[roots]
+        if np.array_equal(nxt, roots):
+            break
+        roots = nxt
+    labs = roots[final]
+    sel = np.bincount(labs, minlength=n + 1)[labs] >= p.min_length
+    sel &= labs > 0
+    labs, vv, uu = labs[sel], ev[sel], eu[sel]
+    order = np.argsort(labs, kind="stable")  # by label, row-major within a label
+    labs = labs[order]
+    pts = np.column_stack([uu[order], vv[order]]).astype(np.float64)
+    if pts.shape[0] == 0:
+        return []
+    return np.split(pts, np.flatnonzero(np.diff(labs)) + 1)
+
+
+def _raster_labels(e8: np.ndarray, sel: np.ndarray, ev: np.ndarray, eu: np.ndarray):
+    """8-connected components of the edge pixels ``(ev, eu)[sel]`` (raster order), numbered 1..n in
+    the raster order of each component's first pixel (the numbering of ``scipy.ndimage.label``).
+
+    Returns OpenCV's (H, W) int32 label image, ``remap`` (OpenCV label -> that number; 0 -> 0) and n."""
+    import cv2
+
+    img = np.zeros_like(e8)
+    img[ev[sel], eu[sel]] = 1
+    n, lab = cv2.connectedComponents(img, connectivity=8, ltype=cv2.CV_32S)
+    n -= 1
+    if n <= 0:
+        return lab, np.zeros(1, np.int64), 0
+    seq = lab[ev[sel], eu[sel]]  # OpenCV's labels in raster order of the pixels
+    _, first = np.unique(seq, return_index=True)  # first pixel of labels 1..n (sorted by label)
+    remap = np.zeros(n + 1, np.int64)
+    remap[1 + np.argsort(first, kind="stable")] = np.arange(1, n + 1)  # rank by first pixel
+    return lab, remap, n
 
 
 def tls_direction(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -244,6 +291,46 @@ def end_direction(
     if np.dot(t, v12) < 0:
         t = -t
     return t
+
+
+def end_directions(contours: list[np.ndarray], end: str, n: int | None = None, tol: float = 1.0,
+                   min_points: int = 5) -> np.ndarray:
+    """:func:`end_direction` of many contours, (K, 2): the same fits, with the eigen-decompositions
+    of each round of window halvings done in one ``numpy.linalg.eigh`` call (bit-identical to one
+    call per window; the per-call overhead was most of the cost)."""
+    K = len(contours)
+    out = np.empty((K, 2))
+    m = [c.shape[0] for c in contours]
+    k = [max(min(mi, n if n is not None else max(mi // 2, 2)), 2) for mi in m]
+    todo = list(range(K))
+    while todo:
+        covs, rows, npts, nxt = [], [], [], []
+        for q in todo:
+            c = contours[q]
+            pts = c[: k[q]] if end == "top" else c[m[q] - k[q]:]
+            if pts.shape[0] < 2:  # tls_direction of a single point: (0, 1), rms 0
+                out[q] = (0.0, 1.0)
+                continue
+            d = pts - _add_reduce(pts, axis=0) / pts.shape[0]  # pts.mean(axis=0), as tls_direction
+            covs.append(d.T @ d)
+            rows.append(q)
+            npts.append(pts.shape[0])
+        if rows:
+            w, vec = np.linalg.eigh(np.stack(covs))
+            t = vec[:, :, 1].copy()
+            flip = (t[:, 1] < 0) | ((t[:, 1] == 0) & (t[:, 0] < 0))
+            t[flip] = -t[flip]
+            rms = np.sqrt(np.maximum(w[:, 0], 0.0) / np.asarray(npts, np.float64))
+            for r, q in enumerate(rows):
+                out[q] = t[r]
+                if not (rms[r] <= tol or k[q] // 2 < min_points):
+                    k[q] //= 2
+                    nxt.append(q)
+        todo = nxt
+    for q, c in enumerate(contours):
+        if np.dot(out[q], c[-1] - c[0]) < 0:
+            out[q] = -out[q]
+    return out
 
 
 def contour_length(contour: np.ndarray) -> float:

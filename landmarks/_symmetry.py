@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity, _sorted_unique
-from landmarks._linking import end_direction, row_table
+from landmarks._linking import end_direction, end_directions, row_table
 
 __all__ = [
     "SymmetryParams",
@@ -303,6 +303,13 @@ def contour_features(c: np.ndarray, end_fit: int = 15) -> dict:
     }
 
 
+def contour_features_batch(contours: list[np.ndarray], end_fit: int = 15) -> list[dict]:
+    """:func:`contour_features` of every contour (the end fits batched, the same values)."""
+    bottom = end_directions(contours, "bottom", n=end_fit)
+    top = end_directions(contours, "top", n=end_fit)
+    return [{"bottom": bottom[k], "top": top[k], "skew": _max_skew(c)} for k, c in enumerate(contours)]
+
+
 def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | None = None,
                   f2: dict | None = None, reject_early: "SymmetryParams | None" = None) -> dict | None:
     """All geometric attributes of a contour pair and the quantities of Eq. 2.27.
@@ -533,6 +540,115 @@ def verify_pair(
     return int(TABLE_2_7[d_int, d_col]) == ACCEPT
 
 
+_CHUNK = 16384  # pixels per batch of _interior_rejects
+
+
+def _interior_rejects(contours, ii, jj, r0, r1, mu, tops, bots, table: "_ExtendedTable",
+                      p: "SymmetryParams") -> np.ndarray:
+    """For pairs (ii, jj) with region rows r0..r1: True where another contour lies inside the
+    region over more than ``p.max_interior`` of its rows (``SymmetryParams.max_interior``).
+
+    Notes
+    -----
+    A contour k is enclosed by the pair (i, j) when mu_i + margin < mu_k < mu_j - margin (mean u) and
+    its rows meet (r0, r1); each of its pixels with rounded row v in r0..r1 and
+    u_i(v) + margin < u < u_j(v) - margin (extended sides) is inside; the pair is rejected when, for
+    some enclosed contour, the number of distinct rows with a pixel inside exceeds
+    max_interior (r1 - r0 + 1). All pairs, enclosed contours and their pixels at once.
+    """
+    n = len(contours)
+    m = p.interior_margin
+    counts = np.array([c.shape[0] for c in contours], np.int64)
+    owner = np.repeat(np.arange(n), counts)
+    all_u = np.concatenate([c[:, 0] for c in contours])
+    all_v = np.concatenate([np.round(c[:, 1]).astype(np.int64) for c in contours])
+    v_min = int(all_v.min())
+    n_rows = int(all_v.max()) - v_min + 1
+    # every pixel keyed by (owner, row) and sorted: the pixels of contour k in rows r0..r1 are one slice
+    key = owner * n_rows + (all_v - v_min)
+    order = np.argsort(key, kind="stable")
+    key, all_u, all_v = key[order], all_u[order], all_v[order]
+    r0 = np.asarray(r0, np.int64)
+    r1 = np.asarray(r1, np.int64)
+    inner = ((mu[None, :] > mu[ii, None] + m) & (mu[None, :] < mu[jj, None] - m)
+             & (tops[None, :, 1] < r1[:, None]) & (bots[None, :, 1] > r0[:, None]))
+    # a contour can only reject the pair if its rows within r0..r1 are more than the limit
+    kv0 = np.array([int(np.round(c[:, 1]).min()) for c in contours])
+    kv1 = np.array([int(np.round(c[:, 1]).max()) for c in contours])
+    limit = p.max_interior * (r1 - r0 + 1)
+    span = np.minimum(kv1[None, :], r1[:, None]) - np.maximum(kv0[None, :], r0[:, None]) + 1
+    inner &= span > limit[:, None]
+    pq, pk = np.nonzero(inner)  # (pair, enclosed contour), pair-major
+    out = np.zeros(ii.size, bool)
+    if pq.size == 0:
+        return out
+    lo = np.clip(r0[pq] - v_min, 0, n_rows)
+    hi = np.clip(r1[pq] - v_min, -1, n_rows - 1)
+    start = np.searchsorted(key, pk * n_rows + lo, side="left")
+    stop = np.searchsorted(key, pk * n_rows + hi, side="right")
+    lens = np.where(hi >= lo, np.maximum(stop - start, 0), 0)
+    rows_in = np.zeros(pq.size, np.int64)
+    # entries in chunks of about _CHUNK pixels (small temporaries stay in the cache)
+    ends = np.cumsum(lens)
+    e0 = 0
+    while e0 < pq.size:
+        e1 = max(int(np.searchsorted(ends, ends[e0] - lens[e0] + _CHUNK, side="right")), e0 + 1)
+        ln = lens[e0:e1]
+        tot = int(ln.sum())
+        if tot:
+            g = np.repeat(np.arange(e0, e1), ln)  # entry of every selected pixel
+            pix = np.arange(tot) - np.repeat(np.cumsum(ln) - ln, ln) + np.repeat(start[e0:e1], ln)
+            v = all_v[pix]
+            q = pq[g]
+            u = all_u[pix]
+            vi = v - table.v_lo
+            inside = (u > table.u[ii[q], vi] + m) & (u < table.u[jj[q], vi] - m)
+            # distinct rows, per entry, with a pixel inside the pair's region (the selected pixels
+            # are ordered by entry, then row: a new row is a change of either)
+            g, v = g[inside], v[inside]
+            if g.size:
+                new_row = np.ones(g.size, bool)
+                new_row[1:] = (g[1:] != g[:-1]) | (v[1:] != v[:-1])
+                rows_in += np.bincount(g[new_row], minlength=pq.size)
+        e0 = e1
+    most = np.zeros(ii.size, np.int64)
+    np.maximum.at(most, pq, rows_in)
+    return most > limit
+
+
+def _color_fractions(ii, jj, r0, r1, table: "_ExtendedTable", cdm: np.ndarray, thr: float) -> np.ndarray:
+    """:func:`_color_fraction_rows` of many pairs at once: the region of pair (ii, jj) has rows
+    r0..r1 clipped to the image and, in each row, the integer columns between the extended sides."""
+    H, W = cdm.shape
+    lo = np.maximum(np.asarray(r0, np.int64), 0)
+    hi = np.minimum(np.asarray(r1, np.int64), H - 1)
+    nr = np.maximum(hi - lo + 1, 0)
+    out = np.zeros(ii.size)
+    has = nr > 0
+    if not has.any():
+        return out
+    ii, jj, lo, nr = ii[has], jj[has], lo[has], nr[has]
+    P = ii.size
+    g = np.repeat(np.arange(P), nr)
+    rows = np.arange(int(nr.sum())) - np.repeat(np.cumsum(nr) - nr, nr) + np.repeat(lo, nr)
+    ul = table.u[ii[g], rows - table.v_lo]
+    ur = table.u[jj[g], rows - table.v_lo]
+    starts = np.cumsum(nr) - nr
+    c0 = np.clip(np.floor(np.minimum.reduceat(ul, starts)), 0, W - 1).astype(np.int64)
+    c1 = np.clip(np.ceil(np.maximum.reduceat(ur, starts)), 0, W - 1).astype(np.int64)
+    a = np.maximum(np.ceil(ul), c0[g]).astype(np.int64)
+    b = np.minimum(np.floor(ur), c1[g]).astype(np.int64)
+    okr = b >= a
+    npx = np.bincount(g[okr], weights=(b - a + 1)[okr], minlength=P)
+    cs = _tree_row_counts(cdm, thr)
+    r = rows[okr]
+    cnt = np.bincount(g[okr], weights=(cs[r, b[okr] + 1] - cs[r, a[okr]]), minlength=P)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(npx > 0, cnt / np.where(npx > 0, npx, 1), 0.0)
+    out[has] = f
+    return out
+
+
 def group_symmetry(
     contours: list[np.ndarray],
     cdm: np.ndarray | None = None,
@@ -608,7 +724,6 @@ def group_symmetry(
     dist_ok = (du > 0.5 * p.min_distance) & (du < 2.0 * span / max(p.min_aspect, 1e-9) + 10.0)
     ii, jj = np.nonzero(left_of & rows_overlap & opening & size_ok & proj_ok & dist_ok)
     strengths: dict[tuple[int, int], tuple[float, dict]] = {}
-    feats: dict[int, dict] = {}
 
     pols: dict[tuple[int, int], int] = {}
 
@@ -618,47 +733,24 @@ def group_symmetry(
             pols[key] = _polarity(contours[k], mask)
         return pols[key]
 
-    def feat(k: int) -> dict:
-        if k not in feats:
-            feats[k] = contour_features(contours[k], p.end_fit)
-        return feats[k]
-
     if ii.size == 0:
         return []
     table = _ExtendedTable(contours)
-    ok, mb = pair_measures_batch(contours, ii, jj, [feat(k) for k in range(n)], table, p)
+    ok, mb = pair_measures_batch(contours, ii, jj, contour_features_batch(contours, p.end_fit), table, p)
     H = cdm.shape[0] if cdm is not None else None
-    if p.max_interior < 1.0:
-        # every contour pixel once: u, rounded row, owner; a pair's interior test is then a few
-        # array operations over these instead of one loop step per enclosed contour
-        all_u = np.concatenate([c[:, 0] for c in contours])
-        all_v = np.concatenate([np.round(c[:, 1]).astype(np.int64) for c in contours])
-        owner = np.repeat(np.arange(n), [c.shape[0] for c in contours])
-        v_min = int(all_v.min())
-        n_rows = int(all_v.max()) - v_min + 1
-    for q in np.flatnonzero(ok).tolist():
+    cand = np.flatnonzero(ok)
+    if p.max_interior < 1.0 and cand.size:
+        cand = cand[~_interior_rejects(contours, ii[cand], jj[cand], mb["r0"][cand], mb["r1"][cand], mu, tops,
+                                       bots, table, p)]
+    frac = None
+    if p.use_color and cdm is not None and cand.size:
+        frac = _color_fractions(ii[cand], jj[cand], mb["r0"][cand], mb["r1"][cand], table, cdm,
+                                p.color_threshold)
+    for t, q in enumerate(cand.tolist()):
         i, j = int(ii[q]), int(jj[q])
-        if p.max_interior < 1.0:
-            r0, r1 = int(mb["r0"][q]), int(mb["r1"][q])
-            is_inner = ((mu > mu[i] + p.interior_margin) & (mu < mu[j] - p.interior_margin)
-                        & (tops[:, 1] < r1) & (bots[:, 1] > r0))
-            if is_inner.any():
-                sel = np.flatnonzero(is_inner[owner] & (all_v >= r0) & (all_v <= r1))
-                vk, uk = all_v[sel], all_u[sel]
-                inside = (uk > table.at(i, vk) + p.interior_margin) & (uk < table.at(j, vk) - p.interior_margin)
-                # distinct rows, per enclosed contour, with a pixel inside the pair's region
-                keys = _sorted_unique(owner[sel][inside] * n_rows + (vk[inside] - v_min))
-                if keys.size and np.bincount(keys // n_rows).max() > p.max_interior * (r1 - r0 + 1):
-                    continue
-
-        def fraction(i=i, j=j, q=q):
-            # the region of trunk_region: rows of both contours, clipped to the image
-            rows = np.arange(max(int(mb["r0"][q]), 0), min(int(mb["r1"][q]), H - 1) + 1)
-            return _color_fraction_rows(rows, table.at(i, rows), table.at(j, rows), cdm, p.color_threshold)
-
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
                            (pol(i, mask_intensity), pol(j, mask_intensity), pol(i, mask_cdm), pol(j, mask_cdm)),
-                           fraction=fraction if cdm is not None else None):
+                           fraction=(lambda t=t: float(frac[t])) if frac is not None else None):
             continue
         strengths[(i, j)] = (float(mb["S"][q]), {"d_d": float(mb["d_d"][q])})
     if not strengths:
