@@ -78,6 +78,12 @@ INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_pe
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
 # EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
 CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
+# EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians or the invariant EKF ("inv")
+# (SlamParams.ekf_linearisation);
+# "rel07" the R inflation threshold 0.07 (SlamParams.ekf_max_relative_sigma_fraction)
+EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation="oc"),
+             "inv": dict(ekf_linearisation="invariant"),
+             "rel07": dict(ekf_max_relative_sigma_fraction=0.07)}
 
 
 def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False):
@@ -108,8 +114,9 @@ def main(argv=None):
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
-                         "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; parts "
-                         "combine (ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC)")
+                         "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
+                         "'oc', 'inv', 'rel07' (ekf/known/inv) the EKF settings EKF_PARTS; parts combine "
+                         "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -120,8 +127,11 @@ def main(argv=None):
         for c in a.configs:
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode, CLONES if "clones" in extra else None,
-                                            drift="drift" in extra, init="init" in extra, jc="jc" in extra)
+            kw = dict(CLONES if "clones" in extra else {})
+            for part in extra:
+                kw.update(EKF_PARTS.get(part, {}))
+            ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
+                                            jc="jc" in extra)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

@@ -176,6 +176,19 @@ class SlamParams:
         park 0.220 / 0.215 / 0.210 / 0.202 / 0.190 m (shipped colour model), 0.220 / 0.229 / 0.236 /
         0.248 / 0.276 m (seeds-1, 4, 5 model); held-out ``park`` seed 2 at 0.5: 0.291 -> 0.318 m. Mixed,
         so off.
+    ekf_linearisation : str
+        EKF: how the filter linearises (:class:`slam._ekf.SlamEKF`, Notes): "standard" (default) F and H
+        at the latest estimates; "fej" first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008);
+        "oc" the standard H projected so that the global translation and rotation stay unobservable
+        (observability-constrained EKF, Huang et al. 2010); "invariant" the right-invariant EKF (Barrau
+        and Bonnabel 2015: errors in SE_{1+L}(2) coordinates, where the unobservable subspace does not
+        depend on the estimate). The last three keep the filter from gaining information about the
+        global heading that the measurements do not carry.
+    ekf_update_iterations : int
+        EKF: linearisations of each update by a sighting with a range (iterated EKF,
+        :meth:`slam._ekf.SlamEKF.iterate`; 1: the plain update). Bearing-only sightings keep 1 (iterating
+        single bearings diverged, EKF consistency pass); only with ``ekf_linearisation`` "standard" or
+        "invariant" (the other two fix their linearisation points).
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -224,6 +237,8 @@ class SlamParams:
     ekf_existence_max_sightings: int = 1000000
     ekf_visible_fraction: float = 0.8
     ekf_range_bias_sigma_m: float | None = None
+    ekf_linearisation: str = "standard"
+    ekf_update_iterations: int = 1
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -271,10 +286,14 @@ class SlamParams:
         if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
             raise ValueError(f"SlamParams.ekf_range_bias_sigma_m: expected None or a positive number of metres, "
                              f"got {rb}")
+        if self.ekf_linearisation not in ("standard", "fej", "oc", "invariant"):
+            raise ValueError(f"SlamParams.ekf_linearisation: expected 'standard', 'fej', 'oc' or 'invariant', got "
+                             f"{self.ekf_linearisation!r}")
         if not 0 < self.ekf_visible_fraction <= 1:
             raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "
                              f"{self.ekf_visible_fraction}")
         for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations",
+                     "ekf_update_iterations",
                      "ekf_gate_min_sightings", "ekf_existence_max_sightings"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")

@@ -3,6 +3,12 @@
 State x = [x, y, theta, l1x, l1y, l2x, l2y, ..., c1x, c1y, c1theta, ...] (metres, radians), covariance P
 over all of it: the robot pose, the mapped landmarks and clones of the poses at which sightings of
 not-yet-mapped landmarks were made (stochastic cloning, used to initialise those landmarks consistently).
+
+Besides x and P the filter keeps N (n, 3), a basis of the unobservable subspace of its linearised system
+(global translation and rotation of the whole state, Huang, Mourikis and Roumeliotis 2008, 2010), used by
+the first-estimates Jacobian ("fej") and observability-constrained ("oc") variants; the right-invariant
+variant ("invariant", Barrau and Bonnabel 2015) re-reads P at each new estimate instead
+(``SlamParams.ekf_linearisation``; :class:`SlamEKF`, Notes).
 """
 
 from __future__ import annotations
@@ -19,6 +25,16 @@ from slam._backend import Estimate, SlamParams, check_odometry, compose, landmar
 
 __all__ = ["EkfSlam", "SlamEKF"]
 
+LINEARISATIONS = ("standard", "fej", "oc", "invariant")
+
+
+def _null_rows(q, pose: bool) -> np.ndarray:
+    """Rows of N for a block whose linearisation point is at position q: a translation by a moves the
+    point by a, a rotation by d alpha about the origin by J q d alpha (J = [[0, -1], [1, 0]]) and turns a
+    heading by d alpha: pose [[1, 0, -q_y], [0, 1, q_x], [0, 0, 1]], point its first two rows."""
+    rows = np.array([[1.0, 0.0, -float(q[1])], [0.0, 1.0, float(q[0])], [0.0, 0.0, 1.0]])
+    return rows if pose else rows[:2]
+
 
 class SlamEKF(ExtendedKalmanFilter):
     """filterpy's ExtendedKalmanFilter with a growing SLAM state and structured predict/update.
@@ -33,12 +49,73 @@ class SlamEKF(ExtendedKalmanFilter):
     (``clones``: step -> column of its x): static copies x_c = x_r made at that step, whose correlations
     with the rest of the state the filter keeps, so that sightings made from them can be used later
     (:meth:`add_landmark_from_sightings`).
+
+    Parameters
+    ----------
+    pose0 : array_like, shape (3,)
+    P0 : array_like, shape (3, 3)
+    linearisation : str
+        "standard": F and H at the latest estimates; "fej": first-estimates Jacobians; "oc": H at the
+        latest estimates made observability-constrained; "invariant": the right-invariant EKF (Notes).
+
+    Notes
+    -----
+    Consistency (Huang, Mourikis and Roumeliotis 2008, 2010). Bearings and ranges depend on the state only
+    through l - t and theta, so a translation or a rotation of the whole state about the origin is
+    unobservable: the nonlinear system has a 3-dimensional unobservable subspace. Its linearised
+    counterpart is spanned by N_k (n, 3), with the rows :func:`_null_rows` of each block at its
+    linearisation point. It stays unobservable for the EKF only if H_k N_k = 0 at every update and
+    N_{k+1} = F_k N_k at every prediction. The standard EKF evaluates F_k at x_{k|k} and the H of step k
+    at x_{k|k-1} (then at each sequential estimate), so N_{k+1} != F_k N_k: the filter gains information
+    about the global heading that the measurements do not carry, and becomes overconfident.
+
+    1. "fej": F_k at (x_{k|k-1}, x_{k+1|k}): F = [[1, 0, -(y_{k+1|k} - y_{k|k-1})], [0, 1, x_{k+1|k} -
+       x_{k|k-1}], [0, 0, 1]] (the standard F has x_{k|k}), and every H of step k at the robot's prior
+       x_{k|k-1}, a clone at the robot's prior of its step, a landmark at its first estimate. Then
+       N_{k+1} = F_k N_k and H_k N_k = 0 exactly (the rotation column of a bearing row is
+       a . J (l - t) - 1 = 0 with a = [-d_y, d_x] / r^2, d = l - t, when H and N use the same l and t).
+       The innovation is still z - h(x) at the latest estimate.
+    2. "oc": F as in "fej" (so N is the same), and H the standard Jacobian at the latest estimate
+       projected onto the constraint: H* = H (I - N_c (N_c^T N_c)^-1 N_c^T) (N_c the rows of N of H's
+       columns), the H* nearest to H in the Frobenius norm with H* N = 0 (the observability-constrained
+       EKF of Huang et al. 2010 and Hesch et al. 2014). It needs no first estimate of a landmark's
+       depth, which for a bearing-only landmark may be metres off.
+    3. A block appended to the state by x_new = g(x) + e gets N_new = G N (G = dg/dx at the point where
+       the filter linearised g): a clone N_r, a landmark inserted relative to the pose G_x N_r, a
+       landmark initialised from its sightings -R1^-1 H1 N (:meth:`add_landmark_from_sightings`), a range
+       bias 0.
+    4. "invariant": the right-invariant EKF (Barrau and Bonnabel 2015, 2017). The state is read as an
+       element of SE_{1+L}(2) x SE(2)^C: the robot's rotation acts on the robot position and on every
+       landmark, each clone has its own; the error is xi with true = exp(xi) * estimate, i.e. to first order
+       delta_p = xi_p + J p^ xi_theta (p a position, theta the heading that owns it), delta_theta =
+       xi_theta. In xi the unobservable subspace is the same at every estimate (translation: xi_p = a;
+       rotation: every xi_theta = alpha, xi_p = 0), so F and H at the latest estimates keep it. P is
+       stored in delta coordinates at the current estimate, where the prediction and the update are
+       exactly the standard ones (F_delta = T(x)^-1 F_xi T(x), H_delta = H_xi T(x) at the same x); what
+       differs is the step after an update: the mean moves by the group exponential (p+ = R(phi) p +
+       V(phi) rho, rho = delta_p - J p phi, phi = delta_theta of the owner) and P, kept in xi, is re-read
+       at the new estimate: P <- A P A^T, A = T(x+)^-1 T(x) = I + sum_p e_p (J (p+ - p)) e_theta(p)^T
+       (:meth:`_retract`). N is then the nullspace at the current estimate.
+    In "standard" mode N is kept the same way but not used.
+
+    References
+    ----------
+    G. P. Huang, A. I. Mourikis, S. I. Roumeliotis, "Analysis and improvement of the consistency of
+    extended Kalman filter based SLAM", ICRA 2008; "Observability-based rules for designing consistent
+    EKF SLAM estimators", IJRR 29(5), 2010. J. A. Hesch et al., "Consistency analysis and improvement of
+    vision-aided inertial navigation", IEEE T-RO 30(1), 2014. A. Barrau, S. Bonnabel, "An EKF-SLAM
+    algorithm with consistency properties", arXiv:1510.06263, 2015; "The invariant extended Kalman filter as
+    a stable observer", IEEE TAC 62(4), 2017.
     """
 
-    def __init__(self, pose0, P0):
+    def __init__(self, pose0, P0, linearisation: str = "standard"):
+        if linearisation not in LINEARISATIONS:
+            raise ValueError(f"linearisation: expected one of {LINEARISATIONS}, got {linearisation!r}")
         super().__init__(dim_x=3, dim_z=1)
         self.x = np.asarray(pose0, dtype=float).reshape(3, 1).copy()
         self.P = np.asarray(P0, dtype=float).copy()
+        self.linearisation = linearisation
+        self.N = _null_rows(self.x[:2, 0], True)          # unobservable subspace (Notes); x_{0|-1} = x0
         self.index = {}                                    # landmark id -> column of l_x in x
         self.clones = {}                                   # step -> column of the cloned pose's x
         self.bias = {}                                     # landmark id -> column of its range bias b
@@ -66,6 +143,9 @@ class SlamEKF(ExtendedKalmanFilter):
         3. Q = G Q_u G^T.
         4. P_rr' = F P_rr F^T + Q; P_rm' = F P_rm (the pose-map cross-covariances move with the pose);
            P_mm' = P_mm.
+        5. "fej" and "oc" (class Notes): F = [[1, 0, -(y' - y_{k|k-1})], [0, 1, x' - x_{k|k-1}], [0, 0, 1]],
+           with (x_{k|k-1}, y_{k|k-1}) the position before this step's updates (kept in N's robot rows);
+           then N_r' = F N_r = rows at (x', y').
         """
         dx, dy, dth = (float(v) for v in u)
         th = float(self.x[2, 0])
@@ -74,11 +154,16 @@ class SlamEKF(ExtendedKalmanFilter):
                       [0.0, 1.0, c * dx - s * dy],
                       [0.0, 0.0, 1.0]])                                # F = df/dx_r
         G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])   # G = df/du
-        self.F = F
         self.Q = G @ Q_u @ G.T                                        # Q = G Q_u G^T
         self.x[0, 0] += c * dx - s * dy                               # t' = t + R(theta) [dx, dy]
         self.x[1, 0] += s * dx + c * dy
         self.x[2, 0] = math.atan2(math.sin(th + dth), math.cos(th + dth))   # theta' = wrap(theta + dtheta)
+        if self.linearisation in ("fej", "oc"):
+            q = self.anchor(0)                                        # (x_{k|k-1}, y_{k|k-1})
+            F[0, 2] = -(self.x[1, 0] - q[1])                          # -(y_{k+1|k} - y_{k|k-1})
+            F[1, 2] = self.x[0, 0] - q[0]                             # x_{k+1|k} - x_{k|k-1}
+        self.N[:3] = _null_rows(self.x[:2, 0], True)                  # N_r' = F N_r (fej / oc: exactly)
+        self.F = F
         P = self.P
         P_rr = F @ P[:3, :3] @ F.T + self.Q                           # P_rr' = F P_rr F^T + Q
         P[:3, :3] = 0.5 * (P_rr + P_rr.T)                             # exactly symmetric
@@ -121,18 +206,104 @@ class SlamEKF(ExtendedKalmanFilter):
         self.SI = np.linalg.inv(self.S)
         self.K = PHT @ self.SI                                        # K = P H^T S^-1
         self.y = np.asarray(y, dtype=float).reshape(-1, 1)
-        self.x = self.x + self.K @ self.y                             # x <- x + K y
-        for c in [0] + list(self.clones.values()):
-            self.x[c + 2, 0] = math.atan2(math.sin(self.x[c + 2, 0]), math.cos(self.x[c + 2, 0]))
         B = P - self.K @ PHT.T                                        # B = (I - K H) P  (H P = (P H^T)^T)
         BHT = B[:, cols] @ H_small.T                                  # B H^T
         P_new = B - BHT @ self.K.T + self.K @ R @ self.K.T            # (I-KH) P (I-KH)^T + K R K^T
         self.P = 0.5 * (P_new + P_new.T)
+        self._retract((self.K @ self.y)[:, 0])                        # x <- x + K y ("invariant": exp)
         self.R = R
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
         yv = self.y[:, 0]
         return float(yv @ self.SI @ yv)
+
+    def _owners(self):
+        """Position columns (x column of each 2-vector) and the heading column that owns each (Notes, 4):
+        the robot's for the robot and the landmarks, a clone's own for the clone."""
+        pos = [0] + list(self.index.values()) + list(self.clones.values())
+        own = [2] * (1 + len(self.index)) + [c + 2 for c in self.clones.values()]
+        return np.array(pos, dtype=int), np.array(own, dtype=int)
+
+    def _retract(self, dx):
+        """Apply a correction dx (n,) in delta coordinates: x <- x + dx, headings wrapped; "invariant":
+        the group exponential and the re-reading of P at the new estimate (Notes, 4)."""
+        if self.linearisation != "invariant":
+            self.x[:, 0] += dx                                        # x <- x + K y
+        else:
+            pos, own = self._owners()
+            p = np.stack([self.x[pos, 0], self.x[pos + 1, 0]], axis=1)              # (m, 2) positions
+            phi = dx[own]                                             # phi = delta_theta of the owner
+            rho = np.stack([dx[pos] + phi * p[:, 1], dx[pos + 1] - phi * p[:, 0]], axis=1)   # rho = dp - J p phi
+            c, s = np.cos(phi), np.sin(phi)
+            small = np.abs(phi) < 1e-9
+            ph = np.where(small, 1.0, phi)
+            a = np.where(small, 1.0 - phi ** 2 / 6.0, s / ph)         # V = [[a, -b], [b, a]]
+            b = np.where(small, phi / 2.0, (1.0 - c) / ph)
+            p_new = np.stack([c * p[:, 0] - s * p[:, 1] + a * rho[:, 0] - b * rho[:, 1],
+                              s * p[:, 0] + c * p[:, 1] + b * rho[:, 0] + a * rho[:, 1]], axis=1)   # R p + V rho
+            rest = np.ones(self.n, dtype=bool)
+            rest[pos] = rest[pos + 1] = False
+            self.x[rest, 0] += dx[rest]                               # headings, range biases: additive
+            self.x[pos, 0], self.x[pos + 1, 0] = p_new[:, 0], p_new[:, 1]
+            d = p_new - p                                             # p+ - p
+            P = self.P                                                # in place (heading rows/columns
+            P_own = P[own, :]                                         # are not changed by A):
+            P[pos, :] -= d[:, 1:2] * P_own                            # A P, A = I + e_p (J d) e_theta^T,
+            P[pos + 1, :] += d[:, 0:1] * P_own                        # J d = (-d_y, d_x)
+            P_own = P[:, own]
+            P[:, pos] -= P_own * d[:, 1][None, :]                     # (A P) A^T
+            P[:, pos + 1] += P_own * d[:, 0][None, :]
+            self.P = 0.5 * (P + P.T)
+            self.N = np.zeros((self.n, 3))                            # the nullspace at the new estimate
+            self.N[pos, 0] = self.N[pos + 1, 1] = 1.0                 # translation
+            self.N[own, 2] = 1.0                                      # rotation: headings turn by 1,
+            self.N[pos, 2], self.N[pos + 1, 2] = -self.x[pos + 1, 0], self.x[pos, 0]   # positions by J p
+        for c in [0] + list(self.clones.values()):
+            self.x[c + 2, 0] = math.atan2(math.sin(self.x[c + 2, 0]), math.cos(self.x[c + 2, 0]))
+
+    def iterate(self, z, y, R, H_small, cols, iterations: int):
+        """Iterated EKF update of one range-bearing sighting (Bell and Cathey 1993): relinearise h about
+        the updated estimate of the columns it involves.
+
+        Parameters
+        ----------
+        z : ndarray, shape (2,)
+            Bearing and range.
+        y, R, H_small, cols
+            Innovation, its noise, dh/dx and the columns [x_r, l, (b)] at the prior estimate x^.
+        iterations : int
+            Linearisations in all (1: the plain EKF update).
+
+        Returns
+        -------
+        y_eff : ndarray, shape (2,)
+            z - h(x_i) - H_i (x^ - x_i) (bearing wrapped), to be applied with H_i by :meth:`update_residual`:
+            x+ = x^ + K_i y_eff, K_i = P H_i^T (H_i P H_i^T + R)^-1.
+        H_i : ndarray
+            dh/dx at the last iterate x_i.
+
+        Notes
+        -----
+        x_{i+1} = x^ + K_i (z - h(x_i) - H_i (x^ - x_i)); only the columns of H change, so the iterates
+        are computed on those columns (K restricted to them: P_cc H_i^T S_i^-1). A range bias b in
+        ``cols`` (the sixth column) predicts the range |l - t| + b.
+        """
+        P_cc = self.P[np.ix_(cols, cols)]
+        x_hat = self.x[cols, 0].copy()
+        x_i, H, y_eff = x_hat.copy(), H_small, np.asarray(y, dtype=float)
+        for _ in range(int(iterations) - 1):
+            S = H @ P_cc @ H.T + R                                    # S_i = H_i P H_i^T + R
+            x_i = x_hat + P_cc @ H.T @ np.linalg.solve(S, y_eff)      # x_{i+1} = x^ + K_i y_eff
+            zhat, H_x, H_l = predict_observation(x_i[:3], x_i[3:5], True)
+            H = np.hstack([H_x, H_l] + ([np.array([[0.0], [1.0]])] if len(cols) == 6 else []))
+            if len(cols) == 6:
+                zhat = zhat + np.array([0.0, x_i[5]])                 # h_r = |l - t| + b
+            dx = x_hat - x_i
+            dx[2] = math.atan2(math.sin(dx[2]), math.cos(dx[2]))
+            y_eff = z - zhat
+            y_eff[0] = math.atan2(math.sin(y_eff[0]), math.cos(y_eff[0]))
+            y_eff = y_eff - H @ dx                                    # z - h(x_i) - H_i (x^ - x_i)
+        return y_eff, H
 
     def innovation(self, z, R, H_small, cols):
         """Innovation y = z - h(x) (bearing wrapped) and its covariance S = H P H^T + R, without updating.
@@ -168,10 +339,44 @@ class SlamEKF(ExtendedKalmanFilter):
         l = self.x[cols[3:], 0]
         return predict_observation(pose, l, with_range)
 
-    def _append(self, x_new, P_cross, P_new):
-        """Append rows to the state: mean x_new (k,), cross-covariance P_cross (k, n), covariance P_new."""
+    def anchor(self, col) -> np.ndarray:
+        """Position at which the block starting at ``col`` is linearised by "fej": from its rows of N,
+        [[1, 0, -q_y], [0, 1, q_x], ...] (the robot: its prior x_{k|k-1}; a clone: the robot's prior of its
+        step; a landmark: its first estimate)."""
+        return np.array([self.N[col + 1, 2], -self.N[col, 2]])
+
+    def observation_jacobian(self, cols, with_range):
+        """dh/dx of one sighting, restricted to ``cols`` = (pose columns, landmark columns), as the mode says.
+
+        Returns
+        -------
+        H : ndarray, shape (m, 5)
+            "standard": at the latest estimate; "fej": at the first estimates (the anchors of the pose and
+            of the landmark, the pose's heading being irrelevant to dh/dx); "oc": the standard H projected
+            onto H N = 0 (class Notes, 2).
+        """
+        cols = np.asarray(cols)
+        if self.linearisation == "fej":
+            pose = np.r_[self.anchor(int(cols[0])), self.x[cols[2], 0]]
+            _, H_x, H_l = predict_observation(pose, self.anchor(int(cols[3])), with_range)
+            return np.hstack([H_x, H_l])
+        _, H_x, H_l = self._h(cols, with_range)
+        H = np.hstack([H_x, H_l])
+        if self.linearisation == "oc":
+            H = self.constrain(H, self.N[cols])
+        return H
+
+    @staticmethod
+    def constrain(H, N_c):
+        """H* = H (I - N_c (N_c^T N_c)^-1 N_c^T): the nearest H* (Frobenius) with H* N_c = 0."""
+        return H - (H @ N_c) @ np.linalg.solve(N_c.T @ N_c, N_c.T)   # H - H N (N^T N)^-1 N^T
+
+    def _append(self, x_new, P_cross, P_new, N_new=None):
+        """Append rows to the state: mean x_new (k,), cross-covariance P_cross (k, n), covariance P_new, rows
+        N_new (k, 3) of the unobservable subspace (None: zeros, a quantity invariant to both motions)."""
         n = self.n
         k = len(x_new)
+        self.N = np.vstack([self.N, np.zeros((k, 3)) if N_new is None else np.asarray(N_new, dtype=float)])
         P = np.zeros((n + k, n + k))
         P[:n, :n] = self.P
         P[n:, :n] = P_cross
@@ -192,14 +397,15 @@ class SlamEKF(ExtendedKalmanFilter):
         shift = np.cumsum(drop)                          # columns dropped at or before each column
         self.x = self.x[keep]
         self.P = self.P[np.ix_(keep, keep)]
+        self.N = self.N[keep]
         self.index = {lid: int(k - shift[k]) for lid, k in self.index.items()}
         self.clones = {st: int(k - shift[k]) for st, k in self.clones.items()}
         self.bias = {lid: int(k - shift[k]) for lid, k in self.bias.items()}
         self.dim_x = self.n
 
     def add_clone(self, step):
-        """Clone the current robot pose into the state: x_c = x_r, P_cc = P_rr, P_c* = P_r*."""
-        self.clones[step] = self._append(self.x[:3, 0].copy(), self.P[:3, :], self.P[:3, :3])
+        """Clone the current robot pose into the state: x_c = x_r, P_cc = P_rr, P_c* = P_r*, N_c = N_r."""
+        self.clones[step] = self._append(self.x[:3, 0].copy(), self.P[:3, :], self.P[:3, :3], self.N[:3].copy())
 
     def remove_clones(self, steps):
         """Marginalise the clones of ``steps`` out of the state."""
@@ -227,6 +433,8 @@ class SlamEKF(ExtendedKalmanFilter):
         position as independent of the pose error, which holds for a sighting from the current pose
         (range-bearing) but not for a point triangulated from earlier poses: their drift is part of the
         pose error too. :meth:`add_landmark_from_sightings` is the consistent way for those.
+        N_l = G_x N_r; with "fej" G_x is taken at the robot's anchor (G_x = [[1, 0, -(l_y - q_y)],
+        [0, 1, l_x - q_x]]), so that N_l = rows at l, the landmark's first estimate.
         """
         t = self.x[:2, 0]
         th = float(self.x[2, 0])
@@ -235,9 +443,12 @@ class SlamEKF(ExtendedKalmanFilter):
         m = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])     # m = R^T (xy - t)
         G_x = np.array([[1.0, 0.0, -s * m[0] - c * m[1]],
                         [0.0, 1.0, c * m[0] - s * m[1]]])             # G_x = dg/dx_r
+        if self.linearisation == "fej":
+            d = np.asarray(xy, dtype=float) - self.anchor(0)
+            G_x[:, 2] = [-d[1], d[0]]                                 # J (l - q_r)
         P_lx = G_x @ self.P[:3, :]                                    # P_l* = G_x P_r*  (2, n)
         P_ll = G_x @ self.P[:3, :3] @ G_x.T + cov_rel                 # P_ll = G_x P_rr G_x^T + G_m S_m G_m^T
-        self.index[landmark_id] = self._append(xy, P_lx, P_ll)
+        self.index[landmark_id] = self._append(xy, P_lx, P_ll, G_x @ self.N[:3])   # N_l = G_x N_r
 
     def add_landmark_from_sightings(self, landmark_id, sightings, iterations: int = 5):
         """Initialise a landmark from sightings made at poses in the state, and use all of them.
@@ -275,6 +486,12 @@ class SlamEKF(ExtendedKalmanFilter):
            P_ll = R1^-1 (H1 P+ H1^T + I) R1^-T, P+ the covariance after step 3.
         5. Relinearise at (x0 + dx, l) and repeat 2-4 (``iterations`` times or until the point moves less
            than 1e-6 m); apply the last step 3 to the filter (Joseph form) and append the landmark.
+        6. "fej" (:class:`SlamEKF`, Notes): the Jacobians of step 2 at the viewpoints' anchors and l_lin
+           (the residual at the estimates), so that H_x N_x + H_l N_l = 0 with N_l the rows at l_lin, the
+           landmark's first estimate. "oc": N_l the least-squares solution of H_l N_l = -H_x N_x and the
+           stacked [H_x H_l] projected onto [H_x H_l] [N_x; N_l] = 0. Either way Q2^T H_l = 0 gives
+           H2 N_x = 0 (the update of step 3 adds no information about the unobservable directions) and the
+           landmark's rows of N are N_l = -R1^-1 H1 N_x.
 
         With one iteration and a linear model this is exactly the joint EKF update of the state and a
         landmark with an infinitely wide prior by all the sightings (a unit test checks it). Each sighting
@@ -302,6 +519,8 @@ class SlamEKF(ExtendedKalmanFilter):
             rs, Hls, Hxs = [], [], []
             for c, o in sightings:
                 zhat, Hx, Hl = predict_observation(x_lin[where[c]:where[c] + 3], l_lin, o.has_range)
+                if self.linearisation == "fej":                           # H at the viewpoint's anchor
+                    _, Hx, Hl = predict_observation(np.r_[self.anchor(c), 0.0], l_lin, o.has_range)
                 z = np.array([o.bearing, o.range]) if o.has_range else np.array([o.bearing])
                 sig = np.array([o.sigma_bearing, o.sigma_range]) if o.has_range else np.array([o.sigma_bearing])
                 y = z - zhat
@@ -312,6 +531,11 @@ class SlamEKF(ExtendedKalmanFilter):
                 row[:, where[c]:where[c] + 3] = Hx / sig[:, None]
                 Hxs.append(row)
             H_x, H_l = np.vstack(Hxs), np.vstack(Hls)
+            if self.linearisation == "oc":                                # Notes, 6
+                N_x = self.N[cols]
+                N_l = np.linalg.lstsq(H_l, -H_x @ N_x, rcond=None)[0]  # H_l N_l ~ -H_x N_x
+                Hc = self.constrain(np.hstack([H_x, H_l]), np.vstack([N_x, N_l]))
+                H_x, H_l = Hc[:, :len(cols)], Hc[:, len(cols):]
             d_lin = x_lin - x0
             d_lin[heads] = np.arctan2(np.sin(d_lin[heads]), np.cos(d_lin[heads]))
             r = np.concatenate(rs) + H_x @ d_lin                      # r = R^-1/2 (z - h) + H_x (x_lin - x0)
@@ -344,7 +568,8 @@ class SlamEKF(ExtendedKalmanFilter):
         H1P = H1 @ self.P[cols, :]                                    # H1 P+  (2, n)
         P_lx = -R1i @ H1P                                             # P_l* = -R1^-1 H1 P+
         P_ll = R1i @ (H1P[:, cols] @ H1.T + np.eye(2)) @ R1i.T        # R1^-1 (H1 P+ H1^T + I) R1^-T
-        self.index[landmark_id] = self._append(l, P_lx, P_ll)
+        N_l = -R1i @ H1 @ self.N[cols]                                # N_l = -R1^-1 H1 N_x (Notes, 6)
+        self.index[landmark_id] = self._append(l, P_lx, P_ll, N_l)
         return nis
 
     def relative_sigma(self, landmark_id) -> float:
@@ -450,7 +675,7 @@ class EkfSlam:
     def __init__(self, params: SlamParams, landmark_ids=None):
         self.params = params
         P0 = np.diag(np.square(np.asarray(params.prior_sigmas, dtype=float)))
-        self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0)
+        self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0, params.ekf_linearisation)
         ap = params.association
         if ap.max_init_sigma_m > params.ekf_max_init_sigma_m:
             ap = replace(ap, max_init_sigma_m=params.ekf_max_init_sigma_m)
@@ -479,6 +704,8 @@ class EkfSlam:
         self._clone_window = int(W) if W is not None else (60 if known else 0)
         f = params.ekf_max_relative_sigma_fraction
         self._max_rel_fraction = float(f) if f is not None else (0.1 if known else math.inf)
+        self._iterations = int(params.ekf_update_iterations) if params.ekf_linearisation in (
+            "standard", "invariant") else 1
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
@@ -570,7 +797,7 @@ class EkfSlam:
                 c = kf.index[lid]
                 cols = np.array([0, 1, 2, c, c + 1])
                 with_range = o.has_range
-                _, H_x, H_l = kf._h(cols, with_range)
+                H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l] (SlamEKF Notes: mode)
                 if with_range:
                     z = np.array([o.bearing, o.range])
                     R = np.diag([o.sigma_bearing ** 2, o.sigma_range ** 2])
@@ -582,7 +809,6 @@ class EkfSlam:
                 if ratio > 1.0 and not with_range:
                     R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
                     self.downweighted_updates += 1
-                H = np.hstack([H_x, H_l])
                 y, S = kf.innovation(z, R, H, cols)
                 cb = kf.bias.get(lid)
                 if cb is not None and with_range:
@@ -596,6 +822,8 @@ class EkfSlam:
                         continue
                 matched.add(lid)                       # existence: only a sighting the filter used counts
                 kf.z = z.copy()
+                if with_range and self._iterations > 1:
+                    y, H = kf.iterate(z, y, R, H, cols, self._iterations)   # Notes, 2: iterated update
                 kf.update_residual(y, R, H, cols)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
