@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from landmarks._linking import contour_length, end_direction, interpolate_gap
+from landmarks._linking import contour_length, end_direction, end_directions, interpolate_gap
 from landmarks._regional import _band_pixels
 
 __all__ = [
@@ -254,6 +254,37 @@ def _polarity(contour: np.ndarray, mask: np.ndarray | None) -> int:
     return r
 
 
+def _polarities(contours: list[np.ndarray], mask: np.ndarray | None) -> list[int]:
+    """:func:`_polarity` of many contours; the ones not cached yet are computed in one pass (the
+    pixels of all of them at once, per-contour counts of positive and negative labels)."""
+    if mask is None:
+        return [0] * len(contours)
+    out: list = [None] * len(contours)
+    todo = []
+    for k, c in enumerate(contours):
+        hit = _POLARITIES.get((id(c), id(mask)))
+        if hit is not None and hit[0] is c and hit[1] is mask:
+            out[k] = hit[2]
+        else:
+            todo.append(k)
+    if todo:
+        lens = [contours[k].shape[0] for k in todo]
+        c = np.round(np.concatenate([contours[k] for k in todo])).astype(np.int64)
+        b = np.repeat(np.arange(len(todo)), lens)
+        h, w = mask.shape
+        ok = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+        lab = mask[c[ok, 1], c[ok, 0]]
+        npos = np.bincount(b[ok][lab > 0], minlength=len(todo))
+        nneg = np.bincount(b[ok][lab < 0], minlength=len(todo))
+        r = np.where(npos > nneg, 1, np.where(nneg > npos, -1, 0)).tolist()  # majority (2.6.1)
+        if len(_POLARITIES) + len(todo) > 8192:
+            _POLARITIES.clear()
+        for t, k in enumerate(todo):
+            _POLARITIES[(id(contours[k]), id(mask))] = (contours[k], mask, r[t])
+            out[k] = r[t]
+    return out
+
+
 def _label_map(contours: list[np.ndarray], shape: tuple[int, int]) -> np.ndarray:
     """Boolean image marking the pixels of all contours (the collision map of 2.6.2)."""
     lm = np.zeros(shape, dtype=bool)
@@ -362,27 +393,42 @@ def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, ca
         return []
     tops = np.array([c[0] for c in contours])
     bots = np.array([c[-1] for c in contours])
+    if cache is not None:  # the end fits of contours not seen yet, batched (the same values)
+        miss = []
+        for c in contours:
+            hit = cache.get(id(c))
+            if not (hit is not None and hit[0] is c):
+                miss.append(c)
+        if miss:
+            dt, db = end_directions(miss, "top"), end_directions(miss, "bottom")
+            for r, c in enumerate(miss):
+                cache[id(c)] = (c, (dt[r], db[r], contour_length(c)))
     feats = [_features(c, cache) for c in contours]
     dtop = np.array([f[0] for f in feats])
     dbot = np.array([f[1] for f in feats])
     lens = np.array([f[2] for f in feats])
     gap = tops[None, :, :] - bots[:, None, :]  # [i, j] = top of j - bottom of i
     l = np.hypot(gap[..., 0], gap[..., 1])
+    # the cheap tests of table 2.1 first (gap length; the destination must start below the source's
+    # end in top-to-bottom order, allowing the small overlap of pixels in the same row), then the
+    # angles and C of the remaining pairs only, in the same (row-major) order
+    pre = (l < p.l_th) & (tops[None, :, 1] >= bots[:, None, 1] - 1)
+    np.fill_diagonal(pre, False)
+    ii, jj = np.nonzero(pre)
+    if ii.size == 0:
+        return []
+    gap, l = gap[ii, jj], l[ii, jj]
+    db, dt = dbot[ii], dtop[jj]
     with np.errstate(invalid="ignore", divide="ignore"):
-        vsd = np.where(l[..., None] > 0, gap / l[..., None], dbot[:, None, :])
-    theta_sd = _signed_angle(np.broadcast_to(dbot[:, None, :], vsd.shape), vsd)
-    theta_ds = _signed_angle(vsd, np.broadcast_to(dtop[None, :, :], vsd.shape))
+        vsd = np.where(l[:, None] > 0, gap / l[:, None], db)
+    theta_sd = _signed_angle(db, vsd)
+    theta_ds = _signed_angle(vsd, dt)
     theta_cl = theta_sd + theta_ds
-    C = continuity_strength(theta_sd, theta_ds, l, lens[:, None], lens[None, :], p.small_gap)
+    C = continuity_strength(theta_sd, theta_ds, l, lens[ii], lens[jj], p.small_gap)
     small = l < p.small_gap
-    ok = (l < p.l_th) & (C > c_th)  # Table 2.1 (C above the threshold; see group_continuity)
+    ok = C > c_th  # Table 2.1 (C above the threshold; see group_continuity)
     ok &= small | ((np.abs(theta_sd) < p.theta_th) & (np.abs(theta_ds) < p.theta_th) & (np.abs(theta_cl) < p.cl_th))
-    # the destination must start below the source's end (top-to-bottom order), allowing the
-    # small overlap of pixels in the same row
-    ok &= tops[None, :, 1] >= bots[:, None, 1] - 1
-    np.fill_diagonal(ok, False)
-    ii, jj = np.nonzero(ok)
-    return [(int(i), int(j), float(C[i, j])) for i, j in zip(ii, jj)]
+    return [(int(i), int(j), float(c)) for i, j, c in zip(ii[ok].tolist(), jj[ok].tolist(), C[ok].tolist())]
 
 
 def _decision(p1: int, p2: int, table: np.ndarray) -> int:
@@ -480,6 +526,9 @@ def _verify_batch(
     """
     out: dict = {}
     todo = []
+    ks = sorted({k for ij in pairs for k in ij})
+    _polarities([cur[k] for k in ks], mask_i)  # fills the cache for the lookups below
+    _polarities([cur[k] for k in ks], mask_c)
     for i, j in pairs:
         d_int = _decision(_polarity(cur[i], mask_i), _polarity(cur[j], mask_i), TABLE_2_2)
         d_col = _decision(_polarity(cur[i], mask_c), _polarity(cur[j], mask_c), TABLE_2_2)

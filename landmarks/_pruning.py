@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 __all__ = ["PruningParams", "contour_mean_response", "prune_contours", "trim_contour_ends"]
 
@@ -138,50 +137,88 @@ def trim_contour_ends(
     """
     if not maps:
         return list(contours)
-    import cv2
-
     H, W = maps[0].shape
     if not contours:
         return []
     # the difference of the w-pixel means starting o pixels right and left of each contour pixel
     # (columns clipped to the image, i.e. edge replication), for all contours' pixels at once:
-    # B(u) = mean of columns u .. u + w - 1 of the map padded by o + w columns on each side
+    # mean of columns u + o .. u + o + w - 1 minus mean of u - o - w + 1 .. u - o, each the sum of the
+    # w float32 values in float64 times 1 / w, rounded to float32 (what cv2.blur computes)
+    lens = np.array([c.shape[0] for c in contours], np.int64)
     ci_all = np.round(np.concatenate(contours, axis=0)).astype(np.int64)
     u_all = np.clip(ci_all[:, 0], 0, W - 1)
     v_all = np.clip(ci_all[:, 1], 0, H - 1)
-    pad = o + w
+    inv_w = 1.0 / w
     diffs = []
     for m in maps:
-        mp = cv2.copyMakeBorder(np.ascontiguousarray(m, dtype=np.float32), 0, 0, pad, pad, cv2.BORDER_REPLICATE)
-        B = cv2.blur(mp, (w, 1), anchor=(0, 0), borderType=cv2.BORDER_REPLICATE)
-        up = u_all + pad
-        diffs.append(np.abs(B[v_all, up + o] - B[v_all, up - o - w + 1]))  # right mean - left mean
-    splits = np.cumsum([c.shape[0] for c in contours])[:-1]
-    per_map = [np.split(D, splits) for D in diffs]
+        m32 = np.asarray(m, dtype=np.float32)
+        right = np.zeros(u_all.size)
+        left = np.zeros(u_all.size)
+        for t in range(w):
+            right += m32[v_all, np.clip(u_all + o + t, 0, W - 1)]
+            left += m32[v_all, np.clip(u_all - o - w + 1 + t, 0, W - 1)]
+        diffs.append(np.abs((right * inv_w).astype(np.float32) - (left * inv_w).astype(np.float32)))
+    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    first = np.zeros(u_all.size, bool)
+    first[starts] = True  # a contour's first pixel
+    owner = np.repeat(np.arange(lens.size), lens)
+    edge = np.zeros(u_all.size, bool)
+    for D in diffs:
+        if relative > 0:
+            med = _segment_medians(D, owner, starts, lens)  # np.median of each contour's differences
+            thr = np.maximum(np.float32(threshold), (relative * med.astype(np.float64)).astype(np.float32))
+            edge |= D >= thr[owner]
+        else:
+            edge |= D >= np.float32(threshold)
+    # isolated noisy rows do not count: an end starts at a run of >= ``run`` edge rows (a binary
+    # opening of each contour's row sequence with ``run`` ones, outside the contour False)
+    edge = _open_runs(edge, first, run)
     out = []
     for n_c, c in enumerate(contours):
-        edge = np.zeros(c.shape[0], bool)
-        for D in per_map:
-            diff = D[n_c]
-            thr = max(threshold, relative * float(np.median(diff))) if relative > 0 else threshold
-            edge |= diff >= thr
-        # isolated noisy rows do not count: an end starts at a run of >= ``run`` edge rows
-        edge = ndimage.binary_opening(edge, structure=np.ones(run, bool))
-        idx = np.flatnonzero(edge)
+        idx = np.flatnonzero(edge[starts[n_c]: starts[n_c] + lens[n_c]])
         if idx.size == 0:
             continue
         if min_piece > 0:
             # pieces of consecutive edge rows; drop short, isolated pieces from either end
             cut = np.flatnonzero(np.diff(idx) > 1)
-            starts = np.concatenate([[0], cut + 1])
-            ends = np.concatenate([cut, [idx.size - 1]])
-            a, b = 0, starts.size - 1
-            while a < b and idx[ends[a]] - idx[starts[a]] + 1 < min_piece and idx[starts[a + 1]] - idx[ends[a]] - 1 >= run:
-                a += 1
-            while b > a and idx[ends[b]] - idx[starts[b]] + 1 < min_piece and idx[starts[b]] - idx[ends[b - 1]] - 1 >= run:
-                b -= 1
-            idx = idx[starts[a] : ends[b] + 1]
-        t = c[idx[0] : idx[-1] + 1]
+            if cut.size:
+                st = np.concatenate([[0], cut + 1])
+                en = np.concatenate([cut, [idx.size - 1]])
+                a, b = 0, st.size - 1
+                while a < b and idx[en[a]] - idx[st[a]] + 1 < min_piece and idx[st[a + 1]] - idx[en[a]] - 1 >= run:
+                    a += 1
+                while b > a and idx[en[b]] - idx[st[b]] + 1 < min_piece and idx[st[b]] - idx[en[b - 1]] - 1 >= run:
+                    b -= 1
+                idx = idx[st[a]: en[b] + 1]
+        t = c[idx[0]: idx[-1] + 1]
         if t.shape[0] >= min_length:
             out.append(t)
     return out
+
+
+def _segment_medians(x: np.ndarray, owner: np.ndarray, starts: np.ndarray, lens: np.ndarray) -> np.ndarray:
+    """``np.median`` of each segment of the float32 array ``x`` (segments given by owner / starts /
+    lens, all non-empty): the middle value, or for an even length the float32 mean of the two
+    middle values ((a + b) / 2 in float32, as ``np.median`` of float32 computes it)."""
+    srt = x[np.lexsort((x, owner))]  # sorted within each segment
+    half = lens // 2
+    hi = srt[starts + half]
+    lo = srt[starts + np.maximum(half - 1, 0)]
+    even = (lens % 2) == 0
+    return np.where(even, (lo + hi) / np.float32(2), hi).astype(np.float32)
+
+
+def _open_runs(e: np.ndarray, first: np.ndarray, run: int) -> np.ndarray:
+    """Binary opening, per segment, of the concatenated 1-D segments of ``e`` (``first`` marks each
+    segment's first element) with a structure of ``run`` ones, as ``scipy.ndimage.binary_opening``
+    of each segment with border 0: an element is kept when it lies in a run of at least ``run``
+    consecutive True elements of its segment (the opening is the union of the structure's
+    translates that fit in the set)."""
+    if run <= 1:
+        return e.copy()
+    n = e.size
+    brk = np.ones(n + 1, bool)  # starts of runs of equal values within a segment, and the end
+    brk[1:n] = (e[1:] != e[:-1]) | first[1:]
+    bounds = np.flatnonzero(brk)
+    run_len = np.repeat(np.diff(bounds), np.diff(bounds))  # length of the run each element is in
+    return e & (run_len >= run)
