@@ -26,10 +26,12 @@ from slam._metrics import ate_rmse                              # noqa: E402
 from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,  # noqa: E402
                             run_victoria, victoria_params)
 
-CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc")
+CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc",
+           "gtsam/auto/lc")
 # "/jc": joint compatibility against the map and loop closures on two old landmarks at once (as
 # benchmarks/bench_montecarlo.py's JC; not the CLI's default)
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
+# "/lc": loop closure by map registration (victoria_params(loop_closure=True), slam._victoria.VICTORIA_LOOP_CLOSURE)
 
 
 def run_one(data, ref, config, repeats):
@@ -37,8 +39,9 @@ def run_one(data, ref, config, repeats):
     backend, association = parts[0], parts[1]
     bearing_only = "bearing-only" in parts
     params = None
+    if "jc" in parts or "lc" in parts:
+        params = victoria_params(association, bearing_only, loop_closure="lc" in parts)
     if "jc" in parts:
-        params = victoria_params(association, bearing_only)
         params = dataclasses.replace(params, association=dataclasses.replace(params.association, **JC))
     times, r = [], None
     for _ in range(repeats):
@@ -46,9 +49,12 @@ def run_one(data, ref, config, repeats):
                          odometry_cov_scale=100.0 if backend == "ekf" else 1.0)   # as the CLI does
         times.append(r["runtime_s"])
     est = r["estimate"]
+    merged = getattr(r["backend"], "merged", None)
     row = {"config": config, "runtime_s_median": float(np.median(times)), "runtimes_s": times,
            "ms_per_step": 1000 * float(np.median(times)) / len(data.file_pose_ids),
            "landmarks": len(est.landmarks), "ate_vs_reference_m": ate_rmse(est.poses, ref[0])}
+    if merged is not None and "lc" in parts:
+        row["loop_closure_merges"] = len(merged)
     if association == "known":
         by_file = {j: xy for j, (xy, _) in est.landmarks.items()}
     else:
@@ -64,8 +70,9 @@ def run_one(data, ref, config, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", nargs="*", default=list(CONFIGS[:-1]),
-                    help=f"configurations among {CONFIGS} (default: all but the last)")
+    ap.add_argument("--only", nargs="*", default=list(CONFIGS[:-2]),
+                    help=f"configurations among {CONFIGS} (default: all but the last two); parts combine "
+                         f"(gtsam/auto/jc/lc)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--json", help="write the rows here")
     a = ap.parse_args(argv)
@@ -83,6 +90,8 @@ def main(argv=None):
             s = row["association"]
             extra = (f"  merged {s['merged_trees']} split {s['split_trees']} (bad {s['bad_trees']} of "
                      f"{len(data.landmark_ids)}), {s['unassigned_observations']} obs unassigned")
+            if "loop_closure_merges" in row:
+                extra += f", {row['loop_closure_merges']} loop-closure merges"
         print(f"{c:28s} {row['runtime_s_median']:6.1f} s {row['ms_per_step']:5.2f} ms/step  error "
               f"{row['graph_error']:.4g} (x{row['graph_error_ratio']:.4f})  ATE {row['ate_vs_reference_m']:.3f} m  "
               f"{row['landmarks']} landmarks{extra}", flush=True)

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from slam._loop_closure import LoopClosureParams, register_landmarks
 from slam._observations import Observation
 
 __all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark", "Ray",
@@ -423,6 +424,15 @@ class AssociationParams:
         in the gates (P_xx -> k^2 P_xx, P_xl -> k P_xl), for a back end whose odometry covariance is
         overconfident (Victoria Park: at the first revisit the iSAM2 pose is 15 m and 0.39 rad off the
         reference with sigmas 1.2 m and 0.043 rad, 9-12x). 1: the back end's covariance.
+    loop_closure : LoopClosureParams, optional
+        Auto association: loop closure by map-to-map registration (:meth:`Associator._register`,
+        :func:`slam._loop_closure.register_landmarks`). Every ``every_steps`` steps, and at each promotion,
+        the landmarks promoted within ``window_steps`` are matched as a whole to the landmarks not
+        associated for ``old_steps``; an accepted registration's pairs are reported as merges (recent id ->
+        old id) in :class:`AssociationResult` and the recent id is an alias of the old one from then on
+        (the back end drops it from the landmarks it hands over). Needs the back end to pass
+        ``map_landmarks`` to :meth:`Associator.associate` (gtsam does; the EKF refuses the option).
+        None (default): off.
     """
 
     mode: str = "auto"
@@ -448,6 +458,7 @@ class AssociationParams:
     joint_compatibility: bool = False
     revisit_min_pairings: int = 1
     gate_pose_sigma_scale: float = 1.0
+    loop_closure: LoopClosureParams | None = None
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -473,6 +484,9 @@ class AssociationParams:
         for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
+        if self.loop_closure is not None and not isinstance(self.loop_closure, LoopClosureParams):
+            raise TypeError(f"AssociationParams.loop_closure: expected None or LoopClosureParams, got "
+                            f"{type(self.loop_closure).__name__}")
 
 
 @dataclass
@@ -492,11 +506,14 @@ class AssociationResult:
     matches : list of (observation index, landmark id) for mapped landmarks.
     new_landmarks : candidates promoted this frame (the current sightings among their rays).
     pending : observation indices held in candidate tracks.
+    merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
+        (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
+    merges: list = field(default_factory=list)
 
 
 @dataclass
@@ -532,6 +549,12 @@ class Associator:
         self.ambiguous_observations = 0
         self.drift = DriftModel()
         self._original: dict[int, tuple] = {}      # id(gate observation) -> (gate observation, observation)
+        self._promoted: dict[int, int] = {}        # landmark id -> step it entered the map (loop closure)
+        self._first_seen: dict[int, int] = {}      # landmark id -> step of its first sighting
+        self._local_cov: dict[int, np.ndarray] = {}   # landmark id -> covariance at promotion (local)
+        self.merged: dict[int, int] = {}           # recent id -> old id, merges accepted so far
+        self.registrations = 0                     # loop-closure tests run
+        self.last_registration = None              # the last Registration computed
 
     def motion(self, odo_pose, Q_u):
         """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): candidate tracks
@@ -605,7 +628,7 @@ class Associator:
 
     # ---------------------------------------------------------------- main entry
     def associate(self, step, pose, P_pose, landmarks, observations, serials=None,
-                  odo_pose=None, landmark_cross=None) -> AssociationResult:
+                  odo_pose=None, landmark_cross=None, map_landmarks=None) -> AssociationResult:
         """Associate one frame of observations.
 
         Parameters
@@ -630,12 +653,19 @@ class Associator:
         landmark_cross : callable, optional
             ``landmark_cross(id_a, id_b)`` -> (2, 2) covariance of two mapped landmarks
             (``joint_compatibility``); None takes the landmarks as uncorrelated with each other.
+        map_landmarks : callable, optional
+            ``map_landmarks()`` -> ``{id: xy (2,)}`` of every mapped landmark (not only those in range), for
+            the loop-closure registration (``loop_closure``); called only when the test runs.
 
         Returns
         -------
         AssociationResult
         """
         p = self.params
+        if map_landmarks is not None and not callable(map_landmarks):
+            raise TypeError(f"map_landmarks: expected None or a callable () -> {{id: xy}}, got "
+                            f"{type(map_landmarks).__name__}")
+        P_pose_in = np.asarray(P_pose, dtype=float)
         if landmark_cross is not None and not callable(landmark_cross):
             raise TypeError(f"landmark_cross: expected None or a callable (id_a, id_b) -> (2, 2) covariance, "
                             f"got {type(landmark_cross).__name__}")
@@ -767,7 +797,56 @@ class Associator:
             result.pending.append(i)
         self._promote(step, result, landmarks, known=False)
         self._expire(step)
+        lc = p.loop_closure
+        if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
+            result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
+
+    def _register(self, step, P_pose, map_landmarks):
+        """Loop closure by registration of the recent landmarks against the old ones (``loop_closure``).
+
+        Notes
+        -----
+        1. A: landmarks promoted within ``window_steps``; B: landmarks not associated for more than
+           ``old_steps`` and last associated before the first sighting of any landmark of A (a tree cannot
+           be two landmarks seen at the same time). Positions from the back end (``map_landmarks``),
+           covariances those of the promotion (the triangulation relative to the pose then: local).
+        2. :func:`slam._loop_closure.register_landmarks` with search radius ``search_radius_m`` +
+           ``search_pose_sigmas`` x sqrt(largest eigenvalue of the pose's x-y covariance).
+        3. Accepted pairs become merges: the recent id is an alias of the old one, which counts as seen now.
+        """
+        lc = self.params.loop_closure
+        A = [lid for lid, s in self._promoted.items() if step - s <= lc.window_steps and lid not in self.merged]
+        if len(A) < lc.min_pairs:
+            return []
+        first = min(self._first_seen[lid] for lid in A)
+        Aset = set(A)
+        B = [lid for lid, s in self._last_seen.items()
+             if lid not in Aset and lid not in self.merged and step - s > lc.old_steps and s < first]
+        if len(B) < lc.min_pairs:
+            return []
+        xy = map_landmarks()
+        A = [lid for lid in A if lid in xy]
+        B = [lid for lid in B if lid in xy]
+        if len(A) < lc.min_pairs or len(B) < lc.min_pairs:
+            return []
+        radius = lc.search_radius_m
+        if lc.search_pose_sigmas > 0:
+            radius += lc.search_pose_sigmas * math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_pose[:2, :2]))), 0.0))
+        cov = lambda ids: np.array([self._local_cov.get(lid, np.zeros((2, 2))) for lid in ids])
+        reg = register_landmarks(np.array([xy[lid] for lid in A]), cov(A), np.array([xy[lid] for lid in B]),
+                                 cov(B), lc, search_radius_m=radius)
+        self.registrations += 1
+        self.last_registration = reg
+        if not reg.accepted:
+            return []
+        merges = [(A[i], B[j]) for i, j in reg.pairs]
+        for new, old in merges:
+            self.merged[new] = old
+            self._last_seen[old] = step
+            self._last_seen.pop(new, None)
+            self._promoted.pop(new, None)
+        return merges
 
     # ---------------------------------------------------------------- internals
     def _jcbb(self, cost, rows_of, ids, landmarks, P_pose, landmark_cross):
@@ -1040,6 +1119,10 @@ class Associator:
                 lid = c.key
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
             self._last_seen[lid] = step
+            if not known:
+                self._promoted[lid] = step
+                self._first_seen[lid] = min(r.step for r in c.rays)
+                self._local_cov[lid] = np.asarray(cov, dtype=float)
             del self._candidates[key]
 
     def _expire(self, step):

@@ -452,6 +452,10 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     if not isinstance(name, str) or name.lower() not in BACKENDS:
         raise ValueError(f"backend name: expected one of {BACKENDS}, got {name!r}")
     if name.lower() == "ekf":
+        if params.association.loop_closure is not None:
+            raise ValueError("SlamParams.association.loop_closure: the EKF back end cannot apply the merges of "
+                             "the loop-closure registration (a filter cannot re-key past sightings); use "
+                             "backend 'gtsam' or loop_closure=None")
         from slam._ekf import EkfSlam
         return EkfSlam(params, landmark_ids)
     from slam._graph import GraphSlam

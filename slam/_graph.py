@@ -18,6 +18,9 @@ from slam._backend import (Estimate, SlamParams, check_odometry, compose, landma
 
 __all__ = ["GraphSlam"]
 
+MERGE_SIGMA_M = 0.05          # BetweenFactorPoint2(L(old), L(new), 0): two landmarks found to be one tree
+MERGE_EXTRA_UPDATES = 3       # iSAM2 updates after a merge (a loop closure moves many poses far)
+
 
 def _odometry_noise(Q):
     """Gaussian noise of a BetweenFactorPose2 from the 3x3 covariance of (dx, dy, dtheta)."""
@@ -72,6 +75,12 @@ class GraphSlam:
     bias pulls every pose that sees the tree, as a nuisance variable it is absorbed where the views'
     parallax can tell it from the landmark's depth. For the gate, a landmark is moved along the ray by its
     bias (its apparent position) and its covariance widened by sigma_b^2 along the ray.
+
+    With ``association.loop_closure`` the associator may report merges (recent id -> old id, a loop closed by
+    map registration). A merge adds ``BetweenFactorPoint2(L(old), L(new), (0, 0), MERGE_NOISE)`` (sigma
+    ``MERGE_SIGMA_M``): L(new) keeps its factors and is tied to L(old); L(new) is no longer handed to the
+    associator, its sightings, ``n_obs`` and ``assignments`` move to the old id, and the outputs show one
+    landmark. iSAM2 then runs ``MERGE_EXTRA_UPDATES`` more updates (relinearisation after the jump).
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
@@ -108,6 +117,9 @@ class GraphSlam:
         self._jm = None                                 # iSAM2 joint marginal of the last association
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.outlier_sightings_removed = 0              # sightings cut by finalize() (outlier_rounds)
+        self.MERGE_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, MERGE_SIGMA_M)
+        self.merged: dict[int, int] = {}                # recent id -> old id (loop closure by registration)
+        self._factor_lid: dict[int, int] = {}           # serial -> L(j) its factor is on, when j was merged
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
@@ -225,7 +237,10 @@ class GraphSlam:
             if self.params.association.mode == "auto" and self._jm is not None:
                 jm = self._jm
                 cross = lambda a, b: jm.at(L(a), L(b))      # P_{l_a l_b}, world frame (Point2)
-            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross)
+            mapq = None
+            if self.params.association.mode == "auto" and self.params.association.loop_closure is not None:
+                mapq = self._map_landmarks
+            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross, mapq)
             for i, lid in res.matches:
                 self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
@@ -247,10 +262,45 @@ class GraphSlam:
                         out[serials.index(r.serial)] = nl.landmark_id
                 self._landmarks.add(nl.landmark_id)
                 self.n_obs[nl.landmark_id] = len(nl.rays)
+            if res.merges:
+                self._merge(res.merges, out, serials)
         if self.params.association.mode == "auto" or self._since_flush >= self.params.isam_every_steps:
             self._flush()
         self._batch = None
         return out
+
+    def _map_landmarks(self):
+        """{id: xy} of every landmark in the map (iSAM2's current estimate), for the loop-closure test."""
+        est = self.isam.calculateEstimatePoint2
+        out = {}
+        for lid in self._landmarks:
+            if self._new_values.exists(L(lid)):
+                out[lid] = np.asarray(self._new_values.atPoint2(L(lid)), dtype=float)
+            else:
+                out[lid] = np.asarray(est(L(lid)), dtype=float)
+        return out
+
+    def _merge(self, merges, out, serials):
+        """Apply the associator's merges: tie L(new) to L(old), and count its sightings as the old one's."""
+        for new, old in merges:
+            if new not in self._landmarks or old not in self._landmarks:
+                continue
+            self._new_factors.add(gtsam.BetweenFactorPoint2(L(old), L(new), gtsam.Point2(0.0, 0.0),
+                                                            self.MERGE_NOISE))        # l_new - l_old = 0
+            self._landmarks.discard(new)
+            self.merged[new] = old
+            for k, o, serial in self._sightings.pop(new, []):
+                self._factor_lid.setdefault(serial, new)
+                self._sightings.setdefault(old, []).append((k, o, serial))
+                self.assignments[serial] = old
+            self.n_obs[old] = self.n_obs.get(old, 0) + self.n_obs.pop(new, 0)
+            for i, lid in enumerate(out):
+                if lid == new:
+                    out[i] = old
+        self._flush()
+        for _ in range(MERGE_EXTRA_UPDATES):
+            self.isam.update()
+        self._current = self.isam.calculateEstimatePose2(X(self.step))
 
     def finalize(self) -> None:
         """Flush iSAM2, then (``final_batch``) batch Levenberg-Marquardt from its estimate."""
@@ -305,8 +355,11 @@ class GraphSlam:
                         cut[lid] = bad
             if not drop and not cut:
                 return
-            keys = {L(lid) for lid in drop} | {B(lid) for lid in drop if lid in self._biased}
-            pairs = {(X(k), L(lid)) for lid, ks in cut.items() for k in ks}
+            aliases = {new for new, old in self.merged.items() if old in drop}
+            keys = ({L(lid) for lid in set(drop) | aliases}
+                    | {B(lid) for lid in set(drop) | aliases if lid in self._biased})
+            pairs = {(X(k), L(self._factor_lid.get(serial, lid)))
+                     for lid, ks in cut.items() for k, _, serial in self._sightings[lid] if k in ks}
             graph = gtsam.NonlinearFactorGraph()
             old = self._batch_graph
             for i in range(old.size()):

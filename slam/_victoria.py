@@ -256,6 +256,14 @@ def reference_solution(data: VictoriaPark, cache_dir=None, progress: bool = Fals
 
 VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
 VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
+# Loop closure by map registration (victoria_params(..., loop_closure=True)), set from the file's statistics,
+# not from the association score: at the first revisit (pose 500) the iSAM2 pose is 15 m / 0.39 rad from the
+# reference with sigmas 1.2 m / 0.043 rad, i.e. the odometry covariance is 9-12x overconfident, so the search
+# radius is 10 m + 3 sigma x 10 = 30 sigma of the pose, and the rotation bound twice the heading error seen
+# there; the floor 0.3 m is about the residual RMS (range 0.24 m, bearing 0.048 rad at 5 m); 100 steps are
+# about 60 m of path (median step 0.61 m).
+VICTORIA_LOOP_CLOSURE = dict(search_radius_m=10.0, search_pose_sigmas=30.0, max_rotation_rad=0.8,
+                             sigma_floor_m=0.3, window_steps=100, old_steps=100, every_steps=10)
 
 
 def reference_residuals(data: VictoriaPark, poses, landmarks: dict):
@@ -307,7 +315,8 @@ def association_score(file_ids, assigned):
             "majority": majority}
 
 
-def victoria_params(association: str = "known", bearing_only: bool = False, final_batch: bool = True):
+def victoria_params(association: str = "known", bearing_only: bool = False, final_batch: bool = True,
+                    loop_closure: bool = False):
     """The back-end settings used on Victoria Park (SlamParams).
 
     Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
@@ -324,8 +333,13 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     range 0.237 m (the file states 0.2 rad and 0.63 m), and sets ambiguous sightings aside
     (``reject_ambiguous``). Victoria Park has no held-out part: these two values were set once from the
     residuals, not tuned on the score.
+
+    ``loop_closure`` (auto association only) adds the map-registration loop closure
+    (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
+    overconfidence at the first revisit, see there).
     """
     from slam._association import AssociationParams
+    from slam._loop_closure import LoopClosureParams
     from slam._backend import SlamParams
     gate = {}
     if association == "auto":
@@ -338,6 +352,10 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         # it (with the file's 0.2 rad, 3 trees of 151 entered the map and the trajectory stayed dead
         # reckoning, ATE 155 m against 27 m); the factors keep 0.2 rad
         gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+    if loop_closure:
+        if association != "auto":
+            raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
+        gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
     ap = AssociationParams(mode=association, max_range_m=25.0,
                            min_views_range=1 if association == "known" else 2, gate_probability=0.99, **gate)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0,
