@@ -234,10 +234,10 @@ def grouping(args) -> None:
     real = stages_module.compute_stages
     done: dict = {}
 
-    def cached(rgb, color_model=None, params=None):  # the same stages object for the same frame
+    def cached(rgb, color_model=None, params=None, **kw):  # the same stages object for the same frame
         key = hash(rgb.tobytes())  # run_detector hands over a new array every call
         if key not in done:
-            done[key] = real(rgb, color_model=color_model, params=params)
+            done[key] = real(rgb, color_model=color_model, params=params, **kw)
         return done[key]
 
     stages_module.compute_stages = cached

@@ -83,7 +83,7 @@ def _run_detect(args) -> int:
     for name in it:
         try:
             rgb = read_rgb(name)
-            steps = run_detector(rgb, method=args.method, color_model=model)
+            steps = run_detector(rgb, method=args.method, color_model=model, all_stages=bool(args.stages))
         except (ValueError, TypeError, OSError) as exc:
             msg = str(exc)
             print(f"trunkslam detect: {msg if str(name) in msg else f'{name}: {msg}'}", file=sys.stderr)

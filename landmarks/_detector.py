@@ -289,8 +289,13 @@ def _check_method(method: str) -> str:
     return method
 
 
-def run_detector(image, *, method: str = "edgeflow", color_model=None, params: DetectorParams | None = None) -> DetectionSteps:
-    """Run the detector and keep every grouping step (see :func:`detect_trunks`)."""
+def run_detector(image, *, method: str = "edgeflow", color_model=None, params: DetectorParams | None = None,
+                 all_stages: bool = False) -> DetectionSteps:
+    """Run the detector and keep every grouping step (see :func:`detect_trunks`).
+
+    Part 1 computes only the edge map the method uses (``compute_stages(..., edges=(method,))``);
+    ``all_stages=True`` computes both, for the panels of ``trunkslam detect --stages``. The
+    detections do not depend on it."""
     from landmarks._validate import check_image
 
     _check_method(method)
@@ -309,7 +314,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     else:
         from landmarks._stages import compute_stages
 
-        stages = compute_stages(rgb, color_model=color_model, params=p.stages)
+        stages = compute_stages(rgb, color_model=color_model, params=p.stages,
+                                edges=("edgeflow", "gabor") if all_stages else (method,))
         edges = stages.edgeflow_edges if method == "edgeflow" else stages.gabor_edges
         cdm, mi, mc, energy = stages.cdm, stages.mask_intensity, stages.mask_cdm, stages.vertical_energy
     t["edges_ms"] = (time.perf_counter() - t0) * 1e3

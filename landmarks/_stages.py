@@ -29,7 +29,8 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL[1]
 
 
-__all__ = ["IntensityParams", "StageParams", "Stages", "intensity_image", "compute_stages", "save_stage_panels"]
+__all__ = ["IntensityParams", "StageParams", "Stages", "intensity_image", "compute_stages", "save_stage_panels",
+           "EDGE_MAPS"]
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,8 @@ class Stages:
     flow_iterations : int, propagation iterations run.
     edgeflow_edges : (H, W) bool, Modified Edge Flow edges, thinned (2.4.2).
     gabor_edges : (H, W) bool, row-wise maxima of ``vertical_energy`` (2.5).
+        (The edge-flow fields, or ``gabor_edges``, are None when ``compute_stages`` was not asked
+        for that edge map, see its ``edges``.)
     doog_intensity, doog_cdm : (H, W) float32 horizontal DooG responses (Figure 2.17).
     mask_intensity, mask_cdm : (H, W) int8 labels +1 / -1 / 0 (2.6.1, Figure 2.18).
     timings : dict of str to float, milliseconds per stage and ``total`` (wall clock of the whole
@@ -178,8 +181,11 @@ class Stages:
         return self.intensity.shape
 
 
+EDGE_MAPS = ("edgeflow", "gabor")
+
+
 def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
-                   params: StageParams | None = None) -> Stages:
+                   params: StageParams | None = None, edges=EDGE_MAPS) -> Stages:
     """Run every appearance stage of the detector on one image and keep all intermediate maps.
 
     Parameters
@@ -190,6 +196,12 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         Tree colour model; ``None`` uses the shipped default (:meth:`ColorModel.default`).
     params : StageParams, optional
         Parameters of every stage; ``None`` uses the thesis defaults.
+    edges : sequence of {"edgeflow", "gabor"}
+        Edge maps to compute (default both). Without ``"edgeflow"`` the Modified Edge Flow (step 4)
+        is skipped and its fields (``edge_probability*``, ``flow``, ``flow_stable``,
+        ``edgeflow_edges``) are None, ``flow_iterations`` 0; without ``"gabor"``, ``gabor_edges``
+        is None. The detector asks only for the map its method uses (the edge flow is a third of
+        the time of these stages); the other maps do not depend on this choice.
 
     Returns
     -------
@@ -211,6 +223,9 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     params = StageParams() if params is None else params
     if not isinstance(params, StageParams):
         raise TypeError(f"params must be a StageParams or None; got {type(params).__name__}.")
+    if isinstance(edges, str) or not set(edges) <= set(EDGE_MAPS):
+        raise ValueError(f"edges: expected a sequence of names from {EDGE_MAPS}, got {edges!r}")
+    want_flow, want_gabor = "edgeflow" in edges, "gabor" in edges
     if color_model is not None and not isinstance(color_model, ColorModel):
         raise TypeError(f"color_model must be a ColorModel or None; got {type(color_model).__name__}.")
     t = {}
@@ -240,7 +255,7 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     # Phase 2. Gabor energies here; edge-flow probabilities (they need only the two maps) and half
     # of the orientations' hysteresis on the second thread.
     fut_p = pool.submit(_run, edge_flow_probabilities, inten, cdm, params.energy.gabor.n_orientations,
-                        params.edgeflow)
+                        params.edgeflow) if want_flow else None
     t1, c1 = time.perf_counter(), time.thread_time()
     en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False, return_signed=False)
     k = en["fused_raw"].shape[0]
@@ -257,7 +272,10 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     en["fused"] = fused
     t["gabor"] = (time.perf_counter() - t1) * 1e3
     cpu_main["energy"] = (time.thread_time() - c1) * 1e3
-    pr, t["edgeflow_probabilities"], cpu_p = fut_p.result()
+    if want_flow:
+        pr, t["edgeflow_probabilities"], cpu_p = fut_p.result()
+    else:
+        pr, t["edgeflow_probabilities"], cpu_p = None, 0.0, 0.0
     cpu_side["energy"] = cpu_p + cpu_h
 
     # Phase 3. The rest of the edge flow here, the edge masks on the second thread.
@@ -268,12 +286,17 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
 
     fut_m = pool.submit(_run, _masks)
     t1, c1 = time.perf_counter(), time.thread_time()
-    ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
-    ef.update(pr)
+    if want_flow:
+        ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
+        ef.update(pr)
+    else:
+        ef = dict.fromkeys(("probability", "probability_intensity", "probability_cdm", "flow", "flow_stable",
+                            "edges"))
+        ef["iterations"] = 0
     t["edgeflow"] = (time.perf_counter() - t1) * 1e3
     vert = en["fused"][0]
     t1 = time.perf_counter()
-    gedges = gabor_vertical_edges(vert, params.gabor_edges)
+    gedges = gabor_vertical_edges(vert, params.gabor_edges) if want_gabor else None
     t["gabor_edges"] = (time.perf_counter() - t1) * 1e3
     cpu_main["edges"] = (time.thread_time() - c1) * 1e3
     (mi, ri, mc, rc), t["masks"], cpu_side["edges"] = fut_m.result()
@@ -318,7 +341,8 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
         ``fig2_10_gabor_responses.png`` (intensity energies at the K orientations),
         ``fig2_12_edge_energy_vertical.png`` (vertical energies of intensity, CDM, fused before and
         after hysteresis), ``fig2_13_edge_probability.png`` (P(s, 0) of intensity, CDM, combined),
-        ``fig2_14_edgeflow_edges.png``, ``fig2_15_gabor_edges.png``,
+        ``fig2_14_edgeflow_edges.png``, ``fig2_15_gabor_edges.png`` (13 and 14 only when the edge
+        flow was computed, 15 only with the Gabor edges),
         ``fig2_17_edge_masks.png`` (DooG responses) and ``fig2_18_labeled_masks.png``.
     """
     if not isinstance(stages, Stages):
@@ -374,22 +398,25 @@ def save_stage_panels(stages: Stages, out_dir) -> list[Path]:
            (stages.gabor_fused_raw[0], "(c) fused, before hysteresis", gray),
            (stages.gabor_fused[0], "(d) fused, after hysteresis", gray)],
           "Fig. 2.12: edge energy at the vertical orientation")
-    prob0 = stages.edge_probability[0]
-    panel("fig2_13_edge_probability.png",
-          [(stages.edge_probability_intensity, "intensity P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
-           (stages.edge_probability_cdm, "colour P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
-           (prob0, "weighted sum", {"cmap": "gray", "vmin": 0, "vmax": 1})],
-          "Fig. 2.13: edge probability at the vertical orientation")
-    panel("fig2_14_edgeflow_edges.png",
-          [(stages.edgeflow_edges, "edge map (propagation: " + (
-              "rows, closed form)" if stages.params.edgeflow.propagation == "rows"
-              else f"2-D, {stages.flow_iterations} iterations)"), gray),
-           (_overlay(stages.image, stages.edgeflow_edges), "overlay", {})],
-          "Fig. 2.14: quasi-vertical edges, Modified Edge Flow")
-    panel("fig2_15_gabor_edges.png",
-          [(stages.vertical_energy, "(a) vertical Gabor energy", gray),
-           (stages.gabor_edges, "(b) row-wise local maxima", gray)],
-          "Fig. 2.15: Gabor-based edges")
+    has_flow = stages.edgeflow_edges is not None
+    if has_flow:
+        prob0 = stages.edge_probability[0]
+        panel("fig2_13_edge_probability.png",
+              [(stages.edge_probability_intensity, "intensity P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
+               (stages.edge_probability_cdm, "colour P(s, 0)", {"cmap": "gray", "vmin": 0, "vmax": 1}),
+               (prob0, "weighted sum", {"cmap": "gray", "vmin": 0, "vmax": 1})],
+              "Fig. 2.13: edge probability at the vertical orientation")
+        panel("fig2_14_edgeflow_edges.png",
+              [(stages.edgeflow_edges, "edge map (propagation: " + (
+                  "rows, closed form)" if stages.params.edgeflow.propagation == "rows"
+                  else f"2-D, {stages.flow_iterations} iterations)"), gray),
+               (_overlay(stages.image, stages.edgeflow_edges), "overlay", {})],
+              "Fig. 2.14: quasi-vertical edges, Modified Edge Flow")
+    if stages.gabor_edges is not None:
+        panel("fig2_15_gabor_edges.png",
+              [(stages.vertical_energy, "(a) vertical Gabor energy", gray),
+               (stages.gabor_edges, "(b) row-wise local maxima", gray)],
+              "Fig. 2.15: Gabor-based edges")
     lim_i = float(np.abs(stages.doog_intensity).max()) or 1.0
     lim_c = float(np.abs(stages.doog_cdm).max()) or 1.0
     panel("fig2_17_edge_masks.png",

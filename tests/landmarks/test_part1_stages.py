@@ -79,6 +79,27 @@ def test_params_and_model_are_checked():
     assert not st.edgeflow_edges.any() and not st.gabor_edges.any()
 
 
+def test_only_the_requested_edge_map_is_computed_and_the_rest_is_unchanged(scene, tmp_path):
+    img, model, full = scene
+    gab = compute_stages(img, model, edges=("gabor",))
+    flow = compute_stages(img, model, edges=("edgeflow",))
+    for name in ("edge_probability", "edge_probability_intensity", "edge_probability_cdm", "flow", "flow_stable",
+                 "edgeflow_edges"):
+        assert getattr(gab, name) is None, name
+    assert gab.flow_iterations == 0 and flow.gabor_edges is None
+    assert np.array_equal(gab.gabor_edges, full.gabor_edges) and gab.gabor_edges.any()
+    assert np.array_equal(flow.edgeflow_edges, full.edgeflow_edges) and flow.edgeflow_edges.any()
+    for name in ("intensity", "cdm", "gabor_fused", "mask_intensity", "mask_cdm"):
+        assert np.array_equal(getattr(gab, name), getattr(full, name)), name
+        assert np.array_equal(getattr(flow, name), getattr(full, name)), name
+    names = {f.name for f in save_stage_panels(gab, tmp_path)}
+    assert "fig2_15_gabor_edges.png" in names and "fig2_14_edgeflow_edges.png" not in names, names
+    with pytest.raises(ValueError, match="edges: expected a sequence of names"):
+        compute_stages(img, model, edges="gabor")
+    with pytest.raises(ValueError, match="edges: expected a sequence of names"):
+        compute_stages(img, model, edges=("canny",))
+
+
 @pytest.mark.skipif(not CHERRY.is_dir(), reason="../shared/data/cherry not available")
 def test_cherry_photo_edges_follow_the_annotated_trunk():
     import cv2

@@ -117,6 +117,10 @@ def test_grouping_steps_are_kept(image):
     assert len(s.linked) >= len(s.continuity) >= 1
     assert len(s.symmetric) >= len(s.trunks)
     assert set(s.timings) >= {"edges_ms", "linking_ms", "total_ms"}
+    assert s.stages.edgeflow_edges is None, "the gabor method should not compute the edge flow"
+    full = run_detector(image, method="gabor", params=DetectorParams(), all_stages=True)
+    assert full.stages.edgeflow_edges is not None and full.stages.gabor_edges is not None
+    assert [t.to_dict() for t in full.trunks] == [t.to_dict() for t in s.trunks]
 
 
 def test_eval_detector_cli_on_a_photo_folder(tmp_path, image, capsys):
