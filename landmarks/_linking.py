@@ -7,10 +7,10 @@ coordinates (u, v) (OpenCV convention: u to the right, v down), ordered from its
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 __all__ = [
     "LinkingParams",
@@ -24,8 +24,6 @@ __all__ = [
     "row_table",
 ]
 
-_EIGHT = np.ones((3, 3), dtype=bool)
-_EIGHT_U8 = np.ones((3, 3), dtype=np.uint8)
 _add_reduce = np.add.reduce
 
 
@@ -94,9 +92,10 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
 
     Notes
     -----
-    0. If ``params.bridge_gap`` > 0, gaps of up to that many rows are closed and the map thinned.
-    1. Eight-connected neighbours are counted for every edge pixel (one 3x3 convolution);
-       a junction is a pixel with three or more neighbours. (The thesis writes "two or more",
+    0. If ``params.bridge_gap`` > 0, gaps of up to that many rows are closed and the map thinned
+       (Zhang-Suen, as ``landmarks._edgeflow.thin``).
+    1. Eight-connected neighbours are counted for every edge pixel; a junction is a pixel with
+       three or more neighbours. (The thesis writes "two or more",
        but a pixel in the middle of a chain has two; three is the count at which a chain forks.)
     2. Junction pixels are removed and the remaining pixels are labelled in 8-connectivity:
        every label is a simple branch.
@@ -109,6 +108,12 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
        quasi-vertical edges (row-wise maxima), so row order is the chain order; it avoids a
        per-pixel Python walk and keeps linking vectorised.
 
+    Everything runs on the list of edge pixels (a few percent of the image) with a table of each
+    pixel's eight neighbours: the thinning passes, the neighbour counts, the 8-connected labels
+    (``scipy.sparse.csgraph``, numbered in raster order of each component's first pixel, as
+    ``scipy.ndimage.label`` numbers them, which fixes the order of the contours) and the
+    junction-branch contacts of all junctions at once.
+
     References
     ----------
     Ali (2010), section 2.7.1, figure 2.20.
@@ -117,26 +122,24 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     e = _check_edge_map(edges)
     if not e.any():
         return []
+    H, W = e.shape
     if p.bridge_gap > 0:  # addition to 2.7.1: close short vertical gaps, then thin back to 1 px
         import cv2
-
-        from landmarks._edgeflow import thin
 
         k = np.ones((2 * p.bridge_gap + 1, p.bridge_width), np.uint8)
         closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
                                   borderValue=0).astype(bool)
-        e = thin(closed | e)
-    import cv2
-
-    e8 = e.astype(np.uint8)
-    ev, eu = np.nonzero(e8)  # every edge pixel, in raster order
-    # eight-neighbour count + 1 (the pixel itself) of every pixel: one 3x3 box sum (exact in uint8)
-    nb = cv2.filter2D(e8, -1, _EIGHT_U8, borderType=cv2.BORDER_CONSTANT)[ev, eu] - np.uint8(1)
-    is_j = nb >= 3  # junction pixels
-    cv_lab, remap, n = _raster_labels(e8, ~is_j, ev, eu)  # simple branches, 1..n in raster order
+        ev, eu = _pixels(closed | e)
+        alive = _thin_pixels(_neighbours(ev, eu, H, W))  # = landmarks._edgeflow.thin of the map
+        ev, eu = ev[alive], eu[alive]
+    else:
+        ev, eu = _pixels(e)  # every edge pixel, in raster order
+    nbr = _neighbours(ev, eu, H, W)  # (8, N) index of each pixel's neighbour, -1 where there is none
+    has = nbr >= 0
+    is_j = has.sum(axis=0) >= 3  # junction pixels: three or more eight-neighbours
+    lab, n = _component_labels(nbr, ~is_j)  # simple branches, 1..n in raster order (0 at junctions)
     if n == 0:
         return []
-    lab = remap[cv_lab[ev, eu]]  # label of every edge pixel (0 at junctions)
     sizes = np.bincount(lab, minlength=n + 1)
     parent = np.arange(n + 1)
 
@@ -148,22 +151,16 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
 
     final = lab
     if is_j.any():
-        cv_j, remap_j, nj = _raster_labels(e8, is_j, ev, eu)  # junction blobs 1..nj in raster order
-        jv, ju = ev[is_j], eu[is_j]
-        jk = remap_j[cv_j[jv, ju]]
+        jlab, nj = _component_labels(nbr, is_j)  # junction blobs 1..nj in raster order
+        jpix = np.flatnonzero(is_j)
+        jk = jlab[jpix]
         # (junction blob, branch label) pairs of 8-adjacent pixels, for all blobs at once: the branch
         # labels touching each blob (the blob dilated by one pixel, 3x3)
-        H, W = e.shape
-        pk, pb = [], []
-        for dv in (-1, 0, 1):
-            for du in (-1, 0, 1):
-                v, u = jv + dv, ju + du
-                ok = (v >= 0) & (v < H) & (u >= 0) & (u < W)
-                bl = remap[cv_lab[v[ok], u[ok]]]
-                t = bl > 0
-                pk.append(jk[ok][t])
-                pb.append(bl[t].astype(np.int64))
-        pk, pb = np.concatenate(pk), np.concatenate(pb)
+        nj_idx = nbr[:, jpix]  # (8, J)
+        bl = np.where(nj_idx >= 0, lab[np.maximum(nj_idx, 0)], 0)
+        t = bl > 0
+        pk = np.broadcast_to(jk, bl.shape)[t].astype(np.int64)
+        pb = bl[t].astype(np.int64)
         key = np.unique(pk * (n + 1) + pb)  # each (blob, label) once, ordered by blob then label
         pk, pb = key // (n + 1), key % (n + 1)
         # per blob: labels by decreasing size, ties by increasing label (a stable sort of the sorted
@@ -183,8 +180,8 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
                 if r2 != root:
                     parent[r2] = root
             blob_root[k] = root  # junction pixels join the kept chain
-        final = lab.astype(np.int64)
-        final[is_j] = blob_root[jk]
+        final = lab.copy()
+        final[jpix] = blob_root[jk]
     # resolve labels through the union-find (every label to its root)
     roots = parent
     while True:
@@ -204,24 +201,87 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     return np.split(pts, np.flatnonzero(np.diff(labs)) + 1)
 
 
-def _raster_labels(e8: np.ndarray, sel: np.ndarray, ev: np.ndarray, eu: np.ndarray):
-    """8-connected components of the edge pixels ``(ev, eu)[sel]`` (raster order), numbered 1..n in
-    the raster order of each component's first pixel (the numbering of ``scipy.ndimage.label``).
+# neighbour k of a pixel at (v + _DV[k], u + _DU[k]): bit k of the Zhang-Suen code of
+# landmarks._edgeflow (P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW)
+_DV = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
+_DU = np.array([0, 1, 1, 1, 0, -1, -1, -1])
 
-    Returns OpenCV's (H, W) int32 label image, ``remap`` (OpenCV label -> that number; 0 -> 0) and n."""
-    import cv2
 
-    img = np.zeros_like(e8)
-    img[ev[sel], eu[sel]] = 1
-    n, lab = cv2.connectedComponents(img, connectivity=8, ltype=cv2.CV_32S)
-    n -= 1
-    if n <= 0:
-        return lab, np.zeros(1, np.int64), 0
-    seq = lab[ev[sel], eu[sel]]  # OpenCV's labels in raster order of the pixels
-    _, first = np.unique(seq, return_index=True)  # first pixel of labels 1..n (sorted by label)
-    remap = np.zeros(n + 1, np.int64)
-    remap[1 + np.argsort(first, kind="stable")] = np.arange(1, n + 1)  # rank by first pixel
-    return lab, remap, n
+def _pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the True pixels of a 2-D bool map, in raster order (np.nonzero)."""
+    v, u = np.divmod(np.flatnonzero(mask.ravel()), mask.shape[1])
+    return v, u
+
+
+_BUFFERS = threading.local()  # per thread: an index image of each size, all -1 between calls
+
+
+def _neighbours(v: np.ndarray, u: np.ndarray, H: int, W: int) -> np.ndarray:
+    """(8, N) int: for each pixel (v, u) the index of its neighbour k in the list, -1 if not a pixel."""
+    bufs = getattr(_BUFFERS, "idx", None)
+    if bufs is None:
+        bufs = _BUFFERS.idx = {}
+    idx = bufs.get((H, W))
+    if idx is None:
+        if len(bufs) >= 8:
+            bufs.clear()
+        idx = bufs[(H, W)] = np.full((H + 2, W + 2), -1, np.int32)  # one pixel of padding: no bounds checks
+    idx[v + 1, u + 1] = np.arange(v.size, dtype=np.int32)
+    try:
+        return idx[v[None, :] + 1 + _DV[:, None], u[None, :] + 1 + _DU[:, None]].astype(np.int64)
+    finally:
+        idx[v + 1, u + 1] = -1  # back to all -1 for the next call
+
+
+def _thin_pixels(nbr: np.ndarray, max_iterations: int = 50) -> np.ndarray:
+    """Zhang-Suen thinning of a pixel set given its neighbour table (:func:`_neighbours`): True
+    for the pixels that remain. The same passes as ``landmarks._edgeflow.thin`` (its lookup tables;
+    a pixel's code is the sum of 2^k over its remaining neighbours k), evaluated on the set's pixels
+    instead of the whole image."""
+    from landmarks._edgeflow import _LUT1, _LUT2
+
+    has = nbr >= 0
+    nid = np.maximum(nbr, 0)
+    weight = (1 << np.arange(8))[:, None]
+    alive = np.ones(nbr.shape[1], bool)
+    for _ in range(max_iterations):
+        changed = False
+        for lut in (_LUT1, _LUT2):
+            code = ((alive[nid] & has) * weight).sum(axis=0)
+            rem = lut[code] & alive
+            if rem.any():
+                alive &= ~rem
+                changed = True
+        if not changed:
+            break
+    return alive
+
+
+def _component_labels(nbr: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, int]:
+    """8-connected components of the selected pixels (``sel``, a mask over the pixel list of the
+    neighbour table ``nbr``): labels 1..n numbered in the raster order of each component's first
+    pixel (the numbering of ``scipy.ndimage.label``), 0 for pixels not selected; and n."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    N = sel.size
+    pos = np.cumsum(sel) - 1  # index of a selected pixel among the selected ones
+    m = int(sel.sum())
+    out = np.zeros(N, np.int64)
+    if m == 0:
+        return out, 0
+    src, dst = [], []
+    for k in (2, 3, 4, 5):  # E, SE, S, SW: every adjacency once
+        j = nbr[k]
+        ok = sel & (j >= 0)
+        ok[ok] = sel[j[ok]]
+        src.append(pos[ok])
+        dst.append(pos[j[ok]])
+    src, dst = np.concatenate(src), np.concatenate(dst)
+    g = coo_matrix((np.ones(src.size, np.int8), (src, dst)), shape=(m, m)).tocsr()
+    n, lab = connected_components(g, directed=False)  # labels by the smallest node of each component
+    out[sel] = lab + 1
+    return out, int(n)
 
 
 def tls_direction(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
