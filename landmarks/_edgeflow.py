@@ -10,6 +10,7 @@ opposite sides; thinned to a binary edge map.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -161,7 +162,7 @@ def edge_probabilities(maps, weights, n_orientations: int = 4, sigma: float = 1.
     return p
 
 
-def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
+def flow_field(probabilities: np.ndarray, energies: np.ndarray, rows: tuple[int, int] | None = None) -> np.ndarray:
     """Edge flow vector F(s) from probabilities (Eq. 2.23) and energies (Eq. 2.24).
 
     Parameters
@@ -170,11 +171,15 @@ def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
         ``(2K, H, W)`` P(s, theta_i), theta_i = i pi / K.
     energies : numpy.ndarray
         ``(K, H, W)`` non-negative edge energies E(s, theta_n), n < K; E(s, theta + pi) = E(s, theta).
+    rows : (int, int), optional
+        Compute only rows r0 .. r1 - 1 (the field is per pixel: the same values as those rows of
+        the whole field).
 
     Returns
     -------
     numpy.ndarray
-        ``(H, W)`` complex64: real part = u component, imaginary part = v component (v down).
+        ``(H, W)`` (or ``(r1 - r0, W)``) complex64: real part = u component, imaginary part = v
+        component (v down).
 
     Notes
     -----
@@ -189,6 +194,10 @@ def flow_field(probabilities: np.ndarray, energies: np.ndarray) -> np.ndarray:
                          f"{probabilities.shape} and {energies.shape}.")
     p = np.ascontiguousarray(probabilities, dtype=np.float32)
     e = np.ascontiguousarray(energies, dtype=np.float32)
+    if rows is not None:  # row blocks of each orientation's (contiguous) map: views, no copies
+        r0, r1 = rows
+        p = [p[n][r0:r1] for n in range(k2)]
+        e = [e[n][r0:r1] for n in range(k)]
     # Eq. 2.23: S_i = sum_{k<K} P(theta_{i+k}); with P(theta + pi) = 1 - P(theta):
     # S_{i+1} = S_i - P_i + P_{i+K} = S_i + 1 - 2 P_i and S_{i+K} = K - S_i, so only S_0..S_{K-1}
     # are needed; the best start is i or i + K, whichever of S_i and K - S_i is larger.
@@ -356,8 +365,13 @@ def flow_boundaries(flow: np.ndarray, max_gap: int = 1, min_strength: float = 0.
     are not detected (section 2.4.2, change 4).
     """
     fx = np.ascontiguousarray(flow.real, dtype=np.float32)
+    return _mark_boundaries(fx.shape, [boundary_candidates(fx, max_gap)], min_strength, min_strength_ratio)
+
+
+def boundary_candidates(fx: np.ndarray, max_gap: int = 1, row_offset: int = 0):
+    """The meetings of :func:`flow_boundaries` in a block of rows of F_x (each row on its own):
+    rows (plus ``row_offset``), columns of the marked pixel and strengths |F_x(left)| + |F_x(right)|."""
     h, w = fx.shape
-    out = np.zeros((h, w), bool)
     pos = fx > 0
     zero_run = np.ones((h, w), bool)  # pixels between u and u + g + 1 all zero so far
     cand_v, cand_u, cand_s = [], [], []
@@ -370,7 +384,7 @@ def flow_boundaries(flow: np.ndarray, max_gap: int = 1, min_strength: float = 0.
         cond = pos[:, :w - span] & (right < 0) & zero_run[:, :w - span]
         vv, uu = np.nonzero(cond)
         lv, rv = left[vv, uu], right[vv, uu]
-        cand_v.append(vv)
+        cand_v.append(vv + row_offset)
         cand_u.append(np.where(-rv > lv, uu + span, uu))
         cand_s.append(lv - rv)  # |F_x(left)| + |F_x(right)|
         if g < max_gap:  # extend the zero run: pixel u + span must be zero for larger gaps
@@ -378,8 +392,18 @@ def flow_boundaries(flow: np.ndarray, max_gap: int = 1, min_strength: float = 0.
             zr[:, :w - span] = zero_run[:, :w - span] & (right == 0)
             zero_run = zr
     if not cand_v:
+        return None
+    return np.concatenate(cand_v), np.concatenate(cand_u), np.concatenate(cand_s)
+
+
+def _mark_boundaries(shape, parts, min_strength: float, min_strength_ratio: float) -> np.ndarray:
+    """The boundary map from the meetings of all row blocks (:func:`boundary_candidates`): the
+    strength threshold uses the 99th percentile over all of them, so it does not depend on the blocks."""
+    out = np.zeros(shape, bool)
+    parts = [q for q in parts if q is not None]
+    if not parts:
         return out
-    vv, uu, st = np.concatenate(cand_v), np.concatenate(cand_u), np.concatenate(cand_s)
+    vv, uu, st = (np.concatenate([q[i] for q in parts]) for i in range(3))
     if st.size == 0:
         return out
     thr = min_strength
@@ -425,21 +449,74 @@ def thin(mask: np.ndarray, max_iterations: int = 50) -> np.ndarray:
     -------
     numpy.ndarray
         ``(H, W)`` bool skeleton.
+
+    Notes
+    -----
+    Each sub-iteration removes, at once, the pixels whose neighbour code (P2 = N bit 0, ..., P9 = NW
+    bit 7) its lookup table marks; passes repeat until one changes nothing. Evaluated on the list of
+    the map's pixels with a table of each pixel's eight neighbours (:func:`thin_pixels`), not on the
+    whole image: the maps are a few percent full.
     """
-    m = np.ascontiguousarray(mask, dtype=np.uint8)
-    if not m.any():
-        return m.astype(bool)
+    m = np.asarray(mask, dtype=bool)
+    out = np.zeros(m.shape, bool)
+    v, u = pixel_list(m)
+    if v.size == 0:
+        return out
+    alive = thin_pixels(neighbour_table(v, u, *m.shape), max_iterations)
+    out[v[alive], u[alive]] = True
+    return out
+
+
+# neighbour k of a pixel at (v + _DV[k], u + _DU[k]) is bit k of the Zhang-Suen code
+# (P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW; the weights of _ZS_KERNEL)
+_DV = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
+_DU = np.array([0, 1, 1, 1, 0, -1, -1, -1])
+_BUFFERS = threading.local()  # per thread: an index image of each size, all -1 between calls
+
+
+def pixel_list(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the True pixels of a 2-D bool map, in raster order (as np.nonzero)."""
+    v, u = np.divmod(np.flatnonzero(mask.ravel()), mask.shape[1])
+    return v, u
+
+
+def neighbour_table(v: np.ndarray, u: np.ndarray, H: int, W: int) -> np.ndarray:
+    """(8, N) int64: for each pixel (v, u) of a list the index of its neighbour k in the list, -1 if
+    that neighbour is not in the list (or outside the H x W image)."""
+    bufs = getattr(_BUFFERS, "idx", None)
+    if bufs is None:
+        bufs = _BUFFERS.idx = {}
+    idx = bufs.get((H, W))
+    if idx is None:
+        if len(bufs) >= 8:
+            bufs.clear()
+        idx = bufs[(H, W)] = np.full((H + 2, W + 2), -1, np.int32)  # one pixel of padding: no bounds checks
+    idx[v + 1, u + 1] = np.arange(v.size, dtype=np.int32)
+    try:
+        return idx[v[None, :] + 1 + _DV[:, None], u[None, :] + 1 + _DU[:, None]].astype(np.int64)
+    finally:
+        idx[v + 1, u + 1] = -1  # back to all -1 for the next call
+
+
+def thin_pixels(nbr: np.ndarray, max_iterations: int = 50) -> np.ndarray:
+    """Zhang-Suen thinning of a pixel set given its :func:`neighbour_table`: True for the pixels
+    that remain (the passes of :func:`thin`; a pixel's code is the sum of 2^k over its remaining
+    neighbours k)."""
+    has = nbr >= 0
+    nid = np.maximum(nbr, 0)
+    weight = (1 << np.arange(8))[:, None]
+    alive = np.ones(nbr.shape[1], bool)
     for _ in range(max_iterations):
         changed = False
-        for lut in (_LUT1_U8, _LUT2_U8):
-            code = cv2.filter2D(m, cv2.CV_8U, _ZS_KERNEL, borderType=cv2.BORDER_CONSTANT)  # neighbour bits
-            rem = cv2.LUT(code, lut) & m
+        for lut in (_LUT1, _LUT2):
+            code = ((alive[nid] & has) * weight).sum(axis=0)
+            rem = lut[code] & alive
             if rem.any():
-                m &= 1 - rem
+                alive &= ~rem
                 changed = True
         if not changed:
             break
-    return m.astype(bool)
+    return alive
 
 
 def modified_edge_flow(intensity: np.ndarray, cdm: np.ndarray, energies: np.ndarray,
@@ -504,33 +581,56 @@ def edge_flow_probabilities(intensity: np.ndarray, cdm: np.ndarray, n_orientatio
     dict
         ``probability`` ((2K, H, W) combined, Eq. 2.22), ``probability_intensity`` and
         ``probability_cdm`` (P(s, 0) of each map, (H, W), for Figure 2.13).
+
+    Notes
+    -----
+    The two maps' terms are computed by :func:`edge_flow_probability_terms` one after the other
+    (the intensity term first, the colour term added to it), so that they can run at different
+    times of a pipeline with the same result.
+    """
+    part = edge_flow_probability_terms(intensity, None, n_orientations, params)
+    return edge_flow_probability_terms(cdm, part, n_orientations, params)
+
+
+def edge_flow_probability_terms(image_map: np.ndarray, part: dict | None, n_orientations: int = 4,
+                                params: EdgeFlowParams = EdgeFlowParams()) -> dict:
+    """One map's term of Eq. 2.22 (Eq. 2.18-2.20 on the smoothed map).
+
+    ``part`` None: ``image_map`` is the intensity, and the result holds w_I P_I(s, theta) for
+    theta < pi (not yet a probability: call again with the colour distance map). ``part`` the
+    result of that first call: ``image_map`` is the colour distance map, its term w_C P_C is added
+    and P(theta + pi) = 1 - P(theta) completes the dict of :func:`edge_flow_probabilities`.
     """
     k = n_orientations
     offs = direction_offsets(k, params.offset)
     r = max(max(abs(du), abs(dv)) for du, dv in offs)
     eps = np.float32(1e-9)
-    h, w = intensity.shape
-    prob = np.empty((2 * k, h, w), np.float32)
-    p0 = []
-    for a, (mp, wa) in enumerate(((intensity, 1.0 - params.weight_cdm), (cdm, params.weight_cdm))):
-        sm = cv2.GaussianBlur(mp, (0, 0), params.sigma, borderType=cv2.BORDER_REPLICATE)  # I_sigma
-        pad = cv2.copyMakeBorder(sm, r, r, r, r, cv2.BORDER_REPLICATE)
-        for i in range(k):
-            (du1, dv1), (du2, dv2) = offs[i], offs[i + k]
-            e1 = cv2.absdiff(pad[r + dv1:r + dv1 + h, r + du1:r + du1 + w], sm)  # Eq. 2.18, theta
-            e2 = cv2.absdiff(pad[r + dv2:r + dv2 + h, r + du2:r + du2 + w], sm)  # theta + pi
-            tot = cv2.add(e1, e2)
-            tot += eps
-            pa = cv2.divide(e1 + np.float32(0.5) * eps, tot)  # Eq. 2.20 (1/2 where both vanish)
-            if i == 0:
-                p0.append(pa.copy())
-            if a == 0:
-                prob[i] = pa
-                prob[i] *= np.float32(wa)
-            else:
-                cv2.scaleAdd(pa, float(wa), prob[i], dst=prob[i])  # Eq. 2.22: P = sum_a w(a) P_a
+    h, w = image_map.shape
+    first = part is None
+    wa = (1.0 - params.weight_cdm) if first else params.weight_cdm
+    prob = np.empty((2 * k, h, w), np.float32) if first else part["probability"]
+    mp = image_map
+    sm = cv2.GaussianBlur(mp, (0, 0), params.sigma, borderType=cv2.BORDER_REPLICATE)  # I_sigma
+    pad = cv2.copyMakeBorder(sm, r, r, r, r, cv2.BORDER_REPLICATE)
+    p0 = None
+    for i in range(k):
+        (du1, dv1), (du2, dv2) = offs[i], offs[i + k]
+        e1 = cv2.absdiff(pad[r + dv1:r + dv1 + h, r + du1:r + du1 + w], sm)  # Eq. 2.18, theta
+        e2 = cv2.absdiff(pad[r + dv2:r + dv2 + h, r + du2:r + du2 + w], sm)  # theta + pi
+        tot = cv2.add(e1, e2)
+        tot += eps
+        pa = cv2.divide(e1 + np.float32(0.5) * eps, tot)  # Eq. 2.20 (1/2 where both vanish)
+        if i == 0:
+            p0 = pa.copy()
+        if first:
+            prob[i] = pa
+            prob[i] *= np.float32(wa)
+        else:
+            cv2.scaleAdd(pa, float(wa), prob[i], dst=prob[i])  # Eq. 2.22: P = sum_a w(a) P_a
+    if first:
+        return {"probability": prob, "probability_intensity": p0}
     prob[k:] = np.float32(1.0) - prob[:k]  # P(theta + pi) = 1 - P(theta) for each map and the sum
-    return {"probability": prob, "probability_intensity": p0[0], "probability_cdm": p0[1]}
+    return {"probability": prob, "probability_intensity": part["probability_intensity"], "probability_cdm": p0}
 
 
 def edge_flow_from_probabilities(probability: np.ndarray, energies: np.ndarray,
@@ -543,10 +643,32 @@ def edge_flow_from_probabilities(probability: np.ndarray, energies: np.ndarray,
         ``edges`` ((H, W) bool, thinned), ``flow`` (initial F, Eq. 2.24), ``flow_stable`` and
         ``iterations``.
     """
-    f0 = flow_field(probability, energies)  # Eq. 2.23-2.24
     if params.propagation == "2d":
+        f0 = flow_field(probability, energies)  # Eq. 2.23-2.24
         fs, its = propagate_flow(f0, params.max_iterations)
-    else:
-        fs, its = propagate_rows(f0), 1
-    edges = thin(flow_boundaries(fs, params.max_gap, params.min_strength, params.min_strength_ratio))
-    return {"edges": edges, "flow": f0, "flow_stable": fs, "iterations": its}
+        edges = thin(flow_boundaries(fs, params.max_gap, params.min_strength, params.min_strength_ratio))
+        return {"edges": edges, "flow": f0, "flow_stable": fs, "iterations": its}
+    return edge_flow_join([edge_flow_part(probability, energies, params, (0, probability.shape[1]))], params)
+
+
+def edge_flow_part(probability: np.ndarray, energies: np.ndarray, params: EdgeFlowParams,
+                   rows: tuple[int, int]) -> tuple:
+    """Steps 2.2-3 of :func:`edge_flow_from_probabilities` (``propagation="rows"``) for the rows
+    r0 .. r1 - 1: every step works row by row, so blocks of rows can be computed on different
+    threads and put together by :func:`edge_flow_join` with the same result as the whole image."""
+    if params.propagation != "rows":
+        raise ValueError(f"edge_flow_part: needs propagation='rows', got {params.propagation!r}")
+    f0 = flow_field(probability, energies, rows=rows)  # Eq. 2.23-2.24
+    fs = propagate_rows(f0)
+    cand = boundary_candidates(np.ascontiguousarray(fs.real, dtype=np.float32), params.max_gap, row_offset=rows[0])
+    return rows, f0, fs, cand
+
+
+def edge_flow_join(parts: list, params: EdgeFlowParams) -> dict:
+    """The result of :func:`edge_flow_from_probabilities` from the :func:`edge_flow_part` of
+    consecutive row blocks covering the image (in order): flows stacked, boundaries thresholded over
+    all blocks, thinned."""
+    f0 = np.concatenate([q[1] for q in parts]) if len(parts) > 1 else parts[0][1]
+    fs = np.concatenate([q[2] for q in parts]) if len(parts) > 1 else parts[0][2]
+    b = _mark_boundaries(f0.shape, [q[3] for q in parts], params.min_strength, params.min_strength_ratio)
+    return {"edges": thin(b), "flow": f0, "flow_stable": fs, "iterations": 1}

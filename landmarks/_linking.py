@@ -7,7 +7,6 @@ coordinates (u, v) (OpenCV convention: u to the right, v down), ordered from its
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,6 +121,8 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     e = _check_edge_map(edges)
     if not e.any():
         return []
+    from landmarks._edgeflow import neighbour_table, pixel_list, thin_pixels
+
     H, W = e.shape
     if p.bridge_gap > 0:  # addition to 2.7.1: close short vertical gaps, then thin back to 1 px
         import cv2
@@ -129,12 +130,12 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
         k = np.ones((2 * p.bridge_gap + 1, p.bridge_width), np.uint8)
         closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
                                   borderValue=0).astype(bool)
-        ev, eu = _pixels(closed | e)
-        alive = _thin_pixels(_neighbours(ev, eu, H, W))  # = landmarks._edgeflow.thin of the map
+        ev, eu = pixel_list(closed | e)
+        alive = thin_pixels(neighbour_table(ev, eu, H, W))  # = landmarks._edgeflow.thin of the map
         ev, eu = ev[alive], eu[alive]
     else:
-        ev, eu = _pixels(e)  # every edge pixel, in raster order
-    nbr = _neighbours(ev, eu, H, W)  # (8, N) index of each pixel's neighbour, -1 where there is none
+        ev, eu = pixel_list(e)  # every edge pixel, in raster order
+    nbr = neighbour_table(ev, eu, H, W)  # (8, N) index of each pixel's neighbour, -1 where there is none
     has = nbr >= 0
     is_j = has.sum(axis=0) >= 3  # junction pixels: three or more eight-neighbours
     lab, n = _component_labels(nbr, ~is_j)  # simple branches, 1..n in raster order (0 at junctions)
@@ -199,62 +200,6 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     if pts.shape[0] == 0:
         return []
     return np.split(pts, np.flatnonzero(np.diff(labs)) + 1)
-
-
-# neighbour k of a pixel at (v + _DV[k], u + _DU[k]): bit k of the Zhang-Suen code of
-# landmarks._edgeflow (P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW)
-_DV = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
-_DU = np.array([0, 1, 1, 1, 0, -1, -1, -1])
-
-
-def _pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of the True pixels of a 2-D bool map, in raster order (np.nonzero)."""
-    v, u = np.divmod(np.flatnonzero(mask.ravel()), mask.shape[1])
-    return v, u
-
-
-_BUFFERS = threading.local()  # per thread: an index image of each size, all -1 between calls
-
-
-def _neighbours(v: np.ndarray, u: np.ndarray, H: int, W: int) -> np.ndarray:
-    """(8, N) int: for each pixel (v, u) the index of its neighbour k in the list, -1 if not a pixel."""
-    bufs = getattr(_BUFFERS, "idx", None)
-    if bufs is None:
-        bufs = _BUFFERS.idx = {}
-    idx = bufs.get((H, W))
-    if idx is None:
-        if len(bufs) >= 8:
-            bufs.clear()
-        idx = bufs[(H, W)] = np.full((H + 2, W + 2), -1, np.int32)  # one pixel of padding: no bounds checks
-    idx[v + 1, u + 1] = np.arange(v.size, dtype=np.int32)
-    try:
-        return idx[v[None, :] + 1 + _DV[:, None], u[None, :] + 1 + _DU[:, None]].astype(np.int64)
-    finally:
-        idx[v + 1, u + 1] = -1  # back to all -1 for the next call
-
-
-def _thin_pixels(nbr: np.ndarray, max_iterations: int = 50) -> np.ndarray:
-    """Zhang-Suen thinning of a pixel set given its neighbour table (:func:`_neighbours`): True
-    for the pixels that remain. The same passes as ``landmarks._edgeflow.thin`` (its lookup tables;
-    a pixel's code is the sum of 2^k over its remaining neighbours k), evaluated on the set's pixels
-    instead of the whole image."""
-    from landmarks._edgeflow import _LUT1, _LUT2
-
-    has = nbr >= 0
-    nid = np.maximum(nbr, 0)
-    weight = (1 << np.arange(8))[:, None]
-    alive = np.ones(nbr.shape[1], bool)
-    for _ in range(max_iterations):
-        changed = False
-        for lut in (_LUT1, _LUT2):
-            code = ((alive[nid] & has) * weight).sum(axis=0)
-            rem = lut[code] & alive
-            if rem.any():
-                alive &= ~rem
-                changed = True
-        if not changed:
-            break
-    return alive
 
 
 def _component_labels(nbr: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, int]:

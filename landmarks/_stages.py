@@ -3,7 +3,9 @@ image, with per-stage timings, and PNG panels of them like the thesis's figures 
 
 from __future__ import annotations
 
+import math
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -14,7 +16,8 @@ import numpy as np
 
 from ._color import CDMParams, ColorModel, _cdm_checked
 from ._diffusion import DiffusionParams, anisotropic_diffusion
-from ._edgeflow import EdgeFlowParams, edge_flow_from_probabilities, edge_flow_probabilities
+from ._edgeflow import (EdgeFlowParams, edge_flow_from_probabilities, edge_flow_join, edge_flow_part,
+                        edge_flow_probability_terms)
 from ._gabor import EdgeEnergyParams, edge_energies, hysteresis_energy, odd_gabor_kernel
 from ._gabor_edges import GaborEdgeParams, gabor_vertical_edges
 from ._regional import EdgeMaskParams, edge_classification_mask, horizontal_doog
@@ -142,10 +145,14 @@ class Stages:
     doog_intensity, doog_cdm : (H, W) float32 horizontal DooG responses (Figure 2.17).
     mask_intensity, mask_cdm : (H, W) int8 labels +1 / -1 / 0 (2.6.1, Figure 2.18).
     timings : dict of str to float, milliseconds per stage and ``total`` (wall clock of the whole
-        call). Stages run on two threads overlap: ``cdm`` overlaps ``intensity``,
+        call). Stages run on two threads overlap: ``cdm`` overlaps ``intensity``, the intensity
+        mask and the intensity term of ``edgeflow_probabilities``; the colour term of
         ``edgeflow_probabilities`` overlaps ``gabor`` (which includes the hysteresis, split over
         both threads) and ``masks`` overlaps ``edgeflow``, so the parts sum to more than ``total``;
-        ``edgeflow`` is the rest of the edge flow (Eq. 2.23-2.24, propagation, boundaries, thinning).
+        ``edgeflow`` is the rest of the edge flow (Eq. 2.23-2.24, propagation, boundaries, thinning)
+        on the main thread, the upper half of the rows and the join; with ``propagation="rows"`` the
+        second thread computes the lower rows after the colour edge mask, inside ``masks`` (which
+        also holds the intensity edge mask, computed while the colour distance map is made).
         ``cpu_main`` and ``cpu_side`` are the CPU times of the two threads and ``cpu_critical_path``
         the sum over the three parallel phases of the busier thread's CPU time: the wall time the
         call would take on two otherwise idle cores (the machine being shared makes wall times noisy).
@@ -182,6 +189,16 @@ class Stages:
 
 
 EDGE_MAPS = ("edgeflow", "gabor")
+_FLOW_MAIN_SHARE = 0.5  # rows of the edge flow on the main thread (the other one computes a mask first)
+_FLOW_ROW_STEP = 8
+
+
+def _flow_split_row(h: int, w: int) -> int:
+    """First row of the second thread's block of the edge flow: about _FLOW_MAIN_SHARE of the rows,
+    rounded so that the upper block holds a multiple of 64 pixels (both blocks then split OpenCV's
+    and numpy's SIMD loops at the same pixels as the whole image does)."""
+    step = max(64 // math.gcd(w, 64), _FLOW_ROW_STEP)
+    return int(min(max(round(h * _FLOW_MAIN_SHARE / step) * step, step), h - 1))
 
 
 def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
@@ -245,67 +262,97 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
         return r, (time.perf_counter() - ts) * 1e3, (time.thread_time() - cs) * 1e3
 
     pool = _pool()
+    k = params.energy.gabor.n_orientations
     # Phase 1. The intensity image and the colour distance map are independent: two threads (numpy
-    # and OpenCV release the GIL), one per core of the target machine.
+    # and OpenCV release the GIL), one per core of the target machine. The colour distance map takes
+    # longer, so this thread goes on with what needs only the intensity: its edge mask and its
+    # term of the edge-flow probabilities.
     fut = pool.submit(_run, _cdm_checked, rgb, model, params.cdm)
-    inten, t["intensity"], cpu_main["maps"] = _run(_intensity_checked, rgb, params.intensity)
+    inten, t["intensity"], cpu_i = _run(_intensity_checked, rgb, params.intensity)
+    c1 = time.thread_time()
+    (mi, ri), t["masks"], _ = _run(edge_classification_mask, inten, params.masks, True)
+    pr_i, t_pi, _ = _run(edge_flow_probability_terms, inten, None, k, params.edgeflow) if want_flow else (None, 0.0, 0.0)
+    cpu_main["maps"] = cpu_i + (time.thread_time() - c1) * 1e3
     cdm, t["cdm"], cpu_side["maps"] = fut.result()
     t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]
 
-    # Phase 2. Gabor energies here; edge-flow probabilities (they need only the two maps) and half
-    # of the orientations' hysteresis on the second thread.
-    fut_p = pool.submit(_run, edge_flow_probabilities, inten, cdm, params.energy.gabor.n_orientations,
-                        params.edgeflow) if want_flow else None
+    # Phase 2. Gabor energies here; the colour term of the edge-flow probabilities and the
+    # hysteresis of some orientations on the second thread.
     t1, c1 = time.perf_counter(), time.thread_time()
-    en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False, return_signed=False)
-    k = en["fused_raw"].shape[0]
-    fused = np.empty_like(en["fused_raw"])
-    split = k // 2
+    fused_raw: list = [None]
+    fused = None
+    done = threading.Event()
+    split = k // 2 if want_flow else 1  # orientations whose hysteresis runs on this thread
+
+    def _side_energy():
+        pr_ = edge_flow_probability_terms(cdm, pr_i, k, params.edgeflow) if want_flow else None
+        done.wait()  # the energies come from the main thread
+        _hyst(split, k)
+        return pr_
 
     def _hyst(lo, hi):
         for n in range(lo, hi):
-            fused[n] = hysteresis_energy(en["fused_raw"][n], params.energy.hysteresis)  # 2.3.2 step 4
+            fused[n] = hysteresis_energy(fused_raw[0][n], params.energy.hysteresis)  # 2.3.2 step 4
 
-    fut_h = pool.submit(_run, _hyst, split, k)
+    fut_p = pool.submit(_run, _side_energy)
+    try:
+        en = edge_energies(inten, cdm, params.energy, apply_hysteresis=False, return_signed=False)
+        fused_raw[0] = en["fused_raw"]
+        fused = np.empty_like(en["fused_raw"])
+    finally:
+        done.set()
     _hyst(0, split)
-    _, _, cpu_h = fut_h.result()
+    pr, t_pc, cpu_side["energy"] = fut_p.result()
+    t["edgeflow_probabilities"] = t_pi + t_pc  # both terms; the second one's wall time includes the side hysteresis
     en["fused"] = fused
     t["gabor"] = (time.perf_counter() - t1) * 1e3
     cpu_main["energy"] = (time.thread_time() - c1) * 1e3
-    if want_flow:
-        pr, t["edgeflow_probabilities"], cpu_p = fut_p.result()
-    else:
-        pr, t["edgeflow_probabilities"], cpu_p = None, 0.0, 0.0
-    cpu_side["energy"] = cpu_p + cpu_h
 
-    # Phase 3. The rest of the edge flow here, the edge masks on the second thread.
-    def _masks():
-        mi_, ri_ = edge_classification_mask(inten, params.masks, return_response=True)
-        mc_, rc_ = edge_classification_mask(cdm, params.masks, return_response=True)
-        return mi_, ri_, mc_, rc_
+    # Phase 3. The edge flow with propagation "rows" works row by row: this thread takes the upper
+    # rows, the second one the colour edge mask and then the lower rows (the same result as the
+    # whole image, see edge_flow_part).
+    h = inten.shape[0]
+    split_flow = want_flow and params.edgeflow.propagation == "rows" and h >= 2 * _FLOW_ROW_STEP
+    r_split = _flow_split_row(h, inten.shape[1]) if split_flow else h
 
-    fut_m = pool.submit(_run, _masks)
+    def _side_work():
+        m = edge_classification_mask(cdm, params.masks, return_response=True)
+        part = edge_flow_part(pr["probability"], en["fused"], params.edgeflow, (r_split, h)) if split_flow else None
+        return m, part
+
+    fut_m = pool.submit(_run, _side_work)
     t1, c1 = time.perf_counter(), time.thread_time()
-    if want_flow:
+    if split_flow:
+        top = edge_flow_part(pr["probability"], en["fused"], params.edgeflow, (0, r_split))
+    elif want_flow:
         ef = edge_flow_from_probabilities(pr["probability"], en["fused"], params.edgeflow)
         ef.update(pr)
     else:
         ef = dict.fromkeys(("probability", "probability_intensity", "probability_cdm", "flow", "flow_stable",
                             "edges"))
         ef["iterations"] = 0
-    t["edgeflow"] = (time.perf_counter() - t1) * 1e3
+    t_flow = (time.perf_counter() - t1) * 1e3
     vert = en["fused"][0]
     t1 = time.perf_counter()
     gedges = gabor_vertical_edges(vert, params.gabor_edges) if want_gabor else None
     t["gabor_edges"] = (time.perf_counter() - t1) * 1e3
+    ((mc, rc), bottom), t_side, cpu_side["edges"] = fut_m.result()
+    t["masks"] += t_side
+    if split_flow:
+        t1 = time.perf_counter()
+        ef = edge_flow_join([top, bottom], params.edgeflow)
+        ef.update(pr)
+        t_flow += (time.perf_counter() - t1) * 1e3
+    t["edgeflow"] = t_flow
     cpu_main["edges"] = (time.thread_time() - c1) * 1e3
-    (mi, ri, mc, rc), t["masks"], cpu_side["edges"] = fut_m.result()
     t["total"] = (time.perf_counter() - t0) * 1e3
     t["cpu_main"] = sum(cpu_main.values())
     t["cpu_side"] = sum(cpu_side.values())
     # what the wall time would be with two idle cores: each phase lasts as long as its busier thread
     t["cpu_critical_path"] = sum(max(cpu_main.get(ph, 0.0), cpu_side.get(ph, 0.0))
                                  for ph in ("validate", "maps", "energy", "edges"))
+    for ph in ("maps", "energy", "edges"):  # per phase, for balancing the two threads
+        t[f"cpu_{ph}_main"], t[f"cpu_{ph}_side"] = cpu_main.get(ph, 0.0), cpu_side.get(ph, 0.0)
 
     return Stages(image=rgb, intensity=inten, cdm=cdm, gabor_intensity=en["intensity"], gabor_cdm=en["cdm"],
                   gabor_fused_raw=en["fused_raw"], gabor_fused=en["fused"], vertical_energy=vert,
