@@ -67,6 +67,9 @@ def _auto_kappa(u: np.ndarray, q: float) -> float:
     return k if k > 1e-6 else 1e-3
 
 
+_STRIP_ROWS = 64  # rows per strip of anisotropic_diffusion
+
+
 def anisotropic_diffusion(image_map: np.ndarray, params: DiffusionParams = DiffusionParams()) -> np.ndarray:
     """Smooth a single-channel map with Perona-Malik anisotropic diffusion.
 
@@ -105,31 +108,53 @@ def anisotropic_diffusion(image_map: np.ndarray, params: DiffusionParams = Diffu
     a = np.float32(1.0 / (lam * kappa * kappa))
     b = np.float32(1.0 / lam)
     h, w = u.shape
-    dx = np.empty((h, w - 1), np.float32)  # I(u+1) - I(u): flux between horizontal neighbours
-    dy = np.empty((h - 1, w), np.float32)
-    cx = np.empty_like(dx)
-    cy = np.empty_like(dy)
     quadratic = params.conduction == "quadratic"
+    R = _STRIP_ROWS
+    dx = np.empty((R, w - 1), np.float32)  # I(u+1) - I(u): flux between horizontal neighbours
+    cx = np.empty_like(dx)
+    dy = np.empty((R, w), np.float32)
+    cy = np.empty_like(dy)
+    prev = np.empty(w, np.float32)  # the last vertical flux of the strip above
+
+    def flux(d, c):
+        np.multiply(d, d, out=c)
+        if quadratic:
+            # lambda * g * nabla I with g = 1 / (1 + (|nabla I| / K)^2), [56] Eq. (13):
+            # = nabla I / (1 / lambda + nabla I^2 / (lambda K^2))
+            c *= a
+            c += b
+            np.divide(d, c, out=c)
+        else:
+            # lambda * exp(-(|nabla I| / K)^2) * nabla I, [56] Eq. (12)
+            c *= np.float32(-lam * a)
+            np.exp(c, out=c)
+            c *= d
+            c *= np.float32(lam)
+
     for _ in range(params.iterations):
-        np.subtract(u[:, 1:], u[:, :-1], out=dx)
-        np.subtract(u[1:, :], u[:-1, :], out=dy)
-        for d, c in ((dx, cx), (dy, cy)):
-            np.multiply(d, d, out=c)
-            if quadratic:
-                # lambda * g * nabla I with g = 1 / (1 + (|nabla I| / K)^2), [56] Eq. (13):
-                # = nabla I / (1 / lambda + nabla I^2 / (lambda K^2))
-                c *= a
-                c += b
-                np.divide(d, c, out=c)
-            else:
-                # lambda * exp(-(|nabla I| / K)^2) * nabla I, [56] Eq. (12)
-                c *= np.float32(-lam * a)
-                np.exp(c, out=c)
-                c *= d
-                c *= np.float32(lam)
-        # I += lambda * (c_E nabla_E + c_W nabla_W + c_S nabla_S + c_N nabla_N); zero flux at borders
-        u[:, :-1] += cx
-        u[:, 1:] -= cx
-        u[:-1, :] += cy
-        u[1:, :] -= cy
+        # strips of R rows (the temporaries stay in the cache): fluxes from the values before this
+        # iteration, then I += lambda (c_E nabla_E + c_W nabla_W + c_S nabla_S + c_N nabla_N) in that
+        # order for every pixel; zero flux at the borders
+        for r0 in range(0, h, R):
+            r1 = min(r0 + R, h)
+            n = r1 - r0
+            ny = min(r1, h - 1) - r0  # vertical fluxes between rows r0 + i and r0 + i + 1, i < ny
+            if w > 1:
+                np.subtract(u[r0:r1, 1:], u[r0:r1, :-1], out=dx[:n])
+                flux(dx[:n], cx[:n])
+            if ny > 0:
+                np.subtract(u[r0 + 1:r0 + 1 + ny], u[r0:r0 + ny], out=dy[:ny])
+                flux(dy[:ny], cy[:ny])
+            blk = u[r0:r1]
+            if w > 1:
+                blk[:, :-1] += cx[:n]
+                blk[:, 1:] -= cx[:n]
+            if ny > 0:
+                blk[:ny] += cy[:ny]
+            if r0 > 0:
+                blk[0] -= prev
+            if n > 1:
+                blk[1:n] -= cy[:n - 1]
+            if ny > 0:
+                prev[:] = cy[ny - 1]
     return u
