@@ -31,9 +31,11 @@ base (2.7.5.4) and with the base refinement (``landmarks._base``), per run:
 Compare: the detector at another commit (``git archive`` of its ``landmarks/`` into a temporary
 directory, imported as ``landmarks_ref``) against the working tree, on the same frames in one
 process, old and new alternated frame by frame: the trunk lists must be equal (every field of every
-trunk within --tol), and the median wall time per frame (whole detector and grouping alone) and the
-thread CPU time of each version are printed with their ratio (the machine is shared: only the ratio
-within one run means something):
+trunk within --tol), and the median wall time per frame (whole detector and grouping alone), the
+calling thread's CPU time and the CPU critical path (part 1's ``cpu_critical_path``, the busier of
+its two threads per phase, plus the calling thread's CPU time outside part 1: the time on two idle
+cores) of each version are printed with their ratio (the machine is shared: only the ratio within
+one run means something):
 
     .venv/bin/python benchmarks/bench_detector.py compare --ref COMMIT --runs RUN[,RUN...] [--frames 12]
         [--methods edgeflow,gabor,asmar] [--tol 1e-9]
@@ -330,7 +332,11 @@ def compare(args) -> int:
                     s = fn(f, method=m)
                     cpu = (time.thread_time() - c0) * 1e3
                     out[who] = s
-                    res[m][who].append((s.timings["total_ms"], s.timings["total_ms"] - s.timings["edges_ms"], cpu))
+                    # two idle cores: part 1's critical path (its busier thread per phase) + the rest of
+                    # this thread's CPU time (grouping, resizing); asmar has no part 1 stages
+                    st = s.stages.timings if s.stages is not None else {"cpu_critical_path": 0.0, "cpu_main": 0.0}
+                    est = st["cpu_critical_path"] + cpu - st["cpu_main"]
+                    res[m][who].append((s.timings["total_ms"], s.timings["total_ms"] - s.timings["edges_ms"], cpu, est))
                 if not _same_trunks(out["old"].trunks, out["new"].trunks, args.tol):
                     res[m]["diff"].append(f"{name}#{i}")
         load1 = os.getloadavg()
@@ -342,10 +348,10 @@ def compare(args) -> int:
         mo, mn = np.median(o, axis=0), np.median(n, axis=0)
         d = res[m]["diff"]
         bad += len(d)
-        print(f"  {m:9s} total {mo[0]:6.1f} -> {mn[0]:6.1f} ms ({mn[0] / mo[0]:.2f}x), grouping {mo[1]:6.1f} -> "
-              f"{mn[1]:6.1f} ms ({mn[1] / mo[1]:.2f}x), main-thread CPU {mo[2]:6.1f} -> {mn[2]:6.1f} ms "
-              f"({mn[2] / mo[2]:.2f}x); trunk lists differ in {len(d)} of {len(o)} frames"
-              + (f": {', '.join(d[:12])}" if d else ""))
+        print(f"  {m:9s} wall total {mo[0]:6.1f} -> {mn[0]:6.1f} ms ({mn[0] / mo[0]:.2f}x), grouping {mo[1]:6.1f} -> "
+              f"{mn[1]:6.1f} ms ({mn[1] / mo[1]:.2f}x); main-thread CPU {mo[2]:6.1f} -> {mn[2]:6.1f} ms "
+              f"({mn[2] / mo[2]:.2f}x); CPU critical path {mo[3]:6.1f} -> {mn[3]:6.1f} ms ({mn[3] / mo[3]:.2f}x); "
+              f"trunk lists differ in {len(d)} of {len(o)} frames" + (f": {', '.join(d[:12])}" if d else ""))
     return 1 if bad else 0
 
 
