@@ -808,8 +808,8 @@ class Associator:
         Notes
         -----
         1. A: landmarks promoted within ``window_steps``; B: landmarks not associated for more than
-           ``old_steps`` and last associated before the first sighting of any landmark of A (a tree cannot
-           be two landmarks seen at the same time). Positions from the back end (``map_landmarks``),
+           ``old_steps``; a pair (A_i, B_j) only when B_j was last associated before A_i's first sighting
+           (a tree cannot be two landmarks seen at the same time). Positions from the back end (``map_landmarks``),
            covariances those of the promotion (the triangulation relative to the pose then: local).
         2. :func:`slam._loop_closure.register_landmarks` with search radius ``search_radius_m`` +
            ``search_pose_sigmas`` x sqrt(largest eigenvalue of the pose's x-y covariance).
@@ -819,7 +819,7 @@ class Associator:
         A = [lid for lid, s in self._promoted.items() if step - s <= lc.window_steps and lid not in self.merged]
         if len(A) < lc.min_pairs:
             return []
-        first = min(self._first_seen[lid] for lid in A)
+        first = max(self._first_seen[lid] for lid in A)
         Aset = set(A)
         B = [lid for lid, s in self._last_seen.items()
              if lid not in Aset and lid not in self.merged and step - s > lc.old_steps and s < first]
@@ -834,8 +834,10 @@ class Associator:
         if lc.search_pose_sigmas > 0:
             radius += lc.search_pose_sigmas * math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_pose[:2, :2]))), 0.0))
         cov = lambda ids: np.array([self._local_cov.get(lid, np.zeros((2, 2))) for lid in ids])
+        allowed = (np.array([self._first_seen[lid] for lid in A])[:, None]
+                   > np.array([self._last_seen[lid] for lid in B])[None, :])    # never seen at the same time
         reg = register_landmarks(np.array([xy[lid] for lid in A]), cov(A), np.array([xy[lid] for lid in B]),
-                                 cov(B), lc, search_radius_m=radius)
+                                 cov(B), lc, search_radius_m=radius, allowed=allowed)
         self.registrations += 1
         self.last_registration = reg
         if not reg.accepted:

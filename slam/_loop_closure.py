@@ -46,8 +46,8 @@ class LoopClosureParams:
     min_pairs : int
         Fewest pairs an accepted registration has (3: two points fix an SE(2) transform, the third tests it).
     ambiguity_margin : int
-        The best hypothesis must have at least this many more pairs than the best one with a different
-        transform (``distinct_shift_m``, ``distinct_rotation_rad``).
+        The best hypothesis must have at least this many more pairs than the best alternative (a different
+        transform, ``distinct_shift_m`` / ``distinct_rotation_rad``, sharing at most one of its pairs).
     distinct_shift_m : float
         Two transforms are different when they move the centroid of the best hypothesis's A points more
         than this apart, metres...
@@ -126,7 +126,7 @@ class Registration:
     chi2 : float
         Sum of the squared Mahalanobis residuals at the fit (dof 2n - 3).
     n_second : int
-        Pairs of the best hypothesis with a different transform (0: none).
+        Pairs of the best alternative (a different transform, at most one pair shared; 0: none).
     reason : str
         Why it was refused ("" when accepted).
     """
@@ -220,7 +220,7 @@ def _max_cliques(adj, n, budget):
 
 
 def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = LoopClosureParams(),
-                       search_radius_m: float | None = None) -> Registration:
+                       search_radius_m: float | None = None, allowed=None) -> Registration:
     """Find the largest one-to-one pairing of landmark sets A and B consistent with one rigid SE(2) transform.
 
     Parameters
@@ -236,6 +236,8 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
     params : LoopClosureParams
     search_radius_m : float, optional
         Overrides ``params.search_radius_m``: pair (i, j) only when |A_i - B_j| <= this.
+    allowed : array_like of bool, shape (n_a, n_b), optional
+        Pairs that may be made at all (e.g. False where A_i and B_j were seen at the same time: two trees).
 
     Returns
     -------
@@ -244,7 +246,7 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
 
     Notes
     -----
-    1. Candidate pairs: (i, j) with |A_i - B_j| <= the search radius; every covariance gets
+    1. Candidate pairs: (i, j) with |A_i - B_j| <= the search radius (and ``allowed``); every covariance gets
        ``sigma_floor_m``^2 I.
     2. Compatibility graph: pairs (i, j), (i', j') with i != i', j != j' are compatible when
        |d_A - d_B| <= k sigma_d, d_A = |A_i - A_i'|, d_B = |B_j - B_j'|,
@@ -255,8 +257,10 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
        construction). For each, the weighted SE(2) fit (:func:`fit_se2`, weights 1 / trace S_i) and
        chi2 = sum r_i^T S_i^-1 r_i, r_i = B_j - (R A_i + t), S_i = R P_i R^T + P_j; the pair with the largest
        term is dropped until chi2 <= chi2_p(2n - 3) (or fewer than 2 pairs are left).
-    4. Best: most pairs, then smallest chi2. Second: most pairs among the hypotheses whose transform differs
-       (``distinct_shift_m`` at the best's A centroid, or ``distinct_rotation_rad``). Cliques are fitted
+    4. Best: most pairs, then smallest chi2. Second: most pairs among the alternatives, the hypotheses that
+       share at most one pair with the best and whose transform differs (``distinct_shift_m`` at the best's
+       A centroid, or ``distinct_rotation_rad``); one that shares more is a variant of the best, not
+       another explanation. Cliques are fitted
        largest first, and the search stops at cliques of n_best - ``ambiguity_margin`` pairs or fewer, or
        when neither they nor the best reach ``min_pairs`` (they cannot change the decision), so
        ``n_second`` is exact only above that.
@@ -274,6 +278,11 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
         raise TypeError(f"params: expected LoopClosureParams, got {type(params).__name__}")
     xy_a, cov_a = _check_set("xy_a", xy_a, cov_a)
     xy_b, cov_b = _check_set("xy_b", xy_b, cov_b)
+    if allowed is not None:
+        allowed = np.asarray(allowed)
+        if allowed.shape != (len(xy_a), len(xy_b)) or allowed.dtype != bool:
+            raise ValueError(f"allowed: expected a boolean array of shape ({len(xy_a)}, {len(xy_b)}), got "
+                             f"{allowed.dtype} of shape {allowed.shape}")
     radius = params.search_radius_m if search_radius_m is None else float(search_radius_m)
     if not (math.isfinite(radius) and radius > 0):
         raise ValueError(f"search_radius_m: expected a finite value > 0, got {search_radius_m}")
@@ -286,7 +295,7 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
     Pb = cov_b + f2 * np.eye(2)
     # 1. candidate pairs within the search radius
     D = np.linalg.norm(xy_a[:, None, :] - xy_b[None, :, :], axis=2)
-    ia, jb = np.nonzero(D <= radius)
+    ia, jb = np.nonzero((D <= radius) & (True if allowed is None else allowed))
     n = len(ia)
     if n < 2:
         none.reason = f"{n} candidate pairs within {radius:.1f} m"
@@ -329,10 +338,12 @@ def register_landmarks(xy_a, cov_a, xy_b, cov_b, params: LoopClosureParams = Loo
     c_a = xy_a[ia[nodes]].mean(axis=0)
     p_best = _rot(theta) @ c_a + t
     n_second = 0
+    best_pairs = {(int(ia[u]), int(jb[u])) for u in nodes}
     for h in hyps[1:]:
         p_h = _rot(h[1]) @ c_a + h[2]
-        if (np.linalg.norm(p_h - p_best) > params.distinct_shift_m
-                or abs(_wrap(h[1] - theta)) > params.distinct_rotation_rad):
+        shared = len(best_pairs & {(int(ia[u]), int(jb[u])) for u in h[0]})
+        if shared <= 1 and (np.linalg.norm(p_h - p_best) > params.distinct_shift_m
+                            or abs(_wrap(h[1] - theta)) > params.distinct_rotation_rad):
             n_second = len(h[0])
             break
     pairs = np.column_stack([ia[nodes], jb[nodes]]).astype(int)

@@ -43,6 +43,13 @@ def test_a_rotated_shifted_noisy_copy_with_outliers_is_found():
     got = {int(i): int(j) for i, j in r.pairs}
     assert got == {i: int(j) for i, j in enumerate(idx)}, f"pairs {got}, expected {dict(enumerate(idx.tolist()))}"
     assert abs(r.theta - theta) < 0.03 and np.linalg.norm(r.t - t) < 0.3, (r.theta, r.t)
+    # pairs that are not allowed (seen at the same time) are not made: forbid one true pair, the best
+    # hypothesis is the five others (5 against an alternative of 4 is below the margin of 2: refused)
+    allowed = np.ones((len(A), len(B)), dtype=bool)
+    allowed[0, idx[0]] = False
+    r2 = register_landmarks(A, _covs(len(A), 0.1), B, _covs(len(B), 0.1), search_radius_m=15.0, allowed=allowed)
+    got2 = {int(i): int(j) for i, j in r2.pairs}
+    assert got2 == {i: int(idx[i]) for i in range(1, 6)}, (r2.reason, got2)
 
 
 def test_a_random_unrelated_set_is_refused():
@@ -85,6 +92,8 @@ def test_bad_input_raises():
         register_landmarks(np.array([[0, 0], [1, np.nan], [2, 2]]), _covs(3, 0.1), B, _covs(4, 0.1))
     with pytest.raises(ValueError, match="search_radius_m: expected a finite value > 0"):
         register_landmarks(A, _covs(3, 0.1), B, _covs(4, 0.1), search_radius_m=-1.0)
+    with pytest.raises(ValueError, match=r"allowed: expected a boolean array of shape \(3, 4\)"):
+        register_landmarks(A, _covs(3, 0.1), B, _covs(4, 0.1), allowed=np.ones((4, 3), dtype=bool))
     with pytest.raises(TypeError, match="params: expected LoopClosureParams"):
         register_landmarks(A, _covs(3, 0.1), B, _covs(4, 0.1), params={"min_pairs": 3})
     with pytest.raises(ValueError, match="LoopClosureParams.min_pairs: expected an integer >= 2"):
