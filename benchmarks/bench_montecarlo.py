@@ -78,12 +78,13 @@ INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_pe
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
 # EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
 CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
-# EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians or the invariant EKF ("inv")
-# (SlamParams.ekf_linearisation);
-# "rel07" the R inflation threshold 0.07 (SlamParams.ekf_max_relative_sigma_fraction)
+# EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians, the invariant EKF ("inv", the
+# default with known association since 2026-12-17) or the standard one ("std") (SlamParams.ekf_linearisation);
+# "rel07" the R inflation threshold 0.07 (SlamParams.ekf_max_relative_sigma_fraction); "lag150" fixed-lag
+# smoothing of the trajectory over 150 steps (SlamParams.ekf_smoother_lag_steps)
 EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation="oc"),
-             "inv": dict(ekf_linearisation="invariant"),
-             "rel07": dict(ekf_max_relative_sigma_fraction=0.07)}
+             "inv": dict(ekf_linearisation="invariant"), "std": dict(ekf_linearisation="standard"),
+             "rel07": dict(ekf_max_relative_sigma_fraction=0.07), "lag150": dict(ekf_smoother_lag_steps=150)}
 
 
 def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False):
@@ -115,7 +116,7 @@ def main(argv=None):
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
                          "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
-                         "'oc', 'inv', 'rel07' (ekf/known/inv) the EKF settings EKF_PARTS; parts combine "
+                         "'oc', 'inv', 'std', 'rel07', 'lag150' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
                          "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))

@@ -176,19 +176,31 @@ class SlamParams:
         park 0.220 / 0.215 / 0.210 / 0.202 / 0.190 m (shipped colour model), 0.220 / 0.229 / 0.236 /
         0.248 / 0.276 m (seeds-1, 4, 5 model); held-out ``park`` seed 2 at 0.5: 0.291 -> 0.318 m. Mixed,
         so off.
-    ekf_linearisation : str
-        EKF: how the filter linearises (:class:`slam._ekf.SlamEKF`, Notes): "standard" (default) F and H
-        at the latest estimates; "fej" first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008);
-        "oc" the standard H projected so that the global translation and rotation stay unobservable
+    ekf_linearisation : str or None
+        EKF: how the filter linearises (:class:`slam._ekf.SlamEKF`, Notes): "standard" F and H at the
+        latest estimates; "fej" first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008); "oc" the
+        standard H projected so that the global translation and rotation stay unobservable
         (observability-constrained EKF, Huang et al. 2010); "invariant" the right-invariant EKF (Barrau
         and Bonnabel 2015: errors in SE_{1+L}(2) coordinates, where the unobservable subspace does not
         depend on the estimate). The last three keep the filter from gaining information about the
-        global heading that the measurements do not carry.
+        global heading that the measurements do not carry. None (default): "invariant" with known
+        association on bearing-only streams, else "standard". Measured on the 2-D Monte Carlo (bearing
+        only, 2026-12-17, tuning seeds 10-39, standard -> invariant): known association mean pose NEES
+        4.54 -> 3.21, mean ATE 1.635 -> 1.459 m; auto 3.223 -> 2.460 m; "fej" diverged (seeds 10-12:
+        20 m), "oc" went overconfident on seeds 14, 22, 24 (NEES 74, 50, 414). Auto keeps "standard"
+        because on the small world of ``tests/slam/test_backends.py`` (seed 1) the invariant EKF's median
+        landmark error was 0.92 m against 0.72 m (seeds 2-4: better, 1.44 / 1.54 / 2.56 -> 1.12 / 1.04 /
+        2.41 m); range-bearing streams keep it because on Victoria Park (known) the ATE against the
+        reference went from 3.52 to 4.49 m (graph error 8.5e4 -> 2.4e3 x the reference's).
     ekf_update_iterations : int
         EKF: linearisations of each update by a sighting with a range (iterated EKF,
         :meth:`slam._ekf.SlamEKF.iterate`; 1: the plain update). Bearing-only sightings keep 1 (iterating
         single bearings diverged, EKF consistency pass); only with ``ekf_linearisation`` "standard" or
         "invariant" (the other two fix their linearisation points).
+    ekf_smoother_lag_steps : int
+        EKF: fixed-lag smoothing of the trajectory over this many frames (:class:`slam._ekf.EkfSlam`,
+        Notes, 6: the pose of each frame is kept in the state as a clone for that many steps, corrected by
+        every later update); 0 (default): the filtered pose of each frame.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -237,8 +249,9 @@ class SlamParams:
     ekf_existence_max_sightings: int = 1000000
     ekf_visible_fraction: float = 0.8
     ekf_range_bias_sigma_m: float | None = None
-    ekf_linearisation: str = "standard"
+    ekf_linearisation: str | None = None
     ekf_update_iterations: int = 1
+    ekf_smoother_lag_steps: int = 0
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -279,6 +292,9 @@ class SlamParams:
         if g is not None and not 0 < g < 1:
             raise ValueError(f"SlamParams.ekf_update_gate_probability: expected None or a probability in (0, 1), "
                              f"got {g}")
+        if int(self.ekf_smoother_lag_steps) < 0:
+            raise ValueError(f"SlamParams.ekf_smoother_lag_steps: expected an integer >= 0, got "
+                             f"{self.ekf_smoother_lag_steps}")
         if self.ekf_max_missed_frames is not None and int(self.ekf_max_missed_frames) < 1:
             raise ValueError(f"SlamParams.ekf_max_missed_frames: expected None or an integer >= 1, got "
                              f"{self.ekf_max_missed_frames}")
@@ -286,8 +302,8 @@ class SlamParams:
         if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
             raise ValueError(f"SlamParams.ekf_range_bias_sigma_m: expected None or a positive number of metres, "
                              f"got {rb}")
-        if self.ekf_linearisation not in ("standard", "fej", "oc", "invariant"):
-            raise ValueError(f"SlamParams.ekf_linearisation: expected 'standard', 'fej', 'oc' or 'invariant', got "
+        if self.ekf_linearisation not in (None, "standard", "fej", "oc", "invariant"):
+            raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard', 'fej', 'oc' or 'invariant', got "
                              f"{self.ekf_linearisation!r}")
         if not 0 < self.ekf_visible_fraction <= 1:
             raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "

@@ -64,6 +64,9 @@ class LoopParams:
         0.089, 0.110 m; 1.0 m: 0.085, 0.072 m on seeds 1 / 3); ``forest`` seeds 1 / 3 (640 frames) 0.80 ->
         1.67 m and 0.37 -> 0.45 m, the revisit closing the loop on both with it (seed 1 without it: not);
         the 320 x 240 test park of ``tests/loop`` 0.144 -> 0.155 m. ``slam=SlamParams()`` is the plain graph.
+        The EKF is the right-invariant one (``ekf_linearisation="invariant"``, 2026-12-17): on cached
+        edgeflow detections of ``park`` (600 frames) its ATE went from 0.222 to 0.219 m (seed 1) and from
+        0.263 to 0.144 m (seed 3, tuning), and from 0.291 to 0.212 m on held-out seed 2.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -92,7 +95,7 @@ class LoopParams:
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
     observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
-    slam: SlamParams = field(default_factory=lambda: SlamParams(range_bias_sigma_m=0.5))
+    slam: SlamParams = field(default_factory=lambda: SlamParams(range_bias_sigma_m=0.5, ekf_linearisation="invariant"))
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4

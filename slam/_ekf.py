@@ -246,13 +246,12 @@ class SlamEKF(ExtendedKalmanFilter):
             self.x[rest, 0] += dx[rest]                               # headings, range biases: additive
             self.x[pos, 0], self.x[pos + 1, 0] = p_new[:, 0], p_new[:, 1]
             d = p_new - p                                             # p+ - p
-            P = self.P                                                # in place (heading rows/columns
-            P_own = P[own, :]                                         # are not changed by A):
-            P[pos, :] -= d[:, 1:2] * P_own                            # A P, A = I + e_p (J d) e_theta^T,
-            P[pos + 1, :] += d[:, 0:1] * P_own                        # J d = (-d_y, d_x)
-            P_own = P[:, own]
-            P[:, pos] -= P_own * d[:, 1][None, :]                     # (A P) A^T
-            P[:, pos + 1] += P_own * d[:, 0][None, :]
+            P = self.P                                                # in place (A leaves the heading
+            for _ in range(2):                                        # rows alone), rows only:
+                P_own = P[own, :]
+                P[pos, :] -= d[:, 1:2] * P_own                        # A P, A = I + e_p (J d) e_theta^T,
+                P[pos + 1, :] += d[:, 0:1] * P_own                    # J d = (-d_y, d_x)
+                P = np.ascontiguousarray(P.T)                         # (A P)^T = P A^T; then A (P A^T)
             self.P = 0.5 * (P + P.T)
             self.N = np.zeros((self.n, 3))                            # the nullspace at the new estimate
             self.N[pos, 0] = self.N[pos + 1, 1] = 1.0                 # translation
@@ -649,7 +648,9 @@ class EkfSlam:
        ATE 197 m against the reference instead of 3.5 m). With ``SlamParams.ekf_update_gate_probability``
        a matched sighting of a landmark with at least ``ekf_gate_min_sightings`` sightings is refused
        when its normalised innovation y^T S^-1 y (S = H P H^T + R from the filter, before the update)
-       exceeds the chi-square quantile: a second, per-update gate after the associator's.
+       exceeds the chi-square quantile: a second, per-update gate after the associator's. With
+       ``SlamParams.ekf_update_iterations`` > 1 the update by a sighting with a range is iterated
+       (:meth:`SlamEKF.iterate`, relinearised about the updated estimate).
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -668,14 +669,24 @@ class EkfSlam:
        ``ekf_existence_max_sightings`` sightings, is deleted: marginalised out of the state (its rows and
        columns of x and P dropped, which is the exact marginal of a Gaussian) and its sightings forgotten.
        The filtered poses keep what it did to them.
+    6. Fixed-lag smoothing (``SlamParams.ekf_smoother_lag_steps`` L > 0): the pose of every frame is cloned
+       into the state after its updates and kept for L steps; the later updates correct the clone through
+       its correlation with the rest of the state (the clone's x and P are those of the smoothed pose
+       given all measurements so far: an augmented-state fixed-lag smoother, exact for the linearised
+       system). A frame's pose in the trajectory is its clone's when it leaves the window (or now, for the
+       last L frames). Costs O((n + 3L)^2) per update.
 
-    The trajectory is the filtered pose of each frame.
+    The trajectory is the filtered pose of each frame (smoothed over L frames with item 6).
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
         self.params = params
         P0 = np.diag(np.square(np.asarray(params.prior_sigmas, dtype=float)))
-        self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0, params.ekf_linearisation)
+        known = params.association.mode == "known"
+        lin = params.ekf_linearisation
+        self.linearisation = lin if lin is not None else (
+            "invariant" if known and not params.use_range else "standard")
+        self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0, self.linearisation)
         ap = params.association
         if ap.max_init_sigma_m > params.ekf_max_init_sigma_m:
             ap = replace(ap, max_init_sigma_m=params.ekf_max_init_sigma_m)
@@ -699,12 +710,12 @@ class EkfSlam:
         self._drop_rangeless = bool(params.use_range and params.ekf_drop_rangeless)
         g = params.ekf_update_gate_probability
         self._update_gate = None if g is None else {1: float(chi2.ppf(g, 1)), 2: float(chi2.ppf(g, 2))}
-        known = params.association.mode == "known"
         W = params.ekf_clone_window_steps
         self._clone_window = int(W) if W is not None else (60 if known else 0)
         f = params.ekf_max_relative_sigma_fraction
         self._max_rel_fraction = float(f) if f is not None else (0.1 if known else math.inf)
-        self._iterations = int(params.ekf_update_iterations) if params.ekf_linearisation in (
+        self._lag = int(params.ekf_smoother_lag_steps)
+        self._iterations = int(params.ekf_update_iterations) if self.linearisation in (
             "standard", "invariant") else 1
 
     def predict(self, odometry, covariance=None) -> None:
@@ -745,7 +756,7 @@ class EkfSlam:
         for r in nl.rays:
             if r.step == self.step:
                 sightings.append((0, r.observation))              # seen from the current pose
-            elif r.step in kf.clones:
+            elif r.step in kf.clones and r.step >= self.step - self._clone_window:
                 sightings.append((kf.clones[r.step], r.observation))
         if self._clone_window > 0 and len({c for c, _ in sightings}) >= 2:
             nis = kf.add_landmark_from_sightings(nl.landmark_id, sightings, self.params.ekf_init_iterations)
@@ -846,10 +857,17 @@ class EkfSlam:
             if self._clone_window > 0 and any(i not in used_now for i in res.pending):
                 kf.add_clone(self.step)                     # sightings held in candidate tracks
             matched |= {nl.landmark_id for nl in res.new_landmarks}
+        if self._lag > 0 and self.step not in self.kf.clones:
+            self.kf.add_clone(self.step)                    # fixed-lag smoothing (Notes, 6)
         if self.params.ekf_max_missed_frames is not None and self.params.association.mode == "auto":
             self._existence(matched)
-        old = [st for st in self.kf.clones if st < self.step - self._clone_window]
+        old = [st for st in self.kf.clones if st < self.step - max(self._clone_window, self._lag)]
         if old:
+            if self._lag > 0:                               # the pose as smoothed until it leaves the window
+                for st in old:
+                    c = self.kf.clones[st]
+                    self._poses[st] = self.kf.x[c:c + 3, 0].copy()
+                    self._pose_covs[st] = self.kf.P[c:c + 3, c:c + 3].copy()
             self.kf.remove_clones(old)                      # marginalised: dropped from x and P
         self._poses[-1] = self.kf.x[:3, 0].copy()
         self._pose_covs[-1] = self.kf.P[:3, :3].copy()
@@ -899,10 +917,15 @@ class EkfSlam:
         return self.kf.x[:3, 0].copy()
 
     def estimate(self, pose_covariances: bool = True) -> Estimate:
-        """Filtered poses of every frame, current landmark means and marginal covariances."""
+        """Filtered poses of every frame (with ``ekf_smoother_lag_steps``: smoothed over that lag, Notes 6),
+        current landmark means and marginal covariances."""
         kf = self.kf
         lms = {lid: (kf.x[c:c + 2, 0].copy(), kf.P[c:c + 2, c:c + 2].copy()) for lid, c in kf.index.items()}
-        return Estimate(np.array(self._poses), lms, np.array(self._pose_covs), dict(self.n_obs))
+        poses, covs = np.array(self._poses), np.array(self._pose_covs)
+        if self._lag > 0:
+            for st, c in kf.clones.items():
+                poses[st], covs[st] = kf.x[c:c + 3, 0], kf.P[c:c + 3, c:c + 3]
+        return Estimate(poses, lms, covs, dict(self.n_obs))
 
     def finalize(self) -> None:
         """Auto association: drop the landmarks with too few sightings or seen from one place only
@@ -913,6 +936,7 @@ class EkfSlam:
         kf = self.kf
         lms = {lid: kf.x[c:c + 2, 0] for lid, c in kf.index.items()}
         sightings = {lid: [(k, o) for k, o, _ in s] for lid, s in self._sightings.items()}
-        for lid in landmarks_to_prune(self.params, np.array(self._poses), lms, sightings, check_residuals=False):
+        poses = self.estimate().poses
+        for lid in landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=False):
             self._delete(lid)
             self.pruned.append(lid)

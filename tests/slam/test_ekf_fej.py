@@ -128,3 +128,85 @@ def test_bad_linearisation_raises():
         SlamParams(ekf_linearisation="first")
     with pytest.raises(ValueError, match="linearisation"):
         SlamEKF(np.zeros(3), np.eye(3), "first")
+
+
+def test_iterated_update_reaches_the_map_estimate():
+    """The iterated update of one range-bearing sighting (``SlamEKF.iterate``) converges to the maximum a
+    posteriori estimate of the columns it involves (minimum of the prior + measurement cost, found here by
+    scipy); the plain update, linearised at a landmark 1 m off, does not."""
+    from scipy.optimize import minimize
+
+    from slam import predict_observation
+
+    def make():
+        kf = SlamEKF(np.zeros(3), np.diag([0.01, 0.01, 0.01]))
+        kf.add_landmark(1, np.array([3.0, 0.5]), np.eye(2))
+        return kf
+
+    tree = np.array([3.6, 1.3])
+    zt, _, _ = predict_observation(np.zeros(3), tree, True)
+    z = zt + np.array([0.002, -0.01])
+    R = np.diag([0.01 ** 2, 0.05 ** 2])
+    cols = np.array([0, 1, 2, 3, 4])
+    kf0 = make()
+    x0, P0 = kf0.x[cols, 0].copy(), kf0.P[np.ix_(cols, cols)].copy()
+    Pi, Ri = np.linalg.inv(P0), np.linalg.inv(R)
+
+    def cost(xc):
+        r = z - predict_observation(xc[:3], xc[3:], True)[0]
+        r[0] = math.atan2(math.sin(r[0]), math.cos(r[0]))
+        d = xc - x0
+        return float(d @ Pi @ d + r @ Ri @ r)
+
+    x_map = minimize(cost, x0, method="BFGS", options={"gtol": 1e-10}).x
+    out = {}
+    for it in (1, 20):
+        kf = make()
+        H = kf.observation_jacobian(cols, True)
+        y, _ = kf.innovation(z, R, H, cols)
+        if it > 1:
+            y, H = kf.iterate(z, y, R, H, cols, it)
+        kf.update_residual(y, R, H, cols)
+        out[it] = float(np.max(np.abs(kf.x[cols, 0] - x_map)))
+    print("max |x - x_MAP|: plain update", out[1], "iterated", out[20])
+    assert out[20] < 1e-4, out
+    assert out[1] > 1e-2, out
+
+
+def test_fixed_lag_smoothing_uses_later_sightings():
+    """``ekf_smoother_lag_steps``: every frame's pose stays in the state as a clone for L steps, so later
+    sightings correct it (range-bearing sightings of the small world, known association). The smoothed poses are never more uncertain than the filtered ones (P_filtered - P_smoothed positive semi-definite), the trajectory is closer to
+    the truth, a pose is frozen once it leaves the window, and the state holds at most L + 1 clones."""
+    from slam import ate_rmse
+
+    w = _world(2)
+    rng = np.random.default_rng(5)
+    frames = []                                  # the world's sightings with ranges (sigma 0.2 m)
+    for k in range(len(w.poses)):
+        frames.append([Observation(o.bearing, o.sigma_bearing,
+                                   float(np.hypot(*(w.trees[o.landmark_id] - w.poses[k][:2])) + rng.normal(0, 0.2)),
+                                   0.2, landmark_id=o.landmark_id) for o in w.observations(k, True)])
+    L = 80                                       # longer than the clone window of known association (60)
+    runs = {}
+    for lag in (0, L):
+        p = _params(w, "standard", 1e-4)
+        b = make_backend("ekf", SlamParams(**{**p.__dict__, "ekf_smoother_lag_steps": lag, "use_range": True}))
+        frozen = None
+        for k in range(len(w.poses)):
+            if k:
+                b.predict(w.odometry[k - 1])
+            b.update(frames[k])
+            assert len(b.kf.clones) <= (L + 1 if lag else 61), (k, len(b.kf.clones))
+            if lag and k == 150:
+                frozen = b.estimate().poses[:150 - L].copy()
+        est = b.estimate()
+        runs[lag] = est
+        if lag:
+            assert np.array_equal(est.poses[:150 - L], frozen), "a pose changed after it left the window"
+    filt, smooth = runs[0], runs[L]
+    worst = min(float(np.min(np.linalg.eigvalsh(a - c))) for a, c in zip(filt.pose_covariances,
+                                                                           smooth.pose_covariances))
+    a0, a1 = ate_rmse(filt.poses, w.poses), ate_rmse(smooth.poses, w.poses)
+    print("ATE filtered", a0, "smoothed", a1, "smallest eigenvalue of P_filtered - P_smoothed", worst)
+    assert worst > -1e-10, worst
+    assert a1 < 0.9 * a0, (a0, a1)
