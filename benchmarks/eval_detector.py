@@ -70,6 +70,8 @@ def main(argv=None) -> int:
     ap.add_argument("--color-model", default=None,
                     help="colour model for the simulator runs (default: packaged); see README")
     ap.add_argument("--cherry-color-model", default=None, help="colour model for the photos (default: packaged)")
+    ap.add_argument("--background-model", default=None,
+                    help="mixture of background colours for DetectorParams.background_model (simulator runs)")
     ap.add_argument("--speed-frames", type=int, default=30)
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     a = ap.parse_args(argv)
@@ -77,6 +79,11 @@ def main(argv=None) -> int:
     from landmarks._color import ColorModel
 
     sim_cm = ColorModel.load(a.color_model) if a.color_model else None
+    det_params = None
+    if a.background_model:
+        from landmarks._detector import DetectorParams
+
+        det_params = DetectorParams(background_model=ColorModel.load(a.background_model))
     photo_cm = ColorModel.load(a.cherry_color_model) if a.cherry_color_model else None
     cache = Path(a.cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -84,7 +91,8 @@ def main(argv=None) -> int:
     for scene in a.scenes.split(","):
         for seed in [int(s) for s in a.seeds.split(",")]:
             d = _run_dir(cache, scene, seed, a.frames)
-            scores = [evaluate_run(d, m, frames=range(0, a.frames, a.step), color_model=sim_cm, progress=True)
+            scores = [evaluate_run(d, m, frames=range(0, a.frames, a.step), color_model=sim_cm,
+                                   detector_params=det_params, progress=True)
                       for m in methods]
             print(f"\n{scene}, seed {seed}, {len(range(0, a.frames, a.step))} frames")
             print(format_table(scores), flush=True)

@@ -115,12 +115,37 @@ def fit_background(a, params, rng) -> int:
     return 0
 
 
+def fit_runs_only(a, params, rng, runs, argv) -> int:
+    """--cherry-pixels 0: a tree model from the runs' trunk pixels alone (one environment's bark, as the
+    thesis fits its GMM to bark samples of the environment it works in)."""
+    from landmarks._color import fit_color_model
+
+    rendered, n_frames, names = _run_pixels(runs, a.every, params)
+    px = rendered[rng.choice(len(rendered), min(a.sim_pixels, len(rendered)), replace=False)]
+    prov = {
+        "description": (
+            f"Fitted on {len(px)} of the {len(rendered)} trunk pixels (masks/ > 0), 5x5 median filtered "
+            f"(section 2.2.1), of {n_frames} frames (every {a.every}th) of simulator runs of tuning seeds "
+            f"only: {', '.join(names)} (no photographs). Detector figures are reported on other seeds. EM "
+            f"from k-means, K by MDL (Eq. 2.6) over 1..{a.max_components}."
+        ),
+        "sources": {"sim_frames": n_frames, "sim_pixels": int(len(rendered)), "sim_runs": names},
+        "tool": "benchmarks/fit_default_color.py",
+        "command": "benchmarks/fit_default_color.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+    }
+    model = fit_color_model(pixels=px, params=params, provenance=prov, progress=True)
+    model.save(a.output)
+    print(f"K = {model.n_components} -> {a.output}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", required=True, help="comma-separated run directories (tuning seeds only)")
     ap.add_argument("--every", type=int, default=4, help="use every N-th frame of each run")
     ap.add_argument("--cherry", default=str(Path(__file__).resolve().parents[2] / "shared" / "data" / "cherry"))
-    ap.add_argument("--cherry-pixels", type=int, default=30000, help="pixels sampled from the photos")
+    ap.add_argument("--cherry-pixels", type=int, default=30000,
+                    help="pixels sampled from the photos (0: the runs' bark alone, no photos)")
     ap.add_argument("--sim-pixels", type=int, default=30000, help="pixels sampled from the renders")
     ap.add_argument("--max-components", type=int, default=8)
     ap.add_argument("--background", action="store_true",
@@ -134,8 +159,10 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     if a.background:
         return fit_background(a, params, rng)
-    cherry, n_photos = _cherry_pixels(Path(a.cherry), params)
     runs = [p for p in a.runs.split(",") if p]
+    if a.cherry_pixels == 0:  # a model of one environment's bark: the runs alone
+        return fit_runs_only(a, params, rng, runs, argv)
+    cherry, n_photos = _cherry_pixels(Path(a.cherry), params)
     rendered, n_frames, names = _run_pixels(runs, a.every, params)
     parts = [x[rng.choice(len(x), min(k, len(x)), replace=False)]
              for x, k in ((cherry, a.cherry_pixels), (rendered, a.sim_pixels))]

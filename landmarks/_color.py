@@ -137,6 +137,42 @@ class ColorModel:
         return _default_model()
 
 
+    @classmethod
+    def for_scene(cls, scene) -> "ColorModel":
+        """The tree colour model of a scene: the packaged model fitted on that environment's bark
+        (``landmarks/data/scene_color_<name>.json``) if there is one, else :meth:`default`.
+
+        Parameters
+        ----------
+        scene : str, dict, object with ``name``, or None
+            A scene name, or a scene as in ``run.json`` (``sim.read_run(...).scene``, a dict with
+            ``"name"``) or a ``scenes.SceneSpec``. None gives the default model.
+
+        Notes
+        -----
+        The thesis fits its GMM (2.2.1) to bark samples of the environment it works in. Packaged:
+        ``lowcontrast`` (reddish bark on moss of the same luminance, which the shipped model, fitted
+        on grey-brown bark, rates as background). The choice is by the scene's name: a user spec
+        that reuses a built-in name gets that scene's model; pass ``color_model=`` to choose
+        another one.
+        """
+        if scene is None:
+            return cls.default()
+        name = scene if isinstance(scene, str) else (scene.get("name") if isinstance(scene, dict)
+                                                     else getattr(scene, "name", None))
+        if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
+            return cls.default()
+        return _scene_model(name) or cls.default()
+
+
+@lru_cache(maxsize=16)
+def _scene_model(name: str) -> "ColorModel | None":
+    f = resources.files("landmarks").joinpath("data", f"scene_color_{name}.json")
+    if not f.is_file():
+        return None
+    return ColorModel.from_dict(json.loads(f.read_text()))
+
+
 @lru_cache(maxsize=1)
 def _default_model() -> ColorModel:
     text = resources.files("landmarks").joinpath("data", _DEFAULT_MODEL).read_text()

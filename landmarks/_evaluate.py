@@ -348,7 +348,9 @@ def evaluate_run(run_dir, method: str = "edgeflow", *, detector_params=None, col
     method : str
         Detector method; the detector is run on every frame unless ``detections_dir`` is given.
     detector_params, color_model
-        Passed to :func:`landmarks.detect_trunks`.
+        Passed to :func:`landmarks.detect_trunks`; ``color_model`` None is
+        ``ColorModel.for_scene(run.scene)`` (the scene's packaged model, ``lowcontrast``, or the
+        shipped default).
     frames : iterable of int, optional
         Frame indices (default all).
     detections_dir : str or Path, optional
@@ -369,6 +371,10 @@ def evaluate_run(run_dir, method: str = "edgeflow", *, detector_params=None, col
     from landmarks._io import read_detections
 
     run = sim.read_run(run_dir)
+    if color_model is None and detections_dir is None:  # the scene's own bark model where one is packaged
+        from landmarks._color import ColorModel
+
+        color_model = ColorModel.for_scene(run.scene)
     idx = list(range(run.n_frames)) if frames is None else list(frames)
     score = DetectorScore(method=method)
     it = idx

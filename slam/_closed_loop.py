@@ -332,6 +332,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         cache is stamped with a hash of the method, the detector parameters, the colour model and the
         run, and emptied when any of them changed.
     color_model : landmarks.ColorModel, optional
+        Default ``landmarks.ColorModel.for_scene(run.scene)``: the scene's packaged model if it has
+        one (``lowcontrast``), else the shipped default.
     progress : bool
         Show a progress bar.
 
@@ -369,6 +371,10 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     from landmarks._evaluate import DetectorScore, evaluate_frame
     from landmarks._io import read_detections, write_detections
 
+    if color_model is None:  # the scene's own bark model where one is packaged, else the default
+        from landmarks import ColorModel
+
+        color_model = ColorModel.for_scene(run.scene)
     total = DetectorScore(method=params.detector)
     ms_list = []
     cache_dir = _open_cache(out_dir, params.detector, color_model, run)

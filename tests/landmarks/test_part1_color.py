@@ -100,6 +100,16 @@ def test_save_load_roundtrip_and_default(tmp_path):
     assert np.all((d.means > 0) & (d.means < 255))
 
 
+def test_scene_models_by_name_and_the_default_elsewhere():
+    default = ColorModel.default()
+    lc = ColorModel.for_scene("lowcontrast")
+    assert lc is not default and "lowcontrast seed 1" in lc.provenance["description"], lc.provenance
+    assert "lowcontrast seed 2" not in lc.provenance["description"]  # held-out seeds stay out
+    assert ColorModel.for_scene({"name": "lowcontrast", "seed": 2}) is lc  # run.json's scene dict
+    for other in ("park", "forest", {"name": "urban"}, None, "../data/default_color_model", {"seed": 1}):
+        assert ColorModel.for_scene(other) is default, other
+
+
 def test_bad_models_and_training_inputs(tmp_path):
     with pytest.raises(ValueError, match="positive definite"):
         ColorModel(np.array([1.0]), np.zeros((1, 3)), -np.eye(3)[None])
