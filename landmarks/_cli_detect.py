@@ -44,7 +44,9 @@ def register(subparsers) -> None:
     e.add_argument("path", metavar="RUN_DIR|PHOTO_DIR")
     e.add_argument("--method", action="append", choices=_METHODS, default=None,
                    help="method to score (repeatable; default all three)")
-    e.add_argument("--color-model", default=None, help="colour model JSON; default: packaged")
+    e.add_argument("--color-model", default=None,
+                   help="colour model JSON; default: the packaged model of the run's scene (ColorModel.for_scene), "
+                        "else the shipped one")
     e.add_argument("--frames", default=None, help="frame range START:STOP[:STEP] of a run (default all)")
     e.add_argument("--limit", type=int, default=None, help="photo folder: score only the first N photos")
     e.add_argument("--detections", default=None,
