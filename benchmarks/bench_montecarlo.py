@@ -30,6 +30,7 @@ from scipy.stats import chi2                                    # noqa: E402
 
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
+from slam._loop_closure import LoopClosureParams                # noqa: E402
 
 
 def limit_ate(w) -> float:
@@ -76,6 +77,9 @@ INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_pe
 # "/jc": joint compatibility (JCBB) against the map, and a loop closure only on two old landmarks at once
 # (AssociationParams.joint_compatibility, revisit_min_pairings); chosen on seeds 0..49 (2026-12-14, session 3)
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
+# "/lc" (gtsam): loop closure by map registration (AssociationParams.loop_closure); search radius 3 m + 3 sigma
+# of the pose (this world's odometry covariance is the true one), 60-step windows (2026-12-17, session 4)
+LC = dict(search_radius_m=3.0, search_pose_sigmas=3.0, window_steps=60, old_steps=60, every_steps=10)
 # EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
 CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 # EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians, the invariant EKF ("inv", the
@@ -87,10 +91,11 @@ EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation=
              "rel07": dict(ekf_max_relative_sigma_fraction=0.07), "lag150": dict(ekf_smoother_lag_steps=150)}
 
 
-def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False):
+def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False, lc=None):
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift,
-                           **(INIT if init else {}), **(JC if jc else {}))
+                           **(INIT if init else {}), **(JC if jc else {}),
+                           **({} if lc is None else {"loop_closure": LoopClosureParams(**lc)}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
                     ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
     b = make_backend(name, sp)
@@ -117,7 +122,8 @@ def main(argv=None):
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
                          "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
                          "'oc', 'inv', 'std', 'rel07', 'lag150' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
-                         "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC)")
+                         "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC); 'lc' (gtsam/auto/lc) the "
+                         "loop closure by map registration LC (gtsam only)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -132,7 +138,7 @@ def main(argv=None):
             for part in extra:
                 kw.update(EKF_PARTS.get(part, {}))
             ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
-                                            jc="jc" in extra)
+                                            jc="jc" in extra, lc=LC if "lc" in extra else None)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
