@@ -161,3 +161,47 @@ def test_flow_field_equals_brute_force_eq_2_23_2_24():
             i = int(np.argmax(sums))
             ref = sum(e[(i + j) % k, v, u] * np.exp(1j * np.pi * (i + j) / k) for j in range(k))  # Eq. 2.24
             assert abs(f[v, u] - ref) < 1e-5, (v, u, f[v, u], ref)
+
+
+def test_edge_flow_in_row_blocks_equals_the_whole_image(bar_stages):
+    from landmarks._edgeflow import edge_flow_join, edge_flow_part
+
+    _, _, st = bar_stages
+    P, E, p = st.edge_probability, st.gabor_fused, EdgeFlowParams()
+    # the whole image, step by step (Eq. 2.23-2.24, propagation along rows, boundaries, thinning)
+    f0 = flow_field(P, E)
+    fs = propagate_rows(f0)
+    edges = thin(flow_boundaries(fs, p.max_gap, p.min_strength, p.min_strength_ratio))
+    assert edges.any()
+    for cuts in ([0, H], [0, 64, H], [0, 37, 101, H]):
+        parts = [edge_flow_part(P, E, p, (a, b)) for a, b in zip(cuts[:-1], cuts[1:])]
+        out = edge_flow_join(parts, p)
+        assert np.array_equal(out["flow"], f0) and np.array_equal(out["flow_stable"], fs), cuts
+        assert np.array_equal(out["edges"], edges), (cuts, int((out["edges"] != edges).sum()))
+    assert np.array_equal(st.edgeflow_edges, edges)  # compute_stages splits the rows over two threads
+    with pytest.raises(ValueError, match="propagation='rows'"):
+        edge_flow_part(P, E, EdgeFlowParams(propagation="2d"), (0, H))
+
+
+def test_thinning_on_the_pixel_list_equals_the_image_passes():
+    from landmarks._edgeflow import _LUT1_U8, _LUT2_U8, _ZS_KERNEL
+
+    def reference(mask):  # Zhang-Suen on the whole image: neighbour codes by one correlation per pass
+        m = mask.astype(np.uint8)
+        for _ in range(50):
+            changed = False
+            for lut in (_LUT1_U8, _LUT2_U8):
+                code = cv2.filter2D(m, cv2.CV_8U, _ZS_KERNEL, borderType=cv2.BORDER_CONSTANT)
+                rem = cv2.LUT(code, lut) & m
+                if rem.any():
+                    m &= 1 - rem
+                    changed = True
+            if not changed:
+                break
+        return m.astype(bool)
+
+    rng = np.random.default_rng(4)
+    masks = [rng.random((40, 50)) < d for d in (0.05, 0.3, 0.6)] + [np.ones((12, 9), bool), np.zeros((5, 5), bool)]
+    for m in masks:
+        got, want = thin(m), reference(m)
+        assert np.array_equal(got, want), (int(m.sum()), int((got != want).sum()))

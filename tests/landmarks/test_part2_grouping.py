@@ -510,3 +510,67 @@ def test_base_retraction_moves_a_base_that_ran_past_the_foot_back_up_only_when_a
     (e,) = extend_bases([t], cdm, inten, BaseParams(retract=0.5))
     assert abs(e.base[1] - 150) <= 1, f"base row {e.base[1]}, expected 150 (the foot) within 1 px"
     assert e.left[-1, 1] <= 151 and e.right[-1, 1] <= 151, f"sides end at {e.left[-1, 1]}, {e.right[-1, 1]}"
+
+
+def _reference_linking(e: np.ndarray, min_length: int) -> list:
+    """Section 2.7.1 written plainly on the whole image (scipy.ndimage): junctions (>= 3 neighbours)
+    removed, branches labelled, at each junction blob (in label order) the two longest touching
+    branches joined through it, contours as pixel lists in row order, short ones dropped."""
+    from scipy import ndimage
+
+    eight = np.ones((3, 3), bool)
+    nb = ndimage.convolve(e.astype(np.uint8), eight.astype(np.uint8), mode="constant") - 1
+    junction = e & (nb >= 3)
+    lab, n = ndimage.label(e & ~junction, structure=eight)
+    if n == 0:
+        return []
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    parent = list(range(n + 1))
+
+    def find(a):
+        while parent[a] != a:
+            a = parent[a]
+        return a
+
+    jlab, nj = ndimage.label(junction, structure=eight)
+    final = lab.copy()
+    for k in range(1, nj + 1):
+        blob = jlab == k
+        touching = np.unique(lab[ndimage.binary_dilation(blob, structure=eight)])
+        touching = touching[touching > 0]
+        if touching.size == 0:
+            continue
+        order = touching[np.argsort(-sizes[touching], kind="stable")]
+        root = find(int(order[0]))
+        if order.size >= 2 and find(int(order[1])) != root:
+            parent[find(int(order[1]))] = root
+        final[blob] = root
+    final = np.array([find(i) for i in range(n + 1)])[final]
+    final[~e] = 0
+    out = []
+    for k in np.unique(final[final > 0]):
+        vv, uu = np.nonzero(final == k)
+        if vv.size >= min_length:
+            out.append(np.column_stack([uu, vv]).astype(float))
+    return out
+
+
+@pytest.mark.parametrize("density", [0.04, 0.12, 0.3])
+def test_linking_equals_the_plain_whole_image_algorithm_on_random_maps(density):
+    from landmarks._edgeflow import thin
+
+    rng = np.random.default_rng(int(density * 100))
+    e = rng.random((70, 90)) < density
+    e[:, 20] = True  # a long vertical chain crossing the clutter
+    for params, ref_map in ((LinkingParams(bridge_gap=0), e), (LinkingParams(), None)):
+        if ref_map is None:  # the default closes 2-row gaps and thins first
+            import cv2
+
+            k = np.ones((2 * params.bridge_gap + 1, params.bridge_width), np.uint8)
+            closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
+                                      borderValue=0).astype(bool)
+            ref_map = thin(closed | e)
+        got, want = link_edges(e, params), _reference_linking(ref_map, params.min_length)
+        assert len(got) == len(want), (params, len(got), len(want))
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w), (params, g[:3], w[:3])
