@@ -271,7 +271,9 @@ def compute_stages(image: np.ndarray, color_model: ColorModel | None = None,
     inten, t["intensity"], cpu_i = _run(_intensity_checked, rgb, params.intensity)
     c1 = time.thread_time()
     (mi, ri), t["masks"], _ = _run(edge_classification_mask, inten, params.masks, True)
-    pr_i, t_pi, _ = _run(edge_flow_probability_terms, inten, None, k, params.edgeflow) if want_flow else (None, 0.0, 0.0)
+    pr_i, t_pi = None, 0.0
+    if want_flow:
+        pr_i, t_pi, _ = _run(edge_flow_probability_terms, inten, None, k, params.edgeflow)
     cpu_main["maps"] = cpu_i + (time.thread_time() - c1) * 1e3
     cdm, t["cdm"], cpu_side["maps"] = fut.result()
     t["intensity+cdm (parallel)"] = (time.perf_counter() - t0) * 1e3 - t["validate"]

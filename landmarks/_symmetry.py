@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity, _sorted_unique
+from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity
 from landmarks._linking import end_direction, end_directions, row_table
 
 __all__ = [
