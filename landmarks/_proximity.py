@@ -14,7 +14,7 @@ from landmarks._continuity import (
     _band_stats,
     _band_stats_batch,
     _label_map,
-    _polarity,
+    _polarities,
 )
 from landmarks._linking import contour_length, end_direction, sample_rows
 
@@ -288,8 +288,8 @@ def group_proximity(
         return list(contours)
     labelmap = _label_map(contours, cdm.shape) if p.verify else None
     table = TABLE_2_4_TEXT if p.table == "text" else TABLE_2_4
-    pol_i = [_polarity(c, mask_intensity) for c in contours]
-    pol_c = [_polarity(c, mask_cdm) for c in contours]
+    pol_i = _polarities(contours, mask_intensity)  # _polarity of each contour, batched
+    pol_c = _polarities(contours, mask_cdm)
     # proximity (figure 2.29) of every candidate pair first; then the weak / strong tests of all
     # contours taking part in a close pair, in one batch (a pure function of the contour)
     close = [(i, j) for i, j in zip(ii.tolist(), jj.tolist())

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarity
+from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarities, _polarity
 from landmarks._linking import end_direction, end_directions, row_table
 
 __all__ = [
@@ -746,6 +746,11 @@ def group_symmetry(
     if p.use_color and cdm is not None and cand.size:
         frac = _color_fractions(ii[cand], jj[cand], mb["r0"][cand], mb["r1"][cand], table, cdm,
                                 p.color_threshold)
+    if p.use_masks and cand.size:  # every polarity the loop asks for, batched (the same values)
+        ks = np.unique(np.concatenate([ii[cand], jj[cand]])).tolist()
+        for mask in (mask_intensity, mask_cdm):
+            for k, r in zip(ks, _polarities([contours[k] for k in ks], mask)):
+                pols[(k, id(mask))] = r
     for t, q in enumerate(cand.tolist()):
         i, j = int(ii[q]), int(jj[q])
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
