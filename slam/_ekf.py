@@ -53,7 +53,9 @@ class SlamEKF(ExtendedKalmanFilter):
     Parameters
     ----------
     pose0 : array_like, shape (3,)
+        Initial robot pose (x m, y m, theta rad).
     P0 : array_like, shape (3, 3)
+        Its covariance.
     linearisation : str
         "standard": F and H at the latest estimates; "fej": first-estimates Jacobians; "oc": H at the
         latest estimates made observability-constrained; "invariant": the right-invariant EKF (Notes).
