@@ -21,6 +21,9 @@ def register(subparsers) -> None:
     p.add_argument("--data", default=None, help="victoria_park.txt (default: gtsam's copy)")
     p.add_argument("--cache", default=None, help="cache directory of the reference (default ~/.cache/trunkslam)")
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch LM step")
+    p.add_argument("--loop-closure", action="store_true",
+                   help="gtsam, auto association: add the loop closure by map registration "
+                        "(slam.LoopClosureParams; opt-in, see the README's loop-closure pass)")
     p.add_argument("--odometry-cov-scale", type=float, default=None,
                    help="multiply the file's odometry covariances (default 100 for ekf, whose filter "
                         "diverges with the file's overconfident odometry; 1 for gtsam, the reference's graph)")
@@ -38,9 +41,13 @@ def _victoria(args) -> int:
     from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
                                 run_victoria, victoria_params)
 
+    if args.loop_closure and (args.backend != "gtsam" or args.association != "auto"):
+        raise ValueError(f"--loop-closure: only with --backend gtsam --association auto, got --backend "
+                         f"{args.backend} --association {args.association}")
     data = load_victoria(args.data)
     ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
-    params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch)
+    params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch,
+                             loop_closure=args.loop_closure)
     scale = args.odometry_cov_scale
     if scale is None:
         scale = 100.0 if args.backend == "ekf" else 1.0
