@@ -24,13 +24,17 @@ def register(subparsers) -> None:
                    help="base-point noise sigma the back ends assume (px); with the oracle also the noise added")
     p.add_argument("--oracle-dropout", type=float, default=0.0, help="oracle: probability of missing a trunk")
     p.add_argument("--oracle-false-alarms", type=float, default=0.0, help="oracle: mean false alarms per frame")
-    p.add_argument("--color-model", default=None, help="colour model JSON (default: the shipped one)")
+    p.add_argument("--color-model", default=None,
+                   help="colour model JSON (default: the scene's packaged model if it has one, else the shipped one)")
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch optimisation")
     p.add_argument("--bearing-only", action="store_true",
                    help="drop the flat-ground range of the trunk bases (bearings only)")
     p.add_argument("--range-bias-sigma", type=float, default=None, metavar="M",
                    help="gtsam: prior sigma of each landmark's range bias, metres (default: the loop's 0.5; "
                         "0: the plain graph, no range biases)")
+    p.add_argument("--loop-closure", action="store_true",
+                   help="gtsam, auto association: add the loop closure by map registration "
+                        "(slam.LoopClosureParams defaults; opt-in, see the README's loop-closure pass)")
     p.set_defaults(func=_cmd_run)
 
     p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
@@ -114,6 +118,12 @@ def _loop_params(args):
         if not (math.isfinite(rb) and rb >= 0):
             raise ValueError(f"--range-bias-sigma: expected a sigma >= 0 in metres (0: no range biases), got {rb}")
         slam = replace(slam, range_bias_sigma_m=None if rb == 0 else float(rb))
+    if getattr(args, "loop_closure", False):
+        if backends != ("gtsam",) or args.association != "auto":
+            raise ValueError(f"--loop-closure: only with --backend gtsam --association auto (the EKF cannot "
+                             f"apply merges), got --backend {args.backend} --association {args.association}")
+        from slam._loop_closure import LoopClosureParams
+        slam = replace(slam, association=replace(slam.association, loop_closure=LoopClosureParams()))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),

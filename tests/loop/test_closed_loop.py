@@ -178,3 +178,26 @@ def test_run_cli_range_bias_option():
     assert params("--range-bias-sigma", "0.25").slam.range_bias_sigma_m == 0.25
     with pytest.raises(ValueError, match="--range-bias-sigma: expected a sigma >= 0"):
         params("--range-bias-sigma", "-1")
+
+
+def test_run_cli_loop_closure_option():
+    import argparse
+
+    from slam import LoopClosureParams
+    from trunkslam._loop_cli import _loop_params, register
+
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+
+    def params(*extra):
+        return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
+
+    assert params("--backend", "gtsam").slam.association.loop_closure is None
+    got = params("--backend", "gtsam", "--loop-closure").slam
+    assert got.association.loop_closure == LoopClosureParams(), got.association.loop_closure
+    assert got.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.range_bias_sigma_m
+    # refused before any work starts: the EKF cannot apply merges, known association has none
+    with pytest.raises(ValueError, match="--loop-closure: only with --backend gtsam --association auto"):
+        params("--loop-closure")                                   # default --backend both
+    with pytest.raises(ValueError, match="--loop-closure: only with --backend gtsam --association auto"):
+        params("--backend", "gtsam", "--association", "known", "--detector", "oracle", "--loop-closure")
