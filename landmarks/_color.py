@@ -136,7 +136,6 @@ class ColorModel:
         """
         return _default_model()
 
-
     @classmethod
     def for_scene(cls, scene) -> "ColorModel":
         """The tree colour model of a scene: the packaged model fitted on that environment's bark
