@@ -85,10 +85,13 @@ CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 # EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians, the invariant EKF ("inv", the
 # default with known association since 2026-12-17) or the standard one ("std") (SlamParams.ekf_linearisation);
 # "rel07" the R inflation threshold 0.07 (SlamParams.ekf_max_relative_sigma_fraction); "lag150" fixed-lag
-# smoothing of the trajectory over 150 steps (SlamParams.ekf_smoother_lag_steps)
+# smoothing of the trajectory over 150 steps (SlamParams.ekf_smoother_lag_steps); "nogate" / "gate95" the
+# chi-square test of the clone initialisation off / at 95 % (SlamParams.ekf_init_gate_probability; default
+# 0.99 since 2026-12-17, session 5)
 EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation="oc"),
              "inv": dict(ekf_linearisation="invariant"), "std": dict(ekf_linearisation="standard"),
-             "rel07": dict(ekf_max_relative_sigma_fraction=0.07), "lag150": dict(ekf_smoother_lag_steps=150)}
+             "rel07": dict(ekf_max_relative_sigma_fraction=0.07), "lag150": dict(ekf_smoother_lag_steps=150),
+             "nogate": dict(ekf_init_gate_probability=1.0), "gate95": dict(ekf_init_gate_probability=0.95)}
 
 
 def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False, lc=None):
@@ -121,7 +124,7 @@ def main(argv=None):
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
                          "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
-                         "'oc', 'inv', 'std', 'rel07', 'lag150' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
+                         "'oc', 'inv', 'std', 'rel07', 'lag150', 'nogate', 'gate95' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
                          "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC); 'lc' (gtsam/auto/lc) the "
                          "loop closure by map registration LC (gtsam only)")
     a = ap.parse_args(argv)

@@ -201,6 +201,18 @@ class SlamParams:
         EKF: fixed-lag smoothing of the trajectory over this many frames (:class:`slam._ekf.EkfSlam`,
         Notes, 6: the pose of each frame is kept in the state as a clone for that many steps, corrected by
         every later update); 0 (default): the filtered pose of each frame.
+    ekf_init_gate_probability : float or None
+        EKF: chi-square test of the initialisation from cloned poses (:meth:`slam._ekf.SlamEKF.
+        add_landmark_from_sightings`, Notes 7): a promoted landmark whose null-space residual (m - 2
+        degrees of freedom for m sightings) has a NIS above this quantile is not inserted; with known
+        association its sightings are kept and used again at the next promotion of the same id.
+        None (default): 0.99 (the associator's gate probability) wherever that initialisation is used
+        (``ekf_clone_window_steps`` > 0: by default with known association only); 1.0: no test. Measured
+        on the 2-D Monte Carlo, tuning seeds 0-49, known association (2026-12-17, session 5): no test
+        mean pose NEES 3.058, mean ATE 1.285 m; 0.99: 3.060, 1.285 m (3 seeds changed); 0.95: 3.013,
+        1.303 m (30 seeds changed). What it is for: on seed 143 a landmark triangulated from clones whose
+        headings a badly initialised landmark had pulled 6 degrees off failed it (NIS 48.7 on 23 degrees
+        of freedom) and, used anyway, turned the heading by 8.8 degrees in one update.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -252,6 +264,7 @@ class SlamParams:
     ekf_linearisation: str | None = None
     ekf_update_iterations: int = 1
     ekf_smoother_lag_steps: int = 0
+    ekf_init_gate_probability: float | None = None
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -292,6 +305,10 @@ class SlamParams:
         if g is not None and not 0 < g < 1:
             raise ValueError(f"SlamParams.ekf_update_gate_probability: expected None or a probability in (0, 1), "
                              f"got {g}")
+        gi = self.ekf_init_gate_probability
+        if gi is not None and not 0 < gi <= 1:
+            raise ValueError(f"SlamParams.ekf_init_gate_probability: expected None or a probability in (0, 1] "
+                             f"(1: no test), got {gi}")
         if int(self.ekf_smoother_lag_steps) < 0:
             raise ValueError(f"SlamParams.ekf_smoother_lag_steps: expected an integer >= 0, got "
                              f"{self.ekf_smoother_lag_steps}")

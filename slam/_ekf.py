@@ -451,7 +451,7 @@ class SlamEKF(ExtendedKalmanFilter):
         P_ll = G_x @ self.P[:3, :3] @ G_x.T + cov_rel                 # P_ll = G_x P_rr G_x^T + G_m S_m G_m^T
         self.index[landmark_id] = self._append(xy, P_lx, P_ll, G_x @ self.N[:3])   # N_l = G_x N_r
 
-    def add_landmark_from_sightings(self, landmark_id, sightings, iterations: int = 5):
+    def add_landmark_from_sightings(self, landmark_id, sightings, iterations: int = 5, nis_gate: float | None = None):
         """Initialise a landmark from sightings made at poses in the state, and use all of them.
 
         Parameters
@@ -461,12 +461,16 @@ class SlamEKF(ExtendedKalmanFilter):
             (column of the pose's x in the state: 0 for the current pose or a clone's, the observation).
         iterations : int
             Relinearisations of steps 2-4 (an iterated EKF update; 1 = a plain EKF update at l0).
+        nis_gate : float, optional
+            Chi-square test of step 3 (Notes, 7): when the normalised innovation squared of Q2^T r exceeds
+            this value, the sightings are not used and the state is left unchanged.
 
         Returns
         -------
         float or None
             The normalised innovation squared of step 3 (m - 2 degrees of freedom for m measurement rows),
-            or None if the sightings do not determine the point (the state is then unchanged).
+            or None if the sightings do not determine the point (the state is then unchanged). With
+            ``nis_gate``, a value above the gate means that the test failed and nothing was appended.
 
         Notes
         -----
@@ -493,6 +497,14 @@ class SlamEKF(ExtendedKalmanFilter):
            stacked [H_x H_l] projected onto [H_x H_l] [N_x; N_l] = 0. Either way Q2^T H_l = 0 gives
            H2 N_x = 0 (the update of step 3 adds no information about the unobservable directions) and the
            landmark's rows of N are N_l = -R1^-1 H1 N_x.
+        7. With ``nis_gate``: the residual Q2^T r is free of the landmark, so under the filter's model
+           (the state's covariance right, the sightings of one point) its NIS
+           (Q2^T r)^T (H2 P H2^T + I)^-1 (Q2^T r) is chi-square with m - 2 degrees of freedom. A larger
+           value says the filter and the sightings disagree (an outlier, a point that the linearisation
+           does not describe, or a state already off), and the update would then pull the pose by far
+           more than its covariance allows: the chi-square (Mahalanobis) gating test that multi-state
+           constraint filters apply to each feature's null-space residual before using it (msckf_vio,
+           Sun et al. 2018, ``gatingTest`` at 95 %; OpenVINS, Geneva et al. 2020).
 
         With one iteration and a linear model this is exactly the joint EKF update of the state and a
         landmark with an infinitely wide prior by all the sightings (a unit test checks it). Each sighting
@@ -503,7 +515,9 @@ class SlamEKF(ExtendedKalmanFilter):
         ----------
         A. I. Mourikis, S. I. Roumeliotis, "A multi-state constraint Kalman filter for vision-aided inertial
         navigation", ICRA 2007. M. Li, A. I. Mourikis, "Optimization-based estimator design for
-        vision-aided inertial navigation", RSS 2012.
+        vision-aided inertial navigation", RSS 2012. K. Sun et al., "Robust stereo visual inertial odometry
+        for fast autonomous flight", IEEE RA-L 3(2), 2018. P. Geneva et al., "OpenVINS: a research platform
+        for visual-inertial estimation", ICRA 2020.
         """
         rays = [Ray(0, self.x[c:c + 3, 0].copy(), o, -1) for c, o in sightings]
         xy0, _, _ = triangulate(rays)
@@ -561,6 +575,12 @@ class SlamEKF(ExtendedKalmanFilter):
                 break
         x_before = self.x[cols, 0].copy()
         nis = 0.0
+        if m > 2 and nis_gate is not None:
+            r2 = Q2.T @ r
+            S = H2 @ self.P[np.ix_(cols, cols)] @ H2.T + np.eye(m - 2)  # S = H2 P H2^T + I
+            nis_test = float(r2 @ np.linalg.solve(S, r2))              # (Q2^T r)^T S^-1 (Q2^T r)
+            if nis_test > nis_gate:
+                return nis_test                                         # Notes, 7: not used
         if m > 2:
             nis = self.update_residual(Q2.T @ r, np.eye(m - 2), H2, cols)   # Q2^T r = H2 dx + n2
         dx = self.x[cols, 0] - x_before
@@ -661,6 +681,10 @@ class EkfSlam:
        fewer than two of its viewpoints are in the state, or with the window 0, it is inserted with the
        triangulation's covariance relative to the current pose (:meth:`SlamEKF.add_landmark`, the earlier
        sightings then being discarded).
+       With ``SlamParams.ekf_init_gate_probability`` the initialisation from clones is first put to a
+       chi-square test (:meth:`SlamEKF.add_landmark_from_sightings`, Notes 7): a landmark whose null-space
+       residual is inconsistent with the filter is not inserted (``refused_inits``); with known
+       association its sightings are kept and added to those of the next promotion of the same id.
        With ``SlamParams.ekf_range_bias_sigma_m`` a landmark promoted from ranged sightings also gets a
        range-bias state b (:meth:`SlamEKF.add_range_bias`); its ranges are predicted as |l - t| + b
        (H gains a 1 in b's column), and the associator is handed the point l + b u on the current ray
@@ -703,6 +727,8 @@ class EkfSlam:
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.init_nis: list[float] = []                 # NIS of each initialisation from clones
+        self.refused_inits = 0                          # initialisations that failed the chi-square test
+        self._deferred: dict[int, list] = {}            # known ids: rays of a refused initialisation
         self.downweighted_updates = 0                   # matched sightings with R inflated (Notes, 2)
         self.dropped_rangeless = 0                      # rangeless sightings dropped (Notes, 0)
         self.rejected_updates = 0                       # matched sightings refused by the update gate (Notes, 2)
@@ -716,6 +742,8 @@ class EkfSlam:
         self._clone_window = int(W) if W is not None else (60 if known else 0)
         f = params.ekf_max_relative_sigma_fraction
         self._max_rel_fraction = float(f) if f is not None else (0.1 if known else math.inf)
+        gi = params.ekf_init_gate_probability                     # Notes, 3; 1: no test
+        self._init_gate = 0.99 if gi is None else (None if gi >= 1 else float(gi))
         self._lag = int(params.ekf_smoother_lag_steps)
         self._iterations = int(params.ekf_update_iterations) if self.linearisation in (
             "standard", "invariant") else 1
@@ -751,21 +779,38 @@ class EkfSlam:
             out[lid] = (kf.x[c:c + 2, 0] + kf.x[cb, 0] * u, J @ kf.P[np.ix_(cc, cc)] @ J.T, kf.P[:3, cc] @ J.T)
         return out
 
-    def _insert(self, nl):
-        """Initialise a promoted landmark from its sightings with poses in the state, else relative."""
+    def _insert(self, nl) -> list | None:
+        """Initialise a promoted landmark from its sightings with poses in the state, else relative.
+
+        Returns the rays it was initialised from (with known association, those of an earlier promotion
+        of the same id that failed the initialisation's chi-square test come first), or None when it
+        failed the test (Notes, 3) and was not inserted."""
         kf = self.kf
+        rays = list(nl.rays)
+        if nl.landmark_id in self._deferred:                        # known ids: the refused sightings
+            serials = {r.serial for r in rays}
+            rays = [r for r in self._deferred.pop(nl.landmark_id) if r.serial not in serials] + rays
         sightings = []
-        for r in nl.rays:
+        for r in rays:
             if r.step == self.step:
                 sightings.append((0, r.observation))              # seen from the current pose
             elif r.step in kf.clones and r.step >= self.step - self._clone_window:
                 sightings.append((kf.clones[r.step], r.observation))
         if self._clone_window > 0 and len({c for c, _ in sightings}) >= 2:
-            nis = kf.add_landmark_from_sightings(nl.landmark_id, sightings, self.params.ekf_init_iterations)
+            m = sum(2 if o.has_range else 1 for _, o in sightings)  # measurement rows
+            gate = None if self._init_gate is None or m <= 2 else float(chi2.ppf(self._init_gate, m - 2))
+            nis = kf.add_landmark_from_sightings(nl.landmark_id, sightings, self.params.ekf_init_iterations,
+                                                 nis_gate=gate)
+            if nis is not None and gate is not None and nis > gate:
+                self.refused_inits += 1                           # chi-square test failed: not inserted
+                if self.params.association.mode == "known":
+                    self._deferred[nl.landmark_id] = rays         # tried again at its next promotion
+                return None
             if nis is not None:
                 self.init_nis.append(nis)
-                return
+                return rays
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
+        return rays
 
     def _landmark_cross(self, a, b):
         """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
@@ -843,22 +888,27 @@ class EkfSlam:
                 self.assignments[serials[i]] = lid
                 self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
             used_now = set()
+            inserted, refused_now = set(), False
             for nl in res.new_landmarks:
                 if nl.landmark_id in kf.index:
                     continue
-                self._insert(nl)
-                if self.params.ekf_range_bias_sigma_m is not None and any(r.observation.has_range for r in nl.rays):
+                rays = self._insert(nl)
+                if rays is None:                                    # refused (Notes, 3)
+                    refused_now |= any(r.step == self.step for r in nl.rays)   # its clone is needed
+                    continue
+                inserted.add(nl.landmark_id)
+                if self.params.ekf_range_bias_sigma_m is not None and any(r.observation.has_range for r in rays):
                     kf.add_range_bias(nl.landmark_id, self.params.ekf_range_bias_sigma_m)
-                self.n_obs[nl.landmark_id] = len(nl.rays)
-                for r in nl.rays:
+                self.n_obs[nl.landmark_id] = len(rays)
+                for r in rays:
                     self.assignments[r.serial] = nl.landmark_id
                     self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     if r.step == self.step:
                         out[serials.index(r.serial)] = nl.landmark_id
                         used_now.add(serials.index(r.serial))
-            if self._clone_window > 0 and any(i not in used_now for i in res.pending):
+            if self._clone_window > 0 and (refused_now or any(i not in used_now for i in res.pending)):
                 kf.add_clone(self.step)                     # sightings held in candidate tracks
-            matched |= {nl.landmark_id for nl in res.new_landmarks}
+            matched |= inserted
         if self._lag > 0 and self.step not in self.kf.clones:
             self.kf.add_clone(self.step)                    # fixed-lag smoothing (Notes, 6)
         if self.params.ekf_max_missed_frames is not None and self.params.association.mode == "auto":
