@@ -52,7 +52,15 @@ def _run_name(run, d) -> str:
     return f"{scene} seed {run.seed}"
 
 
-def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
+def _run_pixels(run_dirs, every: int, params, erode: int = 0) -> tuple[np.ndarray, int, list]:
+    """Trunk pixels of every ``every``-th frame of the runs, 5x5 median filtered (section 2.2.1).
+
+    ``erode`` > 0 keeps only pixels at least ``erode`` px inside a trunk mask (a (2 erode + 1)-square
+    erosion of all trunks' union): the thesis selects tree-coloured patches *inside* trunks by hand,
+    and at a trunk's outline the 5x5 median mixes in the colours of what lies behind (moss, fog, sky),
+    which on thin distant trunks is most of their pixels.
+    """
+    import cv2
     import sim
 
     from landmarks._color import _training_pixels
@@ -62,10 +70,12 @@ def _run_pixels(run_dirs, every: int, params) -> tuple[np.ndarray, int, list]:
         run = sim.read_run(d)
         names.append(_run_name(run, d))
         for i in range(0, run.n_frames, every):
-            m = run.mask(i)
-            if not (m > 0).any():
+            m = run.mask(i) > 0
+            if erode > 0:
+                m = cv2.erode(m.astype(np.uint8), np.ones((2 * erode + 1, 2 * erode + 1), np.uint8)) > 0
+            if m.sum() < 10:
                 continue
-            chunks.append(_training_pixels([run.frame(i)], [m], params))
+            chunks.append(_training_pixels([run.frame(i)], [m.astype(np.uint8)], params))
             n += 1
     return np.concatenate(chunks), n, names
 
@@ -120,11 +130,12 @@ def fit_runs_only(a, params, rng, runs, argv) -> int:
     thesis fits its GMM to bark samples of the environment it works in)."""
     from landmarks._color import fit_color_model
 
-    rendered, n_frames, names = _run_pixels(runs, a.every, params)
+    rendered, n_frames, names = _run_pixels(runs, a.every, params, a.erode)
     px = rendered[rng.choice(len(rendered), min(a.sim_pixels, len(rendered)), replace=False)]
     prov = {
         "description": (
-            f"Fitted on {len(px)} of the {len(rendered)} trunk pixels (masks/ > 0), 5x5 median filtered "
+            f"Fitted on {len(px)} of the {len(rendered)} trunk pixels (masks/ > 0"
+            + (f", at least {a.erode} px inside a trunk" if a.erode else "") + "), 5x5 median filtered "
             f"(section 2.2.1), of {n_frames} frames (every {a.every}th) of simulator runs of tuning seeds "
             f"only: {', '.join(names)} (no photographs). Detector figures are reported on other seeds. EM "
             f"from k-means, K by MDL (Eq. 2.6) over 1..{a.max_components}."
@@ -148,6 +159,9 @@ def main(argv=None) -> int:
                     help="pixels sampled from the photos (0: the runs' bark alone, no photos)")
     ap.add_argument("--sim-pixels", type=int, default=30000, help="pixels sampled from the renders")
     ap.add_argument("--max-components", type=int, default=8)
+    ap.add_argument("--erode", type=int, default=0,
+                    help="use only trunk pixels at least this many px inside a mask (0: every mask pixel, "
+                         "as the models fitted before session 5; scene_color_lowcontrast.json: 2)")
     ap.add_argument("--background", action="store_true",
                     help="fit a mixture of background (non-trunk) colours of the runs instead")
     ap.add_argument("--per-frame", type=int, default=400, help="--background: pixels drawn per frame")
@@ -163,7 +177,7 @@ def main(argv=None) -> int:
     if a.cherry_pixels == 0:  # a model of one environment's bark: the runs alone
         return fit_runs_only(a, params, rng, runs, argv)
     cherry, n_photos = _cherry_pixels(Path(a.cherry), params)
-    rendered, n_frames, names = _run_pixels(runs, a.every, params)
+    rendered, n_frames, names = _run_pixels(runs, a.every, params, a.erode)
     parts = [x[rng.choice(len(x), min(k, len(x)), replace=False)]
              for x, k in ((cherry, a.cherry_pixels), (rendered, a.sim_pixels))]
     prov = {

@@ -104,7 +104,10 @@ def test_scene_models_by_name_and_the_default_elsewhere():
     default = ColorModel.default()
     lc = ColorModel.for_scene("lowcontrast")
     assert lc is not default and "lowcontrast seed 1" in lc.provenance["description"], lc.provenance
-    assert "lowcontrast seed 2" not in lc.provenance["description"]  # held-out seeds stay out
+    runs = lc.provenance["sources"]["sim_runs"]
+    assert "lowcontrast seed 1" in runs, runs
+    for held_out in ("lowcontrast seed 2", "lowcontrast seed 3"):  # held-out seeds stay out
+        assert held_out not in runs, (held_out, runs)
     assert ColorModel.for_scene({"name": "lowcontrast", "seed": 2}) is lc  # run.json's scene dict
     for other in ("park", "forest", {"name": "urban"}, None, "../data/default_color_model", {"seed": 1}):
         assert ColorModel.for_scene(other) is default, other
