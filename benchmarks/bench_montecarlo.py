@@ -30,7 +30,115 @@ from scipy.stats import chi2                                    # noqa: E402
 
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
+from slam._association import Associator                       # noqa: E402
 from slam._loop_closure import LoopClosureParams                # noqa: E402
+
+
+class OracleAssociator(Associator):
+    """Oracle ablations of the own association (gtsam/auto/ocand, /opure, /omatch; session 5).
+
+    The observations keep the world's true tree id (``landmark_id``, None for a false alarm), which the
+    plain associator ignores in auto mode. ``cand``: the candidate tracks are grouped by the true id and
+    false alarms never start one (promotion still by the associator's geometric tests); ``pure``: the
+    associator's own tracks, but only pure ones (one true tree, no false alarm) may be promoted; ``match``:
+    an observation is matched to the mapped landmark whose promotion sightings are mostly of its tree (the
+    oldest if several), false alarms and trees not mapped go to the candidate stage. Each landmark's tree
+    (``tree_of``) is the majority of its promotion sightings.
+    """
+
+    def __init__(self, params, cand=False, pure=False, match=False, veto_fa=False, veto_tree=False,
+                 add_missed=False):
+        super().__init__(params)
+        self.o_cand, self.o_pure, self.o_match = cand, pure, match
+        self.veto_fa, self.veto_tree, self.add_missed = veto_fa, veto_tree, add_missed
+        self.tree_of = {}                     # landmark id -> majority true id of its promotion sightings
+        self.truth = {}                       # step -> true id of each observation of the frame
+        self._key_of_tree = {}
+
+    @staticmethod
+    def _majority(rays):
+        ids = [r.observation.landmark_id for r in rays]
+        return max(set(ids), key=lambda t: (ids.count(t), t is not None))
+
+    def _match_map(self, step, pose, P_pose, landmarks, ids, observations, landmark_cross, result):
+        self.truth[step] = [o.landmark_id for o in observations]
+        if not self.o_match:
+            n0 = len(result.matches)
+            unmatched = super()._match_map(step, pose, P_pose, landmarks, ids, observations, landmark_cross,
+                                           result)
+            keep = []
+            for i, lid in result.matches[n0:]:
+                t = observations[i].landmark_id
+                if (self.veto_fa and t is None) or (self.veto_tree and t is not None and t != self.tree_of.get(lid)):
+                    unmatched.append(i)       # the oracle refuses it: to the candidate stage
+                else:
+                    keep.append((i, lid))
+            result.matches[n0:] = keep
+            if self.add_missed:               # true pairs the gates missed, when the landmark is still free
+                used = {lid for _, lid in keep}
+                lid_of_tree = self._lid_of_tree(pose, landmarks, ids)
+                for i in list(unmatched):
+                    lid = lid_of_tree.get(observations[i].landmark_id)
+                    if observations[i].landmark_id is not None and lid is not None and lid not in used:
+                        result.matches.append((i, lid))
+                        used.add(lid)
+                        unmatched.remove(i)
+                        self._last_seen[lid] = step
+            return sorted(unmatched)
+        if self.gate_log is not None:         # the gates of the current code, for the consistency check
+            super()._match_map(step, pose, P_pose, landmarks, ids, observations, landmark_cross,
+                               type(result)())
+        lid_of_tree = self._lid_of_tree(pose, landmarks, ids)
+        unmatched = []
+        for i, o in enumerate(observations):
+            lid = lid_of_tree.get(o.landmark_id) if o.landmark_id is not None else None
+            if lid is None:
+                unmatched.append(i)
+            else:
+                result.matches.append((i, lid))
+                self._last_seen[lid] = step
+        return unmatched
+
+    def _lid_of_tree(self, pose, landmarks, ids):
+        """{true tree id: the oldest mapped landmark in range whose promotion sightings are mostly of it}"""
+        out = {}
+        for lid in sorted(ids):
+            d = np.asarray(landmarks[lid][0]) - pose[:2]
+            if self.tree_of.get(lid) is not None and float(d @ d) <= (self.params.max_range_m * 1.1) ** 2:
+                out.setdefault(self.tree_of[lid], lid)
+        return out
+
+    def _extend_candidates(self, step, opose, observations, serials, unmatched, result):
+        if not self.o_cand:
+            return super()._extend_candidates(step, opose, observations, serials, unmatched, result)
+        from slam._association import Ray, _Candidate
+        for i in unmatched:
+            t = observations[i].landmark_id
+            if t is None:
+                continue                      # a false alarm never starts a track
+            key = self._key_of_tree.get(t)
+            if key not in self._candidates:
+                key = self._key_of_tree[t] = self._next_key
+                self._next_key += 1
+                self._candidates[key] = _Candidate(key, [], step)
+            c = self._candidates[key]
+            c.rays.append(Ray(step, opose.copy(), observations[i], serials[i]))
+            c.last_step = step
+            c.xy, c.cov, _ = self._tri(c.rays)
+            result.pending.append(i)
+
+    def _ready(self, c):
+        got = super()._ready(c)
+        ids = [r.observation.landmark_id for r in c.rays]
+        if got is not None and self.o_pure and not (ids[0] is not None and all(t == ids[0] for t in ids)):
+            return None                       # an impure track waits (and times out)
+        return got
+
+    def _promote(self, step, result, landmarks, known):
+        n0 = len(result.new_landmarks)
+        super()._promote(step, result, landmarks, known)
+        for nl in result.new_landmarks[n0:]:
+            self.tree_of[nl.landmark_id] = self._majority(nl.rays)
 
 
 def limit_ate(w) -> float:
@@ -94,19 +202,52 @@ EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation=
              "nogate": dict(ekf_init_gate_probability=1.0), "gate95": dict(ekf_init_gate_probability=0.95)}
 
 
-def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False, lc=None):
+def assoc_parts(extra, wp):
+    """AssociationParams of the session-5 config parts: 'lazyN' lazy_window_steps=N; 'score' the track
+    score with this world's P_D, false-alarm density and field of view ('scoreA' alpha = 10^-A)."""
+    kw = {}
+    for part in extra:
+        if part.startswith("lazy") and part[4:].isdigit():
+            kw["lazy_window_steps"] = int(part[4:])
+        if part.startswith("score"):
+            kw.update(track_score=True, **SCORE_WORLD(wp))
+            if part[5:].isdigit():
+                kw["score_alpha"] = 10.0 ** -int(part[5:])
+    return kw
+
+
+def SCORE_WORLD(wp):
+    """Track-score parameters of a World2DParams: P_D = 1 - p_miss; false alarms per frame per radian =
+    spurious_fraction x the mean detections of a frame (2.5 true ones in this world, measured over seeds
+    0..4: 2.99 detections a frame of which 0.48 false) / the field of view."""
+    fov = math.radians(wp.fov_deg)
+    return dict(p_detection=1 - wp.p_miss, false_alarm_density_per_rad=wp.spurious_fraction * 2.5 / fov,
+                fov_deg=wp.fov_deg)
+
+
+def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False, lc=None, oracle=None,
+                keep=None, assoc_kw=None):
+    """One back end over world ``w``; ``oracle``: OracleAssociator flags (auto mode; the observations then
+    carry their true ids); ``keep``: a dict that receives the back end. Returns ATE, NEES, s, landmarks."""
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift,
                            **(INIT if init else {}), **(JC if jc else {}),
-                           **({} if lc is None else {"loop_closure": LoopClosureParams(**lc)}))
+                           **({} if lc is None else {"loop_closure": LoopClosureParams(**lc)}),
+                           **(assoc_kw or {}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
                     ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
     b = make_backend(name, sp)
+    frame = lambda k: w.observations(k, known, keep_spurious=not known)
+    if oracle is not None:
+        b.assoc = OracleAssociator(ap, **oracle)
+        frame = lambda k: list(w.frames[k])               # true ids kept, false alarms included
+    if keep is not None:
+        keep["backend"] = b
     t0 = time.perf_counter()
-    b.update(w.observations(0, known, keep_spurious=not known))
+    b.update(frame(0))
     for k, u in enumerate(w.odometry):
         b.predict(u)
-        b.update(w.observations(k + 1, known, keep_spurious=not known))
+        b.update(frame(k + 1))
     b.finalize()
     est = b.estimate(pose_covariances=(name == "ekf"))
     dt = time.perf_counter() - t0
@@ -126,7 +267,13 @@ def main(argv=None):
                          "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
                          "'oc', 'inv', 'std', 'rel07', 'lag150', 'nogate', 'gate95' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
                          "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC); 'lc' (gtsam/auto/lc) the "
-                         "loop closure by map registration LC (gtsam only)")
+                         "loop closure by map registration LC (gtsam only); oracle ablations (auto mode, OracleAssociator): 'ocand' "
+                         "candidate tracks grouped by the true tree, 'opure' only pure tracks promoted, 'omatch' "
+                         "matching to the map by the true tree, 'ovetofa' / 'ovetotree' the associator's matching with "
+                         "its false-alarm / wrong-tree pairings refused, 'oaddmiss' with the true pairings it missed added; 'lazyN' (gtsam/auto/lazy5) the lazy "
+                         "re-association of each frame N steps later (AssociationParams.lazy_window_steps); 'score' "
+                         "(gtsam/auto/score, 'score2': alpha 1e-2) the candidate track score (AssociationParams.track_score); 'gm' (gtsam/auto/gm) "
+                         "SlamParams(robust_kernel='geman_mcclure')")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -138,10 +285,16 @@ def main(argv=None):
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
             kw = dict(CLONES if "clones" in extra else {})
+            if "gm" in extra:                 # gtsam: Geman-McClure observation kernel (session 5)
+                kw["robust_kernel"] = "geman_mcclure"
             for part in extra:
                 kw.update(EKF_PARTS.get(part, {}))
+            orc = {f: True for f, part in (("cand", "ocand"), ("pure", "opure"), ("match", "omatch"),
+                                                ("veto_fa", "ovetofa"), ("veto_tree", "ovetotree"), ("add_missed", "oaddmiss"))
+                   if part in extra} or None
             ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
-                                            jc="jc" in extra, lc=LC if "lc" in extra else None)
+                                            jc="jc" in extra, lc=LC if "lc" in extra else None, oracle=orc,
+                                            assoc_kw=assoc_parts(extra, w.params))
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

@@ -433,6 +433,29 @@ class AssociationParams:
         (the back end drops it from the landmarks it hands over). Needs the back end to pass
         ``map_landmarks`` to :meth:`Associator.associate` (gtsam does; the EKF refuses the option).
         None (default): off.
+    lazy_window_steps : int
+        gtsam, auto association: lazy (delayed) re-association (:meth:`slam._graph.GraphSlam._reassociate`).
+        Each frame is associated again this many steps after it was seen, against the smoothed estimate
+        of its pose and the landmarks then (gates and global nearest neighbour as at the time, with
+        iSAM2's joint marginal of that pose and the landmarks); a changed pairing has its factor removed
+        from iSAM2 and the new one added (a sighting that joined a candidate track leaves it). The EKF
+        ignores it (a filter cannot revisit the past). 0 (default): off.
+    track_score : bool
+        Auto association: candidate tracks carry a sequential log-likelihood ratio (track against false
+        alarms, :meth:`Associator._score`) and a track is promoted only once its score passes Wald's upper
+        threshold ln((1 - ``score_beta``) / ``score_alpha``) (besides the geometric tests above); one
+        that falls below ln(``score_beta`` / (1 - ``score_alpha``)) is deleted. Off by default.
+    p_detection : float
+        ``track_score``: probability that a tree in view is detected in a frame (P_D).
+    false_alarm_density_per_rad : float
+        ``track_score``: expected false alarms per frame per radian of field of view (beta_FA), 1/rad
+        (the 2-D Monte Carlo: 0.48 a frame over 60 degrees = 0.46/rad).
+    fov_deg : float
+        ``track_score``: horizontal field of view, degrees; a track whose predicted point is inside it and
+        inside [``min_range_m``, ``max_range_m``] and gets no sighting counts a miss.
+    score_alpha, score_beta : float
+        ``track_score``: the sequential probability ratio test's error probabilities (alpha: a false-alarm
+        track confirmed; beta: a true tree deleted).
     """
 
     mode: str = "auto"
@@ -459,6 +482,13 @@ class AssociationParams:
     revisit_min_pairings: int = 1
     gate_pose_sigma_scale: float = 1.0
     loop_closure: LoopClosureParams | None = None
+    lazy_window_steps: int = 0
+    track_score: bool = False
+    p_detection: float = 0.9
+    false_alarm_density_per_rad: float = 0.46
+    fov_deg: float = 60.0
+    score_alpha: float = 1e-3
+    score_beta: float = 0.1
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -481,6 +511,19 @@ class AssociationParams:
             raise ValueError(f"AssociationParams.revisit_min_pairings: {self.revisit_min_pairings} needs "
                              "joint_compatibility=True (the rule counts the old landmarks of a jointly "
                              "compatible hypothesis); set joint_compatibility=True or revisit_min_pairings=1")
+        for name in ("p_detection", "score_alpha", "score_beta"):
+            v = getattr(self, name)
+            if not 0 < v < 1:
+                raise ValueError(f"AssociationParams.{name}: expected a probability in (0, 1), got {v}")
+        if not self.score_alpha + self.score_beta < 1:
+            raise ValueError(f"AssociationParams.score_alpha + score_beta: expected < 1 (Wald's thresholds), got "
+                             f"{self.score_alpha} + {self.score_beta}")
+        for name in ("false_alarm_density_per_rad", "fov_deg"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
+        if int(self.lazy_window_steps) != self.lazy_window_steps or self.lazy_window_steps < 0:
+            raise ValueError(f"AssociationParams.lazy_window_steps: expected an integer >= 0 (steps), got "
+                             f"{self.lazy_window_steps}")
         for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
@@ -523,6 +566,7 @@ class _Candidate:
     last_step: int
     xy: np.ndarray | None = None
     cov: np.ndarray | None = None
+    llr: float = 0.0                       # track score (``track_score``), natural log
 
 
 class Associator:
@@ -555,6 +599,7 @@ class Associator:
         self.merged: dict[int, int] = {}           # recent id -> old id, merges accepted so far
         self.registrations = 0                     # loop-closure tests run
         self.last_registration = None              # the last Registration computed
+        self.gate_log = None                       # diagnostics: a list -> (step, i, id, d2) of every gate
 
     def motion(self, odo_pose, Q_u):
         """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): candidate tracks
@@ -708,6 +753,21 @@ class Associator:
             self._expire(step)
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
+        unmatched = self._match_map(step, pose, P_pose, landmarks, ids, observations, landmark_cross, result)
+        # ---------------- auto: remaining observations against candidate tracks
+        self._extend_candidates(step, opose, observations, serials, unmatched, result)
+        self._promote(step, result, landmarks, known=False)
+        self._expire(step)
+        lc = p.loop_closure
+        if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
+            result.merges = self._register(step, P_pose_in, map_landmarks)
+        return result
+
+    def _match_map(self, step, pose, P_pose, landmarks, ids, observations, landmark_cross, result):
+        """Match a frame's observations to the mapped landmarks (auto mode): :meth:`_gate`, then joint
+        compatibility or global nearest neighbour. Appends to ``result.matches``; returns the indices of
+        the observations left for the candidate tracks (unmatched and not set aside)."""
+        p = self.params
         unmatched = list(range(len(observations)))
         aside = set()
         if ids and observations:
@@ -728,6 +788,8 @@ class Associator:
                     S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
                     # S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance
                     d2 = float(y @ np.linalg.solve(S, y))             # Mahalanobis y^T S^-1 y
+                    if self.gate_log is not None:
+                        self.gate_log.append((step, i, lid, d2))
                     if d2 <= _chi2_ppf(p.gate_probability, len(z)):
                         cost[i, j] = d2 + math.log(np.linalg.det(S))  # GNN cost: -2 log N(y; 0, S) + const
                         rows_of[i, j] = (y, H_x, H_l, R, a)
@@ -764,7 +826,75 @@ class Associator:
             unmatched = [i for i in unmatched if i not in taken and i not in aside]
             for i, lid in result.matches:
                 self._last_seen[lid] = step
-        # ---------------- auto: remaining observations against candidate tracks
+        return unmatched
+
+    def gnn(self, pose, P_pose, landmarks, observations):
+        """Gating and global nearest neighbour of one frame, without side effects (lazy re-association).
+
+        Parameters
+        ----------
+        pose : ndarray, shape (3,)
+        P_pose : ndarray, shape (3, 3)
+        landmarks : dict
+            ``{id: (xy, P_ll, P_xl)}`` as for :meth:`associate`.
+        observations : list of Observation
+
+        Returns
+        -------
+        list
+            The landmark id given to each observation, None where it is inside no gate or lost the
+            assignment. Same gates and costs as :meth:`_match_map` without joint compatibility or
+            ambiguity rejection: d2 = y^T S^-1 y <= chi2_p(dim y), cost d2 + ln det S.
+        """
+        p = self.params
+        out = [None] * len(observations)
+        ids = list(landmarks)
+        if not ids or not observations:
+            return out
+        pose = np.asarray(pose, dtype=float)
+        cost = np.full((len(observations), len(ids)), _BIG)
+        for j, lid in enumerate(ids):
+            xy, P_ll, P_xl = landmarks[lid]
+            d = np.asarray(xy) - pose[:2]
+            if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+                continue
+            for i, o in enumerate(observations):
+                ur = self._use_range(o)
+                zhat, H_x, H_l = predict_observation(pose, xy, ur)
+                z, R = _z_and_R(o, ur)
+                y = _residual(z, zhat)
+                PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
+                S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
+                d2 = float(y @ np.linalg.solve(S, y))
+                if d2 <= _chi2_ppf(p.gate_probability, len(z)):
+                    cost[i, j] = d2 + math.log(np.linalg.det(S))
+        for i, j in zip(*linear_sum_assignment(cost)):
+            if cost[i, j] < _BIG:
+                out[int(i)] = ids[j]
+        return out
+
+    def remove_ray(self, serial) -> bool:
+        """Take the sighting with this back-end serial out of the candidate track holding it (lazy
+        re-association gave it to a mapped landmark); a track left empty is dropped. True if found."""
+        for key, c in list(self._candidates.items()):
+            keep = [r for r in c.rays if r.serial != serial]
+            if len(keep) == len(c.rays):
+                continue
+            if not keep:
+                del self._candidates[key]
+                return True
+            c.rays = keep
+            if len(keep) > 1 or (keep[0].observation.has_range and self.params.use_range):
+                c.xy, c.cov, _ = self._tri(keep)
+            else:
+                c.xy, c.cov = None, None
+            return True
+        return False
+
+    def _extend_candidates(self, step, opose, observations, serials, unmatched, result):
+        """The observations no landmark took, against the candidate tracks (one-to-one, one sighting per
+        track and frame); the rest start new tracks. Appends to ``result.pending``."""
+        p = self.params
         cand = list(self._candidates.values())
         if unmatched and cand:
             cost = np.full((len(unmatched), len(cand)), _BIG)
@@ -780,12 +910,16 @@ class Associator:
                 if cost[ii, jj] < _BIG:
                     i = unmatched[ii]
                     c = cand[jj]
+                    if p.track_score:
+                        c.llr += self._hit_llr(c, opose, observations[i])
                     c.rays.append(Ray(step, opose.copy(), observations[i], serials[i]))
                     c.last_step = step
                     c.xy, c.cov, _ = self._tri(c.rays)
                     taken.add(i)
                     result.pending.append(i)
             unmatched = [i for i in unmatched if i not in taken]
+        if p.track_score:
+            self._score_misses(step, opose, cand)
         for i in unmatched:
             o = observations[i]
             key = self._next_key
@@ -795,12 +929,51 @@ class Associator:
                 c.xy, c.cov, _ = self._tri(c.rays)
             self._candidates[key] = c
             result.pending.append(i)
-        self._promote(step, result, landmarks, known=False)
-        self._expire(step)
-        lc = p.loop_closure
-        if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
-            result.merges = self._register(step, P_pose_in, map_landmarks)
-        return result
+
+    def _hit_llr(self, c: _Candidate, pose, o: Observation) -> float:
+        """Track-score increment of a sighting joining candidate c (``track_score``).
+
+        Notes
+        -----
+        ln(P_D N(nu; 0, S) / beta_FA), nu = z - h(x, l) the bearing innovation against the track's
+        triangulated point (odometry frame), S = H_l (P_l + sigma_rel^2 I) H_l^T + R as in the gate of the
+        candidate stage. The first two bearings of a bearing-only track predict nothing (no point to
+        triangulate before the second): increment 0.
+        References: Blackman and Popoli, "Design and Analysis of Modern Tracking Systems", Artech House
+        1999, ch. 6 (track score); Reid, "An algorithm for tracking multiple targets", IEEE TAC 24(6), 1979.
+        """
+        p = self.params
+        if c.xy is None or c.cov is None or len(c.rays) < 2:
+            return 0.0
+        zhat, _, H_l = predict_observation(pose, c.xy)
+        nu = float(wrap_angle(o.bearing - zhat[0]))
+        if self._drift_for(c.rays):
+            anchor = max(r.step for r in c.rays)
+            S = ((H_l @ c.cov @ H_l.T).item() + o.sigma_bearing ** 2
+                 + np.asarray(self.drift.covariance([self._step], H_l, c.xy, anchor)).item())
+        else:
+            S = (H_l @ (c.cov + p.relative_pose_sigma_m ** 2 * np.eye(2)) @ H_l.T).item() + o.sigma_bearing ** 2
+        log_n = -0.5 * nu * nu / S - 0.5 * math.log(2 * math.pi * S)        # ln N(nu; 0, S)
+        return math.log(p.p_detection) + log_n - math.log(p.false_alarm_density_per_rad)
+
+    def _score_misses(self, step, opose, cand):
+        """``track_score``: every track with a triangulated point in view (field of view ``fov_deg``, range
+        [``min_range_m``, ``max_range_m``]) that got no sighting this frame adds ln(1 - P_D); a track whose
+        score falls below Wald's lower threshold ln(beta / (1 - alpha)) is deleted."""
+        p = self.params
+        half = math.radians(p.fov_deg) / 2
+        lower = math.log(p.score_beta / (1 - p.score_alpha))
+        for c in cand:
+            if c.last_step == step or c.xy is None:
+                continue
+            d = c.xy - opose[:2]
+            r = math.hypot(d[0], d[1])
+            b = float(wrap_angle(math.atan2(d[1], d[0]) - opose[2]))
+            if p.min_range_m <= r <= p.max_range_m and abs(b) <= half:
+                c.llr += math.log(1 - p.p_detection)
+            if c.llr < lower:
+                del self._candidates[c.key]
+                self.rejected_candidates += 1
 
     def _register(self, step, P_pose, map_landmarks):
         """Loop closure by registration of the recent landmarks against the old ones (``loop_closure``).
@@ -1013,6 +1186,8 @@ class Associator:
 
     def _ready(self, c: _Candidate):
         p = self.params
+        if p.track_score and p.mode == "auto" and c.llr < math.log((1 - p.score_beta) / p.score_alpha):
+            return None                                         # not confirmed yet (Wald's upper threshold)
         rays = c.rays
         ranged = [r for r in rays if r.observation.has_range and p.use_range]
         if ranged:

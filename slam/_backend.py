@@ -83,6 +83,13 @@ class SlamParams:
         Standard deviations of the prior on the first pose (m, m, rad).
     huber_k : float
         gtsam: Huber threshold of the observation noise, in standard deviations.
+    robust_kernel : str
+        gtsam: the M-estimator of the observation factors: "huber" (default, threshold ``huber_k``) or
+        "geman_mcclure" (redescending, rho(r) = c^2 r^2 / 2 / (c^2 + r^2) on the whitened residual r,
+        c = ``geman_mcclure_c``): a wrong association far off weighs nearly nothing instead of pulling
+        linearly (session 5, "Association pass (session 5)" in the README).
+    geman_mcclure_c : float
+        gtsam: scale c of the Geman-McClure kernel, in standard deviations.
     landmark_prior_sigma_m : float
         gtsam: a weak prior on each landmark at its initial value, metres (None: none). A landmark whose
         sightings turn out inconsistent (a wrong association down-weighted by Huber) can slide along its
@@ -242,6 +249,8 @@ class SlamParams:
     initial_pose: tuple = (0.0, 0.0, 0.0)
     prior_sigmas: tuple = (1e-3, 1e-3, 1e-4)
     huber_k: float = 1.345
+    robust_kernel: str = "huber"
+    geman_mcclure_c: float = 1.0
     landmark_prior_sigma_m: float | None = 1000.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
@@ -287,6 +296,11 @@ class SlamParams:
             raise ValueError(f"SlamParams.prior_sigmas: expected 3 positive sigmas, got {self.prior_sigmas}")
         if not self.huber_k > 0:
             raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
+        if self.robust_kernel not in ("huber", "geman_mcclure"):
+            raise ValueError(f"SlamParams.robust_kernel: expected 'huber' or 'geman_mcclure', got "
+                             f"{self.robust_kernel!r}")
+        if not self.geman_mcclure_c > 0:
+            raise ValueError(f"SlamParams.geman_mcclure_c: expected > 0 (in sigmas), got {self.geman_mcclure_c}")
         if self.factorization not in ("CHOLESKY", "QR"):
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         if int(self.outlier_rounds) < 0:

@@ -87,7 +87,10 @@ class GraphSlam:
         self.params = params
         self.assoc = Associator(params.association, landmark_ids)
         self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))
-        self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)
+        if params.robust_kernel == "geman_mcclure":
+            self.HUBER = gtsam.noiseModel.mEstimator.GemanMcClure.Create(params.geman_mcclure_c)
+        else:
+            self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)    # robust kernel
         if params.landmark_prior_sigma_m is not None:
             self.LANDMARK_PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, params.landmark_prior_sigma_m)
         if params.range_bias_sigma_m is not None:
@@ -120,12 +123,23 @@ class GraphSlam:
         self.MERGE_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, MERGE_SIGMA_M)
         self.merged: dict[int, int] = {}                # recent id -> old id (loop closure by registration)
         self._factor_lid: dict[int, int] = {}           # serial -> L(j) its factor is on, when j was merged
+        self._factor_pos: list = []                     # (serial, positions in _new_factors) not flushed yet
+        self._factor_idx: dict[int, list] = {}          # serial -> iSAM2 factor indices of its sighting
+        self._remove: list[int] = []                    # iSAM2 factor indices to remove at the next flush
+        self._frames: dict[int, tuple] = {}             # step -> (observations, serials), lazy window only
+        self.reassigned = 0                             # sightings moved by the lazy re-association
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
-        if self._new_factors.size() == 0 and self._new_values.size() == 0:
+        if self._new_factors.size() == 0 and self._new_values.size() == 0 and not self._remove:
             return
-        self.isam.update(self._new_factors, self._new_values)
+        got = self.isam.update(self._new_factors, self._new_values, self._remove)
+        self._remove = []
+        if self._factor_pos:
+            idx = got.getNewFactorsIndices()
+            for serial, pos in self._factor_pos:
+                self._factor_idx[serial] = [int(idx[q]) for q in pos]
+            self._factor_pos = []
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._current = self.isam.calculateEstimatePose2(X(self.step))
@@ -144,10 +158,16 @@ class GraphSlam:
                                               self._obs_noise(o))
         return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), self._obs_noise(o))
 
-    def _add_obs_factors(self, step, lid, o):
+    def _add_obs_factors(self, step, lid, o, serial=None):
         """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
         ``range_bias_sigma_m`` and a range, a bearing factor and a range factor with the landmark's bias
-        B(j) (created at its first ranged sighting, with its prior)."""
+        B(j) (created at its first ranged sighting, with its prior). With ``lazy_window_steps`` the
+        positions of the sighting's factors are kept (``serial``) so that they can be removed later."""
+        if serial is not None and self.params.association.lazy_window_steps > 0:
+            n0 = self._new_factors.size()
+            self._add_obs_factors(step, lid, o)
+            self._factor_pos.append((serial, list(range(n0, self._new_factors.size()))))
+            return
         if self.params.range_bias_sigma_m is None or not o.has_range:
             self._new_factors.add(self._obs_factor(step, lid, o))
             return
@@ -242,7 +262,7 @@ class GraphSlam:
                 mapq = self._map_landmarks
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross, mapq)
             for i, lid in res.matches:
-                self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
+                self._add_obs_factors(self.step, lid, obs[i], serials[i])        # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
@@ -255,7 +275,7 @@ class GraphSlam:
                     self._new_factors.add(gtsam.PriorFactorPoint2(L(nl.landmark_id), gtsam.Point2(*nl.xy),
                                                                   self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
-                    self._add_obs_factors(r.step, nl.landmark_id, r.observation)
+                    self._add_obs_factors(r.step, nl.landmark_id, r.observation, r.serial)
                     self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     self.assignments[r.serial] = nl.landmark_id
                     if r.step == self.step:
@@ -264,10 +284,73 @@ class GraphSlam:
                 self.n_obs[nl.landmark_id] = len(nl.rays)
             if res.merges:
                 self._merge(res.merges, out, serials)
+        N = self.params.association.lazy_window_steps
+        if N > 0 and self.params.association.mode == "auto":
+            if obs:
+                self._frames[self.step] = (obs, serials)
+            if self.step - N in self._frames:
+                self._reassociate(self.step - N, *self._frames.pop(self.step - N))
         if self.params.association.mode == "auto" or self._since_flush >= self.params.isam_every_steps:
             self._flush()
         self._batch = None
         return out
+
+    def _reassociate(self, k, obs, serials):
+        """Lazy re-association of frame k (``AssociationParams.lazy_window_steps``).
+
+        Notes
+        -----
+        1. Gates and GNN (:meth:`slam.Associator.gnn`) at iSAM2's current estimate of X(k) and the
+           landmarks within range of it, with their joint marginal (world frame, as in
+           :meth:`_landmark_table`); the estimate still holds the frame's present pairings.
+        2. A sighting whose landmark changed loses its factor(s) (iSAM2 ``removeFactorIndices`` at the next
+           flush) unless that landmark would keep fewer than ``AssociationParams.min_views`` sightings; a
+           sighting given a landmark gets a new factor and, if it sat in a candidate track, leaves it.
+        References: Haehnel, Burgard, Wegbreit and Thrun, "Towards lazy data association in SLAM", ISRR
+        2003.
+        """
+        self._flush()
+        xk = self.isam.calculateEstimatePose2(X(k))
+        pose = self._pose_array(xk)
+        rmax = self.params.association.max_range_m * 1.1
+        near = []
+        for lid in self._landmarks:
+            if self._new_values.exists(L(lid)):
+                continue
+            xy = np.asarray(self.isam.calculateEstimatePoint2(L(lid)), dtype=float)
+            if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
+                near.append((lid, xy))
+        if not near:
+            return
+        jm = self.isam.jointMarginalCovariance(gtsam.KeyVector([X(k)] + [L(lid) for lid, _ in near]))
+        th = pose[2]
+        Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+        P_pose = Rw @ jm.at(X(k), X(k)) @ Rw.T             # Pose2 covariance: body -> world axes
+        table = {lid: (xy, jm.at(L(lid), L(lid)), Rw @ jm.at(X(k), L(lid))) for lid, xy in near}
+        new = self.assoc.gnn(pose, P_pose, table, obs)
+        min_keep = self.params.association.min_views
+        for i, o in enumerate(obs):
+            s = serials[i]
+            cur = self.assignments.get(s)
+            if cur == new[i] or s in self._factor_lid:
+                continue
+            if new[i] is None and cur is not None and cur not in table:
+                continue                                    # its landmark is not in the table: no verdict
+            if cur is not None:
+                if s not in self._factor_idx or self.n_obs.get(cur, 0) <= min_keep:
+                    continue
+                self._remove.extend(self._factor_idx.pop(s))
+                self._sightings[cur] = [e for e in self._sightings.get(cur, []) if e[2] != s]
+                self.n_obs[cur] -= 1
+                del self.assignments[s]
+            else:
+                self.assoc.remove_ray(s)
+            if new[i] is not None:
+                self._add_obs_factors(k, new[i], o, s)
+                self._sightings.setdefault(new[i], []).append((k, o, s))
+                self.assignments[s] = new[i]
+                self.n_obs[new[i]] = self.n_obs.get(new[i], 0) + 1
+            self.reassigned += 1
 
     def _map_landmarks(self):
         """{id: xy} of every landmark in the map (iSAM2's current estimate), for the loop-closure test."""

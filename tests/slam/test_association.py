@@ -275,3 +275,64 @@ def test_gate_pose_sigma_scale_widens_the_gate_for_an_overconfident_pose():
     assert got[3.0] == [(0, 0)], f"scale 3: {got[3.0]}, expected it matched"
     with pytest.raises(ValueError, match="gate_pose_sigma_scale: expected > 0"):
         AssociationParams(gate_pose_sigma_scale=0.0)
+
+
+def _drive(assoc, frames, step_m=0.3):
+    """Feed frames (lists of world points or None = a false alarm at a given bearing) along the x axis."""
+    from slam._association import Associator  # noqa: F401  (type of assoc)
+    promoted = []
+    for k, pts in enumerate(frames):
+        pose = np.array([k * step_m, 0.0, 0.0])
+        obs = [Observation(q, SB) if isinstance(q, float) else _b(pose, q) for q in pts]
+        res = assoc.associate(k, pose, np.zeros((3, 3)), {}, obs)
+        promoted += [(k, nl.landmark_id, len(nl.rays)) for nl in res.new_landmarks]
+    return promoted
+
+
+def test_track_score_confirms_a_tree_seen_six_times_and_not_three_sightings_that_stop():
+    """A tree at 10 m seen in 6 frames is promoted with the track score (after more sightings than the 3 of
+    min_views); three consistent sightings of a point that is then in view but never seen again (the
+    pattern two false alarms and a tree leave) are promoted without the score and deleted with it."""
+    from slam._association import Associator
+    tree = np.array([10.0, 3.0])
+    kw = dict(mode="auto", min_parallax_deg=0.5, max_init_sigma_m=5.0, fov_deg=90.0,
+              false_alarm_density_per_rad=0.46, p_detection=0.9)
+    got = _drive(Associator(AssociationParams(track_score=True, **kw)), [[tree]] * 6, step_m=1.0)
+    assert len(got) == 1 and got[0][2] > 3, f"track score, 6 sightings: promoted {got}, expected one after > 3"
+    stop = [[tree]] * 3 + [[]] * 5
+    plain = _drive(Associator(AssociationParams(**kw)), stop, step_m=1.0)
+    assert len(plain) == 1, f"without the score 3 sightings promote: {plain}"
+    a = Associator(AssociationParams(track_score=True, **kw))
+    scored = _drive(a, stop, step_m=1.0)
+    assert scored == [] and a.n_candidates == 0 and a.rejected_candidates == 1, \
+        f"with the score: promoted {scored}, {a.n_candidates} live tracks, {a.rejected_candidates} deleted"
+
+
+def test_track_score_hit_increment_follows_the_innovation():
+    """The increment of a hit is ln(P_D N(nu; 0, S) / beta_FA): 0 for the second bearing, and for the third
+    larger at nu = 0 than 3 sigma off by 4.5 (= 9 / 2)."""
+    from slam._association import Associator, Ray, _Candidate
+    a = Associator(AssociationParams(mode="auto", track_score=True))
+    tree = np.array([10.0, 3.0])
+    p0, p1, p2 = np.zeros(3), np.array([1.0, 0, 0]), np.array([2.0, 0, 0])
+    c = _Candidate(0, [Ray(0, p0, _b(p0, tree), 0)], 0)
+    assert a._hit_llr(c, p1, _b(p1, tree)) == 0.0
+    c.rays.append(Ray(1, p1, _b(p1, tree), 1))
+    c.xy, c.cov, _ = a._tri(c.rays)
+    a._step = 2
+    on = a._hit_llr(c, p2, _b(p2, tree))
+    zhat, _, H = predict_observation(p2, c.xy)
+    S = (H @ (c.cov + 0.2 ** 2 * np.eye(2)) @ H.T).item() + SB ** 2
+    off = a._hit_llr(c, p2, Observation(_b(p2, tree).bearing + 3 * math.sqrt(S), SB))
+    assert abs(on - off - 4.5) < 1e-6, f"llr at 0 and 3 sigma: {on:.4f}, {off:.4f}; difference expected 4.5"
+    expect = math.log(0.9) - 0.5 * math.log(2 * math.pi * S) - math.log(0.46)
+    assert abs(on - expect) < 1e-6, f"llr at nu = 0: {on:.6f}, expected {expect:.6f}"
+
+
+def test_track_score_parameters_are_checked():
+    with pytest.raises(ValueError, match="p_detection: expected a probability"):
+        AssociationParams(p_detection=1.0)
+    with pytest.raises(ValueError, match="false_alarm_density_per_rad: expected > 0"):
+        AssociationParams(false_alarm_density_per_rad=0.0)
+    with pytest.raises(ValueError, match="score_alpha \\+ score_beta: expected < 1"):
+        AssociationParams(score_alpha=0.5, score_beta=0.6)
