@@ -5,7 +5,8 @@ salient ground-truth trunk without a correct detection is followed through the s
 to the first stage that lost it:
 
     edges: no side        neither side of the trunk has edge pixels (within --tol px) on >= 30 % of its rows
-    edges: one side       only one side has
+    edges: one side       only one side has ("at the image border": the other side's median u lies within
+                          BORDER_PX of the frame's edge, a trunk cut by the image border)
     linking               edge pixels follow both sides, but no linked contour covers >= 30 % of a side
     continuity / pruning / proximity / trimming
                           a side contour covered the side after the previous step but not after this one
@@ -42,6 +43,7 @@ from landmarks._symmetry import (SymmetryParams, _color_fraction, pair_measures,
                                  verify_pair)
 
 MIN_COVER = 0.3  # fraction of the trunk's rows a side must be followed on
+BORDER_PX = 2  # a side whose median u is this close to the image border is the frame's edge (pixels)
 
 
 def _sides(mask: np.ndarray, tid: int):
@@ -165,7 +167,10 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
             counts["edges: no side"] += 1
             continue
         if min(ec) < MIN_COVER:
-            counts["edges: one side"] += 1
+            weak = lo if ec[0] < ec[1] else hi
+            W = s.edges.shape[1]
+            at_border = np.median(np.minimum(weak, W - weak)) <= BORDER_PX
+            counts["edges: one side" + (" (at the image border)" if at_border else "")] += 1
             continue
         stage_lost = None
         best = None
@@ -212,12 +217,15 @@ def main(argv=None) -> int:
     ap.add_argument("--step", type=int, default=4)
     ap.add_argument("--method", default="edgeflow")
     ap.add_argument("--tol", type=int, default=2, help="side-following tolerance (px)")
-    ap.add_argument("--color-model", default=None)
+    ap.add_argument("--color-model", default=None,
+                    help="colour model JSON (default: the scene's packaged model, as evaluate_run)")
     a = ap.parse_args(argv)
-    cm = ColorModel.load(a.color_model) if a.color_model else None
-    order = ["edges: no side", "edges: one side", "linking", "continuity", "pruning", "proximity", "trimming"]
+    cm0 = ColorModel.load(a.color_model) if a.color_model else None
+    order = ["edges: no side", "edges: one side", "edges: one side (at the image border)", "linking", "continuity", "pruning", "proximity", "trimming"]
     for rd in a.runs.split(","):
         run = sim.read_run(rd)
+        # as evaluate_run: the scene's packaged colour model (lowcontrast) unless --color-model is given
+        cm = cm0 if cm0 is not None else ColorModel.for_scene(run.scene)
         counts = collections.Counter()
         extra = collections.defaultdict(list)
         for i in range(0, run.n_frames, a.step):
