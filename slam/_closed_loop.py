@@ -8,6 +8,7 @@ and feeds the back ends chosen by name through :func:`slam.make_backend`.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -289,15 +290,34 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
     return out
 
 
+@functools.lru_cache(maxsize=1)
+def _detector_code_digest() -> str:
+    """SHA-256 of the detector's code and packaged data (every file of the ``landmarks`` package).
+
+    Part of the detection cache's stamp, so that detections made by another version of the detector
+    (an edited stage, a refitted packaged colour model) are not read back as this version's.
+    """
+    import hashlib
+
+    import landmarks
+
+    root = Path(landmarks.__file__).resolve().parent
+    h = hashlib.sha256()
+    for f in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in (".py", ".json")):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0")
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def _detector_fingerprint(method: str, color_model, run) -> str:
-    """What the cached detections depend on: method, detector parameters, colour model, the run's frames."""
+    """What the cached detections depend on: method, detector code and parameters, colour model, the run."""
     import hashlib
 
     from landmarks import ColorModel
     from landmarks._detector import DetectorParams
 
     cm = color_model if color_model is not None else ColorModel.default()
-    text = json.dumps({"method": method, "params": repr(DetectorParams()),
+    text = json.dumps({"method": method, "params": repr(DetectorParams()), "code": _detector_code_digest(),
                        "color_model": json.dumps(cm.to_dict(), sort_keys=True, default=str),
                        "run": str(Path(run.path).resolve()), "frames": run.n_frames}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
@@ -329,8 +349,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     out_dir : path, optional
         Real detectors cache their detections as ``out_dir/detections/NNNNNN.json`` (the detection
         format of PROTOCOL.md); frames already there are read back, so an interrupted run resumes. The
-        cache is stamped with a hash of the method, the detector parameters, the colour model and the
-        run, and emptied when any of them changed.
+        cache is stamped with a hash of the method, the detector's code (every file of the ``landmarks``
+        package), its parameters, the colour model and the run, and emptied when any of them changed.
     color_model : landmarks.ColorModel, optional
         Default ``landmarks.ColorModel.for_scene(run.scene)``: the scene's packaged model if it has
         one (``lowcontrast``), else the shipped default.

@@ -80,6 +80,22 @@ def test_detection_cache_is_emptied_when_the_detector_changes(small_run, tmp_pat
     assert "stale" not in stale.read_text(), "a cache from another detector configuration must not be reused"
 
 
+def test_detection_cache_is_emptied_when_the_detector_code_changes(small_run, tmp_path, monkeypatch):
+    import slam._closed_loop as cl
+
+    params = LoopParams(detector="gabor", backends=("ekf",))
+    digest = cl._detector_code_digest()
+    assert len(digest) == 64 and digest == cl._detector_code_digest(), digest
+    detect_run(small_run, params, tmp_path, progress=False)
+    stale = tmp_path / "detections" / "000003.json"
+    stale.write_text(stale.read_text().replace('"method": "gabor"', '"method": "gabor", "note": "stale"'))
+    detect_run(small_run, params, tmp_path, progress=False)
+    assert "stale" in stale.read_text(), "the same detector code must reuse its cache"
+    monkeypatch.setattr(cl, "_detector_code_digest", lambda: "0" * 64)   # as if a stage had been edited
+    detect_run(small_run, params, tmp_path, progress=False)
+    assert "stale" not in stale.read_text(), "a cache made by other detector code must not be reused"
+
+
 def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
     from landmarks import Trunk
     from slam._closed_loop import base_width_px
