@@ -763,6 +763,26 @@ class Associator:
             result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
 
+    def _gate_pair(self, pose, P_pose, xy, P_ll, P_xl, o: Observation):
+        """Chi-square gate of one observation against one mapped landmark.
+
+        Returns (d2, cost, row): the Mahalanobis distance d2 = y^T S^-1 y, the GNN cost d2 + ln det S
+        (-2 ln N(y; 0, S) + const) or None outside the gate, and (y, H_x, H_l, R, a) for joint
+        compatibility. S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance,
+        the landmark block scaled by a = :meth:`_cov_scale`.
+        """
+        ur = self._use_range(o)
+        zhat, H_x, H_l = predict_observation(pose, xy, ur)
+        z, R = _z_and_R(o, ur)
+        y = _residual(z, zhat)
+        a = self._cov_scale(o)
+        PxlHl = (a * H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
+        S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
+        d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
+        if d2 > _chi2_ppf(self.params.gate_probability, len(z)):
+            return d2, None, None
+        return d2, d2 + math.log(np.linalg.det(S)), (y, H_x, H_l, R, a)
+
     def _match_map(self, step, pose, P_pose, landmarks, ids, observations, landmark_cross, result):
         """Match a frame's observations to the mapped landmarks (auto mode): :meth:`_gate`, then joint
         compatibility or global nearest neighbour. Appends to ``result.matches``; returns the indices of
@@ -779,20 +799,12 @@ class Associator:
                 if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
                     continue                        # out of range, or so close that h(x) is singular
                 for i, o in enumerate(observations):
-                    ur = self._use_range(o)
-                    zhat, H_x, H_l = predict_observation(pose, xy, ur)
-                    z, R = _z_and_R(o, ur)
-                    y = _residual(z, zhat)
-                    a = self._cov_scale(o)
-                    PxlHl = (a * H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
-                    S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R
-                    # S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance
-                    d2 = float(y @ np.linalg.solve(S, y))             # Mahalanobis y^T S^-1 y
+                    d2, cost_ij, row = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o)
                     if self.gate_log is not None:
                         self.gate_log.append((step, i, lid, d2))
-                    if d2 <= _chi2_ppf(p.gate_probability, len(z)):
-                        cost[i, j] = d2 + math.log(np.linalg.det(S))  # GNN cost: -2 log N(y; 0, S) + const
-                        rows_of[i, j] = (y, H_x, H_l, R, a)
+                    if cost_ij is not None:
+                        cost[i, j] = cost_ij
+                        rows_of[i, j] = row
             gated = np.sum(cost < _BIG, axis=1)
             if p.joint_compatibility:
                 pairs = self._jcbb(cost, rows_of, ids, landmarks, P_pose, landmark_cross)
@@ -843,8 +855,10 @@ class Associator:
         -------
         list
             The landmark id given to each observation, None where it is inside no gate or lost the
-            assignment. Same gates and costs as :meth:`_match_map` without joint compatibility or
-            ambiguity rejection: d2 = y^T S^-1 y <= chi2_p(dim y), cost d2 + ln det S.
+            assignment. The gate and cost of :meth:`_match_map` (:meth:`_gate_pair`: d2 = y^T S^-1 y
+            <= chi2_p(dim y), cost d2 + ln det S) without joint compatibility or ambiguity rejection,
+            with the observations' own sigmas (``gate_sigma_*`` and ``gate_pose_sigma_scale`` are not
+            applied here).
         """
         p = self.params
         out = [None] * len(observations)
@@ -859,15 +873,9 @@ class Associator:
             if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
                 continue
             for i, o in enumerate(observations):
-                ur = self._use_range(o)
-                zhat, H_x, H_l = predict_observation(pose, xy, ur)
-                z, R = _z_and_R(o, ur)
-                y = _residual(z, zhat)
-                PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
-                S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
-                d2 = float(y @ np.linalg.solve(S, y))
-                if d2 <= _chi2_ppf(p.gate_probability, len(z)):
-                    cost[i, j] = d2 + math.log(np.linalg.det(S))
+                _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o)
+                if cost_ij is not None:
+                    cost[i, j] = cost_ij
         for i, j in zip(*linear_sum_assignment(cost)):
             if cost[i, j] < _BIG:
                 out[int(i)] = ids[j]
