@@ -7,35 +7,20 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from slam import (AssociationParams, Observation, OdometryNoise, SlamParams, World2DParams, make_backend,
-                  pose_nees, predict_observation, simulate_world)
+from slam import Observation, SlamParams, make_backend, pose_nees, predict_observation
 from slam._ekf import SlamEKF
 from slam._world2d import run_world
 
 
-def _nees_world(seed):
-    """A 30 x 30 m forest of 20 trees, a 60 m loop in 200 steps, a 60 degree camera, 10 % misses."""
-    return simulate_world(seed, World2DParams(n_trees=20, size_m=30.0, loop_length_m=60.0, n_steps=200,
-                                              fov_deg=60.0, max_range_m=15.0, p_miss=0.1, spurious_fraction=0.0,
-                                              min_separation_m=3.0))
-
-
-def _told_the_truth(w, **kw):
-    """SlamParams whose odometry noise is the simulator's (2 % of distance, 1 degree per metre, no floor)."""
-    return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]),
-                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), **kw)
-
-
-def test_bearing_only_ekf_pose_nees_within_chi_square_bounds():
+def test_bearing_only_ekf_pose_nees_within_chi_square_bounds(nees_world, told_the_truth):
     """Known association, bearings only, the filter told the simulator's noise: the mean over 6 seeds of
     each run's time-averaged pose NEES lies inside the 95 % bounds of chi2(3 n) / n. The relative-covariance
     initialisation of the landmarks (clone window 0, no inflation) gave 5.98 here, outside [1.37, 5.25]."""
     seeds = range(6)
     nees = []
     for seed in seeds:
-        w = _nees_world(seed)
-        b = run_world(w, "ekf", "known", params=_told_the_truth(w))
+        w = nees_world(seed)
+        b = run_world(w, "ekf", "known", params=told_the_truth(w))
         est = b.estimate()
         assert len(est.landmarks) >= 8, (seed, len(est.landmarks))
         nees.append(float(np.mean(pose_nees(est.poses, est.pose_covariances, w.poses))))
@@ -87,12 +72,12 @@ def test_clone_initialisation_equals_the_joint_linear_update():
     assert dx < 1e-5 and dP < 1e-4 * np.max(np.abs(P_ref[n:, n:])), (dx, dP)
 
 
-def test_clones_are_marginalised_after_the_window():
+def test_clones_are_marginalised_after_the_window(nees_world, told_the_truth):
     """Pose clones of pending sightings leave the state once older than the window; estimate() never shows
     them, and the window 0 keeps none."""
-    w = _nees_world(1)
+    w = nees_world(1)
     for window in (0, 10):
-        b = make_backend("ekf", _told_the_truth(w, ekf_clone_window_steps=window))
+        b = make_backend("ekf", told_the_truth(w, ekf_clone_window_steps=window))
         most = 0
         for k in range(len(w.poses)):
             if k:

@@ -6,24 +6,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from slam import (AssociationParams, Observation, OdometryNoise, SlamParams, World2DParams, make_backend,
-                  predict_observation, simulate_world)
+from slam import AssociationParams, Observation, SlamParams, make_backend, predict_observation
 from slam._ekf import SlamEKF
 from slam._world2d import run_world
-
-
-def _nees_world(seed):
-    """A 30 x 30 m forest of 20 trees, a 60 m loop in 200 steps, a 60 degree camera, 10 % misses."""
-    return simulate_world(seed, World2DParams(n_trees=20, size_m=30.0, loop_length_m=60.0, n_steps=200,
-                                              fov_deg=60.0, max_range_m=15.0, p_miss=0.1, spurious_fraction=0.0,
-                                              min_separation_m=3.0))
-
-
-def _told_the_truth(w, **kw):
-    """SlamParams whose odometry noise is the simulator's (2 % of distance, 1 degree per metre, no floor)."""
-    return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]),
-                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), **kw)
 
 
 def _filter_with_clones(seed=0, sb=0.01, outlier_rad=0.0):
@@ -79,12 +64,12 @@ def test_inconsistent_sightings_fail_the_gate_and_leave_the_state():
     assert 5 in ungated.index and nis_u == pytest.approx(nis, rel=1e-9) and moved > 1e-3, (nis_u, moved)
 
 
-def test_known_association_keeps_the_refused_sightings(monkeypatch):
+def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, told_the_truth):
     """Known association: the first initialisation of one landmark is made to fail the test (its NIS
     reported as infinite, the state untouched, as the real test does); the landmark is not inserted then,
     and its next promotion uses the refused sightings too: each sighting handed over for it is counted
     once and none is lost, and the refused frame's pose was cloned for it."""
-    w = _nees_world(2)
+    w = nees_world(2)
     calls = {}
     original = SlamEKF.add_landmark_from_sightings
 
@@ -95,7 +80,7 @@ def test_known_association_keeps_the_refused_sightings(monkeypatch):
         return original(self, landmark_id, sightings, iterations, nis_gate=nis_gate)
 
     monkeypatch.setattr(SlamEKF, "add_landmark_from_sightings", first_fails)
-    b = run_world(w, "ekf", "known", params=_told_the_truth(w, ekf_init_gate_probability=0.99))
+    b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_init_gate_probability=0.99))
     first = next(iter(calls))
     sent = sum(1 for fr in w.frames for o in fr if o.landmark_id == first)
     print("refused", b.refused_inits, "sightings per initialisation of", first, calls[first], "sent", sent,

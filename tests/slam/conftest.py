@@ -1,0 +1,31 @@
+"""Shared test worlds of tests/slam (the suite imports with --import-mode=importlib: shared helpers are fixtures)."""
+
+import pytest
+
+from slam import AssociationParams, OdometryNoise, SlamParams, World2DParams, simulate_world
+
+
+def _nees_world(seed):
+    """A 30 x 30 m forest of 20 trees, a 60 m loop in 200 steps, a 60 degree camera, 10 % misses."""
+    return simulate_world(seed, World2DParams(n_trees=20, size_m=30.0, loop_length_m=60.0, n_steps=200,
+                                              fov_deg=60.0, max_range_m=15.0, p_miss=0.1, spurious_fraction=0.0,
+                                              min_separation_m=3.0))
+
+
+def _told_the_truth(w, **kw):
+    """SlamParams whose odometry noise is the simulator's (2 % of distance, 1 degree per metre, no floor)."""
+    return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
+                      initial_pose=tuple(w.poses[0]),
+                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), **kw)
+
+
+@pytest.fixture
+def nees_world():
+    """``nees_world(seed)``: the known-association NEES world (20 trees in 30 x 30 m, a 60 m loop)."""
+    return _nees_world
+
+
+@pytest.fixture
+def told_the_truth():
+    """``told_the_truth(world, **slam_params)``: SlamParams with the world's own odometry noise."""
+    return _told_the_truth
