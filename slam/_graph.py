@@ -37,6 +37,13 @@ def _unbiased(o, b):
     return replace(o, range=o.range - b)
 
 
+def _body_to_world(theta):
+    """R = blockdiag(R(theta), 1): rotates a Pose2 covariance block from gtsam's body-frame tangent
+    (x, y, theta) to world axes, P_world = R P_body R^T."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 class GraphSlam:
     """gtsam back end (``make_backend("gtsam", ...)``).
 
@@ -88,9 +95,9 @@ class GraphSlam:
         self.assoc = Associator(params.association, landmark_ids)
         self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))
         if params.robust_kernel == "geman_mcclure":
-            self.HUBER = gtsam.noiseModel.mEstimator.GemanMcClure.Create(params.geman_mcclure_c)
+            self.ROBUST_KERNEL = gtsam.noiseModel.mEstimator.GemanMcClure.Create(params.geman_mcclure_c)
         else:
-            self.HUBER = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)    # robust kernel
+            self.ROBUST_KERNEL = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)    # robust kernel
         if params.landmark_prior_sigma_m is not None:
             self.LANDMARK_PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, params.landmark_prior_sigma_m)
         if params.range_bias_sigma_m is not None:
@@ -150,7 +157,7 @@ class GraphSlam:
             base = gtsam.noiseModel.Diagonal.Sigmas(np.array([o.sigma_bearing, o.sigma_range]))
         else:
             base = gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing)
-        return gtsam.noiseModel.Robust.Create(self.HUBER, base)            # OBS_NOISE: Huber on sigma(s)
+        return gtsam.noiseModel.Robust.Create(self.ROBUST_KERNEL, base)            # OBS_NOISE: Huber on sigma(s)
 
     def _obs_factor(self, step, lid, o):
         if o.has_range:
@@ -175,8 +182,8 @@ class GraphSlam:
             self._biased.add(lid)
             self._new_values.insert(B(lid), 0.0)
             self._new_factors.add(gtsam.PriorFactorDouble(B(lid), 0.0, self.RANGE_BIAS_PRIOR))   # b_j ~ N(0, s_b^2)
-        b_noise = gtsam.noiseModel.Robust.Create(self.HUBER, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing))
-        r_noise = gtsam.noiseModel.Robust.Create(self.HUBER, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_range))
+        b_noise = gtsam.noiseModel.Robust.Create(self.ROBUST_KERNEL, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing))
+        r_noise = gtsam.noiseModel.Robust.Create(self.ROBUST_KERNEL, gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_range))
         self._new_factors.add(gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), b_noise))
         self._new_factors.add(gtsam.RangeFactorWithTransformBias2D(X(step), L(lid), B(lid), o.range, r_noise,
                                                                    gtsam.Pose2()))   # r = |l - t| + b
@@ -202,22 +209,32 @@ class GraphSlam:
         self._since_flush += 1
         self._batch = None
 
-    def _landmark_table(self):
-        """Joint marginals of the current pose and the landmarks in range: {id: (xy, P_ll, P_xl)}."""
-        pose = self._pose_array(self._current)
+    def _landmark_table(self, k=None):
+        """Joint marginals of pose X(k) (default: the current one) and the landmarks in range of it.
+
+        Returns ``({id: (xy, P_ll, P_xl)}, P_pose)`` in world axes (gtsam's Pose2 covariance is in the
+        body frame: its blocks are rotated by :func:`_body_to_world`), or ``({}, None)`` when no landmark
+        is in range. For the current pose the joint marginal is kept (``_jm``) for joint compatibility.
+        """
+        current = k is None
+        k = self.step if current else k
+        pose = self._pose_array(self._current if current else self.isam.calculateEstimatePose2(X(k)))
         rmax = self.params.association.max_range_m * 1.1
         near = []
         for lid in self._landmarks:
             xy = self.isam.calculateEstimatePoint2(L(lid))
             if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
                 near.append((lid, np.asarray(xy, dtype=float)))
-        self._jm = None
+        if current:
+            self._jm = None
         if not near:
             return {}, None
-        keys = gtsam.KeyVector([X(self.step)] + [L(lid) for lid, _ in near])
+        keys = gtsam.KeyVector([X(k)] + [L(lid) for lid, _ in near])
         jm = self.isam.jointMarginalCovariance(keys)
-        self._jm = jm                                   # landmark-landmark blocks for joint compatibility
-        P_pose = jm.at(X(self.step), X(self.step))
+        if current:
+            self._jm = jm                               # landmark-landmark blocks for joint compatibility
+        Rw = _body_to_world(pose[2])
+        P_pose = Rw @ jm.at(X(k), X(k)) @ Rw.T          # Pose2 covariance: body -> world axes
         table = {}
         var_b = None if self.params.range_bias_sigma_m is None else self.params.range_bias_sigma_m ** 2
         for lid, xy in near:
@@ -227,7 +244,7 @@ class GraphSlam:
                 u = d / max(float(np.hypot(*d)), 1e-9)
                 xy = xy + self.isam.calculateEstimateDouble(B(lid)) * u     # apparent point: range |l - t| + b
                 P_ll = P_ll + var_b * np.outer(u, u)                        # the prior's variance, an upper bound
-            table[lid] = (xy, P_ll, jm.at(X(self.step), L(lid)))
+            table[lid] = (xy, P_ll, Rw @ jm.at(X(k), L(lid)))
         return table, P_pose
 
     def update(self, observations) -> list:
@@ -239,15 +256,8 @@ class GraphSlam:
         if obs:
             if self.params.association.mode == "auto":
                 self._flush()
-                table, P_pose = self._landmark_table()
-                # the pose (not the landmark) is the only thing the Pose2 tangent differs in: gtsam's Pose2
-                # covariance is in the body frame; rotate its translation block to the world frame
-                if P_pose is not None:
-                    th = self._current.theta()
-                    Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
-                    P_pose = Rw @ P_pose @ Rw.T
-                    table = {k: (xy, P_ll, Rw @ P_xl) for k, (xy, P_ll, P_xl) in table.items()}
-                else:
+                table, P_pose = self._landmark_table()        # world axes
+                if P_pose is None:
                     P_pose = np.zeros((3, 3))
             else:
                 table = {lid: (None, None, None) for lid in self._landmarks}
@@ -301,8 +311,8 @@ class GraphSlam:
         Notes
         -----
         1. Gates and GNN (:meth:`slam.Associator.gnn`) at iSAM2's current estimate of X(k) and the
-           landmarks within range of it, with their joint marginal (world frame, as in
-           :meth:`_landmark_table`); the estimate still holds the frame's present pairings.
+           landmarks within range of it, with their joint marginal in world axes (:meth:`_landmark_table`
+           for pose k, the table the matching uses); the estimate still holds the frame's present pairings.
         2. A sighting whose landmark changed loses its factor(s) (iSAM2 ``removeFactorIndices`` at the next
            flush) unless that landmark would keep fewer than ``AssociationParams.min_views`` sightings; a
            sighting given a landmark gets a new factor and, if it sat in a candidate track, leaves it.
@@ -310,23 +320,10 @@ class GraphSlam:
         2003.
         """
         self._flush()
-        xk = self.isam.calculateEstimatePose2(X(k))
-        pose = self._pose_array(xk)
-        rmax = self.params.association.max_range_m * 1.1
-        near = []
-        for lid in self._landmarks:
-            if self._new_values.exists(L(lid)):
-                continue
-            xy = np.asarray(self.isam.calculateEstimatePoint2(L(lid)), dtype=float)
-            if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
-                near.append((lid, xy))
-        if not near:
+        table, P_pose = self._landmark_table(k)
+        if not table:
             return
-        jm = self.isam.jointMarginalCovariance(gtsam.KeyVector([X(k)] + [L(lid) for lid, _ in near]))
-        th = pose[2]
-        Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
-        P_pose = Rw @ jm.at(X(k), X(k)) @ Rw.T             # Pose2 covariance: body -> world axes
-        table = {lid: (xy, jm.at(L(lid), L(lid)), Rw @ jm.at(X(k), L(lid))) for lid, xy in near}
+        pose = self._pose_array(self.isam.calculateEstimatePose2(X(k)))
         new = self.assoc.gnn(pose, P_pose, table, obs)
         min_keep = self.params.association.min_views
         for i, o in enumerate(obs):
@@ -536,7 +533,6 @@ class GraphSlam:
         if pose_covariances:
             pcov = np.empty((self.step + 1, 3, 3))
             for i in range(self.step + 1):
-                th = poses[i, 2]
-                Rw = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+                Rw = _body_to_world(poses[i, 2])
                 pcov[i] = Rw @ safe(X(i), 3) @ Rw.T
         return Estimate(poses, lms, pcov, dict(self.n_obs))
