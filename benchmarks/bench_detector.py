@@ -38,7 +38,16 @@ cores) of each version are printed with their ratio (the machine is shared: only
 one run means something):
 
     .venv/bin/python benchmarks/bench_detector.py compare --ref COMMIT --runs RUN[,RUN...] [--frames 12]
-        [--methods edgeflow,gabor,asmar] [--tol 1e-9]
+        [--first 40] [--methods edgeflow,gabor,asmar] [--tol 1e-9]
+
+(``--first 40`` adds frames 0..39 of every run: the frames ``eval_detector.py --speed-frames 40`` times.)
+The check run before every speed commit of the detector (session 6; exit status 1 if any trunk list
+differs):
+
+    .venv/bin/python benchmarks/bench_detector.py compare --ref HEAD \
+        --runs /tmp/ts_eval2/park_seed2_300,/tmp/ts_eval2/forest_seed2_300 --frames 12 --first 40
+    .venv/bin/python benchmarks/bench_detector.py compare --ref HEAD \
+        --runs LOWCONTRAST_RUN,URBAN_RUN --frames 20
 
 Caveat: in about 4 of 10 photos the annotation outline is burnt into the pixels and creates edges
 exactly on the annotated sides; the numbers are optimistic by that much (Canny sees them too).
@@ -316,6 +325,8 @@ def compare(args) -> int:
         for run_dir in args.runs.split(","):
             r = sim.read_run(run_dir)
             idx = np.linspace(0, r.n_frames - 1, min(args.frames, r.n_frames)).round().astype(int)
+            if args.first:  # also frames 0..first-1: the speed frames of eval_detector.py
+                idx = np.union1d(idx, np.arange(min(args.first, r.n_frames)))
             items += [(Path(run_dir).name, int(i), r.frame(int(i))) for i in idx]
         for m in methods:  # warm-up: filter-bank caches, imports
             ref.run_detector(items[0][2], method=m)
@@ -385,6 +396,8 @@ def main(argv=None) -> int:
     k.add_argument("--frames", type=int, default=12, help="frames per run, spread over the run")
     k.add_argument("--methods", default="edgeflow,gabor,asmar")
     k.add_argument("--tol", type=float, default=1e-9, help="largest difference of any trunk field")
+    k.add_argument("--first", type=int, default=0,
+                   help="also the first N frames of every run (eval_detector.py --speed-frames N times them)")
     args = ap.parse_args(argv)
     if args.mode == "compare":
         return compare(args)

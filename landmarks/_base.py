@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from landmarks._linking import end_direction, sample_rows
+from landmarks._linking import end_directions, sample_rows
 
 __all__ = ["BaseParams", "extend_bases"]
 
@@ -118,14 +118,6 @@ class BaseParams:
                 raise ValueError(f"BaseParams.{name}: expected a number in [0, 1], got {val!r}")
 
 
-def _side_line(c: np.ndarray, fit: int):
-    """Bottom end point and du/dv of the side's TLS end direction (None if not downward)."""
-    d = end_direction(c, "bottom", n=fit)
-    if d[1] <= 1e-6:
-        return None
-    return c[-1], d[0] / d[1]
-
-
 def _row_interiors(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, margin: int, W: int):
     """Integer column ranges [a, b] strictly inside the sides in each row (clipped to the image)."""
     a = np.maximum(np.floor(ul).astype(np.int64) + 1 + margin, 0)
@@ -133,20 +125,25 @@ def _row_interiors(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, margin: int
     return a, b
 
 
-def _row_means(m: np.ndarray, rows: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Mean of map m over columns a..b of each row (NaN where the range is empty); rows is a
-    contiguous increasing range. Row-wise cumulative sums over the columns the ranges span only."""
-    n = b - a + 1
-    ok = n > 0
-    out = np.full(rows.size, np.nan)
-    if not ok.any():
-        return out
-    c0, c1 = int(a[ok].min()), int(b[ok].max())
-    cs = np.zeros((rows.size, c1 - c0 + 2))
-    np.cumsum(m[int(rows[0]) : int(rows[-1]) + 1, c0 : c1 + 1].astype(np.float64), axis=1, out=cs[:, 1:])
-    r = np.arange(rows.size)[ok]
-    out[ok] = (cs[r, b[ok] - c0 + 1] - cs[r, a[ok] - c0]) / n[ok]  # mean = (S(b + 1) - S(a)) / n
-    return out
+class _Block:
+    """Row-wise cumulative sums of the colour distance map, the intensity and the tree-colour
+    indicator (colour distance below the threshold) over one trunk's rows and the columns of all its
+    ranges, so that every row mean the refinement asks for is two look-ups (one cumulative sum per
+    trunk instead of one per map and range: the per-call overhead was most of the cost)."""
+
+    def __init__(self, cdm, intensity, threshold: float, r0: int, r1: int, c0: int, c1: int):
+        self.r0, self.c0, self.nc = r0, c0, c1 - c0 + 1
+        c = cdm[r0 : r1 + 1, c0 : c1 + 1]
+        src = np.stack((c, intensity[r0 : r1 + 1, c0 : c1 + 1], c < threshold))
+        self.cs = np.zeros((3, r1 - r0 + 1, self.nc + 1))
+        np.cumsum(src, axis=2, dtype=np.float64, out=self.cs[:, :, 1:])
+
+    def means(self, r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(3, len(r)): means of the three maps over columns a..b of block rows r (NaN if empty)."""
+        n = b - a + 1
+        s = (self.cs[:, r, np.clip(b - self.c0 + 1, 0, self.nc)]
+             - self.cs[:, r, np.clip(a - self.c0, 0, self.nc)])  # S(b + 1) - S(a)
+        return np.where(n > 0, s / np.maximum(n, 1), np.nan)  # mean = (S(b + 1) - S(a)) / n
 
 
 def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None) -> list:
@@ -192,11 +189,14 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     if cdm.ndim != 2 or intensity.shape != cdm.shape:
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
     H, W = cdm.shape
-    tree_map = (cdm < p.color_threshold).astype(np.float32)  # colour check of 2.7.5.2, per pixel
+    K = len(pairs)
+    ends = end_directions([t.left for t in pairs] + [t.right for t in pairs], "bottom", n=p.end_fit)  # step 1
     out = []
-    for t in pairs:
+    for i, t in enumerate(pairs):
         L, R = t.left, t.right
-        lines = [_side_line(L, p.end_fit), _side_line(R, p.end_fit)]
+        d_l, d_r = ends[i], ends[K + i]
+        lines = [None if d_l[1] <= 1e-6 else (L[-1], d_l[0] / d_l[1]),  # the side's line, if downward
+                 None if d_r[1] <= 1e-6 else (R[-1], d_r[0] / d_r[1])]
         vb = int(np.floor(max(L[-1, 1], R[-1, 1])))
         n_max = int(min(p.max_rows * max(t.width, 1.0), p.max_rows_px, H - 1 - vb))
         if lines[0] is None or lines[1] is None or n_max < 1:
@@ -214,35 +214,41 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
         n_up = max(min(n_up, vb - top_v - p.ref_rows), 0)
         v_ref = vb - n_up  # the reference rows lie above the rows that may be removed
-        ref = np.arange(max(v_ref - p.ref_rows + 1, 0), v_ref + 1)
-        a, b = _row_interiors(ref, u_side(L, 0, ref.astype(float)), u_side(R, 1, ref.astype(float)), p.margin, W)
-        mc, mi = _row_means(cdm, ref, a, b), _row_means(intensity, ref, a, b)
-        w_ref = np.maximum(b - a + 1, 0)
+        r0 = max(v_ref - p.ref_rows + 1, 0)
+        n_ref = v_ref - r0 + 1
+        all_rows = np.arange(r0, vb + 1 + n_max)  # reference rows, then the rows tested below them
+        rf = all_rows.astype(float)
+        ul_all, ur_all = u_side(L, 0, rf), u_side(R, 1, rf)
+        a_all, b_all = _row_interiors(all_rows, ul_all, ur_all, p.margin, W)
+        rows = all_rows[n_ref:]
+        ul, ur = ul_all[n_ref:], ur_all[n_ref:]
+        o, w = p.band_offset, p.band_width
+        # bands just outside each side: columns [ul - o - w + 1, ul - o] and [ur + o, ur + o + w - 1]
+        la = np.clip(np.floor(ul).astype(np.int64) - o - w + 1, 0, W - 1)
+        lb = np.clip(np.floor(ul).astype(np.int64) - o, 0, W - 1)
+        ra = np.clip(np.ceil(ur).astype(np.int64) + o, 0, W - 1)
+        rb = np.clip(np.ceil(ur).astype(np.int64) + o + w - 1, 0, W - 1)
+        lo = np.concatenate((a_all, la, ra))
+        hi = np.concatenate((b_all, lb, rb))
+        ok = hi >= lo  # non-empty column ranges: the block spans all of them
+        c0, c1 = (int(lo[ok].min()), int(hi[ok].max())) if ok.any() else (0, 0)
+        blk = _Block(cdm, intensity, p.color_threshold, r0, int(all_rows[-1]), c0, c1)
+        m_all = blk.means(np.arange(all_rows.size), a_all, b_all)  # interior means of every row
+        mc, mi = m_all[0, :n_ref], m_all[1, :n_ref]
+        w_ref = np.maximum(b_all[:n_ref] - a_all[:n_ref] + 1, 0)
         if w_ref.sum() == 0:
             out.append(t)
             continue
-        mu_c = float(np.nansum(mc * w_ref) / w_ref.sum())  # pixel-weighted mean over the reference rows
+        mu_c = float(np.nansum(mc * w_ref) / w_ref.sum())  # step 2: pixel-weighted mean over the reference rows
         mu_i = float(np.nansum(mi * w_ref) / w_ref.sum())
-        rows = np.arange(v_ref + 1, vb + 1 + n_max)
-        ul = u_side(L, 0, rows.astype(float))
-        ur = u_side(R, 1, rows.astype(float))
-        a, b = _row_interiors(rows, ul, ur, p.margin, W)
-        rc, ri = _row_means(cdm, rows, a, b), _row_means(intensity, rows, a, b)
-        tree = _row_means(tree_map, rows, a, b)  # fraction of tree-coloured pixels in the row
+        rc, ri, tree = m_all[0, n_ref:], m_all[1, n_ref:], m_all[2, n_ref:]  # tree: fraction below the threshold
         good = (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
         good &= np.isfinite(rc)
         if p.min_contrast > 0:
-            o, w = p.band_offset, p.band_width
-            # bands just outside each side: columns [ul - o - w + 1, ul - o] and [ur + o, ur + o + w - 1]
-            la = np.clip(np.floor(ul).astype(np.int64) - o - w + 1, 0, W - 1)
-            lb = np.clip(np.floor(ul).astype(np.int64) - o, 0, W - 1)
-            ra = np.clip(np.ceil(ur).astype(np.int64) + o, 0, W - 1)
-            rb = np.clip(np.ceil(ur).astype(np.int64) + o + w - 1, 0, W - 1)
-            contrast = np.zeros(rows.size)
-            for m_, inner in ((cdm, rc), (intensity, ri)):
-                for a_, b_ in ((la, lb), (ra, rb)):
-                    out_m = _row_means(m_, rows, a_, b_)
-                    contrast = np.fmax(contrast, np.abs(inner - out_m))
+            r_ext = np.arange(n_ref, all_rows.size)
+            out_l, out_r = blk.means(r_ext, la, lb), blk.means(r_ext, ra, rb)
+            diffs = np.abs(np.stack((rc - out_l[0], rc - out_r[0], ri - out_l[1], ri - out_r[1])))
+            contrast = np.fmax.reduce(diffs, axis=0, initial=0.0)  # NaN (empty band) ignored
             good &= contrast >= p.min_contrast
         # first run of stop_run failing rows ends the extension
         bad = ~good

@@ -206,7 +206,19 @@ def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | 
     Uc = np.clip(U, 0, W - 1)
     Vc = np.clip(c[:, 1], 0, H - 1)[:, None]
     keys = b[:, None] * HW + Vc * W + Uc
-    if own_keys.size:
+    if own_keys.size and inb.all():
+        # own pixels of step k: key K + s k of the same contour; the keys are unique and sorted, so
+        # such a pixel lies within the k entries next to the pixel's own key K (one search per pixel
+        # instead of one per step; where U leaves the row, `inside` is False and own_k unused)
+        K = b * HW + c[:, 1] * W + c[:, 0]  # the pixel's own key
+        pos = np.searchsorted(own_keys, K)  # K is present: every pixel is inside the image
+        last = own_keys.size - 1
+        near = [own_keys[np.clip(pos + s * t, 0, last)] for t in range(1, int(o) + int(w) + 1)]
+        own_k = np.zeros(keys.shape, bool)
+        for q in range(k.size):  # step k[q]: among the entries 1 .. k[q] positions away
+            for t in range(q + 1):
+                own_k[:, q] |= near[t] == keys[:, q]
+    elif own_keys.size:
         pos = np.minimum(np.searchsorted(own_keys, keys), own_keys.size - 1)
         own_k = own_keys[pos] == keys
     else:
@@ -217,8 +229,8 @@ def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | 
     alive = np.logical_and.accumulate(step_ok, axis=1)
     keep = alive & (k[None, :] > o) & ~own_k
     kk = _sorted_unique(keys[keep])  # each band pixel once, ordered by (b, v, u)
-    bid = kk // HW
-    vals = image_map.reshape(-1)[kk % HW].astype(np.float64)
+    bid, pix = np.divmod(kk, HW)
+    vals = image_map.reshape(-1)[pix].astype(np.float64)
     n = np.bincount(bid, minlength=B)
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = np.bincount(bid, weights=vals, minlength=B) / n  # mu = sum x / n
@@ -386,11 +398,24 @@ def _features(c: np.ndarray, cache: dict | None):
     return f
 
 
-def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, cache: dict | None = None):
-    """All (source, destination, C) joins passing the geometric tests of table 2.1 (vectorised)."""
+def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, cache: dict | None = None,
+                geometry: tuple | None = None):
+    """All (source, destination, C) joins passing the geometric tests of table 2.1 (vectorised).
+
+    ``geometry``: the result of :func:`_candidate_geometry` for these contours, if already known
+    (an iteration that joined nothing leaves the contours as they were; only C_th changes)."""
+    ii, jj, C, angles_ok = _candidate_geometry(contours, p, cache) if geometry is None else geometry
+    ok = (C > c_th) & angles_ok  # Table 2.1 (C above the threshold; see group_continuity)
+    return [(int(i), int(j), float(c)) for i, j, c in zip(ii[ok].tolist(), jj[ok].tolist(), C[ok].tolist())]
+
+
+def _candidate_geometry(contours: list[np.ndarray], p: ContinuityParams, cache: dict | None = None):
+    """Joins of :func:`_candidates` before the strength threshold: (ii, jj, C, angles_ok) of every
+    ordered pair passing the gap tests, row-major; angles_ok holds the angle tests of table 2.1."""
     n = len(contours)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool))
     if n < 2:
-        return []
+        return empty
     tops = np.array([c[0] for c in contours])
     bots = np.array([c[-1] for c in contours])
     if cache is not None:  # the end fits of contours not seen yet, batched (the same values)
@@ -416,7 +441,7 @@ def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, ca
     np.fill_diagonal(pre, False)
     ii, jj = np.nonzero(pre)
     if ii.size == 0:
-        return []
+        return empty
     gap, l = gap[ii, jj], l[ii, jj]
     db, dt = dbot[ii], dtop[jj]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -426,9 +451,8 @@ def _candidates(contours: list[np.ndarray], p: ContinuityParams, c_th: float, ca
     theta_cl = theta_sd + theta_ds
     C = continuity_strength(theta_sd, theta_ds, l, lens[ii], lens[jj], p.small_gap)
     small = l < p.small_gap
-    ok = C > c_th  # Table 2.1 (C above the threshold; see group_continuity)
-    ok &= small | ((np.abs(theta_sd) < p.theta_th) & (np.abs(theta_ds) < p.theta_th) & (np.abs(theta_cl) < p.cl_th))
-    return [(int(i), int(j), float(c)) for i, j, c in zip(ii[ok].tolist(), jj[ok].tolist(), C[ok].tolist())]
+    angles_ok = small | ((np.abs(theta_sd) < p.theta_th) & (np.abs(theta_ds) < p.theta_th) & (np.abs(theta_cl) < p.cl_th))
+    return ii, jj, C, angles_ok
 
 
 def _decision(p1: int, p2: int, table: np.ndarray) -> int:
@@ -551,9 +575,9 @@ def _verify_batch(
                 items += [part, part]
                 sides += [-1, 1]
     joins: dict = {}
-    for i, j in todo:
+    gaps = _interpolate_gaps(np.array([cur[i][-1] for i, _ in todo]), np.array([cur[j][0] for _, j in todo]))
+    for (i, j), g in zip(todo, gaps):
         joins[(i, j)] = len(items)
-        g = interpolate_gap(cur[i][-1], cur[j][0])
         items += [g, g]
         sides += [-1, 1]
     mu_all, sd_all, _ = _band_stats_batch(items, sides, labelmap, cdm, p.band_offset, p.band_width)
@@ -581,8 +605,27 @@ def _verify_batch(
     return out
 
 
-def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int, int]) -> list[np.ndarray]:
+def _interpolate_gaps(P: np.ndarray, Q: np.ndarray) -> list[np.ndarray]:
+    """:func:`landmarks._linking.interpolate_gap` of many point pairs (P[k], Q[k]) at once (the
+    same element-wise operations: n = ceil(max |q - p|), round(p + (t / n) (q - p)), t = 1 .. n - 1)."""
+    if P.shape[0] == 0:
+        return []
+    n = np.ceil(np.max(np.abs(Q - P), axis=1)).astype(np.int64)
+    m = np.where(n > 1, n - 1, 0)  # pixels strictly between
+    g = np.repeat(np.arange(P.shape[0]), m)
+    t = (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m) + 1) / n[g]  # t / n, t = 1 .. n - 1
+    pts = np.round(P[g] + t[:, None] * (Q[g] - P[g]))
+    return np.split(pts, np.cumsum(m)[:-1])
+
+
+def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int, int],
+           labelmap: np.ndarray | None = None) -> list[np.ndarray]:
+    """One contour per equivalence set (members top to bottom, gaps interpolated). ``labelmap``,
+    the collision map of ``contours``, is updated in place to that of the result: a merged
+    contour's pixels are its members' and its gaps' (:func:`_label_map` of the result, without
+    redrawing every contour)."""
     out = []
+    H, W = labelmap.shape if labelmap is not None else (0, 0)
     for g in groups:
         if len(g) == 1:
             out.append(contours[g[0]])
@@ -591,7 +634,12 @@ def _merge(contours: list[np.ndarray], groups: list[list[int]], joins: dict[int,
         parts = []
         for a, b in zip(members[:-1], members[1:]):
             parts.append(contours[a])
-            parts.append(interpolate_gap(contours[a][-1], contours[b][0]))
+            gap = interpolate_gap(contours[a][-1], contours[b][0])
+            parts.append(gap)
+            if labelmap is not None and gap.shape[0]:
+                gi = np.round(gap).astype(np.int64)
+                ok = (gi[:, 0] >= 0) & (gi[:, 0] < W) & (gi[:, 1] >= 0) & (gi[:, 1] < H)
+                labelmap[gi[ok, 1], gi[ok, 0]] = True
         parts.append(contours[members[-1]])
         merged = np.concatenate(parts, axis=0)
         order = np.lexsort((merged[:, 0], merged[:, 1]))
@@ -657,9 +705,14 @@ def group_continuity(
     # verification results are kept for unchanged contour pairs across iterations (the
     # collision map changes only by the few gap pixels of merged joins)
     vcache: dict = {}
+    geometry = None  # _candidate_geometry of cur (kept while an iteration joins nothing)
+    labelmap = None  # the collision map of cur (gap pixels added after every merge)
     for _ in range(p.max_iterations):
-        cands = _candidates(cur, p, c_th, cache)
-        labelmap = _label_map(cur, cdm.shape) if (p.verify and cands) else None
+        if geometry is None:
+            geometry = _candidate_geometry(cur, p, cache)
+        cands = _candidates(cur, p, c_th, cache, geometry)
+        if p.verify and cands and labelmap is None:
+            labelmap = _label_map(cur, cdm.shape)
         cands.sort(key=lambda t: -t[2])
         if p.verify:
             # every candidate join without a cached decision is verified in one batch (pure
@@ -712,6 +765,7 @@ def group_continuity(
             while g[-1] in joins:
                 g.append(joins[g[-1]])
             groups.append(g)
-        cur = _merge(cur, groups, joins)
+        cur = _merge(cur, groups, joins, labelmap)  # marks the gap pixels in the collision map
+        geometry = None
         c_th = max(c_th / 2.0, p.c_min)
     return cur

@@ -138,7 +138,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     nbr = neighbour_table(ev, eu, H, W)  # (8, N) index of each pixel's neighbour, -1 where there is none
     has = nbr >= 0
     is_j = has.sum(axis=0) >= 3  # junction pixels: three or more eight-neighbours
-    lab, n = _component_labels(nbr, ~is_j)  # simple branches, 1..n in raster order (0 at junctions)
+    lab, n = _component_labels(nbr, ~is_j, ev, eu, (H, W))  # simple branches, 1..n in raster order (0 at junctions)
     if n == 0:
         return []
     sizes = np.bincount(lab, minlength=n + 1)
@@ -152,7 +152,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
 
     final = lab
     if is_j.any():
-        jlab, nj = _component_labels(nbr, is_j)  # junction blobs 1..nj in raster order
+        jlab, nj = _component_labels(nbr, is_j, ev, eu, (H, W))  # junction blobs 1..nj in raster order
         jpix = np.flatnonzero(is_j)
         jk = jlab[jpix]
         # (junction blob, branch label) pairs of 8-adjacent pixels, for all blobs at once: the branch
@@ -202,10 +202,34 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     return np.split(pts, np.flatnonzero(np.diff(labs)) + 1)
 
 
-def _component_labels(nbr: np.ndarray, sel: np.ndarray) -> tuple[np.ndarray, int]:
+def _component_labels(nbr: np.ndarray, sel: np.ndarray, v: np.ndarray | None = None, u: np.ndarray | None = None,
+                      shape: tuple[int, int] | None = None) -> tuple[np.ndarray, int]:
     """8-connected components of the selected pixels (``sel``, a mask over the pixel list of the
     neighbour table ``nbr``): labels 1..n numbered in the raster order of each component's first
-    pixel (the numbering of ``scipy.ndimage.label``), 0 for pixels not selected; and n."""
+    pixel (the numbering of ``scipy.ndimage.label``), 0 for pixels not selected; and n.
+
+    With the pixel list (``v``, ``u``, in raster order) and the image ``shape``, the components are
+    OpenCV's 8-connected labels of the selected pixels drawn into an image, renumbered by first
+    pixel: the same partition and numbering as the graph of ``nbr`` (its eight neighbours are the
+    8-connectivity), in a fifth of the time of scipy's sparse graph."""
+    if v is not None:
+        import cv2
+
+        out = np.zeros(sel.size, np.int64)
+        if not sel.any():
+            return out, 0
+        img = np.zeros(shape, np.uint8)
+        vs, us = v[sel], u[sel]
+        img[vs, us] = 1
+        n, lab_img = cv2.connectedComponents(img, connectivity=8, ltype=cv2.CV_32S)
+        raw = lab_img[vs, us]
+        first = np.full(n, raw.size, np.int64)
+        np.minimum.at(first, raw, np.arange(raw.size))  # first pixel (raster order) of each label
+        first[0] = -1  # background
+        renum = np.empty(n, np.int64)
+        renum[np.argsort(first, kind="stable")] = np.arange(n)  # 1.. in the order of first pixels
+        out[sel] = renum[raw]
+        return out, n - 1
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

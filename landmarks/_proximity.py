@@ -121,6 +121,60 @@ def proximity_distance(s1: np.ndarray, s2: np.ndarray) -> float:
     return best
 
 
+_ROW_KEY = 4096  # rows per contour in the keys of _row_tables (more than any working image's height)
+
+
+def _row_tables(contours: list[np.ndarray]):
+    """:func:`landmarks._linking.row_table` of many contours in one pass, or None if a contour has a
+    row that is not an integer in [0, _ROW_KEY) (then the callers work contour by contour).
+
+    Returns
+    -------
+    (keys, ur) : ndarray (G,) int64, ndarray (G,)
+        Sorted keys k _ROW_KEY + v of every distinct row v of every contour k, and the mean u of
+        the contour's pixels in that row (the same per-row sums, in the same pixel order, as
+        ``row_table``: np.bincount adds each group's weights in input order).
+    """
+    counts = np.array([c.shape[0] for c in contours], np.int64)
+    allc = np.concatenate(contours)
+    v = allc[:, 1]
+    if v.size == 0 or not (np.all(v == np.round(v)) and v.min() >= 0 and v.max() < _ROW_KEY):
+        return None
+    key = np.repeat(np.arange(len(contours), dtype=np.int64), counts) * _ROW_KEY + v.astype(np.int64)
+    keys, inv = np.unique(key, return_inverse=True)
+    return keys, np.bincount(inv, weights=allc[:, 0]) / np.bincount(inv)
+
+
+def _proximity_distances(contours: list[np.ndarray], ii: np.ndarray, jj: np.ndarray, tables) -> np.ndarray:
+    """:func:`proximity_distance` of the pairs (ii[m], jj[m]) at once (the same operations: the
+    end-point distances by np.hypot, the same-row points by np.interp on the row tables, which
+    for integer rows gives what the per-contour table gives; ``tables`` from :func:`_row_tables`)."""
+    keys, ur = tables
+    xp = keys.astype(np.float64)
+    tops = np.array([c[0] for c in contours])
+    bots = np.array([c[-1] for c in contours])
+    first = np.searchsorted(keys, np.arange(len(contours)) * _ROW_KEY)  # each contour's first row entry
+    lastk = keys[np.searchsorted(keys, (np.arange(len(contours)) + 1) * _ROW_KEY) - 1]
+    ends_i, ends_j = (tops[ii], bots[ii]), (tops[jj], bots[jj])
+    best = np.full(ii.size, np.inf)
+    for a in ends_i:
+        for b in ends_j:
+            best = np.minimum(best, np.hypot(a[:, 0] - b[:, 0], a[:, 1] - b[:, 1]))  # d1-d4
+    slow = np.zeros(ii.size, bool)
+    for src, t in ((ends_i, jj), (ends_j, ii)):  # d5-d8: an end point against the other contour's row
+        for pt in src:
+            ok = (tops[t, 1] <= pt[:, 1]) & (pt[:, 1] <= bots[t, 1])
+            x = t * _ROW_KEY + pt[:, 1]
+            inside = (x >= keys[first[t]]) & (x <= lastk[t])  # within that contour's own table
+            slow |= ok & ~inside  # contour not ordered top to bottom: per pair below
+            q = ok & inside
+            if q.any():
+                best[q] = np.minimum(best[q], np.abs(np.interp(x[q], xp, ur) - pt[q, 0]))
+    for m in np.flatnonzero(slow):
+        best[m] = proximity_distance(contours[ii[m]], contours[jj[m]])
+    return best
+
+
 def is_weak_contour(
     contour: np.ndarray, cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams
 ) -> bool:
@@ -154,7 +208,8 @@ def is_weak_contour(
 
 
 def weak_contours(
-    contours: list[np.ndarray], cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams
+    contours: list[np.ndarray], cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams,
+    tables=None,
 ) -> np.ndarray:
     """:func:`is_weak_contour` for many contours at once (section 2.7.4, tests 1-3).
 
@@ -166,6 +221,8 @@ def weak_contours(
     labelmap : ndarray (H, W) bool or None
         Collision map of the bands (pixels of all contours).
     p : ProximityParams
+    tables : tuple, optional
+        :func:`_row_tables` of ``contours``, if already known.
 
     Returns
     -------
@@ -190,16 +247,23 @@ def weak_contours(
     mu, sd, cnt = _band_stats_batch([c for c in contours for _ in (0, 1)], [-1, 1] * n, labelmap, cdm, o, w)
     mu_l, mu_r, sd_l, sd_r = mu[0::2], mu[1::2], sd[0::2], sd[1::2]
     half = o + w - 1
-    rows_all, uc_all, owner = [], [], []
-    for k, c in enumerate(contours):
-        v = np.round(c[:, 1]).astype(np.int64)
-        rows = np.unique(v[(v >= 0) & (v < H)])
-        rows_all.append(rows)
-        uc_all.append(np.round(sample_rows(c, rows)).astype(np.int64))
-        owner.append(np.full(rows.size, k, np.int64))
-    rows = np.concatenate(rows_all)
-    uc = np.concatenate(uc_all)
-    own = np.concatenate(owner)
+    tables = _row_tables(contours) if tables is None else tables
+    if tables is not None:  # integer rows: the rows are the table's, sample_rows there is its mean u
+        keys, ur = tables
+        own, rows = np.divmod(keys, _ROW_KEY)
+        sel = rows < H
+        own, rows, uc = own[sel], rows[sel], np.round(ur[sel]).astype(np.int64)
+    else:
+        rows_all, uc_all, owner = [], [], []
+        for k, c in enumerate(contours):
+            v = np.round(c[:, 1]).astype(np.int64)
+            rows = np.unique(v[(v >= 0) & (v < H)])
+            rows_all.append(rows)
+            uc_all.append(np.round(sample_rows(c, rows)).astype(np.int64))
+            owner.append(np.full(rows.size, k, np.int64))
+        rows = np.concatenate(rows_all)
+        uc = np.concatenate(uc_all)
+        own = np.concatenate(owner)
     cols = np.clip(uc[:, None] + np.arange(-half, half + 1)[None, :], 0, W - 1)
     strip = cdm[rows[:, None], cols].astype(np.float64) * 255.0
     nrow = np.bincount(own, minlength=n)
@@ -292,8 +356,13 @@ def group_proximity(
     pol_c = _polarities(contours, mask_cdm)
     # proximity (figure 2.29) of every candidate pair first; then the weak / strong tests of all
     # contours taking part in a close pair, in one batch (a pure function of the contour)
-    close = [(i, j) for i, j in zip(ii.tolist(), jj.tolist())
-             if proximity_distance(contours[i], contours[j]) < p.d_th]
+    tables = _row_tables(contours)
+    if tables is not None:  # all pairs at once
+        dist = _proximity_distances(contours, ii, jj, tables)
+        close = [(i, j) for i, j, d in zip(ii.tolist(), jj.tolist(), dist.tolist()) if d < p.d_th]
+    else:
+        close = [(i, j) for i, j in zip(ii.tolist(), jj.tolist())
+                 if proximity_distance(contours[i], contours[j]) < p.d_th]
     weak_of: dict[int, bool] = {}
     if p.verify and close:
         ks = sorted({k for ij in close for k in ij})

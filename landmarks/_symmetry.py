@@ -238,8 +238,12 @@ def _tree_row_counts(cdm: np.ndarray, thr: float) -> np.ndarray:
     """(H, W + 1) int32: number of pixels with cdm < thr in each row left of each column (kept for
     the last map seen: the symmetry grouping of one image asks for many regions of the same map)."""
     if _TREE_ROWS[0] is not cdm or _TREE_ROWS[1] != thr:
-        c = np.zeros((cdm.shape[0], cdm.shape[1] + 1), np.int32)
-        np.cumsum(cdm < thr, axis=1, out=c[:, 1:])
+        import cv2
+
+        # OpenCV's integral image (exact int32 counts) differenced over rows: the row-wise
+        # cumulative counts, 4x faster than numpy's cumsum of the boolean map
+        s = cv2.integral((cdm < thr).view(np.uint8))  # (H + 1, W + 1): S[v, u] = count over rows < v, cols < u
+        c = s[1:] - s[:-1]
         _TREE_ROWS[:] = [cdm, thr, c]
     return _TREE_ROWS[2]
 
@@ -560,8 +564,13 @@ def _interior_rejects(contours, ii, jj, r0, r1, mu, tops, bots, table: "_Extende
     m = p.interior_margin
     counts = np.array([c.shape[0] for c in contours], np.int64)
     owner = np.repeat(np.arange(n), counts)
-    all_u = np.concatenate([c[:, 0] for c in contours])
-    all_v = np.concatenate([np.round(c[:, 1]).astype(np.int64) for c in contours])
+    all_c = np.concatenate(contours)
+    all_u = all_c[:, 0]
+    all_v = np.round(all_c[:, 1]).astype(np.int64)
+    first = np.cumsum(counts) - counts  # each contour's first pixel
+    # a contour can only reject the pair if its rows within r0..r1 are more than the limit
+    kv0 = np.minimum.reduceat(all_v, first)  # lowest and highest rounded row of each contour
+    kv1 = np.maximum.reduceat(all_v, first)
     v_min = int(all_v.min())
     n_rows = int(all_v.max()) - v_min + 1
     # every pixel keyed by (owner, row) and sorted: the pixels of contour k in rows r0..r1 are one slice
@@ -572,9 +581,6 @@ def _interior_rejects(contours, ii, jj, r0, r1, mu, tops, bots, table: "_Extende
     r1 = np.asarray(r1, np.int64)
     inner = ((mu[None, :] > mu[ii, None] + m) & (mu[None, :] < mu[jj, None] - m)
              & (tops[None, :, 1] < r1[:, None]) & (bots[None, :, 1] > r0[:, None]))
-    # a contour can only reject the pair if its rows within r0..r1 are more than the limit
-    kv0 = np.array([int(np.round(c[:, 1]).min()) for c in contours])
-    kv1 = np.array([int(np.round(c[:, 1]).max()) for c in contours])
     limit = p.max_interior * (r1 - r0 + 1)
     span = np.minimum(kv1[None, :], r1[:, None]) - np.maximum(kv0[None, :], r0[:, None]) + 1
     inner &= span > limit[:, None]
@@ -588,6 +594,9 @@ def _interior_rejects(contours, ii, jj, r0, r1, mu, tops, bots, table: "_Extende
     stop = np.searchsorted(key, pk * n_rows + hi, side="right")
     lens = np.where(hi >= lo, np.maximum(stop - start, 0), 0)
     rows_in = np.zeros(pq.size, np.int64)
+    R = table.u.shape[1]
+    u_lo = (table.u + m).ravel()  # u_i(v) + margin and u_j(v) - margin, flat: one-index look-ups
+    u_hi = (table.u - m).ravel()
     # entries in chunks of about _CHUNK pixels (small temporaries stay in the cache)
     ends = np.cumsum(lens)
     e0 = 0
@@ -597,12 +606,12 @@ def _interior_rejects(contours, ii, jj, r0, r1, mu, tops, bots, table: "_Extende
         tot = int(ln.sum())
         if tot:
             g = np.repeat(np.arange(e0, e1), ln)  # entry of every selected pixel
-            pix = np.arange(tot) - np.repeat(np.cumsum(ln) - ln, ln) + np.repeat(start[e0:e1], ln)
+            pix = np.arange(tot) + np.repeat(start[e0:e1] - (np.cumsum(ln) - ln), ln)
             v = all_v[pix]
             q = pq[g]
             u = all_u[pix]
             vi = v - table.v_lo
-            inside = (u > table.u[ii[q], vi] + m) & (u < table.u[jj[q], vi] - m)
+            inside = (u > u_lo[ii[q] * R + vi]) & (u < u_hi[jj[q] * R + vi])
             # distinct rows, per entry, with a pixel inside the pair's region (the selected pixels
             # are ordered by entry, then row: a new row is a change of either)
             g, v = g[inside], v[inside]

@@ -90,6 +90,40 @@ class _SpanTable:
         return out[0], out[1]
 
 
+def _pair_tests(trunks: list, table: _SpanTable, tol: float, memo: dict) -> None:
+    """:func:`encloses` and :func:`_regions_overlap` of every ordered pair of ``trunks`` at once,
+    stored in ``memo`` as :func:`choose_trunks` keeps them: (id(a), id(b)) -> (a, b, a encloses b,
+    None if it does else the overlap fraction). The same element-wise comparisons on the same
+    extended sides (``table``), over a (trunk, trunk, row) array instead of one call per pair."""
+    T = len(trunks)
+    R = table.rows.size
+    side = np.empty((2, T, R))
+    for k, t in enumerate(trunks):
+        side[0, k], side[1, k] = table.span(t, table.rows)  # the extended u at every table row
+    UL, UR = side
+    r0 = np.array([_rows(t)[0] for t in trunks])
+    r1 = np.array([_rows(t)[1] for t in trunks])
+    rv = table.rows  # integer rows as floats
+    # encloses(big=a, small=b): rows of b inside a's (within tol), then b's sides within a's at b's rows
+    own = (rv[None, :] >= np.ceil(r0)[:, None]) & (rv[None, :] <= np.floor(r1)[:, None])  # (T, R): rows of t
+    fits = (UL[None, :, :] >= UL[:, None, :] - tol) & (UR[None, :, :] <= UR[:, None, :] + tol)  # [a, b, r]
+    enc = ~np.any(own[None, :, :] & ~fits, axis=2) & own.any(axis=1)[None, :]
+    enc &= ~((r0[None, :] < r0[:, None] - tol) | (r1[None, :] > r1[:, None] + tol))
+    # overlap(a, b): over the common rows, the fraction where the regions intersect horizontally
+    lo = np.maximum(r0[:, None], r0[None, :])
+    hi = np.minimum(r1[:, None], r1[None, :])
+    common = (rv[None, None, :] >= np.ceil(lo)[:, :, None]) & (rv[None, None, :] <= np.floor(hi)[:, :, None])
+    inter = (np.minimum(UR[:, None, :], UR[None, :, :]) - np.maximum(UL[:, None, :], UL[None, :, :])) > 0
+    n = common.sum(axis=2)
+    hits = (common & inter).sum(axis=2)
+    frac = np.where((hi >= lo) & (n > 0), hits / np.maximum(n, 1), 0.0)  # inter.mean() over the common rows
+    enc_l, frac_l = enc.tolist(), frac.tolist()
+    for i, a in enumerate(trunks):
+        for j, b in enumerate(trunks):
+            if i != j:
+                memo[(id(a), id(b))] = (a, b, enc_l[i][j], None if enc_l[i][j] else frac_l[i][j])
+
+
 def _span(t: SymmetricPair, rows: np.ndarray, table: _SpanTable | None = None) -> tuple[np.ndarray, np.ndarray]:
     if table is not None:
         return table.span(t, rows)
@@ -197,6 +231,7 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
     table = None
     if len(cur) > 1:  # merged trunks never reach beyond the rows of their pieces
         table = _SpanTable(np.floor(min(_rows(t)[0] for t in cur)), np.ceil(max(_rows(t)[1] for t in cur)))
+        _pair_tests(cur, table, p.tol, memo)  # the tests of every pair of the given trunks, batched
     changed = True
     while changed and len(cur) > 1:
         changed = False
