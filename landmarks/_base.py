@@ -141,8 +141,8 @@ class _Block:
     def means(self, r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """(3, len(r)): means of the three maps over columns a..b of block rows r (NaN if empty)."""
         n = b - a + 1
-        s = (self.cs[:, r, np.clip(b - self.c0 + 1, 0, self.nc)]
-             - self.cs[:, r, np.clip(a - self.c0, 0, self.nc)])  # S(b + 1) - S(a)
+        s = (self.cs[:, r, np.minimum(np.maximum(b - self.c0 + 1, 0), self.nc)]
+             - self.cs[:, r, np.minimum(np.maximum(a - self.c0, 0), self.nc)])  # S(b + 1) - S(a)
         return np.where(n > 0, s / np.maximum(n, 1), np.nan)  # mean = (S(b + 1) - S(a)) / n
 
 
@@ -224,10 +224,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         ul, ur = ul_all[n_ref:], ur_all[n_ref:]
         o, w = p.band_offset, p.band_width
         # bands just outside each side: columns [ul - o - w + 1, ul - o] and [ur + o, ur + o + w - 1]
-        la = np.clip(np.floor(ul).astype(np.int64) - o - w + 1, 0, W - 1)
-        lb = np.clip(np.floor(ul).astype(np.int64) - o, 0, W - 1)
-        ra = np.clip(np.ceil(ur).astype(np.int64) + o, 0, W - 1)
-        rb = np.clip(np.ceil(ur).astype(np.int64) + o + w - 1, 0, W - 1)
+        fl, cr = np.floor(ul).astype(np.int64), np.ceil(ur).astype(np.int64)
+        la = np.minimum(np.maximum(fl - o - w + 1, 0), W - 1)  # np.clip(..., 0, W - 1)
+        lb = np.minimum(np.maximum(fl - o, 0), W - 1)
+        ra = np.minimum(np.maximum(cr + o, 0), W - 1)
+        rb = np.minimum(np.maximum(cr + o + w - 1, 0), W - 1)
         lo = np.concatenate((a_all, la, ra))
         hi = np.concatenate((b_all, lb, rb))
         ok = hi >= lo  # non-empty column ranges: the block spans all of them

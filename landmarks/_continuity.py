@@ -203,8 +203,8 @@ def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | 
     U = c[:, 0, None] + s[:, None] * k[None, :]
     rows_ok = (c[:, 1] >= 0) & (c[:, 1] < H)
     inside = rows_ok[:, None] & (U >= 0) & (U < W)
-    Uc = np.clip(U, 0, W - 1)
-    Vc = np.clip(c[:, 1], 0, H - 1)[:, None]
+    Uc = np.minimum(np.maximum(U, 0), W - 1)  # np.clip, without its per-call overhead
+    Vc = np.minimum(np.maximum(c[:, 1], 0), H - 1)[:, None]
     keys = b[:, None] * HW + Vc * W + Uc
     if own_keys.size and inb.all():
         # own pixels of step k: key K + s k of the same contour; the keys are unique and sorted, so
@@ -213,7 +213,7 @@ def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | 
         K = b * HW + c[:, 1] * W + c[:, 0]  # the pixel's own key
         pos = np.searchsorted(own_keys, K)  # K is present: every pixel is inside the image
         last = own_keys.size - 1
-        near = [own_keys[np.clip(pos + s * t, 0, last)] for t in range(1, int(o) + int(w) + 1)]
+        near = [own_keys[np.minimum(np.maximum(pos + s * t, 0), last)] for t in range(1, int(o) + int(w) + 1)]
         own_k = np.zeros(keys.shape, bool)
         for q in range(k.size):  # step k[q]: among the entries 1 .. k[q] positions away
             for t in range(q + 1):

@@ -21,9 +21,8 @@ __all__ = [
     "interpolate_gap",
     "sample_rows",
     "row_table",
+    "row_tables",
 ]
-
-_add_reduce = np.add.reduce
 
 
 @dataclass(frozen=True)
@@ -324,41 +323,51 @@ def end_direction(
 
 def end_directions(contours: list[np.ndarray], end: str, n: int | None = None, tol: float = 1.0,
                    min_points: int = 5) -> np.ndarray:
-    """:func:`end_direction` of many contours, (K, 2): the same fits, with the eigen-decompositions
-    of each round of window halvings done in one ``numpy.linalg.eigh`` call (bit-identical to one
-    call per window; the per-call overhead was most of the cost)."""
+    """:func:`end_direction` of many contours, (K, 2): the same window rule (start at ``n`` or half
+    the contour, halve while the TLS rms residual is above ``tol``), every round of window halvings
+    for all contours at once.
+
+    Notes
+    -----
+    The window's centre and scatter matrix are per-window sums over the concatenated points
+    (``np.add.reduceat``) and the eigen-decompositions one batched ``numpy.linalg.eigh`` call per
+    round. The scatter matrix sums in another order than :func:`tls_direction`'s ``d.T @ d``, so a
+    direction can differ from :func:`end_direction`'s in the last bit (at most 2.2e-16 over 25,232
+    fits on 40 forest frames, every window the same); one call per window cost most of the
+    grouping's end fits (session 6).
+    """
     K = len(contours)
     out = np.empty((K, 2))
-    m = [c.shape[0] for c in contours]
-    k = [max(min(mi, n if n is not None else max(mi // 2, 2)), 2) for mi in m]
-    todo = list(range(K))
-    while todo:
-        covs, rows, npts, nxt = [], [], [], []
-        for q in todo:
-            c = contours[q]
-            pts = c[: k[q]] if end == "top" else c[m[q] - k[q]:]
-            if pts.shape[0] < 2:  # tls_direction of a single point: (0, 1), rms 0
-                out[q] = (0.0, 1.0)
-                continue
-            d = pts - _add_reduce(pts, axis=0) / pts.shape[0]  # pts.mean(axis=0), as tls_direction
-            covs.append(d.T @ d)
-            rows.append(q)
-            npts.append(pts.shape[0])
-        if rows:
-            w, vec = np.linalg.eigh(np.stack(covs))
-            t = vec[:, :, 1].copy()
-            flip = (t[:, 1] < 0) | ((t[:, 1] == 0) & (t[:, 0] < 0))
-            t[flip] = -t[flip]
-            rms = np.sqrt(np.maximum(w[:, 0], 0.0) / np.asarray(npts, np.float64))
-            for r, q in enumerate(rows):
-                out[q] = t[r]
-                if not (rms[r] <= tol or k[q] // 2 < min_points):
-                    k[q] //= 2
-                    nxt.append(q)
-        todo = nxt
-    for q, c in enumerate(contours):
-        if np.dot(out[q], c[-1] - c[0]) < 0:
-            out[q] = -out[q]
+    if K == 0:
+        return out
+    m = np.array([c.shape[0] for c in contours], np.int64)
+    k = np.maximum(np.minimum(m, n if n is not None else np.maximum(m // 2, 2)), 2)
+    allp = np.concatenate(contours).astype(np.float64, copy=False)
+    first = np.cumsum(m) - m  # each contour's first point in allp
+    single = m < 2  # tls_direction of a single point: (0, 1), rms 0
+    out[single] = (0.0, 1.0)
+    todo = np.flatnonzero(~single)
+    while todo.size:
+        kk = k[todo]  # window sizes, 2 <= kk <= m
+        ws = first[todo] if end == "top" else first[todo] + m[todo] - kk  # window starts
+        off = np.cumsum(kk) - kk
+        g = np.repeat(np.arange(todo.size), kk)
+        P = allp[np.arange(int(kk.sum())) + np.repeat(ws - off, kk)]  # the windows' points, one after another
+        d = P - (np.add.reduceat(P, off, axis=0) / kk[:, None])[g]  # pts - mean, per window
+        cxx = np.add.reduceat(d[:, 0] * d[:, 0], off)
+        cxy = np.add.reduceat(d[:, 0] * d[:, 1], off)
+        cyy = np.add.reduceat(d[:, 1] * d[:, 1], off)
+        w, vec = np.linalg.eigh(np.stack([np.stack([cxx, cxy], 1), np.stack([cxy, cyy], 1)], 1))  # d^T d
+        t = vec[:, :, 1].copy()  # principal direction, oriented downwards as tls_direction
+        flip = (t[:, 1] < 0) | ((t[:, 1] == 0) & (t[:, 0] < 0))
+        t[flip] = -t[flip]
+        rms = np.sqrt(np.maximum(w[:, 0], 0.0) / kk)
+        out[todo] = t
+        todo = todo[~((rms <= tol) | (kk // 2 < min_points))]
+        k[todo] //= 2
+    v12 = allp[first + m - 1] - allp[first]  # contour[-1] - contour[0]
+    neg = out[:, 0] * v12[:, 0] + out[:, 1] * v12[:, 1] < 0
+    out[neg] = -out[neg]
     return out
 
 
@@ -391,6 +400,30 @@ def row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _ROW_TABLES.clear()
     _ROW_TABLES[id(c)] = (c, vr, ur)
     return vr, ur
+
+
+_ROW_KEY = 4096  # rows per contour in the keys of row_tables (more than any working image's height)
+
+
+def row_tables(contours: list[np.ndarray]):
+    """:func:`landmarks._linking.row_table` of many contours in one pass, or None if a contour has a
+    row that is not an integer in [0, _ROW_KEY) (then the callers work contour by contour).
+
+    Returns
+    -------
+    (keys, ur) : ndarray (G,) int64, ndarray (G,)
+        Sorted keys k _ROW_KEY + v of every distinct row v of every contour k, and the mean u of
+        the contour's pixels in that row (the same per-row sums, in the same pixel order, as
+        ``row_table``: np.bincount adds each group's weights in input order).
+    """
+    counts = np.array([c.shape[0] for c in contours], np.int64)
+    allc = np.concatenate(contours)
+    v = allc[:, 1]
+    if v.size == 0 or not (np.all(v == np.round(v)) and v.min() >= 0 and v.max() < _ROW_KEY):
+        return None
+    key = np.repeat(np.arange(len(contours), dtype=np.int64), counts) * _ROW_KEY + v.astype(np.int64)
+    keys, inv = np.unique(key, return_inverse=True)
+    return keys, np.bincount(inv, weights=allc[:, 0]) / np.bincount(inv)
 
 
 def sample_rows(contour: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from landmarks._continuity import (
     _label_map,
     _polarities,
 )
-from landmarks._linking import contour_length, end_direction, sample_rows
+from landmarks._linking import _ROW_KEY, contour_length, end_direction, row_tables, sample_rows
 
 __all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "is_weak_contour", "weak_contours",
            "group_proximity"]
@@ -121,34 +121,10 @@ def proximity_distance(s1: np.ndarray, s2: np.ndarray) -> float:
     return best
 
 
-_ROW_KEY = 4096  # rows per contour in the keys of _row_tables (more than any working image's height)
-
-
-def _row_tables(contours: list[np.ndarray]):
-    """:func:`landmarks._linking.row_table` of many contours in one pass, or None if a contour has a
-    row that is not an integer in [0, _ROW_KEY) (then the callers work contour by contour).
-
-    Returns
-    -------
-    (keys, ur) : ndarray (G,) int64, ndarray (G,)
-        Sorted keys k _ROW_KEY + v of every distinct row v of every contour k, and the mean u of
-        the contour's pixels in that row (the same per-row sums, in the same pixel order, as
-        ``row_table``: np.bincount adds each group's weights in input order).
-    """
-    counts = np.array([c.shape[0] for c in contours], np.int64)
-    allc = np.concatenate(contours)
-    v = allc[:, 1]
-    if v.size == 0 or not (np.all(v == np.round(v)) and v.min() >= 0 and v.max() < _ROW_KEY):
-        return None
-    key = np.repeat(np.arange(len(contours), dtype=np.int64), counts) * _ROW_KEY + v.astype(np.int64)
-    keys, inv = np.unique(key, return_inverse=True)
-    return keys, np.bincount(inv, weights=allc[:, 0]) / np.bincount(inv)
-
-
 def _proximity_distances(contours: list[np.ndarray], ii: np.ndarray, jj: np.ndarray, tables) -> np.ndarray:
     """:func:`proximity_distance` of the pairs (ii[m], jj[m]) at once (the same operations: the
     end-point distances by np.hypot, the same-row points by np.interp on the row tables, which
-    for integer rows gives what the per-contour table gives; ``tables`` from :func:`_row_tables`)."""
+    for integer rows gives what the per-contour table gives; ``tables`` from :func:`landmarks._linking.row_tables`)."""
     keys, ur = tables
     xp = keys.astype(np.float64)
     tops = np.array([c[0] for c in contours])
@@ -222,7 +198,7 @@ def weak_contours(
         Collision map of the bands (pixels of all contours).
     p : ProximityParams
     tables : tuple, optional
-        :func:`_row_tables` of ``contours``, if already known.
+        :func:`landmarks._linking.row_tables` of ``contours``, if already known.
 
     Returns
     -------
@@ -247,7 +223,7 @@ def weak_contours(
     mu, sd, cnt = _band_stats_batch([c for c in contours for _ in (0, 1)], [-1, 1] * n, labelmap, cdm, o, w)
     mu_l, mu_r, sd_l, sd_r = mu[0::2], mu[1::2], sd[0::2], sd[1::2]
     half = o + w - 1
-    tables = _row_tables(contours) if tables is None else tables
+    tables = row_tables(contours) if tables is None else tables
     if tables is not None:  # integer rows: the rows are the table's, sample_rows there is its mean u
         keys, ur = tables
         own, rows = np.divmod(keys, _ROW_KEY)
@@ -356,7 +332,7 @@ def group_proximity(
     pol_c = _polarities(contours, mask_cdm)
     # proximity (figure 2.29) of every candidate pair first; then the weak / strong tests of all
     # contours taking part in a close pair, in one batch (a pure function of the contour)
-    tables = _row_tables(contours)
+    tables = row_tables(contours)
     if tables is not None:  # all pairs at once
         dist = _proximity_distances(contours, ii, jj, tables)
         close = [(i, j) for i, j, d in zip(ii.tolist(), jj.tolist(), dist.tolist()) if d < p.d_th]

@@ -30,16 +30,21 @@ class PruningParams:
 
 
 def contour_mean_response(contours: list[np.ndarray], energy: np.ndarray) -> np.ndarray:
-    """Mean of ``energy`` over the pixels of each contour (vectorised per contour)."""
+    """Mean of ``energy`` over the pixels of each contour (the pixels of all contours looked up at
+    once; each mean over its contiguous slice, as ``energy[v, u].mean()`` per contour)."""
     if energy.ndim != 2:
         raise ValueError(f"energy: expected a 2-D (H, W) map, got shape {energy.shape}")
     H, W = energy.shape
     out = np.zeros(len(contours))
-    for k, c in enumerate(contours):
-        ci = np.round(c).astype(np.int64)
-        u = np.clip(ci[:, 0], 0, W - 1)
-        v = np.clip(ci[:, 1], 0, H - 1)
-        out[k] = float(energy[v, u].mean()) if ci.shape[0] else 0.0
+    if not contours:
+        return out
+    m = [c.shape[0] for c in contours]
+    ci = np.round(np.concatenate(contours)).astype(np.int64)
+    vals = energy[np.minimum(np.maximum(ci[:, 1], 0), H - 1), np.minimum(np.maximum(ci[:, 0], 0), W - 1)]
+    s = 0
+    for k, n in enumerate(m):
+        out[k] = float(vals[s : s + n].mean()) if n else 0.0
+        s += n
     return out
 
 
@@ -146,8 +151,8 @@ def trim_contour_ends(
     # w float32 values in float64 times 1 / w, rounded to float32 (what cv2.blur computes)
     lens = np.array([c.shape[0] for c in contours], np.int64)
     ci_all = np.round(np.concatenate(contours, axis=0)).astype(np.int64)
-    u_all = np.clip(ci_all[:, 0], 0, W - 1)
-    v_all = np.clip(ci_all[:, 1], 0, H - 1)
+    u_all = np.minimum(np.maximum(ci_all[:, 0], 0), W - 1)  # np.clip, without its per-call overhead
+    v_all = np.minimum(np.maximum(ci_all[:, 1], 0), H - 1)
     inv_w = 1.0 / w
     diffs = []
     for m in maps:
@@ -155,8 +160,8 @@ def trim_contour_ends(
         right = np.zeros(u_all.size)
         left = np.zeros(u_all.size)
         for t in range(w):
-            right += m32[v_all, np.clip(u_all + o + t, 0, W - 1)]
-            left += m32[v_all, np.clip(u_all - o - w + 1 + t, 0, W - 1)]
+            right += m32[v_all, np.minimum(np.maximum(u_all + o + t, 0), W - 1)]
+            left += m32[v_all, np.minimum(np.maximum(u_all - o - w + 1 + t, 0), W - 1)]
         diffs.append(np.abs((right * inv_w).astype(np.float32) - (left * inv_w).astype(np.float32)))
     starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
     first = np.zeros(u_all.size, bool)
@@ -173,11 +178,23 @@ def trim_contour_ends(
     # isolated noisy rows do not count: an end starts at a run of >= ``run`` edge rows (a binary
     # opening of each contour's row sequence with ``run`` ones, outside the contour False)
     edge = _open_runs(edge, first, run)
+    # per contour: its first and last edge pixel, and whether its edge pixels form several pieces
+    # (only those need the piece rule below, one contour at a time)
+    pos = np.arange(u_all.size) - starts[owner]  # index within the contour
+    n_edge = np.add.reduceat(edge.astype(np.int64), starts)
+    lo = np.minimum.reduceat(np.where(edge, pos, np.iinfo(np.int64).max), starts)
+    hi = np.maximum.reduceat(np.where(edge, pos, -1), starts)
+    pieces = n_edge < hi - lo + 1  # a gap between the first and the last edge pixel
     out = []
     for n_c, c in enumerate(contours):
-        idx = np.flatnonzero(edge[starts[n_c]: starts[n_c] + lens[n_c]])
-        if idx.size == 0:
+        if n_edge[n_c] == 0:
             continue
+        if not (min_piece > 0 and pieces[n_c]):  # one piece: from its first to its last pixel
+            t = c[lo[n_c]: hi[n_c] + 1]
+            if t.shape[0] >= min_length:
+                out.append(t)
+            continue
+        idx = np.flatnonzero(edge[starts[n_c]: starts[n_c] + lens[n_c]])
         if min_piece > 0:
             # pieces of consecutive edge rows; drop short, isolated pieces from either end
             cut = np.flatnonzero(np.diff(idx) > 1)

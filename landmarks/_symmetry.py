@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from landmarks._continuity import ACCEPT, REJECT, UNKNOWN, _polarities, _polarity
-from landmarks._linking import end_direction, end_directions, row_table
+from landmarks._linking import _ROW_KEY, end_direction, end_directions, row_table, row_tables
 
 __all__ = [
     "SymmetryParams",
@@ -217,6 +217,44 @@ def _extended_u(c: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return out
 
 
+def _extended_u_batch(contours: list[np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """(n, R): :func:`_extended_u` of every contour at the same rows, in one pass when the contours'
+    rows are integers (:func:`landmarks._linking.row_tables`; np.interp at integer rows on the
+    concatenated tables, keys k _ROW_KEY + v, does what it does on each contour's own table), else
+    contour by contour."""
+    tables = row_tables(contours) if rows.size and rows[0] >= 0 and rows[-1] < _ROW_KEY else None
+    if tables is None:
+        return np.stack([_extended_u(c, rows) for c in contours])
+    keys, ur = tables
+    n = len(contours)
+    k = np.arange(n, dtype=np.int64)
+    lo = np.searchsorted(keys, k * _ROW_KEY)  # each contour's first and last table entry
+    hi = np.searchsorted(keys, (k + 1) * _ROW_KEY) - 1
+    v0, v1 = (keys[lo] - k * _ROW_KEY).astype(np.float64), (keys[hi] - k * _ROW_KEY).astype(np.float64)
+    q = (k * _ROW_KEY).astype(np.float64)[:, None] + np.clip(rows[None, :], v0[:, None], v1[:, None])
+    out = np.interp(q.ravel(), keys.astype(np.float64), ur).reshape(n, rows.size)
+    d = np.array([c[-1] - c[0] for c in contours])
+    steep = np.abs(d[:, 1]) > 1e-9
+    slope = np.where(steep, d[:, 0] / np.where(steep, d[:, 1], 1.0), 0.0)[:, None]
+    # outside its rows: extended along the end-point line, as _extended_u
+    out = np.where(rows[None, :] < v0[:, None], ur[lo][:, None] + (rows[None, :] - v0[:, None]) * slope, out)
+    return np.where(rows[None, :] > v1[:, None], ur[hi][:, None] + (rows[None, :] - v1[:, None]) * slope, out)
+
+
+def _max_skews(contours: list[np.ndarray]) -> np.ndarray:
+    """:func:`_max_skew` of every contour (the same element-wise distances, maxima by reduceat)."""
+    m = np.array([c.shape[0] for c in contours], np.int64)
+    allc = np.concatenate(contours)
+    first = np.cumsum(m) - m
+    c0, d = allc[first], allc[first + m - 1] - allc[first]
+    nrm = np.hypot(d[:, 0], d[:, 1])
+    g = np.repeat(np.arange(len(contours)), m)
+    rel = allc - c0[g]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dist = np.abs(rel[:, 0] * d[g, 1] - rel[:, 1] * d[g, 0]) / nrm[g]
+    return np.where(nrm == 0, 0.0, np.maximum.reduceat(dist, first))
+
+
 def trunk_region(left: np.ndarray, right: np.ndarray, shape: tuple[int, int]):
     """Pixels of the potential trunk region between two (extended) contours (2.7.5.2).
 
@@ -283,7 +321,7 @@ class _ExtendedTable:
         self.v_lo = int(np.floor(min(float(c[0, 1]) for c in contours)))
         self.v_hi = int(np.ceil(max(float(c[-1, 1]) for c in contours)))
         rows = np.arange(self.v_lo, self.v_hi + 1, dtype=np.float64)
-        self.u = np.stack([_extended_u(c, rows) for c in contours])  # (n, R)
+        self.u = _extended_u_batch(contours, rows)  # (n, R)
         self.cs = np.zeros((len(contours), rows.size + 1))
         np.cumsum(self.u, axis=1, out=self.cs[:, 1:])
 
@@ -311,7 +349,8 @@ def contour_features_batch(contours: list[np.ndarray], end_fit: int = 15) -> lis
     """:func:`contour_features` of every contour (the end fits batched, the same values)."""
     bottom = end_directions(contours, "bottom", n=end_fit)
     top = end_directions(contours, "top", n=end_fit)
-    return [{"bottom": bottom[k], "top": top[k], "skew": _max_skew(c)} for k, c in enumerate(contours)]
+    skew = _max_skews(contours).tolist()
+    return [{"bottom": bottom[k], "top": top[k], "skew": skew[k]} for k in range(len(contours))]
 
 
 def pair_measures(s1: np.ndarray, s2: np.ndarray, end_fit: int = 15, f1: dict | None = None,
