@@ -203,12 +203,25 @@ EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation=
 
 
 def assoc_parts(extra, wp):
-    """AssociationParams of the session-5 config parts: 'lazyN' lazy_window_steps=N; 'score' the track
-    score with this world's P_D, false-alarm density and field of view ('scoreA' alpha = 10^-A)."""
+    """AssociationParams of the session-5 and -6 config parts: 'lazyN' lazy_window_steps=N; 'score' the track
+    score with this world's P_D, false-alarm density and field of view ('scoreA' alpha = 10^-A); 'trk'
+    tracklet-first association (AssociationParams.tracklets), with 'tbN' tracklet_min_bind, 'tgN'
+    tracklet_max_gap_steps, 'tmX' tracklet_ambiguity_margin, 'twN' tracklet_window, 'tpNN'
+    tracklet_bound_gate_probability 0.NN; 'epi' epipolar_candidates."""
     kw = {}
     for part in extra:
         if part.startswith("lazy") and part[4:].isdigit():
             kw["lazy_window_steps"] = int(part[4:])
+        if part == "trk":                   # tracklet-first association (session 6)
+            kw["tracklets"] = True
+        if part == "epi":                   # epipolar single-ray candidate gate (session 3)
+            kw["epipolar_candidates"] = True
+        for prefix, name, conv in (("tb", "tracklet_min_bind", int), ("tg", "tracklet_max_gap_steps", int),
+                                   ("tm", "tracklet_ambiguity_margin", float), ("tw", "tracklet_window", int)):
+            if part.startswith(prefix) and part[len(prefix):].replace(".", "", 1).isdigit():
+                kw[name] = conv(part[len(prefix):])
+        if part.startswith("tp") and part[2:].isdigit():
+            kw["tracklet_bound_gate_probability"] = float("0." + part[2:])
         if part.startswith("score"):
             kw.update(track_score=True, **SCORE_WORLD(wp))
             if part[5:].isdigit():

@@ -332,6 +332,50 @@ def _triangulate_bearings(rays, iterations, heading_sigma_per_m):
     return xy, cov, float(w @ (y * y))
 
 
+def _inverse_depth_chi2(rays, heading_sigma_per_m: float = 0.0, iterations: int = 8) -> float:
+    """Smallest chi-square of bearing-only sightings over points in front of the last viewpoint, in inverse
+    depth (Civera, Davison and Montiel, IEEE T-RO 24(5), 2008).
+
+    Notes
+    -----
+    The point is t_a + u(phi) / rho, t_a the last sighting's position, u = (cos phi, sin phi), rho >= 0
+    (rho = 0: at infinity). Seen from t_i its world bearing is atan2(v), v = u(phi) + rho (t_a - t_i), smooth
+    in (phi, rho) down to rho = 0. Gauss-Newton on the whitened residuals wrap(theta_i + b_i - atan2(v_i)),
+    from rho = 0, 0.1 and 0.5 (points at infinity, 10 and 2 m), rho clamped to >= 0; the smallest
+    chi-square reached. Bearing sigmas inflated as :func:`triangulate` does (``heading_sigma_per_m``).
+    """
+    poses = np.array([r.pose for r in rays], dtype=float)
+    b = np.array([r.observation.bearing for r in rays])
+    s = np.array([r.observation.sigma_bearing for r in rays])
+    t = poses[:, :2]
+    if heading_sigma_per_m > 0:
+        s = np.hypot(s, heading_sigma_per_m * np.hypot(*(t - t[-1]).T))
+    w = 1.0 / s
+    phi_obs = poses[:, 2] + b
+    d = t[-1] - t                                                   # t_a - t_i
+    best = math.inf
+    for rho0 in (0.0, 0.1, 0.5):
+        x = np.array([phi_obs[-1], rho0])
+        for _ in range(iterations):
+            u = np.array([math.cos(x[0]), math.sin(x[0])])
+            v = u[None, :] + x[1] * d                               # v_i = u(phi) + rho (t_a - t_i)
+            q = np.maximum(np.einsum("ij,ij->i", v, v), 1e-12)
+            r = wrap_angle(phi_obs - np.arctan2(v[:, 1], v[:, 0])) * w
+            g = np.column_stack([-v[:, 1], v[:, 0]]) / q[:, None]    # d atan2(v) / d v
+            J = np.column_stack([g @ np.array([-u[1], u[0]]), np.einsum("ij,ij->i", g, d)]) * w[:, None]
+            A = J.T @ J + 1e-9 * np.eye(2)
+            dx = _solve2(A, J.T @ r)                                 # (J^T J) dx = J^T r
+            x = x + dx
+            x[1] = max(x[1], 0.0)
+            if abs(dx[0]) < 1e-7 and abs(dx[1]) < 1e-7:
+                break
+        u = np.array([math.cos(x[0]), math.sin(x[0])])
+        v = u[None, :] + x[1] * d
+        r = wrap_angle(phi_obs - np.arctan2(v[:, 1], v[:, 0])) * w
+        best = min(best, float(r @ r))
+    return best
+
+
 def _solve2(A, v):
     """Solve the 2x2 system A x = v (Cramer's rule)."""
     det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
@@ -456,6 +500,31 @@ class AssociationParams:
     score_alpha, score_beta : float
         ``track_score``: the sequential probability ratio test's error probabilities (alpha: a false-alarm
         track confirmed; beta: a true tree deleted).
+    tracklets : bool
+        Auto association: tracklet-first matching (:meth:`Associator._associate_tracklets`). Every
+        observation is first linked, independently of the map, to a tracklet (the candidate tracks of the
+        odometry frame, one-to-one by predicted bearing); a tracklet bound to a landmark feeds it (each
+        new sighting still gated, at ``tracklet_bound_gate_probability``; one that fails is cut); an
+        unbound one with ``tracklet_min_bind`` sightings or more is tested as a whole against every mapped
+        landmark in range (the stacked innovation of all its sightings, chi-square with dof = their rows,
+        ``gate_probability``), bound when exactly one landmark passes by a margin, with all its earlier
+        sightings (``AssociationResult.bound``), promoted as a new landmark when none passes (the usual
+        tests), and kept waiting otherwise. Off by default.
+    tracklet_min_bind : int
+        ``tracklets``: sightings an unbound tracklet needs before it is tested against the map (and before
+        it may be promoted).
+    tracklet_max_gap_steps : int
+        ``tracklets``: a tracklet without a sighting for more than this many steps ends.
+    tracklet_bound_gate_probability : float
+        ``tracklets``: chi-square gate of a bound tracklet's new sighting against its landmark (looser than
+        ``gate_probability``: the tracklet already says which tree it is; the gate only cuts a jump onto a
+        neighbour).
+    tracklet_ambiguity_margin : float
+        ``tracklets``: a tracklet is bound only when the cost (d2 + ln det S) of the second landmark that
+        passes the joint test exceeds the best one's by at least this; otherwise it waits for more
+        sightings.
+    tracklet_window : int
+        ``tracklets``: sightings a bound tracklet keeps for its own prediction (the most recent ones).
     """
 
     mode: str = "auto"
@@ -489,15 +558,22 @@ class AssociationParams:
     fov_deg: float = 60.0
     score_alpha: float = 1e-3
     score_beta: float = 0.1
+    tracklets: bool = False
+    tracklet_min_bind: int = 3
+    tracklet_max_gap_steps: int = 5
+    tracklet_bound_gate_probability: float = 0.999
+    tracklet_ambiguity_margin: float = 4.0
+    tracklet_window: int = 10
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
             raise ValueError(f"AssociationParams.mode: expected 'auto' or 'known', got {self.mode!r}")
-        for name in ("gate_probability", "new_landmark_gate_probability"):
+        for name in ("gate_probability", "new_landmark_gate_probability", "tracklet_bound_gate_probability"):
             p = getattr(self, name)
             if not 0 < p < 1:
                 raise ValueError(f"AssociationParams.{name}: expected a probability in (0, 1), got {p}")
-        for name in ("min_views", "min_views_range", "candidate_timeout_steps", "revisit_min_pairings"):
+        for name in ("min_views", "min_views_range", "candidate_timeout_steps", "revisit_min_pairings",
+                     "tracklet_min_bind", "tracklet_max_gap_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AssociationParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
         if self.min_views < 2:
@@ -527,6 +603,12 @@ class AssociationParams:
         for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
+        if int(self.tracklet_window) != self.tracklet_window or self.tracklet_window < 2:
+            raise ValueError(f"AssociationParams.tracklet_window: expected an integer >= 2 (sightings), got "
+                             f"{self.tracklet_window}")
+        if not (math.isfinite(self.tracklet_ambiguity_margin) and self.tracklet_ambiguity_margin >= 0):
+            raise ValueError(f"AssociationParams.tracklet_ambiguity_margin: expected a finite value >= 0, got "
+                             f"{self.tracklet_ambiguity_margin}")
         if self.loop_closure is not None and not isinstance(self.loop_closure, LoopClosureParams):
             raise TypeError(f"AssociationParams.loop_closure: expected None or LoopClosureParams, got "
                             f"{type(self.loop_closure).__name__}")
@@ -551,12 +633,16 @@ class AssociationResult:
     pending : observation indices held in candidate tracks.
     merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
         (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
+    bound : list of (landmark id, list of Ray) (``AssociationParams.tracklets``): the earlier sightings of
+        a tracklet bound to a mapped landmark this frame (its sighting of this frame is in ``matches``).
+        A smoother adds them on their own poses; a filter, which cannot, drops them.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
     merges: list = field(default_factory=list)
+    bound: list = field(default_factory=list)
 
 
 @dataclass
@@ -567,6 +653,12 @@ class _Candidate:
     xy: np.ndarray | None = None
     cov: np.ndarray | None = None
     llr: float = 0.0                       # track score (``track_score``), natural log
+    bound: int | None = None               # tracklets: the landmark this tracklet feeds
+    fed: set = field(default_factory=set)  # tracklets: serials of its sightings given to the map
+    hold: int = -1                         # tracklets: step at which a landmark passed without a binding
+    history: list = field(default_factory=list)   # tracklets, diagnostics: [serial, landmark id, how]
+    c2: float = 0.0                        # chi-square of the triangulation (tracklets: a loose point is not used)
+    c2w: tuple | None = None               # tracklets: (rays key, chi2_min of the link window), a cache
 
 
 class Associator:
@@ -600,6 +692,10 @@ class Associator:
         self.registrations = 0                     # loop-closure tests run
         self.last_registration = None              # the last Registration computed
         self.gate_log = None                       # diagnostics: a list -> (step, i, id, d2) of every gate
+        self._tdrift = DriftModel()                # tracklets: drift of dead reckoning for the joint test
+        self._lm_steps: dict[int, set] = {}        # tracklets: landmark id -> steps it has a sighting at
+        self.tracklet_stats = {"bound": 0, "cut": 0, "ambiguous": 0, "bound_rays": 0}
+        self.tracklet_log = None                   # diagnostics: a list -> history of every ended tracklet
 
     def motion(self, odo_pose, Q_u):
         """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): candidate tracks
@@ -607,17 +703,23 @@ class Associator:
         Back ends call this from ``predict``; without it the fixed ``ray_heading_sigma_rad_per_m`` and
         ``relative_pose_sigma_m`` stand in."""
         self.drift.add(odo_pose, Q_u)
+        self._tdrift.add(odo_pose, Q_u)
+
+    def record_odometry(self, odo_pose, Q_u):
+        """Record one odometry step for the tracklets' joint test only (``AssociationParams.tracklets``),
+        leaving the candidate tracks' weighting as it is (a back end that does not call :meth:`motion`)."""
+        self._tdrift.add(odo_pose, Q_u)
 
     def _drift_for(self, rays) -> bool:
         p = self.params
         return self.drift.steps > 0 and (p.drift_bearing_only or
                                          any(r.observation.has_range and p.use_range for r in rays))
 
-    def _tri(self, rays, anchor=None):
+    def _tri(self, rays, anchor=None, iterations=5):
         if self._drift_for(rays):
-            return triangulate(rays, drift=self.drift, anchor=anchor,
+            return triangulate(rays, iterations, drift=self.drift, anchor=anchor,
                                heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
-        return triangulate(rays, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
+        return triangulate(rays, iterations, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
 
     def _gate_obs(self, o: Observation) -> Observation:
         """The observation with the association sigmas (``gate_sigma_*``), remembered for :meth:`_promote`."""
@@ -752,6 +854,15 @@ class Associator:
             self._promote(step, result, landmarks, known=True)
             self._expire(step)
             return result
+        if p.tracklets:
+            self._associate_tracklets(step, pose, P_pose, landmarks, observations, serials, opose, result,
+                                      landmark_cross)
+            self._promote(step, result, landmarks, known=False)
+            self._expire(step)
+            lc = p.loop_closure
+            if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
+                result.merges = self._register(step, P_pose_in, map_landmarks)
+            return result
         # ---------------- auto: gate + GNN against mapped landmarks
         unmatched = self._match_map(step, pose, P_pose, landmarks, ids, observations, landmark_cross, result)
         # ---------------- auto: remaining observations against candidate tracks
@@ -763,13 +874,14 @@ class Associator:
             result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
 
-    def _gate_pair(self, pose, P_pose, xy, P_ll, P_xl, o: Observation):
+    def _gate_pair(self, pose, P_pose, xy, P_ll, P_xl, o: Observation, probability=None):
         """Chi-square gate of one observation against one mapped landmark.
 
         Returns (d2, cost, row): the Mahalanobis distance d2 = y^T S^-1 y, the GNN cost d2 + ln det S
         (-2 ln N(y; 0, S) + const) or None outside the gate, and (y, H_x, H_l, R, a) for joint
         compatibility. S = H P H^T + R with H = [H_x, H_l] over the joint (pose, landmark) covariance,
-        the landmark block scaled by a = :meth:`_cov_scale`.
+        the landmark block scaled by a = :meth:`_cov_scale`. ``probability``: the gate's (default
+        ``gate_probability``).
         """
         ur = self._use_range(o)
         zhat, H_x, H_l = predict_observation(pose, xy, ur)
@@ -779,7 +891,7 @@ class Associator:
         PxlHl = (a * H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
         S = H_x @ P_pose @ H_x.T + a * a * H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
         d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
-        if d2 > _chi2_ppf(self.params.gate_probability, len(z)):
+        if d2 > _chi2_ppf(self.params.gate_probability if probability is None else probability, len(z)):
             return d2, None, None
         return d2, d2 + math.log(np.linalg.det(S)), (y, H_x, H_l, R, a)
 
@@ -901,30 +1013,53 @@ class Associator:
 
     def _extend_candidates(self, step, opose, observations, serials, unmatched, result):
         """The observations no landmark took, against the candidate tracks (one-to-one, one sighting per
-        track and frame); the rest start new tracks. Appends to ``result.pending``."""
+        track and frame); the rest start new tracks. Appends to ``result.pending``; returns
+        {observation index: key of the track it joined or started}.
+
+        With ``tracklets`` the matching is a cascade: the mature tracklets (bound to a landmark, or with
+        ``tracklet_min_bind`` sightings) take their observations first, the young ones share the rest (a
+        young tracklet's wide single-ray window must not steal an established tracklet's sighting), and a
+        bearing-only link to a tracklet of two sightings or more is decided by the rise of the chi-square
+        of its best point (:meth:`_link_cost`); with ranges, the gate of the candidate stage and
+        :meth:`_link_check`."""
         p = self.params
+        link = {}
         cand = list(self._candidates.values())
-        if unmatched and cand:
-            cost = np.full((len(unmatched), len(cand)), _BIG)
-            for jj, c in enumerate(cand):
+        if p.tracklets and p.mode == "auto":
+            mature = lambda c: c.bound is not None or len(c.rays) >= p.tracklet_min_bind
+            tiers = [[c for c in cand if mature(c)], [c for c in cand if not mature(c)]]
+        else:
+            tiers = None
+        for tier in tiers or [cand]:
+            if not (unmatched and tier):
+                continue
+            cost = np.full((len(unmatched), len(tier)), _BIG)
+            for jj, c in enumerate(tier):
                 if c.last_step == step:
                     continue                                   # one sighting per candidate per frame
                 for ii, i in enumerate(unmatched):
                     o = observations[i]
+                    if tiers is not None and len(c.rays) >= 2 and not self._use_range(o) \
+                            and not any(self._use_range(r.observation) for r in c.rays):
+                        cost[ii, jj] = self._link_cost(c, step, opose, o)
+                        continue
                     cost[ii, jj] = self._candidate_cost(c, opose, o)
+                    if p.tracklets and p.mode == "auto" and cost[ii, jj] < _BIG and len(c.rays) >= 2:
+                        cost[ii, jj] = self._link_check(c, step, opose, o, cost[ii, jj])
             rows, cols = linear_sum_assignment(cost)
             taken = set()
             for ii, jj in zip(rows, cols):
                 if cost[ii, jj] < _BIG:
                     i = unmatched[ii]
-                    c = cand[jj]
+                    c = tier[jj]
                     if p.track_score:
                         c.llr += self._hit_llr(c, opose, observations[i])
                     c.rays.append(Ray(step, opose.copy(), observations[i], serials[i]))
                     c.last_step = step
-                    c.xy, c.cov, _ = self._tri(c.rays)
+                    c.xy, c.cov, c.c2 = self._tri(c.rays)
                     taken.add(i)
                     result.pending.append(i)
+                    link[i] = c.key
             unmatched = [i for i in unmatched if i not in taken]
         if p.track_score:
             self._score_misses(step, opose, cand)
@@ -937,6 +1072,316 @@ class Associator:
                 c.xy, c.cov, _ = self._tri(c.rays)
             self._candidates[key] = c
             result.pending.append(i)
+            link[i] = key
+        return link
+
+    # ---------------------------------------------------------------- tracklets
+    def _associate_tracklets(self, step, pose, P_pose, landmarks, observations, serials, opose, result,
+                             landmark_cross=None):
+        """Tracklet-first association of one frame (``AssociationParams.tracklets``).
+
+        Notes
+        -----
+        1. Link: every observation joins a tracklet or starts one, independently of the map
+           (:meth:`_extend_candidates`: one-to-one by the bearing predicted from the tracklet's own
+           triangulated point in the odometry frame, or for a single ray by the window of the candidate
+           stage). A tracklet ends after ``tracklet_max_gap_steps`` steps without a sighting.
+        2. Bound tracklets: the new sighting of a tracklet bound to landmark j is gated against L(j)
+           (:meth:`_gate_pair` at ``tracklet_bound_gate_probability``); inside, it is matched to j (one
+           tracklet per landmark and frame: the smaller d2); outside, or when j is no longer in range of the
+           map, the tracklet ends there (cut) and the sighting starts a new one.
+        3. Unbound tracklets with >= ``tracklet_min_bind`` sightings, one of them in this frame: the joint
+           test against every mapped landmark in range not fed this frame (:meth:`_tracklet_joint`: d2 =
+           y^T S^-1 y of all the tracklet's sightings, dof = their rows, gate ``gate_probability``, cost
+           d2 + ln det S). A tracklet whose second-best landmark is within ``tracklet_ambiguity_margin`` of
+           the best waits; the others are bound one-to-one (``linear_sum_assignment``; with
+           ``joint_compatibility`` by :meth:`_jcbb` over the tracklets' stacked rows, the pose shared by all,
+           and with ``revisit_min_pairings`` a binding to a landmark unseen for more than
+           ``candidate_timeout_steps`` waits for a hypothesis with that many such landmarks). Bound: this
+           frame's sighting is a match, the earlier ones go to ``result.bound`` (except on steps at which the
+           landmark already has a sighting). A tracklet with a landmark passing but not bound waits (no
+           promotion this frame); one with none is left to the promotion tests (:meth:`_promote`).
+        4. ``result.pending``: the observations held in unbound tracklets.
+        """
+        p = self.params
+        for key, c in list(self._candidates.items()):
+            while c.bound is not None and c.bound in self.merged:
+                c.bound = self.merged[c.bound]             # loop closure: the recent id is an alias
+            if c.bound is not None and len(c.rays) >= p.tracklet_window:
+                c.rays = c.rays[-(p.tracklet_window - 1):]   # a bound tracklet predicts from its recent rays
+                c.xy, c.cov, c.c2 = self._tri(c.rays)
+        n0 = len(result.pending)
+        link = self._extend_candidates(step, opose, observations, serials, list(range(len(observations))), result)
+        del result.pending[n0:]                             # rebuilt below (4.)
+        for i, key in link.items():
+            self._candidates[key].history.append([serials[i], None, None])
+        # 2. bound tracklets feed their landmarks
+        fed = {}                                            # landmark id -> (d2, observation index)
+        for i in sorted(link):
+            c = self._candidates[link[i]]
+            if c.bound is None:
+                continue
+            lid = c.bound
+            d2 = None
+            if lid in landmarks:
+                xy, P_ll, P_xl = landmarks[lid]
+                d2, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, observations[i],
+                                                 p.tracklet_bound_gate_probability)
+                if cost_ij is None:
+                    d2 = None
+            if d2 is not None and lid in fed and fed[lid][0] > d2:
+                self._cut(link, fed.pop(lid)[1], step, opose, observations, serials)
+            if d2 is None or lid in fed:
+                self._cut(link, i, step, opose, observations, serials)
+                continue
+            fed[lid] = (d2, i)
+        for lid, (_, i) in fed.items():
+            c = self._candidates[link[i]]
+            self._feed(c, lid, step, [c.rays[-1]], "fed")
+            result.matches.append((i, lid))
+        # 3. unbound tracklets against the map, as a whole
+        keys = sorted({link[i] for i in link})
+        keys = [k for k in keys if self._candidates[k].bound is None
+                and len(self._candidates[k].rays) >= p.tracklet_min_bind]
+        lids = [lid for lid in landmarks if lid not in fed]
+        if keys and lids:
+            cost = np.full((len(keys), len(lids)), _BIG)
+            rows_of = {}
+            for a, key in enumerate(keys):
+                c = self._candidates[key]
+                for b, lid in enumerate(lids):
+                    xy, P_ll, P_xl = landmarks[lid]
+                    d = np.asarray(xy) - pose[:2]
+                    if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+                        continue
+                    got = self._tracklet_joint(c, step, pose, P_pose, opose, xy, P_ll, P_xl)
+                    if got is not None:
+                        cost[a, b] = got[1]
+                        rows_of[a, b] = got[2]
+                passing = np.sort(cost[a][cost[a] < _BIG])
+                if len(passing):
+                    c.hold = step                           # a landmark passes: not a new tree this frame
+                if len(passing) >= 2 and passing[1] - passing[0] < p.tracklet_ambiguity_margin:
+                    cost[a, :] = _BIG                       # ambiguous: wait for more sightings
+                    self.tracklet_stats["ambiguous"] += 1
+            if p.joint_compatibility:
+                pairs = self._jcbb(cost, rows_of, lids, landmarks, P_pose, landmark_cross)
+                if p.revisit_min_pairings > 1:
+                    # a loop closure rests on several old landmarks at once, or waits (the tracklets go on)
+                    old = [(a, b) for a, b in pairs
+                           if step - self._last_seen.get(lids[b], step) > p.candidate_timeout_steps]
+                    if 0 < len(old) < p.revisit_min_pairings:
+                        pairs = [ab for ab in pairs if ab not in old]
+                        self.deferred_revisits += len(old)
+            else:
+                pairs = [(a, b) for a, b in zip(*linear_sum_assignment(cost)) if cost[a, b] < _BIG]
+            for a, b in pairs:
+                c, lid = self._candidates[keys[a]], lids[b]
+                now = [r for r in c.rays if r.step == step]
+                done = self._lm_steps.get(lid, set())
+                earlier = [r for r in c.rays if r.step != step and r.step not in done]
+                c.bound = lid
+                self._feed(c, lid, step, now, "now")
+                self._feed(c, lid, step, earlier, "earlier")
+                result.matches.append((next(i for i in link if link[i] == keys[a]), lid))
+                if earlier:
+                    result.bound.append((lid, self._factor_rays(earlier)))
+                self.tracklet_stats["bound"] += 1
+                self.tracklet_stats["bound_rays"] += len(earlier)
+        matched = {i for i, _ in result.matches}
+        result.pending.extend(i for i in sorted(link) if i not in matched
+                              and self._candidates[link[i]].bound is None)
+
+    def _link_cost(self, c: _Candidate, step, opose, o: Observation) -> float:
+        """``tracklets``, bearing-only: cost of linking observation o to tracklet c (>= 2 sightings).
+
+        Notes
+        -----
+        With B the tracklet's last ``tracklet_window`` - 1 sightings and chi2_min(.) the smallest
+        chi-square of a set of bearings over all points (:meth:`_min_chi2`), the link is refused when o is
+        outside the epipolar window of the last sighting (:meth:`_epipolar_cost`, a cheap pre-gate), when
+        chi2_min(B + o) exceeds chi2_0.99(|B| - 1), or when the rise chi2_min(B + o) - chi2_min(B) (the
+        predictive test of o, chi-square with one degree of freedom under the tracklet's hypothesis)
+        exceeds chi2_0.99(1); otherwise the cost is 1 + the rise. It needs no point estimate, so it holds for
+        far trees straight ahead, whose triangulated point is metres off in depth.
+        """
+        p = self.params
+        r0 = c.rays[-1]
+        phi0 = r0.pose[2] + r0.observation.bearing
+        phi1 = opose[2] + o.bearing
+        base = float(np.linalg.norm(opose[:2] - r0.pose[:2]))
+        s = math.hypot(o.sigma_bearing, r0.observation.sigma_bearing)
+        if self._epipolar_cost(r0, opose, phi0, phi1, float(wrap_angle(phi1 - phi0)), base, s) >= _BIG:
+            return _BIG
+        B = c.rays[-(p.tracklet_window - 1):]
+        key = (len(c.rays), c.rays[-1].serial, c.rays[0].serial)
+        if c.c2w is None or c.c2w[0] != key:
+            c.c2w = (key, self._min_chi2(B))
+        new = self._min_chi2(B + [Ray(step, opose, o, -1)])
+        rise = new - c.c2w[1]
+        if new > _chi2_ppf(0.99, len(B) - 1) or rise > _chi2_ppf(0.99, 1):
+            return _BIG
+        return 1.0 + max(rise, 0.0)
+
+    def _min_chi2(self, rays) -> float:
+        """Smallest chi-square of bearing-only sightings over all points: the triangulation's when it passes
+        at 99 % (dof = rays - 2), else the smaller of it and :func:`_inverse_depth_chi2`'s (nearly
+        parallel rays, where Gauss-Newton on (x, y) lands anywhere). 0 for two sightings."""
+        if len(rays) <= 2:
+            return 0.0
+        xy, _, c2 = self._tri(rays, iterations=10)
+        if xy is not None and c2 <= _chi2_ppf(0.99, len(rays) - 2):
+            return c2
+        return min(c2, _inverse_depth_chi2(rays, self.params.ray_heading_sigma_rad_per_m))
+
+    def _link_check(self, c: _Candidate, step, opose, o: Observation, cost: float) -> float:
+        """``tracklets``: a link of observation o to tracklet c (>= 2 sightings) stands only if the tracklet's
+        recent sightings with it are still consistent (:meth:`_consistent`): ``cost`` if so, ``_BIG`` if
+        not (a false alarm or a neighbour's bearing that the tracklet's gate let through)."""
+        rays = c.rays[-(self.params.tracklet_window - 1):] + [Ray(step, opose, o, -1)]
+        return cost if self._consistent(rays) else _BIG
+
+    def _consistent(self, rays, probability: float = 0.99) -> bool:
+        """Whether sightings can be of one point: the chi-square of their residuals at the best point passes
+        at ``probability`` (dof = rows - 2; True without a degree of freedom). Bearing-only:
+        :func:`_inverse_depth_chi2` (well posed for nearly parallel rays, where Gauss-Newton on (x, y) lands
+        anywhere); with ranges: the triangulation's."""
+        dof = sum(2 if self._use_range(r.observation) else 1 for r in rays) - 2
+        if dof <= 0:
+            return True
+        xy, _, c2 = self._tri(rays)
+        if xy is not None and c2 <= _chi2_ppf(probability, dof):
+            return True                                 # the cheap test passes (most links)
+        if any(self._use_range(r.observation) for r in rays):
+            return False
+        return _inverse_depth_chi2(rays, self.params.ray_heading_sigma_rad_per_m) <= _chi2_ppf(probability, dof)
+
+    def _loose(self, c: _Candidate) -> bool:
+        """``tracklets``: a bearing-only tracklet's point is too loose to predict from when its triangulation
+        fails the chi-square test at 99 % (Gauss-Newton on nearly parallel rays lands anywhere) or its rays
+        meet at under 1 degree; its last ray's window is used instead."""
+        rays = c.rays
+        if any(self._use_range(r.observation) for r in rays):
+            return False
+        if len(rays) > 2 and c.c2 > _chi2_ppf(0.99, len(rays) - 2):
+            return True
+        phi = [math.atan2(c.xy[1] - r.pose[1], c.xy[0] - r.pose[0]) for r in (rays[0], rays[-1])]
+        return abs(float(wrap_angle(phi[1] - phi[0]))) < math.radians(1.0)
+
+    def _prune_rays(self, c: _Candidate):
+        """``tracklets``, before a promotion: while a bearing-only tracklet of >= 4 sightings fails the
+        chi-square test of its triangulation at 99 %, its sighting with the largest whitened residual
+        leaves it (at most a quarter of them; a false alarm or a neighbour that the links let in)."""
+        p = self.params
+        if len(c.rays) < 4 or any(self._use_range(r.observation) for r in c.rays):
+            return
+        for _ in range(max(1, len(c.rays) // 4)):
+            xy, _, c2 = self._tri(c.rays)
+            if xy is None or c2 <= _chi2_ppf(0.99, len(c.rays) - 2):
+                return
+            res = [abs(float(wrap_angle(predict_observation(r.pose, xy)[0][0] - r.observation.bearing)))
+                   / r.observation.sigma_bearing for r in c.rays]
+            k = int(np.argmax(res))
+            c.rays = c.rays[:k] + c.rays[k + 1:]
+            c.xy, c.cov, c.c2 = self._tri(c.rays)
+
+    def _feed(self, c: _Candidate, lid: int, step: int, rays, how: str):
+        """Tracklet c gives ``rays`` to landmark ``lid`` (bookkeeping of the association only; ``how``, for the
+        diagnostics of ``tracklet_log``: 'fed' by a bound tracklet, 'now' / 'earlier' at a binding)."""
+        c.fed.update(r.serial for r in rays)
+        self._lm_steps.setdefault(lid, set()).update(r.step for r in rays)
+        self._last_seen[lid] = step
+        given = {r.serial for r in rays}
+        for h in c.history:
+            if h[0] in given:
+                h[1], h[2] = lid, how
+
+    def _cut(self, link, i, step, opose, observations, serials):
+        """A bound tracklet's sighting i failed its landmark's gate: the tracklet ends, i starts a new one."""
+        old = self._candidates[link[i]]
+        old.rays = [r for r in old.rays if r.serial != serials[i]]
+        old.history = [h for h in old.history if h[0] != serials[i]]
+        self._retire(old.key)
+        key = self._next_key
+        self._next_key += 1
+        c = _Candidate(key, [Ray(step, opose.copy(), observations[i], serials[i])], step)
+        c.history.append([serials[i], None, None])
+        if self._use_range(observations[i]):
+            c.xy, c.cov, _ = self._tri(c.rays)
+        self._candidates[key] = c
+        link[i] = key
+        self.tracklet_stats["cut"] += 1
+
+    def _tracklet_joint(self, c: _Candidate, step, pose, P_pose, opose, xy, P_ll, P_xl):
+        """Joint test of all of a tracklet's sightings against one mapped landmark.
+
+        Returns
+        -------
+        (d2, cost, row) or None
+            d2 = y^T S^-1 y of the stacked innovation, the cost d2 + ln det S and the pairing's rows
+            (y, H_c, H_l, R + Sigma_drift, 1) with the Jacobians in map axes (:meth:`_jcbb`), or None when
+            d2 exceeds chi2_p(dim y), p = ``gate_probability``.
+
+        Notes
+        -----
+        Computed in the odometry frame, where the tracklet's poses t_i lie. The landmark is moved there
+        through the current pose: l_o = t_o + R(theta_o - theta) (l - t) (t, theta the current map pose,
+        t_o, theta_o the odometry one), and the covariances with it. A sighting's pose is the current pose
+        composed with the odometry between them, so an error (dx, dy, dtheta) of the current pose moves t_i
+        by (dx, dy) + dtheta J (t_i - t_o) and its heading by dtheta: its row's Jacobian w.r.t. the current
+        pose is H_c = [h_xy, h_theta + h_xy J (t_i - t_o)] (J the 90 degree rotation). Then
+
+            S = H_c P_xx H_c^T + H_l P_ll H_l^T + H_c P_xl H_l^T + (H_c P_xl H_l^T)^T + R + Sigma_drift
+
+        with Sigma_drift the correlated dead-reckoning drift of the sightings relative to the current step
+        (:class:`DriftModel`, fed by :meth:`motion` / :meth:`record_odometry`; without it, a heading drift
+        of ``ray_heading_sigma_rad_per_m`` per metre of distance and ``relative_pose_sigma_m``).
+        """
+        p = self.params
+        rays = c.rays
+        a = float(opose[2] - pose[2])
+        ca, sa = math.cos(a), math.sin(a)
+        Ra = np.array([[ca, -sa], [sa, ca]])                         # map axes -> odometry axes
+        T = np.eye(3)
+        T[:2, :2] = Ra
+        l_o = opose[:2] + Ra @ (np.asarray(xy, dtype=float) - pose[:2])
+        P_xx = T @ P_pose @ T.T
+        P_l = Ra @ P_ll @ Ra.T
+        P_xl_o = None if P_xl is None else T @ np.asarray(P_xl) @ Ra.T
+        ys, Hc, Hl, Rd, steps = [], [], [], [], []
+        for r in rays:
+            o = r.observation
+            ur = self._use_range(o)
+            zhat, H_x, H_l = predict_observation(r.pose, l_o, ur)
+            z, R = _z_and_R(o, ur)
+            ys.append(_residual(z, zhat))
+            dt = np.asarray(r.pose[:2], dtype=float) - opose[:2]
+            Jdt = np.array([-dt[1], dt[0]])                          # J (t_i - t_o)
+            Hc.append(np.column_stack([H_x[:, :2], H_x[:, 2] + H_x[:, :2] @ Jdt]))
+            Hl.append(H_l)
+            Rd.append(np.diag(R))
+            steps += [r.step] * len(z)
+        y, Hc, Hl = np.concatenate(ys), np.vstack(Hc), np.vstack(Hl)
+        Rm = np.diag(np.concatenate(Rd))                             # R + Sigma_drift
+        if self._tdrift.steps > 0:
+            Rm = Rm + self._tdrift.covariance(steps, Hl, l_o, step)
+        else:
+            d = np.array([math.hypot(*(np.asarray(r.pose[:2]) - opose[:2])) for r in rays
+                          for _ in range(2 if self._use_range(r.observation) else 1)])
+            Rm = Rm + np.diag((p.ray_heading_sigma_rad_per_m * d) ** 2) \
+                + p.relative_pose_sigma_m ** 2 * (Hl @ Hl.T) * (d[:, None] > 0) * (d[None, :] > 0)
+        S = Hc @ P_xx @ Hc.T + Hl @ P_l @ Hl.T + Rm
+        if P_xl_o is not None:
+            X = Hc @ P_xl_o @ Hl.T
+            S = S + X + X.T
+        try:
+            d2 = float(y @ np.linalg.solve(S, y))
+            sign, logdet = np.linalg.slogdet(S)
+        except np.linalg.LinAlgError:
+            return None
+        if sign <= 0 or d2 > _chi2_ppf(p.gate_probability, len(y)):
+            return None
+        return d2, d2 + logdet, (y, Hc @ T, Hl @ Ra, Rm, 1.0)     # rows in map axes, for _jcbb
 
     def _hit_llr(self, c: _Candidate, pose, o: Observation) -> float:
         """Track-score increment of a sighting joining candidate c (``track_score``).
@@ -1129,7 +1574,7 @@ class Associator:
     def _candidate_cost(self, c: _Candidate, pose, o: Observation) -> float:
         p = self.params
         ur = self._use_range(o)
-        if c.xy is not None:
+        if c.xy is not None and not (p.tracklets and p.mode == "auto" and self._loose(c)):
             d = c.xy - pose[:2]
             if float(d @ d) > (p.max_range_m * 1.1) ** 2:
                 return _BIG
@@ -1272,10 +1717,15 @@ class Associator:
 
     def _promote(self, step, result, landmarks, known: bool):
         p = self.params
+        tr = p.tracklets and not known
         for key in list(self._candidates):
             c = self._candidates[key]
             if c.last_step != step:
                 continue
+            if tr and (c.bound is not None or c.hold == step or len(c.rays) < p.tracklet_min_bind):
+                continue                    # tracklets: bound, waiting, or not yet tested against the map
+            if tr:
+                self._prune_rays(c)
             ready = self._ready(c)
             if ready is None:
                 continue
@@ -1295,7 +1745,7 @@ class Associator:
                         clash = True
                         break
                 if clash:
-                    del self._candidates[key]
+                    self._retire(key)
                     self.rejected_candidates += 1
                     continue
                 lid = self._next_landmark_id
@@ -1308,12 +1758,27 @@ class Associator:
                 self._promoted[lid] = step
                 self._first_seen[lid] = min(r.step for r in c.rays)
                 self._local_cov[lid] = np.asarray(cov, dtype=float)
+            if tr:                          # the tracklet goes on, feeding its new landmark
+                c.bound = lid
+                c.fed = {r.serial for r in c.rays}
+                for h in c.history:
+                    if h[0] in c.fed:
+                        h[1], h[2] = lid, "promoted"
+                self._lm_steps.setdefault(lid, set()).update(r.step for r in c.rays)
+                continue
             del self._candidates[key]
 
     def _expire(self, step):
-        T = self.params.candidate_timeout_steps
+        p = self.params
+        T = p.tracklet_max_gap_steps if (p.tracklets and p.mode == "auto") else p.candidate_timeout_steps
         for key in [k for k, c in self._candidates.items() if step - c.last_step > T]:
-            del self._candidates[key]
+            self._retire(key)
+
+    def _retire(self, key):
+        """Delete a candidate track (tracklet), its history kept in ``tracklet_log`` when that is a list."""
+        c = self._candidates.pop(key)
+        if self.tracklet_log is not None and c.history:
+            self.tracklet_log.append(list(c.history))
 
     @property
     def n_candidates(self) -> int:

@@ -756,6 +756,8 @@ class EkfSlam:
         self._odo = compose(self._odo, u)
         if self.params.ekf_drift_model:
             self.assoc.motion(self._odo, Q_u)           # drift model of the candidate tracks
+        elif self.params.association.tracklets:
+            self.assoc.record_odometry(self._odo, Q_u)  # the tracklets' joint test only
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
         self._poses.append(self.kf.x[:3, 0].copy())

@@ -83,6 +83,10 @@ class GraphSlam:
     parallax can tell it from the landmark's depth. For the gate, a landmark is moved along the ray by its
     bias (its apparent position) and its covariance widened by sigma_b^2 along the ray.
 
+    With ``association.tracklets`` the associator binds whole tracklets to landmarks: the earlier sightings
+    of a tracklet bound this frame (``AssociationResult.bound``) get their factors on their own poses
+    X(k), k < step (iSAM2 accepts new factors on old keys).
+
     With ``association.loop_closure`` the associator may report merges (recent id -> old id, a loop closed by
     map registration). A merge adds ``BetweenFactorPoint2(L(old), L(new), (0, 0), MERGE_NOISE)`` (sigma
     ``MERGE_SIGMA_M``): L(new) keeps its factors and is tied to L(old); L(new) is no longer handed to the
@@ -277,6 +281,12 @@ class GraphSlam:
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
+            for lid, rays in res.bound:
+                for r in rays:                  # a tracklet bound to L(j): its earlier sightings, on X(k) k < step
+                    self._add_obs_factors(r.step, lid, r.observation, r.serial)
+                    self._sightings.setdefault(lid, []).append((r.step, r.observation, r.serial))
+                    self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
+                    self.assignments[r.serial] = lid
             for nl in res.new_landmarks:
                 if nl.landmark_id in self._landmarks:
                     continue

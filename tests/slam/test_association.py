@@ -336,3 +336,160 @@ def test_track_score_parameters_are_checked():
         AssociationParams(false_alarm_density_per_rad=0.0)
     with pytest.raises(ValueError, match="score_alpha \\+ score_beta: expected < 1"):
         AssociationParams(score_alpha=0.5, score_beta=0.6)
+
+
+# ---------------------------------------------------------------- tracklet-first association (session 6)
+from slam import Associator, ate_rmse, dead_reckoning                             # noqa: E402
+
+_STEP = np.array([0.3, 0.0, 0.0])                 # odometry of the hand-built streams: 0.3 m straight on
+_Q = np.diag([1e-6, 1e-6, 1e-8])                  # its covariance (tight: relative poses known)
+
+
+def _tracklet_associator(**kw):
+    a = Associator(AssociationParams(mode="auto", max_range_m=20.0, tracklets=True, **kw))
+    a._next_landmark_id = 100                     # new landmarks apart from the hand-made ones
+    return a
+
+
+def _landmark(xy, sigma=0.05):
+    return (np.asarray(xy, dtype=float), sigma ** 2 * np.eye(2), np.zeros((3, 2)))
+
+
+def _drive_frames(assoc, frames, landmarks, P_pose, start=0):
+    """Feed frames (lists of Observation) from poses 0.3 m apart on the x axis (poses and odometry exact);
+    return the AssociationResult of each frame."""
+    out = []
+    for k, obs in enumerate(frames, start=start):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        if k:
+            assoc.motion(pose, _Q)
+        out.append(assoc.associate(k, pose, P_pose, landmarks, obs))
+    return out
+
+
+def test_tracklet_false_alarm_that_does_not_repeat_never_binds():
+    """Tree A (mapped) seen in every frame but frame 6, where a false alarm lies 4 degrees off A's bearing:
+    inside the single-frame gate of A (pose heading sigma 3 degrees), which the nearest neighbour takes; a
+    tracklet of one sighting is never tested against the map, so the tracklet association never matches it."""
+    rng = np.random.default_rng(4)
+    A = np.array([10.0, 3.0])
+    P_pose = np.diag([0.05 ** 2, 0.05 ** 2, math.radians(3.0) ** 2])
+    frames = []
+    for k in range(12):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        if k == 6:
+            fa = float(predict_observation(pose, A)[0][0]) + math.radians(4.0)
+            frames.append([Observation(fa, SB)])
+        else:
+            frames.append([_b(pose, A, rng=rng)])
+    plain = _drive_frames(Associator(AssociationParams(mode="auto", max_range_m=20.0)), frames, {0: _landmark(A)}, P_pose)
+    assert plain[6].matches == [(0, 0)], f"nearest neighbour: expected the false alarm matched to A, got {plain[6].matches}"
+    got = _drive_frames(_tracklet_associator(), frames, {0: _landmark(A)}, P_pose)
+    print([r.matches for r in got])
+    assert got[6].matches == [] and got[6].pending == [0], \
+        f"tracklets: frame 6 matches {got[6].matches}, pending {got[6].pending}; expected none, [0]"
+    assert all(r.matches == [(0, 0)] for k, r in enumerate(got) if k >= 2 and k not in (6,)), \
+        f"A's own sightings: expected matched to A from frame 2 on, got {[r.matches for r in got]}"
+    assert not any(r.new_landmarks for r in got), "expected no new landmark"
+
+
+def test_tracklet_of_five_bearings_binds_to_its_tree_not_to_the_neighbour():
+    """Trees A (10 m) and B mapped, B 1.5 degrees from A in every frame; only A is seen. A single bearing of
+    the stream falls inside B's gate, the joint test of the five refuses B and binds A, with the earlier
+    four sightings returned for the smoother."""
+    rng = np.random.default_rng(11)
+    A = np.array([9.0, 4.0])
+    P_pose = np.diag([0.02 ** 2, 0.02 ** 2, math.radians(0.2) ** 2])
+    frames, B_in_gate = [], 0
+    assoc = _tracklet_associator(tracklet_min_bind=5)
+    for k in range(5):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        frames.append([_b(pose, A, rng=rng)])
+    # B: A's bearing turned by 1.5 degrees about each viewpoint, at 12 m (a different depth)
+    pose_mid = np.array([0.6, 0.0, 0.0])
+    ang = math.atan2(A[1], A[0] - 0.6) + math.radians(1.5)
+    B = pose_mid[:2] + 12.0 * np.array([math.cos(ang), math.sin(ang)])
+    lms = {0: _landmark(A), 1: _landmark(B)}
+    for k, obs in enumerate(frames):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        off = abs(float(predict_observation(pose, B)[0][0] - predict_observation(pose, A)[0][0]))
+        assert 1.0 < math.degrees(off) < 2.0, f"frame {k}: B is {math.degrees(off):.2f} degrees from A"
+        _, cost, _ = assoc._gate_pair(pose, P_pose, B, *lms[1][1:], obs[0])
+        B_in_gate += cost is not None
+    assert B_in_gate >= 1, "the test needs a bearing inside B's single-frame gate"
+    got = _drive_frames(assoc, frames, lms, P_pose)
+    print(B_in_gate, [r.matches for r in got], [(l, len(rs)) for r in got for l, rs in r.bound])
+    assert all(r.matches == [] for r in got[:4]), f"expected no match before 5 bearings, {[r.matches for r in got]}"
+    assert got[4].matches == [(0, 0)], f"frame 4: expected the tracklet bound to A (0), got {got[4].matches}"
+    assert [(l, sorted(r.step for r in rs)) for l, rs in got[4].bound] == [(0, [0, 1, 2, 3])], got[4].bound
+
+
+def test_bound_tracklet_that_jumps_to_a_neighbour_is_cut():
+    """A tracklet bound to A; A then disappears and its neighbour B (2.5 degrees away, mapped) is seen instead:
+    B's sightings never feed A, and B's own tracklet binds to B."""
+    rng = np.random.default_rng(5)
+    A, B = np.array([10.0, 3.0]), np.array([10.0, 3.45])
+    P_pose = np.diag([0.02 ** 2, 0.02 ** 2, math.radians(0.2) ** 2])
+    frames = []
+    for k in range(14):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        frames.append([_b(pose, A if k < 6 else B, rng=rng)])
+    off = abs(float(predict_observation(np.array([1.8, 0, 0]), B)[0][0] - predict_observation(np.array([1.8, 0, 0]), A)[0][0]))
+    assert 2.0 < math.degrees(off) < 3.0, math.degrees(off)
+    got = _drive_frames(_tracklet_associator(), frames, {0: _landmark(A), 1: _landmark(B)}, P_pose)
+    print([r.matches for r in got])
+    assert all(r.matches == [(0, 0)] for r in got[2:6]), f"A's tracklet: expected bound to A, {[r.matches for r in got[:6]]}"
+    assert all((0, 0) not in r.matches for r in got[6:]), f"B's sightings fed A: {[r.matches for r in got[6:]]}"
+    assert any(r.matches == [(0, 1)] for r in got[6:]), f"B's tracklet never bound to B: {[r.matches for r in got[6:]]}"
+
+
+def test_revisited_tree_new_tracklet_binds_to_its_old_landmark():
+    """A tree mapped long ago (not associated for 200 steps) and seen again with 0.5 m and 1.5 degrees of
+    pose uncertainty: its new tracklet binds to the old landmark, no new landmark is made."""
+    rng = np.random.default_rng(2)
+    A, C = np.array([68.0, 2.5]), np.array([68.0, -4.0])      # ahead of the poses of steps 200-207
+    P_pose = np.diag([0.5 ** 2, 0.5 ** 2, math.radians(1.5) ** 2])
+    lm_cov = np.diag([0.1, 0.1]) ** 2
+    lms = {7: (A, lm_cov, np.zeros((3, 2))), 9: (C, lm_cov, np.zeros((3, 2)))}
+    assoc = _tracklet_associator()
+    assoc._last_seen = {7: 0, 9: 0}
+    frames = [[_b(np.array([0.3 * k, 0.0, 0.0]), A, rng=rng)] for k in range(200, 208)]
+    for k in range(200):
+        assoc.motion(np.array([0.3 * k, 0.0, 0.0]), _Q)
+    got = _drive_frames(assoc, frames, lms, P_pose, start=200)
+    print([r.matches for r in got])
+    assert any(r.matches == [(0, 7)] for r in got), f"expected the revisit bound to landmark 7, {[r.matches for r in got]}"
+    assert not any(r.new_landmarks for r in got), "expected no new landmark (a split)"
+    assert all((0, 9) not in r.matches for r in got)
+
+
+@pytest.mark.parametrize("name", ["gtsam", "ekf"])
+def test_tracklets_on_a_small_world_with_false_alarms(name):
+    """Both back ends with tracklet association on the small world of the back-end tests (10 % misses, 20 %
+    false alarms, odometry noise 3 % and 2 degrees per metre): better than odometry (measured: gtsam 0.08 m,
+    EKF 0.49 m, odometry 0.61 m; the per-frame association: 0.70 and 0.74 m), and gtsam has factors for the
+    earlier sightings of bound tracklets, counted once."""
+    w = small_world(1, p_miss=0.1, spurious_fraction=0.2, odometry_translation_fraction=0.03,
+                    odometry_rotation_deg_per_m=2.0)
+    ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m, tracklets=True)
+    b = run_world(w, name, "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
+    est = b.estimate()
+    ate = ate_rmse(est.poses, w.poses)
+    odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
+    print(name, "ATE", ate, "odometry", odo, b.assoc.tracklet_stats, len(est.landmarks))
+    assert ate < (0.25 if name == "gtsam" else 0.9) * odo, (ate, odo)
+    if name == "gtsam":
+        assert b.assoc.tracklet_stats["bound_rays"] > 0, b.assoc.tracklet_stats
+        n = sum(len(s) for s in b._sightings.values())
+        assert n == sum(b.n_obs.values()) == len(b.assignments), (n, sum(b.n_obs.values()), len(b.assignments))
+
+
+def test_tracklet_parameters_are_checked():
+    with pytest.raises(ValueError, match="tracklet_window: expected an integer >= 2"):
+        AssociationParams(tracklet_window=1)
+    with pytest.raises(ValueError, match="tracklet_min_bind: expected an integer >= 1"):
+        AssociationParams(tracklet_min_bind=0)
+    with pytest.raises(ValueError, match="tracklet_bound_gate_probability: expected a probability"):
+        AssociationParams(tracklet_bound_gate_probability=1.0)
+    with pytest.raises(ValueError, match="tracklet_ambiguity_margin: expected a finite value >= 0"):
+        AssociationParams(tracklet_ambiguity_margin=-1.0)
