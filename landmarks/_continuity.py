@@ -141,8 +141,9 @@ def _band_stats(band: np.ndarray, image_map: np.ndarray, scale: float = 255.0) -
 
 def _sorted_unique(x: np.ndarray) -> np.ndarray:
     """np.unique of a 1-D integer array by sort and neighbour comparison (numpy's hash-based
-    unique costs about 50 us per call on the small arrays of the grouping steps)."""
-    x = np.sort(x)
+    unique costs about 50 us per call on the small arrays of the grouping steps). The stable sort
+    (timsort) is 2-6x faster than the default on the grouping's keys, which come in sorted runs."""
+    x = np.sort(x, kind="stable")
     if x.size < 2:
         return x
     keep = np.empty(x.size, bool)
@@ -229,9 +230,9 @@ def _band_stats_batch(contours: list[np.ndarray], sides, occupied: np.ndarray | 
     alive = np.logical_and.accumulate(step_ok, axis=1)
     keep = alive & (k[None, :] > o) & ~own_k
     kk = _sorted_unique(keys[keep])  # each band pixel once, ordered by (b, v, u)
-    bid, pix = np.divmod(kk, HW)
-    vals = image_map.reshape(-1)[pix].astype(np.float64)
-    n = np.bincount(bid, minlength=B)
+    n = np.diff(np.searchsorted(kk, np.arange(B + 1, dtype=np.int64) * HW))  # pixels per band (kk sorted by b)
+    bid = np.repeat(np.arange(B, dtype=np.int64), n)  # kk // HW
+    vals = image_map.reshape(-1)[kk - bid * HW].astype(np.float64)  # at pixel kk % HW
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = np.bincount(bid, weights=vals, minlength=B) / n  # mu = sum x / n
         dev = vals - mu[bid]
