@@ -7,6 +7,10 @@ the number of trees merged or split.
 
     .venv/bin/python benchmarks/bench_victoria.py                 # all configurations
     .venv/bin/python benchmarks/bench_victoria.py --only gtsam/known --repeats 3
+    .venv/bin/python benchmarks/bench_victoria.py --consistency --only gtsam/auto gtsam/auto/odo1
+
+Config parts: ``/jc`` joint compatibility, ``/lc`` loop closure, ``/bearing-only``, ``/odoK`` the
+odometry covariances times K (default: ``slam._victoria.victoria_odometry_cov_scale``).
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from slam._metrics import ate_rmse                              # noqa: E402
-from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,  # noqa: E402
-                            run_victoria, victoria_params)
+from slam._victoria import (association_score, graph_error, load_victoria, odometry_consistency,  # noqa: E402
+                            reference_solution, run_victoria, victoria_params)
 
 CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc",
            "gtsam/auto/lc")
@@ -39,6 +43,10 @@ def run_one(data, ref, config, repeats):
     backend, association = parts[0], parts[1]
     bearing_only = "bearing-only" in parts
     params = None
+    scale = None                 # "/odoK": the file's odometry covariances times K instead of the default
+    for part in parts[2:]:
+        if part.startswith("odo"):
+            scale = float(part[3:])
     if "jc" in parts or "lc" in parts:
         params = victoria_params(association, bearing_only, loop_closure="lc" in parts)
     if "jc" in parts:
@@ -46,13 +54,14 @@ def run_one(data, ref, config, repeats):
     times, r = [], None
     for _ in range(repeats):
         r = run_victoria(data, backend, association, bearing_only, params=params,
-                         odometry_cov_scale=100.0 if backend == "ekf" else 1.0)   # as the CLI does
+                         odometry_cov_scale=scale)   # None: the CLI's default (victoria_odometry_cov_scale)
         times.append(r["runtime_s"])
     est = r["estimate"]
     merged = getattr(r["backend"], "merged", None)
     row = {"config": config, "runtime_s_median": float(np.median(times)), "runtimes_s": times,
            "ms_per_step": 1000 * float(np.median(times)) / len(data.file_pose_ids),
-           "landmarks": len(est.landmarks), "ate_vs_reference_m": ate_rmse(est.poses, ref[0])}
+           "landmarks": len(est.landmarks), "ate_vs_reference_m": ate_rmse(est.poses, ref[0]),
+           "odometry_cov_scale": r["odometry_cov_scale"]}
     if merged is not None and "lc" in parts:
         row["loop_closure_merges"] = len(merged)
     if association == "known":
@@ -75,12 +84,19 @@ def main(argv=None):
                          f"(gtsam/auto/jc/lc)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--consistency", action="store_true",
+                    help="first print how well the file's odometry covariances predict the drift over N "
+                         "steps against the reference (slam._victoria.odometry_consistency)")
     a = ap.parse_args(argv)
     data = load_victoria()
     t0 = time.perf_counter()
     ref = reference_solution(data, progress=True)
     print(f"reference: graph error {ref[2]:.1f} after batch LM ({ref[3]:.1f} after iSAM2 alone); "
           f"{time.perf_counter() - t0:.1f} s (cached after the first run)")
+    if a.consistency:
+        print("odometry drift over N steps against the reference, chi2 / dof (1 = consistent):")
+        for N, (n, mean, med) in odometry_consistency(data.odometry, data.odometry_cov, ref[0]).items():
+            print(f"  N = {N:5d}: {n:5d} windows, mean {mean:8.2f}, median {med:8.2f}")
     rows = []
     for c in a.only:
         row = run_one(data, ref, c, a.repeats)

@@ -25,8 +25,9 @@ def register(subparsers) -> None:
                    help="gtsam, auto association: add the loop closure by map registration "
                         "(slam.LoopClosureParams; opt-in, see the README's loop-closure pass)")
     p.add_argument("--odometry-cov-scale", type=float, default=None,
-                   help="multiply the file's odometry covariances (default 100 for ekf, whose filter "
-                        "diverges with the file's overconfident odometry; 1 for gtsam, the reference's graph)")
+                   help="multiply the file's odometry covariances (default: 1 for gtsam known, the "
+                        "reference's graph; 30 for gtsam auto, whose gates must cover the odometry's "
+                        "correlated drift; 100 for ekf, whose filter diverges with the file's covariances)")
     p.set_defaults(func=_victoria)
 
 
@@ -49,12 +50,11 @@ def _victoria(args) -> int:
     params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch,
                              loop_closure=args.loop_closure)
     scale = args.odometry_cov_scale
-    if scale is None:
-        scale = 100.0 if args.backend == "ekf" else 1.0
-    if not scale > 0:
+    if scale is not None and not scale > 0:
         raise ValueError(f"--odometry-cov-scale: expected a positive factor, got {scale}")
     r = run_victoria(data, args.backend, args.association, args.bearing_only, params=params, progress=True,
                      odometry_cov_scale=scale)
+    scale = r["odometry_cov_scale"]
     est = r["estimate"]
     ref_ids = sorted(ref_lms)
     ref_xy = np.array([ref_lms[j] for j in ref_ids])

@@ -84,3 +84,75 @@ def test_auto_gate_noise_is_the_residual_rms_at_the_reference():
         assert rms <= got <= 1.1 * rms, f"{name}: gate sigma {got}, residual RMS {rms}"
     assert victoria_params("known").association.gate_sigma_bearing_rad is None
     assert victoria_params("known", bearing_only=True).association.gate_sigma_bearing_rad == a.gate_sigma_bearing_rad
+
+
+def _synthetic_odometry(bias_rad_per_step, seed=0, K=1200):
+    """A straight 0.5 m-a-step drive: true poses, and odometry with white noise of the stated covariance
+    plus a constant heading bias per step (0 for white noise only)."""
+    import gtsam
+    rng = np.random.default_rng(seed)
+    Q = np.diag([0.02 ** 2, 0.01 ** 2, 0.005 ** 2])
+    true_u = np.tile([0.5, 0.0, 0.002], (K, 1))
+    poses = [gtsam.Pose2()]
+    for u in true_u:
+        poses.append(poses[-1].compose(gtsam.Pose2(*u)))
+    # measured u = true u (+) noise: the right perturbation the propagation assumes
+    odo = np.array([_compose_xyt(u, rng.multivariate_normal(np.zeros(3), Q) + [0.0, 0.0, bias_rad_per_step])
+                    for u in true_u])
+    P = np.array([[p.x(), p.y(), p.theta()] for p in poses])
+    return odo, np.tile(Q, (K, 1, 1)), P
+
+
+def _compose_xyt(u, e):
+    import gtsam
+    v = gtsam.Pose2(*u).compose(gtsam.Pose2.Expmap(e))
+    return [v.x(), v.y(), v.theta()]
+
+
+def test_odometry_consistency_is_one_for_white_noise_and_grows_with_a_bias():
+    from slam._victoria import odometry_consistency
+    odo, Q, P = _synthetic_odometry(0.0)
+    white = odometry_consistency(odo, Q, P, horizons=(5, 50))
+    for N, (n, mean, med) in white.items():
+        print("white", N, n, mean, med)
+        assert 0.6 < mean < 1.6, (N, mean)
+    odo, Q, P = _synthetic_odometry(0.003)          # a bias of 0.6 sigma a step, the same sign every step
+    biased = odometry_consistency(odo, Q, P, horizons=(5, 50))
+    print("biased", biased)
+    assert biased[50][1] > 3 * biased[5][1] and biased[50][1] > 5, biased
+    with pytest.raises(ValueError, match="odometry_cov: expected shape"):
+        odometry_consistency(odo, Q[:-1], P)
+    with pytest.raises(ValueError, match="horizons: each N must be in 1..1200"):
+        odometry_consistency(odo, Q, P, horizons=(1500,))
+
+
+def test_default_odometry_scale_keeps_the_reference_graph_for_gtsam_known():
+    from slam._victoria import victoria_odometry_cov_scale
+    assert victoria_odometry_cov_scale("gtsam", "known") == 1.0
+    assert victoria_odometry_cov_scale("ekf", "known") == 100.0
+    assert victoria_odometry_cov_scale("gtsam", "auto") > 1.0
+    with pytest.raises(ValueError, match="backend/association: expected one of"):
+        victoria_odometry_cov_scale("fastslam", "auto")
+
+
+@pytest.mark.slow
+def test_auto_association_on_the_first_1200_poses_splits_no_tree_with_the_inflated_odometry():
+    """The first 1200 poses (51 trees seen, the first revisits): with the default odometry scale of gtsam's
+    own association no tree is split and only the three pairs of trees less than 1.0 m apart are merged
+    (6 bad trees); with the file's own odometry covariances the gates miss the drift and trees split."""
+    import dataclasses
+    from slam._victoria import association_score
+    d = load_victoria()
+    n = 1200
+    d = dataclasses.replace(d, file_pose_ids=d.file_pose_ids[:n], odometry=d.odometry[:n - 1],
+                            odometry_cov=d.odometry_cov[:n - 1], observations=d.observations[:n])
+    scores = {}
+    for scale in (None, 1.0):
+        r = run_victoria(d, "gtsam", "auto", odometry_cov_scale=scale)
+        s = association_score(r["file_ids"], r["assignments"])
+        s.pop("majority")
+        scores[scale] = s
+        print("odometry scale", r["odometry_cov_scale"], s)
+    assert scores[None]["split_trees"] == 0 and scores[None]["bad_trees"] <= 6, scores[None]
+    assert scores[None]["trees_mapped"] >= 40, scores[None]
+    assert scores[1.0]["split_trees"] >= 10, scores[1.0]
