@@ -118,6 +118,24 @@ class SymmetryParams:
     one_per_set : bool
         Each equivalence set is represented by one pair, its strongest mutually maximal pair
         (True, the thesis's wording), or by all its mutually maximal pairs (False).
+    side_roles : bool
+        Selection and equivalence sets per side role (default True, session 6; False is the
+        thesis's per-contour reading of 2.7.5.3). The thesis keeps "the maximum symmetry strength
+        value ... for each edge contour" and does not consider a contour that bounds two trunks: the
+        contour between two touching trunks is the right side of one and the left side of the
+        other, so the weaker trunk is never within 1/10 of that contour's maximum, and the
+        equivalence sets (pairs with a common contour) join the two trunks, of which one is kept.
+        With ``side_roles`` each contour has a maximum as a left side and one as a right side, a pair
+        must be within 1/10 of its left contour's left maximum and its right contour's right maximum
+        (``select_both``), and the sets join pairs through a common contour in the same role; the
+        mutually maximal pair represents each set as before. Used with ``ChoiceParams.side_roles``
+        (heuristic 3 of 2.7.5.4 would reject the weaker trunk again). Forest tuning runs (seeds 1, 4,
+        5, every 6th of 120 frames, N 503, edgeflow), recall / false alarm / clean: 0.789 / 1.0 % /
+        82.4 % (False) -> 0.831 / 0.9 % / 80.9 % (both True; this one alone 0.791 / 1.0 % / 81.9 %);
+        park seeds 1, 4 (N 138) unchanged (0.928 / 0.8 % / 82.8 %), lowcontrast seeds 1, 4 (N 213)
+        0.925 / 0.5 % / 95.9 % -> 0.930 / 0.5 % / 96.0 %. Found by following the forest misses
+        that ``benchmarks/diagnose_detector.py`` put under "selection: a stronger partner": the thin
+        trunk's side contour had its best pair as the other side of the neighbouring trunk.
     """
 
     max_opening: float = np.pi / 8  # radians
@@ -135,6 +153,7 @@ class SymmetryParams:
     use_masks: bool = True
     select_both: bool = True
     one_per_set: bool = True
+    side_roles: bool = True
     base_from_extended: bool = True
     max_interior: float = 0.5  # fraction of the region's rows
     interior_margin: float = 2.0  # pixels
@@ -808,19 +827,24 @@ def group_symmetry(
         strengths[(i, j)] = (float(mb["S"][q]), {"d_d": float(mb["d_d"][q])})
     if not strengths:
         return []
-    best = np.full(n, -np.inf)
-    for (i, j), (S, _) in strengths.items():
-        best[i] = max(best[i], S)
-        best[j] = max(best[j], S)
+    # the nodes of a pair (i, j): its two contours, or with side_roles its left contour's left role
+    # (2 i) and its right contour's right role (2 j + 1)
+    node = (lambda k: (2 * k[0], 2 * k[1] + 1)) if p.side_roles else (lambda k: k)
+    n_nodes = 2 * n if p.side_roles else n
+    best = np.full(n_nodes, -np.inf)
+    for k, (S, _) in strengths.items():
+        a, b = node(k)
+        best[a] = max(best[a], S)
+        best[b] = max(best[b], S)
 
     def within(S, b):
         return S >= b - abs(b) * p.selection
 
     if p.select_both:
-        selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) and within(v[0], best[k[1]])}
+        selected = {k: v for k, v in strengths.items() if within(v[0], best[node(k)[0]]) and within(v[0], best[node(k)[1]])}
     else:
-        selected = {k: v for k, v in strengths.items() if within(v[0], best[k[0]]) or within(v[0], best[k[1]])}
-    parent = list(range(n))
+        selected = {k: v for k, v in strengths.items() if within(v[0], best[node(k)[0]]) or within(v[0], best[node(k)[1]])}
+    parent = list(range(n_nodes))
 
     def find(a):
         while parent[a] != a:
@@ -828,40 +852,41 @@ def group_symmetry(
             a = parent[a]
         return a
 
-    for i, j in selected:
-        ri, rj = find(i), find(j)
+    for k in selected:
+        ri, rj = find(node(k)[0]), find(node(k)[1])
         if ri != rj:
             parent[rj] = ri
     sets: dict[int, list[tuple[int, int]]] = {}
     for k in selected:
-        sets.setdefault(find(k[0]), []).append(k)
+        sets.setdefault(find(node(k)[0]), []).append(k)
     out = []
+    emit = []  # (pair, strength, d_d) to output
     for pairs in sets.values():
         # best pair of each contour within the set, then mutual maxima
         bi: dict[int, tuple[float, tuple[int, int]]] = {}
         for k in pairs:
             S = selected[k][0]
-            for c in k:
+            for c in node(k):
                 if c not in bi or S > bi[c][0]:
                     bi[c] = (S, k)
-        mutual = [k for k in pairs if bi[k[0]][1] == k and bi[k[1]][1] == k]
+        mutual = [k for k in pairs if bi[node(k)[0]][1] == k and bi[node(k)[1]][1] == k]
         if p.one_per_set or not mutual:
             reps = [max(mutual or pairs, key=lambda kk: selected[kk][0])]
         else:
             reps = mutual
-        for k in reps:
-            S, m = selected[k]
-            L, R = contours[k[0]], contours[k[1]]
-            if p.base_from_extended:
-                vb = float(max(L[-1, 1], R[-1, 1]))
-                vt = float(min(L[0, 1], R[0, 1]))
-                rows = np.array([vt, vb])
-                ul, ur = _extended_u(L, rows), _extended_u(R, rows)
-                base = (float((ul[1] + ur[1]) / 2), vb)
-                top = (float((ul[0] + ur[0]) / 2), vt)
-            else:
-                base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
-                top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
-            out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(m["d_d"]), base, top))
+        emit += [(k, selected[k][0], selected[k][1]["d_d"]) for k in reps]
+    for k, S, d_d in emit:
+        L, R = contours[k[0]], contours[k[1]]
+        if p.base_from_extended:
+            vb = float(max(L[-1, 1], R[-1, 1]))
+            vt = float(min(L[0, 1], R[0, 1]))
+            rows = np.array([vt, vb])
+            ul, ur = _extended_u(L, rows), _extended_u(R, rows)
+            base = (float((ul[1] + ur[1]) / 2), vb)
+            top = (float((ul[0] + ur[0]) / 2), vt)
+        else:
+            base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
+            top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
+        out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(d_d), base, top))
     out.sort(key=lambda t: -t.strength)
     return out

@@ -40,6 +40,13 @@ class ChoiceParams:
         4th of 40 frames, edgeflow, colour model trained on those runs): recall 0.585 with 0.25,
         0.636 with 0.15, 0.682 with 0.1, false alarm 0.22 for all three. A near trunk spans the
         whole image height, so a larger ratio removes the distant trees the ground truth counts.
+    side_roles : bool
+        Heuristic 3 ("shares a complete side") only for a side shared in the same role (both
+        trunks' left side, or both right sides); default True (session 6), False: any common contour
+        (the thesis's wording). The contour between two touching trunks is the right side of one and
+        the left side of the other; ``SymmetryParams.side_roles`` keeps both pairs, and the thesis's
+        heuristic 3 is about near-duplicates of one trunk (edge errors, bark texture), not about
+        neighbours. Measurements in ``SymmetryParams``.
     apply_base_rule : bool
         Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
         tree twice as far as the nearest has its base higher in the image and is about half as
@@ -56,6 +63,7 @@ class ChoiceParams:
     base_rule_ratio: float = 0.5  # dimensionless
     min_length_ratio: float = 0.1  # dimensionless
     apply_base_rule: bool = False
+    side_roles: bool = True
 
 
 def _length(t: SymmetricPair) -> float:
@@ -250,7 +258,8 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
                     memo[key] = hit
                 if hit[2]:  # heuristic 1
                     new = [a]
-                elif {a.left_id, a.right_id} & {b.left_id, b.right_id}:  # heuristic 3
+                elif ((a.left_id == b.left_id or a.right_id == b.right_id) if p.side_roles
+                      else {a.left_id, a.right_id} & {b.left_id, b.right_id}):  # heuristic 3
                     new = [a]
                 elif hit[3] > 0:  # heuristic 2
                     new = [_merge(a, b)] if _same_object(a, b, p) else [a]

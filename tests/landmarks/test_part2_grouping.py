@@ -329,12 +329,36 @@ def test_trimming_relative_threshold_removes_a_smoothing_leak():
 def test_a_pair_enclosing_another_boundary_is_rejected_so_a_thin_trunk_with_a_broken_side_survives():
     # trunk A: left side full height, right side broken (upper half only); trunk B 20 px to the right
     cs = [vline(100, 0, 200), vline(110, 0, 100), vline(130, 0, 200), vline(140, 0, 200)]
-    geo = dict(use_color=False, use_masks=False)
+    geo = dict(use_color=False, use_masks=False, side_roles=False)  # the thesis's per-contour selection
     literal = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(max_interior=1.0, **geo))}
     assert (0, 1) not in literal and (2, 3) in literal, (
         f"thesis rule: A's left side prefers the long pair spanning both trunks, so A is lost; got {literal}")
     pairs = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(**geo))}
     assert pairs == {(0, 1), (2, 3)}, f"with max_interior 0.5 expected A (0, 1) and B (2, 3), got {pairs}"
+
+
+def test_two_touching_trunks_sharing_a_side_contour_are_both_kept_with_side_roles():
+    # trunk A between u = 100 (rows 0-150) and 112, trunk B between 112 and 126 (rows 0-200): the
+    # contour at 112 is A's right side and B's left side; B's pair is the stronger (Eq. 2.27)
+    cs = [vline(100, 0, 150), vline(112, 0, 200), vline(126, 0, 200)]
+    geo = dict(use_color=False, use_masks=False)
+
+    def trunks(side_roles):
+        pairs = group_symmetry(cs, params=SymmetryParams(side_roles=side_roles, **geo))
+        chosen = choose_trunks(pairs, ChoiceParams(side_roles=side_roles))
+        return {(q.left_id, q.right_id) for q in pairs}, {(q.left_id, q.right_id) for q in chosen}
+
+    pairs, chosen = trunks(False)
+    assert pairs == {(1, 2)} and chosen == {(1, 2)}, (
+        f"thesis: one maximum per contour, so A (0, 1) is not within 1/10 of contour 1's best; got pairs "
+        f"{pairs}, trunks {chosen}")
+    pairs, chosen = trunks(True)
+    assert pairs == {(0, 1), (1, 2)} and chosen == {(0, 1), (1, 2)}, (
+        f"side roles: contour 1's best as a right side is A, as a left side B; expected both trunks, got pairs "
+        f"{pairs}, trunks {chosen}")
+    pairs = group_symmetry(cs, params=SymmetryParams(side_roles=True, **geo))
+    only_sym = {(q.left_id, q.right_id) for q in choose_trunks(pairs, ChoiceParams(side_roles=False))}
+    assert len(only_sym) == 1, f"heuristic 3 on any common contour rejects the smaller again, got {only_sym}"
 
 
 def test_proximity_does_not_merge_the_two_sides_of_a_narrow_trunk():
