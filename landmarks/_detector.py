@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -330,7 +330,10 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.pruned = steps.continuity  # no Gabor pruning
         steps.proximity = steps.continuity  # no proximity grouping
         steps.untrimmed = steps.proximity
-        sym = SymmetryParams(**{**p.symmetry.__dict__, "use_color": False, "use_masks": False})
+        # geometry only, and the thesis's per-contour selection: side roles (session 6) let the
+        # background between two trunks through where no colour check removes it (forest seed 2: asmar
+        # false alarms 25.5 -> 57.1 %)
+        sym = SymmetryParams(**{**p.symmetry.__dict__, "use_color": False, "use_masks": False, "side_roles": False})
         t["continuity_ms"] = (time.perf_counter() - t1) * 1e3
         t1 = time.perf_counter()
         steps.symmetric = group_symmetry(steps.proximity, params=sym)
@@ -359,7 +362,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.symmetric = group_symmetry(steps.proximity, cdm_check, mi, mc, p.symmetry)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
-    chosen = choose_trunks(steps.symmetric, p.choice)  # 2.7.5.4
+    choice = replace(p.choice, side_roles=False) if method == "asmar" else p.choice  # asmar: the thesis's rules
+    chosen = choose_trunks(steps.symmetric, choice)  # 2.7.5.4
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base)  # not in the thesis (landmarks._base)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]

@@ -135,7 +135,10 @@ class SymmetryParams:
         park seeds 1, 4 (N 138) unchanged (0.928 / 0.8 % / 82.8 %), lowcontrast seeds 1, 4 (N 213)
         0.925 / 0.5 % / 95.9 % -> 0.930 / 0.5 % / 96.0 %. Found by following the forest misses
         that ``benchmarks/diagnose_detector.py`` put under "selection: a stronger partner": the thin
-        trunk's side contour had its best pair as the other side of the neighbouring trunk.
+        trunk's side contour had its best pair as the other side of the neighbouring trunk. The
+        ``"asmar"`` baseline keeps the thesis's selection (``run_detector``): without its colour
+        check the background between two trunks passes as well (forest seed 2 false alarms 25.5 ->
+        57.1 % with side roles).
     """
 
     max_opening: float = np.pi / 8  # radians
