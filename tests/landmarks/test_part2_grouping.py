@@ -441,6 +441,104 @@ def test_batch_verification_and_weak_tests_equal_the_per_item_versions():
     assert 0 < w_one.sum() < len(cs), f"{w_one.sum()} weak of {len(cs)}: the test needs both outcomes"
 
 
+
+def _pixel_contours(rng, n, H, W):
+    """Contours on integer rows (as the grouping steps make them), ordered top to bottom."""
+    cs = []
+    for _ in range(n):
+        m = int(rng.integers(1, 40))
+        v = np.minimum(float(rng.integers(0, H - 5)) + np.arange(m), H - 1)
+        u = np.round(rng.uniform(0, W) + np.cumsum(rng.normal(0, 0.7, m)))
+        dup = rng.random(m) < 0.15  # a second pixel in some rows
+        c = np.column_stack([np.concatenate([u, u[dup] + 1]), np.concatenate([v, v[dup]])])
+        cs.append(c[np.lexsort((c[:, 0], c[:, 1]))])
+    return cs
+
+
+def test_session6_batch_forms_equal_the_per_item_versions():
+    from landmarks._continuity import _interpolate_gaps, _label_map
+    from landmarks._linking import _component_labels, end_directions, interpolate_gap, row_table, row_tables
+    from landmarks._proximity import ProximityParams, _proximity_distances, is_weak_contour, weak_contours
+    from landmarks._pruning import contour_mean_response
+    from landmarks._symmetry import _extended_u, _extended_u_batch, _max_skew, _max_skews
+    from landmarks._trunks import _pair_tests, _regions_overlap, _SpanTable, encloses
+
+    rng = np.random.default_rng(11)
+    H, W = 90, 80
+    cs = _pixel_contours(rng, 40, H, W)
+    # row tables: the same rows and mean u as row_table, None for rows that are not integers
+    keys, ur = row_tables(cs)
+    for k, c in enumerate(cs):
+        vr, u1 = row_table(c)
+        sel = (keys >= k * 4096) & (keys < (k + 1) * 4096)
+        assert np.array_equal(keys[sel] - k * 4096, vr) and np.array_equal(ur[sel], u1), f"contour {k}: row table differs"
+    assert row_tables([np.array([[1.0, 2.5], [1.0, 3.5]])]) is None, "a half-integer row must give None"
+    # proximity distances, including a contour not ordered top to bottom (the per-pair fallback)
+    cs2 = cs + [cs[0][::-1].copy()]
+    ii, jj = np.nonzero(np.triu(np.ones((len(cs2), len(cs2)), bool), 1))
+    got = _proximity_distances(cs2, ii, jj, row_tables(cs2))
+    want = np.array([proximity_distance(cs2[i], cs2[j]) for i, j in zip(ii, jj)])
+    assert np.array_equal(got, want), f"{np.sum(got != want)} of {want.size} proximity distances differ"
+    # weak contours on integer rows (the batched rows) against the per-contour test
+    cdm = (rng.random((H, W)) * 0.05).astype(np.float32)
+    cdm[:, 40:] += 0.4
+    occ = _label_map(cs, (H, W))
+    q = ProximityParams()
+    w = weak_contours(cs, cdm, occ, q)
+    assert np.array_equal(w, [is_weak_contour(c, cdm, occ, q) for c in cs]), "weak / strong differs"
+    assert 0 < w.sum() < len(cs), f"{w.sum()} weak of {len(cs)}: the test needs both outcomes"
+    # extended sides and skews
+    rows = np.arange(0, H, dtype=np.float64)
+    ub = _extended_u_batch(cs, rows)
+    for k, c in enumerate(cs):
+        assert np.array_equal(ub[k], _extended_u(c, rows)), f"contour {k}: extended u differs"
+    assert np.array_equal(_max_skews(cs), [_max_skew(c) for c in cs]), "skews differ"
+    # end fits: the same window rule, directions within rounding of the per-contour fit
+    for end in ("top", "bottom"):
+        for n in (None, 15):
+            d = end_directions(cs, end, n=n)
+            e = np.array([end_direction(c, end, n=n) for c in cs])
+            assert np.max(np.abs(d - e)) < 1e-12, f"{end}, n={n}: end directions differ by {np.max(np.abs(d - e))}"
+    # gap interpolation
+    P = rng.uniform(0, 50, (30, 2))
+    Q = P + rng.uniform(-12, 12, (30, 2))
+    for g, p_, q_ in zip(_interpolate_gaps(P, Q), P, Q):
+        assert np.array_equal(g, interpolate_gap(p_, q_)), f"gap {p_} -> {q_} differs"
+    # mean Gabor response along each contour
+    E = rng.random((H, W)).astype(np.float32)
+    want = [float(E[np.clip(np.round(c[:, 1]).astype(int), 0, H - 1), np.clip(np.round(c[:, 0]).astype(int), 0, W - 1)].mean())
+            for c in cs]
+    assert np.array_equal(contour_mean_response(cs, E), want), "mean responses differ"
+    # 8-connected components: OpenCV's labels renumbered as the sparse graph's
+    from landmarks._edgeflow import neighbour_table, pixel_list
+
+    mask = rng.random((H, W)) < 0.3
+    v, u = pixel_list(mask)
+    nbr = neighbour_table(v, u, H, W)
+    sel = rng.random(v.size) < 0.7
+    lab_cv, n_cv = _component_labels(nbr, sel, v, u, (H, W))
+    lab_sp, n_sp = _component_labels(nbr, sel)
+    assert n_cv == n_sp and np.array_equal(lab_cv, lab_sp), f"components: {n_cv} vs {n_sp} labels, or numbering differs"
+    # trunk choice's pair tests against encloses / _regions_overlap
+    def pair(u0, u1, v0, v1, k):
+        L, R = vline(u0, v0, v1), seg((u1, v0), (u1 + 3, v1))  # a slanted right side
+        return SymmetricPair(L, R, 2 * k, 2 * k + 1, 1.0, float(u1 - u0), ((u0 + u1) / 2, v1), ((u0 + u1) / 2, v0))
+
+    pairs = [pair(10, 50, 0, 100, 0), pair(20, 30, 10, 90, 1), pair(40, 60, 50, 120, 2), pair(70, 80, 0, 40, 3),
+             pair(12, 49, 0, 101, 4), pair(25, 45, 95, 130, 5)]
+    lo = np.floor(min(min(t.left[0, 1], t.right[0, 1]) for t in pairs))
+    hi = np.ceil(max(max(t.left[-1, 1], t.right[-1, 1]) for t in pairs))
+    memo: dict = {}
+    _pair_tests(pairs, _SpanTable(lo, hi), 2.0, memo)
+    for a in pairs:
+        for b in pairs:
+            if a is not b:
+                enc = encloses(a, b, 2.0)
+                got = memo[(id(a), id(b))]
+                assert got[2] == enc and (enc or got[3] == _regions_overlap(a, b)), "pair tests differ"
+    assert any(memo[k][2] for k in memo) and not all(memo[k][2] for k in memo), "the test needs both outcomes"
+
+
 # ------------------------------------------------------------------ base refinement (not in the thesis)
 
 
