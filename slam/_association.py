@@ -509,10 +509,13 @@ class AssociationParams:
         landmark in range (the stacked innovation of all its sightings, chi-square with dof = their rows,
         ``gate_probability``), bound when exactly one landmark passes by a margin, with all its earlier
         sightings (``AssociationResult.bound``), promoted as a new landmark when none passes (the usual
-        tests), and kept waiting otherwise. Off by default.
+        tests), and kept waiting otherwise. A single-sighting tracklet is extended within the epipolar
+        window of ``epipolar_candidates`` (implied). Off by default.
     tracklet_min_bind : int
         ``tracklets``: sightings an unbound tracklet needs before it is tested against the map (and before
-        it may be promoted).
+        it may be promoted). 5, chosen on the 2-D Monte Carlo (tuning seeds 0..9, gtsam, mean ATE: 3:
+        1.542, 4: 1.377, 5: 1.343, 7: 1.339 m; seeds 10..34: 5: 1.898, 7: 2.335 m): three bearings
+        with one degree of freedom take two false alarms and a tree.
     tracklet_max_gap_steps : int
         ``tracklets``: a tracklet without a sighting for more than this many steps ends.
     tracklet_bound_gate_probability : float
@@ -559,7 +562,7 @@ class AssociationParams:
     score_alpha: float = 1e-3
     score_beta: float = 0.1
     tracklets: bool = False
-    tracklet_min_bind: int = 3
+    tracklet_min_bind: int = 5
     tracklet_max_gap_steps: int = 5
     tracklet_bound_gate_probability: float = 0.999
     tracklet_ambiguity_margin: float = 4.0
@@ -1597,7 +1600,7 @@ class Associator:
         dphi = float(wrap_angle(phi1 - phi0))
         base = float(np.linalg.norm(pose[:2] - r0.pose[:2]))
         s = math.hypot(o.sigma_bearing, r0.observation.sigma_bearing)
-        if p.epipolar_candidates:
+        if p.epipolar_candidates or (p.tracklets and p.mode == "auto"):
             return self._epipolar_cost(r0, pose, phi0, phi1, dphi, base, s)
         tol = 3.0 * s + p.candidate_bearing_slack_rad + base / 2.0      # parallax <= baseline / 2 m
         if abs(dphi) > tol:
