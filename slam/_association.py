@@ -923,15 +923,8 @@ class Associator:
             gated = np.sum(cost < _BIG, axis=1)
             if p.joint_compatibility:
                 pairs = self._jcbb(cost, rows_of, ids, landmarks, P_pose, landmark_cross)
-                if p.revisit_min_pairings > 1:
-                    # a loop closure rests on several old landmarks at once, or waits: a single old landmark
-                    # in a wide gate may be the tree next to it, and one wrong closure shifts the whole map
-                    old = [(i, j) for i, j in pairs
-                           if step - self._last_seen.get(ids[j], step) > p.candidate_timeout_steps]
-                    if 0 < len(old) < p.revisit_min_pairings:
-                        pairs = [ij for ij in pairs if ij not in old]
-                        aside |= {i for i, _ in old}        # neither matched nor a new tree
-                        self.deferred_revisits += len(old)
+                pairs, old = self._defer_lone_revisits(pairs, ids, step)
+                aside |= {i for i, _ in old}                # neither matched nor a new tree
                 cost = np.full_like(cost, _BIG)
                 for i, j in pairs:
                     cost[i, j] = 0.0                # the jointly compatible hypothesis, as an assignment
@@ -1169,13 +1162,7 @@ class Associator:
                     self.tracklet_stats["ambiguous"] += 1
             if p.joint_compatibility:
                 pairs = self._jcbb(cost, rows_of, lids, landmarks, P_pose, landmark_cross)
-                if p.revisit_min_pairings > 1:
-                    # a loop closure rests on several old landmarks at once, or waits (the tracklets go on)
-                    old = [(a, b) for a, b in pairs
-                           if step - self._last_seen.get(lids[b], step) > p.candidate_timeout_steps]
-                    if 0 < len(old) < p.revisit_min_pairings:
-                        pairs = [ab for ab in pairs if ab not in old]
-                        self.deferred_revisits += len(old)
+                pairs, _ = self._defer_lone_revisits(pairs, lids, step)     # deferred: the tracklets go on
             else:
                 pairs = [(a, b) for a, b in zip(*linear_sum_assignment(cost)) if cost[a, b] < _BIG]
             for a, b in pairs:
@@ -1480,6 +1467,23 @@ class Associator:
         return merges
 
     # ---------------------------------------------------------------- internals
+    def _defer_lone_revisits(self, pairs, ids, step):
+        """``revisit_min_pairings``: a loop closure rests on several old landmarks at once, or waits.
+
+        A single old landmark (not associated for more than ``candidate_timeout_steps``) in a wide gate
+        may be the tree next to it, and one wrong closure shifts the whole map. ``pairs`` are (row,
+        column) pairs, ``ids[column]`` the landmark ids. Returns (the pairs kept, the pairs deferred);
+        the deferred ones are counted in ``deferred_revisits``.
+        """
+        p = self.params
+        if p.revisit_min_pairings <= 1:
+            return pairs, []
+        old = [(i, j) for i, j in pairs if step - self._last_seen.get(ids[j], step) > p.candidate_timeout_steps]
+        if not 0 < len(old) < p.revisit_min_pairings:
+            return pairs, []
+        self.deferred_revisits += len(old)
+        return [ij for ij in pairs if ij not in old], old
+
     def _jcbb(self, cost, rows_of, ids, landmarks, P_pose, landmark_cross):
         """Joint compatibility branch and bound over one frame (``joint_compatibility``).
 
