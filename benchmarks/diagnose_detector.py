@@ -208,6 +208,27 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
         counts["symmetry: " + reason] += 1
 
 
+def _params_from(spec: str) -> DetectorParams | None:
+    """DetectorParams with the fields of ``spec`` ("part.field=value,..." or "field=value") changed."""
+    import ast
+    from dataclasses import replace
+
+    if not spec:
+        return None
+    p = DetectorParams()
+    for item in spec.split(","):
+        key, _, val = item.partition("=")
+        if not _:
+            raise ValueError(f"--set: expected part.field=value, got {item!r}")
+        v = ast.literal_eval(val)
+        if "." in key:
+            part, name = key.split(".", 1)
+            p = replace(p, **{part: replace(getattr(p, part), **{name: v})})
+        else:
+            p = replace(p, **{key: v})
+    return p
+
+
 def main(argv=None) -> int:
     import sim
     from landmarks._color import ColorModel
@@ -219,7 +240,10 @@ def main(argv=None) -> int:
     ap.add_argument("--tol", type=int, default=2, help="side-following tolerance (px)")
     ap.add_argument("--color-model", default=None,
                     help="colour model JSON (default: the scene's packaged model, as evaluate_run)")
+    ap.add_argument("--set", default="", help="detector parameters to change, comma-separated "
+                    "dataclass.field=value (Python literals), e.g. symmetry.border_sides=False,choice.min_overlap=0")
     a = ap.parse_args(argv)
+    params = _params_from(a.set)
     cm0 = ColorModel.load(a.color_model) if a.color_model else None
     order = ["edges: no side", "edges: one side", "edges: one side (at the image border)", "linking", "continuity", "pruning", "proximity", "trimming"]
     for rd in a.runs.split(","):
@@ -229,7 +253,7 @@ def main(argv=None) -> int:
         counts = collections.Counter()
         extra = collections.defaultdict(list)
         for i in range(0, run.n_frames, a.step):
-            diagnose_frame(run.frame(i), run.mask(i), run.labels(i), a.method, None, cm, a.tol, counts, extra)
+            diagnose_frame(run.frame(i), run.mask(i), run.labels(i), a.method, params, cm, a.tol, counts, extra)
         n = counts["correct"] + counts["missed"]
         print(f"\n{Path(rd).name} ({a.method}, every {a.step}th frame): N {n}, correct {counts['correct']} "
               f"({counts['correct'] / max(n, 1):.1%}), clean {counts['clean']}, false alarms {counts['false alarm']}")

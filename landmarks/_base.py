@@ -40,10 +40,14 @@ class BaseParams:
         (pixels).
     mu_th : float
         Largest difference of a row's interior mean from the reference mean, in grey levels of the
-        map scaled to 0..255, for both the colour distance map and the intensity (the continuity
-        threshold mu_th of 2.7.2, 10). Forest tuning runs, clean / median |base error|: 6: 0.774 /
-        1.6 px, 8: 0.829 / 1.4, 10: 0.856 / 1.3, 13: 0.822 / 1.5, 20 (every 16th): 0.675 / 3.0 px
-        (the extension runs into the litter).
+        map scaled to 0..255, for both the colour distance map and the intensity. Session 3 used the
+        continuity threshold mu_th of 2.7.2, 10 (forest tuning runs, clean / median |base error|:
+        6: 0.774 / 1.6 px, 8: 0.829 / 1.4, 10: 0.856 / 1.3, 13: 0.822 / 1.5, 20 (every 16th): 0.675 /
+        3.0 px, before ``min_contrast`` existed). Default 16 since session 7: with ``min_contrast``
+        and the session-6/7 grouping, forest tuning seeds 1, 4, 5, 6, 7 (every 6th of 120 frames,
+        N 844, edgeflow) clean 10: 77.5 %, 11.5: 77.9 %, 13: 78.9 %, 16: 79.7 %, 20: 79.3 %, 25: 75.5 %
+        (recall 0.900 / 0.900 / 0.900 / 0.900 / 0.898 / 0.898); park seeds 1, 4 and lowcontrast seeds 1,
+        4 unchanged (clean 83.3 % and 95.5 %).
     color_threshold, color_fraction : float
         The colour check of 2.7.5.2 applied to one row: at least ``color_fraction`` of the row's
         interior pixels below ``color_threshold`` in the colour distance map.
@@ -82,7 +86,7 @@ class BaseParams:
 
     extend: bool = True
     ref_rows: int = 20  # pixels
-    mu_th: float = 10.0  # grey levels (0..255 scale)
+    mu_th: float = 16.0  # grey levels (0..255 scale)
     color_threshold: float = 0.4  # map units
     color_fraction: float = 0.7  # fraction of the row's interior
     max_rows: float = 3.0  # widths

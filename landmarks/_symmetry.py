@@ -20,6 +20,7 @@ __all__ = [
     "contour_features",
     "trunk_region",
     "group_symmetry",
+    "border_contours",
 ]
 
 # Table 2.5 (colour symmetry consistency), indexed [S1 (left) polarity + 1, S2 (right) polarity + 1]
@@ -107,6 +108,27 @@ class SymmetryParams:
         1.0 / 0.5 / 0.3 (forest seed 4: recall 0.654 -> 0.750).
     interior_margin : float
         Pixels from each side within which a contour does not count as interior.
+    border_sides : bool
+        NOT IN THE THESIS (default True, session 7; False = the thesis). A trunk cut by the image
+        border has one side
+        contour only; the border column stands in for the other side: every contour at least
+        ``border_margin`` px from a border (an end of the frame's width) whose colour-mask polarity
+        is that of the side facing the border (+1 for a right side, -1 for a left side, table 2.5)
+        is also paired with a straight vertical contour on that border column over the contour's
+        rows (:func:`border_contours`). The pair goes through the same constraints 1-7, the
+        interior test, the colour check of 2.7.5.2 and the selection as any pair; in tables
+        2.5-2.7 the border contour takes the accepting polarity (the decision rests on the real
+        side alone). Needs the colour distance map (unused by the Asmar baseline). The trunk
+        choice prefers a trunk of two real sides to a border trunk (``ChoiceParams``). Tuning runs
+        (every 6th of 120 frames, edgeflow), recall / false alarm / clean, False -> True: forest
+        seeds 1, 4, 5 (N 503) 0.831 / 0.9 % / 80.9 % -> 0.869 / 1.4 % / 79.2 %, park seeds 1, 4
+        (N 138) 0.928 / 0.8 % / 82.8 % -> 0.957 / 0.8 % / 83.3 %, lowcontrast seeds 1, 4 (N 213) 0.930
+        / 0.5 % / 96.0 % -> 0.939 / 0.5 % / 96.0 %; forest seeds 6, 7 (N 341) 0.856 -> 0.900. PROTOCOL.md
+        counts a trunk cut by the border as salient when its base is in view; such trunks were
+        the largest bucket of ``benchmarks/diagnose_detector.py`` on the tuning runs (22 of 125
+        misses). Details in the README ("Detector pass (session 7)").
+    border_margin : float
+        A contour whose mean u lies closer than this to a border gets no border partner (pixels).
     base_from_extended : bool
         Base and top are the midpoints of the end points of the *extended* contours of
         2.7.5.2 (the contours of the potential trunk region, the shorter one prolonged along its
@@ -160,9 +182,11 @@ class SymmetryParams:
     base_from_extended: bool = True
     max_interior: float = 0.5  # fraction of the region's rows
     interior_margin: float = 2.0  # pixels
+    border_sides: bool = True
+    border_margin: float = 2.0  # pixels
 
     def __post_init__(self) -> None:
-        for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect"):
+        for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect", "border_margin"):
             val = getattr(self, name)
             if not np.isfinite(val) or val < 0:
                 raise ValueError(f"SymmetryParams.{name}: expected a non-negative number, got {val!r}")
@@ -184,6 +208,7 @@ class SymmetricPair:
     width: float
     base: tuple[float, float]
     top: tuple[float, float]
+    border: int = 0  # -1 / +1: the left / right side is the image border (SymmetryParams.border_sides)
 
 
 def symmetry_strength(AR, d_theta, d_l, d_e, d_sk, d_or, L_s, d_d, d_al):
@@ -719,6 +744,56 @@ def _color_fractions(ii, jj, r0, r1, table: "_ExtendedTable", cdm: np.ndarray, t
     return out
 
 
+def border_contours(contours: list[np.ndarray], width: int, mask_cdm: np.ndarray | None,
+                    margin: float = 2.0) -> tuple[list[np.ndarray], list[int], list[int]]:
+    """Straight contours on the image border as the missing sides of border-cut trunks.
+
+    NOT IN THE THESIS (``SymmetryParams.border_sides``). For each contour c with mean u at least
+    ``margin`` px from the left border (u = 0) whose colour-mask polarity is +1 (a right side:
+    the map increases to the right, table 2.5), a contour u = 0 over the integer rows from c's top
+    row to its bottom row; for each such contour with polarity -1 (a left side) at least
+    ``margin`` px from the right border, one at u = width - 1. With ``mask_cdm`` None the polarity
+    is not tested (both borders).
+
+    Parameters
+    ----------
+    contours : list of ndarray (N, 2)
+        (u, v) pixels, top to bottom.
+    width : int
+        Image width W (pixels).
+    mask_cdm : ndarray (H, W) int8 or None
+        Colour edge mask (+1 where the colour distance map increases to the right).
+    margin : float
+        Pixels.
+
+    Returns
+    -------
+    virtual : list of ndarray (M, 2)
+        The border contours.
+    owner : list of int
+        Index in ``contours`` of the real side each border contour is paired with.
+    side : list of int
+        -1 for a left-border contour (the virtual contour is the trunk's left side), +1 right.
+    """
+    if not isinstance(width, (int, np.integer)) or width < 2:
+        raise ValueError(f"width: expected an image width >= 2 (pixels), got {width!r}")
+    pols = _polarities(contours, mask_cdm) if mask_cdm is not None else [0] * len(contours)
+    virtual, owner, side = [], [], []
+    for k, c in enumerate(contours):
+        mu = float(c[:, 0].mean())
+        v0, v1 = int(np.ceil(c[0, 1])), int(np.floor(c[-1, 1]))
+        if v1 <= v0:
+            continue
+        rows = np.arange(v0, v1 + 1, dtype=np.float64)
+        for sgn, u_b, want in ((-1, 0.0, 1), (1, float(width - 1), -1)):
+            if abs(mu - u_b) < margin or (mask_cdm is not None and pols[k] != want):
+                continue
+            virtual.append(np.column_stack([np.full(rows.size, u_b), rows]))
+            owner.append(k)
+            side.append(sgn)
+    return virtual, owner, side
+
+
 def group_symmetry(
     contours: list[np.ndarray],
     cdm: np.ndarray | None = None,
@@ -768,6 +843,15 @@ def group_symmetry(
     """
     p = params or SymmetryParams()
     n = len(contours)
+    n_real = n
+    border_owner: dict[int, int] = {}  # border contour index -> its real side (border_sides)
+    if p.border_sides and p.use_color and cdm is not None and n >= 1:
+        virtual, owner, _ = border_contours(contours, int(cdm.shape[1]), mask_cdm if p.use_masks else None,
+                                            p.border_margin)
+        if virtual:
+            contours = list(contours) + virtual
+            border_owner = {n_real + t: k for t, k in enumerate(owner)}
+            n = len(contours)
     if n < 2:
         return []
     tops = np.array([c[0] for c in contours])
@@ -792,7 +876,14 @@ def group_symmetry(
     dv = np.maximum(d[:, 1], 1.0)
     proj_ok = (ov >= 0.8 * p.min_projection * dv[:, None]) & (ov >= 0.8 * p.min_projection * dv[None, :])
     dist_ok = (du > 0.5 * p.min_distance) & (du < 2.0 * span / max(p.min_aspect, 1e-9) + 10.0)
-    ii, jj = np.nonzero(left_of & rows_overlap & opening & size_ok & proj_ok & dist_ok)
+    allowed = left_of & rows_overlap & opening & size_ok & proj_ok & dist_ok
+    if border_owner:  # a border contour pairs with its own real side only
+        allowed[n_real:, :] = False
+        allowed[:, n_real:] = False
+        for b, k in border_owner.items():
+            allowed[b, k] = left_of[b, k] & rows_overlap[b, k] & opening[b, k] & size_ok[b, k] & proj_ok[b, k] & dist_ok[b, k]
+            allowed[k, b] = left_of[k, b] & rows_overlap[k, b] & opening[k, b] & size_ok[k, b] & proj_ok[k, b] & dist_ok[k, b]
+    ii, jj = np.nonzero(allowed)
     strengths: dict[tuple[int, int], tuple[float, dict]] = {}
 
     pols: dict[tuple[int, int], int] = {}
@@ -821,6 +912,11 @@ def group_symmetry(
         for mask in (mask_intensity, mask_cdm):
             for k, r in zip(ks, _polarities([contours[k] for k in ks], mask)):
                 pols[(k, id(mask))] = r
+        for b, k in border_owner.items():  # the border side takes the polarity tables 2.5 / 2.6 accept
+            left_border = contours[b][0, 0] < contours[k][0, 0]
+            pols[(b, id(mask_cdm))] = -1 if left_border else 1
+            if mask_intensity is not mask_cdm:
+                pols[(b, id(mask_intensity))] = -pols.get((k, id(mask_intensity)), 0)
     for t, q in enumerate(cand.tolist()):
         i, j = int(ii[q]), int(jj[q])
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,
@@ -890,6 +986,7 @@ def group_symmetry(
         else:
             base = (float((L[-1, 0] + R[-1, 0]) / 2), float((L[-1, 1] + R[-1, 1]) / 2))
             top = (float((L[0, 0] + R[0, 0]) / 2), float((L[0, 1] + R[0, 1]) / 2))
-        out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(d_d), base, top))
+        border = -1 if k[0] in border_owner else (1 if k[1] in border_owner else 0)
+        out.append(SymmetricPair(L, R, k[0], k[1], float(S), float(d_d), base, top, border))
     out.sort(key=lambda t: -t.strength)
     return out

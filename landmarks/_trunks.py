@@ -47,6 +47,19 @@ class ChoiceParams:
         the left side of the other; ``SymmetryParams.side_roles`` keeps both pairs, and the thesis's
         heuristic 3 is about near-duplicates of one trunk (edge errors, bark texture), not about
         neighbours. Measurements in ``SymmetryParams``.
+    min_overlap : float
+        Heuristic 2 (two trunks "share a region": merged, or the smaller rejected) applies only when
+        the regions intersect horizontally on more than this fraction of their common rows (default
+        0.5, session 7; 0 is the thesis: any shared pixel row). Two neighbouring trunks in the view
+        whose slanted or tapering sides cross over a few rows are two trunks, not one trunk and a
+        near-duplicate; with 0 the smaller was rejected (forest tuning misses that
+        ``benchmarks/diagnose_detector.py`` put under "choice": overlap fractions 0.03-0.34).
+        Tuning runs (every 6th of 120 frames, edgeflow, with ``SymmetryParams.border_sides``),
+        recall / false alarm / clean for 0 / 0.25 / 0.5 / 0.75 / 0.95: forest seeds 1, 4, 5 (N 503)
+        0.869 / 1.4 % / 79.2 %, 0.879 / 1.3 % / 79.4 %, 0.885 / 1.3 % / 79.3 %, 0.885 / 1.5 % / 79.3 %,
+        0.889 / 1.5 % / 79.2 %; lowcontrast seeds 1, 4 (N 213) 0.939, 0.944, 0.948, 0.948, 0.948 (false
+        alarm 0.5 % throughout); park seeds 1, 4 unchanged (0.957 / 0.8 %); forest seeds 6, 7 (N 341)
+        0.900 -> 0.924 at 0.5.
     apply_base_rule : bool
         Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
         tree twice as far as the nearest has its base higher in the image and is about half as
@@ -64,6 +77,11 @@ class ChoiceParams:
     min_length_ratio: float = 0.1  # dimensionless
     apply_base_rule: bool = False
     side_roles: bool = True
+    min_overlap: float = 0.5  # fraction of the common rows
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.min_overlap <= 1.0):
+            raise ValueError(f"ChoiceParams.min_overlap: expected a fraction in [0, 1], got {self.min_overlap!r}")
 
 
 def _length(t: SymmetricPair) -> float:
@@ -168,6 +186,19 @@ def _regions_overlap(a: SymmetricPair, b: SymmetricPair, table: _SpanTable | Non
     return float(inter.mean())
 
 
+def _stacked_on(a: SymmetricPair, b: SymmetricPair, table: _SpanTable | None = None) -> float:
+    """Fraction of b's rows where a's region, its sides prolonged along their end-point lines
+    (:func:`_extended_u`), intersects b's region horizontally: b lies above or below a on a's
+    continuation. Used for border trunks (``SymmetryParams.border_sides``; not in the thesis)."""
+    b0, b1 = _rows(b)
+    rows = np.arange(np.ceil(b0), np.floor(b1) + 1)
+    if rows.size == 0:
+        return 0.0
+    al, ar = _span(a, rows, table)
+    bl, br = _span(b, rows, table)
+    return float(((np.minimum(ar, br) - np.maximum(al, bl)) > 0).mean())
+
+
 def _axis_angle(t: SymmetricPair) -> float:
     return float(np.arctan2(t.base[0] - t.top[0], t.base[1] - t.top[1]))
 
@@ -197,7 +228,7 @@ def _merge(a: SymmetricPair, b: SymmetricPair) -> SymmetricPair:
     base = lo.base if lo.base[1] >= up.base[1] else up.base
     return SymmetricPair(
         left, right, up.left_id, up.right_id, max(a.strength, b.strength),
-        float((a.width + b.width) / 2), base, up.top,
+        float((a.width + b.width) / 2), base, up.top, a.border,
     )
 
 
@@ -216,10 +247,16 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
 
     Notes
     -----
+    0. Not in the thesis: border trunks (``SymmetricPair.border``, one side the image border,
+       ``SymmetryParams.border_sides``) come after every trunk of two real sides in the order
+       below, so they lose every conflict; a border trunk is never merged with a trunk of the
+       other kind, and one lying on the continuation of another trunk (:func:`_stacked_on`,
+       more than half of its rows) is dropped next to real sides or merged with a piece on the
+       same border.
     1. A trunk completely enclosed by a larger one is rejected.
-    2. Two trunks whose regions overlap (share a region without one enclosing the other) are
-       merged when their geometry (width, axis angle, alignment) differs little; otherwise
-       the smaller is rejected.
+    2. Two trunks whose regions overlap (share a region without one enclosing the other, on more
+       than ``min_overlap`` of their common rows) are merged when their geometry (width, axis
+       angle, alignment) differs little; otherwise the smaller is rejected.
     3. Two trunks sharing a side contour: the smaller is rejected.
     4. Trunks that do not overlap but are vertically stacked pieces of one object (gap up to
        ``merge_gap``) with similar geometry are merged.
@@ -243,10 +280,12 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
     changed = True
     while changed and len(cur) > 1:
         changed = False
-        cur.sort(key=lambda t: -area(t))
+        # the larger first; with border trunks (SymmetryParams.border_sides, one side the image
+        # border) every trunk of two real sides before them, so that it wins every conflict
+        cur.sort(key=lambda t: (t.border != 0, -area(t)))
         for a_i in range(len(cur)):
             for b_i in range(a_i + 1, len(cur)):
-                a, b = cur[a_i], cur[b_i]  # area(a) >= area(b)
+                a, b = cur[a_i], cur[b_i]  # area(a) >= area(b), or b a border trunk and a not
                 new = None
                 key = (id(a), id(b))
                 hit = memo.get(key)
@@ -261,14 +300,18 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
                 elif ((a.left_id == b.left_id or a.right_id == b.right_id) if p.side_roles
                       else {a.left_id, a.right_id} & {b.left_id, b.right_id}):  # heuristic 3
                     new = [a]
-                elif hit[3] > 0:  # heuristic 2
-                    new = [_merge(a, b)] if _same_object(a, b, p) else [a]
+                elif hit[3] > p.min_overlap:  # heuristic 2
+                    new = [_merge(a, b)] if a.border == b.border and _same_object(a, b, p) else [a]
                 else:
                     a0, a1 = _rows(a)
                     b0, b1 = _rows(b)
                     gap = max(b0 - a1, a0 - b1)
-                    if 0 <= gap <= p.merge_gap and _same_object(a, b, p):  # heuristic 4
+                    if 0 <= gap <= p.merge_gap and a.border == b.border and _same_object(a, b, p):  # heuristic 4
                         new = [_merge(a, b)]
+                    elif b.border != 0 and a.border in (0, b.border) and _stacked_on(a, b, table) > 0.5:
+                        # a border trunk above / below a trunk on its continuation: a piece of it,
+                        # dropped next to two real sides, joined to a piece on the same border
+                        new = [a] if a.border == 0 else [_merge(a, b)]
                 if new is not None:
                     cur = [t for k, t in enumerate(cur) if k not in (a_i, b_i)] + new
                     changed = True

@@ -696,3 +696,65 @@ def test_linking_equals_the_plain_whole_image_algorithm_on_random_maps(density):
         assert len(got) == len(want), (params, len(got), len(want))
         for g, w in zip(got, want):
             assert np.array_equal(g, w), (params, g[:3], w[:3])
+
+
+# ------------------------------------------------------------------ session 7: border trunks, overlap
+
+
+def test_a_trunk_cut_by_the_image_border_is_paired_with_the_border_column():
+    # a tree-coloured trunk over columns 0..24 whose left side is outside the image: its only
+    # contour is the right side at u = 25 (colour polarity +1: the map increases to the right)
+    H, W = 160, 120
+    cdm = np.full((H, W), 0.8, np.float32)
+    cdm[:, :25] = 0.1
+    mc = np.zeros((H, W), np.int8)
+    mc[:, 25] = 1
+    right = vline(25, 20, 140)
+    pairs = group_symmetry([right], cdm, mc, mc)
+    assert len(pairs) == 1, f"expected one border pair, got {len(pairs)}"
+    t = pairs[0]
+    assert t.border == -1 and np.all(t.left[:, 0] == 0), (t.border, t.left[:3])
+    assert abs(t.base[0] - 12.5) < 1e-9 and t.base[1] == 140.0, (t.base, (12.5, 140.0))
+    assert abs(t.width - 25) < 1e-6, (t.width, 25)
+    # the thesis has no border side: nothing without it
+    assert group_symmetry([right], cdm, mc, mc, SymmetryParams(border_sides=False)) == []
+    # a region between the contour and the border that is not tree-coloured: no trunk
+    cdm_bg = np.full((H, W), 0.8, np.float32)
+    assert group_symmetry([right], cdm_bg, mc, mc) == []
+    # the wrong colour polarity for a right side (a left side of a trunk further right): no border pair
+    assert group_symmetry([right], cdm, mc, -mc) == []
+    # mirrored at the right border: the contour is the left side, polarity -1
+    cdm_r, mc_r = cdm[:, ::-1].copy(), np.zeros((H, W), np.int8)
+    mc_r[:, W - 1 - 25] = -1
+    (tr,) = group_symmetry([vline(W - 1 - 25, 20, 140)], cdm_r, mc_r, mc_r)
+    assert tr.border == 1 and np.all(tr.right[:, 0] == W - 1), (tr.border, tr.right[:3])
+
+
+def test_a_trunk_of_two_real_sides_wins_over_a_border_trunk_and_border_pieces_on_its_line_go():
+    real = _pair(10, 30, 100, 200, (0, 1))
+    wide_border = SymmetricPair(vline(0, 20, 200), vline(30, 20, 200), 10, 1, 50.0, 30.0, (15.0, 200.0),
+                                (15.0, 20.0), -1)  # larger, shares the region of the real trunk
+    out = choose_trunks([wide_border, real])
+    assert [t.left_id for t in out] == [0], [(t.left_id, t.border) for t in out]
+    # a border piece above the real trunk on its continuation (rows 20..90) is dropped, not kept as a
+    # second trunk
+    piece = SymmetricPair(vline(0, 20, 90), vline(30, 20, 90), 11, 12, 50.0, 30.0, (15.0, 90.0), (15.0, 20.0), -1)
+    out = choose_trunks([piece, real])
+    assert [t.left_id for t in out] == [0], [(t.left_id, t.border) for t in out]
+    # with the thesis's pairs only (border 0 everywhere) the larger region would win
+    same = SymmetricPair(vline(0, 20, 200), vline(30, 20, 200), 10, 1, 50.0, 30.0, (15.0, 200.0), (15.0, 20.0))
+    assert [t.left_id for t in choose_trunks([same, real])] == [10]
+
+
+def test_two_trunks_crossing_over_a_few_rows_are_both_kept_unless_min_overlap_is_zero():
+    a = _pair(20, 50, 10, 200, (0, 1))
+    # b's left side slants into a's region (right side u = 50) over its top 25 of 151 common rows
+    bl = seg((48, 50), (60, 200))
+    b = SymmetricPair(bl, seg((70, 50), (72, 200)), 2, 3, 5.0, 17.0, (66.0, 200.0), (59.0, 50.0))
+    out = choose_trunks([a, b])
+    assert sorted(t.left_id for t in out) == [0, 2], [t.left_id for t in out]
+    # the thesis's heuristic 2 (any shared row): the smaller is rejected
+    out0 = choose_trunks([a, b], ChoiceParams(min_overlap=0.0))
+    assert [t.left_id for t in out0] == [0], [t.left_id for t in out0]
+    with pytest.raises(ValueError, match="min_overlap"):
+        ChoiceParams(min_overlap=1.5)
