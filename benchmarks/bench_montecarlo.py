@@ -229,6 +229,20 @@ def assoc_parts(extra, wp):
     return kw
 
 
+def slam_parts(part):
+    """SlamParams of the session-7 config parts: 'graN' the end-of-run global re-association, N rounds
+    (SlamParams.reassociate_rounds), 'grpNN' its gate probability 0.NN (reassociate_gate_probability)."""
+    if part.startswith("gra") and part[3:].isdigit():
+        return dict(reassociate_rounds=int(part[3:]))
+    if part.startswith("grp") and part[3:].isdigit():
+        return dict(reassociate_gate_probability=float("0." + part[3:]))
+    if part.startswith("grw") and part[3:].isdigit():
+        return dict(reassociate_window_steps=int(part[3:]))
+    if part == "grall":
+        return dict(reassociate_accept_better=False)
+    return {}
+
+
 def SCORE_WORLD(wp):
     """Track-score parameters of a World2DParams: P_D = 1 - p_miss; false alarms per frame per radian =
     spurious_fraction x the mean detections of a frame (2.5 true ones in this world, measured over seeds
@@ -286,7 +300,9 @@ def main(argv=None):
                          "its false-alarm / wrong-tree pairings refused, 'oaddmiss' with the true pairings it missed added; 'lazyN' (gtsam/auto/lazy5) the lazy "
                          "re-association of each frame N steps later (AssociationParams.lazy_window_steps); 'score' "
                          "(gtsam/auto/score, 'score2': alpha 1e-2) the candidate track score (AssociationParams.track_score); 'gm' (gtsam/auto/gm) "
-                         "SlamParams(robust_kernel='geman_mcclure')")
+                         "SlamParams(robust_kernel='geman_mcclure'); 'graN' (gtsam/auto/trk/gra3/grw10) the end-of-run global "
+                         "re-association, N rounds (SlamParams.reassociate_rounds), 'grwN' its window of N steps, "
+                         "'grpNN' its gate 0.NN, 'grall' without its score test (session 7)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -302,6 +318,7 @@ def main(argv=None):
                 kw["robust_kernel"] = "geman_mcclure"
             for part in extra:
                 kw.update(EKF_PARTS.get(part, {}))
+                kw.update(slam_parts(part))
             orc = {f: True for f, part in (("cand", "ocand"), ("pure", "opure"), ("match", "omatch"),
                                                 ("veto_fa", "ovetofa"), ("veto_tree", "ovetotree"), ("add_missed", "oaddmiss"))
                    if part in extra} or None

@@ -948,7 +948,7 @@ class Associator:
                 self._last_seen[lid] = step
         return unmatched
 
-    def gnn(self, pose, P_pose, landmarks, observations):
+    def gnn(self, pose, P_pose, landmarks, observations, probability=None):
         """Gating and global nearest neighbour of one frame, without side effects (lazy re-association).
 
         Parameters
@@ -958,6 +958,8 @@ class Associator:
         landmarks : dict
             ``{id: (xy, P_ll, P_xl)}`` as for :meth:`associate`.
         observations : list of Observation
+        probability : float, optional
+            The gate's chi-square probability (default ``gate_probability``).
 
         Returns
         -------
@@ -981,7 +983,7 @@ class Associator:
             if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
                 continue
             for i, o in enumerate(observations):
-                _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o)
+                _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o, probability)
                 if cost_ij is not None:
                     cost[i, j] = cost_ij
         for i, j in zip(*linear_sum_assignment(cost)):

@@ -237,6 +237,27 @@ class SlamParams:
         residual > ``prune_outlier_sigma`` at the batch optimum) of the landmarks that are kept, each
         followed by the batch step again. Huber only down-weights a wrong association linearly; a
         sighting of another tree or a false alarm that joined a track keeps pulling. 0: none.
+    reassociate_rounds : int
+        gtsam, auto association, at ``finalize`` (after pruning): rounds of global re-association at the
+        batch optimum (:meth:`slam._graph.GraphSlam._global_reassociate`): every raw detection of every
+        frame, including those never associated, is gated again against every landmark in range with the
+        optimum's joint marginal of (X(k), L(j)) at ``reassociate_gate_probability``, one-to-one per
+        frame (``linear_sum_assignment`` on d2 + ln det S); all observation factors are replaced by the
+        new pairings, landmarks left with too few consistent sightings are dropped
+        (:func:`landmarks_to_prune`), and batch LM runs again from the previous optimum. A round that
+        changes no pairing ends the loop. 0 (default): none (session 7, README "Association pass
+        (session 7)").
+    reassociate_gate_probability : float
+        gtsam: the chi-square gate of that re-association (probability in (0, 1)).
+    reassociate_accept_better : bool
+        gtsam: keep a re-association round only if it lowers the score J = 2 E(x*) + c (n_raw - n_paired),
+        E the graph's (robust) error at the new optimum, c = chi2_p(1) at ``reassociate_gate_probability``
+        the cost of leaving a detection unpaired; a round that does not lower J is undone and ends the loop.
+    reassociate_window_steps : int or None
+        gtsam: a detection of frame k is gated only against landmarks with a sighting within this many
+        steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
+        own track (missed true sightings, false alarms) without closing new loops at the end, where one
+        bearing cannot tell a shifted map from a shifted pose.
     range_bias_sigma_m : float or None
         gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
         then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
@@ -279,6 +300,10 @@ class SlamParams:
     prune_outlier_sigma: float = 3.0
     prune_max_outlier_fraction: float = 0.5
     outlier_rounds: int = 0
+    reassociate_rounds: int = 0
+    reassociate_gate_probability: float = 0.99
+    reassociate_accept_better: bool = True
+    reassociate_window_steps: int | None = None
     range_bias_sigma_m: float | None = None
 
     def __post_init__(self):
@@ -305,6 +330,15 @@ class SlamParams:
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         if int(self.outlier_rounds) < 0:
             raise ValueError(f"SlamParams.outlier_rounds: expected an integer >= 0, got {self.outlier_rounds}")
+        if int(self.reassociate_rounds) < 0:
+            raise ValueError(f"SlamParams.reassociate_rounds: expected an integer >= 0, got "
+                             f"{self.reassociate_rounds}")
+        if not 0 < self.reassociate_gate_probability < 1:
+            raise ValueError(f"SlamParams.reassociate_gate_probability: expected a probability in (0, 1), got "
+                             f"{self.reassociate_gate_probability}")
+        if self.reassociate_window_steps is not None and int(self.reassociate_window_steps) < 0:
+            raise ValueError(f"SlamParams.reassociate_window_steps: expected None or an integer >= 0, got "
+                             f"{self.reassociate_window_steps}")
         if self.range_bias_sigma_m is not None and not (math.isfinite(float(self.range_bias_sigma_m))
                                                         and float(self.range_bias_sigma_m) > 0):
             raise ValueError(f"SlamParams.range_bias_sigma_m: expected None or a positive number of metres, got "

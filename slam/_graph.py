@@ -10,15 +10,17 @@ from dataclasses import replace
 
 import numpy as np
 import gtsam
+from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
-from slam._association import Associator
+from slam._association import Associator, _chi2_ppf
 from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
                            strip_range)
 
 __all__ = ["GraphSlam"]
 
 MERGE_SIGMA_M = 0.05          # BetweenFactorPoint2(L(old), L(new), 0): two landmarks found to be one tree
+_KEY_DIM = {"x": 3, "l": 2, "b": 1}   # tangent dimension of X(i) Pose2, L(j) Point2, B(j) double
 MERGE_EXTRA_UPDATES = 3       # iSAM2 updates after a merge (a loop closure moves many poses far)
 
 
@@ -42,6 +44,29 @@ def _body_to_world(theta):
     (x, y, theta) to world axes, P_world = R P_body R^T."""
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _dense_covariance(graph, values):
+    """Covariance of all variables at ``values``: the inverse of the dense Gauss-Newton information
+    matrix Lambda = J^T W J of ``graph`` linearised there (robust weights at the current residuals, as
+    ``gtsam.Marginals`` does), Sigma = Lambda^-1 by Cholesky.
+
+    Returns ``(Sigma, at)`` with ``at[key]`` the slice of a variable's rows (Pose2: body-frame tangent
+    (x, y, theta), as gtsam's marginals). Dense: O(n^3) for n scalar unknowns (about 1300 for 400 poses
+    and 50 landmarks: a fraction of a second, against tens of ms per ``jointMarginalCovariance`` call).
+    Raises ``numpy.linalg.LinAlgError`` when Lambda is not positive definite.
+    """
+    ordering = gtsam.Ordering()
+    at, n = {}, 0
+    for key in values.keys():
+        ordering.push_back(key)
+        d = _KEY_DIM[chr(gtsam.Symbol(key).chr())]
+        at[key] = slice(n, n + d)
+        n += d
+    Lam, _ = graph.linearize(values).hessian(ordering)
+    C = np.linalg.cholesky(Lam)                         # Lambda = C C^T (LinAlgError if not PD)
+    Ci = solve_triangular(C, np.eye(n), lower=True)     # C^-1
+    return Ci.T @ Ci, at                                # Sigma = C^-T C^-1
 
 
 class GraphSlam:
@@ -139,6 +164,8 @@ class GraphSlam:
         self._remove: list[int] = []                    # iSAM2 factor indices to remove at the next flush
         self._frames: dict[int, tuple] = {}             # step -> (observations, serials), lazy window only
         self.reassigned = 0                             # sightings moved by the lazy re-association
+        self._raw: dict[int, tuple] = {}                # step -> (observations, serials), reassociate_rounds
+        self.global_changes: list[int] = []             # pairings changed per global re-association round
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
@@ -304,6 +331,8 @@ class GraphSlam:
                 self.n_obs[nl.landmark_id] = len(nl.rays)
             if res.merges:
                 self._merge(res.merges, out, serials)
+        if obs and self.params.reassociate_rounds > 0 and self.params.association.mode == "auto":
+            self._raw[self.step] = (obs, serials)
         N = self.params.association.lazy_window_steps
         if N > 0 and self.params.association.mode == "auto":
             if obs:
@@ -409,6 +438,8 @@ class GraphSlam:
         self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
         if self.params.association.mode == "auto":
             self._prune(lm)
+            if self.params.reassociate_rounds > 0 and not self._biased:
+                self._global_reassociate(lm)
 
     def _prune(self, lm):
         """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
@@ -482,6 +513,124 @@ class GraphSlam:
                 self._sightings[lid] = keep
                 self.n_obs[lid] = len(keep)
                 self.outlier_sightings_removed += len(ks)
+
+    def _global_reassociate(self, lm):
+        """End-of-run global re-association at the batch optimum (``SlamParams.reassociate_rounds``).
+
+        Notes
+        -----
+        Each round, at the batch optimum x* with its marginals (``gtsam.Marginals``, the information
+        matrix of the whole graph at x*):
+
+        1. For every frame k and every landmark j within 1.1 x ``max_range_m`` of X(k)*: the joint
+           marginal of (X(k), L(j)) rotated to world axes, and for each raw detection o of the frame
+           (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
+           y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
+           p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
+           d2 + ln det S (:meth:`slam.Associator.gnn`).
+        2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
+           pairings; the prior, odometry, landmark-prior and merge factors stay.
+        3. Landmarks :func:`slam._backend.landmarks_to_prune` rejects on the new pairings at x* (too few
+           sightings, no baseline; residuals at x*) lose their factors and their variable.
+        4. Batch Levenberg-Marquardt from x*. A round that changes no pairing ends the loop.
+
+        This is the batch form of lazy data association (Haehnel, Burgard, Wegbreit and Thrun, ISRR
+        2003): the smoothed estimate re-decides every pairing, and detections the online matching left
+        unassigned can join the map. The map's landmarks are fixed here (none is created).
+        Sightings whose factors are on a merged alias (loop closure) are left as they are.
+        """
+        ap = self.params.association
+        rmax2 = (ap.max_range_m * 1.1) ** 2
+        aliases = set(self.merged)
+        n_raw = sum(len(obs) for obs, _ in self._raw.values())
+        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
+        score = lambda g, v, n_assigned: 2.0 * g.error(v) + c_u * (n_raw - n_assigned)
+        J = score(self._batch_graph, self._batch, len(self.assignments))
+        self.global_scores = [J]
+        for _ in range(int(self.params.reassociate_rounds)):
+            vals, graph = self._batch, self._batch_graph
+            try:
+                cov, at = _dense_covariance(graph, vals)
+            except np.linalg.LinAlgError:
+                return                                  # singular at the optimum: keep it as it is
+            lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
+            poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+            new_assign = {}                             # serial -> lid
+            new_sightings: dict[int, list] = {}
+            fixed = {s for s in self._factor_lid}       # sightings on a merged alias: not re-decided
+            W = self.params.reassociate_window_steps
+            if W is not None:                           # steps of each landmark's present sightings
+                seen = {lid: np.sort([k for k, _, _ in self._sightings.get(lid, [])]) for lid in lms}
+            for k, (obs, serials) in self._raw.items():
+                pose = poses[k]
+                near = [lid for lid, xy in lms.items()
+                        if float((xy[0] - pose[0]) ** 2 + (xy[1] - pose[1]) ** 2) <= rmax2]
+                if W is not None:                       # only landmarks seen within W steps of k
+                    near = [lid for lid in near if seen[lid].size and
+                            np.min(np.abs(seen[lid] - k)) <= W]
+                free = [i for i, s in enumerate(serials) if s not in fixed]
+                if not near or not free:
+                    continue
+                Rw = _body_to_world(pose[2])
+                P_pose = Rw @ cov[at[X(k)], at[X(k)]] @ Rw.T
+                table = {lid: (lms[lid], cov[at[L(lid)], at[L(lid)]], Rw @ cov[at[X(k)], at[L(lid)]])
+                         for lid in near}
+                got = self.assoc.gnn(pose, P_pose, table, [obs[i] for i in free],
+                                     self.params.reassociate_gate_probability)
+                for i, lid in zip(free, got):
+                    if lid is not None:
+                        new_assign[serials[i]] = lid
+                        new_sightings.setdefault(lid, []).append((k, obs[i], serials[i]))
+            old_assign = {s: lid for s, lid in self.assignments.items() if s not in fixed}
+            changed = sum(1 for s in set(old_assign) | set(new_assign) if old_assign.get(s) != new_assign.get(s))
+            self.global_changes.append(changed)
+            if changed == 0:
+                return
+            drop = set(landmarks_to_prune(self.params, poses, lms,
+                                          {lid: [(k, o) for k, o, _ in new_sightings.get(lid, [])] for lid in lms},
+                                          check_residuals=True))
+            drop_keys = {L(lid) for lid in drop} | {L(a) for a, o in self.merged.items() if o in drop}
+            g = gtsam.NonlinearFactorGraph()
+            for i in range(graph.size()):
+                f = graph.at(i)
+                if f is None:
+                    continue
+                fk = list(f.keys())
+                if any(key in drop_keys for key in fk):
+                    continue
+                is_obs = (len(fk) == 2 and gtsam.Symbol(fk[0]).chr() == ord("x")
+                          and gtsam.Symbol(fk[1]).chr() == ord("l")
+                          and gtsam.Symbol(fk[1]).index() not in aliases)
+                if not is_obs:
+                    g.add(f)
+            for lid, s in new_sightings.items():
+                if lid in drop:
+                    continue
+                for k, o, serial in s:
+                    g.add(self._obs_factor(k, lid, o))
+            initial = gtsam.Values(vals)
+            for key in drop_keys:
+                if initial.exists(key):
+                    initial.erase(key)
+            try:
+                opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
+            except RuntimeError:
+                return                                  # keep the previous optimum and pairings
+            n_new = len(fixed) + sum(len(s) for lid, s in new_sightings.items() if lid not in drop)
+            J_new = score(g, opt, n_new)
+            self.global_scores.append(J_new)
+            if self.params.reassociate_accept_better and not J_new < J:
+                return                                  # the round does not lower the score: rejected
+            J = J_new
+            self._batch, self._batch_graph = opt, g
+            for lid in drop:
+                self._landmarks.discard(lid)
+            self.pruned.extend(sorted(drop))
+            keep_fixed = {s: lid for s, lid in self.assignments.items() if s in fixed}
+            self.assignments = {**keep_fixed, **{s: lid for s, lid in new_assign.items() if lid not in drop}}
+            fixed_s = {lid: [e for e in self._sightings.get(lid, []) if e[2] in fixed] for lid in self._landmarks}
+            self._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in self._landmarks}
+            self.n_obs = {lid: len(s) for lid, s in self._sightings.items()}
 
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""

@@ -1,0 +1,103 @@
+"""gtsam: the end-of-run global re-association (SlamParams.reassociate_rounds, session 7)."""
+
+import numpy as np
+import pytest
+import gtsam
+from gtsam.symbol_shorthand import L, X
+
+from slam import AssociationParams, SlamParams, World2DParams, ate_rmse, dead_reckoning, simulate_world
+from slam._graph import _dense_covariance
+from slam._world2d import run_world
+
+
+def _world(seed=3, **kw):
+    """24 x 24 m, 14 trees, a 40 m loop in 160 steps, 10 % misses, 30 % false alarms, noisy odometry."""
+    base = dict(n_trees=14, size_m=24.0, loop_length_m=40.0, n_steps=160, fov_deg=90.0, max_range_m=15.0,
+                min_separation_m=3.0, p_miss=0.1, spurious_fraction=0.3, odometry_translation_fraction=0.03,
+                odometry_rotation_deg_per_m=2.0)
+    base.update(kw)
+    return simulate_world(seed, World2DParams(**base))
+
+
+def _params(w, **kw):
+    return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
+                      initial_pose=tuple(w.poses[0]), **kw)
+
+
+def test_dense_covariance_matches_gtsam_marginals():
+    """The dense inverse of the information matrix equals gtsam.Marginals' blocks (poses in the body-frame
+    tangent, landmarks, a pose-landmark cross block) to 1e-8 relative."""
+    w = _world(2, spurious_fraction=0.0, p_miss=0.0)
+    b = run_world(w, "gtsam", "auto", params=_params(w))
+    cov, at = _dense_covariance(b._batch_graph, b._batch)
+    marg = gtsam.Marginals(b._batch_graph, b._batch)
+    lid = sorted(b._landmarks)[0]
+    for key in (X(0), X(80), X(160), L(lid)):
+        want = marg.marginalCovariance(key)
+        got = cov[at[key], at[key]]
+        assert np.allclose(got, want, rtol=1e-8, atol=1e-12), f"{gtsam.DefaultKeyFormatter(key)}: {got} vs {want}"
+    jm = marg.jointMarginalCovariance(gtsam.KeyVector([X(80), L(lid)]))
+    got = cov[at[X(80)], at[L(lid)]]
+    assert np.allclose(got, jm.at(X(80), L(lid)), rtol=1e-8, atol=1e-12), (got, jm.at(X(80), L(lid)))
+
+
+def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings():
+    """With 30 % false alarms: after 2 rounds every listed sighting has exactly one bearing factor on
+    (X(k), L(j)) in the batch graph and no other observation factor is left, each kept landmark has at least
+    prune_min_observations sightings, the map holds more true detections (of its landmark's majority tree)
+    than the online association left, and the run ends below dead reckoning."""
+    w = _world(3)
+    truth = [o.landmark_id for f in w.frames for o in f]
+    plain = run_world(w, "gtsam", "auto", params=_params(w))
+    b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=2))
+    assert b.global_changes and b.global_changes[0] > 0, b.global_changes
+    factors = {}
+    g = b._batch_graph
+    for i in range(g.size()):
+        f = g.at(i)
+        if isinstance(f, gtsam.BearingFactor2D):
+            factors.setdefault(tuple(f.keys()), 0)
+            factors[tuple(f.keys())] += 1
+    listed = {}
+    for lid, s in b._sightings.items():
+        assert lid in b._landmarks, lid
+        assert len(s) >= b.params.prune_min_observations, (lid, len(s))
+        for k, _, serial in s:
+            assert b.assignments[serial] == lid, (serial, b.assignments.get(serial), lid)
+            listed[(X(k), L(lid))] = listed.get((X(k), L(lid)), 0) + 1
+    assert factors == listed, f"{len(factors)} factor pairs against {len(listed)} listed sightings"
+    assert len(b.assignments) == sum(listed.values())
+
+    def true_used(bk):
+        by = {}
+        for s, lid in bk.assignments.items():
+            by.setdefault(lid, []).append(truth[s])
+        n = 0
+        for ids in by.values():
+            t = max(set(ids), key=lambda t: (ids.count(t), t is not None))
+            n += sum(1 for i in ids if i == t and i is not None)
+        return n
+    n_plain, n_global = true_used(plain), true_used(b)
+    print("true sightings used: online", n_plain, "global", n_global, "changes", b.global_changes)
+    assert n_global > n_plain, (n_global, n_plain)
+    ate = ate_rmse(b.estimate().poses, w.poses)
+    odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
+    assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"
+
+
+def test_global_reassociation_window_restricts_candidates():
+    """reassociate_window_steps=0: a detection may only join a landmark already seen in its own frame, so
+    no sighting moves to a landmark that had none in that frame."""
+    w = _world(3)
+    b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1, reassociate_window_steps=0))
+    plain = run_world(w, "gtsam", "auto", params=_params(w))
+    before = {(k, lid) for lid, s in plain._sightings.items() for k, _, _ in s}
+    after = {(k, lid) for lid, s in b._sightings.items() for k, _, _ in s}
+    assert after <= before, sorted(after - before)[:5]
+
+
+@pytest.mark.parametrize("kw", [dict(reassociate_rounds=-1), dict(reassociate_gate_probability=1.0),
+                                dict(reassociate_gate_probability=0.0), dict(reassociate_window_steps=-2)])
+def test_bad_reassociation_params_raise(kw):
+    with pytest.raises(ValueError, match="SlamParams.reassociate"):
+        SlamParams(**kw)
