@@ -362,7 +362,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.symmetric = group_symmetry(steps.proximity, cdm_check, mi, mc, p.symmetry)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
-    choice = replace(p.choice, side_roles=False) if method == "asmar" else p.choice  # asmar: the thesis's rules
+    # asmar: the thesis's rules (heuristic 3 on any shared contour, heuristic 2 on any shared row)
+    choice = replace(p.choice, side_roles=False, min_overlap=0.0) if method == "asmar" else p.choice
     chosen = choose_trunks(steps.symmetric, choice)  # 2.7.5.4
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base)  # not in the thesis (landmarks._base)

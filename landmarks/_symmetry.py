@@ -96,7 +96,7 @@ class SymmetryParams:
         contours (True) or of either (False). The thesis keeps "the maximum ... for each edge
         contour" without saying which.
     max_interior : float
-        NOT IN THE THESIS (1.0 = off, the thesis's rule; default 0.5). A pair is rejected when another contour
+        NOT IN THE THESIS (1.0 = off, the thesis's rule; default 0.4). A pair is rejected when another contour
         lies inside its region (at least ``interior_margin`` px from both sides) over more than this
         fraction of the region's rows: the region then holds a second boundary, typically the
         region between the outer sides of two neighbouring trunks, whose long sides give it a larger
@@ -105,7 +105,12 @@ class SymmetryParams:
         runs (park, forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394, edgeflow, colour model
         ``benchmarks/data/color_cherry_sim_seeds145.json``): recall
         0.721 / 0.744 / 0.739, false alarm 0.098 / 0.098 / 0.102, clean 0.704 / 0.693 / 0.694 for
-        1.0 / 0.5 / 0.3 (forest seed 4: recall 0.654 -> 0.750).
+        1.0 / 0.5 / 0.3 (forest seed 4: recall 0.654 -> 0.750). Default 0.4 since session 7 (0.5
+        before): with ``border_sides``, ``ChoiceParams.min_overlap`` and the base refinement's mu_th
+        16, tuning runs (every 6th of 120 frames, edgeflow) forest seeds 1, 4, 5, 6, 7 (N 844) recall /
+        clean for 0.3 / 0.35 / 0.4 / 0.45 / 0.5 / 0.7: 0.895 / 81.3 %, 0.911 / 80.2 %, 0.906 / 81.0 %,
+        0.904 / 80.5 %, 0.900 / 79.7 %, 0.868 / 76.9 % (false alarm 1.9-2.1 %); park seeds 1, 4 (N 138)
+        0.978, 0.978, 0.971, 0.971, 0.957, 0.957; lowcontrast seeds 1, 4 (N 213) 0.948 throughout.
     interior_margin : float
         Pixels from each side within which a contour does not count as interior.
     border_sides : bool
@@ -180,7 +185,7 @@ class SymmetryParams:
     one_per_set: bool = True
     side_roles: bool = True
     base_from_extended: bool = True
-    max_interior: float = 0.5  # fraction of the region's rows
+    max_interior: float = 0.4  # fraction of the region's rows
     interior_margin: float = 2.0  # pixels
     border_sides: bool = True
     border_margin: float = 2.0  # pixels
