@@ -22,7 +22,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "cut_by_border", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -85,6 +85,13 @@ class LoopParams:
         5 / 4 / 3 / 2 degrees: 0.58 / 0.29 / 0.14 / 0.15 m on seed 1, 0.10 / 0.10 / 0.06 / 0.68 m on seed 3
         (odometry 0.59 and 0.75 m). The EKF keeps 5 degrees: it linearises a landmark once, at the point
         it enters with, and at 3 degrees went from 0.55 to 0.94 m on seed 1 (1.45 to 0.58 m on seed 3).
+    border_trunks : bool
+        Real detectors: hand the back ends the trunks whose one side is the image border
+        (``landmarks.SymmetryParams.border_sides``, :func:`cut_by_border`). Such a trunk's base is the
+        midpoint of its one real side and the border column, so its bearing is biased towards the image
+        centre by up to half the trunk's width beyond the border (the true axis may be outside the
+        frame); with False they are dropped before the observations are made (the detector's score still
+        counts them).
     resolve_biased_map : bool
         gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
@@ -103,6 +110,7 @@ class LoopParams:
     final_batch: bool = True
     bearing_only_min_parallax_deg: float | None = 3.0
     resolve_biased_map: bool = True
+    border_trunks: bool = True
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -202,6 +210,33 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
     var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
     var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
     return np.diag([var_xy, var_xy, var_th])
+
+
+def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
+    """Whether one side of a detected trunk is the image border.
+
+    Parameters
+    ----------
+    trunk : landmarks.Trunk
+        A detection; its ``left`` / ``right`` contours are (N, 2) arrays of (u, v) pixels.
+    width_px : int
+        Image width W, pixels.
+    tol_px : float
+        A side lying within this of u = 0 (left) or u = W - 1 (right) over all its points is the border.
+
+    Returns
+    -------
+    bool
+        True for a trunk cut by the image border (the border column stands in for its missing side,
+        ``landmarks.SymmetryParams.border_sides``).
+    """
+    if not isinstance(width_px, (int, np.integer)) or width_px < 2:
+        raise ValueError(f"width_px: expected the image width in pixels (an int >= 2), got {width_px!r}")
+    left = np.asarray(trunk.left, dtype=float).reshape(-1, 2)
+    right = np.asarray(trunk.right, dtype=float).reshape(-1, 2)
+    on_left = len(left) > 0 and bool(np.all(np.abs(left[:, 0]) <= tol_px))
+    on_right = len(right) > 0 and bool(np.all(np.abs(right[:, 0] - (width_px - 1)) <= tol_px))
+    return on_left or on_right
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -474,6 +509,12 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             trunks = None if det.trunks is None else [det.trunks[j] for j in keep]
         else:
             bases, trunks = det.bases, det.trunks
+            if trunks is not None and not params.border_trunks:
+                keep = [j for j, t in enumerate(trunks) if not cut_by_border(t, int(run.camera.width))]
+                bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
+                if len(bases) == 0:
+                    backend.update([])
+                    continue
         use_widths = trunks is not None and params.observation.range_to_axis   # only the correction needs them
         widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,

@@ -217,3 +217,50 @@ def test_run_cli_loop_closure_option():
         params("--loop-closure")                                   # default --backend both
     with pytest.raises(ValueError, match="--loop-closure: only with --backend gtsam --association auto"):
         params("--backend", "gtsam", "--association", "known", "--detector", "oracle", "--loop-closure")
+
+
+def _bar_trunk(u_left, u_right, v0=100.0, v1=200.0):
+    from landmarks import Trunk
+
+    rows = np.arange(v0, v1 + 1)
+    left = np.column_stack([np.full(rows.size, float(u_left)), rows])
+    right = np.column_stack([np.full(rows.size, float(u_right)), rows])
+    return Trunk(base=((u_left + u_right) / 2, v1), top=((u_left + u_right) / 2, v0), left=left, right=right,
+                 width=float(u_right - u_left), score=1.0)
+
+
+def test_cut_by_border_finds_the_border_side():
+    from slam._closed_loop import cut_by_border
+
+    W = 320
+    assert cut_by_border(_bar_trunk(0, 14), W)
+    assert cut_by_border(_bar_trunk(300, W - 1), W)
+    assert not cut_by_border(_bar_trunk(1.0, 14), W)          # a real side 1 px from the border
+    assert not cut_by_border(_bar_trunk(100, 120), W)
+    with pytest.raises(ValueError, match="width_px"):
+        cut_by_border(_bar_trunk(100, 120), 320.0)
+
+
+def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
+    """LoopParams(border_trunks=False) drops the border-cut trunks before the observations are made."""
+    import slam._closed_loop as cl
+    from slam._closed_loop import FrameDetections
+
+    v = float(small_run.camera.height - 20)
+    inner, border = _bar_trunk(100, 120, v1=v), _bar_trunk(0, 12, v1=v)
+    dets = [FrameDetections(np.array([inner.base, border.base]), [None, None], [inner, border])
+            for _ in range(small_run.n_frames)]
+    handed = []
+    real = cl.make_backend
+
+    def spy(name, sp, landmark_ids=None):
+        b = real(name, sp, landmark_ids=landmark_ids)
+        update = b.update
+        b.update = lambda obs: (handed.append(len(obs)), update(obs))[1]
+        return b
+
+    monkeypatch.setattr(cl, "make_backend", spy)
+    for keep, want in ((True, 2), (False, 1)):
+        handed.clear()
+        cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", border_trunks=keep), progress=False)
+        assert set(handed) == {want}, (keep, sorted(set(handed)), want)
