@@ -219,6 +219,26 @@ def test_run_cli_loop_closure_option():
         params("--backend", "gtsam", "--association", "known", "--detector", "oracle", "--loop-closure")
 
 
+def test_run_cli_tracklets_and_border_options():
+    import argparse
+
+    from trunkslam._loop_cli import _loop_params, register
+
+    ap = argparse.ArgumentParser()
+    register(ap.add_subparsers())
+
+    def params(*extra):
+        return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
+
+    plain = params()
+    assert not plain.slam.association.tracklets and plain.border_trunks, (plain.slam.association, plain.border_trunks)
+    got = params("--tracklets", "--drop-border-trunks")
+    assert got.slam.association.tracklets and not got.border_trunks, (got.slam.association, got.border_trunks)
+    assert got.slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.slam.range_bias_sigma_m
+    with pytest.raises(ValueError, match="--tracklets: only with --association auto"):
+        params("--detector", "oracle", "--association", "known", "--tracklets")
+
+
 def _bar_trunk(u_left, u_right, v0=100.0, v1=200.0):
     from landmarks import Trunk
 
