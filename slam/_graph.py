@@ -21,6 +21,8 @@ __all__ = ["GraphSlam"]
 
 MERGE_SIGMA_M = 0.05          # BetweenFactorPoint2(L(old), L(new), 0): two landmarks found to be one tree
 _KEY_DIM = {"x": 3, "l": 2, "b": 1}   # tangent dimension of X(i) Pose2, L(j) Point2, B(j) double
+DENSE_MAX_UNKNOWNS = 4000     # global re-association: dense covariance up to this many unknowns (128 MB), else
+                              # gtsam.Marginals' joint marginal per frame
 MERGE_EXTRA_UPDATES = 3       # iSAM2 updates after a merge (a loop closure moves many poses far)
 
 
@@ -534,6 +536,9 @@ class GraphSlam:
            sightings, no baseline; residuals at x*) lose their factors and their variable.
         4. Batch Levenberg-Marquardt from x*. A round that changes no pairing ends the loop.
 
+        Step 1 uses :func:`_dense_covariance` up to ``DENSE_MAX_UNKNOWNS`` scalar unknowns, and
+        ``gtsam.Marginals.jointMarginalCovariance`` per frame beyond (the same blocks, slower per frame).
+
         This is the batch form of lazy data association (Haehnel, Burgard, Wegbreit and Thrun, ISRR
         2003): the smoothed estimate re-decides every pairing, and detections the online matching left
         unassigned can join the map. The map's landmarks are fixed here (none is created).
@@ -549,9 +554,13 @@ class GraphSlam:
         self.global_scores = [J]
         for _ in range(int(self.params.reassociate_rounds)):
             vals, graph = self._batch, self._batch_graph
+            dense = sum(_KEY_DIM[chr(gtsam.Symbol(key).chr())] for key in vals.keys()) <= DENSE_MAX_UNKNOWNS
             try:
-                cov, at = _dense_covariance(graph, vals)
-            except np.linalg.LinAlgError:
+                if dense:
+                    cov, at = _dense_covariance(graph, vals)
+                else:                                   # large graphs (Victoria Park): gtsam's joint marginals
+                    marg = gtsam.Marginals(graph, vals)
+            except (np.linalg.LinAlgError, RuntimeError):
                 return                                  # singular at the optimum: keep it as it is
             lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
             poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
@@ -572,9 +581,16 @@ class GraphSlam:
                 if not near or not free:
                     continue
                 Rw = _body_to_world(pose[2])
-                P_pose = Rw @ cov[at[X(k)], at[X(k)]] @ Rw.T
-                table = {lid: (lms[lid], cov[at[L(lid)], at[L(lid)]], Rw @ cov[at[X(k)], at[L(lid)]])
-                         for lid in near}
+                if dense:
+                    blk = lambda a, b: cov[at[a], at[b]]
+                else:
+                    try:
+                        jm = marg.jointMarginalCovariance(gtsam.KeyVector([X(k)] + [L(lid) for lid in near]))
+                    except RuntimeError:
+                        continue
+                    blk = jm.at
+                P_pose = Rw @ blk(X(k), X(k)) @ Rw.T
+                table = {lid: (lms[lid], blk(L(lid), L(lid)), Rw @ blk(X(k), L(lid))) for lid in near}
                 got = self.assoc.gnn(pose, P_pose, table, [obs[i] for i in free],
                                      self.params.reassociate_gate_probability)
                 for i, lid in zip(free, got):

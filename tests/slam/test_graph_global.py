@@ -101,3 +101,17 @@ def test_global_reassociation_window_restricts_candidates():
 def test_bad_reassociation_params_raise(kw):
     with pytest.raises(ValueError, match="SlamParams.reassociate"):
         SlamParams(**kw)
+
+
+def test_marginals_fallback_gives_the_same_pairings(monkeypatch):
+    """Above DENSE_MAX_UNKNOWNS the blocks come from gtsam.Marginals per frame: the same pairings and the same
+    final trajectory (to 1e-6 m) as with the dense covariance."""
+    import slam._graph as graph_module
+    w = _world(3)
+    dense = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
+    monkeypatch.setattr(graph_module, "DENSE_MAX_UNKNOWNS", 0)
+    sparse = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
+    assert sparse.assignments == dense.assignments, \
+        f"{len(set(sparse.assignments.items()) ^ set(dense.assignments.items()))} pairings differ"
+    d = np.abs(sparse.estimate().poses - dense.estimate().poses).max()
+    assert d < 1e-6, f"poses differ by {d:.2e}"
