@@ -85,13 +85,17 @@ class LoopParams:
         5 / 4 / 3 / 2 degrees: 0.58 / 0.29 / 0.14 / 0.15 m on seed 1, 0.10 / 0.10 / 0.06 / 0.68 m on seed 3
         (odometry 0.59 and 0.75 m). The EKF keeps 5 degrees: it linearises a landmark once, at the point
         it enters with, and at 3 degrees went from 0.55 to 0.94 m on seed 1 (1.45 to 0.58 m on seed 3).
-    border_trunks : bool
-        Real detectors: hand the back ends the trunks whose one side is the image border
-        (``landmarks.SymmetryParams.border_sides``, :func:`cut_by_border`). Such a trunk's base is the
-        midpoint of its one real side and the border column, so its bearing is biased towards the image
-        centre by up to half the trunk's width beyond the border (the true axis may be outside the
-        frame); with False they are dropped before the observations are made (the detector's score still
-        counts them).
+    border_trunks : tuple of str
+        Real detectors: the back ends that are handed the trunks whose one side is the image border
+        (``landmarks.SymmetryParams.border_sides``, :func:`cut_by_border`); the others get them dropped
+        before the observations are made (the detector's score still counts them). Such a trunk's base is
+        the midpoint of its one real side and the border column, so its bearing is biased towards the
+        image centre when the true axis lies further out. Default ``("gtsam",)``: the smoother's robust
+        kernel and batch step absorb the bias and gain from the extra sightings, while the filter cannot
+        undo a biased update. Measured with edgeflow on ``park`` (gtsam / EKF ATE, kept -> dropped for
+        both): tuning seed 1, 600 frames 0.086 -> 0.091 / 0.288 -> 0.218 m, the 300-frame demo run 0.081 ->
+        0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see the README's closed-loop section (session 7).
+        ``()`` drops them for both (``trunkslam run --drop-border-trunks``).
     resolve_biased_map : bool
         gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
@@ -110,7 +114,7 @@ class LoopParams:
     final_batch: bool = True
     bearing_only_min_parallax_deg: float | None = 3.0
     resolve_biased_map: bool = True
-    border_trunks: bool = True
+    border_trunks: tuple = ("gtsam",)
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -121,6 +125,9 @@ class LoopParams:
             raise TypeError(f"LoopParams.slam: expected slam.SlamParams, got {type(self.slam).__name__}")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
+        if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
+            raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
+                             f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
         bad = [b for b in self.backends if b not in BACKENDS]
         if not self.backends or bad:
             raise ValueError(f"backends: expected a non-empty subset of {BACKENDS}, got {tuple(self.backends)}")
@@ -509,7 +516,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             trunks = None if det.trunks is None else [det.trunks[j] for j in keep]
         else:
             bases, trunks = det.bases, det.trunks
-            if trunks is not None and not params.border_trunks:
+            if trunks is not None and name not in params.border_trunks:
                 keep = [j for j, t in enumerate(trunks) if not cut_by_border(t, int(run.camera.width))]
                 bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
                 if len(bases) == 0:

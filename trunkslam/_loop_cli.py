@@ -40,7 +40,8 @@ def register(subparsers) -> None:
                         "opt-in: better on the dense forest, slightly worse on park, see the README)")
     p.add_argument("--drop-border-trunks", action="store_true",
                    help="real detectors: keep trunks cut by the image border (one side the border column, "
-                        "so a biased base) from the back ends (LoopParams.border_trunks=False)")
+                        "so a biased base) from both back ends (default: only gtsam gets them; "
+                        "LoopParams.border_trunks=())")
     p.set_defaults(func=_cmd_run)
 
     p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
@@ -139,7 +140,7 @@ def _loop_params(args):
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
-                      border_trunks=not getattr(args, "drop_border_trunks", False))
+                      **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 
 def _color_model(path):

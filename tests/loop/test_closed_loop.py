@@ -231,9 +231,9 @@ def test_run_cli_tracklets_and_border_options():
         return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
 
     plain = params()
-    assert not plain.slam.association.tracklets and plain.border_trunks, (plain.slam.association, plain.border_trunks)
+    assert not plain.slam.association.tracklets and plain.border_trunks == ("gtsam",), plain.border_trunks
     got = params("--tracklets", "--drop-border-trunks")
-    assert got.slam.association.tracklets and not got.border_trunks, (got.slam.association, got.border_trunks)
+    assert got.slam.association.tracklets and got.border_trunks == (), (got.slam.association, got.border_trunks)
     assert got.slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.slam.range_bias_sigma_m
     with pytest.raises(ValueError, match="--tracklets: only with --association auto"):
         params("--detector", "oracle", "--association", "known", "--tracklets")
@@ -262,7 +262,7 @@ def test_cut_by_border_finds_the_border_side():
 
 
 def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
-    """LoopParams(border_trunks=False) drops the border-cut trunks before the observations are made."""
+    """LoopParams.border_trunks names the back ends that get the border-cut trunks (default: gtsam only)."""
     import slam._closed_loop as cl
     from slam._closed_loop import FrameDetections
 
@@ -280,7 +280,12 @@ def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
         return b
 
     monkeypatch.setattr(cl, "make_backend", spy)
-    for keep, want in ((True, 2), (False, 1)):
+    for name, keep, want in (("ekf", ("ekf",), 2), ("ekf", (), 1), ("ekf", LoopParams().border_trunks, 1),
+                             ("gtsam", LoopParams().border_trunks, 2), ("gtsam", (), 1)):
         handed.clear()
-        cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", border_trunks=keep), progress=False)
-        assert set(handed) == {want}, (keep, sorted(set(handed)), want)
+        cl.run_backend(name, small_run, dets, LoopParams(detector="edgeflow", border_trunks=keep), progress=False)
+        assert set(handed) == {want}, (name, keep, sorted(set(handed)), want)
+    with pytest.raises(ValueError, match="border_trunks: expected a tuple of back-end names"):
+        LoopParams(border_trunks=False)
+    with pytest.raises(ValueError, match="border_trunks: expected a tuple of back-end names"):
+        LoopParams(border_trunks=("ekf", "orb"))
