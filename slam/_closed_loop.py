@@ -93,7 +93,7 @@ class LoopParams:
         image centre when the true axis lies further out. Default ``("gtsam",)``: the smoother's robust
         kernel and batch step absorb the bias and gain from the extra sightings, while the filter cannot
         undo a biased update. Measured with edgeflow on ``park`` (gtsam / EKF ATE, kept -> dropped for
-        both): tuning seed 1, 600 frames 0.086 -> 0.091 / 0.288 -> 0.218 m, the 300-frame demo run 0.081 ->
+        both): tuning seed 1, 600 frames (detector of d0c0824) 0.086 -> 0.091 / 0.288 -> 0.218 m, the 300-frame demo run 0.081 ->
         0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see the README's closed-loop section (session 7).
         ``()`` drops them for both (``trunkslam run --drop-border-trunks``).
     resolve_biased_map : bool
@@ -236,6 +236,12 @@ def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
     bool
         True for a trunk cut by the image border (the border column stands in for its missing side,
         ``landmarks.SymmetryParams.border_sides``).
+
+    Notes
+    -----
+    Read off the contours rather than the detector's ``SymmetricPair.border``: the detection JSON of
+    PROTOCOL.md (the loop's cache) keeps the contours but not that flag, so cached and fresh detections
+    give the same answer.
     """
     if not isinstance(width_px, (int, np.integer)) or width_px < 2:
         raise ValueError(f"width_px: expected the image width in pixels (an int >= 2), got {width_px!r}")
@@ -519,9 +525,6 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             if trunks is not None and name not in params.border_trunks:
                 keep = [j for j, t in enumerate(trunks) if not cut_by_border(t, int(run.camera.width))]
                 bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
-                if len(bases) == 0:
-                    backend.update([])
-                    continue
         use_widths = trunks is not None and params.observation.range_to_axis   # only the correction needs them
         widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
