@@ -100,6 +100,24 @@ class LoopParams:
         gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
         whose depth follows its bearings' parallax once its range bias is free.
+    resolve_range_sigma_fraction : float
+        The re-solve's range noise, per metre of range (m/m): sigma_r^2 = J_r Sigma_uv J_r^T + (f r)^2 with
+        this f in place of ``observation.range_sigma_fraction``. The graph's 0.1 also covers each tree's
+        constant range offset (modelled there by the bias variables); what is left once it is removed is
+        about 2.5 % of the range (``park`` seed 1, 2026-12-14), so 0.025: the reported map then follows
+        the ranges more and the bearings' per-tree biases (0.3-0.8 degrees, which at low parallax move a
+        landmark along its ray) less. Measured with edgeflow on ``park`` (600 frames, gtsam map RMSE,
+        tuning seeds 1 / 3, together with ``resolve_to_axis``): 0.352 / 0.391 -> 0.257 / 0.293 m; see the
+        README's closed-loop section (session 8).
+    resolve_to_axis : bool
+        Real detectors: in the re-solve, move each landmark's ranges from the trunk's foot (the nearest
+        point of the trunk, where the base pixel is) to its axis (where the map's tree is) by the median
+        over its sightings of the radius each sighting's width gives (``range_to_axis`` of
+        :func:`observations_from_pixels`: R = r s / (1 - s), s = sin(alpha / 2), 0 above
+        ``observation.max_radius_m``). A tree has one radius, so the median is robust to the wide
+        detections that make the per-sighting correction harmful inside the graph (``forest``, see
+        ``observation`` above). Only the reported map changes; the trajectory does not. Ignored when
+        ``observation.range_to_axis`` already corrects every range.
     """
 
     detector: str = "edgeflow"
@@ -114,6 +132,8 @@ class LoopParams:
     final_batch: bool = True
     bearing_only_min_parallax_deg: float | None = 3.0
     resolve_biased_map: bool = True
+    resolve_range_sigma_fraction: float = 0.025
+    resolve_to_axis: bool = True
     border_trunks: tuple = ("gtsam",)
 
     def __post_init__(self):
@@ -125,6 +145,9 @@ class LoopParams:
             raise TypeError(f"LoopParams.slam: expected slam.SlamParams, got {type(self.slam).__name__}")
         if self.detector not in DETECTORS:
             raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
+        if not (math.isfinite(self.resolve_range_sigma_fraction) and self.resolve_range_sigma_fraction >= 0):
+            raise ValueError(f"resolve_range_sigma_fraction: expected a finite fraction >= 0 of the range "
+                             f"(metres per metre), got {self.resolve_range_sigma_fraction}")
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
@@ -261,6 +284,58 @@ def base_width_px(trunk, rows: int = 5) -> float:
         return float(trunk.width)
     w = float(np.median(right[-rows:, 0]) - np.median(left[-rows:, 0]))       # sides ordered top to bottom
     return w if w >= 0 else float(trunk.width)
+
+
+def map_sightings(assignments, handed, handed_map, ranges_at_axis: bool = False) -> dict:
+    """Each landmark's sightings as the map re-solve uses them (:class:`LoopParams` ``resolve_*``).
+
+    Parameters
+    ----------
+    assignments : dict
+        Observation serial -> landmark id (the back end's ``assignments``).
+    handed : list of (int, Observation)
+        Frame and observation of every serial, as the back end got them (ranges to the trunk's foot
+        unless ``ranges_at_axis``).
+    handed_map : list of Observation
+        The same observations made with the re-solve's settings: the range noise of
+        ``resolve_range_sigma_fraction`` and, with real detections, ranges to the axis.
+    ranges_at_axis : bool
+        The back end's ranges already reach the axis (``observation.range_to_axis``): no offset.
+
+    Returns
+    -------
+    dict
+        Landmark id -> list of (frame, Observation): the back end's bearing, its range moved by the
+        landmark's radius, and the re-solve's range sigma.
+
+    Notes
+    -----
+    1. R_i = r_axis,i - r_foot,i for each ranged sighting i of the landmark (0 where the width gave no
+       radius).
+    2. R = median_i R_i: a tree has one radius, and the median ignores the sightings whose detection was
+       wider than the trunk.
+    3. z_r <- z_r + R, sigma_r <- the re-solve's sigma_r.
+    """
+    if len(handed_map) != len(handed):
+        raise ValueError(f"handed_map: expected one observation per handed one ({len(handed)}), "
+                         f"got {len(handed_map)}")
+    per = {}
+    for serial, lid in assignments.items():
+        per.setdefault(lid, []).append(serial)
+    out = {}
+    for lid, serials in per.items():
+        radii = [handed_map[i].range - handed[i][1].range for i in serials
+                 if handed[i][1].has_range and handed_map[i].has_range]
+        R = 0.0 if ranges_at_axis or not radii else float(np.median(radii))         # 2. one radius per tree
+        s = []
+        for i in serials:
+            k, o = handed[i]
+            m = handed_map[i]
+            if o.has_range and m.has_range:
+                o = replace(o, range=o.range + R, sigma_range=m.sigma_range)       # 3.
+            s.append((k, o))
+        out[lid] = s
+    return out
 
 
 def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 1.345,
@@ -502,6 +577,11 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     noise = run.odometry_noise
     online = []
     handed = []                                    # (frame, Observation) of every observation, in serial order
+    resolve = (name == "gtsam" and sp.range_bias_sigma_m is not None and params.resolve_biased_map
+               and sp.use_range)
+    map_obs = replace(params.observation, range_sigma_fraction=params.resolve_range_sigma_fraction,
+                      range_to_axis=params.resolve_to_axis or params.observation.range_to_axis)
+    handed_map = []                                # the same observations as the map re-solve sees them
     t0 = time.perf_counter()
     steps = tqdm(range(run.n_frames), desc=f"slam ({name})", unit="frame", disable=not progress, leave=False)
     for k in steps:
@@ -530,17 +610,20 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
         handed.extend((k, o) for o in obs)
+        if resolve:
+            mw = [base_width_px(t) for t in trunks] if trunks is not None and map_obs.range_to_axis else None
+            handed_map.extend(observations_from_pixels(bases, run.camera, map_obs, landmark_ids=ids,
+                                                       widths_px=mw))
         backend.update(obs)
     if record_online:
         online.append(backend.current_pose())
     backend.finalize()
     est = backend.estimate(pose_covariances=True)
     landmarks = est.landmarks
-    if name == "gtsam" and sp.range_bias_sigma_m is not None and params.resolve_biased_map and sp.use_range:
-        sightings = {}
-        for serial, lid in backend.assignments.items():
-            sightings.setdefault(lid, []).append(handed[serial])
-        landmarks = resolve_landmarks(est.poses, sightings, est.landmarks, huber_k=sp.huber_k)
+    if resolve:
+        landmarks = resolve_landmarks(est.poses, map_sightings(backend.assignments, handed, handed_map,
+                                                               params.observation.range_to_axis),
+                                      est.landmarks, huber_k=sp.huber_k)
     runtime = time.perf_counter() - t0
     seen = set()
     for k in range(run.n_frames):

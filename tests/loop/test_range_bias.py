@@ -87,3 +87,40 @@ def test_resolve_landmarks_recovers_a_displaced_landmark():
         resolve_landmarks(poses[:, :2], {7: s}, {7: (tree, cov)})
     with pytest.raises(ValueError, match="outside the 5 poses"):
         resolve_landmarks(poses[:5], {7: s}, {7: (tree, cov)})
+
+
+def test_map_sightings_moves_each_landmark_to_its_axis_by_the_median_radius():
+    """Ranges measured to a trunk's foot (its near surface) are moved by the landmark's median radius;
+    one sighting whose width gave a wrong radius does not move it; the re-solve's sigma replaces the
+    back end's; with ranges already at the axis nothing moves."""
+    from slam._closed_loop import map_sightings
+
+    R, R_wrong = 0.3, 2.0
+    handed, handed_map, assignments = [], [], {}
+    for i, r in enumerate([8.0, 10.0, 12.0, 14.0, 16.0]):
+        handed.append((i, Observation(0.1, 0.01, r, 0.1 * r)))
+        handed_map.append(Observation(0.1, 0.01, r + (R_wrong if i == 4 else R), 0.025 * r))
+        assignments[i] = 7
+    handed.append((5, Observation(-0.2, 0.01)))                     # bearing only: kept as it is
+    handed_map.append(Observation(-0.2, 0.01))
+    assignments[5] = 7
+    out = map_sightings(assignments, handed, handed_map)
+    assert [k for k, _ in out[7]] == [0, 1, 2, 3, 4, 5]
+    moved = np.array([o.range - h.range for (_, o), (_, h) in zip(out[7][:5], handed[:5])])
+    np.testing.assert_allclose(moved, R, atol=1e-12, err_msg=f"offsets {moved}, expected the median radius {R}")
+    sig = [o.sigma_range for _, o in out[7][:5]]
+    np.testing.assert_allclose(sig, [0.025 * r for r in (8, 10, 12, 14, 16)], err_msg=f"sigmas {sig}")
+    assert not out[7][5][1].has_range and out[7][5][1].bearing == -0.2
+    same = map_sightings(assignments, handed, handed_map, ranges_at_axis=True)
+    moved0 = [o.range - h.range for (_, o), (_, h) in zip(same[7][:5], handed[:5])]
+    assert moved0 == [0.0] * 5, f"ranges already at the axis moved by {moved0}"
+    with pytest.raises(ValueError, match="handed_map: expected one observation per handed one"):
+        map_sightings(assignments, handed, handed_map[:-1])
+
+
+def test_loop_params_check_the_resolve_range_fraction():
+    from slam._closed_loop import LoopParams
+
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="resolve_range_sigma_fraction"):
+            LoopParams(resolve_range_sigma_fraction=bad)
