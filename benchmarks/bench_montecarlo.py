@@ -31,6 +31,7 @@ from scipy.stats import chi2                                    # noqa: E402
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
 from slam._association import Associator                       # noqa: E402
+from slam._ekf_inverse import InverseDepthEkfSlam, InverseDepthParams   # noqa: E402
 from slam._loop_closure import LoopClosureParams                # noqa: E402
 
 
@@ -252,10 +253,26 @@ def SCORE_WORLD(wp):
                 fov_deg=wp.fov_deg)
 
 
+def idp_parts(extra):
+    """InverseDepthParams of the session-8 EKF config parts (ekf/known/idp, ekf/auto/idp/ida0), None without
+    'idp' (the EKF with inverse-depth landmarks, slam._ekf_inverse): 'idvN' min_views N, 'idaX'
+    min_parallax_deg X, 'idsX' sigma_inverse_depth X (1/m), 'idrX' initial_inverse_depth X (1/m)."""
+    if "idp" not in extra:
+        return None
+    kw = {}
+    for part in extra:
+        for prefix, name, conv in (("idv", "min_views", int), ("ida", "min_parallax_deg", float),
+                                   ("ids", "sigma_inverse_depth", float), ("idr", "initial_inverse_depth", float)):
+            if part.startswith(prefix) and part[3:].replace(".", "", 1).isdigit():
+                kw[name] = conv(part[3:])
+    return InverseDepthParams(**kw)
+
+
 def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False, lc=None, oracle=None,
-                keep=None, assoc_kw=None):
+                keep=None, assoc_kw=None, inverse=None):
     """One back end over world ``w``; ``oracle``: OracleAssociator flags (auto mode; the observations then
-    carry their true ids); ``keep``: a dict that receives the back end. Returns ATE, NEES, s, landmarks."""
+    carry their true ids); ``keep``: a dict that receives the back end; ``inverse``: InverseDepthParams, the
+    EKF with inverse-depth landmarks (slam._ekf_inverse). Returns ATE, NEES, s, landmarks."""
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, drift_bearing_only=drift,
                            **(INIT if init else {}), **(JC if jc else {}),
@@ -263,7 +280,7 @@ def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False
                            **(assoc_kw or {}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
                     ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
-    b = make_backend(name, sp)
+    b = make_backend(name, sp) if inverse is None else InverseDepthEkfSlam(sp, inverse=inverse)
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
     if oracle is not None:
         b.assoc = OracleAssociator(ap, **oracle)
@@ -324,7 +341,8 @@ def main(argv=None):
                    if part in extra} or None
             ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
                                             jc="jc" in extra, lc=LC if "lc" in extra else None, oracle=orc,
-                                            assoc_kw=assoc_parts(extra, w.params))
+                                            assoc_kw=assoc_parts(extra, w.params),
+                                            inverse=idp_parts(extra) if name == "ekf" else None)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
