@@ -31,7 +31,7 @@ from scipy.stats import chi2                                    # noqa: E402
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
 from slam._association import Associator                       # noqa: E402
-from slam._ekf_inverse import InverseDepthEkfSlam, InverseDepthParams   # noqa: E402
+from slam._ekf_inverse import InverseDepthParams                  # noqa: E402
 from slam._loop_closure import LoopClosureParams                # noqa: E402
 
 
@@ -279,8 +279,8 @@ def run_backend(w, name, mode, params_kw=None, drift=False, init=False, jc=False
                            **({} if lc is None else {"loop_closure": LoopClosureParams(**lc)}),
                            **(assoc_kw or {}))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_drift_model=drift,
-                    ekf_max_init_sigma_m=0.5 if drift else 1.5, **(params_kw or {}))
-    b = make_backend(name, sp) if inverse is None else InverseDepthEkfSlam(sp, inverse=inverse)
+                    ekf_max_init_sigma_m=0.5 if drift else 1.5, ekf_inverse_depth=inverse, **(params_kw or {}))
+    b = make_backend(name, sp)
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
     if oracle is not None:
         b.assoc = OracleAssociator(ap, **oracle)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from slam._association import AssociationParams
 __all__ = ["Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend", "BACKENDS"]
 
 BACKENDS = ("ekf", "gtsam")
+
+if TYPE_CHECKING:                   # the annotation of SlamParams.ekf_inverse_depth (that module imports this one)
+    from slam._ekf_inverse import InverseDepthParams
 
 
 @dataclass(frozen=True)
@@ -220,6 +223,15 @@ class SlamParams:
         1.303 m (30 seeds changed). What it is for: on seed 143 a landmark triangulated from clones whose
         headings a badly initialised landmark had pulled 6 degrees off failed it (NIS 48.7 on 23 degrees
         of freedom) and, used anyway, turned the heading by 8.8 degrees in one update.
+    ekf_inverse_depth : slam._ekf_inverse.InverseDepthParams or None
+        EKF, bearing-only (``use_range`` False): the inverse-depth EKF (:class:`slam._ekf_inverse.
+        InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D): a landmark enters from its first
+        bearing as (anchor, direction, inverse depth) and is converted to (x, y) once its depth is linear
+        enough. None (default): the Euclidean EKF. Opt-in (session 8), measured on the 2-D Monte Carlo,
+        held-out seeds 100..149 (``bench_montecarlo.py --configs ekf/known ekf/known/idp ekf/auto
+        ekf/auto/idp/ida0/inv``): known association mean ATE 1.332 -> 0.693 m (3.27x -> 1.70x the limit),
+        mean pose NEES 3.51 -> 3.38; own association 2.878 -> 3.850 m (worse: wrong matches, not the filter;
+        "EKF pass (session 8)" in the README). ``make_backend("ekf", ...)`` raises ValueError with ranges.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -295,6 +307,7 @@ class SlamParams:
     ekf_update_iterations: int = 1
     ekf_smoother_lag_steps: int = 0
     ekf_init_gate_probability: float | None = None
+    ekf_inverse_depth: InverseDepthParams | None = None
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -357,6 +370,11 @@ class SlamParams:
         if gi is not None and not 0 < gi <= 1:
             raise ValueError(f"SlamParams.ekf_init_gate_probability: expected None or a probability in (0, 1] "
                              f"(1: no test), got {gi}")
+        if self.ekf_inverse_depth is not None:
+            from slam._ekf_inverse import InverseDepthParams    # here: slam._ekf_inverse imports this module
+            if not isinstance(self.ekf_inverse_depth, InverseDepthParams):
+                raise TypeError(f"SlamParams.ekf_inverse_depth: expected None or slam._ekf_inverse."
+                                f"InverseDepthParams, got {type(self.ekf_inverse_depth).__name__}")
         if int(self.ekf_smoother_lag_steps) < 0:
             raise ValueError(f"SlamParams.ekf_smoother_lag_steps: expected an integer >= 0, got "
                              f"{self.ekf_smoother_lag_steps}")
@@ -516,7 +534,8 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     Parameters
     ----------
     name : str
-        "ekf" (filterpy EKF-SLAM) or "gtsam" (iSAM2 factor graph).
+        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam._ekf_inverse` when
+        ``params.ekf_inverse_depth`` is set) or "gtsam" (iSAM2 factor graph).
     params : SlamParams, optional
         Defaults to ``SlamParams()``.
     landmark_ids : iterable of int, optional
@@ -537,6 +556,12 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
             raise ValueError("SlamParams.association.loop_closure: the EKF back end cannot apply the merges of "
                              "the loop-closure registration (a filter cannot re-key past sightings); use "
                              "backend 'gtsam' or loop_closure=None")
+        if params.ekf_inverse_depth is not None:
+            if params.use_range:
+                raise ValueError("SlamParams.ekf_inverse_depth: the inverse-depth EKF is for bearing-only "
+                                 "streams; set ekf_inverse_depth=None or use_range=False")
+            from slam._ekf_inverse import InverseDepthEkfSlam
+            return InverseDepthEkfSlam(params, landmark_ids, inverse=params.ekf_inverse_depth)
         from slam._ekf import EkfSlam
         return EkfSlam(params, landmark_ids)
     from slam._graph import GraphSlam

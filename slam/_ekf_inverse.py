@@ -8,7 +8,8 @@ where its Euclidean position is not, so it constrains the heading from its first
 wait is needed. Once its depth is well determined (the linearity index of Civera et al. 2008, Sec. VI,
 below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam._ekf.SlamEKF`.
 
-Opt-in; used by ``benchmarks/bench_montecarlo.py`` configs with the part ``idp`` (:class:`InverseDepthEkfSlam`).
+Opt-in: ``make_backend("ekf", SlamParams(ekf_inverse_depth=InverseDepthParams()))`` returns an
+:class:`InverseDepthEkfSlam`; ``benchmarks/bench_montecarlo.py`` configs with the part ``idp`` go through it.
 Bearing-only streams only.
 """
 
@@ -239,8 +240,8 @@ class InverseDepthEKF(SlamEKF):
 
 
 class InverseDepthEkfSlam(EkfSlam):
-    """EKF-SLAM back end whose bearing-only landmarks start in inverse depth (opt-in; ``idp`` in
-    ``benchmarks/bench_montecarlo.py``).
+    """EKF-SLAM back end whose bearing-only landmarks start in inverse depth (opt-in:
+    ``SlamParams.ekf_inverse_depth`` with :func:`slam.make_backend`; ``idp`` in ``benchmarks/bench_montecarlo.py``).
 
     Parameters
     ----------
@@ -249,7 +250,8 @@ class InverseDepthEkfSlam(EkfSlam):
         "standard" or "invariant", without a smoother lag or range biases.
     landmark_ids : iterable of int, optional
         Known association: allowed landmark ids.
-    inverse : InverseDepthParams
+    inverse : InverseDepthParams, optional
+        None (default): ``params.ekf_inverse_depth``, or ``InverseDepthParams()`` when that is None too.
 
     Notes
     -----
@@ -273,7 +275,9 @@ class InverseDepthEkfSlam(EkfSlam):
        ``convert_linearity`` is converted to (x, y) (:meth:`InverseDepthEKF.convert`).
     """
 
-    def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams = InverseDepthParams()):
+    def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams | None = None):
+        if inverse is None:                 # make_backend("ekf", params) passes params.ekf_inverse_depth
+            inverse = params.ekf_inverse_depth if params.ekf_inverse_depth is not None else InverseDepthParams()
         if not isinstance(inverse, InverseDepthParams):
             raise TypeError(f"inverse: expected InverseDepthParams, got {type(inverse).__name__}")
         if params.use_range:

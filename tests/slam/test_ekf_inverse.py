@@ -154,3 +154,26 @@ def test_bad_settings_raise():
         InverseDepthEkfSlam(SlamParams(), inverse={"min_views": 3})
     with pytest.raises(ValueError, match="landmark_id"):
         InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"))).update([Observation(0.1, 0.01)])
+
+
+def test_make_backend_returns_the_inverse_depth_filter_when_set():
+    """SlamParams.ekf_inverse_depth routes make_backend("ekf", ...) to InverseDepthEkfSlam with those settings;
+    None keeps the Euclidean EKF; ranges and a wrong type raise, naming the field."""
+    from slam import make_backend
+    from slam._ekf import EkfSlam
+    inv = InverseDepthParams(min_views=5, min_parallax_deg=0.5)
+    p = SlamParams(association=AssociationParams(mode="known", max_range_m=20.0), ekf_inverse_depth=inv)
+    b = make_backend("ekf", p)
+    assert isinstance(b, InverseDepthEkfSlam), type(b)
+    assert b.inv is inv
+    b.update([Observation(0.1, 0.01, landmark_id=3)])          # undelayed: in the filter from one bearing
+    assert 3 in b.kf.inverse, b.kf.inverse
+    a = make_backend("ekf", SlamParams(association=AssociationParams(mode="auto"), ekf_inverse_depth=inv))
+    assert (a.params.association.min_views, a.params.association.min_parallax_deg) == (5, 0.5), \
+        (a.params.association.min_views, a.params.association.min_parallax_deg)
+    plain = make_backend("ekf", SlamParams())
+    assert isinstance(plain, EkfSlam) and not isinstance(plain, InverseDepthEkfSlam), type(plain)
+    with pytest.raises(ValueError, match="ekf_inverse_depth"):
+        make_backend("ekf", SlamParams(use_range=True, ekf_inverse_depth=inv))
+    with pytest.raises(TypeError, match="ekf_inverse_depth"):
+        SlamParams(ekf_inverse_depth={"min_views": 3})
