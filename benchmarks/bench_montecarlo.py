@@ -32,6 +32,7 @@ from slam import (AssociationParams, SlamParams, make_backend, simulate_world, W
                   ate_rmse, dead_reckoning, pose_nees)
 from slam._association import Associator                       # noqa: E402
 from slam._ekf_inverse import InverseDepthParams                  # noqa: E402
+from slam._batch_landmarks import BatchLandmarkParams           # noqa: E402
 from slam._loop_closure import LoopClosureParams                # noqa: E402
 
 
@@ -241,7 +242,30 @@ def slam_parts(part):
         return dict(reassociate_window_steps=int(part[3:]))
     if part == "grall":
         return dict(reassociate_accept_better=False)
+    if part.startswith("blc") and part[3:].isdigit():       # session 8: batch landmark creation, N rounds
+        return dict(batch_landmark_rounds=int(part[3:]))
+    if part.startswith("bjm") and part[3:].isdigit():       # session 8: batch merge, N pairs at least
+        return dict(batch_merge_min_pairs=int(part[3:]))
+    if part.startswith("bjg") and part[3:].isdigit():       # its gap, steps
+        return dict(batch_merge_gap_steps=int(part[3:]))
+    if part == "bjs":                                       # the loops the online association closed opened first
+        return dict(batch_merge_split=True)
+    if part.startswith("bjp") and part[3:].isdigit():       # its chi-square probability 0.NN
+        return dict(batch_merge_probability=float("0." + part[3:]))
     return {}
+
+
+def batch_parts(extra):
+    """BatchLandmarkParams of the session-8 config parts: 'blvN' min_views N, 'blpX' min_parallax_deg X,
+    'blhX' pose_heading_sigma_rad X degrees, 'blsX' max_sigma_m X, 'blfX' min_detection_fraction X."""
+    kw = {}
+    for part in extra:
+        for prefix, name, conv in (("blv", "min_views", int), ("blp", "min_parallax_deg", float),
+                                   ("blh", "pose_heading_sigma_rad", lambda v: math.radians(float(v))),
+                                   ("bls", "max_sigma_m", float), ("blf", "min_detection_fraction", float)):
+            if part.startswith(prefix) and part[3:].replace(".", "", 1).isdigit():
+                kw[name] = conv(part[3:])
+    return kw
 
 
 def SCORE_WORLD(wp):
@@ -319,7 +343,11 @@ def main(argv=None):
                          "(gtsam/auto/score, 'score2': alpha 1e-2) the candidate track score (AssociationParams.track_score); 'gm' (gtsam/auto/gm) "
                          "SlamParams(robust_kernel='geman_mcclure'); 'graN' (gtsam/auto/trk/gra3/grw10) the end-of-run global "
                          "re-association, N rounds (SlamParams.reassociate_rounds), 'grwN' its window of N steps, "
-                         "'grpNN' its gate 0.NN, 'grall' without its score test (session 7)")
+                         "'grpNN' its gate 0.NN, 'grall' without its score test (session 7); 'blcN' (gtsam/auto/gra3/grw10/blc2) batch landmark "
+                         "creation from the unpaired detections, N rounds (SlamParams.batch_landmark_rounds), 'blvN', "
+                         "'blpX', 'blhX', 'blsX', 'blfX' its views, parallax (deg), pose heading sigma (deg), max sigma (m), detection fraction; 'bjmN' in those rounds the loop closure by joint compatibility of >= N landmark pairs "
+                         "(SlamParams.batch_merge_min_pairs), 'bjgN' its gap of N steps, 'bjs' the online closures opened first (SlamParams.batch_merge_split), 'bjpNN' its "
+                         "probability 0.NN (session 8)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -336,6 +364,8 @@ def main(argv=None):
             for part in extra:
                 kw.update(EKF_PARTS.get(part, {}))
                 kw.update(slam_parts(part))
+            if batch_parts(extra):
+                kw["batch_landmarks"] = BatchLandmarkParams(fov_deg=w.params.fov_deg, **batch_parts(extra))
             orc = {f: True for f, part in (("cand", "ocand"), ("pure", "opure"), ("match", "omatch"),
                                                 ("veto_fa", "ovetofa"), ("veto_tree", "ovetotree"), ("add_missed", "oaddmiss"))
                    if part in extra} or None

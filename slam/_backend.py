@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from slam._association import AssociationParams
+from slam._batch_landmarks import BatchLandmarkParams
 
 __all__ = ["Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend", "BACKENDS"]
 
@@ -270,6 +271,32 @@ class SlamParams:
         steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
         own track (missed true sightings, false alarms) without closing new loops at the end, where one
         bearing cannot tell a shifted map from a shifted pose.
+    batch_landmark_rounds : int
+        gtsam, auto association, at ``finalize`` (after the global re-association): rounds of batch landmark
+        creation (:meth:`slam._graph.GraphSlam._batch_create`): the detections left unpaired are grouped into
+        multi-view tracks at the batch optimum (:func:`slam._batch_landmarks.batch_tracks`), each becomes a
+        landmark with its sightings' factors, batch LM runs again and the global re-association
+        (``reassociate_rounds``) runs again. A round that finds no track, or does not lower the score of
+        ``reassociate_accept_better``, ends the loop. 0 (default): none (session 8).
+    batch_landmarks : BatchLandmarkParams
+        gtsam: the settings of that track search (views, parallax, sigma, gates).
+    batch_merge_min_pairs : int
+        gtsam, in each of those rounds (after the creation): a loop closure by joint compatibility of
+        landmark pairs (:meth:`slam._graph.GraphSlam._batch_merge`, :func:`slam._batch_merge.landmark_pairs_jcbb`):
+        landmarks first seen more than ``batch_merge_gap_steps`` after another was last seen are paired
+        with old ones when at least this many pairs are jointly compatible at ``batch_merge_probability``
+        under the batch optimum's joint covariance; each new landmark's sightings then move to its old
+        one. 0 (default): none.
+    batch_merge_gap_steps : int
+        gtsam: that gap, steps.
+    batch_merge_split : bool
+        gtsam: before that test, open every loop the online association closed: a landmark whose sightings
+        have a gap of more than ``batch_merge_gap_steps`` steps is split into one landmark per visit
+        (:meth:`slam._graph.GraphSlam._batch_split`); if the closed graph is jointly consistent with the
+        open one (2 (E_closed - E_open) <= chi2_p(2 x pieces added)) the closures are kept as they were,
+        otherwise the loops are closed again only by the joint test of landmark pairs.
+    batch_merge_probability : float
+        gtsam: the chi-square probability of that test (and of the check of the error after the merge).
     range_bias_sigma_m : float or None
         gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
         then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
@@ -317,6 +344,12 @@ class SlamParams:
     reassociate_gate_probability: float = 0.99
     reassociate_accept_better: bool = True
     reassociate_window_steps: int | None = None
+    batch_landmark_rounds: int = 0
+    batch_landmarks: BatchLandmarkParams = field(default_factory=BatchLandmarkParams)
+    batch_merge_min_pairs: int = 0
+    batch_merge_gap_steps: int = 50
+    batch_merge_probability: float = 0.99
+    batch_merge_split: bool = False
     range_bias_sigma_m: float | None = None
 
     def __post_init__(self):
@@ -352,6 +385,21 @@ class SlamParams:
         if self.reassociate_window_steps is not None and int(self.reassociate_window_steps) < 0:
             raise ValueError(f"SlamParams.reassociate_window_steps: expected None or an integer >= 0, got "
                              f"{self.reassociate_window_steps}")
+        if int(self.batch_landmark_rounds) < 0:
+            raise ValueError(f"SlamParams.batch_landmark_rounds: expected an integer >= 0, got "
+                             f"{self.batch_landmark_rounds}")
+        if int(self.batch_merge_min_pairs) < 0:
+            raise ValueError(f"SlamParams.batch_merge_min_pairs: expected an integer >= 0, got "
+                             f"{self.batch_merge_min_pairs}")
+        if int(self.batch_merge_gap_steps) < 0:
+            raise ValueError(f"SlamParams.batch_merge_gap_steps: expected an integer >= 0, got "
+                             f"{self.batch_merge_gap_steps}")
+        if not 0 < self.batch_merge_probability < 1:
+            raise ValueError(f"SlamParams.batch_merge_probability: expected a probability in (0, 1), got "
+                             f"{self.batch_merge_probability}")
+        if not isinstance(self.batch_landmarks, BatchLandmarkParams):
+            raise TypeError(f"SlamParams.batch_landmarks: expected BatchLandmarkParams, got "
+                            f"{type(self.batch_landmarks).__name__}")
         if self.range_bias_sigma_m is not None and not (math.isfinite(float(self.range_bias_sigma_m))
                                                         and float(self.range_bias_sigma_m) > 0):
             raise ValueError(f"SlamParams.range_bias_sigma_m: expected None or a positive number of metres, got "

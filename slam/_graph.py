@@ -14,6 +14,8 @@ from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
 from slam._association import Associator, _chi2_ppf
+from slam._batch_landmarks import batch_tracks
+from slam._batch_merge import landmark_pairs_jcbb
 from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
                            strip_range)
 
@@ -113,6 +115,12 @@ class GraphSlam:
     With ``association.tracklets`` the associator binds whole tracklets to landmarks: the earlier sightings
     of a tracklet bound this frame (``AssociationResult.bound``) get their factors on their own poses
     X(k), k < step (iSAM2 accepts new factors on old keys).
+
+    With ``batch_landmark_rounds`` (session 8), after the global re-association ``finalize`` also creates
+    landmarks from the detections left unpaired (:meth:`_batch_create`) and, with ``batch_merge_min_pairs``,
+    closes loops by the joint compatibility of landmark pairs (:meth:`_batch_merge`), optionally after
+    opening the loops the online association closed (:meth:`_batch_split`), each round followed by the
+    global re-association again.
 
     With ``association.loop_closure`` the associator may report merges (recent id -> old id, a loop closed by
     map registration). A merge adds ``BetweenFactorPoint2(L(old), L(new), (0, 0), MERGE_NOISE)`` (sigma
@@ -333,7 +341,8 @@ class GraphSlam:
                 self.n_obs[nl.landmark_id] = len(nl.rays)
             if res.merges:
                 self._merge(res.merges, out, serials)
-        if obs and self.params.reassociate_rounds > 0 and self.params.association.mode == "auto":
+        if (obs and (self.params.reassociate_rounds > 0 or self.params.batch_landmark_rounds > 0)
+                and self.params.association.mode == "auto"):
             self._raw[self.step] = (obs, serials)
         N = self.params.association.lazy_window_steps
         if N > 0 and self.params.association.mode == "auto":
@@ -442,6 +451,21 @@ class GraphSlam:
             self._prune(lm)
             if self.params.reassociate_rounds > 0 and not self._biased:
                 self._global_reassociate(lm)
+            if not self._biased:
+                for _ in range(int(self.params.batch_landmark_rounds)):
+                    created = self._batch_create(lm)
+                    merged = False
+                    if self.params.batch_merge_min_pairs > 0:
+                        state = self._snapshot()
+                        split = self.params.batch_merge_split and self._batch_split(lm)
+                        if split and not self._split_kept:
+                            self._restore(state)        # the online closures are consistent: kept
+                            split = False
+                        merged = self._batch_merge(lm) or split
+                    if not (created or merged):
+                        break
+                    if self.params.reassociate_rounds > 0:
+                        self._global_reassociate(lm)
 
     def _prune(self, lm):
         """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
@@ -648,6 +672,249 @@ class GraphSlam:
             self._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in self._landmarks}
             self.n_obs = {lid: len(s) for lid, s in self._sightings.items()}
 
+    def _batch_create(self, lm) -> bool:
+        """Batch landmark creation from the detections left unpaired (``SlamParams.batch_landmark_rounds``).
+
+        Notes
+        -----
+        1. The raw detections of every frame whose serial has no landmark (neither the online association
+           nor the global re-association paired them) are grouped at the batch optimum x* into tracks of
+           one point each (:func:`slam._batch_landmarks.batch_tracks`: ray voting, one sighting per
+           frame, views, parallax, sigma and chi-square tests, ``SlamParams.batch_landmarks`` with the
+           association's range limits).
+        2. Each track becomes a landmark L(j), j a new id, at its triangulated point, with the weak
+           landmark prior and a bearing factor per sighting; batch LM from x*.
+        3. The step is kept only if it lowers J = 2 E(x) + chi2_p(1) x (detections left unpaired), the
+           score of :meth:`_global_reassociate` (with ``reassociate_accept_better``); otherwise the graph is
+           left as it was.
+        Returns True when landmarks were added. This creates the landmarks that the online tests kept out
+        (far trees with little parallax at dead-reckoned poses, stretches where the pose drifted) from the
+        smoothed trajectory, the delayed initialisation of bearing-only SLAM done in batch (Bailey, ICRA 2003).
+        """
+        ap = self.params.association
+        vals, graph = self._batch, self._batch_graph
+        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        steps, obs, sers = [], [], []
+        for k, (o_k, s_k) in self._raw.items():
+            for o, s in zip(o_k, s_k):
+                if s not in self.assignments:
+                    steps.append(k)
+                    obs.append(o)
+                    sers.append(s)
+        bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
+                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
+        tracks = batch_tracks(poses, steps, obs, bp)
+        if not tracks:
+            return False
+        n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
+        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
+        J = 2.0 * graph.error(vals) + c_u * (n_raw - len(self.assignments))
+        g = gtsam.NonlinearFactorGraph(graph)
+        initial = gtsam.Values(vals)
+        used = {lid for lid in self._landmarks} | set(self.pruned) | set(self.merged) | set(self.merged.values())
+        nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
+        if not hasattr(self, "_first_batch_id"):
+            self._first_batch_id = nid                  # diagnostics: ids from here on are batch-created
+        new = {}
+        for t in tracks:
+            initial.insert(L(nid), gtsam.Point2(*t.xy))
+            if self.params.landmark_prior_sigma_m is not None:
+                g.add(gtsam.PriorFactorPoint2(L(nid), gtsam.Point2(*t.xy), self.LANDMARK_PRIOR_NOISE))
+            for i in t.members:
+                g.add(self._obs_factor(steps[i], nid, obs[i]))
+            new[nid] = [(steps[i], obs[i], sers[i]) for i in t.members]
+            nid += 1
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
+        except RuntimeError:
+            return False
+        n_new = len(self.assignments) + sum(len(s) for s in new.values())
+        J_new = 2.0 * g.error(opt) + c_u * (n_raw - n_new)
+        self.batch_scores = getattr(self, "batch_scores", []) + [(J, J_new, len(new))]
+        if self.params.reassociate_accept_better and not J_new < J:
+            return False
+        self._batch, self._batch_graph = opt, g
+        self.assoc._next_landmark_id = max(self.assoc._next_landmark_id, nid)
+        for lid, s in new.items():
+            self._landmarks.add(lid)
+            self._sightings[lid] = list(s)
+            self.n_obs[lid] = len(s)
+            for _, _, serial in s:
+                self.assignments[serial] = lid
+        self.batch_created = getattr(self, "batch_created", 0) + len(new)
+        return True
+
+    def _snapshot(self):
+        return (self._batch, self._batch_graph, set(self._landmarks), {k: list(v) for k, v in self._sightings.items()},
+                dict(self.n_obs), dict(self.assignments))
+
+    def _restore(self, state):
+        (self._batch, self._batch_graph, self._landmarks, self._sightings, self.n_obs, self.assignments) = state
+
+    def _batch_split(self, lm) -> bool:
+        """Open the loops the online association closed (``SlamParams.batch_merge_split``).
+
+        Notes
+        -----
+        1. A landmark whose sorted sighting steps have gaps of more than ``batch_merge_gap_steps`` is cut
+           there into visits; the first visit keeps L(j), each later visit with at least
+           ``prune_min_observations`` sightings becomes a landmark of a new id at L(j)'s position (its
+           factors move to it, with the weak prior), a shorter one loses its factors (unpaired).
+        2. Batch LM from x* gives the open optimum x_o. The closures are a joint hypothesis: if
+           2 (E(x*) - E_open(x_o)) <= chi2_p(2 n) for the n landmarks added (p = ``batch_merge_probability``),
+           they are consistent, and the split is marked not kept (``_split_kept`` False: the caller restores
+           the closed graph unless the joint test of landmark pairs finds closures); otherwise the open
+           graph stays, and only :meth:`_batch_merge` may close the loops again.
+        Returns True when a landmark was split.
+        """
+        self._split_kept = False
+        gap = int(self.params.batch_merge_gap_steps)
+        tied = set(self.merged) | set(self.merged.values())
+        vals, graph = self._batch, self._batch_graph
+        used = set(self._landmarks) | set(self.pruned) | tied
+        nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
+        move, drop, pieces = {}, set(), {}          # (step, serial) -> new id; serials dropped; new id -> old
+        for lid in sorted(self._landmarks):
+            if lid in tied:
+                continue
+            s = sorted(self._sightings.get(lid, []), key=lambda e: e[0])
+            if len(s) < 2:
+                continue
+            cuts = [i for i in range(1, len(s)) if s[i][0] - s[i - 1][0] > gap]
+            if not cuts:
+                continue
+            bounds = [0, *cuts, len(s)]
+            for a, b in zip(bounds[1:-1], bounds[2:]):
+                seg = s[a:b]
+                if len(seg) >= self.params.prune_min_observations:
+                    pieces[nid] = lid
+                    for e in seg:
+                        move[e[2]] = nid
+                    nid += 1
+                else:
+                    drop.update(e[2] for e in seg)
+        if not pieces:
+            return False
+        moved_pairs = {}
+        for lid in self._landmarks:
+            for k, o, serial in self._sightings.get(lid, []):
+                if serial in move or serial in drop:
+                    moved_pairs.setdefault((X(k), L(lid)), []).append(serial)
+        g = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None:
+                continue
+            fk = tuple(f.keys())
+            if len(fk) == 2 and fk in moved_pairs:
+                continue                            # re-added below (or dropped)
+            g.add(f)
+        initial = gtsam.Values(vals)
+        for new, old in pieces.items():
+            xy = vals.atPoint2(L(old))
+            initial.insert(L(new), xy)
+            if self.params.landmark_prior_sigma_m is not None:
+                g.add(gtsam.PriorFactorPoint2(L(new), xy, self.LANDMARK_PRIOR_NOISE))
+        sightings = {lid: [] for lid in self._landmarks}
+        sightings.update({new: [] for new in pieces})
+        for lid in self._landmarks:
+            for k, o, serial in self._sightings.get(lid, []):
+                if serial in drop:
+                    continue
+                to = move.get(serial, lid)
+                sightings[to].append((k, o, serial))
+                if (X(k), L(lid)) in moved_pairs:
+                    g.add(self._obs_factor(k, to, o))
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
+        except RuntimeError:
+            return False
+        rise = 2.0 * (graph.error(vals) - g.error(opt))
+        self.batch_split_log = getattr(self, "batch_split_log", []) + [(len(pieces), len(drop), rise)]
+        self._batch, self._batch_graph = opt, g
+        self._landmarks = set(self._landmarks) | set(pieces)
+        self._sightings = sightings
+        self.n_obs = {lid: len(s) for lid, s in sightings.items()}
+        for serial in drop:
+            self.assignments.pop(serial, None)
+        for serial, to in move.items():
+            self.assignments[serial] = to
+        self.assoc._next_landmark_id = max(self.assoc._next_landmark_id, nid)
+        self._split_kept = rise > _chi2_ppf(self.params.batch_merge_probability, 2 * len(pieces))
+        return True
+
+    def _batch_merge(self, lm) -> bool:
+        """Loop closure by joint compatibility of landmark pairs at the batch optimum
+        (``SlamParams.batch_merge_min_pairs``).
+
+        Notes
+        -----
+        1. The joint covariance of the landmarks at x* (:func:`_dense_covariance`, or
+           ``gtsam.Marginals.jointMarginalCovariance`` of all of them beyond ``DENSE_MAX_UNKNOWNS``).
+        2. :func:`slam._batch_merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen more than
+           ``batch_merge_gap_steps`` after old was last seen, that every largest jointly compatible
+           hypothesis holds, at least ``batch_merge_min_pairs`` of them.
+        3. Each new landmark's observation factors move to its old one (its variable and prior go); batch
+           LM from x*. Kept only if the error rises by at most chi2_p(2 m) / 2 for m pairs (the joint test
+           on the nonlinear graph: 2 (E' - E) ~ chi2(2 m) when the pairs are right); otherwise undone.
+        Landmarks tied by an online merge (``loop_closure``) are left out. Returns True when pairs merged.
+        """
+        vals, graph = self._batch, self._batch_graph
+        tied = set(self.merged) | set(self.merged.values())
+        ids = [lid for lid in sorted(self._landmarks) if lid not in tied and self._sightings.get(lid)]
+        if len(ids) < 2:
+            return False
+        dense = sum(_KEY_DIM[chr(gtsam.Symbol(key).chr())] for key in vals.keys()) <= DENSE_MAX_UNKNOWNS
+        try:
+            if dense:
+                cov, at = _dense_covariance(graph, vals)
+                block = lambda a, b: cov[at[L(a)], at[L(b)]]
+            else:
+                jm = gtsam.Marginals(graph, vals).jointMarginalCovariance(gtsam.KeyVector([L(i) for i in ids]))
+                block = lambda a, b: jm.at(L(a), L(b))
+        except (np.linalg.LinAlgError, RuntimeError):
+            return False
+        xy = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in ids}
+        spans = {lid: (min(k for k, _, _ in self._sightings[lid]), max(k for k, _, _ in self._sightings[lid]))
+                 for lid in ids}
+        p = self.params
+        pairs = landmark_pairs_jcbb(xy, spans, block, p.batch_merge_gap_steps, p.batch_merge_probability,
+                                    p.batch_merge_min_pairs)
+        if not pairs:
+            return False
+        gone = {b: a for a, b in pairs}
+        g = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None or any(key in {L(b) for b in gone} for key in f.keys()):
+                continue
+            g.add(f)
+        for b, a in gone.items():
+            for k, o, _ in self._sightings[b]:
+                g.add(self._obs_factor(k, a, o))
+        initial = gtsam.Values(vals)
+        for b in gone:
+            initial.erase(L(b))
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
+        except RuntimeError:
+            return False
+        rise = 2.0 * (g.error(opt) - graph.error(vals))
+        self.batch_merge_log = getattr(self, "batch_merge_log", []) + [(list(pairs), rise)]
+        if rise > _chi2_ppf(p.batch_merge_probability, 2 * len(pairs)):
+            return False
+        self._batch, self._batch_graph = opt, g
+        for b, a in gone.items():
+            moved = self._sightings.pop(b)
+            self._sightings[a] = self._sightings.get(a, []) + moved
+            for _, _, serial in moved:
+                self.assignments[serial] = a
+            self.n_obs[a] = len(self._sightings[a])
+            self.n_obs.pop(b, None)
+            self._landmarks.discard(b)
+        self.batch_merges = getattr(self, "batch_merges", 0) + len(pairs)
+        return True
+
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""
         self._flush()
@@ -698,7 +965,7 @@ class GraphSlam:
         def safe(key, n):
             try:
                 return np.asarray(cov(key))
-            except RuntimeError:
+            except (RuntimeError, IndexError):         # IndexError: iSAM2 lacks a batch-created landmark
                 return np.full((n, n), np.nan)
 
         lms = {}
