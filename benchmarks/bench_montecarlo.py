@@ -209,7 +209,8 @@ def assoc_parts(extra, wp):
     score with this world's P_D, false-alarm density and field of view ('scoreA' alpha = 10^-A); 'trk'
     tracklet-first association (AssociationParams.tracklets), with 'tbN' tracklet_min_bind, 'tgN'
     tracklet_max_gap_steps, 'tmX' tracklet_ambiguity_margin, 'twN' tracklet_window, 'tpNN'
-    tracklet_bound_gate_probability 0.NN; 'epi' epipolar_candidates."""
+    tracklet_bound_gate_probability 0.NN; 'epi' epipolar_candidates; 'fovX' gate_fov_margin_deg X with this
+    world's field of view, 'lbsX' gate_max_landmark_bearing_sigma_deg X (session 8)."""
     kw = {}
     for part in extra:
         if part.startswith("lazy") and part[4:].isdigit():
@@ -224,6 +225,10 @@ def assoc_parts(extra, wp):
                 kw[name] = conv(part[len(prefix):])
         if part.startswith("tp") and part[2:].isdigit():
             kw["tracklet_bound_gate_probability"] = float("0." + part[2:])
+        if part.startswith("fov") and part[3:].replace(".", "", 1).isdigit():   # session 8: bearing test
+            kw.update(gate_fov_margin_deg=float(part[3:]), fov_deg=wp.fov_deg)
+        if part.startswith("lbs") and part[3:].replace(".", "", 1).isdigit():   # landmark bearing sigma cap, deg
+            kw["gate_max_landmark_bearing_sigma_deg"] = float(part[3:])
         if part.startswith("score"):
             kw.update(track_score=True, **SCORE_WORLD(wp))
             if part[5:].isdigit():

@@ -468,6 +468,23 @@ class AssociationParams:
         in the gates (P_xx -> k^2 P_xx, P_xl -> k P_xl), for a back end whose odometry covariance is
         overconfident (Victoria Park: at the first revisit the iSAM2 pose is 15 m and 0.39 rad off the
         reference with sigmas 1.2 m and 0.043 rad, 9-12x). 1: the back end's covariance.
+    gate_fov_margin_deg : float or None
+        Auto association: a mapped landmark whose predicted bearing from the back end's pose lies outside
+        the field of view (``fov_deg``) by more than this margin, |atan2(d_y, d_x) - theta| > fov / 2 +
+        margin, is not gated against the frame (besides the range test). The chi-square gate alone let a
+        landmark predicted 1.4 m away at -101 degrees take a detection at -18 degrees (60-degree field of
+        view, 2-D Monte Carlo tuning seed 0, inverse-depth EKF): the linearised S = H P H^T + R is
+        meaningless when the landmark's sigma (1.1 m) is of the order of its range, and a tree predicted
+        behind the camera cannot be the one detected (session 8, "EKF pass (session 8)" in the README).
+        None (default): no bearing test. 2-D Monte Carlo, tuning seeds 0..29, own association, mean
+        (median) ATE with margin 5 degrees: inverse-depth EKF (``ekf/auto/idp/ida0/inv``) 2.657 (1.645) ->
+        2.148 (1.751) m, with ``gate_max_landmark_bearing_sigma_deg`` 20 too 1.969 (1.614) m (10: 2.216 m);
+        Euclidean EKF 3.028 -> 3.368 m (margin 0: 3.055 m); gtsam 2.159 (1.799) -> 1.777 (1.632) m.
+    gate_max_landmark_bearing_sigma_deg : float or None
+        Auto association: a mapped landmark whose own bearing sigma from the pose, sqrt(H_l P_ll H_l^T)
+        (H_l = (-d_y, d_x) / |d|^2, P_ll its position covariance), exceeds this is not gated: its 3-sigma
+        gate spans most of the field of view, so whichever detection is nearest would be given to it
+        (session 8, same trace). None (default): no test.
     loop_closure : LoopClosureParams, optional
         Auto association: loop closure by map-to-map registration (:meth:`Associator._register`,
         :func:`slam._loop_closure.register_landmarks`). Every ``every_steps`` steps, and at each promotion,
@@ -553,6 +570,8 @@ class AssociationParams:
     joint_compatibility: bool = False
     revisit_min_pairings: int = 1
     gate_pose_sigma_scale: float = 1.0
+    gate_fov_margin_deg: float | None = None
+    gate_max_landmark_bearing_sigma_deg: float | None = None
     loop_closure: LoopClosureParams | None = None
     lazy_window_steps: int = 0
     track_score: bool = False
@@ -603,6 +622,13 @@ class AssociationParams:
         if int(self.lazy_window_steps) != self.lazy_window_steps or self.lazy_window_steps < 0:
             raise ValueError(f"AssociationParams.lazy_window_steps: expected an integer >= 0 (steps), got "
                              f"{self.lazy_window_steps}")
+        m = self.gate_fov_margin_deg
+        if m is not None and not (math.isfinite(m) and m >= 0):
+            raise ValueError(f"AssociationParams.gate_fov_margin_deg: expected None or degrees >= 0, got {m}")
+        m = self.gate_max_landmark_bearing_sigma_deg
+        if m is not None and not (math.isfinite(m) and m > 0):
+            raise ValueError(f"AssociationParams.gate_max_landmark_bearing_sigma_deg: expected None or degrees > 0, "
+                             f"got {m}")
         for name in ("max_range_m", "max_init_sigma_m", "gate_pose_sigma_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
@@ -877,6 +903,27 @@ class Associator:
             result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
 
+    def _gateable(self, pose, xy, P_ll=None) -> bool:
+        """Whether a mapped landmark at ``xy`` may be gated from ``pose``: its distance d = |xy - t| in
+        [0.25 m, 1.1 ``max_range_m``] (closer, h(x) is singular: the bearing Jacobian ~ 1 / d); with
+        ``gate_fov_margin_deg``, its predicted bearing |wrap(atan2(d_y, d_x) - theta)| <= fov / 2 + margin;
+        with ``gate_max_landmark_bearing_sigma_deg`` (and ``P_ll``), H_l P_ll H_l^T <= that sigma^2."""
+        p = self.params
+        d = np.asarray(xy, dtype=float) - pose[:2]
+        r2 = float(d @ d)
+        if not _MIN_GATING_RANGE_M ** 2 <= r2 <= (p.max_range_m * 1.1) ** 2:
+            return False
+        if p.gate_fov_margin_deg is not None:
+            b = math.atan2(float(d[1]), float(d[0])) - float(pose[2])
+            b = math.atan2(math.sin(b), math.cos(b))
+            if abs(b) > math.radians(p.fov_deg / 2 + p.gate_fov_margin_deg):
+                return False
+        if p.gate_max_landmark_bearing_sigma_deg is not None and P_ll is not None:
+            H_l = np.array([-d[1], d[0]]) / r2                          # d bearing / d landmark
+            if float(H_l @ np.asarray(P_ll) @ H_l) > math.radians(p.gate_max_landmark_bearing_sigma_deg) ** 2:
+                return False
+        return True
+
     def _gate_pair(self, pose, P_pose, xy, P_ll, P_xl, o: Observation, probability=None):
         """Chi-square gate of one observation against one mapped landmark.
 
@@ -910,9 +957,8 @@ class Associator:
             rows_of = {}                            # (i, j) -> (y, H_x, H_l, R, a) of a gated pairing
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
-                d = np.asarray(xy) - pose[:2]
-                if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
-                    continue                        # out of range, or so close that h(x) is singular
+                if not self._gateable(pose, xy, P_ll):
+                    continue                        # out of range or view, or so close that h(x) is singular
                 for i, o in enumerate(observations):
                     d2, cost_ij, row = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o)
                     if self.gate_log is not None:
@@ -979,8 +1025,7 @@ class Associator:
         cost = np.full((len(observations), len(ids)), _BIG)
         for j, lid in enumerate(ids):
             xy, P_ll, P_xl = landmarks[lid]
-            d = np.asarray(xy) - pose[:2]
-            if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+            if not self._gateable(pose, xy, P_ll):
                 continue
             for i, o in enumerate(observations):
                 _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o, probability)
@@ -1149,8 +1194,7 @@ class Associator:
                 c = self._candidates[key]
                 for b, lid in enumerate(lids):
                     xy, P_ll, P_xl = landmarks[lid]
-                    d = np.asarray(xy) - pose[:2]
-                    if not _MIN_GATING_RANGE_M ** 2 <= float(d @ d) <= (p.max_range_m * 1.1) ** 2:
+                    if not self._gateable(pose, xy, P_ll):
                         continue
                     got = self._tracklet_joint(c, step, pose, P_pose, opose, xy, P_ll, P_xl)
                     if got is not None:

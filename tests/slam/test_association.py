@@ -521,3 +521,50 @@ def test_tracklet_revisit_waits_for_a_second_old_landmark_with_joint_compatibili
     assert [l for l, _ in got[7].bound] == [7, 9] or sorted(l for l, _ in got[7].bound) == [7, 9]
     assert sum(len(rs) for l, rs in got[7].bound if l == 7) == 7, "the first tracklet's 7 waiting sightings"
     assert not any(r.new_landmarks for r in got)
+
+
+def test_gate_fov_margin_keeps_a_landmark_predicted_out_of_view_from_a_detection():
+    """Tuning seed 0's failure (session 8): a landmark 1.4 m away at -101 degrees with sigma 1.1 m gates a
+    detection at -18 degrees (the linearised S is wide when the sigma is of the order of the range). With
+    gate_fov_margin_deg 5 and a 60-degree field of view it is not gated; one predicted at -30 degrees still is."""
+    from slam._association import Associator
+    b = math.radians(-101.0)
+    far_out = {0: (1.4 * np.array([math.cos(b), math.sin(b)]), 1.1 ** 2 * np.eye(2), np.zeros((3, 2)))}
+    o = Observation(math.radians(-18.0), math.radians(0.5))
+    P = np.diag([1e-4, 1e-4, math.radians(1.3) ** 2])
+    got = {}
+    for m in (None, 5.0):
+        a = Associator(AssociationParams(mode="auto", fov_deg=60.0, gate_fov_margin_deg=m))
+        got[m] = a.associate(0, np.zeros(3), P, far_out, [o]).matches
+    assert got[None] == [(0, 0)], f"no bearing test: {got[None]}, expected the wide gate to take it"
+    assert got[5.0] == [], f"margin 5 degrees: {got[5.0]}, expected no match (predicted 71 degrees out of view)"
+    b = math.radians(-30.0)
+    edge = {0: (5.0 * np.array([math.cos(b), math.sin(b)]), 0.3 ** 2 * np.eye(2), np.zeros((3, 2)))}
+    a = Associator(AssociationParams(mode="auto", fov_deg=60.0, gate_fov_margin_deg=5.0))
+    o = Observation(math.radians(-29.0), math.radians(0.5))
+    assert a.associate(0, np.zeros(3), P, edge, [o]).matches == [(0, 0)], "a landmark at the edge of view"
+    with pytest.raises(ValueError, match="gate_fov_margin_deg"):
+        AssociationParams(gate_fov_margin_deg=-1.0)
+
+
+def test_gate_max_landmark_bearing_sigma_skips_a_landmark_loose_relative_to_its_range():
+    """sigma 1.1 m at 1.4 m: bearing sigma ~ 1.1 / 1.4 rad = 45 degrees > 10, not gated (no bearing test);
+    sigma 0.3 m at 5 m (3.4 degrees) still is."""
+    from slam._association import Associator
+    P = np.diag([1e-4, 1e-4, math.radians(1.3) ** 2])
+    b = math.radians(-40.0)
+    loose = {0: (1.4 * np.array([math.cos(b), math.sin(b)]), 1.1 ** 2 * np.eye(2), np.zeros((3, 2)))}
+    o = Observation(math.radians(-18.0), math.radians(0.5))
+    got = {}
+    for s in (None, 10.0):
+        a = Associator(AssociationParams(mode="auto", gate_max_landmark_bearing_sigma_deg=s))
+        got[s] = a.associate(0, np.zeros(3), P, loose, [o]).matches
+    assert got[None] == [(0, 0)], f"no cap: {got[None]}, expected the wide gate to take it"
+    assert got[10.0] == [], f"cap 10 degrees: {got[10.0]}, expected no match"
+    b = math.radians(-30.0)
+    tight = {0: (5.0 * np.array([math.cos(b), math.sin(b)]), 0.3 ** 2 * np.eye(2), np.zeros((3, 2)))}
+    a = Associator(AssociationParams(mode="auto", gate_max_landmark_bearing_sigma_deg=10.0))
+    assert a.associate(0, np.zeros(3), P, tight, [Observation(math.radians(-29.0), math.radians(0.5))]).matches \
+        == [(0, 0)], "a landmark 3.4 degrees loose"
+    with pytest.raises(ValueError, match="gate_max_landmark_bearing_sigma_deg"):
+        AssociationParams(gate_max_landmark_bearing_sigma_deg=0.0)
