@@ -19,6 +19,22 @@ def _told_the_truth(w, **kw):
                       odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), **kw)
 
 
+def _false_alarm_world(seed=3, **kw):
+    """24 x 24 m, 14 trees, a 40 m loop in 160 steps, 10 % misses, 30 % false alarms, noisy odometry."""
+    base = dict(n_trees=14, size_m=24.0, loop_length_m=40.0, n_steps=160, fov_deg=90.0, max_range_m=15.0,
+                min_separation_m=3.0, p_miss=0.1, spurious_fraction=0.3, odometry_translation_fraction=0.03,
+                odometry_rotation_deg_per_m=2.0)
+    base.update(kw)
+    return simulate_world(seed, World2DParams(**base))
+
+
+@pytest.fixture
+def false_alarm_world():
+    """``false_alarm_world(seed=3, **world_params)``: the small world with 30 % false alarms of the
+    end-of-run association tests (test_graph_global.py, test_graph_batch.py)."""
+    return _false_alarm_world
+
+
 @pytest.fixture
 def nees_world():
     """``nees_world(seed)``: the known-association NEES world (20 trees in 30 x 30 m, a 60 m loop)."""

@@ -8,7 +8,7 @@ import pytest
 import gtsam
 from gtsam.symbol_shorthand import L, X
 
-from slam import AssociationParams, Observation, SlamParams, World2DParams, ate_rmse, dead_reckoning, simulate_world
+from slam import AssociationParams, Observation, SlamParams, ate_rmse, dead_reckoning
 from slam._batch_landmarks import BatchLandmarkParams, batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
 from slam._world2d import run_world
@@ -152,28 +152,18 @@ def test_landmark_jcbb_bad_params_raise(kw):
         landmark_pairs_jcbb(xy, spans, block, **args)
 
 
-def _world(seed=3, **kw):
-    """24 x 24 m, 14 trees, a 40 m loop in 160 steps, 10 % misses, 30 % false alarms, noisy odometry (the
-    world of tests/slam/test_graph_global.py)."""
-    base = dict(n_trees=14, size_m=24.0, loop_length_m=40.0, n_steps=160, fov_deg=90.0, max_range_m=15.0,
-                min_separation_m=3.0, p_miss=0.1, spurious_fraction=0.3, odometry_translation_fraction=0.03,
-                odometry_rotation_deg_per_m=2.0)
-    base.update(kw)
-    return simulate_world(seed, World2DParams(**base))
-
-
 def _params(w, **kw):
     return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]),
                       batch_landmarks=BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw)
 
 
-def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning():
+def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alarm_world):
     """With 30 % false alarms: batch creation (after the global re-association, and with the loop closure by
     landmark pairs, the online closures opened first) leaves every listed sighting with exactly one bearing factor in the batch graph and no
     other, no serial on two landmarks, the created landmarks' variables in the optimum, and the run below dead
     reckoning."""
-    w = _world(3)
+    w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=2, reassociate_window_steps=10,
                                                         batch_landmark_rounds=2, batch_merge_min_pairs=2,
                                                         batch_merge_split=True, batch_merge_gap_steps=30))

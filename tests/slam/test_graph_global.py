@@ -5,18 +5,9 @@ import pytest
 import gtsam
 from gtsam.symbol_shorthand import L, X
 
-from slam import AssociationParams, SlamParams, World2DParams, ate_rmse, dead_reckoning, simulate_world
+from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning
 from slam._graph import _dense_covariance
 from slam._world2d import run_world
-
-
-def _world(seed=3, **kw):
-    """24 x 24 m, 14 trees, a 40 m loop in 160 steps, 10 % misses, 30 % false alarms, noisy odometry."""
-    base = dict(n_trees=14, size_m=24.0, loop_length_m=40.0, n_steps=160, fov_deg=90.0, max_range_m=15.0,
-                min_separation_m=3.0, p_miss=0.1, spurious_fraction=0.3, odometry_translation_fraction=0.03,
-                odometry_rotation_deg_per_m=2.0)
-    base.update(kw)
-    return simulate_world(seed, World2DParams(**base))
 
 
 def _params(w, **kw):
@@ -24,10 +15,10 @@ def _params(w, **kw):
                       initial_pose=tuple(w.poses[0]), **kw)
 
 
-def test_dense_covariance_matches_gtsam_marginals():
+def test_dense_covariance_matches_gtsam_marginals(false_alarm_world):
     """The dense inverse of the information matrix equals gtsam.Marginals' blocks (poses in the body-frame
     tangent, landmarks, a pose-landmark cross block) to 1e-8 relative."""
-    w = _world(2, spurious_fraction=0.0, p_miss=0.0)
+    w = false_alarm_world(2, spurious_fraction=0.0, p_miss=0.0)
     b = run_world(w, "gtsam", "auto", params=_params(w))
     cov, at = _dense_covariance(b._batch_graph, b._batch)
     marg = gtsam.Marginals(b._batch_graph, b._batch)
@@ -41,12 +32,12 @@ def test_dense_covariance_matches_gtsam_marginals():
     assert np.allclose(got, jm.at(X(80), L(lid)), rtol=1e-8, atol=1e-12), (got, jm.at(X(80), L(lid)))
 
 
-def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings():
+def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings(false_alarm_world):
     """With 30 % false alarms: after 2 rounds every listed sighting has exactly one bearing factor on
     (X(k), L(j)) in the batch graph and no other observation factor is left, each kept landmark has at least
     prune_min_observations sightings, the map holds more true detections (of its landmark's majority tree)
     than the online association left, and the run ends below dead reckoning."""
-    w = _world(3)
+    w = false_alarm_world(3)
     truth = [o.landmark_id for f in w.frames for o in f]
     plain = run_world(w, "gtsam", "auto", params=_params(w))
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=2))
@@ -85,10 +76,10 @@ def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings():
     assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"
 
 
-def test_global_reassociation_window_restricts_candidates():
+def test_global_reassociation_window_restricts_candidates(false_alarm_world):
     """reassociate_window_steps=0: a detection may only join a landmark already seen in its own frame, so
     no sighting moves to a landmark that had none in that frame."""
-    w = _world(3)
+    w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1, reassociate_window_steps=0))
     plain = run_world(w, "gtsam", "auto", params=_params(w))
     before = {(k, lid) for lid, s in plain._sightings.items() for k, _, _ in s}
@@ -103,11 +94,11 @@ def test_bad_reassociation_params_raise(kw):
         SlamParams(**kw)
 
 
-def test_marginals_fallback_gives_the_same_pairings(monkeypatch):
+def test_marginals_fallback_gives_the_same_pairings(monkeypatch, false_alarm_world):
     """Above DENSE_MAX_UNKNOWNS the blocks come from gtsam.Marginals per frame: the same pairings and the same
     final trajectory (to 1e-6 m) as with the dense covariance."""
     import slam._graph as graph_module
-    w = _world(3)
+    w = false_alarm_world(3)
     dense = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
     monkeypatch.setattr(graph_module, "DENSE_MAX_UNKNOWNS", 0)
     sparse = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
