@@ -22,7 +22,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "cut_by_border", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "cut_by_border", "camera_fov_deg", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -240,6 +240,34 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
     var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
     var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
     return np.diag([var_xy, var_xy, var_th])
+
+
+def camera_fov_deg(camera) -> float:
+    """Horizontal field of view of a pinhole camera, degrees.
+
+    Parameters
+    ----------
+    camera : sim.PinholeCamera
+        Any object with ``width`` (px), ``fx`` and ``cx`` (px).
+
+    Returns
+    -------
+    float
+        2 max(atan(c_x / f_x), atan((W - 1 - c_x) / f_x)) in degrees: twice the wider half-angle, so a
+        bearing inside +-fov / 2 may be in the image whichever side the principal point is off to.
+
+    Notes
+    -----
+    Pixel centres run from 0 to W - 1, so the outermost columns are c_x and W - 1 - c_x from the
+    principal point (Hartley and Zisserman 2004, section 6.1). For the simulator's symmetric frustum
+    (``PinholeCamera.from_fovy``) this is 2 atan(((W - 1) / 2) / f_x).
+    """
+    fx, cx, w = float(camera.fx), float(camera.cx), float(camera.width)
+    if not (math.isfinite(fx) and fx > 0):
+        raise ValueError(f"camera.fx: expected a focal length > 0 px, got {camera.fx}")
+    if not (math.isfinite(cx) and 0 <= cx <= w - 1):
+        raise ValueError(f"camera.cx: expected a principal point in [0, {w - 1:g}] px (the image), got {camera.cx}")
+    return 2.0 * math.degrees(max(math.atan2(cx, fx), math.atan2(w - 1 - cx, fx)))
 
 
 def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
@@ -568,7 +596,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     tree_rows = [t for t in run.trees if t.kind == "tree"]
     tree_ids = [int(t.tree_id) for t in tree_rows]
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
-    assoc = replace(params.slam.association, mode="known" if known else "auto")
+    # The associator's field of view is the camera's (AssociationParams.fov_deg, used by its opt-in
+    # visibility tests: the track score's misses and gate_fov_margin_deg), not its 60-degree default:
+    # fov = 2 max(atan(c_x / f_x), atan((W - 1 - c_x) / f_x)), the wider half when the principal point is off centre.
+    assoc = replace(params.slam.association, mode="known" if known else "auto", fov_deg=camera_fov_deg(run.camera))
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
         assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
     sp = replace(params.slam, association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),

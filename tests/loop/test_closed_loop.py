@@ -1,5 +1,6 @@
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -176,6 +177,43 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
         assert got == want, (name, got, want)
     with pytest.raises(TypeError, match="LoopParams.slam"):
         LoopParams(slam={"huber_k": 2.0})
+
+
+def test_camera_fov_is_twice_the_wider_half_angle():
+    from sim import PinholeCamera as CameraModel
+    from slam._closed_loop import camera_fov_deg
+
+    cam = CameraModel.from_fovy(641, 481, 45.0)        # symmetric: fy = 240 / tan(22.5 deg), c_x = 320
+    want = 2 * math.degrees(math.atan(320 / cam.fx))
+    assert abs(camera_fov_deg(cam) - want) < 1e-9, (camera_fov_deg(cam), want)
+    off = CameraModel(641, 481, cam.fx, cam.fy, 100.0, cam.cy)   # principal point 100 px from the left edge
+    want = 2 * math.degrees(math.atan(540 / cam.fx))
+    assert abs(camera_fov_deg(off) - want) < 1e-9, (camera_fov_deg(off), want)
+    with pytest.raises(ValueError, match="camera.cx"):
+        camera_fov_deg(SimpleNamespace(fx=cam.fx, cx=700.0, width=641))    # principal point outside the image
+    with pytest.raises(ValueError, match="camera.fx"):
+        camera_fov_deg(SimpleNamespace(fx=0.0, cx=320.0, width=641))
+
+
+def test_loop_hands_the_camera_fov_to_the_associator(small_run, monkeypatch):
+    """AssociationParams.fov_deg (its visibility tests) is the run camera's, not the 60-degree default."""
+    import slam._closed_loop as cl
+    from slam._closed_loop import camera_fov_deg
+
+    seen = {}
+    real = cl.make_backend
+
+    def spy(name, sp, landmark_ids=None):
+        seen[name] = sp.association.fov_deg
+        return real(name, sp, landmark_ids=landmark_ids)
+
+    monkeypatch.setattr(cl, "make_backend", spy)
+    p = LoopParams(detector="oracle", oracle=OracleParams(), backends=("gtsam",))
+    dets, _ = detect_run(small_run, p, None, progress=False)
+    cl.run_backend("gtsam", small_run, dets, p, progress=False)
+    want = camera_fov_deg(small_run.camera)
+    assert abs(want - 60.0) > 1.0, want                 # the test run's camera is not the default's 60 degrees
+    assert abs(seen["gtsam"] - want) < 1e-12, (seen, want)
 
 
 def test_run_cli_range_bias_option():
