@@ -6,9 +6,14 @@ verifies a trunk by
 the regional attributes of the region between its sides. Where the side contours stop above the
 foot (the foot meets foggy litter with far less contrast than the trunk has against the fog above)
 this step applies the same kind of regional verification row by row below the base: the sides are
-prolonged along their fitted end lines as long as the region between them keeps the trunk's colour
-distance and intensity (band means within a threshold of the trunk's own lower part) and stays
-tree-coloured (the colour check of 2.7.5.2 on the row).
+prolonged along their fitted end lines as long as each row passes a test. Rule ``"mean"``
+(sessions 3-8): the region between them keeps the trunk's colour distance and intensity (band
+means within a threshold of the trunk's own lower part) and stays tree-coloured (the colour check
+of 2.7.5.2 on the row). Rule ``"surround"`` (session 9, default): the region between them still
+differs in colour from the image beside the trunk at the same row, on both sides (bark does not
+look like its surroundings; below the foot, litter lies between the prolonged sides and beside
+them alike). Neither test is in the thesis; the thesis's band statistics (2.6.2, 2.7.2) compare a
+contour's two sides, which is what the second rule does row by row with the whole interior.
 """
 
 from __future__ import annotations
@@ -20,6 +25,8 @@ import numpy as np
 from landmarks._linking import end_directions, sample_rows
 
 __all__ = ["BaseParams", "extend_bases"]
+
+RULES = ("surround", "mean", "both")
 
 
 @dataclass(frozen=True)
@@ -53,9 +60,11 @@ class BaseParams:
         interior pixels below ``color_threshold`` in the colour distance map.
     max_rows : float
         At most this many rows are added, as a multiple of the trunk's width (and at most
-        ``max_rows_px``).
+        ``max_rows_px``). 3 until session 8; 5 since session 9 (with the ``"surround"`` rule,
+        forest tuning runs 1, 4-7 / 10-12, clean 3 widths and 60 px: 636 / 381, 5 and 120 px: 643 /
+        383, 6 and 150 px: 632 / 384 of about 766 / 465 correct detections).
     max_rows_px : int
-        Absolute bound on the added rows (pixels).
+        Absolute bound on the added rows (pixels); 60 until session 8, 120 since session 9.
     stop_run : int
         The extension ends at the first run of this many failing rows; the base goes to the last
         passing row before it. Forest tuning runs, clean: 1: 0.849, 2: 0.856, 3: 0.870.
@@ -82,6 +91,33 @@ class BaseParams:
         0.04: 0.829 / 1.3 / 9 (of 196 matched detections).
     band_offset, band_width : int
         o and w of section 2.6.2 for those outside bands (pixels).
+    rule : {"surround", "mean", "both"}
+        Which test a row below the base must pass (session 9). ``"mean"`` is the rule of sessions
+        3-8: the mean tests against the reference rows (``mu_th``), the one-row colour check
+        (``color_threshold``, ``color_fraction``) and the side contrast (``min_contrast``).
+        ``"surround"`` (default): the row's interior must differ in colour from the image strips
+        beside the trunk on *both* sides at the same row, by at least ``surround_th``: bark does
+        not look like its surroundings, while below the foot the interior is litter that looks like
+        the litter beside it (see the Notes of :func:`extend_bases`). ``"both"``: both tests.
+        Forest tuning runs 1, 4-7, 10-12 (every 6th of 120 frames, edgeflow, C 1230): see the README
+        "Base refinement pass (session 9)".
+    surround_th : float
+        Smallest RGB distance (RGB in [0, 1]) between the row's interior mean colour and the mean
+        colour of the more similar of the two side strips (rule ``"surround"``).
+    surround_width : float
+        Width of each side strip as a fraction of the trunk's width (at least
+        ``surround_min_px``).
+    surround_min_px : int
+        Smallest strip width (pixels).
+    surround_offset : int
+        Gap between a side and its strip (pixels): the left strip is columns
+        [floor(u_l) - o - s + 1, floor(u_l) - o], the right one [ceil(u_r) + o, ceil(u_r) + o + s - 1].
+    surround_mu : float
+        With rule ``"surround"``, a row also fails if its interior mean differs from the reference
+        rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
+        levels of the 0..255 scale; 0: off): a guard against gross changes only, such as the
+        trunk's own shadow on the grass below the foot, which differs from the lit grass beside it
+        (park tuning runs 1, 4: clean 106 of 134 without the guard, 112 with it, as the mean rule).
     """
 
     extend: bool = True
@@ -89,8 +125,8 @@ class BaseParams:
     mu_th: float = 16.0  # grey levels (0..255 scale)
     color_threshold: float = 0.4  # map units
     color_fraction: float = 0.7  # fraction of the row's interior
-    max_rows: float = 3.0  # widths
-    max_rows_px: int = 60  # pixels
+    max_rows: float = 5.0  # widths
+    max_rows_px: int = 120  # pixels
     stop_run: int = 3  # rows
     margin: int = 1  # pixels
     end_fit: int = 15  # pixels
@@ -98,13 +134,27 @@ class BaseParams:
     min_contrast: float = 0.02  # map units
     band_offset: int = 1  # pixels
     band_width: int = 3  # pixels
+    rule: str = "surround"  # "surround" | "mean" (sessions 3-8) | "both"
+    surround_th: float = 0.06  # RGB distance, RGB in [0, 1]
+    surround_width: float = 0.5  # fraction of the trunk's width
+    surround_min_px: int = 3  # pixels
+    surround_offset: int = 1  # pixels
+    surround_mu: float = 45.0  # grey levels (0..255 scale)
 
     def __post_init__(self) -> None:
-        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width"):
+        if self.rule not in RULES:
+            raise ValueError(f"BaseParams.rule: expected one of {', '.join(RULES)}, got {self.rule!r}")
+        if not (np.isfinite(self.surround_th) and self.surround_th >= 0):
+            raise ValueError(f"BaseParams.surround_th: expected a number >= 0 (RGB distance), got {self.surround_th!r}")
+        if not (np.isfinite(self.surround_mu) and self.surround_mu >= 0):
+            raise ValueError(f"BaseParams.surround_mu: expected a number >= 0 (grey levels; 0 = off), got {self.surround_mu!r}")
+        if not (np.isfinite(self.surround_width) and self.surround_width > 0):
+            raise ValueError(f"BaseParams.surround_width: expected a positive fraction of the width, got {self.surround_width!r}")
+        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
-        for name in ("margin", "band_offset"):
+        for name in ("margin", "band_offset", "surround_offset"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 0:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 0, got {val!r}")
@@ -130,27 +180,32 @@ def _row_interiors(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, margin: int
 
 
 class _Block:
-    """Row-wise cumulative sums of the colour distance map, the intensity and the tree-colour
-    indicator (colour distance below the threshold) over one trunk's rows and the columns of all its
-    ranges, so that every row mean the refinement asks for is two look-ups (one cumulative sum per
-    trunk instead of one per map and range: the per-call overhead was most of the cost)."""
+    """Row-wise cumulative sums of the colour distance map, the intensity, the tree-colour
+    indicator (colour distance below the threshold) and, if given, the three RGB channels over one
+    trunk's rows and the columns of all its ranges, so that every row mean the refinement asks for
+    is two look-ups (one cumulative sum per trunk instead of one per map and range: the per-call
+    overhead was most of the cost)."""
 
-    def __init__(self, cdm, intensity, threshold: float, r0: int, r1: int, c0: int, c1: int):
+    def __init__(self, cdm, intensity, threshold: float, r0: int, r1: int, c0: int, c1: int, rgb=None):
         self.r0, self.c0, self.nc = r0, c0, c1 - c0 + 1
         c = cdm[r0 : r1 + 1, c0 : c1 + 1]
-        src = np.stack((c, intensity[r0 : r1 + 1, c0 : c1 + 1], c < threshold))
-        self.cs = np.zeros((3, r1 - r0 + 1, self.nc + 1))
+        maps = [c, intensity[r0 : r1 + 1, c0 : c1 + 1], c < threshold]
+        if rgb is not None:
+            maps += [rgb[r0 : r1 + 1, c0 : c1 + 1, k] for k in range(3)]
+        src = np.stack(maps)
+        self.cs = np.zeros((len(maps), r1 - r0 + 1, self.nc + 1))
         np.cumsum(src, axis=2, dtype=np.float64, out=self.cs[:, :, 1:])
 
     def means(self, r: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """(3, len(r)): means of the three maps over columns a..b of block rows r (NaN if empty)."""
+        """(maps, len(r)): means of the maps over columns a..b of block rows r (NaN if empty)."""
         n = b - a + 1
         s = (self.cs[:, r, np.minimum(np.maximum(b - self.c0 + 1, 0), self.nc)]
              - self.cs[:, r, np.minimum(np.maximum(a - self.c0, 0), self.nc)])  # S(b + 1) - S(a)
         return np.where(n > 0, s / np.maximum(n, 1), np.nan)  # mean = (S(b + 1) - S(a)) / n
 
 
-def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None) -> list:
+def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None,
+                 image: np.ndarray | None = None) -> list:
     """Prolong each trunk's sides below its base while the region still looks like the trunk.
 
     Parameters
@@ -162,6 +217,9 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     intensity : ndarray (H, W) float in [0, 1]
         Smoothed intensity of part 1.
     params : BaseParams, optional
+    image : ndarray (H, W, 3) float in [0, 1], optional
+        The RGB image at the working resolution; needed by the rules ``"surround"`` (the
+        default) and ``"both"``.
 
     Returns
     -------
@@ -178,20 +236,42 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
        prolonged to it the same way.
     2. Reference: the interior (columns strictly between the sides, ``margin`` px in) of the
        ``ref_rows`` rows above v_b; mu_c, mu_I = mean colour distance and intensity there.
-    3. Row v = v_b + 1, v_b + 2, ... passes if its interior means differ from mu_c and mu_I by
-       less than mu_th (grey levels) and at least ``color_fraction`` of its pixels lie below
-       ``color_threshold`` in the colour distance map (2.7.5.2's colour check, one row).
+    3. Rule ``"mean"`` (sessions 3-8): row v = v_b + 1, v_b + 2, ... passes if its interior means
+       differ from mu_c and mu_I by less than mu_th (grey levels), at least ``color_fraction`` of
+       its pixels lie below ``color_threshold`` in the colour distance map (2.7.5.2's colour check,
+       one row) and the interior differs from a ``band_width`` band outside one side by at least
+       ``min_contrast``.
+       Rule ``"surround"`` (session 9): with m(v) the interior's mean RGB in row v and s_l(v),
+       s_r(v) the mean RGB of strips of s = max(surround_min_px, surround_width x width) columns
+       beside the sides (``surround_offset`` px out) in the same row,
+       D(v) = min(||m - s_l||, ||m - s_r||)  (an empty strip, beyond the image border, is left out),
+       and row v passes if D(v) >= surround_th. Bark differs from the litter seen beside it at the
+       same row; below the foot the "interior" is litter lying beside litter. The test needs
+       no reference rows, so it neither stops where the bark's own appearance changes (a gap of
+       the mean test) nor runs on into litter of the trunk's colour (which passes the mean test).
+       A row also fails if its interior means differ from mu_c or mu_I by ``surround_mu`` or more
+       (grey levels; a guard against gross changes). Rule ``"both"``: a row must pass both rules.
     4. The extension stops at the first ``stop_run`` consecutive failing rows, at the image's
        bottom, or after min(max_rows x width, max_rows_px) rows; the new bottom row is the last
        passing row (no change if none passes).
     """
     p = params or BaseParams()
+    if not isinstance(p, BaseParams):
+        raise TypeError(f"params: expected a BaseParams, got {type(p).__name__}")
     if not p.extend or not pairs:
         return list(pairs)
     cdm = np.asarray(cdm)
     intensity = np.asarray(intensity)
     if cdm.ndim != 2 or intensity.shape != cdm.shape:
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
+    surround = p.rule != "mean"
+    rgb = None
+    if surround:
+        if image is None:
+            raise ValueError(f"image: BaseParams.rule {p.rule!r} needs the RGB image (or use rule='mean')")
+        rgb = np.asarray(image)
+        if rgb.shape != cdm.shape + (3,):
+            raise ValueError(f"image: expected an (H, W, 3) RGB image of the maps' size {cdm.shape}, got {rgb.shape}")
     H, W = cdm.shape
     K = len(pairs)
     ends = end_directions([t.left for t in pairs] + [t.right for t in pairs], "bottom", n=p.end_fit)  # step 1
@@ -233,11 +313,19 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         lb = np.minimum(np.maximum(fl - o, 0), W - 1)
         ra = np.minimum(np.maximum(cr + o, 0), W - 1)
         rb = np.minimum(np.maximum(cr + o + w - 1, 0), W - 1)
-        lo = np.concatenate((a_all, la, ra))
-        hi = np.concatenate((b_all, lb, rb))
+        ranges_lo, ranges_hi = [a_all, la, ra], [b_all, lb, rb]
+        if surround:  # strips of s px beside each side, empty beyond the image border
+            s_px = max(p.surround_min_px, int(round(p.surround_width * max(t.width, 1.0))))
+            so = p.surround_offset
+            sla, slb = np.maximum(fl - so - s_px + 1, 0), np.minimum(fl - so, W - 1)
+            sra, srb = np.maximum(cr + so, 0), np.minimum(cr + so + s_px - 1, W - 1)
+            ranges_lo += [sla, sra]
+            ranges_hi += [slb, srb]
+        lo = np.concatenate(ranges_lo)
+        hi = np.concatenate(ranges_hi)
         ok = hi >= lo  # non-empty column ranges: the block spans all of them
         c0, c1 = (int(lo[ok].min()), int(hi[ok].max())) if ok.any() else (0, 0)
-        blk = _Block(cdm, intensity, p.color_threshold, r0, int(all_rows[-1]), c0, c1)
+        blk = _Block(cdm, intensity, p.color_threshold, r0, int(all_rows[-1]), c0, c1, rgb)
         m_all = blk.means(np.arange(all_rows.size), a_all, b_all)  # interior means of every row
         mc, mi = m_all[0, :n_ref], m_all[1, :n_ref]
         w_ref = np.maximum(b_all[:n_ref] - a_all[:n_ref] + 1, 0)
@@ -247,14 +335,24 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         mu_c = float(np.nansum(mc * w_ref) / w_ref.sum())  # step 2: pixel-weighted mean over the reference rows
         mu_i = float(np.nansum(mi * w_ref) / w_ref.sum())
         rc, ri, tree = m_all[0, n_ref:], m_all[1, n_ref:], m_all[2, n_ref:]  # tree: fraction below the threshold
-        good = (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
-        good &= np.isfinite(rc)
-        if p.min_contrast > 0:
-            r_ext = np.arange(n_ref, all_rows.size)
-            out_l, out_r = blk.means(r_ext, la, lb), blk.means(r_ext, ra, rb)
-            diffs = np.abs(np.stack((rc - out_l[0], rc - out_r[0], ri - out_l[1], ri - out_r[1])))
-            contrast = np.fmax.reduce(diffs, axis=0, initial=0.0)  # NaN (empty band) ignored
-            good &= contrast >= p.min_contrast
+        r_ext = np.arange(n_ref, all_rows.size)
+        good = np.isfinite(rc)
+        if p.rule != "surround":  # the mean rule of sessions 3-8
+            good &= (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
+            if p.min_contrast > 0:
+                out_l, out_r = blk.means(r_ext, la, lb), blk.means(r_ext, ra, rb)
+                diffs = np.abs(np.stack((rc - out_l[0], rc - out_r[0], ri - out_l[1], ri - out_r[1])))
+                contrast = np.fmax.reduce(diffs, axis=0, initial=0.0)  # NaN (empty band) ignored
+                good &= contrast >= p.min_contrast
+        if surround:  # D(v) = min(||m - s_l||, ||m - s_r||) >= surround_th (RGB)
+            m_rgb = m_all[3:, n_ref:]
+            s_l, s_r = blk.means(r_ext, sla, slb)[3:], blk.means(r_ext, sra, srb)[3:]
+            d_l = np.sqrt(((m_rgb - s_l) ** 2).sum(axis=0))  # NaN where the strip is empty
+            d_r = np.sqrt(((m_rgb - s_r) ** 2).sum(axis=0))
+            dist = np.fmin(d_l, d_r)  # an empty strip is left out; both empty: NaN, fails
+            good &= dist >= p.surround_th
+            if p.rule == "surround" and p.surround_mu > 0:
+                good &= (np.abs(rc - mu_c) * 255.0 < p.surround_mu) & (np.abs(ri - mu_i) * 255.0 < p.surround_mu)
         # first run of stop_run failing rows ends the extension
         bad = ~good
         run = np.convolve(bad.astype(np.int64), np.ones(p.stop_run, np.int64), "valid")

@@ -366,7 +366,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     choice = replace(p.choice, side_roles=False, min_overlap=0.0) if method == "asmar" else p.choice
     chosen = choose_trunks(steps.symmetric, choice)  # 2.7.5.4
     if method != "asmar" and p.base.extend:
-        chosen = extend_bases(chosen, cdm, stages.intensity, p.base)  # not in the thesis (landmarks._base)
+        chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3

@@ -563,13 +563,13 @@ def test_base_refinement_follows_the_trunk_down_to_its_foot_and_stops_at_an_occl
     L, R = vline(39.5, 10, 125), vline(70.5, 10, 125)
     t = SymmetricPair(L, R, 0, 1, 1.0, 31.0, (55.0, 125.0), (55.0, 10.0))
     cdm, inten = _bar_maps()
-    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean"))
     assert abs(e.base[1] - 150) <= 1 and abs(e.base[0] - 55) <= 1, f"base {e.base}, expected (55, 150) within 1 px"
     assert e.left[-1, 1] == e.base[1] and e.right[-1, 1] == e.base[1], (
         f"sides end at {e.left[-1, 1]}, {e.right[-1, 1]}, expected the base row {e.base[1]}")
     # a bush covering rows 130-160: the base stops at its top (no trunk colour below)
     cdm, inten = _bar_maps(occluder=(130, 161))
-    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean"))
     assert abs(e.base[1] - 129) <= 1, f"base row {e.base[1]}, expected 129 (top of the occluder) within 1 px"
     # extend=False is the thesis's base: unchanged
     (e,) = extend_bases([t], cdm, inten, BaseParams(extend=False))
@@ -612,9 +612,9 @@ def test_base_refinement_stops_where_the_trunk_no_longer_stands_out_from_its_sur
     inten[151:, :] = 0.3
     cdm[141:151, :] = 0.1  # the foot's last 10 rows have no contrast either
     inten[141:151, :] = 0.3
-    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean"))
     assert abs(e.base[1] - 140) <= 1, f"base row {e.base[1]}, expected 140 (last row that stands out) within 1 px"
-    (e,) = extend_bases([t], cdm, inten, BaseParams(min_contrast=0.0))
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean", min_contrast=0.0))
     assert e.base[1] > 160, f"without the contrast test the base should run into the litter, got row {e.base[1]}"
 
 
@@ -627,9 +627,9 @@ def test_base_retraction_moves_a_base_that_ran_past_the_foot_back_up_only_when_a
     cdm, inten = _bar_maps(foot=150)
     cdm[151:, :] = 0.6
     inten[151:, :] = 0.2
-    (e,) = extend_bases([t], cdm, inten, BaseParams())
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean"))
     assert e.base[1] == 158.0, f"retract = 0 (default) must keep the base at row 158, got {e.base[1]}"
-    (e,) = extend_bases([t], cdm, inten, BaseParams(retract=0.5))
+    (e,) = extend_bases([t], cdm, inten, BaseParams(rule="mean", retract=0.5))
     assert abs(e.base[1] - 150) <= 1, f"base row {e.base[1]}, expected 150 (the foot) within 1 px"
     assert e.left[-1, 1] <= 151 and e.right[-1, 1] <= 151, f"sides end at {e.left[-1, 1]}, {e.right[-1, 1]}"
 
