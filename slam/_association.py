@@ -994,7 +994,7 @@ class Associator:
                 self._last_seen[lid] = step
         return unmatched
 
-    def gnn(self, pose, P_pose, landmarks, observations, probability=None):
+    def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects (lazy re-association).
 
         Parameters
@@ -1006,15 +1006,27 @@ class Associator:
         observations : list of Observation
         probability : float, optional
             The gate's chi-square probability (default ``gate_probability``).
+        online_gate : bool
+            Gate as :meth:`associate` does in auto mode (session 9): the association noise
+            (``gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` in R, the landmark block scaled by
+            :meth:`_cov_scale` with ``gate_scale_landmark_cov``), the pose covariance congruent with
+            diag(k I_3, I_2), k = ``gate_pose_sigma_scale`` (P_xx -> k^2 P_xx, P_xl -> k P_xl), and with
+            ``reject_ambiguous`` an observation inside the gates of two or more landmarks gets None. False
+            (session 7): the observations' own sigmas, the given covariance, no ambiguity rejection.
 
         Returns
         -------
         list
-            The landmark id given to each observation, None where it is inside no gate or lost the
-            assignment. The gate and cost of :meth:`_match_map` (:meth:`_gate_pair`: d2 = y^T S^-1 y
-            <= chi2_p(dim y), cost d2 + ln det S) without joint compatibility or ambiguity rejection,
-            with the observations' own sigmas (``gate_sigma_*`` and ``gate_pose_sigma_scale`` are not
-            applied here).
+            The landmark id given to each observation, None where it is inside no gate, lost the
+            assignment or (``online_gate`` with ``reject_ambiguous``) was ambiguous. The gate and cost of
+            :meth:`_match_map` (:meth:`_gate_pair`: d2 = y^T S^-1 y <= chi2_p(dim y), cost d2 + ln det S)
+            without joint compatibility.
+
+        Notes
+        -----
+        On Victoria Park (stated bearing sigma 0.2 rad, association noise 0.05 rad) the stated sigmas make
+        the gate four times wider than the online one; the end-of-run re-association with them merged 28
+        trees (6 online), README "Association pass (session 9)".
         """
         p = self.params
         out = [None] * len(observations)
@@ -1022,15 +1034,32 @@ class Associator:
         if not ids or not observations:
             return out
         pose = np.asarray(pose, dtype=float)
+        gate_obs = list(observations)
+        if online_gate:
+            gate_obs = [self._gate_obs(o) for o in observations]        # association noise (gate_sigma_*)
+            k = float(p.gate_pose_sigma_scale)
+            if k != 1.0:                                # P_xx -> k^2 P_xx, P_xl -> k P_xl
+                P_pose = k * k * np.asarray(P_pose, dtype=float)
+                landmarks = {lid: (xy, P_ll, None if P_xl is None else k * np.asarray(P_xl))
+                             for lid, (xy, P_ll, P_xl) in landmarks.items()}
         cost = np.full((len(observations), len(ids)), _BIG)
-        for j, lid in enumerate(ids):
-            xy, P_ll, P_xl = landmarks[lid]
-            if not self._gateable(pose, xy, P_ll):
-                continue
-            for i, o in enumerate(observations):
-                _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o, probability)
-                if cost_ij is not None:
-                    cost[i, j] = cost_ij
+        try:
+            for j, lid in enumerate(ids):
+                xy, P_ll, P_xl = landmarks[lid]
+                if not self._gateable(pose, xy, P_ll):
+                    continue
+                for i, o in enumerate(gate_obs):
+                    _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o, probability)
+                    if cost_ij is not None:
+                        cost[i, j] = cost_ij
+        finally:
+            if online_gate:                             # no side effect: forget the gate observations
+                for g, o in zip(gate_obs, observations):
+                    if g is not o:
+                        self._original.pop(id(g), None)
+        if online_gate and p.reject_ambiguous:
+            # inside two gates: which landmark it is cannot be told, so neither gets it (as _match_map)
+            cost[np.sum(cost < _BIG, axis=1) >= 2, :] = _BIG
         for i, j in zip(*linear_sum_assignment(cost)):
             if cost[i, j] < _BIG:
                 out[int(i)] = ids[j]

@@ -271,6 +271,15 @@ class SlamParams:
         steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
         own track (missed true sightings, false alarms) without closing new loops at the end, where one
         bearing cannot tell a shifted map from a shifted pose.
+    reassociate_online_gate : bool
+        gtsam: the end-of-run stages associate as the online stage does (session 9): the global
+        re-association gates with :meth:`slam.Associator.gnn` ``(online_gate=True)``, i.e. with the association
+        noise (``AssociationParams.gate_sigma_*``), ``gate_pose_sigma_scale`` and ``reject_ambiguous``, and the
+        batch landmark creation groups the rays with the association's bearing and range sigmas; the factors
+        keep the observations' own sigmas. False: the observations' sigmas and no ambiguity rejection
+        (sessions 7-8). The same where the association sets none of these (the 2-D Monte Carlo); on Victoria
+        Park (stated 0.2 rad, association 0.05 rad) the rounds with False merged 28 trees (6 online),
+        README "Association pass (session 9)".
     batch_landmark_rounds : int
         gtsam, auto association, at ``finalize`` (after the global re-association): rounds of batch landmark
         creation (:meth:`slam._graph.GraphSlam._batch_create`): the detections left unpaired are grouped into
@@ -344,6 +353,7 @@ class SlamParams:
     reassociate_gate_probability: float = 0.99
     reassociate_accept_better: bool = True
     reassociate_window_steps: int | None = None
+    reassociate_online_gate: bool = True
     batch_landmark_rounds: int = 0
     batch_landmarks: BatchLandmarkParams = field(default_factory=BatchLandmarkParams)
     batch_merge_min_pairs: int = 0

@@ -43,6 +43,17 @@ def _unbiased(o, b):
     return replace(o, range=o.range - b)
 
 
+def _association_noise(o, ap):
+    """The sighting ``o`` with the association's sigmas (``AssociationParams.gate_sigma_bearing_rad`` /
+    ``gate_sigma_range_m`` where set), for the end-of-run grouping of rays (``reassociate_online_gate``);
+    its factors keep ``o``'s own."""
+    sb = o.sigma_bearing if ap.gate_sigma_bearing_rad is None else float(ap.gate_sigma_bearing_rad)
+    sr = o.sigma_range
+    if o.has_range and ap.gate_sigma_range_m is not None:
+        sr = float(ap.gate_sigma_range_m)
+    return replace(o, sigma_bearing=sb, sigma_range=sr)
+
+
 def _body_to_world(theta):
     """R = blockdiag(R(theta), 1): rotates a Pose2 covariance block from gtsam's body-frame tangent
     (x, y, theta) to world axes, P_world = R P_body R^T."""
@@ -553,7 +564,10 @@ class GraphSlam:
            (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
            y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
            p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
-           d2 + ln det S (:meth:`slam.Associator.gnn`).
+           d2 + ln det S (:meth:`slam.Associator.gnn`). With ``reassociate_online_gate`` (default) the gate
+           is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), the
+           pose block scaled by ``gate_pose_sigma_scale``, and with ``reject_ambiguous`` a detection inside
+           the gates of two or more candidate landmarks gets none.
         2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
            pairings; the prior, odometry, landmark-prior and merge factors stay.
         3. Landmarks :func:`slam._backend.landmarks_to_prune` rejects on the new pairings at x* (too few
@@ -616,7 +630,8 @@ class GraphSlam:
                 P_pose = Rw @ blk(X(k), X(k)) @ Rw.T
                 table = {lid: (lms[lid], blk(L(lid), L(lid)), Rw @ blk(X(k), L(lid))) for lid in near}
                 got = self.assoc.gnn(pose, P_pose, table, [obs[i] for i in free],
-                                     self.params.reassociate_gate_probability)
+                                     self.params.reassociate_gate_probability,
+                                     online_gate=self.params.reassociate_online_gate)
                 for i, lid in zip(free, got):
                     if lid is not None:
                         new_assign[serials[i]] = lid
@@ -678,7 +693,8 @@ class GraphSlam:
         Notes
         -----
         1. The raw detections of every frame whose serial has no landmark (neither the online association
-           nor the global re-association paired them) are grouped at the batch optimum x* into tracks of
+           nor the global re-association paired them; with ``reassociate_online_gate`` in the association
+           noise ``AssociationParams.gate_sigma_*``) are grouped at the batch optimum x* into tracks of
            one point each (:func:`slam._batch_landmarks.batch_tracks`: ray voting, one sighting per
            frame, views, parallax, sigma and chi-square tests, ``SlamParams.batch_landmarks`` with the
            association's range limits).
@@ -703,7 +719,11 @@ class GraphSlam:
                     sers.append(s)
         bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
                      min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
-        tracks = batch_tracks(poses, steps, obs, bp)
+        ray_obs = obs
+        if self.params.reassociate_online_gate and (ap.gate_sigma_bearing_rad is not None
+                                                    or ap.gate_sigma_range_m is not None):
+            ray_obs = [_association_noise(o, ap) for o in obs]   # grouping in the association noise
+        tracks = batch_tracks(poses, steps, ray_obs, bp)
         if not tracks:
             return False
         n_raw = sum(len(o_k) for o_k, _ in self._raw.values())

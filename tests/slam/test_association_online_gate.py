@@ -1,0 +1,87 @@
+"""Associator.gnn(online_gate=True): the end-of-run re-association gates as the online stage does
+(association noise, pose-sigma scale, ambiguity rejection; session 9)."""
+
+import math
+
+import numpy as np
+
+from slam import AssociationParams, Observation
+from slam._association import Associator, predict_observation
+
+STATED = 0.2                  # rad, a loose stated bearing sigma (Victoria Park's file)
+GATE = 0.05                   # rad, the association noise
+
+
+def _mapped(xy, P=np.eye(2) * 1e-4):
+    return (np.asarray(xy, dtype=float), P, np.zeros((3, 2)))
+
+
+def _at(pose, xy, offset_rad=0.0, sigma=STATED):
+    return Observation(float(predict_observation(pose, np.asarray(xy, dtype=float))[0][0]) + offset_rad, sigma)
+
+
+def _tree(bearing_rad, r=10.0):
+    return [r * math.cos(bearing_rad), r * math.sin(bearing_rad)]
+
+
+def test_association_noise_keeps_a_false_alarm_out_of_a_neighbours_gate():
+    """Trees A (0 rad) and B (0.3 rad) at 10 m; a bearing on B and a false alarm 0.15 rad from A. With the
+    stated 0.2 rad the false alarm is inside A's gate (d2 = 0.56) and takes A; with the association noise of
+    0.05 rad (d2 = 9 > chi2_0.99(1) = 6.63) it takes nothing, and B keeps its own bearing."""
+    pose = np.zeros(3)
+    lms = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.3))}
+    obs = [_at(pose, lms[2][0]), _at(pose, lms[1][0], 0.15)]
+    a = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
+    P = np.eye(3) * 1e-10
+    loose = a.gnn(pose, P, lms, obs)
+    tight = a.gnn(pose, P, lms, obs, online_gate=True)
+    assert loose == [2, 1], f"stated sigmas: got {loose}, expected [2, 1]"
+    assert tight == [2, None], f"association noise: got {tight}, expected [2, None]"
+    assert not a._original, f"gnn left {len(a._original)} gate observations behind"
+
+
+def test_reject_ambiguous_sets_a_bearing_between_two_gates_aside():
+    """Trees 0.1 rad apart, a bearing half way (0.05 rad from each, d2 = 1 in the association noise): with
+    reject_ambiguous it gets None, without it one of the two; a bearing on A alone keeps A."""
+    pose = np.zeros(3)
+    lms = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.1))}
+    obs = [_at(pose, lms[1][0], 0.05)]
+    P = np.eye(3) * 1e-10
+    rej = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, reject_ambiguous=True))
+    keep = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
+    assert rej.gnn(pose, P, lms, obs, online_gate=True) == [None]
+    got = keep.gnn(pose, P, lms, obs, online_gate=True)
+    assert got[0] in (1, 2), f"without reject_ambiguous: got {got}, expected one of the two trees"
+    got = rej.gnn(pose, P, lms, obs)
+    assert got[0] in (1, 2), f"online_gate=False must not reject (session 7 behaviour): got {got}"
+    far = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, reject_ambiguous=True))
+    lms_far = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.5))}
+    assert far.gnn(pose, P, lms_far, [_at(pose, lms_far[1][0], 0.01)], online_gate=True) == [1]
+
+
+def test_pose_sigma_scale_widens_the_gate():
+    """A bearing 0.14 rad off a tree, pose heading sigma 0.02 rad, association noise 0.05 rad: S = 0.0025 +
+    0.0004, d2 = 0.0196 / 0.0029 = 6.8 > 6.63, out; with gate_pose_sigma_scale 2 (heading 0.04 rad) S =
+    0.0041, d2 = 4.8, in."""
+    pose = np.zeros(3)
+    lms = {1: _mapped(_tree(0.0))}
+    P = np.diag([1e-10, 1e-10, 0.02 ** 2])
+    obs = [_at(pose, lms[1][0], 0.14)]
+    one = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
+    two = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, gate_pose_sigma_scale=2.0))
+    assert one.gnn(pose, P, lms, obs, online_gate=True) == [None]
+    assert two.gnn(pose, P, lms, obs, online_gate=True) == [1]
+
+
+def test_online_gate_is_the_same_without_association_settings():
+    """With none of gate_sigma_*, gate_pose_sigma_scale, reject_ambiguous set (the 2-D Monte Carlo) the online
+    gate gives the same pairings as the observations' own sigmas."""
+    rng = np.random.default_rng(3)
+    a = Associator(AssociationParams(mode="auto"))
+    for _ in range(20):
+        pose = rng.normal(size=3)
+        lms = {j: _mapped(pose[:2] + rng.uniform(-15, 15, 2), np.eye(2) * rng.uniform(0.01, 0.5))
+               for j in range(6)}
+        obs = [Observation(float(b), math.radians(2.0)) for b in rng.uniform(-0.6, 0.6, 5)]
+        P = np.diag(rng.uniform(0.001, 0.05, 3))
+        assert a.gnn(pose, P, lms, obs) == a.gnn(pose, P, lms, obs, online_gate=True)
