@@ -99,11 +99,15 @@ class BaseParams:
         beside the trunk on *both* sides at the same row, by at least ``surround_th``: bark does
         not look like its surroundings, while below the foot the interior is litter that looks like
         the litter beside it (see the Notes of :func:`extend_bases`). ``"both"``: both tests.
-        Forest tuning runs 1, 4-7, 10-12 (every 6th of 120 frames, edgeflow, C 1230): see the README
+        Forest tuning runs 1, 4-7 / 10-12 (every 6th of 120 frames, edgeflow), clean of the correct
+        detections: session-8 rule (``"mean"``, caps 3 widths / 60 px) 620 / 765, 361 / 465;
+        ``"surround"`` with the defaults 643 / 766, 383 / 465 (park 1, 4: 112 / 134 both; lowcontrast
+        1, 4: 193 -> 195 / 202); ``"both"`` (caps 3 / 60) 624 / 765, 372 / 465. More in the README,
         "Base refinement pass (session 9)".
     surround_th : float
         Smallest RGB distance (RGB in [0, 1]) between the row's interior mean colour and the mean
-        colour of the more similar of the two side strips (rule ``"surround"``).
+        colour of the more similar of the two side strips (rule ``"surround"``). Forest tuning runs
+        (as above), clean: 0.05: 635 / 387, 0.06: 643 / 383, 0.07: 632 / 382.
     surround_width : float
         Width of each side strip as a fraction of the trunk's width (at least
         ``surround_min_px``).
