@@ -15,7 +15,7 @@ from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
 from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
-from landmarks._trunks import ChoiceParams, choose_trunks
+from landmarks._trunks import ChoiceParams, choose_trunks, split_trunks
 
 __all__ = ["Trunk", "DetectorParams", "METHODS", "detect_trunks", "run_detector", "DetectionSteps",
            "to_working_resolution"]
@@ -359,12 +359,14 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
             tree = color_model if color_model is not None else ColorModel.default()
             bg = background_wins(rgb, tree, p.background_model, p.background_margin)
             cdm_check = np.where(bg, np.float32(1.0), cdm)  # background-coloured: fails the colour check
-        steps.symmetric = group_symmetry(steps.proximity, cdm_check, mi, mc, p.symmetry)  # 2.7.5
+        steps.symmetric = group_symmetry(steps.proximity, cdm_check, mi, mc, p.symmetry, rgb, color_model)  # 2.7.5
     t["symmetry_ms"] = (time.perf_counter() - t1) * 1e3
     t1 = time.perf_counter()
     # asmar: the thesis's rules (heuristic 3 on any shared contour, heuristic 2 on any shared row)
     choice = replace(p.choice, side_roles=False, min_overlap=0.0) if method == "asmar" else p.choice
     chosen = choose_trunks(steps.symmetric, choice)  # 2.7.5.4
+    if method != "asmar" and method in p.choice.split.methods and p.choice.split.enabled:  # not in the thesis
+        chosen = split_trunks(chosen, edges, cdm, p.choice.split, mi, mc, p.symmetry)  # landmarks._trunks
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
@@ -404,8 +406,10 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
     3. Continuity grouping with regional verification (2.7.2).
     4. Gabor-based pruning (2.7.3).
     5. Proximity grouping (2.7.4).
-    6. Symmetry grouping with the colour check and edge masks (2.7.5.1-2.7.5.3).
-    7. Trunk choice (2.7.5.4).
+    6. Symmetry grouping with the colour check and edge masks (2.7.5.1-2.7.5.3); the colour check
+       also accepts the colours of ``params.symmetry.extra_models`` (not in the thesis).
+    7. Trunk choice (2.7.5.4); not in the thesis (``params.choice.split``, edgeflow): a trunk with a
+       long interior edge line, spanning two touching trunks, is split (``landmarks._trunks.split_trunks``).
     8. Optional, not in the thesis (``params.base.extend``): bases moved down while the region below
        still looks like the trunk (``landmarks._base.extend_bases``).
 

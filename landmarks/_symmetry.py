@@ -134,6 +134,34 @@ class SymmetryParams:
         misses). Details in the README ("Detector pass (session 7)").
     border_margin : float
         A contour whose mean u lies closer than this to a border gets no border partner (pixels).
+    extra_models : tuple
+        NOT IN THE THESIS (default ``("lowcontrast",)``, session 9; ``()`` is the thesis's check). Tree
+        colour models whose colours the colour check of 2.7.5.2 also accepts: names of packaged scene
+        models (``landmarks/data/scene_color_<name>.json``) or ``ColorModel`` instances; the
+        detector's own colour model is skipped. For a pair whose region fails the check with the
+        colour distance map and whose edge masks accept it (tables 2.5-2.7), a region pixel at or
+        above ``color_threshold`` in the map also counts as tree-coloured when its Mahalanobis
+        distance (Eq. 2.7-2.8) to the nearest component of these models is below ``extra_sigma``,
+        computed on those regions' pixels only (without the map's morphology and diffusion). The
+        colour distance map itself, and with it the edges, continuity, the masks and the base
+        refinement, is unchanged. The thesis fits its model (2.2.1) to the bark of the environment;
+        the shipped model was fitted on grey-brown bark, and the forest scene also draws the pine bark
+        of the lowcontrast scene (reddish brown, mean about 75 / 40 / 30 in RGB on the forest's
+        tuning runs), whose region median in the map is 0.40-0.46 (the fog beside it 0.43): 18 of the
+        forest tuning runs' misses failed the colour check (seeds 1, 4, 7; region fractions 0.03-0.70).
+        Session 7 dropped a forest model made of the shipped and lowcontrast components (recall 0.906
+        -> 0.919, clean 81.0 -> 79.1 %): it changed the whole map, so more litter was tree-coloured
+        for the base refinement and the continuity tests; here only the colour check sees the extra
+        colours. Forest tuning seeds 1, 4-7 (N 844, every 6th of 120 frames, edgeflow, with
+        ``ChoiceParams.split``, the session-8 base refinement ``BaseParams(rule="mean")``): correct /
+        false alarms / clean 781 / 23 / 629 -> 793 / 22 / 639 (extra_sigma 2.0: 791, 3.0: 795; the
+        full extra map with morphology and diffusion: 795); seeds 10-12, park
+        and lowcontrast seeds 1, 4 unchanged. With session 9's ``BaseParams()`` and no split: 766 / 15
+        / 643 -> 778 / 14 / 655.
+    extra_sigma : float
+        Mahalanobis distance below which a pixel matches an ``extra_models`` component (standard
+        deviations; 2.4 = the threshold 0.4 of the map, whose fixed normalisation divides by
+        ``CDMParams.clip`` = 6).
     base_from_extended : bool
         Base and top are the midpoints of the end points of the *extended* contours of
         2.7.5.2 (the contours of the potential trunk region, the shorter one prolonged along its
@@ -189,12 +217,20 @@ class SymmetryParams:
     interior_margin: float = 2.0  # pixels
     border_sides: bool = True
     border_margin: float = 2.0  # pixels
+    extra_models: tuple = ("lowcontrast",)
+    extra_sigma: float = 2.4  # standard deviations
 
     def __post_init__(self) -> None:
         for name in ("max_opening", "min_axis_segment", "min_distance", "min_longer", "min_aspect", "border_margin"):
             val = getattr(self, name)
             if not np.isfinite(val) or val < 0:
                 raise ValueError(f"SymmetryParams.{name}: expected a non-negative number, got {val!r}")
+        if not isinstance(self.extra_models, tuple):
+            raise TypeError(f"SymmetryParams.extra_models: expected a tuple of scene names or ColorModels, got "
+                            f"{type(self.extra_models).__name__}")
+        if not (np.isfinite(self.extra_sigma) and self.extra_sigma >= 0):
+            raise ValueError(f"SymmetryParams.extra_sigma: expected a non-negative number of standard deviations, "
+                             f"got {self.extra_sigma!r}")
         for name in ("min_length_ratio", "min_projection", "color_threshold", "color_fraction", "selection"):
             val = getattr(self, name)
             if not (0.0 <= val <= 1.0):
@@ -749,6 +785,75 @@ def _color_fractions(ii, jj, r0, r1, table: "_ExtendedTable", cdm: np.ndarray, t
     return out
 
 
+def _extra_models(spec: tuple, color_model=None) -> list:
+    """The ColorModels of ``SymmetryParams.extra_models`` (packaged scene names or ColorModel
+    instances), without the detector's own model."""
+    from landmarks._color import ColorModel, _scene_model
+
+    out = []
+    for m in spec:
+        if isinstance(m, str):
+            mm = _scene_model(m)
+            if mm is None:
+                raise ValueError(f"SymmetryParams.extra_models: no packaged colour model "
+                                 f"'scene_color_{m}.json' in landmarks/data")
+            m = mm
+        if not isinstance(m, ColorModel):
+            raise TypeError(f"SymmetryParams.extra_models: expected scene names or ColorModels, got "
+                            f"{type(m).__name__}")
+        if m is not color_model:
+            out.append(m)
+    return out
+
+
+def _extra_fractions(ii, jj, r0, r1, table: "_ExtendedTable", cdm: np.ndarray, rgb: np.ndarray, models: list,
+                     p: "SymmetryParams", frac: np.ndarray) -> np.ndarray:
+    """The colour check's fraction of pairs (ii, jj) (regions as :func:`_color_fractions`; ``frac``
+    their fractions with ``cdm`` alone) when a pixel at or above ``p.color_threshold`` in ``cdm`` also
+    counts as tree-coloured if its Mahalanobis distance (Eq. 2.7-2.8) to the nearest component of
+    ``models`` is below ``p.extra_sigma``: frac + (such pixels) / (region pixels), computed on the
+    bounding box of these regions only (no morphology or diffusion)."""
+    import cv2
+
+    from landmarks._color import mahalanobis_min
+
+    H, W = cdm.shape
+    lo = np.maximum(np.asarray(r0, np.int64), 0)
+    hi = np.minimum(np.asarray(r1, np.int64), H - 1)
+    nr = np.maximum(hi - lo + 1, 0)
+    P = ii.size
+    g = np.repeat(np.arange(P), nr)
+    rows = np.arange(int(nr.sum())) - np.repeat(np.cumsum(nr) - nr, nr) + np.repeat(lo, nr)
+    a = np.clip(np.ceil(table.u[ii[g], rows - table.v_lo]), 0, W).astype(np.int64)  # columns a .. b - 1
+    b = np.clip(np.floor(table.u[jj[g], rows - table.v_lo]) + 1, 0, W).astype(np.int64)
+    ok = b > a
+    if not ok.any():
+        return frac
+    g, rr, a, b = g[ok], rows[ok], a[ok], b[ok]
+    v_lo, v_hi, c_lo, c_hi = int(rr.min()), int(rr.max()) + 1, int(a.min()), int(b.max())
+    Wb = c_hi - c_lo
+    n = (v_hi - v_lo) * (Wb + 1)
+    k0 = (rr - v_lo) * (Wb + 1) - c_lo
+    # pixels of any region: a row-wise difference array over the bounding box
+    diff = np.bincount(k0 + a, minlength=n) - np.bincount(k0 + b, minlength=n)
+    need = np.cumsum(diff.reshape(v_hi - v_lo, Wb + 1)[:, :Wb], axis=1) > 0
+    vv, uu = np.nonzero(need & (cdm[v_lo:v_hi, c_lo:c_hi] >= p.color_threshold))  # not tree-coloured yet
+    if vv.size == 0:
+        return frac
+    c = rgb[vv + v_lo, uu + c_lo] * np.float32(255.0)
+    d = mahalanobis_min(c, models[0])
+    for m in models[1:]:
+        d = np.minimum(d, mahalanobis_min(c, m))  # Eq. 2.7: the nearest component of any extra model
+    hit = np.zeros((v_hi - v_lo, Wb), np.uint8)
+    hit[vv, uu] = d < p.extra_sigma
+    cs = cv2.integral(hit)  # (rows + 1, Wb + 1)
+    cs = cs[1:] - cs[:-1]  # per row, hits left of each column
+    extra = np.bincount(g, weights=cs[rr - v_lo, b - c_lo] - cs[rr - v_lo, a - c_lo], minlength=P)
+    npx = np.bincount(g, weights=b - a, minlength=P)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return frac + np.where(npx > 0, extra / np.where(npx > 0, npx, 1), 0.0)
+
+
 def border_contours(contours: list[np.ndarray], width: int, mask_cdm: np.ndarray | None,
                     margin: float = 2.0) -> tuple[list[np.ndarray], list[int], list[int]]:
     """Straight contours on the image border as the missing sides of border-cut trunks.
@@ -805,6 +910,8 @@ def group_symmetry(
     mask_intensity: np.ndarray | None = None,
     mask_cdm: np.ndarray | None = None,
     params: SymmetryParams | None = None,
+    rgb: np.ndarray | None = None,
+    color_model=None,
 ) -> list[SymmetricPair]:
     """Pair left and right trunk sides by symmetry (thesis section 2.7.5).
 
@@ -817,6 +924,10 @@ def group_symmetry(
     mask_intensity, mask_cdm : ndarray (H, W) int8, optional
         Edge classification masks (+1 where the map increases to the right).
     params : SymmetryParams, optional
+    rgb : ndarray (H, W, 3) float in [0, 1], optional
+        The image, for the colour check's ``extra_models`` (not used without it).
+    color_model : ColorModel, optional
+        The model ``cdm`` was computed with (skipped among ``extra_models``).
 
     Returns
     -------
@@ -834,6 +945,8 @@ def group_symmetry(
        than half of its rows are rejected.
     3. Regional verification (:func:`verify_pair`): at least 80 % of the region pixels below 0.4
        in the colour distance map, then tables 2.5-2.7. The Asmar baseline skips this.
+       Not in the thesis (``extra_models``): a region failing the check whose masks accept it is
+       counted again with the extra models' colours also tree-coloured (:func:`_extra_fractions`).
     4. Strength by Eq. 2.27; for every contour its best strength; a pair is selected when its
        strength is within 1/10 of the best of both its contours; contours without a selected
        pair are dropped. Equivalence sets of selected pairs (union-find); each set is
@@ -922,6 +1035,22 @@ def group_symmetry(
             pols[(b, id(mask_cdm))] = -1 if left_border else 1
             if mask_intensity is not mask_cdm:
                 pols[(b, id(mask_intensity))] = -pols.get((k, id(mask_intensity)), 0)
+    if frac is not None and rgb is not None and p.extra_models and p.use_masks:
+        extra = _extra_models(p.extra_models, color_model)
+        if extra:
+            retry = []
+            for t, q in enumerate(cand.tolist()):
+                if frac[t] >= p.color_fraction:
+                    continue
+                i, j = int(ii[q]), int(jj[q])
+                d_int = int(TABLE_2_6[pol(i, mask_intensity) + 1, pol(j, mask_intensity) + 1])
+                d_col = int(TABLE_2_5[pol(i, mask_cdm) + 1, pol(j, mask_cdm) + 1])
+                if int(TABLE_2_7[d_int, d_col]) == ACCEPT:
+                    retry.append(t)
+            if retry:
+                rt = np.asarray(retry)
+                frac[rt] = _extra_fractions(ii[cand[rt]], jj[cand[rt]], mb["r0"][cand[rt]], mb["r1"][cand[rt]],
+                                            table, cdm, rgb, extra, p, frac[rt])
     for t, q in enumerate(cand.tolist()):
         i, j = int(ii[q]), int(jj[q])
         if not verify_pair(contours[i], contours[j], cdm, mask_intensity, mask_cdm, p,

@@ -8,7 +8,88 @@ import numpy as np
 
 from landmarks._symmetry import SymmetricPair, _extended_u
 
-__all__ = ["ChoiceParams", "choose_trunks", "encloses"]
+__all__ = ["ChoiceParams", "choose_trunks", "encloses", "SplitParams", "split_trunks", "interior_line"]
+
+
+@dataclass(frozen=True)
+class SplitParams:
+    """Splitting a chosen trunk that spans two touching trunks (:func:`split_trunks`).
+
+    NOT IN THE THESIS (session 9; ``enabled=False`` is the thesis). Two touching trunks whose common
+    boundary the grouping did not keep as one long contour (broken into short pieces, pruned) are
+    paired by their outer sides in 2.7.5, and 2.7.5.4 keeps that pair: one detection about twice a
+    trunk's width whose axis lies on one of the two, so that the other is missed. These were the
+    largest consistent bucket of ``benchmarks/diagnose_detector.py`` on the forest tuning runs
+    (session 9, seeds 1, 4-7, 10-12, every 6th of 120 frames: 21 of 101 misses "assignment, detection
+    > 1.5 x wider"; the 21 detections were 1.9-3.0 times the missed trunk's width and covered it and
+    its neighbour).
+
+    Attributes
+    ----------
+    enabled : bool
+        Apply :func:`split_trunks` after the trunk choice (default True; False: no split, the thesis).
+    min_fraction : float
+        The best interior line (:func:`interior_line`) splits the trunk when edge pixels lie within
+        ``tol`` of it on at least this fraction of the region's rows. Default 0.3, tuned on forest
+        seeds 1, 4-7, 10-12 (N 1331, every 6th of 120 frames, edgeflow, the session-8 base refinement
+        ``BaseParams(rule="mean")``; all 1-px slope grid, ``max_shift`` unbounded) with ``verify``:
+        correct / false alarms 1230 / 30 (off), 1241 /
+        36 (0.5, no verify, no min_run), 1247 / 38 (0.4, colour check), 1258 / 48 (0.3, verify), 1253
+        / 44 (0.3, verify, min_run 0.1), 1253 / 53 (0.25, verify, min_run 0.1), 1262 / 82 (0.2,
+        verify); lowcontrast seeds 1, 4 (N 213) false alarms 1 / 6 / 2 / 3 / 34 for off, 0.3 without
+        min_run, 0.3, 0.25 (min_run 0.1), 0.2.
+    min_width : float
+        Each part at least this wide: the line at least this far from both sides on 90 % of the
+        rows (pixels). 3 / 4 / 5 px gave the same detections (0.5, colour check).
+    tol : float
+        Largest horizontal distance of an edge pixel from the line (pixels). 0.5 px: 1236 correct,
+        1.5 px: 1246 against 1241 for 1 px (0.5 / 0.4, colour check); 1 px kept.
+    verify : bool
+        Each part must pass the regional verification of 2.7.5.2 as a pair of its own (the colour
+        check and tables 2.5-2.7, :func:`landmarks._symmetry.verify_pair`, the line as a contour);
+        otherwise the trunk is kept whole. Removes a split where one part is background between a
+        trunk and its neighbour.
+    max_shift : int
+        Largest drift of the line relative to the sides from the top of the region to its bottom
+        (pixels; :func:`interior_line`). Forest seeds 1, 4-7, 10-12 with ``extra_models``, correct /
+        false alarms / clean: 2 px 1259 / 39 / 80.5 %, 4 px 1260 / 43 / 80.6 %, 6 px 1263 / 44 / 80.4 %,
+        8 px 1264 / 44 / 80.1 %, unbounded 1265 / 43 / 80.2 % (rule "mean"); 4 px costs a third of
+        the unbounded grid's time.
+    methods : tuple of str
+        Detector methods whose trunks are split (``run_detector``; never ``"asmar"``, the thesis's
+        comparison method). Default edgeflow only: on the tuning runs the Gabor edge map holds longer
+        texture runs inside trunks, and with ``"gabor"`` too its false alarms rose more than its recall
+        (gabor, forest seeds 1, 4-7, 10-12, N 1331: correct / false alarms 1211 / 30 -> 1233 / 84;
+        lowcontrast seeds 1, 4: 179 / 11 -> 181 / 44; min_fraction 0.5: 1221 / 56 and 181 / 27).
+    min_run : float
+        The longest run of consecutive rows with an edge pixel on the line must be at least this
+        fraction of the rows (dimensionless; 0: no test). Bark texture gives short runs
+        scattered over the rows (lowcontrast: longest runs 0.04-0.10), a boundary between two
+        trunks longer pieces; 0.1 removed 4 of lowcontrast's 5 added false alarms.
+    """
+
+    enabled: bool = True
+    min_fraction: float = 0.3  # dimensionless
+    min_width: float = 4.0  # pixels
+    tol: float = 1.0  # pixels
+    verify: bool = True
+    min_run: float = 0.1  # dimensionless
+    max_shift: int = 4  # pixels
+    methods: tuple = ("edgeflow",)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.methods, tuple) or not all(isinstance(m, str) for m in self.methods):
+            raise TypeError(f"SplitParams.methods: expected a tuple of method names, got {self.methods!r}")
+        if not isinstance(self.max_shift, (int, np.integer)) or isinstance(self.max_shift, bool) or self.max_shift < 0:
+            raise ValueError(f"SplitParams.max_shift: expected a non-negative integer (pixels), got {self.max_shift!r}")
+        for name in ("min_fraction", "min_run"):
+            v = getattr(self, name)
+            if not (0.0 <= v <= 1.0):
+                raise ValueError(f"SplitParams.{name}: expected a fraction in [0, 1], got {v!r}")
+        for name in ("min_width", "tol"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"SplitParams.{name}: expected a non-negative number of pixels, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -47,6 +128,9 @@ class ChoiceParams:
         the left side of the other; ``SymmetryParams.side_roles`` keeps both pairs, and the thesis's
         heuristic 3 is about near-duplicates of one trunk (edge errors, bark texture), not about
         neighbours. Measurements in ``SymmetryParams``.
+    split : SplitParams
+        Splitting a trunk that spans two touching trunks, after the heuristics (not in the thesis;
+        applied by ``run_detector`` with the edge map, :func:`split_trunks`).
     min_overlap : float
         Heuristic 2 (two trunks "share a region": merged, or the smaller rejected) applies only when
         the regions intersect horizontally on more than this fraction of their common rows (default
@@ -78,10 +162,14 @@ class ChoiceParams:
     apply_base_rule: bool = False
     side_roles: bool = True
     min_overlap: float = 0.5  # fraction of the common rows
+    split: SplitParams = SplitParams()
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.min_overlap <= 1.0):
             raise ValueError(f"ChoiceParams.min_overlap: expected a fraction in [0, 1], got {self.min_overlap!r}")
+        if not isinstance(self.split, SplitParams):
+            raise TypeError(f"ChoiceParams.split: expected a SplitParams, got {type(self.split).__name__}; "
+                            "SplitParams(enabled=False) is the thesis")
 
 
 def _length(t: SymmetricPair) -> float:
@@ -331,4 +419,165 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
             continue
         out.append(t)
     out.sort(key=lambda t: t.base[0])
+    return out
+
+
+def interior_line(t: SymmetricPair, edges: np.ndarray, params: SplitParams | None = None,
+                  counts: np.ndarray | None = None, bound: float | None = None):
+    """The interior line of a trunk's region that most rows of an edge map follow.
+
+    Parameters
+    ----------
+    t : SymmetricPair
+        A trunk (working resolution).
+    edges : ndarray (H, W)
+        Edge map (nonzero = edge pixel), the one the trunk's contours were linked from.
+    params : SplitParams, optional
+    counts : ndarray (H, W + 1) int, optional
+        Row-wise cumulative edge pixel counts of ``edges`` (computed when not given).
+    bound : float, optional
+        Return None at once when fewer than this fraction of the rows hold an edge pixel between
+        the two ``min_width`` margins (no line can then reach it).
+
+    Returns
+    -------
+    (rows, u, fraction, longest) or None
+        The integer rows of the region (clipped to the image), the line's u at each, the fraction
+        of the rows with an edge pixel within ``tol`` of it and the longest run of such consecutive
+        rows as a fraction of the rows; None when the region is narrower than 2 ``min_width`` + 1 or
+        has fewer than two rows.
+
+    Notes
+    -----
+    With ul(v), ur(v) the extended sides of the region (2.7.5.2) and w(v) = ur(v) - ul(v), the
+    candidate lines run at a relative position that changes linearly from top to bottom:
+
+        s(v) = t0 + (t1 - t0) (v - v0) / (v1 - v0),    u(v) = ul(v) + s(v) w(v),
+
+    with t0 on the grid k / mean(w), k = 1 .. floor(mean(w)) - 1 (one pixel apart) and t1 - t0 =
+    j / mean(w), |j| <= ``max_shift``: the line may drift by up to that many pixels across the
+    region relative to its sides from top to bottom. A row counts when an edge pixel lies in
+    [u(v) - tol, u(v) + tol] and the line is at least ``min_width`` from both sides there; lines
+    keeping that distance on fewer than 90 % of the rows are not considered. The best line has the
+    most counted rows (ties: the first on the grid).
+    """
+    p = params or SplitParams()
+    if edges.ndim != 2:
+        raise ValueError(f"edges: expected an (H, W) edge map, got shape {edges.shape}")
+    H, W = edges.shape
+    v0, v1 = _rows(t)
+    rows = np.arange(max(int(np.ceil(v0)), 0), min(int(np.floor(v1)), H - 1) + 1)
+    if rows.size < 2:
+        return None
+    rf = rows.astype(np.float64)
+    ul, ur = _extended_u(t.left, rf), _extended_u(t.right, rf)
+    w = ur - ul
+    wm = float(np.mean(w))
+    if wm < 2 * p.min_width + 1:
+        return None
+    cs = _edge_row_counts(edges) if counts is None else counts  # (H, W + 1) edge pixels left of each column
+    if bound is not None:
+        # no line can be followed on more rows than have an edge pixel between the two margins
+        a = np.clip(np.ceil(ul + p.min_width - p.tol), 0, W).astype(np.int64)
+        b = np.clip(np.floor(ur - p.min_width + p.tol) + 1, 0, W).astype(np.int64)
+        if np.count_nonzero(cs[rows, np.maximum(b, a)] - cs[rows, a] > 0) < bound * rows.size:
+            return None
+    grid = np.arange(1, int(np.floor(wm))) / wm  # relative positions one pixel apart
+    shift = np.arange(-p.max_shift, p.max_shift + 1) / wm  # t1 - t0
+    s = (rows - rows[0]) / max(rows[-1] - rows[0], 1)
+    rel = grid[:, None, None] + shift[None, :, None] * s[None, None, :]  # s(v), (G, S, R)
+    u = ul[None, None, :] + rel * w[None, None, :]  # u(v) = ul(v) + s(v) w(v)
+    ok_w = (u - ul >= p.min_width) & (ur - u >= p.min_width)
+    a = np.clip(np.ceil(u - p.tol).astype(np.int64), 0, W)
+    b = np.clip(np.floor(u + p.tol).astype(np.int64) + 1, 0, W)
+    hit = (cs[rows, b] - cs[rows, a] > 0) & ok_w  # an edge pixel within tol of u(v)
+    frac = np.where(ok_w.mean(axis=2) >= 0.9, hit.sum(axis=2) / rows.size, -1.0)
+    k = np.unravel_index(int(np.argmax(frac)), frac.shape)
+    if frac[k] < 0:
+        return None
+    h = np.r_[False, hit[k], False].astype(np.int8)
+    ed = np.flatnonzero(np.diff(h))  # starts and ends of the runs of counted rows
+    longest = float((ed[1::2] - ed[::2]).max()) / rows.size if ed.size else 0.0
+    return rows, u[k], float(frac[k]), longest
+
+
+def _edge_row_counts(edges: np.ndarray) -> np.ndarray:
+    """(H, W + 1) int32: edge pixels in each row left of each column (OpenCV's integral image of the
+    edge indicator differenced over rows, exact integers)."""
+    import cv2
+
+    s = cv2.integral((edges != 0).view(np.uint8) if edges.dtype == bool else (edges != 0).astype(np.uint8))
+    return s[1:] - s[:-1]
+
+
+def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray | None = None,
+                 params: SplitParams | None = None, mask_intensity: np.ndarray | None = None,
+                 mask_cdm: np.ndarray | None = None, symmetry=None) -> list[SymmetricPair]:
+    """Split each trunk whose region holds a long interior edge line into two trunks.
+
+    NOT IN THE THESIS (``SplitParams``; ``enabled=False`` is the thesis). Applied after the trunk
+    choice of 2.7.5.4 and before the base refinement.
+
+    Parameters
+    ----------
+    trunks : list of SymmetricPair
+        Chosen trunks (working resolution).
+    edges : ndarray (H, W)
+        The edge map the contours were linked from.
+    cdm : ndarray (H, W), optional
+        Colour distance map (needed with ``params.verify``).
+    params : SplitParams, optional
+    mask_intensity, mask_cdm : ndarray (H, W) int8, optional
+        Edge classification masks for tables 2.5-2.7 (``params.verify``).
+    symmetry : SymmetryParams, optional
+        Thresholds of the verification (default ``SymmetryParams()``).
+
+    Returns
+    -------
+    list of SymmetricPair
+        Sorted left to right by base u. A trunk with an interior line (:func:`interior_line`) on at
+        least ``min_fraction`` of its rows, whose longest run of rows is at least ``min_run``, and
+        whose two parts each pass :func:`landmarks._symmetry.verify_pair` (``verify``) is replaced
+        by the pairs (left side, line) and (line, right side); the others are returned unchanged.
+        Border trunks (one side the image border) are not split.
+
+    Notes
+    -----
+    The line becomes a contour with one point per row; each part's width is the mean horizontal
+    distance of its sides over the rows (delta_d of 2.7.5.3), its base and top the midpoints of its
+    extended sides at the parent's bottom and top rows (2.7.5.3), its score the parent's strength
+    (Eq. 2.27 is not recomputed), its contour ids the parent's outer side and -1 for the line.
+    """
+    from landmarks._symmetry import SymmetryParams, verify_pair
+
+    p = params or SplitParams()
+    if not isinstance(p, SplitParams):
+        raise TypeError(f"params: expected a SplitParams, got {type(p).__name__}")
+    if not p.enabled or not trunks:
+        return list(trunks)
+    if p.verify and cdm is None:
+        raise ValueError("cdm: the colour distance map is required when SplitParams.verify is True")
+    sym = symmetry or SymmetryParams()
+    counts = _edge_row_counts(edges)
+    out = []
+    for t in trunks:
+        res = None if t.border else interior_line(t, edges, p, counts, p.min_fraction)
+        if res is None or res[2] < p.min_fraction or res[3] < p.min_run:
+            out.append(t)
+            continue
+        rows, um = res[0], res[1]
+        rf = rows.astype(np.float64)
+        mid = np.column_stack([um, rf])
+        parts = [(t.left, mid), (mid, t.right)]
+        if p.verify and not all(verify_pair(L, R, cdm, mask_intensity, mask_cdm, sym) for L, R in parts):
+            out.append(t)
+            continue
+        ends = np.array([rf[0], rf[-1]])
+        for k, (L, R) in enumerate(parts):
+            ul, ur = _extended_u(L, ends), _extended_u(R, ends)
+            dd = float(np.mean(_extended_u(R, rf) - _extended_u(L, rf)))  # delta_d
+            out.append(SymmetricPair(L, R, t.left_id if k == 0 else -1, -1 if k == 0 else t.right_id,
+                                     t.strength, dd, (float((ul[1] + ur[1]) / 2), float(rf[-1])),
+                                     (float((ul[0] + ur[0]) / 2), float(rf[0])), 0))
+    out.sort(key=lambda q: q.base[0])
     return out
