@@ -42,8 +42,9 @@ class SplitParams:
         Each part at least this wide: the line at least this far from both sides on 90 % of the
         rows (pixels). 3 / 4 / 5 px gave the same detections (0.5, colour check).
     tol : float
-        Largest horizontal distance of an edge pixel from the line (pixels). 0.5 px: 1236 correct,
-        1.5 px: 1246 against 1241 for 1 px (0.5 / 0.4, colour check); 1 px kept.
+        Largest horizontal distance of an edge pixel from the line (pixels). With the parts' colour
+        check only: 0.5 px at ``min_fraction`` 0.4: 1236 correct against 1247 with 1 px; 1.5 px at 0.5:
+        1246 / 38 false alarms against 1241 / 34; 1 px kept.
     verify : bool
         Each part must pass the regional verification of 2.7.5.2 as a pair of its own (the colour
         check and tables 2.5-2.7, :func:`landmarks._symmetry.verify_pair`, the line as a contour);
