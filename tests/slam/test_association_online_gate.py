@@ -85,3 +85,44 @@ def test_online_gate_is_the_same_without_association_settings():
         obs = [Observation(float(b), math.radians(2.0)) for b in rng.uniform(-0.6, 0.6, 5)]
         P = np.diag(rng.uniform(0.001, 0.05, 3))
         assert a.gnn(pose, P, lms, obs) == a.gnn(pose, P, lms, obs, online_gate=True)
+
+
+def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_association_settings(
+        monkeypatch, false_alarm_world):
+    """The end-of-run re-association calls gnn with SlamParams.reassociate_online_gate; with no association
+    settings (the 2-D Monte Carlo) True and False give the same pairings and trajectory (to 1e-9 m)."""
+    from slam import SlamParams
+    from slam._world2d import run_world
+    w = false_alarm_world(3)
+    seen = []
+    orig = Associator.gnn
+
+    def spy(self, *a, **kw):
+        seen.append(kw.get("online_gate", False))
+        return orig(self, *a, **kw)
+    monkeypatch.setattr(Associator, "gnn", spy)
+    runs = {}
+    for flag in (True, False):
+        seen.clear()
+        sp = SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
+                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_online_gate=flag)
+        b = run_world(w, "gtsam", "auto", params=sp)
+        assert seen and set(seen) == {flag}, f"online_gate passed to gnn: {set(seen)}, expected {{{flag}}}"
+        runs[flag] = (dict(b.assignments), b.estimate().poses)
+    assert runs[True][0] == runs[False][0], "pairings differ without association settings"
+    err = float(np.max(np.abs(runs[True][1] - runs[False][1])))
+    assert err < 1e-9, f"trajectories differ by {err} m"
+
+
+def test_association_noise_of_the_batch_creation_replaces_only_the_set_sigmas():
+    """slam._graph._association_noise: the bearing (and range) sigma of the association where set, the
+    observation's own otherwise; bearing and range untouched."""
+    from slam._graph import _association_noise
+    o = Observation(0.3, 0.2, 8.0, 0.63)
+    got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05, gate_sigma_range_m=0.25))
+    assert (got.bearing, got.sigma_bearing, got.range, got.sigma_range) == (0.3, 0.05, 8.0, 0.25), got
+    got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05))
+    assert (got.sigma_bearing, got.sigma_range) == (0.05, 0.63), got
+    b = Observation(0.3, 0.2)
+    got = _association_noise(b, AssociationParams(gate_sigma_range_m=0.25))
+    assert (got.sigma_bearing, got.range, got.sigma_range) == (0.2, None, None), got
