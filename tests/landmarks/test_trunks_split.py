@@ -84,6 +84,22 @@ def test_a_boundary_on_too_few_rows_or_texture_does_not_split():
     assert len(split(edges, cdm, inten, SplitParams(min_run=0.0))) == 2, "without min_run it would split"
 
 
+def test_a_short_region_does_not_split():
+    # the same two bars cut to 60 rows (0.19 of the 320 rows, below min_height 0.22): a piece of
+    # bark with a crack, not two touching trunks; the boundary is on 40 of the 60 rows
+    cdm, inten, edges = two_bars()
+    v0, v1 = 200, 259
+    short = SymmetricPair(vline(A, v0, v1), vline(B, v0, v1), 0, 1, 10.0, B - A, ((A + B) / 2, float(v1)),
+                          ((A + B) / 2, float(v0)))
+    line = interior_line(short, edges)
+    assert line is not None and line[2] >= 0.6, f"line fraction {line and line[2]}, expected >= 0.6"
+    mi, mc = edge_classification_mask(inten), edge_classification_mask(cdm)
+    out = split_trunks([short], edges, cdm, SplitParams(), mi, mc)
+    assert len(out) == 1, f"a region on {(v1 - v0 + 1) / H:.3f} of the rows was split into {len(out)}"
+    out = split_trunks([short], edges, cdm, SplitParams(min_height=0.18), mi, mc)
+    assert len(out) == 2, f"with min_height 0.18 it must split, got {len(out)} trunks"
+
+
 def test_a_part_that_is_background_does_not_split():
     # the right "bar" has the background's colour distance: the right part fails the colour check
     cdm, inten, edges = two_bars(right_cdm=0.8)
@@ -102,7 +118,7 @@ def test_narrow_trunks_and_border_trunks_are_kept():
     assert len(out) == 2 and {t.width for t in out} == {8.0, B - A}
 
 
-@pytest.mark.parametrize("kw", [dict(min_fraction=1.5), dict(min_run=-0.1), dict(min_width=-1.0), dict(tol=float("nan"))])
+@pytest.mark.parametrize("kw", [dict(min_fraction=1.5), dict(min_run=-0.1), dict(min_height=1.2), dict(min_width=-1.0), dict(tol=float("nan"))])
 def test_split_params_are_checked(kw):
     with pytest.raises(ValueError, match="SplitParams." + next(iter(kw))):
         SplitParams(**kw)
