@@ -12,7 +12,9 @@ to the first stage that lost it:
                           a side contour covered the side after the previous step but not after this one
     symmetry: <reason>    both sides have a contour after proximity (the best-covering one per side);
                           the pair fails: "geometry: <constraint>" (symbolic rules / constraints 1-7 of
-                          2.7.5.1), "colour check" (fraction of region pixels below 0.4), "masks" (tables
+                          2.7.5.1), "colour check" (fraction of region pixels below 0.4; with
+                          SymmetryParams.extra_models their colours count too when the masks accept,
+                          landmarks._symmetry.color_check_fraction, as group_symmetry), "masks" (tables
                           2.5-2.7), or "selection" (passes all, but not selected / not its set's
                           representative pair)
     choice                a symmetric pair covers the trunk (overlap >= 0.5) but trunk choice dropped it
@@ -39,7 +41,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from landmarks._detector import DetectorParams, Trunk, run_detector  # noqa: E402
 from landmarks._evaluate import EvalParams, evaluate_frame, overlap_matrix  # noqa: E402
-from landmarks._symmetry import (SymmetryParams, _color_fraction, pair_measures,  # noqa: E402
+from landmarks._symmetry import (SymmetryParams, _color_fraction, color_check_fraction, pair_measures,  # noqa: E402
                                  verify_pair)
 
 MIN_COVER = 0.3  # fraction of the trunk's rows a side must be followed on
@@ -189,12 +191,17 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
             continue
         m = pair_measures(L, R, sym.end_fit)
         reason = _geometry_reason(m, sym)
+        frac = None
         if reason is None and sym.use_color:
             frac = _color_fraction(L, R, cdm, sym.color_threshold)
+            if frac < sym.color_fraction and sym.extra_models and sym.use_masks and \
+                    verify_pair(L, R, cdm, mi, mc, sym, fraction=lambda: 1.0):
+                # the masks accept: group_symmetry recounts with the extra colours (session 9)
+                frac = color_check_fraction(L, R, cdm, sym, s.work_image, color_model)
             if frac < sym.color_fraction:
                 reason = "colour check"
                 extra["colour_fraction"].append(frac)
-        if reason is None and not verify_pair(L, R, cdm, mi, mc, sym):
+        if reason is None and not verify_pair(L, R, cdm, mi, mc, sym, fraction=None if frac is None else lambda: frac):
             reason = "masks (tables 2.5-2.7)"
         if reason is None:
             # selected but not its equivalence set's representative, or a stronger partner?

@@ -19,6 +19,7 @@ __all__ = [
     "pair_measures",
     "contour_features",
     "trunk_region",
+    "color_check_fraction",
     "group_symmetry",
     "border_contours",
 ]
@@ -381,6 +382,68 @@ def _color_fraction(left, right, cdm, thr) -> float:
     counted with row-wise cumulative sums instead of a dense row x column box."""
     rows, ul, ur = trunk_region(left, right, cdm.shape)
     return _color_fraction_rows(rows, ul, ur, cdm, thr)
+
+
+def color_check_fraction(left, right, cdm: np.ndarray, params: "SymmetryParams | None" = None,
+                         rgb: np.ndarray | None = None, color_model=None) -> float:
+    """The tree-coloured fraction of a pair's region (2.7.5.2) with ``extra_models`` (session 9).
+
+    Parameters
+    ----------
+    left, right : ndarray (n, 2)
+        The two side contours (u, v), working resolution.
+    cdm : ndarray (H, W)
+        Colour distance map.
+    params : SymmetryParams, optional
+        ``color_threshold``, ``color_fraction``, ``extra_models`` and ``extra_sigma`` are used.
+    rgb : ndarray (H, W, 3) float in [0, 1], optional
+        The image; without it (or with ``extra_models=()``) the thesis's fraction is returned.
+    color_model : ColorModel, optional
+        The model ``cdm`` was computed with (skipped among ``extra_models``, as in
+        :func:`group_symmetry`).
+
+    Returns
+    -------
+    float
+        f = n(cdm < t) / n over the region's n pixels (:func:`_color_fraction`); when f is below
+        ``color_fraction`` and extra models apply, f + n(cdm >= t and d_M < extra_sigma) / n, d_M the
+        Mahalanobis distance (Eq. 2.7-2.8) to the nearest extra component. As
+        :func:`group_symmetry`'s recount (:func:`_extra_fractions`, which recounts only pairs whose
+        edge masks accept: that test is the caller's), on the pixels of this one region; for
+        diagnosis (``benchmarks/diagnose_detector.py``), not used by the detector.
+    """
+    from landmarks._color import mahalanobis_min
+
+    p = params or SymmetryParams()
+    if cdm.ndim != 2:
+        raise ValueError(f"cdm: expected an (H, W) colour distance map, got shape {cdm.shape}")
+    if rgb is not None and rgb.shape[:2] != cdm.shape:
+        raise ValueError(f"rgb: expected the shape of cdm {cdm.shape} + (3,), got {rgb.shape}")
+    rows, ul, ur = trunk_region(left, right, cdm.shape)
+    frac = _color_fraction_rows(rows, ul, ur, cdm, p.color_threshold)
+    if frac >= p.color_fraction or rgb is None or not p.extra_models or rows.size == 0:
+        return frac
+    models = _extra_models(p.extra_models, color_model)
+    if not models:
+        return frac
+    W = cdm.shape[1]
+    a = np.clip(np.ceil(ul), 0, W - 1).astype(np.int64)  # columns a .. b, as _color_fraction_rows
+    b = np.clip(np.floor(ur), 0, W - 1).astype(np.int64)
+    ok = b >= a
+    rr, a, b = rows[ok], a[ok], b[ok]
+    n = int((b - a + 1).sum())
+    if n == 0:
+        return frac
+    vv = np.repeat(rr, b - a + 1)
+    uu = np.arange(n) - np.repeat(np.cumsum(b - a + 1) - (b - a + 1), b - a + 1) + np.repeat(a, b - a + 1)
+    sel = cdm[vv, uu] >= p.color_threshold  # not tree-coloured by the map
+    if not sel.any():
+        return frac
+    c = np.asarray(rgb, np.float32)[vv[sel], uu[sel]] * np.float32(255.0)
+    d = mahalanobis_min(c, models[0])
+    for m in models[1:]:
+        d = np.minimum(d, mahalanobis_min(c, m))  # Eq. 2.7: the nearest component of any extra model
+    return frac + float(np.count_nonzero(d < p.extra_sigma)) / n
 
 
 def _color_fraction_rows(rows: np.ndarray, ul: np.ndarray, ur: np.ndarray, cdm: np.ndarray, thr: float) -> float:
