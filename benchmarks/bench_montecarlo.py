@@ -9,6 +9,16 @@ started at the truth), gtsam and the EKF with their own association, the EKF wit
 (for the pose NEES), and odometry alone.
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150
+
+Config names (``--configs``) and the session-9 defaults: since session 9 the gtsam default runs the end-of-run
+global re-association (``SlamParams(reassociate_rounds=3, reassociate_window_steps=10)``, README "Association
+pass (session 9)"), so the ``gtsam/auto`` row is what sessions 7-8 called ``gtsam/auto/gra3/grw10`` (held out
+1.572 m, 3.86x the limit, session 7), and the part ``gra0`` turns the rounds off: ``gtsam/auto/gra0`` is the
+default of sessions 1-8 (2.148 m, 5.27x). A config that names any part of :func:`slam_parts` (``graN``,
+``grwN``, ``grpNN``, ``grall``, ``blcN``, ``bjmN``, ``bjgN``, ``bjs``, ``bjpNN``) keeps its session 7-8
+meaning: its rounds and window start from 0 and None (every landmark), so ``gra3`` alone is still 3 rounds
+without a window and ``blc2`` alone still the creation without the rounds. Other parts (``trk``, ``lazyN``,
+``gm``, ...) now sit on top of the rounds; add ``gra0`` for their session 1-8 meaning.
 """
 
 from __future__ import annotations
@@ -238,7 +248,9 @@ def assoc_parts(extra, wp):
 
 def slam_parts(part):
     """SlamParams of the session-7 config parts: 'graN' the end-of-run global re-association, N rounds
-    (SlamParams.reassociate_rounds), 'grpNN' its gate probability 0.NN (reassociate_gate_probability)."""
+    (SlamParams.reassociate_rounds; 'gra0' off, the session 1-8 default), 'grpNN' its gate probability 0.NN
+    (reassociate_gate_probability), 'grwN' its window (reassociate_window_steps), 'grall' without its score
+    test; the session-8 parts below. A config naming any of them starts from rounds 0 and no window (main)."""
     if part.startswith("gra") and part[3:].isdigit():
         return dict(reassociate_rounds=int(part[3:]))
     if part.startswith("grp") and part[3:].isdigit():
@@ -333,7 +345,10 @@ def main(argv=None):
     ap.add_argument("--seeds", default="100:150", help="a:b (half-open range of seeds)")
     ap.add_argument("--json", help="write per-seed results here")
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
-                    help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known); a third part "
+                    help="back end/association pairs (default: gtsam/auto ekf/auto ekf/known; gtsam/auto runs "
+                         "the end-of-run re-association since session 9, gtsam/auto/gra0 is the session 1-8 "
+                         "default, and a config naming any gra/grw/grp/grall/blc/bj* part keeps its session 7-8 "
+                         "meaning, see the module docstring); a third part "
                          "'drift' (ekf/known/drift) sets AssociationParams(drift_bearing_only=True) and "
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
@@ -364,6 +379,9 @@ def main(argv=None):
             name, mode, *extra = c.split("/")
             key = c.replace("/", "_")
             kw = dict(CLONES if "clones" in extra else {})
+            if any(slam_parts(part) for part in extra):
+                # a session 7-8 name: the rounds as they were then (0, no window) unless the name sets them
+                kw.update(reassociate_rounds=0, reassociate_window_steps=None)
             if "gm" in extra:                 # gtsam: Geman-McClure observation kernel (session 5)
                 kw["robust_kernel"] = "geman_mcclure"
             for part in extra:

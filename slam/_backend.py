@@ -258,8 +258,15 @@ class SlamParams:
         frame (``linear_sum_assignment`` on d2 + ln det S); all observation factors are replaced by the
         new pairings, landmarks left with too few consistent sightings are dropped
         (:func:`landmarks_to_prune`), and batch LM runs again from the previous optimum. A round that
-        changes no pairing ends the loop. 0 (default): none (session 7, README "Association pass
-        (session 7)").
+        changes no pairing ends the loop. Default 3 (with ``reassociate_window_steps`` = 10 and the
+        online gate ``reassociate_online_gate``; session 9, README "Association pass (session 9)"): 2-D
+        Monte Carlo held out (seeds 100..149, session 7) mean ATE 2.148 -> 1.572 m (5.27x -> 3.86x the
+        limit, better on 40 of 50 seeds, median runtime 4.4 -> 8.8 s); Victoria Park auto (``trunkslam
+        victoria --backend gtsam --association auto``) 7 of 151 trees merged or split (the <= 5 % target,
+        as without the rounds), ATE vs reference 3.440 -> 3.433 m, runtime 80 -> 119 s (load 6-8).
+        Range-bias graphs (the closed loop's default, ``range_bias_sigma_m``) skip the pass; its
+        bearing-only and ``range_bias_sigma_m=None`` runs take it. 0: none, the default of sessions 1-8
+        exactly (the window is then unused).
     reassociate_gate_probability : float
         gtsam: the chi-square gate of that re-association (probability in (0, 1)).
     reassociate_accept_better : bool
@@ -270,7 +277,8 @@ class SlamParams:
         gtsam: a detection of frame k is gated only against landmarks with a sighting within this many
         steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
         own track (missed true sightings, false alarms) without closing new loops at the end, where one
-        bearing cannot tell a shifted map from a shifted pose.
+        bearing cannot tell a shifted map from a shifted pose. Default 10 (session 9, with
+        ``reassociate_rounds`` = 3: the session-7 Monte Carlo choice ``gra3/grw10``, tuning seeds 0..29).
     reassociate_online_gate : bool
         gtsam: the end-of-run stages associate as the online stage does (session 9): the global
         re-association gates with :meth:`slam.Associator.gnn` ``(online_gate=True)``, i.e. with the association
@@ -349,10 +357,10 @@ class SlamParams:
     prune_outlier_sigma: float = 3.0
     prune_max_outlier_fraction: float = 0.5
     outlier_rounds: int = 0
-    reassociate_rounds: int = 0
+    reassociate_rounds: int = 3
     reassociate_gate_probability: float = 0.99
     reassociate_accept_better: bool = True
-    reassociate_window_steps: int | None = None
+    reassociate_window_steps: int | None = 10
     reassociate_online_gate: bool = True
     batch_landmark_rounds: int = 0
     batch_landmarks: BatchLandmarkParams = field(default_factory=BatchLandmarkParams)

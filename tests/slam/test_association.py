@@ -122,14 +122,16 @@ def test_epipolar_constraint_refuses_a_bearing_off_the_image_of_the_first_ray():
 def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
     """gtsam, own association on a small world with 30 % false alarms: after the batch step some kept
     landmarks have sightings more than 3 sigma off (wrong associations Huber only down-weights); with
-    outlier_rounds = 2 fewer remain, and the removed ones are no longer assigned."""
+    outlier_rounds = 2 fewer remain, and the removed ones are no longer assigned. Without the end-of-run
+    re-association (``reassociate_rounds=0``, the default until session 9): its rounds re-pair the sightings
+    after the outlier rounds (1 inconsistent sighting left with and without them), which is not under test."""
     from slam._backend import sighting_residuals
     w = small_world(3, spurious_fraction=0.3, p_miss=0.1, odometry_translation_fraction=0.03,
                     odometry_rotation_deg_per_m=2.0)
     bad = {}
     for rounds in (0, 2):
         p = SlamParams(association=AssociationParams(mode="auto", max_range_m=15.0),
-                       initial_pose=tuple(w.poses[0]), outlier_rounds=rounds)
+                       initial_pose=tuple(w.poses[0]), outlier_rounds=rounds, reassociate_rounds=0)
         b = run_world(w, "gtsam", "auto", params=p)
         est = b.estimate()
         n = 0

@@ -105,7 +105,8 @@ def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_as
     for flag in (True, False):
         seen.clear()
         sp = SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
-                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_online_gate=flag)
+                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_window_steps=None,
+                        reassociate_online_gate=flag)
         b = run_world(w, "gtsam", "auto", params=sp)
         assert seen and set(seen) == {flag}, f"online_gate passed to gnn: {set(seen)}, expected {{{flag}}}"
         runs[flag] = (dict(b.assignments), b.estimate().poses)

@@ -153,6 +153,7 @@ def test_landmark_jcbb_bad_params_raise(kw):
 
 
 def _params(w, **kw):
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **kw}   # session 8's, unless set
     return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]),
                       batch_landmarks=BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw)

@@ -11,6 +11,9 @@ from slam._world2d import run_world
 
 
 def _params(w, **kw):
+    """Auto association on world ``w``; the rounds as in session 7 (none, no window) unless ``kw`` sets them
+    (the default became 3 rounds in a 10-step window in session 9)."""
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **kw}
     return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]), **kw)
 
@@ -106,3 +109,23 @@ def test_marginals_fallback_gives_the_same_pairings(monkeypatch, false_alarm_wor
         f"{len(set(sparse.assignments.items()) ^ set(dense.assignments.items()))} pairings differ"
     d = np.abs(sparse.estimate().poses - dense.estimate().poses).max()
     assert d < 1e-6, f"poses differ by {d:.2e}"
+
+
+def test_default_runs_the_rounds_and_zero_rounds_is_the_session_8_default(false_alarm_world):
+    """Session 9: SlamParams defaults to 3 rounds in a 10-step window, and the default run re-associates
+    (global_changes recorded); ``reassociate_rounds=0`` leaves the window unused: the same pairings and
+    trajectory (to 0 m) as the session 1-8 default (rounds 0, window None), no round run."""
+    assert (SlamParams().reassociate_rounds, SlamParams().reassociate_window_steps) == (3, 10), \
+        (SlamParams().reassociate_rounds, SlamParams().reassociate_window_steps)
+    w = false_alarm_world(3)
+    ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m)
+    default = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
+    assert getattr(default, "global_changes", None), "the default ran no re-association round"
+    off = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0]),
+                                                           reassociate_rounds=0))
+    old = run_world(w, "gtsam", "auto", params=_params(w))
+    assert not getattr(off, "global_changes", None), off.global_changes
+    assert off.assignments == old.assignments, \
+        f"{len(set(off.assignments.items()) ^ set(old.assignments.items()))} pairings differ"
+    d = float(np.abs(off.estimate().poses - old.estimate().poses).max())
+    assert d == 0.0, f"poses differ by {d:.2e} m"
