@@ -14,6 +14,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from slam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "cut_by_border", "camera_fov_deg", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "cut_by_border", "camera_fov_deg", "loop_detector_params", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -118,6 +119,17 @@ class LoopParams:
         detections that make the per-sighting correction harmful inside the graph (``forest``, see
         ``observation`` above). Only the reported map changes; the trajectory does not. Ignored when
         ``observation.range_to_axis`` already corrects every range.
+    detector_params : landmarks.DetectorParams or None
+        The real detectors' parameters (None: ``landmarks.DetectorParams()``, the detector's own
+        defaults). Default :func:`loop_detector_params`: the session-8 detector, i.e. the session-9
+        defaults with their three new steps off (the base refinement's ``"surround"`` rule and its
+        5-width cap, the split of touching trunks, the extra tree colours of the colour check). Those
+        steps raise the detector's clean rate and recall (README, "Detector: grouping and evaluation",
+        session 9), but the loop needs accurate foot rows for its ranges and few repeated false alarms:
+        on the loop's ``park`` tuning seeds (600 frames, edgeflow, gtsam / EKF ATE) 1 / 3 / 4 they gave
+        0.090 -> 0.140, 0.080 -> 0.075, 0.095 -> 0.104 m / 0.223 -> 0.275, 0.125 -> 0.125 m, and the
+        detector's false alarms rose from 0.5 / 7.6 / 1.3 % to 1.2 / 11.3 / 4.1 % (the split, on far
+        park trees); see the README's closed-loop section (session 9).
     """
 
     detector: str = "edgeflow"
@@ -135,6 +147,7 @@ class LoopParams:
     resolve_range_sigma_fraction: float = 0.025
     resolve_to_axis: bool = True
     border_trunks: tuple = ("gtsam",)
+    detector_params: Any = field(default_factory=lambda: loop_detector_params())
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -151,6 +164,11 @@ class LoopParams:
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
+        from landmarks._detector import DetectorParams
+
+        if self.detector_params is not None and not isinstance(self.detector_params, DetectorParams):
+            raise TypeError(f"LoopParams.detector_params: expected landmarks.DetectorParams or None, got "
+                            f"{type(self.detector_params).__name__}")
         bad = [b for b in self.backends if b not in BACKENDS]
         if not self.backends or bad:
             raise ValueError(f"backends: expected a non-empty subset of {BACKENDS}, got {tuple(self.backends)}")
@@ -240,6 +258,33 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
     var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
     var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
     return np.diag([var_xy, var_xy, var_th])
+
+
+def loop_detector_params():
+    """The detector configuration of the closed loop: the session-8 detector.
+
+    Returns
+    -------
+    landmarks.DetectorParams
+        ``DetectorParams()`` with the base refinement's session 3-8 rule (``BaseParams(rule="mean",
+        max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
+        and the thesis's colour check (``SymmetryParams(extra_models=())``).
+
+    Notes
+    -----
+    The detections equal those of the session-8 detector (commit 608faed) bit for bit (``park`` seed 2
+    and ``forest`` seed 8, every 30th frame, checked on 2026-12-20). Why the loop keeps it: see
+    ``LoopParams.detector_params``. References: thesis sections 2.7.5.2 (colour check) and 2.7.5.4
+    (trunk choice and base); the three steps it turns off are not in the thesis.
+    """
+    from landmarks._base import BaseParams
+    from landmarks._detector import DetectorParams
+    from landmarks._symmetry import SymmetryParams
+    from landmarks._trunks import ChoiceParams, SplitParams
+
+    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60),
+                          symmetry=replace(SymmetryParams(), extra_models=()),
+                          choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)))
 
 
 def camera_fov_deg(camera) -> float:
@@ -460,7 +505,7 @@ def _detector_code_digest() -> str:
     return h.hexdigest()
 
 
-def _detector_fingerprint(method: str, color_model, run) -> str:
+def _detector_fingerprint(method: str, color_model, run, detector_params=None) -> str:
     """What the cached detections depend on: method, detector code and parameters, colour model, the run."""
     import hashlib
 
@@ -468,18 +513,19 @@ def _detector_fingerprint(method: str, color_model, run) -> str:
     from landmarks._detector import DetectorParams
 
     cm = color_model if color_model is not None else ColorModel.default()
-    text = json.dumps({"method": method, "params": repr(DetectorParams()), "code": _detector_code_digest(),
+    dp = detector_params if detector_params is not None else DetectorParams()
+    text = json.dumps({"method": method, "params": repr(dp), "code": _detector_code_digest(),
                        "color_model": json.dumps(cm.to_dict(), sort_keys=True, default=str),
                        "run": str(Path(run.path).resolve()), "frames": run.n_frames}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def _open_cache(out_dir, method, color_model, run):
+def _open_cache(out_dir, method, color_model, run, detector_params=None):
     """The detection cache folder; emptied when it was made by another detector configuration."""
     if out_dir is None:
         return None
     d = Path(out_dir) / "detections"
-    fp = _detector_fingerprint(method, color_model, run)
+    fp = _detector_fingerprint(method, color_model, run, detector_params)
     stamp = d / "detector.sha256"
     if d.exists() and (not stamp.exists() or stamp.read_text().strip() != fp):
         for f in d.glob("*.json"):
@@ -548,7 +594,7 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         color_model = ColorModel.for_scene(run.scene)
     total = DetectorScore(method=params.detector)
     ms_list = []
-    cache_dir = _open_cache(out_dir, params.detector, color_model, run)
+    cache_dir = _open_cache(out_dir, params.detector, color_model, run, params.detector_params)
     for i in frames:
         cache = cache_dir / f"{i:06d}.json" if cache_dir is not None else None
         if cache is not None and cache.exists():
@@ -557,7 +603,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         else:
             img = run.frame(i)
             t0 = time.perf_counter()
-            trunks = detect_trunks(img, method=params.detector, color_model=color_model)
+            trunks = detect_trunks(img, method=params.detector, color_model=color_model,
+                                   params=params.detector_params)
             ms = (time.perf_counter() - t0) * 1e3
             ms_list.append(ms)
             if cache is not None:

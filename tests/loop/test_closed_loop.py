@@ -97,6 +97,38 @@ def test_detection_cache_is_emptied_when_the_detector_code_changes(small_run, tm
     assert "stale" not in stale.read_text(), "a cache made by other detector code must not be reused"
 
 
+def test_loop_detects_with_its_own_detector_params(small_run, tmp_path, monkeypatch):
+    """LoopParams.detector_params reaches detect_trunks, and a change of them empties the cache."""
+    import landmarks
+    from landmarks._detector import DetectorParams
+
+    import slam._closed_loop as cl
+
+    p = LoopParams().detector_params            # the default: the session-8 detector
+    assert (p.base.rule, p.base.max_rows, p.base.max_rows_px, p.choice.split.enabled, p.symmetry.extra_models) \
+        == ("mean", 3.0, 60, False, ()), p
+    assert DetectorParams().base.rule != "mean"  # which differs from the detector's own defaults
+    seen = []
+    real = landmarks.detect_trunks
+
+    def spy(image, **kw):
+        seen.append(kw.get("params"))
+        return real(image, **kw)
+
+    monkeypatch.setattr(landmarks, "detect_trunks", spy)
+    params = LoopParams(detector="gabor", backends=("ekf",))
+    detect_run(small_run, params, tmp_path, progress=False)
+    assert seen and all(s == params.detector_params for s in seen), seen[:1]
+    n = len(seen)
+    detect_run(small_run, params, tmp_path, progress=False)                 # cached: no new detection
+    assert len(seen) == n, (len(seen), n)
+    other = LoopParams(detector="gabor", backends=("ekf",), detector_params=None)   # the detector's defaults
+    detect_run(small_run, other, tmp_path, progress=False)
+    assert len(seen) == 2 * n and seen[-1] is None, (len(seen), n)
+    with pytest.raises(TypeError, match="LoopParams.detector_params"):
+        LoopParams(detector_params={"base": None})
+
+
 def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
     from landmarks import Trunk
     from slam._closed_loop import base_width_px
