@@ -425,6 +425,12 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     neighbouring tree joined under the file's loose noise is an outlier at the optimum only in the
     association noise.
 
+    The gtsam default's end-of-run re-association (``SlamParams.reassociate_rounds=3``,
+    ``reassociate_window_steps=10``, since session 9) runs here too, gated like the online stage
+    (``reassociate_online_gate``): ``trunkslam victoria --backend gtsam --association auto`` 7 of 151
+    trees bad (6 merged, 1 split), ATE 3.433 m, 119 s at load 6-8 (``reassociate_rounds=0``: 7 bad,
+    3.440 m, 80 s at the same load); with the file's 0.2 rad in the rounds' gate it was 29 of 151.
+
     ``loop_closure`` (auto association only) adds the map-registration loop closure
     (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
     overconfidence at the first revisit, see there).
