@@ -20,7 +20,7 @@ from scipy.stats import chi2
 from slam._loop_closure import LoopClosureParams, register_landmarks
 from slam._observations import Observation
 
-__all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark", "Ray",
+__all__ = ["AssociationParams", "Associator", "AssociationResult", "NewLandmark", "Ray", "association_noise",
            "predict_observation", "triangulate", "wrap_angle"]
 
 _BIG = 1e12          # cost of a forbidden pairing in the assignment matrix
@@ -690,6 +690,32 @@ class _Candidate:
     c2w: tuple | None = None               # tracklets: (rays key, chi2_min of the link window), a cache
 
 
+def association_noise(o: Observation, params: "AssociationParams") -> Observation:
+    """The observation with the association's sigmas where they are set.
+
+    Parameters
+    ----------
+    o : Observation
+    params : AssociationParams
+        ``gate_sigma_bearing_rad`` and ``gate_sigma_range_m`` (None: keep ``o``'s own).
+
+    Returns
+    -------
+    Observation
+        ``o`` itself when neither is set, else a copy with those sigmas (the range sigma only for a
+        sighting with a range); bearing, range and landmark id unchanged. The gates of the online
+        association (:meth:`Associator._gate_obs`) and of the end-of-run stages
+        (``SlamParams.reassociate_online_gate``) use it; the factors keep ``o``'s own sigmas.
+    """
+    if params.gate_sigma_bearing_rad is None and params.gate_sigma_range_m is None:
+        return o
+    sb = o.sigma_bearing if params.gate_sigma_bearing_rad is None else float(params.gate_sigma_bearing_rad)
+    sr = o.sigma_range
+    if o.has_range and params.gate_sigma_range_m is not None:
+        sr = float(params.gate_sigma_range_m)
+    return Observation(o.bearing, sb, o.range, sr, o.landmark_id)
+
+
 class Associator:
     """Stateful data association: gating + GNN against the map, candidate tracks for the rest.
 
@@ -751,16 +777,11 @@ class Associator:
         return triangulate(rays, iterations, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
 
     def _gate_obs(self, o: Observation) -> Observation:
-        """The observation with the association sigmas (``gate_sigma_*``), remembered for :meth:`_promote`."""
-        p = self.params
-        if p.gate_sigma_bearing_rad is None and p.gate_sigma_range_m is None:
-            return o
-        sb = o.sigma_bearing if p.gate_sigma_bearing_rad is None else p.gate_sigma_bearing_rad
-        sr = o.sigma_range
-        if o.has_range and p.gate_sigma_range_m is not None:
-            sr = p.gate_sigma_range_m
-        g = Observation(o.bearing, sb, o.range, sr, o.landmark_id)
-        self._original[id(g)] = (g, o)
+        """The observation with the association sigmas (:func:`association_noise`), remembered for
+        :meth:`_promote`."""
+        g = association_noise(o, self.params)
+        if g is not o:
+            self._original[id(g)] = (g, o)
         return g
 
     def _cov_scale(self, o: Observation) -> float:

@@ -13,7 +13,7 @@ import gtsam
 from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
-from slam._association import Associator, _chi2_ppf
+from slam._association import Associator, _chi2_ppf, association_noise
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
 from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
@@ -41,17 +41,6 @@ def _unbiased(o, b):
     if b is None or not o.has_range or not o.range - b > 0:
         return o
     return replace(o, range=o.range - b)
-
-
-def _association_noise(o, ap):
-    """The sighting ``o`` with the association's sigmas (``AssociationParams.gate_sigma_bearing_rad`` /
-    ``gate_sigma_range_m`` where set), for the end-of-run grouping of rays (``reassociate_online_gate``);
-    its factors keep ``o``'s own."""
-    sb = o.sigma_bearing if ap.gate_sigma_bearing_rad is None else float(ap.gate_sigma_bearing_rad)
-    sr = o.sigma_range
-    if o.has_range and ap.gate_sigma_range_m is not None:
-        sr = float(ap.gate_sigma_range_m)
-    return replace(o, sigma_bearing=sb, sigma_range=sr)
 
 
 def _body_to_world(theta):
@@ -720,9 +709,8 @@ class GraphSlam:
         bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
                      min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
         ray_obs = obs
-        if self.params.reassociate_online_gate and (ap.gate_sigma_bearing_rad is not None
-                                                    or ap.gate_sigma_range_m is not None):
-            ray_obs = [_association_noise(o, ap) for o in obs]   # grouping in the association noise
+        if self.params.reassociate_online_gate:            # grouping in the association noise
+            ray_obs = [association_noise(o, ap) for o in obs]
         tracks = batch_tracks(poses, steps, ray_obs, bp)
         if not tracks:
             return False

@@ -116,9 +116,9 @@ def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_as
 
 
 def test_association_noise_of_the_batch_creation_replaces_only_the_set_sigmas():
-    """slam._graph._association_noise: the bearing (and range) sigma of the association where set, the
+    """slam._association.association_noise (the batch creation's rays and the online gate): the bearing (and range) sigma of the association where set, the
     observation's own otherwise; bearing and range untouched."""
-    from slam._graph import _association_noise
+    from slam._association import association_noise as _association_noise
     o = Observation(0.3, 0.2, 8.0, 0.63)
     got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05, gate_sigma_range_m=0.25))
     assert (got.bearing, got.sigma_bearing, got.range, got.sigma_range) == (0.3, 0.05, 8.0, 0.25), got
