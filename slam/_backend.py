@@ -233,6 +233,16 @@ class SlamParams:
         ekf/auto/idp/ida0/inv``): known association mean ATE 1.332 -> 0.693 m (3.27x -> 1.70x the limit),
         mean pose NEES 3.51 -> 3.38; own association 2.878 -> 3.850 m (worse: wrong matches, not the filter;
         "EKF pass (session 8)" in the README). ``make_backend("ekf", ...)`` raises ValueError with ranges.
+    ekf_update_noise : str
+        EKF: the measurement noise R of each update. "stated" (default): the observation's own sigmas.
+        "association": the association noise (:func:`slam._association.association_noise`: the
+        ``AssociationParams.gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the
+        stated ones), i.e. the noise the gates and a new landmark's triangulation already assume; without
+        those settings the same as "stated". For data whose stated sigmas are loose (Victoria Park: the file
+        states 0.2 rad / 0.63 m, the residuals at the reference are 0.048 rad / 0.237 m RMS) the filter
+        otherwise takes a quarter of the bearing information, its pose sigma grows, and with it the gates.
+        Victoria Park, EKF auto (session 10; with ``min_views_range`` 3, ``victoria_params(backend="ekf")``):
+        57 -> 6 of 151 trees bad (README "EKF pass (session 10)").
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -352,6 +362,7 @@ class SlamParams:
     ekf_smoother_lag_steps: int = 0
     ekf_init_gate_probability: float | None = None
     ekf_inverse_depth: InverseDepthParams | None = None
+    ekf_update_noise: str = "stated"
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -454,6 +465,9 @@ class SlamParams:
         if self.ekf_linearisation not in (None, "standard", "fej", "oc", "invariant"):
             raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard', 'fej', 'oc' or 'invariant', got "
                              f"{self.ekf_linearisation!r}")
+        if self.ekf_update_noise not in ("stated", "association"):
+            raise ValueError(f"SlamParams.ekf_update_noise: expected 'stated' or 'association', got "
+                             f"{self.ekf_update_noise!r}")
         if not 0 < self.ekf_visible_fraction <= 1:
             raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "
                              f"{self.ekf_visible_fraction}")

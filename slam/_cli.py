@@ -48,7 +48,7 @@ def _victoria(args) -> int:
     data = load_victoria(args.data)
     ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
     params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch,
-                             loop_closure=args.loop_closure)
+                             loop_closure=args.loop_closure, backend=args.backend)
     scale = args.odometry_cov_scale
     if scale is not None and not scale > 0:
         raise ValueError(f"--odometry-cov-scale: expected a positive factor, got {scale}")

@@ -20,7 +20,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from slam._association import Associator, Ray, predict_observation, triangulate
+from slam._association import Associator, Ray, association_noise, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF"]
@@ -673,6 +673,13 @@ class EkfSlam:
        exceeds the chi-square quantile: a second, per-update gate after the associator's. With
        ``SlamParams.ekf_update_iterations`` > 1 the update by a sighting with a range is iterated
        (:meth:`SlamEKF.iterate`, relinearised about the updated estimate).
+       The R of a matched sighting is the observation's stated noise, or with
+       ``SlamParams.ekf_update_noise="association"`` the association noise
+       (:func:`slam._association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
+       noise the gate and the triangulation of a new landmark assume. On Victoria Park (stated 0.2 rad /
+       0.63 m, residuals at the reference 0.048 rad / 0.237 m RMS) the stated noise let the filter take a
+       quarter of the bearings' information, its pose sigma reached 14-18 m on the long excursion of
+       poses 4500-4900, and single sightings then matched trees 3-13 m away.
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -745,6 +752,7 @@ class EkfSlam:
         gi = params.ekf_init_gate_probability                     # Notes, 3; 1: no test
         self._init_gate = 0.99 if gi is None else (None if gi >= 1 else float(gi))
         self._lag = int(params.ekf_smoother_lag_steps)
+        self._assoc_noise = params.ekf_update_noise == "association"   # Notes, 2: R of the updates
         self._iterations = int(params.ekf_update_iterations) if self.linearisation in (
             "standard", "invariant") else 1
 
@@ -858,12 +866,13 @@ class EkfSlam:
                 cols = np.array([0, 1, 2, c, c + 1])
                 with_range = o.has_range
                 H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l] (SlamEKF Notes: mode)
+                no = association_noise(o, self.params.association) if self._assoc_noise else o   # Notes, 2
                 if with_range:
                     z = np.array([o.bearing, o.range])
-                    R = np.diag([o.sigma_bearing ** 2, o.sigma_range ** 2])
+                    R = np.diag([no.sigma_bearing ** 2, no.sigma_range ** 2])
                 else:
                     z = np.array([o.bearing])
-                    R = np.array([[o.sigma_bearing ** 2]])
+                    R = np.array([[no.sigma_bearing ** 2]])
                 r_lm = max(math.hypot(*(kf.x[c:c + 2, 0] - kf.x[:2, 0])), 1e-9)
                 ratio = kf.relative_sigma(lid) / (self._max_rel_fraction * r_lm)   # sigma_rel / (f r)
                 if ratio > 1.0 and not with_range:

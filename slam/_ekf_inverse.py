@@ -286,6 +286,9 @@ class InverseDepthEkfSlam(EkfSlam):
         if params.ekf_smoother_lag_steps or params.ekf_range_bias_sigma_m is not None or params.ekf_drift_model:
             raise ValueError("params: ekf_smoother_lag_steps, ekf_range_bias_sigma_m and ekf_drift_model are not "
                              "supported by the inverse-depth EKF")
+        if params.ekf_update_noise != "stated":
+            raise ValueError(f"params.ekf_update_noise: the inverse-depth EKF updates with the stated sigmas "
+                             f"only, got {params.ekf_update_noise!r}")
         self.inv = inverse
         known = params.association.mode == "known"
         if not known:

@@ -342,6 +342,11 @@ VICTORIA_ODOMETRY_COV_SCALE = {("gtsam", "known"): 1.0, ("gtsam", "auto"): 30.0,
                                ("ekf", "known"): 100.0, ("ekf", "auto"): 30.0}
 
 
+# the EKF's own association on Victoria Park (victoria_params(backend="ekf"), session 10): updates with the
+# association noise, 3 ranged sightings before a tree enters the map
+VICTORIA_EKF_AUTO = {"ekf_update_noise": "association", "min_views_range": 3}
+
+
 def victoria_odometry_cov_scale(backend: str, association: str) -> float:
     """The default factor on the file's odometry covariances (``VICTORIA_ODOMETRY_COV_SCALE``)."""
     try:
@@ -401,7 +406,7 @@ def association_score(file_ids, assigned):
 
 
 def victoria_params(association: str = "known", bearing_only: bool = False, final_batch: bool = True,
-                    loop_closure: bool = False):
+                    loop_closure: bool = False, backend: str | None = None):
     """The back-end settings used on Victoria Park (SlamParams).
 
     Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
@@ -431,6 +436,17 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     trees bad (6 merged, 1 split), ATE 3.433 m, 119 s at load 6-8 (``reassociate_rounds=0``: 7 bad,
     3.440 m, 80 s at the same load); with the file's 0.2 rad in the rounds' gate it was 29 of 151.
 
+    ``backend="ekf"`` with auto association (session 10; ``run_victoria`` and ``trunkslam victoria`` pass
+    the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
+    association noise (``SlamParams.ekf_update_noise="association"``: 0.05 rad / 0.25 m, not the file's
+    0.2 rad / 0.63 m) and a tree enters the map after 3 consistent ranged sightings, not 2
+    (``min_views_range``). Traced (README "EKF pass (session 10)"): with the file's noise the filter's
+    pose sigma reached 14-18 m on the excursion of poses 4500-4900 (position error 24 m), a first sighting
+    of a new tree matched a 2-sighting landmark 3.4 m away (pose 4866) and the revisits then split or
+    merged trees. Whole file, odometry covariance x30: 57 -> 6 of 151 trees bad (the three pairs under
+    1.0 m apart), ATE 11.85 -> 3.53 m; each alone: 16 (noise) and 12 (3 views). None or "gtsam": the
+    settings above only (the EKF's session 6-9 behaviour with auto association).
+
     ``loop_closure`` (auto association only) adds the map-registration loop closure
     (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
     overconfidence at the first revisit, see there).
@@ -453,8 +469,12 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         if association != "auto":
             raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
         gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
+    if backend not in (None, "gtsam", "ekf"):
+        raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
+    ekf_auto = backend == "ekf" and association == "auto"
+    views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
     ap = AssociationParams(mode=association, max_range_m=25.0,
-                           min_views_range=1 if association == "known" else 2, gate_probability=0.99, **gate)
+                           min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)
     prune = {}
     if association == "auto":
         # end-of-run outlier rounds in the association noise: a sighting whose residual at the batch optimum
@@ -462,6 +482,8 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         # (0.048 rad) and 2.7 sigma of the range RMS (0.237 m), is cut; with the file's 3 sigma a sighting
         # of another tree 5 m away at 10 m range passed (2.5 sigma)
         prune = dict(outlier_rounds=VICTORIA_OUTLIER_ROUNDS, prune_outlier_sigma=VICTORIA_PRUNE_OUTLIER_SIGMA)
+    if ekf_auto:
+        prune["ekf_update_noise"] = VICTORIA_EKF_AUTO["ekf_update_noise"]
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0, **prune,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
                       relinearize_threshold=0.1, factorization="QR" if bearing_only else "CHOLESKY")
@@ -494,7 +516,7 @@ def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = 
     if not odometry_cov_scale > 0:
         raise ValueError(f"odometry_cov_scale: expected a positive factor, got {odometry_cov_scale}")
     if params is None:
-        params = victoria_params(association, bearing_only)
+        params = victoria_params(association, bearing_only, backend=backend)
     b = make_backend(backend, params, data.landmark_ids if association == "known" else None)
     file_ids = {}
     serial = 0
