@@ -211,7 +211,10 @@ CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation="oc"),
              "inv": dict(ekf_linearisation="invariant"), "std": dict(ekf_linearisation="standard"),
              "rel07": dict(ekf_max_relative_sigma_fraction=0.07), "lag150": dict(ekf_smoother_lag_steps=150),
-             "nogate": dict(ekf_init_gate_probability=1.0), "gate95": dict(ekf_init_gate_probability=0.95)}
+             "nogate": dict(ekf_init_gate_probability=1.0), "gate95": dict(ekf_init_gate_probability=0.95),
+             # session 10: a match tested against the landmark's sightings of the last 20 steps, and the
+             # bounded-lag re-decision (SlamParams.ekf_match_window_steps, ekf_redecide; ekf/auto/inv/mw20/rd)
+             "mw20": dict(ekf_match_window_steps=20), "rd": dict(ekf_redecide=True)}
 
 
 def assoc_parts(extra, wp):

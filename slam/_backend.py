@@ -243,6 +243,22 @@ class SlamParams:
         otherwise takes a quarter of the bearing information, its pose sigma grows, and with it the gates.
         Victoria Park, EKF auto (session 10; with ``min_views_range`` 3, ``victoria_params(backend="ekf")``):
         57 -> 6 of 151 trees bad (README "EKF pass (session 10)").
+    ekf_match_window_steps : int or None
+        EKF, auto association: test of a match against the landmark's recent sightings (session 10,
+        :class:`slam._ekf.EkfSlam` Notes, 2): when the landmark has >= 2 sightings used by the filter in the
+        last this many steps, those and the new one are triangulated from the dead-reckoned poses with the
+        drift covariance between them (:class:`slam._association.DriftModel`); a chi-square above
+        ``ekf_match_probability`` refuses the match (the sighting is not used). None (default): off.
+        Measured on the 2-D Monte Carlo, tuning seeds 0..29, with ``ekf_linearisation="invariant"`` (mean
+        ATE 2.430 m): 20 steps 2.514 m (better on 16, worse on 14), with ``ekf_redecide`` 2.367 m (16 / 14;
+        69 re-decisions in 30 runs, 3.9x the time): no gain beyond the seed-to-seed noise, so off.
+    ekf_match_probability : float
+        ``ekf_match_window_steps``: the chi-square probability of that test.
+    ekf_redecide : bool
+        ``ekf_match_window_steps``: when a match fails that test but passes it without one earlier matched
+        sighting of the landmark in the window, that earlier pairing is taken as the wrong one: the state is
+        rolled back to its step, the pairing forbidden, and the frames since replayed (bounded-lag
+        re-decision, :class:`slam._ekf.EkfSlam` Notes, 2). False (default): the new match is refused.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -363,6 +379,9 @@ class SlamParams:
     ekf_init_gate_probability: float | None = None
     ekf_inverse_depth: InverseDepthParams | None = None
     ekf_update_noise: str = "stated"
+    ekf_match_window_steps: int | None = None
+    ekf_match_probability: float = 0.999
+    ekf_redecide: bool = False
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -465,6 +484,12 @@ class SlamParams:
         if self.ekf_linearisation not in (None, "standard", "fej", "oc", "invariant"):
             raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard', 'fej', 'oc' or 'invariant', got "
                              f"{self.ekf_linearisation!r}")
+        w = self.ekf_match_window_steps
+        if w is not None and (isinstance(w, bool) or int(w) != w or w < 1):
+            raise ValueError(f"SlamParams.ekf_match_window_steps: expected None or an integer >= 1 (steps), got {w}")
+        if not 0 < self.ekf_match_probability < 1:
+            raise ValueError(f"SlamParams.ekf_match_probability: expected a probability in (0, 1), got "
+                             f"{self.ekf_match_probability}")
         if self.ekf_update_noise not in ("stated", "association"):
             raise ValueError(f"SlamParams.ekf_update_noise: expected 'stated' or 'association', got "
                              f"{self.ekf_update_noise!r}")

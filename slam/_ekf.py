@@ -13,6 +13,7 @@ variant ("invariant", Barrau and Bonnabel 2015) re-reads P at each new estimate 
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 
@@ -20,7 +21,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from slam._association import Associator, Ray, association_noise, predict_observation, triangulate
+from slam._association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF"]
@@ -680,6 +681,18 @@ class EkfSlam:
        0.63 m, residuals at the reference 0.048 rad / 0.237 m RMS) the stated noise let the filter take a
        quarter of the bearings' information, its pose sigma reached 14-18 m on the long excursion of
        poses 4500-4900, and single sightings then matched trees 3-13 m away.
+       With ``SlamParams.ekf_match_window_steps`` W (auto association) a match is also tested against the
+       landmark's sightings used in the last W steps (:meth:`_recent_consistent`): triangulated together
+       from the dead-reckoned poses with the drift covariance between them, a chi-square above
+       ``ekf_match_probability`` refuses it. The associator's gate uses the landmark's global uncertainty,
+       which grows with the pose's; the recent sightings in the dead-reckoned frame are tied to each other
+       far more tightly, so a tree or false alarm a degree or two off the landmark's recent bearings fails
+       (the failure of the 2-D Monte Carlo's seed 0, README "EKF pass (session 8)": a false alarm and then
+       two other trees matched to a landmark whose tree had left the view). With ``ekf_redecide`` the
+       earlier matched sighting whose removal makes the rest consistent is blamed instead when there is
+       one: the back end is rolled back to a deep copy of its state at that step (kept for W steps with the
+       frames' inputs), the pairing (serial, landmark) is forbidden, and the frames since are replayed
+       (bounded-lag re-decision; the filtered poses of those frames are the replayed ones).
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -730,6 +743,7 @@ class EkfSlam:
         self.n_obs: dict[int, int] = {}
         self.serial = 0
         self._odo = np.asarray(params.initial_pose, dtype=float).copy()   # dead-reckoned pose
+        self._odo_poses = [self._odo.copy()]             # dead-reckoned pose of every step
         self.assignments: dict[int, int] = {}          # observation serial -> landmark id
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
@@ -753,6 +767,16 @@ class EkfSlam:
         self._init_gate = 0.99 if gi is None else (None if gi >= 1 else float(gi))
         self._lag = int(params.ekf_smoother_lag_steps)
         self._assoc_noise = params.ekf_update_noise == "association"   # Notes, 2: R of the updates
+        mw = params.ekf_match_window_steps                        # Notes, 2: test against recent sightings
+        self._match_window = int(mw) if mw is not None and params.association.mode == "auto" else None
+        self.refused_matches = 0                        # matches refused by that test
+        self._match_drift = DriftModel()
+        self._redecide = bool(params.ekf_redecide) and self._match_window is not None
+        self._snaps, self._inputs, self._forbidden = {}, {}, set()   # Notes, 2: re-decision
+        self._matched_serials: set = set()
+        self._replay = None
+        self._last_odometry = None
+        self.replays = 0                                # re-decisions (roll-backs) made
         self._iterations = int(params.ekf_update_iterations) if self.linearisation in (
             "standard", "invariant") else 1
 
@@ -761,7 +785,14 @@ class EkfSlam:
         u, Q_u = check_odometry(odometry, covariance)
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
+        self._last_odometry = (u, Q_u)                  # Notes, 2: kept for a re-decision's replay
+        self._predict(u, Q_u)
+
+    def _predict(self, u, Q_u) -> None:
         self._odo = compose(self._odo, u)
+        self._odo_poses.append(self._odo.copy())
+        if self._match_window is not None:
+            self._match_drift.add(self._odo, Q_u)        # Notes, 2: drift between recent sightings
         if self.params.ekf_drift_model:
             self.assoc.motion(self._odo, Q_u)           # drift model of the candidate tracks
         elif self.params.association.tracklets:
@@ -822,6 +853,88 @@ class EkfSlam:
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
         return rays
 
+    def _recent_consistent(self, lid, o):
+        """Whether a sighting matched to ``lid`` triangulates with the landmark's sightings of the last
+        ``ekf_match_window_steps`` steps (Notes, 2): rays from the dead-reckoned poses (consistent over a
+        short window, unlike the filtered ones, which jump at updates), with the association noise and the
+        dead-reckoning drift between them (:class:`slam._association.DriftModel`); the chi-square
+        y^T W y of the fit (:func:`slam._association.triangulate`) against chi2_p(m - 2), m the measurement
+        rows. Fewer than two recent sightings: consistent.
+
+        Returns (ok, culprit): culprit, when not ok and ``ekf_redecide``, is (step, serial) of the one
+        earlier *matched* sighting (not a promotion ray) whose removal makes the rest and the new one
+        consistent (the smallest chi-square if several), else None."""
+        ap = self.params.association
+        w0 = self.step - self._match_window
+        recent = [(st, oo, se) for st, oo, se in self._sightings.get(lid, ()) if st >= w0]
+        if len(recent) < 2:
+            return True, None
+        new = Ray(self.step, self._odo, association_noise(o, ap), -1)
+
+        def fit(rs):
+            rays = [Ray(st, self._odo_poses[st], association_noise(oo, ap), -1) for st, oo, _ in rs] + [new]
+            xy, _, c2 = triangulate(rays, drift=self._match_drift, anchor=self.step)
+            if xy is None:
+                return True, 0.0
+            dof = sum(2 if r.observation.has_range else 1 for r in rays) - 2
+            return dof <= 0 or c2 <= float(chi2.ppf(self.params.ekf_match_probability, dof)), c2
+
+        ok, _ = fit(recent)
+        if ok or not self._redecide:
+            return ok, None
+        best = None
+        for j, (st, _, se) in enumerate(recent):
+            if se not in self._matched_serials or st not in self._snaps or (se, lid) in self._forbidden:
+                continue
+            if len(recent) - 1 < 2:
+                ok_j, c2 = True, 0.0
+            else:
+                ok_j, c2 = fit(recent[:j] + recent[j + 1:])
+            if ok_j and (best is None or c2 < best[0]):
+                best = (c2, st, se)
+        return False, None if best is None else best[1:]
+
+    def _snapshot(self):
+        """A deep copy of the back end's state at the start of an update (Notes, 2: re-decision), without
+        the re-decision's own bookkeeping; the associator's map of gate observations is re-keyed to the
+        copies (it is keyed by object id)."""
+        skip = ("_snaps", "_inputs", "_forbidden", "params", "_replay", "replays", "_last_odometry")
+        snap = copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in skip})
+        a = snap["assoc"]
+        if getattr(a, "_original", None):
+            a._original = {id(g): (g, o) for g, o in a._original.values()}
+        return snap
+
+    def update(self, observations) -> list:
+        """Associate and apply one frame of observations; return the landmark id of each (None: pending
+        or not used). With ``ekf_redecide`` (Notes, 2) a match found inconsistent with one earlier match
+        of the same landmark in the window rolls the state back to the step of that earlier match, forbids
+        it, and replays the frames since (their poses are re-filtered)."""
+        if not self._redecide:
+            return self._update(observations)
+        target = self.step
+        self._inputs[target] = (self._last_odometry if target > 0 else None, list(observations))
+        self._snaps[target] = self._snapshot()
+        out = self._update(observations)
+        while self._replay is not None:
+            st0, serial, lid = self._replay
+            self._replay = None
+            self._forbidden.add((serial, lid))
+            self.replays += 1
+            self.__dict__.update(self._snaps[st0])             # the state at the start of update st0
+            for st in range(st0, target + 1):
+                u_q, obs = self._inputs[st]
+                if st > st0:
+                    self._predict(*u_q)
+                self._snaps[st] = self._snapshot()
+                out = self._update(obs)
+                if self._replay is not None:
+                    break
+        for st in [st for st in self._snaps if st < self.step - self._match_window]:
+            del self._snaps[st]
+            self._inputs.pop(st, None)
+        return out
+
     def _landmark_cross(self, a, b):
         """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
         compatibility test; with range biases, of the points l + b u of :meth:`_landmark_table`)."""
@@ -839,9 +952,7 @@ class EkfSlam:
         (ca, Ja), (cb_, Jb) = blocks
         return Ja @ kf.P[np.ix_(ca, cb_)] @ Jb.T                          # J_a P_ab J_b^T
 
-    def update(self, observations) -> list:
-        """Associate and apply one frame of observations; return the landmark id of each (None: pending
-        or not used)."""
+    def _update(self, observations) -> list:
         obs_all = strip_range(observations, self.params.use_range)
         serials_all = list(range(self.serial, self.serial + len(obs_all)))
         self.serial += len(obs_all)
@@ -889,6 +1000,16 @@ class EkfSlam:
                     if float(y @ np.linalg.solve(S, y)) > self._update_gate[len(z)]:   # y^T S^-1 y > chi2
                         self.rejected_updates += 1
                         continue
+                if self._redecide and (serials[i], lid) in self._forbidden:
+                    continue                                  # Notes, 2: re-decided, not used
+                if self._match_window is not None:
+                    ok, culprit = self._recent_consistent(lid, o)
+                    if not ok and culprit is not None:
+                        self._replay = (culprit[0], culprit[1], lid)   # roll back to the earlier match
+                        return [None] * len(obs_all)
+                    if not ok:
+                        self.refused_matches += 1            # Notes, 2: inconsistent with recent sightings
+                        continue
                 matched.add(lid)                       # existence: only a sighting the filter used counts
                 kf.z = z.copy()
                 if with_range and self._iterations > 1:
@@ -898,6 +1019,8 @@ class EkfSlam:
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
                 self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
+                if self._redecide:
+                    self._matched_serials.add(serials[i])
             used_now = set()
             inserted, refused_now = set(), False
             for nl in res.new_landmarks:
