@@ -436,8 +436,8 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     trees bad (6 merged, 1 split), ATE 3.433 m, 119 s at load 6-8 (``reassociate_rounds=0``: 7 bad,
     3.440 m, 80 s at the same load); with the file's 0.2 rad in the rounds' gate it was 29 of 151.
 
-    ``backend="ekf"`` with auto association (session 10; ``run_victoria`` and ``trunkslam victoria`` pass
-    the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
+    ``backend="ekf"`` with auto association and ranges (session 10; ``run_victoria`` and ``trunkslam
+    victoria`` pass the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
     association noise (``SlamParams.ekf_update_noise="association"``: 0.05 rad / 0.25 m, not the file's
     0.2 rad / 0.63 m) and a tree enters the map after 3 consistent ranged sightings, not 2
     (``min_views_range``). Traced (README "EKF pass (session 10)"): with the file's noise the filter's
@@ -471,7 +471,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
     if backend not in (None, "gtsam", "ekf"):
         raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
-    ekf_auto = backend == "ekf" and association == "auto"
+    ekf_auto = backend == "ekf" and association == "auto" and not bearing_only   # measured with ranges only
     views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
     ap = AssociationParams(mode=association, max_range_m=25.0,
                            min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)

@@ -61,8 +61,9 @@ def test_bad_update_noise_raises():
 
 
 def test_victoria_params_ekf_backend_changes_only_the_ekf_auto_settings():
-    """backend="ekf" with auto association: update noise "association", 3 ranged views; everything else as
-    backend=None (the session 6-9 settings, still one parameter away); known association untouched."""
+    """backend="ekf" with auto association and ranges: update noise "association", 3 ranged views; everything
+    else as backend=None (the session 6-9 settings, still one parameter away); known association and
+    bearing-only streams untouched."""
     from slam._victoria import VICTORIA_EKF_AUTO, victoria_params
     old, new = victoria_params("auto"), victoria_params("auto", backend="ekf")
     assert old == victoria_params("auto", backend="gtsam")
@@ -72,6 +73,7 @@ def test_victoria_params_ekf_backend_changes_only_the_ekf_auto_settings():
     assert dataclasses.replace(new, ekf_update_noise="stated",
                                association=dataclasses.replace(new.association, min_views_range=2)) == old
     assert victoria_params("known", backend="ekf") == victoria_params("known")
+    assert victoria_params("auto", True, backend="ekf") == victoria_params("auto", True)   # bearing-only: as before
     with pytest.raises(ValueError, match="backend: expected None, 'gtsam' or 'ekf'"):
         victoria_params("auto", backend="fastslam")
 
