@@ -6,7 +6,7 @@ import gtsam
 from gtsam.symbol_shorthand import L, X
 
 from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning
-from slam._graph import _dense_covariance
+from slam._graph import _banded_covariance, _dense_covariance
 from slam._world2d import run_world
 
 
@@ -33,6 +33,46 @@ def test_dense_covariance_matches_gtsam_marginals(false_alarm_world):
     jm = marg.jointMarginalCovariance(gtsam.KeyVector([X(80), L(lid)]))
     got = cov[at[X(80)], at[L(lid)]]
     assert np.allclose(got, jm.at(X(80), L(lid)), rtol=1e-8, atol=1e-12), (got, jm.at(X(80), L(lid)))
+
+
+def test_banded_covariance_matches_the_dense_inverse(false_alarm_world):
+    """Session 10: the Schur complement on the banded pose block with the selected inversion gives the
+    dense inverse's blocks (every 7th pose, poses with landmarks, all landmark pairs) to 1e-8 relative; two
+    different poses are refused."""
+    w = false_alarm_world(2, spurious_fraction=0.0, p_miss=0.0)
+    b = run_world(w, "gtsam", "auto", params=_params(w))
+    cov, at = _dense_covariance(b._batch_graph, b._batch)
+    blk = _banded_covariance(b._batch_graph, b._batch)
+    assert blk is not None, "the odometry chain's pose block was not taken as banded"
+    lids = sorted(b._landmarks)
+    assert len(lids) >= 5, lids
+    pairs = [(X(k), X(k)) for k in range(0, b.step + 1, 7)]
+    pairs += [(X(k), L(j)) for k in range(0, b.step + 1, 20) for j in lids] + [(L(j), X(33)) for j in lids]
+    pairs += [(L(i), L(j)) for i in lids for j in lids]
+    for a, c in pairs:
+        want = cov[at[a], at[c]]
+        scale = max(np.abs(cov[at[a], at[a]]).max(), np.abs(cov[at[c], at[c]]).max())
+        got = blk(a, c)
+        assert got.shape == want.shape and np.abs(got - want).max() <= 1e-8 * scale, \
+            f"{gtsam.DefaultKeyFormatter(a)}, {gtsam.DefaultKeyFormatter(c)}: {got} vs {want}"
+    with pytest.raises(ValueError, match="two different poses"):
+        blk(X(3), X(4))
+
+
+def test_banded_covariance_declines_a_pose_loop():
+    """A pose-pose factor far off the chain (X(0) - X(30)) makes the pose block's half-bandwidth 92 > 8:
+    None (the caller falls back to the dense inverse or gtsam.Marginals)."""
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    n = gtsam.noiseModel.Diagonal.Sigmas([0.1, 0.1, 0.01])
+    g.add(gtsam.PriorFactorPose2(X(0), gtsam.Pose2(), n))
+    for k in range(31):
+        v.insert(X(k), gtsam.Pose2(float(k), 0.0, 0.0))
+        if k:
+            g.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(1.0, 0.0, 0.0), n))
+    assert _banded_covariance(g, v) is not None
+    g.add(gtsam.BetweenFactorPose2(X(0), X(30), gtsam.Pose2(30.0, 0.0, 0.0), n))
+    assert _banded_covariance(g, v) is None
 
 
 def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings(false_alarm_world):
@@ -98,17 +138,22 @@ def test_bad_reassociation_params_raise(kw):
 
 
 def test_marginals_fallback_gives_the_same_pairings(monkeypatch, false_alarm_world):
-    """Above DENSE_MAX_UNKNOWNS the blocks come from gtsam.Marginals per frame: the same pairings and the same
-    final trajectory (to 1e-6 m) as with the dense covariance."""
+    """The three sources of the blocks give the same pairings and the same final trajectory (to 1e-6 m):
+    the banded covariance (default), the dense inverse (POSE_BAND_MAX < 0) and, above DENSE_MAX_UNKNOWNS,
+    gtsam.Marginals per frame."""
     import slam._graph as graph_module
     w = false_alarm_world(3)
+    banded = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
+    monkeypatch.setattr(graph_module, "POSE_BAND_MAX", -1)
     dense = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
     monkeypatch.setattr(graph_module, "DENSE_MAX_UNKNOWNS", 0)
     sparse = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
-    assert sparse.assignments == dense.assignments, \
-        f"{len(set(sparse.assignments.items()) ^ set(dense.assignments.items()))} pairings differ"
-    d = np.abs(sparse.estimate().poses - dense.estimate().poses).max()
-    assert d < 1e-6, f"poses differ by {d:.2e}"
+    assert dense.global_changes and dense.global_changes[0] > 0, dense.global_changes
+    for name, b in (("banded", banded), ("Marginals", sparse)):
+        assert b.assignments == dense.assignments, \
+            f"{name}: {len(set(b.assignments.items()) ^ set(dense.assignments.items()))} pairings differ"
+        d = np.abs(b.estimate().poses - dense.estimate().poses).max()
+        assert d < 1e-6, f"{name}: poses differ by {d:.2e}"
 
 
 def test_default_runs_the_rounds_and_zero_rounds_is_the_session_8_default(false_alarm_world):
