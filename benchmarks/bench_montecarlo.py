@@ -203,7 +203,8 @@ LC = dict(search_radius_m=3.0, search_pose_sigmas=3.0, window_steps=60, old_step
 # EKF: the known-association initialisation from cloned poses and R inflation, in auto mode too
 CLONES = dict(ekf_clone_window_steps=60, ekf_max_relative_sigma_fraction=0.1)
 # EKF: first-estimates ("fej"), observability-constrained ("oc") Jacobians, the invariant EKF ("inv", the
-# default with known association since 2026-12-17) or the standard one ("std") (SlamParams.ekf_linearisation);
+# bearing-only default with known association since 2026-12-17, with own association since session 10: ekf/auto
+# is ekf/auto/inv, ekf/auto/std the sessions 1-9 ekf/auto) or the standard one ("std") (SlamParams.ekf_linearisation);
 # "rel07" the R inflation threshold 0.07 (SlamParams.ekf_max_relative_sigma_fraction); "lag150" fixed-lag
 # smoothing of the trajectory over 150 steps (SlamParams.ekf_smoother_lag_steps); "nogate" / "gate95" the
 # chi-square test of the clone initialisation off / at 95 % (SlamParams.ekf_init_gate_probability; default

@@ -194,15 +194,19 @@ class SlamParams:
         (observability-constrained EKF, Huang et al. 2010); "invariant" the right-invariant EKF (Barrau
         and Bonnabel 2015: errors in SE_{1+L}(2) coordinates, where the unobservable subspace does not
         depend on the estimate). The last three keep the filter from gaining information about the
-        global heading that the measurements do not carry. None (default): "invariant" with known
-        association on bearing-only streams, else "standard". Measured on the 2-D Monte Carlo (bearing
+        global heading that the measurements do not carry. None (default): "invariant" on bearing-only
+        streams (known association since 2026-12-17, own association since session 10), "standard" with
+        ranges (:func:`slam._ekf.resolve_linearisation`). Measured on the 2-D Monte Carlo (bearing
         only, 2026-12-17, tuning seeds 10-39, standard -> invariant): known association mean pose NEES
         4.54 -> 3.21, mean ATE 1.635 -> 1.459 m; auto 3.223 -> 2.460 m; "fej" diverged (seeds 10-12:
-        20 m), "oc" went overconfident on seeds 14, 22, 24 (NEES 74, 50, 414). Auto keeps "standard"
-        because on the small world of ``tests/slam/test_backends.py`` (seed 1) the invariant EKF's median
-        landmark error was 0.92 m against 0.72 m (seeds 2-4: better, 1.44 / 1.54 / 2.56 -> 1.12 / 1.04 /
-        2.41 m); range-bearing streams keep it because on Victoria Park (known) the ATE against the
-        reference went from 3.52 to 4.49 m (graph error 8.5e4 -> 2.4e3 x the reference's).
+        20 m), "oc" went overconfident on seeds 14, 22, 24 (NEES 74, 50, 414). Own association kept
+        "standard" until session 10 because on the small world of ``tests/slam/test_backends.py`` (seed 1)
+        the invariant EKF's median landmark error was 0.92 m against 0.72 m (seeds 2-4: better, 1.44 /
+        1.54 / 2.56 -> 1.12 / 1.04 / 2.41 m); in session 10 auto went 3.028 -> 2.430 m on tuning seeds
+        0..29 (better on 17 of 30) and 2.878 -> 2.192 m held out (seeds 100..149, better on 32 of 50), so
+        it became the default ("standard" gives the old one). Range-bearing streams keep "standard"
+        because on Victoria Park (known) the ATE against the reference went from 3.52 to 4.49 m (graph
+        error 8.5e4 -> 2.4e3 x the reference's).
     ekf_update_iterations : int
         EKF: linearisations of each update by a sighting with a range (iterated EKF,
         :meth:`slam._ekf.SlamEKF.iterate`; 1: the plain update). Bearing-only sightings keep 1 (iterating

@@ -24,9 +24,33 @@ from scipy.stats import chi2
 from slam._association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
-__all__ = ["EkfSlam", "SlamEKF"]
+__all__ = ["EkfSlam", "SlamEKF", "resolve_linearisation"]
 
 LINEARISATIONS = ("standard", "fej", "oc", "invariant")
+
+
+def resolve_linearisation(params: SlamParams) -> str:
+    """The linearisation an :class:`EkfSlam` runs with (``SlamParams.ekf_linearisation``, None resolved).
+
+    Parameters
+    ----------
+    params : SlamParams
+
+    Returns
+    -------
+    str
+        ``params.ekf_linearisation`` when set; for None, "invariant" (the right-invariant EKF, Barrau and
+        Bonnabel 2015) on bearing-only streams (``use_range`` False), with known and own association alike
+        (own association since session 10: Monte Carlo held out, seeds 100..149, mean ATE 2.878 -> 2.192 m,
+        better on 32 of 50 seeds), and "standard" with ranges (Victoria Park known: 3.52 -> 4.49 m with
+        "invariant", session 4). ``ekf_linearisation="standard"`` gives the old own-association default.
+    """
+    if not isinstance(params, SlamParams):
+        raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
+    lin = params.ekf_linearisation
+    if lin is not None:
+        return lin
+    return "standard" if params.use_range else "invariant"
 
 
 def _null_rows(q, pose: bool) -> np.ndarray:
@@ -729,9 +753,7 @@ class EkfSlam:
         self.params = params
         P0 = np.diag(np.square(np.asarray(params.prior_sigmas, dtype=float)))
         known = params.association.mode == "known"
-        lin = params.ekf_linearisation
-        self.linearisation = lin if lin is not None else (
-            "invariant" if known and not params.use_range else "standard")
+        self.linearisation = resolve_linearisation(params)      # None: "invariant" without ranges
         self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0, self.linearisation)
         ap = params.association
         if ap.max_init_sigma_m > params.ekf_max_init_sigma_m:

@@ -28,7 +28,10 @@ def _params(world, mode="known", **kw):
 def test_back_ends_converge_on_a_small_world(name, mode):
     w = small_world(1, odometry_translation_fraction=0.03, odometry_rotation_deg_per_m=2.0,
                     spurious_fraction=0.1 if mode == "auto" else 0.0, p_miss=0.1)
-    b = run_world(w, name, mode)
+    # EKF auto: the standard EKF (the own-association default until session 10; the invariant default is
+    # tested on seeds 1-4 in tests/slam/test_ekf_linearisation_default.py: median error 0.92 m here, seed 1)
+    pinned = _params(w, mode, ekf_linearisation="standard") if (name, mode) == ("ekf", "auto") else None
+    b = run_world(w, name, mode, params=pinned)
     est = b.estimate()
     ate = ate_rmse(est.poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
