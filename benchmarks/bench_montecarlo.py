@@ -224,7 +224,9 @@ def assoc_parts(extra, wp):
     tracklet-first association (AssociationParams.tracklets), with 'tbN' tracklet_min_bind, 'tgN'
     tracklet_max_gap_steps, 'tmX' tracklet_ambiguity_margin, 'twN' tracklet_window, 'tpNN'
     tracklet_bound_gate_probability 0.NN; 'epi' epipolar_candidates; 'fovX' gate_fov_margin_deg X with this
-    world's field of view, 'lbsX' gate_max_landmark_bearing_sigma_deg X (session 8)."""
+    world's field of view, 'lbsX' gate_max_landmark_bearing_sigma_deg X (session 8); 'nmN' negative_min_misses N
+    with this world's field of view, 'nwN' negative_window_steps N, 'rcX' promote_ray_clash_depth_m X, 'lamX'
+    gate_landmark_ambiguity_margin X (session 10)."""
     kw = {}
     for part in extra:
         if part.startswith("lazy") and part[4:].isdigit():
@@ -243,6 +245,14 @@ def assoc_parts(extra, wp):
             kw.update(gate_fov_margin_deg=float(part[3:]), fov_deg=wp.fov_deg)
         if part.startswith("lbs") and part[3:].replace(".", "", 1).isdigit():   # landmark bearing sigma cap, deg
             kw["gate_max_landmark_bearing_sigma_deg"] = float(part[3:])
+        if part.startswith("nm") and part[2:].isdigit():    # session 10: negative information, N misses
+            kw.update(negative_min_misses=int(part[2:]), fov_deg=wp.fov_deg)
+        if part.startswith("nw") and part[2:].isdigit():    # its window, steps
+            kw["negative_window_steps"] = int(part[2:])
+        if part.startswith("rc") and part[2:].replace(".", "", 1).isdigit():   # ray clash depth, m
+            kw["promote_ray_clash_depth_m"] = float(part[2:])
+        if part.startswith("lam") and part[3:].replace(".", "", 1).isdigit():  # landmark-side ambiguity margin
+            kw["gate_landmark_ambiguity_margin"] = float(part[3:])
         if part.startswith("score"):
             kw.update(track_score=True, **SCORE_WORLD(wp))
             if part[5:].isdigit():

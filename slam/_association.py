@@ -545,6 +545,49 @@ class AssociationParams:
         sightings.
     tracklet_window : int
         ``tracklets``: sightings a bound tracklet keeps for its own prediction (the most recent ones).
+    negative_min_misses : int or None
+        Auto association, negative information (session 10): a mapped landmark predicted inside the view
+        (bearing |wrap(atan2(d_y, d_x) - theta)| <= ``fov_deg`` / 2 - ``negative_fov_margin_deg``, distance
+        in [``min_range_m``, ``max_range_m`` - ``negative_range_margin_m``]) that is given no detection
+        counts a miss; after this many misses in a row since its last pairing it is *suspect*: it is not
+        gated (:meth:`Associator._match_map`) and does not block a new landmark (:meth:`Associator._promote`)
+        until it is paired again or ``negative_window_steps`` have passed since its last pairing (then a
+        revisit may take it). With a detection probability P_D the chance that a landmark in the right
+        place is set aside is (1 - P_D)^N (10^-3 for N = 3 at P_D = 0.9); a landmark that slid along its
+        ray (head on, README "Association pass (session 9)", item 3) misses its tree every frame. Cf. the
+        negative information of Montemerlo et al. (2002), FastSLAM, and the missed detections of the track
+        score (Blackman 2004). None (default): off.
+    negative_window_steps : int
+        ``negative_min_misses``: steps after a landmark's last pairing during which misses count and it may
+        be suspect.
+    negative_fov_margin_deg : float
+        ``negative_min_misses``: a miss counts only this far inside the field of view, degrees.
+    negative_range_margin_m : float
+        ``negative_min_misses``: and this far inside the sensor's range, metres.
+    negative_view_sigmas : float
+        ``negative_min_misses``: a miss counts only when the landmark is in view with that many sigmas to
+        spare: |b| + k sigma_b <= fov / 2 - margin, with sigma_b^2 = H_x P_xx H_x^T + H_l P_ll H_l^T +
+        2 H_x P_xl H_l^T the predicted bearing's variance (no R: whether the tree is in view), and r -+ k
+        sigma_r inside the range window, sigma_r^2 = u^T (P_ll + P_tt) u along the ray u. A robot lost
+        before a loop closure (its heading sigma of several degrees) then does not mark the trees it is
+        about to re-see as suspect. 0: the predicted point alone.
+    gate_landmark_ambiguity_margin : float or None
+        Auto association (session 10): a mapped landmark whose gate holds two or more of a frame's
+        detections gets none of them when the second best's Mahalanobis distance exceeds the best's by less
+        than this (d2_2 - d2_1 < margin; 4 is two sigmas in one bearing): two trees on nearly one ray, or a
+        tree and a false alarm beside it, that the landmark's gate (wide with the pose's heading sigma)
+        cannot tell apart; the detections go on to the other landmarks and the candidate tracks. The
+        landmark-side counterpart of ``reject_ambiguous`` (Bar-Shalom, Willett and Tian 2011, ch. 7: a
+        validation region with several measurements). Not with ``joint_compatibility``. None (default): off.
+    promote_ray_clash_depth_m : float or None
+        Auto association, duplicate guard (session 10): a candidate whose point x (map frame) lies on the
+        ray from the current pose t through a mapped landmark l is not promoted yet: with u = (x - t) / |x - t| and n its normal, the lateral offset
+        e = n . (x - l) passes e^2 / n^T (C_x + P_ll) n < chi2_p(1) (p = ``new_landmark_gate_probability``),
+        l is in front ((l - t) . u > 0) and the depth offset |u . (x - l)| <= this, metres. Seen head on, a
+        bearing cannot tell the landmark re-seen (its depth drifted along the ray) from a tree behind it;
+        the track is kept (not dropped, unlike the 2-D clash) and tested again at each new sighting, until the
+        parallax tells them apart (then x leaves the ray) or it times out. Suspect landmarks
+        (``negative_min_misses``) do not block. None (default): off.
     """
 
     mode: str = "auto"
@@ -586,6 +629,13 @@ class AssociationParams:
     tracklet_bound_gate_probability: float = 0.999
     tracklet_ambiguity_margin: float = 4.0
     tracklet_window: int = 10
+    gate_landmark_ambiguity_margin: float | None = None
+    negative_min_misses: int | None = None
+    negative_window_steps: int = 30
+    negative_fov_margin_deg: float = 3.0
+    negative_range_margin_m: float = 2.0
+    negative_view_sigmas: float = 3.0
+    promote_ray_clash_depth_m: float | None = None
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -638,6 +688,25 @@ class AssociationParams:
         if not (math.isfinite(self.tracklet_ambiguity_margin) and self.tracklet_ambiguity_margin >= 0):
             raise ValueError(f"AssociationParams.tracklet_ambiguity_margin: expected a finite value >= 0, got "
                              f"{self.tracklet_ambiguity_margin}")
+        m = self.negative_min_misses
+        if m is not None and (isinstance(m, bool) or int(m) != m or m < 1):
+            raise ValueError(f"AssociationParams.negative_min_misses: expected None or an integer >= 1 (frames), "
+                             f"got {m}")
+        if int(self.negative_window_steps) != self.negative_window_steps or self.negative_window_steps < 1:
+            raise ValueError(f"AssociationParams.negative_window_steps: expected an integer >= 1 (steps), got "
+                             f"{self.negative_window_steps}")
+        for name in ("negative_fov_margin_deg", "negative_range_margin_m", "negative_view_sigmas"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"AssociationParams.{name}: expected a finite value >= 0, got {v}")
+        m = self.gate_landmark_ambiguity_margin
+        if m is not None and not (math.isfinite(m) and m > 0):
+            raise ValueError(f"AssociationParams.gate_landmark_ambiguity_margin: expected None or a finite value > 0 "
+                             f"(a difference of d2), got {m}")
+        m = self.promote_ray_clash_depth_m
+        if m is not None and not (m > 0):
+            raise ValueError(f"AssociationParams.promote_ray_clash_depth_m: expected None or metres > 0 "
+                             f"(math.inf: any depth), got {m}")
         if self.loop_closure is not None and not isinstance(self.loop_closure, LoopClosureParams):
             raise TypeError(f"AssociationParams.loop_closure: expected None or LoopClosureParams, got "
                             f"{type(self.loop_closure).__name__}")
@@ -737,6 +806,10 @@ class Associator:
         self.rejected_candidates = 0
         self.deferred_revisits = 0                 # revisit sightings set aside (revisit_min_pairings)
         self._last_seen: dict[int, int] = {}       # landmark id -> last step it was associated at
+        self._misses: dict[int, int] = {}          # negative information: in-view misses since last paired
+        self.suspect_skips = 0                     # negative information: landmarks not gated as suspect
+        self.ray_clashes = 0                       # candidates not promoted by the ray clash test
+        self.ambiguous_landmarks = 0               # landmark-frames refused (gate_landmark_ambiguity_margin)
         self.ambiguous_observations = 0
         self.drift = DriftModel()
         self._original: dict[int, tuple] = {}      # id(gate observation) -> (gate observation, observation)
@@ -975,17 +1048,22 @@ class Associator:
         aside = set()
         if ids and observations:
             cost = np.full((len(observations), len(ids)), _BIG)
+            d2m = np.full_like(cost, np.inf)        # Mahalanobis distances of the gated pairings
             rows_of = {}                            # (i, j) -> (y, H_x, H_l, R, a) of a gated pairing
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
                 if not self._gateable(pose, xy, P_ll):
                     continue                        # out of range or view, or so close that h(x) is singular
+                if self._suspect(lid, step):
+                    self.suspect_skips += 1
+                    continue                        # negative information: missed in view N frames in a row
                 for i, o in enumerate(observations):
                     d2, cost_ij, row = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o)
                     if self.gate_log is not None:
                         self.gate_log.append((step, i, lid, d2))
                     if cost_ij is not None:
                         cost[i, j] = cost_ij
+                        d2m[i, j] = d2
                         rows_of[i, j] = row
             gated = np.sum(cost < _BIG, axis=1)
             if p.joint_compatibility:
@@ -999,6 +1077,14 @@ class Associator:
                 # inside two gates: which landmark it is cannot be told, so neither gets it
                 aside = {int(i) for i in np.flatnonzero(gated >= 2)}
                 cost[list(aside), :] = _BIG
+            if p.gate_landmark_ambiguity_margin is not None and not p.joint_compatibility:
+                # a landmark with two detections in its gate, d2_2 - d2_1 < margin: which is its tree cannot
+                # be told, so it gets neither (the detections stay free for other landmarks and new tracks)
+                for j in range(len(ids)):
+                    d2s = np.sort(d2m[cost[:, j] < _BIG, j])
+                    if len(d2s) >= 2 and d2s[1] - d2s[0] < p.gate_landmark_ambiguity_margin:
+                        cost[:, j] = _BIG
+                        self.ambiguous_landmarks += 1
             rows, cols = linear_sum_assignment(cost)
             taken = set()
             for i, j in zip(rows, cols):
@@ -1013,7 +1099,65 @@ class Associator:
             unmatched = [i for i in unmatched if i not in taken and i not in aside]
             for i, lid in result.matches:
                 self._last_seen[lid] = step
+        if p.negative_min_misses is not None:
+            self._count_misses(step, pose, P_pose, landmarks, ids, {lid for _, lid in result.matches})
         return unmatched
+
+    def _predicted_in_view(self, pose, xy, P_pose=None, P_ll=None, P_xl=None) -> bool:
+        """``negative_min_misses``: whether a landmark at ``xy`` is predicted well inside the view from
+        ``pose``: |b| + k sigma_b <= fov / 2 - ``negative_fov_margin_deg`` (b = wrap(atan2(d_y, d_x) -
+        theta)) and [r - k sigma_r, r + k sigma_r] inside [``min_range_m``, ``max_range_m`` -
+        ``negative_range_margin_m``], d = xy - t, r = |d|, k = ``negative_view_sigmas``, sigma_b^2 =
+        H_x P_xx H_x^T + H_l P_ll H_l^T + 2 H_x P_xl H_l^T, sigma_r^2 = u^T (P_ll + P_tt) u, u = d / r (the
+        sigmas taken as 0 where the covariances are not given)."""
+        p = self.params
+        xy = np.asarray(xy, dtype=float)
+        d = xy - pose[:2]
+        r = math.hypot(float(d[0]), float(d[1]))
+        if r < 1e-9:
+            return False
+        k = p.negative_view_sigmas
+        sb = sr = 0.0
+        if k > 0 and P_pose is not None and P_ll is not None:
+            _, H_x, H_l = predict_observation(pose, xy)
+            P_ll = np.asarray(P_ll, dtype=float)
+            vb = float((H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T)[0, 0])       # H rows: (1, 3), (1, 2)
+            if P_xl is not None:
+                vb += 2.0 * float((H_x @ np.asarray(P_xl, dtype=float) @ H_l.T)[0, 0])
+            u = d / r
+            sb = math.sqrt(max(vb, 0.0))
+            sr = math.sqrt(max(float(u @ (P_ll + np.asarray(P_pose)[:2, :2]) @ u), 0.0))
+        if not (p.min_range_m <= r - k * sr and r + k * sr <= p.max_range_m - p.negative_range_margin_m):
+            return False
+        b = math.atan2(float(d[1]), float(d[0])) - float(pose[2])
+        b = math.atan2(math.sin(b), math.cos(b))
+        return abs(b) + k * sb <= math.radians(p.fov_deg / 2 - p.negative_fov_margin_deg)
+
+    def _count_misses(self, step, pose, P_pose, landmarks, ids, paired):
+        """Negative information (``negative_min_misses``): a landmark paired this frame has its misses
+        reset; one predicted in view (:meth:`_predicted_in_view`) within ``negative_window_steps`` of its
+        last pairing, and given none, counts one more."""
+        p = self.params
+        for lid in ids:
+            if lid in paired:
+                self._misses[lid] = 0
+                continue
+            last = self._last_seen.get(lid)
+            if last is None or step - last > p.negative_window_steps:
+                self._misses.pop(lid, None)
+                continue
+            xy, P_ll, P_xl = landmarks[lid]
+            if self._predicted_in_view(pose, xy, P_pose, P_ll, P_xl):
+                self._misses[lid] = self._misses.get(lid, 0) + 1
+
+    def _suspect(self, lid, step) -> bool:
+        """``negative_min_misses``: the landmark missed that many frames in a row while predicted in view,
+        within ``negative_window_steps`` of its last pairing (P(N misses | right place) = (1 - P_D)^N)."""
+        p = self.params
+        if p.negative_min_misses is None or self._misses.get(lid, 0) < p.negative_min_misses:
+            return False
+        last = self._last_seen.get(lid)
+        return last is not None and step - last <= p.negative_window_steps
 
     def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects (lazy re-association).
@@ -1838,10 +1982,14 @@ class Associator:
             xy, cov = self._to_map(xy, cov)
             if not known:
                 # a point on top of a mapped landmark is that landmark seen again, not a new one
-                clash = False
+                clash = on_ray = False
                 a = self._cov_scale(c.rays[-1].observation)         # back end's covariance, gate noise
                 for lid, (lxy, P_ll, _) in landmarks.items():
+                    if self._suspect(lid, step):
+                        continue                    # negative information: believed not where it is mapped
                     d = xy - np.asarray(lxy)
+                    if p.promote_ray_clash_depth_m is not None and not on_ray:
+                        on_ray = self._ray_clash(xy, cov, lxy, a * a * P_ll)
                     if float(d @ d) > 100.0:
                         continue
                     if float(d @ np.linalg.solve(cov + a * a * P_ll, d)) < _chi2_ppf(p.new_landmark_gate_probability, 2):
@@ -1850,6 +1998,9 @@ class Associator:
                 if clash:
                     self._retire(key)
                     self.rejected_candidates += 1
+                    continue
+                if on_ray:                          # kept, not promoted: tested again at its next sighting
+                    self.ray_clashes += 1
                     continue
                 lid = self._next_landmark_id
                 self._next_landmark_id += 1
@@ -1870,6 +2021,25 @@ class Associator:
                 self._lm_steps.setdefault(lid, set()).update(r.step for r in c.rays)
                 continue
             del self._candidates[key]
+
+    def _ray_clash(self, xy, cov, lxy, P_ll) -> bool:
+        """``promote_ray_clash_depth_m``: whether a candidate point ``xy`` (covariance ``cov``, map frame)
+        and a mapped landmark ``lxy`` (``P_ll``) lie on one ray from the current pose t: u = (x - t) / |x - t|,
+        n = (-u_y, u_x); (n . (x - l))^2 / n^T (C_x + P_ll) n < chi2_p(1), (l - t) . u > 0 and
+        |u . (x - l)| <= ``promote_ray_clash_depth_m``."""
+        p = self.params
+        t = self._pose[:2]
+        v = np.asarray(xy, dtype=float) - t
+        r = math.hypot(float(v[0]), float(v[1]))
+        if r < 1e-9:
+            return False
+        u = v / r
+        n = np.array([-u[1], u[0]])
+        d = np.asarray(xy, dtype=float) - np.asarray(lxy, dtype=float)
+        if float((np.asarray(lxy, dtype=float) - t) @ u) <= 0 or abs(float(u @ d)) > p.promote_ray_clash_depth_m:
+            return False
+        lat = float(n @ d)
+        return lat * lat < _chi2_ppf(p.new_landmark_gate_probability, 1) * float(n @ (cov + P_ll) @ n)
 
     def _expire(self, step):
         p = self.params
