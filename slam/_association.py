@@ -577,13 +577,14 @@ class AssociationParams:
         than this (d2_2 - d2_1 < margin; 4 is two sigmas in one bearing): two trees on nearly one ray, or a
         tree and a false alarm beside it, that the landmark's gate (wide with the pose's heading sigma)
         cannot tell apart; the detections go on to the other landmarks and the candidate tracks. The
-        landmark-side counterpart of ``reject_ambiguous`` (Bar-Shalom, Willett and Tian 2011, ch. 7: a
-        validation region with several measurements). Not with ``joint_compatibility``. None (default): off.
+        landmark-side counterpart of ``reject_ambiguous`` (a validation region holding several
+        measurements; Bar-Shalom, Willett and Tian 2011, Tracking and Data Fusion). Not with
+        ``joint_compatibility``. None (default): off.
     promote_ray_clash_depth_m : float or None
         Auto association, duplicate guard (session 10): a candidate whose point x (map frame) lies on the
-        ray from the current pose t through a mapped landmark l is not promoted yet: with u = (x - t) / |x - t| and n its normal, the lateral offset
-        e = n . (x - l) passes e^2 / n^T (C_x + P_ll) n < chi2_p(1) (p = ``new_landmark_gate_probability``),
-        l is in front ((l - t) . u > 0) and the depth offset |u . (x - l)| <= this, metres. Seen head on, a
+        ray from the current pose t through a mapped landmark l is not promoted yet: with
+        u = (x - t) / |x - t| and n its normal, the lateral offset e = n . (x - l) passes
+        e^2 / n^T (C_x + P_ll) n < chi2_p(1) (p = ``new_landmark_gate_probability``), l is in front ((l - t) . u > 0) and the depth offset |u . (x - l)| <= this, metres. Seen head on, a
         bearing cannot tell the landmark re-seen (its depth drifted along the ray) from a tree behind it;
         the track is kept (not dropped, unlike the 2-D clash) and tested again at each new sighting, until the
         parallax tells them apart (then x leaves the ray) or it times out. Suspect landmarks
