@@ -15,7 +15,7 @@ global re-association (``SlamParams(reassociate_rounds=3, reassociate_window_ste
 pass (session 9)"), so the ``gtsam/auto`` row is what sessions 7-8 called ``gtsam/auto/gra3/grw10`` (held out
 1.572 m, 3.86x the limit, session 7), and the part ``gra0`` turns the rounds off: ``gtsam/auto/gra0`` is the
 default of sessions 1-8 (2.148 m, 5.27x). A config that names any part of :func:`slam_parts` (``graN``,
-``grwN``, ``grpNN``, ``grall``, ``blcN``, ``bjmN``, ``bjgN``, ``bjs``, ``bjpNN``) keeps its session 7-8
+``grwN``, ``grpNN``, ``grall``, ``blcN``, ``bjmN``, ``bjgN``, ``bjs``, ``bjpNN``, ``bjv``) keeps its session 7-8
 meaning: its rounds and window start from 0 and None (every landmark), so ``gra3`` alone is still 3 rounds
 without a window and ``blc2`` alone still the creation without the rounds. Other parts (``trk``, ``lazyN``,
 ``gm``, ...) now sit on top of the rounds; add ``gra0`` for their session 1-8 meaning.
@@ -281,6 +281,8 @@ def slam_parts(part):
         return dict(batch_merge_gap_steps=int(part[3:]))
     if part == "bjs":                                       # the loops the online association closed opened first
         return dict(batch_merge_split=True)
+    if part == "bjv":                                       # session 10: its candidates by visits
+        return dict(batch_merge_visits=True)
     if part.startswith("bjp") and part[3:].isdigit():       # its chi-square probability 0.NN
         return dict(batch_merge_probability=float("0." + part[3:]))
     return {}
@@ -381,7 +383,7 @@ def main(argv=None):
                          "creation from the unpaired detections, N rounds (SlamParams.batch_landmark_rounds), 'blvN', "
                          "'blpX', 'blhX', 'blsX', 'blfX' its views, parallax (deg), pose heading sigma (deg), max sigma (m), detection fraction; 'bjmN' in those rounds the loop closure by joint compatibility of >= N landmark pairs "
                          "(SlamParams.batch_merge_min_pairs), 'bjgN' its gap of N steps, 'bjs' the online closures opened first (SlamParams.batch_merge_split), 'bjpNN' its "
-                         "probability 0.NN (session 8)")
+                         "probability 0.NN (session 8); 'bjv' its candidates by visits (SlamParams.batch_merge_visits, session 10)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []

@@ -342,6 +342,12 @@ class SlamParams:
         (:meth:`slam._graph.GraphSlam._batch_split`); if the closed graph is jointly consistent with the
         open one (2 (E_closed - E_open) <= chi2_p(2 x pieces added)) the closures are kept as they were,
         otherwise the loops are closed again only by the joint test of landmark pairs.
+    batch_merge_visits : bool
+        gtsam: that test's candidates by visits (session 10): a landmark is a revisit candidate of an older
+        one when none of its sightings lies within ``batch_merge_gap_steps`` of one of the older one's, so
+        a duplicate made between two visits of a landmark the online association closed can join it
+        (:func:`slam._batch_merge.landmark_pairs_jcbb` ``steps``). False (default): first seen more than the
+        gap after the other was last seen (session 8).
     batch_merge_probability : float
         gtsam: the chi-square probability of that test (and of the check of the error after the merge).
     range_bias_sigma_m : float or None
@@ -402,6 +408,7 @@ class SlamParams:
     batch_merge_gap_steps: int = 50
     batch_merge_probability: float = 0.99
     batch_merge_split: bool = False
+    batch_merge_visits: bool = False
     range_bias_sigma_m: float | None = None
 
     def __post_init__(self):

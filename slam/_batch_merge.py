@@ -19,7 +19,7 @@ __all__ = ["landmark_pairs_jcbb"]
 
 
 def landmark_pairs_jcbb(xy: dict, spans: dict, block, gap_steps: int, probability: float = 0.99,
-                        min_pairs: int = 3, max_rows: int = 40):
+                        min_pairs: int = 3, max_rows: int = 40, steps: dict | None = None):
     """The largest jointly compatible set of (old, new) landmark pairs.
 
     Parameters
@@ -39,6 +39,13 @@ def landmark_pairs_jcbb(xy: dict, spans: dict, block, gap_steps: int, probabilit
         Fewest pairs of an accepted hypothesis; fewer gives [].
     max_rows : int
         At most this many new landmarks (those with the fewest candidates first) enter the search.
+    steps : dict or None
+        ``{id: sighting steps}``. When given, the candidate test is by visits instead of spans (session
+        10): (a, b) is a candidate when b is first seen after a and no sighting of b lies within
+        ``gap_steps`` of a sighting of a, min_ij |k_b,i - k_a,j| > ``gap_steps``. This also admits a new
+        landmark seen between two visits of an old one that the online association had closed (Victoria
+        Park: tree 4753's landmark of steps 4654-6277 and its created duplicate of steps 4928-4944). The
+        span test is the special case of b seen after all of a.
 
     Returns
     -------
@@ -64,10 +71,27 @@ def landmark_pairs_jcbb(xy: dict, spans: dict, block, gap_steps: int, probabilit
         raise ValueError(f"gap_steps: expected an integer >= 0, got {gap_steps}")
     ids = sorted(xy)
     g2 = _chi2_ppf(probability, 2)
+    if steps is not None:
+        steps = {i: np.sort(np.asarray(steps[i], dtype=np.int64).reshape(-1)) for i in ids}
+        if any(steps[i].size == 0 for i in ids):
+            raise ValueError("steps: expected at least one sighting step per landmark")
+
+    def separated(a, b):
+        """b is a revisit candidate of a: the span test, or with ``steps`` the visit test."""
+        if steps is None:
+            return spans[b][0] > spans[a][1] + gap_steps
+        ka, kb = steps[a], steps[b]
+        if not kb[0] > ka[0]:
+            return False                                    # b first seen after a
+        j = np.searchsorted(ka, kb)                         # nearest sightings of a around each of b's
+        lo = np.abs(kb - ka[np.maximum(j - 1, 0)])
+        hi = np.abs(ka[np.minimum(j, ka.size - 1)] - kb)
+        return int(np.minimum(lo, hi).min()) > gap_steps    # min_ij |k_b,i - k_a,j| > gap
+
     cand = {}
     for b in ids:
         for a in ids:
-            if a == b or not spans[b][0] > spans[a][1] + gap_steps:
+            if a == b or not separated(a, b):
                 continue
             d = np.asarray(xy[b], float) - np.asarray(xy[a], float)
             S = block(a, a) + block(b, b) - block(a, b) - block(b, a)

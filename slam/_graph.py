@@ -993,8 +993,9 @@ class GraphSlam:
            block is banded, else :func:`_dense_covariance`, or ``gtsam.Marginals.jointMarginalCovariance``
            of all of them beyond ``DENSE_MAX_UNKNOWNS``).
         2. :func:`slam._batch_merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen more than
-           ``batch_merge_gap_steps`` after old was last seen, that every largest jointly compatible
-           hypothesis holds, at least ``batch_merge_min_pairs`` of them.
+           ``batch_merge_gap_steps`` after old was last seen (with ``batch_merge_visits``: no sighting of new
+           within that many steps of one of old), that every largest jointly compatible hypothesis holds,
+           at least ``batch_merge_min_pairs`` of them.
         3. Each new landmark's observation factors move to its old one (its variable and prior go); batch
            LM from x*. Kept only if the error rises by at most chi2_p(2 m) / 2 for m pairs (the joint test
            on the nonlinear graph: 2 (E' - E) ~ chi2(2 m) when the pairs are right); otherwise undone.
@@ -1023,8 +1024,10 @@ class GraphSlam:
         spans = {lid: (min(k for k, _, _ in self._sightings[lid]), max(k for k, _, _ in self._sightings[lid]))
                  for lid in ids}
         p = self.params
+        visits = ({lid: [k for k, _, _ in self._sightings[lid]] for lid in ids} if p.batch_merge_visits
+                  else None)
         pairs = landmark_pairs_jcbb(xy, spans, block, p.batch_merge_gap_steps, p.batch_merge_probability,
-                                    p.batch_merge_min_pairs)
+                                    p.batch_merge_min_pairs, steps=visits)
         if not pairs:
             return False
         gone = {b: a for a, b in pairs}

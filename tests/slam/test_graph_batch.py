@@ -143,6 +143,27 @@ def test_landmark_jcbb_leaves_an_ambiguous_pair_out():
     assert sorted(got) == [(1, 11), (2, 12), (3, 13)], got
 
 
+def test_landmark_jcbb_by_visits_pairs_duplicates_made_between_two_visits():
+    """Session 10 (Victoria Park's tree 4753): the old trees were closed online over two visits (steps
+    0-40 and 600-640) and the new ones seen in between (300-340). Their spans overlap, so the span test
+    has no candidate; the visit test (``steps``: every sighting of new more than 50 steps from every
+    sighting of old) pairs each with its own old tree. A new landmark seen within 50 steps of an old one's
+    sighting is still no candidate of it."""
+    xy, spans, block = _revisit_map(np.array([1.5, -1.6]))
+    visit = lambda a, b: list(range(a, b + 1, 5))
+    steps = {j: visit(0, 40) + visit(600, 640) for j in range(5)}
+    steps.update({j: visit(300, 340) for j in range(10, 14)})
+    spans = {j: (min(k), max(k)) for j, k in steps.items()}
+    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3) == []
+    got = landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3, steps=steps)
+    assert sorted(got) == [(0, 10), (1, 11), (2, 12), (3, 13)], got
+    near = dict(steps)
+    near.update({j: visit(0, 40) + [330] + visit(600, 640) for j in range(5)})   # old seen at step 330 too
+    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3, steps=near) == []
+    with pytest.raises(ValueError, match="steps"):
+        landmark_pairs_jcbb(xy, spans, block, gap_steps=50, steps={**steps, 0: []})
+
+
 @pytest.mark.parametrize("kw", [dict(probability=1.0), dict(min_pairs=0), dict(gap_steps=-1)])
 def test_landmark_jcbb_bad_params_raise(kw):
     xy, spans, block = _revisit_map(np.zeros(2))
@@ -197,3 +218,28 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
 def test_bad_batch_slam_params_raise(kw):
     with pytest.raises(ValueError, match="SlamParams.batch"):
         SlamParams(**kw)
+
+
+@pytest.mark.parametrize("visits", [False, True])
+def test_batch_merge_hands_the_sighting_steps_with_batch_merge_visits(monkeypatch, false_alarm_world, visits):
+    """SlamParams.batch_merge_visits (session 10) hands each landmark's sighting steps to
+    landmark_pairs_jcbb (the visit test); False hands none (the session-8 span test)."""
+    import slam._graph as graph_module
+    seen = []
+    orig = graph_module.landmark_pairs_jcbb
+
+    def spy(xy, spans, block, *a, steps=None, **k):
+        seen.append((dict(spans), steps))
+        return orig(xy, spans, block, *a, steps=steps, **k)
+    monkeypatch.setattr(graph_module, "landmark_pairs_jcbb", spy)
+    w = false_alarm_world(3)
+    run_world(w, "gtsam", "auto", params=_params(w, batch_landmark_rounds=1, batch_merge_min_pairs=2,
+                                                 batch_merge_gap_steps=30, batch_merge_visits=visits))
+    assert seen, "the joint test was not run"
+    for spans, steps in seen:
+        if not visits:
+            assert steps is None, steps
+        else:
+            assert set(steps) == set(spans), (sorted(steps), sorted(spans))
+            for lid, ks in steps.items():
+                assert (min(ks), max(ks)) == spans[lid], (lid, min(ks), max(ks), spans[lid])
