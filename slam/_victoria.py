@@ -435,6 +435,9 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     (``reassociate_online_gate``): ``trunkslam victoria --backend gtsam --association auto`` 7 of 151
     trees bad (6 merged, 1 split), ATE 3.433 m, 119 s at load 6-8 (``reassociate_rounds=0``: 7 bad,
     3.440 m, 80 s at the same load); with the file's 0.2 rad in the rounds' gate it was 29 of 151.
+    Since session 10 the rounds take their covariance blocks from ``slam._graph._banded_covariance``
+    instead of ``gtsam.Marginals`` per frame: the same 7 bad and 3.433 m, 60 s at load 1 (151.7 -> 72.4 s
+    for the same run at load 3 in one worktree).
 
     ``backend="ekf"`` with auto association and ranges (session 10; ``run_victoria`` and ``trunkslam
     victoria`` pass the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
