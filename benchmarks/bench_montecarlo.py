@@ -19,6 +19,13 @@ default of sessions 1-8 (2.148 m, 5.27x). A config that names any part of :func:
 meaning: its rounds and window start from 0 and None (every landmark), so ``gra3`` alone is still 3 rounds
 without a window and ``blc2`` alone still the creation without the rounds. Other parts (``trk``, ``lazyN``,
 ``gm``, ...) now sit on top of the rounds; add ``gra0`` for their session 1-8 meaning.
+
+Since session 10 the gtsam default on bearing-only streams (this benchmark) also runs session 8's batch landmark
+creation and loop closure by joint compatibility with session 10's candidates by visits
+(``slam._backend.resolve_batch_stages``), so ``gtsam/auto`` is what session 10 called
+``gtsam/auto/gra3/grw10/blc2/blf0.3/bjm3/bjs/bjv`` (held out 1.255 m, 3.08x). A name with any part of
+:func:`slam_parts` also starts with those stages off (``gra3/grw10`` is session 9's default, ``gra0`` that of
+sessions 1-8), and ``blcN`` without ``bl*`` settings keeps session 8's detection fraction 0.5.
 """
 
 from __future__ import annotations
@@ -396,8 +403,12 @@ def main(argv=None):
             key = c.replace("/", "_")
             kw = dict(CLONES if "clones" in extra else {})
             if any(slam_parts(part) for part in extra):
-                # a session 7-8 name: the rounds as they were then (0, no window) unless the name sets them
-                kw.update(reassociate_rounds=0, reassociate_window_steps=None)
+                # a session 7-8 name: the rounds and the batch stages as they were then (0, no window, off)
+                # unless the name sets them
+                kw.update(reassociate_rounds=0, reassociate_window_steps=None, batch_landmark_rounds=0,
+                          batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+                if not batch_parts(extra):      # session 8's creation default (detection fraction 0.5)
+                    kw["batch_landmarks"] = BatchLandmarkParams(fov_deg=w.params.fov_deg)
             if "gm" in extra:                 # gtsam: Geman-McClure observation kernel (session 5)
                 kw["robust_kernel"] = "geman_mcclure"
             for part in extra:

@@ -13,7 +13,7 @@ A back end is fed one frame at a time::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
@@ -24,6 +24,7 @@ from slam._batch_landmarks import BatchLandmarkParams
 __all__ = ["Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend", "BACKENDS"]
 
 BACKENDS = ("ekf", "gtsam")
+BATCH_DETECTION_FRACTION = 0.3   # SlamParams.batch_landmarks' min_detection_fraction (session 8's `blf0.3`)
 
 if TYPE_CHECKING:                   # the annotation of SlamParams.ekf_inverse_depth (that module imports this one)
     from slam._ekf_inverse import InverseDepthParams
@@ -324,16 +325,20 @@ class SlamParams:
         multi-view tracks at the batch optimum (:func:`slam._batch_landmarks.batch_tracks`), each becomes a
         landmark with its sightings' factors, batch LM runs again and the global re-association
         (``reassociate_rounds``) runs again. A round that finds no track, or does not lower the score of
-        ``reassociate_accept_better``, ends the loop. 0 (default): none (session 8).
+        ``reassociate_accept_better``, ends the loop. 0: none (the default of sessions 8-9). None (default since
+        session 10, :func:`resolve_batch_stages`): 2 on bearing-only streams (``use_range=False``), 0 with
+        ranges.
     batch_landmarks : BatchLandmarkParams
-        gtsam: the settings of that track search (views, parallax, sigma, gates).
+        gtsam: the settings of that track search (views, parallax, sigma, gates). Default: the
+        BatchLandmarkParams defaults with ``min_detection_fraction`` 0.3 (``BATCH_DETECTION_FRACTION``,
+        session 8's choice; the class's own default is 0.5).
     batch_merge_min_pairs : int
         gtsam, in each of those rounds (after the creation): a loop closure by joint compatibility of
         landmark pairs (:meth:`slam._graph.GraphSlam._batch_merge`, :func:`slam._batch_merge.landmark_pairs_jcbb`):
         landmarks first seen more than ``batch_merge_gap_steps`` after another was last seen are paired
         with old ones when at least this many pairs are jointly compatible at ``batch_merge_probability``
         under the batch optimum's joint covariance; each new landmark's sightings then move to its old
-        one. 0 (default): none.
+        one. 0: none. None (default since session 10): 3 on bearing-only streams, 0 with ranges.
     batch_merge_gap_steps : int
         gtsam: that gap, steps.
     batch_merge_split : bool
@@ -341,13 +346,15 @@ class SlamParams:
         have a gap of more than ``batch_merge_gap_steps`` steps is split into one landmark per visit
         (:meth:`slam._graph.GraphSlam._batch_split`); if the closed graph is jointly consistent with the
         open one (2 (E_closed - E_open) <= chi2_p(2 x pieces added)) the closures are kept as they were,
-        otherwise the loops are closed again only by the joint test of landmark pairs.
+        otherwise the loops are closed again only by the joint test of landmark pairs. None (default since
+        session 10): True on bearing-only streams, False with ranges.
     batch_merge_visits : bool
         gtsam: that test's candidates by visits (session 10): a landmark is a revisit candidate of an older
         one when none of its sightings lies within ``batch_merge_gap_steps`` of one of the older one's, so
         a duplicate made between two visits of a landmark the online association closed can join it
-        (:func:`slam._batch_merge.landmark_pairs_jcbb` ``steps``). False (default): first seen more than the
-        gap after the other was last seen (session 8).
+        (:func:`slam._batch_merge.landmark_pairs_jcbb` ``steps``). False: first seen more than the
+        gap after the other was last seen (session 8). None (default since session 10): True on bearing-only
+        streams, False with ranges.
     batch_merge_probability : float
         gtsam: the chi-square probability of that test (and of the check of the error after the merge).
     range_bias_sigma_m : float or None
@@ -402,13 +409,14 @@ class SlamParams:
     reassociate_accept_better: bool = True
     reassociate_window_steps: int | None = 10
     reassociate_online_gate: bool = True
-    batch_landmark_rounds: int = 0
-    batch_landmarks: BatchLandmarkParams = field(default_factory=BatchLandmarkParams)
-    batch_merge_min_pairs: int = 0
+    batch_landmark_rounds: int | None = None
+    batch_landmarks: BatchLandmarkParams = field(
+        default_factory=lambda: BatchLandmarkParams(min_detection_fraction=BATCH_DETECTION_FRACTION))
+    batch_merge_min_pairs: int | None = None
     batch_merge_gap_steps: int = 50
     batch_merge_probability: float = 0.99
-    batch_merge_split: bool = False
-    batch_merge_visits: bool = False
+    batch_merge_split: bool | None = None
+    batch_merge_visits: bool | None = None
     range_bias_sigma_m: float | None = None
 
     def __post_init__(self):
@@ -444,11 +452,11 @@ class SlamParams:
         if self.reassociate_window_steps is not None and int(self.reassociate_window_steps) < 0:
             raise ValueError(f"SlamParams.reassociate_window_steps: expected None or an integer >= 0, got "
                              f"{self.reassociate_window_steps}")
-        if int(self.batch_landmark_rounds) < 0:
-            raise ValueError(f"SlamParams.batch_landmark_rounds: expected an integer >= 0, got "
+        if self.batch_landmark_rounds is not None and int(self.batch_landmark_rounds) < 0:
+            raise ValueError(f"SlamParams.batch_landmark_rounds: expected None or an integer >= 0, got "
                              f"{self.batch_landmark_rounds}")
-        if int(self.batch_merge_min_pairs) < 0:
-            raise ValueError(f"SlamParams.batch_merge_min_pairs: expected an integer >= 0, got "
+        if self.batch_merge_min_pairs is not None and int(self.batch_merge_min_pairs) < 0:
+            raise ValueError(f"SlamParams.batch_merge_min_pairs: expected None or an integer >= 0, got "
                              f"{self.batch_merge_min_pairs}")
         if int(self.batch_merge_gap_steps) < 0:
             raise ValueError(f"SlamParams.batch_merge_gap_steps: expected an integer >= 0, got "
@@ -554,6 +562,43 @@ class Backend(Protocol):
 
     def finalize(self) -> None:
         """End of the run (gtsam: optional batch optimisation)."""
+
+
+def resolve_batch_stages(params: SlamParams) -> SlamParams:
+    """``params`` with the gtsam end-of-run batch stages' None settings resolved by the stream.
+
+    Parameters
+    ----------
+    params : SlamParams
+        ``batch_landmark_rounds``, ``batch_merge_min_pairs``, ``batch_merge_split`` and
+        ``batch_merge_visits`` may be None.
+
+    Returns
+    -------
+    SlamParams
+        The same settings with each None replaced: on bearing-only streams (``use_range=False``) 2, 3,
+        True, True (session 8's batch landmark creation and loop closure by joint compatibility, with
+        session 10's candidates by visits); with ranges 0, 0, False, False (the stages off).
+
+    Notes
+    -----
+    Why by the stream (session 10, README "Batch stages pass (session 10)"):
+    1. Bearing-only (the 2-D Monte Carlo, held out 100..149): the stages take gtsam's mean ATE from
+       1.572 m to 1.255 m (3.86x -> 3.08x the limit, below odometry on 33 -> 42 of 50 seeds; tuning
+       0..29 1.688 -> 1.077 m). Online, a bearing-only tree enters the map only after parallax, so
+       many trees seen 10-40 times never do; the creation at the smoothed poses brings them in.
+    2. With ranges a tree enters the map from 2-3 ranged sightings online; on Victoria Park (auto) the
+       creation mostly made second landmarks of revisited trees, which the joint test then had to
+       merge: 7 -> 8 of 151 trees bad by the file's ids, ATE 3.433 -> 3.545 m, 72 -> 143 s.
+    The closed loop's default range-bias graph skips every end-of-run stage anyway.
+    """
+    if not isinstance(params, SlamParams):
+        raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
+    bo = not params.use_range
+    on = {"batch_landmark_rounds": 2 if bo else 0, "batch_merge_min_pairs": 3 if bo else 0,
+          "batch_merge_split": bo, "batch_merge_visits": bo}
+    kw = {k: v for k, v in on.items() if getattr(params, k) is None}
+    return replace(params, **kw) if kw else params
 
 
 def check_odometry(odometry, covariance=None):

@@ -16,8 +16,8 @@ from gtsam.symbol_shorthand import B, L, X
 from slam._association import Associator, _chi2_ppf, association_noise
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
-from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, sighting_residuals,
-                           strip_range)
+from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, resolve_batch_stages,
+                           sighting_residuals, strip_range)
 
 __all__ = ["GraphSlam"]
 
@@ -255,6 +255,7 @@ class GraphSlam:
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
+        params = resolve_batch_stages(params)          # the batch stages' None: by the stream (session 10)
         self.params = params
         self.assoc = Associator(params.association, landmark_ids)
         self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))

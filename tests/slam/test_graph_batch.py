@@ -16,6 +16,10 @@ from slam._world2d import run_world
 SB = math.radians(0.5)
 
 
+# the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
+BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+
+
 def _line_poses(n=60):
     """A robot driving along +x at 0.3 m a step, heading 0."""
     return np.stack([0.3 * np.arange(n), np.zeros(n), np.zeros(n)], axis=1)
@@ -174,7 +178,7 @@ def test_landmark_jcbb_bad_params_raise(kw):
 
 
 def _params(w, **kw):
-    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **kw}   # session 8's, unless set
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **BATCH_OFF, **kw}   # session 8's, unless set
     return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]),
                       batch_landmarks=BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw)

@@ -10,10 +10,14 @@ from slam._graph import _banded_covariance, _dense_covariance
 from slam._world2d import run_world
 
 
+# the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
+BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+
+
 def _params(w, **kw):
     """Auto association on world ``w``; the rounds as in session 7 (none, no window) unless ``kw`` sets them
     (the default became 3 rounds in a 10-step window in session 9)."""
-    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **kw}
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **BATCH_OFF, **kw}
     return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]), **kw)
 
@@ -167,7 +171,7 @@ def test_default_runs_the_rounds_and_zero_rounds_is_the_session_8_default(false_
     default = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
     assert getattr(default, "global_changes", None), "the default ran no re-association round"
     off = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0]),
-                                                           reassociate_rounds=0))
+                                                           reassociate_rounds=0, **BATCH_OFF))
     old = run_world(w, "gtsam", "auto", params=_params(w))
     assert not getattr(off, "global_changes", None), off.global_changes
     assert off.assignments == old.assignments, \
