@@ -345,6 +345,8 @@ VICTORIA_ODOMETRY_COV_SCALE = {("gtsam", "known"): 1.0, ("gtsam", "auto"): 30.0,
 # the EKF's own association on Victoria Park (victoria_params(backend="ekf"), session 10): updates with the
 # association noise, 3 ranged sightings before a tree enters the map
 VICTORIA_EKF_AUTO = {"ekf_update_noise": "association", "min_views_range": 3}
+VICTORIA_BEARING_ONLY_AUTO_STAGES = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False,
+                                         batch_merge_visits=False)   # gtsam's batch stages off: see victoria_params
 
 
 def victoria_odometry_cov_scale(backend: str, association: str) -> float:
@@ -450,6 +452,12 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     1.0 m apart), ATE 11.85 -> 3.53 m; each alone: 16 (noise) and 12 (3 views). None or "gtsam": the
     settings above only (the EKF's session 6-9 behaviour with auto association).
 
+    gtsam's end-of-run batch stages (the default on bearing-only streams since session 10,
+    :func:`slam._backend.resolve_batch_stages`) stay off for bearing-only auto association
+    (``VICTORIA_BEARING_ONLY_AUTO_STAGES``): with the file's 0.2 rad bearings the trajectory stays dead
+    reckoning (ATE 216 m against the reference with or without them) and tracks made at those poses took
+    the bad trees from 65 to 114 of 151 in 271 s against 145 s. With ranges they are off by default.
+
     ``loop_closure`` (auto association only) adds the map-registration loop closure
     (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
     overconfidence at the first revisit, see there).
@@ -487,6 +495,12 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         prune = dict(outlier_rounds=VICTORIA_OUTLIER_ROUNDS, prune_outlier_sigma=VICTORIA_PRUNE_OUTLIER_SIGMA)
     if ekf_auto:
         prune["ekf_update_noise"] = VICTORIA_EKF_AUTO["ekf_update_noise"]
+    if association == "auto" and bearing_only:
+        # gtsam's end-of-run batch stages, the default on bearing-only streams since session 10
+        # (slam._backend.resolve_batch_stages), stay off here: with the file's 0.2 rad bearings the trajectory
+        # is dead reckoning (ATE 216 m either way), and tracks made at those poses took 65 -> 114 of 151 trees
+        # bad in 145 -> 271 s (session 10, README "The batch stages become the gtsam default")
+        prune.update(VICTORIA_BEARING_ONLY_AUTO_STAGES)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0, **prune,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
                       relinearize_threshold=0.1, factorization="QR" if bearing_only else "CHOLESKY")

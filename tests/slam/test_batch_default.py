@@ -70,3 +70,14 @@ def test_with_ranges_the_default_runs_no_stage(false_alarm_world):
                                                          use_range=True))
     assert _stages(b.params) == (0, 0, False, False), _stages(b.params)
     assert getattr(b, "batch_created", 0) == 0, b.batch_created
+
+
+def test_victoria_params_keep_the_stages_off_for_bearing_only_auto():
+    """Victoria Park (session 10): bearing-only auto association pins the stages off; with ranges they are
+    left to the default, which resolves them off; known association leaves them at the default."""
+    from slam._victoria import victoria_params
+    bo = victoria_params("auto", bearing_only=True)
+    assert _stages(bo) == (0, 0, False, False), _stages(bo)
+    rb = victoria_params("auto")
+    assert _stages(resolve_batch_stages(rb)) == (0, 0, False, False), _stages(resolve_batch_stages(rb))
+    assert _stages(victoria_params("known", bearing_only=True)) == (None, None, None, None)
