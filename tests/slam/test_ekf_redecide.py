@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, World2DParams, ate_rmse, make_backend, simulate_world
+from slam._world2d import run_world
 
 
 def _obs(x, off_deg=0.0):
@@ -98,12 +99,7 @@ def test_redecide_on_the_small_world_ends_below_dead_reckoning(nees_world, told_
     w = simulate_world(0, replace(w.params, spurious_fraction=0.2))
     p = told_the_truth(w, ekf_linearisation="invariant", ekf_match_window_steps=20, ekf_redecide=True)
     p = replace(p, association=replace(p.association, mode="auto"))
-    b = make_backend("ekf", p)
-    b.update(w.observations(0, False, keep_spurious=True))
-    for k, u in enumerate(w.odometry):
-        b.predict(u)
-        b.update(w.observations(k + 1, False, keep_spurious=True))
-    b.finalize()
+    b = run_world(w, "ekf", "auto", params=p)             # own association, false alarms kept, finalized
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
     print("ATE", ate, "odometry", odo, "refused", b.refused_matches, "replays", b.replays)
