@@ -66,9 +66,10 @@ class OracleAssociator(Associator):
     """
 
     def __init__(self, params, cand=False, pure=False, match=False, veto_fa=False, veto_tree=False,
-                 add_missed=False):
+                 add_missed=False, fa_out=False, ids=False):
         super().__init__(params)
         self.o_cand, self.o_pure, self.o_match = cand, pure, match
+        self.fa_out = fa_out                  # 'ofa': false alarms never enter the candidate stage
         self.veto_fa, self.veto_tree, self.add_missed = veto_fa, veto_tree, add_missed
         self.tree_of = {}                     # landmark id -> majority true id of its promotion sightings
         self.truth = {}                       # step -> true id of each observation of the frame
@@ -128,6 +129,8 @@ class OracleAssociator(Associator):
         return out
 
     def _extend_candidates(self, step, opose, observations, serials, unmatched, result):
+        if self.fa_out and not self.o_cand:   # own grouping of the true sightings only
+            unmatched = [i for i in unmatched if observations[i].landmark_id is not None]
         if not self.o_cand:
             return super()._extend_candidates(step, opose, observations, serials, unmatched, result)
         from slam._association import Ray, _Candidate
@@ -417,7 +420,8 @@ def main(argv=None):
             if batch_parts(extra):
                 kw["batch_landmarks"] = BatchLandmarkParams(fov_deg=w.params.fov_deg, **batch_parts(extra))
             orc = {f: True for f, part in (("cand", "ocand"), ("pure", "opure"), ("match", "omatch"),
-                                                ("veto_fa", "ovetofa"), ("veto_tree", "ovetotree"), ("add_missed", "oaddmiss"))
+                                                ("veto_fa", "ovetofa"), ("veto_tree", "ovetotree"), ("add_missed", "oaddmiss"),
+                                                ("fa_out", "ofa"), ("ids", "oids"))
                    if part in extra} or None
             ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
                                             jc="jc" in extra, lc=LC if "lc" in extra else None, oracle=orc,
