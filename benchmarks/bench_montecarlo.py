@@ -50,6 +50,7 @@ from slam import (AssociationParams, SlamParams, make_backend, simulate_world, W
 from slam._association import Associator                       # noqa: E402
 from slam._ekf_inverse import InverseDepthParams                  # noqa: E402
 from slam._batch_landmarks import BatchLandmarkParams           # noqa: E402
+from slam._batch_gnc import GncParams                           # noqa: E402
 from slam._loop_closure import LoopClosureParams                # noqa: E402
 
 
@@ -236,7 +237,8 @@ def assoc_parts(extra, wp):
     tracklet_bound_gate_probability 0.NN; 'epi' epipolar_candidates; 'fovX' gate_fov_margin_deg X with this
     world's field of view, 'lbsX' gate_max_landmark_bearing_sigma_deg X (session 8); 'nmN' negative_min_misses N
     with this world's field of view, 'nwN' negative_window_steps N, 'rcX' promote_ray_clash_depth_m X, 'lamX'
-    gate_landmark_ambiguity_margin X (session 10)."""
+    gate_landmark_ambiguity_margin X (session 10); 'visNN' gate_min_visibility 0.NN with this world's field of
+    view, 'ra' reject_ambiguous, 'mvN' min_views N, 'mpX' min_parallax_deg X (session 11)."""
     kw = {}
     for part in extra:
         if part.startswith("lazy") and part[4:].isdigit():
@@ -261,6 +263,14 @@ def assoc_parts(extra, wp):
             kw["negative_window_steps"] = int(part[2:])
         if part.startswith("rc") and part[2:].replace(".", "", 1).isdigit():   # ray clash depth, m
             kw["promote_ray_clash_depth_m"] = float(part[2:])
+        if part.startswith("mv") and part[2:].isdigit():    # session 11: online promotion, min_views N
+            kw["min_views"] = int(part[2:])
+        if part.startswith("mp") and part[2:].replace(".", "", 1).isdigit():   # its min_parallax_deg X
+            kw["min_parallax_deg"] = float(part[2:])
+        if part == "ra":                    # session 11 on the current default: AssociationParams.reject_ambiguous
+            kw["reject_ambiguous"] = True
+        if part.startswith("vis") and part[3:].isdigit():   # session 11: visibility gate, P >= 0.NN
+            kw.update(gate_min_visibility=float("0." + part[3:]), fov_deg=wp.fov_deg)
         if part.startswith("lam") and part[3:].replace(".", "", 1).isdigit():  # landmark-side ambiguity margin
             kw["gate_landmark_ambiguity_margin"] = float(part[3:])
         if part.startswith("score"):
@@ -296,6 +306,25 @@ def slam_parts(part):
     if part.startswith("bjp") and part[3:].isdigit():       # its chi-square probability 0.NN
         return dict(batch_merge_probability=float("0." + part[3:]))
     return {}
+
+
+def gnc_parts(extra):
+    """GncParams of the session-11 config parts, None without 'gnc': 'gnc' the end-of-run GNC outlier rejection
+    (SlamParams.batch_gnc, TLS, before the rounds), 'gncgm' Geman-McClure instead, 'gncend' / 'gncboth' after
+    every stage / both, 'gnpNN' its inlier probability 0.NN, 'gnwNN' its weight threshold 0.NN."""
+    if not any(part.startswith("gnc") for part in extra):
+        return None
+    kw = {}
+    for part in extra:
+        if part == "gncgm":
+            kw["loss"] = "gm"
+        if part in ("gncend", "gncboth"):
+            kw["stage"] = part[3:]
+        if part.startswith("gnp") and part[3:].isdigit():
+            kw["inlier_probability"] = float("0." + part[3:])
+        if part.startswith("gnw") and part[3:].isdigit():
+            kw["weight_threshold"] = float("0." + part[3:])
+    return GncParams(**kw)
 
 
 def batch_parts(extra):
@@ -393,7 +422,11 @@ def main(argv=None):
                          "creation from the unpaired detections, N rounds (SlamParams.batch_landmark_rounds), 'blvN', "
                          "'blpX', 'blhX', 'blsX', 'blfX' its views, parallax (deg), pose heading sigma (deg), max sigma (m), detection fraction; 'bjmN' in those rounds the loop closure by joint compatibility of >= N landmark pairs "
                          "(SlamParams.batch_merge_min_pairs), 'bjgN' its gap of N steps, 'bjs' the online closures opened first (SlamParams.batch_merge_split), 'bjpNN' its "
-                         "probability 0.NN (session 8); 'bjv' its candidates by visits (SlamParams.batch_merge_visits, session 10)")
+                         "probability 0.NN (session 8); 'bjv' its candidates by visits (SlamParams.batch_merge_visits, session 10); session 11: 'gnc' "
+                         "(gtsam/auto/gnc) the end-of-run GNC outlier rejection (SlamParams.batch_gnc; 'gncgm', 'gncend', "
+                         "'gncboth', 'gnpNN', 'gnwNN', see gnc_parts), 'remap' the map made again in batch "
+                         "(SlamParams.batch_remap), 'visNN' the visibility gate, 'ra' reject_ambiguous, 'mvN' / 'mpX' the "
+                         "online promotion's views / parallax (assoc_parts)")
     a = ap.parse_args(argv)
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
@@ -414,6 +447,11 @@ def main(argv=None):
                     kw["batch_landmarks"] = BatchLandmarkParams(fov_deg=w.params.fov_deg)
             if "gm" in extra:                 # gtsam: Geman-McClure observation kernel (session 5)
                 kw["robust_kernel"] = "geman_mcclure"
+            if "remap" in extra:              # gtsam: the map made again in batch at the optimum (session 11)
+                kw["batch_remap"] = True
+            gnc = gnc_parts(extra)
+            if gnc is not None:               # gtsam: end-of-run GNC outlier rejection (session 11)
+                kw["batch_gnc"] = gnc
             for part in extra:
                 kw.update(EKF_PARTS.get(part, {}))
                 kw.update(slam_parts(part))

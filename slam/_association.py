@@ -589,6 +589,26 @@ class AssociationParams:
         the track is kept (not dropped, unlike the 2-D clash) and tested again at each new sighting, until the
         parallax tells them apart (then x leaves the ray) or it times out. Suspect landmarks
         (``negative_min_misses``) do not block. None (default): off.
+    gate_min_visibility : float or None
+        Auto association, visibility gate (session 11): a mapped landmark is gated only when the
+        probability that it is inside the sensor's view, P(r <= ``max_range_m``) (times
+        P(|b| <= ``fov_deg`` / 2) with ``gate_visibility_fov``) under the prediction's Gaussian
+        r ~ N(r_hat, sigma_r^2), b ~ N(b_hat, sigma_b^2) (the sigmas of :meth:`Associator._visibility`), is
+        at least this. A tree out of view cannot be the source of a detection; bearing-only, the detection
+        of a neighbour in front of a landmark just beyond the range passes that landmark's gate (session 11:
+        of the wrong pairings of Monte Carlo seeds 3 and 14 whose landmark's tree went undetected that
+        frame, 57 of 160 had the tree beyond the range and 77 outside the view). A state-dependent
+        detection probability P_D(x) in the pairing likelihood (Blackman and Popoli 1999, Sec. 6.2;
+        Montemerlo et al., FastSLAM 2.0, IJCAI 2003, uses the sensor's field of view likewise). Also in
+        :meth:`Associator.gnn` with ``online_gate``. None (default): off (tuning seeds 0..29 with 0.1:
+        1.144 m against the default's 1.090 m, 14 seeds better and 15 worse; README "Association pass
+        (session 11)").
+    gate_visibility_fov : bool
+        ``gate_min_visibility`` with the field-of-view factor P(|b| <= ``fov_deg`` / 2) too. False (default):
+        the range factor only. Given a detection at z inside the view and the landmark's prediction b_hat
+        within the gate, the posterior of the landmark's bearing is centred near z, inside the view, so the
+        prior factor P(|b| <= fov / 2) tells little; the range is not measured, so P(r <= r_max) is the
+        factor the bearing gate cannot supply.
     """
 
     mode: str = "auto"
@@ -637,6 +657,8 @@ class AssociationParams:
     negative_range_margin_m: float = 2.0
     negative_view_sigmas: float = 3.0
     promote_ray_clash_depth_m: float | None = None
+    gate_min_visibility: float | None = None
+    gate_visibility_fov: bool = False
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
@@ -704,6 +726,10 @@ class AssociationParams:
         if m is not None and not (math.isfinite(m) and m > 0):
             raise ValueError(f"AssociationParams.gate_landmark_ambiguity_margin: expected None or a finite value > 0 "
                              f"(a difference of d2), got {m}")
+        v = self.gate_min_visibility
+        if v is not None and not 0.0 < float(v) < 1.0:
+            raise ValueError(f"AssociationParams.gate_min_visibility: expected None or a probability in (0, 1), "
+                             f"got {v}")
         m = self.promote_ray_clash_depth_m
         if m is not None and not (m > 0):
             raise ValueError(f"AssociationParams.promote_ray_clash_depth_m: expected None or metres > 0 "
@@ -809,6 +835,7 @@ class Associator:
         self._last_seen: dict[int, int] = {}       # landmark id -> last step it was associated at
         self._misses: dict[int, int] = {}          # negative information: in-view misses since last paired
         self.suspect_skips = 0                     # negative information: landmarks not gated as suspect
+        self.invisible_skips = 0                   # gate_min_visibility: landmarks not gated as out of view
         self.ray_clashes = 0                       # candidates not promoted by the ray clash test
         self.ambiguous_landmarks = 0               # landmark-frames refused (gate_landmark_ambiguity_margin)
         self.ambiguous_observations = 0
@@ -1055,6 +1082,10 @@ class Associator:
                 xy, P_ll, P_xl = landmarks[lid]
                 if not self._gateable(pose, xy, P_ll):
                     continue                        # out of range or view, or so close that h(x) is singular
+                if (p.gate_min_visibility is not None
+                        and self._visibility(pose, xy, P_pose, P_ll, P_xl) < p.gate_min_visibility):
+                    self.invisible_skips += 1
+                    continue                        # most likely outside the view: cannot be the source
                 if self._suspect(lid, step):
                     self.suspect_skips += 1
                     continue                        # negative information: missed in view N frames in a row
@@ -1133,6 +1164,43 @@ class Associator:
         b = math.atan2(float(d[1]), float(d[0])) - float(pose[2])
         b = math.atan2(math.sin(b), math.cos(b))
         return abs(b) + k * sb <= math.radians(p.fov_deg / 2 - p.negative_fov_margin_deg)
+
+    def _visibility(self, pose, xy, P_pose=None, P_ll=None, P_xl=None) -> float:
+        """``gate_min_visibility``: the probability that a landmark at ``xy`` is inside the view from
+        ``pose``, P(r <= ``max_range_m``) P(|b| <= ``fov_deg`` / 2) with r ~ N(r_hat, sigma_r^2) and
+        b ~ N(b_hat, sigma_b^2) taken as independent: d = xy - t, r_hat = |d|, u = d / r_hat,
+        b_hat = wrap(atan2(d_y, d_x) - theta), sigma_b^2 = H_x P_xx H_x^T + H_l P_ll H_l^T + 2 H_x P_xl H_l^T
+        (as :meth:`_predicted_in_view`), sigma_r^2 = u^T (P_ll + P_tt - P_tl - P_tl^T) u with P_tl the
+        translation rows of P_xl (zero where the covariances are not given: then 0 or 1)."""
+        p = self.params
+        xy = np.asarray(xy, dtype=float)
+        d = xy - pose[:2]
+        r = math.hypot(float(d[0]), float(d[1]))
+        if r < 1e-9:
+            return 0.0
+        vb = vr = 0.0
+        if P_pose is not None and P_ll is not None:
+            P_pose = np.asarray(P_pose, dtype=float)
+            P_ll = np.asarray(P_ll, dtype=float)
+            _, H_x, H_l = predict_observation(pose, xy)
+            vb = float((H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T)[0, 0])       # H rows: (1, 3), (1, 2)
+            u = d / r
+            C = P_ll + P_pose[:2, :2]
+            if P_xl is not None:
+                P_xl = np.asarray(P_xl, dtype=float)
+                vb += 2.0 * float((H_x @ P_xl @ H_l.T)[0, 0])
+                C = C - P_xl[:2, :] - P_xl[:2, :].T                              # cov(l - t)
+            vr = float(u @ C @ u)
+        sb, sr = math.sqrt(max(vb, 0.0)), math.sqrt(max(vr, 0.0))
+        b = math.atan2(float(d[1]), float(d[0])) - float(pose[2])
+        b = math.atan2(math.sin(b), math.cos(b))
+        f = math.radians(p.fov_deg / 2)
+        phi = lambda x, s: (1.0 if x >= 0 else 0.0) if s <= 0 else 0.5 * math.erfc(-x / (s * math.sqrt(2.0)))
+        p_range = phi(p.max_range_m - r, sr)                                    # P(r <= r_max)
+        if not p.gate_visibility_fov:
+            return p_range
+        p_fov = phi(f - b, sb) - phi(-f - b, sb)                                # P(-f <= b <= f)
+        return p_range * max(p_fov, 0.0)
 
     def _count_misses(self, step, pose, P_pose, landmarks, ids, paired):
         """Negative information (``negative_min_misses``): a landmark paired this frame has its misses
@@ -1213,6 +1281,9 @@ class Associator:
             for j, lid in enumerate(ids):
                 xy, P_ll, P_xl = landmarks[lid]
                 if not self._gateable(pose, xy, P_ll):
+                    continue
+                if (online_gate and p.gate_min_visibility is not None
+                        and self._visibility(pose, xy, P_pose, P_ll, P_xl) < p.gate_min_visibility):
                     continue
                 for i, o in enumerate(gate_obs):
                     _, cost_ij, _ = self._gate_pair(pose, P_pose, xy, P_ll, P_xl, o, probability)

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from slam._association import AssociationParams
+from slam._batch_gnc import GncParams
 from slam._batch_landmarks import BatchLandmarkParams
 
 __all__ = ["Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend", "BACKENDS"]
@@ -361,6 +362,21 @@ class SlamParams:
         gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
         then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
         None (default): no bias, one bearing-range factor per sighting.
+    batch_gnc : GncParams or None
+        gtsam, auto association, at ``finalize`` (session 11): outlier rejection of the online pairings by
+        graduated non-convexity (:mod:`slam._batch_gnc`, Yang et al. 2020): the batch graph with its
+        observation factors under a TLS or Geman-McClure kernel reached by GNC, the odometry and priors
+        known inliers; the sightings it rejects lose their pairing and the batch step runs again with the
+        usual kernel (:meth:`slam._graph.GraphSlam._gnc_reject`). Range-bias graphs skip it. None (default):
+        off: on the Monte Carlo tuning seeds 0..29 GNC-TLS before the rounds gave 1.065 m against the
+        default's 1.090 m (12 seeds better, 15 worse), after every stage 1.156 m; the wrong-tree pairings
+        that cost most fit their landmarks at the optimum (README "Association pass (session 11)").
+    batch_remap : bool
+        gtsam, auto association, at ``finalize`` (session 11): after the pruning, the whole map is made again
+        from every detection at the batch optimum (:meth:`slam._graph.GraphSlam._batch_remap`, the batch
+        creation's tracks over all detections, kept when the score J falls) before the global re-association
+        and the other end-of-run stages. False (default): off (Monte Carlo tuning seeds 0..12 and 15..21:
+        1.107 m against the default's 1.042 m, 9 seeds better, 11 worse).
     """
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -418,6 +434,8 @@ class SlamParams:
     batch_merge_split: bool | None = None
     batch_merge_visits: bool | None = None
     range_bias_sigma_m: float | None = None
+    batch_gnc: GncParams | None = None
+    batch_remap: bool = False
 
     def __post_init__(self):
         if not isinstance(self.odometry, OdometryNoise):
@@ -464,6 +482,8 @@ class SlamParams:
         if not 0 < self.batch_merge_probability < 1:
             raise ValueError(f"SlamParams.batch_merge_probability: expected a probability in (0, 1), got "
                              f"{self.batch_merge_probability}")
+        if self.batch_gnc is not None and not isinstance(self.batch_gnc, GncParams):
+            raise TypeError(f"SlamParams.batch_gnc: expected None or GncParams, got {type(self.batch_gnc).__name__}")
         if not isinstance(self.batch_landmarks, BatchLandmarkParams):
             raise TypeError(f"SlamParams.batch_landmarks: expected BatchLandmarkParams, got "
                             f"{type(self.batch_landmarks).__name__}")

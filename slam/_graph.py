@@ -14,6 +14,7 @@ from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
 from slam._association import Associator, _chi2_ppf, association_noise
+from slam._batch_gnc import gnc_weights
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
 from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, resolve_batch_stages,
@@ -302,6 +303,7 @@ class GraphSlam:
         self.reassigned = 0                             # sightings moved by the lazy re-association
         self._raw: dict[int, tuple] = {}                # step -> (observations, serials), reassociate_rounds
         self.global_changes: list[int] = []             # pairings changed per global re-association round
+        self.gnc_rejected = 0                           # pairings the end-of-run GNC removed (batch_gnc)
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
@@ -326,11 +328,11 @@ class GraphSlam:
             base = gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing)
         return gtsam.noiseModel.Robust.Create(self.ROBUST_KERNEL, base)            # OBS_NOISE: Huber on sigma(s)
 
-    def _obs_factor(self, step, lid, o):
+    def _obs_factor(self, step, lid, o, robust: bool = True):
+        noise = self._obs_noise(o) if robust else self._obs_noise(o).noise()     # plain Gaussian for GNC
         if o.has_range:
-            return gtsam.BearingRangeFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), o.range,
-                                              self._obs_noise(o))
-        return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), self._obs_noise(o))
+            return gtsam.BearingRangeFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), o.range, noise)
+        return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), noise)
 
     def _add_obs_factors(self, step, lid, o, serial=None):
         """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
@@ -575,6 +577,11 @@ class GraphSlam:
         self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
         if self.params.association.mode == "auto":
             self._prune(lm)
+            gnc = self.params.batch_gnc
+            if gnc is not None and gnc.stage in ("start", "both") and not self._biased:
+                self._gnc_reject(lm)
+            if self.params.batch_remap and not self._biased and not self.merged:
+                self._batch_remap(lm)
             if self.params.reassociate_rounds > 0 and not self._biased:
                 self._global_reassociate(lm)
             if not self._biased:
@@ -592,6 +599,88 @@ class GraphSlam:
                         break
                     if self.params.reassociate_rounds > 0:
                         self._global_reassociate(lm)
+            if gnc is not None and gnc.stage in ("end", "both") and not self._biased:
+                self._gnc_reject(lm)
+
+    def _gnc_reject(self, lm) -> int:
+        """Reject online pairings by graduated non-convexity at the batch optimum (``SlamParams.batch_gnc``).
+
+        Notes
+        -----
+        1. The batch graph is rebuilt with each sighting's observation factor under its plain Gaussian noise
+           (:meth:`_obs_factor` without the kernel); every other factor (prior, odometry, landmark priors,
+           merges, sightings on a merged alias) is a known inlier.
+        2. :func:`slam._batch_gnc.gnc_weights` from the Huber optimum (Yang, Antonante, Tzoumas and Carlone,
+           RA-L 2020): the sightings whose weight ends below ``weight_threshold`` lose their pairing (the
+           detection is unassigned again, so the global re-association and the batch creation may place it).
+        3. The batch graph keeps the other factors with the usual kernel; batch LM from the previous optimum,
+           then :meth:`_prune` (landmarks left with too few consistent sightings are dropped).
+
+        Returns the number of pairings removed (0 also when GNC fails: the optimum is kept).
+        """
+        gp = self.params.batch_gnc
+        aliases = set(self.merged)
+        graph = self._batch_graph
+        plain = gtsam.NonlinearFactorGraph()
+        inliers, owner = [], {}                         # factor index in plain -> (lid, serial)
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None:
+                continue
+            fk = list(f.keys())
+            is_obs = (len(fk) == 2 and gtsam.Symbol(fk[0]).chr() == ord("x")
+                      and gtsam.Symbol(fk[1]).chr() == ord("l")
+                      and gtsam.Symbol(fk[1]).index() not in aliases)
+            if not is_obs:
+                inliers.append(plain.size())
+                plain.add(f)
+        fixed = set(self._factor_lid)                   # sightings on a merged alias: left as they are
+        for lid in sorted(self._landmarks):
+            for k, o, serial in self._sightings.get(lid, []):
+                if serial in fixed:
+                    continue
+                owner[plain.size()] = (lid, serial)
+                plain.add(self._obs_factor(k, lid, o, robust=False))
+        if not owner:
+            return 0
+        try:
+            _, weights = gnc_weights(plain, self._batch, inliers, gp, lm)
+        except RuntimeError:
+            return 0
+        out = {owner[i] for i in owner if float(weights[i]) < gp.weight_threshold}
+        self.gnc_rejected = len(out)
+        if not out:
+            return 0
+        out_serials = {serial for _, serial in out}
+        g = gtsam.NonlinearFactorGraph()
+        for i in inliers:
+            g.add(plain.at(i))
+        for lid in sorted(self._landmarks):
+            keep = []
+            for k, o, serial in self._sightings.get(lid, []):
+                if serial in out_serials:
+                    self.assignments.pop(serial, None)
+                    continue
+                keep.append((k, o, serial))
+                if serial not in fixed:
+                    g.add(self._obs_factor(k, lid, o))
+            self._sightings[lid] = keep
+            self.n_obs[lid] = len(keep)
+        for i in range(graph.size()):                   # the aliases' sightings, as they were
+            f = graph.at(i)
+            if f is None:
+                continue
+            fk = list(f.keys())
+            if (len(fk) == 2 and gtsam.Symbol(fk[0]).chr() == ord("x") and gtsam.Symbol(fk[1]).chr() == ord("l")
+                    and gtsam.Symbol(fk[1]).index() in aliases):
+                g.add(f)
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, gtsam.Values(self._batch), lm).optimize()
+        except RuntimeError:
+            return 0
+        self._batch, self._batch_graph = opt, g
+        self._prune(lm)
+        return len(out)
 
     def _prune(self, lm):
         """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
@@ -883,6 +972,83 @@ class GraphSlam:
             for _, _, serial in s:
                 self.assignments[serial] = lid
         self.batch_created = getattr(self, "batch_created", 0) + len(new)
+        return True
+
+    def _batch_remap(self, lm) -> bool:
+        """Map again from every detection at the batch optimum (``SlamParams.batch_remap``, session 11).
+
+        Notes
+        -----
+        1. At the batch optimum x* of the online run, every raw detection (paired or not) is grouped into
+           tracks of one point each by :func:`slam._batch_landmarks.batch_tracks` (the creation's settings
+           and noise, :meth:`_batch_create` step 1), i.e. the whole map is initialised again in batch from
+           the smoothed trajectory (delayed multi-view initialisation, Bailey, ICRA 2003), so a landmark the
+           online matching built from the sightings of two trees, or that absorbed a neighbour's sightings,
+           does not survive into the end-of-run stages.
+        2. The graph keeps the prior and odometry factors; every landmark variable, its prior and its
+           observation factors are replaced by those of the tracks; batch LM from x*.
+        3. Kept only when it lowers J = 2 E(x) + chi2_p(1) x (detections left unpaired), the score of
+           :meth:`_global_reassociate` and :meth:`_batch_create`; otherwise the online map stays.
+        The global re-association, the batch creation and the loop closure by joint compatibility then
+        run on the new map as usual. Skipped after a loop-closure merge (aliases) and on range-bias graphs.
+        Returns True when the new map was kept.
+        """
+        ap = self.params.association
+        vals, graph = self._batch, self._batch_graph
+        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        steps, obs, sers = [], [], []
+        for k, (o_k, s_k) in self._raw.items():
+            for o, s in zip(o_k, s_k):
+                steps.append(k)
+                obs.append(o)
+                sers.append(s)
+        bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
+                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
+        ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
+        tracks = batch_tracks(poses, steps, ray_obs, bp)
+        if not tracks:
+            return False
+        n_raw = len(obs)
+        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
+        J = 2.0 * graph.error(vals) + c_u * (n_raw - len(self.assignments))
+        g = gtsam.NonlinearFactorGraph()
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None or any(gtsam.Symbol(key).chr() == ord("l") for key in f.keys()):
+                continue                                # landmark priors and observation factors go
+            g.add(f)
+        initial = gtsam.Values()
+        for i in range(self.step + 1):
+            initial.insert(X(i), vals.atPose2(X(i)))
+        used = set(self._landmarks) | set(self.pruned)
+        nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
+        first = nid
+        new = {}
+        for t in tracks:
+            initial.insert(L(nid), gtsam.Point2(*t.xy))
+            if self.params.landmark_prior_sigma_m is not None:
+                g.add(gtsam.PriorFactorPoint2(L(nid), gtsam.Point2(*t.xy), self.LANDMARK_PRIOR_NOISE))
+            for i in t.members:
+                g.add(self._obs_factor(steps[i], nid, obs[i]))
+            new[nid] = [(steps[i], obs[i], sers[i]) for i in t.members]
+            nid += 1
+        try:
+            opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
+        except RuntimeError:
+            return False
+        n_new = sum(len(v) for v in new.values())
+        J_new = 2.0 * g.error(opt) + c_u * (n_raw - n_new)
+        self.remap_scores = (J, J_new, len(self._landmarks), len(new))
+        if self.params.reassociate_accept_better and not J_new < J:
+            return False
+        self.pruned.extend(sorted(self._landmarks))     # the online landmarks are gone from the map
+        self._batch, self._batch_graph = opt, g
+        self.assoc._next_landmark_id = max(self.assoc._next_landmark_id, nid)
+        self._first_batch_id = getattr(self, "_first_batch_id", first)
+        self._landmarks = set(new)
+        self._sightings = {lid: list(v) for lid, v in new.items()}
+        self.n_obs = {lid: len(v) for lid, v in new.items()}
+        self.assignments = {serial: lid for lid, v in new.items() for _, _, serial in v}
         return True
 
     def _snapshot(self):
