@@ -322,7 +322,8 @@ def SCORE_WORLD(wp):
 
 def idp_parts(extra):
     """InverseDepthParams of the session-8 EKF config parts (ekf/known/idp, ekf/auto/idp/ida0), None without
-    'idp' (the EKF with inverse-depth landmarks, slam._ekf_inverse): 'idvN' min_views N, 'idaX'
+    'idp' (the default: since session 11 the inverse-depth EKF with known association, the Euclidean one with
+    own association; 'euc' forces the Euclidean EKF): 'idvN' min_views N, 'idaX'
     min_parallax_deg X, 'idsX' sigma_inverse_depth X (1/m), 'idrX' initial_inverse_depth X (1/m)."""
     if "idp" not in extra:
         return None
@@ -379,7 +380,10 @@ def main(argv=None):
                          "SlamParams(ekf_drift_model=True, ekf_max_init_sigma_m=0.5); 'init' "
                          "(gtsam/known/init) the landmark insertion settings INIT; 'clones' (ekf/auto/clones) "
                          "the EKF settings CLONES; 'jc' (gtsam/auto/jc) the association settings JC; 'fej', "
-                         "'oc', 'inv', 'std', 'rel07', 'lag150', 'nogate', 'gate95' (ekf/known/std) the EKF settings EKF_PARTS; parts combine "
+                         "'oc', 'inv', 'std', 'rel07', 'lag150', 'nogate', 'gate95' (ekf/known/std) the EKF settings EKF_PARTS; "
+                         "since session 11 ekf/known is the inverse-depth EKF (the default with known association on "
+                         "bearing-only streams) and 'euc' (ekf/known/euc, ekf/known/std/euc) the Euclidean EKF of "
+                         "sessions 1-10; parts combine "
                          "(ekf/auto/clones/jc: the EKF passes its landmark cross-covariances to JC); 'lc' (gtsam/auto/lc) the "
                          "loop closure by map registration LC (gtsam only); oracle ablations (auto mode, OracleAssociator): 'ocand' "
                          "candidate tracks grouped by the true tree, 'opure' only pure tracks promoted, 'omatch' "
@@ -426,7 +430,8 @@ def main(argv=None):
             ate, nees, dt, nl = run_backend(w, name, mode, kw, drift="drift" in extra, init="init" in extra,
                                             jc="jc" in extra, lc=LC if "lc" in extra else None, oracle=orc,
                                             assoc_kw=assoc_parts(extra, w.params),
-                                            inverse=idp_parts(extra) if name == "ekf" else None)
+                                            inverse=(False if "euc" in extra else idp_parts(extra))
+                                            if name == "ekf" else None)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

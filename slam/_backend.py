@@ -229,15 +229,18 @@ class SlamParams:
         1.303 m (30 seeds changed). What it is for: on seed 143 a landmark triangulated from clones whose
         headings a badly initialised landmark had pulled 6 degrees off failed it (NIS 48.7 on 23 degrees
         of freedom) and, used anyway, turned the heading by 8.8 degrees in one update.
-    ekf_inverse_depth : slam._ekf_inverse.InverseDepthParams or None
+    ekf_inverse_depth : slam._ekf_inverse.InverseDepthParams, False or None
         EKF, bearing-only (``use_range`` False): the inverse-depth EKF (:class:`slam._ekf_inverse.
         InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D): a landmark enters from its first
         bearing as (anchor, direction, inverse depth) and is converted to (x, y) once its depth is linear
-        enough. None (default): the Euclidean EKF. Opt-in (session 8), measured on the 2-D Monte Carlo,
-        held-out seeds 100..149 (``bench_montecarlo.py --configs ekf/known ekf/known/idp ekf/auto
-        ekf/auto/idp/ida0/inv``): known association mean ATE 1.332 -> 0.693 m (3.27x -> 1.70x the limit),
-        mean pose NEES 3.51 -> 3.38; own association 2.878 -> 3.850 m (worse: wrong matches, not the filter;
-        "EKF pass (session 8)" in the README). ``make_backend("ekf", ...)`` raises ValueError with ranges.
+        enough. None (default since session 11): the inverse-depth EKF with known association on
+        bearing-only streams, the Euclidean EKF otherwise (:func:`slam._ekf_inverse.resolve_inverse_depth`);
+        False: the Euclidean EKF always. Measured on the 2-D Monte Carlo, held-out seeds 100..149
+        (``bench_montecarlo.py --configs ekf/known/euc ekf/known``): known association mean ATE 1.332 ->
+        0.693 m (3.27x -> 1.70x the limit), mean pose NEES 3.51 -> 3.38 (session 8); own association
+        2.878 -> 3.850 m (worse: wrong matches, not the filter; docs/JOURNAL.md "EKF pass (session 8)"), so
+        own association keeps the Euclidean EKF. ``make_backend("ekf", ...)`` raises ValueError when it is
+        set with ranges.
     ekf_update_noise : str
         EKF: the measurement noise R of each update. "stated" (default): the observation's own sigmas.
         "association": the association noise (:func:`slam._association.association_noise`: the
@@ -394,7 +397,7 @@ class SlamParams:
     ekf_update_iterations: int = 1
     ekf_smoother_lag_steps: int = 0
     ekf_init_gate_probability: float | None = None
-    ekf_inverse_depth: InverseDepthParams | None = None
+    ekf_inverse_depth: InverseDepthParams | bool | None = None
     ekf_update_noise: str = "stated"
     ekf_match_window_steps: int | None = None
     ekf_match_probability: float = 0.999
@@ -485,11 +488,11 @@ class SlamParams:
         if gi is not None and not 0 < gi <= 1:
             raise ValueError(f"SlamParams.ekf_init_gate_probability: expected None or a probability in (0, 1] "
                              f"(1: no test), got {gi}")
-        if self.ekf_inverse_depth is not None:
+        if self.ekf_inverse_depth is not None and self.ekf_inverse_depth is not False:
             from slam._ekf_inverse import InverseDepthParams    # here: slam._ekf_inverse imports this module
             if not isinstance(self.ekf_inverse_depth, InverseDepthParams):
-                raise TypeError(f"SlamParams.ekf_inverse_depth: expected None or slam._ekf_inverse."
-                                f"InverseDepthParams, got {type(self.ekf_inverse_depth).__name__}")
+                raise TypeError(f"SlamParams.ekf_inverse_depth: expected None, False or slam._ekf_inverse."
+                                f"InverseDepthParams, got {self.ekf_inverse_depth!r}")
         if int(self.ekf_smoother_lag_steps) < 0:
             raise ValueError(f"SlamParams.ekf_smoother_lag_steps: expected an integer >= 0, got "
                              f"{self.ekf_smoother_lag_steps}")
@@ -696,7 +699,8 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     ----------
     name : str
         "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam._ekf_inverse` when
-        ``params.ekf_inverse_depth`` is set) or "gtsam" (iSAM2 factor graph).
+        ``params.ekf_inverse_depth`` is set, and by default with known association on bearing-only streams,
+        :func:`slam._ekf_inverse.resolve_inverse_depth`) or "gtsam" (iSAM2 factor graph).
     params : SlamParams, optional
         Defaults to ``SlamParams()``.
     landmark_ids : iterable of int, optional
@@ -717,12 +721,13 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
             raise ValueError("SlamParams.association.loop_closure: the EKF back end cannot apply the merges of "
                              "the loop-closure registration (a filter cannot re-key past sightings); use "
                              "backend 'gtsam' or loop_closure=None")
-        if params.ekf_inverse_depth is not None:
-            if params.use_range:
-                raise ValueError("SlamParams.ekf_inverse_depth: the inverse-depth EKF is for bearing-only "
-                                 "streams; set ekf_inverse_depth=None or use_range=False")
-            from slam._ekf_inverse import InverseDepthEkfSlam
-            return InverseDepthEkfSlam(params, landmark_ids, inverse=params.ekf_inverse_depth)
+        from slam._ekf_inverse import InverseDepthEkfSlam, InverseDepthParams, resolve_inverse_depth
+        if isinstance(params.ekf_inverse_depth, InverseDepthParams) and params.use_range:
+            raise ValueError("SlamParams.ekf_inverse_depth: the inverse-depth EKF is for bearing-only "
+                             "streams; set ekf_inverse_depth=None or use_range=False")
+        inverse = resolve_inverse_depth(params)     # None: the Euclidean EKF
+        if inverse is not None:
+            return InverseDepthEkfSlam(params, landmark_ids, inverse=inverse)
         from slam._ekf import EkfSlam
         return EkfSlam(params, landmark_ids)
     from slam._graph import GraphSlam

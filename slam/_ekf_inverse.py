@@ -8,9 +8,10 @@ where its Euclidean position is not, so it constrains the heading from its first
 wait is needed. Once its depth is well determined (the linearity index of Civera et al. 2008, Sec. VI,
 below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam._ekf.SlamEKF`.
 
-Opt-in: ``make_backend("ekf", SlamParams(ekf_inverse_depth=InverseDepthParams()))`` returns an
-:class:`InverseDepthEkfSlam`; ``benchmarks/bench_montecarlo.py`` configs with the part ``idp`` go through it.
-Bearing-only streams only.
+The default EKF with known association on bearing-only streams since session 11 (:func:`resolve_inverse_depth`);
+opt-in with own association: ``make_backend("ekf", SlamParams(ekf_inverse_depth=InverseDepthParams()))`` returns
+an :class:`InverseDepthEkfSlam`; ``benchmarks/bench_montecarlo.py`` configs with the part ``idp`` go through it,
+and ``euc`` gives the Euclidean EKF. Bearing-only streams only.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from slam._association import predict_observation
 from slam._backend import Estimate, SlamParams, strip_range
 from slam._ekf import EkfSlam, SlamEKF
 
-__all__ = ["InverseDepthParams", "InverseDepthEKF", "InverseDepthEkfSlam"]
+__all__ = ["InverseDepthParams", "InverseDepthEKF", "InverseDepthEkfSlam", "resolve_inverse_depth"]
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,53 @@ class InverseDepthParams:
                              f"{self.report_max_relative_sigma}")
         if int(self.min_views) != self.min_views or self.min_views < 2:
             raise ValueError(f"InverseDepthParams.min_views: expected an integer >= 2, got {self.min_views}")
+
+
+def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
+    """The inverse-depth settings :func:`slam.make_backend` builds an EKF with (``SlamParams.ekf_inverse_depth``,
+    None resolved); None means the Euclidean EKF of :mod:`slam._ekf`.
+
+    Parameters
+    ----------
+    params : SlamParams
+
+    Returns
+    -------
+    InverseDepthParams or None
+        ``params.ekf_inverse_depth`` when it is an :class:`InverseDepthParams`; None when it is False. For
+        None (the default): ``InverseDepthParams()`` with known association on a bearing-only stream
+        (``use_range`` False) when the EKF settings are ones the inverse-depth filter supports
+        (``ekf_linearisation`` None, "standard" or "invariant", ``ekf_update_noise`` "stated", no smoother
+        lag, no range biases, no drift model); otherwise None.
+
+    Notes
+    -----
+    Why known association only (README "SLAM back ends"; the measurements in docs/JOURNAL.md, "EKF pass
+    (session 8)" and "EKF pass (session 11)"):
+
+    1. Known association, 2-D Monte Carlo: held out 100..149 mean ATE 1.332 -> 0.693 m (3.27x -> 1.70x the
+       limit), mean pose NEES 3.51 -> 3.38 (inside the 95 % bounds [2.36, 3.72]), 3x faster (session 8);
+       tuning 0..29 1.324 -> 0.683 m (session 11). A bearing-only point is close to Gaussian in inverse
+       depth at low parallax, where its Euclidean position is not (Civera, Davison and Montiel 2008), so it
+       constrains the heading from its first sightings.
+    2. Own association: worse (held out 2.878 -> 3.850 m, session 8). The landmarks enter sooner with wide
+       depth gates, and the wrong pairings the filter cannot undo get more chances. With oracle association
+       it is the best EKF (tuning 0..29: 0.883 m, 2.09x, against 1.839 m for the Euclidean EKF), so what
+       blocks it there is the association.
+    """
+    if not isinstance(params, SlamParams):
+        raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
+    v = params.ekf_inverse_depth
+    if v is False:
+        return None
+    if v is not None:
+        return v
+    supported = (params.ekf_linearisation in (None, "standard", "invariant") and params.ekf_update_noise == "stated"
+                 and not params.ekf_smoother_lag_steps and params.ekf_range_bias_sigma_m is None
+                 and not params.ekf_drift_model)
+    if params.association.mode == "known" and not params.use_range and supported:
+        return InverseDepthParams()
+    return None
 
 
 class InverseDepthEKF(SlamEKF):
@@ -240,8 +288,9 @@ class InverseDepthEKF(SlamEKF):
 
 
 class InverseDepthEkfSlam(EkfSlam):
-    """EKF-SLAM back end whose bearing-only landmarks start in inverse depth (opt-in:
-    ``SlamParams.ekf_inverse_depth`` with :func:`slam.make_backend`; ``idp`` in ``benchmarks/bench_montecarlo.py``).
+    """EKF-SLAM back end whose bearing-only landmarks start in inverse depth (the default with known association
+    on bearing-only streams, :func:`resolve_inverse_depth`; ``SlamParams.ekf_inverse_depth`` with
+    :func:`slam.make_backend`; ``idp`` in ``benchmarks/bench_montecarlo.py``).
 
     Parameters
     ----------
@@ -251,7 +300,8 @@ class InverseDepthEkfSlam(EkfSlam):
     landmark_ids : iterable of int, optional
         Known association: allowed landmark ids.
     inverse : InverseDepthParams, optional
-        None (default): ``params.ekf_inverse_depth``, or ``InverseDepthParams()`` when that is None too.
+        None (default): ``params.ekf_inverse_depth`` when it is an InverseDepthParams, otherwise
+        ``InverseDepthParams()``.
 
     Notes
     -----
@@ -277,7 +327,8 @@ class InverseDepthEkfSlam(EkfSlam):
 
     def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams | None = None):
         if inverse is None:                 # make_backend("ekf", params) passes params.ekf_inverse_depth
-            inverse = params.ekf_inverse_depth if params.ekf_inverse_depth is not None else InverseDepthParams()
+            inverse = (params.ekf_inverse_depth if isinstance(params.ekf_inverse_depth, InverseDepthParams)
+                       else InverseDepthParams())
         if not isinstance(inverse, InverseDepthParams):
             raise TypeError(f"inverse: expected InverseDepthParams, got {type(inverse).__name__}")
         if params.use_range:

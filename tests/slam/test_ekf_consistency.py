@@ -12,15 +12,18 @@ from slam._ekf import SlamEKF
 from slam._world2d import run_world
 
 
-def test_bearing_only_ekf_pose_nees_within_chi_square_bounds(nees_world, told_the_truth):
+@pytest.mark.parametrize("inverse_depth", [None, False])
+def test_bearing_only_ekf_pose_nees_within_chi_square_bounds(nees_world, told_the_truth, inverse_depth):
     """Known association, bearings only, the filter told the simulator's noise: the mean over 6 seeds of
-    each run's time-averaged pose NEES lies inside the 95 % bounds of chi2(3 n) / n. The relative-covariance
-    initialisation of the landmarks (clone window 0, no inflation) gave 5.98 here, outside [1.37, 5.25]."""
+    each run's time-averaged pose NEES lies inside the 95 % bounds of chi2(3 n) / n, for the default (the
+    inverse-depth EKF since session 11) and for the Euclidean EKF with its clone initialisation
+    (``ekf_inverse_depth=False``). The relative-covariance initialisation of the landmarks (clone window 0,
+    no inflation) gave 5.98 here, outside [1.37, 5.25]."""
     seeds = range(6)
     nees = []
     for seed in seeds:
         w = nees_world(seed)
-        b = run_world(w, "ekf", "known", params=told_the_truth(w))
+        b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_inverse_depth=inverse_depth))
         est = b.estimate()
         assert len(est.landmarks) >= 8, (seed, len(est.landmarks))
         nees.append(float(np.mean(pose_nees(est.poses, est.pose_covariances, w.poses))))
@@ -77,7 +80,8 @@ def test_clones_are_marginalised_after_the_window(nees_world, told_the_truth):
     them, and the window 0 keeps none."""
     w = nees_world(1)
     for window in (0, 10):
-        b = make_backend("ekf", told_the_truth(w, ekf_clone_window_steps=window))
+        # the Euclidean EKF's clones (the inverse-depth default with known association keeps none)
+        b = make_backend("ekf", told_the_truth(w, ekf_clone_window_steps=window, ekf_inverse_depth=False))
         most = 0
         for k in range(len(w.poses)):
             if k:

@@ -20,7 +20,8 @@ def _world(seed):
 def _params(w, linearisation, sigma_theta):
     return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
                       initial_pose=tuple(w.poses[0]), prior_sigmas=(1e-3, 1e-3, sigma_theta),
-                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), ekf_linearisation=linearisation)
+                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), ekf_linearisation=linearisation,
+                      ekf_inverse_depth=False)     # the Euclidean EKF's linearisations (not the inverse-depth default)
 
 
 @pytest.mark.parametrize("seed", [0, 1])

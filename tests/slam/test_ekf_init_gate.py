@@ -80,7 +80,8 @@ def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, 
         return original(self, landmark_id, sightings, iterations, nis_gate=nis_gate)
 
     monkeypatch.setattr(SlamEKF, "add_landmark_from_sightings", first_fails)
-    b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_init_gate_probability=0.99))
+    b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_init_gate_probability=0.99,
+                                                          ekf_inverse_depth=False))   # the Euclidean EKF's test
     first = next(iter(calls))
     sent = sum(1 for fr in w.frames for o in fr if o.landmark_id == first)
     print("refused", b.refused_inits, "sightings per initialisation of", first, calls[first], "sent", sent,
@@ -99,6 +100,6 @@ def test_init_gate_settings():
         SlamParams(ekf_init_gate_probability=0.0)
     make_backend("ekf", SlamParams(ekf_init_gate_probability=0.99))
     assert make_backend("ekf", SlamParams(ekf_init_gate_probability=1.0))._init_gate is None   # 1: no test
-    known = SlamParams(association=AssociationParams(mode="known"))
+    known = SlamParams(association=AssociationParams(mode="known"), ekf_inverse_depth=False)   # Euclidean EKF
     assert make_backend("ekf", known)._init_gate == 0.99                         # the default
     assert make_backend("ekf", SlamParams(ekf_init_gate_probability=0.95))._init_gate == 0.95
