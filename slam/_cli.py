@@ -12,7 +12,8 @@ def register(subparsers) -> None:
         description="Stream Victoria Park (gtsam's victoria_park.txt: 6969 poses, 151 trees, 3640 "
                     "range-bearing observations) through a back end; report runtime, graph error and ATE "
                     "against the reference (iSAM2 + batch LM, cached) and write trajectory.tum, "
-                    "landmarks.csv, metrics.json (+ victoria.json with the Victoria-only numbers) to --out.")
+                    "landmarks.csv, metrics.json (+ victoria.json with the Victoria-only numbers and victoria.png, the "
+                    "trajectory and map over the reference and the position error) to --out.")
     p.add_argument("--backend", choices=("ekf", "gtsam"), required=True)
     p.add_argument("--association", choices=("known", "auto"), default="known",
                    help="known: the file's landmark ids; auto: ids hidden, used only to score (default known)")
@@ -39,6 +40,7 @@ def _victoria(args) -> int:
 
     from slam._io import write_slam_outputs
     from slam._metrics import evaluate_run
+    from slam._report import plot_victoria
     from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
                                 run_victoria, victoria_params)
 
@@ -66,11 +68,15 @@ def _victoria(args) -> int:
               "odometry_cov_scale": scale, "runtime_s": r["runtime_s"], "ms_per_step": r["ms_per_step"]}
     if args.association == "known":
         by_file = {lid: xy for lid, (xy, _) in est.landmarks.items()}
+        tree_of = {lid: lid for lid in est.landmarks if lid in ref_lms}
     else:
         score = association_score(r["file_ids"], r["assignments"])
         by_file = {}
+        tree_of = {}
         for lid, fid in score.pop("majority").items():
             by_file.setdefault(fid, est.landmarks[lid][0])
+            if lid in est.landmarks and fid in ref_lms:
+                tree_of[lid] = fid
         report["association_score"] = score
     err = graph_error(data, est.poses, by_file)
     report.update({"graph_error": err, "reference_graph_error": ref_error,
@@ -79,6 +85,11 @@ def _victoria(args) -> int:
                    "trees_in_file": len(data.landmark_ids)})
     out = write_slam_outputs(args.out, data.file_pose_ids, est.poses, est.landmarks, est.n_obs, tree_ids, m)
     (Path(out) / "victoria.json").write_text(json.dumps(report, indent=2) + "\n")
+    mode = f"{args.backend}/{args.association}{', bearing-only' if args.bearing_only else ''}"
+    plot_victoria(Path(out) / "victoria.png", ref_poses, ref_lms, est.poses, est.landmarks, tree_of,
+                  report.get("association_score", {}).get("bad_tree_ids", ()),
+                  title=f"Victoria Park, {mode}: ATE {m['ate_rmse_m']:.3f} m against the reference, "
+                        f"{len(est.landmarks)} landmarks")
     print(f"victoria {args.backend}/{args.association}{' bearing-only' if args.bearing_only else ''}: "
           f"{r['runtime_s']:.1f} s ({r['ms_per_step']:.2f} ms/step), graph error {err:.1f} "
           f"(reference {ref_error:.1f}, ratio {err / ref_error:.4f}), ATE vs reference {m['ate_rmse_m']:.3f} m, "
@@ -87,5 +98,5 @@ def _victoria(args) -> int:
         s = report["association_score"]
         print(f"association: {s['merged_trees']} trees merged, {s['split_trees']} split ({s['bad_trees']} of "
               f"{len(data.landmark_ids)} bad), {s['unassigned_observations']} observations left out of the map")
-    print(f"wrote {out}/trajectory.tum, landmarks.csv, metrics.json, victoria.json")
+    print(f"wrote {out}/trajectory.tum, landmarks.csv, metrics.json, victoria.json, victoria.png")
     return 0

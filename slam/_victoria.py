@@ -386,9 +386,9 @@ def association_score(file_ids, assigned):
     Returns
     -------
     dict: ``merged_trees`` (trees sharing a back-end landmark with another tree), ``split_trees`` (trees
-    spread over several back-end landmarks), ``bad_trees`` (merged or split), ``trees_mapped`` (trees
-    with at least one observation in the map), ``unassigned_observations``, ``majority``
-    (back-end id -> file id of most of its observations).
+    spread over several back-end landmarks), ``bad_trees`` (merged or split), ``bad_tree_ids`` (their file
+    ids, sorted), ``trees_mapped`` (trees with at least one observation in the map),
+    ``unassigned_observations``, ``majority`` (back-end id -> file id of most of its observations).
     """
     by_lm, by_tree = {}, {}
     for s, lid in assigned.items():
@@ -403,7 +403,7 @@ def association_score(file_ids, assigned):
     split = {t for t, lids in by_tree.items() if len(lids) > 1}
     majority = {lid: max(trees, key=trees.get) for lid, trees in by_lm.items()}
     return {"merged_trees": len(merged), "split_trees": len(split), "bad_trees": len(merged | split),
-            "trees_mapped": len(by_tree), "unassigned_observations": len(file_ids) - len(assigned),
+            "bad_tree_ids": sorted(int(t) for t in merged | split), "trees_mapped": len(by_tree), "unassigned_observations": len(file_ids) - len(assigned),
             "majority": majority}
 
 
