@@ -11,7 +11,7 @@ started at the truth), gtsam and the EKF with their own association, the EKF wit
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150
 
 Config names (``--configs``) and the session-9 defaults: since session 9 the gtsam default runs the end-of-run
-global re-association (``SlamParams(reassociate_rounds=3, reassociate_window_steps=10)``, README "Association
+global re-association (``SlamParams(reassociate_rounds=3, reassociate_window_steps=10)``, docs/JOURNAL.md "Association
 pass (session 9)"), so the ``gtsam/auto`` row is what sessions 7-8 called ``gtsam/auto/gra3/grw10`` (held out
 1.572 m, 3.86x the limit, session 7), and the part ``gra0`` turns the rounds off: ``gtsam/auto/gra0`` is the
 default of sessions 1-8 (2.148 m, 5.27x). A config that names any part of :func:`slam_parts` (``graN``,

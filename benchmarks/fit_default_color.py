@@ -4,7 +4,7 @@ Thesis section 2.2.1: a Gaussian mixture in RGB, EM from k-means, K by MDL (Eq. 
 the trunk pixels of the even-numbered cherry photographs (``../shared/data/cherry``, odd K held out)
 and the trunk pixels (``masks/``, tree_id + 1 > 0) of every ``--every``-th frame of simulator runs of
 TUNING seeds only (the shipped model: seeds 1, 4 and 5 of every built-in scene; the figures in the README
-are reported on seeds 2 and 3),
+and docs/JOURNAL.md are reported on seeds 2 and 3),
 each image 5x5 median filtered as in section 2.2.1. The two sources are subsampled to fixed numbers
 of pixels (``--cherry-pixels``, ``--sim-pixels``), so that the ratio is chosen, not the data's sizes.
 

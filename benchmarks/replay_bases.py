@@ -16,7 +16,7 @@ by the signed base error against the true base (v positive = below the foot):
 
 (``--variant ""`` is the default ``BaseParams()``; every variant is comma-separated field=value, Python
 literals.) The cache holds the chosen pairs of the code it was made with: re-make it after any change
-before the base refinement. Session 9 tuned the ``"surround"`` rule this way (README "Base refinement
+before the base refinement. Session 9 tuned the ``"surround"`` rule this way (docs/JOURNAL.md "Base refinement
 pass (session 9)").
 """
 

@@ -102,7 +102,7 @@ class BaseParams:
         Forest tuning runs 1, 4-7 / 10-12 (every 6th of 120 frames, edgeflow), clean of the correct
         detections: session-8 rule (``"mean"``, caps 3 widths / 60 px) 620 / 765, 361 / 465;
         ``"surround"`` with the defaults 643 / 766, 383 / 465 (park 1, 4: 112 / 134 both; lowcontrast
-        1, 4: 193 -> 195 / 202); ``"both"`` (caps 3 / 60) 624 / 765, 372 / 465. More in the README,
+        1, 4: 193 -> 195 / 202); ``"both"`` (caps 3 / 60) 624 / 765, 372 / 465. More in docs/JOURNAL.md,
         "Base refinement pass (session 9)".
     surround_th : float
         Smallest RGB distance (RGB in [0, 1]) between the row's interior mean colour and the mean

@@ -132,7 +132,7 @@ class SymmetryParams:
         / 0.5 % / 96.0 % -> 0.939 / 0.5 % / 96.0 %; forest seeds 6, 7 (N 341) 0.856 -> 0.900. PROTOCOL.md
         counts a trunk cut by the border as salient when its base is in view; such trunks were
         the largest bucket of ``benchmarks/diagnose_detector.py`` on the tuning runs (22 of 125
-        misses). Details in the README ("Detector pass (session 7)").
+        misses). Details in docs/JOURNAL.md ("Detector pass (session 7)").
     border_margin : float
         A contour whose mean u lies closer than this to a border gets no border partner (pixels).
     extra_models : tuple

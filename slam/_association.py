@@ -475,7 +475,7 @@ class AssociationParams:
         landmark predicted 1.4 m away at -101 degrees take a detection at -18 degrees (60-degree field of
         view, 2-D Monte Carlo tuning seed 0, inverse-depth EKF): the linearised S = H P H^T + R is
         meaningless when the landmark's sigma (1.1 m) is of the order of its range, and a tree predicted
-        behind the camera cannot be the one detected (session 8, "EKF pass (session 8)" in the README).
+        behind the camera cannot be the one detected (session 8, "EKF pass (session 8)" in docs/JOURNAL.md).
         None (default): no bearing test. 2-D Monte Carlo, tuning seeds 0..29, own association, mean
         (median) ATE with margin 5 degrees: inverse-depth EKF (``ekf/auto/idp/ida0/inv``) 2.657 (1.645) ->
         2.148 (1.751) m, with ``gate_max_landmark_bearing_sigma_deg`` 20 too 1.969 (1.614) m (10: 2.216 m);
@@ -554,7 +554,7 @@ class AssociationParams:
         until it is paired again or ``negative_window_steps`` have passed since its last pairing (then a
         revisit may take it). With a detection probability P_D the chance that a landmark in the right
         place is set aside is (1 - P_D)^N (10^-3 for N = 3 at P_D = 0.9); a landmark that slid along its
-        ray (head on, README "Association pass (session 9)", item 3) misses its tree every frame. Cf. the
+        ray (head on, docs/JOURNAL.md "Association pass (session 9)", item 3) misses its tree every frame. Cf. the
         negative information of Montemerlo et al. (2002), FastSLAM, and the missed detections of the track
         score (Blackman 2004). None (default): off.
     negative_window_steps : int
@@ -601,7 +601,7 @@ class AssociationParams:
         detection probability P_D(x) in the pairing likelihood (Blackman and Popoli 1999, Sec. 6.2;
         Montemerlo et al., FastSLAM 2.0, IJCAI 2003, uses the sensor's field of view likewise). Also in
         :meth:`Associator.gnn` with ``online_gate``. None (default): off (tuning seeds 0..29 with 0.1:
-        1.144 m against the default's 1.090 m, 14 seeds better and 15 worse; README "Association pass
+        1.144 m against the default's 1.090 m, 14 seeds better and 15 worse; docs/JOURNAL.md "Association pass
         (session 11)").
     gate_visibility_fov : bool
         ``gate_min_visibility`` with the field-of-view factor P(|b| <= ``fov_deg`` / 2) too. False (default):
@@ -1260,7 +1260,7 @@ class Associator:
         -----
         On Victoria Park (stated bearing sigma 0.2 rad, association noise 0.05 rad) the stated sigmas make
         the gate four times wider than the online one; the end-of-run re-association with them merged 28
-        trees (6 online), README "Association pass (session 9)".
+        trees (6 online), docs/JOURNAL.md "Association pass (session 9)".
         """
         p = self.params
         out = [None] * len(observations)

@@ -93,7 +93,7 @@ class SlamParams:
         gtsam: the M-estimator of the observation factors: "huber" (default, threshold ``huber_k``) or
         "geman_mcclure" (redescending, rho(r) = c^2 r^2 / 2 / (c^2 + r^2) on the whitened residual r,
         c = ``geman_mcclure_c``): a wrong association far off weighs nearly nothing instead of pulling
-        linearly (session 5, "Association pass (session 5)" in the README).
+        linearly (session 5, "Association pass (session 5)" in docs/JOURNAL.md).
     geman_mcclure_c : float
         gtsam: scale c of the Geman-McClure kernel, in standard deviations.
     landmark_prior_sigma_m : float
@@ -251,7 +251,7 @@ class SlamParams:
         states 0.2 rad / 0.63 m, the residuals at the reference are 0.048 rad / 0.237 m RMS) the filter
         otherwise takes a quarter of the bearing information, its pose sigma grows, and with it the gates.
         Victoria Park, EKF auto (session 10; with ``min_views_range`` 3, ``victoria_params(backend="ekf")``):
-        57 -> 6 of 151 trees bad (README "EKF pass (session 10)").
+        57 -> 6 of 151 trees bad (docs/JOURNAL.md "EKF pass (session 10)").
     ekf_match_window_steps : int or None
         EKF, auto association: test of a match against the landmark's recent sightings (session 10,
         :class:`slam._ekf.EkfSlam` Notes, 2): when the landmark has >= 2 sightings used by the filter in the
@@ -294,7 +294,7 @@ class SlamParams:
         new pairings, landmarks left with too few consistent sightings are dropped
         (:func:`landmarks_to_prune`), and batch LM runs again from the previous optimum. A round that
         changes no pairing ends the loop. Default 3 (with ``reassociate_window_steps`` = 10 and the
-        online gate ``reassociate_online_gate``; session 9, README "Association pass (session 9)"): 2-D
+        online gate ``reassociate_online_gate``; session 9, docs/JOURNAL.md "Association pass (session 9)"): 2-D
         Monte Carlo held out (seeds 100..149, session 7) mean ATE 2.148 -> 1.572 m (5.27x -> 3.86x the
         limit, better on 40 of 50 seeds, median runtime 4.4 -> 8.8 s); Victoria Park auto (``trunkslam
         victoria --backend gtsam --association auto``) 7 of 151 trees merged or split (the <= 5 % target,
@@ -322,7 +322,7 @@ class SlamParams:
         keep the observations' own sigmas. False: the observations' sigmas and no ambiguity rejection
         (sessions 7-8). The same where the association sets none of these (the 2-D Monte Carlo); on Victoria
         Park (stated 0.2 rad, association 0.05 rad) the rounds with False merged 28 trees (6 online),
-        README "Association pass (session 9)".
+        docs/JOURNAL.md "Association pass (session 9)".
     batch_landmark_rounds : int
         gtsam, auto association, at ``finalize`` (after the global re-association): rounds of batch landmark
         creation (:meth:`slam._graph.GraphSlam._batch_create`): the detections left unpaired are grouped into
@@ -373,7 +373,7 @@ class SlamParams:
         usual kernel (:meth:`slam._graph.GraphSlam._gnc_reject`). Range-bias graphs skip it. None (default):
         off: on the Monte Carlo tuning seeds 0..29 GNC-TLS before the rounds gave 1.065 m against the
         default's 1.090 m (12 seeds better, 15 worse), after every stage 1.156 m; the wrong-tree pairings
-        that cost most fit their landmarks at the optimum (README "Association pass (session 11)").
+        that cost most fit their landmarks at the optimum (docs/JOURNAL.md "Association pass (session 11)").
     batch_remap : bool
         gtsam, auto association, at ``finalize`` (session 11): after the pruning, the whole map is made again
         from every detection at the batch optimum (:meth:`slam._graph.GraphSlam._batch_remap`, the batch
@@ -605,7 +605,7 @@ def resolve_batch_stages(params: SlamParams) -> SlamParams:
 
     Notes
     -----
-    Why by the stream (session 10, README "Batch stages pass (session 10)"):
+    Why by the stream (session 10, docs/JOURNAL.md "Batch stages pass (session 10)"):
     1. Bearing-only (the 2-D Monte Carlo, held out 100..149): the stages take gtsam's mean ATE from
        1.572 m to 1.255 m (3.86x -> 3.08x the limit, below odometry on 33 -> 42 of 50 seeds; tuning
        0..29 1.688 -> 1.077 m). Online, a bearing-only tree enters the map only after parallax, so

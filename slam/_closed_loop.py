@@ -95,7 +95,7 @@ class LoopParams:
         kernel and batch step absorb the bias and gain from the extra sightings, while the filter cannot
         undo a biased update. Measured with edgeflow on ``park`` (gtsam / EKF ATE, kept -> dropped for
         both): tuning seed 1, 600 frames (detector of d0c0824) 0.086 -> 0.091 / 0.288 -> 0.218 m, the 300-frame demo run 0.081 ->
-        0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see the README's closed-loop section (session 7).
+        0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see docs/JOURNAL.md, "Closed loop", session 7).
         ``()`` drops them for both (``trunkslam run --drop-border-trunks``).
     resolve_biased_map : bool
         gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
@@ -109,7 +109,7 @@ class LoopParams:
         the ranges more and the bearings' per-tree biases (0.3-0.8 degrees, which at low parallax move a
         landmark along its ray) less. Measured with edgeflow on ``park`` (600 frames, gtsam map RMSE,
         tuning seeds 1 / 3, together with ``resolve_to_axis``): 0.352 / 0.391 -> 0.257 / 0.293 m; see the
-        README's closed-loop section (session 8).
+        docs/JOURNAL.md, "Closed loop", session 8).
     resolve_to_axis : bool
         Real detectors: in the re-solve, move each landmark's ranges from the trunk's foot (the nearest
         point of the trunk, where the base pixel is) to its axis (where the map's tree is) by the median
@@ -124,12 +124,12 @@ class LoopParams:
         defaults). Default :func:`loop_detector_params`: the session-8 detector, i.e. the session-9
         defaults with their three new steps off (the base refinement's ``"surround"`` rule and its
         5-width cap, the split of touching trunks, the extra tree colours of the colour check). Those
-        steps raise the detector's clean rate and recall (README, "Detector: grouping and evaluation",
+        steps raise the detector's clean rate and recall (docs/JOURNAL.md, "Detector: grouping and evaluation",
         session 9), but the loop needs accurate foot rows for its ranges and few repeated false alarms:
         on the loop's ``park`` tuning seeds (600 frames, edgeflow, gtsam / EKF ATE) 1 / 3 / 4 they gave
         0.090 -> 0.140, 0.080 -> 0.075, 0.095 -> 0.104 m / 0.223 -> 0.275, 0.125 -> 0.125 m, and the
         detector's false alarms rose from 0.5 / 7.6 / 1.3 % to 1.2 / 11.3 / 4.1 % (the split, on far
-        park trees); see the README's closed-loop section (session 9).
+        park trees); see docs/JOURNAL.md, "Closed loop", session 9).
     """
 
     detector: str = "edgeflow"

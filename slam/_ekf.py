@@ -711,7 +711,7 @@ class EkfSlam:
        ``ekf_match_probability`` refuses it. The associator's gate uses the landmark's global uncertainty,
        which grows with the pose's; the recent sightings in the dead-reckoned frame are tied to each other
        far more tightly, so a tree or false alarm a degree or two off the landmark's recent bearings fails
-       (the failure of the 2-D Monte Carlo's seed 0, README "EKF pass (session 8)": a false alarm and then
+       (the failure of the 2-D Monte Carlo's seed 0, docs/JOURNAL.md "EKF pass (session 8)": a false alarm and then
        two other trees matched to a landmark whose tree had left the view). With ``ekf_redecide`` the
        earlier matched sighting whose removal makes the rest consistent is blamed instead when there is
        one: the back end is rolled back to a deep copy of its state at that step (kept for W steps with the

@@ -336,7 +336,7 @@ def odometry_consistency(odometry, odometry_cov, poses, horizons=(10, 50, 100, 2
 # graph (the reference's); the EKF with known association uses 100 (set on its ATE, session 3). Own
 # association needs gates that cover the drift between visits: 30 for both back ends, chosen on the
 # association score of the file itself among 1 / 3 / 10 / 20 / 30 / 50 / 100 (gtsam; 30 / 100 for the EKF):
-# Victoria Park has no held-out part, and the outcome is bimodal in the scale (README, "Victoria Park pass
+# Victoria Park has no held-out part, and the outcome is bimodal in the scale (docs/JOURNAL.md, "Victoria Park pass
 # (session 6)").
 VICTORIA_ODOMETRY_COV_SCALE = {("gtsam", "known"): 1.0, ("gtsam", "auto"): 30.0,
                                ("ekf", "known"): 100.0, ("ekf", "auto"): 30.0}
@@ -445,7 +445,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     victoria`` pass the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
     association noise (``SlamParams.ekf_update_noise="association"``: 0.05 rad / 0.25 m, not the file's
     0.2 rad / 0.63 m) and a tree enters the map after 3 consistent ranged sightings, not 2
-    (``min_views_range``). Traced (README "EKF pass (session 10)"): with the file's noise the filter's
+    (``min_views_range``). Traced (docs/JOURNAL.md "EKF pass (session 10)"): with the file's noise the filter's
     pose sigma reached 14-18 m on the excursion of poses 4500-4900 (position error 24 m), a first sighting
     of a new tree matched a 2-sighting landmark 3.4 m away (pose 4866) and the revisits then split or
     merged trees. Whole file, odometry covariance x30: 57 -> 6 of 151 trees bad (the three pairs under
@@ -499,7 +499,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
         # gtsam's end-of-run batch stages, the default on bearing-only streams since session 10
         # (slam._backend.resolve_batch_stages), stay off here: with the file's 0.2 rad bearings the trajectory
         # is dead reckoning (ATE 216 m either way), and tracks made at those poses took 65 -> 114 of 151 trees
-        # bad in 145 -> 271 s (session 10, README "The batch stages become the gtsam default")
+        # bad in 145 -> 271 s (session 10, docs/JOURNAL.md "The batch stages become the gtsam default")
         prune.update(VICTORIA_BEARING_ONLY_AUTO_STAGES)
     return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0, **prune,
                       isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
