@@ -24,7 +24,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch LM step")
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
-                        "(slam.LoopClosureParams; opt-in, see docs/JOURNAL.md, "Loop-closure pass (session 4)")")
+                        "(slam.LoopClosureParams; opt-in, see docs/JOURNAL.md, Loop-closure pass (session 4))")
     p.add_argument("--odometry-cov-scale", type=float, default=None,
                    help="multiply the file's odometry covariances (default: 1 for gtsam known, the "
                         "reference's graph; 30 for gtsam auto, whose gates must cover the odometry's "

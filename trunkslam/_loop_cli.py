@@ -34,7 +34,7 @@ def register(subparsers) -> None:
                         "0: the plain graph, no range biases)")
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
-                        "(slam.LoopClosureParams defaults; opt-in, see docs/JOURNAL.md, "Loop-closure pass (session 4)")")
+                        "(slam.LoopClosureParams defaults; opt-in, see docs/JOURNAL.md, Loop-closure pass (session 4))")
     p.add_argument("--tracklets", action="store_true",
                    help="auto association: tracklet-first matching (slam.AssociationParams(tracklets=True); "
                         "opt-in: better on the dense forest, slightly worse on park, see the README)")
