@@ -898,6 +898,22 @@ class GraphSlam:
             self._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in self._landmarks}
             self.n_obs = {lid: len(s) for lid, s in self._sightings.items()}
 
+    def _add_tracks(self, g, initial, tracks, nid, steps, obs, sers) -> dict:
+        """Put each batch track in ``g`` / ``initial`` as a new landmark L(nid), L(nid + 1), ...: its
+        triangulated point, its weak prior (``landmark_prior_sigma_m``) and one observation factor per member
+        detection (indices into ``steps``, ``obs``, ``sers``). Returns {landmark id: [(step, observation,
+        serial), ...]} of the tracks added."""
+        new = {}
+        for t in tracks:
+            initial.insert(L(nid), gtsam.Point2(*t.xy))
+            if self.params.landmark_prior_sigma_m is not None:
+                g.add(gtsam.PriorFactorPoint2(L(nid), gtsam.Point2(*t.xy), self.LANDMARK_PRIOR_NOISE))
+            for i in t.members:
+                g.add(self._obs_factor(steps[i], nid, obs[i]))
+            new[nid] = [(steps[i], obs[i], sers[i]) for i in t.members]
+            nid += 1
+        return new
+
     def _batch_create(self, lm) -> bool:
         """Batch landmark creation from the detections left unpaired (``SlamParams.batch_landmark_rounds``).
 
@@ -945,15 +961,8 @@ class GraphSlam:
         nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
         if not hasattr(self, "_first_batch_id"):
             self._first_batch_id = nid                  # diagnostics: ids from here on are batch-created
-        new = {}
-        for t in tracks:
-            initial.insert(L(nid), gtsam.Point2(*t.xy))
-            if self.params.landmark_prior_sigma_m is not None:
-                g.add(gtsam.PriorFactorPoint2(L(nid), gtsam.Point2(*t.xy), self.LANDMARK_PRIOR_NOISE))
-            for i in t.members:
-                g.add(self._obs_factor(steps[i], nid, obs[i]))
-            new[nid] = [(steps[i], obs[i], sers[i]) for i in t.members]
-            nid += 1
+        new = self._add_tracks(g, initial, tracks, nid, steps, obs, sers)
+        nid += len(new)
         try:
             opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
         except RuntimeError:
@@ -1023,15 +1032,8 @@ class GraphSlam:
         used = set(self._landmarks) | set(self.pruned)
         nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
         first = nid
-        new = {}
-        for t in tracks:
-            initial.insert(L(nid), gtsam.Point2(*t.xy))
-            if self.params.landmark_prior_sigma_m is not None:
-                g.add(gtsam.PriorFactorPoint2(L(nid), gtsam.Point2(*t.xy), self.LANDMARK_PRIOR_NOISE))
-            for i in t.members:
-                g.add(self._obs_factor(steps[i], nid, obs[i]))
-            new[nid] = [(steps[i], obs[i], sers[i]) for i in t.members]
-            nid += 1
+        new = self._add_tracks(g, initial, tracks, nid, steps, obs, sers)
+        nid += len(new)
         try:
             opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
         except RuntimeError:
