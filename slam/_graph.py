@@ -898,6 +898,24 @@ class GraphSlam:
             self._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in self._landmarks}
             self.n_obs = {lid: len(s) for lid, s in self._sightings.items()}
 
+    def _tracks_from_detections(self, poses, unpaired_only: bool):
+        """The run's detections (``unpaired_only``: those no landmark holds) grouped into batch tracks at
+        ``poses`` (:func:`slam._batch_landmarks.batch_tracks` with ``SlamParams.batch_landmarks`` and the
+        association's range limits; in the association noise with ``reassociate_online_gate``). Returns
+        (steps, observations, serials, tracks); a track's members index the three lists."""
+        ap = self.params.association
+        steps, obs, sers = [], [], []
+        for k, (o_k, s_k) in self._raw.items():
+            for o, s in zip(o_k, s_k):
+                if not (unpaired_only and s in self.assignments):
+                    steps.append(k)
+                    obs.append(o)
+                    sers.append(s)
+        bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
+                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
+        ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
+        return steps, obs, sers, batch_tracks(poses, steps, ray_obs, bp)
+
     def _add_tracks(self, g, initial, tracks, nid, steps, obs, sers) -> dict:
         """Put each batch track in ``g`` / ``initial`` as a new landmark L(nid), L(nid + 1), ...: its
         triangulated point, its weak prior (``landmark_prior_sigma_m``) and one observation factor per member
@@ -934,22 +952,9 @@ class GraphSlam:
         (far trees with little parallax at dead-reckoned poses, stretches where the pose drifted) from the
         smoothed trajectory, the delayed initialisation of bearing-only SLAM done in batch (Bailey, ICRA 2003).
         """
-        ap = self.params.association
         vals, graph = self._batch, self._batch_graph
         poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
-        steps, obs, sers = [], [], []
-        for k, (o_k, s_k) in self._raw.items():
-            for o, s in zip(o_k, s_k):
-                if s not in self.assignments:
-                    steps.append(k)
-                    obs.append(o)
-                    sers.append(s)
-        bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
-                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
-        ray_obs = obs
-        if self.params.reassociate_online_gate:            # grouping in the association noise
-            ray_obs = [association_noise(o, ap) for o in obs]
-        tracks = batch_tracks(poses, steps, ray_obs, bp)
+        steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=True)
         if not tracks:
             return False
         n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
@@ -1002,19 +1007,9 @@ class GraphSlam:
         run on the new map as usual. Skipped after a loop-closure merge (aliases) and on range-bias graphs.
         Returns True when the new map was kept.
         """
-        ap = self.params.association
         vals, graph = self._batch, self._batch_graph
         poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
-        steps, obs, sers = [], [], []
-        for k, (o_k, s_k) in self._raw.items():
-            for o, s in zip(o_k, s_k):
-                steps.append(k)
-                obs.append(o)
-                sers.append(s)
-        bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
-                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
-        ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
-        tracks = batch_tracks(poses, steps, ray_obs, bp)
+        steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=False)
         if not tracks:
             return False
         n_raw = len(obs)
