@@ -1,6 +1,8 @@
 """Shared test worlds of tests/slam (the suite imports with --import-mode=importlib: shared helpers are fixtures)."""
 
+import gtsam
 import pytest
+from gtsam.symbol_shorthand import L, X
 
 from slam import AssociationParams, OdometryNoise, SlamParams, World2DParams, simulate_world
 
@@ -26,6 +28,32 @@ def _false_alarm_world(seed=3, **kw):
                 odometry_rotation_deg_per_m=2.0)
     base.update(kw)
     return simulate_world(seed, World2DParams(**base))
+
+
+def _graph_books(b):
+    """Every listed sighting of GraphSlam ``b`` has exactly one bearing factor in the batch graph and there is
+    no other; no serial on two landmarks; each listed landmark's variable is in the optimum."""
+    factors, listed, serials = {}, {}, []
+    g = b._batch_graph
+    for i in range(g.size()):
+        f = g.at(i)
+        if isinstance(f, gtsam.BearingFactor2D):
+            factors[tuple(f.keys())] = factors.get(tuple(f.keys()), 0) + 1
+    for lid, s in b._sightings.items():
+        assert lid in b._landmarks and b._batch.exists(L(lid)), f"landmark {lid} listed but not in the optimum"
+        for k, _, serial in s:
+            assert b.assignments[serial] == lid, (serial, b.assignments.get(serial), lid)
+            listed[(X(k), L(lid))] = listed.get((X(k), L(lid)), 0) + 1
+            serials.append(serial)
+    assert len(serials) == len(set(serials)), "a sighting on two landmarks"
+    assert factors == listed, f"{len(factors)} factor pairs against {len(listed)} listed sightings"
+
+
+@pytest.fixture
+def graph_books():
+    """``graph_books(backend)``: asserts the end-of-run bookkeeping of a GraphSlam (one bearing factor per
+    listed sighting, no other, no sighting on two landmarks; test_graph_batch.py, test_graph_gnc_remap.py)."""
+    return _graph_books
 
 
 @pytest.fixture

@@ -5,8 +5,6 @@ import math
 
 import numpy as np
 import pytest
-import gtsam
-from gtsam.symbol_shorthand import L, X
 
 from slam import AssociationParams, Observation, SlamParams, ate_rmse, dead_reckoning
 from slam._batch_landmarks import BatchLandmarkParams, batch_tracks
@@ -184,7 +182,7 @@ def _params(w, **kw):
                       batch_landmarks=BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw)
 
 
-def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alarm_world):
+def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alarm_world, graph_books):
     """With 30 % false alarms: batch creation (after the global re-association, and with the loop closure by
     landmark pairs, the online closures opened first) leaves every listed sighting with exactly one bearing factor in the batch graph and no
     other, no serial on two landmarks, the created landmarks' variables in the optimum, and the run below dead
@@ -196,22 +194,7 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
     print("created", getattr(b, "batch_created", 0), "scores", getattr(b, "batch_scores", None),
           "merges", getattr(b, "batch_merge_log", None), "split", getattr(b, "batch_split_log", None))
     assert getattr(b, "batch_created", 0) > 0, "no landmark created: the test does not exercise the creation"
-    factors = {}
-    g = b._batch_graph
-    for i in range(g.size()):
-        f = g.at(i)
-        if isinstance(f, gtsam.BearingFactor2D):
-            factors[tuple(f.keys())] = factors.get(tuple(f.keys()), 0) + 1
-    listed = {}
-    serials = []
-    for lid, s in b._sightings.items():
-        assert lid in b._landmarks and b._batch.exists(L(lid)), lid
-        for k, _, serial in s:
-            assert b.assignments[serial] == lid, (serial, b.assignments.get(serial), lid)
-            listed[(X(k), L(lid))] = listed.get((X(k), L(lid)), 0) + 1
-            serials.append(serial)
-    assert len(serials) == len(set(serials)), "a sighting on two landmarks"
-    assert factors == listed, f"{len(factors)} factor pairs against {len(listed)} listed sightings"
+    graph_books(b)
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
     assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"

@@ -21,25 +21,6 @@ def _params(w, **kw):
                       initial_pose=tuple(w.poses[0]), **kw)
 
 
-def _books(b):
-    """Every listed sighting has exactly one bearing factor in the batch graph and there is no other; no serial
-    on two landmarks; each landmark's variable is in the optimum."""
-    factors, listed, serials = {}, {}, []
-    g = b._batch_graph
-    for i in range(g.size()):
-        f = g.at(i)
-        if isinstance(f, gtsam.BearingFactor2D):
-            factors[tuple(f.keys())] = factors.get(tuple(f.keys()), 0) + 1
-    for lid, s in b._sightings.items():
-        assert lid in b._landmarks and b._batch.exists(L(lid)), f"landmark {lid} listed but not in the optimum"
-        for k, _, serial in s:
-            assert b.assignments[serial] == lid, (serial, b.assignments.get(serial), lid)
-            listed[(X(k), L(lid))] = listed.get((X(k), L(lid)), 0) + 1
-            serials.append(serial)
-    assert len(serials) == len(set(serials)), "a sighting on two landmarks"
-    assert factors == listed, f"{len(factors)} factor pairs against {len(listed)} listed sightings"
-
-
 def test_gnc_weights_reject_a_gross_wrong_bearing_and_keep_the_rest():
     """Three poses 2 m apart on a line see a tree at (5, 4) with exact bearings; a fourth bearing from the
     middle pose is 20 sigma off (a wrong pairing). GNC-TLS gives it weight 0 and the three true ones weight 1,
@@ -83,19 +64,19 @@ def test_bad_batch_gnc_type_raises():
 
 
 @pytest.mark.parametrize("stage", ["start", "end"])
-def test_gnc_keeps_the_books_on_the_false_alarm_world(false_alarm_world, stage):
+def test_gnc_keeps_the_books_on_the_false_alarm_world(false_alarm_world, graph_books, stage):
     """With 30 % false alarms (and the default end-of-run stages): GNC removes some pairings, the books stay
     consistent, and the run stays below dead reckoning."""
     w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, batch_gnc=GncParams(stage=stage)))
     print("GNC removed", b.gnc_rejected)
-    _books(b)
+    graph_books(b)
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
     assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"
 
 
-def test_remap_replaces_the_online_map_and_keeps_the_books(false_alarm_world):
+def test_remap_replaces_the_online_map_and_keeps_the_books(false_alarm_world, graph_books):
     """The map made again from every detection at the batch optimum: kept (its score J below the online
     map's), every landmark after it a new id, the books consistent, the run below dead reckoning."""
     w = false_alarm_world(3)
@@ -105,7 +86,7 @@ def test_remap_replaces_the_online_map_and_keeps_the_books(false_alarm_world):
     assert J_new < J, f"remap score {J_new:.1f}, expected below the online map's {J:.1f} (else the test is idle)"
     first = b._first_batch_id
     assert all(lid >= first for lid in b._landmarks), f"online ids {sorted(l for l in b._landmarks if l < first)} left"
-    _books(b)
+    graph_books(b)
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
     assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"
