@@ -792,10 +792,7 @@ class GraphSlam:
         ap = self.params.association
         rmax2 = (ap.max_range_m * 1.1) ** 2
         aliases = set(self.merged)
-        n_raw = sum(len(obs) for obs, _ in self._raw.values())
-        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
-        score = lambda g, v, n_assigned: 2.0 * g.error(v) + c_u * (n_raw - n_assigned)
-        J = score(self._batch_graph, self._batch, len(self.assignments))
+        J = self._score(self._batch_graph, self._batch, len(self.assignments))
         self.global_scores = [J]
         for _ in range(int(self.params.reassociate_rounds)):
             vals, graph = self._batch, self._batch_graph
@@ -883,7 +880,7 @@ class GraphSlam:
             except RuntimeError:
                 return                                  # keep the previous optimum and pairings
             n_new = len(fixed) + sum(len(s) for lid, s in new_sightings.items() if lid not in drop)
-            J_new = score(g, opt, n_new)
+            J_new = self._score(g, opt, n_new)
             self.global_scores.append(J_new)
             if self.params.reassociate_accept_better and not J_new < J:
                 return                                  # the round does not lower the score: rejected
@@ -897,6 +894,13 @@ class GraphSlam:
             fixed_s = {lid: [e for e in self._sightings.get(lid, []) if e[2] in fixed] for lid in self._landmarks}
             self._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in self._landmarks}
             self.n_obs = {lid: len(s) for lid, s in self._sightings.items()}
+
+    def _score(self, graph, values, n_paired: int) -> float:
+        """J = 2 E(x) + chi2_p(1) x (detections left unpaired), p = ``reassociate_gate_probability``, E the
+        (robust) error of ``graph`` at ``values`` and ``n_paired`` the detections it pairs: the score by which
+        :meth:`_global_reassociate`, :meth:`_batch_create` and :meth:`_batch_remap` keep a change."""
+        n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
+        return 2.0 * graph.error(values) + _chi2_ppf(self.params.reassociate_gate_probability, 1) * (n_raw - n_paired)
 
     def _tracks_from_detections(self, poses, unpaired_only: bool):
         """The run's detections (``unpaired_only``: those no landmark holds) grouped into batch tracks at
@@ -957,9 +961,7 @@ class GraphSlam:
         steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=True)
         if not tracks:
             return False
-        n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
-        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
-        J = 2.0 * graph.error(vals) + c_u * (n_raw - len(self.assignments))
+        J = self._score(graph, vals, len(self.assignments))
         g = gtsam.NonlinearFactorGraph(graph)
         initial = gtsam.Values(vals)
         used = {lid for lid in self._landmarks} | set(self.pruned) | set(self.merged) | set(self.merged.values())
@@ -972,8 +974,7 @@ class GraphSlam:
             opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
         except RuntimeError:
             return False
-        n_new = len(self.assignments) + sum(len(s) for s in new.values())
-        J_new = 2.0 * g.error(opt) + c_u * (n_raw - n_new)
+        J_new = self._score(g, opt, len(self.assignments) + sum(len(s) for s in new.values()))
         self.batch_scores = getattr(self, "batch_scores", []) + [(J, J_new, len(new))]
         if self.params.reassociate_accept_better and not J_new < J:
             return False
@@ -1012,9 +1013,7 @@ class GraphSlam:
         steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=False)
         if not tracks:
             return False
-        n_raw = len(obs)
-        c_u = _chi2_ppf(self.params.reassociate_gate_probability, 1)
-        J = 2.0 * graph.error(vals) + c_u * (n_raw - len(self.assignments))
+        J = self._score(graph, vals, len(self.assignments))
         g = gtsam.NonlinearFactorGraph()
         for i in range(graph.size()):
             f = graph.at(i)
@@ -1033,8 +1032,7 @@ class GraphSlam:
             opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
         except RuntimeError:
             return False
-        n_new = sum(len(v) for v in new.values())
-        J_new = 2.0 * g.error(opt) + c_u * (n_raw - n_new)
+        J_new = self._score(g, opt, sum(len(v) for v in new.values()))
         self.remap_scores = (J, J_new, len(self._landmarks), len(new))
         if self.params.reassociate_accept_better and not J_new < J:
             return False
