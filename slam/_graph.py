@@ -360,6 +360,10 @@ class GraphSlam:
     def _pose_array(self, pose):
         return np.array([pose.x(), pose.y(), pose.theta()])
 
+    def _poses_at(self, values) -> np.ndarray:
+        """(step + 1, 3) array of the poses X(0..step) in ``values`` (x, y, theta)."""
+        return np.array([self._pose_array(values.atPose2(X(i))) for i in range(self.step + 1)])
+
     # ---------------------------------------------------------------- interface
     def predict(self, odometry, covariance=None) -> None:
         """Add the next pose with its odometry factor."""
@@ -700,7 +704,7 @@ class GraphSlam:
         rounds = int(self.params.outlier_rounds)
         for r in range(rounds + 1):
             vals = self._batch
-            poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+            poses = self._poses_at(vals)
             lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
             bias = {lid: vals.atDouble(B(lid)) for lid in self._biased}
             sightings = {lid: [(k, _unbiased(o, bias.get(lid))) for k, o, _ in s]
@@ -807,7 +811,7 @@ class GraphSlam:
             except (np.linalg.LinAlgError, RuntimeError):
                 return                                  # singular at the optimum: keep it as it is
             lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in self._landmarks}
-            poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+            poses = self._poses_at(vals)
             new_assign = {}                             # serial -> lid
             new_sightings: dict[int, list] = {}
             fixed = {s for s in self._factor_lid}       # sightings on a merged alias: not re-decided
@@ -902,9 +906,9 @@ class GraphSlam:
         n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
         return 2.0 * graph.error(values) + _chi2_ppf(self.params.reassociate_gate_probability, 1) * (n_raw - n_paired)
 
-    def _tracks_from_detections(self, poses, unpaired_only: bool):
+    def _tracks_from_detections(self, values, unpaired_only: bool):
         """The run's detections (``unpaired_only``: those no landmark holds) grouped into batch tracks at
-        ``poses`` (:func:`slam._batch_landmarks.batch_tracks` with ``SlamParams.batch_landmarks`` and the
+        the poses in ``values`` (:func:`slam._batch_landmarks.batch_tracks` with ``SlamParams.batch_landmarks`` and the
         association's range limits; in the association noise with ``reassociate_online_gate``). Returns
         (steps, observations, serials, tracks); a track's members index the three lists."""
         ap = self.params.association
@@ -918,7 +922,7 @@ class GraphSlam:
         bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
                      min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
         ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
-        return steps, obs, sers, batch_tracks(poses, steps, ray_obs, bp)
+        return steps, obs, sers, batch_tracks(self._poses_at(values), steps, ray_obs, bp)
 
     def _add_tracks(self, g, initial, tracks, nid, steps, obs, sers) -> dict:
         """Put each batch track in ``g`` / ``initial`` as a new landmark L(nid), L(nid + 1), ...: its
@@ -957,8 +961,7 @@ class GraphSlam:
         smoothed trajectory, the delayed initialisation of bearing-only SLAM done in batch (Bailey, ICRA 2003).
         """
         vals, graph = self._batch, self._batch_graph
-        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
-        steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=True)
+        steps, obs, sers, tracks = self._tracks_from_detections(vals, unpaired_only=True)
         if not tracks:
             return False
         J = self._score(graph, vals, len(self.assignments))
@@ -1009,8 +1012,7 @@ class GraphSlam:
         Returns True when the new map was kept.
         """
         vals, graph = self._batch, self._batch_graph
-        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
-        steps, obs, sers, tracks = self._tracks_from_detections(poses, unpaired_only=False)
+        steps, obs, sers, tracks = self._tracks_from_detections(vals, unpaired_only=False)
         if not tracks:
             return False
         J = self._score(graph, vals, len(self.assignments))
@@ -1261,7 +1263,7 @@ class GraphSlam:
             Pose2 covariance in the body frame; it is rotated here to world (x, y) axes.
         """
         vals = self.values()
-        poses = np.array([self._pose_array(vals.atPose2(X(i))) for i in range(self.step + 1)])
+        poses = self._poses_at(vals)
         cov = self.isam.marginalCovariance
         if self._batch is not None:
             try:
