@@ -66,7 +66,9 @@ def test_cdm_morphology_removes_isolated_pixels_and_stays_in_unit_range():
     img[10:20, 10:20] = (80, 60, 40)  # tree-coloured patch: CDM = 0
     img[3, 3] = (80, 60, 40)  # isolated tree-coloured pixel: removed by the closing
     cdm = color_distance_map(img, m)
-    assert cdm[3, 3] > 0.9 and cdm[15, 15] < 0.05 and cdm[25, 25] > 0.95
+    assert cdm[3, 3] > 0.9 and cdm[15, 15] < 0.05 and cdm[25, 25] > 0.95, (
+        f"isolated pixel {cdm[3, 3]:.3f} (expected > 0.9), patch {cdm[15, 15]:.3f} (< 0.05), "
+        f"background {cdm[25, 25]:.3f} (> 0.95)")
     assert 0.0 <= cdm.min() and cdm.max() <= 1.0
     mm = color_distance_map(img, m, CDMParams(normalization="minmax"))
     assert mm.min() == pytest.approx(0.0, abs=1e-6) and mm.max() == pytest.approx(1.0, abs=1e-6)
@@ -87,12 +89,18 @@ def test_fit_from_images_and_masks_and_median_filter():
         model = fit_color_model([noisy], [mask], n_components=1)
         np.testing.assert_allclose(model.means[0], (120, 90, 60), atol=3.0)
         assert model.provenance["training_pixels"] == 400
+        # the median removes the salt pixel and smooths the noise (sd 4): without it the salt pixel alone
+        # spreads the trunk's component to a standard deviation of 8-11 per channel (about 2 with it)
+        sd = np.sqrt(np.diag(model.covariances[0]))
+        assert sd.max() < 3.0, f"trunk component sd {sd}, expected < 3 after the 5x5 median (noise sd 4)"
 
 
 def test_save_load_roundtrip_and_default(tmp_path):
     m = _hand_model()
     p = m.save(tmp_path / "m.json")
     back = ColorModel.load(p)
+    np.testing.assert_allclose(back.weights, m.weights)
+    np.testing.assert_allclose(back.means, m.means)
     np.testing.assert_allclose(back.covariances, m.covariances)
     assert json.loads(p.read_text())["format"] == "trunkslam-color-model/1"
     d = ColorModel.default()

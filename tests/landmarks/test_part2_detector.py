@@ -73,7 +73,7 @@ def test_bad_arguments_raise():
         detect_trunks(img, method="sobel")
     with pytest.raises(TypeError, match="DetectorParams"):
         detect_trunks(img, params={"x": 1})
-    with pytest.raises((ValueError, TypeError)):
+    with pytest.raises(ValueError, match=r"image is grayscale .* needs an RGB image of shape \(H, W, 3\)"):
         detect_trunks(np.zeros((64, 64), np.uint8))
 
 
@@ -149,6 +149,7 @@ def test_eval_detector_cli_on_a_simulated_run(tmp_path, capsys):
     import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from sim import read_run
     from sim._simulate import simulate
 
     from trunkslam.cli import main
@@ -156,9 +157,15 @@ def test_eval_detector_cli_on_a_simulated_run(tmp_path, capsys):
     run = simulate("park", tmp_path / "run", frames=3, seed=5, progress=False)
     assert main(["eval-detector", str(run), "--method", "edgeflow", "--method", "asmar", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
+    r = read_run(run)
+    n_salient = sum(t["salient"] for k in range(3) for t in r.labels(k)["trunks"])
+    assert n_salient >= 3, f"precondition: the park frames should show salient trunks, got {n_salient}"
     for m in ("edgeflow", "asmar"):
         s = doc["methods"][m]
-        assert s["frames"] == 3 and s["N"] == s["C"] + s["M"], s
+        assert s["frames"] == 3 and s["N"] == n_salient, f"{m}: {s}; expected 3 frames, N = {n_salient} (labels)"
+        assert s["N"] == s["C"] + s["M"] and s["C"] == s["clean"] + s["noisy"], s
+        # edgeflow finds 9 of 9 (asmar 9 of 9, 3 noisy) at this seed: at least half must be found
+        assert s["C"] >= 0.5 * s["N"], f"{m}: {s['C']} of {s['N']} salient trunks found, expected >= half"
     assert doc["false_alarm_lower_bound"] is False
 
 
