@@ -24,7 +24,10 @@ def test_qr_and_cholesky_factorisations_give_the_same_estimate():
     for f in ("CHOLESKY", "QR"):
         p = SlamParams(association=AssociationParams(mode="known", max_range_m=15.0),
                        initial_pose=tuple(w.poses[0]), factorization=f)
-        est[f] = run_world(w, "gtsam", "known", params=p).estimate()
+        b = run_world(w, "gtsam", "known", params=p)
+        used = str(b.isam.params().getFactorization())
+        assert used == f, f"iSAM2 factorization {used}, expected the requested {f}"
+        est[f] = b.estimate()
     dp = np.max(np.abs(est["QR"].poses - est["CHOLESKY"].poses))
     assert dp < 1e-6, f"QR and Cholesky poses differ by {dp}, expected < 1e-6"
     assert est["QR"].landmarks.keys() == est["CHOLESKY"].landmarks.keys()

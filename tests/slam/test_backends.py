@@ -38,9 +38,10 @@ def test_back_ends_converge_on_a_small_world(name, mode):
     lm_err = [np.min(np.hypot(*(w.trees - xy).T)) for xy, _ in est.landmarks.values()]
     print(name, mode, "ATE", ate, "odometry ATE", odo, "landmarks", len(lm_err), "max error", max(lm_err))
     # the EKF's trajectory is filtered (each pose from the past only), gtsam's smoothed
-    assert ate < (0.75 if name == "ekf" else 0.5) * odo, (ate, odo)
-    assert len(lm_err) >= 6, len(lm_err)
-    assert np.median(lm_err) < 0.75, lm_err
+    f = 0.75 if name == "ekf" else 0.5
+    assert ate < f * odo, f"ATE {ate:.3f} m, expected < {f} x odometry's {odo:.3f} m"
+    assert len(lm_err) >= 6, f"{len(lm_err)} landmarks, expected >= 6"
+    assert np.median(lm_err) < 0.75, f"median landmark error {np.median(lm_err):.3f} m, expected < 0.75 m: {lm_err}"
 
 
 def test_isam2_and_batch_agree():
@@ -55,7 +56,7 @@ def test_isam2_and_batch_agree():
     dp = np.max(np.abs(inc.poses - bat.poses))
     dl = max(np.max(np.abs(inc.landmarks[k][0] - bat.landmarks[k][0])) for k in bat.landmarks)
     print("max pose difference", dp, "max landmark difference", dl)
-    assert dp < 1e-3 and dl < 1e-3, (dp, dl)
+    assert dp < 1e-3 and dl < 1e-3, f"iSAM2 and batch differ by {dp} (poses), {dl} (landmarks), expected < 1e-3"
 
 
 @pytest.mark.parametrize("name,mode", [("gtsam", "known"), ("gtsam", "auto"), ("ekf", "auto")])
@@ -89,7 +90,7 @@ def test_one_outlier_bearing_does_not_move_the_map(name, mode):
     assert len(a) == len(d), (len(a), len(d))
     shift = max(np.min(np.hypot(*(d - p).T)) for p in a)
     print(name, mode, "outlier at frame", k_out, "largest landmark shift:", shift)
-    assert shift < 0.05, shift
+    assert shift < 0.05, f"largest landmark shift {shift:.4f} m, expected < 0.05 m"
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
@@ -135,27 +136,27 @@ def test_ekf_covariance_stays_symmetric_positive_definite_over_10000_steps():
           worst_eig, "min relative eigenvalue of the full P", worst_full)
     assert len(b.kf.index) == 4
     assert worst_asym == 0.0 and worst_eig > 0, (worst_asym, worst_eig)
-    assert worst_full > -1e-12, worst_full
+    assert worst_full > -1e-12, f"min relative eigenvalue of the full P {worst_full}, expected > -1e-12"
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
 def test_bad_input_raises_clear_errors(name):
     b = make_backend(name, SlamParams(association=AssociationParams(mode="known")), landmark_ids=[1, 2, 3])
-    with pytest.raises(ValueError, match="odometry"):
+    with pytest.raises(ValueError, match="odometry: expected finite"):
         b.predict([np.nan, 0.0, 0.0])
-    with pytest.raises(ValueError, match="odometry"):
+    with pytest.raises(ValueError, match="odometry: expected finite"):
         b.predict([0.1, np.inf, 0.0])
-    with pytest.raises(ValueError, match="odometry"):
+    with pytest.raises(ValueError, match=r"odometry: expected \(dx, dy, dtheta\), 3 numbers"):
         b.predict([0.1, 0.0])
-    with pytest.raises(ValueError, match="covariance"):
+    with pytest.raises(ValueError, match="odometry covariance: expected a positive definite matrix"):
         b.predict([0.1, 0.0, 0.0], covariance=-np.eye(3))
     with pytest.raises(ValueError, match="unknown landmark id 9"):
         b.update([Observation(0.1, 0.01, landmark_id=9)])
     with pytest.raises(ValueError, match="needs a landmark id"):
         b.update([Observation(0.1, 0.01)])
-    with pytest.raises(TypeError, match="Observation"):
+    with pytest.raises(TypeError, match=r"observations\[0\]: expected slam.Observation, got tuple"):
         b.update([(0.1, 0.01)])
-    with pytest.raises(ValueError, match="backend name"):
+    with pytest.raises(ValueError, match="backend name: expected one of .*got 'ukf'"):
         make_backend("ukf")
-    with pytest.raises(TypeError, match="SlamParams"):
+    with pytest.raises(TypeError, match="params: expected slam.SlamParams, got dict"):
         make_backend(name, params={"use_range": True})

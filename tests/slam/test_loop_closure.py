@@ -24,7 +24,8 @@ def test_fit_se2_recovers_an_exact_transform():
     a = rng.uniform(-10, 10, (5, 2))
     b = a @ _rot(0.7).T + np.array([3.0, -2.0])
     theta, t = fit_se2(a, b)
-    assert abs(theta - 0.7) < 1e-12 and np.allclose(t, [3.0, -2.0], atol=1e-12), (theta, t)
+    assert abs(theta - 0.7) < 1e-12 and np.allclose(t, [3.0, -2.0], atol=1e-12), \
+        f"theta {theta}, t {t}; expected 0.7, [3, -2]"
 
 
 def test_a_rotated_shifted_noisy_copy_with_outliers_is_found():
@@ -42,7 +43,8 @@ def test_a_rotated_shifted_noisy_copy_with_outliers_is_found():
     assert r.accepted, r.reason
     got = {int(i): int(j) for i, j in r.pairs}
     assert got == {i: int(j) for i, j in enumerate(idx)}, f"pairs {got}, expected {dict(enumerate(idx.tolist()))}"
-    assert abs(r.theta - theta) < 0.03 and np.linalg.norm(r.t - t) < 0.3, (r.theta, r.t)
+    assert abs(r.theta - theta) < 0.03 and np.linalg.norm(r.t - t) < 0.3, \
+        f"theta {r.theta}, t {r.t}; expected {theta} +- 0.03, {t} +- 0.3 m"
     # pairs that are not allowed (seen at the same time) are not made: forbid one true pair, the best
     # hypothesis is the five others (5 against an alternative of 4 is below the margin of 2: refused)
     allowed = np.ones((len(A), len(B)), dtype=bool)
@@ -88,7 +90,7 @@ def test_bad_input_raises():
         register_landmarks(np.zeros((3, 3)), _covs(3, 0.1), B, _covs(4, 0.1))
     with pytest.raises(ValueError, match=r"xy_b covariances: expected shape \(4, 2, 2\)"):
         register_landmarks(A, _covs(3, 0.1), B, _covs(3, 0.1))
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="xy_a: expected finite positions and covariances"):
         register_landmarks(np.array([[0, 0], [1, np.nan], [2, 2]]), _covs(3, 0.1), B, _covs(4, 0.1))
     with pytest.raises(ValueError, match="search_radius_m: expected a finite value > 0"):
         register_landmarks(A, _covs(3, 0.1), B, _covs(4, 0.1), search_radius_m=-1.0)

@@ -24,13 +24,16 @@ def _transform(poses, x, y, th):
 def test_ate_anchored_and_aligned():
     true = _circle()
     moved = _transform(true, 3.0, -2.0, 0.4)          # the same trajectory in another frame
-    assert ate_rmse(moved, true) < 1e-9                 # anchoring the first pose undoes it exactly
-    assert ate_rmse(moved, true, aligned=True) < 1e-9
+    got = ate_rmse(moved, true)                         # anchoring the first pose undoes it exactly
+    assert got < 1e-9, f"anchored ATE of a moved copy {got}, expected < 1e-9"
+    got = ate_rmse(moved, true, aligned=True)
+    assert got < 1e-9, f"aligned ATE of a moved copy {got}, expected < 1e-9"
     bent = true.copy()
     bent[50:, 0] += 1.0                                 # half the trajectory 1 m off
     got = ate_rmse(bent, true)
-    assert abs(got - math.sqrt(0.5)) < 1e-9, got
-    assert ate_rmse(bent, true, aligned=True) < got     # alignment may spread the error
+    assert abs(got - math.sqrt(0.5)) < 1e-9, f"ATE {got}, expected sqrt(0.5) = {math.sqrt(0.5)}"
+    aligned = ate_rmse(bent, true, aligned=True)        # alignment may spread the error
+    assert aligned < got, f"aligned ATE {aligned}, expected < the anchored {got}"
 
 
 def test_rpe_scales_with_a_systematic_drift():
@@ -38,7 +41,7 @@ def test_rpe_scales_with_a_systematic_drift():
     est = true.copy()
     est[:, 0] *= 1.02                                   # 2 % too long
     got = rpe_per_metre(est, true, delta_m=10.0)
-    assert abs(got - 0.02) < 1e-9, got
+    assert abs(got - 0.02) < 1e-9, f"RPE {got} per metre, expected 0.02"
 
 
 def test_map_metrics_match_one_to_one_within_2_m():
@@ -46,7 +49,8 @@ def test_map_metrics_match_one_to_one_within_2_m():
     lms = np.array([[0.5, 0.0], [0.0, 0.6], [10.0, 1.0], [50.0, 50.0]])
     m = map_metrics(lms, trees)
     assert m["trees_mapped"] == 2 and m["landmarks"] == 4 and m["spurious_landmarks"] == 1, m
-    assert abs(m["map_rmse_m"] - math.sqrt((0.25 + 1.0) / 2)) < 1e-9, m
+    want = math.sqrt((0.25 + 1.0) / 2)
+    assert abs(m["map_rmse_m"] - want) < 1e-9, f"map RMSE {m['map_rmse_m']}, expected {want}: {m}"
 
 
 def test_pose_nees_is_chi_square():
@@ -55,7 +59,7 @@ def test_pose_nees_is_chi_square():
     P = np.diag([0.04, 0.09, 0.0004])
     est = true + rng.multivariate_normal(np.zeros(3), P, len(true))
     nees = pose_nees(est, np.repeat(P[None], len(true), axis=0), true)
-    assert abs(nees.mean() - 3.0) < 0.15, nees.mean()
+    assert abs(nees.mean() - 3.0) < 0.15, f"mean NEES {nees.mean()}, expected 3 +- 0.15"
 
 
 def test_outputs_round_trip(tmp_path):
@@ -68,8 +72,9 @@ def test_outputs_round_trip(tmp_path):
     assert match == {3: 0}
     out = write_slam_outputs(tmp_path / "out", np.arange(50) * 0.1, est, lms, {3: 4, 8: 1}, {3: 17}, m)
     t, p = read_trajectory_tum(out / "trajectory.tum")
-    assert np.allclose(t, np.arange(50) * 0.1) and np.allclose(p[:, :2], est[:, :2], atol=1e-6)
-    assert np.allclose(np.cos(p[:, 2] - est[:, 2]), 1.0)
+    np.testing.assert_allclose(t, np.arange(50) * 0.1, err_msg="trajectory.tum: times")
+    np.testing.assert_allclose(p[:, :2], est[:, :2], atol=1e-6, err_msg="trajectory.tum: positions")
+    np.testing.assert_allclose(np.cos(p[:, 2] - est[:, 2]), 1.0, err_msg="trajectory.tum: headings")
     rows = read_landmarks_csv(out / "landmarks.csv")
     assert [(r["landmark_id"], r["tree_id"], r["n_obs"]) for r in rows] == [(3, 17, 4), (8, -1, 1)]
     d = json.loads((out / "metrics.json").read_text())

@@ -40,26 +40,26 @@ def test_range_from_ground_and_its_sigma_grows_with_range():
     uv, _ = cam.project_robot(pts)
     obs = observations_from_pixels(uv, cam, ObservationParams(use_range=True, pixel_sigma_px=1.0))
     for o, p in zip(obs, pts):
-        assert abs(o.range - math.hypot(p[0], p[1])) < 1e-6, (o.range, p)
+        assert abs(o.range - math.hypot(p[0], p[1])) < 1e-6, (o.range, math.hypot(p[0], p[1]))
         assert o.sigma_range > o.range * o.sigma_bearing       # range is the weaker measurement
     assert obs[1].sigma_range > 2 * obs[0].sigma_range, (obs[0].sigma_range, obs[1].sigma_range)
 
 
 def test_bad_inputs_raise():
     cam = _camera()
-    with pytest.raises(ValueError, match="bases_uv"):
+    with pytest.raises(ValueError, match="bases_uv: expected finite pixel coordinates"):
         observations_from_pixels([[np.nan, 3.0]], cam)
-    with pytest.raises(ValueError, match="shape"):
+    with pytest.raises(ValueError, match=r"bases_uv: expected an array of shape \(N, 2\).*got shape \(3, 3\)"):
         observations_from_pixels(np.zeros((3, 3)), cam)
-    with pytest.raises(TypeError, match="camera"):
+    with pytest.raises(TypeError, match="camera: expected an object with a pixel_bearing"):
         observations_from_pixels([[1.0, 2.0]], object())
-    with pytest.raises(ValueError, match="bearing"):
+    with pytest.raises(ValueError, match="Observation.bearing: expected a finite angle"):
         Observation(float("inf"), 0.01)
-    with pytest.raises(ValueError, match="sigma_bearing"):
+    with pytest.raises(ValueError, match="Observation.sigma_bearing: expected a positive finite"):
         Observation(0.1, float("nan"))
-    with pytest.raises(ValueError, match="sigma_range"):
+    with pytest.raises(ValueError, match="Observation.sigma_range: a range needs a positive finite sigma"):
         Observation(0.1, 0.01, range=5.0)
-    with pytest.raises(ValueError, match="range"):
+    with pytest.raises(ValueError, match="Observation.range: expected a positive finite distance"):
         Observation(0.1, 0.01, range=float("nan"), sigma_range=1.0)
 
 
@@ -117,7 +117,7 @@ def test_separate_u_and_v_sigmas_match_monte_carlo():
                                                               range_sigma_fraction=0.0,
                                                               min_range_sigma_m=1e-3))[0]
     assert iso.sigma_range < o.sigma_range, (iso.sigma_range, o.sigma_range)
-    with pytest.raises(ValueError, match="pixel_sigma_v_px"):
+    with pytest.raises(ValueError, match="ObservationParams.pixel_sigma_v_px: expected a positive finite"):
         ObservationParams(pixel_sigma_v_px=0.0)
 
 

@@ -81,7 +81,8 @@ def test_false_alarm_repeated_once_never_becomes_a_landmark(name):
     xy = np.array([v[0] for v in est.landmarks.values()])
     print(name, "landmarks", xy)
     assert len(xy) == 1, xy
-    assert np.hypot(*(xy[0] - tree)) < 0.3, xy
+    err = float(np.hypot(*(xy[0] - tree)))
+    assert err < 0.3, f"landmark {xy[0]} is {err:.3f} m from the tree {tree}, expected < 0.3 m"
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
@@ -108,9 +109,10 @@ def test_two_trees_at_nearly_the_same_bearing_are_not_merged(name):
     xy = np.array([v[0] for v in est.landmarks.values()])
     print(name, "landmarks", xy, "trees per landmark", truth)
     assert len(xy) == 2, xy
-    assert all(len(v) == 1 for v in truth.values()), truth
+    assert len(truth) == 2 and all(len(v) == 1 for v in truth.values()), \
+        f"trees per returned landmark id {truth}, expected two ids of one tree each"
     err = max(min(np.hypot(*(xy - t).T)) for t in trees)
-    assert err < 0.3, err
+    assert err < 0.3, f"largest tree-to-landmark distance {err:.3f} m, expected < 0.3 m: {xy}"
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])

@@ -6,11 +6,14 @@ from slam._victoria import graph_error, load_victoria, reference_solution, run_v
 
 def test_victoria_park_file_parses_to_the_published_counts():
     d = load_victoria()
-    assert len(d.file_pose_ids) == 6969 and len(d.landmark_ids) == 151 and d.n_observations == 3640
-    assert d.odometry.shape == (6968, 3) and d.odometry_cov.shape == (6968, 3, 3)
+    got = (len(d.file_pose_ids), len(d.landmark_ids), d.n_observations)
+    assert got == (6969, 151, 3640), f"poses, landmarks, observations {got}, expected (6969, 151, 3640)"
+    assert d.odometry.shape == (6968, 3) and d.odometry_cov.shape == (6968, 3, 3), \
+        (d.odometry.shape, d.odometry_cov.shape)
     # gtsam's load2D conversion of the file's 0.4 m^2: sigma_bearing sqrt(0.04) rad, sigma_range sqrt(0.4) m
     j, b, r, sb, sr = d.observations[4][0]
-    assert j == 5 and abs(r - np.hypot(11.5387, -3.2007)) < 1e-9 and abs(sb - 0.2) < 1e-12
+    assert j == 5 and abs(r - np.hypot(11.5387, -3.2007)) < 1e-9 and abs(sb - 0.2) < 1e-12, \
+        f"observation (landmark {j}, range {r}, sigma {sb}), expected (5, {np.hypot(11.5387, -3.2007)}, 0.2)"
 
 
 def test_missing_victoria_file_is_a_clear_error(tmp_path):
@@ -30,8 +33,8 @@ def test_gtsam_known_association_reaches_the_reference(tmp_path):
     est = r["estimate"]
     err = graph_error(d, est.poses, {j: xy for j, (xy, _) in est.landmarks.items()})
     print("graph error", err, "reference", ref_err)
-    assert err <= 1.01 * ref_err, (err, ref_err)
-    assert len(est.landmarks) == 151
+    assert err <= 1.01 * ref_err, f"graph error {err}, expected <= 1.01 x the reference's {ref_err}"
+    assert len(est.landmarks) == 151, f"{len(est.landmarks)} landmarks, expected 151"
 
 
 def test_qr_factorisation_solves_the_long_chain_that_cholesky_cannot():
@@ -113,13 +116,15 @@ def test_odometry_consistency_is_one_for_white_noise_and_grows_with_a_bias():
     from slam._victoria import odometry_consistency
     odo, Q, P = _synthetic_odometry(0.0)
     white = odometry_consistency(odo, Q, P, horizons=(5, 50))
+    assert sorted(white) == [5, 50], f"horizons {sorted(white)}, expected [5, 50]"
     for N, (n, mean, med) in white.items():
         print("white", N, n, mean, med)
-        assert 0.6 < mean < 1.6, (N, mean)
+        assert 0.6 < mean < 1.6, f"white noise, N = {N}: mean {mean}, expected in (0.6, 1.6)"
     odo, Q, P = _synthetic_odometry(0.003)          # a bias of 0.6 sigma a step, the same sign every step
     biased = odometry_consistency(odo, Q, P, horizons=(5, 50))
     print("biased", biased)
-    assert biased[50][1] > 3 * biased[5][1] and biased[50][1] > 5, biased
+    assert biased[50][1] > 3 * biased[5][1] and biased[50][1] > 5, \
+        f"biased: mean {biased[50][1]} at N = 50, expected > 5 and > 3 x {biased[5][1]} at N = 5"
     with pytest.raises(ValueError, match="odometry_cov: expected shape"):
         odometry_consistency(odo, Q[:-1], P)
     with pytest.raises(ValueError, match="horizons: each N must be in 1..1200"):

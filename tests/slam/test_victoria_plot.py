@@ -33,13 +33,20 @@ def test_plot_victoria_writes_a_png_of_both_panels(tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     img = mpimg.imread(out)
     assert img.shape[:2] == (600, 1400), img.shape                # 14 x 6 inches at 100 dpi
+    r, g, b = (img[:, :, i] for i in range(3))
+    blue = (b > r + 0.25) & (b > 0.5)                              # tab:blue: the estimate (left), its error (right)
+    red = (r > 0.8) & (g < 0.3) & (b < 0.3)                        # the bad trees and their landmarks
+    n_left, n_right, n_red = int(blue[:, :700].sum()), int(blue[:, 700:].sum()), int(red[:, :700].sum())
+    assert n_left > 500 and n_right > 500, f"blue pixels left {n_left}, right {n_right}: expected > 500 in each panel"
+    assert n_red > 50 and not red[:, 700:].any(), \
+        f"red pixels {n_red} in the map, {int(red[:, 700:].sum())} in the error panel: expected > 50 and 0"
 
 
 def test_plot_victoria_refuses_mismatched_inputs(tmp_path):
     ref, est, trees, lms = _world()
-    with pytest.raises(ValueError, match="poses"):
+    with pytest.raises(ValueError, match=r"poses: expected two \(N, 3\) arrays of the same shape"):
         plot_victoria(tmp_path / "a.png", ref, trees, est[:-1], lms)
-    with pytest.raises(ValueError, match="poses"):
+    with pytest.raises(ValueError, match=r"poses: expected two \(N, 3\) arrays of the same shape"):
         plot_victoria(tmp_path / "a.png", ref[:, :2], trees, est[:, :2], lms)
-    with pytest.raises(ValueError, match="tree_of.*99"):
+    with pytest.raises(ValueError, match=r"tree_of: tree ids not in reference_landmarks: \[99\]"):
         plot_victoria(tmp_path / "a.png", ref, trees, est, lms, tree_of={100: 99})
