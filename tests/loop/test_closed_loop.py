@@ -66,6 +66,7 @@ def test_detection_cache_resumes(small_run, tmp_path, monkeypatch):
     second, score2 = detect_run(small_run, params, tmp_path, progress=False)
     assert len(calls) == 1, f"expected one frame re-detected, got {len(calls)}"
     assert score1["C"] == score2["C"] and score1["F"] == score2["F"], (score1, score2)
+    assert len(first) == len(second) == small_run.n_frames, (len(first), len(second), small_run.n_frames)
     for a, b in zip(first, second):
         np.testing.assert_allclose(a.bases, b.bases, atol=1e-9)
 

@@ -15,7 +15,7 @@ def labels():
 def test_noise_free_oracle_returns_salient_bases_exactly():
     d = oracle_detections(labels(), (640, 480), rng=np.random.default_rng(0))
     assert [x.tree_id for x in d] == [3, 9]
-    assert d[0].base == (100.0, 300.0)
+    assert [x.base for x in d] == [(100.0, 300.0), (500.0, 290.0)], [x.base for x in d]
 
 
 def test_all_visible_when_not_salient_only():
@@ -32,7 +32,7 @@ def test_noise_dropout_and_false_alarm_statistics():
         for x in oracle_detections(labels(), (640, 480), p, rng=rng):
             if x.tree_id is None:
                 spurious += 1
-                assert 240 <= x.base[1] <= 479 and 0 <= x.base[0] <= 639
+                assert 240 <= x.base[1] <= 479 and 0 <= x.base[0] <= 639, x.base
             else:
                 kept += 1
                 if x.tree_id == 3:

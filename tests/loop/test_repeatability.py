@@ -22,7 +22,7 @@ def test_perfect_detections_give_rate_one_and_zero_error(small_run, tmp_path):
     assert rec, "the test run should have salient trunks"
     s = repeatability_summary(rec)
     assert s["overall"]["detection_rate"] == 1.0, s["overall"]
-    assert s["overall"]["base_err_px_median"] < 1e-9
+    assert s["overall"]["base_err_px_median"] < 1e-9, s["overall"]
     assert s["overall"]["bearing_err_deg_median"] < 0.1, s["overall"]
     md = write_repeatability(tmp_path, s, rec, title="perfect")
     assert md.exists() and (tmp_path / "repeatability.png").exists()
@@ -36,7 +36,7 @@ def test_shifted_detections_report_the_shift_and_missing_ones_lower_the_rate(sma
     rec = sightings(small_run, dets)
     s = repeatability_summary(rec)
     det = [r for r in rec if r["detected"]]
-    assert all(abs(r["base_err_px"] - 2.0) < 1e-6 for r in det)
+    assert det and all(abs(r["base_err_px"] - 2.0) < 1e-6 for r in det), [r["base_err_px"] for r in det][:5]
     expected_rate = len(det) / len(rec)
     assert s["overall"]["detection_rate"] == pytest.approx(expected_rate)
     assert s["overall"]["detection_rate"] < 1.0

@@ -72,7 +72,8 @@ def test_conversion_keeps_the_point_and_its_first_order_covariance():
     np.testing.assert_allclose(kf.x[c:c + 2, 0], p, atol=1e-12)
     np.testing.assert_allclose(kf.P[c:c + 2, c:c + 2], P_pp, atol=1e-12)
     np.testing.assert_allclose(kf.P[:3, c:c + 2], P_rp, atol=1e-12)
-    assert np.min(np.linalg.eigvalsh(kf.P)) > -1e-12
+    lam = np.linalg.eigvalsh(kf.P)
+    assert lam[0] > -1e-12, f"smallest eigenvalue of P {lam[0]:.3e}, expected > -1e-12"
 
 
 @pytest.mark.parametrize("linearisation", ["standard", "invariant"])

@@ -91,18 +91,22 @@ def test_replay_from_a_snapshot_reproduces_the_run():
 
 
 def test_redecide_on_the_small_world_ends_below_dead_reckoning(nees_world, told_the_truth):
-    """Own association with 20 % false alarms on the NEES world (seed 0, as the inverse-depth test): with the
-    test and the re-decision the EKF ends below dead reckoning."""
+    """Own association with 30 % false alarms on the NEES world (seed 0): the test refuses matches, the
+    re-decision rolls back at least once, and the EKF ends below dead reckoning (measured: 6 refused, 1 replay,
+    ATE 0.32 m against 0.48 m; with the inverse-depth test's 20 % the re-decision never fired: 3 refused,
+    0 replays)."""
     from dataclasses import replace
     from slam import dead_reckoning
     w = nees_world(0)
-    w = simulate_world(0, replace(w.params, spurious_fraction=0.2))
+    w = simulate_world(0, replace(w.params, spurious_fraction=0.3))
     p = told_the_truth(w, ekf_linearisation="invariant", ekf_match_window_steps=20, ekf_redecide=True)
     p = replace(p, association=replace(p.association, mode="auto"))
     b = run_world(w, "ekf", "auto", params=p)             # own association, false alarms kept, finalized
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
     print("ATE", ate, "odometry", odo, "refused", b.refused_matches, "replays", b.replays)
+    assert b.refused_matches > 0 and b.replays > 0, \
+        f"refused {b.refused_matches}, replays {b.replays}: the test does not exercise the re-decision"
     assert ate < odo, (ate, odo)
 
 

@@ -120,7 +120,9 @@ def test_landmark_that_is_not_reobserved_is_deleted():
     assert all(len(near(pruned, t)) == 1 for t in TREES), {lid: pruned.kf.x[c:c + 2, 0]
                                                            for lid, c in pruned.kf.index.items()}
     assert pruned.kf.n == 3 + 2 * len(TREES), pruned.kf.n
-    assert np.min(np.linalg.eigvalsh(pruned.kf.P)) > 0 and np.allclose(pruned.kf.P, pruned.kf.P.T)
+    lam = np.linalg.eigvalsh(pruned.kf.P)
+    assert lam[0] > 0 and np.allclose(pruned.kf.P, pruned.kf.P.T), \
+        (lam[0], float(np.max(np.abs(pruned.kf.P - pruned.kf.P.T))))
     with pytest.raises(ValueError, match="ekf_max_missed_frames"):
         SlamParams(ekf_max_missed_frames=0)
 
@@ -147,7 +149,9 @@ def test_range_bias_state_absorbs_a_per_tree_range_offset():
         err = {lid: float(np.min(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
         near = {lid: int(np.argmin(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
         bias = {near[lid]: float(b.kf.x[c, 0]) for lid, c in b.kf.bias.items()}
-        assert np.min(np.linalg.eigvalsh(b.kf.P)) > 0 and np.allclose(b.kf.P, b.kf.P.T)
+        lam = np.linalg.eigvalsh(b.kf.P)
+        assert lam[0] > 0 and np.allclose(b.kf.P, b.kf.P.T), \
+            (sigma_b, lam[0], float(np.max(np.abs(b.kf.P - b.kf.P.T))))
         return float(np.sqrt(np.mean(np.square(list(err.values()))))), bias, len(xy)
 
     e0, b0, n0 = map_error(None)

@@ -81,7 +81,7 @@ def test_batch_tracks_detection_fraction_refuses_sparse_alignments():
                                 dict(chi2_probability=1.0), dict(fov_deg=0.0), dict(min_detection_fraction=1.5),
                                 dict(min_range_m=30.0)])
 def test_bad_batch_landmark_params_raise(kw):
-    with pytest.raises(ValueError, match="BatchLandmarkParams"):
+    with pytest.raises(ValueError, match=f"BatchLandmarkParams.*{next(iter(kw))}"):   # min_range_m: via max_range_m
         BatchLandmarkParams(**kw)
 
 
@@ -203,7 +203,7 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
 @pytest.mark.parametrize("kw", [dict(batch_landmark_rounds=-1), dict(batch_merge_min_pairs=-1),
                                 dict(batch_merge_gap_steps=-1), dict(batch_merge_probability=0.0)])
 def test_bad_batch_slam_params_raise(kw):
-    with pytest.raises(ValueError, match="SlamParams.batch"):
+    with pytest.raises(ValueError, match=f"SlamParams.{next(iter(kw))}: expected"):
         SlamParams(**kw)
 
 

@@ -128,6 +128,8 @@ def test_global_reassociation_window_restricts_candidates(false_alarm_world):
     no sighting moves to a landmark that had none in that frame."""
     w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1, reassociate_window_steps=0))
+    assert b.global_changes and b.global_changes[0] > 0, \
+        f"the round changed nothing ({b.global_changes}): the test does not exercise the window"
     plain = run_world(w, "gtsam", "auto", params=_params(w))
     before = {(k, lid) for lid, s in plain._sightings.items() for k, _, _ in s}
     after = {(k, lid) for lid, s in b._sightings.items() for k, _, _ in s}
@@ -137,7 +139,7 @@ def test_global_reassociation_window_restricts_candidates(false_alarm_world):
 @pytest.mark.parametrize("kw", [dict(reassociate_rounds=-1), dict(reassociate_gate_probability=1.0),
                                 dict(reassociate_gate_probability=0.0), dict(reassociate_window_steps=-2)])
 def test_bad_reassociation_params_raise(kw):
-    with pytest.raises(ValueError, match="SlamParams.reassociate"):
+    with pytest.raises(ValueError, match=f"SlamParams.{next(iter(kw))}: expected"):
         SlamParams(**kw)
 
 

@@ -70,6 +70,7 @@ def test_gnc_keeps_the_books_on_the_false_alarm_world(false_alarm_world, graph_b
     w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, batch_gnc=GncParams(stage=stage)))
     print("GNC removed", b.gnc_rejected)
+    assert b.gnc_rejected > 0, "GNC removed no pairing: the test does not exercise the rejection"
     graph_books(b)
     ate = ate_rmse(b.estimate().poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
