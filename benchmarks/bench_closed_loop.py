@@ -42,8 +42,8 @@ def part_park(args):
     from dataclasses import replace
 
     from slam._backend import SlamParams
-    from slam._closed_loop import LoopParams, closed_loop, run_backend
-    from slam._report import landmark_errors, metrics_table, write_report
+    from trunkslam._closed_loop import LoopParams, closed_loop, run_backend
+    from trunkslam._report import landmark_errors, metrics_table, write_report
 
     out = Path(args.out)
     run, render_s = _sim("park", out / f"park_s{args.seed}_{args.frames}", args.frames, args.seed)
@@ -99,7 +99,7 @@ def _revisit_frame(poses, min_gap=100, radius=2.0, max_heading_deg=45.0):
 
 
 def part_forest(args):
-    from slam._closed_loop import LoopParams, detect_run, run_backend
+    from trunkslam._closed_loop import LoopParams, detect_run, run_backend
 
     out = Path(args.out)
     run, _ = _sim("forest", out / f"forest_s{args.seed}", args.forest_frames, args.seed)

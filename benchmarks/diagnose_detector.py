@@ -246,7 +246,7 @@ def main(argv=None) -> int:
     ap.add_argument("--method", default="edgeflow")
     ap.add_argument("--tol", type=int, default=2, help="side-following tolerance (px)")
     ap.add_argument("--color-model", default=None,
-                    help="colour model JSON (default: the scene's packaged model, as evaluate_run)")
+                    help="colour model JSON (default: the scene's packaged model, as evaluate_detector_run)")
     ap.add_argument("--set", default="", help="detector parameters to change, comma-separated "
                     "dataclass.field=value (Python literals), e.g. symmetry.border_sides=False,choice.min_overlap=0")
     a = ap.parse_args(argv)
@@ -255,7 +255,7 @@ def main(argv=None) -> int:
     order = ["edges: no side", "edges: one side", "edges: one side (at the image border)", "linking", "continuity", "pruning", "proximity", "trimming"]
     for rd in a.runs.split(","):
         run = sim.read_run(rd)
-        # as evaluate_run: the scene's packaged colour model (lowcontrast) unless --color-model is given
+        # as evaluate_detector_run: the scene's packaged colour model (lowcontrast) unless --color-model is given
         cm = cm0 if cm0 is not None else ColorModel.for_scene(run.scene)
         counts = collections.Counter()
         extra = collections.defaultdict(list)

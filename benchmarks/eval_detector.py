@@ -1,7 +1,7 @@
 """Detector accuracy and speed on simulator runs and on the cherry photos (issue 4 targets).
 
 For every scene and seed a run directory is rendered once (``sim.simulate``, cached under --cache),
-then every method is scored with the protocol of PROTOCOL.md (``landmarks.evaluate_run``); the cherry
+then every method is scored with the protocol of PROTOCOL.md (``trunkslam.evaluate_detector_run``); the cherry
 photos (``../shared/data/cherry``, skipped when absent) are scored with the photo-folder variant.
 Speed: median wall time of ``detect_trunks`` per 640x480 frame (part 1 + grouping) and of the
 grouping alone, over the first --speed-frames frames of each scene's first seed.
@@ -25,8 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from landmarks import evaluate_photos, evaluate_run  # noqa: E402
-from landmarks._cli_detect import format_table  # noqa: E402
+from landmarks import evaluate_photos  # noqa: E402
+from landmarks._evaluate import format_table  # noqa: E402
+from trunkslam import evaluate_detector_run  # noqa: E402
 from landmarks._detector import run_detector  # noqa: E402
 
 
@@ -91,7 +92,7 @@ def main(argv=None) -> int:
     for scene in a.scenes.split(","):
         for seed in [int(s) for s in a.seeds.split(",")]:
             d = _run_dir(cache, scene, seed, a.frames)
-            scores = [evaluate_run(d, m, frames=range(0, a.frames, a.step), color_model=sim_cm,
+            scores = [evaluate_detector_run(d, m, frames=range(0, a.frames, a.step), color_model=sim_cm,
                                    detector_params=det_params, progress=True)
                       for m in methods]
             print(f"\n{scene}, seed {seed}, {len(range(0, a.frames, a.step))} frames")

@@ -27,7 +27,7 @@ __all__ += [
 
 # part 2 (issue 4): grouping into trunks, the Asmar baseline, detection JSON, evaluation
 from landmarks._detector import DetectorParams, Trunk, detect_trunks  # noqa: E402
-from landmarks._evaluate import DetectorScore, evaluate_frame, evaluate_photos, evaluate_run  # noqa: E402
+from landmarks._evaluate import DetectorScore, evaluate_frame, evaluate_photos  # noqa: E402
 from landmarks._io import read_detections, write_detections  # noqa: E402
 
 __all__ += [
@@ -38,6 +38,5 @@ __all__ += [
     "write_detections",
     "DetectorScore",
     "evaluate_frame",
-    "evaluate_run",
     "evaluate_photos",
 ]

@@ -1,7 +1,7 @@
 """Detector evaluation of PROTOCOL.md (thesis section 3.1.3 made exact).
 
-Simulator runs are read through ``sim.read_run`` only; photo folders (``images/K.*`` and
-``masks/K.png``, the layout of the cherry set) through OpenCV.
+Frames come in as arrays (a simulator run's frames are scored by ``trunkslam.evaluate_detector_run``);
+photo folders (``images/K.*`` and ``masks/K.png``, the layout of the cherry set) are read through OpenCV.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ __all__ = [
     "evaluate_frame",
     "photo_ground_truth",
     "evaluate_photo_frame",
-    "evaluate_run",
     "evaluate_photos",
+    "format_table",
 ]
 
 
@@ -337,66 +337,6 @@ def evaluate_photo_frame(detections, trunk_mask: np.ndarray, params: EvalParams 
     return res
 
 
-def evaluate_run(run_dir, method: str = "edgeflow", *, detector_params=None, color_model=None,
-                 frames=None, detections_dir=None, progress: bool = False,
-                 params: EvalParams | None = None) -> DetectorScore:
-    """Score a detector on a simulator run (read with ``sim.read_run``).
-
-    Parameters
-    ----------
-    run_dir : str or Path
-    method : str
-        Detector method; the detector is run on every frame unless ``detections_dir`` is given.
-    detector_params, color_model
-        Passed to :func:`landmarks.detect_trunks`; ``color_model`` None is
-        ``ColorModel.for_scene(run.scene)`` (the scene's packaged model, ``lowcontrast``, or the
-        shipped default).
-    frames : iterable of int, optional
-        Frame indices (default all).
-    detections_dir : str or Path, optional
-        Read ``<stem>.json`` detections (written by ``trunkslam detect``) instead of detecting.
-    progress : bool
-        Show a tqdm progress bar.
-    params : EvalParams, optional
-
-    Returns
-    -------
-    DetectorScore
-    """
-    import time
-
-    import sim
-
-    from landmarks._detector import detect_trunks
-    from landmarks._io import read_detections
-
-    run = sim.read_run(run_dir)
-    if color_model is None and detections_dir is None:  # the scene's own bark model where one is packaged
-        from landmarks._color import ColorModel
-
-        color_model = ColorModel.for_scene(run.scene)
-    idx = list(range(run.n_frames)) if frames is None else list(frames)
-    score = DetectorScore(method=method)
-    it = idx
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(idx, desc=f"eval {method}", unit="frame")
-    total_ms = 0.0
-    for i in it:
-        if detections_dir is not None:
-            stem = Path(run.frame_path(i)).stem
-            _, dets = read_detections(Path(detections_dir) / f"{stem}.json")
-        else:
-            t0 = time.perf_counter()
-            dets = detect_trunks(run.frame(i), method=method, color_model=color_model, params=detector_params)
-            total_ms += (time.perf_counter() - t0) * 1e3
-        score.add(evaluate_frame(dets, run.mask(i), run.labels(i), params))
-    if detections_dir is None and idx:
-        score.ms_per_frame = total_ms / len(idx)
-    return score
-
-
 def _photo_pairs(photo_dir: Path) -> list[tuple[Path, Path]]:
     img_dir, mask_dir = photo_dir / "images", photo_dir / "masks"
     if not img_dir.is_dir() or not mask_dir.is_dir():
@@ -464,3 +404,35 @@ def evaluate_photos(photo_dir, method: str = "edgeflow", *, detector_params=None
         score.add(evaluate_photo_frame(dets, tm, params))
     score.ms_per_frame = total / len(pairs)
     return score
+
+
+def format_table(scores) -> str:
+    """The thesis's table (3.1/3.2 combined) with one column per method."""
+    rows = [
+        ("N", lambda s: f"{s.N}"),
+        ("C", lambda s: f"{s.C}"),
+        ("F", lambda s: f"{s.F}" + ("*" if s.false_alarm_lower_bound else "")),
+        ("M", lambda s: f"{s.M}"),
+        ("recall", lambda s: _pct(s.recall)),
+        ("false alarm", lambda s: _pct(s.false_alarm) + ("*" if s.false_alarm_lower_bound else "")),
+        ("miss", lambda s: _pct(s.miss)),
+        ("clean", lambda s: f"{s.clean} ({_pct(s.clean_rate)})"),
+        ("noisy", lambda s: f"{s.noisy}"),
+        ("precision", lambda s: _pct(s.precision)),
+        ("F1", lambda s: f"{s.f1:.3f}" if s.f1 == s.f1 else "n/a"),
+        ("frames", lambda s: f"{s.frames}"),
+        ("ms/frame", lambda s: f"{s.ms_per_frame:.0f}" if s.ms_per_frame == s.ms_per_frame else "n/a"),
+    ]
+    w0 = max(len(r[0]) for r in rows)
+    cols = [[f(s) for _, f in rows] for s in scores]
+    widths = [max(len(s.method), *(len(c) for c in col)) for s, col in zip(scores, cols)]
+    lines = [" " * w0 + "  " + "  ".join(s.method.rjust(w) for s, w in zip(scores, widths))]
+    for k, (name, _) in enumerate(rows):
+        lines.append(name.ljust(w0) + "  " + "  ".join(col[k].rjust(w) for col, w in zip(cols, widths)))
+    if any(s.false_alarm_lower_bound for s in scores):
+        lines.append("* photo folder: only annotated trunks are ground truth; false alarms are a lower bound")
+    return "\n".join(lines)
+
+
+def _pct(x: float) -> str:
+    return "n/a" if x != x else f"{100 * x:.1f}%"

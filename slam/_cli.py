@@ -40,7 +40,7 @@ def _victoria(args) -> int:
 
     from slam._io import write_slam_outputs
     from slam._metrics import evaluate_run
-    from slam._report import plot_victoria
+    from slam._victoria_plot import plot_victoria
     from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
                                 run_victoria, victoria_params)
 

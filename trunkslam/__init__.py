@@ -1,9 +1,38 @@
 """trunkslam: tree trunks as landmarks for robots.
 
-The distribution's code lives in the top-level packages ``landmarks`` (the trunk detector),
-``sim`` (the MuJoCo forest simulator), ``slam`` (EKF and factor-graph back ends, the closed loop)
-and ``scenes`` (built-in scene specs). This package only holds the ``trunkslam`` command.
+The toolkit's libraries are the top-level packages ``scenes`` (built-in scene specs), ``sim`` (the
+MuJoCo forest simulator), ``landmarks`` (the trunk detector) and ``slam`` (observations, association,
+EKF and factor-graph back ends, metrics). This package is the application that joins them: the closed
+loop (a simulated or recorded run through detection and both back ends), the oracle detector, the
+detector's score on a run, loop reports, sweeps, and the ``trunkslam`` command.
+
+The application's names are imported on first use, so that ``import trunkslam`` (for ``__version__``
+or the command line) does not load MuJoCo or gtsam.
 """
 
-__all__ = ["__version__"]
+from __future__ import annotations
+
+import importlib
+
 __version__ = "0.1.0"
+
+_LAZY = {
+    "LoopParams": "trunkslam._closed_loop",
+    "LoopResult": "trunkslam._closed_loop",
+    "closed_loop": "trunkslam._closed_loop",
+    "OracleParams": "trunkslam._oracle",
+    "oracle_detections": "trunkslam._oracle",
+    "evaluate_detector_run": "trunkslam._detector_eval",
+    "write_report": "trunkslam._report",
+    "SweepConfig": "trunkslam._sweep",
+    "load_sweep_config": "trunkslam._sweep",
+    "run_sweep": "trunkslam._sweep",
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'trunkslam' has no attribute {name!r}")

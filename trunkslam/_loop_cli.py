@@ -110,8 +110,8 @@ def _prepare_run(args, out: Path):
 
 
 def _loop_params(args):
-    from slam._closed_loop import LoopParams
-    from slam._oracle import OracleParams
+    from trunkslam._closed_loop import LoopParams
+    from trunkslam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
     oracle_sigma = args.pixel_sigma if (args.pixel_sigma is not None and args.detector == "oracle") else 0.0
@@ -151,8 +151,8 @@ def _color_model(path):
 
 
 def _cmd_run(args) -> int:
-    from slam._closed_loop import closed_loop
-    from slam._report import metrics_table, write_report
+    from trunkslam._closed_loop import closed_loop
+    from trunkslam._report import metrics_table, write_report
 
     params = _loop_params(args)              # bad options are refused before any work starts
     cm = _color_model(args.color_model)
@@ -168,7 +168,7 @@ def _cmd_run(args) -> int:
 
 def _cmd_repeatability(args) -> int:
     from landmarks._repeatability import repeatability_summary, sightings, write_repeatability
-    from slam._closed_loop import LoopParams, detect_run
+    from trunkslam._closed_loop import LoopParams, detect_run
 
     cm = _color_model(args.color_model)
     out = Path(args.out)
@@ -185,7 +185,7 @@ def _cmd_repeatability(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from slam._sweep import load_sweep_config, run_sweep
+    from trunkslam._sweep import load_sweep_config, run_sweep
 
     cfg = load_sweep_config(args.config)
     if args.jobs < 1:

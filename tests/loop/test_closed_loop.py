@@ -5,8 +5,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from slam._closed_loop import LoopParams, closed_loop, detect_run, odometry_covariance
-from slam._oracle import OracleParams
+from trunkslam._closed_loop import LoopParams, closed_loop, detect_run, odometry_covariance
+from trunkslam._oracle import OracleParams
 
 NOISE = {"xy_sigma_per_sqrt_m": 0.02, "theta_sigma_per_sqrt_m": 0.005, "theta_sigma_per_sqrt_rad": 0.02}
 
@@ -83,7 +83,7 @@ def test_detection_cache_is_emptied_when_the_detector_changes(small_run, tmp_pat
 
 
 def test_detection_cache_is_emptied_when_the_detector_code_changes(small_run, tmp_path, monkeypatch):
-    import slam._closed_loop as cl
+    import trunkslam._closed_loop as cl
 
     params = LoopParams(detector="gabor", backends=("ekf",))
     digest = cl._detector_code_digest()
@@ -103,7 +103,7 @@ def test_loop_detects_with_its_own_detector_params(small_run, tmp_path, monkeypa
     import landmarks
     from landmarks._detector import DetectorParams
 
-    import slam._closed_loop as cl
+    import trunkslam._closed_loop as cl
 
     p = LoopParams().detector_params            # the default: the session-8 detector
     assert (p.base.rule, p.base.max_rows, p.base.max_rows_px, p.choice.split.enabled, p.symmetry.extra_models) \
@@ -132,7 +132,7 @@ def test_loop_detects_with_its_own_detector_params(small_run, tmp_path, monkeypa
 
 def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
     from landmarks import Trunk
-    from slam._closed_loop import base_width_px
+    from trunkslam._closed_loop import base_width_px
 
     rows = np.arange(100.0, 200.0)                              # top to bottom
     half = 5.0 + 0.05 * (rows - 100.0)                          # 5 px at the top, ~10 px at the foot
@@ -157,10 +157,10 @@ def test_loop_default_uses_ranges_at_the_foot():
 def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypatch):
     """gtsam bearing-only runs take LoopParams.bearing_only_min_parallax_deg; the EKF and ranged runs keep
     the associator's default."""
-    import slam._closed_loop as cl
+    import trunkslam._closed_loop as cl
     from slam._association import AssociationParams
     from slam._observations import ObservationParams
-    from slam._oracle import OracleParams
+    from trunkslam._oracle import OracleParams
 
     seen = {}
     real = cl.make_backend
@@ -185,7 +185,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
 
 def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     """LoopParams.slam reaches make_backend; the loop sets only the run-specific fields."""
-    import slam._closed_loop as cl
+    import trunkslam._closed_loop as cl
     from slam._association import AssociationParams
     from slam._backend import SlamParams
 
@@ -214,7 +214,7 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
 
 def test_camera_fov_is_twice_the_wider_half_angle():
     from sim import PinholeCamera as CameraModel
-    from slam._closed_loop import camera_fov_deg
+    from trunkslam._closed_loop import camera_fov_deg
 
     cam = CameraModel.from_fovy(641, 481, 45.0)        # symmetric: fy = 240 / tan(22.5 deg), c_x = 320
     want = 2 * math.degrees(math.atan(320 / cam.fx))
@@ -230,8 +230,8 @@ def test_camera_fov_is_twice_the_wider_half_angle():
 
 def test_loop_hands_the_camera_fov_to_the_associator(small_run, monkeypatch):
     """AssociationParams.fov_deg (its visibility tests) is the run camera's, not the 60-degree default."""
-    import slam._closed_loop as cl
-    from slam._closed_loop import camera_fov_deg
+    import trunkslam._closed_loop as cl
+    from trunkslam._closed_loop import camera_fov_deg
 
     seen = {}
     real = cl.make_backend
@@ -321,7 +321,7 @@ def _bar_trunk(u_left, u_right, v0=100.0, v1=200.0):
 
 
 def test_cut_by_border_finds_the_border_side():
-    from slam._closed_loop import cut_by_border
+    from trunkslam._closed_loop import cut_by_border
 
     W = 320
     assert cut_by_border(_bar_trunk(0, 14), W)
@@ -334,8 +334,8 @@ def test_cut_by_border_finds_the_border_side():
 
 def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
     """LoopParams.border_trunks names the back ends that get the border-cut trunks (default: gtsam only)."""
-    import slam._closed_loop as cl
-    from slam._closed_loop import FrameDetections
+    import trunkslam._closed_loop as cl
+    from trunkslam._closed_loop import FrameDetections
 
     v = float(small_run.camera.height - 20)
     inner, border = _bar_trunk(100, 120, v1=v), _bar_trunk(0, 12, v1=v)

@@ -5,7 +5,7 @@ import pytest
 # measured 2026-12-13: odometry 0.70 m; gtsam 0.19 m, map 0.37 m; EKF 0.24 m, map 0.64 m; 18 of 20 trees mapped
 GTSAM_ATE_FRACTION, EKF_ATE_FRACTION, MAP_RMSE_M, MIN_TREES_MAPPED = 0.5, 0.6, 1.0, 14
 
-from slam._closed_loop import LoopParams, closed_loop
+from trunkslam._closed_loop import LoopParams, closed_loop
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from slam._oracle import OracleParams, oracle_detections
+from trunkslam._oracle import OracleParams, oracle_detections
 
 
 def labels():

@@ -7,7 +7,7 @@ from gtsam.symbol_shorthand import B
 
 from slam import AssociationParams, Observation
 from slam._backend import SlamParams, compose, make_backend
-from slam._closed_loop import resolve_landmarks
+from trunkslam._closed_loop import resolve_landmarks
 
 TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])
 BIASED = 2                                  # this tree's ranges all read BIAS metres long
@@ -93,7 +93,7 @@ def test_map_sightings_moves_each_landmark_to_its_axis_by_the_median_radius():
     """Ranges measured to a trunk's foot (its near surface) are moved by the landmark's median radius;
     one sighting whose width gave a wrong radius does not move it; the re-solve's sigma replaces the
     back end's; with ranges already at the axis nothing moves."""
-    from slam._closed_loop import map_sightings
+    from trunkslam._closed_loop import map_sightings
 
     R, R_wrong = 0.3, 2.0
     handed, handed_map, assignments = [], [], {}
@@ -119,7 +119,7 @@ def test_map_sightings_moves_each_landmark_to_its_axis_by_the_median_radius():
 
 
 def test_loop_params_check_the_resolve_range_fraction():
-    from slam._closed_loop import LoopParams
+    from trunkslam._closed_loop import LoopParams
 
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="resolve_range_sigma_fraction"):

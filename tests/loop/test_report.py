@@ -2,8 +2,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from slam._closed_loop import BackendRun
-from slam._report import landmark_errors
+from trunkslam._closed_loop import BackendRun
+from trunkslam._report import landmark_errors
 
 
 def _tree(tid, x, y, kind="tree"):

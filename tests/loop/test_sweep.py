@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from slam._sweep import SweepConfig, load_sweep_config, run_sweep, sweep_jobs
+from trunkslam._sweep import SweepConfig, load_sweep_config, run_sweep, sweep_jobs
 
 
 def _config(spec):

@@ -1,9 +1,9 @@
-"""victoria.png (slam._report.plot_victoria) and the bad trees it marks (slam._victoria.association_score)."""
+"""victoria.png (trunkslam._report.plot_victoria) and the bad trees it marks (slam._victoria.association_score)."""
 
 import numpy as np
 import pytest
 
-from slam._report import plot_victoria
+from slam._victoria_plot import plot_victoria
 from slam._victoria import association_score
 
 

@@ -62,7 +62,7 @@ class SweepConfig:
 
     def __post_init__(self):
         from slam._backend import BACKENDS
-        from slam._closed_loop import DETECTORS
+        from trunkslam._closed_loop import DETECTORS
 
         for name, allowed in (("detectors", DETECTORS), ("backends", BACKENDS)):
             vals = tuple(getattr(self, name))
@@ -152,8 +152,8 @@ def simulate_job_run(job: SweepJob) -> str:
 def run_job(job: SweepJob) -> list[dict]:
     """Run one job; return one row per back end (keys ``SWEEP_COLUMNS``)."""
     from sim import read_run
-    from slam._closed_loop import LoopParams, closed_loop
-    from slam._oracle import OracleParams
+    from trunkslam._closed_loop import LoopParams, closed_loop
+    from trunkslam._oracle import OracleParams
 
     run = read_run(simulate_job_run(job))
     obs = replace(LoopParams().observation, pixel_sigma_px=max(job.pixel_sigma_px, 0.5))   # loop's defaults

@@ -2,7 +2,7 @@
 
 This is the one module (with the CLI) that joins the packages: it reads a run directory through
 ``sim.read_run``, detects trunks with ``landmarks.detect_trunks`` (or the ground-truth oracle of
-:mod:`slam._oracle`), turns the bases into :class:`slam.Observation` through the run's camera model
+:mod:`trunkslam._oracle`), turns the bases into :class:`slam.Observation` through the run's camera model
 and feeds the back ends chosen by name through :func:`slam.make_backend`.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from slam._backend import BACKENDS, SlamParams, make_backend
 from slam._observations import ObservationParams, observations_from_pixels
-from slam._oracle import OracleParams, oracle_detections
+from trunkslam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
            "odometry_covariance", "cut_by_border", "camera_fov_deg", "loop_detector_params", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
