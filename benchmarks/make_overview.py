@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import json
 import sys
 from pathlib import Path
 
@@ -60,7 +59,7 @@ def draw(demo: Path, out: Path, frame: int, dpi: int) -> Path:
     import landmarks
     import sim
     import slam
-    from slam._io import read_landmarks_csv, read_trajectory_tum
+    from slam._io import read_landmarks_csv, read_metrics_json, read_trajectory_tum
 
     run = sim.read_run(demo / "run")
     if not 0 <= frame < run.n_frames:
@@ -85,12 +84,12 @@ def draw(demo: Path, out: Path, frame: int, dpi: int) -> Path:
     trees = [t for t in run.trees if t.kind == "tree"]
     for t in trees:
         ax_map.add_patch(plt.Circle((t.x, t.y), 3 * t.radius, color="0.55", alpha=0.7, lw=0))
-    odo = slam.dead_reckoning(run.odometry, run.poses[0])
+    odo = slam.dead_reckoning(run.odometry[1:], run.poses[0])
     ax_map.plot(run.poses[:, 0], run.poses[:, 1], color="black", lw=1.6, label="truth")
     ax_map.plot(odo[:, 0], odo[:, 1], color="0.5", lw=1.0, ls="--", label="odometry alone")
     for name, colour in (("ekf", "#1f77b4"), ("gtsam", "#d62728")):
         _, poses = read_trajectory_tum(demo / name / "trajectory.tum")
-        ate = json.loads((demo / name / "metrics.json").read_text())["ate_rmse_m"]
+        ate = read_metrics_json(demo / name / "metrics.json")["ate_rmse_m"]
         label = {"ekf": "EKF", "gtsam": "gtsam"}[name]
         ax_map.plot(poses[:, 0], poses[:, 1], color=colour, lw=1.2, label=f"{label} (ATE {ate:.2f} m)")
     lms = read_landmarks_csv(demo / "gtsam" / "landmarks.csv")
