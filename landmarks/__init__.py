@@ -28,6 +28,7 @@ __all__ += [
 # part 2 (issue 4): grouping into trunks, the Asmar baseline, detection JSON, evaluation
 from landmarks._detector import DetectorParams, Trunk, detect_trunks  # noqa: E402
 from landmarks._evaluate import DetectorScore, evaluate_frame, evaluate_photos  # noqa: E402
+from landmarks._evaluate_boxes import BoxEvalParams, evaluate_box_frame, evaluate_box_photos, read_yolo_boxes  # noqa: E402,E501
 from landmarks._io import read_detections, write_detections  # noqa: E402
 
 __all__ += [
@@ -39,4 +40,8 @@ __all__ += [
     "DetectorScore",
     "evaluate_frame",
     "evaluate_photos",
+    "BoxEvalParams",
+    "read_yolo_boxes",
+    "evaluate_box_frame",
+    "evaluate_box_photos",
 ]
