@@ -70,7 +70,7 @@ def read_yolo_boxes(path, image_shape) -> np.ndarray:
     Raises
     ------
     ValueError
-        A line that is not five numbers, a size that is not positive, or a box outside the image,
+        A line that is not five numbers, a negative size, or a box outside the image,
         naming the file and the line.
     """
     path = Path(path)
@@ -87,8 +87,8 @@ def read_yolo_boxes(path, image_shape) -> np.ndarray:
         if len(parts) != 5 or len(vals) != 5 or not np.all(np.isfinite(vals)):
             raise ValueError(f"{path}:{k}: expected five numbers 'class cx cy w h', got {line.strip()!r}")
         _, cx, cy, w, h = vals
-        if w <= 0 or h <= 0:
-            raise ValueError(f"{path}:{k}: box width and height must be > 0, got w={w} h={h}")
+        if w < 0 or h < 0:  # a zero-size box (a labelling slip) is kept: it is below any height threshold
+            raise ValueError(f"{path}:{k}: box width and height must be >= 0, got w={w} h={h}")
         x0, x1 = (cx - w / 2) * w_img, (cx + w / 2) * w_img
         y0, y1 = (cy - h / 2) * h_img, (cy + h / 2) * h_img
         tol = 1.0  # pixels: labelling tools round the edges

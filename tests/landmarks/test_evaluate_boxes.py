@@ -60,7 +60,7 @@ def test_reader_gives_pixel_boxes(tmp_path):
 @pytest.mark.parametrize("line, match", [
     ("0 0.5 0.5 0.2", r"a\.txt:2: expected five numbers"),
     ("0 0.5 x 0.2 0.2", r"a\.txt:2: expected five numbers"),
-    ("0 0.5 0.5 0 0.2", r"a\.txt:2: box width and height must be > 0"),
+    ("0 0.5 0.5 -0.1 0.2", r"a\.txt:2: box width and height must be >= 0"),
     ("0 0.95 0.5 0.3 0.2", r"a\.txt:2: box .* lies outside the 200 x 400 image"),
 ])
 def test_reader_names_the_file_and_line(tmp_path, line, match):
