@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import shutil
 from dataclasses import dataclass
@@ -120,10 +121,11 @@ def prepare_output(out_dir, force: bool = False) -> Path:
     """
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"out_dir: {out} exists and is not a directory")
+        raise ValueError(f"out_dir (--out): {out} is a file, not a folder; give the path of a folder (it is "
+                         f"created if missing)")
     if out.is_dir() and any(out.iterdir()) and not force:
-        raise ValueError(f"out_dir: {out} is not empty; choose another directory or pass --force (force=True) "
-                         f"to replace it")
+        raise ValueError(f"out_dir (--out): {out} is not empty; choose another folder or pass --force "
+                         f"(force=True) to replace it")
     parent = out.absolute().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -134,8 +136,8 @@ def prepare_output(out_dir, force: bool = False) -> Path:
         for sub in ("frames", "masks", "labels"):
             (tmp / sub).mkdir()
     except OSError as exc:
-        raise ValueError(f"out_dir: cannot write to {parent} ({exc.strerror or exc}); choose a writable "
-                         f"directory") from None
+        raise ValueError(f"out_dir (--out): cannot create or write the folder {parent} "
+                         f"({exc.strerror or exc}); choose a folder you can write to") from None
     return tmp
 
 
@@ -217,12 +219,18 @@ class Run:
         self.trees = _read_trees(self.path / "trees.csv")
         self.trees_detail = {int(d["tree_id"]): {k: v for k, v in d.items() if k != "tree_id"}
                              for d in self.meta.get("trees_detail", [])}
-        P = _read_table(self.path / "poses.csv", ("frame", "t", "x", "y", "theta"))
-        O = _read_table(self.path / "odometry.csv", ("frame", "dx", "dy", "dtheta"))
-        for name, T in (("poses.csv", P), ("odometry.csv", O)):
-            if len(T) != self.n_frames or not np.array_equal(T[:, 0], np.arange(self.n_frames)):
+        P, p_lines = _read_table(self.path / "poses.csv", ("frame", "t", "x", "y", "theta"))
+        O, o_lines = _read_table(self.path / "odometry.csv", ("frame", "dx", "dy", "dtheta"))
+        for name, T, lines in (("poses.csv", P, p_lines), ("odometry.csv", O, o_lines)):
+            bad = np.flatnonzero(T[: self.n_frames, 0] != np.arange(min(len(T), self.n_frames)))
+            if len(bad):
+                k = int(bad[0])
+                raise ValueError(f"{self.path / name}:{lines[k]}: expected frame {k}, got {T[k, 0]:g}; the "
+                                 f"frames must run 0..{self.n_frames - 1} in order")
+            if len(T) != self.n_frames:
                 raise ValueError(f"{self.path / name}: expected frames 0..{self.n_frames - 1} "
-                                 f"(run.json frames = {self.n_frames}), got {len(T)} rows")
+                                 f"(run.json frames = {self.n_frames}), got {len(T)} rows; the file is cut or "
+                                 f"run.json does not belong to it: simulate the run again")
         self.times = P[:, 1].copy()
         self.poses = P[:, 2:5].copy()
         self.odometry = O[:, 1:4].copy()
@@ -287,32 +295,62 @@ def _read_json(p: Path) -> dict:
         raise ValueError(f"{p}: malformed JSON: {exc}") from None
 
 
-def _read_table(p: Path, header) -> np.ndarray:
+def _csv_rows(p: Path, header):
+    """The data rows of a CSV file with this exact header, as (line number, row) pairs.
+
+    Every row must have one value per column; blank lines are skipped. Errors name ``file:line``.
+    """
     try:
         with Path(p).open(newline="") as f:
-            rows = list(csv.reader(f))
+            reader = csv.reader(f)
+            first = next(reader, None)
+            if first is None or tuple(first) != tuple(header):
+                raise ValueError(f"{p}:1: expected the header {','.join(header)}, got "
+                                 f"{','.join(first) if first else 'nothing'}; not a file of a trunkslam run")
+            rows = []
+            for r in reader:
+                if not r:
+                    continue
+                if len(r) != len(header):
+                    raise ValueError(f"{p}:{reader.line_num}: expected {len(header)} values "
+                                     f"({','.join(header)}), got {len(r)}; the file is cut or edited: simulate "
+                                     f"the run again")
+                rows.append((reader.line_num, r))
     except FileNotFoundError:
         raise ValueError(f"{p}: missing (not a complete trunkslam run directory?)") from None
-    if not rows or tuple(rows[0]) != tuple(header):
-        raise ValueError(f"{p}: expected header {','.join(header)}, got {','.join(rows[0]) if rows else 'nothing'}")
+    except csv.Error as exc:
+        raise ValueError(f"{p}: malformed CSV ({exc})") from None
+    return rows
+
+
+def _finite(p: Path, line: int, column: str, text: str) -> float:
+    """The number ``text`` of a CSV cell; ValueError naming file:line and the column unless finite."""
     try:
-        return np.array([[float(v) for v in r] for r in rows[1:]], float).reshape(-1, len(header))
-    except ValueError as exc:
-        raise ValueError(f"{p}: bad number ({exc})") from None
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"{p}:{line}: {column}: expected a number, got {text!r}; the file is corrupt: "
+                         f"simulate the run again") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{p}:{line}: {column}: expected a finite number, got {text!r}; the file is corrupt: "
+                         f"simulate the run again")
+    return v
+
+
+def _read_table(p: Path, header) -> tuple[np.ndarray, list]:
+    """A numeric CSV (poses.csv, odometry.csv) as an (N, len(header)) array and the file's line numbers."""
+    rows = _csv_rows(p, header)
+    values = [[_finite(p, line, col, v) for col, v in zip(header, r)] for line, r in rows]
+    return np.array(values, float).reshape(-1, len(header)), [line for line, _ in rows]
 
 
 def _read_trees(p: Path) -> list:
-    try:
-        with Path(p).open(newline="") as f:
-            rows = list(csv.DictReader(f))
-    except FileNotFoundError:
-        raise ValueError(f"{p}: missing (not a complete trunkslam run directory?)") from None
     out = []
-    for r in rows:
-        try:
-            out.append(TreeRecord(int(r["tree_id"]), *(float(r[k]) for k in TREE_CSV_FIELDS[1:7]), r["kind"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{p}: bad row {r} ({exc})") from None
+    for line, r in _csv_rows(p, TREE_CSV_FIELDS):
+        tid = _finite(p, line, TREE_CSV_FIELDS[0], r[0])
+        if tid != int(tid) or not r[7].strip():
+            raise ValueError(f"{p}:{line}: expected an integer tree_id and a kind, got {r[0]!r} and {r[7]!r}")
+        out.append(TreeRecord(int(tid), *(_finite(p, line, k, v) for k, v in zip(TREE_CSV_FIELDS[1:7], r[1:7])),
+                              r[7]))
     return out
 
 

@@ -761,12 +761,14 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
 
 
 def write_loop_outputs(run, result: LoopResult) -> None:
-    """Write each back end's SLAM outputs (PROTOCOL.md) and the run's summary JSON."""
-    from slam._io import write_slam_outputs
+    """Write each back end's SLAM outputs (PROTOCOL.md) with the true trajectory beside them as
+    ``ground_truth.tum`` (the reference of its ATE), and the run's summary JSON."""
+    from slam._io import write_slam_outputs, write_trajectory_tum
 
     out_dir = Path(result.out_dir)
     for name, r in result.backends.items():
         write_slam_outputs(out_dir / name, run.times, r.poses, r.landmarks, r.n_obs, r.match, r.metrics)
+        write_trajectory_tum(out_dir / name / "ground_truth.tum", run.times, run.poses)
     summary = {"detector": result.params.detector, "association": result.params.association,
                "detector_score": result.detector_score, "timings_ms": result.timings_ms,
                "backends": {n: r.metrics for n, r in result.backends.items()}}

@@ -13,19 +13,32 @@ __all__ = ["register"]
 
 def register(subparsers) -> None:
     """Add the closed-loop subcommands to the ``trunkslam`` parser."""
-    p = run_parser = subparsers.add_parser("run", help="simulate (or reuse) a run, detect trunks, run SLAM, "
-                                                       "write a report")
-    _scene_args(p)
-    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar", "oracle"))
-    p.add_argument("--backend", default="both", choices=("ekf", "gtsam", "both"))
+    p = run_parser = subparsers.add_parser(
+        "run", help="simulate (or reuse) a run, detect trunks, run SLAM, write a report",
+        description="Simulate a traversal of a scene (or reuse a run directory with --run), detect the trunks "
+                    "on every frame, stream odometry and detections through the SLAM back ends and write, "
+                    "into --out, each back end's trajectory.tum, ground_truth.tum, landmarks.csv and "
+                    "metrics.json (OUT/ekf/, OUT/gtsam/), summary.json, and report.md with its plots.")
+    _scene_args(p, "output folder: the simulated run (OUT/run/), the detection cache (OUT/detections/), one "
+                   "folder per back end, summary.json, report.md and its PNG plots")
+    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar", "oracle"),
+                   help="trunk detector (default edgeflow); oracle: the run's true trunk bases, with the "
+                        "errors of --pixel-sigma and the --oracle-* options")
+    p.add_argument("--backend", default="both", choices=("ekf", "gtsam", "both"),
+                   help="SLAM back end to run (default both)")
     p.add_argument("--association", default="auto", choices=("auto", "known"),
-                   help="known: hand the back ends the true tree ids (oracle only)")
-    p.add_argument("--pixel-sigma", type=float, default=None,
-                   help="base-point noise sigma the back ends assume (px); with the oracle also the noise added")
-    p.add_argument("--oracle-dropout", type=float, default=0.0, help="oracle: probability of missing a trunk")
-    p.add_argument("--oracle-false-alarms", type=float, default=0.0, help="oracle: mean false alarms per frame")
-    p.add_argument("--color-model", default=None,
-                   help="colour model JSON (default: the scene's packaged model if it has one, else the shipped one)")
+                   help="auto (default): the back ends associate detections to landmarks; known: they are "
+                        "handed the true tree ids (oracle only)")
+    p.add_argument("--pixel-sigma", type=float, default=None, metavar="PX",
+                   help="base-point noise sigma the back ends assume, pixels (default: the loop's); with the "
+                        "oracle also the noise added to its bases")
+    p.add_argument("--oracle-dropout", type=float, default=0.0, metavar="P",
+                   help="oracle: probability of missing a trunk in a frame (default 0)")
+    p.add_argument("--oracle-false-alarms", type=float, default=0.0, metavar="N",
+                   help="oracle: mean number of false alarms per frame (default 0)")
+    p.add_argument("--color-model", default=None, metavar="JSON",
+                   help="colour model JSON (default: the scene's packaged model if it has one, else the "
+                        "shipped one)")
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch optimisation")
     p.add_argument("--bearing-only", action="store_true",
                    help="drop the flat-ground range of the trunk bases (bearings only)")
@@ -34,43 +47,66 @@ def register(subparsers) -> None:
                         "0: the plain graph, no range biases)")
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
-                        "(slam.LoopClosureParams defaults; opt-in, see docs/JOURNAL.md, Loop-closure pass (session 4))")
-    p.add_argument("--tracklets", action="store_true",
-                   help="auto association: tracklet-first matching (slam.AssociationParams(tracklets=True); "
-                        "opt-in: better on the dense forest, slightly worse on park, see the README)")
+                        "(slam.LoopClosureParams defaults; off by default)")
     p.add_argument("--drop-border-trunks", action="store_true",
-                   help="real detectors: keep trunks cut by the image border (one side the border column, "
-                        "so a biased base) from both back ends (default: only gtsam gets them; "
-                        "LoopParams.border_trunks=())")
+                   help="real detectors: drop the trunks cut by the image border (one side is the border "
+                        "column, so the base is biased) for both back ends; by default only the EKF drops "
+                        "them and gtsam keeps them (LoopParams.border_trunks)")
     p.set_defaults(func=_cmd_run)
 
-    p = subparsers.add_parser("repeatability", help="per-tree detection rate, base and bearing errors vs range/angle")
-    _scene_args(p)
-    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar"))
-    p.add_argument("--color-model", default=None)
+    p = subparsers.add_parser(
+        "repeatability", help="per-tree detection rate, base and bearing errors vs range/angle",
+        description="Simulate a traversal of a scene (or reuse a run directory with --run), detect the trunks "
+                    "on every frame and measure, for every true tree in the frames where it is salient, the "
+                    "detection rate, the base-point error (px) and the bearing error (deg) against range and "
+                    "viewing angle; write repeatability.json, repeatability.md and repeatability.png to --out.")
+    _scene_args(p, "output folder: the simulated run (OUT/run/), the detection cache (OUT/detections/) and "
+                   "repeatability.json, .md, .png")
+    p.add_argument("--detector", default="edgeflow", choices=("edgeflow", "gabor", "asmar"),
+                   help="trunk detector (default edgeflow)")
+    p.add_argument("--color-model", default=None, metavar="JSON",
+                   help="colour model JSON (default: the scene's packaged model if it has one, else the "
+                        "shipped one)")
     p.set_defaults(func=_cmd_repeatability)
 
-    p = subparsers.add_parser("sweep", help="grid of closed-loop runs (joblib locally, or a Dask cluster)")
+    p = subparsers.add_parser(
+        "sweep", help="grid of closed-loop runs (joblib locally, or a Dask cluster)",
+        description="Run the closed loop over a grid of scenes x seeds x detectors x pixel-noise levels read "
+                    "from a TOML file (each job's back ends from its 'backends' list), locally with joblib "
+                    "or on a Dask cluster; write one row per job and back end to OUT/sweep.csv and the mean "
+                    "ATE against the pixel noise to OUT/sweep.png.")
     p.add_argument("config", help="sweep TOML: scenes, seeds, detectors, backends, pixel_sigma_px, frames, size")
-    p.add_argument("--out", required=True)
-    p.add_argument("--jobs", type=int, default=1, help="local worker processes (joblib)")
+    p.add_argument("--out", required=True,
+                   help="output folder: sweep.csv, sweep.png and the rendered runs (OUT/runs/)")
+    p.add_argument("--jobs", type=int, default=1, help="local worker processes (joblib; default 1)")
     p.add_argument("--dask", default=None, metavar="ADDRESS", help="Dask scheduler, e.g. tcp://127.0.0.1:8786")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_sweep)
 
-    p = subparsers.add_parser("demo", help="the quick start: a short park loop, edgeflow, both back ends")
-    p.add_argument("--out", default="runs/demo")
-    p.add_argument("--frames", type=int, default=300)
-    p.add_argument("--size", default="640x480")
+    p = subparsers.add_parser(
+        "demo", help="the quick start: a short park loop, edgeflow, both back ends",
+        description="The quick start: `trunkslam run` on a short loop of the park scene with the edgeflow "
+                    "detector and both back ends; the report is OUT/report.md.")
+    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo), as for `trunkslam run`")
+    p.add_argument("--frames", type=int, default=300, help="frames of the park loop (default 300)")
+    p.add_argument("--size", default="640x480", help="image size WIDTHxHEIGHT (default 640x480)")
     p.set_defaults(func=_cmd_demo, run_parser=run_parser)
 
 
-def _scene_args(p) -> None:
-    p.add_argument("--scene", default="park", help="built-in scene name or a TOML spec path")
-    p.add_argument("--run", default=None, help="reuse this run directory instead of simulating")
-    p.add_argument("--frames", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--size", default=None, help="WIDTHxHEIGHT, e.g. 640x480")
-    p.add_argument("--out", required=True)
+def _scene_args(p, out_help: str) -> None:
+    p.add_argument("--scene", default="park",
+                   help="built-in scene name (see `trunkslam scenes`) or a TOML spec path (default park; "
+                        "ignored with --run)")
+    p.add_argument("--run", default=None, metavar="RUN_DIR",
+                   help="reuse this simulator run directory instead of simulating")
+    p.add_argument("--frames", type=int, default=None,
+                   help="number of frames to simulate (default: the scene's; ignored with --run)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="simulation seed (default: the scene's; ignored with --run); also the seed of the "
+                        "oracle's noise (default 0)")
+    p.add_argument("--size", default=None,
+                   help="image size WIDTHxHEIGHT, e.g. 640x480 (default: the scene's; ignored with --run)")
+    p.add_argument("--out", required=True, help=out_help)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -131,11 +167,6 @@ def _loop_params(args):
                              f"apply merges), got --backend {args.backend} --association {args.association}")
         from slam._loop_closure import LoopClosureParams
         slam = replace(slam, association=replace(slam.association, loop_closure=LoopClosureParams()))
-    if getattr(args, "tracklets", False):
-        if args.association != "auto":
-            raise ValueError(f"--tracklets: only with --association auto (known association has nothing to "
-                             f"match), got --association {args.association}")
-        slam = replace(slam, association=replace(slam.association, tracklets=True))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),
@@ -154,9 +185,11 @@ def _cmd_run(args) -> int:
     from trunkslam._closed_loop import closed_loop
     from trunkslam._report import metrics_table, write_report
 
+    from scenes._outdir import check_output_dir
+
     params = _loop_params(args)              # bad options are refused before any work starts
     cm = _color_model(args.color_model)
-    out = Path(args.out)
+    out = check_output_dir(args.out)
     run = _prepare_run(args, out)
     t0 = time.perf_counter()
     result = closed_loop(run, params, out, color_model=cm, progress=not args.quiet)
@@ -170,15 +203,18 @@ def _cmd_repeatability(args) -> int:
     from landmarks._repeatability import repeatability_summary, sightings, write_repeatability
     from trunkslam._closed_loop import LoopParams, detect_run
 
+    from scenes._outdir import check_output_dir
+
     cm = _color_model(args.color_model)
-    out = Path(args.out)
+    out = check_output_dir(args.out)
     run = _prepare_run(args, out)
     dets, _ = detect_run(run, LoopParams(detector=args.detector, backends=("ekf",)), out, color_model=cm,
                          progress=not args.quiet)
     records = sightings(run, [d.trunks for d in dets])
     summary = repeatability_summary(records)
     md = write_repeatability(out, summary, records,
-                             title=f"Repeatability of `{args.detector}` on {run!r}")
+                             title=f"Repeatability of the {args.detector} detector: scene "
+                                   f"{run.scene.get('name', '?')}, seed {run.seed}, {run.n_frames} frames")
     print(json.dumps(summary["overall"], indent=1))
     print(f"report: {md}")
     return 0
@@ -187,10 +223,13 @@ def _cmd_repeatability(args) -> int:
 def _cmd_sweep(args) -> int:
     from trunkslam._sweep import load_sweep_config, run_sweep
 
+    from scenes._outdir import check_output_dir
+
     cfg = load_sweep_config(args.config)
     if args.jobs < 1:
         raise ValueError(f"--jobs: expected an integer >= 1, got {args.jobs}")
-    rows = run_sweep(cfg, args.out, jobs=args.jobs, dask_address=args.dask)
+    check_output_dir(args.out)
+    rows = run_sweep(cfg, args.out, jobs=args.jobs, dask_address=args.dask, progress=not args.quiet)
     print(f"{len(rows)} rows -> {Path(args.out) / 'sweep.csv'}, plot {Path(args.out) / 'sweep.png'}")
     return 0
 

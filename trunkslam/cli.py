@@ -12,6 +12,8 @@ import argparse
 import importlib
 import sys
 
+from trunkslam import __version__
+
 __all__ = ["build_parser", "main"]
 
 # Packages that contribute subcommands, in the order they appear in ``trunkslam --help``.
@@ -24,6 +26,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="trunkslam",
         description="Tree trunks as robot landmarks: simulate forests, detect trunks, run SLAM.",
     )
+    parser.add_argument("--version", action="version", version=f"trunkslam {__version__}",
+                        help="print the version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in _COMMAND_MODULES:

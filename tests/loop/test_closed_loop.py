@@ -5,6 +5,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from slam._io import read_trajectory_tum
+from slam._metrics import ate_rmse
 from trunkslam._closed_loop import LoopParams, closed_loop, detect_run, odometry_covariance
 from trunkslam._oracle import OracleParams
 
@@ -44,6 +46,14 @@ def test_oracle_loop_writes_protocol_outputs(small_run, tmp_path):
         for key in ("ate_rmse_m", "ate_rmse_aligned_m", "map_rmse_m", "spurious_landmarks", "runtime_s"):
             assert key in m, key
         assert m["spurious_landmarks"] == 0, m
+        # the report's ATE again from the two TUM files alone, first pose anchored (slam._metrics)
+        t_est, est = read_trajectory_tum(d / "trajectory.tum")
+        t_true, true = read_trajectory_tum(d / "ground_truth.tum")
+        assert np.array_equal(t_est, t_true) and len(true) == small_run.n_frames, (t_est, t_true)
+        np.testing.assert_allclose(true, small_run.poses, atol=1e-6)
+        for key, aligned in (("ate_rmse_m", False), ("ate_rmse_aligned_m", True)):
+            again = ate_rmse(est, true, aligned=aligned)
+            assert abs(again - m[key]) < 1e-5, (name, key, again, m[key])
     assert res.detector_score["F"] == 0 and res.detector_score["C"] == res.detector_score["N"] > 0
 
 
@@ -290,7 +300,7 @@ def test_run_cli_loop_closure_option():
         params("--backend", "gtsam", "--association", "known", "--detector", "oracle", "--loop-closure")
 
 
-def test_run_cli_tracklets_and_border_options():
+def test_run_cli_border_option():
     import argparse
 
     from trunkslam._loop_cli import _loop_params, register
@@ -302,12 +312,10 @@ def test_run_cli_tracklets_and_border_options():
         return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
 
     plain = params()
-    assert not plain.slam.association.tracklets and plain.border_trunks == ("gtsam",), plain.border_trunks
-    got = params("--tracklets", "--drop-border-trunks")
-    assert got.slam.association.tracklets and got.border_trunks == (), (got.slam.association, got.border_trunks)
-    assert got.slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.slam.range_bias_sigma_m
-    with pytest.raises(ValueError, match="--tracklets: only with --association auto"):
-        params("--detector", "oracle", "--association", "known", "--tracklets")
+    assert plain.border_trunks == ("gtsam",), plain.border_trunks
+    got = params("--drop-border-trunks")
+    assert got.border_trunks == (), got.border_trunks
+    assert got.slam == plain.slam, (got.slam, plain.slam)
 
 
 def _bar_trunk(u_left, u_right, v0=100.0, v1=200.0):

@@ -127,9 +127,9 @@ def test_refuses_non_empty_directory_and_force_replaces(tmp_path, tiny):
 def test_unwritable_output_directory(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(ValueError, match="cannot write to"):
+    with pytest.raises(ValueError, match=r"--out.*cannot create or write the folder .*file.*choose a folder"):
         simulate("park", blocker / "run", **SMALL)
-    with pytest.raises(ValueError, match="exists and is not a directory"):
+    with pytest.raises(ValueError, match=r"--out.*file\b.* is a file, not a folder; give the path of a folder"):
         simulate("park", blocker, **SMALL)
 
 
@@ -203,3 +203,77 @@ def test_no_opengl_backend_names_packages(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120,
                        cwd=str(Path(__file__).resolve().parents[2]))
     assert "libosmesa6" in p.stdout and "MUJOCO_GL=osmesa" in p.stdout, (p.stdout, p.stderr)
+
+
+# ------------------------------------------------- broken run files, refused by read_run with file:line
+_CAMERA = {"width": 64, "height": 48, "fx": 50.0, "fy": 50.0, "cx": 32.0, "cy": 24.0, "height_m": 1.0,
+           "pitch_rad": 0.0}
+
+
+def _tiny_run(d: Path, frames: int = 3) -> Path:
+    """A run directory of ``frames`` frames with only the files read_run parses (no images)."""
+    d.mkdir()
+    (d / "run.json").write_text(json.dumps({"format": "trunkslam-run/1", "frames": frames, "seed": 0,
+                                            "scene": {"name": "hand"}, "camera": _CAMERA, "odometry_noise": {}}))
+    (d / "trees.csv").write_text("tree_id,x,y,radius,height,lean_deg,lean_azimuth_deg,kind\n"
+                                 "0,1.0,2.0,0.3,6.0,0.0,0.0,tree\n1,4.0,-2.0,0.25,5.0,1.0,90.0,tree\n")
+    (d / "poses.csv").write_text("frame,t,x,y,theta\n" + "".join(f"{i},{0.1 * i},{0.5 * i},0.0,0.0\n"
+                                                                 for i in range(frames)))
+    (d / "odometry.csv").write_text("frame,dx,dy,dtheta\n0,0.0,0.0,0.0\n" + "".join(
+        f"{i},0.5,0.0,0.0\n" for i in range(1, frames)))
+    return d
+
+
+def _edit(path: Path, line: int, text: str) -> None:
+    lines = path.read_text().splitlines()
+    lines[line - 1] = text
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_read_run_reads_a_hand_made_run(tmp_path):
+    run = read_run(_tiny_run(tmp_path / "r"))
+    assert run.n_frames == 3 and [t.tree_id for t in run.trees] == [0, 1], run
+    assert np.array_equal(run.poses[:, 0], [0.0, 0.5, 1.0]), run.poses
+    assert np.array_equal(run.odometry[2], [0.5, 0.0, 0.0]), run.odometry
+
+
+@pytest.mark.parametrize("name, line, text, message", [
+    ("poses.csv", 3, "1,0.1,nan,0.0,0.0", r"poses.csv:3: x: expected a finite number, got 'nan'"),
+    ("poses.csv", 4, "2,0.2,1.0,inf,0.0", r"poses.csv:4: y: expected a finite number, got 'inf'"),
+    ("poses.csv", 2, "0,0.0,0.0,zero,0.0", r"poses.csv:2: y: expected a number, got 'zero'"),
+    ("odometry.csv", 4, "2,0.5,0.0", r"odometry.csv:4: expected 4 values \(frame,dx,dy,dtheta\), got 3; "
+                                     r"the file is cut"),
+    ("odometry.csv", 3, "1,0.5,0.0,0.0,7", r"odometry.csv:3: expected 4 values .*, got 5"),
+    ("odometry.csv", 1, "frame,dx,dy", r"odometry.csv:1: expected the header frame,dx,dy,dtheta"),
+    ("poses.csv", 3, "2,0.1,0.5,0.0,0.0", r"poses.csv:3: expected frame 1, got 2"),
+    ("trees.csv", 3, "1,4.0,-2.0,0.25,5.0,1.0,-inf,tree", r"trees.csv:3: lean_azimuth_deg: expected a finite"),
+    ("trees.csv", 2, "0,1.0,2.0,0.3,6.0,0.0,0.0", r"trees.csv:2: expected 8 values"),
+])
+def test_read_run_names_the_file_and_line_of_a_bad_value(tmp_path, name, line, text, message):
+    d = _tiny_run(tmp_path / "r")
+    _edit(d / name, line, text)
+    with pytest.raises(ValueError, match=message):
+        read_run(d)
+
+
+def test_read_run_refuses_a_file_cut_short(tmp_path):
+    d = _tiny_run(tmp_path / "r")
+    (d / "poses.csv").write_text("\n".join((d / "poses.csv").read_text().splitlines()[:3]) + "\n")
+    with pytest.raises(ValueError, match=r"poses.csv: expected frames 0..2 \(run.json frames = 3\), got 2 rows"):
+        read_run(d)
+
+
+def test_run_command_refuses_a_bad_run_before_detection(tmp_path, capsys, monkeypatch):
+    from trunkslam import _closed_loop
+    from trunkslam.cli import main
+
+    def no_work(*a, **k):
+        raise AssertionError("a bad run must be refused before detection starts")
+
+    monkeypatch.setattr(_closed_loop, "detect_run", no_work)
+    d = _tiny_run(tmp_path / "r")
+    _edit(d / "poses.csv", 3, "1,0.1,nan,0.0,0.0")
+    assert main(["run", "--run", str(d), "--detector", "oracle", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"trunkslam run: error: {d / 'poses.csv'}:3: x: expected a finite number, got 'nan'; the " \
+                  f"file is corrupt: simulate the run again", err

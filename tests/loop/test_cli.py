@@ -1,0 +1,122 @@
+"""The ``trunkslam`` command line: version, help texts, and output folders refused before any work."""
+
+import argparse
+
+import pytest
+
+from trunkslam.cli import build_parser, main
+
+# Options of commands documented in the detector's modules; they are checked here once they have a help.
+_HELP_ELSEWHERE = {("train-color", "--seed"), ("eval-detector", "path")}
+
+
+def _subcommands(parser):
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return sub.choices
+
+
+def test_version(capsys):
+    import trunkslam
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0, exc.value.code
+    out = capsys.readouterr().out.strip()
+    assert out == f"trunkslam {trunkslam.__version__}" == "trunkslam 0.1.0", out
+
+
+def test_every_subcommand_has_a_description_and_every_option_a_help():
+    parser = build_parser()
+    commands = _subcommands(parser)
+    assert {"run", "demo", "repeatability", "sweep", "simulate", "victoria", "scenes"} <= set(commands), commands
+    missing = []
+    for name, sub in commands.items():
+        if not (sub.description or "").strip():
+            missing.append((name, "description"))
+        for action in sub._actions:
+            if isinstance(action, argparse._HelpAction):
+                continue
+            opt = action.option_strings[-1] if action.option_strings else action.dest
+            if (name, opt) in _HELP_ELSEWHERE and not action.help:
+                continue
+            if not (action.help or "").strip() or action.help == argparse.SUPPRESS:
+                missing.append((name, opt))
+    for action in parser._actions:
+        if action.option_strings and not (action.help or "").strip():
+            missing.append(("trunkslam", action.option_strings[-1]))
+    assert missing == [], f"without a description or help: {missing}"
+
+
+def test_tracklets_option_is_gone(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["run", "--out", "x", "--tracklets"])
+    assert "unrecognized arguments: --tracklets" in capsys.readouterr().err
+
+
+def test_drop_border_trunks_help_says_what_it_drops():
+    run = _subcommands(build_parser())["run"]
+    (action,) = [a for a in run._actions if "--drop-border-trunks" in a.option_strings]
+    assert action.help.startswith("real detectors: drop the trunks cut by the image border"), action.help
+
+
+@pytest.fixture()
+def blocker(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("not a folder")
+    return f
+
+
+@pytest.fixture()
+def fake_run_dir(tmp_path):
+    d = tmp_path / "simrun"
+    d.mkdir()
+    (d / "run.json").write_text("{}")
+    return d
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--scene", "park", "--frames", "2"],
+    ["demo", "--frames", "2"],
+    ["repeatability", "--scene", "park", "--frames", "2"],
+])
+def test_app_commands_refuse_bad_output_folders_first(argv, blocker, fake_run_dir, tmp_path, capsys,
+                                                      monkeypatch):
+    import sim
+
+    def no_work(*a, **k):
+        raise AssertionError("the output folder must be checked before the simulation starts")
+
+    monkeypatch.setattr(sim, "simulate", no_work)
+    cmd = argv[0]
+    assert main([*argv, "--out", str(blocker)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"trunkslam {cmd}: error: --out: {blocker} is a file, not a folder; give the path of a "
+                   f"folder (it is created if missing)"), err
+    assert main([*argv, "--out", str(blocker / "sub")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"--out: cannot create or write the folder {blocker / 'sub'}" in err, err
+    assert "choose a folder you can write to" in err and "Errno" not in err, err
+    assert main([*argv, "--out", str(fake_run_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"--out: {fake_run_dir} is a simulator run directory (it holds run.json)" in err, err
+    assert sorted(p.name for p in fake_run_dir.iterdir()) == ["run.json"]
+
+
+def test_sweep_refuses_a_file_as_output_folder(blocker, tmp_path, capsys):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text('scenes = ["park"]\nseeds = [1]\nframes = 2\nsize = [64, 48]\n')
+    assert main(["sweep", str(cfg), "--out", str(blocker)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out: {blocker} is a file, not a folder" in err, err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_check_output_dir_creates_the_folder(tmp_path):
+    from scenes._outdir import check_output_dir
+
+    out = check_output_dir(tmp_path / "a" / "b", "out_dir")
+    assert out.is_dir() and list(out.iterdir()) == [], list(out.iterdir())
+    with pytest.raises(ValueError, match=r"^out_dir: .* is a simulator run directory"):
+        (out / "run.json").write_text("{}")
+        check_output_dir(out, "out_dir")
+    assert check_output_dir(out, "out_dir", refuse_run_dir=False) == out
