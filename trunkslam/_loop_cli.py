@@ -210,7 +210,11 @@ def _cmd_repeatability(args) -> int:
     run = _prepare_run(args, out)
     dets, _ = detect_run(run, LoopParams(detector=args.detector, backends=("ekf",)), out, color_model=cm,
                          progress=not args.quiet)
-    records = sightings(run, [d.trunks for d in dets])
+    from tqdm import tqdm
+
+    per_frame = tqdm([d.trunks for d in dets], desc="score sightings", unit="frame", disable=args.quiet,
+                     leave=False)
+    records = sightings(run, per_frame)
     summary = repeatability_summary(records)
     md = write_repeatability(out, summary, records,
                              title=f"Repeatability of the {args.detector} detector: scene "

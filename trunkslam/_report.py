@@ -3,7 +3,8 @@
 - ``trajectory.png``: truth, odometry alone and each back end over the true trees, with the mapped
   landmarks and their 2-sigma covariance ellipses.
 - ``position_error.png``: position error of each back end and of odometry along the run.
-- ``frames.png``: a strip of frames with their detections drawn (a diamond at each base).
+- ``frames.png``: a few frames with their detections drawn (trunk sides, a diamond at each base) and a
+  legend.
 """
 
 from __future__ import annotations
@@ -174,6 +175,8 @@ def plot_position_error(path, run, result) -> Path:
         ax.plot(t, np.hypot(*(r.poses[:, :2] - P[:, :2]).T), color=_COLOURS.get(name), label=name)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("position error (m)")
+    ax.set_title("Position error |estimate - truth| along the run (the back ends start at the true first pose)",
+                 fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -183,27 +186,66 @@ def plot_position_error(path, run, result) -> Path:
 
 
 def plot_frame_strip(path, run, detections, n: int = 6) -> Path:
-    """``n`` evenly spaced frames with their detections drawn, side by side."""
-    import cv2
+    """``n`` evenly spaced frames with their detections drawn, in rows of three, with a legend.
 
+    Real detectors: each trunk's left and right side contours and a diamond at its base
+    (``landmarks._draw.draw_trunks``); the oracle: a diamond at each base, another colour for its false
+    alarms.
+    """
+    import cv2
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    from landmarks._draw import _BASE, _LEFT, _RIGHT, draw_trunks
+
+    oracle_hit, oracle_false = (255, 220, 0), (255, 0, 255)
     idx = np.linspace(0, run.n_frames - 1, min(n, run.n_frames)).round().astype(int)
-    tiles = []
-    for i in idx:
+    cols = min(3, len(idx))
+    rows = int(math.ceil(len(idx) / cols))
+    H, W = run.camera.height, run.camera.width
+    tile_w, gap, title_h, top_h, legend_h = 4.2, 0.12, 0.3, 0.4, 0.45     # inches
+    tile_h = tile_w * H / W
+    fig_w = cols * tile_w + (cols + 1) * gap
+    fig_h = top_h + rows * (title_h + tile_h) + (rows - 1) * gap + legend_h
+    fig, axes = plt.subplots(rows, cols, figsize=(fig_w, fig_h), dpi=110, squeeze=False)
+    fig.subplots_adjust(left=gap / fig_w, right=1 - gap / fig_w, top=1 - (top_h + title_h) / fig_h,
+                        bottom=legend_h / fig_h, wspace=gap / tile_w, hspace=(gap + title_h) / tile_h)
+    real = False
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, i in zip(axes.ravel(), idx):
         img = run.frame(int(i)).copy()
         det = detections[int(i)]
-        if det.trunks:
-            from landmarks._draw import draw_trunks
+        if det.trunks is not None:
+            real = True
             img = draw_trunks(img, det.trunks)
         else:
             for (u, v), tid in zip(det.bases, det.tree_ids):
-                colour = (255, 220, 0) if tid is not None else (255, 0, 255)
+                colour = oracle_hit if tid is not None else oracle_false
                 cv2.drawMarker(img, (int(round(u)), int(round(v))), colour, cv2.MARKER_DIAMOND, 14, 2)
-        cv2.putText(img, f"frame {int(i)}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
-                    cv2.LINE_AA)
-        h = 240
-        tiles.append(cv2.resize(img, (int(img.shape[1] * h / img.shape[0]), h), interpolation=cv2.INTER_AREA))
-    strip = np.concatenate(tiles, axis=1)
-    cv2.imwrite(str(path), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+        ax.imshow(img)
+        ax.set_title(f"frame {int(i)}, t = {float(run.times[int(i)]):.1f} s: {len(det.bases)} detections",
+                     fontsize=9)
+
+    def rgb(c):
+        return tuple(v / 255 for v in c)
+
+    if real:
+        handles = [Line2D([], [], color=rgb(_LEFT), lw=3, label="left side of a trunk"),
+                   Line2D([], [], color=rgb(_RIGHT), lw=3, label="right side"),
+                   Line2D([], [], ls="none", marker="D", ms=8, mfc=rgb(_BASE), mec="black", label="base point")]
+    else:
+        handles = [Line2D([], [], ls="none", marker="D", ms=8, mfc="none", mec=rgb(oracle_hit), mew=2,
+                          label="base of a true trunk (oracle)"),
+                   Line2D([], [], ls="none", marker="D", ms=8, mfc="none", mec=rgb(oracle_false), mew=2,
+                          label="oracle false alarm")]
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
+    fig.suptitle(f"Detections on {len(idx)} of {run.n_frames} frames", fontsize=11, y=1 - 0.08 / fig_h,
+                 va="top")
+    fig.savefig(path)
+    plt.close(fig)
     return Path(path)
 
 

@@ -195,17 +195,21 @@ def run_sweep(cfg: SweepConfig, out_dir, *, jobs: int = 1, dask_address: str | N
         except ImportError as exc:
             raise RuntimeError("sweep --dask needs dask.distributed: pip install 'trunkslam[dask]'") from exc
         with Client(dask_address) as client:
-            client.gather(client.map(simulate_job_run, unique, pure=False))
+            for f in tqdm(client.map(simulate_job_run, unique, pure=False), desc="simulate (dask)", unit="run",
+                          disable=not progress):
+                f.result()
             futures = client.map(run_job, all_jobs, pure=False)
             results = []
-            for f in tqdm(futures, desc="sweep (dask)", disable=not progress):
+            for f in tqdm(futures, desc="sweep (dask)", unit="job", disable=not progress):
                 results.append(f.result())
     else:
         from joblib import Parallel, delayed
 
-        Parallel(n_jobs=jobs)(delayed(simulate_job_run)(j) for j in unique)
+        sims = Parallel(n_jobs=jobs, return_as="generator")(delayed(simulate_job_run)(j) for j in unique)
+        for _ in tqdm(sims, total=len(unique), desc="simulate", unit="run", disable=not progress):
+            pass
         results = Parallel(n_jobs=jobs, return_as="generator")(delayed(run_job)(j) for j in all_jobs)
-        results = list(tqdm(results, total=len(all_jobs), desc="sweep", disable=not progress))
+        results = list(tqdm(results, total=len(all_jobs), desc="sweep", unit="job", disable=not progress))
     rows = [r for rs in results for r in rs]
     write_sweep_table(out / "sweep.csv", rows)
     _plot(out / "sweep.png", rows)
@@ -242,6 +246,9 @@ def _plot(path, rows) -> None:
     ax.plot(xs, [np.nanmean(odo[x]) for x in xs], "k--", label="odometry only")
     ax.set_xlabel("pixel noise sigma (px)")
     ax.set_ylabel("mean ATE RMSE over seeds (m)")
+    seeds = sorted({r["seed"] for r in rows})
+    ax.set_title(f"Sweep: ATE against pixel noise, mean over {len(seeds)} seed{'s' if len(seeds) != 1 else ''} "
+                 f"(legend: scene, detector, back end)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()

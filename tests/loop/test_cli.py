@@ -120,3 +120,13 @@ def test_check_output_dir_creates_the_folder(tmp_path):
         (out / "run.json").write_text("{}")
         check_output_dir(out, "out_dir")
     assert check_output_dir(out, "out_dir", refuse_run_dir=False) == out
+
+
+def test_repeatability_command_titles_its_report_in_words(small_run, tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert main(["repeatability", "--run", str(small_run.path), "--detector", "gabor", "--out", str(out),
+                 "--quiet"]) == 0
+    first = (out / "repeatability.md").read_text().splitlines()[0]
+    want = f"# Repeatability of the gabor detector: scene testpark, seed {small_run.seed}, 40 frames"
+    assert first == want, (first, want)
+    assert (out / "repeatability.png").stat().st_size > 0
