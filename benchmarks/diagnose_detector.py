@@ -14,7 +14,7 @@ to the first stage that lost it:
                           the pair fails: "geometry: <constraint>" (symbolic rules / constraints 1-7 of
                           2.7.5.1), "colour check" (fraction of region pixels below 0.4; with
                           SymmetryParams.extra_models their colours count too when the masks accept,
-                          landmarks._symmetry.color_check_fraction, as group_symmetry), "masks" (tables
+                          color_check_fraction, as group_symmetry), "masks" (tables
                           2.5-2.7), or "selection" (passes all, but not selected / not its set's
                           representative pair)
     choice                a symmetric pair covers the trunk (overlap >= 0.5) but trunk choice dropped it
@@ -41,8 +41,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from landmarks._detector import DetectorParams, Trunk, run_detector  # noqa: E402
 from landmarks._evaluate import EvalParams, evaluate_frame, overlap_matrix  # noqa: E402
-from landmarks._symmetry import (SymmetryParams, _color_fraction, color_check_fraction, pair_measures,  # noqa: E402
-                                 verify_pair)
+from landmarks._pair_measures import ExtendedTable, contour_features, pair_measures  # noqa: E402
+from landmarks._symmetry import SymmetryParams  # noqa: E402
+from landmarks._symmetry_checks import (_color_fraction, _color_fraction_rows, _extra_models,  # noqa: E402
+                                        tree_row_counts, trunk_region, verify_pair)
 
 MIN_COVER = 0.3  # fraction of the trunk's rows a side must be followed on
 BORDER_PX = 2  # a side whose median u is this close to the image border is the frame's edge (pixels)
@@ -92,13 +94,79 @@ def _contour_cover(contours, rows, lo, hi, tol: float):
     return best
 
 
-def _geometry_reason(m: dict | None, p: SymmetryParams) -> str | None:
-    if m is None:
-        return "geometry: early (separated / junction / 1 / 2 / 6)"
+def _pair_measures(L: np.ndarray, R: np.ndarray, p: SymmetryParams) -> dict:
+    """The attributes of the pair (L left, R right) (``landmarks._pair_measures.pair_measures``)."""
+    cs = [L, R]
+    _, m = pair_measures(cs, np.array([0]), np.array([1]), contour_features(cs, p.end_fit), ExtendedTable(cs), p)
+    return {k: v[0].item() for k, v in m.items()}
+
+
+def color_check_fraction(left, right, cdm: np.ndarray, params: "SymmetryParams | None" = None,
+                         rgb: np.ndarray | None = None, color_model=None) -> float:
+    """The tree-coloured fraction of a pair's region (2.7.5.2) with ``extra_models``.
+
+    Parameters
+    ----------
+    left, right : ndarray (n, 2)
+        The two side contours (u, v), working resolution.
+    cdm : ndarray (H, W)
+        Colour distance map.
+    params : SymmetryParams, optional
+        ``color_threshold``, ``color_fraction``, ``extra_models`` and ``extra_sigma`` are used.
+    rgb : ndarray (H, W, 3) float in [0, 1], optional
+        The image; without it (or with ``extra_models=()``) the thesis's fraction is returned.
+    color_model : ColorModel, optional
+        The model ``cdm`` was computed with (skipped among ``extra_models``, as in
+        ``group_symmetry``).
+
+    Returns
+    -------
+    float
+        f = n(cdm < t) / n over the region's n pixels; when f is below
+        ``color_fraction`` and extra models apply, f + n(cdm >= t and d_M < extra_sigma) / n, d_M the
+        Mahalanobis distance (Eq. 2.7-2.8) to the nearest extra component. As
+        ``group_symmetry``'s recount (which recounts only pairs whose edge masks accept: that
+        test is the caller's), on the pixels of this one region.
+    """
+    from landmarks._color import mahalanobis_min
+
+    p = params or SymmetryParams()
+    if cdm.ndim != 2:
+        raise ValueError(f"cdm: expected an (H, W) colour distance map, got shape {cdm.shape}")
+    if rgb is not None and rgb.shape[:2] != cdm.shape:
+        raise ValueError(f"rgb: expected the shape of cdm {cdm.shape} + (3,), got {rgb.shape}")
+    rows, ul, ur = trunk_region(left, right, cdm.shape)
+    frac = _color_fraction_rows(rows, ul, ur, tree_row_counts(cdm, p.color_threshold))
+    if frac >= p.color_fraction or rgb is None or not p.extra_models or rows.size == 0:
+        return frac
+    models = _extra_models(p.extra_models, color_model)
+    if not models:
+        return frac
+    W = cdm.shape[1]
+    a = np.clip(np.ceil(ul), 0, W - 1).astype(np.int64)  # columns a .. b, as _color_fraction_rows
+    b = np.clip(np.floor(ur), 0, W - 1).astype(np.int64)
+    ok = b >= a
+    rr, a, b = rows[ok], a[ok], b[ok]
+    n = int((b - a + 1).sum())
+    if n == 0:
+        return frac
+    vv = np.repeat(rr, b - a + 1)
+    uu = np.arange(n) - np.repeat(np.cumsum(b - a + 1) - (b - a + 1), b - a + 1) + np.repeat(a, b - a + 1)
+    sel = cdm[vv, uu] >= p.color_threshold  # not tree-coloured by the map
+    if not sel.any():
+        return frac
+    c = np.asarray(rgb, np.float32)[vv[sel], uu[sel]] * np.float32(255.0)
+    d = mahalanobis_min(c, models[0])
+    for m in models[1:]:
+        d = np.minimum(d, mahalanobis_min(c, m))  # Eq. 2.7: the nearest component of any extra model
+    return frac + float(np.count_nonzero(d < p.extra_sigma)) / n
+
+
+def _geometry_reason(m: dict, p: SymmetryParams) -> str | None:
     longer, shorter = max(m["l1"], m["l2"]), min(m["l1"], m["l2"])
     checks = [
-        ("separated", m["overlap_class"] in ("covered", "overlapped")),
-        ("junction not L", m["junction"] == "L"),
+        ("separated", not m["separated"]),
+        ("junction not L", m["junction_L"]),
         ("1 opening angle", m["theta_oa"] < p.max_opening),
         ("2 axis segment", m["Ss"] > p.min_axis_segment),
         ("3 distance", m["d_d"] > p.min_distance),
@@ -189,14 +257,14 @@ def diagnose_frame(img, mask, labels, method, params, color_model, tol, counts, 
         if best[0][1] == best[1][1]:
             counts["symmetry: one contour on both sides"] += 1
             continue
-        m = pair_measures(L, R, sym.end_fit)
+        m = _pair_measures(L, R, sym)
         reason = _geometry_reason(m, sym)
         frac = None
         if reason is None and sym.use_color:
-            frac = _color_fraction(L, R, cdm, sym.color_threshold)
+            frac = _color_fraction(L, R, tree_row_counts(cdm, sym.color_threshold))
             if frac < sym.color_fraction and sym.extra_models and sym.use_masks and \
                     verify_pair(L, R, cdm, mi, mc, sym, fraction=lambda: 1.0):
-                # the masks accept: group_symmetry recounts with the extra colours (session 9)
+                # the masks accept: group_symmetry recounts with the extra colours
                 frac = color_check_fraction(L, R, cdm, sym, s.work_image, color_model)
             if frac < sym.color_fraction:
                 reason = "colour check"

@@ -6,19 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from landmarks._continuity import (
-    ACCEPT,
-    REJECT,
-    TABLE_2_2,
-    _band,
-    _band_stats,
-    _band_stats_batch,
-    _label_map,
-    _polarities,
-)
+from landmarks._bands import ACCEPT, REJECT, band_stats_batch, label_map, polarities
+from landmarks._continuity import TABLE_2_2
 from landmarks._linking import _ROW_KEY, contour_length, end_direction, row_tables, sample_rows
 
-__all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "is_weak_contour", "weak_contours",
+__all__ = ["ProximityParams", "TABLE_2_4", "TABLE_2_4_TEXT", "proximity_distance", "weak_contours",
            "group_proximity"]
 
 # Table 2.4 (confirmation of proximities): rows intensity decision, columns colour decision,
@@ -151,43 +143,11 @@ def _proximity_distances(contours: list[np.ndarray], ii: np.ndarray, jj: np.ndar
     return best
 
 
-def is_weak_contour(
-    contour: np.ndarray, cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams
-) -> bool:
-    """Weak/strong classification of one contour (section 2.7.4, tests 1-3).
-
-    Notes
-    -----
-    R_l and R_r are the suitable bands on each side (2.6.2). R_w, "across" the contour, is taken
-    row by row: the strip of 2(o+w)-1 pixels centred on the contour in that row; sigma_Rw is the
-    mean over rows of the standard deviation within the strip. Choice: the thesis does not define
-    R_w beyond figure 2.30; within-row spread is what distinguishes a contour between two similar
-    regions (small) from one between two different regions (large).
-    """
-    H, W = cdm.shape
-    o, w = p.band_offset, p.band_width
-    mu_l, sd_l, nl = _band_stats(_band(contour, "left", labelmap, cdm.shape, o, w), cdm)
-    mu_r, sd_r, nr = _band_stats(_band(contour, "right", labelmap, cdm.shape, o, w), cdm)
-    if nl == 0 or nr == 0:
-        return False
-    v = np.round(contour[:, 1]).astype(np.int64)
-    rows = np.unique(v[(v >= 0) & (v < H)])
-    uc = np.round(sample_rows(contour, rows)).astype(np.int64)
-    half = o + w - 1
-    cols = np.clip(uc[:, None] + np.arange(-half, half + 1)[None, :], 0, W - 1)
-    strip = cdm[rows[:, None], cols].astype(np.float64) * 255.0
-    sd_w = float(strip.std(axis=1).mean())
-    t1 = abs(mu_l - mu_r) < p.mu_th and max(sd_l, sd_r) < p.sigma_th  # test 1
-    t2 = sd_w < sd_l and sd_w < sd_r  # test 2
-    t3 = sd_w < p.sigma_thr  # test 3
-    return bool(t1 or t2 or t3)
-
-
 def weak_contours(
     contours: list[np.ndarray], cdm: np.ndarray, labelmap: np.ndarray | None, p: ProximityParams,
     tables=None,
 ) -> np.ndarray:
-    """:func:`is_weak_contour` for many contours at once (section 2.7.4, tests 1-3).
+    """Weak/strong classification of contours (section 2.7.4, tests 1-3).
 
     Parameters
     ----------
@@ -207,10 +167,13 @@ def weak_contours(
 
     Notes
     -----
-    1. R_l and R_r of every contour in one :func:`landmarks._continuity._band_stats_batch` call.
+    1. R_l and R_r, the suitable bands on each side (2.6.2), of every contour in one
+       :func:`landmarks._bands.band_stats_batch` call.
     2. sigma_Rw: for every distinct row of every contour, the standard deviation of the strip of
        2 (o + w) - 1 pixels centred on the contour's column in that row; mean over the contour's
-       rows.
+       rows. Choice: the thesis does not define R_w, "across" the contour, beyond figure 2.30;
+       within-row spread is what distinguishes a contour between two similar regions (small)
+       from one between two different regions (large).
     3. Weak if test 1 (|mu_l - mu_r| < mu_th and max(sigma_l, sigma_r) < sigma_th), test 2
        (sigma_Rw below both sigma_l and sigma_r) or test 3 (sigma_Rw < sigma_thr), and both bands
        have pixels.
@@ -220,7 +183,7 @@ def weak_contours(
         return np.zeros(0, bool)
     H, W = cdm.shape
     o, w = p.band_offset, p.band_width
-    mu, sd, cnt = _band_stats_batch([c for c in contours for _ in (0, 1)], [-1, 1] * n, labelmap, cdm, o, w)
+    mu, sd, cnt = band_stats_batch([c for c in contours for _ in (0, 1)], [-1, 1] * n, labelmap, cdm, o, w)
     mu_l, mu_r, sd_l, sd_r = mu[0::2], mu[1::2], sd[0::2], sd[1::2]
     half = o + w - 1
     tables = row_tables(contours) if tables is None else tables
@@ -326,10 +289,10 @@ def group_proximity(
     ii, jj = np.nonzero(cand)
     if ii.size == 0:
         return list(contours)
-    labelmap = _label_map(contours, cdm.shape) if p.verify else None
+    labelmap = label_map(contours, cdm.shape) if p.verify else None
     table = TABLE_2_4_TEXT if p.table == "text" else TABLE_2_4
-    pol_i = _polarities(contours, mask_intensity)  # _polarity of each contour, batched
-    pol_c = _polarities(contours, mask_cdm)
+    pol_i = polarities(contours, mask_intensity)
+    pol_c = polarities(contours, mask_cdm)
     # proximity (figure 2.29) of every candidate pair first; then the weak / strong tests of all
     # contours taking part in a close pair, in one batch (a pure function of the contour)
     tables = row_tables(contours)

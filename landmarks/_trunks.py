@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from landmarks._symmetry import SymmetricPair, _extended_u
+from landmarks._pair_measures import _extended_u
+from landmarks._symmetry import SymmetricPair
 
 __all__ = ["ChoiceParams", "choose_trunks", "encloses", "SplitParams", "split_trunks", "interior_line"]
 
@@ -47,7 +48,7 @@ class SplitParams:
         1246 / 38 false alarms against 1241 / 34; 1 px kept.
     verify : bool
         Each part must pass the regional verification of 2.7.5.2 as a pair of its own (the colour
-        check and tables 2.5-2.7, :func:`landmarks._symmetry.verify_pair`, the line as a contour);
+        check and tables 2.5-2.7, :func:`landmarks._symmetry_checks.verify_pair`, the line as a contour);
         otherwise the trunk is kept whole. Removes a split where one part is background between a
         trunk and its neighbour.
     max_shift : int
@@ -551,7 +552,7 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
     list of SymmetricPair
         Sorted left to right by base u. A trunk with an interior line (:func:`interior_line`) on at
         least ``min_fraction`` of its rows, whose longest run of rows is at least ``min_run``, and
-        whose two parts each pass :func:`landmarks._symmetry.verify_pair` (``verify``) is replaced
+        whose two parts each pass :func:`landmarks._symmetry_checks.verify_pair` (``verify``) is replaced
         by the pairs (left side, line) and (line, right side); the others are returned unchanged.
         Border trunks (one side the image border) and regions spanning fewer than ``min_height`` H
         rows (H the edge map's height) are not split.
@@ -563,7 +564,8 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
     extended sides at the parent's bottom and top rows (2.7.5.3), its score the parent's strength
     (Eq. 2.27 is not recomputed), its contour ids the parent's outer side and -1 for the line.
     """
-    from landmarks._symmetry import SymmetryParams, verify_pair
+    from landmarks._symmetry import SymmetryParams
+    from landmarks._symmetry_checks import tree_row_counts, verify_pair
 
     p = params or SplitParams()
     if not isinstance(p, SplitParams):
@@ -574,6 +576,7 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
         raise ValueError("cdm: the colour distance map is required when SplitParams.verify is True")
     sym = symmetry or SymmetryParams()
     counts = _edge_row_counts(edges)
+    tree_counts = tree_row_counts(cdm, sym.color_threshold) if p.verify and sym.use_color else None
     out = []
     for t in trunks:
         v0, v1 = _rows(t)
@@ -588,7 +591,8 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
         rf = rows.astype(np.float64)
         mid = np.column_stack([um, rf])
         parts = [(t.left, mid), (mid, t.right)]
-        if p.verify and not all(verify_pair(L, R, cdm, mask_intensity, mask_cdm, sym) for L, R in parts):
+        if p.verify and not all(verify_pair(L, R, cdm, mask_intensity, mask_cdm, sym, counts=tree_counts)
+                                for L, R in parts):
             out.append(t)
             continue
         ends = np.array([rf[0], rf[-1]])

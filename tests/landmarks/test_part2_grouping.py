@@ -5,17 +5,34 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from landmarks._continuity import ContinuityParams, group_continuity, join_geometry
+from landmarks._continuity import ContinuityParams, _candidate_geometry, group_continuity
 from landmarks._linking import LinkingParams, end_direction, link_edges
 from landmarks._proximity import group_proximity, proximity_distance
 from landmarks._pruning import PruningParams, prune_contours
-from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry, pair_measures
+from landmarks._pair_measures import ExtendedTable, contour_features, pair_measures
+from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks
 
 
 def vline(u, v0, v1):
     v = np.arange(v0, v1 + 1, dtype=float)
     return np.column_stack([np.full_like(v, u), v])
+
+
+def join(a, b, p=None):
+    """(C, angle tests passed) of the join from the bottom of a to the top of b (table 2.1)."""
+    ii, jj, C, angles_ok = _candidate_geometry([a, b], p or ContinuityParams(), [0, 1], {})
+    k = [q for q in range(ii.size) if (ii[q], jj[q]) == (0, 1)]
+    assert len(k) == 1, f"the join 0 -> 1 should pass the gap tests, candidates {list(zip(ii, jj))}"
+    return float(C[k[0]]), bool(angles_ok[k[0]])
+
+
+def measures(s1, s2, p=None):
+    """pair_measures of the single pair (s1 left, s2 right): (passes, dict of floats)."""
+    cs = [s1, s2]
+    ok, m = pair_measures(cs, np.array([0]), np.array([1]), contour_features(cs), ExtendedTable(cs),
+                          p or SymmetryParams())
+    return bool(ok[0]), {k: v[0].item() for k, v in m.items()}
 
 
 def seg(p, q, step=1.0):
@@ -69,10 +86,9 @@ def test_linking_rejects_bad_input():
 def test_collinear_segments_with_10px_gap_are_joined():
     a = vline(40, 10, 60)
     b = vline(40, 71, 120)  # gap of 11 rows -> l = 11 px (10 missing pixels)
-    g = join_geometry(a, b)
-    assert abs(g["l"] - 11) < 1e-9 and abs(g["theta_cl"]) < 1e-6, g
-    # Eq. 2.25 by hand: exp(0) * min(50, 49) / 11
-    assert abs(g["C"] - 49 / 11) < 1e-9, (g["C"], 49 / 11)
+    C, angles_ok = join(a, b)
+    # Eq. 2.25 by hand: l = 11, all angles 0: exp(0) * min(50, 49) / 11
+    assert abs(C - 49 / 11) < 1e-9 and angles_ok, (C, 49 / 11, angles_ok)
     out = group_continuity([a, b], params=ContinuityParams(verify=False))
     assert len(out) == 1, f"expected the two segments joined, got {len(out)} contours"
     assert out[0][0, 1] == 10 and out[0][-1, 1] == 120
@@ -86,16 +102,17 @@ def test_cocircular_segments_are_not_joined():
     d2 = np.array([np.sin(2 * alpha), np.cos(2 * alpha)])  # direction turned by 2 alpha
     start = a[-1] + 10 * np.array([np.sin(alpha), np.cos(alpha)])
     b = seg(start, start + 50 * d2)
-    g = join_geometry(a, b)
-    # co-circular: theta_sd and theta_ds have the same sign, theta_cl = 2 alpha > cl_th = pi/6
-    assert np.sign(g["theta_sd"]) == np.sign(g["theta_ds"]), g
-    assert abs(abs(g["theta_cl"]) - 2 * alpha) < 0.05, (g["theta_cl"], 2 * alpha)
+    # co-circular: theta_sd and theta_ds have the same sign, theta_cl = 2 alpha > cl_th = pi/6 (but
+    # each of them below theta_th = pi/4)
+    assert not join(a, b)[1], "the co-circular join must fail the angle tests of table 2.1"
+    assert join(a, b, ContinuityParams(cl_th=2 * alpha + 0.05))[1], "theta_cl should be 2 alpha"
+    assert not join(a, b, ContinuityParams(cl_th=2 * alpha - 0.05))[1], "theta_cl should be 2 alpha"
     out = group_continuity([a, b], params=ContinuityParams(verify=False))
     assert len(out) == 2, "co-circular contours must not be joined"
     # a laterally offset but parallel pair (theta_sd = -theta_ds) is co-linear and joins
     c = vline(56, 71, 120)
-    g2 = join_geometry(a, c)
-    assert abs(g2["theta_cl"]) < 1e-6 and np.sign(g2["theta_sd"]) == -np.sign(g2["theta_ds"])
+    assert join(a, c, ContinuityParams(cl_th=1e-6))[1], "an offset parallel join has theta_cl = 0"
+    assert len(group_continuity([a, c], params=ContinuityParams(verify=False))) == 1
 
 
 def test_continuity_verification_rejects_a_join_across_different_colours():
@@ -162,7 +179,7 @@ def test_proximity_distances_and_grouping_of_bark_edges():
 def test_eq_2_27_on_a_hand_computed_pair():
     s1 = vline(10, 0, 100)
     s2 = vline(30, 10, 100)
-    m = pair_measures(s1, s2)
+    ok, m = measures(s1, s2)
     # by hand: L_s from v = 5 (top joining line at u = 20) to v = 100 -> 95; delta_d = 20;
     # AR = 4.75; delta_l = 10/100; delta_or = min(90/100, 90/90) = 0.9; all angles 0; delta_al = 0
     # S = 2*4.75 - 20*0.1 + 0.9*95 - 20 = 73.0
@@ -170,7 +187,7 @@ def test_eq_2_27_on_a_hand_computed_pair():
     assert abs(m["d_d"] - 20) < 1e-6, m["d_d"]
     assert abs(m["d_or"] - 0.9) < 1e-6, m["d_or"]
     assert abs(m["S"] - 73.0) < 1e-6, (m["S"], 73.0)
-    assert m["overlap_class"] == "covered" and m["junction"] == "L"
+    assert ok and not m["separated"] and m["junction_L"], m
 
 
 def _trunk_maps(H=160, W=120, u0=40, u1=70, tree=0.1, bg=0.8):
@@ -221,7 +238,7 @@ def test_symmetry_geometric_constraints():
     # opening angle above pi/8
     a = seg((40, 20), (40, 140))
     b = seg((70, 20), (70 + 120 * np.tan(0.5), 140))
-    assert pair_measures(a, b)["theta_oa"] > np.pi / 8
+    assert measures(a, b)[1]["theta_oa"] > np.pi / 8
     assert group_symmetry([a, b], None, None, None, SymmetryParams(use_color=False, use_masks=False)) == []
 
 
@@ -267,9 +284,7 @@ def test_base_is_taken_from_the_extended_contours_when_one_side_stops_early():
 # ------------------------------------------------------------------ batch geometry, contour-end trimming
 
 
-def test_batch_pair_measures_equal_the_per_pair_version():
-    from landmarks._symmetry import _ExtendedTable, contour_features, pair_measures_batch
-
+def test_pair_measures_of_a_pair_do_not_depend_on_the_other_pairs_and_ok_is_constraints_1_to_7():
     rng = np.random.default_rng(3)
     cs = []
     for _ in range(12):  # quasi-vertical, slightly curved contours of various lengths and slants
@@ -280,16 +295,16 @@ def test_batch_pair_measures_equal_the_per_pair_version():
         cs.append(np.column_stack([u, v]))
     ii, jj = np.nonzero(np.triu(np.ones((12, 12), bool), 1))
     p = SymmetryParams()
-    ok, mb = pair_measures_batch(cs, ii, jj, [contour_features(c) for c in cs], _ExtendedTable(cs), p)
+    ok, mb = pair_measures(cs, ii, jj, contour_features(cs), ExtendedTable(cs), p)
     for q, (i, j) in enumerate(zip(ii, jj)):
-        m = pair_measures(cs[i], cs[j])
+        passes, m = measures(cs[i], cs[j])
         for k in ("theta_oa", "Ss", "proj1", "proj2", "L_s", "d_d", "AR", "d_e", "d_sk", "d_al", "S"):
-            assert mb[k][q] == pytest.approx(m[k], rel=1e-9, abs=1e-9), f"pair {i, j} {k}: batch {mb[k][q]} vs {m[k]}"
-        passes = (m["overlap_class"] != "separated" and m["junction"] == "L" and m["theta_oa"] < p.max_opening
-                  and m["Ss"] > p.min_axis_segment and m["d_d"] > p.min_distance
-                  and max(m["l1"], m["l2"]) > p.min_longer and min(m["l1"], m["l2"]) >= p.min_length_ratio * max(m["l1"], m["l2"])
-                  and min(m["proj1"], m["proj2"]) >= p.min_projection and m["AR"] > p.min_aspect)
-        assert bool(ok[q]) == passes, f"pair {i, j}: batch constraints {ok[q]} vs per pair {passes}"
+            assert mb[k][q] == pytest.approx(m[k], rel=1e-9, abs=1e-9), f"pair {i, j} {k}: all pairs {mb[k][q]} vs alone {m[k]}"
+        want = (not m["separated"] and m["junction_L"] and m["theta_oa"] < p.max_opening
+                and m["Ss"] > p.min_axis_segment and m["d_d"] > p.min_distance
+                and max(m["l1"], m["l2"]) > p.min_longer and min(m["l1"], m["l2"]) >= p.min_length_ratio * max(m["l1"], m["l2"])
+                and min(m["proj1"], m["proj2"]) >= p.min_projection and m["AR"] > p.min_aspect)
+        assert bool(ok[q]) == passes == want, f"pair {i, j}: ok {ok[q]}, alone {passes}, constraints 1-7 {want}"
     assert ok.any() and not ok.all(), f"the random pairs should include passing and failing ones: {ok.sum()} of {ok.size}"
 
 
@@ -390,8 +405,17 @@ def _random_contours(rng, n, H, W, jitter=0.7):
     return cs
 
 
-def test_batch_band_statistics_equal_the_per_contour_bands():
-    from landmarks._continuity import _band, _band_stats, _band_stats_batch, _label_map
+def _band_reference(c, side, occupied, shape, cdm):
+    """Mean and std (x 255) and size of a contour's band by part 1's suitable_band and band_statistics."""
+    from landmarks._regional import band_statistics, suitable_band
+
+    b = suitable_band(np.round(c).astype(np.int64), side, shape, 1, 3, occupied)
+    st = band_statistics(b, cdm)
+    return st.mean * 255.0, st.std * 255.0, st.n
+
+
+def test_batch_band_statistics_equal_part_1s_bands():
+    from landmarks._bands import band_stats_batch, label_map
 
     rng = np.random.default_rng(3)
     H, W = 60, 50
@@ -399,14 +423,14 @@ def test_batch_band_statistics_equal_the_per_contour_bands():
     cdm[:, :10] = 1.0  # a uniform (saturated) strip: zero deviation must stay exactly zero
     cs = _random_contours(rng, 150, H, W) + [np.zeros((0, 2))]
     sides = rng.choice([-1, 1], len(cs))
-    occ = _label_map([c for c in cs if len(c)], (H, W))
+    occ = label_map([c for c in cs if len(c)], (H, W))
     for occupied in (None, occ):
-        mu, sd, n = _band_stats_batch(cs, sides, occupied, cdm, 1, 3)
+        mu, sd, n = band_stats_batch(cs, sides, occupied, cdm, 1, 3)
         for k, c in enumerate(cs):
             if len(c) == 0:
                 assert n[k] == 0 and np.isnan(mu[k]), f"empty contour: n {n[k]}, mu {mu[k]}, expected 0, nan"
                 continue
-            m1, s1, n1 = _band_stats(_band(c, "left" if sides[k] < 0 else "right", occupied, (H, W), 1, 3), cdm)
+            m1, s1, n1 = _band_reference(c, int(sides[k]), occupied, (H, W), cdm)
             assert n[k] == n1, f"contour {k}: {n[k]} band pixels, expected {n1}"
             if n1:
                 assert mu[k] == m1, f"contour {k}: mean {mu[k]!r}, expected {m1!r}"
@@ -415,9 +439,66 @@ def test_batch_band_statistics_equal_the_per_contour_bands():
                     assert sd[k] == 0.0, f"contour {k}: uniform band gave std {sd[k]!r}, expected 0"
 
 
-def test_batch_verification_and_weak_tests_equal_the_per_item_versions():
-    from landmarks._continuity import _label_map, _verify, _verify_batch
-    from landmarks._proximity import ProximityParams, is_weak_contour, weak_contours
+def _verify_reference(src, dst, cdm, mask, occ, p):
+    """The regional verification of a join (2.7.2) by part 1's functions, one join at a time."""
+    from landmarks._bands import ACCEPT
+    from landmarks._continuity import TABLE_2_2, TABLE_2_3
+    from landmarks._linking import interpolate_gap
+    from landmarks._regional import contour_polarity
+
+    def pol(c):
+        return contour_polarity(np.round(c).astype(np.int64), mask)
+
+    d = int(TABLE_2_2[pol(dst) + 1, pol(src) + 1])  # the same mask for intensity and colour
+    if int(TABLE_2_3[d, d]) != ACCEPT:
+        return False
+    mu, sd = {}, {}
+    parts = {1: (src[-p.band_span:], -1), 2: (src[-p.band_span:], 1), 3: (dst[:p.band_span], -1),
+             4: (dst[:p.band_span], 1)}
+    gap = interpolate_gap(src[-1], dst[0])
+    if gap.shape[0]:
+        parts.update({5: (gap, -1), 6: (gap, 1)})
+    else:
+        mu[5] = mu[6] = sd[5] = sd[6] = np.nan
+    for k, (c, side) in parts.items():
+        mu[k], sd[k], _ = _band_reference(c, side, occ, cdm.shape, cdm)
+
+    def close(x, y):
+        return (not np.isfinite(mu[x])) or (not np.isfinite(mu[y])) or abs(mu[x] - mu[y]) < p.mu_th
+
+    def lower(x, y, z):
+        if not np.isfinite(sd[x]):
+            return True
+        ref = np.nanmax([sd[y], sd[z], -np.inf])
+        return sd[x] <= ref or not np.isfinite(ref)
+
+    return bool(close(1, 3) and close(2, 4) and close(1, 5) and close(3, 5) and close(2, 6) and close(4, 6)
+                and lower(5, 1, 3) and lower(6, 2, 4))
+
+
+def _weak_reference(c, cdm, occ, q):
+    """Tests 1-3 of 2.7.4 for one contour by part 1's bands."""
+    from landmarks._linking import sample_rows
+
+    H, W = cdm.shape
+    mu_l, sd_l, nl = _band_reference(c, -1, occ, cdm.shape, cdm)
+    mu_r, sd_r, nr = _band_reference(c, 1, occ, cdm.shape, cdm)
+    if nl == 0 or nr == 0:
+        return False
+    v = np.round(c[:, 1]).astype(np.int64)
+    rows = np.unique(v[(v >= 0) & (v < H)])
+    uc = np.round(sample_rows(c, rows)).astype(np.int64)
+    half = q.band_offset + q.band_width - 1
+    cols = np.clip(uc[:, None] + np.arange(-half, half + 1)[None, :], 0, W - 1)
+    sd_w = float((cdm[rows[:, None], cols].astype(np.float64) * 255.0).std(axis=1).mean())
+    return bool((abs(mu_l - mu_r) < q.mu_th and max(sd_l, sd_r) < q.sigma_th) or (sd_w < sd_l and sd_w < sd_r)
+                or sd_w < q.sigma_thr)
+
+
+def test_batch_verification_and_weak_tests_equal_the_per_item_definitions():
+    from landmarks._bands import label_map, polarities
+    from landmarks._continuity import _verify_joins
+    from landmarks._proximity import ProximityParams, weak_contours
 
     rng = np.random.default_rng(5)
     H, W = 80, 70
@@ -426,20 +507,20 @@ def test_batch_verification_and_weak_tests_equal_the_per_item_versions():
     mask = np.where(rng.random((H, W)) < 0.5, 1, -1).astype(np.int8)
     mask[:, 30:40] = 1
     cs = _random_contours(rng, 60, H, W, jitter=0.2)
-    occ = _label_map(cs, (H, W))
+    occ = label_map(cs, (H, W))
     p = ContinuityParams()
     pairs = [(i, j) for i in range(len(cs)) for j in range(len(cs)) if i != j][:1500]
-    got = _verify_batch(cs, pairs, cdm, mask, mask, occ, p)
-    want = {(i, j): _verify(cs[i], cs[j], i, j, cdm, mask, mask, occ, p) for i, j in pairs}
+    pol = polarities(cs, mask)
+    got = _verify_joins(cs, pairs, cdm, pol, pol, occ, p)
+    want = {(i, j): _verify_reference(cs[i], cs[j], cdm, mask, occ, p) for i, j in pairs}
     diff = [k for k in pairs if got[k] != want[k]]
     assert not diff, f"{len(diff)} of {len(pairs)} joins differ, e.g. {diff[:3]}"
     assert 0 < sum(want.values()) < len(pairs), f"{sum(want.values())} accepted: the test needs both outcomes"
     q = ProximityParams()
     w_batch = weak_contours(cs, cdm, occ, q)
-    w_one = np.array([is_weak_contour(c, cdm, occ, q) for c in cs])
+    w_one = np.array([_weak_reference(c, cdm, occ, q) for c in cs])
     assert np.array_equal(w_batch, w_one), f"weak {np.flatnonzero(w_batch)}, expected {np.flatnonzero(w_one)}"
     assert 0 < w_one.sum() < len(cs), f"{w_one.sum()} weak of {len(cs)}: the test needs both outcomes"
-
 
 
 def _pixel_contours(rng, n, H, W):
@@ -455,12 +536,13 @@ def _pixel_contours(rng, n, H, W):
     return cs
 
 
-def test_session6_batch_forms_equal_the_per_item_versions():
-    from landmarks._continuity import _interpolate_gaps, _label_map
+def test_batch_forms_equal_the_per_item_versions():
+    from landmarks._bands import label_map
+    from landmarks._continuity import _interpolate_gaps
     from landmarks._linking import _component_labels, end_directions, interpolate_gap, row_table, row_tables
-    from landmarks._proximity import ProximityParams, _proximity_distances, is_weak_contour, weak_contours
+    from landmarks._pair_measures import _extended_u, _extended_u_batch, _max_skews
+    from landmarks._proximity import ProximityParams, _proximity_distances, weak_contours
     from landmarks._pruning import contour_mean_response
-    from landmarks._symmetry import _extended_u, _extended_u_batch, _max_skew, _max_skews
     from landmarks._trunks import _pair_tests, _regions_overlap, _SpanTable, encloses
 
     rng = np.random.default_rng(11)
@@ -482,17 +564,23 @@ def test_session6_batch_forms_equal_the_per_item_versions():
     # weak contours on integer rows (the batched rows) against the per-contour test
     cdm = (rng.random((H, W)) * 0.05).astype(np.float32)
     cdm[:, 40:] += 0.4
-    occ = _label_map(cs, (H, W))
+    occ = label_map(cs, (H, W))
     q = ProximityParams()
     w = weak_contours(cs, cdm, occ, q)
-    assert np.array_equal(w, [is_weak_contour(c, cdm, occ, q) for c in cs]), "weak / strong differs"
+    assert np.array_equal(w, [_weak_reference(c, cdm, occ, q) for c in cs]), "weak / strong differs"
     assert 0 < w.sum() < len(cs), f"{w.sum()} weak of {len(cs)}: the test needs both outcomes"
     # extended sides and skews
     rows = np.arange(0, H, dtype=np.float64)
     ub = _extended_u_batch(cs, rows)
     for k, c in enumerate(cs):
         assert np.array_equal(ub[k], _extended_u(c, rows)), f"contour {k}: extended u differs"
-    assert np.array_equal(_max_skews(cs), [_max_skew(c) for c in cs]), "skews differ"
+    def skew(c):  # largest distance of the points to the line joining the end points
+        d = c[-1] - c[0]
+        n = np.hypot(*d)
+        rel = c - c[0]
+        return 0.0 if n == 0 else float(np.max(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]) / n))
+
+    assert np.array_equal(_max_skews(cs), [skew(c) for c in cs]), "skews differ"
     # end fits: the same window rule, directions within rounding of the per-contour fit
     for end in ("top", "bottom"):
         for n in (None, 15):
@@ -698,7 +786,7 @@ def test_linking_equals_the_plain_whole_image_algorithm_on_random_maps(density):
             assert np.array_equal(g, w), (params, g[:3], w[:3])
 
 
-# ------------------------------------------------------------------ session 7: border trunks, overlap
+# ------------------------------------------------------------------ border trunks, overlap
 
 
 def test_a_trunk_cut_by_the_image_border_is_paired_with_the_border_column():

@@ -1,4 +1,4 @@
-"""The colour check's extra tree colours (SymmetryParams.extra_models, session 9; not in the thesis:
+"""The colour check's extra tree colours (SymmetryParams.extra_models; not in the thesis:
 extra_models=() is the thesis's colour check of 2.7.5.2 with the detector's colour model alone)."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import pytest
 
 from landmarks._color import ColorModel, color_distance_map
 from landmarks._detector import DetectorParams, run_detector
-from landmarks._symmetry import SymmetryParams, _extra_models
+from landmarks._symmetry import SymmetryParams
+from landmarks._symmetry_checks import _extra_models
 
 # a pine bark of the lowcontrast scene's model (its component of mean 101 / 56 / 43 in RGB) that the
 # shipped model rates above the colour check's threshold 0.4
@@ -70,24 +71,3 @@ def test_extra_models_are_checked():
         _extra_models(("nosuchscene",))
     with pytest.raises(TypeError, match="SymmetryParams.extra_models"):
         _extra_models((3,))
-
-
-def test_color_check_fraction_counts_the_extra_colours_for_diagnosis():
-    # the pine bar's region (its two sides as contours): the map alone fails the check, with the
-    # extra colours at least 0.9 of it (0.945 measured); without rgb or extra models the map's fraction
-    from landmarks._symmetry import _color_fraction, color_check_fraction
-
-    img = scene(PINE)
-    u0, w, v0, v1 = BAR
-    cdm = color_distance_map(img)
-    v = np.arange(v0, v1, dtype=np.float64)
-    L, R = np.column_stack([np.full(v.size, u0), v]), np.column_stack([np.full(v.size, u0 + w - 1), v])
-    f_map = _color_fraction(L, R, cdm, 0.4)
-    assert f_map < 0.8, f"precondition: the map's fraction {f_map:.2f} must fail the check (< 0.8)"
-    f = color_check_fraction(L, R, cdm, SymmetryParams(), img)
-    assert f >= 0.9, f"with the extra colours: fraction {f:.3f} (map {f_map:.3f}), expected >= 0.9"
-    assert color_check_fraction(L, R, cdm, SymmetryParams(), None) == f_map
-    assert color_check_fraction(L, R, cdm, SymmetryParams(extra_models=()), img) == f_map
-    assert color_check_fraction(L, R, cdm, SymmetryParams(), img, ColorModel.for_scene("lowcontrast")) == f_map
-    with pytest.raises(ValueError, match="rgb"):
-        color_check_fraction(L, R, cdm, SymmetryParams(), img[:10])
