@@ -10,23 +10,21 @@ opposite sides; thinned to a binary edge map.
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from ._thinning import thin
 from ._validate import check_map
 
 __all__ = [
     "EdgeFlowParams",
     "direction_offsets",
-    "edge_probabilities",
     "flow_field",
     "propagate_flow",
     "propagate_rows",
     "flow_boundaries",
-    "thin",
     "modified_edge_flow",
     "edge_flow_probabilities",
     "edge_flow_from_probabilities",
@@ -57,7 +55,7 @@ class EdgeFlowParams:
         boundaries only, section 2.4.2 change 4): along a row a flow moves while its neighbour flows
         the same way, so every run of same-sign F_x collapses onto its end (the right end of a run
         flowing right, the left end of a run flowing left); that stable state is computed in closed
-        form with run sums (a few ms), which the speed budget of the issue needs.
+        form with run sums (a few ms), within the detector's time budget.
     max_iterations : int
         Safety cap on the ``"2d"`` propagation iterations (count); propagation stops earlier when
         nothing changes (section 2.4.1.3 step 5). Default 200.
@@ -104,62 +102,6 @@ def direction_offsets(n_orientations: int, offset: float) -> list[tuple[int, int
         t = i * math.pi / n_orientations
         out.append((int(round(offset * math.cos(t))), int(round(offset * math.sin(t)))))
     return out
-
-
-def edge_probabilities(maps, weights, n_orientations: int = 4, sigma: float = 1.0,
-                       offset: float = 4.0) -> np.ndarray:
-    """Edge flow probabilities P(s, theta_i) for the 2K directions, combined over maps.
-
-    Parameters
-    ----------
-    maps : sequence of numpy.ndarray
-        ``(H, W)`` maps (image attributes a: intensity, colour distance map).
-    weights : sequence of float
-        w(a), one per map, summing to 1 (Eq. 2.21-2.22).
-    n_orientations : int
-        K; the probabilities are given for theta_i = i pi / K, i = 0..2K-1.
-    sigma, offset : float
-        Gaussian scale and prediction distance d (px).
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(2K, H, W)`` float32; P(s, theta_i) + P(s, theta_i + pi) = 1.
-
-    Notes
-    -----
-    Error_a(s, theta) = |I_sigma(s + d (cos theta, sin theta)) - I_sigma(s)| = |I * DooG_sigma,theta|
-    (Eq. 2.18-2.19); P_a(s, theta) = Error(theta) / (Error(theta) + Error(theta + pi)) (Eq. 2.20),
-    1/2 where both errors vanish; P = sum_a w(a) P_a (Eq. 2.22).
-    """
-    maps = [check_map(m, f"maps[{i}]") for i, m in enumerate(maps)]
-    if len(weights) != len(maps) or abs(sum(weights) - 1.0) > 1e-6:
-        raise ValueError(f"need one weight per map summing to 1; got {list(weights)} for {len(maps)} maps.")
-    k2 = 2 * n_orientations
-    offs = direction_offsets(n_orientations, offset)
-    h, w = maps[0].shape
-    p = np.zeros((k2, h, w), np.float32)
-    r = max(max(abs(du), abs(dv)) for du, dv in offs)
-    eps = np.float32(1e-9)
-    for mp, wa in zip(maps, weights):
-        if wa == 0:
-            continue
-        sm = cv2.GaussianBlur(mp, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)  # I_sigma
-        pad = cv2.copyMakeBorder(sm, r, r, r, r, cv2.BORDER_REPLICATE)
-        for i in range(n_orientations):
-            (du1, dv1), (du2, dv2) = offs[i], offs[i + n_orientations]
-            e1 = cv2.absdiff(pad[r + dv1:r + dv1 + h, r + du1:r + du1 + w], sm)  # Eq. 2.18, theta
-            e2 = cv2.absdiff(pad[r + dv2:r + dv2 + h, r + du2:r + du2 + w], sm)  # theta + pi
-            tot = e1 + e2
-            tot += eps
-            pi = cv2.divide(e1 + np.float32(0.5) * eps, tot)  # Eq. 2.20 (1/2 where both vanish)
-            if wa == 1.0:
-                p[i] = pi
-            else:
-                p[i] += np.float32(wa) * pi  # Eq. 2.22
-        # P(theta + pi) = 1 - P(theta) for each map, hence for the weighted sum
-    p[n_orientations:] = np.float32(sum(weights)) - p[:n_orientations]
-    return p
 
 
 def flow_field(probabilities: np.ndarray, energies: np.ndarray, rows: tuple[int, int] | None = None) -> np.ndarray:
@@ -412,111 +354,6 @@ def _mark_boundaries(shape, parts, min_strength: float, min_strength_ratio: floa
     keep = st >= thr
     out[vv[keep], uu[keep]] = True
     return out
-
-
-def _zs_luts() -> tuple[np.ndarray, np.ndarray]:
-    # neighbour bits: P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW -> bits 0..7
-    lut1 = np.zeros(256, bool)
-    lut2 = np.zeros(256, bool)
-    for code in range(256):
-        p = [(code >> i) & 1 for i in range(8)]
-        b = sum(p)
-        a = sum(1 for i in range(8) if p[i] == 0 and p[(i + 1) % 8] == 1)
-        p2, p3, p4, p5, p6, p7, p8, p9 = p
-        base = 2 <= b <= 6 and a == 1
-        lut1[code] = base and p2 * p4 * p6 == 0 and p4 * p6 * p8 == 0
-        lut2[code] = base and p2 * p4 * p8 == 0 and p2 * p6 * p8 == 0
-    return lut1, lut2
-
-
-_LUT1, _LUT2 = _zs_luts()
-_LUT1_U8, _LUT2_U8 = _LUT1.astype(np.uint8), _LUT2.astype(np.uint8)
-# correlation kernel giving the neighbour code: P2 (N) bit 0, P3 (NE) bit 1, ... P9 (NW) bit 7
-_ZS_KERNEL = np.float32([[128, 1, 2], [64, 0, 4], [32, 16, 8]])
-
-
-def thin(mask: np.ndarray, max_iterations: int = 50) -> np.ndarray:
-    """Zhang-Suen thinning of a binary map to one-pixel-wide curves (vectorised with lookup tables).
-
-    Parameters
-    ----------
-    mask : numpy.ndarray
-        ``(H, W)`` bool.
-    max_iterations : int
-        Cap on the number of (two-sub-iteration) passes.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(H, W)`` bool skeleton.
-
-    Notes
-    -----
-    Each sub-iteration removes, at once, the pixels whose neighbour code (P2 = N bit 0, ..., P9 = NW
-    bit 7) its lookup table marks; passes repeat until one changes nothing. Evaluated on the list of
-    the map's pixels with a table of each pixel's eight neighbours (:func:`thin_pixels`), not on the
-    whole image: the maps are a few percent full.
-    """
-    m = np.asarray(mask, dtype=bool)
-    out = np.zeros(m.shape, bool)
-    v, u = pixel_list(m)
-    if v.size == 0:
-        return out
-    alive = thin_pixels(neighbour_table(v, u, *m.shape), max_iterations)
-    out[v[alive], u[alive]] = True
-    return out
-
-
-# neighbour k of a pixel at (v + _DV[k], u + _DU[k]) is bit k of the Zhang-Suen code
-# (P2 N, P3 NE, P4 E, P5 SE, P6 S, P7 SW, P8 W, P9 NW; the weights of _ZS_KERNEL)
-_DV = np.array([-1, -1, 0, 1, 1, 1, 0, -1])
-_DU = np.array([0, 1, 1, 1, 0, -1, -1, -1])
-_BUFFERS = threading.local()  # per thread: an index image of each size, all -1 between calls
-
-
-def pixel_list(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rows and columns of the True pixels of a 2-D bool map, in raster order (as np.nonzero)."""
-    v, u = np.divmod(np.flatnonzero(mask.ravel()), mask.shape[1])
-    return v, u
-
-
-def neighbour_table(v: np.ndarray, u: np.ndarray, H: int, W: int) -> np.ndarray:
-    """(8, N) int64: for each pixel (v, u) of a list the index of its neighbour k in the list, -1 if
-    that neighbour is not in the list (or outside the H x W image)."""
-    bufs = getattr(_BUFFERS, "idx", None)
-    if bufs is None:
-        bufs = _BUFFERS.idx = {}
-    idx = bufs.get((H, W))
-    if idx is None:
-        if len(bufs) >= 8:
-            bufs.clear()
-        idx = bufs[(H, W)] = np.full((H + 2, W + 2), -1, np.int32)  # one pixel of padding: no bounds checks
-    idx[v + 1, u + 1] = np.arange(v.size, dtype=np.int32)
-    try:
-        return idx[v[None, :] + 1 + _DV[:, None], u[None, :] + 1 + _DU[:, None]].astype(np.int64)
-    finally:
-        idx[v + 1, u + 1] = -1  # back to all -1 for the next call
-
-
-def thin_pixels(nbr: np.ndarray, max_iterations: int = 50) -> np.ndarray:
-    """Zhang-Suen thinning of a pixel set given its :func:`neighbour_table`: True for the pixels
-    that remain (the passes of :func:`thin`; a pixel's code is the sum of 2^k over its remaining
-    neighbours k)."""
-    has = nbr >= 0
-    nid = np.maximum(nbr, 0)
-    weight = (1 << np.arange(8))[:, None]
-    alive = np.ones(nbr.shape[1], bool)
-    for _ in range(max_iterations):
-        changed = False
-        for lut in (_LUT1, _LUT2):
-            code = ((alive[nid] & has) * weight).sum(axis=0)
-            rem = lut[code] & alive
-            if rem.any():
-                alive &= ~rem
-                changed = True
-        if not changed:
-            break
-    return alive
 
 
 def modified_edge_flow(intensity: np.ndarray, cdm: np.ndarray, energies: np.ndarray,

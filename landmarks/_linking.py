@@ -91,7 +91,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     Notes
     -----
     0. If ``params.bridge_gap`` > 0, gaps of up to that many rows are closed and the map thinned
-       (Zhang-Suen, as ``landmarks._edgeflow.thin``).
+       (Zhang-Suen, as ``landmarks._thinning.thin``).
     1. Eight-connected neighbours are counted for every edge pixel; a junction is a pixel with
        three or more neighbours. (The thesis writes "two or more",
        but a pixel in the middle of a chain has two; three is the count at which a chain forks.)
@@ -120,7 +120,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     e = _check_edge_map(edges)
     if not e.any():
         return []
-    from landmarks._edgeflow import neighbour_table, pixel_list, thin_pixels
+    from landmarks._thinning import neighbour_table, pixel_list, thin_pixels
 
     H, W = e.shape
     if p.bridge_gap > 0:  # addition to 2.7.1: close short vertical gaps, then thin back to 1 px
@@ -130,7 +130,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
         closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
                                   borderValue=0).astype(bool)
         ev, eu = pixel_list(closed | e)
-        alive = thin_pixels(neighbour_table(ev, eu, H, W))  # = landmarks._edgeflow.thin of the map
+        alive = thin_pixels(neighbour_table(ev, eu, H, W))  # = landmarks._thinning.thin of the map
         ev, eu = ev[alive], eu[alive]
     else:
         ev, eu = pixel_list(e)  # every edge pixel, in raster order

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from landmarks import StageParams, compute_stages, fit_color_model
-from landmarks._edgeflow import (
-    EdgeFlowParams, flow_boundaries, flow_field, propagate_flow, propagate_rows, thin)
+from landmarks._edgeflow import EdgeFlowParams, flow_boundaries, flow_field, propagate_flow, propagate_rows
+from landmarks._thinning import thin
 from landmarks._gabor_edges import gabor_vertical_edges
 
 LUMA = np.array([0.299, 0.587, 0.114])
@@ -184,14 +184,18 @@ def test_edge_flow_in_row_blocks_equals_the_whole_image(bar_stages):
 
 
 def test_thinning_on_the_pixel_list_equals_the_image_passes():
-    from landmarks._edgeflow import _LUT1_U8, _LUT2_U8, _ZS_KERNEL
+    from landmarks._thinning import _LUT1, _LUT2
+
+    lut1, lut2 = _LUT1.astype(np.uint8), _LUT2.astype(np.uint8)
+    # correlation kernel giving the neighbour code: P2 (N) bit 0, P3 (NE) bit 1, ... P9 (NW) bit 7
+    kernel = np.float32([[128, 1, 2], [64, 0, 4], [32, 16, 8]])
 
     def reference(mask):  # Zhang-Suen on the whole image: neighbour codes by one correlation per pass
         m = mask.astype(np.uint8)
         for _ in range(50):
             changed = False
-            for lut in (_LUT1_U8, _LUT2_U8):
-                code = cv2.filter2D(m, cv2.CV_8U, _ZS_KERNEL, borderType=cv2.BORDER_CONSTANT)
+            for lut in (lut1, lut2):
+                code = cv2.filter2D(m, cv2.CV_8U, kernel, borderType=cv2.BORDER_CONSTANT)
                 rem = cv2.LUT(code, lut) & m
                 if rem.any():
                     m &= 1 - rem

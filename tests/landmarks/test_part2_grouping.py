@@ -598,7 +598,7 @@ def test_batch_forms_equal_the_per_item_versions():
             for c in cs]
     assert np.array_equal(contour_mean_response(cs, E), want), "mean responses differ"
     # 8-connected components: OpenCV's labels renumbered as the sparse graph's
-    from landmarks._edgeflow import neighbour_table, pixel_list
+    from landmarks._thinning import neighbour_table, pixel_list
 
     mask = rng.random((H, W)) < 0.3
     v, u = pixel_list(mask)
@@ -767,7 +767,7 @@ def _reference_linking(e: np.ndarray, min_length: int) -> list:
 
 @pytest.mark.parametrize("density", [0.04, 0.12, 0.3])
 def test_linking_equals_the_plain_whole_image_algorithm_on_random_maps(density):
-    from landmarks._edgeflow import thin
+    from landmarks._thinning import thin
 
     rng = np.random.default_rng(int(density * 100))
     e = rng.random((70, 90)) < density
