@@ -16,70 +16,45 @@ __all__ = ["ChoiceParams", "choose_trunks", "encloses", "SplitParams", "split_tr
 class SplitParams:
     """Splitting a chosen trunk that spans two touching trunks (:func:`split_trunks`).
 
-    NOT IN THE THESIS (session 9; ``enabled=False`` is the thesis). Two touching trunks whose common
+    Not in the thesis (``enabled=False`` is the thesis). Two touching trunks whose common
     boundary the grouping did not keep as one long contour (broken into short pieces, pruned) are
     paired by their outer sides in 2.7.5, and 2.7.5.4 keeps that pair: one detection about twice a
-    trunk's width whose axis lies on one of the two, so that the other is missed. These were the
-    largest consistent bucket of ``benchmarks/diagnose_detector.py`` on the forest tuning runs
-    (session 9, seeds 1, 4-7, 10-12, every 6th of 120 frames: 21 of 101 misses "assignment, detection
-    > 1.5 x wider"; the 21 detections were 1.9-3.0 times the missed trunk's width and covered it and
-    its neighbour).
+    trunk's width whose axis lies on one of the two, so that the other is missed.
 
     Attributes
     ----------
     enabled : bool
-        Apply :func:`split_trunks` after the trunk choice (default True; False: no split, the thesis).
+        Apply :func:`split_trunks` after the trunk choice (False: no split, the thesis).
     min_fraction : float
         The best interior line (:func:`interior_line`) splits the trunk when edge pixels lie within
-        ``tol`` of it on at least this fraction of the region's rows. Default 0.3, tuned on forest
-        seeds 1, 4-7, 10-12 (N 1331, every 6th of 120 frames, edgeflow, the session-8 base refinement
-        ``BaseParams(rule="mean")``; all 1-px slope grid, ``max_shift`` unbounded) with ``verify``:
-        correct / false alarms 1230 / 30 (off), 1241 /
-        36 (0.5, no verify, no min_run), 1247 / 38 (0.4, colour check), 1258 / 48 (0.3, verify), 1253
-        / 44 (0.3, verify, min_run 0.1), 1253 / 53 (0.25, verify, min_run 0.1), 1262 / 82 (0.2,
-        verify); lowcontrast seeds 1, 4 (N 213) false alarms 1 / 6 / 2 / 3 / 34 for off, 0.3 without
-        min_run, 0.3, 0.25 (min_run 0.1), 0.2.
+        ``tol`` of it on at least this fraction of the region's rows (dimensionless).
     min_width : float
         Each part at least this wide: the line at least this far from both sides on 90 % of the
-        rows (pixels). 3 / 4 / 5 px gave the same detections (0.5, colour check).
+        rows (pixels).
     tol : float
-        Largest horizontal distance of an edge pixel from the line (pixels). With the parts' colour
-        check only: 0.5 px at ``min_fraction`` 0.4: 1236 correct against 1247 with 1 px; 1.5 px at 0.5:
-        1246 / 38 false alarms against 1241 / 34; 1 px kept.
+        Largest horizontal distance of an edge pixel from the line (pixels).
     verify : bool
         Each part must pass the regional verification of 2.7.5.2 as a pair of its own (the colour
-        check and tables 2.5-2.7, :func:`landmarks._symmetry_checks.verify_pair`, the line as a contour);
-        otherwise the trunk is kept whole. Removes a split where one part is background between a
-        trunk and its neighbour.
+        check and tables 2.5-2.7, :func:`landmarks._symmetry_checks.verify_pair`, the line as a
+        contour); otherwise the trunk is kept whole. Removes a split where one part is background
+        between a trunk and its neighbour.
     max_shift : int
         Largest drift of the line relative to the sides from the top of the region to its bottom
-        (pixels; :func:`interior_line`). Forest seeds 1, 4-7, 10-12 with ``extra_models``, correct /
-        false alarms / clean: 2 px 1259 / 39 / 80.5 %, 4 px 1260 / 43 / 80.6 %, 6 px 1263 / 44 / 80.4 %,
-        8 px 1264 / 44 / 80.1 %, unbounded 1265 / 43 / 80.2 % (rule "mean"); 4 px costs a third of
-        the unbounded grid's time.
+        (pixels; :func:`interior_line`).
     methods : tuple of str
         Detector methods whose trunks are split (``run_detector``; never ``"asmar"``, the thesis's
-        comparison method). Default edgeflow only: on the tuning runs the Gabor edge map holds longer
-        texture runs inside trunks, and with ``"gabor"`` too its false alarms rose more than its recall
-        (gabor, forest seeds 1, 4-7, 10-12, N 1331: correct / false alarms 1211 / 30 -> 1233 / 84;
-        lowcontrast seeds 1, 4: 179 / 11 -> 181 / 44; min_fraction 0.5: 1221 / 56 and 181 / 27).
+        comparison method). Default edgeflow only: the Gabor edge map holds longer texture runs
+        inside trunks.
     min_run : float
         The longest run of consecutive rows with an edge pixel on the line must be at least this
         fraction of the rows (dimensionless; 0: no test). Bark texture gives short runs
-        scattered over the rows (lowcontrast: longest runs 0.04-0.10), a boundary between two
-        trunks longer pieces; 0.1 removed 4 of lowcontrast's 5 added false alarms.
+        scattered over the rows, a boundary between two trunks longer pieces.
     min_height : float
         The region must span at least this fraction of the image's rows (dimensionless; 0: no
         test). The touching trunks the split is for are near trunks, each a long region; on real
         bark a short region (a branch, a piece of a trunk between branches) has interior lines
         too (cracks, a branch's shadow, bark plates), and splitting it gives two false alarms for
-        one. Measured per split (each split applied alone, edgeflow, ``min_fraction`` 0.3): forest
-        tuning seeds 1, 4-7, 10-12 (every 6th of 120 frames) 62 splits, +18 correct / +14 false
-        alarms, every split that added a correct detection spanning >= 0.235 of the rows (113 of
-        480); the 60 cherry photos (``evaluate_photos(..., limit=60)``) 139 splits, +0 correct /
-        +71 false alarms, all spanning <= 0.208 of the rows (220 of 1058 the most). 0.22, between
-        the two, kept the forest's 18 (false alarms 14 -> 10: four splits of 50-68 rows) and
-        removed all 139 cherry splits; the cherry photos chose it, so they no longer check it.
+        one.
     """
 
     enabled: bool = True
@@ -132,39 +107,28 @@ class ChoiceParams:
         fraction of the longest is rejected (0.5 in the thesis).
     min_length_ratio : float
         Trunks shorter than this fraction of the longest are rejected (dimensionless). The
-        thesis gives "some ratio"; 0.1 was tuned on the seed-1 simulator runs (4 scenes, every
-        4th of 40 frames, edgeflow, colour model trained on those runs): recall 0.585 with 0.25,
-        0.636 with 0.15, 0.682 with 0.1, false alarm 0.22 for all three. A near trunk spans the
-        whole image height, so a larger ratio removes the distant trees the ground truth counts.
+        thesis gives "some ratio". A near trunk spans the whole image height, so a larger ratio
+        removes the distant trees the ground truth counts.
     side_roles : bool
         Heuristic 3 ("shares a complete side") only for a side shared in the same role (both
-        trunks' left side, or both right sides); default True (session 6), False: any common contour
-        (the thesis's wording). The contour between two touching trunks is the right side of one and
-        the left side of the other; ``SymmetryParams.side_roles`` keeps both pairs, and the thesis's
+        trunks' left side, or both right sides); False: any common contour (the thesis's
+        wording). The contour between two touching trunks is the right side of one and the left
+        side of the other; ``SymmetryParams.side_roles`` keeps both pairs, and the thesis's
         heuristic 3 is about near-duplicates of one trunk (edge errors, bark texture), not about
-        neighbours. Measurements in ``SymmetryParams``.
+        neighbours.
     split : SplitParams
         Splitting a trunk that spans two touching trunks, after the heuristics (not in the thesis;
         applied by ``run_detector`` with the edge map, :func:`split_trunks`).
     min_overlap : float
         Heuristic 2 (two trunks "share a region": merged, or the smaller rejected) applies only when
-        the regions intersect horizontally on more than this fraction of their common rows (default
-        0.5, session 7; 0 is the thesis: any shared pixel row). Two neighbouring trunks in the view
-        whose slanted or tapering sides cross over a few rows are two trunks, not one trunk and a
-        near-duplicate; with 0 the smaller was rejected (forest tuning misses that
-        ``benchmarks/diagnose_detector.py`` put under "choice": overlap fractions 0.03-0.34).
-        Tuning runs (every 6th of 120 frames, edgeflow, with ``SymmetryParams.border_sides``),
-        recall / false alarm / clean for 0 / 0.25 / 0.5 / 0.75 / 0.95: forest seeds 1, 4, 5 (N 503)
-        0.869 / 1.4 % / 79.2 %, 0.879 / 1.3 % / 79.4 %, 0.885 / 1.3 % / 79.3 %, 0.885 / 1.5 % / 79.3 %,
-        0.889 / 1.5 % / 79.2 %; lowcontrast seeds 1, 4 (N 213) 0.939, 0.944, 0.948, 0.948, 0.948 (false
-        alarm 0.5 % throughout); park seeds 1, 4 unchanged (0.957 / 0.8 %); forest seeds 6, 7 (N 341)
-        0.900 -> 0.924 at 0.5.
+        the regions intersect horizontally on more than this fraction of their common rows (0 is
+        the thesis: any shared pixel row). Two neighbouring trunks in the view whose slanted or
+        tapering sides cross over a few rows are two trunks, not one trunk and a near-duplicate.
     apply_base_rule : bool
         Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
         tree twice as far as the nearest has its base higher in the image and is about half as
         tall, so the rule removes every tree beyond twice the nearest one's distance, while the
-        ground truth of PROTOCOL.md counts such trees as salient (measured on park, seed 1, 20
-        frames, edgeflow: recall 0.564 with the rule, 0.667 without, no false alarm either way).
+        ground truth of PROTOCOL.md counts such trees as salient.
     """
 
     tol: float = 2.0  # pixels
@@ -196,33 +160,26 @@ def _rows(t: SymmetricPair) -> tuple[float, float]:
 
 
 class _SpanTable:
-    """Extended u (:func:`_extended_u`) of side contours at every integer row of [v_lo, v_hi],
-    computed once per contour (by identity) for one :func:`choose_trunks` call: the pair tests
-    ask for the same contours' spans over and over."""
+    """The integer rows [v_lo, v_hi] of one :func:`choose_trunks` call, at which the extended u
+    (:func:`_extended_u`) of the trunks' sides is evaluated: the pair tests of all trunks compare
+    their sides on the same rows."""
 
     def __init__(self, v_lo: int, v_hi: int):
         self.v_lo, self.v_hi = int(v_lo), int(v_hi)
         self.rows = np.arange(self.v_lo, self.v_hi + 1, dtype=np.float64)
-        self.u: dict = {}
 
     def span(self, t: SymmetricPair, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = rows.astype(np.int64)
         if r.size == 0 or r[0] < self.v_lo or r[-1] > self.v_hi or not np.array_equal(r, rows):
             return _span(t, rows)
-        out = []
-        for c in (t.left, t.right):
-            hit = self.u.get(id(c))
-            if hit is None or hit[0] is not c:
-                hit = (c, _extended_u(c, self.rows))  # elementwise: equal to _extended_u(c, rows)
-                self.u[id(c)] = hit
-            out.append(hit[1][r - self.v_lo])
-        return out[0], out[1]
+        # elementwise: equal to _extended_u(c, rows)
+        return _extended_u(t.left, self.rows)[r - self.v_lo], _extended_u(t.right, self.rows)[r - self.v_lo]
 
 
 def _pair_tests(trunks: list, table: _SpanTable, tol: float, memo: dict) -> None:
     """:func:`encloses` and :func:`_regions_overlap` of every ordered pair of ``trunks`` at once,
-    stored in ``memo`` as :func:`choose_trunks` keeps them: (id(a), id(b)) -> (a, b, a encloses b,
-    None if it does else the overlap fraction). The same element-wise comparisons on the same
+    stored in ``memo`` as :func:`choose_trunks` keeps them: (i, j) -> (a encloses b, None if it
+    does else the overlap fraction), for a = trunks[i], b = trunks[j]. The same element-wise comparisons on the same
     extended sides (``table``), over a (trunk, trunk, row) array instead of one call per pair."""
     T = len(trunks)
     R = table.rows.size
@@ -250,7 +207,7 @@ def _pair_tests(trunks: list, table: _SpanTable, tol: float, memo: dict) -> None
     for i, a in enumerate(trunks):
         for j, b in enumerate(trunks):
             if i != j:
-                memo[(id(a), id(b))] = (a, b, enc_l[i][j], None if enc_l[i][j] else frac_l[i][j])
+                memo[(i, j)] = (enc_l[i][j], None if enc_l[i][j] else frac_l[i][j])
 
 
 def _span(t: SymmetricPair, rows: np.ndarray, table: _SpanTable | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -374,8 +331,10 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
     """
     p = params or ChoiceParams()
     cur = list(pairs)
+    keys = list(range(len(cur)))  # a number per trunk, a new one for a merged trunk
+    next_key = len(cur)
     area = lambda t: _length(t) * t.width  # noqa: E731
-    memo: dict = {}
+    memo: dict = {}  # (number, number) -> the pair's geometric tests
     table = None
     if len(cur) > 1:  # merged trunks never reach beyond the rows of their pieces
         table = _SpanTable(np.floor(min(_rows(t)[0] for t in cur)), np.ceil(max(_rows(t)[1] for t in cur)))
@@ -385,25 +344,26 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
         changed = False
         # the larger first; with border trunks (SymmetryParams.border_sides, one side the image
         # border) every trunk of two real sides before them, so that it wins every conflict
-        cur.sort(key=lambda t: (t.border != 0, -area(t)))
+        order = sorted(range(len(cur)), key=lambda k: (cur[k].border != 0, -area(cur[k])))
+        cur, keys = [cur[k] for k in order], [keys[k] for k in order]
         for a_i in range(len(cur)):
             for b_i in range(a_i + 1, len(cur)):
                 a, b = cur[a_i], cur[b_i]  # area(a) >= area(b), or b a border trunk and a not
                 new = None
-                key = (id(a), id(b))
+                key = (keys[a_i], keys[b_i])
                 hit = memo.get(key)
-                if hit is None or hit[0] is not a or hit[1] is not b:
+                if hit is None:
                     # the pair's geometric tests do not change when other trunks are removed or
                     # merged: computed once per pair (the loop restarts after every change)
                     enc = encloses(a, b, p.tol, table)
-                    hit = (a, b, enc, None if enc else _regions_overlap(a, b, table))
+                    hit = (enc, None if enc else _regions_overlap(a, b, table))
                     memo[key] = hit
-                if hit[2]:  # heuristic 1
+                if hit[0]:  # heuristic 1
                     new = [a]
                 elif ((a.left_id == b.left_id or a.right_id == b.right_id) if p.side_roles
                       else {a.left_id, a.right_id} & {b.left_id, b.right_id}):  # heuristic 3
                     new = [a]
-                elif hit[3] > p.min_overlap:  # heuristic 2
+                elif hit[1] > p.min_overlap:  # heuristic 2
                     new = [_merge(a, b)] if a.border == b.border and _same_object(a, b, p) else [a]
                 else:
                     a0, a1 = _rows(a)
@@ -416,7 +376,11 @@ def choose_trunks(pairs: list[SymmetricPair], params: ChoiceParams | None = None
                         # dropped next to two real sides, joined to a piece on the same border
                         new = [a] if a.border == 0 else [_merge(a, b)]
                 if new is not None:
-                    cur = [t for k, t in enumerate(cur) if k not in (a_i, b_i)] + new
+                    rest = [k for k in range(len(cur)) if k not in (a_i, b_i)]
+                    new_keys = [keys[a_i] if t is a else next_key for t in new]
+                    next_key += 1
+                    cur = [cur[k] for k in rest] + new
+                    keys = [keys[k] for k in rest] + new_keys
                     changed = True
                     break
             if changed:

@@ -618,13 +618,13 @@ def test_batch_forms_equal_the_per_item_versions():
     hi = np.ceil(max(max(t.left[-1, 1], t.right[-1, 1]) for t in pairs))
     memo: dict = {}
     _pair_tests(pairs, _SpanTable(lo, hi), 2.0, memo)
-    for a in pairs:
-        for b in pairs:
-            if a is not b:
+    for i, a in enumerate(pairs):
+        for j, b in enumerate(pairs):
+            if i != j:
                 enc = encloses(a, b, 2.0)
-                got = memo[(id(a), id(b))]
-                assert got[2] == enc and (enc or got[3] == _regions_overlap(a, b)), "pair tests differ"
-    assert any(memo[k][2] for k in memo) and not all(memo[k][2] for k in memo), "the test needs both outcomes"
+                got = memo[(i, j)]
+                assert got[0] == enc and (enc or got[1] == _regions_overlap(a, b)), f"pair {i, j}: tests differ"
+    assert any(memo[k][0] for k in memo) and not all(memo[k][0] for k in memo), "the test needs both outcomes"
 
 
 # ------------------------------------------------------------------ base refinement (not in the thesis)
