@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 def _cherry_pixels(folder: Path, params) -> tuple[np.ndarray, int]:
     import cv2
 
-    from landmarks._color import _training_pixels
+    from landmarks._color_fit import _training_pixels
 
     chunks, n = [], 0
     for img_path in sorted((folder / "images").iterdir(), key=lambda f: int(f.stem) if f.stem.isdigit() else -1):
@@ -63,7 +63,7 @@ def _run_pixels(run_dirs, every: int, params, erode: int = 0) -> tuple[np.ndarra
     import cv2
     import sim
 
-    from landmarks._color import _training_pixels
+    from landmarks._color_fit import _training_pixels
 
     chunks, n, names = [], 0, []
     for d in run_dirs:
@@ -104,7 +104,7 @@ def _background_pixels(run_dirs, every: int, params, per_frame: int, rng) -> tup
 
 def fit_background(a, params, rng) -> int:
     """--background: a mixture of background colours (sky, ground, foliage) of the tuning runs."""
-    from landmarks._color import fit_color_model
+    from landmarks._color_fit import fit_color_model
 
     runs = [p for p in a.runs.split(",") if p]
     px, n_frames, names = _background_pixels(runs, a.every, params, a.per_frame, rng)
@@ -128,7 +128,7 @@ def fit_background(a, params, rng) -> int:
 def fit_runs_only(a, params, rng, runs, argv) -> int:
     """--cherry-pixels 0: a tree model from the runs' trunk pixels alone (one environment's bark, as the
     thesis fits its GMM to bark samples of the environment it works in)."""
-    from landmarks._color import fit_color_model
+    from landmarks._color_fit import fit_color_model
 
     rendered, n_frames, names = _run_pixels(runs, a.every, params, a.erode)
     px = rendered[rng.choice(len(rendered), min(a.sim_pixels, len(rendered)), replace=False)]
@@ -167,7 +167,7 @@ def main(argv=None) -> int:
     ap.add_argument("--per-frame", type=int, default=400, help="--background: pixels drawn per frame")
     ap.add_argument("-o", "--output", required=True)
     a = ap.parse_args(argv)
-    from landmarks._color import ColorTrainParams, fit_color_model
+    from landmarks._color_fit import ColorTrainParams, fit_color_model
 
     params = ColorTrainParams(max_components=a.max_components)
     rng = np.random.default_rng(0)

@@ -2,8 +2,9 @@
 
 __all__: list[str] = []
 
-# part 1 (issue 3): appearance stages, thesis sections 2.2-2.6
-from landmarks._color import CDMParams, ColorModel, ColorTrainParams, color_distance_map, fit_color_model  # noqa: E402
+# appearance stages, thesis sections 2.2-2.6
+from landmarks._color import CDMParams, ColorModel, color_distance_map  # noqa: E402
+from landmarks._color_fit import ColorTrainParams, fit_color_model  # noqa: E402
 from landmarks._diffusion import DiffusionParams, anisotropic_diffusion  # noqa: E402
 from landmarks._edgeflow import EdgeFlowParams, modified_edge_flow  # noqa: E402
 from landmarks._gabor import EdgeEnergyParams, GaborParams, HysteresisParams, edge_energies  # noqa: E402
@@ -25,7 +26,7 @@ __all__ += [
     "check_image",
 ]
 
-# part 2 (issue 4): grouping into trunks, the Asmar baseline, detection JSON, evaluation
+# grouping into trunks (section 2.7), the Asmar baseline, detection JSON, evaluation
 from landmarks._detector import DetectorParams, Trunk, detect_trunks  # noqa: E402
 from landmarks._evaluate import DetectorScore, evaluate_frame, evaluate_photos, evaluate_run  # noqa: E402
 from landmarks._io import read_detections, write_detections  # noqa: E402

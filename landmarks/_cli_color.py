@@ -77,7 +77,7 @@ def _run(args) -> int:
 
     from tqdm import tqdm
 
-    from ._color import ColorTrainParams, fit_color_model
+    from ._color_fit import ColorTrainParams, fit_color_model
 
     files = _list_images(args.images)
     if args.every < 1:

@@ -270,7 +270,7 @@ def photo_ground_truth(trunk_mask: np.ndarray, params: EvalParams | None = None)
     Parameters
     ----------
     trunk_mask : ndarray (H, W) bool
-        Trunk pixels (see ``landmarks._color.trunk_mask_from_array`` for the file conventions).
+        Trunk pixels (see ``landmarks._color_fit.trunk_mask_from_array`` for the file conventions).
 
     Returns
     -------
@@ -435,7 +435,7 @@ def evaluate_photos(photo_dir, method: str = "edgeflow", *, detector_params=None
 
     import cv2
 
-    from landmarks._color import trunk_mask_from_array
+    from landmarks._color_fit import trunk_mask_from_array
     from landmarks._detector import detect_trunks
 
     pairs = _photo_pairs(Path(photo_dir))

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from landmarks import CDMParams, ColorModel, DiffusionParams, color_distance_map, fit_color_model
-from landmarks._color import ColorTrainParams, mahalanobis_min, mdl_score
+from landmarks._color import mahalanobis_min
+from landmarks._color_fit import ColorTrainParams, mdl_score
 from trunkslam.cli import main as cli_main
 
 CHERRY = Path(__file__).resolve().parents[3] / "shared" / "data" / "cherry"

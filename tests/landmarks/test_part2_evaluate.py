@@ -101,7 +101,7 @@ CHERRY = Path(__file__).resolve().parents[3] / "shared" / "data" / "cherry"
 def test_cherry_masks_give_one_salient_trunk_each():
     import cv2
 
-    from landmarks._color import trunk_mask_from_array
+    from landmarks._color_fit import trunk_mask_from_array
 
     masks = sorted((CHERRY / "masks").glob("*.png"))[:5]
     assert masks, "no masks in the cherry folder"
