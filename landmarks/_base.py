@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from landmarks._linking import end_directions, sample_rows
+from landmarks._linking import end_directions, row_table
 
 __all__ = ["BaseParams", "extend_bases"]
 
@@ -295,8 +295,10 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
             (u0, v0), s = lines[k]
             return u0 + (rows - v0) * s
 
+        tables = (row_table(L), row_table(R))  # mean u per distinct row of each side
+
         def u_side(c, k, rows):  # the side (mean u per row) where it exists, its line below
-            return np.where(rows > c[-1, 1], u_at(k, rows), sample_rows(c, rows))
+            return np.where(rows > c[-1, 1], u_at(k, rows), np.interp(rows, *tables[k]))  # = sample_rows(c, rows)
 
         n_up = int(np.floor(p.retract * max(t.width, 1.0)))
         top_v = int(np.ceil(max(L[0, 1], R[0, 1])))

@@ -385,20 +385,10 @@ def interpolate_gap(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.round(p + t * (q - p))
 
 
-_ROW_TABLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
 def row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct rows of a contour and the mean u in each (cached by array identity; contours are
-    never modified in place by the grouping steps)."""
-    hit = _ROW_TABLES.get(id(c))
-    if hit is not None and hit[0] is c:
-        return hit[1], hit[2]
+    """Distinct rows of a contour (sorted) and the mean u of its pixels in each."""
     vr, inv = np.unique(c[:, 1], return_inverse=True)
     ur = np.bincount(inv, weights=c[:, 0]) / np.bincount(inv)
-    if len(_ROW_TABLES) > 4096:
-        _ROW_TABLES.clear()
-    _ROW_TABLES[id(c)] = (c, vr, ur)
     return vr, ur
 
 

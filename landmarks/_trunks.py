@@ -160,20 +160,27 @@ def _rows(t: SymmetricPair) -> tuple[float, float]:
 
 
 class _SpanTable:
-    """The integer rows [v_lo, v_hi] of one :func:`choose_trunks` call, at which the extended u
-    (:func:`_extended_u`) of the trunks' sides is evaluated: the pair tests of all trunks compare
-    their sides on the same rows."""
+    """Extended u (:func:`_extended_u`) of the trunks' sides at every integer row of [v_lo, v_hi],
+    for one :func:`choose_trunks` call, which owns it: each trunk's sides are evaluated once, on
+    the first request, and kept with the trunk (the pair tests ask for the same trunks' spans
+    over and over)."""
 
     def __init__(self, v_lo: int, v_hi: int):
         self.v_lo, self.v_hi = int(v_lo), int(v_hi)
         self.rows = np.arange(self.v_lo, self.v_hi + 1, dtype=np.float64)
+        self.known: list = []  # (trunk, left u, right u) at self.rows
 
     def span(self, t: SymmetricPair, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r = rows.astype(np.int64)
         if r.size == 0 or r[0] < self.v_lo or r[-1] > self.v_hi or not np.array_equal(r, rows):
             return _span(t, rows)
-        # elementwise: equal to _extended_u(c, rows)
-        return _extended_u(t.left, self.rows)[r - self.v_lo], _extended_u(t.right, self.rows)[r - self.v_lo]
+        for q, ul, ur in self.known:
+            if q is t:
+                break
+        else:  # elementwise: equal to _extended_u(c, rows)
+            ul, ur = _extended_u(t.left, self.rows), _extended_u(t.right, self.rows)
+            self.known.append((t, ul, ur))
+        return ul[r - self.v_lo], ur[r - self.v_lo]
 
 
 def _pair_tests(trunks: list, table: _SpanTable, tol: float, memo: dict) -> None:
@@ -540,7 +547,7 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
         raise ValueError("cdm: the colour distance map is required when SplitParams.verify is True")
     sym = symmetry or SymmetryParams()
     counts = _edge_row_counts(edges)
-    tree_counts = tree_row_counts(cdm, sym.color_threshold) if p.verify and sym.use_color else None
+    tree_counts = None  # tree_row_counts of cdm, once a part is verified
     out = []
     for t in trunks:
         v0, v1 = _rows(t)
@@ -555,6 +562,8 @@ def split_trunks(trunks: list[SymmetricPair], edges: np.ndarray, cdm: np.ndarray
         rf = rows.astype(np.float64)
         mid = np.column_stack([um, rf])
         parts = [(t.left, mid), (mid, t.right)]
+        if p.verify and tree_counts is None and sym.use_color:
+            tree_counts = tree_row_counts(cdm, sym.color_threshold)
         if p.verify and not all(verify_pair(L, R, cdm, mask_intensity, mask_cdm, sym, counts=tree_counts)
                                 for L, R in parts):
             out.append(t)
