@@ -6,10 +6,10 @@ verifies a trunk by
 the regional attributes of the region between its sides. Where the side contours stop above the
 foot (the foot meets foggy litter with far less contrast than the trunk has against the fog above)
 this step applies the same kind of regional verification row by row below the base: the sides are
-prolonged along their fitted end lines as long as each row passes a test. Rule ``"mean"``
-(sessions 3-8): the region between them keeps the trunk's colour distance and intensity (band
-means within a threshold of the trunk's own lower part) and stays tree-coloured (the colour check
-of 2.7.5.2 on the row). Rule ``"surround"`` (session 9, default): the region between them still
+prolonged along their fitted end lines as long as each row passes a test. Rule ``"mean"``: the
+region between them keeps the trunk's colour distance and intensity (band means within a threshold
+of the trunk's own lower part) and stays tree-coloured (the colour check of 2.7.5.2 on the row).
+Rule ``"surround"`` (default): the region between them still
 differs in colour from the image beside the trunk at the same row, on both sides (bark does not
 look like its surroundings; below the foot, litter lies between the prolonged sides and beside
 them alike). Neither test is in the thesis; the thesis's band statistics (2.6.2, 2.7.2) compare a
@@ -36,38 +36,25 @@ class BaseParams:
     Attributes
     ----------
     extend : bool
-        Prolong the sides below the base while the region looks like the trunk (default True;
-        False is the thesis's base). Tuning runs (seeds 1, 4, 5, every 8th frame, edgeflow, shipped
-        colour model), off -> on: forest clean 0.610 -> 0.870, median |base error| 5.0 -> 1.3 px
-        (N 179, recall 0.816 both); park unchanged (0.797, 1.0 px: its bases are at the foot
-        already); urban (every 16th) clean 0.31 -> 0.45, recall 0.711 -> 0.689 (1 of 45);
-        lowcontrast unchanged.
+        Prolong the sides below the base while the region looks like the trunk (False is the
+        thesis's base).
     ref_rows : int
         Rows of the trunk region just above the base whose interior gives the reference means
         (pixels).
     mu_th : float
         Largest difference of a row's interior mean from the reference mean, in grey levels of the
-        map scaled to 0..255, for both the colour distance map and the intensity. Session 3 used the
-        continuity threshold mu_th of 2.7.2, 10 (forest tuning runs, clean / median |base error|:
-        6: 0.774 / 1.6 px, 8: 0.829 / 1.4, 10: 0.856 / 1.3, 13: 0.822 / 1.5, 20 (every 16th): 0.675 /
-        3.0 px, before ``min_contrast`` existed). Default 16 since session 7: with ``min_contrast``
-        and the session-6/7 grouping, forest tuning seeds 1, 4, 5, 6, 7 (every 6th of 120 frames,
-        N 844, edgeflow) clean 10: 77.5 %, 11.5: 77.9 %, 13: 78.9 %, 16: 79.7 %, 20: 79.3 %, 25: 75.5 %
-        (recall 0.900 / 0.900 / 0.900 / 0.900 / 0.898 / 0.898); park seeds 1, 4 and lowcontrast seeds 1,
-        4 unchanged (clean 83.3 % and 95.5 %).
+        map scaled to 0..255, for both the colour distance map and the intensity (rule ``"mean"``).
     color_threshold, color_fraction : float
         The colour check of 2.7.5.2 applied to one row: at least ``color_fraction`` of the row's
-        interior pixels below ``color_threshold`` in the colour distance map.
+        interior pixels below ``color_threshold`` in the colour distance map (rule ``"mean"``).
     max_rows : float
         At most this many rows are added, as a multiple of the trunk's width (and at most
-        ``max_rows_px``). 3 until session 8; 5 since session 9 (with the ``"surround"`` rule,
-        forest tuning runs 1, 4-7 / 10-12, clean 3 widths and 60 px: 636 / 381, 5 and 120 px: 643 /
-        383, 6 and 150 px: 632 / 384 of about 766 / 465 correct detections).
+        ``max_rows_px``).
     max_rows_px : int
-        Absolute bound on the added rows (pixels); 60 until session 8, 120 since session 9.
+        Absolute bound on the added rows (pixels).
     stop_run : int
         The extension ends at the first run of this many failing rows; the base goes to the last
-        passing row before it. Forest tuning runs, clean: 1: 0.849, 2: 0.856, 3: 0.870.
+        passing row before it (rows).
     margin : int
         Interior = columns strictly inside the sides, ``margin`` pixels away from each (pixels).
     end_fit : int
@@ -76,38 +63,26 @@ class BaseParams:
         Before prolonging, the base may also move up, by at most this multiple of the trunk's width
         (0: never): scanning down from that height, the bottom goes to the last row before the
         first ``stop_run`` rows whose interior fails the mean and colour tests (contours that run on
-        past the foot into dark ground of another colour). Off by default: on the tuning runs
-        (every 8th frame; urban and lowcontrast every 16th), clean / median |base error| for 0 /
-        0.25 / 0.5: park 0.797 / 1.0 px, 0.892 / 0.7, 0.905 / 0.6 (bases more than half a width
-        below the foot 11 -> 4 -> 0 of 74, median error +1.0 -> -0.3 px), but forest 0.884 / 1.0 px,
-        0.856 / 1.2, 0.849 / 1.0, urban 2.1 -> 4.1 -> 6.0 px, lowcontrast 5.9 -> 4.0 -> 13.0 px.
+        past the foot into dark ground of another colour).
     min_contrast : float
         A row passes only if, in the colour distance map or the intensity, the interior mean differs
         from the mean of the ``band_width`` pixels just outside one of the sides (``band_offset`` px
         away) by at least this (map units; 0: off): the trunk must still stand out from what is
-        beside it, so that the extension does not run on into litter of the trunk's own appearance.
-        Forest tuning runs (every 8th frame), clean / median |base error| / bases more than half a
-        width below the foot: 0: 0.870 / 1.3 px / 13, 0.01: 0.884 / 1.2 / 11, 0.02: 0.884 / 1.0 / 11,
-        0.04: 0.829 / 1.3 / 9 (of 196 matched detections).
+        beside it, so that the extension does not run on into litter of the trunk's own appearance
+        (rule ``"mean"``).
     band_offset, band_width : int
         o and w of section 2.6.2 for those outside bands (pixels).
     rule : {"surround", "mean", "both"}
-        Which test a row below the base must pass (session 9). ``"mean"`` is the rule of sessions
-        3-8: the mean tests against the reference rows (``mu_th``), the one-row colour check
-        (``color_threshold``, ``color_fraction``) and the side contrast (``min_contrast``).
-        ``"surround"`` (default): the row's interior must differ in colour from the image strips
-        beside the trunk on *both* sides at the same row, by at least ``surround_th``: bark does
-        not look like its surroundings, while below the foot the interior is litter that looks like
-        the litter beside it (see the Notes of :func:`extend_bases`). ``"both"``: both tests.
-        Forest tuning runs 1, 4-7 / 10-12 (every 6th of 120 frames, edgeflow), clean of the correct
-        detections: session-8 rule (``"mean"``, caps 3 widths / 60 px) 620 / 765, 361 / 465;
-        ``"surround"`` with the defaults 643 / 766, 383 / 465 (park 1, 4: 112 / 134 both; lowcontrast
-        1, 4: 193 -> 195 / 202); ``"both"`` (caps 3 / 60) 624 / 765, 372 / 465. More in docs/JOURNAL.md,
-        "Base refinement pass (session 9)".
+        Which test a row below the base must pass. ``"mean"``: the mean tests against the reference
+        rows (``mu_th``), the one-row colour check (``color_threshold``, ``color_fraction``) and the
+        side contrast (``min_contrast``). ``"surround"`` (default): the row's interior must differ
+        in colour from the image strips beside the trunk on *both* sides at the same row, by at
+        least ``surround_th``: bark does not look like its surroundings, while below the foot the
+        interior is litter that looks like the litter beside it (see the Notes of
+        :func:`extend_bases`). ``"both"``: both tests.
     surround_th : float
         Smallest RGB distance (RGB in [0, 1]) between the row's interior mean colour and the mean
-        colour of the more similar of the two side strips (rule ``"surround"``). Forest tuning runs
-        (as above), clean: 0.05: 635 / 387, 0.06: 643 / 383, 0.07: 632 / 382.
+        colour of the more similar of the two side strips (rule ``"surround"``).
     surround_width : float
         Width of each side strip as a fraction of the trunk's width (at least
         ``surround_min_px``).
@@ -120,8 +95,7 @@ class BaseParams:
         With rule ``"surround"``, a row also fails if its interior mean differs from the reference
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
         levels of the 0..255 scale; 0: off): a guard against gross changes only, such as the
-        trunk's own shadow on the grass below the foot, which differs from the lit grass beside it
-        (park tuning runs 1, 4: clean 106 of 134 without the guard, 112 with it, as the mean rule).
+        trunk's own shadow on the grass below the foot, which differs from the lit grass beside it.
     """
 
     extend: bool = True
@@ -138,7 +112,7 @@ class BaseParams:
     min_contrast: float = 0.02  # map units
     band_offset: int = 1  # pixels
     band_width: int = 3  # pixels
-    rule: str = "surround"  # "surround" | "mean" (sessions 3-8) | "both"
+    rule: str = "surround"  # "surround" | "mean" | "both"
     surround_th: float = 0.06  # RGB distance, RGB in [0, 1]
     surround_width: float = 0.5  # fraction of the trunk's width
     surround_min_px: int = 3  # pixels
@@ -240,12 +214,12 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
        prolonged to it the same way.
     2. Reference: the interior (columns strictly between the sides, ``margin`` px in) of the
        ``ref_rows`` rows above v_b; mu_c, mu_I = mean colour distance and intensity there.
-    3. Rule ``"mean"`` (sessions 3-8): row v = v_b + 1, v_b + 2, ... passes if its interior means
+    3. Rule ``"mean"``: row v = v_b + 1, v_b + 2, ... passes if its interior means
        differ from mu_c and mu_I by less than mu_th (grey levels), at least ``color_fraction`` of
        its pixels lie below ``color_threshold`` in the colour distance map (2.7.5.2's colour check,
        one row) and the interior differs from a ``band_width`` band outside one side by at least
        ``min_contrast``.
-       Rule ``"surround"`` (session 9): with m(v) the interior's mean RGB in row v and s_l(v),
+       Rule ``"surround"``: with m(v) the interior's mean RGB in row v and s_l(v),
        s_r(v) the mean RGB of strips of s = max(surround_min_px, surround_width x width) columns
        beside the sides (``surround_offset`` px out) in the same row,
        D(v) = min(||m - s_l||, ||m - s_r||)  (an empty strip, beyond the image border, is left out),
@@ -343,7 +317,7 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         rc, ri, tree = m_all[0, n_ref:], m_all[1, n_ref:], m_all[2, n_ref:]  # tree: fraction below the threshold
         r_ext = np.arange(n_ref, all_rows.size)
         good = np.isfinite(rc)
-        if p.rule != "surround":  # the mean rule of sessions 3-8
+        if p.rule != "surround":  # the mean rule
             good &= (np.abs(rc - mu_c) * 255.0 < p.mu_th) & (np.abs(ri - mu_i) * 255.0 < p.mu_th) & (tree >= p.color_fraction)
             if p.min_contrast > 0:
                 out_l, out_r = blk.means(r_ext, la, lb), blk.means(r_ext, ra, rb)

@@ -334,7 +334,7 @@ def end_directions(contours: list[np.ndarray], end: str, n: int | None = None, t
     round. The scatter matrix sums in another order than :func:`tls_direction`'s ``d.T @ d``, so a
     direction can differ from :func:`end_direction`'s in the last bit (at most 2.2e-16 over 25,232
     fits on 40 forest frames, every window the same); one call per window cost most of the
-    grouping's end fits (session 6).
+    grouping's end fits.
     """
     K = len(contours)
     out = np.empty((K, 2))

@@ -1,5 +1,5 @@
-"""Base refinement (landmarks._base, not in the thesis): the "surround" rule of session 9 against the
-"mean" rule of sessions 3-8, on drawn images (thesis 2.7.5.4 puts the base at the contours' bottom ends)."""
+"""Base refinement (landmarks._base, not in the thesis): the "surround" rule against the "mean" rule,
+on drawn images (thesis 2.7.5.4 puts the base at the contours' bottom ends)."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_surround_rule_stops_at_the_foot_where_litter_of_the_trunks_own_colour_b
     (e,) = extend_bases([t], cdm, inten, BaseParams(), image=rgb)
     assert abs(e.base[1] - 150) <= 2, f"surround rule: base row {e.base[1]}, expected 150 (the foot) within 2 px"
     assert abs(e.base[0] - 65) <= 1, f"base u {e.base[0]}, expected 65 within 1 px"
-    # the mean rule of sessions 3-8: the litter has the bark's means and the texture beats min_contrast
+    # the mean rule: the litter has the bark's means and the texture beats min_contrast
     (m,) = extend_bases([t], cdm, inten, BaseParams(rule="mean", max_rows=3.0, max_rows_px=60), image=rgb)
     assert m.base[1] > 160, f"mean rule: expected the base to run on into the litter (row > 160), got {m.base[1]}"
 

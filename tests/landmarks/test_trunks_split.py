@@ -1,4 +1,4 @@
-"""Splitting a chosen trunk that spans two touching trunks (landmarks._trunks.split_trunks, session 9;
+"""Splitting a chosen trunk that spans two touching trunks (landmarks._trunks.split_trunks;
 not in the thesis: SplitParams(enabled=False) is the thesis's trunk choice of 2.7.5.4)."""
 
 from __future__ import annotations
