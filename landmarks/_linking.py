@@ -41,12 +41,9 @@ class LinkingParams:
         (2 bridge_gap + 1) x bridge_width rectangle, thinned again (Zhang-Suen). The thesis links
         8-connected pixels only; the Modified Edge Flow breaks a low-contrast trunk side into dashes
         of a few pixels, which linking then drops as short contours before continuity grouping can
-        join them. Default 2, tuned on seed-1 runs of the five built-in scenes (80 frames, every 4th,
-        edgeflow, shipped colour model): recall 0.674 / 0.708 / 0.673 and false alarm 0.265 / 0.256 /
-        0.275 for 0 / 2 / 3; with width 3, 0.684 / 0.276 (gap 2) and 0.593 / 0.262 (gap 4).
+        join them.
     bridge_width : int
-        Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column
-        (measured worse, see ``bridge_gap``).
+        Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column.
     """
 
     min_length: int = 10  # pixels

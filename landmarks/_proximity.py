@@ -64,11 +64,7 @@ class ProximityParams:
         "literal": table 2.4 as printed, which accepts a pair whose polarities differ in both masks
         (reject, reject) and so merges the left and right sides of a trunk narrower than 15 px into
         one contour when one of them is weak; "text" (default): the reading of the text's own
-        example (``TABLE_2_4_TEXT``, only (accept, accept) accepts). Measured on tuning runs (park,
-        forest, lowcontrast, seeds 1, 4, 5, every 8th frame, N 394, colour model
-        ``benchmarks/data/color_cherry_sim_seeds145.json``), recall / false alarm / clean,
-        literal -> text: edgeflow 0.744 / 0.098 / 0.693 -> 0.787 / 0.117 / 0.694, gabor 0.449 / 0.073 /
-        0.819 -> 0.756 / 0.048 / 0.721.
+        example (``TABLE_2_4_TEXT``, only (accept, accept) accepts).
     """
 
     d_th: float = 15.0  # pixels
