@@ -210,13 +210,6 @@ def _pad_width(params: GaborParams) -> int:
     return int(math.ceil(params.pad_sigmas * max(d["sigma_x_m"][params.scale], d["sigma_y_m"][params.scale])))
 
 
-def _fast_len(n: int, multiple: int) -> int:
-    m = sfft.next_fast_len(n, real=True)
-    while m % multiple:
-        m = sfft.next_fast_len(m + 1, real=True)
-    return m
-
-
 def gabor_responses(maps, params: GaborParams = GaborParams()) -> np.ndarray:
     """Signed odd Gabor responses O_mn = I * g_mn^odd (Eq. 2.14) at scale ``params.scale``.
 

@@ -32,7 +32,7 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL[1]
 
 
-__all__ = ["IntensityParams", "StageParams", "Stages", "intensity_image", "compute_stages", "save_stage_panels",
+__all__ = ["IntensityParams", "StageParams", "Stages", "compute_stages", "save_stage_panels",
            "EDGE_MAPS"]
 
 
@@ -57,24 +57,9 @@ class IntensityParams:
             raise ValueError(f"weights must be three non-negative numbers with a positive sum; got {self.weights!r}.")
 
 
-def intensity_image(image: np.ndarray, params: IntensityParams = IntensityParams()) -> np.ndarray:
-    """Gray-scale image, anisotropically diffused and normalised to [0, 1] (section 2.1 step 3).
-
-    Parameters
-    ----------
-    image : numpy.ndarray
-        ``(H, W, 3)`` RGB, uint8 or float in [0, 1].
-    params : IntensityParams
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(H, W)`` float32 in [0, 1] (min-max normalised; a constant image gives zeros).
-    """
-    return _intensity_checked(check_image(image), params)
-
-
 def _intensity_checked(rgb: np.ndarray, params: IntensityParams) -> np.ndarray:
+    """Gray-scale image of a checked ``(H, W, 3)`` float32 RGB image, anisotropically diffused and
+    min-max normalised to [0, 1] (section 2.1 step 3; a constant image gives zeros)."""
     wts = np.asarray(params.weights, np.float32) / np.float32(sum(params.weights))
     g = cv2.transform(rgb, wts[None, :])  # weighted sum of R, G, B per pixel
     g = anisotropic_diffusion(g, params.diffusion)
