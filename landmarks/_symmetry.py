@@ -42,7 +42,7 @@ class SymmetryParams:
     color_threshold : float
         Colour distance below which a region pixel is tree-coloured (0.4, map in [0, 1]).
     color_fraction : float
-        Fraction of region pixels that must be tree-coloured (dimensionless; the thesis's 0.8).
+        Fraction of region pixels that must be tree-coloured (dimensionless). Thesis: 0.8.
     selection : float
         Pairs within this fraction of a contour's best strength are selected (1/10).
     end_fit : int
