@@ -41,12 +41,9 @@ class LinkingParams:
         (2 bridge_gap + 1) x bridge_width rectangle, thinned again (Zhang-Suen). The thesis links
         8-connected pixels only; the Modified Edge Flow breaks a low-contrast trunk side into dashes
         of a few pixels, which linking then drops as short contours before continuity grouping can
-        join them. Default 2, tuned on seed-1 runs of the five built-in scenes (80 frames, every 4th,
-        edgeflow, shipped colour model): recall 0.674 / 0.708 / 0.673 and false alarm 0.265 / 0.256 /
-        0.275 for 0 / 2 / 3; with width 3, 0.684 / 0.276 (gap 2) and 0.593 / 0.262 (gap 4).
+        join them.
     bridge_width : int
-        Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column
-        (measured worse, see ``bridge_gap``).
+        Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column.
     """
 
     min_length: int = 10  # pixels
@@ -91,7 +88,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     Notes
     -----
     0. If ``params.bridge_gap`` > 0, gaps of up to that many rows are closed and the map thinned
-       (Zhang-Suen, as ``landmarks._edgeflow.thin``).
+       (Zhang-Suen, as ``landmarks._thinning.thin``).
     1. Eight-connected neighbours are counted for every edge pixel; a junction is a pixel with
        three or more neighbours. (The thesis writes "two or more",
        but a pixel in the middle of a chain has two; three is the count at which a chain forks.)
@@ -120,7 +117,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
     e = _check_edge_map(edges)
     if not e.any():
         return []
-    from landmarks._edgeflow import neighbour_table, pixel_list, thin_pixels
+    from landmarks._thinning import neighbour_table, pixel_list, thin_pixels
 
     H, W = e.shape
     if p.bridge_gap > 0:  # addition to 2.7.1: close short vertical gaps, then thin back to 1 px
@@ -130,7 +127,7 @@ def link_edges(edges: np.ndarray, params: LinkingParams | None = None) -> list[n
         closed = cv2.morphologyEx(e.astype(np.uint8), cv2.MORPH_CLOSE, k, borderType=cv2.BORDER_CONSTANT,
                                   borderValue=0).astype(bool)
         ev, eu = pixel_list(closed | e)
-        alive = thin_pixels(neighbour_table(ev, eu, H, W))  # = landmarks._edgeflow.thin of the map
+        alive = thin_pixels(neighbour_table(ev, eu, H, W))  # = landmarks._thinning.thin of the map
         ev, eu = ev[alive], eu[alive]
     else:
         ev, eu = pixel_list(e)  # every edge pixel, in raster order
@@ -334,7 +331,7 @@ def end_directions(contours: list[np.ndarray], end: str, n: int | None = None, t
     round. The scatter matrix sums in another order than :func:`tls_direction`'s ``d.T @ d``, so a
     direction can differ from :func:`end_direction`'s in the last bit (at most 2.2e-16 over 25,232
     fits on 40 forest frames, every window the same); one call per window cost most of the
-    grouping's end fits (session 6).
+    grouping's end fits.
     """
     K = len(contours)
     out = np.empty((K, 2))
@@ -385,20 +382,10 @@ def interpolate_gap(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     return np.round(p + t * (q - p))
 
 
-_ROW_TABLES: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
 def row_table(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distinct rows of a contour and the mean u in each (cached by array identity; contours are
-    never modified in place by the grouping steps)."""
-    hit = _ROW_TABLES.get(id(c))
-    if hit is not None and hit[0] is c:
-        return hit[1], hit[2]
+    """Distinct rows of a contour (sorted) and the mean u of its pixels in each."""
     vr, inv = np.unique(c[:, 1], return_inverse=True)
     ur = np.bincount(inv, weights=c[:, 0]) / np.bincount(inv)
-    if len(_ROW_TABLES) > 4096:
-        _ROW_TABLES.clear()
-    _ROW_TABLES[id(c)] = (c, vr, ur)
     return vr, ur
 
 
