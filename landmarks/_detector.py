@@ -187,6 +187,96 @@ class DetectorParams:
     working_width: int | None = 640  # pixels
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
 
+    @classmethod
+    def default(cls) -> "DetectorParams":
+        """The detector's defaults (``DetectorParams()``): the thesis plus the additions of each stage."""
+        return cls()
+
+    @classmethod
+    def thesis(cls) -> "DetectorParams":
+        """The detector as chapter 2 of the thesis gives it: every addition off, the thesis's constants.
+
+        Returns
+        -------
+        DetectorParams
+            Differs from :meth:`default` in these fields (default -> thesis, section):
+
+            ============================================  ====================  ==================  =============
+            field                                         default               thesis              thesis
+            ============================================  ====================  ==================  =============
+            stages.cdm.squared                            False                 True                Eq. 2.8
+            stages.cdm.normalization                      "fixed"               "minmax"            2.2.2
+            stages.cdm.clip                               6.0                   inf (no clip)       2.2.2
+            stages.energy.gabor.decimate                  True                  False               2.3.2
+            stages.edgeflow.propagation                   "rows"                "2d"                2.4.1.3
+            stages.edgeflow.min_strength                  0.05                  0.0                 2.4.2 step 3
+            stages.edgeflow.min_strength_ratio            0.15                  0.0                 2.4.2 step 3
+            linking.bridge_gap                            2                     0                   2.7.1
+            symmetry.color_fraction                       0.7                   0.8                 2.7.5.2
+            symmetry.max_interior                         0.4                   1.0 (off)           2.7.5.2
+            symmetry.border_sides                         True                  False               2.7.5
+            symmetry.extra_models                         ("lowcontrast",)      ()                  2.7.5.2
+            symmetry.side_roles                           True                  False               2.7.5.3
+            choice.side_roles                             True                  False               2.7.5.4 (3)
+            choice.min_overlap                            0.5                   0.0                 2.7.5.4 (2)
+            choice.apply_base_rule                        False                 True                2.7.5.4
+            choice.split.enabled                          True                  False               2.7.5.4
+            base.extend                                   True                  False               2.7.5.3
+            trim_ends                                     ("edgeflow", "gabor") ()                  2.7.4-2.7.5
+            ============================================  ====================  ==================  =============
+
+            ``background_model`` is None in both. Every other field keeps its default: either the
+            thesis gives that value (table 2.1, the 15 px of 2.7.4, the seven constraints of 2.7.5.1,
+            Eq. 2.27, the 1/10 selection, the 0.4 colour threshold, o = 1 and w = 3 of 2.6.2, the
+            Gabor bank of 2.3.1, the 640 px width of 2.1 step 1), or it gives none and the default is
+            the implementation's choice (the Perona-Malik constants, the hysteresis thresholds, the
+            DooG scales, the pruning ratio, the linking length, the "minimal" differences of
+            2.7.5.4, the ratio of its last heuristic).
+
+        Notes
+        -----
+        Readings where the thesis is ambiguous:
+
+        1. Colour distance map (2.2.2): Eq. 2.8 as printed, the squared Mahalanobis distance, not
+           clipped, then min-max normalised per image after the morphology and the diffusion
+           ("the resulting CDM is normalized to the range [0, 1]"); the 0.4 threshold of 2.7.5.2 is
+           then a fraction of each image's range.
+        2. Edge flow (2.4.2 step 3): edges at every meeting of opposing non-zero flows, no strength
+           threshold; the propagation of 2.4.1.3 run on the full flow vectors (``"2d"``).
+        3. Gabor energies (2.3.2): the bank applied at full resolution (``decimate`` is a speed
+           measure); the reflect padding against wrap-around is kept (the thesis filters in the
+           frequency domain without saying how the borders are treated).
+        4. Table 2.4 (2.7.4): as its text's example reads (``ProximityParams.table = "text"``); the
+           printed table contradicts that example.
+        5. Selection (2.7.5.3): within 1/10 of the best strength of both contours of the pair
+           (``select_both``); each equivalence set represented by its mutually maximal pair; base and
+           top from the sides of the potential trunk region, i.e. the extended contours of 2.7.5.2
+           (``base_from_extended``).
+        6. Trunk choice (2.7.5.4): heuristic 2 on any shared row, heuristic 3 on any shared contour,
+           the base rule with half the longest trunk's length.
+        """
+        from landmarks._color import CDMParams
+        from landmarks._edgeflow import EdgeFlowParams
+        from landmarks._gabor import EdgeEnergyParams, GaborParams
+        from landmarks._stages import StageParams
+        from landmarks._trunks import SplitParams
+
+        stages = StageParams(
+            cdm=CDMParams(squared=True, normalization="minmax", clip=float("inf")),
+            energy=EdgeEnergyParams(gabor=GaborParams(decimate=False)),
+            edgeflow=EdgeFlowParams(propagation="2d", min_strength=0.0, min_strength_ratio=0.0),
+        )
+        return cls(
+            stages=stages,
+            linking=LinkingParams(bridge_gap=0),
+            symmetry=SymmetryParams(color_fraction=0.8, max_interior=1.0, border_sides=False, extra_models=(),
+                                    side_roles=False),
+            choice=ChoiceParams(side_roles=False, min_overlap=0.0, apply_base_rule=True,
+                                split=SplitParams(enabled=False)),
+            base=BaseParams(extend=False),
+            trim_ends=(),
+        )
+
     def __post_init__(self) -> None:
         w = self.working_width
         if w is not None and (not isinstance(w, (int, np.integer)) or isinstance(w, bool) or w < 16):
