@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-__all__ = ["register"]
+from ._cli_detect import IMAGE_EXT as _IMAGE_EXT
 
-_IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+__all__ = ["register"]
 
 
 def register(subparsers) -> None:
@@ -23,12 +23,13 @@ def register(subparsers) -> None:
     )
     p.add_argument("images", nargs="+", help="folder of images, or image files")
     p.add_argument("--masks", help="folder of masks paired with the images by file stem")
-    p.add_argument("-o", "--output", required=True, help="output model JSON")
+    p.add_argument("-o", "--output", required=True,
+                   help="output model JSON (its folder must exist and be writable; an existing file is replaced)")
     p.add_argument("--components", type=int, default=None, help="number of components (default: MDL)")
     p.add_argument("--max-components", type=int, default=8, help="largest K tried by MDL (default 8)")
     p.add_argument("--max-pixels", type=int, default=60000, help="training pixels subsampled to this many")
     p.add_argument("--every", type=int, default=1, help="use every N-th image (sorted by stem; default 1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the pixel subsampling and of k-means (default 0)")
     p.add_argument("--provenance", default="", help="free text stored in the model's provenance")
     p.set_defaults(func=_run)
 
@@ -36,20 +37,12 @@ def register(subparsers) -> None:
 def _list_images(args_images):
     from pathlib import Path
 
-    files = []
-    for a in args_images:
-        p = Path(a)
-        if p.is_dir():
-            files += [f for f in p.iterdir() if f.suffix.lower() in _IMAGE_EXT]
-        elif p.is_file():
-            files.append(p)
-        else:
-            raise ValueError(f"IMAGES: {a!r} is neither a folder nor a file.")
+    from ._cli_detect import list_images
 
     def key(f):
         return (0, int(f.stem), "") if f.stem.isdigit() else (1, 0, f.stem)
 
-    return sorted(files, key=key)
+    return sorted((Path(f) for f in list_images(args_images)), key=key)
 
 
 def _read_rgb(path):
@@ -77,8 +70,10 @@ def _run(args) -> int:
 
     from tqdm import tqdm
 
+    from ._cli_detect import check_output_file
     from ._color import ColorTrainParams, fit_color_model
 
+    check_output_file(args.output, "-o")
     files = _list_images(args.images)
     if args.every < 1:
         raise ValueError(f"--every must be >= 1; got {args.every}.")

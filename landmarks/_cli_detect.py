@@ -1,12 +1,18 @@
-"""``trunkslam detect``: the trunk detector on image files (thesis chapter 2)."""
+"""``trunkslam detect``: the trunk detector on image files and folders (thesis chapter 2)."""
 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
-__all__ = ["register"]
+__all__ = ["register", "list_images", "read_color_image", "check_output_dir", "check_output_file", "PRESETS",
+           "preset_params"]
 
 _METHODS = ("edgeflow", "gabor", "asmar")
+#: Image file extensions taken from a folder (lower case).
+IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: Named detector presets (``DetectorParams.default`` / ``DetectorParams.thesis``).
+PRESETS = ("default", "thesis")
 
 
 def register(subparsers) -> None:
@@ -19,16 +25,132 @@ def register(subparsers) -> None:
             "(format trunkslam-detections/1, PROTOCOL.md) and OUT/<stem>.png (trunk sides drawn thick, "
             "a diamond at each base, as in thesis figure 2.1). With --stages also OUT/<stem>_grouping.png "
             "(the grouping steps, figure 2.37) and part 1's stage panels under OUT/<stem>_stages/. "
-            "An image that cannot be read is reported and skipped; the others are still processed "
-            "and the exit status is 1 at the end."
+            "A folder stands for the images in it (extensions " + ", ".join(IMAGE_EXT) + "), sorted by "
+            "file name. The detector needs colour: a grayscale image file (one channel, or gray and "
+            "alpha) is refused. An image that cannot be read or is refused is reported and skipped; the "
+            "others are still processed and the exit status is 1 at the end."
         ),
     )
-    p.add_argument("images", nargs="+", help="image files (RGB; PNG, JPEG, ...)")
+    p.add_argument("images", nargs="+", help="image files (RGB colour; PNG, JPEG, ...) or folders of them")
     p.add_argument("--method", choices=_METHODS, default="edgeflow", help="edge detector / method (default edgeflow)")
+    p.add_argument("--preset", choices=PRESETS, default="default",
+                   help="detector parameters: 'default' (the thesis with this package's additions) or 'thesis' "
+                        "(chapter 2 as written, every addition off; DetectorParams.thesis)")
     p.add_argument("--color-model", default=None, help="colour model JSON (trunkslam train-color); default: packaged")
-    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--out", required=True, help="output folder (created; must be writable)")
     p.add_argument("--stages", action="store_true", help="also write the grouping-step and stage panels")
     p.set_defaults(func=_run_detect)
+
+
+def preset_params(name: str):
+    """The ``DetectorParams`` of a preset name (one of :data:`PRESETS`)."""
+    from landmarks._detector import DetectorParams
+
+    if name not in PRESETS:
+        raise ValueError(f"--preset: expected one of {', '.join(PRESETS)}, got {name!r}")
+    return DetectorParams.thesis() if name == "thesis" else DetectorParams.default()
+
+
+def list_images(items, what: str = "IMAGES") -> list:
+    """Files of ``items``: a file as given (unchanged), a folder as its image files (Paths) sorted by name.
+
+    Numeric stems sort by number (2.png before 10.png), then the others by name. Raises ValueError
+    for an item that is neither a file nor a folder, or a folder without images.
+    """
+    files: list = []
+    for a in items:
+        p = Path(a)
+        if p.is_dir():
+            inside = [f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_EXT]
+            if not inside:
+                raise ValueError(f"{what}: folder {str(p)!r} holds no image ({', '.join(IMAGE_EXT)}); "
+                                 "give image files or a folder of them")
+            files += sorted(inside, key=lambda f: (0, int(f.stem), "") if f.stem.isdigit() else (1, 0, f.name))
+        elif p.is_file():
+            files.append(a)
+        else:
+            raise ValueError(f"{what}: {str(a)!r} is neither a file nor a folder; check the path")
+    return files
+
+
+def read_color_image(path):
+    """Read an image file as RGB uint8; refuse a grayscale file.
+
+    Raises
+    ------
+    ValueError
+        Naming the file: it does not exist, cannot be decoded, or holds one channel (gray) or two
+        (gray and alpha). The detector needs colour: the colour distance map (thesis 2.2.2) and the
+        colour check of 2.7.5.2 are computed from each pixel's RGB value, which a gray image does
+        not have.
+    """
+    import cv2
+    import numpy as np
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such image file")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    a = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if a is None:
+        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image)")
+    channels = 1 if a.ndim == 2 else a.shape[2]
+    if channels < 3:
+        raise ValueError(
+            f"{path}: grayscale image ({channels} channel{'s' if channels > 1 else ''}); the detector needs "
+            "a colour (RGB) image, since the tree colour distance map and the colour check (thesis 2.2, "
+            "2.7.5.2) are computed from each pixel's colour. Give the colour original of the image.")
+    from landmarks._evaluate import read_rgb
+
+    return read_rgb(path)  # decoded as before: 8-bit, EXIF orientation applied
+
+
+def _writable_ancestor(p: Path, option: str, target: Path) -> None:
+    """Raise ValueError unless the nearest existing ancestor of ``p`` is a folder we can write in."""
+    import tempfile
+
+    probe = p
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{option} {str(target)!r}: {str(probe)!r} is a file, so no folder can be made there; "
+                         "choose another path")
+    try:
+        with tempfile.TemporaryFile(dir=probe):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{option} {str(target)!r}: cannot write in {str(probe)!r} ({exc.strerror or exc}); "
+                         "choose a writable folder or change its permissions") from None
+
+
+def check_output_dir(path, option: str = "--out") -> Path:
+    """Check, before any work, that ``path`` is or can become a folder we can write in.
+
+    Raises ValueError naming the path and the fix: an existing file, a file among its parents, or a
+    folder without write permission.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{option} {str(p)!r} is an existing file, not a folder; give a folder path "
+                         "(created if missing) or move the file away")
+    _writable_ancestor(p, option, p)
+    return p
+
+
+def check_output_file(path, option: str = "-o") -> Path:
+    """Check, before any work, that the file ``path`` can be written (its folder exists and is writable).
+
+    An existing file is overwritten; an existing folder, a missing parent folder or a parent without
+    write permission raise ValueError naming the path and the fix.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {str(p)!r} is a folder; give the path of the file to write, e.g. "
+                         f"{str(p / 'model.json')!r}")
+    if not p.parent.is_dir():
+        raise ValueError(f"{option} {str(p)!r}: folder {str(p.parent)!r} does not exist; create it first")
+    _writable_ancestor(p.parent, option, p)
+    return p
 
 
 def _load_model(path):
@@ -40,18 +162,16 @@ def _load_model(path):
 
 
 def _run_detect(args) -> int:
-    from pathlib import Path
-
     from landmarks._detector import run_detector
     from landmarks._draw import save_grouping_panels, save_overlay
-    from landmarks._evaluate import read_rgb
     from landmarks._io import write_detections
 
+    out = check_output_dir(args.out, "--out")
+    images = list_images(args.images)
+    params = preset_params(args.preset)
     model = _load_model(args.color_model)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     failed = 0
-    images = list(args.images)
     it = images
     if len(images) > 5:
         from tqdm import tqdm
@@ -60,8 +180,9 @@ def _run_detect(args) -> int:
     stems: dict[str, int] = {}
     for name in it:
         try:
-            rgb = read_rgb(name)
-            steps = run_detector(rgb, method=args.method, color_model=model, all_stages=bool(args.stages))
+            rgb = read_color_image(name)
+            steps = run_detector(rgb, method=args.method, color_model=model, params=params,
+                                 all_stages=bool(args.stages))
         except (ValueError, TypeError, OSError) as exc:
             msg = str(exc)
             print(f"trunkslam detect: {msg if str(name) in msg else f'{name}: {msg}'}", file=sys.stderr)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 __all__ = ["register"]
 
+from landmarks._cli_detect import PRESETS
+
 _METHODS = ("edgeflow", "gabor", "asmar")
 
 
@@ -20,9 +22,13 @@ def register(subparsers) -> None:
             "so the false alarms are a lower bound."
         ),
     )
-    e.add_argument("path", metavar="RUN_DIR|PHOTO_DIR")
+    e.add_argument("path", metavar="RUN_DIR|PHOTO_DIR",
+                   help="simulator run directory (run.json) or photo folder (images/, masks/)")
     e.add_argument("--method", action="append", choices=_METHODS, default=None,
                    help="method to score (repeatable; default all three)")
+    e.add_argument("--preset", choices=PRESETS, default="default",
+                   help="detector parameters: 'default' or 'thesis' (chapter 2 as written, every addition off; "
+                        "DetectorParams.thesis); not used with --detections")
     e.add_argument("--color-model", default=None,
                    help="colour model JSON; default: the packaged model of the run's scene (ColorModel.for_scene), "
                         "else the shipped one")
@@ -52,6 +58,7 @@ def _run_eval(args) -> int:
     from pathlib import Path
 
     from landmarks import ColorModel
+    from landmarks._cli_detect import preset_params
     from landmarks._evaluate import evaluate_photos, format_table
     from trunkslam._detector_eval import evaluate_detector_run
 
@@ -59,6 +66,7 @@ def _run_eval(args) -> int:
     if not path.is_dir():
         raise ValueError(f"RUN_DIR|PHOTO_DIR: {str(path)!r} is not a folder")
     methods = args.method or list(_METHODS)
+    detector_params = preset_params(args.preset)
     model = None if args.color_model is None else ColorModel.load(args.color_model)
     is_run = (path / "run.json").exists()
     if not is_run and not (path / "images").is_dir():
@@ -75,15 +83,16 @@ def _run_eval(args) -> int:
             det = None
             if args.detections is not None:
                 det = Path(args.detections)
-            scores.append(evaluate_detector_run(path, m, color_model=model, frames=frames, detections_dir=det,
-                                       progress=True))
+            scores.append(evaluate_detector_run(path, m, detector_params=detector_params, color_model=model,
+                                                frames=frames, detections_dir=det, progress=True))
         else:
-            scores.append(evaluate_photos(path, m, color_model=model, limit=args.limit, progress=True))
+            scores.append(evaluate_photos(path, m, detector_params=detector_params, color_model=model,
+                                          limit=args.limit, progress=True))
     if args.json:
         doc = {"path": str(path), "kind": "run" if is_run else "photos",
                "false_alarm_lower_bound": not is_run, "methods": {s.method: s.to_dict() for s in scores}}
         print(json.dumps(doc, indent=1))
     else:
-        print(f"{path} ({'simulator run' if is_run else 'photo folder'})")
+        print(f"{path} ({'simulator run' if is_run else 'photo folder'}, preset {args.preset})")
         print(format_table(scores))
     return 0
