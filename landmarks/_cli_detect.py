@@ -87,22 +87,17 @@ def read_color_image(path):
     import cv2
     import numpy as np
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: no such image file")
-    data = np.fromfile(str(path), dtype=np.uint8)
-    a = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if a is None:
-        raise ValueError(f"{path}: cannot decode the image (corrupt or not an image)")
-    channels = 1 if a.ndim == 2 else a.shape[2]
+    from landmarks._evaluate import read_rgb
+
+    rgb = read_rgb(path)  # decoded as before (8-bit, EXIF orientation applied); names a missing or bad file
+    a = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    channels = 3 if a is None else (1 if a.ndim == 2 else a.shape[2])
     if channels < 3:
         raise ValueError(
             f"{path}: grayscale image ({channels} channel{'s' if channels > 1 else ''}); the detector needs "
             "a colour (RGB) image, since the tree colour distance map and the colour check (thesis 2.2, "
             "2.7.5.2) are computed from each pixel's colour. Give the colour original of the image.")
-    from landmarks._evaluate import read_rgb
-
-    return read_rgb(path)  # decoded as before: 8-bit, EXIF orientation applied
+    return rgb
 
 
 def _writable_ancestor(p: Path, option: str, target: Path) -> None:
