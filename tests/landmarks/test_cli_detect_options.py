@@ -32,14 +32,14 @@ def _png(path, rgb):
 
 def _no_work(monkeypatch):
     """Make the detector and the colour fit fail loudly: a path check must stop the command first."""
-    import landmarks._color
+    import landmarks._color_fit
     import landmarks._detector
 
     def boom(*a, **k):
         raise AssertionError("the work started before the output path was checked")
 
     monkeypatch.setattr(landmarks._detector, "run_detector", boom)
-    monkeypatch.setattr(landmarks._color, "fit_color_model", boom)
+    monkeypatch.setattr(landmarks._color_fit, "fit_color_model", boom)
 
 
 def test_every_option_of_the_detector_commands_has_a_help_line():
