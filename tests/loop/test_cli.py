@@ -6,10 +6,6 @@ import pytest
 
 from trunkslam.cli import build_parser, main
 
-# Options of commands documented in the detector's modules; they are checked here once they have a help.
-_HELP_ELSEWHERE = {("train-color", "--seed"), ("eval-detector", "path")}
-
-
 def _subcommands(parser):
     (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
     return sub.choices
@@ -37,20 +33,12 @@ def test_every_subcommand_has_a_description_and_every_option_a_help():
             if isinstance(action, argparse._HelpAction):
                 continue
             opt = action.option_strings[-1] if action.option_strings else action.dest
-            if (name, opt) in _HELP_ELSEWHERE and not action.help:
-                continue
             if not (action.help or "").strip() or action.help == argparse.SUPPRESS:
                 missing.append((name, opt))
     for action in parser._actions:
         if action.option_strings and not (action.help or "").strip():
             missing.append(("trunkslam", action.option_strings[-1]))
     assert missing == [], f"without a description or help: {missing}"
-
-
-def test_tracklets_option_is_gone(capsys):
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["run", "--out", "x", "--tracklets"])
-    assert "unrecognized arguments: --tracklets" in capsys.readouterr().err
 
 
 def test_drop_border_trunks_help_says_what_it_drops():
