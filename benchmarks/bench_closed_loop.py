@@ -41,7 +41,7 @@ def _sim(scene, out: Path, frames, seed):
 def part_park(args):
     from dataclasses import replace
 
-    from slam._backend import SlamParams
+    from slam import SlamParams
     from trunkslam._closed_loop import LoopParams, closed_loop, run_backend
     from trunkslam._report import landmark_errors, metrics_table, write_report
 

@@ -2,7 +2,9 @@
 
 from slam._association import AssociationParams, Associator, predict_observation, triangulate
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
-from slam._backend import Backend, Estimate, OdometryNoise, SlamParams, make_backend
+from slam._backend import make_backend
+from slam._params import OdometryNoise, SlamParams
+from slam._types import Backend, Estimate
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,
                            rpe_per_metre)
 from slam._observations import Observation, ObservationParams, observations_from_pixels

@@ -22,7 +22,8 @@ from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
 from slam._association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
-from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
+from slam._params import SlamParams
+from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF", "resolve_linearisation"]
 

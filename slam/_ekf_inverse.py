@@ -17,87 +17,16 @@ and ``euc`` gives the Euclidean EKF. Bearing-only streams only.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from slam._association import predict_observation
-from slam._backend import Estimate, SlamParams, strip_range
+from slam._params import InverseDepthParams, SlamParams
+from slam._types import Estimate, strip_range
 from slam._ekf import EkfSlam, SlamEKF
 
 __all__ = ["InverseDepthParams", "InverseDepthEKF", "InverseDepthEkfSlam", "resolve_inverse_depth"]
-
-
-@dataclass(frozen=True)
-class InverseDepthParams:
-    """Settings of the inverse-depth landmarks.
-
-    Parameters
-    ----------
-    initial_inverse_depth : float, optional
-        Prior mean rho_0 of the inverse depth of a new landmark, 1/m. None: 2 / max_range (the
-        association's ``max_range_m``; 0.1, i.e. 10 m, for the 20 m sensor of the 2-D Monte Carlo).
-    sigma_inverse_depth : float, optional
-        Prior standard deviation sigma_rho of the inverse depth, 1/m. None: 1 / max_range, so that
-        rho_0 +- 2 sigma_rho = [0, 4 / max_range]: depths from a quarter of the sensor's range to infinity
-        (Civera et al. 2008 take rho_0 = 0.1, sigma_rho = 0.5 for a camera that sees from about 1 m to
-        infinity; a tree is first seen near the sensor's range, at the edge of the field of view, or both).
-        Chosen on the 2-D Monte Carlo tuning seeds 0..29, known association (mean ATE 0.683 m; sigma_rho
-        0.03 / 0.07 / 0.1 / 0.2: 0.664 (one seed above odometry) / 0.716 / 0.767 / 2.110 m; rho_0 0.08 /
-        0.2: 0.708 / 0.884 m).
-    min_inverse_depth : float
-        After an update rho is kept at or above this value, 1/m (a point behind its anchor, rho < 0, is
-        not a tree in view; the bearing model flips there).
-    convert_linearity : float
-        A landmark is converted to (x, y) once Civera's linearity index of the depth coding
-        L_d = 4 sigma_d |cos alpha| / d_1 falls below this (sigma_d = sigma_rho / rho^2 the depth sigma
-        along the anchor ray, d_1 the distance from the current pose, alpha the angle between the anchor
-        ray and the current one; Civera et al. 2008, Sec. VI, switch at 10 %). 0: never converted.
-    report_max_relative_sigma : float
-        ``estimate()`` lists an unconverted landmark as a map point only if sigma_rho / rho is below this
-        (its depth known to that fraction); the others stay in the filter but are not reported.
-    min_views : int
-        Auto association: bearing-only sightings a candidate track needs to be promoted (the associator's
-        ``min_views``).
-    min_parallax_deg : float
-        Auto association: the associator's parallax test at promotion, degrees (its default is 5; the
-        inverse depth does not need the parallax, only the consistency of the track).
-    max_init_sigma_m : float
-        Auto association: the associator's cap on the triangulated point's sigma at promotion, metres
-        (its default is 1.5; here no cap by default, for the same reason).
-    """
-
-    initial_inverse_depth: float | None = None
-    sigma_inverse_depth: float | None = None
-    min_inverse_depth: float = 0.01
-    convert_linearity: float = 0.1
-    report_max_relative_sigma: float = 0.3
-    min_views: int = 3
-    min_parallax_deg: float = 1.0
-    max_init_sigma_m: float = 1e6
-
-    def __post_init__(self):
-        for name in ("sigma_inverse_depth", "min_inverse_depth"):
-            v = getattr(self, name)
-            if v is None and name == "sigma_inverse_depth":
-                continue
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"InverseDepthParams.{name}: expected a finite value > 0 (1/m), got {v}")
-        r0 = self.initial_inverse_depth
-        if r0 is not None and not (math.isfinite(r0) and r0 >= self.min_inverse_depth):
-            raise ValueError(f"InverseDepthParams.initial_inverse_depth: expected None or a finite value >= "
-                             f"min_inverse_depth ({self.min_inverse_depth}), got {r0}")
-        for name in ("convert_linearity", "min_parallax_deg"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"InverseDepthParams.{name}: expected a finite value >= 0, got {v}")
-        if not self.max_init_sigma_m > 0:
-            raise ValueError(f"InverseDepthParams.max_init_sigma_m: expected > 0, got {self.max_init_sigma_m}")
-        if not self.report_max_relative_sigma > 0:
-            raise ValueError(f"InverseDepthParams.report_max_relative_sigma: expected > 0, got "
-                             f"{self.report_max_relative_sigma}")
-        if int(self.min_views) != self.min_views or self.min_views < 2:
-            raise ValueError(f"InverseDepthParams.min_views: expected an integer >= 2, got {self.min_views}")
 
 
 def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":

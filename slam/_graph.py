@@ -17,8 +17,8 @@ from slam._association import Associator, _chi2_ppf, association_noise
 from slam._batch_gnc import gnc_weights
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
-from slam._backend import (Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, resolve_batch_stages,
-                           sighting_residuals, strip_range)
+from slam._params import SlamParams, resolve_batch_stages
+from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, sighting_residuals, strip_range
 
 __all__ = ["GraphSlam"]
 

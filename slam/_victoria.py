@@ -464,7 +464,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     """
     from slam._association import AssociationParams
     from slam._loop_closure import LoopClosureParams
-    from slam._backend import SlamParams
+    from slam._params import SlamParams
     gate = {}
     if association == "auto":
         # association noise from the residuals at the reference solution (not the file's 0.2 rad / 0.63 m):

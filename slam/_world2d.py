@@ -180,7 +180,8 @@ def run_world(world: World2D, backend: str, association: str = "known", keep_spu
         Call ``finalize()`` at the end.
     """
     from slam._association import AssociationParams
-    from slam._backend import SlamParams, make_backend
+    from slam._backend import make_backend
+    from slam._params import SlamParams
     known = association == "known"
     if keep_spurious is None:
         keep_spurious = not known

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from slam._backend import BACKENDS, SlamParams, make_backend
+from slam import SlamParams, make_backend
+from slam._backend import BACKENDS
 from slam._observations import ObservationParams, observations_from_pixels
 from trunkslam._oracle import OracleParams, oracle_detections
 

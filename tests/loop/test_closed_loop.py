@@ -187,7 +187,7 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     """LoopParams.slam reaches make_backend; the loop sets only the run-specific fields."""
     import trunkslam._closed_loop as cl
     from slam._association import AssociationParams
-    from slam._backend import SlamParams
+    from slam import SlamParams
 
     seen = {}
     real = cl.make_backend

@@ -6,7 +6,8 @@ import pytest
 from gtsam.symbol_shorthand import B
 
 from slam import AssociationParams, Observation
-from slam._backend import SlamParams, compose, make_backend
+from slam import SlamParams, make_backend
+from slam._types import compose
 from trunkslam._closed_loop import resolve_landmarks
 
 TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])

@@ -7,7 +7,7 @@ import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend, simulate_world, World2DParams
 from slam._association import predict_observation
-from slam._backend import compose
+from slam._types import compose
 from slam._world2d import run_world
 
 
@@ -128,7 +128,7 @@ def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
     outlier_rounds = 2 fewer remain, and the removed ones are no longer assigned. Without the end-of-run
     re-association (``reassociate_rounds=0``, the default until session 9): its rounds re-pair the sightings
     after the outlier rounds (1 inconsistent sighting left with and without them), which is not under test."""
-    from slam._backend import sighting_residuals
+    from slam._types import sighting_residuals
     w = small_world(3, spurious_fraction=0.3, p_miss=0.1, odometry_translation_fraction=0.03,
                     odometry_rotation_deg_per_m=2.0)
     bad = {}

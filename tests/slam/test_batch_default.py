@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning
-from slam._backend import BATCH_DETECTION_FRACTION, resolve_batch_stages
+from slam._params import BATCH_DETECTION_FRACTION, resolve_batch_stages
 from slam._world2d import run_world
 
 STAGES = ("batch_landmark_rounds", "batch_merge_min_pairs", "batch_merge_split", "batch_merge_visits")

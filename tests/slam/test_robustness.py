@@ -7,7 +7,7 @@ import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
 from slam._association import DriftModel, predict_observation
-from slam._backend import compose
+from slam._types import compose
 
 SB = math.radians(0.3)          # bearing sigma, rad
 SR = 0.2                        # range sigma, m
