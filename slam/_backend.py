@@ -13,7 +13,7 @@ A back end is fed one frame at a time::
 from __future__ import annotations
 
 from slam._ekf import EkfSlam
-from slam._ekf_inverse import InverseDepthEkfSlam, InverseDepthParams, resolve_inverse_depth
+from slam._ekf_inverse import InverseDepthEkfSlam, resolve_inverse_depth
 from slam._graph import GraphSlam
 from slam._params import SlamParams
 from slam._types import Backend
@@ -29,9 +29,9 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     Parameters
     ----------
     name : str
-        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam._ekf_inverse` when
-        ``params.ekf_inverse_depth`` is set, and by default with known association on bearing-only streams,
-        :func:`slam._ekf_inverse.resolve_inverse_depth`) or "gtsam" (iSAM2 factor graph).
+        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam._ekf_inverse` with known association
+        on bearing-only streams, :func:`slam._ekf_inverse.resolve_inverse_depth`) or "gtsam" (iSAM2 factor
+        graph).
     params : SlamParams, optional
         Defaults to ``SlamParams()``.
     landmark_ids : iterable of int, optional
@@ -52,9 +52,6 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
             raise ValueError("SlamParams.association.loop_closure: the EKF back end cannot apply the merges of "
                              "the loop-closure registration (a filter cannot re-key past sightings); use "
                              "backend 'gtsam' or loop_closure=None")
-        if isinstance(params.ekf_inverse_depth, InverseDepthParams) and params.use_range:
-            raise ValueError("SlamParams.ekf_inverse_depth: the inverse-depth EKF is for bearing-only "
-                             "streams; set ekf_inverse_depth=None or use_range=False")
         inverse = resolve_inverse_depth(params)     # None: the Euclidean EKF
         if inverse is not None:
             return InverseDepthEkfSlam(params, landmark_ids, inverse=inverse)

@@ -1,4 +1,4 @@
-"""Loop closure at the end of a run by joint compatibility of landmark pairs (issue 5; session 8).
+"""Loop closure at the end of a run by joint compatibility of landmark pairs.
 
 At a batch optimum with its joint covariance, a landmark first seen long after another was last seen may be
 the same tree seen again (a revisit the online association turned into a new landmark). One pair alone
@@ -18,35 +18,29 @@ from slam._association import _chi2_ppf
 __all__ = ["landmark_pairs_jcbb"]
 
 
-def landmark_pairs_jcbb(xy: dict, spans: dict, block, gap_steps: int, probability: float = 0.99,
-                        min_pairs: int = 3, max_rows: int = 40, steps: dict | None = None):
+def landmark_pairs_jcbb(xy: dict, steps: dict, block, gap_steps: int, probability: float = 0.99,
+                        min_pairs: int = 3, max_rows: int = 40):
     """The largest jointly compatible set of (old, new) landmark pairs.
 
     Parameters
     ----------
     xy : dict
         ``{id: (2,) position}`` at the batch optimum, world frame, metres.
-    spans : dict
-        ``{id: (first step, last step)}`` of each landmark's sightings.
+    steps : dict
+        ``{id: sighting steps}`` of each landmark.
     block : callable
         ``block(a, b)`` -> the 2x2 cross-covariance of landmarks a and b (``block(a, a)`` the marginal).
     gap_steps : int
-        A pair (a, b) is a candidate only when b's first sighting comes more than this many steps after a's
-        last one (a revisit, not one tree split by a short gap the re-association handles).
+        A pair (a, b) is a candidate only when b is first seen after a and no sighting of b lies within
+        this many steps of a sighting of a, min_ij |k_b,i - k_a,j| > ``gap_steps`` (a revisit, not one
+        tree split by a short gap the re-association handles). A new landmark seen between two visits of
+        an old one that the online association had closed is a candidate too.
     probability : float
         Chi-square probability of the individual gate (2 dof) and the joint test (2 m dof for m pairs).
     min_pairs : int
         Fewest pairs of an accepted hypothesis; fewer gives [].
     max_rows : int
         At most this many new landmarks (those with the fewest candidates first) enter the search.
-    steps : dict or None
-        ``{id: sighting steps}``. When given, the candidate test is by visits instead of spans (session
-        10): (a, b) is a candidate when b is first seen after a and no sighting of b lies within
-        ``gap_steps`` of a sighting of a, min_ij |k_b,i - k_a,j| > ``gap_steps``. This also admits a new
-        landmark seen between two visits of an old one that the online association had closed (Victoria
-        Park: tree 4753's landmark of steps 4654-6277 and its created duplicate of steps 4928-4944). The
-        span test is the special case of b seen after all of a.
-
     Returns
     -------
     list of (old id, new id)
@@ -71,15 +65,12 @@ def landmark_pairs_jcbb(xy: dict, spans: dict, block, gap_steps: int, probabilit
         raise ValueError(f"gap_steps: expected an integer >= 0, got {gap_steps}")
     ids = sorted(xy)
     g2 = _chi2_ppf(probability, 2)
-    if steps is not None:
-        steps = {i: np.sort(np.asarray(steps[i], dtype=np.int64).reshape(-1)) for i in ids}
-        if any(steps[i].size == 0 for i in ids):
-            raise ValueError("steps: expected at least one sighting step per landmark")
+    steps = {i: np.sort(np.asarray(steps[i], dtype=np.int64).reshape(-1)) for i in ids}
+    if any(steps[i].size == 0 for i in ids):
+        raise ValueError("steps: expected at least one sighting step per landmark")
 
     def separated(a, b):
-        """b is a revisit candidate of a: the span test, or with ``steps`` the visit test."""
-        if steps is None:
-            return spans[b][0] > spans[a][1] + gap_steps
+        """b is a revisit candidate of a (``gap_steps``)."""
         ka, kb = steps[a], steps[b]
         if not kb[0] > ka[0]:
             return False                                    # b first seen after a

@@ -5,15 +5,13 @@ over all of it: the robot pose, the mapped landmarks and clones of the poses at 
 not-yet-mapped landmarks were made (stochastic cloning, used to initialise those landmarks consistently).
 
 Besides x and P the filter keeps N (n, 3), a basis of the unobservable subspace of its linearised system
-(global translation and rotation of the whole state, Huang, Mourikis and Roumeliotis 2008, 2010), used by
-the first-estimates Jacobian ("fej") and observability-constrained ("oc") variants; the right-invariant
-variant ("invariant", Barrau and Bonnabel 2015) re-reads P at each new estimate instead
-(``SlamParams.ekf_linearisation``; :class:`SlamEKF`, Notes).
+(global translation and rotation of the whole state, Huang, Mourikis and Roumeliotis 2008, 2010); the
+right-invariant variant ("invariant", Barrau and Bonnabel 2015) re-reads P at each new estimate so that
+its linearisation keeps that subspace unobservable (``SlamParams.ekf_linearisation``; :class:`SlamEKF`, Notes).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import replace
 
@@ -21,13 +19,13 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from slam._association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
+from slam._association import Associator, Ray, association_noise, predict_observation, triangulate
 from slam._params import SlamParams
 from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF", "resolve_linearisation"]
 
-LINEARISATIONS = ("standard", "fej", "oc", "invariant")
+LINEARISATIONS = ("standard", "invariant")
 
 
 def resolve_linearisation(params: SlamParams) -> str:
@@ -41,10 +39,7 @@ def resolve_linearisation(params: SlamParams) -> str:
     -------
     str
         ``params.ekf_linearisation`` when set; for None, "invariant" (the right-invariant EKF, Barrau and
-        Bonnabel 2015) on bearing-only streams (``use_range`` False), with known and own association alike
-        (own association since session 10: Monte Carlo held out, seeds 100..149, mean ATE 2.878 -> 2.192 m,
-        better on 32 of 50 seeds), and "standard" with ranges (Victoria Park known: 3.52 -> 4.49 m with
-        "invariant", session 4). ``ekf_linearisation="standard"`` gives the old own-association default.
+        Bonnabel 2015) on bearing-only streams (``use_range`` False) and "standard" with ranges.
     """
     if not isinstance(params, SlamParams):
         raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
@@ -83,8 +78,7 @@ class SlamEKF(ExtendedKalmanFilter):
     P0 : array_like, shape (3, 3)
         Its covariance.
     linearisation : str
-        "standard": F and H at the latest estimates; "fej": first-estimates Jacobians; "oc": H at the
-        latest estimates made observability-constrained; "invariant": the right-invariant EKF (Notes).
+        "standard": F and H at the latest estimates; "invariant": the right-invariant EKF (Notes).
 
     Notes
     -----
@@ -97,22 +91,10 @@ class SlamEKF(ExtendedKalmanFilter):
     at x_{k|k-1} (then at each sequential estimate), so N_{k+1} != F_k N_k: the filter gains information
     about the global heading that the measurements do not carry, and becomes overconfident.
 
-    1. "fej": F_k at (x_{k|k-1}, x_{k+1|k}): F = [[1, 0, -(y_{k+1|k} - y_{k|k-1})], [0, 1, x_{k+1|k} -
-       x_{k|k-1}], [0, 0, 1]] (the standard F has x_{k|k}), and every H of step k at the robot's prior
-       x_{k|k-1}, a clone at the robot's prior of its step, a landmark at its first estimate. Then
-       N_{k+1} = F_k N_k and H_k N_k = 0 exactly (the rotation column of a bearing row is
-       a . J (l - t) - 1 = 0 with a = [-d_y, d_x] / r^2, d = l - t, when H and N use the same l and t).
-       The innovation is still z - h(x) at the latest estimate.
-    2. "oc": F as in "fej" (so N is the same), and H the standard Jacobian at the latest estimate
-       projected onto the constraint: H* = H (I - N_c (N_c^T N_c)^-1 N_c^T) (N_c the rows of N of H's
-       columns), the H* nearest to H in the Frobenius norm with H* N = 0 (the observability-constrained
-       EKF of Huang et al. 2010 and Hesch et al. 2014). It needs no first estimate of a landmark's
-       depth, which for a bearing-only landmark may be metres off.
-    3. A block appended to the state by x_new = g(x) + e gets N_new = G N (G = dg/dx at the point where
+    1. A block appended to the state by x_new = g(x) + e gets N_new = G N (G = dg/dx at the point where
        the filter linearised g): a clone N_r, a landmark inserted relative to the pose G_x N_r, a
-       landmark initialised from its sightings -R1^-1 H1 N (:meth:`add_landmark_from_sightings`), a range
-       bias 0.
-    4. "invariant": the right-invariant EKF (Barrau and Bonnabel 2015, 2017). The state is read as an
+       landmark initialised from its sightings -R1^-1 H1 N (:meth:`add_landmark_from_sightings`).
+    2. "invariant": the right-invariant EKF (Barrau and Bonnabel 2015, 2017). The state is read as an
        element of SE_{1+L}(2) x SE(2)^C: the robot's rotation acts on the robot position and on every
        landmark, each clone has its own; the error is xi with true = exp(xi) * estimate, i.e. to first order
        delta_p = xi_p + J p^ xi_theta (p a position, theta the heading that owns it), delta_theta =
@@ -124,14 +106,13 @@ class SlamEKF(ExtendedKalmanFilter):
        V(phi) rho, rho = delta_p - J p phi, phi = delta_theta of the owner) and P, kept in xi, is re-read
        at the new estimate: P <- A P A^T, A = T(x+)^-1 T(x) = I + sum_p e_p (J (p+ - p)) e_theta(p)^T
        (:meth:`_retract`). N is then the nullspace at the current estimate.
-    In "standard" mode N is kept the same way but not used.
+    In "standard" mode N is kept the same way, the subspace the filter would have to respect.
 
     References
     ----------
     G. P. Huang, A. I. Mourikis, S. I. Roumeliotis, "Analysis and improvement of the consistency of
     extended Kalman filter based SLAM", ICRA 2008; "Observability-based rules for designing consistent
-    EKF SLAM estimators", IJRR 29(5), 2010. J. A. Hesch et al., "Consistency analysis and improvement of
-    vision-aided inertial navigation", IEEE T-RO 30(1), 2014. A. Barrau, S. Bonnabel, "An EKF-SLAM
+    EKF SLAM estimators", IJRR 29(5), 2010. A. Barrau, S. Bonnabel, "An EKF-SLAM
     algorithm with consistency properties", arXiv:1510.06263, 2015; "The invariant extended Kalman filter as
     a stable observer", IEEE TAC 62(4), 2017.
     """
@@ -146,7 +127,6 @@ class SlamEKF(ExtendedKalmanFilter):
         self.N = _null_rows(self.x[:2, 0], True)          # unobservable subspace (Notes); x_{0|-1} = x0
         self.index = {}                                    # landmark id -> column of l_x in x
         self.clones = {}                                   # step -> column of the cloned pose's x
-        self.bias = {}                                     # landmark id -> column of its range bias b
 
     @property
     def n(self) -> int:
@@ -171,9 +151,6 @@ class SlamEKF(ExtendedKalmanFilter):
         3. Q = G Q_u G^T.
         4. P_rr' = F P_rr F^T + Q; P_rm' = F P_rm (the pose-map cross-covariances move with the pose);
            P_mm' = P_mm.
-        5. "fej" and "oc" (class Notes): F = [[1, 0, -(y' - y_{k|k-1})], [0, 1, x' - x_{k|k-1}], [0, 0, 1]],
-           with (x_{k|k-1}, y_{k|k-1}) the position before this step's updates (kept in N's robot rows);
-           then N_r' = F N_r = rows at (x', y').
         """
         dx, dy, dth = (float(v) for v in u)
         th = float(self.x[2, 0])
@@ -186,11 +163,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.x[0, 0] += c * dx - s * dy                               # t' = t + R(theta) [dx, dy]
         self.x[1, 0] += s * dx + c * dy
         self.x[2, 0] = math.atan2(math.sin(th + dth), math.cos(th + dth))   # theta' = wrap(theta + dtheta)
-        if self.linearisation in ("fej", "oc"):
-            q = self.anchor(0)                                        # (x_{k|k-1}, y_{k|k-1})
-            F[0, 2] = -(self.x[1, 0] - q[1])                          # -(y_{k+1|k} - y_{k|k-1})
-            F[1, 2] = self.x[0, 0] - q[0]                             # x_{k+1|k} - x_{k|k-1}
-        self.N[:3] = _null_rows(self.x[:2, 0], True)                  # N_r' = F N_r (fej / oc: exactly)
+        self.N[:3] = _null_rows(self.x[:2, 0], True)                  # rows at the new position
         self.F = F
         P = self.P
         P_rr = F @ P[:3, :3] @ F.T + self.Q                           # P_rr' = F P_rr F^T + Q
@@ -271,7 +244,7 @@ class SlamEKF(ExtendedKalmanFilter):
                               s * p[:, 0] + c * p[:, 1] + b * rho[:, 0] + a * rho[:, 1]], axis=1)   # R p + V rho
             rest = np.ones(self.n, dtype=bool)
             rest[pos] = rest[pos + 1] = False
-            self.x[rest, 0] += dx[rest]                               # headings, range biases: additive
+            self.x[rest, 0] += dx[rest]                               # headings: additive
             self.x[pos, 0], self.x[pos + 1, 0] = p_new[:, 0], p_new[:, 1]
             d = p_new - p                                             # p+ - p
             P = self.P                                                # in place (A leaves the heading
@@ -287,50 +260,6 @@ class SlamEKF(ExtendedKalmanFilter):
             self.N[pos, 2], self.N[pos + 1, 2] = -self.x[pos + 1, 0], self.x[pos, 0]   # positions by J p
         for c in [0] + list(self.clones.values()):
             self.x[c + 2, 0] = math.atan2(math.sin(self.x[c + 2, 0]), math.cos(self.x[c + 2, 0]))
-
-    def iterate(self, z, y, R, H_small, cols, iterations: int):
-        """Iterated EKF update of one range-bearing sighting (Bell and Cathey 1993): relinearise h about
-        the updated estimate of the columns it involves.
-
-        Parameters
-        ----------
-        z : ndarray, shape (2,)
-            Bearing and range.
-        y, R, H_small, cols
-            Innovation, its noise, dh/dx and the columns [x_r, l, (b)] at the prior estimate x^.
-        iterations : int
-            Linearisations in all (1: the plain EKF update).
-
-        Returns
-        -------
-        y_eff : ndarray, shape (2,)
-            z - h(x_i) - H_i (x^ - x_i) (bearing wrapped), to be applied with H_i by :meth:`update_residual`:
-            x+ = x^ + K_i y_eff, K_i = P H_i^T (H_i P H_i^T + R)^-1.
-        H_i : ndarray
-            dh/dx at the last iterate x_i.
-
-        Notes
-        -----
-        x_{i+1} = x^ + K_i (z - h(x_i) - H_i (x^ - x_i)); only the columns of H change, so the iterates
-        are computed on those columns (K restricted to them: P_cc H_i^T S_i^-1). A range bias b in
-        ``cols`` (the sixth column) predicts the range |l - t| + b.
-        """
-        P_cc = self.P[np.ix_(cols, cols)]
-        x_hat = self.x[cols, 0].copy()
-        x_i, H, y_eff = x_hat.copy(), H_small, np.asarray(y, dtype=float)
-        for _ in range(int(iterations) - 1):
-            S = H @ P_cc @ H.T + R                                    # S_i = H_i P H_i^T + R
-            x_i = x_hat + P_cc @ H.T @ np.linalg.solve(S, y_eff)      # x_{i+1} = x^ + K_i y_eff
-            zhat, H_x, H_l = predict_observation(x_i[:3], x_i[3:5], True)
-            H = np.hstack([H_x, H_l] + ([np.array([[0.0], [1.0]])] if len(cols) == 6 else []))
-            if len(cols) == 6:
-                zhat = zhat + np.array([0.0, x_i[5]])                 # h_r = |l - t| + b
-            dx = x_hat - x_i
-            dx[2] = math.atan2(math.sin(dx[2]), math.cos(dx[2]))
-            y_eff = z - zhat
-            y_eff[0] = math.atan2(math.sin(y_eff[0]), math.cos(y_eff[0]))
-            y_eff = y_eff - H @ dx                                    # z - h(x_i) - H_i (x^ - x_i)
-        return y_eff, H
 
     def innovation(self, z, R, H_small, cols):
         """Innovation y = z - h(x) (bearing wrapped) and its covariance S = H P H^T + R, without updating.
@@ -366,37 +295,11 @@ class SlamEKF(ExtendedKalmanFilter):
         l = self.x[cols[3:], 0]
         return predict_observation(pose, l, with_range)
 
-    def anchor(self, col) -> np.ndarray:
-        """Position at which the block starting at ``col`` is linearised by "fej": from its rows of N,
-        [[1, 0, -q_y], [0, 1, q_x], ...] (the robot: its prior x_{k|k-1}; a clone: the robot's prior of its
-        step; a landmark: its first estimate)."""
-        return np.array([self.N[col + 1, 2], -self.N[col, 2]])
-
     def observation_jacobian(self, cols, with_range):
-        """dh/dx of one sighting, restricted to ``cols`` = (pose columns, landmark columns), as the mode says.
-
-        Returns
-        -------
-        H : ndarray, shape (m, 5)
-            "standard": at the latest estimate; "fej": at the first estimates (the anchors of the pose and
-            of the landmark, the pose's heading being irrelevant to dh/dx); "oc": the standard H projected
-            onto H N = 0 (class Notes, 2).
-        """
-        cols = np.asarray(cols)
-        if self.linearisation == "fej":
-            pose = np.r_[self.anchor(int(cols[0])), self.x[cols[2], 0]]
-            _, H_x, H_l = predict_observation(pose, self.anchor(int(cols[3])), with_range)
-            return np.hstack([H_x, H_l])
-        _, H_x, H_l = self._h(cols, with_range)
-        H = np.hstack([H_x, H_l])
-        if self.linearisation == "oc":
-            H = self.constrain(H, self.N[cols])
-        return H
-
-    @staticmethod
-    def constrain(H, N_c):
-        """H* = H (I - N_c (N_c^T N_c)^-1 N_c^T): the nearest H* (Frobenius) with H* N_c = 0."""
-        return H - (H @ N_c) @ np.linalg.solve(N_c.T @ N_c, N_c.T)   # H - H N (N^T N)^-1 N^T
+        """dh/dx of one sighting at the latest estimate, restricted to ``cols`` = (pose columns, landmark
+        columns): H, shape (m, 5)."""
+        _, H_x, H_l = self._h(np.asarray(cols), with_range)
+        return np.hstack([H_x, H_l])
 
     def _append(self, x_new, P_cross, P_new, N_new=None):
         """Append rows to the state: mean x_new (k,), cross-covariance P_cross (k, n), covariance P_new, rows
@@ -427,7 +330,6 @@ class SlamEKF(ExtendedKalmanFilter):
         self.N = self.N[keep]
         self.index = {lid: int(k - shift[k]) for lid, k in self.index.items()}
         self.clones = {st: int(k - shift[k]) for st, k in self.clones.items()}
-        self.bias = {lid: int(k - shift[k]) for lid, k in self.bias.items()}
         self.dim_x = self.n
 
     def add_clone(self, step):
@@ -460,8 +362,7 @@ class SlamEKF(ExtendedKalmanFilter):
         position as independent of the pose error, which holds for a sighting from the current pose
         (range-bearing) but not for a point triangulated from earlier poses: their drift is part of the
         pose error too. :meth:`add_landmark_from_sightings` is the consistent way for those.
-        N_l = G_x N_r; with "fej" G_x is taken at the robot's anchor (G_x = [[1, 0, -(l_y - q_y)],
-        [0, 1, l_x - q_x]]), so that N_l = rows at l, the landmark's first estimate.
+        N_l = G_x N_r.
         """
         t = self.x[:2, 0]
         th = float(self.x[2, 0])
@@ -470,9 +371,6 @@ class SlamEKF(ExtendedKalmanFilter):
         m = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])     # m = R^T (xy - t)
         G_x = np.array([[1.0, 0.0, -s * m[0] - c * m[1]],
                         [0.0, 1.0, c * m[0] - s * m[1]]])             # G_x = dg/dx_r
-        if self.linearisation == "fej":
-            d = np.asarray(xy, dtype=float) - self.anchor(0)
-            G_x[:, 2] = [-d[1], d[0]]                                 # J (l - q_r)
         P_lx = G_x @ self.P[:3, :]                                    # P_l* = G_x P_r*  (2, n)
         P_ll = G_x @ self.P[:3, :3] @ G_x.T + cov_rel                 # P_ll = G_x P_rr G_x^T + G_m S_m G_m^T
         self.index[landmark_id] = self._append(xy, P_lx, P_ll, G_x @ self.N[:3])   # N_l = G_x N_r
@@ -517,12 +415,7 @@ class SlamEKF(ExtendedKalmanFilter):
            P_ll = R1^-1 (H1 P+ H1^T + I) R1^-T, P+ the covariance after step 3.
         5. Relinearise at (x0 + dx, l) and repeat 2-4 (``iterations`` times or until the point moves less
            than 1e-6 m); apply the last step 3 to the filter (Joseph form) and append the landmark.
-        6. "fej" (:class:`SlamEKF`, Notes): the Jacobians of step 2 at the viewpoints' anchors and l_lin
-           (the residual at the estimates), so that H_x N_x + H_l N_l = 0 with N_l the rows at l_lin, the
-           landmark's first estimate. "oc": N_l the least-squares solution of H_l N_l = -H_x N_x and the
-           stacked [H_x H_l] projected onto [H_x H_l] [N_x; N_l] = 0. Either way Q2^T H_l = 0 gives
-           H2 N_x = 0 (the update of step 3 adds no information about the unobservable directions) and the
-           landmark's rows of N are N_l = -R1^-1 H1 N_x.
+        6. The landmark's rows of N are N_l = -R1^-1 H1 N_x.
         7. With ``nis_gate``: the residual Q2^T r is free of the landmark, so under the filter's model
            (the state's covariance right, the sightings of one point) its NIS
            (Q2^T r)^T (H2 P H2^T + I)^-1 (Q2^T r) is chi-square with m - 2 degrees of freedom. A larger
@@ -560,8 +453,6 @@ class SlamEKF(ExtendedKalmanFilter):
             rs, Hls, Hxs = [], [], []
             for c, o in sightings:
                 zhat, Hx, Hl = predict_observation(x_lin[where[c]:where[c] + 3], l_lin, o.has_range)
-                if self.linearisation == "fej":                           # H at the viewpoint's anchor
-                    _, Hx, Hl = predict_observation(np.r_[self.anchor(c), 0.0], l_lin, o.has_range)
                 z = np.array([o.bearing, o.range]) if o.has_range else np.array([o.bearing])
                 sig = np.array([o.sigma_bearing, o.sigma_range]) if o.has_range else np.array([o.sigma_bearing])
                 y = z - zhat
@@ -572,11 +463,6 @@ class SlamEKF(ExtendedKalmanFilter):
                 row[:, where[c]:where[c] + 3] = Hx / sig[:, None]
                 Hxs.append(row)
             H_x, H_l = np.vstack(Hxs), np.vstack(Hls)
-            if self.linearisation == "oc":                                # Notes, 6
-                N_x = self.N[cols]
-                N_l = np.linalg.lstsq(H_l, -H_x @ N_x, rcond=None)[0]  # H_l N_l ~ -H_x N_x
-                Hc = self.constrain(np.hstack([H_x, H_l]), np.vstack([N_x, N_l]))
-                H_x, H_l = Hc[:, :len(cols)], Hc[:, len(cols):]
             d_lin = x_lin - x0
             d_lin[heads] = np.arctan2(np.sin(d_lin[heads]), np.cos(d_lin[heads]))
             r = np.concatenate(rs) + H_x @ d_lin                      # r = R^-1/2 (z - h) + H_x (x_lin - x0)
@@ -629,32 +515,9 @@ class SlamEKF(ExtendedKalmanFilter):
         P_rel = P[c:c + 2, c:c + 2] - P[c:c + 2, :2] - P[:2, c:c + 2] + P[:2, :2]   # cov(l - t)
         return math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_rel))), 0.0))
 
-    def add_range_bias(self, landmark_id, sigma_b):
-        """Append a range bias b ~ N(0, sigma_b^2) to a landmark just initialised from ranged sightings.
-
-        Notes
-        -----
-        The range of a sighting is z_r = |l - t| + b + n (a per-tree offset of the flat-ground range: a
-        base found above or below the foot). The landmark was initialised as if b = 0, at l0 = l + b u
-        (u the unit vector from the robot to it: a longer range puts it farther along the ray), so
-        l = l0 - b u: P_ll <- P_ll + sigma_b^2 u u^T, P_lb = -sigma_b^2 u, P_bb = sigma_b^2, and b is
-        uncorrelated with the rest of the state.
-        """
-        c = self.index[landmark_id]
-        d = self.x[c:c + 2, 0] - self.x[:2, 0]
-        u = d / max(float(np.hypot(*d)), 1e-9)
-        s2 = float(sigma_b) ** 2
-        self.P[c:c + 2, c:c + 2] += s2 * np.outer(u, u)               # P_ll + sigma_b^2 u u^T
-        cross = np.zeros((1, self.n))
-        cross[0, c:c + 2] = -s2 * u                                   # P_bl = -sigma_b^2 u^T
-        self.bias[landmark_id] = self._append([0.0], cross, np.array([[s2]]))
-
     def remove_landmark(self, landmark_id):
-        """Marginalise a landmark out of the state: drop its rows of x and rows/columns of P (and its bias)."""
-        spans = [(self.index.pop(landmark_id), 2)]
-        if landmark_id in self.bias:
-            spans.append((self.bias.pop(landmark_id), 1))
-        self._remove(spans)
+        """Marginalise a landmark out of the state: drop its rows of x and rows/columns of P."""
+        self._remove([(self.index.pop(landmark_id), 2)])
 
 
 class EkfSlam:
@@ -671,13 +534,11 @@ class EkfSlam:
     Per frame:
 
     0. In a range-bearing stream (``SlamParams.use_range``) a sighting without a range is dropped before
-       association (``SlamParams.ekf_drop_rangeless``): its base point is at or above the horizon, or
-       beyond the sensor's range, which a trunk's foot on flat ground within range is not; a detector's
-       false alarms on canopy outlines against the sky are exactly that. Their bearings fall near the
-       bearings of the trees below them, and a filter that updates with them (or builds bearing-only
-       landmarks from them) keeps the error for good: on the small park of ``tests/loop`` with the
-       seeds-1, 4, 5 colour model (44 repeated false alarms, 75 rangeless sightings of which 31 false and
-       36 on trunks but tens of pixels above the foot) the EKF's ATE went from 3.05 m to 0.22 m.
+       association: its base point is at or above the horizon, or beyond the sensor's range, which a
+       trunk's foot on flat ground within range is not; a detector's false alarms on canopy outlines
+       against the sky are exactly that. Their bearings fall near the bearings of the trees below them,
+       and a filter that updates with them (or builds bearing-only landmarks from them) keeps the error
+       for good.
     1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
     2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
        pose-landmark covariance of the filter; with ``AssociationParams.joint_compatibility`` the
@@ -687,37 +548,15 @@ class EkfSlam:
        sigma_rel > f r (f = ``SlamParams.ekf_max_relative_sigma_fraction``, sigma_rel from
        :meth:`SlamEKF.relative_sigma`), the first-order update about the estimate is overconfident (the
        bearing's Jacobian varies as 1/r and turns with the point), so the R of a bearing-only sighting
-       is inflated to R (sigma_rel / (f r))^8: such a sighting barely counts, yet the landmark is not frozen as it
-       would be if the sighting were dropped (dropping them, tried first, left loosely initialised
-       landmarks at their initial positions on the small test world). The exponent was chosen on the 2-D
-       Monte Carlo, seeds 0-9, known association (mean pose NEES: exponent 2: 10.1, 4: 5.7, 8: 3.4,
-       dropping: 3.1). A sighting with a range pins the relative position itself and is not inflated
-       (on Victoria Park, range sigma 0.63 m, inflating it too left the filter on dead reckoning:
-       ATE 197 m against the reference instead of 3.5 m). With ``SlamParams.ekf_update_gate_probability``
-       a matched sighting of a landmark with at least ``ekf_gate_min_sightings`` sightings is refused
-       when its normalised innovation y^T S^-1 y (S = H P H^T + R from the filter, before the update)
-       exceeds the chi-square quantile: a second, per-update gate after the associator's. With
-       ``SlamParams.ekf_update_iterations`` > 1 the update by a sighting with a range is iterated
-       (:meth:`SlamEKF.iterate`, relinearised about the updated estimate).
+       is inflated to R (sigma_rel / (f r))^8: such a sighting barely counts, yet the landmark is not
+       frozen as it would be if the sighting were dropped. A sighting with a range pins the relative
+       position itself and is not inflated.
        The R of a matched sighting is the observation's stated noise, or with
        ``SlamParams.ekf_update_noise="association"`` the association noise
        (:func:`slam._association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
-       noise the gate and the triangulation of a new landmark assume. On Victoria Park (stated 0.2 rad /
-       0.63 m, residuals at the reference 0.048 rad / 0.237 m RMS) the stated noise let the filter take a
-       quarter of the bearings' information, its pose sigma reached 14-18 m on the long excursion of
-       poses 4500-4900, and single sightings then matched trees 3-13 m away.
-       With ``SlamParams.ekf_match_window_steps`` W (auto association) a match is also tested against the
-       landmark's sightings used in the last W steps (:meth:`_recent_consistent`): triangulated together
-       from the dead-reckoned poses with the drift covariance between them, a chi-square above
-       ``ekf_match_probability`` refuses it. The associator's gate uses the landmark's global uncertainty,
-       which grows with the pose's; the recent sightings in the dead-reckoned frame are tied to each other
-       far more tightly, so a tree or false alarm a degree or two off the landmark's recent bearings fails
-       (the failure of the 2-D Monte Carlo's seed 0, docs/JOURNAL.md "EKF pass (session 8)": a false alarm and then
-       two other trees matched to a landmark whose tree had left the view). With ``ekf_redecide`` the
-       earlier matched sighting whose removal makes the rest consistent is blamed instead when there is
-       one: the back end is rolled back to a deep copy of its state at that step (kept for W steps with the
-       frames' inputs), the pairing (serial, landmark) is forbidden, and the frames since are replayed
-       (bounded-lag re-decision; the filtered poses of those frames are the replayed ones).
+       noise the gate and the triangulation of a new landmark assume: for data whose stated sigmas are
+       loose, the filter otherwise takes a fraction of the bearings' information, its pose sigma grows,
+       and single sightings then match trees metres away.
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``SlamParams.ekf_clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -726,28 +565,14 @@ class EkfSlam:
        fewer than two of its viewpoints are in the state, or with the window 0, it is inserted with the
        triangulation's covariance relative to the current pose (:meth:`SlamEKF.add_landmark`, the earlier
        sightings then being discarded).
-       With ``SlamParams.ekf_init_gate_probability`` the initialisation from clones is first put to a
-       chi-square test (:meth:`SlamEKF.add_landmark_from_sightings`, Notes 7): a landmark whose null-space
-       residual is inconsistent with the filter is not inserted (``refused_inits``); with known
-       association its sightings are kept and added to those of the next promotion of the same id.
-       With ``SlamParams.ekf_range_bias_sigma_m`` a landmark promoted from ranged sightings also gets a
-       range-bias state b (:meth:`SlamEKF.add_range_bias`); its ranges are predicted as |l - t| + b
-       (H gains a 1 in b's column), and the associator is handed the point l + b u on the current ray
-       (:meth:`_landmark_table`).
+       The initialisation from clones is first put to a chi-square test at
+       ``SlamParams.ekf_init_gate_probability`` (:meth:`SlamEKF.add_landmark_from_sightings`, Notes 7): a
+       landmark whose null-space residual is inconsistent with the filter is not inserted
+       (``refused_inits``); with known association its sightings are kept and added to those of the next
+       promotion of the same id.
     4. Clones older than the window are marginalised out (dropped from x and P).
-    5. Landmark existence (auto association, ``SlamParams.ekf_max_missed_frames``): a landmark predicted
-       in view (:meth:`_predicted_visible`) and not matched for that many frames in a row, with fewer than
-       ``ekf_existence_max_sightings`` sightings, is deleted: marginalised out of the state (its rows and
-       columns of x and P dropped, which is the exact marginal of a Gaussian) and its sightings forgotten.
-       The filtered poses keep what it did to them.
-    6. Fixed-lag smoothing (``SlamParams.ekf_smoother_lag_steps`` L > 0): the pose of every frame is cloned
-       into the state after its updates and kept for L steps; the later updates correct the clone through
-       its correlation with the rest of the state (the clone's x and P are those of the smoothed pose
-       given all measurements so far: an augmented-state fixed-lag smoother, exact for the linearised
-       system). A frame's pose in the trajectory is its clone's when it leaves the window (or now, for the
-       last L frames). Costs O((n + 3L)^2) per update.
 
-    The trajectory is the filtered pose of each frame (smoothed over L frames with item 6).
+    The trajectory is the filtered pose of each frame.
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None):
@@ -766,7 +591,6 @@ class EkfSlam:
         self.n_obs: dict[int, int] = {}
         self.serial = 0
         self._odo = np.asarray(params.initial_pose, dtype=float).copy()   # dead-reckoned pose
-        self._odo_poses = [self._odo.copy()]             # dead-reckoned pose of every step
         self.assignments: dict[int, int] = {}          # observation serial -> landmark id
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
@@ -775,50 +599,21 @@ class EkfSlam:
         self._deferred: dict[int, list] = {}            # known ids: rays of a refused initialisation
         self.downweighted_updates = 0                   # matched sightings with R inflated (Notes, 2)
         self.dropped_rangeless = 0                      # rangeless sightings dropped (Notes, 0)
-        self.rejected_updates = 0                       # matched sightings refused by the update gate (Notes, 2)
-        self.deleted: list[int] = []                    # landmarks deleted as not re-observed (Notes, 5)
-        self._missed: dict[int, int] = {}               # landmark id -> frames predicted visible, not seen
-        self._half_fov = 0.0                            # largest |bearing| observed so far, rad
-        self._drop_rangeless = bool(params.use_range and params.ekf_drop_rangeless)
-        g = params.ekf_update_gate_probability
-        self._update_gate = None if g is None else {1: float(chi2.ppf(g, 1)), 2: float(chi2.ppf(g, 2))}
         W = params.ekf_clone_window_steps
         self._clone_window = int(W) if W is not None else (60 if known else 0)
         f = params.ekf_max_relative_sigma_fraction
         self._max_rel_fraction = float(f) if f is not None else (0.1 if known else math.inf)
         gi = params.ekf_init_gate_probability                     # Notes, 3; 1: no test
-        self._init_gate = 0.99 if gi is None else (None if gi >= 1 else float(gi))
-        self._lag = int(params.ekf_smoother_lag_steps)
+        self._init_gate = None if gi >= 1 else float(gi)
         self._assoc_noise = params.ekf_update_noise == "association"   # Notes, 2: R of the updates
-        mw = params.ekf_match_window_steps                        # Notes, 2: test against recent sightings
-        self._match_window = int(mw) if mw is not None and params.association.mode == "auto" else None
-        self.refused_matches = 0                        # matches refused by that test
-        self._match_drift = DriftModel()
-        self._redecide = bool(params.ekf_redecide) and self._match_window is not None
-        self._snaps, self._inputs, self._forbidden = {}, {}, set()   # Notes, 2: re-decision
-        self._matched_serials: set = set()
-        self._replay = None
-        self._last_odometry = None
-        self.replays = 0                                # re-decisions (roll-backs) made
-        self._iterations = int(params.ekf_update_iterations) if self.linearisation in (
-            "standard", "invariant") else 1
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
         u, Q_u = check_odometry(odometry, covariance)
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
-        self._last_odometry = (u, Q_u)                  # Notes, 2: kept for a re-decision's replay
-        self._predict(u, Q_u)
-
-    def _predict(self, u, Q_u) -> None:
         self._odo = compose(self._odo, u)
-        self._odo_poses.append(self._odo.copy())
-        if self._match_window is not None:
-            self._match_drift.add(self._odo, Q_u)        # Notes, 2: drift between recent sightings
-        if self.params.ekf_drift_model:
-            self.assoc.motion(self._odo, Q_u)           # drift model of the candidate tracks
-        elif self.params.association.tracklets:
+        if self.params.association.tracklets:
             self.assoc.record_odometry(self._odo, Q_u)  # the tracklets' joint test only
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
@@ -826,22 +621,9 @@ class EkfSlam:
         self._pose_covs.append(self.kf.P[:3, :3].copy())
 
     def _landmark_table(self):
-        """{id: (xy, P_ll, P_xl)} for the associator. A landmark with a range bias b is handed over as the
-        point l' = l + b u on its current ray (u from the robot to l): same bearing, range |l - t| + b as
-        predicted by the filter, with P' = J P_[l, b] J^T, J = [I, u] (first order)."""
+        """{id: (xy, P_ll, P_xl)} of the mapped landmarks, for the associator."""
         kf = self.kf
-        out = {}
-        for lid, c in kf.index.items():
-            cb = kf.bias.get(lid)
-            if cb is None:
-                out[lid] = (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2])
-                continue
-            d = kf.x[c:c + 2, 0] - kf.x[:2, 0]
-            u = d / max(float(np.hypot(*d)), 1e-9)
-            J = np.hstack([np.eye(2), u[:, None]])                   # d l' / d [l, b]
-            cc = np.array([c, c + 1, cb])
-            out[lid] = (kf.x[c:c + 2, 0] + kf.x[cb, 0] * u, J @ kf.P[np.ix_(cc, cc)] @ J.T, kf.P[:3, cc] @ J.T)
-        return out
+        return {lid: (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2]) for lid, c in kf.index.items()}
 
     def _insert(self, nl) -> list | None:
         """Initialise a promoted landmark from its sightings with poses in the state, else relative.
@@ -876,119 +658,26 @@ class EkfSlam:
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
         return rays
 
-    def _recent_consistent(self, lid, o):
-        """Whether a sighting matched to ``lid`` triangulates with the landmark's sightings of the last
-        ``ekf_match_window_steps`` steps (Notes, 2): rays from the dead-reckoned poses (consistent over a
-        short window, unlike the filtered ones, which jump at updates), with the association noise and the
-        dead-reckoning drift between them (:class:`slam._association.DriftModel`); the chi-square
-        y^T W y of the fit (:func:`slam._association.triangulate`) against chi2_p(m - 2), m the measurement
-        rows. Fewer than two recent sightings: consistent.
-
-        Returns (ok, culprit): culprit, when not ok and ``ekf_redecide``, is (step, serial) of the one
-        earlier *matched* sighting (not a promotion ray) whose removal makes the rest and the new one
-        consistent (the smallest chi-square if several), else None."""
-        ap = self.params.association
-        w0 = self.step - self._match_window
-        recent = [(st, oo, se) for st, oo, se in self._sightings.get(lid, ()) if st >= w0]
-        if len(recent) < 2:
-            return True, None
-        new = Ray(self.step, self._odo, association_noise(o, ap), -1)
-
-        def fit(rs):
-            rays = [Ray(st, self._odo_poses[st], association_noise(oo, ap), -1) for st, oo, _ in rs] + [new]
-            xy, _, c2 = triangulate(rays, drift=self._match_drift, anchor=self.step)
-            if xy is None:
-                return True, 0.0
-            dof = sum(2 if r.observation.has_range else 1 for r in rays) - 2
-            return dof <= 0 or c2 <= float(chi2.ppf(self.params.ekf_match_probability, dof)), c2
-
-        ok, _ = fit(recent)
-        if ok or not self._redecide:
-            return ok, None
-        best = None
-        for j, (st, _, se) in enumerate(recent):
-            if se not in self._matched_serials or st not in self._snaps or (se, lid) in self._forbidden:
-                continue
-            if len(recent) - 1 < 2:
-                ok_j, c2 = True, 0.0
-            else:
-                ok_j, c2 = fit(recent[:j] + recent[j + 1:])
-            if ok_j and (best is None or c2 < best[0]):
-                best = (c2, st, se)
-        return False, None if best is None else best[1:]
-
-    def _snapshot(self):
-        """A deep copy of the back end's state at the start of an update (Notes, 2: re-decision), without
-        the re-decision's own bookkeeping; the associator's map of gate observations is re-keyed to the
-        copies (it is keyed by object id)."""
-        skip = ("_snaps", "_inputs", "_forbidden", "params", "_replay", "replays", "_last_odometry")
-        snap = copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in skip})
-        a = snap["assoc"]
-        if getattr(a, "_original", None):
-            a._original = {id(g): (g, o) for g, o in a._original.values()}
-        return snap
+    def _landmark_cross(self, a, b):
+        """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
+        compatibility test)."""
+        kf = self.kf
+        ca, cb = kf.index[a], kf.index[b]
+        return kf.P[np.ix_([ca, ca + 1], [cb, cb + 1])]                   # P_ab
 
     def update(self, observations) -> list:
         """Associate and apply one frame of observations; return the landmark id of each (None: pending
-        or not used). With ``ekf_redecide`` (Notes, 2) a match found inconsistent with one earlier match
-        of the same landmark in the window rolls the state back to the step of that earlier match, forbids
-        it, and replays the frames since (their poses are re-filtered)."""
-        if not self._redecide:
-            return self._update(observations)
-        target = self.step
-        self._inputs[target] = (self._last_odometry if target > 0 else None, list(observations))
-        self._snaps[target] = self._snapshot()
-        out = self._update(observations)
-        while self._replay is not None:
-            st0, serial, lid = self._replay
-            self._replay = None
-            self._forbidden.add((serial, lid))
-            self.replays += 1
-            self.__dict__.update(self._snaps[st0])             # the state at the start of update st0
-            for st in range(st0, target + 1):
-                u_q, obs = self._inputs[st]
-                if st > st0:
-                    self._predict(*u_q)
-                self._snaps[st] = self._snapshot()
-                out = self._update(obs)
-                if self._replay is not None:
-                    break
-        for st in [st for st in self._snaps if st < self.step - self._match_window]:
-            del self._snaps[st]
-            self._inputs.pop(st, None)
-        return out
-
-    def _landmark_cross(self, a, b):
-        """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
-        compatibility test; with range biases, of the points l + b u of :meth:`_landmark_table`)."""
-        kf = self.kf
-        blocks = []
-        for lid in (a, b):
-            c = kf.index[lid]
-            cb = kf.bias.get(lid)
-            if cb is None:
-                blocks.append((np.array([c, c + 1]), np.eye(2)))
-            else:
-                d = kf.x[c:c + 2, 0] - kf.x[:2, 0]
-                u = d / max(float(np.hypot(*d)), 1e-9)
-                blocks.append((np.array([c, c + 1, cb]), np.hstack([np.eye(2), u[:, None]])))
-        (ca, Ja), (cb_, Jb) = blocks
-        return Ja @ kf.P[np.ix_(ca, cb_)] @ Jb.T                          # J_a P_ab J_b^T
-
-    def _update(self, observations) -> list:
+        or not used)."""
         obs_all = strip_range(observations, self.params.use_range)
         serials_all = list(range(self.serial, self.serial + len(obs_all)))
         self.serial += len(obs_all)
-        if obs_all:
-            self._half_fov = max(self._half_fov, max(abs(o.bearing) for o in obs_all))
         keep = list(range(len(obs_all)))
-        if self._drop_rangeless:
+        if self.params.use_range:
             keep = [i for i in keep if obs_all[i].has_range]          # Notes, 0
             self.dropped_rangeless += len(obs_all) - len(keep)
         obs = [obs_all[i] for i in keep]
         serials = [serials_all[i] for i in keep]
         out = [None] * len(obs)
-        matched = set()
         if obs:
             kf = self.kf
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
@@ -999,7 +688,7 @@ class EkfSlam:
                 c = kf.index[lid]
                 cols = np.array([0, 1, 2, c, c + 1])
                 with_range = o.has_range
-                H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l] (SlamEKF Notes: mode)
+                H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l]
                 no = association_noise(o, self.params.association) if self._assoc_noise else o   # Notes, 2
                 if with_range:
                     z = np.array([o.bearing, o.range])
@@ -1013,39 +702,14 @@ class EkfSlam:
                     R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
                     self.downweighted_updates += 1
                 y, S = kf.innovation(z, R, H, cols)
-                cb = kf.bias.get(lid)
-                if cb is not None and with_range:
-                    cols = np.append(cols, cb)
-                    H = np.hstack([H, np.array([[0.0], [1.0]])])          # d h_r / d b = 1
-                    y = y - np.array([0.0, kf.x[cb, 0]])                   # h_r = |l - t| + b
-                    S = H @ kf.P[np.ix_(cols, cols)] @ H.T + R             # S = H P H^T + R
-                if self._update_gate is not None and self.n_obs.get(lid, 0) >= self.params.ekf_gate_min_sightings:
-                    if float(y @ np.linalg.solve(S, y)) > self._update_gate[len(z)]:   # y^T S^-1 y > chi2
-                        self.rejected_updates += 1
-                        continue
-                if self._redecide and (serials[i], lid) in self._forbidden:
-                    continue                                  # Notes, 2: re-decided, not used
-                if self._match_window is not None:
-                    ok, culprit = self._recent_consistent(lid, o)
-                    if not ok and culprit is not None:
-                        self._replay = (culprit[0], culprit[1], lid)   # roll back to the earlier match
-                        return [None] * len(obs_all)
-                    if not ok:
-                        self.refused_matches += 1            # Notes, 2: inconsistent with recent sightings
-                        continue
-                matched.add(lid)                       # existence: only a sighting the filter used counts
                 kf.z = z.copy()
-                if with_range and self._iterations > 1:
-                    y, H = kf.iterate(z, y, R, H, cols, self._iterations)   # Notes, 2: iterated update
                 kf.update_residual(y, R, H, cols)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
                 self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
-                if self._redecide:
-                    self._matched_serials.add(serials[i])
             used_now = set()
-            inserted, refused_now = set(), False
+            refused_now = False
             for nl in res.new_landmarks:
                 if nl.landmark_id in kf.index:
                     continue
@@ -1053,9 +717,6 @@ class EkfSlam:
                 if rays is None:                                    # refused (Notes, 3)
                     refused_now |= any(r.step == self.step for r in nl.rays)   # its clone is needed
                     continue
-                inserted.add(nl.landmark_id)
-                if self.params.ekf_range_bias_sigma_m is not None and any(r.observation.has_range for r in rays):
-                    kf.add_range_bias(nl.landmark_id, self.params.ekf_range_bias_sigma_m)
                 self.n_obs[nl.landmark_id] = len(rays)
                 for r in rays:
                     self.assignments[r.serial] = nl.landmark_id
@@ -1065,18 +726,8 @@ class EkfSlam:
                         used_now.add(serials.index(r.serial))
             if self._clone_window > 0 and (refused_now or any(i not in used_now for i in res.pending)):
                 kf.add_clone(self.step)                     # sightings held in candidate tracks
-            matched |= inserted
-        if self._lag > 0 and self.step not in self.kf.clones:
-            self.kf.add_clone(self.step)                    # fixed-lag smoothing (Notes, 6)
-        if self.params.ekf_max_missed_frames is not None and self.params.association.mode == "auto":
-            self._existence(matched)
-        old = [st for st in self.kf.clones if st < self.step - max(self._clone_window, self._lag)]
+        old = [st for st in self.kf.clones if st < self.step - self._clone_window]
         if old:
-            if self._lag > 0:                               # the pose as smoothed until it leaves the window
-                for st in old:
-                    c = self.kf.clones[st]
-                    self._poses[st] = self.kf.x[c:c + 3, 0].copy()
-                    self._pose_covs[st] = self.kf.P[c:c + 3, c:c + 3].copy()
             self.kf.remove_clones(old)                      # marginalised: dropped from x and P
         self._poses[-1] = self.kf.x[:3, 0].copy()
         self._pose_covs[-1] = self.kf.P[:3, :3].copy()
@@ -1085,39 +736,10 @@ class EkfSlam:
             out_all[i] = out[j]
         return out_all
 
-    def _predicted_visible(self, lid) -> bool:
-        """Whether the landmark should be in view: predicted bearing within ``ekf_visible_fraction`` of the
-        largest |bearing| observed so far (the field of view, learned: a back end knows no camera), range
-        between twice the associator's ``min_range_m`` and ``ekf_visible_fraction`` x its ``max_range_m``."""
-        kf, p = self.kf, self.params
-        c = kf.index[lid]
-        zhat, _, _ = predict_observation(kf.x[:3, 0], kf.x[c:c + 2, 0], True)
-        f = p.ekf_visible_fraction
-        return (abs(float(zhat[0])) <= f * self._half_fov
-                and 2.0 * p.association.min_range_m <= float(zhat[1]) <= f * p.association.max_range_m)
-
-    def _existence(self, matched):
-        """Landmark existence management (Notes, 5): count the frames in which each landmark is predicted
-        in view and not matched (reset by a match); delete the landmarks whose count reaches
-        ``ekf_max_missed_frames`` while they have fewer than ``ekf_existence_max_sightings`` sightings."""
-        p = self.params
-        for lid in list(self.kf.index):
-            if lid in matched:
-                self._missed[lid] = 0
-                continue
-            if not self._predicted_visible(lid):
-                continue
-            self._missed[lid] = self._missed.get(lid, 0) + 1
-            if (self._missed[lid] >= p.ekf_max_missed_frames
-                    and self.n_obs.get(lid, 0) < p.ekf_existence_max_sightings):
-                self._delete(lid)
-                self.deleted.append(lid)
-
     def _delete(self, lid):
         """Marginalise a landmark out of the state and forget its sightings (they no longer count)."""
         self.kf.remove_landmark(lid)
         self.n_obs.pop(lid, None)
-        self._missed.pop(lid, None)
         for _, _, serial in self._sightings.pop(lid, []):
             self.assignments.pop(serial, None)
 
@@ -1126,19 +748,14 @@ class EkfSlam:
         return self.kf.x[:3, 0].copy()
 
     def estimate(self, pose_covariances: bool = True) -> Estimate:
-        """Filtered poses of every frame (with ``ekf_smoother_lag_steps``: smoothed over that lag, Notes 6),
-        current landmark means and marginal covariances."""
+        """Filtered poses of every frame, current landmark means and marginal covariances."""
         kf = self.kf
         lms = {lid: (kf.x[c:c + 2, 0].copy(), kf.P[c:c + 2, c:c + 2].copy()) for lid, c in kf.index.items()}
-        poses, covs = np.array(self._poses), np.array(self._pose_covs)
-        if self._lag > 0:
-            for st, c in kf.clones.items():
-                poses[st], covs[st] = kf.x[c:c + 3, 0], kf.P[c:c + 3, c:c + 3]
-        return Estimate(poses, lms, covs, dict(self.n_obs))
+        return Estimate(np.array(self._poses), lms, np.array(self._pose_covs), dict(self.n_obs))
 
     def finalize(self) -> None:
         """Auto association: drop the landmarks with too few sightings or seen from one place only
-        (:func:`slam._backend.landmarks_to_prune` without the residual test: a filter's past poses are
+        (:func:`slam._types.landmarks_to_prune` without the residual test: a filter's past poses are
         not smoothed); the trajectory is left as filtered."""
         if self.params.association.mode != "auto":
             return
@@ -1148,4 +765,3 @@ class EkfSlam:
         poses = self.estimate().poses
         for lid in landmarks_to_prune(self.params, poses, lms, sightings, check_residuals=False):
             self._delete(lid)
-            self.pruned.append(lid)

@@ -8,17 +8,12 @@ where its Euclidean position is not, so it constrains the heading from its first
 wait is needed. Once its depth is well determined (the linearity index of Civera et al. 2008, Sec. VI,
 below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam._ekf.SlamEKF`.
 
-The default EKF with known association on bearing-only streams since session 11 (:func:`resolve_inverse_depth`);
-opt-in with own association: ``make_backend("ekf", SlamParams(ekf_inverse_depth=InverseDepthParams()))`` returns
-an :class:`InverseDepthEkfSlam`; ``benchmarks/bench_montecarlo.py`` configs with the part ``idp`` go through it,
-and ``euc`` gives the Euclidean EKF. Bearing-only streams only.
+The EKF with known association on bearing-only streams (:func:`resolve_inverse_depth`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
-
 import numpy as np
 
 from slam._association import predict_observation
@@ -30,8 +25,8 @@ __all__ = ["InverseDepthParams", "InverseDepthEKF", "InverseDepthEkfSlam", "reso
 
 
 def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
-    """The inverse-depth settings :func:`slam.make_backend` builds an EKF with (``SlamParams.ekf_inverse_depth``,
-    None resolved); None means the Euclidean EKF of :mod:`slam._ekf`.
+    """The inverse-depth settings :func:`slam.make_backend` builds an EKF with; None means the Euclidean EKF
+    of :mod:`slam._ekf`.
 
     Parameters
     ----------
@@ -40,39 +35,20 @@ def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
     Returns
     -------
     InverseDepthParams or None
-        ``params.ekf_inverse_depth`` when it is an :class:`InverseDepthParams`; None when it is False. For
-        None (the default): ``InverseDepthParams()`` with known association on a bearing-only stream
-        (``use_range`` False) when the EKF settings are ones the inverse-depth filter supports
-        (``ekf_linearisation`` None, "standard" or "invariant", ``ekf_update_noise`` "stated", no smoother
-        lag, no range biases, no drift model); otherwise None.
+        ``params.ekf_inverse_depth`` with known association on a bearing-only stream (``use_range`` False)
+        whose updates use the stated noise (``ekf_update_noise`` "stated"); otherwise None.
 
     Notes
     -----
-    Why known association only (README "SLAM back ends"; the measurements in docs/JOURNAL.md, "EKF pass
-    (session 8)" and "EKF pass (session 11)"):
-
-    1. Known association, 2-D Monte Carlo: held out 100..149 mean ATE 1.332 -> 0.693 m (3.27x -> 1.70x the
-       limit), mean pose NEES 3.51 -> 3.38 (inside the 95 % bounds [2.36, 3.72]), 3x faster (session 8);
-       tuning 0..29 1.324 -> 0.683 m (session 11). A bearing-only point is close to Gaussian in inverse
-       depth at low parallax, where its Euclidean position is not (Civera, Davison and Montiel 2008), so it
-       constrains the heading from its first sightings.
-    2. Own association: worse (held out 2.878 -> 3.850 m, session 8). The landmarks enter sooner with wide
-       depth gates, and the wrong pairings the filter cannot undo get more chances. With oracle association
-       it is the best EKF (tuning 0..29: 0.883 m, 2.09x, against 1.839 m for the Euclidean EKF), so what
-       blocks it there is the association.
+    A bearing-only point is close to Gaussian in inverse depth at low parallax, where its Euclidean
+    position is not (Civera, Davison and Montiel 2008), so it constrains the heading from its first
+    sightings. With own association the Euclidean EKF is used: the landmarks would enter sooner with wide
+    depth gates, and the wrong pairings the filter cannot undo would get more chances.
     """
     if not isinstance(params, SlamParams):
         raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
-    v = params.ekf_inverse_depth
-    if v is False:
-        return None
-    if v is not None:
-        return v
-    supported = (params.ekf_linearisation in (None, "standard", "invariant") and params.ekf_update_noise == "stated"
-                 and not params.ekf_smoother_lag_steps and params.ekf_range_bias_sigma_m is None
-                 and not params.ekf_drift_model)
-    if params.association.mode == "known" and not params.use_range and supported:
-        return InverseDepthParams()
+    if params.association.mode == "known" and not params.use_range and params.ekf_update_noise == "stated":
+        return params.ekf_inverse_depth
     return None
 
 
@@ -217,20 +193,18 @@ class InverseDepthEKF(SlamEKF):
 
 
 class InverseDepthEkfSlam(EkfSlam):
-    """EKF-SLAM back end whose bearing-only landmarks start in inverse depth (the default with known association
-    on bearing-only streams, :func:`resolve_inverse_depth`; ``SlamParams.ekf_inverse_depth`` with
-    :func:`slam.make_backend`; ``idp`` in ``benchmarks/bench_montecarlo.py``).
+    """EKF-SLAM back end with known association whose bearing-only landmarks start in inverse depth (the EKF
+    with known association on bearing-only streams, :func:`resolve_inverse_depth`).
 
     Parameters
     ----------
     params : SlamParams
-        As for :class:`slam._ekf.EkfSlam`; bearing-only (``use_range`` False), ``ekf_linearisation`` None,
-        "standard" or "invariant", without a smoother lag or range biases.
+        As for :class:`slam._ekf.EkfSlam`; known association, bearing-only (``use_range`` False), updates
+        with the stated noise (``ekf_update_noise`` "stated").
     landmark_ids : iterable of int, optional
         Known association: allowed landmark ids.
     inverse : InverseDepthParams, optional
-        None (default): ``params.ekf_inverse_depth`` when it is an InverseDepthParams, otherwise
-        ``InverseDepthParams()``.
+        None (default): ``params.ekf_inverse_depth``.
 
     Notes
     -----
@@ -241,42 +215,25 @@ class InverseDepthEkfSlam(EkfSlam):
        inverse-depth landmark is an EKF update with its Jacobian (:meth:`InverseDepthEKF.update_inverse`);
        a sighting of a converted landmark is the bearing update of :class:`EkfSlam` (with its R inflation
        when the point is loose relative to the robot, ``ekf_max_relative_sigma_fraction``).
-    2. Auto association (delayed by the candidate tracks, not by parallax): the associator gates the
-       sightings against all landmarks; an inverse-depth landmark is handed to it as the point
-       a + m / max(rho, 1 / (1.1 max_range)) with the covariance J P_yy J^T and cross-covariance
-       P_xy J^T (the same first-order S as in inverse depth at that point). Candidate tracks are promoted
-       after ``InverseDepthParams.min_views`` consistent sightings and ``min_parallax_deg``; the promoted
-       landmark is initialised in inverse depth at its earliest sighting whose pose is still in the state
-       (a clone, ``ekf_clone_window_steps``, default 60 here) and updated by each later one from its own
-       pose, so every sighting is used once, with the right correlations (the clones of
-       :class:`EkfSlam`).
-    3. After the frame every inverse-depth landmark whose linearity index is below
+    2. After the frame every inverse-depth landmark whose linearity index is below
        ``convert_linearity`` is converted to (x, y) (:meth:`InverseDepthEKF.convert`).
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams | None = None):
-        if inverse is None:                 # make_backend("ekf", params) passes params.ekf_inverse_depth
-            inverse = (params.ekf_inverse_depth if isinstance(params.ekf_inverse_depth, InverseDepthParams)
-                       else InverseDepthParams())
+        if inverse is None:
+            inverse = params.ekf_inverse_depth
         if not isinstance(inverse, InverseDepthParams):
             raise TypeError(f"inverse: expected InverseDepthParams, got {type(inverse).__name__}")
         if params.use_range:
             raise ValueError("params.use_range: the inverse-depth EKF is for bearing-only streams; use "
                              "make_backend('ekf', ...) with ranges")
-        if params.ekf_smoother_lag_steps or params.ekf_range_bias_sigma_m is not None or params.ekf_drift_model:
-            raise ValueError("params: ekf_smoother_lag_steps, ekf_range_bias_sigma_m and ekf_drift_model are not "
-                             "supported by the inverse-depth EKF")
+        if params.association.mode != "known":
+            raise ValueError(f"params.association.mode: the inverse-depth EKF is for known association, got "
+                             f"{params.association.mode!r}; use make_backend('ekf', ...)")
         if params.ekf_update_noise != "stated":
             raise ValueError(f"params.ekf_update_noise: the inverse-depth EKF updates with the stated sigmas "
                              f"only, got {params.ekf_update_noise!r}")
         self.inv = inverse
-        known = params.association.mode == "known"
-        if not known:
-            ap = replace(params.association, min_views=inverse.min_views, min_parallax_deg=inverse.min_parallax_deg,
-                         max_init_sigma_m=inverse.max_init_sigma_m)
-            params = replace(params, association=ap, ekf_max_init_sigma_m=inverse.max_init_sigma_m,
-                             ekf_clone_window_steps=60 if params.ekf_clone_window_steps is None
-                             else params.ekf_clone_window_steps)
         super().__init__(params, landmark_ids)
         kf = InverseDepthEKF(np.asarray(params.initial_pose, dtype=float), self.kf.P.copy(), self.linearisation)
         kf.min_rho = inverse.min_inverse_depth
@@ -286,33 +243,6 @@ class InverseDepthEkfSlam(EkfSlam):
         self._sigma_rho = 1.0 / R if inverse.sigma_inverse_depth is None else inverse.sigma_inverse_depth
         self._rho0 = max(self._rho0, inverse.min_inverse_depth)
         self.conversions = 0
-        self.bound_used = 0
-
-    # ------------------------------------------------------------------ association table
-    def _landmark_table(self):
-        kf = self.kf
-        out = {lid: (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2]) for lid, c in kf.index.items()}
-        floor = 1.0 / (1.1 * self.params.association.max_range_m)
-        for lid in kf.inverse:
-            p, J, cols = kf.inverse_point(lid, rho_floor=floor)
-            out[lid] = (p, J @ kf.P[np.ix_(cols, cols)] @ J.T, kf.P[:3, cols] @ J.T)
-        return out
-
-    def _landmark_cross(self, a, b):
-        """P_{p_a p_b} of two landmarks for the associator's joint compatibility test: J_a P_ab J_b^T, J the
-        point Jacobian of an inverse-depth landmark (:meth:`InverseDepthEKF.inverse_point`) or I."""
-        kf = self.kf
-        floor = 1.0 / (1.1 * self.params.association.max_range_m)
-        blocks = []
-        for lid in (a, b):
-            if lid in kf.inverse:
-                _, J, cols = kf.inverse_point(lid, rho_floor=floor)
-            else:
-                c = kf.index[lid]
-                J, cols = np.eye(2), np.array([c, c + 1])
-            blocks.append((cols, J))
-        (ca, Ja), (cb, Jb) = blocks
-        return Ja @ kf.P[np.ix_(ca, cb)] @ Jb.T                             # J_a P_ab J_b^T
 
     def _update_point(self, lid, o, col=0):
         """Bearing update of a converted (x, y) landmark from the pose at col..col+2, as in
@@ -344,73 +274,26 @@ class InverseDepthEkfSlam(EkfSlam):
         self.assignments[serial] = lid
         self._sightings.setdefault(lid, []).append((step, o, serial))
 
-    def _insert_rays(self, lid, rays):
-        """Notes, 2: initialise at the earliest sighting whose pose is in the state, update by the others."""
-        kf = self.kf
-        usable = []
-        for r in sorted(rays, key=lambda r: r.step):
-            if r.step == self.step:
-                usable.append((0, r))
-            elif r.step in kf.clones and r.step >= self.step - self._clone_window:
-                usable.append((kf.clones[r.step], r))
-        col0, r0 = usable[0]
-        kf.add_inverse(lid, col0, r0.observation, self._rho0, self._sigma_rho)
-        for col, r in usable[1:]:
-            kf.update_inverse(col, lid, r.observation)
-        return [r for _, r in usable]
-
     def update(self, observations) -> list:
         """Associate and apply one frame (Notes); return the landmark id of each observation (None: pending)."""
         obs = strip_range(observations, False)
         serials = list(range(self.serial, self.serial + len(obs)))
         self.serial += len(obs)
-        if obs:
-            self._half_fov = max(self._half_fov, max(abs(o.bearing) for o in obs))
         out = [None] * len(obs)
         kf = self.kf
-        if self.params.association.mode == "known":
-            self.assoc.check_known(obs, list(kf.index) + list(kf.inverse))
-            for i, o in enumerate(obs):
-                lid = o.landmark_id
-                if lid in kf.index or lid in kf.inverse:
-                    self._use(lid, o)
-                else:                                           # Notes, 1: undelayed initialisation
-                    kf.add_inverse(lid, 0, o, self._rho0, self._sigma_rho)
-                out[i] = lid
-                self._record(lid, self.step, o, serials[i])
-        elif obs:
-            res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(), self._landmark_table(),
-                                       obs, serials, self._odo, landmark_cross=self._landmark_cross)
-            for i, lid in res.matches:
-                self._use(lid, obs[i])
-                out[i] = lid
-                self._record(lid, self.step, obs[i], serials[i])
-            for lid, rays in res.bound:                         # tracklets: earlier sightings, from clones
-                if lid not in kf.index and lid not in kf.inverse:
-                    continue
-                for r in rays:
-                    if r.step != self.step and r.step in kf.clones:
-                        self._use(lid, r.observation, kf.clones[r.step])
-                        self._record(lid, r.step, r.observation, r.serial)
-                        self.bound_used += 1
-            used_now = set()
-            for nl in res.new_landmarks:
-                if nl.landmark_id in kf.index or nl.landmark_id in kf.inverse:
-                    continue
-                for r in self._insert_rays(nl.landmark_id, nl.rays):
-                    self._record(nl.landmark_id, r.step, r.observation, r.serial)
-                    if r.step == self.step:
-                        out[serials.index(r.serial)] = nl.landmark_id
-                        used_now.add(serials.index(r.serial))
-            if self._clone_window > 0 and any(i not in used_now for i in res.pending):
-                kf.add_clone(self.step)                         # sightings held in candidate tracks
-        if self.inv.convert_linearity > 0:                      # Notes, 3
+        self.assoc.check_known(obs, list(kf.index) + list(kf.inverse))
+        for i, o in enumerate(obs):
+            lid = o.landmark_id
+            if lid in kf.index or lid in kf.inverse:
+                self._use(lid, o)
+            else:                                               # Notes, 1: undelayed initialisation
+                kf.add_inverse(lid, 0, o, self._rho0, self._sigma_rho)
+            out[i] = lid
+            self._record(lid, self.step, o, serials[i])
+        if self.inv.convert_linearity > 0:                      # Notes, 2
             for lid in [lid for lid in kf.inverse if kf.linearity(lid) < self.inv.convert_linearity]:
                 kf.convert(lid)
                 self.conversions += 1
-        old = [st for st in kf.clones if st < self.step - self._clone_window]
-        if old:
-            kf.remove_clones(old)
         self._poses[-1] = kf.x[:3, 0].copy()
         self._pose_covs[-1] = kf.P[:3, :3].copy()
         return out
@@ -425,12 +308,3 @@ class InverseDepthEkfSlam(EkfSlam):
                 p, J, cols = kf.inverse_point(lid)
                 est.landmarks[lid] = (p.copy(), J @ kf.P[np.ix_(cols, cols)] @ J.T)
         return est
-
-    def finalize(self) -> None:
-        """Auto association: convert the well-determined inverse-depth landmarks (as ``estimate()`` reports
-        them), then prune as :meth:`EkfSlam.finalize`."""
-        if self.params.association.mode == "auto":
-            for lid in [lid for lid in self.kf.inverse
-                        if self.kf.depth_relative_sigma(lid) < self.inv.report_max_relative_sigma]:
-                self.kf.convert(lid)
-        super().finalize()

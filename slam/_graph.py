@@ -14,7 +14,6 @@ from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
 from slam._association import Associator, _chi2_ppf, association_noise
-from slam._batch_gnc import gnc_weights
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
 from slam._params import SlamParams, resolve_batch_stages
@@ -260,10 +259,7 @@ class GraphSlam:
         self.params = params
         self.assoc = Associator(params.association, landmark_ids)
         self.PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(params.prior_sigmas, dtype=float))
-        if params.robust_kernel == "geman_mcclure":
-            self.ROBUST_KERNEL = gtsam.noiseModel.mEstimator.GemanMcClure.Create(params.geman_mcclure_c)
-        else:
-            self.ROBUST_KERNEL = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)    # robust kernel
+        self.ROBUST_KERNEL = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_k)    # robust kernel
         if params.landmark_prior_sigma_m is not None:
             self.LANDMARK_PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, params.landmark_prior_sigma_m)
         if params.range_bias_sigma_m is not None:
@@ -296,26 +292,14 @@ class GraphSlam:
         self.MERGE_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, MERGE_SIGMA_M)
         self.merged: dict[int, int] = {}                # recent id -> old id (loop closure by registration)
         self._factor_lid: dict[int, int] = {}           # serial -> L(j) its factor is on, when j was merged
-        self._factor_pos: list = []                     # (serial, positions in _new_factors) not flushed yet
-        self._factor_idx: dict[int, list] = {}          # serial -> iSAM2 factor indices of its sighting
-        self._remove: list[int] = []                    # iSAM2 factor indices to remove at the next flush
-        self._frames: dict[int, tuple] = {}             # step -> (observations, serials), lazy window only
-        self.reassigned = 0                             # sightings moved by the lazy re-association
         self._raw: dict[int, tuple] = {}                # step -> (observations, serials), reassociate_rounds
         self.global_changes: list[int] = []             # pairings changed per global re-association round
-        self.gnc_rejected = 0                           # pairings the end-of-run GNC removed (batch_gnc)
 
     # ---------------------------------------------------------------- helpers
     def _flush(self):
-        if self._new_factors.size() == 0 and self._new_values.size() == 0 and not self._remove:
+        if self._new_factors.size() == 0 and self._new_values.size() == 0:
             return
-        got = self.isam.update(self._new_factors, self._new_values, self._remove)
-        self._remove = []
-        if self._factor_pos:
-            idx = got.getNewFactorsIndices()
-            for serial, pos in self._factor_pos:
-                self._factor_idx[serial] = [int(idx[q]) for q in pos]
-            self._factor_pos = []
+        self.isam.update(self._new_factors, self._new_values)
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._current = self.isam.calculateEstimatePose2(X(self.step))
@@ -328,22 +312,16 @@ class GraphSlam:
             base = gtsam.noiseModel.Isotropic.Sigma(1, o.sigma_bearing)
         return gtsam.noiseModel.Robust.Create(self.ROBUST_KERNEL, base)            # OBS_NOISE: Huber on sigma(s)
 
-    def _obs_factor(self, step, lid, o, robust: bool = True):
-        noise = self._obs_noise(o) if robust else self._obs_noise(o).noise()     # plain Gaussian for GNC
+    def _obs_factor(self, step, lid, o):
+        noise = self._obs_noise(o)
         if o.has_range:
             return gtsam.BearingRangeFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), o.range, noise)
         return gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), noise)
 
-    def _add_obs_factors(self, step, lid, o, serial=None):
+    def _add_obs_factors(self, step, lid, o):
         """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
         ``range_bias_sigma_m`` and a range, a bearing factor and a range factor with the landmark's bias
-        B(j) (created at its first ranged sighting, with its prior). With ``lazy_window_steps`` the
-        positions of the sighting's factors are kept (``serial``) so that they can be removed later."""
-        if serial is not None and self.params.association.lazy_window_steps > 0:
-            n0 = self._new_factors.size()
-            self._add_obs_factors(step, lid, o)
-            self._factor_pos.append((serial, list(range(n0, self._new_factors.size()))))
-            return
+        B(j) (created at its first ranged sighting, with its prior)."""
         if self.params.range_bias_sigma_m is None or not o.has_range:
             self._new_factors.add(self._obs_factor(step, lid, o))
             return
@@ -445,14 +423,14 @@ class GraphSlam:
                 mapq = self._map_landmarks
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross, mapq)
             for i, lid in res.matches:
-                self._add_obs_factors(self.step, lid, obs[i], serials[i])        # 3. observation factor
+                self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
             for lid, rays in res.bound:
                 for r in rays:                  # a tracklet bound to L(j): its earlier sightings, on X(k) k < step
-                    self._add_obs_factors(r.step, lid, r.observation, r.serial)
+                    self._add_obs_factors(r.step, lid, r.observation)
                     self._sightings.setdefault(lid, []).append((r.step, r.observation, r.serial))
                     self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                     self.assignments[r.serial] = lid
@@ -464,7 +442,7 @@ class GraphSlam:
                     self._new_factors.add(gtsam.PriorFactorPoint2(L(nl.landmark_id), gtsam.Point2(*nl.xy),
                                                                   self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
-                    self._add_obs_factors(r.step, nl.landmark_id, r.observation, r.serial)
+                    self._add_obs_factors(r.step, nl.landmark_id, r.observation)
                     self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
                     self.assignments[r.serial] = nl.landmark_id
                     if r.step == self.step:
@@ -476,60 +454,10 @@ class GraphSlam:
         if (obs and (self.params.reassociate_rounds > 0 or self.params.batch_landmark_rounds > 0)
                 and self.params.association.mode == "auto"):
             self._raw[self.step] = (obs, serials)
-        N = self.params.association.lazy_window_steps
-        if N > 0 and self.params.association.mode == "auto":
-            if obs:
-                self._frames[self.step] = (obs, serials)
-            if self.step - N in self._frames:
-                self._reassociate(self.step - N, *self._frames.pop(self.step - N))
         if self.params.association.mode == "auto" or self._since_flush >= self.params.isam_every_steps:
             self._flush()
         self._batch = None
         return out
-
-    def _reassociate(self, k, obs, serials):
-        """Lazy re-association of frame k (``AssociationParams.lazy_window_steps``).
-
-        Notes
-        -----
-        1. Gates and GNN (:meth:`slam.Associator.gnn`) at iSAM2's current estimate of X(k) and the
-           landmarks within range of it, with their joint marginal in world axes (:meth:`_landmark_table`
-           for pose k, the table the matching uses); the estimate still holds the frame's present pairings.
-        2. A sighting whose landmark changed loses its factor(s) (iSAM2 ``removeFactorIndices`` at the next
-           flush) unless that landmark would keep fewer than ``AssociationParams.min_views`` sightings; a
-           sighting given a landmark gets a new factor and, if it sat in a candidate track, leaves it.
-        References: Haehnel, Burgard, Wegbreit and Thrun, "Towards lazy data association in SLAM", ISRR
-        2003.
-        """
-        self._flush()
-        table, P_pose = self._landmark_table(k)
-        if not table:
-            return
-        pose = self._pose_array(self.isam.calculateEstimatePose2(X(k)))
-        new = self.assoc.gnn(pose, P_pose, table, obs)
-        min_keep = self.params.association.min_views
-        for i, o in enumerate(obs):
-            s = serials[i]
-            cur = self.assignments.get(s)
-            if cur == new[i] or s in self._factor_lid:
-                continue
-            if new[i] is None and cur is not None and cur not in table:
-                continue                                    # its landmark is not in the table: no verdict
-            if cur is not None:
-                if s not in self._factor_idx or self.n_obs.get(cur, 0) <= min_keep:
-                    continue
-                self._remove.extend(self._factor_idx.pop(s))
-                self._sightings[cur] = [e for e in self._sightings.get(cur, []) if e[2] != s]
-                self.n_obs[cur] -= 1
-                del self.assignments[s]
-            else:
-                self.assoc.remove_ray(s)
-            if new[i] is not None:
-                self._add_obs_factors(k, new[i], o, s)
-                self._sightings.setdefault(new[i], []).append((k, o, s))
-                self.assignments[s] = new[i]
-                self.n_obs[new[i]] = self.n_obs.get(new[i], 0) + 1
-            self.reassigned += 1
 
     def _map_landmarks(self):
         """{id: xy} of every landmark in the map (iSAM2's current estimate), for the loop-closure test."""
@@ -581,11 +509,6 @@ class GraphSlam:
         self._batch = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
         if self.params.association.mode == "auto":
             self._prune(lm)
-            gnc = self.params.batch_gnc
-            if gnc is not None and gnc.stage in ("start", "both") and not self._biased:
-                self._gnc_reject(lm)
-            if self.params.batch_remap and not self._biased and not self.merged:
-                self._batch_remap(lm)
             if self.params.reassociate_rounds > 0 and not self._biased:
                 self._global_reassociate(lm)
             if not self._biased:
@@ -594,7 +517,7 @@ class GraphSlam:
                     merged = False
                     if self.params.batch_merge_min_pairs > 0:
                         state = self._snapshot()
-                        split = self.params.batch_merge_split and self._batch_split(lm)
+                        split = self._batch_split(lm)
                         if split and not self._split_kept:
                             self._restore(state)        # the online closures are consistent: kept
                             split = False
@@ -603,88 +526,6 @@ class GraphSlam:
                         break
                     if self.params.reassociate_rounds > 0:
                         self._global_reassociate(lm)
-            if gnc is not None and gnc.stage in ("end", "both") and not self._biased:
-                self._gnc_reject(lm)
-
-    def _gnc_reject(self, lm) -> int:
-        """Reject online pairings by graduated non-convexity at the batch optimum (``SlamParams.batch_gnc``).
-
-        Notes
-        -----
-        1. The batch graph is rebuilt with each sighting's observation factor under its plain Gaussian noise
-           (:meth:`_obs_factor` without the kernel); every other factor (prior, odometry, landmark priors,
-           merges, sightings on a merged alias) is a known inlier.
-        2. :func:`slam._batch_gnc.gnc_weights` from the Huber optimum (Yang, Antonante, Tzoumas and Carlone,
-           RA-L 2020): the sightings whose weight ends below ``weight_threshold`` lose their pairing (the
-           detection is unassigned again, so the global re-association and the batch creation may place it).
-        3. The batch graph keeps the other factors with the usual kernel; batch LM from the previous optimum,
-           then :meth:`_prune` (landmarks left with too few consistent sightings are dropped).
-
-        Returns the number of pairings removed (0 also when GNC fails: the optimum is kept).
-        """
-        gp = self.params.batch_gnc
-        aliases = set(self.merged)
-        graph = self._batch_graph
-        plain = gtsam.NonlinearFactorGraph()
-        inliers, owner = [], {}                         # factor index in plain -> (lid, serial)
-        for i in range(graph.size()):
-            f = graph.at(i)
-            if f is None:
-                continue
-            fk = list(f.keys())
-            is_obs = (len(fk) == 2 and gtsam.Symbol(fk[0]).chr() == ord("x")
-                      and gtsam.Symbol(fk[1]).chr() == ord("l")
-                      and gtsam.Symbol(fk[1]).index() not in aliases)
-            if not is_obs:
-                inliers.append(plain.size())
-                plain.add(f)
-        fixed = set(self._factor_lid)                   # sightings on a merged alias: left as they are
-        for lid in sorted(self._landmarks):
-            for k, o, serial in self._sightings.get(lid, []):
-                if serial in fixed:
-                    continue
-                owner[plain.size()] = (lid, serial)
-                plain.add(self._obs_factor(k, lid, o, robust=False))
-        if not owner:
-            return 0
-        try:
-            _, weights = gnc_weights(plain, self._batch, inliers, gp, lm)
-        except RuntimeError:
-            return 0
-        out = {owner[i] for i in owner if float(weights[i]) < gp.weight_threshold}
-        self.gnc_rejected = len(out)
-        if not out:
-            return 0
-        out_serials = {serial for _, serial in out}
-        g = gtsam.NonlinearFactorGraph()
-        for i in inliers:
-            g.add(plain.at(i))
-        for lid in sorted(self._landmarks):
-            keep = []
-            for k, o, serial in self._sightings.get(lid, []):
-                if serial in out_serials:
-                    self.assignments.pop(serial, None)
-                    continue
-                keep.append((k, o, serial))
-                if serial not in fixed:
-                    g.add(self._obs_factor(k, lid, o))
-            self._sightings[lid] = keep
-            self.n_obs[lid] = len(keep)
-        for i in range(graph.size()):                   # the aliases' sightings, as they were
-            f = graph.at(i)
-            if f is None:
-                continue
-            fk = list(f.keys())
-            if (len(fk) == 2 and gtsam.Symbol(fk[0]).chr() == ord("x") and gtsam.Symbol(fk[1]).chr() == ord("l")
-                    and gtsam.Symbol(fk[1]).index() in aliases):
-                g.add(f)
-        try:
-            opt = gtsam.LevenbergMarquardtOptimizer(g, gtsam.Values(self._batch), lm).optimize()
-        except RuntimeError:
-            return 0
-        self._batch, self._batch_graph = opt, g
-        self._prune(lm)
-        return len(out)
 
     def _prune(self, lm):
         """Drop the landmarks :func:`slam._backend.landmarks_to_prune` rejects at the batch optimum, with all
@@ -772,8 +613,7 @@ class GraphSlam:
            (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
            y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
            p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
-           d2 + ln det S (:meth:`slam.Associator.gnn`). With ``reassociate_online_gate`` (default) the gate
-           is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), the
+           d2 + ln det S (:meth:`slam.Associator.gnn`). The gate is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), the
            pose block scaled by ``gate_pose_sigma_scale``, and with ``reject_ambiguous`` a detection inside
            the gates of two or more candidate landmarks gets none.
         2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
@@ -842,8 +682,7 @@ class GraphSlam:
                 P_pose = Rw @ blk(X(k), X(k)) @ Rw.T
                 table = {lid: (lms[lid], blk(L(lid), L(lid)), Rw @ blk(X(k), L(lid))) for lid in near}
                 got = self.assoc.gnn(pose, P_pose, table, [obs[i] for i in free],
-                                     self.params.reassociate_gate_probability,
-                                     online_gate=self.params.reassociate_online_gate)
+                                     self.params.reassociate_gate_probability, online_gate=True)
                 for i, lid in zip(free, got):
                     if lid is not None:
                         new_assign[serials[i]] = lid
@@ -886,7 +725,7 @@ class GraphSlam:
             n_new = len(fixed) + sum(len(s) for lid, s in new_sightings.items() if lid not in drop)
             J_new = self._score(g, opt, n_new)
             self.global_scores.append(J_new)
-            if self.params.reassociate_accept_better and not J_new < J:
+            if not J_new < J:
                 return                                  # the round does not lower the score: rejected
             J = J_new
             self._batch, self._batch_graph = opt, g
@@ -902,26 +741,26 @@ class GraphSlam:
     def _score(self, graph, values, n_paired: int) -> float:
         """J = 2 E(x) + chi2_p(1) x (detections left unpaired), p = ``reassociate_gate_probability``, E the
         (robust) error of ``graph`` at ``values`` and ``n_paired`` the detections it pairs: the score by which
-        :meth:`_global_reassociate`, :meth:`_batch_create` and :meth:`_batch_remap` keep a change."""
+        :meth:`_global_reassociate` and :meth:`_batch_create` keep a change."""
         n_raw = sum(len(o_k) for o_k, _ in self._raw.values())
         return 2.0 * graph.error(values) + _chi2_ppf(self.params.reassociate_gate_probability, 1) * (n_raw - n_paired)
 
-    def _tracks_from_detections(self, values, unpaired_only: bool):
-        """The run's detections (``unpaired_only``: those no landmark holds) grouped into batch tracks at
-        the poses in ``values`` (:func:`slam._batch_landmarks.batch_tracks` with ``SlamParams.batch_landmarks`` and the
-        association's range limits; in the association noise with ``reassociate_online_gate``). Returns
-        (steps, observations, serials, tracks); a track's members index the three lists."""
+    def _tracks_from_detections(self, values):
+        """The run's detections that no landmark holds grouped into batch tracks at the poses in ``values``
+        (:func:`slam._batch_landmarks.batch_tracks` with ``SlamParams.batch_landmarks`` and the
+        association's range limits, in the association noise). Returns (steps, observations, serials,
+        tracks); a track's members index the three lists."""
         ap = self.params.association
         steps, obs, sers = [], [], []
         for k, (o_k, s_k) in self._raw.items():
             for o, s in zip(o_k, s_k):
-                if not (unpaired_only and s in self.assignments):
+                if s not in self.assignments:
                     steps.append(k)
                     obs.append(o)
                     sers.append(s)
         bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
                      min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
-        ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
+        ray_obs = [association_noise(o, ap) for o in obs]
         return steps, obs, sers, batch_tracks(self._poses_at(values), steps, ray_obs, bp)
 
     def _add_tracks(self, g, initial, tracks, nid, steps, obs, sers) -> dict:
@@ -946,22 +785,22 @@ class GraphSlam:
         Notes
         -----
         1. The raw detections of every frame whose serial has no landmark (neither the online association
-           nor the global re-association paired them; with ``reassociate_online_gate`` in the association
-           noise ``AssociationParams.gate_sigma_*``) are grouped at the batch optimum x* into tracks of
+           nor the global re-association paired them; in the association noise
+           ``AssociationParams.gate_sigma_*``) are grouped at the batch optimum x* into tracks of
            one point each (:func:`slam._batch_landmarks.batch_tracks`: ray voting, one sighting per
            frame, views, parallax, sigma and chi-square tests, ``SlamParams.batch_landmarks`` with the
            association's range limits).
         2. Each track becomes a landmark L(j), j a new id, at its triangulated point, with the weak
            landmark prior and a bearing factor per sighting; batch LM from x*.
         3. The step is kept only if it lowers J = 2 E(x) + chi2_p(1) x (detections left unpaired), the
-           score of :meth:`_global_reassociate` (with ``reassociate_accept_better``); otherwise the graph is
+           score of :meth:`_global_reassociate`; otherwise the graph is
            left as it was.
         Returns True when landmarks were added. This creates the landmarks that the online tests kept out
         (far trees with little parallax at dead-reckoned poses, stretches where the pose drifted) from the
         smoothed trajectory, the delayed initialisation of bearing-only SLAM done in batch (Bailey, ICRA 2003).
         """
         vals, graph = self._batch, self._batch_graph
-        steps, obs, sers, tracks = self._tracks_from_detections(vals, unpaired_only=True)
+        steps, obs, sers, tracks = self._tracks_from_detections(vals)
         if not tracks:
             return False
         J = self._score(graph, vals, len(self.assignments))
@@ -979,7 +818,7 @@ class GraphSlam:
             return False
         J_new = self._score(g, opt, len(self.assignments) + sum(len(s) for s in new.values()))
         self.batch_scores = getattr(self, "batch_scores", []) + [(J, J_new, len(new))]
-        if self.params.reassociate_accept_better and not J_new < J:
+        if not J_new < J:
             return False
         self._batch, self._batch_graph = opt, g
         self.assoc._next_landmark_id = max(self.assoc._next_landmark_id, nid)
@@ -992,62 +831,6 @@ class GraphSlam:
         self.batch_created = getattr(self, "batch_created", 0) + len(new)
         return True
 
-    def _batch_remap(self, lm) -> bool:
-        """Map again from every detection at the batch optimum (``SlamParams.batch_remap``, session 11).
-
-        Notes
-        -----
-        1. At the batch optimum x* of the online run, every raw detection (paired or not) is grouped into
-           tracks of one point each by :func:`slam._batch_landmarks.batch_tracks` (the creation's settings
-           and noise, :meth:`_batch_create` step 1), i.e. the whole map is initialised again in batch from
-           the smoothed trajectory (delayed multi-view initialisation, Bailey, ICRA 2003), so a landmark the
-           online matching built from the sightings of two trees, or that absorbed a neighbour's sightings,
-           does not survive into the end-of-run stages.
-        2. The graph keeps the prior and odometry factors; every landmark variable, its prior and its
-           observation factors are replaced by those of the tracks; batch LM from x*.
-        3. Kept only when it lowers J = 2 E(x) + chi2_p(1) x (detections left unpaired), the score of
-           :meth:`_global_reassociate` and :meth:`_batch_create`; otherwise the online map stays.
-        The global re-association, the batch creation and the loop closure by joint compatibility then
-        run on the new map as usual. Skipped after a loop-closure merge (aliases) and on range-bias graphs.
-        Returns True when the new map was kept.
-        """
-        vals, graph = self._batch, self._batch_graph
-        steps, obs, sers, tracks = self._tracks_from_detections(vals, unpaired_only=False)
-        if not tracks:
-            return False
-        J = self._score(graph, vals, len(self.assignments))
-        g = gtsam.NonlinearFactorGraph()
-        for i in range(graph.size()):
-            f = graph.at(i)
-            if f is None or any(gtsam.Symbol(key).chr() == ord("l") for key in f.keys()):
-                continue                                # landmark priors and observation factors go
-            g.add(f)
-        initial = gtsam.Values()
-        for i in range(self.step + 1):
-            initial.insert(X(i), vals.atPose2(X(i)))
-        used = set(self._landmarks) | set(self.pruned)
-        nid = max([self.assoc._next_landmark_id - 1, *used, -1]) + 1
-        first = nid
-        new = self._add_tracks(g, initial, tracks, nid, steps, obs, sers)
-        nid += len(new)
-        try:
-            opt = gtsam.LevenbergMarquardtOptimizer(g, initial, lm).optimize()
-        except RuntimeError:
-            return False
-        J_new = self._score(g, opt, sum(len(v) for v in new.values()))
-        self.remap_scores = (J, J_new, len(self._landmarks), len(new))
-        if self.params.reassociate_accept_better and not J_new < J:
-            return False
-        self.pruned.extend(sorted(self._landmarks))     # the online landmarks are gone from the map
-        self._batch, self._batch_graph = opt, g
-        self.assoc._next_landmark_id = max(self.assoc._next_landmark_id, nid)
-        self._first_batch_id = getattr(self, "_first_batch_id", first)
-        self._landmarks = set(new)
-        self._sightings = {lid: list(v) for lid, v in new.items()}
-        self.n_obs = {lid: len(v) for lid, v in new.items()}
-        self.assignments = {serial: lid for lid, v in new.items() for _, _, serial in v}
-        return True
-
     def _snapshot(self):
         return (self._batch, self._batch_graph, set(self._landmarks), {k: list(v) for k, v in self._sightings.items()},
                 dict(self.n_obs), dict(self.assignments))
@@ -1056,7 +839,7 @@ class GraphSlam:
         (self._batch, self._batch_graph, self._landmarks, self._sightings, self.n_obs, self.assignments) = state
 
     def _batch_split(self, lm) -> bool:
-        """Open the loops the online association closed (``SlamParams.batch_merge_split``).
+        """Open the loops the online association closed (before the loop closure by joint compatibility).
 
         Notes
         -----
@@ -1156,9 +939,8 @@ class GraphSlam:
         1. The joint covariance of the landmarks at x* (:func:`_banded_covariance`'s S^-1 when the pose
            block is banded, else :func:`_dense_covariance`, or ``gtsam.Marginals.jointMarginalCovariance``
            of all of them beyond ``DENSE_MAX_UNKNOWNS``).
-        2. :func:`slam._batch_merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen more than
-           ``batch_merge_gap_steps`` after old was last seen (with ``batch_merge_visits``: no sighting of new
-           within that many steps of one of old), that every largest jointly compatible hypothesis holds,
+        2. :func:`slam._batch_merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen after old and no
+           sighting of new within ``batch_merge_gap_steps`` of one of old, that every largest jointly compatible hypothesis holds,
            at least ``batch_merge_min_pairs`` of them.
         3. Each new landmark's observation factors move to its old one (its variable and prior go); batch
            LM from x*. Kept only if the error rises by at most chi2_p(2 m) / 2 for m pairs (the joint test
@@ -1185,13 +967,10 @@ class GraphSlam:
         except (np.linalg.LinAlgError, RuntimeError):
             return False
         xy = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in ids}
-        spans = {lid: (min(k for k, _, _ in self._sightings[lid]), max(k for k, _, _ in self._sightings[lid]))
-                 for lid in ids}
         p = self.params
-        visits = ({lid: [k for k, _, _ in self._sightings[lid]] for lid in ids} if p.batch_merge_visits
-                  else None)
-        pairs = landmark_pairs_jcbb(xy, spans, block, p.batch_merge_gap_steps, p.batch_merge_probability,
-                                    p.batch_merge_min_pairs, steps=visits)
+        visits = {lid: [k for k, _, _ in self._sightings[lid]] for lid in ids}
+        pairs = landmark_pairs_jcbb(xy, visits, block, p.batch_merge_gap_steps, p.batch_merge_probability,
+                                    p.batch_merge_min_pairs)
         if not pairs:
             return False
         gone = {b: a for a, b in pairs}

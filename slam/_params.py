@@ -8,7 +8,6 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from slam._association import AssociationParams
-from slam._batch_gnc import GncParams
 from slam._batch_landmarks import BatchLandmarkParams
 
 __all__ = ["OdometryNoise", "InverseDepthParams", "SlamParams", "resolve_batch_stages", "BATCH_DETECTION_FRACTION"]
@@ -44,15 +43,6 @@ class InverseDepthParams:
     report_max_relative_sigma : float
         ``estimate()`` lists an unconverted landmark as a map point only if sigma_rho / rho is below this
         (its depth known to that fraction); the others stay in the filter but are not reported.
-    min_views : int
-        Auto association: bearing-only sightings a candidate track needs to be promoted (the associator's
-        ``min_views``).
-    min_parallax_deg : float
-        Auto association: the associator's parallax test at promotion, degrees (its default is 5; the
-        inverse depth does not need the parallax, only the consistency of the track).
-    max_init_sigma_m : float
-        Auto association: the associator's cap on the triangulated point's sigma at promotion, metres
-        (its default is 1.5; here no cap by default, for the same reason).
     """
 
     initial_inverse_depth: float | None = None
@@ -60,9 +50,6 @@ class InverseDepthParams:
     min_inverse_depth: float = 0.01
     convert_linearity: float = 0.1
     report_max_relative_sigma: float = 0.3
-    min_views: int = 3
-    min_parallax_deg: float = 1.0
-    max_init_sigma_m: float = 1e6
 
     def __post_init__(self):
         for name in ("sigma_inverse_depth", "min_inverse_depth"):
@@ -75,17 +62,13 @@ class InverseDepthParams:
         if r0 is not None and not (math.isfinite(r0) and r0 >= self.min_inverse_depth):
             raise ValueError(f"InverseDepthParams.initial_inverse_depth: expected None or a finite value >= "
                              f"min_inverse_depth ({self.min_inverse_depth}), got {r0}")
-        for name in ("convert_linearity", "min_parallax_deg"):
+        for name in ("convert_linearity",):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"InverseDepthParams.{name}: expected a finite value >= 0, got {v}")
-        if not self.max_init_sigma_m > 0:
-            raise ValueError(f"InverseDepthParams.max_init_sigma_m: expected > 0, got {self.max_init_sigma_m}")
         if not self.report_max_relative_sigma > 0:
             raise ValueError(f"InverseDepthParams.report_max_relative_sigma: expected > 0, got "
                              f"{self.report_max_relative_sigma}")
-        if int(self.min_views) != self.min_views or self.min_views < 2:
-            raise ValueError(f"InverseDepthParams.min_views: expected an integer >= 2, got {self.min_views}")
 
 
 
@@ -147,13 +130,6 @@ class SlamParams:
         Standard deviations of the prior on the first pose (m, m, rad).
     huber_k : float
         gtsam: Huber threshold of the observation noise, in standard deviations.
-    robust_kernel : str
-        gtsam: the M-estimator of the observation factors: "huber" (default, threshold ``huber_k``) or
-        "geman_mcclure" (redescending, rho(r) = c^2 r^2 / 2 / (c^2 + r^2) on the whitened residual r,
-        c = ``geman_mcclure_c``): a wrong association far off weighs nearly nothing instead of pulling
-        linearly (session 5, "Association pass (session 5)" in docs/JOURNAL.md).
-    geman_mcclure_c : float
-        gtsam: scale c of the Geman-McClure kernel, in standard deviations.
     landmark_prior_sigma_m : float
         gtsam: a weak prior on each landmark at its initial value, metres (None: none). A landmark whose
         sightings turn out inconsistent (a wrong association down-weighted by Huber) can slide along its
@@ -184,12 +160,6 @@ class SlamParams:
         (``ekf_drift_model``) 0.5 m is better: on the 2-D Monte Carlo (seeds 100-107, known association)
         1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95; without it 0.5 m made the filter diverge on 4 of 25
         seeds (mean ATE 5.0 m against 3.1 m), so the default stays 1.5 m.
-    ekf_drift_model : bool
-        EKF: feed the odometry covariances to the associator's drift model (:class:`slam._association.
-        DriftModel`); gtsam always does. Off by default, measured on simulated ``park`` runs: with it the
-        EKF went from 0.28 to 0.14 m ATE with the oracle and 0.3 false alarms per frame (300 frames), but
-        from 0.26 to 0.30 m with edgeflow (640 px) and from 0.24 to 1.63 m, 8 spurious landmarks, with
-        edgeflow at 320 x 240 and a noisier gyro, where its tracks took in biased bases.
     ekf_clone_window_steps : int or None
         EKF: the pose of each frame with a sighting held in a candidate track is cloned into the state and
         kept this many steps, so that a promoted landmark is initialised from all its sightings with the
@@ -211,42 +181,6 @@ class SlamParams:
         Tuned on the 2-D Monte Carlo seeds 0-9, known association, with the clone initialisation: mean pose
         NEES 3.4 with this inflation at 0.1; dropping such sightings instead: 3.0 (0.05), 3.1 (0.1),
         3.75 (0.15), 8.4 (0.2); neither: 91 (seeds 0-3).
-    ekf_drop_rangeless : bool
-        EKF, range-bearing streams (``use_range``): drop the sightings that carry no range (base at or
-        above the horizon, or beyond the sensor's range) before association (:class:`slam._ekf.EkfSlam`,
-        Notes, 0). Measured with edgeflow, EKF ATE without -> with: the ``tests/loop`` small park with the
-        seeds-1, 4, 5 colour model 3.05 -> 0.22 m (gtsam 0.18 m), with the shipped model 0.196 -> 0.221 m;
-        ``park`` 600 frames seed 1 0.207 -> 0.209 m, seed 3 0.295 -> 0.274 m. No effect on bearing-only
-        streams.
-    ekf_update_gate_probability : float or None
-        EKF: a matched sighting of a mature landmark (``ekf_gate_min_sightings``) whose normalised
-        innovation against the filter exceeds the chi-square quantile of this probability is not used.
-        None (default): the associator's gate only. Measured: no clear effect (``park`` seed 1 0.209 ->
-        0.194 m at 0.99, 0.227 m at 0.95; seed 3 0.274 -> 0.287 m / 0.274 m; 2-D Monte Carlo, auto, seeds
-        0-9, with clones: 1.867 -> 1.869 m).
-    ekf_gate_min_sightings : int
-        EKF: sightings a landmark needs before ``ekf_update_gate_probability`` applies to it.
-    ekf_max_missed_frames : int or None
-        EKF, auto association: a landmark predicted in view but not matched in this many frames in a row
-        is deleted (marginalised out; :class:`slam._ekf.EkfSlam`, Notes, 5). None (default): never.
-    ekf_existence_max_sightings : int
-        EKF: only landmarks with fewer sightings than this can be deleted by ``ekf_max_missed_frames``
-        (a tree seen many times that the detector then misses for a while stays).
-    ekf_visible_fraction : float
-        EKF: a landmark is predicted in view when its predicted bearing is within this fraction of the
-        largest |bearing| seen so far (the field of view, learned from the observations) and its range
-        between twice ``association.min_range_m`` and this fraction of ``association.max_range_m``.
-    ekf_range_bias_sigma_m : float or None
-        EKF, range-bearing streams: each landmark promoted from ranged sightings gets a range-bias state
-        b ~ N(0, sigma^2), metres, and its ranges are predicted as |l - t| + b
-        (:meth:`slam._ekf.SlamEKF.add_range_bias`); the EKF's counterpart of gtsam's
-        ``range_bias_sigma_m`` (edgeflow's flat-ground ranges are off by a per-tree constant: a base
-        found above or below the foot). None (default): no bias. Measured on ``park`` 600 frames
-        (edgeflow, cached detections) EKF ATE none / 0.25 / 0.35 / 0.5 / 1.0 m: seed 1 0.209 / 0.213 /
-        0.223 / 0.236 / 0.288 m, seed 3 0.274 / 0.208 / 0.182 / 0.158 / 0.132 m; the ``tests/loop`` small
-        park 0.220 / 0.215 / 0.210 / 0.202 / 0.190 m (shipped colour model), 0.220 / 0.229 / 0.236 /
-        0.248 / 0.276 m (seeds-1, 4, 5 model); held-out ``park`` seed 2 at 0.5: 0.291 -> 0.318 m. Mixed,
-        so off.
     ekf_linearisation : str or None
         EKF: how the filter linearises (:class:`slam._ekf.SlamEKF`, Notes): "standard" F and H at the
         latest estimates; "fej" first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008); "oc" the
@@ -267,15 +201,6 @@ class SlamParams:
         it became the default ("standard" gives the old one). Range-bearing streams keep "standard"
         because on Victoria Park (known) the ATE against the reference went from 3.52 to 4.49 m (graph
         error 8.5e4 -> 2.4e3 x the reference's).
-    ekf_update_iterations : int
-        EKF: linearisations of each update by a sighting with a range (iterated EKF,
-        :meth:`slam._ekf.SlamEKF.iterate`; 1: the plain update). Bearing-only sightings keep 1 (iterating
-        single bearings diverged, EKF consistency pass); only with ``ekf_linearisation`` "standard" or
-        "invariant" (the other two fix their linearisation points).
-    ekf_smoother_lag_steps : int
-        EKF: fixed-lag smoothing of the trajectory over this many frames (:class:`slam._ekf.EkfSlam`,
-        Notes, 6: the pose of each frame is kept in the state as a clone for that many steps, corrected by
-        every later update); 0 (default): the filtered pose of each frame.
     ekf_init_gate_probability : float or None
         EKF: chi-square test of the initialisation from cloned poses (:meth:`slam._ekf.SlamEKF.
         add_landmark_from_sightings`, Notes 7): a promoted landmark whose null-space residual (m - 2
@@ -310,22 +235,6 @@ class SlamParams:
         otherwise takes a quarter of the bearing information, its pose sigma grows, and with it the gates.
         Victoria Park, EKF auto (session 10; with ``min_views_range`` 3, ``victoria_params(backend="ekf")``):
         57 -> 6 of 151 trees bad (docs/JOURNAL.md "EKF pass (session 10)").
-    ekf_match_window_steps : int or None
-        EKF, auto association: test of a match against the landmark's recent sightings (session 10,
-        :class:`slam._ekf.EkfSlam` Notes, 2): when the landmark has >= 2 sightings used by the filter in the
-        last this many steps, those and the new one are triangulated from the dead-reckoned poses with the
-        drift covariance between them (:class:`slam._association.DriftModel`); a chi-square above
-        ``ekf_match_probability`` refuses the match (the sighting is not used). None (default): off.
-        Measured on the 2-D Monte Carlo, tuning seeds 0..29, with ``ekf_linearisation="invariant"`` (mean
-        ATE 2.430 m): 20 steps 2.514 m (better on 16, worse on 14), with ``ekf_redecide`` 2.367 m (16 / 14;
-        69 re-decisions in 30 runs, 3.9x the time): no gain beyond the seed-to-seed noise, so off.
-    ekf_match_probability : float
-        ``ekf_match_window_steps``: the chi-square probability of that test.
-    ekf_redecide : bool
-        ``ekf_match_window_steps``: when a match fails that test but passes it without one earlier matched
-        sighting of the landmark in the window, that earlier pairing is taken as the wrong one: the state is
-        rolled back to its step, the pairing forbidden, and the frames since replayed (bounded-lag
-        re-decision, :class:`slam._ekf.EkfSlam` Notes, 2). False (default): the new match is refused.
     prune_min_observations : int
         Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
         from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
@@ -362,25 +271,12 @@ class SlamParams:
         exactly (the window is then unused).
     reassociate_gate_probability : float
         gtsam: the chi-square gate of that re-association (probability in (0, 1)).
-    reassociate_accept_better : bool
-        gtsam: keep a re-association round only if it lowers the score J = 2 E(x*) + c (n_raw - n_paired),
-        E the graph's (robust) error at the new optimum, c = chi2_p(1) at ``reassociate_gate_probability``
-        the cost of leaving a detection unpaired; a round that does not lower J is undone and ends the loop.
     reassociate_window_steps : int or None
         gtsam: a detection of frame k is gated only against landmarks with a sighting within this many
         steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
         own track (missed true sightings, false alarms) without closing new loops at the end, where one
         bearing cannot tell a shifted map from a shifted pose. Default 10 (session 9, with
         ``reassociate_rounds`` = 3: the session-7 Monte Carlo choice ``gra3/grw10``, tuning seeds 0..29).
-    reassociate_online_gate : bool
-        gtsam: the end-of-run stages associate as the online stage does (session 9): the global
-        re-association gates with :meth:`slam.Associator.gnn` ``(online_gate=True)``, i.e. with the association
-        noise (``AssociationParams.gate_sigma_*``), ``gate_pose_sigma_scale`` and ``reject_ambiguous``, and the
-        batch landmark creation groups the rays with the association's bearing and range sigmas; the factors
-        keep the observations' own sigmas. False: the observations' sigmas and no ambiguity rejection
-        (sessions 7-8). The same where the association sets none of these (the 2-D Monte Carlo); on Victoria
-        Park (stated 0.2 rad, association 0.05 rad) the rounds with False merged 28 trees (6 online),
-        docs/JOURNAL.md "Association pass (session 9)".
     batch_landmark_rounds : int
         gtsam, auto association, at ``finalize`` (after the global re-association): rounds of batch landmark
         creation (:meth:`slam._graph.GraphSlam._batch_create`): the detections left unpaired are grouped into
@@ -403,41 +299,12 @@ class SlamParams:
         one. 0: none. None (default since session 10): 3 on bearing-only streams, 0 with ranges.
     batch_merge_gap_steps : int
         gtsam: that gap, steps.
-    batch_merge_split : bool
-        gtsam: before that test, open every loop the online association closed: a landmark whose sightings
-        have a gap of more than ``batch_merge_gap_steps`` steps is split into one landmark per visit
-        (:meth:`slam._graph.GraphSlam._batch_split`); if the closed graph is jointly consistent with the
-        open one (2 (E_closed - E_open) <= chi2_p(2 x pieces added)) the closures are kept as they were,
-        otherwise the loops are closed again only by the joint test of landmark pairs. None (default since
-        session 10): True on bearing-only streams, False with ranges.
-    batch_merge_visits : bool
-        gtsam: that test's candidates by visits (session 10): a landmark is a revisit candidate of an older
-        one when none of its sightings lies within ``batch_merge_gap_steps`` of one of the older one's, so
-        a duplicate made between two visits of a landmark the online association closed can join it
-        (:func:`slam._batch_merge.landmark_pairs_jcbb` ``steps``). False: first seen more than the
-        gap after the other was last seen (session 8). None (default since session 10): True on bearing-only
-        streams, False with ranges.
     batch_merge_probability : float
         gtsam: the chi-square probability of that test (and of the check of the error after the merge).
     range_bias_sigma_m : float or None
         gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
         then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
         None (default): no bias, one bearing-range factor per sighting.
-    batch_gnc : GncParams or None
-        gtsam, auto association, at ``finalize`` (session 11): outlier rejection of the online pairings by
-        graduated non-convexity (:mod:`slam._batch_gnc`, Yang et al. 2020): the batch graph with its
-        observation factors under a TLS or Geman-McClure kernel reached by GNC, the odometry and priors
-        known inliers; the sightings it rejects lose their pairing and the batch step runs again with the
-        usual kernel (:meth:`slam._graph.GraphSlam._gnc_reject`). Range-bias graphs skip it. None (default):
-        off: on the Monte Carlo tuning seeds 0..29 GNC-TLS before the rounds gave 1.065 m against the
-        default's 1.090 m (12 seeds better, 15 worse), after every stage 1.156 m; the wrong-tree pairings
-        that cost most fit their landmarks at the optimum (docs/JOURNAL.md "Association pass (session 11)").
-    batch_remap : bool
-        gtsam, auto association, at ``finalize`` (session 11): after the pruning, the whole map is made again
-        from every detection at the batch optimum (:meth:`slam._graph.GraphSlam._batch_remap`, the batch
-        creation's tracks over all detections, kept when the score J falls) before the global re-association
-        and the other end-of-run stages. False (default): off (Monte Carlo tuning seeds 0..12 and 15..21:
-        1.107 m against the default's 1.042 m, 9 seeds better, 11 worse).
     """
 
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
@@ -446,8 +313,6 @@ class SlamParams:
     initial_pose: tuple = (0.0, 0.0, 0.0)
     prior_sigmas: tuple = (1e-3, 1e-3, 1e-4)
     huber_k: float = 1.345
-    robust_kernel: str = "huber"
-    geman_mcclure_c: float = 1.0
     landmark_prior_sigma_m: float | None = 1000.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
@@ -456,26 +321,13 @@ class SlamParams:
     lm_max_iterations: int = 100
     factorization: str = "CHOLESKY"
     ekf_max_init_sigma_m: float = 1.5
-    ekf_drift_model: bool = False
     ekf_clone_window_steps: int | None = None
     ekf_init_iterations: int = 5
     ekf_max_relative_sigma_fraction: float | None = None
-    ekf_drop_rangeless: bool = True
-    ekf_update_gate_probability: float | None = None
-    ekf_gate_min_sightings: int = 10
-    ekf_max_missed_frames: int | None = None
-    ekf_existence_max_sightings: int = 1000000
-    ekf_visible_fraction: float = 0.8
-    ekf_range_bias_sigma_m: float | None = None
     ekf_linearisation: str | None = None
-    ekf_update_iterations: int = 1
-    ekf_smoother_lag_steps: int = 0
-    ekf_init_gate_probability: float | None = None
-    ekf_inverse_depth: InverseDepthParams | bool | None = None
+    ekf_init_gate_probability: float = 0.99
+    ekf_inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
     ekf_update_noise: str = "stated"
-    ekf_match_window_steps: int | None = None
-    ekf_match_probability: float = 0.999
-    ekf_redecide: bool = False
     prune_min_observations: int = 4
     prune_min_baseline_m: float = 0.3
     prune_outlier_sigma: float = 3.0
@@ -483,20 +335,14 @@ class SlamParams:
     outlier_rounds: int = 0
     reassociate_rounds: int = 3
     reassociate_gate_probability: float = 0.99
-    reassociate_accept_better: bool = True
     reassociate_window_steps: int | None = 10
-    reassociate_online_gate: bool = True
     batch_landmark_rounds: int | None = None
     batch_landmarks: BatchLandmarkParams = field(
         default_factory=lambda: BatchLandmarkParams(min_detection_fraction=BATCH_DETECTION_FRACTION))
     batch_merge_min_pairs: int | None = None
     batch_merge_gap_steps: int = 50
     batch_merge_probability: float = 0.99
-    batch_merge_split: bool | None = None
-    batch_merge_visits: bool | None = None
     range_bias_sigma_m: float | None = None
-    batch_gnc: GncParams | None = None
-    batch_remap: bool = False
 
     def __post_init__(self):
         if not isinstance(self.odometry, OdometryNoise):
@@ -513,11 +359,6 @@ class SlamParams:
             raise ValueError(f"SlamParams.prior_sigmas: expected 3 positive sigmas, got {self.prior_sigmas}")
         if not self.huber_k > 0:
             raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
-        if self.robust_kernel not in ("huber", "geman_mcclure"):
-            raise ValueError(f"SlamParams.robust_kernel: expected 'huber' or 'geman_mcclure', got "
-                             f"{self.robust_kernel!r}")
-        if not self.geman_mcclure_c > 0:
-            raise ValueError(f"SlamParams.geman_mcclure_c: expected > 0 (in sigmas), got {self.geman_mcclure_c}")
         if self.factorization not in ("CHOLESKY", "QR"):
             raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
         if int(self.outlier_rounds) < 0:
@@ -543,8 +384,6 @@ class SlamParams:
         if not 0 < self.batch_merge_probability < 1:
             raise ValueError(f"SlamParams.batch_merge_probability: expected a probability in (0, 1), got "
                              f"{self.batch_merge_probability}")
-        if self.batch_gnc is not None and not isinstance(self.batch_gnc, GncParams):
-            raise TypeError(f"SlamParams.batch_gnc: expected None or GncParams, got {type(self.batch_gnc).__name__}")
         if not isinstance(self.batch_landmarks, BatchLandmarkParams):
             raise TypeError(f"SlamParams.batch_landmarks: expected BatchLandmarkParams, got "
                             f"{type(self.batch_landmarks).__name__}")
@@ -558,46 +397,21 @@ class SlamParams:
         if self.ekf_max_relative_sigma_fraction is not None and not self.ekf_max_relative_sigma_fraction > 0:
             raise ValueError(f"SlamParams.ekf_max_relative_sigma_fraction: expected None or > 0 (math.inf: "
                              f"never inflate R), got {self.ekf_max_relative_sigma_fraction}")
-        g = self.ekf_update_gate_probability
-        if g is not None and not 0 < g < 1:
-            raise ValueError(f"SlamParams.ekf_update_gate_probability: expected None or a probability in (0, 1), "
-                             f"got {g}")
         gi = self.ekf_init_gate_probability
-        if gi is not None and not 0 < gi <= 1:
-            raise ValueError(f"SlamParams.ekf_init_gate_probability: expected None or a probability in (0, 1] "
+        if not 0 < gi <= 1:
+            raise ValueError(f"SlamParams.ekf_init_gate_probability: expected a probability in (0, 1] "
                              f"(1: no test), got {gi}")
-        if self.ekf_inverse_depth is not None and self.ekf_inverse_depth is not False:
-            if not isinstance(self.ekf_inverse_depth, InverseDepthParams):
-                raise TypeError(f"SlamParams.ekf_inverse_depth: expected None, False or slam._ekf_inverse."
-                                f"InverseDepthParams, got {self.ekf_inverse_depth!r}")
-        if int(self.ekf_smoother_lag_steps) < 0:
-            raise ValueError(f"SlamParams.ekf_smoother_lag_steps: expected an integer >= 0, got "
-                             f"{self.ekf_smoother_lag_steps}")
-        if self.ekf_max_missed_frames is not None and int(self.ekf_max_missed_frames) < 1:
-            raise ValueError(f"SlamParams.ekf_max_missed_frames: expected None or an integer >= 1, got "
-                             f"{self.ekf_max_missed_frames}")
-        rb = self.ekf_range_bias_sigma_m
-        if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
-            raise ValueError(f"SlamParams.ekf_range_bias_sigma_m: expected None or a positive number of metres, "
-                             f"got {rb}")
-        if self.ekf_linearisation not in (None, "standard", "fej", "oc", "invariant"):
-            raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard', 'fej', 'oc' or 'invariant', got "
+        if not isinstance(self.ekf_inverse_depth, InverseDepthParams):
+            raise TypeError(f"SlamParams.ekf_inverse_depth: expected InverseDepthParams, got "
+                            f"{self.ekf_inverse_depth!r}")
+        if self.ekf_linearisation not in (None, "standard", "invariant"):
+            raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard' or 'invariant', got "
                              f"{self.ekf_linearisation!r}")
-        w = self.ekf_match_window_steps
-        if w is not None and (isinstance(w, bool) or int(w) != w or w < 1):
-            raise ValueError(f"SlamParams.ekf_match_window_steps: expected None or an integer >= 1 (steps), got {w}")
-        if not 0 < self.ekf_match_probability < 1:
-            raise ValueError(f"SlamParams.ekf_match_probability: expected a probability in (0, 1), got "
-                             f"{self.ekf_match_probability}")
         if self.ekf_update_noise not in ("stated", "association"):
             raise ValueError(f"SlamParams.ekf_update_noise: expected 'stated' or 'association', got "
                              f"{self.ekf_update_noise!r}")
-        if not 0 < self.ekf_visible_fraction <= 1:
-            raise ValueError(f"SlamParams.ekf_visible_fraction: expected a fraction in (0, 1], got "
-                             f"{self.ekf_visible_fraction}")
         for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations",
-                     "ekf_update_iterations",
-                     "ekf_gate_min_sightings", "ekf_existence_max_sightings"):
+                     ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
 
@@ -633,7 +447,6 @@ def resolve_batch_stages(params: SlamParams) -> SlamParams:
     if not isinstance(params, SlamParams):
         raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
     bo = not params.use_range
-    on = {"batch_landmark_rounds": 2 if bo else 0, "batch_merge_min_pairs": 3 if bo else 0,
-          "batch_merge_split": bo, "batch_merge_visits": bo}
+    on = {"batch_landmark_rounds": 2 if bo else 0, "batch_merge_min_pairs": 3 if bo else 0}
     kw = {k: v for k, v in on.items() if getattr(params, k) is None}
     return replace(params, **kw) if kw else params

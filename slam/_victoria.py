@@ -345,8 +345,7 @@ VICTORIA_ODOMETRY_COV_SCALE = {("gtsam", "known"): 1.0, ("gtsam", "auto"): 30.0,
 # the EKF's own association on Victoria Park (victoria_params(backend="ekf"), session 10): updates with the
 # association noise, 3 ranged sightings before a tree enters the map
 VICTORIA_EKF_AUTO = {"ekf_update_noise": "association", "min_views_range": 3}
-VICTORIA_BEARING_ONLY_AUTO_STAGES = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False,
-                                         batch_merge_visits=False)   # gtsam's batch stages off: see victoria_params
+VICTORIA_BEARING_ONLY_AUTO_STAGES = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)   # gtsam's batch stages off
 
 
 def victoria_odometry_cov_scale(backend: str, association: str) -> float:

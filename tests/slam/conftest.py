@@ -73,3 +73,19 @@ def nees_world():
 def told_the_truth():
     """``told_the_truth(world, **slam_params)``: SlamParams with the world's own odometry noise."""
     return _told_the_truth
+
+
+def _stream(b, w, known=True):
+    """Stream world ``w`` through the back end ``b`` (known association: the true ids); returns ``b``."""
+    b.update(w.observations(0, known, keep_spurious=not known))
+    for k, u in enumerate(w.odometry):
+        b.predict(u)
+        b.update(w.observations(k + 1, known, keep_spurious=not known))
+    return b
+
+
+@pytest.fixture
+def stream():
+    """``stream(backend, world, known=True)``: the world's odometry and observations through a back end
+    built directly (e.g. the Euclidean :class:`slam._ekf.EkfSlam` with known association)."""
+    return _stream

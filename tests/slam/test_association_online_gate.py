@@ -89,26 +89,25 @@ def test_online_gate_is_the_same_without_association_settings():
 
 def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_association_settings(
         monkeypatch, false_alarm_world):
-    """The end-of-run re-association calls gnn with SlamParams.reassociate_online_gate; with no association
-    settings (the 2-D Monte Carlo) True and False give the same pairings and trajectory (to 1e-9 m)."""
+    """The end-of-run re-association calls gnn with the online gate; with no association settings (the 2-D
+    Monte Carlo) it gives the same pairings and trajectory (to 1e-9 m) as gnn without it."""
     from slam import SlamParams
     from slam._world2d import run_world
     w = false_alarm_world(3)
     seen = []
     orig = Associator.gnn
 
-    def spy(self, *a, **kw):
-        seen.append(kw.get("online_gate", False))
-        return orig(self, *a, **kw)
+    def spy(self, *a, online_gate=False, **kw):
+        seen.append(online_gate)
+        return orig(self, *a, online_gate=online_gate and flag, **kw)
     monkeypatch.setattr(Associator, "gnn", spy)
     runs = {}
     for flag in (True, False):
         seen.clear()
         sp = SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
-                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_window_steps=None,
-                        reassociate_online_gate=flag)
+                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_window_steps=None)
         b = run_world(w, "gtsam", "auto", params=sp)
-        assert seen and set(seen) == {flag}, f"online_gate passed to gnn: {set(seen)}, expected {{{flag}}}"
+        assert seen and set(seen) == {True}, f"online_gate passed to gnn: {set(seen)}, expected {{True}}"
         runs[flag] = (dict(b.assignments), b.estimate().poses)
     assert runs[True][0] == runs[False][0], "pairings differ without association settings"
     err = float(np.max(np.abs(runs[True][1] - runs[False][1])))

@@ -7,8 +7,8 @@ from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning
 from slam._params import BATCH_DETECTION_FRACTION, resolve_batch_stages
 from slam._world2d import run_world
 
-STAGES = ("batch_landmark_rounds", "batch_merge_min_pairs", "batch_merge_split", "batch_merge_visits")
-BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+STAGES = ("batch_landmark_rounds", "batch_merge_min_pairs")
+BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)
 
 
 def _stages(p):
@@ -16,19 +16,19 @@ def _stages(p):
 
 
 def test_none_resolves_on_for_bearing_only_and_off_with_ranges():
-    assert _stages(SlamParams()) == (None, None, None, None), _stages(SlamParams())
+    assert _stages(SlamParams()) == (None, None), _stages(SlamParams())
     bo = resolve_batch_stages(SlamParams())
-    assert _stages(bo) == (2, 3, True, True), _stages(bo)
+    assert _stages(bo) == (2, 3), _stages(bo)
     rb = resolve_batch_stages(SlamParams(use_range=True))
-    assert _stages(rb) == (0, 0, False, False), _stages(rb)
+    assert _stages(rb) == (0, 0), _stages(rb)
     assert SlamParams().batch_landmarks.min_detection_fraction == BATCH_DETECTION_FRACTION == 0.3
 
 
 def test_stated_stage_settings_are_kept():
-    p = resolve_batch_stages(SlamParams(batch_landmark_rounds=1, batch_merge_split=False))
-    assert _stages(p) == (1, 3, False, True), _stages(p)
-    p = resolve_batch_stages(SlamParams(use_range=True, batch_merge_min_pairs=2, batch_merge_visits=True))
-    assert _stages(p) == (0, 2, False, True), _stages(p)
+    p = resolve_batch_stages(SlamParams(batch_landmark_rounds=1))
+    assert _stages(p) == (1, 3), _stages(p)
+    p = resolve_batch_stages(SlamParams(use_range=True, batch_merge_min_pairs=2))
+    assert _stages(p) == (0, 2), _stages(p)
     off = SlamParams(**BATCH_OFF)
     assert resolve_batch_stages(off) is off
 
@@ -47,7 +47,7 @@ def test_the_default_runs_the_stages_on_a_bearing_only_world_and_off_is_one_sett
     w = false_alarm_world(3)
     ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m)
     default = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
-    assert _stages(default.params) == (2, 3, True, True), _stages(default.params)
+    assert _stages(default.params) == (2, 3), _stages(default.params)
     created = getattr(default, "batch_created", 0)
     print("created", created, "merges", getattr(default, "batch_merge_log", None))
     assert created > 0, "the default created no landmark at the end: the stages did not run"
@@ -68,7 +68,7 @@ def test_with_ranges_the_default_runs_no_stage(false_alarm_world):
     ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m)
     b = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0]),
                                                          use_range=True))
-    assert _stages(b.params) == (0, 0, False, False), _stages(b.params)
+    assert _stages(b.params) == (0, 0), _stages(b.params)
     assert getattr(b, "batch_created", 0) == 0, b.batch_created
 
 
@@ -77,7 +77,7 @@ def test_victoria_params_keep_the_stages_off_for_bearing_only_auto():
     left to the default, which resolves them off; known association leaves them at the default."""
     from slam._victoria import victoria_params
     bo = victoria_params("auto", bearing_only=True)
-    assert _stages(bo) == (0, 0, False, False), _stages(bo)
+    assert _stages(bo) == (0, 0), _stages(bo)
     rb = victoria_params("auto")
-    assert _stages(resolve_batch_stages(rb)) == (0, 0, False, False), _stages(resolve_batch_stages(rb))
-    assert _stages(victoria_params("known", bearing_only=True)) == (None, None, None, None)
+    assert _stages(resolve_batch_stages(rb)) == (0, 0), _stages(resolve_batch_stages(rb))
+    assert _stages(victoria_params("known", bearing_only=True)) == (None, None)

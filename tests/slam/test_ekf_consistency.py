@@ -8,22 +8,23 @@ import pytest
 from scipy.stats import chi2
 
 from slam import Observation, SlamParams, make_backend, pose_nees, predict_observation
-from slam._ekf import SlamEKF
+from slam._ekf import EkfSlam, SlamEKF
 from slam._world2d import run_world
 
 
-@pytest.mark.parametrize("inverse_depth", [None, False])
-def test_bearing_only_ekf_pose_nees_within_chi_square_bounds(nees_world, told_the_truth, inverse_depth):
+@pytest.mark.parametrize("inverse_depth", [True, False])
+def test_bearing_only_ekf_pose_nees_within_chi_square_bounds(nees_world, told_the_truth, stream, inverse_depth):
     """Known association, bearings only, the filter told the simulator's noise: the mean over 6 seeds of
-    each run's time-averaged pose NEES lies inside the 95 % bounds of chi2(3 n) / n, for the default (the
-    inverse-depth EKF since session 11) and for the Euclidean EKF with its clone initialisation
-    (``ekf_inverse_depth=False``). The relative-covariance initialisation of the landmarks (clone window 0,
-    no inflation) gave 5.98 here, outside [1.37, 5.25]."""
+    each run's time-averaged pose NEES lies inside the 95 % bounds of chi2(3 n) / n, for the inverse-depth
+    EKF (``make_backend``) and for the Euclidean EKF with its clone initialisation (:class:`EkfSlam`). The
+    relative-covariance initialisation of the landmarks (clone window 0, no inflation) gave 5.98 here,
+    outside [1.37, 5.25]."""
     seeds = range(6)
     nees = []
     for seed in seeds:
         w = nees_world(seed)
-        b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_inverse_depth=inverse_depth))
+        p = told_the_truth(w)
+        b = run_world(w, "ekf", "known", params=p) if inverse_depth else stream(EkfSlam(p), w)
         est = b.estimate()
         assert len(est.landmarks) >= 8, (seed, len(est.landmarks))
         nees.append(float(np.mean(pose_nees(est.poses, est.pose_covariances, w.poses))))
@@ -80,8 +81,8 @@ def test_clones_are_marginalised_after_the_window(nees_world, told_the_truth):
     them, and the window 0 keeps none."""
     w = nees_world(1)
     for window in (0, 10):
-        # the Euclidean EKF's clones (the inverse-depth default with known association keeps none)
-        b = make_backend("ekf", told_the_truth(w, ekf_clone_window_steps=window, ekf_inverse_depth=False))
+        # the Euclidean EKF's clones (the inverse-depth EKF keeps none)
+        b = EkfSlam(told_the_truth(w, ekf_clone_window_steps=window))
         most = 0
         for k in range(len(w.poses)):
             if k:

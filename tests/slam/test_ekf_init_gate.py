@@ -7,8 +7,7 @@ import pytest
 from scipy.stats import chi2
 
 from slam import AssociationParams, Observation, SlamParams, make_backend, predict_observation
-from slam._ekf import SlamEKF
-from slam._world2d import run_world
+from slam._ekf import EkfSlam, SlamEKF
 
 
 def _filter_with_clones(seed=0, sb=0.01, outlier_rad=0.0):
@@ -64,7 +63,7 @@ def test_inconsistent_sightings_fail_the_gate_and_leave_the_state():
     assert 5 in ungated.index and nis_u == pytest.approx(nis, rel=1e-9) and moved > 1e-3, (nis_u, moved)
 
 
-def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, told_the_truth):
+def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, told_the_truth, stream):
     """Known association: the first initialisation of one landmark is made to fail the test (its NIS
     reported as infinite, the state untouched, as the real test does); the landmark is not inserted then,
     and its next promotion uses the refused sightings too: each sighting handed over for it is counted
@@ -80,8 +79,7 @@ def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, 
         return original(self, landmark_id, sightings, iterations, nis_gate=nis_gate)
 
     monkeypatch.setattr(SlamEKF, "add_landmark_from_sightings", first_fails)
-    b = run_world(w, "ekf", "known", params=told_the_truth(w, ekf_init_gate_probability=0.99,
-                                                          ekf_inverse_depth=False))   # the Euclidean EKF's test
+    b = stream(EkfSlam(told_the_truth(w, ekf_init_gate_probability=0.99)), w)   # the Euclidean EKF
     first = next(iter(calls))
     sent = sum(1 for fr in w.frames for o in fr if o.landmark_id == first)
     print("refused", b.refused_inits, "sightings per initialisation of", first, calls[first], "sent", sent,
@@ -100,6 +98,6 @@ def test_init_gate_settings():
         SlamParams(ekf_init_gate_probability=0.0)
     make_backend("ekf", SlamParams(ekf_init_gate_probability=0.99))
     assert make_backend("ekf", SlamParams(ekf_init_gate_probability=1.0))._init_gate is None   # 1: no test
-    known = SlamParams(association=AssociationParams(mode="known"), ekf_inverse_depth=False)   # Euclidean EKF
-    assert make_backend("ekf", known)._init_gate == 0.99                         # the default
+    known = SlamParams(association=AssociationParams(mode="known"))
+    assert EkfSlam(known)._init_gate == 0.99                                     # the default
     assert make_backend("ekf", SlamParams(ekf_init_gate_probability=0.95))._init_gate == 0.95

@@ -120,61 +120,37 @@ def test_a_landmark_seen_from_one_viewpoint_is_not_reported():
     assert np.hypot(*(xy - np.array([10.0, 1.0]))) < 0.3, xy
 
 
-def test_auto_association_small_world_below_dead_reckoning(nees_world, told_the_truth):
-    """Own association (with 20 % false alarms) on the NEES world, seed 0: the run ends below dead reckoning."""
-    from dataclasses import replace
-    w = nees_world(0)
-    from slam import World2DParams, simulate_world
-    w = simulate_world(0, replace(w.params, spurious_fraction=0.2))
-    p = told_the_truth(w, ekf_linearisation="invariant")
-    p = replace(p, association=replace(p.association, mode="auto"))
-    b = InverseDepthEkfSlam(p, inverse=InverseDepthParams(min_parallax_deg=0.0))
-    b.update(w.observations(0, False, keep_spurious=True))
-    for k, u in enumerate(w.odometry):
-        b.predict(u)
-        b.update(w.observations(k + 1, False, keep_spurious=True))
-    b.finalize()
-    ate = ate_rmse(b.estimate().poses, w.poses)
-    odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)
-    print("ATE", ate, "odometry", odo, "landmarks", len(b.estimate().landmarks))
-    assert ate < odo, (ate, odo)
-
-
 def test_bad_settings_raise():
     with pytest.raises(ValueError, match="use_range"):
         InverseDepthEkfSlam(SlamParams(use_range=True))
     with pytest.raises(ValueError, match="linearisation"):
-        InverseDepthEKF(np.zeros(3), np.eye(3), "fej")
+        InverseDepthEKF(np.zeros(3), np.eye(3), "first")
     with pytest.raises(ValueError, match="sigma_inverse_depth"):
         InverseDepthParams(sigma_inverse_depth=0.0)
     with pytest.raises(ValueError, match="initial_inverse_depth"):
         InverseDepthParams(initial_inverse_depth=-0.1)
-    with pytest.raises(ValueError, match="min_views"):
-        InverseDepthParams(min_views=1)
     with pytest.raises(TypeError, match="inverse"):
-        InverseDepthEkfSlam(SlamParams(), inverse={"min_views": 3})
+        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known")), inverse={"min_inverse_depth": 3})
+    with pytest.raises(ValueError, match="association.mode"):
+        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="auto")))
     with pytest.raises(ValueError, match="landmark_id"):
         InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"))).update([Observation(0.1, 0.01)])
 
 
-def test_make_backend_returns_the_inverse_depth_filter_when_set():
-    """SlamParams.ekf_inverse_depth routes make_backend("ekf", ...) to InverseDepthEkfSlam with those settings;
-    None keeps the Euclidean EKF; ranges and a wrong type raise, naming the field."""
+def test_make_backend_returns_the_inverse_depth_filter_with_its_settings():
+    """make_backend("ekf", ...) with known association on a bearing-only stream is InverseDepthEkfSlam with
+    ``SlamParams.ekf_inverse_depth``; own association keeps the Euclidean EKF; a wrong type raises, naming
+    the field."""
     from slam import make_backend
     from slam._ekf import EkfSlam
-    inv = InverseDepthParams(min_views=5, min_parallax_deg=0.5)
+    inv = InverseDepthParams(convert_linearity=0.05)
     p = SlamParams(association=AssociationParams(mode="known", max_range_m=20.0), ekf_inverse_depth=inv)
     b = make_backend("ekf", p)
     assert isinstance(b, InverseDepthEkfSlam), type(b)
     assert b.inv is inv
     b.update([Observation(0.1, 0.01, landmark_id=3)])          # undelayed: in the filter from one bearing
     assert 3 in b.kf.inverse, b.kf.inverse
-    a = make_backend("ekf", SlamParams(association=AssociationParams(mode="auto"), ekf_inverse_depth=inv))
-    assert (a.params.association.min_views, a.params.association.min_parallax_deg) == (5, 0.5), \
-        (a.params.association.min_views, a.params.association.min_parallax_deg)
     plain = make_backend("ekf", SlamParams())
     assert isinstance(plain, EkfSlam) and not isinstance(plain, InverseDepthEkfSlam), type(plain)
-    with pytest.raises(ValueError, match="ekf_inverse_depth"):
-        make_backend("ekf", SlamParams(use_range=True, ekf_inverse_depth=inv))
     with pytest.raises(TypeError, match="ekf_inverse_depth"):
-        SlamParams(ekf_inverse_depth={"min_views": 3})
+        SlamParams(ekf_inverse_depth={"min_inverse_depth": 3})

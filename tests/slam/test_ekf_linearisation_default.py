@@ -30,7 +30,7 @@ def test_none_resolves_to_invariant_without_ranges_and_standard_with_them(mode, 
     assert make_backend("ekf", p).linearisation == expected, make_backend("ekf", p).linearisation
 
 
-@pytest.mark.parametrize("lin", ["standard", "fej", "oc", "invariant"])
+@pytest.mark.parametrize("lin", ["standard", "invariant"])
 @pytest.mark.parametrize("use_range", [False, True])
 def test_a_stated_linearisation_is_kept(lin, use_range):
     p = SlamParams(association=AssociationParams(mode="auto"), use_range=use_range, ekf_linearisation=lin)

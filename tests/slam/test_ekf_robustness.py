@@ -1,5 +1,5 @@
-"""EKF robustness to false alarms: rangeless sightings in range-bearing streams, the per-update innovation
-gate, landmark existence management (deletion of landmarks that are not re-observed)."""
+"""EKF robustness to false alarms: rangeless sightings in range-bearing streams; the landmark covariance
+handed to the associator."""
 
 import math
 
@@ -60,135 +60,20 @@ def test_rangeless_sightings_are_dropped_in_a_range_bearing_stream():
     assert dx < 1e-12, f"state moved by the rangeless sightings: {dx} (dims {dirty.kf.n}, {clean.kf.n})"
     assert clean.kf.n == 3 + 2 * len(TREES), clean.kf.n
 
-    kept = _drive(SlamParams(association=AssociationParams(mode="auto"), use_range=True,
-                             ekf_drop_rangeless=False), frames(True), 40)[0]
-    assert kept.dropped_rangeless == 0 and float(np.max(np.abs(kept.kf.x[:3] - clean.kf.x[:3]))) > 1e-6, \
-        "with ekf_drop_rangeless=False the rangeless sightings should be used"
-
-
-def test_update_gate_refuses_an_outlier_on_a_mature_landmark():
-    """Known association has no associator gate: a 20 degree error on one sighting of a landmark seen 20
-    times moves the filter unless the per-update innovation gate refuses it."""
-    def f(k, pose):
-        rng = np.random.default_rng(200 + k)
-        obs = [_rb(pose, t, rng, landmark_id=j) for j, t in enumerate(TREES)]
-        if k == 25:
-            o = obs[0]
-            obs[0] = Observation(o.bearing + math.radians(20.0), SB, o.range, SR, 0)
-        return obs
-
-    def run(gate):
-        p = SlamParams(association=AssociationParams(mode="known"), use_range=True,
-                       ekf_update_gate_probability=gate)
-        return _drive(p, f, 40, landmark_ids=range(len(TREES)))
-
-    gated, poses, ids = run(0.999)
-    plain = run(None)[0]
-    assert gated.rejected_updates == 1, (gated.rejected_updates, 1)
-    assert ids[25][0] is None and ids[25][1] == 1, ids[25]
-    err = {n: float(np.hypot(*(b.estimate().poses[25, :2] - poses[25, :2]))) for n, b in (("gated", gated),
-                                                                                          ("plain", plain))}
-    print("position error at the outlier's frame:", err)
-    assert err["gated"] < 0.05 and err["plain"] > 3 * err["gated"], err
-    with pytest.raises(ValueError, match="ekf_update_gate_probability"):
-        SlamParams(ekf_update_gate_probability=1.0)
-
-
-def test_landmark_that_is_not_reobserved_is_deleted():
-    """A false alarm that repeats consistently for 12 frames enters the map; once gone while predicted in
-    view, it is marginalised out after ``ekf_max_missed_frames`` frames; the trees stay and P stays SPD."""
-    ghost = np.array([14.0, 1.0])
-
-    def f(k, pose):
-        rng = np.random.default_rng(300 + k)
-        obs = [_rb(pose, t, rng) for t in TREES if predict_observation(pose, t, True)[0][1] > 2.0]
-        if 5 <= k < 17:
-            obs.append(_rb(pose, ghost, rng))
-        return obs
-
-    def run(n_missed):
-        p = SlamParams(association=AssociationParams(mode="auto"), use_range=True,
-                       ekf_max_missed_frames=n_missed, ekf_existence_max_sightings=30)
-        return _drive(p, f, 45)[0]
-
-    kept, pruned = run(None), run(5)
-    def near(b, xy):
-        return [lid for lid, c in b.kf.index.items() if np.hypot(*(b.kf.x[c:c + 2, 0] - xy)) < 1.0]
-
-    assert len(near(kept, ghost)) == 1, "the repeated false alarm should have entered the map without deletion"
-    assert near(pruned, ghost) == [] and len(pruned.deleted) == 1, (near(pruned, ghost), pruned.deleted)
-    assert all(len(near(pruned, t)) == 1 for t in TREES), {lid: pruned.kf.x[c:c + 2, 0]
-                                                           for lid, c in pruned.kf.index.items()}
-    assert pruned.kf.n == 3 + 2 * len(TREES), pruned.kf.n
-    lam = np.linalg.eigvalsh(pruned.kf.P)
-    assert lam[0] > 0 and np.allclose(pruned.kf.P, pruned.kf.P.T), \
-        (lam[0], float(np.max(np.abs(pruned.kf.P - pruned.kf.P.T))))
-    with pytest.raises(ValueError, match="ekf_max_missed_frames"):
-        SlamParams(ekf_max_missed_frames=0)
-
-
-def test_range_bias_state_absorbs_a_per_tree_range_offset():
-    """Each tree's ranges are off by its own constant (a base found above or below the foot: +1.5, -1.0,
-    +0.8 m); with a range-bias state per landmark the map follows the bearings' parallax instead, and the
-    biases of the trees passed to the side are recovered; P stays symmetric positive definite."""
-    offsets = np.array([1.5, -1.0, 0.8])
-
-    def f(k, pose):
-        rng = np.random.default_rng(400 + k)
-        obs = []
-        for t, off in zip(TREES, offsets):
-            o = _rb(pose, t, rng)
-            if o.range > 2.0:
-                obs.append(Observation(o.bearing, o.sigma_bearing, o.range + off, o.sigma_range))
-        return obs
-
-    def map_error(sigma_b):
-        p = SlamParams(association=AssociationParams(mode="auto"), use_range=True, ekf_range_bias_sigma_m=sigma_b)
-        b = _drive(p, f, 50)[0]
-        xy = {lid: b.kf.x[c:c + 2, 0] for lid, c in b.kf.index.items()}
-        err = {lid: float(np.min(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
-        near = {lid: int(np.argmin(np.hypot(*(TREES - v).T))) for lid, v in xy.items()}
-        bias = {near[lid]: float(b.kf.x[c, 0]) for lid, c in b.kf.bias.items()}
-        lam = np.linalg.eigvalsh(b.kf.P)
-        assert lam[0] > 0 and np.allclose(b.kf.P, b.kf.P.T), \
-            (sigma_b, lam[0], float(np.max(np.abs(b.kf.P - b.kf.P.T))))
-        return float(np.sqrt(np.mean(np.square(list(err.values()))))), bias, len(xy)
-
-    e0, b0, n0 = map_error(None)
-    e1, b1, n1 = map_error(1.0)
-    print("map RMSE without / with the bias state:", e0, e1, "biases", b1)
-    assert n0 == n1 == len(TREES) and b0 == {}, (n0, n1, b0)
-    assert e1 < 0.6 * e0, (e1, e0)
-    # trees 0 and 1 pass 3-4 m to the side (parallax); tree 2, nearly ahead, leaves its bias loose
-    assert all(abs(b1[j] - offsets[j]) < 0.4 for j in (0, 1)), (b1, offsets)
-    with pytest.raises(ValueError, match="ekf_range_bias_sigma_m"):
-        SlamParams(ekf_range_bias_sigma_m=-1.0)
-
 
 def test_landmark_cross_covariance_is_the_filters_block():
     """The EKF hands the associator's joint compatibility test the filter's own landmark-landmark
-    covariance (with range biases: of the shifted points l + b u, J_a P_ab J_b^T)."""
+    covariance."""
     def f(k, pose):
         rng = np.random.default_rng(500 + k)
         return [_rb(pose, t, rng) for t in TREES if predict_observation(pose, t, True)[0][1] > 2.0]
 
-    for sigma_b in (None, 0.5):
-        p = SlamParams(association=AssociationParams(mode="auto", joint_compatibility=True), use_range=True,
-                       ekf_range_bias_sigma_m=sigma_b)
-        b = _drive(p, f, 30)[0]
-        (la, ca), (lb, cb) = list(b.kf.index.items())[:2]
-        got = b._landmark_cross(la, lb)
-        if sigma_b is None:
-            want = b.kf.P[ca:ca + 2, cb:cb + 2]
-        else:
-            J = []
-            for lid, c in ((la, ca), (lb, cb)):
-                d = b.kf.x[c:c + 2, 0] - b.kf.x[:2, 0]
-                J.append(np.hstack([np.eye(2), (d / np.hypot(*d))[:, None]]))
-            ia = [ca, ca + 1, b.kf.bias[la]]
-            ib = [cb, cb + 1, b.kf.bias[lb]]
-            want = J[0] @ b.kf.P[np.ix_(ia, ib)] @ J[1].T
-        assert np.allclose(got, want, atol=1e-15), (got, want)
-        assert np.max(np.abs(want)) > 1e-6, "the two landmarks should be correlated through the pose"
-        table = b._landmark_table()
-        assert np.allclose(b._landmark_cross(la, la), table[la][1]), (b._landmark_cross(la, la), table[la][1])
+    p = SlamParams(association=AssociationParams(mode="auto", joint_compatibility=True), use_range=True)
+    b = _drive(p, f, 30)[0]
+    (la, ca), (lb, cb) = list(b.kf.index.items())[:2]
+    got = b._landmark_cross(la, lb)
+    want = b.kf.P[ca:ca + 2, cb:cb + 2]
+    assert np.allclose(got, want, atol=1e-15), (got, want)
+    assert np.max(np.abs(want)) > 1e-6, "the two landmarks should be correlated through the pose"
+    table = b._landmark_table()
+    assert np.allclose(b._landmark_cross(la, la), table[la][1]), (b._landmark_cross(la, la), table[la][1])

@@ -57,7 +57,7 @@ def test_bad_update_noise_raises():
         SlamParams(ekf_update_noise="file")
     from slam._ekf_inverse import InverseDepthEkfSlam
     with pytest.raises(ValueError, match="ekf_update_noise: the inverse-depth EKF"):
-        InverseDepthEkfSlam(SlamParams(ekf_update_noise="association"))
+        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"), ekf_update_noise="association"))
 
 
 def test_victoria_params_ekf_backend_changes_only_the_ekf_auto_settings():

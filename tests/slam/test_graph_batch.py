@@ -15,7 +15,7 @@ SB = math.radians(0.5)
 
 
 # the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
-BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)
 
 
 def _line_poses(n=60):
@@ -103,7 +103,7 @@ def _revisit_map(shift, sigma_shift=2.0, sigma_own=0.1):
            4: np.array([2.5, 0.0])}
     new = {10 + j: old[j] + shift for j in range(4)}
     xy = {**old, **new}
-    spans = {**{j: (0, 40) for j in old}, **{j: (300, 340) for j in new}}
+    steps = {**{j: list(range(0, 41, 5)) for j in old}, **{j: list(range(300, 341, 5)) for j in new}}
 
     def block(a, b):
         c = np.zeros((2, 2))
@@ -112,67 +112,64 @@ def _revisit_map(shift, sigma_shift=2.0, sigma_own=0.1):
         if a >= 10 and b >= 10:
             c += sigma_shift ** 2 * np.eye(2)
         return c
-    return xy, spans, block
+    return xy, steps, block
 
 
 def test_landmark_jcbb_closes_the_loop_on_the_right_pairs():
     """Four revisited trees shifted by a 2.2 m drift (inside the 2 m sigma of the shared shift): the joint
     test pairs each with its own old tree, although new tree 10 is individually compatible with old tree 4
     too."""
-    xy, spans, block = _revisit_map(np.array([1.5, -1.6]))
+    xy, steps, block = _revisit_map(np.array([1.5, -1.6]))
     d = xy[10] - xy[4]
     S = block(4, 4) + block(10, 10)
     assert float(d @ np.linalg.solve(S, d)) < 9.21, "the test needs an individually compatible wrong pair"
-    got = landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3)
+    got = landmark_pairs_jcbb(xy, steps, block, gap_steps=50, min_pairs=3)
     assert sorted(got) == [(0, 10), (1, 11), (2, 12), (3, 13)], got
 
 
 def test_landmark_jcbb_refuses_too_few_pairs_and_short_gaps():
     """With min_pairs above the number of revisited trees nothing is paired; with a gap longer than the time
     between the visits there are no candidates."""
-    xy, spans, block = _revisit_map(np.array([0.5, 0.3]))
-    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=5) == []
-    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=400, min_pairs=1) == []
+    xy, steps, block = _revisit_map(np.array([0.5, 0.3]))
+    assert landmark_pairs_jcbb(xy, steps, block, gap_steps=50, min_pairs=5) == []
+    assert landmark_pairs_jcbb(xy, steps, block, gap_steps=400, min_pairs=1) == []
 
 
 def test_landmark_jcbb_leaves_an_ambiguous_pair_out():
     """A new tree midway between two old ones (each pair alone and jointly compatible): the pairs every
     largest hypothesis agrees on are kept, the ambiguous one is not."""
-    xy, spans, block = _revisit_map(np.array([0.0, 0.0]), sigma_shift=0.05, sigma_own=0.5)
+    xy, steps, block = _revisit_map(np.array([0.0, 0.0]), sigma_shift=0.05, sigma_own=0.5)
     xy = dict(xy)
     xy[10] = np.array([1.25, 0.0])                 # midway between old 0 and old 4
-    got = landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3)
+    got = landmark_pairs_jcbb(xy, steps, block, gap_steps=50, min_pairs=3)
     assert sorted(got) == [(1, 11), (2, 12), (3, 13)], got
 
 
 def test_landmark_jcbb_by_visits_pairs_duplicates_made_between_two_visits():
-    """Session 10 (Victoria Park's tree 4753): the old trees were closed online over two visits (steps
-    0-40 and 600-640) and the new ones seen in between (300-340). Their spans overlap, so the span test
-    has no candidate; the visit test (``steps``: every sighting of new more than 50 steps from every
-    sighting of old) pairs each with its own old tree. A new landmark seen within 50 steps of an old one's
-    sighting is still no candidate of it."""
-    xy, spans, block = _revisit_map(np.array([1.5, -1.6]))
+    """The old trees were closed online over two visits (steps 0-40 and 600-640) and the new ones seen in
+    between (300-340): every sighting of new more than 50 steps from every sighting of old, so each pairs
+    with its own old tree. A new landmark seen within 50 steps of an old one's sighting is no candidate of
+    it."""
+    xy, steps, block = _revisit_map(np.array([1.5, -1.6]))
     visit = lambda a, b: list(range(a, b + 1, 5))
     steps = {j: visit(0, 40) + visit(600, 640) for j in range(5)}
     steps.update({j: visit(300, 340) for j in range(10, 14)})
-    spans = {j: (min(k), max(k)) for j, k in steps.items()}
-    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3) == []
-    got = landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3, steps=steps)
+    got = landmark_pairs_jcbb(xy, steps, block, gap_steps=50, min_pairs=3)
     assert sorted(got) == [(0, 10), (1, 11), (2, 12), (3, 13)], got
     near = dict(steps)
     near.update({j: visit(0, 40) + [330] + visit(600, 640) for j in range(5)})   # old seen at step 330 too
-    assert landmark_pairs_jcbb(xy, spans, block, gap_steps=50, min_pairs=3, steps=near) == []
+    assert landmark_pairs_jcbb(xy, near, block, gap_steps=50, min_pairs=3) == []
     with pytest.raises(ValueError, match="steps"):
-        landmark_pairs_jcbb(xy, spans, block, gap_steps=50, steps={**steps, 0: []})
+        landmark_pairs_jcbb(xy, {**steps, 0: []}, block, gap_steps=50)
 
 
 @pytest.mark.parametrize("kw", [dict(probability=1.0), dict(min_pairs=0), dict(gap_steps=-1)])
 def test_landmark_jcbb_bad_params_raise(kw):
-    xy, spans, block = _revisit_map(np.zeros(2))
+    xy, steps, block = _revisit_map(np.zeros(2))
     args = dict(gap_steps=50, probability=0.99, min_pairs=3)
     args.update(kw)
     with pytest.raises(ValueError, match=next(iter(kw))):
-        landmark_pairs_jcbb(xy, spans, block, **args)
+        landmark_pairs_jcbb(xy, steps, block, **args)
 
 
 def _params(w, **kw):
@@ -190,7 +187,7 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
     w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=2, reassociate_window_steps=10,
                                                         batch_landmark_rounds=2, batch_merge_min_pairs=2,
-                                                        batch_merge_split=True, batch_merge_gap_steps=30))
+                                                        batch_merge_gap_steps=30))
     print("created", getattr(b, "batch_created", 0), "scores", getattr(b, "batch_scores", None),
           "merges", getattr(b, "batch_merge_log", None), "split", getattr(b, "batch_split_log", None))
     assert getattr(b, "batch_created", 0) > 0, "no landmark created: the test does not exercise the creation"
@@ -205,28 +202,3 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
 def test_bad_batch_slam_params_raise(kw):
     with pytest.raises(ValueError, match=f"SlamParams.{next(iter(kw))}: expected"):
         SlamParams(**kw)
-
-
-@pytest.mark.parametrize("visits", [False, True])
-def test_batch_merge_hands_the_sighting_steps_with_batch_merge_visits(monkeypatch, false_alarm_world, visits):
-    """SlamParams.batch_merge_visits (session 10) hands each landmark's sighting steps to
-    landmark_pairs_jcbb (the visit test); False hands none (the session-8 span test)."""
-    import slam._graph as graph_module
-    seen = []
-    orig = graph_module.landmark_pairs_jcbb
-
-    def spy(xy, spans, block, *a, steps=None, **k):
-        seen.append((dict(spans), steps))
-        return orig(xy, spans, block, *a, steps=steps, **k)
-    monkeypatch.setattr(graph_module, "landmark_pairs_jcbb", spy)
-    w = false_alarm_world(3)
-    run_world(w, "gtsam", "auto", params=_params(w, batch_landmark_rounds=1, batch_merge_min_pairs=2,
-                                                 batch_merge_gap_steps=30, batch_merge_visits=visits))
-    assert seen, "the joint test was not run"
-    for spans, steps in seen:
-        if not visits:
-            assert steps is None, steps
-        else:
-            assert set(steps) == set(spans), (sorted(steps), sorted(spans))
-            for lid, ks in steps.items():
-                assert (min(ks), max(ks)) == spans[lid], (lid, min(ks), max(ks), spans[lid])

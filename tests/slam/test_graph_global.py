@@ -11,7 +11,7 @@ from slam._world2d import run_world
 
 
 # the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
-BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0, batch_merge_split=False, batch_merge_visits=False)
+BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)
 
 
 def _params(w, **kw):
