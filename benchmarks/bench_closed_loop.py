@@ -54,10 +54,11 @@ def part_park(args):
     # the limit is the plain graph (no range-bias variables: the oracle's ranges are unbiased), as in
     # the figures before LoopParams.slam turned them on
     lim = closed_loop(run, LoopParams(detector="oracle", association="known", backends=("gtsam",),
-                                      slam=SlamParams()), out / f"park_s{args.seed}_limit", progress=False)
+                                      slam=SlamParams.ranged()), out / f"park_s{args.seed}_limit", progress=False)
     g, e, L = det.backends["gtsam"].metrics, det.backends["ekf"].metrics, lim.backends["gtsam"].metrics
     # bearing-only on the same detections (not the product's default; the study of issue 6)
-    bo_params = LoopParams(detector="edgeflow", observation=replace(LoopParams().observation, use_range=False))
+    bo_params = LoopParams(detector="edgeflow", observation=replace(LoopParams().observation, use_range=False),
+                           slam=SlamParams.closed_loop(bearing_only=True))
     bo = {name: run_backend(name, run, det.detections, bo_params, progress=False).metrics for name in ("gtsam", "ekf")}
     res = {"scene": "park", "seed": args.seed, "frames": run.n_frames,
            "edgeflow_gtsam_ate_m": g["ate_rmse_m"], "edgeflow_ekf_ate_m": e["ate_rmse_m"],

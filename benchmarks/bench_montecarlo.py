@@ -76,7 +76,7 @@ def run_backend(w, name, mode):
     s, landmarks."""
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
-    b = make_backend(name, SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
+    b = make_backend(name, SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
     t0 = time.perf_counter()
     b.update(frame(0))

@@ -10,7 +10,7 @@ the number of trees merged or split.
     .venv/bin/python benchmarks/bench_victoria.py --consistency --only gtsam/auto gtsam/auto/odo1
 
 Config parts: ``/jc`` joint compatibility, ``/lc`` loop closure, ``/bearing-only``, ``/odoK`` the
-odometry covariances times K (default: ``slam._victoria.victoria_odometry_cov_scale``).
+odometry covariances times K (default: ``slam.datasets.victoria_odometry_cov_scale``).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from slam._metrics import ate_rmse                              # noqa: E402
-from slam._victoria import (association_score, graph_error, load_victoria, odometry_consistency,  # noqa: E402
+from slam.datasets import (association_score, graph_error, load_victoria, odometry_consistency,  # noqa: E402
                             reference_solution, run_victoria, victoria_params)
 
 CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc",
@@ -35,7 +35,7 @@ CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/be
 # "/jc": joint compatibility against the map and loop closures on two old landmarks at once (as
 # benchmarks/bench_montecarlo.py's JC; not the CLI's default)
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
-# "/lc": loop closure by map registration (victoria_params(loop_closure=True), slam._victoria.VICTORIA_LOOP_CLOSURE)
+# "/lc": loop closure by map registration (victoria_params(loop_closure=True), slam.datasets.VICTORIA_LOOP_CLOSURE)
 
 
 def run_one(data, ref, config, repeats):
@@ -86,7 +86,7 @@ def main(argv=None):
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--consistency", action="store_true",
                     help="first print how well the file's odometry covariances predict the drift over N "
-                         "steps against the reference (slam._victoria.odometry_consistency)")
+                         "steps against the reference (slam.datasets.odometry_consistency)")
     a = ap.parse_args(argv)
     data = load_victoria()
     t0 = time.perf_counter()

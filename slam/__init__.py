@@ -3,16 +3,18 @@
 from slam._association import AssociationParams, Associator, predict_observation, triangulate
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
 from slam._backend import make_backend
-from slam._params import OdometryNoise, SlamParams
+from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams, OdometryNoise,
+                          PruneParams, SlamParams, StreamParams)
 from slam._types import Backend, Estimate
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,
                            rpe_per_metre)
 from slam._observations import Observation, ObservationParams, observations_from_pixels
-from slam._world2d import World2DParams, simulate_world
+from slam.datasets import World2DParams, simulate_world
 
 __all__ = ["Observation", "ObservationParams", "observations_from_pixels",
            "AssociationParams", "Associator", "predict_observation", "triangulate",
            "LoopClosureParams", "Registration", "register_landmarks",
-           "Backend", "Estimate", "OdometryNoise", "SlamParams", "make_backend",
+           "Backend", "Estimate", "make_backend", "SlamParams", "StreamParams", "OdometryNoise", "EkfParams",
+           "InverseDepthParams", "GraphParams", "EndOfRunParams", "BatchLandmarkParams", "PruneParams",
            "ate_rmse", "rpe_per_metre", "map_metrics", "pose_nees", "dead_reckoning", "evaluate_run",
            "World2DParams", "simulate_world"]

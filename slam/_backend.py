@@ -12,9 +12,8 @@ A back end is fed one frame at a time::
 
 from __future__ import annotations
 
-from slam._ekf import EkfSlam
-from slam._ekf_inverse import InverseDepthEkfSlam, resolve_inverse_depth
-from slam._graph import GraphSlam
+from slam.ekf import EkfSlam, InverseDepthEkfSlam, resolve_inverse_depth
+from slam.graph import GraphSlam
 from slam._params import SlamParams
 from slam._types import Backend
 
@@ -29,8 +28,8 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     Parameters
     ----------
     name : str
-        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam._ekf_inverse` with known association
-        on bearing-only streams, :func:`slam._ekf_inverse.resolve_inverse_depth`) or "gtsam" (iSAM2 factor
+        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam.ekf._inverse` with known association
+        on bearing-only streams, :func:`slam.ekf.resolve_inverse_depth`) or "gtsam" (iSAM2 factor
         graph).
     params : SlamParams, optional
         Defaults to ``SlamParams()``.

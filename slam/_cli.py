@@ -24,7 +24,7 @@ def register(subparsers) -> None:
     p.add_argument("--no-batch", action="store_true", help="gtsam: skip the final batch LM step")
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
-                        "(slam.LoopClosureParams; opt-in, see docs/JOURNAL.md, Loop-closure pass (session 4))")
+                        "(slam.LoopClosureParams; opt-in)")
     p.add_argument("--odometry-cov-scale", type=float, default=None,
                    help="multiply the file's odometry covariances (default: 1 for gtsam known, the "
                         "reference's graph; 30 for gtsam auto, whose gates must cover the odometry's "
@@ -40,17 +40,17 @@ def _victoria(args) -> int:
 
     from slam._io import write_slam_outputs
     from slam._metrics import evaluate_run
-    from slam._victoria_plot import plot_victoria
-    from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
-                                run_victoria, victoria_params)
+    from slam._params import SlamParams
+    from slam.datasets import (association_score, graph_error, load_victoria, plot_victoria, reference_solution,
+                               run_victoria)
 
     if args.loop_closure and (args.backend != "gtsam" or args.association != "auto"):
         raise ValueError(f"--loop-closure: only with --backend gtsam --association auto, got --backend "
                          f"{args.backend} --association {args.association}")
     data = load_victoria(args.data)
     ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
-    params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch,
-                             loop_closure=args.loop_closure, backend=args.backend)
+    params = SlamParams.victoria_park(args.association, args.bearing_only, final_batch=not args.no_batch,
+                                      loop_closure=args.loop_closure, backend=args.backend)
     scale = args.odometry_cov_scale
     if scale is not None and not scale > 0:
         raise ValueError(f"--odometry-cov-scale: expected a positive factor, got {scale}")

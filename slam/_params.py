@@ -1,4 +1,11 @@
-"""The settings of the SLAM back ends: odometry noise, the back ends' parameters and their resolution by stream."""
+"""The settings of the SLAM back ends, nested by stage, and the named presets for the kinds of stream.
+
+A back end reads ``SlamParams.stream`` (what the observations carry and where the map is anchored),
+``odometry``, ``association``, its own group (``ekf`` or ``graph`` and ``end_of_run``) and ``prune``. Build
+one with a preset, :meth:`SlamParams.bearing_only`, :meth:`SlamParams.ranged`,
+:meth:`SlamParams.victoria_park` or :meth:`SlamParams.closed_loop`, and change single values with
+``dataclasses.replace``.
+"""
 
 from __future__ import annotations
 
@@ -8,68 +15,27 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from slam._association import AssociationParams
-from slam._batch_landmarks import BatchLandmarkParams
+from slam._end_of_run import BATCH_DETECTION_FRACTION, BatchLandmarkParams, EndOfRunParams, PruneParams
+from slam._loop_closure import LoopClosureParams
 
-__all__ = ["OdometryNoise", "InverseDepthParams", "SlamParams", "resolve_batch_stages", "BATCH_DETECTION_FRACTION"]
+__all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "EkfParams", "GraphParams", "EndOfRunParams",
+           "PruneParams", "BatchLandmarkParams", "SlamParams", "BATCH_DETECTION_FRACTION"]
 
-BATCH_DETECTION_FRACTION = 0.3   # SlamParams.batch_landmarks' min_detection_fraction
-
-
-@dataclass(frozen=True)
-class InverseDepthParams:
-    """Settings of the inverse-depth landmarks.
-
-    Parameters
-    ----------
-    initial_inverse_depth : float, optional
-        Prior mean rho_0 of the inverse depth of a new landmark, 1/m. None: 2 / max_range (the
-        association's ``max_range_m``; 0.1, i.e. 10 m, for the 20 m sensor of the 2-D Monte Carlo).
-    sigma_inverse_depth : float, optional
-        Prior standard deviation sigma_rho of the inverse depth, 1/m. None: 1 / max_range, so that
-        rho_0 +- 2 sigma_rho = [0, 4 / max_range]: depths from a quarter of the sensor's range to infinity
-        (Civera et al. 2008 take rho_0 = 0.1, sigma_rho = 0.5 for a camera that sees from about 1 m to
-        infinity; a tree is first seen near the sensor's range, at the edge of the field of view, or both).
-        Chosen on the 2-D Monte Carlo tuning seeds 0..29, known association (mean ATE 0.683 m; sigma_rho
-        0.03 / 0.07 / 0.1 / 0.2: 0.664 (one seed above odometry) / 0.716 / 0.767 / 2.110 m; rho_0 0.08 /
-        0.2: 0.708 / 0.884 m).
-    min_inverse_depth : float
-        After an update rho is kept at or above this value, 1/m (a point behind its anchor, rho < 0, is
-        not a tree in view; the bearing model flips there).
-    convert_linearity : float
-        A landmark is converted to (x, y) once Civera's linearity index of the depth coding
-        L_d = 4 sigma_d |cos alpha| / d_1 falls below this (sigma_d = sigma_rho / rho^2 the depth sigma
-        along the anchor ray, d_1 the distance from the current pose, alpha the angle between the anchor
-        ray and the current one; Civera et al. 2008, Sec. VI, switch at 10 %). 0: never converted.
-    report_max_relative_sigma : float
-        ``estimate()`` lists an unconverted landmark as a map point only if sigma_rho / rho is below this
-        (its depth known to that fraction); the others stay in the filter but are not reported.
-    """
-
-    initial_inverse_depth: float | None = None
-    sigma_inverse_depth: float | None = None
-    min_inverse_depth: float = 0.01
-    convert_linearity: float = 0.1
-    report_max_relative_sigma: float = 0.3
-
-    def __post_init__(self):
-        for name in ("sigma_inverse_depth", "min_inverse_depth"):
-            v = getattr(self, name)
-            if v is None and name == "sigma_inverse_depth":
-                continue
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"InverseDepthParams.{name}: expected a finite value > 0 (1/m), got {v}")
-        r0 = self.initial_inverse_depth
-        if r0 is not None and not (math.isfinite(r0) and r0 >= self.min_inverse_depth):
-            raise ValueError(f"InverseDepthParams.initial_inverse_depth: expected None or a finite value >= "
-                             f"min_inverse_depth ({self.min_inverse_depth}), got {r0}")
-        for name in ("convert_linearity",):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"InverseDepthParams.{name}: expected a finite value >= 0, got {v}")
-        if not self.report_max_relative_sigma > 0:
-            raise ValueError(f"InverseDepthParams.report_max_relative_sigma: expected > 0, got "
-                             f"{self.report_max_relative_sigma}")
-
+VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
+VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
+VICTORIA_PRUNE_OUTLIER_SIGMA = 1.0         # auto: residual cut at the batch optimum, in the file's sigmas
+VICTORIA_OUTLIER_ROUNDS = 2                # auto: rounds of cutting such sightings (EndOfRunParams.outlier_rounds)
+# Loop closure by map registration (SlamParams.victoria_park(..., loop_closure=True)), set from the file's
+# statistics: at the first revisit (pose 500) the iSAM2 pose is 15 m / 0.39 rad from the reference with sigmas
+# 1.2 m / 0.043 rad, i.e. the odometry covariance is 9-12x overconfident, so the search radius is 10 m + 3 sigma
+# x 10 = 30 sigma of the pose, and the rotation bound twice the heading error seen there; the floor 0.3 m is
+# about the residual RMS (range 0.24 m, bearing 0.048 rad at 5 m); 100 steps are about 60 m of path (median
+# step 0.61 m).
+VICTORIA_LOOP_CLOSURE = dict(search_radius_m=10.0, search_pose_sigmas=30.0, max_rotation_rad=0.8,
+                             sigma_floor_m=0.3, window_steps=100, old_steps=100, every_steps=10)
+# the EKF's own association on Victoria Park with ranges (SlamParams.victoria_park(backend="ekf")): updates
+# with the association noise, 3 ranged sightings before a tree enters the map
+VICTORIA_EKF_AUTO = {"update_noise": "association", "min_views_range": 3}
 
 
 @dataclass(frozen=True)
@@ -113,340 +79,363 @@ class OdometryNoise:
 
 
 @dataclass(frozen=True)
-class SlamParams:
-    """Settings of both back ends (each reads the fields it needs).
+class StreamParams:
+    """What the observations carry and where the map frame is anchored.
 
     Parameters
     ----------
-    odometry : OdometryNoise
-        Used when ``predict`` gets no covariance.
-    association : AssociationParams
-        Mode ("auto" / "known"), gates, landmark initialisation.
     use_range : bool
         Use observation ranges (False: bearing-only, ranges are dropped on entry).
     initial_pose : tuple of float
         Pose of the first frame (x m, y m, theta rad); the map frame is anchored there.
     prior_sigmas : tuple of float
         Standard deviations of the prior on the first pose (m, m, rad).
-    huber_k : float
-        gtsam: Huber threshold of the observation noise, in standard deviations.
-    landmark_prior_sigma_m : float
-        gtsam: a weak prior on each landmark at its initial value, metres (None: none). A landmark whose
-        sightings turn out inconsistent (a wrong association down-weighted by Huber) can slide along its
-        rays until its bearings no longer constrain it; 1000 m adds 1e-6 m^-2 of information, far below
-        that of one bearing, and keeps the linear system positive definite. (100 m was not negligible on
-        Victoria Park, where initial values are up to ~150 m off: it moved the trajectory by 0.7 m.)
-    relinearize_threshold : float
-        gtsam: iSAM2 relinearisation threshold (on the tangent-space delta).
-    relinearize_skip : int
-        gtsam: iSAM2 checks for relinearisation every this many updates.
-    isam_every_steps : int
-        gtsam: steps buffered between iSAM2 updates when no association needs the estimate (known mode).
-    final_batch : bool
-        gtsam: ``finalize()`` runs batch Levenberg-Marquardt on the whole graph from the iSAM2 estimate.
-    lm_max_iterations : int
-        gtsam: iteration cap of that batch step.
-    factorization : str
-        gtsam: "CHOLESKY" or "QR", the factorisation of iSAM2 and of the batch step (the marginals of the
-        batch optimum stay Cholesky: gtsam's Python Marginals has no QR option; iSAM2's are the fallback).
-        Cholesky squares the condition number; QR does not. Victoria Park bearing-only needs QR: 3900 poses
-        of dead reckoning pass before the first landmark triangulates (bearing sigma 0.2 rad), and that
-        landmark's loop closure across the long, unanchored chain makes iSAM2's Cholesky meet a
-        non-positive pivot (IndeterminantLinearSystemException at x3938) although the system is positive
-        definite: QR factors the same linearisation (checked on the failing update).
-    ekf_max_init_sigma_m : float
-        EKF: cap on ``association.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
-        while its depth is loose, and the filter linearises at it once and for all. With the drift model
-        (``ekf_drift_model``) 0.5 m is better: on the 2-D Monte Carlo (seeds 100-107, known association)
-        1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95; without it 0.5 m made the filter diverge on 4 of 25
-        seeds (mean ATE 5.0 m against 3.1 m), so the default stays 1.5 m.
-    ekf_clone_window_steps : int or None
-        EKF: the pose of each frame with a sighting held in a candidate track is cloned into the state and
-        kept this many steps, so that a promoted landmark is initialised from all its sightings with the
-        right correlations (:meth:`slam._ekf.SlamEKF.add_landmark_from_sightings`); 0 inserts it with its
-        triangulation covariance relative to the current pose, the old way, which made the filter
-        overconfident. None (default): 60 with known association, 0 with auto association. Measured on
-        the 2-D Monte Carlo, seeds 0-9, with ``ekf_max_relative_sigma_fraction`` 0.1: known association
-        mean ATE 3.27 -> 1.15 m, mean pose NEES 44 -> 3.4; auto association 2.62 -> 1.87 m, but on the
-        small world of ``tests/slam/test_backends.py`` (auto, seeds 1-4) it lost the loop on seed 1
-        (0.34 -> 0.61 m, odometry 0.61 m), so auto keeps the old way until the association is settled.
-        Candidate tracks rarely live longer than their 40-step timeout; 100 gave the same as 60.
-    ekf_init_iterations : int
-        EKF: relinearisations of that initialisation (an iterated update; 1 = plain EKF).
-    ekf_max_relative_sigma_fraction : float or None
-        EKF: a matched sighting of a landmark whose position relative to the robot is more uncertain than
-        this fraction of its range (sigma_rel > f r) gets R (sigma_rel / (f r))^8: a first-order update
-        about a point that close, relative to its uncertainty, is overconfident (:class:`slam._ekf.EkfSlam`,
-        Notes). None (default): 0.1 with known association, no inflation (inf) with auto association.
-        Tuned on the 2-D Monte Carlo seeds 0-9, known association, with the clone initialisation: mean pose
-        NEES 3.4 with this inflation at 0.1; dropping such sightings instead: 3.0 (0.05), 3.1 (0.1),
-        3.75 (0.15), 8.4 (0.2); neither: 91 (seeds 0-3).
-    ekf_linearisation : str or None
-        EKF: how the filter linearises (:class:`slam._ekf.SlamEKF`, Notes): "standard" F and H at the
-        latest estimates; "fej" first-estimates Jacobians (Huang, Mourikis and Roumeliotis 2008); "oc" the
-        standard H projected so that the global translation and rotation stay unobservable
-        (observability-constrained EKF, Huang et al. 2010); "invariant" the right-invariant EKF (Barrau
-        and Bonnabel 2015: errors in SE_{1+L}(2) coordinates, where the unobservable subspace does not
-        depend on the estimate). The last three keep the filter from gaining information about the
-        global heading that the measurements do not carry. None (default): "invariant" on bearing-only
-        streams (known association since 2026-12-17, own association since session 10), "standard" with
-        ranges (:func:`slam._ekf.resolve_linearisation`). Measured on the 2-D Monte Carlo (bearing
-        only, 2026-12-17, tuning seeds 10-39, standard -> invariant): known association mean pose NEES
-        4.54 -> 3.21, mean ATE 1.635 -> 1.459 m; auto 3.223 -> 2.460 m; "fej" diverged (seeds 10-12:
-        20 m), "oc" went overconfident on seeds 14, 22, 24 (NEES 74, 50, 414). Own association kept
-        "standard" until session 10 because on the small world of ``tests/slam/test_backends.py`` (seed 1)
-        the invariant EKF's median landmark error was 0.92 m against 0.72 m (seeds 2-4: better, 1.44 /
-        1.54 / 2.56 -> 1.12 / 1.04 / 2.41 m); in session 10 auto went 3.028 -> 2.430 m on tuning seeds
-        0..29 (better on 17 of 30) and 2.878 -> 2.192 m held out (seeds 100..149, better on 32 of 50), so
-        it became the default ("standard" gives the old one). Range-bearing streams keep "standard"
-        because on Victoria Park (known) the ATE against the reference went from 3.52 to 4.49 m (graph
-        error 8.5e4 -> 2.4e3 x the reference's).
-    ekf_init_gate_probability : float or None
-        EKF: chi-square test of the initialisation from cloned poses (:meth:`slam._ekf.SlamEKF.
-        add_landmark_from_sightings`, Notes 7): a promoted landmark whose null-space residual (m - 2
-        degrees of freedom for m sightings) has a NIS above this quantile is not inserted; with known
-        association its sightings are kept and used again at the next promotion of the same id.
-        None (default): 0.99 (the associator's gate probability) wherever that initialisation is used
-        (``ekf_clone_window_steps`` > 0: by default with known association only); 1.0: no test. Measured
-        on the 2-D Monte Carlo, tuning seeds 0-49, known association (2026-12-17, session 5): no test
-        mean pose NEES 3.058, mean ATE 1.285 m; 0.99: 3.060, 1.285 m (3 seeds changed); 0.95: 3.013,
-        1.303 m (30 seeds changed). What it is for: on seed 143 a landmark triangulated from clones whose
-        headings a badly initialised landmark had pulled 6 degrees off failed it (NIS 48.7 on 23 degrees
-        of freedom) and, used anyway, turned the heading by 8.8 degrees in one update.
-    ekf_inverse_depth : slam._ekf_inverse.InverseDepthParams, False or None
-        EKF, bearing-only (``use_range`` False): the inverse-depth EKF (:class:`slam._ekf_inverse.
-        InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D): a landmark enters from its first
-        bearing as (anchor, direction, inverse depth) and is converted to (x, y) once its depth is linear
-        enough. None (default since session 11): the inverse-depth EKF with known association on
-        bearing-only streams, the Euclidean EKF otherwise (:func:`slam._ekf_inverse.resolve_inverse_depth`);
-        False: the Euclidean EKF always. Measured on the 2-D Monte Carlo, held-out seeds 100..149
-        (``bench_montecarlo.py --configs ekf/known/euc ekf/known``): known association mean ATE 1.332 ->
-        0.693 m (3.27x -> 1.70x the limit), mean pose NEES 3.51 -> 3.38 (session 8); own association
-        2.878 -> 3.850 m (worse: wrong matches, not the filter; docs/JOURNAL.md "EKF pass (session 8)"), so
-        own association keeps the Euclidean EKF. ``make_backend("ekf", ...)`` raises ValueError when it is
-        set with ranges.
-    ekf_update_noise : str
-        EKF: the measurement noise R of each update. "stated" (default): the observation's own sigmas.
-        "association": the association noise (:func:`slam._association.association_noise`: the
-        ``AssociationParams.gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the
-        stated ones), i.e. the noise the gates and a new landmark's triangulation already assume; without
-        those settings the same as "stated". For data whose stated sigmas are loose (Victoria Park: the file
-        states 0.2 rad / 0.63 m, the residuals at the reference are 0.048 rad / 0.237 m RMS) the filter
-        otherwise takes a quarter of the bearing information, its pose sigma grows, and with it the gates.
-        Victoria Park, EKF auto (session 10; with ``min_views_range`` 3, ``victoria_params(backend="ekf")``):
-        57 -> 6 of 151 trees bad (docs/JOURNAL.md "EKF pass (session 10)").
-    prune_min_observations : int
-        Auto association, at ``finalize``: a landmark with fewer consistent sightings than this is dropped
-        from the map (a false alarm that repeated a few times, never confirmed after it entered the map).
-    prune_min_baseline_m : float
-        Auto association, at ``finalize``: a landmark whose consistent sightings were all made within this
-        distance of each other (seen from one place only) is dropped, metres.
-    prune_outlier_sigma : float
-        gtsam, auto association: a sighting whose whitened residual at the batch optimum exceeds this many
-        sigmas is inconsistent with its landmark.
-    prune_max_outlier_fraction : float
-        gtsam, auto association: a landmark with more inconsistent sightings than this fraction is
-        dropped (most likely several trees merged), and the batch step is run again without it.
-    outlier_rounds : int
-        gtsam, auto association, at ``finalize``: rounds of removing the inconsistent sightings (whitened
-        residual > ``prune_outlier_sigma`` at the batch optimum) of the landmarks that are kept, each
-        followed by the batch step again. Huber only down-weights a wrong association linearly; a
-        sighting of another tree or a false alarm that joined a track keeps pulling. 0: none.
-    reassociate_rounds : int
-        gtsam, auto association, at ``finalize`` (after pruning): rounds of global re-association at the
-        batch optimum (:meth:`slam._graph.GraphSlam._global_reassociate`): every raw detection of every
-        frame, including those never associated, is gated again against every landmark in range with the
-        optimum's joint marginal of (X(k), L(j)) at ``reassociate_gate_probability``, one-to-one per
-        frame (``linear_sum_assignment`` on d2 + ln det S); all observation factors are replaced by the
-        new pairings, landmarks left with too few consistent sightings are dropped
-        (:func:`landmarks_to_prune`), and batch LM runs again from the previous optimum. A round that
-        changes no pairing ends the loop. Default 3 (with ``reassociate_window_steps`` = 10 and the
-        online gate ``reassociate_online_gate``; session 9, docs/JOURNAL.md "Association pass (session 9)"): 2-D
-        Monte Carlo held out (seeds 100..149, session 7) mean ATE 2.148 -> 1.572 m (5.27x -> 3.86x the
-        limit, better on 40 of 50 seeds, median runtime 4.4 -> 8.8 s); Victoria Park auto (``trunkslam
-        victoria --backend gtsam --association auto``) 7 of 151 trees merged or split (the <= 5 % target,
-        as without the rounds), ATE vs reference 3.440 -> 3.433 m, runtime 80 -> 119 s (load 6-8).
-        Range-bias graphs (the closed loop's default, ``range_bias_sigma_m``) skip the pass; its
-        bearing-only and ``range_bias_sigma_m=None`` runs take it. 0: none, the default of sessions 1-8
-        exactly (the window is then unused).
-    reassociate_gate_probability : float
-        gtsam: the chi-square gate of that re-association (probability in (0, 1)).
-    reassociate_window_steps : int or None
-        gtsam: a detection of frame k is gated only against landmarks with a sighting within this many
-        steps of k (None: every landmark in range). A small window repairs pairings near the landmark's
-        own track (missed true sightings, false alarms) without closing new loops at the end, where one
-        bearing cannot tell a shifted map from a shifted pose. Default 10 (session 9, with
-        ``reassociate_rounds`` = 3: the session-7 Monte Carlo choice ``gra3/grw10``, tuning seeds 0..29).
-    batch_landmark_rounds : int
-        gtsam, auto association, at ``finalize`` (after the global re-association): rounds of batch landmark
-        creation (:meth:`slam._graph.GraphSlam._batch_create`): the detections left unpaired are grouped into
-        multi-view tracks at the batch optimum (:func:`slam._batch_landmarks.batch_tracks`), each becomes a
-        landmark with its sightings' factors, batch LM runs again and the global re-association
-        (``reassociate_rounds``) runs again. A round that finds no track, or does not lower the score of
-        ``reassociate_accept_better``, ends the loop. 0: none (the default of sessions 8-9). None (default since
-        session 10, :func:`resolve_batch_stages`): 2 on bearing-only streams (``use_range=False``), 0 with
-        ranges.
-    batch_landmarks : BatchLandmarkParams
-        gtsam: the settings of that track search (views, parallax, sigma, gates). Default: the
-        BatchLandmarkParams defaults with ``min_detection_fraction`` 0.3 (``BATCH_DETECTION_FRACTION``,
-        session 8's choice; the class's own default is 0.5).
-    batch_merge_min_pairs : int
-        gtsam, in each of those rounds (after the creation): a loop closure by joint compatibility of
-        landmark pairs (:meth:`slam._graph.GraphSlam._batch_merge`, :func:`slam._batch_merge.landmark_pairs_jcbb`):
-        landmarks first seen more than ``batch_merge_gap_steps`` after another was last seen are paired
-        with old ones when at least this many pairs are jointly compatible at ``batch_merge_probability``
-        under the batch optimum's joint covariance; each new landmark's sightings then move to its old
-        one. 0: none. None (default since session 10): 3 on bearing-only streams, 0 with ranges.
-    batch_merge_gap_steps : int
-        gtsam: that gap, steps.
-    batch_merge_probability : float
-        gtsam: the chi-square probability of that test (and of the check of the error after the merge).
-    range_bias_sigma_m : float or None
-        gtsam: one range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is
-        then a bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam._graph.GraphSlam`).
-        None (default): no bias, one bearing-range factor per sighting.
     """
 
-    odometry: OdometryNoise = field(default_factory=OdometryNoise)
-    association: AssociationParams = field(default_factory=AssociationParams)
     use_range: bool = False
     initial_pose: tuple = (0.0, 0.0, 0.0)
     prior_sigmas: tuple = (1e-3, 1e-3, 1e-4)
+
+    def __post_init__(self):
+        p0 = np.asarray(self.initial_pose, dtype=float)
+        if p0.shape != (3,) or not np.all(np.isfinite(p0)):
+            raise ValueError(f"StreamParams.initial_pose: expected 3 finite numbers (x m, y m, theta rad), got "
+                             f"{self.initial_pose}")
+        s = np.asarray(self.prior_sigmas, dtype=float)
+        if s.shape != (3,) or not np.all(s > 0):
+            raise ValueError(f"StreamParams.prior_sigmas: expected 3 positive sigmas (m, m, rad), got "
+                             f"{self.prior_sigmas}")
+
+
+@dataclass(frozen=True)
+class InverseDepthParams:
+    """Settings of the inverse-depth landmarks (the EKF with known association on bearing-only streams).
+
+    Parameters
+    ----------
+    initial_inverse_depth : float, optional
+        Prior mean rho_0 of the inverse depth of a new landmark, 1/m. None: 2 / max_range (the
+        association's ``max_range_m``; 0.1, i.e. 10 m, for a 20 m sensor).
+    sigma_inverse_depth : float, optional
+        Prior standard deviation sigma_rho of the inverse depth, 1/m. None: 1 / max_range, so that
+        rho_0 +- 2 sigma_rho = [0, 4 / max_range]: depths from a quarter of the sensor's range to infinity
+        (a tree is first seen near the sensor's range, at the edge of the field of view, or both).
+    min_inverse_depth : float
+        After an update rho is kept at or above this value, 1/m (a point behind its anchor, rho < 0, is
+        not a tree in view; the bearing model flips there).
+    convert_linearity : float
+        A landmark is converted to (x, y) once Civera's linearity index of the depth coding
+        L_d = 4 sigma_d |cos alpha| / d_1 falls below this (sigma_d = sigma_rho / rho^2 the depth sigma
+        along the anchor ray, d_1 the distance from the current pose, alpha the angle between the anchor
+        ray and the current one; Civera et al. 2008, Sec. VI, switch at 10 %). 0: never converted.
+    report_max_relative_sigma : float
+        ``estimate()`` lists an unconverted landmark as a map point only if sigma_rho / rho is below this
+        (its depth known to that fraction); the others stay in the filter but are not reported.
+    """
+
+    initial_inverse_depth: float | None = None
+    sigma_inverse_depth: float | None = None
+    min_inverse_depth: float = 0.01
+    convert_linearity: float = 0.1
+    report_max_relative_sigma: float = 0.3
+
+    def __post_init__(self):
+        for name in ("sigma_inverse_depth", "min_inverse_depth"):
+            v = getattr(self, name)
+            if v is None and name == "sigma_inverse_depth":
+                continue
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"InverseDepthParams.{name}: expected a finite value > 0 (1/m), got {v}")
+        r0 = self.initial_inverse_depth
+        if r0 is not None and not (math.isfinite(r0) and r0 >= self.min_inverse_depth):
+            raise ValueError(f"InverseDepthParams.initial_inverse_depth: expected None or a finite value >= "
+                             f"min_inverse_depth ({self.min_inverse_depth}), got {r0}")
+        if not (math.isfinite(self.convert_linearity) and self.convert_linearity >= 0):
+            raise ValueError(f"InverseDepthParams.convert_linearity: expected a finite value >= 0, got "
+                             f"{self.convert_linearity}")
+        if not self.report_max_relative_sigma > 0:
+            raise ValueError(f"InverseDepthParams.report_max_relative_sigma: expected > 0, got "
+                             f"{self.report_max_relative_sigma}")
+
+
+@dataclass(frozen=True)
+class EkfParams:
+    """Settings of the EKF back end.
+
+    Parameters
+    ----------
+    linearisation : str
+        How the filter linearises (:class:`slam.ekf.SlamEKF`, Notes): "invariant" the right-invariant EKF
+        (Barrau and Bonnabel 2015: errors in SE_{1+L}(2) coordinates, where the unobservable subspace does
+        not depend on the estimate, so the filter gains no information about the global heading that the
+        measurements do not carry; the bearing-only preset's), "standard" F and H at the latest estimates
+        (the ranged preset's).
+    max_init_sigma_m : float
+        Cap on ``AssociationParams.max_init_sigma_m``, metres: a bearing-only point is far from Gaussian
+        while its depth is loose, and the filter linearises at it once and for all.
+    clone_window_steps : int or None
+        The pose of each frame with a sighting held in a candidate track is cloned into the state and kept
+        this many steps, so that a promoted landmark is initialised from all its sightings with the right
+        correlations (:meth:`slam.ekf.SlamEKF.add_landmark_from_sightings`); 0 inserts it with its
+        triangulation covariance relative to the current pose. None: 60 with known association, 0 with own
+        association (whose candidate tracks may hold wrong sightings).
+    init_iterations : int
+        Relinearisations of that initialisation (an iterated update; 1 = plain EKF).
+    max_relative_sigma_fraction : float or None
+        A matched bearing-only sighting of a landmark whose position relative to the robot is more uncertain
+        than this fraction of its range (sigma_rel > f r) gets R (sigma_rel / (f r))^8: a first-order update
+        about a point that close, relative to its uncertainty, is overconfident (:class:`slam.ekf.EkfSlam`,
+        Notes). None: 0.1 with known association, no inflation (inf) with own association.
+    init_gate_probability : float
+        Chi-square test of the initialisation from cloned poses (:meth:`slam.ekf.SlamEKF.
+        add_landmark_from_sightings`, Notes 7): a promoted landmark whose null-space residual (m - 2 degrees
+        of freedom for m sightings) has a NIS above this quantile is not inserted; with known association
+        its sightings are kept and used again at the next promotion of the same id. 1: no test.
+    update_noise : str
+        The measurement noise R of each update: "stated", the observation's own sigmas; "association", the
+        association noise (:func:`slam._association.association_noise`: the ``AssociationParams.
+        gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the stated ones), the noise
+        the gates and a new landmark's triangulation already assume. For data whose stated sigmas are loose
+        the filter otherwise takes a fraction of the bearings' information, and its pose sigma and gates
+        grow.
+    inverse_depth : InverseDepthParams
+        Known association on a bearing-only stream with the stated noise: the inverse-depth EKF
+        (:class:`slam.ekf.InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D) with these
+        settings: a landmark enters from its first bearing as (anchor, direction, inverse depth) and is
+        converted to (x, y) once its depth is linear enough.
+    """
+
+    linearisation: str = "invariant"
+    max_init_sigma_m: float = 1.5
+    clone_window_steps: int | None = None
+    init_iterations: int = 5
+    max_relative_sigma_fraction: float | None = None
+    init_gate_probability: float = 0.99
+    update_noise: str = "stated"
+    inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
+
+    def __post_init__(self):
+        if self.linearisation not in ("standard", "invariant"):
+            raise ValueError(f"EkfParams.linearisation: expected 'standard' or 'invariant', got "
+                             f"{self.linearisation!r}")
+        if not self.max_init_sigma_m > 0:
+            raise ValueError(f"EkfParams.max_init_sigma_m: expected > 0 (metres), got {self.max_init_sigma_m}")
+        if self.clone_window_steps is not None and int(self.clone_window_steps) < 0:
+            raise ValueError(f"EkfParams.clone_window_steps: expected None or an integer >= 0 (steps), got "
+                             f"{self.clone_window_steps}")
+        if int(self.init_iterations) < 1:
+            raise ValueError(f"EkfParams.init_iterations: expected an integer >= 1, got {self.init_iterations}")
+        if self.max_relative_sigma_fraction is not None and not self.max_relative_sigma_fraction > 0:
+            raise ValueError(f"EkfParams.max_relative_sigma_fraction: expected None or > 0 (math.inf: never "
+                             f"inflate R), got {self.max_relative_sigma_fraction}")
+        if not 0 < self.init_gate_probability <= 1:
+            raise ValueError(f"EkfParams.init_gate_probability: expected a probability in (0, 1] (1: no test), "
+                             f"got {self.init_gate_probability}")
+        if self.update_noise not in ("stated", "association"):
+            raise ValueError(f"EkfParams.update_noise: expected 'stated' or 'association', got "
+                             f"{self.update_noise!r}")
+        if not isinstance(self.inverse_depth, InverseDepthParams):
+            raise TypeError(f"EkfParams.inverse_depth: expected InverseDepthParams, got {self.inverse_depth!r}")
+
+
+@dataclass(frozen=True)
+class GraphParams:
+    """Settings of the factor graph back end online (gtsam iSAM2).
+
+    Parameters
+    ----------
+    huber_k : float
+        Huber threshold of the observation noise, in standard deviations.
+    landmark_prior_sigma_m : float or None
+        A weak prior on each landmark at its initial value, metres (None: none). A landmark whose sightings
+        turn out inconsistent (a wrong association down-weighted by Huber) can slide along its rays until
+        its bearings no longer constrain it; 1000 m adds 1e-6 m^-2 of information, far below that of one
+        bearing, and keeps the linear system positive definite.
+    relinearize_threshold : float
+        iSAM2 relinearisation threshold (on the tangent-space delta).
+    relinearize_skip : int
+        iSAM2 checks for relinearisation every this many updates.
+    isam_every_steps : int
+        Steps buffered between iSAM2 updates when no association needs the estimate (known association).
+    factorization : str
+        "CHOLESKY" or "QR", the factorisation of iSAM2 and of the batch step (the marginals of the batch
+        optimum stay Cholesky: gtsam's Python Marginals has no QR option; iSAM2's are the fallback).
+        Cholesky squares the condition number; QR does not: a long unanchored chain of dead reckoning
+        closed by a landmark can make Cholesky meet a non-positive pivot although the system is positive
+        definite.
+    range_bias_sigma_m : float or None
+        One range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is then a
+        bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam.graph.GraphSlam`).
+        None: no bias, one bearing-range factor per sighting.
+    """
+
     huber_k: float = 1.345
     landmark_prior_sigma_m: float | None = 1000.0
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1
     isam_every_steps: int = 1
-    final_batch: bool = True
-    lm_max_iterations: int = 100
     factorization: str = "CHOLESKY"
-    ekf_max_init_sigma_m: float = 1.5
-    ekf_clone_window_steps: int | None = None
-    ekf_init_iterations: int = 5
-    ekf_max_relative_sigma_fraction: float | None = None
-    ekf_linearisation: str | None = None
-    ekf_init_gate_probability: float = 0.99
-    ekf_inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
-    ekf_update_noise: str = "stated"
-    prune_min_observations: int = 4
-    prune_min_baseline_m: float = 0.3
-    prune_outlier_sigma: float = 3.0
-    prune_max_outlier_fraction: float = 0.5
-    outlier_rounds: int = 0
-    reassociate_rounds: int = 3
-    reassociate_gate_probability: float = 0.99
-    reassociate_window_steps: int | None = 10
-    batch_landmark_rounds: int | None = None
-    batch_landmarks: BatchLandmarkParams = field(
-        default_factory=lambda: BatchLandmarkParams(min_detection_fraction=BATCH_DETECTION_FRACTION))
-    batch_merge_min_pairs: int | None = None
-    batch_merge_gap_steps: int = 50
-    batch_merge_probability: float = 0.99
     range_bias_sigma_m: float | None = None
 
     def __post_init__(self):
-        if not isinstance(self.odometry, OdometryNoise):
-            raise TypeError(f"SlamParams.odometry: expected OdometryNoise, got {type(self.odometry).__name__}")
-        if not isinstance(self.association, AssociationParams):
-            raise TypeError(f"SlamParams.association: expected AssociationParams, got "
-                            f"{type(self.association).__name__}")
-        p0 = np.asarray(self.initial_pose, dtype=float)
-        if p0.shape != (3,) or not np.all(np.isfinite(p0)):
-            raise ValueError(f"SlamParams.initial_pose: expected 3 finite numbers (x, y, theta), got "
-                             f"{self.initial_pose}")
-        s = np.asarray(self.prior_sigmas, dtype=float)
-        if s.shape != (3,) or not np.all(s > 0):
-            raise ValueError(f"SlamParams.prior_sigmas: expected 3 positive sigmas, got {self.prior_sigmas}")
         if not self.huber_k > 0:
-            raise ValueError(f"SlamParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
-        if self.factorization not in ("CHOLESKY", "QR"):
-            raise ValueError(f"SlamParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
-        if int(self.outlier_rounds) < 0:
-            raise ValueError(f"SlamParams.outlier_rounds: expected an integer >= 0, got {self.outlier_rounds}")
-        if int(self.reassociate_rounds) < 0:
-            raise ValueError(f"SlamParams.reassociate_rounds: expected an integer >= 0, got "
-                             f"{self.reassociate_rounds}")
-        if not 0 < self.reassociate_gate_probability < 1:
-            raise ValueError(f"SlamParams.reassociate_gate_probability: expected a probability in (0, 1), got "
-                             f"{self.reassociate_gate_probability}")
-        if self.reassociate_window_steps is not None and int(self.reassociate_window_steps) < 0:
-            raise ValueError(f"SlamParams.reassociate_window_steps: expected None or an integer >= 0, got "
-                             f"{self.reassociate_window_steps}")
-        if self.batch_landmark_rounds is not None and int(self.batch_landmark_rounds) < 0:
-            raise ValueError(f"SlamParams.batch_landmark_rounds: expected None or an integer >= 0, got "
-                             f"{self.batch_landmark_rounds}")
-        if self.batch_merge_min_pairs is not None and int(self.batch_merge_min_pairs) < 0:
-            raise ValueError(f"SlamParams.batch_merge_min_pairs: expected None or an integer >= 0, got "
-                             f"{self.batch_merge_min_pairs}")
-        if int(self.batch_merge_gap_steps) < 0:
-            raise ValueError(f"SlamParams.batch_merge_gap_steps: expected an integer >= 0, got "
-                             f"{self.batch_merge_gap_steps}")
-        if not 0 < self.batch_merge_probability < 1:
-            raise ValueError(f"SlamParams.batch_merge_probability: expected a probability in (0, 1), got "
-                             f"{self.batch_merge_probability}")
-        if not isinstance(self.batch_landmarks, BatchLandmarkParams):
-            raise TypeError(f"SlamParams.batch_landmarks: expected BatchLandmarkParams, got "
-                            f"{type(self.batch_landmarks).__name__}")
-        if self.range_bias_sigma_m is not None and not (math.isfinite(float(self.range_bias_sigma_m))
-                                                        and float(self.range_bias_sigma_m) > 0):
-            raise ValueError(f"SlamParams.range_bias_sigma_m: expected None or a positive number of metres, got "
-                             f"{self.range_bias_sigma_m}")
-        if self.ekf_clone_window_steps is not None and int(self.ekf_clone_window_steps) < 0:
-            raise ValueError(f"SlamParams.ekf_clone_window_steps: expected None or an integer >= 0, got "
-                             f"{self.ekf_clone_window_steps}")
-        if self.ekf_max_relative_sigma_fraction is not None and not self.ekf_max_relative_sigma_fraction > 0:
-            raise ValueError(f"SlamParams.ekf_max_relative_sigma_fraction: expected None or > 0 (math.inf: "
-                             f"never inflate R), got {self.ekf_max_relative_sigma_fraction}")
-        gi = self.ekf_init_gate_probability
-        if not 0 < gi <= 1:
-            raise ValueError(f"SlamParams.ekf_init_gate_probability: expected a probability in (0, 1] "
-                             f"(1: no test), got {gi}")
-        if not isinstance(self.ekf_inverse_depth, InverseDepthParams):
-            raise TypeError(f"SlamParams.ekf_inverse_depth: expected InverseDepthParams, got "
-                            f"{self.ekf_inverse_depth!r}")
-        if self.ekf_linearisation not in (None, "standard", "invariant"):
-            raise ValueError(f"SlamParams.ekf_linearisation: expected None, 'standard' or 'invariant', got "
-                             f"{self.ekf_linearisation!r}")
-        if self.ekf_update_noise not in ("stated", "association"):
-            raise ValueError(f"SlamParams.ekf_update_noise: expected 'stated' or 'association', got "
-                             f"{self.ekf_update_noise!r}")
-        for name in ("relinearize_skip", "isam_every_steps", "lm_max_iterations", "ekf_init_iterations",
-                     ):
+            raise ValueError(f"GraphParams.huber_k: expected > 0 (in sigmas), got {self.huber_k}")
+        if self.landmark_prior_sigma_m is not None and not self.landmark_prior_sigma_m > 0:
+            raise ValueError(f"GraphParams.landmark_prior_sigma_m: expected None or > 0 (metres), got "
+                             f"{self.landmark_prior_sigma_m}")
+        for name in ("relinearize_skip", "isam_every_steps"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"SlamParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
+                raise ValueError(f"GraphParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if self.factorization not in ("CHOLESKY", "QR"):
+            raise ValueError(f"GraphParams.factorization: expected 'CHOLESKY' or 'QR', got {self.factorization!r}")
+        rb = self.range_bias_sigma_m
+        if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
+            raise ValueError(f"GraphParams.range_bias_sigma_m: expected None or a positive number of metres, "
+                             f"got {rb}")
 
 
-def resolve_batch_stages(params: SlamParams) -> SlamParams:
-    """``params`` with the gtsam end-of-run batch stages' None settings resolved by the stream.
+@dataclass(frozen=True)
+class SlamParams:
+    """Settings of both back ends, by stage (each back end reads the groups it needs).
 
     Parameters
     ----------
-    params : SlamParams
-        ``batch_landmark_rounds``, ``batch_merge_min_pairs``, ``batch_merge_split`` and
-        ``batch_merge_visits`` may be None.
-
-    Returns
-    -------
-    SlamParams
-        The same settings with each None replaced: on bearing-only streams (``use_range=False``) 2, 3,
-        True, True (session 8's batch landmark creation and loop closure by joint compatibility, with
-        session 10's candidates by visits); with ranges 0, 0, False, False (the stages off).
+    stream : StreamParams
+        Ranges used or not, the first pose and its prior.
+    odometry : OdometryNoise
+        Used when ``predict`` gets no covariance.
+    association : AssociationParams
+        Mode ("auto" / "known"), gates, landmark initialisation.
+    ekf : EkfParams
+        The EKF back end.
+    graph : GraphParams
+        The factor graph back end online.
+    end_of_run : EndOfRunParams
+        The factor graph's ``finalize`` (batch step and end-of-run stages).
+    prune : PruneParams
+        The landmarks that leave the map at ``finalize`` with own association (both back ends).
 
     Notes
     -----
-    Why by the stream (session 10, docs/JOURNAL.md "Batch stages pass (session 10)"):
-    1. Bearing-only (the 2-D Monte Carlo, held out 100..149): the stages take gtsam's mean ATE from
-       1.572 m to 1.255 m (3.86x -> 3.08x the limit, below odometry on 33 -> 42 of 50 seeds; tuning
-       0..29 1.688 -> 1.077 m). Online, a bearing-only tree enters the map only after parallax, so
-       many trees seen 10-40 times never do; the creation at the smoothed poses brings them in.
-    2. With ranges a tree enters the map from 2-3 ranged sightings online; on Victoria Park (auto) the
-       creation mostly made second landmarks of revisited trees, which the joint test then had to
-       merge: 7 -> 8 of 151 trees bad by the file's ids, ATE 3.433 -> 3.545 m, 72 -> 143 s.
-    The closed loop's default range-bias graph skips every end-of-run stage anyway.
+    The defaults are those of a bearing-only stream (:meth:`bearing_only`). The presets set what depends on
+    the kind of stream: :meth:`bearing_only`, :meth:`ranged`, :meth:`victoria_park` (the Victoria Park file)
+    and :meth:`closed_loop` (the simulated closed loop's detections).
     """
-    if not isinstance(params, SlamParams):
-        raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
-    bo = not params.use_range
-    on = {"batch_landmark_rounds": 2 if bo else 0, "batch_merge_min_pairs": 3 if bo else 0}
-    kw = {k: v for k, v in on.items() if getattr(params, k) is None}
-    return replace(params, **kw) if kw else params
+
+    stream: StreamParams = field(default_factory=StreamParams)
+    odometry: OdometryNoise = field(default_factory=OdometryNoise)
+    association: AssociationParams = field(default_factory=AssociationParams)
+    ekf: EkfParams = field(default_factory=EkfParams)
+    graph: GraphParams = field(default_factory=GraphParams)
+    end_of_run: EndOfRunParams = field(default_factory=EndOfRunParams)
+    prune: PruneParams = field(default_factory=PruneParams)
+
+    def __post_init__(self):
+        for name, cls in (("stream", StreamParams), ("odometry", OdometryNoise), ("association", AssociationParams),
+                          ("ekf", EkfParams), ("graph", GraphParams), ("end_of_run", EndOfRunParams),
+                          ("prune", PruneParams)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"SlamParams.{name}: expected {cls.__name__}, got {type(getattr(self, name)).__name__}")
+
+    @classmethod
+    def bearing_only(cls, association: AssociationParams | None = None, initial_pose=(0.0, 0.0, 0.0)) -> SlamParams:
+        """Bearing-only streams: the right-invariant EKF, and the factor graph's end-of-run batch landmark
+        creation (2 rounds) and loop closure by joint compatibility (3 pairs at least).
+
+        Parameters
+        ----------
+        association : AssociationParams, optional
+            Default ``AssociationParams()``.
+        initial_pose : tuple of float
+            Pose of the first frame (x m, y m, theta rad).
+
+        Notes
+        -----
+        Online a bearing-only tree enters the map only after parallax, so many trees seen 10-40 times
+        never do; the creation at the smoothed poses brings them in.
+        """
+        return cls(stream=StreamParams(use_range=False, initial_pose=tuple(initial_pose)),
+                   association=AssociationParams() if association is None else association)
+
+    @classmethod
+    def ranged(cls, association: AssociationParams | None = None, initial_pose=(0.0, 0.0, 0.0)) -> SlamParams:
+        """Range-bearing streams: the standard EKF, and no batch landmark creation or loop closure by landmark
+        pairs at the end (a tree enters the map online from two or three ranged sightings, and the creation
+        mostly made second landmarks of revisited trees). Parameters as :meth:`bearing_only`."""
+        p = cls.bearing_only(association, initial_pose)
+        return replace(p, stream=replace(p.stream, use_range=True), ekf=replace(p.ekf, linearisation="standard"),
+                       end_of_run=replace(p.end_of_run, batch_landmark_rounds=0, merge_min_pairs=0))
+
+    @classmethod
+    def closed_loop(cls, bearing_only: bool = False) -> SlamParams:
+        """The simulated closed loop's detections: :meth:`ranged` (or :meth:`bearing_only`) with a range bias
+        per landmark in the graph (0.5 m: a detector's flat-ground ranges are off by a per-tree constant, a
+        base found above or below the foot) and the right-invariant EKF."""
+        p = cls.bearing_only() if bearing_only else cls.ranged()
+        return replace(p, graph=replace(p.graph, range_bias_sigma_m=0.5), ekf=replace(p.ekf, linearisation="invariant"))
+
+    @classmethod
+    def victoria_park(cls, association: str = "known", bearing_only: bool = False, final_batch: bool = True,
+                      loop_closure: bool = False, backend: str | None = None) -> SlamParams:
+        """The Victoria Park file (laser trunks, 25 m range, 0.2 rad / 0.63 m stated noise).
+
+        Parameters
+        ----------
+        association : str
+            "known" (the file's ids) or "auto".
+        bearing_only : bool
+            Drop the ranges.
+        final_batch : bool
+            The factor graph's batch step at the end.
+        loop_closure : bool
+            Own association only: the map-registration loop closure (``VICTORIA_LOOP_CLOSURE``).
+        backend : str or None
+            "ekf" with own association and ranges adds the EKF's own settings (``VICTORIA_EKF_AUTO``: the
+            updates in the association noise, 3 ranged sightings before a tree enters the map); None or
+            "gtsam": the settings below only.
+
+        Notes
+        -----
+        1. Own association gates in the noise of the residuals at the reference solution (0.05 rad / 0.25 m,
+           not the file's 0.2 rad / 0.63 m) and rejects ambiguous sightings; known association on bearings
+           only uses the same bearing noise to decide when a tree's bearings triangulate it (the factors keep
+           0.2 rad).
+        2. Own association: 2 end-of-run outlier rounds at 1 sigma of the file's noise (4.2 sigma of the
+           bearing residual RMS, 2.7 sigma of the range RMS).
+        3. The factor graph's batch landmark creation and loop closure by landmark pairs stay off on bearings
+           only with own association: with the file's 0.2 rad bearings the trajectory stays dead reckoning and
+           tracks made at those poses took bad trees.
+        4. Huber at 3 sigma, iSAM2 relinearisation every 10 updates at 0.1, known association buffers 10
+           steps between iSAM2 updates; bearing-only runs factor with QR (a long unanchored chain).
+        """
+        if association not in ("known", "auto"):
+            raise ValueError(f"association: expected 'known' or 'auto', got {association!r}")
+        if backend not in (None, "gtsam", "ekf"):
+            raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
+        gate = {}
+        if association == "auto":
+            gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
+                        gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
+        elif bearing_only:
+            gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+        if loop_closure:
+            if association != "auto":
+                raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
+            gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
+        ekf_auto = backend == "ekf" and association == "auto" and not bearing_only
+        views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
+        ap = AssociationParams(mode=association, max_range_m=25.0,
+                               min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)
+        p = cls.bearing_only(ap) if bearing_only else cls.ranged(ap)
+        end = replace(p.end_of_run, final_batch=final_batch)
+        prune = p.prune
+        if association == "auto":
+            end = replace(end, outlier_rounds=VICTORIA_OUTLIER_ROUNDS)
+            prune = replace(prune, outlier_sigma=VICTORIA_PRUNE_OUTLIER_SIGMA)
+        if association == "auto" and bearing_only:
+            end = replace(end, batch_landmark_rounds=0, merge_min_pairs=0)
+        ekf = replace(p.ekf, update_noise=VICTORIA_EKF_AUTO["update_noise"]) if ekf_auto else p.ekf
+        graph = replace(p.graph, huber_k=3.0, isam_every_steps=10 if association == "known" else 1,
+                        relinearize_skip=10, relinearize_threshold=0.1,
+                        factorization="QR" if bearing_only else "CHOLESKY")
+        return replace(p, end_of_run=end, prune=prune, ekf=ekf, graph=graph)

@@ -1,4 +1,4 @@
-"""What the SLAM back ends share: the estimate, the back-end interface and small helpers on poses and sightings."""
+"""What the SLAM back ends share: the estimate, the back-end interface and small functions on poses and sightings."""
 
 from __future__ import annotations
 
@@ -117,10 +117,10 @@ def landmarks_to_prune(params: SlamParams, poses, landmarks: dict, sightings: di
     Notes
     -----
     1. With ``check_residuals``, a sighting is an inlier when its whitened residual is at most
-       ``prune_outlier_sigma``; a landmark with more than ``prune_max_outlier_fraction`` outliers goes.
-    2. A landmark with fewer than ``prune_min_observations`` inliers goes (a false alarm that repeated
+       ``PruneParams.outlier_sigma``; a landmark with more than ``PruneParams.max_outlier_fraction`` outliers goes.
+    2. A landmark with fewer than ``PruneParams.min_observations`` inliers goes (a false alarm that repeated
        a few times, never confirmed).
-    3. A landmark whose inlier viewpoints all lie within ``prune_min_baseline_m`` of the first goes
+    3. A landmark whose inlier viewpoints all lie within ``PruneParams.min_baseline_m`` of the first goes
        (seen from one place only).
     """
     drop = []
@@ -129,16 +129,16 @@ def landmarks_to_prune(params: SlamParams, poses, landmarks: dict, sightings: di
         s = sightings.get(lid, [])
         if check_residuals and s:
             res = sighting_residuals(poses, np.asarray(xy, dtype=float), s)
-            inl = [si for si, r in zip(s, res) if r <= params.prune_outlier_sigma]
-            if len(s) - len(inl) > params.prune_max_outlier_fraction * len(s):
+            inl = [si for si, r in zip(s, res) if r <= params.prune.outlier_sigma]
+            if len(s) - len(inl) > params.prune.max_outlier_fraction * len(s):
                 drop.append(lid)
                 continue
         else:
             inl = s
-        if len(inl) < params.prune_min_observations:
+        if len(inl) < params.prune.min_observations:
             drop.append(lid)
             continue
         t = poses[[k for k, _ in inl], :2]
-        if float(np.max(np.hypot(*(t - t[0]).T))) < params.prune_min_baseline_m:
+        if float(np.max(np.hypot(*(t - t[0]).T))) < params.prune.min_baseline_m:
             drop.append(lid)
     return drop

@@ -60,14 +60,15 @@ class LoopParams:
         run-specific fields itself: the association mode (from ``association``), ``initial_pose`` (the
         true first pose), ``final_batch`` and ``use_range`` (from ``observation``), and, for gtsam
         bearing-only runs, the promotion parallax below. The loop's default gives gtsam a range bias per
-        landmark (``range_bias_sigma_m=0.5``, 2026-12-14): edgeflow's flat-ground ranges are off by a
+        landmark (``graph.range_bias_sigma_m=0.5``, :meth:`slam.SlamParams.closed_loop`, 2026-12-14): edgeflow's flat-ground ranges are off by a
         per-tree constant (trees at -4.3, -2.7, +1.6 m on ``park`` seed 1; beyond it the spread is only
         about 2.5 % of the range). Measured on cached edgeflow detections (gtsam ATE without -> with):
         ``park`` 600 frames seeds 1 / 3 / 4 0.108 -> 0.086, 0.103 -> 0.076, 0.132 -> 0.101 m (0.25 m: 0.088,
         0.089, 0.110 m; 1.0 m: 0.085, 0.072 m on seeds 1 / 3); ``forest`` seeds 1 / 3 (640 frames) 0.80 ->
         1.67 m and 0.37 -> 0.45 m, the revisit closing the loop on both with it (seed 1 without it: not);
-        the 320 x 240 test park of ``tests/loop`` 0.144 -> 0.155 m. ``slam=SlamParams()`` is the plain graph.
-        The EKF is the right-invariant one (``ekf_linearisation="invariant"``, 2026-12-17): on cached
+        the 320 x 240 test park of ``tests/loop`` 0.144 -> 0.155 m. ``slam=SlamParams.ranged()`` is the plain
+        graph; bearing-only runs take ``SlamParams.closed_loop(bearing_only=True)``.
+        The EKF is the right-invariant one (``ekf.linearisation="invariant"``, 2026-12-17): on cached
         edgeflow detections of ``park`` (600 frames) its ATE went from 0.222 to 0.219 m (seed 1) and from
         0.263 to 0.144 m (seed 3, tuning), and from 0.291 to 0.212 m on held-out seed 2.
     seed : int
@@ -99,7 +100,7 @@ class LoopParams:
         0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see docs/JOURNAL.md, "Closed loop", session 7).
         ``()`` drops them for both (``trunkslam run --drop-border-trunks``).
     resolve_biased_map : bool
-        gtsam with ``slam.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
+        gtsam with ``slam.graph.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
         whose depth follows its bearings' parallax once its range bias is free.
     resolve_range_sigma_fraction : float
@@ -138,7 +139,7 @@ class LoopParams:
     association: str = "auto"
     oracle: OracleParams = field(default_factory=OracleParams)
     observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
-    slam: SlamParams = field(default_factory=lambda: SlamParams(range_bias_sigma_m=0.5, ekf_linearisation="invariant"))
+    slam: SlamParams = field(default_factory=SlamParams.closed_loop)
     seed: int = 0
     odometry_floor_xy_m: float = 1e-3
     odometry_floor_theta_rad: float = 1e-4
@@ -438,7 +439,7 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
 
     Notes
     -----
-    Used after gtsam with ``SlamParams.range_bias_sigma_m``: there the per-landmark range biases take the
+    Used after gtsam with ``SlamParams.graph.range_bias_sigma_m``: there the per-landmark range biases take the
     biased trees' pull off the trajectory, but the landmark itself is placed where its bearings'
     parallax says, and edgeflow's bearings carry per-tree biases too (0.3-0.8 degrees, changing with
     range). The map is reported with each bias at its prior mean, zero:
@@ -650,14 +651,16 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     assoc = replace(params.slam.association, mode="known" if known else "auto", fov_deg=camera_fov_deg(run.camera))
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
         assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
-    sp = replace(params.slam, association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
-                 final_batch=params.final_batch, use_range=params.observation.use_range)
+    sp = replace(params.slam, association=assoc,
+                 stream=replace(params.slam.stream, initial_pose=tuple(float(v) for v in run.poses[0]),
+                                use_range=params.observation.use_range),
+                 end_of_run=replace(params.slam.end_of_run, final_batch=params.final_batch))
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
     noise = run.odometry_noise
     online = []
     handed = []                                    # (frame, Observation) of every observation, in serial order
-    resolve = (name == "gtsam" and sp.range_bias_sigma_m is not None and params.resolve_biased_map
-               and sp.use_range)
+    resolve = (name == "gtsam" and sp.graph.range_bias_sigma_m is not None and params.resolve_biased_map
+               and sp.stream.use_range)
     map_obs = replace(params.observation, range_sigma_fraction=params.resolve_range_sigma_fraction,
                       range_to_axis=params.resolve_to_axis or params.observation.range_to_axis)
     handed_map = []                                # the same observations as the map re-solve sees them
@@ -702,7 +705,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     if resolve:
         landmarks = resolve_landmarks(est.poses, map_sightings(backend.assignments, handed, handed_map,
                                                                params.observation.range_to_axis),
-                                      est.landmarks, huber_k=sp.huber_k)
+                                      est.landmarks, huber_k=sp.graph.huber_k)
     runtime = time.perf_counter() - t0
     seen = set()
     for k in range(run.n_frames):

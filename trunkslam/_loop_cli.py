@@ -110,6 +110,7 @@ def _prepare_run(args, out: Path):
 
 
 def _loop_params(args):
+    from slam import SlamParams
     from trunkslam._closed_loop import LoopParams
     from trunkslam._oracle import OracleParams
 
@@ -119,12 +120,12 @@ def _loop_params(args):
 
     obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
-    slam = LoopParams().slam
+    slam = SlamParams.closed_loop(bearing_only=args.bearing_only)
     rb = getattr(args, "range_bias_sigma", None)
     if rb is not None:
         if not (math.isfinite(rb) and rb >= 0):
             raise ValueError(f"--range-bias-sigma: expected a sigma >= 0 in metres (0: no range biases), got {rb}")
-        slam = replace(slam, range_bias_sigma_m=None if rb == 0 else float(rb))
+        slam = replace(slam, graph=replace(slam.graph, range_bias_sigma_m=None if rb == 0 else float(rb)))
     if getattr(args, "loop_closure", False):
         if backends != ("gtsam",) or args.association != "auto":
             raise ValueError(f"--loop-closure: only with --backend gtsam --association auto (the EKF cannot "

@@ -1,5 +1,6 @@
 import json
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -197,15 +198,17 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
         return real(name, sp, landmark_ids=landmark_ids)
 
     monkeypatch.setattr(cl, "make_backend", spy)
-    base = SlamParams(huber_k=2.5, prune_min_observations=6, ekf_max_init_sigma_m=0.7,
-                      association=AssociationParams(gate_probability=0.95), initial_pose=(9.0, 9.0, 1.0))
+    base = SlamParams.closed_loop()
+    base = replace(base, graph=replace(base.graph, huber_k=2.5), prune=replace(base.prune, min_observations=6),
+                   ekf=replace(base.ekf, max_init_sigma_m=0.7), association=AssociationParams(gate_probability=0.95),
+                   stream=replace(base.stream, initial_pose=(9.0, 9.0, 1.0)))
     p = LoopParams(detector="oracle", oracle=OracleParams(), association="known", slam=base)
     dets, _ = detect_run(small_run, p, None, progress=False)
     for name in ("gtsam", "ekf"):
         cl.run_backend(name, small_run, dets, p, progress=False)
     for name, sp in seen.items():
-        got = (sp.huber_k, sp.prune_min_observations, sp.ekf_max_init_sigma_m, sp.association.gate_probability,
-               sp.association.mode, sp.use_range, tuple(sp.initial_pose))
+        got = (sp.graph.huber_k, sp.prune.min_observations, sp.ekf.max_init_sigma_m, sp.association.gate_probability,
+               sp.association.mode, sp.stream.use_range, tuple(sp.stream.initial_pose))
         want = (2.5, 6, 0.7, 0.95, "known", True, tuple(float(v) for v in small_run.poses[0]))
         assert got == want, (name, got, want)
     with pytest.raises(TypeError, match="LoopParams.slam"):
@@ -260,9 +263,9 @@ def test_run_cli_range_bias_option():
     def params(*extra):
         return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
 
-    assert params().slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m == 0.5
-    assert params("--range-bias-sigma", "0").slam.range_bias_sigma_m is None
-    assert params("--range-bias-sigma", "0.25").slam.range_bias_sigma_m == 0.25
+    assert params().slam.graph.range_bias_sigma_m == LoopParams().slam.graph.range_bias_sigma_m == 0.5
+    assert params("--range-bias-sigma", "0").slam.graph.range_bias_sigma_m is None
+    assert params("--range-bias-sigma", "0.25").slam.graph.range_bias_sigma_m == 0.25
     with pytest.raises(ValueError, match="--range-bias-sigma: expected a sigma >= 0"):
         params("--range-bias-sigma", "-1")
 
@@ -282,7 +285,7 @@ def test_run_cli_loop_closure_option():
     assert params("--backend", "gtsam").slam.association.loop_closure is None
     got = params("--backend", "gtsam", "--loop-closure").slam
     assert got.association.loop_closure == LoopClosureParams(), got.association.loop_closure
-    assert got.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.range_bias_sigma_m
+    assert got.graph.range_bias_sigma_m == LoopParams().slam.graph.range_bias_sigma_m, got.graph.range_bias_sigma_m
     # refused before any work starts: the EKF cannot apply merges, known association has none
     with pytest.raises(ValueError, match="--loop-closure: only with --backend gtsam --association auto"):
         params("--loop-closure")                                   # default --backend both
@@ -305,7 +308,7 @@ def test_run_cli_tracklets_and_border_options():
     assert not plain.slam.association.tracklets and plain.border_trunks == ("gtsam",), plain.border_trunks
     got = params("--tracklets", "--drop-border-trunks")
     assert got.slam.association.tracklets and got.border_trunks == (), (got.slam.association, got.border_trunks)
-    assert got.slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.slam.range_bias_sigma_m
+    assert got.slam.graph.range_bias_sigma_m == LoopParams().slam.graph.range_bias_sigma_m, got.slam.graph.range_bias_sigma_m
     with pytest.raises(ValueError, match="--tracklets: only with --association auto"):
         params("--detector", "oracle", "--association", "known", "--tracklets")
 

@@ -1,12 +1,13 @@
 """Per-landmark range biases in the gtsam back end and the closed loop's map re-solve."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import B
 
 from slam import AssociationParams, Observation
-from slam import SlamParams, make_backend
+from slam import GraphParams, SlamParams, make_backend
 from slam._types import compose
 from trunkslam._closed_loop import resolve_landmarks
 
@@ -20,13 +21,13 @@ def _drive(range_bias_sigma_m, seed=3, steps=160):
     """A 2-D robot on a circle of radius 5 m around the biased tree, twice, seeing every tree within 20 m
     with bearing and range (known association); returns the back end, the true poses and its estimate."""
     rng = np.random.default_rng(seed)
-    sp = SlamParams(association=AssociationParams(mode="known"), use_range=True,
-                    range_bias_sigma_m=range_bias_sigma_m, initial_pose=(5.0, 0.0, math.pi / 2))
+    sp = SlamParams.ranged(AssociationParams(mode="known"), initial_pose=(5.0, 0.0, math.pi / 2))
+    sp = replace(sp, graph=replace(sp.graph, range_bias_sigma_m=range_bias_sigma_m))
     be = make_backend("gtsam", sp, landmark_ids=range(len(TREES)))
     dth = 4 * math.pi / steps
     step = (2 * 5.0 * math.sin(dth / 2), 0.0, dth)       # chord of the circle, in the robot frame
     Q = np.diag([0.02 ** 2, 0.02 ** 2, 0.01 ** 2])
-    truth = [np.array(sp.initial_pose)]
+    truth = [np.array(sp.stream.initial_pose)]
     for k in range(steps + 1):
         if k > 0:
             truth.append(compose(truth[-1], step))
@@ -63,10 +64,10 @@ def test_range_bias_variable_absorbs_a_biased_tree():
 
 
 def test_range_bias_is_off_by_default_and_checked():
-    assert SlamParams().range_bias_sigma_m is None
+    assert SlamParams().graph.range_bias_sigma_m is None and SlamParams.ranged().graph.range_bias_sigma_m is None
     for bad in (0.0, -1.0, float("nan")):
-        with pytest.raises(ValueError, match="range_bias_sigma_m"):
-            SlamParams(range_bias_sigma_m=bad)
+        with pytest.raises(ValueError, match="GraphParams.range_bias_sigma_m"):
+            GraphParams(range_bias_sigma_m=bad)
 
 
 def test_resolve_landmarks_recovers_a_displaced_landmark():

@@ -1,5 +1,7 @@
 """Shared test worlds of tests/slam (the suite imports with --import-mode=importlib: shared helpers are fixtures)."""
 
+from dataclasses import replace
+
 import gtsam
 import pytest
 from gtsam.symbol_shorthand import L, X
@@ -14,11 +16,12 @@ def _nees_world(seed):
                                               min_separation_m=3.0))
 
 
-def _told_the_truth(w, **kw):
-    """SlamParams whose odometry noise is the simulator's (2 % of distance, 1 degree per metre, no floor)."""
-    return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]),
-                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), **kw)
+def _told_the_truth(w, **ekf):
+    """SlamParams (bearing-only, known association) whose odometry noise is the simulator's (2 % of distance,
+    1 degree per metre, no floor); ``ekf``: EkfParams settings."""
+    p = SlamParams.bearing_only(AssociationParams(mode="known", max_range_m=w.params.max_range_m),
+                                initial_pose=tuple(w.poses[0]))
+    return replace(p, odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), ekf=replace(p.ekf, **ekf))
 
 
 def _false_alarm_world(seed=3, **kw):
@@ -71,7 +74,7 @@ def nees_world():
 
 @pytest.fixture
 def told_the_truth():
-    """``told_the_truth(world, **slam_params)``: SlamParams with the world's own odometry noise."""
+    """``told_the_truth(world, **ekf_params)``: SlamParams with the world's own odometry noise."""
     return _told_the_truth
 
 
@@ -87,5 +90,5 @@ def _stream(b, w, known=True):
 @pytest.fixture
 def stream():
     """``stream(backend, world, known=True)``: the world's odometry and observations through a back end
-    built directly (e.g. the Euclidean :class:`slam._ekf.EkfSlam` with known association)."""
+    built directly (e.g. the Euclidean :class:`slam.ekf.EkfSlam` with known association)."""
     return _stream

@@ -1,14 +1,15 @@
 """Association pass (issue 5): factorisation choice, gate noise, ambiguity rejection, on small 2-D worlds."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from slam import AssociationParams, Observation, SlamParams, make_backend, simulate_world, World2DParams
+from slam import AssociationParams, GraphParams, Observation, SlamParams, make_backend, simulate_world, World2DParams
 from slam._association import predict_observation
 from slam._types import compose
-from slam._world2d import run_world
+from slam.datasets import run_world
 
 
 def small_world(seed=0, **kw):
@@ -22,8 +23,8 @@ def test_qr_and_cholesky_factorisations_give_the_same_estimate():
     w = small_world(2)
     est = {}
     for f in ("CHOLESKY", "QR"):
-        p = SlamParams(association=AssociationParams(mode="known", max_range_m=15.0),
-                       initial_pose=tuple(w.poses[0]), factorization=f)
+        p = SlamParams.bearing_only(AssociationParams(mode="known", max_range_m=15.0), initial_pose=tuple(w.poses[0]))
+        p = replace(p, graph=replace(p.graph, factorization=f))
         b = run_world(w, "gtsam", "known", params=p)
         used = str(b.isam.params().getFactorization())
         assert used == f, f"iSAM2 factorization {used}, expected the requested {f}"
@@ -34,8 +35,8 @@ def test_qr_and_cholesky_factorisations_give_the_same_estimate():
 
 
 def test_unknown_factorisation_is_rejected():
-    with pytest.raises(ValueError, match="factorization: expected 'CHOLESKY' or 'QR'"):
-        SlamParams(factorization="LU")
+    with pytest.raises(ValueError, match="GraphParams.factorization: expected 'CHOLESKY' or 'QR'"):
+        GraphParams(factorization="LU")
 
 
 SB = math.radians(0.5)
@@ -62,7 +63,7 @@ def test_gate_sigma_keeps_two_close_trees_apart_and_factors_keep_the_stated_sigm
         rng = np.random.default_rng(7)
         ap = AssociationParams(mode="auto", min_views_range=2, gate_sigma_bearing_rad=gate,
                                gate_sigma_range_m=0.1 if gate else None, gate_scale_landmark_cov=True)
-        b = make_backend("gtsam", SlamParams(association=ap, use_range=True))
+        b = make_backend("gtsam", SlamParams.ranged(ap))
         pose = np.zeros(3)
         truth = {}
         for k in range(30):
@@ -133,14 +134,14 @@ def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
                     odometry_rotation_deg_per_m=2.0)
     bad = {}
     for rounds in (0, 2):
-        p = SlamParams(association=AssociationParams(mode="auto", max_range_m=15.0),
-                       initial_pose=tuple(w.poses[0]), outlier_rounds=rounds, reassociate_rounds=0)
+        p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=15.0), initial_pose=tuple(w.poses[0]))
+        p = replace(p, end_of_run=replace(p.end_of_run, outlier_rounds=rounds, reassociate_rounds=0))
         b = run_world(w, "gtsam", "auto", params=p)
         est = b.estimate()
         n = 0
         for lid, s in b._sightings.items():
             res = sighting_residuals(est.poses, est.landmarks[lid][0], [(k, o) for k, o, _ in s])
-            n += int(np.sum(res > p.prune_outlier_sigma))
+            n += int(np.sum(res > p.prune.outlier_sigma))
         bad[rounds] = (n, b.outlier_sightings_removed, len(b.assignments))
     print(bad)
     assert bad[0][0] > 0, f"expected some inconsistent sightings without the rounds, got {bad[0]}"
@@ -478,7 +479,7 @@ def test_tracklets_on_a_small_world_with_false_alarms(name):
     w = small_world(1, p_miss=0.1, spurious_fraction=0.2, odometry_translation_fraction=0.03,
                     odometry_rotation_deg_per_m=2.0)
     ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m, tracklets=True)
-    b = run_world(w, name, "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
+    b = run_world(w, name, "auto", params=SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0])))
     est = b.estimate()
     ate = ate_rmse(est.poses, w.poses)
     odo = ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses)

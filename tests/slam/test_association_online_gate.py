@@ -2,6 +2,7 @@
 (association noise, pose-sigma scale, ambiguity rejection; session 9)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -92,7 +93,7 @@ def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_as
     """The end-of-run re-association calls gnn with the online gate; with no association settings (the 2-D
     Monte Carlo) it gives the same pairings and trajectory (to 1e-9 m) as gnn without it."""
     from slam import SlamParams
-    from slam._world2d import run_world
+    from slam.datasets import run_world
     w = false_alarm_world(3)
     seen = []
     orig = Associator.gnn
@@ -104,8 +105,9 @@ def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_as
     runs = {}
     for flag in (True, False):
         seen.clear()
-        sp = SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
-                        initial_pose=tuple(w.poses[0]), reassociate_rounds=2, reassociate_window_steps=None)
+        sp = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
+                                     initial_pose=tuple(w.poses[0]))
+        sp = replace(sp, end_of_run=replace(sp.end_of_run, reassociate_rounds=2, reassociate_window_steps=None))
         b = run_world(w, "gtsam", "auto", params=sp)
         assert seen and set(seen) == {True}, f"online_gate passed to gnn: {set(seen)}, expected {{True}}"
         runs[flag] = (dict(b.assignments), b.estimate().poses)

@@ -1,13 +1,14 @@
-"""Both back ends on small 2-D worlds (slam._world2d), no images."""
+"""Both back ends on small 2-D worlds (slam.datasets), no images."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from slam import (AssociationParams, Observation, SlamParams, ate_rmse, dead_reckoning, make_backend,
                   World2DParams, simulate_world)
-from slam._world2d import run_world
+from slam.datasets import run_world
 
 
 def small_world(seed=0, **kw):
@@ -18,9 +19,9 @@ def small_world(seed=0, **kw):
     return simulate_world(seed, World2DParams(**base))
 
 
-def _params(world, mode="known", **kw):
-    return SlamParams(association=AssociationParams(mode=mode, max_range_m=world.params.max_range_m),
-                      initial_pose=tuple(world.poses[0]), **kw)
+def _params(world, mode="known"):
+    return SlamParams.bearing_only(AssociationParams(mode=mode, max_range_m=world.params.max_range_m),
+                                   initial_pose=tuple(world.poses[0]))
 
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
@@ -28,9 +29,10 @@ def _params(world, mode="known", **kw):
 def test_back_ends_converge_on_a_small_world(name, mode):
     w = small_world(1, odometry_translation_fraction=0.03, odometry_rotation_deg_per_m=2.0,
                     spurious_fraction=0.1 if mode == "auto" else 0.0, p_miss=0.1)
-    # EKF auto: the standard EKF (the own-association default until session 10; the invariant default is
-    # tested on seeds 1-4 in tests/slam/test_ekf_linearisation_default.py: median error 0.92 m here, seed 1)
-    pinned = _params(w, mode, ekf_linearisation="standard") if (name, mode) == ("ekf", "auto") else None
+    # EKF auto: the standard EKF (the right-invariant one of the bearing-only preset is tested on seeds 1-4 in
+    # tests/slam/test_presets.py: median error 0.92 m here, seed 1)
+    p = _params(w, mode)
+    pinned = replace(p, ekf=replace(p.ekf, linearisation="standard")) if (name, mode) == ("ekf", "auto") else None
     b = run_world(w, name, mode, params=pinned)
     est = b.estimate()
     ate = ate_rmse(est.poses, w.poses)
@@ -46,11 +48,12 @@ def test_back_ends_converge_on_a_small_world(name, mode):
 
 def test_isam2_and_batch_agree():
     w = small_world(2)
-    p = _params(w, final_batch=False, relinearize_threshold=1e-4)
+    p = _params(w)
+    p = replace(p, end_of_run=replace(p.end_of_run, final_batch=False), graph=replace(p.graph, relinearize_threshold=1e-4))
     b = run_world(w, "gtsam", "known", params=p, finalize=False)
     b.refine(10)
     inc = b.estimate()
-    b.params = p.__class__(**{**p.__dict__, "final_batch": True})
+    b.params = replace(p, end_of_run=replace(p.end_of_run, final_batch=True))
     b.finalize()
     bat = b.estimate()
     dp = np.max(np.abs(inc.poses - bat.poses))

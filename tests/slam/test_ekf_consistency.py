@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from slam import Observation, SlamParams, make_backend, pose_nees, predict_observation
-from slam._ekf import EkfSlam, SlamEKF
-from slam._world2d import run_world
+from slam import EkfParams, Observation, SlamParams, make_backend, pose_nees, predict_observation
+from slam.ekf import EkfSlam, SlamEKF
+from slam.datasets import run_world
 
 
 @pytest.mark.parametrize("inverse_depth", [True, False])
@@ -82,7 +82,7 @@ def test_clones_are_marginalised_after_the_window(nees_world, told_the_truth):
     w = nees_world(1)
     for window in (0, 10):
         # the Euclidean EKF's clones (the inverse-depth EKF keeps none)
-        b = EkfSlam(told_the_truth(w, ekf_clone_window_steps=window))
+        b = EkfSlam(told_the_truth(w, clone_window_steps=window))
         most = 0
         for k in range(len(w.poses)):
             if k:
@@ -99,10 +99,12 @@ def test_clones_are_marginalised_after_the_window(nees_world, told_the_truth):
 
 
 def test_bad_ekf_settings_raise():
-    with pytest.raises(ValueError, match="ekf_clone_window_steps"):
-        SlamParams(ekf_clone_window_steps=-1)
-    with pytest.raises(ValueError, match="ekf_max_relative_sigma_fraction"):
-        SlamParams(ekf_max_relative_sigma_fraction=0.0)
-    with pytest.raises(ValueError, match="ekf_init_iterations"):
-        SlamParams(ekf_init_iterations=0)
-    make_backend("ekf", SlamParams(ekf_clone_window_steps=0, ekf_max_relative_sigma_fraction=math.inf))
+    with pytest.raises(ValueError, match="EkfParams.clone_window_steps"):
+        EkfParams(clone_window_steps=-1)
+    with pytest.raises(ValueError, match="EkfParams.max_relative_sigma_fraction"):
+        EkfParams(max_relative_sigma_fraction=0.0)
+    with pytest.raises(ValueError, match="EkfParams.init_iterations"):
+        EkfParams(init_iterations=0)
+    with pytest.raises(TypeError, match="SlamParams.ekf: expected EkfParams"):
+        SlamParams(ekf={"clone_window_steps": 0})
+    make_backend("ekf", SlamParams(ekf=EkfParams(clone_window_steps=0, max_relative_sigma_fraction=math.inf)))

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from slam import AssociationParams, Observation, SlamParams, make_backend, predict_observation
-from slam._ekf import EkfSlam, SlamEKF
+from slam import AssociationParams, EkfParams, Observation, SlamParams, make_backend, predict_observation
+from slam.ekf import EkfSlam, SlamEKF
 
 
 def _filter_with_clones(seed=0, sb=0.01, outlier_rad=0.0):
@@ -79,7 +79,7 @@ def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, 
         return original(self, landmark_id, sightings, iterations, nis_gate=nis_gate)
 
     monkeypatch.setattr(SlamEKF, "add_landmark_from_sightings", first_fails)
-    b = stream(EkfSlam(told_the_truth(w, ekf_init_gate_probability=0.99)), w)   # the Euclidean EKF
+    b = stream(EkfSlam(told_the_truth(w, init_gate_probability=0.99)), w)   # the Euclidean EKF
     first = next(iter(calls))
     sent = sum(1 for fr in w.frames for o in fr if o.landmark_id == first)
     print("refused", b.refused_inits, "sightings per initialisation of", first, calls[first], "sent", sent,
@@ -92,12 +92,12 @@ def test_known_association_keeps_the_refused_sightings(monkeypatch, nees_world, 
 
 
 def test_init_gate_settings():
-    with pytest.raises(ValueError, match="ekf_init_gate_probability"):
-        SlamParams(ekf_init_gate_probability=1.5)
-    with pytest.raises(ValueError, match="ekf_init_gate_probability"):
-        SlamParams(ekf_init_gate_probability=0.0)
-    make_backend("ekf", SlamParams(ekf_init_gate_probability=0.99))
-    assert make_backend("ekf", SlamParams(ekf_init_gate_probability=1.0))._init_gate is None   # 1: no test
+    with pytest.raises(ValueError, match="EkfParams.init_gate_probability"):
+        EkfParams(init_gate_probability=1.5)
+    with pytest.raises(ValueError, match="EkfParams.init_gate_probability"):
+        EkfParams(init_gate_probability=0.0)
+    make_backend("ekf", SlamParams(ekf=EkfParams(init_gate_probability=0.99)))
+    assert make_backend("ekf", SlamParams(ekf=EkfParams(init_gate_probability=1.0)))._init_gate is None   # 1: no test
     known = SlamParams(association=AssociationParams(mode="known"))
     assert EkfSlam(known)._init_gate == 0.99                                     # the default
-    assert make_backend("ekf", SlamParams(ekf_init_gate_probability=0.95))._init_gate == 0.95
+    assert make_backend("ekf", SlamParams(ekf=EkfParams(init_gate_probability=0.95)))._init_gate == 0.95

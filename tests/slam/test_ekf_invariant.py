@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from slam import AssociationParams, OdometryNoise, SlamParams, World2DParams, simulate_world
-from slam._ekf import EkfSlam, SlamEKF
+from slam import AssociationParams, EkfParams, OdometryNoise, SlamParams, StreamParams, World2DParams, simulate_world
+from slam.ekf import EkfSlam, SlamEKF
 
 
 def _world(seed):
@@ -18,9 +18,10 @@ def _world(seed):
 
 
 def _params(w, linearisation, sigma_theta):
-    return SlamParams(association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]), prior_sigmas=(1e-3, 1e-3, sigma_theta),
-                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7), ekf_linearisation=linearisation)
+    return SlamParams(stream=StreamParams(initial_pose=tuple(w.poses[0]), prior_sigmas=(1e-3, 1e-3, sigma_theta)),
+                      association=AssociationParams(mode="known", max_range_m=w.params.max_range_m),
+                      odometry=OdometryNoise(min_sigma_xy_m=1e-6, min_sigma_theta_rad=1e-7),
+                      ekf=EkfParams(linearisation=linearisation))
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -95,7 +96,7 @@ def test_jacobians_respect_the_unobservable_subspace():
 
 
 def test_bad_linearisation_raises():
-    with pytest.raises(ValueError, match="ekf_linearisation"):
-        SlamParams(ekf_linearisation="first")
+    with pytest.raises(ValueError, match="EkfParams.linearisation"):
+        EkfParams(linearisation="first")
     with pytest.raises(ValueError, match="linearisation"):
         SlamEKF(np.zeros(3), np.eye(3), "first")

@@ -1,12 +1,13 @@
-"""Inverse-depth landmarks in the EKF (slam._ekf_inverse; Civera, Davison and Montiel 2008, 2-D form)."""
+"""Inverse-depth landmarks in the EKF (slam.ekf; Civera, Davison and Montiel 2008, 2-D form)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from slam import AssociationParams, Observation, SlamParams, ate_rmse, dead_reckoning, pose_nees
-from slam._ekf_inverse import InverseDepthEKF, InverseDepthEkfSlam, InverseDepthParams
+from slam import (AssociationParams, EkfParams, InverseDepthParams, Observation, SlamParams, ate_rmse, dead_reckoning,
+                  pose_nees)
+from slam.ekf import InverseDepthEKF, InverseDepthEkfSlam
 
 
 def _filter_with_landmark(rho=0.12, linearisation="standard"):
@@ -85,7 +86,7 @@ def test_known_association_converges_and_stays_consistent(nees_world, told_the_t
     ates, odos, nees = [], [], []
     for seed in range(4):
         w = nees_world(seed)
-        b = InverseDepthEkfSlam(told_the_truth(w, ekf_linearisation=linearisation))
+        b = InverseDepthEkfSlam(told_the_truth(w, linearisation=linearisation))
         b.update(w.observations(0, True))
         for k, u in enumerate(w.odometry):
             b.predict(u)
@@ -122,7 +123,7 @@ def test_a_landmark_seen_from_one_viewpoint_is_not_reported():
 
 def test_bad_settings_raise():
     with pytest.raises(ValueError, match="use_range"):
-        InverseDepthEkfSlam(SlamParams(use_range=True))
+        InverseDepthEkfSlam(SlamParams.ranged(AssociationParams(mode="known")))
     with pytest.raises(ValueError, match="linearisation"):
         InverseDepthEKF(np.zeros(3), np.eye(3), "first")
     with pytest.raises(ValueError, match="sigma_inverse_depth"):
@@ -139,12 +140,12 @@ def test_bad_settings_raise():
 
 def test_make_backend_returns_the_inverse_depth_filter_with_its_settings():
     """make_backend("ekf", ...) with known association on a bearing-only stream is InverseDepthEkfSlam with
-    ``SlamParams.ekf_inverse_depth``; own association keeps the Euclidean EKF; a wrong type raises, naming
+    ``SlamParams.ekf.inverse_depth``; own association keeps the Euclidean EKF; a wrong type raises, naming
     the field."""
     from slam import make_backend
-    from slam._ekf import EkfSlam
+    from slam.ekf import EkfSlam
     inv = InverseDepthParams(convert_linearity=0.05)
-    p = SlamParams(association=AssociationParams(mode="known", max_range_m=20.0), ekf_inverse_depth=inv)
+    p = SlamParams(association=AssociationParams(mode="known", max_range_m=20.0), ekf=EkfParams(inverse_depth=inv))
     b = make_backend("ekf", p)
     assert isinstance(b, InverseDepthEkfSlam), type(b)
     assert b.inv is inv
@@ -152,5 +153,5 @@ def test_make_backend_returns_the_inverse_depth_filter_with_its_settings():
     assert 3 in b.kf.inverse, b.kf.inverse
     plain = make_backend("ekf", SlamParams())
     assert isinstance(plain, EkfSlam) and not isinstance(plain, InverseDepthEkfSlam), type(plain)
-    with pytest.raises(TypeError, match="ekf_inverse_depth"):
-        SlamParams(ekf_inverse_depth={"min_inverse_depth": 3})
+    with pytest.raises(TypeError, match="EkfParams.inverse_depth"):
+        EkfParams(inverse_depth={"min_inverse_depth": 3})

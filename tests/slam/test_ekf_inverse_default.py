@@ -1,37 +1,41 @@
 """The inverse-depth EKF with known association on bearing-only streams
-(:func:`slam._ekf_inverse.resolve_inverse_depth`)."""
+(:func:`slam.ekf.resolve_inverse_depth`)."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning, make_backend
-from slam._ekf import EkfSlam
-from slam._ekf_inverse import InverseDepthEkfSlam, InverseDepthParams, resolve_inverse_depth
+from slam import AssociationParams, InverseDepthParams, SlamParams, ate_rmse, dead_reckoning, make_backend
+from slam.ekf import EkfSlam
+from slam.ekf import InverseDepthEkfSlam, resolve_inverse_depth
 
 
-def _params(mode="known", **kw):
-    return SlamParams(association=AssociationParams(mode=mode, max_range_m=20.0), **kw)
+def _params(mode="known", use_range=False, **kw):
+    ap = AssociationParams(mode=mode, max_range_m=20.0)
+    p = SlamParams.ranged(ap) if use_range else SlamParams.bearing_only(ap)
+    return replace(p, ekf=replace(p.ekf, **kw))
 
 
 def test_inverse_depth_with_known_association_on_bearing_only_streams():
     assert resolve_inverse_depth(_params("known")) == InverseDepthParams()
     assert resolve_inverse_depth(_params("auto")) is None                 # own association: Euclidean
     assert resolve_inverse_depth(_params("known", use_range=True)) is None
-    assert resolve_inverse_depth(_params("known", ekf_update_noise="association")) is None
+    assert resolve_inverse_depth(_params("known", update_noise="association")) is None
 
 
 def test_make_backend_follows_the_resolution():
     assert type(make_backend("ekf", _params("known"))) is InverseDepthEkfSlam
-    assert type(make_backend("ekf", _params("known", ekf_update_noise="association"))) is EkfSlam
+    assert type(make_backend("ekf", _params("known", update_noise="association"))) is EkfSlam
     assert type(make_backend("ekf", _params("auto"))) is EkfSlam
     assert type(make_backend("ekf", _params("known", use_range=True))) is EkfSlam
 
 
 def test_bad_values_raise_naming_the_field():
-    with pytest.raises(TypeError, match="ekf_inverse_depth"):
-        _params(ekf_inverse_depth=True)
-    with pytest.raises(TypeError, match="ekf_inverse_depth"):
-        _params(ekf_inverse_depth="inverse")
+    with pytest.raises(TypeError, match="EkfParams.inverse_depth"):
+        _params(inverse_depth=True)
+    with pytest.raises(TypeError, match="EkfParams.inverse_depth"):
+        _params(inverse_depth="inverse")
     with pytest.raises(TypeError, match="params"):
         resolve_inverse_depth(AssociationParams())
 

@@ -4,7 +4,6 @@ handed to the associator."""
 import math
 
 import numpy as np
-import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
 from slam._association import predict_observation
@@ -51,7 +50,7 @@ def test_rangeless_sightings_are_dropped_in_a_range_bearing_stream():
             return obs
         return f
 
-    p = SlamParams(association=AssociationParams(mode="auto"), use_range=True)
+    p = SlamParams.ranged(AssociationParams(mode="auto"))
     clean, _, _ = _drive(p, frames(False), 40)
     dirty, _, ids = _drive(p, frames(True), 40)
     assert all(fr[1] is None for fr in ids[10:]), ids[10:]
@@ -68,7 +67,7 @@ def test_landmark_cross_covariance_is_the_filters_block():
         rng = np.random.default_rng(500 + k)
         return [_rb(pose, t, rng) for t in TREES if predict_observation(pose, t, True)[0][1] > 2.0]
 
-    p = SlamParams(association=AssociationParams(mode="auto", joint_compatibility=True), use_range=True)
+    p = SlamParams.ranged(AssociationParams(mode="auto", joint_compatibility=True))
     b = _drive(p, f, 30)[0]
     (la, ca), (lb, cb) = list(b.kf.index.items())[:2]
     got = b._landmark_cross(la, lb)

@@ -1,17 +1,17 @@
-"""SlamParams.ekf_update_noise (session 10): the EKF's R from the association noise, and the EKF's own
-settings on Victoria Park (victoria_params(backend="ekf"))."""
+"""EkfParams.update_noise: the EKF's R from the association noise, and the EKF's own
+settings on Victoria Park (SlamParams.victoria_park(backend="ekf"))."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from slam import AssociationParams, Observation, SlamParams, make_backend
+from slam import AssociationParams, EkfParams, Observation, SlamParams, make_backend
 
 
-def _known_params(**kw):
-    ap = AssociationParams(mode="known", min_views_range=1, **kw.pop("assoc", {}))
-    return SlamParams(association=ap, use_range=True, **kw)
+def _known_params(update_noise="stated", assoc=None):
+    p = SlamParams.ranged(AssociationParams(mode="known", min_views_range=1, **(assoc or {})))
+    return dataclasses.replace(p, ekf=dataclasses.replace(p.ekf, update_noise=update_noise))
 
 
 def _two_frames(params, out=None):
@@ -38,7 +38,7 @@ def test_association_noise_sets_the_update_R():
     gate = dict(gate_sigma_bearing_rad=0.01, gate_sigma_range_m=0.05)
     for mode, sigmas in (("stated", (0.2, 0.6)), ("association", (0.01, 0.05))):
         out = {"sigmas": sigmas}
-        b = _two_frames(_known_params(assoc=gate, ekf_update_noise=mode), out)
+        b = _two_frames(_known_params(mode, assoc=gate), out)
         print(mode, "R", np.diag(b.kf.R), "pose sigma", np.sqrt(np.diag(b.kf.P[:3, :3])))
         np.testing.assert_allclose(np.diag(b.kf.R), np.square(sigmas), rtol=1e-12)
         np.testing.assert_allclose(b.kf.P, out["P"], rtol=1e-7, atol=1e-12)
@@ -47,54 +47,36 @@ def test_association_noise_sets_the_update_R():
 def test_association_noise_without_gate_sigmas_is_the_stated_noise():
     """No gate_sigma_*: "association" gives the same state and covariance as "stated" to the last bit."""
     a = _two_frames(_known_params())
-    b = _two_frames(_known_params(ekf_update_noise="association"))
+    b = _two_frames(_known_params("association"))
     np.testing.assert_array_equal(a.kf.x, b.kf.x)
     np.testing.assert_array_equal(a.kf.P, b.kf.P)
 
 
 def test_bad_update_noise_raises():
-    with pytest.raises(ValueError, match="ekf_update_noise: expected 'stated' or 'association'"):
-        SlamParams(ekf_update_noise="file")
-    from slam._ekf_inverse import InverseDepthEkfSlam
-    with pytest.raises(ValueError, match="ekf_update_noise: the inverse-depth EKF"):
-        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"), ekf_update_noise="association"))
-
-
-def test_victoria_params_ekf_backend_changes_only_the_ekf_auto_settings():
-    """backend="ekf" with auto association and ranges: update noise "association", 3 ranged views; everything
-    else as backend=None (the session 6-9 settings, still one parameter away); known association and
-    bearing-only streams untouched."""
-    from slam._victoria import VICTORIA_EKF_AUTO, victoria_params
-    old, new = victoria_params("auto"), victoria_params("auto", backend="ekf")
-    assert old == victoria_params("auto", backend="gtsam")
-    assert old.ekf_update_noise == "stated" and old.association.min_views_range == 2
-    assert new.ekf_update_noise == "association" == VICTORIA_EKF_AUTO["ekf_update_noise"]
-    assert new.association.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
-    assert dataclasses.replace(new, ekf_update_noise="stated",
-                               association=dataclasses.replace(new.association, min_views_range=2)) == old
-    assert victoria_params("known", backend="ekf") == victoria_params("known")
-    assert victoria_params("auto", True, backend="ekf") == victoria_params("auto", True)   # bearing-only: as before
-    with pytest.raises(ValueError, match="backend: expected None, 'gtsam' or 'ekf'"):
-        victoria_params("auto", backend="fastslam")
+    with pytest.raises(ValueError, match="EkfParams.update_noise: expected 'stated' or 'association'"):
+        EkfParams(update_noise="file")
+    from slam.ekf import InverseDepthEkfSlam
+    with pytest.raises(ValueError, match="ekf.update_noise: the inverse-depth EKF"):
+        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"), ekf=EkfParams(update_noise="association")))
 
 
 @pytest.mark.slow
 def test_victoria_ekf_auto_settings_on_poses_3000_to_4500():
     """Poses 3000-4499 of Victoria Park (the densest part; about 3.5 s): the EKF's own settings split no tree
-    and merge only the two pairs of trees under 1.0 m apart (4 bad); the session 6-9 settings (the file's
+    and merge only the two pairs of trees under 1.0 m apart (4 bad); the settings without them (the file's
     noise in the updates, 2 ranged views) left 19 bad (12 merged, 13 split)."""
-    from slam._victoria import association_score, load_victoria, run_victoria, victoria_params
+    from slam.datasets import association_score, load_victoria, run_victoria
     d = load_victoria()
     k0, n = 3000, 1500
     d = dataclasses.replace(d, file_pose_ids=d.file_pose_ids[k0:k0 + n], odometry=d.odometry[k0:k0 + n - 1],
                             odometry_cov=d.odometry_cov[k0:k0 + n - 1], observations=d.observations[k0:k0 + n])
     scores = {}
     for backend in (None, "ekf"):
-        r = run_victoria(d, "ekf", "auto", params=victoria_params("auto", backend=backend))
+        r = run_victoria(d, "ekf", "auto", params=SlamParams.victoria_park("auto", backend=backend))
         s = association_score(r["file_ids"], r["assignments"])
         s.pop("majority")
         scores[backend] = s
-        print("victoria_params backend", backend, s)
+        print("victoria_park backend", backend, s)
     assert scores["ekf"]["split_trees"] == 0 and scores["ekf"]["bad_trees"] <= 4, scores["ekf"]
     assert scores["ekf"]["trees_mapped"] >= 45, scores["ekf"]
     assert scores[None]["bad_trees"] >= 12, scores[None]

@@ -1,21 +1,21 @@
 """gtsam: batch landmark creation from the unpaired detections and the loop closure by joint compatibility of
-landmark pairs (SlamParams.batch_landmark_rounds, batch_merge_min_pairs; session 8)."""
+landmark pairs (EndOfRunParams.batch_landmark_rounds, merge_min_pairs)."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from slam import AssociationParams, Observation, SlamParams, ate_rmse, dead_reckoning
-from slam._batch_landmarks import BatchLandmarkParams, batch_tracks
-from slam._batch_merge import landmark_pairs_jcbb
-from slam._world2d import run_world
+from slam import (AssociationParams, BatchLandmarkParams, EndOfRunParams, Observation, SlamParams, ate_rmse,
+                  dead_reckoning)
+from slam.graph._tracks import batch_tracks
+from slam.graph._merge import landmark_pairs_jcbb
+from slam.datasets import run_world
 
 SB = math.radians(0.5)
 
 
-# the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
-BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)
 
 
 def _line_poses(n=60):
@@ -173,10 +173,11 @@ def test_landmark_jcbb_bad_params_raise(kw):
 
 
 def _params(w, **kw):
-    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **BATCH_OFF, **kw}   # session 8's, unless set
-    return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]),
-                      batch_landmarks=BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw)
+    p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
+                                initial_pose=tuple(w.poses[0]))
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, "batch_landmark_rounds": 0,
+          "merge_min_pairs": 0, "batch_landmarks": BatchLandmarkParams(fov_deg=w.params.fov_deg), **kw}
+    return replace(p, end_of_run=replace(p.end_of_run, **kw))
 
 
 def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alarm_world, graph_books):
@@ -186,8 +187,8 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
     reckoning."""
     w = false_alarm_world(3)
     b = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=2, reassociate_window_steps=10,
-                                                        batch_landmark_rounds=2, batch_merge_min_pairs=2,
-                                                        batch_merge_gap_steps=30))
+                                                        batch_landmark_rounds=2, merge_min_pairs=2,
+                                                        merge_gap_steps=30))
     print("created", getattr(b, "batch_created", 0), "scores", getattr(b, "batch_scores", None),
           "merges", getattr(b, "batch_merge_log", None), "split", getattr(b, "batch_split_log", None))
     assert getattr(b, "batch_created", 0) > 0, "no landmark created: the test does not exercise the creation"
@@ -197,8 +198,8 @@ def test_batch_creation_keeps_the_books_and_ends_below_dead_reckoning(false_alar
     assert ate < odo, f"ATE {ate:.3f} m, expected below dead reckoning {odo:.3f} m"
 
 
-@pytest.mark.parametrize("kw", [dict(batch_landmark_rounds=-1), dict(batch_merge_min_pairs=-1),
-                                dict(batch_merge_gap_steps=-1), dict(batch_merge_probability=0.0)])
-def test_bad_batch_slam_params_raise(kw):
-    with pytest.raises(ValueError, match=f"SlamParams.{next(iter(kw))}: expected"):
-        SlamParams(**kw)
+@pytest.mark.parametrize("kw", [dict(batch_landmark_rounds=-1), dict(merge_min_pairs=-1),
+                                dict(merge_gap_steps=-1), dict(merge_probability=0.0)])
+def test_bad_end_of_run_params_raise(kw):
+    with pytest.raises(ValueError, match=f"EndOfRunParams.{next(iter(kw))}: expected"):
+        EndOfRunParams(**kw)

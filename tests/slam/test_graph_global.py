@@ -1,25 +1,27 @@
-"""gtsam: the end-of-run global re-association (SlamParams.reassociate_rounds, session 7)."""
+"""The factor graph: the end-of-run global re-association (EndOfRunParams.reassociate_rounds)."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import gtsam
 from gtsam.symbol_shorthand import L, X
 
-from slam import AssociationParams, SlamParams, ate_rmse, dead_reckoning
-from slam._graph import _banded_covariance, _dense_covariance
-from slam._world2d import run_world
+from slam import AssociationParams, EndOfRunParams, SlamParams, ate_rmse, dead_reckoning
+from slam.graph._covariance import banded_covariance, dense_covariance
+from slam.datasets import run_world
 
 
-# the batch stages as they were before session 10 (off unless a test sets them; slam._backend.resolve_batch_stages)
-BATCH_OFF = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)
 
 
-def _params(w, **kw):
-    """Auto association on world ``w``; the rounds as in session 7 (none, no window) unless ``kw`` sets them
-    (the default became 3 rounds in a 10-step window in session 9)."""
-    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, **BATCH_OFF, **kw}
-    return SlamParams(association=AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
-                      initial_pose=tuple(w.poses[0]), **kw)
+def _params(w, **end_of_run):
+    """Auto association on world ``w``, bearing-only; no re-association round, no window and no batch stage
+    unless ``end_of_run`` (EndOfRunParams settings) sets them."""
+    p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=w.params.max_range_m),
+                                initial_pose=tuple(w.poses[0]))
+    kw = {"reassociate_rounds": 0, "reassociate_window_steps": None, "batch_landmark_rounds": 0,
+          "merge_min_pairs": 0, **end_of_run}
+    return replace(p, end_of_run=replace(p.end_of_run, **kw))
 
 
 def test_dense_covariance_matches_gtsam_marginals(false_alarm_world):
@@ -27,7 +29,7 @@ def test_dense_covariance_matches_gtsam_marginals(false_alarm_world):
     tangent, landmarks, a pose-landmark cross block) to 1e-8 relative."""
     w = false_alarm_world(2, spurious_fraction=0.0, p_miss=0.0)
     b = run_world(w, "gtsam", "auto", params=_params(w))
-    cov, at = _dense_covariance(b._batch_graph, b._batch)
+    cov, at = dense_covariance(b._batch_graph, b._batch)
     marg = gtsam.Marginals(b._batch_graph, b._batch)
     lid = sorted(b._landmarks)[0]
     for key in (X(0), X(80), X(160), L(lid)):
@@ -40,13 +42,13 @@ def test_dense_covariance_matches_gtsam_marginals(false_alarm_world):
 
 
 def test_banded_covariance_matches_the_dense_inverse(false_alarm_world):
-    """Session 10: the Schur complement on the banded pose block with the selected inversion gives the
+    """The Schur complement on the banded pose block with the selected inversion gives the
     dense inverse's blocks (every 7th pose, poses with landmarks, all landmark pairs) to 1e-8 relative; two
     different poses are refused."""
     w = false_alarm_world(2, spurious_fraction=0.0, p_miss=0.0)
     b = run_world(w, "gtsam", "auto", params=_params(w))
-    cov, at = _dense_covariance(b._batch_graph, b._batch)
-    blk = _banded_covariance(b._batch_graph, b._batch)
+    cov, at = dense_covariance(b._batch_graph, b._batch)
+    blk = banded_covariance(b._batch_graph, b._batch)
     assert blk is not None, "the odometry chain's pose block was not taken as banded"
     lids = sorted(b._landmarks)
     assert len(lids) >= 5, lids
@@ -74,9 +76,9 @@ def test_banded_covariance_declines_a_pose_loop():
         v.insert(X(k), gtsam.Pose2(float(k), 0.0, 0.0))
         if k:
             g.add(gtsam.BetweenFactorPose2(X(k - 1), X(k), gtsam.Pose2(1.0, 0.0, 0.0), n))
-    assert _banded_covariance(g, v) is not None
+    assert banded_covariance(g, v) is not None
     g.add(gtsam.BetweenFactorPose2(X(0), X(30), gtsam.Pose2(30.0, 0.0, 0.0), n))
-    assert _banded_covariance(g, v) is None
+    assert banded_covariance(g, v) is None
 
 
 def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings(false_alarm_world):
@@ -99,7 +101,7 @@ def test_global_reassociation_keeps_the_books_and_uses_more_true_sightings(false
     listed = {}
     for lid, s in b._sightings.items():
         assert lid in b._landmarks, lid
-        assert len(s) >= b.params.prune_min_observations, (lid, len(s))
+        assert len(s) >= b.params.prune.min_observations, (lid, len(s))
         for k, _, serial in s:
             assert b.assignments[serial] == lid, (serial, b.assignments.get(serial), lid)
             listed[(X(k), L(lid))] = listed.get((X(k), L(lid)), 0) + 1
@@ -139,20 +141,20 @@ def test_global_reassociation_window_restricts_candidates(false_alarm_world):
 @pytest.mark.parametrize("kw", [dict(reassociate_rounds=-1), dict(reassociate_gate_probability=1.0),
                                 dict(reassociate_gate_probability=0.0), dict(reassociate_window_steps=-2)])
 def test_bad_reassociation_params_raise(kw):
-    with pytest.raises(ValueError, match=f"SlamParams.{next(iter(kw))}: expected"):
-        SlamParams(**kw)
+    with pytest.raises(ValueError, match=f"EndOfRunParams.{next(iter(kw))}: expected"):
+        EndOfRunParams(**kw)
 
 
 def test_marginals_fallback_gives_the_same_pairings(monkeypatch, false_alarm_world):
     """The three sources of the blocks give the same pairings and the same final trajectory (to 1e-6 m):
     the banded covariance (default), the dense inverse (POSE_BAND_MAX < 0) and, above DENSE_MAX_UNKNOWNS,
     gtsam.Marginals per frame."""
-    import slam._graph as graph_module
+    import slam.graph._covariance as covariance_module
     w = false_alarm_world(3)
     banded = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
-    monkeypatch.setattr(graph_module, "POSE_BAND_MAX", -1)
+    monkeypatch.setattr(covariance_module, "POSE_BAND_MAX", -1)
     dense = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
-    monkeypatch.setattr(graph_module, "DENSE_MAX_UNKNOWNS", 0)
+    monkeypatch.setattr(covariance_module, "DENSE_MAX_UNKNOWNS", 0)
     sparse = run_world(w, "gtsam", "auto", params=_params(w, reassociate_rounds=1))
     assert dense.global_changes and dense.global_changes[0] > 0, dense.global_changes
     for name, b in (("banded", banded), ("Marginals", sparse)):
@@ -162,18 +164,17 @@ def test_marginals_fallback_gives_the_same_pairings(monkeypatch, false_alarm_wor
         assert d < 1e-6, f"{name}: poses differ by {d:.2e}"
 
 
-def test_default_runs_the_rounds_and_zero_rounds_is_the_session_8_default(false_alarm_world):
-    """Session 9: SlamParams defaults to 3 rounds in a 10-step window, and the default run re-associates
-    (global_changes recorded); ``reassociate_rounds=0`` leaves the window unused: the same pairings and
-    trajectory (to 0 m) as the session 1-8 default (rounds 0, window None), no round run."""
-    assert (SlamParams().reassociate_rounds, SlamParams().reassociate_window_steps) == (3, 10), \
-        (SlamParams().reassociate_rounds, SlamParams().reassociate_window_steps)
+def test_default_runs_the_rounds_and_zero_rounds_leaves_the_window_unused(false_alarm_world):
+    """The default is 3 rounds in a 10-step window, and the default run re-associates (global_changes
+    recorded); ``reassociate_rounds=0`` leaves the window unused: the same pairings and trajectory (to 0 m)
+    as rounds 0 without a window, no round run."""
+    end = SlamParams().end_of_run
+    assert (end.reassociate_rounds, end.reassociate_window_steps) == (3, 10), end
     w = false_alarm_world(3)
     ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m)
-    default = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0])))
+    default = run_world(w, "gtsam", "auto", params=SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0])))
     assert getattr(default, "global_changes", None), "the default ran no re-association round"
-    off = run_world(w, "gtsam", "auto", params=SlamParams(association=ap, initial_pose=tuple(w.poses[0]),
-                                                           reassociate_rounds=0, **BATCH_OFF))
+    off = run_world(w, "gtsam", "auto", params=_params(w, reassociate_window_steps=10))
     old = run_world(w, "gtsam", "auto", params=_params(w))
     assert not getattr(off, "global_changes", None), off.global_changes
     assert off.assignments == old.assignments, \

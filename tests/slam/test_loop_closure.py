@@ -145,7 +145,7 @@ def _drifting_loop(seed=0, heading_bias=0.001):
 
 def _run(truth, odo, frames, loop_closure):
     ap = AssociationParams(mode="auto", max_range_m=10.0, min_views_range=2, loop_closure=loop_closure)
-    b = make_backend("gtsam", SlamParams(association=ap, use_range=True, initial_pose=tuple(truth[0])))
+    b = make_backend("gtsam", SlamParams.ranged(ap, initial_pose=tuple(truth[0])))
     true_of = {}
     for k, frame in enumerate(frames):
         if k:

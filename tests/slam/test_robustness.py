@@ -66,7 +66,7 @@ def test_false_alarm_repeated_once_never_becomes_a_landmark(name):
     while a real tree seen all along enters it."""
     rng = np.random.default_rng(3)
     tree, ghost = np.array([12.0, 3.0]), np.array([9.0, -2.0])
-    b = make_backend(name, SlamParams(association=AssociationParams(mode="auto"), use_range=True))
+    b = make_backend(name, SlamParams.ranged(AssociationParams(mode="auto")))
     pose = np.zeros(3)
     for k in range(60):
         if k:
@@ -91,7 +91,7 @@ def test_two_trees_at_nearly_the_same_bearing_are_not_merged(name):
     landmarks, each with only its own sightings."""
     rng = np.random.default_rng(4)
     trees = np.array([[10.0, 0.35], [14.0, 0.49]])      # bearings from the origin: 2.0 and 2.0 degrees
-    b = make_backend(name, SlamParams(association=AssociationParams(mode="auto"), use_range=True))
+    b = make_backend(name, SlamParams.ranged(AssociationParams(mode="auto")))
     pose = np.zeros(3)
     truth = {}
     for k in range(40):
@@ -118,7 +118,7 @@ def test_two_trees_at_nearly_the_same_bearing_are_not_merged(name):
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
 def test_current_pose_is_the_latest_pose_of_the_estimate(name):
     rng = np.random.default_rng(5)
-    b = make_backend(name, SlamParams(association=AssociationParams(mode="auto"), use_range=True))
+    b = make_backend(name, SlamParams.ranged(AssociationParams(mode="auto")))
     pose = np.zeros(3)
     for k in range(30):
         if k:

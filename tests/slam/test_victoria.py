@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from slam._victoria import graph_error, load_victoria, reference_solution, run_victoria
+from slam.datasets import graph_error, load_victoria, reference_solution, run_victoria
 
 
 def test_victoria_park_file_parses_to_the_published_counts():
@@ -75,18 +75,19 @@ def test_qr_factorisation_solves_the_long_chain_that_cholesky_cannot():
 
 
 def test_auto_gate_noise_is_the_residual_rms_at_the_reference():
-    """The association noise victoria_params uses in auto mode is the RMS of the residuals at the
+    """The association noise SlamParams.victoria_park uses in auto mode is the RMS of the residuals at the
     reference solution, rounded up (at most 10 % above), not the file's stated sigmas."""
-    from slam._victoria import reference_residuals, victoria_params
+    from slam import SlamParams
+    from slam.datasets import reference_residuals
     d = load_victoria()
     poses, lms, _, _ = reference_solution(d)
     rb, rr = reference_residuals(d, poses, lms)
-    a = victoria_params("auto").association
+    a = SlamParams.victoria_park("auto").association
     for name, got, rms in (("bearing", a.gate_sigma_bearing_rad, np.sqrt(np.mean(rb ** 2))),
                            ("range", a.gate_sigma_range_m, np.sqrt(np.mean(rr ** 2)))):
         assert rms <= got <= 1.1 * rms, f"{name}: gate sigma {got}, residual RMS {rms}"
-    assert victoria_params("known").association.gate_sigma_bearing_rad is None
-    assert victoria_params("known", bearing_only=True).association.gate_sigma_bearing_rad == a.gate_sigma_bearing_rad
+    assert SlamParams.victoria_park("known").association.gate_sigma_bearing_rad is None
+    assert SlamParams.victoria_park("known", bearing_only=True).association.gate_sigma_bearing_rad == a.gate_sigma_bearing_rad
 
 
 def _synthetic_odometry(bias_rad_per_step, seed=0, K=1200):
@@ -113,7 +114,7 @@ def _compose_xyt(u, e):
 
 
 def test_odometry_consistency_is_one_for_white_noise_and_grows_with_a_bias():
-    from slam._victoria import odometry_consistency
+    from slam.datasets import odometry_consistency
     odo, Q, P = _synthetic_odometry(0.0)
     white = odometry_consistency(odo, Q, P, horizons=(5, 50))
     assert sorted(white) == [5, 50], f"horizons {sorted(white)}, expected [5, 50]"
@@ -132,7 +133,7 @@ def test_odometry_consistency_is_one_for_white_noise_and_grows_with_a_bias():
 
 
 def test_default_odometry_scale_keeps_the_reference_graph_for_gtsam_known():
-    from slam._victoria import victoria_odometry_cov_scale
+    from slam.datasets import victoria_odometry_cov_scale
     assert victoria_odometry_cov_scale("gtsam", "known") == 1.0
     assert victoria_odometry_cov_scale("ekf", "known") == 100.0
     assert victoria_odometry_cov_scale("gtsam", "auto") > 1.0
@@ -146,7 +147,7 @@ def test_auto_association_on_the_first_1200_poses_splits_no_tree_with_the_inflat
     own association no tree is split and only the three pairs of trees less than 1.0 m apart are merged
     (6 bad trees); with the file's own odometry covariances the gates miss the drift and trees split."""
     import dataclasses
-    from slam._victoria import association_score
+    from slam.datasets import association_score
     d = load_victoria()
     n = 1200
     d = dataclasses.replace(d, file_pose_ids=d.file_pose_ids[:n], odometry=d.odometry[:n - 1],

@@ -1,10 +1,10 @@
-"""victoria.png (trunkslam._report.plot_victoria) and the bad trees it marks (slam._victoria.association_score)."""
+"""victoria.png (trunkslam._report.plot_victoria) and the bad trees it marks (slam.datasets.association_score)."""
 
 import numpy as np
 import pytest
 
-from slam._victoria_plot import plot_victoria
-from slam._victoria import association_score
+from slam.datasets import plot_victoria
+from slam.datasets import association_score
 
 
 def test_association_score_names_the_merged_and_split_trees():

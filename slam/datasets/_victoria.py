@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["VictoriaPark", "load_victoria", "victoria_graph", "reference_solution", "graph_error",
-           "fill_missing_landmarks", "victoria_params", "reference_residuals",
+           "fill_missing_landmarks", "reference_residuals",
            "run_victoria", "association_score", "odometry_consistency", "victoria_odometry_cov_scale"]
 
 
@@ -254,20 +254,6 @@ def reference_solution(data: VictoriaPark, cache_dir=None, progress: bool = Fals
     return poses, lms, error, isam_error
 
 
-VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
-VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
-VICTORIA_PRUNE_OUTLIER_SIGMA = 1.0         # auto: residual cut at the batch optimum, in the file's sigmas
-VICTORIA_OUTLIER_ROUNDS = 2                # auto: rounds of cutting such sightings (SlamParams.outlier_rounds)
-# Loop closure by map registration (victoria_params(..., loop_closure=True)), set from the file's statistics,
-# not from the association score: at the first revisit (pose 500) the iSAM2 pose is 15 m / 0.39 rad from the
-# reference with sigmas 1.2 m / 0.043 rad, i.e. the odometry covariance is 9-12x overconfident, so the search
-# radius is 10 m + 3 sigma x 10 = 30 sigma of the pose, and the rotation bound twice the heading error seen
-# there; the floor 0.3 m is about the residual RMS (range 0.24 m, bearing 0.048 rad at 5 m); 100 steps are
-# about 60 m of path (median step 0.61 m).
-VICTORIA_LOOP_CLOSURE = dict(search_radius_m=10.0, search_pose_sigmas=30.0, max_rotation_rad=0.8,
-                             sigma_floor_m=0.3, window_steps=100, old_steps=100, every_steps=10)
-
-
 def odometry_consistency(odometry, odometry_cov, poses, horizons=(10, 50, 100, 200, 500, 1000)):
     """How well odometry covariances predict the drift over N steps, against reference poses.
 
@@ -333,19 +319,12 @@ def odometry_consistency(odometry, odometry_cov, poses, horizons=(10, 50, 100, 2
 # are right step by step (chi2/dof 0.19 at the reference) but its errors are correlated: over N steps the
 # drift against the reference has chi2/dof (mean / median) 1.9 / 0.7 at N = 10, 9.5 / 3.8 at 50, 19 / 7.5 at
 # 100, 39 / 18 at 200, 110 / 55 at 500 (odometry_consistency). Known association with gtsam keeps the file's
-# graph (the reference's); the EKF with known association uses 100 (set on its ATE, session 3). Own
-# association needs gates that cover the drift between visits: 30 for both back ends, chosen on the
-# association score of the file itself among 1 / 3 / 10 / 20 / 30 / 50 / 100 (gtsam; 30 / 100 for the EKF):
-# Victoria Park has no held-out part, and the outcome is bimodal in the scale (docs/JOURNAL.md, "Victoria Park pass
-# (session 6)").
+# graph (the reference's); the EKF with known association uses 100 (set on its ATE). Own association needs
+# gates that cover the drift between visits: 30 for both back ends, chosen on the association score of the
+# file itself among 1 / 3 / 10 / 20 / 30 / 50 / 100 (gtsam; 30 / 100 for the EKF): Victoria Park has no
+# held-out part, and the outcome is bimodal in the scale.
 VICTORIA_ODOMETRY_COV_SCALE = {("gtsam", "known"): 1.0, ("gtsam", "auto"): 30.0,
                                ("ekf", "known"): 100.0, ("ekf", "auto"): 30.0}
-
-
-# the EKF's own association on Victoria Park (victoria_params(backend="ekf"), session 10): updates with the
-# association noise, 3 ranged sightings before a tree enters the map
-VICTORIA_EKF_AUTO = {"ekf_update_noise": "association", "min_views_range": 3}
-VICTORIA_BEARING_ONLY_AUTO_STAGES = dict(batch_landmark_rounds=0, batch_merge_min_pairs=0)   # gtsam's batch stages off
 
 
 def victoria_odometry_cov_scale(backend: str, association: str) -> float:
@@ -406,105 +385,6 @@ def association_score(file_ids, assigned):
             "majority": majority}
 
 
-def victoria_params(association: str = "known", bearing_only: bool = False, final_batch: bool = True,
-                    loop_closure: bool = False, backend: str | None = None):
-    """The back-end settings used on Victoria Park (SlamParams).
-
-    Known association with ranges inserts a tree at its first sighting (a range-bearing sighting
-    constrains it); auto association needs two consistent sightings before a tree enters the map, and
-    bearing-only needs parallax. Known association buffers 10 poses per iSAM2 update (no estimate is
-    needed to associate); the file has ranges of 4.6 to 20.7 m, so the sensor range is set to 25 m.
-    The Huber threshold is 3 sigma (not 1.345): the file's noise model is gtsam's generous conversion,
-    so few residuals are outliers, and the final error is judged on the plain Gaussian graph, whose
-    optimum a tighter kernel would move (1.345 left the error 0.8 % above the reference, 3.0 leaves it
-    0.1 % above). Bearing-only uses QR factorisation (``SlamParams.factorization``): see there.
-
-    Auto association gates with its own noise (``AssociationParams.gate_sigma_*``), the RMS of the
-    residuals at the reference solution, rounded up: :func:`reference_residuals` gives bearing 0.048 rad,
-    range 0.237 m (the file states 0.2 rad and 0.63 m), and sets ambiguous sightings aside
-    (``reject_ambiguous``). Victoria Park has no held-out part: these two values were set once from the
-    residuals, not tuned on the score.
-
-    Auto association also cuts, at the end, the sightings whose residual at the batch optimum exceeds
-    ``VICTORIA_PRUNE_OUTLIER_SIGMA`` = 1 in the file's sigmas (about 3-4 sigma of the residual RMS) in
-    ``VICTORIA_OUTLIER_ROUNDS`` = 2 rounds (``SlamParams.outlier_rounds``): a stray sighting of a
-    neighbouring tree joined under the file's loose noise is an outlier at the optimum only in the
-    association noise.
-
-    The gtsam default's end-of-run re-association (``SlamParams.reassociate_rounds=3``,
-    ``reassociate_window_steps=10``, since session 9) runs here too, gated like the online stage
-    (``reassociate_online_gate``): ``trunkslam victoria --backend gtsam --association auto`` 7 of 151
-    trees bad (6 merged, 1 split), ATE 3.433 m, 119 s at load 6-8 (``reassociate_rounds=0``: 7 bad,
-    3.440 m, 80 s at the same load); with the file's 0.2 rad in the rounds' gate it was 29 of 151.
-    Since session 10 the rounds take their covariance blocks from ``slam._graph._banded_covariance``
-    instead of ``gtsam.Marginals`` per frame: the same 7 bad and 3.433 m, 60 s at load 1 (151.7 -> 72.4 s
-    for the same run at load 3 in one worktree).
-
-    ``backend="ekf"`` with auto association and ranges (session 10; ``run_victoria`` and ``trunkslam
-    victoria`` pass the back end) adds the EKF's own settings (``VICTORIA_EKF_AUTO``): the filter updates with the same
-    association noise (``SlamParams.ekf_update_noise="association"``: 0.05 rad / 0.25 m, not the file's
-    0.2 rad / 0.63 m) and a tree enters the map after 3 consistent ranged sightings, not 2
-    (``min_views_range``). Traced (docs/JOURNAL.md "EKF pass (session 10)"): with the file's noise the filter's
-    pose sigma reached 14-18 m on the excursion of poses 4500-4900 (position error 24 m), a first sighting
-    of a new tree matched a 2-sighting landmark 3.4 m away (pose 4866) and the revisits then split or
-    merged trees. Whole file, odometry covariance x30: 57 -> 6 of 151 trees bad (the three pairs under
-    1.0 m apart), ATE 11.85 -> 3.53 m; each alone: 16 (noise) and 12 (3 views). None or "gtsam": the
-    settings above only (the EKF's session 6-9 behaviour with auto association).
-
-    gtsam's end-of-run batch stages (the default on bearing-only streams since session 10,
-    :func:`slam._backend.resolve_batch_stages`) stay off for bearing-only auto association
-    (``VICTORIA_BEARING_ONLY_AUTO_STAGES``): with the file's 0.2 rad bearings the trajectory stays dead
-    reckoning (ATE 216 m against the reference with or without them) and tracks made at those poses took
-    the bad trees from 65 to 114 of 151 in 271 s against 145 s. With ranges they are off by default.
-
-    ``loop_closure`` (auto association only) adds the map-registration loop closure
-    (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
-    overconfidence at the first revisit, see there).
-    """
-    from slam._association import AssociationParams
-    from slam._loop_closure import LoopClosureParams
-    from slam._params import SlamParams
-    gate = {}
-    if association == "auto":
-        # association noise from the residuals at the reference solution (not the file's 0.2 rad / 0.63 m):
-        # bearing RMS 0.048 rad (robust sigma 0.033), range RMS 0.237 m (robust 0.14), rounded up
-        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
-                    gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
-    elif bearing_only:
-        # known ids, bearings only: the same association noise decides when a tree's bearings triangulate
-        # it (with the file's 0.2 rad, 3 trees of 151 entered the map and the trajectory stayed dead
-        # reckoning, ATE 155 m against 27 m); the factors keep 0.2 rad
-        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
-    if loop_closure:
-        if association != "auto":
-            raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
-        gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
-    if backend not in (None, "gtsam", "ekf"):
-        raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
-    ekf_auto = backend == "ekf" and association == "auto" and not bearing_only   # measured with ranges only
-    views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
-    ap = AssociationParams(mode=association, max_range_m=25.0,
-                           min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)
-    prune = {}
-    if association == "auto":
-        # end-of-run outlier rounds in the association noise: a sighting whose residual at the batch optimum
-        # exceeds 1 in the file's sigmas (0.2 rad, 0.63 m), i.e. 4.2 sigma of the bearing residual RMS
-        # (0.048 rad) and 2.7 sigma of the range RMS (0.237 m), is cut; with the file's 3 sigma a sighting
-        # of another tree 5 m away at 10 m range passed (2.5 sigma)
-        prune = dict(outlier_rounds=VICTORIA_OUTLIER_ROUNDS, prune_outlier_sigma=VICTORIA_PRUNE_OUTLIER_SIGMA)
-    if ekf_auto:
-        prune["ekf_update_noise"] = VICTORIA_EKF_AUTO["ekf_update_noise"]
-    if association == "auto" and bearing_only:
-        # gtsam's end-of-run batch stages, the default on bearing-only streams since session 10
-        # (slam._backend.resolve_batch_stages), stay off here: with the file's 0.2 rad bearings the trajectory
-        # is dead reckoning (ATE 216 m either way), and tracks made at those poses took 65 -> 114 of 151 trees
-        # bad in 145 -> 271 s (session 10, docs/JOURNAL.md "The batch stages become the gtsam default")
-        prune.update(VICTORIA_BEARING_ONLY_AUTO_STAGES)
-    return SlamParams(association=ap, use_range=not bearing_only, final_batch=final_batch, huber_k=3.0, **prune,
-                      isam_every_steps=10 if association == "known" else 1, relinearize_skip=10,
-                      relinearize_threshold=0.1, factorization="QR" if bearing_only else "CHOLESKY")
-
-
 def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = "known",
                  bearing_only: bool = False, params=None, progress: bool = False,
                  odometry_cov_scale: float | None = None):
@@ -525,6 +405,7 @@ def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = 
     """
     from slam._backend import make_backend
     from slam._observations import Observation
+    from slam._params import SlamParams
     if association not in ("known", "auto"):
         raise ValueError(f"association: expected 'known' or 'auto', got {association!r}")
     if odometry_cov_scale is None:
@@ -532,7 +413,7 @@ def run_victoria(data: VictoriaPark, backend: str = "gtsam", association: str = 
     if not odometry_cov_scale > 0:
         raise ValueError(f"odometry_cov_scale: expected a positive factor, got {odometry_cov_scale}")
     if params is None:
-        params = victoria_params(association, bearing_only, backend=backend)
+        params = SlamParams.victoria_park(association, bearing_only, backend=backend)
     b = make_backend(backend, params, data.landmark_ids if association == "known" else None)
     file_ids = {}
     serial = 0

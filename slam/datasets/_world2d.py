@@ -17,7 +17,7 @@ __all__ = ["World2DParams", "World2D", "random_forest", "circular_loop", "simula
 
 @dataclass(frozen=True)
 class World2DParams:
-    """The Monte Carlo world of issue 5.
+    """The 2-D Monte Carlo world (benchmarks/bench_montecarlo.py).
 
     Parameters
     ----------
@@ -175,7 +175,8 @@ def run_world(world: World2D, backend: str, association: str = "known", keep_spu
     keep_spurious : bool, optional
         Default: False in known mode, True in auto mode.
     params : SlamParams, optional
-        Default: ``SlamParams`` with this association mode, the world's sensor range and its first pose.
+        Default: :meth:`SlamParams.bearing_only` with this association mode, the world's sensor range and its
+        first pose.
     finalize : bool
         Call ``finalize()`` at the end.
     """
@@ -186,8 +187,8 @@ def run_world(world: World2D, backend: str, association: str = "known", keep_spu
     if keep_spurious is None:
         keep_spurious = not known
     if params is None:
-        params = SlamParams(association=AssociationParams(mode=association, max_range_m=world.params.max_range_m),
-                            initial_pose=tuple(world.poses[0]))
+        params = SlamParams.bearing_only(AssociationParams(mode=association, max_range_m=world.params.max_range_m),
+                                         initial_pose=tuple(world.poses[0]))
     b = make_backend(backend, params)
     b.update(world.observations(0, known, keep_spurious))
     for k, u in enumerate(world.odometry):

@@ -6,7 +6,7 @@ depth rho along it, with a wide Gaussian on rho. The point is p = a + m(phi) / r
 sin phi). A point at low parallax is close to Gaussian in these coordinates (Civera et al. 2008, Sec. III),
 where its Euclidean position is not, so it constrains the heading from its first sightings and no parallax
 wait is needed. Once its depth is well determined (the linearity index of Civera et al. 2008, Sec. VI,
-below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam._ekf.SlamEKF`.
+below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam.ekf.SlamEKF`.
 
 The EKF with known association on bearing-only streams (:func:`resolve_inverse_depth`).
 """
@@ -16,17 +16,17 @@ from __future__ import annotations
 import math
 import numpy as np
 
-from slam._association import predict_observation
 from slam._params import InverseDepthParams, SlamParams
 from slam._types import Estimate, strip_range
-from slam._ekf import EkfSlam, SlamEKF
+from slam.ekf._filter import SlamEKF
+from slam.ekf._slam import EkfSlam
 
 __all__ = ["InverseDepthParams", "InverseDepthEKF", "InverseDepthEkfSlam", "resolve_inverse_depth"]
 
 
 def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
     """The inverse-depth settings :func:`slam.make_backend` builds an EKF with; None means the Euclidean EKF
-    of :mod:`slam._ekf`.
+    of :mod:`slam.ekf._slam`.
 
     Parameters
     ----------
@@ -35,8 +35,8 @@ def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
     Returns
     -------
     InverseDepthParams or None
-        ``params.ekf_inverse_depth`` with known association on a bearing-only stream (``use_range`` False)
-        whose updates use the stated noise (``ekf_update_noise`` "stated"); otherwise None.
+        ``params.ekf.inverse_depth`` with known association on a bearing-only stream (``use_range`` False)
+        whose updates use the stated noise (``EkfParams.update_noise`` "stated"); otherwise None.
 
     Notes
     -----
@@ -47,13 +47,13 @@ def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
     """
     if not isinstance(params, SlamParams):
         raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
-    if params.association.mode == "known" and not params.use_range and params.ekf_update_noise == "stated":
-        return params.ekf_inverse_depth
+    if params.association.mode == "known" and not params.stream.use_range and params.ekf.update_noise == "stated":
+        return params.ekf.inverse_depth
     return None
 
 
 class InverseDepthEKF(SlamEKF):
-    """:class:`slam._ekf.SlamEKF` with inverse-depth landmarks (``inverse``: id -> column of a_x).
+    """:class:`slam.ekf.SlamEKF` with inverse-depth landmarks (``inverse``: id -> column of a_x).
 
     Parameters
     ----------
@@ -199,12 +199,12 @@ class InverseDepthEkfSlam(EkfSlam):
     Parameters
     ----------
     params : SlamParams
-        As for :class:`slam._ekf.EkfSlam`; known association, bearing-only (``use_range`` False), updates
-        with the stated noise (``ekf_update_noise`` "stated").
+        As for :class:`slam.ekf.EkfSlam`; known association, bearing-only (``use_range`` False), updates
+        with the stated noise (``EkfParams.update_noise`` "stated").
     landmark_ids : iterable of int, optional
         Known association: allowed landmark ids.
     inverse : InverseDepthParams, optional
-        None (default): ``params.ekf_inverse_depth``.
+        None (default): ``params.ekf.inverse_depth``.
 
     Notes
     -----
@@ -214,28 +214,28 @@ class InverseDepthEkfSlam(EkfSlam):
        an inverse-depth landmark from itself (:meth:`InverseDepthEKF.add_inverse`); a sighting of an
        inverse-depth landmark is an EKF update with its Jacobian (:meth:`InverseDepthEKF.update_inverse`);
        a sighting of a converted landmark is the bearing update of :class:`EkfSlam` (with its R inflation
-       when the point is loose relative to the robot, ``ekf_max_relative_sigma_fraction``).
+       when the point is loose relative to the robot, ``EkfParams.max_relative_sigma_fraction``).
     2. After the frame every inverse-depth landmark whose linearity index is below
        ``convert_linearity`` is converted to (x, y) (:meth:`InverseDepthEKF.convert`).
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams | None = None):
         if inverse is None:
-            inverse = params.ekf_inverse_depth
+            inverse = params.ekf.inverse_depth
         if not isinstance(inverse, InverseDepthParams):
             raise TypeError(f"inverse: expected InverseDepthParams, got {type(inverse).__name__}")
-        if params.use_range:
-            raise ValueError("params.use_range: the inverse-depth EKF is for bearing-only streams; use "
+        if params.stream.use_range:
+            raise ValueError("params.stream.use_range: the inverse-depth EKF is for bearing-only streams; use "
                              "make_backend('ekf', ...) with ranges")
         if params.association.mode != "known":
             raise ValueError(f"params.association.mode: the inverse-depth EKF is for known association, got "
                              f"{params.association.mode!r}; use make_backend('ekf', ...)")
-        if params.ekf_update_noise != "stated":
-            raise ValueError(f"params.ekf_update_noise: the inverse-depth EKF updates with the stated sigmas "
-                             f"only, got {params.ekf_update_noise!r}")
+        if params.ekf.update_noise != "stated":
+            raise ValueError(f"params.ekf.update_noise: the inverse-depth EKF updates with the stated sigmas "
+                             f"only, got {params.ekf.update_noise!r}")
         self.inv = inverse
         super().__init__(params, landmark_ids)
-        kf = InverseDepthEKF(np.asarray(params.initial_pose, dtype=float), self.kf.P.copy(), self.linearisation)
+        kf = InverseDepthEKF(np.asarray(params.stream.initial_pose, dtype=float), self.kf.P.copy(), self.linearisation)
         kf.min_rho = inverse.min_inverse_depth
         self.kf = kf
         R = params.association.max_range_m

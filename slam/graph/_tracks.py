@@ -2,7 +2,7 @@
 
 At a smoothed optimum (poses locally far better than the online dead-reckoned ones) the detections that
 neither the online association nor the global re-association paired are grouped into tracks of one tree
-each by ray voting and a consistent triangulation, one sighting per frame (issue 5; session 8).
+each by ray voting and a consistent triangulation, one sighting per frame.
 """
 
 from __future__ import annotations
@@ -14,83 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from slam._association import _chi2_ppf
+from slam._end_of_run import BatchLandmarkParams
 from slam._observations import Observation
 
-__all__ = ["BatchLandmarkParams", "BatchTrack", "batch_tracks"]
-
-
-@dataclass(frozen=True)
-class BatchLandmarkParams:
-    """Settings of :func:`batch_tracks`.
-
-    Parameters
-    ----------
-    min_views : int
-        Fewest sightings (distinct frames) of a track.
-    min_parallax_deg : float
-        Smallest spread of the viewing directions from the triangulated point, degrees.
-    max_sigma_m : float
-        Largest major-axis standard deviation of the triangulated point (from the bearings' information
-        at the fixed poses), metres.
-    pose_heading_sigma_rad : float
-        Heading uncertainty of a smoothed pose relative to its neighbours, added in quadrature to each
-        bearing's sigma for the track's gates and chi-square test, radians.
-    gate_sigmas : float
-        A sighting joins a track when its whitened bearing residual is at most this.
-    chi2_probability : float
-        The track's residuals must pass chi2_p(n - 2) (bearing-only; n - 2 + number of ranges with
-        ranges).
-    cell_m : float
-        Cell side of the voting grid, metres.
-    min_range_m, max_range_m : float
-        Range interval along each ray that votes, metres.
-    max_tracks : int
-        At most this many tracks are returned (the best voted first).
-    fov_deg : float or None
-        Horizontal field of view of the sensor, degrees, for the detection-fraction test; None: no test.
-    min_detection_fraction : float
-        A track must be detected in at least this fraction of the frames between its first and last
-        sighting in which its point lies inside the field of view and the range interval (a tree is
-        detected with P_D ~ 0.9 there; false alarms that line up by chance are spread over many frames).
-    """
-
-    min_views: int = 5
-    min_parallax_deg: float = 3.0
-    max_sigma_m: float = 1.5
-    pose_heading_sigma_rad: float = math.radians(0.5)
-    gate_sigmas: float = 3.0
-    chi2_probability: float = 0.99
-    cell_m: float = 0.5
-    min_range_m: float = 0.5
-    max_range_m: float = 20.0
-    max_tracks: int = 200
-    fov_deg: float | None = 60.0
-    min_detection_fraction: float = 0.5
-
-    def __post_init__(self):
-        if int(self.min_views) < 3:
-            raise ValueError(f"BatchLandmarkParams.min_views: expected an integer >= 3, got {self.min_views}")
-        for name in ("min_parallax_deg", "pose_heading_sigma_rad", "min_range_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"BatchLandmarkParams.{name}: expected a finite value >= 0, got {v}")
-        for name in ("max_sigma_m", "gate_sigmas", "cell_m", "max_range_m"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"BatchLandmarkParams.{name}: expected a finite value > 0, got {v}")
-        if not self.max_range_m > self.min_range_m:
-            raise ValueError(f"BatchLandmarkParams.max_range_m: expected more than min_range_m "
-                             f"({self.min_range_m}), got {self.max_range_m}")
-        if not 0 < self.chi2_probability < 1:
-            raise ValueError(f"BatchLandmarkParams.chi2_probability: expected a probability in (0, 1), got "
-                             f"{self.chi2_probability}")
-        if self.fov_deg is not None and not (math.isfinite(self.fov_deg) and 0 < self.fov_deg <= 360):
-            raise ValueError(f"BatchLandmarkParams.fov_deg: expected None or degrees in (0, 360], got {self.fov_deg}")
-        if not 0 <= self.min_detection_fraction <= 1:
-            raise ValueError(f"BatchLandmarkParams.min_detection_fraction: expected a fraction in [0, 1], got "
-                             f"{self.min_detection_fraction}")
-        if int(self.max_tracks) < 0:
-            raise ValueError(f"BatchLandmarkParams.max_tracks: expected an integer >= 0, got {self.max_tracks}")
+__all__ = ["BatchTrack", "batch_tracks"]
 
 
 @dataclass(frozen=True)
