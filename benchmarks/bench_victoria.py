@@ -26,16 +26,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from slam import SlamParams                                      # noqa: E402
 from slam._metrics import ate_rmse                              # noqa: E402
 from slam.datasets import (association_score, graph_error, load_victoria, odometry_consistency,  # noqa: E402
-                            reference_solution, run_victoria, victoria_params)
+                           reference_solution, run_victoria)
 
 CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc",
            "gtsam/auto/lc")
 # "/jc": joint compatibility against the map and loop closures on two old landmarks at once (as
 # benchmarks/bench_montecarlo.py's JC; not the CLI's default)
 JC = dict(joint_compatibility=True, revisit_min_pairings=2)
-# "/lc": loop closure by map registration (victoria_params(loop_closure=True), slam.datasets.VICTORIA_LOOP_CLOSURE)
+# "/lc": loop closure by map registration (SlamParams.victoria_park(loop_closure=True), slam._params.VICTORIA_LOOP_CLOSURE)
 
 
 def run_one(data, ref, config, repeats):
@@ -48,7 +49,7 @@ def run_one(data, ref, config, repeats):
         if part.startswith("odo"):
             scale = float(part[3:])
     if "jc" in parts or "lc" in parts:
-        params = victoria_params(association, bearing_only, loop_closure="lc" in parts)
+        params = SlamParams.victoria_park(association, bearing_only, loop_closure="lc" in parts)
     if "jc" in parts:
         params = dataclasses.replace(params, association=dataclasses.replace(params.association, **JC))
     times, r = [], None

@@ -159,6 +159,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     """gtsam bearing-only runs take LoopParams.bearing_only_min_parallax_deg; the EKF and ranged runs keep
     the associator's default."""
     import trunkslam._closed_loop as cl
+    from slam import SlamParams
     from slam._association import AssociationParams
     from slam._observations import ObservationParams
     from trunkslam._oracle import OracleParams
@@ -167,14 +168,15 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     real = cl.make_backend
 
     def spy(name, sp, landmark_ids=None):
-        seen[(name, sp.use_range)] = sp.association.min_parallax_deg
+        seen[(name, sp.stream.use_range)] = sp.association.min_parallax_deg
         return real(name, sp, landmark_ids=landmark_ids)
 
     monkeypatch.setattr(cl, "make_backend", spy)
     default = AssociationParams().min_parallax_deg
     for use_range in (False, True):
         p = LoopParams(detector="oracle", oracle=OracleParams(), bearing_only_min_parallax_deg=2.5,
-                       observation=ObservationParams(use_range=use_range))
+                       observation=ObservationParams(use_range=use_range),
+                       slam=SlamParams.closed_loop(bearing_only=not use_range))
         dets, _ = detect_run(small_run, p, None, progress=False)
         for name in ("gtsam", "ekf"):
             cl.run_backend(name, small_run, dets, p, progress=False)
