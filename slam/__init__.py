@@ -3,8 +3,8 @@
 from slam._association import AssociationParams, Associator, predict_observation, triangulate
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
 from slam._backend import make_backend
-from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams, OdometryNoise,
-                          PruneParams, SlamParams, StreamParams)
+from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams,
+                          OdometryNoise, PruneParams, SlamParams, StreamParams)
 from slam._types import Backend, Estimate
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,
                            rpe_per_metre)

@@ -214,12 +214,12 @@ def batch_merge(gs, lm) -> bool:
 
     Notes
     -----
-    1. The joint covariance of the landmarks at x* (:func:`slam.graph._covariance.banded_covariance`'s S^-1 when the pose
-       block is banded, else :func:`slam.graph._covariance.dense_covariance`, or ``gtsam.Marginals.jointMarginalCovariance``
-       of all of them beyond ``slam.graph._covariance.DENSE_MAX_UNKNOWNS``).
+    1. The joint covariance of the landmarks at x* (:func:`slam.graph._covariance.banded_covariance`'s S^-1
+       when the pose block is banded, else :func:`slam.graph._covariance.dense_covariance`, or
+       ``gtsam.Marginals.jointMarginalCovariance`` of all of them beyond ``DENSE_MAX_UNKNOWNS``).
     2. :func:`slam.graph._merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen after old and no
-       sighting of new within ``EndOfRunParams.merge_gap_steps`` of one of old, that every largest jointly compatible hypothesis holds,
-       at least ``EndOfRunParams.merge_min_pairs`` of them.
+       sighting of new within ``EndOfRunParams.merge_gap_steps`` of one of old, that every largest jointly
+       compatible hypothesis holds, at least ``EndOfRunParams.merge_min_pairs`` of them.
     3. Each new landmark's observation factors move to its old one (its variable and prior go); batch
        LM from x*. Kept only if the error rises by at most chi2_p(2 m) / 2 for m pairs (the joint test
        on the nonlinear graph: 2 (E' - E) ~ chi2(2 m) when the pairs are right); otherwise undone.

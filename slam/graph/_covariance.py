@@ -83,8 +83,8 @@ def banded_covariance(graph, values):
     callable or None
         ``block(a, b)`` -> the (dim a, dim b) block of Sigma for keys a, b (Pose2: body-frame tangent
         (x, y, theta), as gtsam's marginals); two different poses are not available (only the band of
-        A^-1 is formed; :meth:`GraphSlam._global_reassociate` needs a pose's own block). None when there
-        are no poses, the pose block's half-bandwidth exceeds ``POSE_BAND_MAX`` or the pose-other blocks
+        A^-1 is formed; :func:`slam.graph._reassociate.global_reassociate` needs a pose's own block). None
+        when there are no poses, the pose block's half-bandwidth exceeds ``POSE_BAND_MAX`` or the pose-other blocks
         would hold more than ``BANDED_MAX_ENTRIES`` numbers (then the caller falls back to
         :func:`dense_covariance` or ``gtsam.Marginals``).
 

@@ -114,7 +114,8 @@ def global_reassociate(gs, lm):
        (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
        y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
        p = ``EndOfRunParams.reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
-       d2 + ln det S (:meth:`slam.Associator.gnn`). The gate is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), the
+       d2 + ln det S (:meth:`slam.Associator.gnn`). The gate is the online stage's: R from the association
+       noise (``AssociationParams.gate_sigma_*``), the
        pose block scaled by ``gate_pose_sigma_scale``, and with ``reject_ambiguous`` a detection inside
        the gates of two or more candidate landmarks gets none.
     2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
@@ -242,4 +243,5 @@ def score(gs, graph, values, n_paired: int) -> float:
     (robust) error of ``graph`` at ``values`` and ``n_paired`` the detections it pairs: the score by which
     :func:`global_reassociate` and :func:`batch_create` keep a change."""
     n_raw = sum(len(o_k) for o_k, _ in gs._raw.values())
-    return 2.0 * graph.error(values) + _chi2_ppf(gs.params.end_of_run.reassociate_gate_probability, 1) * (n_raw - n_paired)
+    p = gs.params.end_of_run.reassociate_gate_probability
+    return 2.0 * graph.error(values) + _chi2_ppf(p, 1) * (n_raw - n_paired)

@@ -197,7 +197,8 @@ class GraphSlam:
         """Joint marginals of pose X(k) (default: the current one) and the landmarks in range of it.
 
         Returns ``({id: (xy, P_ll, P_xl)}, P_pose)`` in world axes (gtsam's Pose2 covariance is in the
-        body frame: its blocks are rotated by :func:`_body_to_world`), or ``({}, None)`` when no landmark
+        body frame: its blocks are rotated by :func:`slam.graph._covariance.body_to_world`), or ``({}, None)``
+        when no landmark
         is in range. For the current pose the joint marginal is kept (``_jm``) for joint compatibility.
         """
         current = k is None

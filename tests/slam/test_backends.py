@@ -49,7 +49,8 @@ def test_back_ends_converge_on_a_small_world(name, mode):
 def test_isam2_and_batch_agree():
     w = small_world(2)
     p = _params(w)
-    p = replace(p, end_of_run=replace(p.end_of_run, final_batch=False), graph=replace(p.graph, relinearize_threshold=1e-4))
+    p = replace(p, end_of_run=replace(p.end_of_run, final_batch=False),
+                graph=replace(p.graph, relinearize_threshold=1e-4))
     b = run_world(w, "gtsam", "known", params=p, finalize=False)
     b.refine(10)
     inc = b.estimate()

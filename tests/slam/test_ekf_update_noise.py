@@ -57,7 +57,8 @@ def test_bad_update_noise_raises():
         EkfParams(update_noise="file")
     from slam.ekf import InverseDepthEkfSlam
     with pytest.raises(ValueError, match="ekf.update_noise: the inverse-depth EKF"):
-        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"), ekf=EkfParams(update_noise="association")))
+        InverseDepthEkfSlam(SlamParams(association=AssociationParams(mode="known"),
+                                       ekf=EkfParams(update_noise="association")))
 
 
 @pytest.mark.slow

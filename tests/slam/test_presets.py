@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from slam import AssociationParams, EkfParams, SlamParams, World2DParams, ate_rmse, dead_reckoning, make_backend, simulate_world
+from slam import (AssociationParams, EkfParams, SlamParams, World2DParams, ate_rmse, dead_reckoning, make_backend,
+                  simulate_world)
 from slam._params import VICTORIA_EKF_AUTO
 from slam.datasets import run_world
 
@@ -60,7 +61,8 @@ def test_victoria_park_preset():
     assert _stages(auto) == (0, 0) and _stages(SlamParams.victoria_park("auto", bearing_only=True)) == (0, 0)
     assert _stages(SlamParams.victoria_park("known", bearing_only=True)) == (2, 3)
     bo = SlamParams.victoria_park("known", bearing_only=True)
-    assert (bo.graph.factorization, bo.ekf.linearisation, bo.association.gate_sigma_bearing_rad) == ("QR", "invariant", 0.05)
+    got = (bo.graph.factorization, bo.ekf.linearisation, bo.association.gate_sigma_bearing_rad)
+    assert got == ("QR", "invariant", 0.05), got
     ekf = SlamParams.victoria_park("auto", backend="ekf")
     assert ekf.ekf.update_noise == "association" == VICTORIA_EKF_AUTO["update_noise"]
     assert ekf.association.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
