@@ -106,14 +106,14 @@ def main(argv=None):
                     help="back end/association pairs: gtsam or ekf, auto (own association) or known "
                          "(default: gtsam/auto ekf/auto ekf/known)")
     a = ap.parse_args(argv)
+    configs = {c: _config(c) for c in a.configs}          # checked before any run
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
     for seed in range(s0, s1):
         w = simulate_world(seed, World2DParams())
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
-        for c in a.configs:
-            name, mode = _config(c)
+        for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
             ate, nees, dt, nl = run_backend(w, name, mode)
             r[key] = ate
