@@ -109,14 +109,11 @@ class ObservationParams:
         With ``widths_px`` given to :func:`observations_from_pixels`: add the trunk's radius, estimated
         from its width at the base, to the flat-ground range. A detector finds the lowest point of the
         trunk's silhouette, which is the point of the trunk's foot nearest to the camera, one radius in
-        front of the axis that the map holds (measured with edgeflow on ``park`` seed 1: flat-ground
-        ranges were 0.24 m short, median; with the correction +0.04 m). Off for base points that are
-        already on the axis (the oracle's).
+        front of the axis that the map holds. Off for base points that are already on the axis (the
+        oracle's).
     max_radius_m : float
         ``range_to_axis``: a width that gives a radius above this is not one trunk's (two merged trunks,
-        a trunk with its shadow) and is not used, metres. Measured with edgeflow on ``forest`` (seed 2):
-        estimated radii median 0.25 m (true median 0.21 m, largest 0.35 m), but 10 % above 0.54 m and
-        1 % above 1.8 m; with them the gtsam ATE went from 0.34 to 2.12 m.
+        a trunk with its shadow) and is not used, metres.
     jacobian_step_px : float
         Step of the central differences for the Jacobians w.r.t. (u, v), pixels.
     """
