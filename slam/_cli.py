@@ -43,9 +43,9 @@ def _victoria(args) -> int:
     from scenes._outdir import check_output_dir
     from slam._io import write_slam_outputs, write_trajectory_tum
     from slam._metrics import evaluate_run
-    from slam._victoria_plot import plot_victoria
-    from slam._victoria import (association_score, graph_error, load_victoria, reference_solution,
-                                run_victoria, victoria_params)
+    from slam._params import SlamParams
+    from slam.datasets import (association_score, graph_error, load_victoria, plot_victoria, reference_solution,
+                               run_victoria)
 
     if args.loop_closure and (args.backend != "gtsam" or args.association != "auto"):
         raise ValueError(f"--loop-closure: only with --backend gtsam --association auto, got --backend "
@@ -56,8 +56,8 @@ def _victoria(args) -> int:
     data = load_victoria(args.data)
     check_output_dir(args.out)               # before the reference and the run, not after them
     ref_poses, ref_lms, ref_error, ref_isam_error = reference_solution(data, args.cache, progress=True)
-    params = victoria_params(args.association, args.bearing_only, final_batch=not args.no_batch,
-                             loop_closure=args.loop_closure, backend=args.backend)
+    params = SlamParams.victoria_park(args.association, args.bearing_only, final_batch=not args.no_batch,
+                                      loop_closure=args.loop_closure, backend=args.backend)
     r = run_victoria(data, args.backend, args.association, args.bearing_only, params=params, progress=True,
                      odometry_cov_scale=scale)
     scale = r["odometry_cov_scale"]
