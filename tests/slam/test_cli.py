@@ -30,7 +30,7 @@ def _no_reference(*a, **k):
 
 
 def test_victoria_command_refuses_a_file_as_output_before_the_work(tmp_path, capsys, monkeypatch):
-    from slam import _victoria
+    import slam.datasets as _victoria
 
     monkeypatch.setattr(_victoria, "reference_solution", _no_reference)
     blocker = tmp_path / "out"
@@ -43,7 +43,7 @@ def test_victoria_command_refuses_a_file_as_output_before_the_work(tmp_path, cap
 
 
 def test_victoria_command_refuses_a_simulator_run_directory(tmp_path, capsys, monkeypatch):
-    from slam import _victoria
+    import slam.datasets as _victoria
 
     monkeypatch.setattr(_victoria, "reference_solution", _no_reference)
     run = tmp_path / "run"
@@ -59,7 +59,7 @@ def test_victoria_command_refuses_a_simulator_run_directory(tmp_path, capsys, mo
 @pytest.fixture(scope="module")
 def victoria_start(tmp_path_factory):
     """The first 400 poses of Victoria Park (gtsam's file), with their landmark records."""
-    from slam._victoria import _find_file
+    from slam.datasets._victoria import _find_file
 
     lines, steps = [], 0
     for line in _find_file(None).read_text().splitlines(keepends=True):

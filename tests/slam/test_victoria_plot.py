@@ -1,4 +1,4 @@
-"""victoria.png (trunkslam._report.plot_victoria) and the bad trees it marks (slam.datasets.association_score)."""
+"""victoria.png (slam.datasets.plot_victoria) and the bad trees it marks (slam.datasets.association_score)."""
 
 import numpy as np
 import pytest
