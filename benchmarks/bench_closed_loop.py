@@ -56,7 +56,7 @@ def part_park(args):
     lim = closed_loop(run, LoopParams(detector="oracle", association="known", backends=("gtsam",),
                                       slam=SlamParams.ranged()), out / f"park_s{args.seed}_limit", progress=False)
     g, e, L = det.backends["gtsam"].metrics, det.backends["ekf"].metrics, lim.backends["gtsam"].metrics
-    # bearing-only on the same detections (not the product's default; the study of issue 6)
+    # bearing-only on the same detections (not the product's default)
     bo_params = LoopParams(detector="edgeflow", observation=replace(LoopParams().observation, use_range=False),
                            slam=SlamParams.closed_loop(bearing_only=True))
     bo = {name: run_backend(name, run, det.detections, bo_params, progress=False).metrics for name in ("gtsam", "ekf")}

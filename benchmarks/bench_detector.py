@@ -1,4 +1,4 @@
-"""Speed and edge-following benchmark of the detector's appearance stages (issue 3, thesis 2.1-2.6).
+"""Speed and edge-following benchmark of the detector's appearance stages (thesis 2.1-2.6).
 
 Speed: median milliseconds per stage and in total over 640x480 frames (the cherry photographs resized
 to 640x480, or the frames of a simulator run directory with --run), plus the process CPU time per
@@ -15,7 +15,7 @@ each side (the density of unrelated edges).
 
     .venv/bin/python benchmarks/bench_detector.py follow [--photos DIR | --run RUN] [--tol 2] [--limit N]
 
-With --run, the salient trunks (PROTOCOL.md) of --frames frames spread over a simulator run are used,
+With --run, the salient trunks (docs/formats.md) of --frames frames spread over a simulator run are used,
 each side being the leftmost / rightmost pixel of the trunk's mask in each row.
 
 Grouping: the time of the grouping steps alone (part 1's stages computed once per frame beforehand;
@@ -41,8 +41,7 @@ one run means something):
         [--first 40] [--methods edgeflow,gabor,asmar] [--tol 1e-9]
 
 (``--first 40`` adds frames 0..39 of every run: the frames ``eval_detector.py --speed-frames 40`` times.)
-The check run before every speed commit of the detector (session 6; exit status 1 if any trunk list
-differs):
+The check to run before every speed change of the detector (exit status 1 if any trunk list differs):
 
     .venv/bin/python benchmarks/bench_detector.py compare --ref HEAD \
         --runs /tmp/ts_eval2/park_seed2_300,/tmp/ts_eval2/forest_seed2_300 --frames 12 --first 40
@@ -100,7 +99,7 @@ def _frames_from_run(run: str, n: int):
 
 
 def _run_trunks(r, i: int):
-    """Salient trunks of frame i of a simulator run: boolean masks (PROTOCOL.md labels)."""
+    """Salient trunks of frame i of a simulator run: boolean masks (docs/formats.md labels)."""
     mask = r.mask(i)
     out = []
     for t in r.labels(i)["trunks"]:

@@ -1,7 +1,7 @@
-"""Detector accuracy and speed on simulator runs and on the cherry photos (issue 4 targets).
+"""Detector accuracy and speed on simulator runs and on the cherry photos (the detector's targets).
 
 For every scene and seed a run directory is rendered once (``sim.simulate``, cached under --cache),
-then every method is scored with the protocol of PROTOCOL.md (``trunkslam.evaluate_detector_run``); the cherry
+then every method is scored with the protocol of docs/formats.md (``trunkslam.evaluate_detector_run``); the cherry
 photos (``../shared/data/cherry``, skipped when absent) are scored with the photo-folder variant.
 Speed: median wall time of ``detect_trunks`` per 640x480 frame (part 1 + grouping) and of the
 grouping alone, over the first --speed-frames frames of each scene's first seed.

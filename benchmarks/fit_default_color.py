@@ -4,7 +4,7 @@ Thesis section 2.2.1: a Gaussian mixture in RGB, EM from k-means, K by MDL (Eq. 
 the trunk pixels of the even-numbered cherry photographs (``../shared/data/cherry``, odd K held out)
 and the trunk pixels (``masks/``, tree_id + 1 > 0) of every ``--every``-th frame of simulator runs of
 TUNING seeds only (the shipped model: seeds 1, 4 and 5 of every built-in scene; the figures in the README
-and docs/JOURNAL.md are reported on seeds 2 and 3),
+are reported on seeds 2 and 3),
 each image 5x5 median filtered as in section 2.2.1. The two sources are subsampled to fixed numbers
 of pixels (``--cherry-pixels``, ``--sim-pixels``), so that the ratio is chosen, not the data's sizes.
 
@@ -161,7 +161,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-components", type=int, default=8)
     ap.add_argument("--erode", type=int, default=0,
                     help="use only trunk pixels at least this many px inside a mask (0: every mask pixel, "
-                         "as the models fitted before session 5; scene_color_lowcontrast.json: 2)")
+                         "as the shipped default model; scene_color_lowcontrast.json: 2)")
     ap.add_argument("--background", action="store_true",
                     help="fit a mixture of background (non-trunk) colours of the runs instead")
     ap.add_argument("--per-frame", type=int, default=400, help="--background: pixels drawn per frame")

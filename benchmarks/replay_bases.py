@@ -3,7 +3,7 @@
 The base refinement runs after the trunk choice of thesis 2.7.5.4 and changes nothing before it, so
 its input (the chosen pairs, the colour distance map, the intensity and the RGB image of each frame)
 can be computed once and the refinement replayed with many ``BaseParams`` variants in seconds. Each
-variant is scored with PROTOCOL.md's protocol (``evaluate_frame``) and its noisy detections are split
+variant is scored with docs/formats.md's protocol (``evaluate_frame``) and its noisy detections are split
 by the signed base error against the true base (v positive = below the foot):
 
     high   base more than half a true width above the true base
@@ -16,8 +16,7 @@ by the signed base error against the true base (v positive = below the foot):
 
 (``--variant ""`` is the default ``BaseParams()``; every variant is comma-separated field=value, Python
 literals.) The cache holds the chosen pairs of the code it was made with: re-make it after any change
-before the base refinement. Session 9 tuned the ``"surround"`` rule this way (docs/JOURNAL.md "Base refinement
-pass (session 9)").
+before the base refinement. The default ``"surround"`` rule was chosen this way.
 """
 
 from __future__ import annotations
@@ -102,7 +101,7 @@ def score(cached: list, params: BaseParams) -> dict:
                     continue
                 w = float(info[tid]["width_px"])
                 du, dv = np.asarray(ts[k].base) - np.asarray(info[tid]["base_uv"], float)
-                if np.hypot(du, dv) >= w / 2:  # noisy (PROTOCOL.md step 5)
+                if np.hypot(du, dv) >= w / 2:  # noisy (docs/formats.md step 5)
                     c["high" if dv < -w / 2 else "low" if dv > w / 2 else "u"] += 1
         out[d["run"]] = c
     return out

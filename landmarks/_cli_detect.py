@@ -22,7 +22,7 @@ def register(subparsers) -> None:
         help="detect tree trunks in images (one detection JSON and one overlay PNG per image)",
         description=(
             "Detect tree trunks (Ali 2010, chapter 2) in IMAGES and write, per image, OUT/<stem>.json "
-            "(format trunkslam-detections/1, PROTOCOL.md) and OUT/<stem>.png (trunk sides drawn thick, "
+            "(format trunkslam-detections/1, docs/formats.md) and OUT/<stem>.png (trunk sides drawn thick, "
             "a diamond at each base, as in thesis figure 2.1). With --stages also OUT/<stem>_grouping.png "
             "(the grouping steps, figure 2.37) and part 1's stage panels under OUT/<stem>_stages/. "
             "A folder stands for the images in it (extensions " + ", ".join(IMAGE_EXT) + "), sorted by "

@@ -69,7 +69,7 @@ def trunk_mask_from_array(mask: np.ndarray, name: str = "mask") -> np.ndarray:
     ----------
     mask : numpy.ndarray
         ``(H, W)`` bool/integer mask (any non-zero pixel is trunk) or ``(H, W, 3)`` **RGB** colour mask
-        in which (128, 0, 0) is trunk (the convention of ``PROTOCOL.md`` and the cherry set).
+        in which (128, 0, 0) is trunk (the convention of ``docs/formats.md`` and the cherry set).
     name : str
         Name for error messages.
 

@@ -79,7 +79,7 @@ class Trunk:
         object.__setattr__(self, "score", s)
 
     def to_dict(self) -> dict:
-        """The trunk as in ``trunkslam-detections/1`` (PROTOCOL.md)."""
+        """The trunk as in ``trunkslam-detections/1`` (docs/formats.md)."""
         return {
             "base": [self.base[0], self.base[1]],
             "top": [self.top[0], self.top[1]],
@@ -96,7 +96,7 @@ class Trunk:
             raise TypeError(f"Trunk.from_dict: expected a dict, got {type(d).__name__}")
         missing = [k for k in ("base", "top", "width", "score", "left", "right") if k not in d]
         if missing:
-            raise ValueError(f"Trunk.from_dict: missing field(s) {missing}; see PROTOCOL.md 'Detections'")
+            raise ValueError(f"Trunk.from_dict: missing field(s) {missing}; see docs/formats.md 'Detections'")
         return cls(d["base"], d["top"], d["left"], d["right"], d["width"], d["score"])
 
     @classmethod
@@ -420,7 +420,7 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         steps.pruned = steps.continuity  # no Gabor pruning
         steps.proximity = steps.continuity  # no proximity grouping
         steps.untrimmed = steps.proximity
-        # geometry only, and the thesis's per-contour selection: side roles (session 6) let the
+        # geometry only, and the thesis's per-contour selection: side roles would let the
         # background between two trunks through where no colour check removes it (forest seed 2: asmar
         # false alarms 25.5 -> 57.1 %)
         sym = SymmetryParams(**{**p.symmetry.__dict__, "use_color": False, "use_masks": False, "side_roles": False})

@@ -1,4 +1,4 @@
-"""Detector evaluation of PROTOCOL.md (thesis section 3.1.3 made exact).
+"""Detector evaluation of docs/formats.md (thesis section 3.1.3 made exact).
 
 Frames come in as arrays (a simulator run's frames are scored by ``trunkslam.evaluate_detector_run``);
 photo folders (``images/K.*`` and ``masks/K.png``, the layout of the cherry set) are read through OpenCV.
@@ -28,7 +28,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class EvalParams:
-    """Constants of the evaluation protocol (PROTOCOL.md, "Detector evaluation").
+    """Constants of the evaluation protocol (docs/formats.md, "Detector evaluation").
 
     Attributes
     ----------
@@ -66,7 +66,7 @@ class FrameResult:
 
 @dataclass
 class DetectorScore:
-    """Counts summed over frames and the rates of PROTOCOL.md."""
+    """Counts summed over frames and the rates of docs/formats.md."""
 
     method: str = ""
     frames: int = 0
@@ -205,7 +205,7 @@ def _assign(O: np.ndarray, min_overlap: float, base_dist: np.ndarray | None = No
 
 
 def evaluate_frame(detections, mask: np.ndarray, labels: dict, params: EvalParams | None = None) -> FrameResult:
-    """Score one frame (PROTOCOL.md steps 1-5).
+    """Score one frame (docs/formats.md steps 1-5).
 
     Parameters
     ----------
@@ -227,7 +227,7 @@ def evaluate_frame(detections, mask: np.ndarray, labels: dict, params: EvalParam
     """
     p = params or EvalParams()
     if not isinstance(labels, dict) or "trunks" not in labels:
-        raise ValueError("labels: expected a dict with a 'trunks' list (PROTOCOL.md labels/*.json)")
+        raise ValueError("labels: expected a dict with a 'trunks' list (docs/formats.md labels/*.json)")
     mask = np.asarray(mask)
     info = {int(t["tree_id"]): t for t in labels["trunks"]}
     present = set((np.unique(mask[mask > 0]).astype(np.int64) - 1).tolist())
@@ -265,7 +265,7 @@ def evaluate_frame(detections, mask: np.ndarray, labels: dict, params: EvalParam
 
 
 def photo_ground_truth(trunk_mask: np.ndarray, params: EvalParams | None = None) -> tuple[np.ndarray, dict]:
-    """Ground truth of an annotated photo (PROTOCOL.md, photo-folder variant).
+    """Ground truth of an annotated photo (docs/formats.md, photo-folder variant).
 
     Parameters
     ----------
@@ -306,7 +306,7 @@ def photo_ground_truth(trunk_mask: np.ndarray, params: EvalParams | None = None)
 
 
 def evaluate_photo_frame(detections, trunk_mask: np.ndarray, params: EvalParams | None = None) -> FrameResult:
-    """Score one annotated photo; false alarms are a lower bound (PROTOCOL.md).
+    """Score one annotated photo; false alarms are a lower bound (docs/formats.md).
 
     Notes
     -----

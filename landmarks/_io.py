@@ -1,4 +1,4 @@
-"""The one reader and writer of detection JSON (``trunkslam-detections/1``, PROTOCOL.md)."""
+"""The one reader and writer of detection JSON (``trunkslam-detections/1``, docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -80,7 +80,7 @@ def read_detections(path) -> tuple[dict, list]:
         raise ValueError(f"{path}: expected format {DETECTIONS_FORMAT!r}, got {got!r}")
     for key in ("image", "method", "trunks"):
         if key not in doc:
-            raise ValueError(f"{path}: missing field {key!r} (see PROTOCOL.md 'Detections')")
+            raise ValueError(f"{path}: missing field {key!r} (see docs/formats.md 'Detections')")
     if not isinstance(doc["trunks"], list):
         raise ValueError(f"{path}: 'trunks' must be a list")
     trunks = []

@@ -1,7 +1,7 @@
 """Landmark repeatability: how reliably each true trunk is detected, and how well its base is placed.
 
 The study the thesis asks for (chapter 4) before trees are trusted as SLAM landmarks: for every true
-tree, over the frames in which it is salient (``labels/*.json`` of PROTOCOL.md), the detection rate,
+tree, over the frames in which it is salient (``labels/*.json`` of docs/formats.md), the detection rate,
 the base-point error in pixels and the bearing error in degrees, as functions of range and of viewing
 angle (the absolute bearing of the tree in the camera's view).
 """
@@ -58,7 +58,7 @@ def sightings(run, detections_per_frame) -> list[dict]:
 
     Notes
     -----
-    1. Detections are assigned to trunks by the evaluation protocol of PROTOCOL.md
+    1. Detections are assigned to trunks by the evaluation protocol of docs/formats.md
        (``landmarks.evaluate_frame``: 20 points base -> top, masks dilated 3 px, Hungarian, overlap >= 0.5).
     2. For an assigned salient trunk: base error = |d.base - base_uv| (pixels); bearing error =
        camera bearing of d.base - true bearing, wrapped, degrees.

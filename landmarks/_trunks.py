@@ -128,7 +128,7 @@ class ChoiceParams:
         Apply the base rule. Default False, a deviation from the thesis: in a perspective view a
         tree twice as far as the nearest has its base higher in the image and is about half as
         tall, so the rule removes every tree beyond twice the nearest one's distance, while the
-        ground truth of PROTOCOL.md counts such trees as salient.
+        ground truth of docs/formats.md counts such trees as salient.
     """
 
     tol: float = 2.0  # pixels

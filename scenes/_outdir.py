@@ -23,7 +23,7 @@ def check_output_dir(path, option: str = "--out", *, refuse_run_dir: bool = True
         The name the user gave the folder by (a command-line option or a parameter), used in the
         messages.
     refuse_run_dir : bool
-        Refuse a folder holding ``run.json``: a simulator run directory (PROTOCOL.md), whose files the
+        Refuse a folder holding ``run.json``: a simulator run directory (docs/formats.md), whose files the
         outputs would be mixed with.
 
     Returns

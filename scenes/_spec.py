@@ -151,7 +151,7 @@ class LightingSpec:
 
 @dataclass(frozen=True)
 class CameraSpec:
-    """The robot's camera (PROTOCOL.md frames)."""
+    """The robot's camera (docs/formats.md frames)."""
 
     width: int = _i(640, 32, 4096, "image width")
     height: int = _i(480, 24, 4096, "image height")

@@ -1,4 +1,4 @@
-"""Pinhole camera rigidly mounted on a ground robot (the frames of ``PROTOCOL.md``).
+"""Pinhole camera rigidly mounted on a ground robot (the frames of ``docs/formats.md``).
 
 Frames
 ------

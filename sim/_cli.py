@@ -10,7 +10,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "simulate", help="render a traversal of a scene into a run directory",
         description="Render a traversal of a built-in scene (see `trunkslam scenes`) or a TOML spec "
-                    "into a run directory (PROTOCOL.md).")
+                    "into a run directory (docs/formats.md).")
     p.add_argument("--scene", required=True, help="built-in scene name or path of a .toml spec")
     p.add_argument("--out", required=True, help="run directory to create (must not exist or be empty)")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default: the spec's)")

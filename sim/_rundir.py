@@ -1,4 +1,4 @@
-"""Run directories (PROTOCOL.md, format ``trunkslam-run/1``): the one writer and the one reader.
+"""Run directories (docs/formats.md, format ``trunkslam-run/1``): the one writer and the one reader.
 
 Numbers in the CSV files are written with ``repr`` (shortest text that reads back to the same
 float), so poses, odometry and tree geometry round-trip exactly.

@@ -1,4 +1,4 @@
-"""``simulate``: a scene spec -> a complete run directory (PROTOCOL.md)."""
+"""``simulate``: a scene spec -> a complete run directory (docs/formats.md)."""
 
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from sim._traverse import OdometryNoise, Path2D, make_path
 __all__ = ["World", "build_world", "trunk_labels", "silhouette_mask", "SALIENT_MIN_WIDTH_PX",
            "SALIENT_MIN_HEIGHT_PX", "SALIENT_MIN_VISIBLE_FRACTION", "BASE_VISIBLE_PX"]
 
-# PROTOCOL.md's salient rule and base_visible rule.
+# docs/formats.md's salient rule and base_visible rule.
 SALIENT_MIN_WIDTH_PX = 6.0
 SALIENT_MIN_HEIGHT_PX = 40
 SALIENT_MIN_VISIBLE_FRACTION = 0.5
@@ -95,7 +95,7 @@ def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = TRUNK_SEG
 
 
 def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: int = 0) -> dict:
-    """Ground truth of one frame from its trunk mask (PROTOCOL.md ``labels/*.json``).
+    """Ground truth of one frame from its trunk mask (docs/formats.md ``labels/*.json``).
 
     Parameters
     ----------

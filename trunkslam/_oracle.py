@@ -2,7 +2,7 @@
 
 It tells detector errors from back-end errors: with no noise, no dropout and no false alarms, and the
 true tree ids handed to the back end (known association), a closed-loop run measures the limit of the
-back end on that trajectory. It reads only label dicts (``labels/*.json`` of ``PROTOCOL.md``) and the
+back end on that trajectory. It reads only label dicts (``labels/*.json`` of ``docs/formats.md``) and the
 image size, never images.
 """
 

@@ -270,7 +270,7 @@ def write_report(run, result, out_dir=None) -> Path:
         "",
         "![frames with detections](frames.png)",
         "",
-        "SLAM outputs (PROTOCOL.md) per back end: " + ", ".join(f"`{n}/`" for n in result.backends) + ".",
+        "SLAM outputs (docs/formats.md) per back end: " + ", ".join(f"`{n}/`" for n in result.backends) + ".",
         ""])
     p = out_dir / "report.md"
     p.write_text(text)

@@ -1,4 +1,4 @@
-"""The detector evaluation of PROTOCOL.md on hand-built masks and labels."""
+"""The detector evaluation of docs/formats.md on hand-built masks and labels."""
 
 from __future__ import annotations
 
