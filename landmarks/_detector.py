@@ -130,30 +130,18 @@ class DetectorParams:
         ``"asmar"``, the thesis's comparison method.
     trim_threshold : float
         Difference across a contour (map units) below which a row at a contour end is trimmed
-        (``threshold`` of ``trim_contour_ends``). Default 0.04, tuned on seed-1 runs of the five
-        built-in scenes (80 frames, every 4th, edgeflow): clean / correct 0.48 / 0.51 / 0.54 / 0.54,
-        recall 0.717 / 0.719 / 0.721 / 0.723, false alarm 0.255 / 0.266 / 0.267 / 0.264 for 0.1 (the
-        first choice) / 0.06 / 0.04 / 0.02; 0.1 cut the foggy lower ends of forest trunks (forest
-        clean 0.46 -> 0.59). The drawn bars keep their bases within 1 px.
+        (``threshold`` of ``trim_contour_ends``; 0.04).
     trim_min_piece : int
         ``min_piece`` of ``trim_contour_ends`` (pixels): short, isolated runs of differing rows at a
         contour end are trimmed as well (0: off).
     trim_relative : float
         ``relative`` of ``trim_contour_ends``: a row differs only if its difference is also at least
-        this fraction of the contour's median difference in the same map (0: off). Default 0.15, the
-        smallest that keeps the drawn bars of the unit test within 3 px with the colour model of
-        simulator seeds 1, 4, 5 (``benchmarks/data/color_cherry_sim_seeds145.json``; 0.1 leaves the
-        occluded bar's base 3.04 px off; with the shipped model the bars are within 1 px at any value);
-        tuning runs with that model (park, forest, lowcontrast,
-        seeds 1, 4, 5, every 8th frame, edgeflow, with ``trim_min_piece`` 8) recall / false alarm /
-        clean 0.718 / 0.099 / 0.707 (both rules off), 0.723 / 0.107 / 0.705 (0.1), 0.723 / 0.098 /
-        0.695 (0.2), 0.728 / 0.092 / 0.641 (0.3).
+        this fraction of the contour's median difference in the same map (0.15; 0: off).
     working_width : int or None
         Width (pixels) at which the detector works; the image is resized to it, keeping the aspect
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
         640x480, the size every pixel parameter (filter scales, 15 px proximity, 30 px symmetry length,
-        band widths) is tuned for: at 320x240 without it recall fell to 0.38 (edgeflow) and 0.08
-        (gabor) on a park run. None works at the input size.
+        band widths) is set for. None works at the input size.
     presmooth : float
         When shrinking by a factor s > 1, a Gaussian of sigma = presmooth * (s - 1) input pixels is
         applied first (anti-aliasing; 0.5 (s - 1) is close to the ideal decimation filter for the
@@ -161,12 +149,8 @@ class DetectorParams:
         interpolation alone, which adds no aliasing.
     trim_ends : tuple of str
         Methods whose contour ends are cut where neither side differs, before symmetry grouping
-        (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``). Default
-        both of the thesis's methods: it corrects the Gabor edges that run on past a trunk's end
-        (bases 5-8 px low on drawn bars without it, within 3 px with it) and brings edgeflow's
-        bases on drawn bars from 3.5 to 1 px; on the seed-1 simulator runs (4 scenes, 40 frames,
-        every 3rd, colour model trained on them) edgeflow was unchanged within noise (C 211 vs
-        219, clean 0.60 vs 0.59 with/without).
+        (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``): it stops the edges
+        that run on past a trunk's end, which put bases several pixels low.
     """
 
     stages: Any = None
