@@ -9,14 +9,13 @@ the number of trees merged or split.
     .venv/bin/python benchmarks/bench_victoria.py --only gtsam/known --repeats 3
     .venv/bin/python benchmarks/bench_victoria.py --consistency --only gtsam/auto gtsam/auto/odo1
 
-Config parts: ``/jc`` joint compatibility, ``/lc`` loop closure, ``/bearing-only``, ``/odoK`` the
+Config parts: ``/lc`` loop closure, ``/bearing-only``, ``/odoK`` the
 odometry covariances times K (default: ``slam._victoria.victoria_odometry_cov_scale``).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -30,11 +29,7 @@ from slam._metrics import ate_rmse                              # noqa: E402
 from slam._victoria import (association_score, graph_error, load_victoria, odometry_consistency,  # noqa: E402
                             reference_solution, run_victoria, victoria_params)
 
-CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/jc",
-           "gtsam/auto/lc")
-# "/jc": joint compatibility against the map and loop closures on two old landmarks at once (as
-# benchmarks/bench_montecarlo.py's JC; not the CLI's default)
-JC = dict(joint_compatibility=True, revisit_min_pairings=2)
+CONFIGS = ("gtsam/known", "ekf/known", "gtsam/auto", "ekf/auto", "gtsam/known/bearing-only", "gtsam/auto/lc")
 # "/lc": loop closure by map registration (victoria_params(loop_closure=True), slam._victoria.VICTORIA_LOOP_CLOSURE)
 
 
@@ -47,10 +42,8 @@ def run_one(data, ref, config, repeats):
     for part in parts[2:]:
         if part.startswith("odo"):
             scale = float(part[3:])
-    if "jc" in parts or "lc" in parts:
-        params = victoria_params(association, bearing_only, loop_closure="lc" in parts)
-    if "jc" in parts:
-        params = dataclasses.replace(params, association=dataclasses.replace(params.association, **JC))
+    if "lc" in parts:
+        params = victoria_params(association, bearing_only, loop_closure=True)
     times, r = [], None
     for _ in range(repeats):
         r = run_victoria(data, backend, association, bearing_only, params=params,
@@ -79,9 +72,9 @@ def run_one(data, ref, config, repeats):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", nargs="*", default=list(CONFIGS[:-2]),
-                    help=f"configurations among {CONFIGS} (default: all but the last two); parts combine "
-                         f"(gtsam/auto/jc/lc)")
+    ap.add_argument("--only", nargs="*", default=list(CONFIGS[:-1]),
+                    help=f"configurations among {CONFIGS} (default: all but the last); parts combine "
+                         f"(gtsam/auto/lc/odo30)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--consistency", action="store_true",

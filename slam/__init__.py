@@ -1,6 +1,6 @@
 """SLAM with trunk bases as landmarks: observations, data association, EKF, factor graph, metrics."""
 
-from slam._association import AssociationParams, Associator, predict_observation, triangulate
+from slam.association import AssociationParams, Associator, predict_observation, triangulate
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
 from slam._backend import Backend, Estimate, OdometryNoise, SlamParams, make_backend
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,

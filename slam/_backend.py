@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
-from slam._association import AssociationParams
+from slam.association import AssociationParams
 from slam._batch_gnc import GncParams
 from slam._batch_landmarks import BatchLandmarkParams
 
@@ -127,7 +127,7 @@ class SlamParams:
         1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95; without it 0.5 m made the filter diverge on 4 of 25
         seeds (mean ATE 5.0 m against 3.1 m), so the default stays 1.5 m.
     ekf_drift_model : bool
-        EKF: feed the odometry covariances to the associator's drift model (:class:`slam._association.
+        EKF: feed the odometry covariances to the associator's drift model (:class:`slam.association.
         DriftModel`); gtsam always does. Off by default, measured on simulated ``park`` runs: with it the
         EKF went from 0.28 to 0.14 m ATE with the oracle and 0.3 false alarms per frame (300 frames), but
         from 0.26 to 0.30 m with edgeflow (640 px) and from 0.24 to 1.63 m, 8 spurious landmarks, with
@@ -244,7 +244,7 @@ class SlamParams:
         set with ranges.
     ekf_update_noise : str
         EKF: the measurement noise R of each update. "stated" (default): the observation's own sigmas.
-        "association": the association noise (:func:`slam._association.association_noise`: the
+        "association": the association noise (:func:`slam.association.association_noise`: the
         ``AssociationParams.gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the
         stated ones), i.e. the noise the gates and a new landmark's triangulation already assume; without
         those settings the same as "stated". For data whose stated sigmas are loose (Victoria Park: the file
@@ -256,7 +256,7 @@ class SlamParams:
         EKF, auto association: test of a match against the landmark's recent sightings (session 10,
         :class:`slam._ekf.EkfSlam` Notes, 2): when the landmark has >= 2 sightings used by the filter in the
         last this many steps, those and the new one are triangulated from the dead-reckoned poses with the
-        drift covariance between them (:class:`slam._association.DriftModel`); a chi-square above
+        drift covariance between them (:class:`slam.association.DriftModel`); a chi-square above
         ``ekf_match_probability`` refuses the match (the sighting is not used). None (default): off.
         Measured on the 2-D Monte Carlo, tuning seeds 0..29, with ``ekf_linearisation="invariant"`` (mean
         ATE 2.430 m): 20 steps 2.514 m (better on 16, worse on 14), with ``ekf_redecide`` 2.367 m (16 / 14;
@@ -663,7 +663,7 @@ def strip_range(observations, use_range: bool):
 
 def sighting_residuals(poses, xy, sightings) -> np.ndarray:
     """Largest whitened residual |z - h(x_k, l)| / sigma of each sighting (step, Observation) of a landmark."""
-    from slam._association import predict_observation
+    from slam.association import predict_observation
     out = np.empty(len(sightings))
     for n, (k, o) in enumerate(sightings):
         zhat, _, _ = predict_observation(poses[k], xy, o.has_range)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slam._association import _chi2_ppf
+from slam.association import chi2_ppf as _chi2_ppf
 from slam._observations import Observation
 
 __all__ = ["BatchLandmarkParams", "BatchTrack", "batch_tracks"]

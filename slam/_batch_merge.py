@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam._association import _chi2_ppf
+from slam.association import chi2_ppf as _chi2_ppf
 
 __all__ = ["landmark_pairs_jcbb"]
 

@@ -21,7 +21,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from slam._association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
+from slam.association import Associator, DriftModel, Ray, association_noise, predict_observation, triangulate
 from slam._backend import Estimate, SlamParams, check_odometry, compose, landmarks_to_prune, strip_range
 
 __all__ = ["EkfSlam", "SlamEKF", "resolve_linearisation"]
@@ -679,8 +679,7 @@ class EkfSlam:
        36 on trunks but tens of pixels above the foot) the EKF's ATE went from 3.05 m to 0.22 m.
     1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
     2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
-       pose-landmark covariance of the filter; with ``AssociationParams.joint_compatibility`` the
-       landmark-landmark blocks too, :meth:`_landmark_cross`) and applies one sequential update per matched
+       pose-landmark covariance of the filter) and applies one sequential update per matched
        observation.
        When the landmark's position relative to the robot is uncertain compared with its range,
        sigma_rel > f r (f = ``SlamParams.ekf_max_relative_sigma_fraction``, sigma_rel from
@@ -700,7 +699,7 @@ class EkfSlam:
        (:meth:`SlamEKF.iterate`, relinearised about the updated estimate).
        The R of a matched sighting is the observation's stated noise, or with
        ``SlamParams.ekf_update_noise="association"`` the association noise
-       (:func:`slam._association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
+       (:func:`slam.association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
        noise the gate and the triangulation of a new landmark assume. On Victoria Park (stated 0.2 rad /
        0.63 m, residuals at the reference 0.048 rad / 0.237 m RMS) the stated noise let the filter take a
        quarter of the bearings' information, its pose sigma reached 14-18 m on the long excursion of
@@ -817,8 +816,6 @@ class EkfSlam:
             self._match_drift.add(self._odo, Q_u)        # Notes, 2: drift between recent sightings
         if self.params.ekf_drift_model:
             self.assoc.motion(self._odo, Q_u)           # drift model of the candidate tracks
-        elif self.params.association.tracklets:
-            self.assoc.record_odometry(self._odo, Q_u)  # the tracklets' joint test only
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
         self._poses.append(self.kf.x[:3, 0].copy())
@@ -879,8 +876,8 @@ class EkfSlam:
         """Whether a sighting matched to ``lid`` triangulates with the landmark's sightings of the last
         ``ekf_match_window_steps`` steps (Notes, 2): rays from the dead-reckoned poses (consistent over a
         short window, unlike the filtered ones, which jump at updates), with the association noise and the
-        dead-reckoning drift between them (:class:`slam._association.DriftModel`); the chi-square
-        y^T W y of the fit (:func:`slam._association.triangulate`) against chi2_p(m - 2), m the measurement
+        dead-reckoning drift between them (:class:`slam.association.DriftModel`); the chi-square
+        y^T W y of the fit (:func:`slam.association.triangulate`) against chi2_p(m - 2), m the measurement
         rows. Fewer than two recent sightings: consistent.
 
         Returns (ok, culprit): culprit, when not ok and ``ekf_redecide``, is (step, serial) of the one
@@ -957,23 +954,6 @@ class EkfSlam:
             self._inputs.pop(st, None)
         return out
 
-    def _landmark_cross(self, a, b):
-        """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
-        compatibility test; with range biases, of the points l + b u of :meth:`_landmark_table`)."""
-        kf = self.kf
-        blocks = []
-        for lid in (a, b):
-            c = kf.index[lid]
-            cb = kf.bias.get(lid)
-            if cb is None:
-                blocks.append((np.array([c, c + 1]), np.eye(2)))
-            else:
-                d = kf.x[c:c + 2, 0] - kf.x[:2, 0]
-                u = d / max(float(np.hypot(*d)), 1e-9)
-                blocks.append((np.array([c, c + 1, cb]), np.hstack([np.eye(2), u[:, None]])))
-        (ca, Ja), (cb_, Jb) = blocks
-        return Ja @ kf.P[np.ix_(ca, cb_)] @ Jb.T                          # J_a P_ab J_b^T
-
     def _update(self, observations) -> list:
         obs_all = strip_range(observations, self.params.use_range)
         serials_all = list(range(self.serial, self.serial + len(obs_all)))
@@ -991,8 +971,7 @@ class EkfSlam:
         if obs:
             kf = self.kf
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
-                                       self._landmark_table(), obs, serials, self._odo,
-                                       landmark_cross=self._landmark_cross)
+                                       self._landmark_table(), obs, serials, self._odo)
             for i, lid in res.matches:
                 o = obs[i]
                 c = kf.index[lid]

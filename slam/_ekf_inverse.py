@@ -21,7 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from slam._association import predict_observation
+from slam.association import predict_observation
 from slam._backend import Estimate, SlamParams, strip_range
 from slam._ekf import EkfSlam, SlamEKF
 
@@ -357,7 +357,6 @@ class InverseDepthEkfSlam(EkfSlam):
         self._sigma_rho = 1.0 / R if inverse.sigma_inverse_depth is None else inverse.sigma_inverse_depth
         self._rho0 = max(self._rho0, inverse.min_inverse_depth)
         self.conversions = 0
-        self.bound_used = 0
 
     # ------------------------------------------------------------------ association table
     def _landmark_table(self):
@@ -368,22 +367,6 @@ class InverseDepthEkfSlam(EkfSlam):
             p, J, cols = kf.inverse_point(lid, rho_floor=floor)
             out[lid] = (p, J @ kf.P[np.ix_(cols, cols)] @ J.T, kf.P[:3, cols] @ J.T)
         return out
-
-    def _landmark_cross(self, a, b):
-        """P_{p_a p_b} of two landmarks for the associator's joint compatibility test: J_a P_ab J_b^T, J the
-        point Jacobian of an inverse-depth landmark (:meth:`InverseDepthEKF.inverse_point`) or I."""
-        kf = self.kf
-        floor = 1.0 / (1.1 * self.params.association.max_range_m)
-        blocks = []
-        for lid in (a, b):
-            if lid in kf.inverse:
-                _, J, cols = kf.inverse_point(lid, rho_floor=floor)
-            else:
-                c = kf.index[lid]
-                J, cols = np.eye(2), np.array([c, c + 1])
-            blocks.append((cols, J))
-        (ca, Ja), (cb, Jb) = blocks
-        return Ja @ kf.P[np.ix_(ca, cb)] @ Jb.T                             # J_a P_ab J_b^T
 
     def _update_point(self, lid, o, col=0):
         """Bearing update of a converted (x, y) landmark from the pose at col..col+2, as in
@@ -451,19 +434,11 @@ class InverseDepthEkfSlam(EkfSlam):
                 self._record(lid, self.step, o, serials[i])
         elif obs:
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(), self._landmark_table(),
-                                       obs, serials, self._odo, landmark_cross=self._landmark_cross)
+                                       obs, serials, self._odo)
             for i, lid in res.matches:
                 self._use(lid, obs[i])
                 out[i] = lid
                 self._record(lid, self.step, obs[i], serials[i])
-            for lid, rays in res.bound:                         # tracklets: earlier sightings, from clones
-                if lid not in kf.index and lid not in kf.inverse:
-                    continue
-                for r in rays:
-                    if r.step != self.step and r.step in kf.clones:
-                        self._use(lid, r.observation, kf.clones[r.step])
-                        self._record(lid, r.step, r.observation, r.serial)
-                        self.bound_used += 1
             used_now = set()
             for nl in res.new_landmarks:
                 if nl.landmark_id in kf.index or nl.landmark_id in kf.inverse:

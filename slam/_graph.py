@@ -13,7 +13,7 @@ import gtsam
 from scipy.linalg import solve_triangular
 from gtsam.symbol_shorthand import B, L, X
 
-from slam._association import Associator, _chi2_ppf, association_noise
+from slam.association import Associator, association_noise, chi2_ppf as _chi2_ppf
 from slam._batch_gnc import gnc_weights
 from slam._batch_landmarks import batch_tracks
 from slam._batch_merge import landmark_pairs_jcbb
@@ -238,10 +238,6 @@ class GraphSlam:
     parallax can tell it from the landmark's depth. For the gate, a landmark is moved along the ray by its
     bias (its apparent position) and its covariance widened by sigma_b^2 along the ray.
 
-    With ``association.tracklets`` the associator binds whole tracklets to landmarks: the earlier sightings
-    of a tracklet bound this frame (``AssociationResult.bound``) get their factors on their own poses
-    X(k), k < step (iSAM2 accepts new factors on old keys).
-
     With ``batch_landmark_rounds`` (session 8), after the global re-association ``finalize`` also creates
     landmarks from the detections left unpaired (:meth:`_batch_create`) and, with ``batch_merge_min_pairs``,
     closes loops by the joint compatibility of landmark pairs (:meth:`_batch_merge`), optionally after
@@ -290,17 +286,12 @@ class GraphSlam:
         self._batch: gtsam.Values | None = None
         self._batch_graph = None
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
-        self._jm = None                                 # iSAM2 joint marginal of the last association
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.outlier_sightings_removed = 0              # sightings cut by finalize() (outlier_rounds)
         self.MERGE_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, MERGE_SIGMA_M)
         self.merged: dict[int, int] = {}                # recent id -> old id (loop closure by registration)
         self._factor_lid: dict[int, int] = {}           # serial -> L(j) its factor is on, when j was merged
-        self._factor_pos: list = []                     # (serial, positions in _new_factors) not flushed yet
-        self._factor_idx: dict[int, list] = {}          # serial -> iSAM2 factor indices of its sighting
         self._remove: list[int] = []                    # iSAM2 factor indices to remove at the next flush
-        self._frames: dict[int, tuple] = {}             # step -> (observations, serials), lazy window only
-        self.reassigned = 0                             # sightings moved by the lazy re-association
         self._raw: dict[int, tuple] = {}                # step -> (observations, serials), reassociate_rounds
         self.global_changes: list[int] = []             # pairings changed per global re-association round
         self.gnc_rejected = 0                           # pairings the end-of-run GNC removed (batch_gnc)
@@ -309,13 +300,8 @@ class GraphSlam:
     def _flush(self):
         if self._new_factors.size() == 0 and self._new_values.size() == 0 and not self._remove:
             return
-        got = self.isam.update(self._new_factors, self._new_values, self._remove)
+        self.isam.update(self._new_factors, self._new_values, self._remove)
         self._remove = []
-        if self._factor_pos:
-            idx = got.getNewFactorsIndices()
-            for serial, pos in self._factor_pos:
-                self._factor_idx[serial] = [int(idx[q]) for q in pos]
-            self._factor_pos = []
         self._new_factors = gtsam.NonlinearFactorGraph()
         self._new_values = gtsam.Values()
         self._current = self.isam.calculateEstimatePose2(X(self.step))
@@ -337,13 +323,7 @@ class GraphSlam:
     def _add_obs_factors(self, step, lid, o, serial=None):
         """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
         ``range_bias_sigma_m`` and a range, a bearing factor and a range factor with the landmark's bias
-        B(j) (created at its first ranged sighting, with its prior). With ``lazy_window_steps`` the
-        positions of the sighting's factors are kept (``serial``) so that they can be removed later."""
-        if serial is not None and self.params.association.lazy_window_steps > 0:
-            n0 = self._new_factors.size()
-            self._add_obs_factors(step, lid, o)
-            self._factor_pos.append((serial, list(range(n0, self._new_factors.size()))))
-            return
+        B(j) (created at its first ranged sighting, with its prior)."""
         if self.params.range_bias_sigma_m is None or not o.has_range:
             self._new_factors.add(self._obs_factor(step, lid, o))
             return
@@ -387,7 +367,7 @@ class GraphSlam:
 
         Returns ``({id: (xy, P_ll, P_xl)}, P_pose)`` in world axes (gtsam's Pose2 covariance is in the
         body frame: its blocks are rotated by :func:`_body_to_world`), or ``({}, None)`` when no landmark
-        is in range. For the current pose the joint marginal is kept (``_jm``) for joint compatibility.
+        is in range.
         """
         current = k is None
         k = self.step if current else k
@@ -398,14 +378,10 @@ class GraphSlam:
             xy = self.isam.calculateEstimatePoint2(L(lid))
             if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
                 near.append((lid, np.asarray(xy, dtype=float)))
-        if current:
-            self._jm = None
         if not near:
             return {}, None
         keys = gtsam.KeyVector([X(k)] + [L(lid) for lid, _ in near])
         jm = self.isam.jointMarginalCovariance(keys)
-        if current:
-            self._jm = jm                               # landmark-landmark blocks for joint compatibility
         Rw = _body_to_world(pose[2])
         P_pose = Rw @ jm.at(X(k), X(k)) @ Rw.T          # Pose2 covariance: body -> world axes
         table = {}
@@ -436,26 +412,16 @@ class GraphSlam:
                 table = {lid: (None, None, None) for lid in self._landmarks}
                 P_pose = np.zeros((3, 3))
             pose = self._pose_array(self._current)
-            cross = None
-            if self.params.association.mode == "auto" and self._jm is not None:
-                jm = self._jm
-                cross = lambda a, b: jm.at(L(a), L(b))      # P_{l_a l_b}, world frame (Point2)
             mapq = None
             if self.params.association.mode == "auto" and self.params.association.loop_closure is not None:
                 mapq = self._map_landmarks
-            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross, mapq)
+            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, mapq)
             for i, lid in res.matches:
                 self._add_obs_factors(self.step, lid, obs[i], serials[i])        # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
-            for lid, rays in res.bound:
-                for r in rays:                  # a tracklet bound to L(j): its earlier sightings, on X(k) k < step
-                    self._add_obs_factors(r.step, lid, r.observation, r.serial)
-                    self._sightings.setdefault(lid, []).append((r.step, r.observation, r.serial))
-                    self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
-                    self.assignments[r.serial] = lid
             for nl in res.new_landmarks:
                 if nl.landmark_id in self._landmarks:
                     continue
@@ -476,60 +442,10 @@ class GraphSlam:
         if (obs and (self.params.reassociate_rounds > 0 or self.params.batch_landmark_rounds > 0)
                 and self.params.association.mode == "auto"):
             self._raw[self.step] = (obs, serials)
-        N = self.params.association.lazy_window_steps
-        if N > 0 and self.params.association.mode == "auto":
-            if obs:
-                self._frames[self.step] = (obs, serials)
-            if self.step - N in self._frames:
-                self._reassociate(self.step - N, *self._frames.pop(self.step - N))
         if self.params.association.mode == "auto" or self._since_flush >= self.params.isam_every_steps:
             self._flush()
         self._batch = None
         return out
-
-    def _reassociate(self, k, obs, serials):
-        """Lazy re-association of frame k (``AssociationParams.lazy_window_steps``).
-
-        Notes
-        -----
-        1. Gates and GNN (:meth:`slam.Associator.gnn`) at iSAM2's current estimate of X(k) and the
-           landmarks within range of it, with their joint marginal in world axes (:meth:`_landmark_table`
-           for pose k, the table the matching uses); the estimate still holds the frame's present pairings.
-        2. A sighting whose landmark changed loses its factor(s) (iSAM2 ``removeFactorIndices`` at the next
-           flush) unless that landmark would keep fewer than ``AssociationParams.min_views`` sightings; a
-           sighting given a landmark gets a new factor and, if it sat in a candidate track, leaves it.
-        References: Haehnel, Burgard, Wegbreit and Thrun, "Towards lazy data association in SLAM", ISRR
-        2003.
-        """
-        self._flush()
-        table, P_pose = self._landmark_table(k)
-        if not table:
-            return
-        pose = self._pose_array(self.isam.calculateEstimatePose2(X(k)))
-        new = self.assoc.gnn(pose, P_pose, table, obs)
-        min_keep = self.params.association.min_views
-        for i, o in enumerate(obs):
-            s = serials[i]
-            cur = self.assignments.get(s)
-            if cur == new[i] or s in self._factor_lid:
-                continue
-            if new[i] is None and cur is not None and cur not in table:
-                continue                                    # its landmark is not in the table: no verdict
-            if cur is not None:
-                if s not in self._factor_idx or self.n_obs.get(cur, 0) <= min_keep:
-                    continue
-                self._remove.extend(self._factor_idx.pop(s))
-                self._sightings[cur] = [e for e in self._sightings.get(cur, []) if e[2] != s]
-                self.n_obs[cur] -= 1
-                del self.assignments[s]
-            else:
-                self.assoc.remove_ray(s)
-            if new[i] is not None:
-                self._add_obs_factors(k, new[i], o, s)
-                self._sightings.setdefault(new[i], []).append((k, o, s))
-                self.assignments[s] = new[i]
-                self.n_obs[new[i]] = self.n_obs.get(new[i], 0) + 1
-            self.reassigned += 1
 
     def _map_landmarks(self):
         """{id: xy} of every landmark in the map (iSAM2's current estimate), for the loop-closure test."""
@@ -769,7 +685,7 @@ class GraphSlam:
 
         1. For every frame k and every landmark j within 1.1 x ``max_range_m`` of X(k)*: the joint
            marginal of (X(k), L(j)) rotated to world axes, and for each raw detection o of the frame
-           (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
+           (all of them, associated or not) the gate of :func:`slam.association.gate_pair`,
            y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
            p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
            d2 + ln det S (:meth:`slam.Associator.gnn`). With ``reassociate_online_gate`` (default) the gate

@@ -163,7 +163,7 @@ def fill_missing_landmarks(data: VictoriaPark, poses, landmarks: dict) -> tuple[
 
     Returns the completed map and the number of trees filled in.
     """
-    from slam._association import Ray, triangulate
+    from slam.association import Ray, triangulate
     from slam._observations import Observation
     rays = {}
     for k, lst in enumerate(data.observations):
@@ -365,7 +365,7 @@ def reference_residuals(data: VictoriaPark, poses, landmarks: dict):
     -------
     bearing : ndarray (rad, wrapped); range : ndarray (m)
     """
-    from slam._association import predict_observation
+    from slam.association import predict_observation
     rb, rr = [], []
     for k, lst in enumerate(data.observations):
         for j, b, r, sb, sr in lst:
@@ -462,7 +462,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
     overconfidence at the first revisit, see there).
     """
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._loop_closure import LoopClosureParams
     from slam._backend import SlamParams
     gate = {}

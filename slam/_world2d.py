@@ -179,7 +179,7 @@ def run_world(world: World2D, backend: str, association: str = "known", keep_spu
     finalize : bool
         Call ``finalize()`` at the end.
     """
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._backend import SlamParams, make_backend
     known = association == "known"
     if keep_spurious is None:

@@ -443,11 +443,11 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
     range). The map is reported with each bias at its prior mean, zero:
 
     1. For each landmark l with sightings (k, z): r = wrap(z_b - h_b(x_k, l)) / sigma_b and, with a range,
-       (z_r - |l - t_k|) / sigma_r (``slam._association.predict_observation``).
+       (z_r - |l - t_k|) / sigma_r (``slam.association.predict_observation``).
     2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
     3. Repeat from the new l.
     """
-    from slam._association import predict_observation
+    from slam.association import predict_observation
 
     P = np.asarray(poses, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3:
@@ -643,10 +643,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     tree_rows = [t for t in run.trees if t.kind == "tree"]
     tree_ids = [int(t.tree_id) for t in tree_rows]
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
-    # The associator's field of view is the camera's (AssociationParams.fov_deg, used by its opt-in
-    # visibility tests: the track score's misses and gate_fov_margin_deg), not its 60-degree default:
-    # fov = 2 max(atan(c_x / f_x), atan((W - 1 - c_x) / f_x)), the wider half when the principal point is off centre.
-    assoc = replace(params.slam.association, mode="known" if known else "auto", fov_deg=camera_fov_deg(run.camera))
+    assoc = replace(params.slam.association, mode="known" if known else "auto")
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
         assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
     sp = replace(params.slam, association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),

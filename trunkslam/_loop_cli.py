@@ -35,9 +35,6 @@ def register(subparsers) -> None:
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
                         "(slam.LoopClosureParams defaults; opt-in, see docs/JOURNAL.md, Loop-closure pass (session 4))")
-    p.add_argument("--tracklets", action="store_true",
-                   help="auto association: tracklet-first matching (slam.AssociationParams(tracklets=True); "
-                        "opt-in: better on the dense forest, slightly worse on park, see the README)")
     p.add_argument("--drop-border-trunks", action="store_true",
                    help="real detectors: keep trunks cut by the image border (one side the border column, "
                         "so a biased base) from both back ends (default: only gtsam gets them; "
@@ -131,11 +128,6 @@ def _loop_params(args):
                              f"apply merges), got --backend {args.backend} --association {args.association}")
         from slam._loop_closure import LoopClosureParams
         slam = replace(slam, association=replace(slam.association, loop_closure=LoopClosureParams()))
-    if getattr(args, "tracklets", False):
-        if args.association != "auto":
-            raise ValueError(f"--tracklets: only with --association auto (known association has nothing to "
-                             f"match), got --association {args.association}")
-        slam = replace(slam, association=replace(slam.association, tracklets=True))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
                                           false_alarms_per_frame=args.oracle_false_alarms),

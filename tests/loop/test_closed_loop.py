@@ -158,7 +158,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     """gtsam bearing-only runs take LoopParams.bearing_only_min_parallax_deg; the EKF and ranged runs keep
     the associator's default."""
     import trunkslam._closed_loop as cl
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._observations import ObservationParams
     from trunkslam._oracle import OracleParams
 
@@ -186,7 +186,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
 def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     """LoopParams.slam reaches make_backend; the loop sets only the run-specific fields."""
     import trunkslam._closed_loop as cl
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._backend import SlamParams
 
     seen = {}
@@ -226,27 +226,6 @@ def test_camera_fov_is_twice_the_wider_half_angle():
         camera_fov_deg(SimpleNamespace(fx=cam.fx, cx=700.0, width=641))    # principal point outside the image
     with pytest.raises(ValueError, match="camera.fx"):
         camera_fov_deg(SimpleNamespace(fx=0.0, cx=320.0, width=641))
-
-
-def test_loop_hands_the_camera_fov_to_the_associator(small_run, monkeypatch):
-    """AssociationParams.fov_deg (its visibility tests) is the run camera's, not the 60-degree default."""
-    import trunkslam._closed_loop as cl
-    from trunkslam._closed_loop import camera_fov_deg
-
-    seen = {}
-    real = cl.make_backend
-
-    def spy(name, sp, landmark_ids=None):
-        seen[name] = sp.association.fov_deg
-        return real(name, sp, landmark_ids=landmark_ids)
-
-    monkeypatch.setattr(cl, "make_backend", spy)
-    p = LoopParams(detector="oracle", oracle=OracleParams(), backends=("gtsam",))
-    dets, _ = detect_run(small_run, p, None, progress=False)
-    cl.run_backend("gtsam", small_run, dets, p, progress=False)
-    want = camera_fov_deg(small_run.camera)
-    assert abs(want - 60.0) > 1.0, want                 # the test run's camera is not the default's 60 degrees
-    assert abs(seen["gtsam"] - want) < 1e-12, (seen, want)
 
 
 def test_run_cli_range_bias_option():
@@ -290,7 +269,7 @@ def test_run_cli_loop_closure_option():
         params("--backend", "gtsam", "--association", "known", "--detector", "oracle", "--loop-closure")
 
 
-def test_run_cli_tracklets_and_border_options():
+def test_run_cli_border_option():
     import argparse
 
     from trunkslam._loop_cli import _loop_params, register
@@ -302,12 +281,10 @@ def test_run_cli_tracklets_and_border_options():
         return _loop_params(ap.parse_args(["run", "--scene", "park", "--out", "x", *extra]))
 
     plain = params()
-    assert not plain.slam.association.tracklets and plain.border_trunks == ("gtsam",), plain.border_trunks
-    got = params("--tracklets", "--drop-border-trunks")
-    assert got.slam.association.tracklets and got.border_trunks == (), (got.slam.association, got.border_trunks)
+    assert plain.border_trunks == ("gtsam",), plain.border_trunks
+    got = params("--drop-border-trunks")
+    assert got.border_trunks == (), got.border_trunks
     assert got.slam.range_bias_sigma_m == LoopParams().slam.range_bias_sigma_m, got.slam.range_bias_sigma_m
-    with pytest.raises(ValueError, match="--tracklets: only with --association auto"):
-        params("--detector", "oracle", "--association", "known", "--tracklets")
 
 
 def _bar_trunk(u_left, u_right, v0=100.0, v1=200.0):

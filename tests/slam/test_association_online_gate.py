@@ -1,12 +1,12 @@
 """Associator.gnn(online_gate=True): the end-of-run re-association gates as the online stage does
-(association noise, pose-sigma scale, ambiguity rejection; session 9)."""
+(association noise and ambiguity rejection)."""
 
 import math
 
 import numpy as np
 
 from slam import AssociationParams, Observation
-from slam._association import Associator, predict_observation
+from slam.association import Associator, predict_observation
 
 STATED = 0.2                  # rad, a loose stated bearing sigma (Victoria Park's file)
 GATE = 0.05                   # rad, the association noise
@@ -37,7 +37,6 @@ def test_association_noise_keeps_a_false_alarm_out_of_a_neighbours_gate():
     tight = a.gnn(pose, P, lms, obs, online_gate=True)
     assert loose == [2, 1], f"stated sigmas: got {loose}, expected [2, 1]"
     assert tight == [2, None], f"association noise: got {tight}, expected [2, None]"
-    assert not a._original, f"gnn left {len(a._original)} gate observations behind"
 
 
 def test_reject_ambiguous_sets_a_bearing_between_two_gates_aside():
@@ -53,28 +52,14 @@ def test_reject_ambiguous_sets_a_bearing_between_two_gates_aside():
     got = keep.gnn(pose, P, lms, obs, online_gate=True)
     assert got[0] in (1, 2), f"without reject_ambiguous: got {got}, expected one of the two trees"
     got = rej.gnn(pose, P, lms, obs)
-    assert got[0] in (1, 2), f"online_gate=False must not reject (session 7 behaviour): got {got}"
+    assert got[0] in (1, 2), f"online_gate=False must not reject: got {got}"
     far = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, reject_ambiguous=True))
     lms_far = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.5))}
     assert far.gnn(pose, P, lms_far, [_at(pose, lms_far[1][0], 0.01)], online_gate=True) == [1]
 
 
-def test_pose_sigma_scale_widens_the_gate():
-    """A bearing 0.14 rad off a tree, pose heading sigma 0.02 rad, association noise 0.05 rad: S = 0.0025 +
-    0.0004, d2 = 0.0196 / 0.0029 = 6.8 > 6.63, out; with gate_pose_sigma_scale 2 (heading 0.04 rad) S =
-    0.0041, d2 = 4.8, in."""
-    pose = np.zeros(3)
-    lms = {1: _mapped(_tree(0.0))}
-    P = np.diag([1e-10, 1e-10, 0.02 ** 2])
-    obs = [_at(pose, lms[1][0], 0.14)]
-    one = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
-    two = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, gate_pose_sigma_scale=2.0))
-    assert one.gnn(pose, P, lms, obs, online_gate=True) == [None]
-    assert two.gnn(pose, P, lms, obs, online_gate=True) == [1]
-
-
 def test_online_gate_is_the_same_without_association_settings():
-    """With none of gate_sigma_*, gate_pose_sigma_scale, reject_ambiguous set (the 2-D Monte Carlo) the online
+    """With neither gate_sigma_* nor reject_ambiguous set (the 2-D Monte Carlo) the online
     gate gives the same pairings as the observations' own sigmas."""
     rng = np.random.default_rng(3)
     a = Associator(AssociationParams(mode="auto"))
@@ -116,9 +101,9 @@ def test_global_reassociation_passes_the_online_gate_and_is_unchanged_without_as
 
 
 def test_association_noise_of_the_batch_creation_replaces_only_the_set_sigmas():
-    """slam._association.association_noise (the batch creation's rays and the online gate): the bearing (and range) sigma of the association where set, the
+    """slam.association.association_noise (the batch creation's rays and the online gate): the bearing (and range) sigma of the association where set, the
     observation's own otherwise; bearing and range untouched."""
-    from slam._association import association_noise as _association_noise
+    from slam.association import association_noise as _association_noise
     o = Observation(0.3, 0.2, 8.0, 0.63)
     got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05, gate_sigma_range_m=0.25))
     assert (got.bearing, got.sigma_bearing, got.range, got.sigma_range) == (0.3, 0.05, 8.0, 0.25), got

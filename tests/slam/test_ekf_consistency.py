@@ -53,7 +53,7 @@ def test_clone_initialisation_equals_the_joint_linear_update():
     assert nis is not None and 0 < nis < chi2.ppf(0.999, len(sightings) - 2), nis
     # the joint update: landmark appended at the same l0 with a 1e4 m^2 prior, all bearings at once
     from slam import triangulate
-    from slam._association import Ray
+    from slam.association import Ray
     xy0, _, _ = triangulate([Ray(0, ref.x[c:c + 3, 0].copy(), o, -1) for c, o in sightings])
     n = ref.n
     ref._append(xy0, np.zeros((2, n)), 1e4 * np.eye(2))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam._association import predict_observation
+from slam.association import predict_observation
 from slam._backend import compose
 
 SB = math.radians(0.3)          # bearing sigma, rad
@@ -165,30 +165,3 @@ def test_range_bias_state_absorbs_a_per_tree_range_offset():
         SlamParams(ekf_range_bias_sigma_m=-1.0)
 
 
-def test_landmark_cross_covariance_is_the_filters_block():
-    """The EKF hands the associator's joint compatibility test the filter's own landmark-landmark
-    covariance (with range biases: of the shifted points l + b u, J_a P_ab J_b^T)."""
-    def f(k, pose):
-        rng = np.random.default_rng(500 + k)
-        return [_rb(pose, t, rng) for t in TREES if predict_observation(pose, t, True)[0][1] > 2.0]
-
-    for sigma_b in (None, 0.5):
-        p = SlamParams(association=AssociationParams(mode="auto", joint_compatibility=True), use_range=True,
-                       ekf_range_bias_sigma_m=sigma_b)
-        b = _drive(p, f, 30)[0]
-        (la, ca), (lb, cb) = list(b.kf.index.items())[:2]
-        got = b._landmark_cross(la, lb)
-        if sigma_b is None:
-            want = b.kf.P[ca:ca + 2, cb:cb + 2]
-        else:
-            J = []
-            for lid, c in ((la, ca), (lb, cb)):
-                d = b.kf.x[c:c + 2, 0] - b.kf.x[:2, 0]
-                J.append(np.hstack([np.eye(2), (d / np.hypot(*d))[:, None]]))
-            ia = [ca, ca + 1, b.kf.bias[la]]
-            ib = [cb, cb + 1, b.kf.bias[lb]]
-            want = J[0] @ b.kf.P[np.ix_(ia, ib)] @ J[1].T
-        assert np.allclose(got, want, atol=1e-15), (got, want)
-        assert np.max(np.abs(want)) > 1e-6, "the two landmarks should be correlated through the pose"
-        table = b._landmark_table()
-        assert np.allclose(b._landmark_cross(la, la), table[la][1]), (b._landmark_cross(la, la), table[la][1])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam._association import predict_observation
+from slam.association import predict_observation
 from slam._backend import compose
 from slam._loop_closure import LoopClosureParams, fit_se2, register_landmarks
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam._association import DriftModel, predict_observation
+from slam.association import DriftModel, predict_observation
 from slam._backend import compose
 
 SB = math.radians(0.3)          # bearing sigma, rad

@@ -1,0 +1,170 @@
+"""Gating and assignment of one frame's observations to the mapped landmarks.
+
+Each pairing is tested by the chi-square gate on its innovation over the joint (pose, landmark) covariance;
+the pairings inside their gates are assigned one-to-one by global nearest neighbour
+(``scipy.optimize.linear_sum_assignment`` on the cost d2 + ln det S).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from slam._observations import Observation
+from slam.association._model import chi2_ppf, predict_observation, residual, z_and_R
+from slam.association._params import AssociationParams, association_noise
+
+__all__ = ["BIG", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours"]
+
+BIG = 1e12                   # cost of a forbidden pairing in an assignment matrix
+MIN_GATING_RANGE_M = 0.25    # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
+
+
+def gateable(params: AssociationParams, pose, xy) -> bool:
+    """Whether a mapped landmark at ``xy`` may be gated from ``pose``: its distance d = |xy - t| lies in
+    [0.25 m, 1.1 ``max_range_m``] (closer, h(x) is singular: the bearing Jacobian ~ 1 / d)."""
+    d = np.asarray(xy, dtype=float) - pose[:2]
+    r2 = float(d @ d)
+    return MIN_GATING_RANGE_M ** 2 <= r2 <= (params.max_range_m * 1.1) ** 2
+
+
+def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observation, probability=None):
+    """Chi-square gate of one observation against one mapped landmark.
+
+    Parameters
+    ----------
+    params : AssociationParams
+    pose : ndarray, shape (3,)
+    P_pose : ndarray, shape (3, 3)
+        Pose covariance.
+    xy, P_ll, P_xl : ndarray
+        The landmark's position (2,), covariance (2, 2) and pose-landmark cross-covariance (3, 2) or None
+        (taken as zero).
+    o : Observation
+    probability : float, optional
+        The gate's chi-square probability (default ``params.gate_probability``).
+
+    Returns
+    -------
+    d2 : float
+        The Mahalanobis distance y^T S^-1 y, S = H P H^T + R with H = [H_x, H_l] over the joint (pose,
+        landmark) covariance.
+    cost : float or None
+        The assignment cost d2 + ln det S (-2 ln N(y; 0, S) + const), None outside the gate.
+    """
+    ur = params.use_range and o.has_range
+    zhat, H_x, H_l = predict_observation(pose, xy, ur)
+    z, R = z_and_R(o, ur)
+    y = residual(z, zhat)
+    PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
+    S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
+    d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
+    if d2 > chi2_ppf(params.gate_probability if probability is None else probability, len(z)):
+        return d2, None
+    return d2, d2 + math.log(np.linalg.det(S))
+
+
+def _cost_matrix(params, pose, P_pose, landmarks, ids, observations, probability=None):
+    """Assignment costs (observations x landmarks), ``BIG`` outside the gates or for a landmark that is not
+    gateable."""
+    cost = np.full((len(observations), len(ids)), BIG)
+    for j, lid in enumerate(ids):
+        xy, P_ll, P_xl = landmarks[lid]
+        if not gateable(params, pose, xy):
+            continue                        # out of range, or so close that h(x) is singular
+        for i, o in enumerate(observations):
+            _, cost_ij = gate_pair(params, pose, P_pose, xy, P_ll, P_xl, o, probability)
+            if cost_ij is not None:
+                cost[i, j] = cost_ij
+    return cost
+
+
+def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids: list, observations):
+    """Match a frame's observations to the mapped landmarks: gates, then global nearest neighbour.
+
+    Parameters
+    ----------
+    params : AssociationParams
+    pose : ndarray, shape (3,)
+    P_pose : ndarray, shape (3, 3)
+    landmarks : dict
+        ``{id: (xy, P_ll, P_xl)}``.
+    ids : list of int
+        The landmark ids, in the order of the assignment's columns.
+    observations : list of Observation
+        With the association noise already applied.
+
+    Returns
+    -------
+    matches : list of (observation index, landmark id)
+    unmatched : list of int
+        The observations left for the candidate tracks (unmatched and not set aside).
+    n_aside : int
+        Observations set aside as ambiguous (``reject_ambiguous``).
+    """
+    unmatched = list(range(len(observations)))
+    matches = []
+    if not (ids and observations):
+        return matches, unmatched, 0
+    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, observations)
+    gated = np.sum(cost < BIG, axis=1)
+    aside = set()
+    if params.reject_ambiguous:
+        # inside two gates: which landmark it is cannot be told, so neither gets it
+        aside = {int(i) for i in np.flatnonzero(gated >= 2)}
+        cost[list(aside), :] = BIG
+    rows, cols = linear_sum_assignment(cost)
+    taken = set()
+    for i, j in zip(rows, cols):
+        if cost[i, j] < BIG:
+            matches.append((int(i), ids[j]))
+            taken.add(int(i))
+    if params.reject_ambiguous:
+        # inside a mapped landmark's gate but not given it (another observation was closer): not a new tree
+        # either, or it would start a duplicate of that landmark
+        aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
+    unmatched = [i for i in unmatched if i not in taken and i not in aside]
+    return matches, unmatched, len(aside)
+
+
+def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict, observations, probability=None,
+                       online_gate: bool = False) -> list:
+    """Gating and global nearest neighbour of one frame, without state (the end-of-run re-association).
+
+    Parameters
+    ----------
+    params : AssociationParams
+    pose : ndarray, shape (3,)
+    P_pose : ndarray, shape (3, 3)
+    landmarks : dict
+        ``{id: (xy, P_ll, P_xl)}``.
+    observations : list of Observation
+    probability : float, optional
+        The gate's chi-square probability (default ``gate_probability``).
+    online_gate : bool
+        Gate as the online association does: the association noise (:func:`association_noise`) in R and,
+        with ``reject_ambiguous``, an observation inside the gates of two or more landmarks gets None.
+        False: the observations' own sigmas, no ambiguity rejection.
+
+    Returns
+    -------
+    list
+        The landmark id given to each observation, None where it is inside no gate, lost the assignment
+        or (``online_gate`` with ``reject_ambiguous``) was ambiguous.
+    """
+    out = [None] * len(observations)
+    ids = list(landmarks)
+    if not ids or not observations:
+        return out
+    pose = np.asarray(pose, dtype=float)
+    gate_obs = [association_noise(o, params) for o in observations] if online_gate else list(observations)
+    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, gate_obs, probability)
+    if online_gate and params.reject_ambiguous:
+        # inside two gates: which landmark it is cannot be told, so neither gets it (as assign_to_map)
+        cost[np.sum(cost < BIG, axis=1) >= 2, :] = BIG
+    for i, j in zip(*linear_sum_assignment(cost)):
+        if cost[i, j] < BIG:
+            out[int(i)] = ids[j]
+    return out
