@@ -317,7 +317,7 @@ class SlamParams:
     reassociate_online_gate : bool
         gtsam: the end-of-run stages associate as the online stage does (session 9): the global
         re-association gates with :meth:`slam.Associator.gnn` ``(online_gate=True)``, i.e. with the association
-        noise (``AssociationParams.gate_sigma_*``), ``gate_pose_sigma_scale`` and ``reject_ambiguous``, and the
+        noise (``AssociationParams.gate_sigma_*``) and ``reject_ambiguous``, and the
         batch landmark creation groups the rays with the association's bearing and range sigmas; the factors
         keep the observations' own sigmas. False: the observations' sigmas and no ambiguity rejection
         (sessions 7-8). The same where the association sets none of these (the 2-D Monte Carlo); on Victoria

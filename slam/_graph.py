@@ -689,8 +689,8 @@ class GraphSlam:
            y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
            p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
            d2 + ln det S (:meth:`slam.Associator.gnn`). With ``reassociate_online_gate`` (default) the gate
-           is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), the
-           pose block scaled by ``gate_pose_sigma_scale``, and with ``reject_ambiguous`` a detection inside
+           is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), and
+           with ``reject_ambiguous`` a detection inside
            the gates of two or more candidate landmarks gets none.
         2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
            pairings; the prior, odometry, landmark-prior and merge factors stay.
