@@ -47,6 +47,7 @@ from scipy.stats import chi2                                    # noqa: E402
 
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
+from slam.association import CandidateParams, GateParams           # noqa: E402
 from slam._ekf_inverse import InverseDepthParams                  # noqa: E402
 from slam._batch_landmarks import BatchLandmarkParams           # noqa: E402
 from slam._batch_gnc import GncParams                           # noqa: E402
@@ -93,7 +94,7 @@ def limit_ate(w) -> float:
 # triangulation 0.01 rad/m (default 0.003), 2 degrees of parallax and 5 m sigma (defaults 5 and 1.5; the limit
 # keeps landmarks with 2 degrees). Tuned on seeds 0..9 with known association (1.74x -> 1.07x the limit); with
 # the own association it was worse there (6.3x -> 9.0x), so it is not the default.
-INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, ray_heading_sigma_rad_per_m=0.01)
+INIT = dict(min_parallax_deg=2.0, max_init_sigma_m=5.0, heading_sigma_rad_per_m=0.01)     # CandidateParams
 # "/lc" (gtsam): loop closure by map registration (AssociationParams.loop_closure); search radius 3 m + 3 sigma
 # of the pose (this world's odometry covariance is the true one), 60-step windows (2026-12-17, session 4)
 LC = dict(search_radius_m=3.0, search_pose_sigmas=3.0, window_steps=60, old_steps=60, every_steps=10)
@@ -116,15 +117,16 @@ EKF_PARTS = {"fej": dict(ekf_linearisation="fej"), "oc": dict(ekf_linearisation=
 
 
 def assoc_parts(extra, wp):
-    """AssociationParams of the config parts: 'ra' reject_ambiguous, 'mvN' min_views N, 'mpX' min_parallax_deg X."""
-    kw = {}
+    """AssociationParams groups of the config parts, {"gates": GateParams kw, "candidates": CandidateParams kw}:
+    'ra' reject_ambiguous, 'mvN' min_views N, 'mpX' min_parallax_deg X."""
+    kw = {"gates": {}, "candidates": {}}
     for part in extra:
         if part.startswith("mv") and part[2:].isdigit():    # online promotion, min_views N
-            kw["min_views"] = int(part[2:])
+            kw["candidates"]["min_views"] = int(part[2:])
         if part.startswith("mp") and part[2:].replace(".", "", 1).isdigit():   # its min_parallax_deg X
-            kw["min_parallax_deg"] = float(part[2:])
-        if part == "ra":                    # AssociationParams.reject_ambiguous
-            kw["reject_ambiguous"] = True
+            kw["candidates"]["min_parallax_deg"] = float(part[2:])
+        if part == "ra":                    # GateParams.reject_ambiguous
+            kw["gates"]["reject_ambiguous"] = True
     return kw
 
 
@@ -209,9 +211,11 @@ def run_backend(w, name, mode, params_kw=None, init=False, lc=None, keep=None, a
     InverseDepthParams, the EKF with inverse-depth landmarks (slam._ekf_inverse). Returns ATE, NEES, s,
     landmarks."""
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, **(INIT if init else {}),
-                           **({} if lc is None else {"loop_closure": LoopClosureParams(**lc)}),
-                           **(assoc_kw or {}))
+    assoc_kw = assoc_kw or {}
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m,
+                           gates=GateParams(**assoc_kw.get("gates", {})),
+                           candidates=CandidateParams(**(INIT if init else {}), **assoc_kw.get("candidates", {})),
+                           loop_closure=None if lc is None else LoopClosureParams(**lc))
     sp = SlamParams(association=ap, initial_pose=tuple(w.poses[0]), ekf_max_init_sigma_m=1.5,
                     ekf_inverse_depth=inverse, **(params_kw or {}))
     b = make_backend(name, sp)

@@ -121,7 +121,7 @@ class SlamParams:
         non-positive pivot (IndeterminantLinearSystemException at x3938) although the system is positive
         definite: QR factors the same linearisation (checked on the failing update).
     ekf_max_init_sigma_m : float
-        EKF: cap on ``association.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
+        EKF: cap on ``association.candidates.max_init_sigma_m``, metres. A bearing-only point is far from Gaussian
         while its depth is loose, and the filter linearises at it once and for all. With the drift model
         (``ekf_drift_model``) 0.5 m is better: on the 2-D Monte Carlo (seeds 100-107, known association)
         1.5 m gave a mean pose NEES of 15.8, 0.5 m 3.95; without it 0.5 m made the filter diverge on 4 of 25
@@ -177,7 +177,7 @@ class SlamParams:
     ekf_visible_fraction : float
         EKF: a landmark is predicted in view when its predicted bearing is within this fraction of the
         largest |bearing| seen so far (the field of view, learned from the observations) and its range
-        between twice ``association.min_range_m`` and this fraction of ``association.max_range_m``.
+        between twice ``association.candidates.min_range_m`` and this fraction of ``association.max_range_m``.
     ekf_range_bias_sigma_m : float or None
         EKF, range-bearing streams: each landmark promoted from ranged sightings gets a range-bias state
         b ~ N(0, sigma^2), metres, and its ranges are predicted as |l - t| + b
@@ -245,7 +245,7 @@ class SlamParams:
     ekf_update_noise : str
         EKF: the measurement noise R of each update. "stated" (default): the observation's own sigmas.
         "association": the association noise (:func:`slam.association.association_noise`: the
-        ``AssociationParams.gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the
+        ``AssociationParams.gates.sigma_bearing_rad`` / ``sigma_range_m`` that are set replace the
         stated ones), i.e. the noise the gates and a new landmark's triangulation already assume; without
         those settings the same as "stated". For data whose stated sigmas are loose (Victoria Park: the file
         states 0.2 rad / 0.63 m, the residuals at the reference are 0.048 rad / 0.237 m RMS) the filter
@@ -317,7 +317,7 @@ class SlamParams:
     reassociate_online_gate : bool
         gtsam: the end-of-run stages associate as the online stage does (session 9): the global
         re-association gates with :meth:`slam.Associator.gnn` ``(online_gate=True)``, i.e. with the association
-        noise (``AssociationParams.gate_sigma_*``) and ``reject_ambiguous``, and the
+        noise (``AssociationParams.gates``: ``sigma_*`` and ``reject_ambiguous``), and the
         batch landmark creation groups the rays with the association's bearing and range sigmas; the factors
         keep the observations' own sigmas. False: the observations' sigmas and no ambiguity rejection
         (sessions 7-8). The same where the association sets none of these (the 2-D Monte Carlo); on Victoria

@@ -699,7 +699,7 @@ class EkfSlam:
        (:meth:`SlamEKF.iterate`, relinearised about the updated estimate).
        The R of a matched sighting is the observation's stated noise, or with
        ``SlamParams.ekf_update_noise="association"`` the association noise
-       (:func:`slam.association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
+       (:func:`slam.association.association_noise`: ``AssociationParams.gates.sigma_*`` where set), the
        noise the gate and the triangulation of a new landmark assume. On Victoria Park (stated 0.2 rad /
        0.63 m, residuals at the reference 0.048 rad / 0.237 m RMS) the stated noise let the filter take a
        quarter of the bearings' information, its pose sigma reached 14-18 m on the long excursion of
@@ -755,8 +755,8 @@ class EkfSlam:
         self.linearisation = resolve_linearisation(params)      # None: "invariant" without ranges
         self.kf = SlamEKF(np.asarray(params.initial_pose, dtype=float), P0, self.linearisation)
         ap = params.association
-        if ap.max_init_sigma_m > params.ekf_max_init_sigma_m:
-            ap = replace(ap, max_init_sigma_m=params.ekf_max_init_sigma_m)
+        if ap.candidates.max_init_sigma_m > params.ekf_max_init_sigma_m:
+            ap = replace(ap, candidates=replace(ap.candidates, max_init_sigma_m=params.ekf_max_init_sigma_m))
         self.assoc = Associator(ap, landmark_ids)
         self.step = 0
         self._poses = [self.kf.x[:3, 0].copy()]
@@ -1072,7 +1072,7 @@ class EkfSlam:
         zhat, _, _ = predict_observation(kf.x[:3, 0], kf.x[c:c + 2, 0], True)
         f = p.ekf_visible_fraction
         return (abs(float(zhat[0])) <= f * self._half_fov
-                and 2.0 * p.association.min_range_m <= float(zhat[1]) <= f * p.association.max_range_m)
+                and 2.0 * p.association.candidates.min_range_m <= float(zhat[1]) <= f * p.association.max_range_m)
 
     def _existence(self, matched):
         """Landmark existence management (Notes, 5): count the frames in which each landmark is predicted

@@ -343,8 +343,9 @@ class InverseDepthEkfSlam(EkfSlam):
         self.inv = inverse
         known = params.association.mode == "known"
         if not known:
-            ap = replace(params.association, min_views=inverse.min_views, min_parallax_deg=inverse.min_parallax_deg,
-                         max_init_sigma_m=inverse.max_init_sigma_m)
+            ap = replace(params.association, candidates=replace(
+                params.association.candidates, min_views=inverse.min_views, min_parallax_deg=inverse.min_parallax_deg,
+                max_init_sigma_m=inverse.max_init_sigma_m))
             params = replace(params, association=ap, ekf_max_init_sigma_m=inverse.max_init_sigma_m,
                              ekf_clone_window_steps=60 if params.ekf_clone_window_steps is None
                              else params.ekf_clone_window_steps)

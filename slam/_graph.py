@@ -689,7 +689,7 @@ class GraphSlam:
            y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
            p = ``reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
            d2 + ln det S (:meth:`slam.Associator.gnn`). With ``reassociate_online_gate`` (default) the gate
-           is the online stage's: R from the association noise (``AssociationParams.gate_sigma_*``), and
+           is the online stage's: R from the association noise (``AssociationParams.gates.sigma_*``), and
            with ``reject_ambiguous`` a detection inside
            the gates of two or more candidate landmarks gets none.
         2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
@@ -836,7 +836,7 @@ class GraphSlam:
                     obs.append(o)
                     sers.append(s)
         bp = replace(self.params.batch_landmarks, max_range_m=float(ap.max_range_m),
-                     min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
+                     min_range_m=min(float(ap.candidates.min_range_m), float(ap.max_range_m) / 2))
         ray_obs = [association_noise(o, ap) for o in obs] if self.params.reassociate_online_gate else obs
         return steps, obs, sers, batch_tracks(self._poses_at(values), steps, ray_obs, bp)
 
@@ -863,7 +863,7 @@ class GraphSlam:
         -----
         1. The raw detections of every frame whose serial has no landmark (neither the online association
            nor the global re-association paired them; with ``reassociate_online_gate`` in the association
-           noise ``AssociationParams.gate_sigma_*``) are grouped at the batch optimum x* into tracks of
+           noise ``AssociationParams.gates.sigma_*``) are grouped at the batch optimum x* into tracks of
            one point each (:func:`slam._batch_landmarks.batch_tracks`: ray voting, one sighting per
            frame, views, parallax, sigma and chi-square tests, ``SlamParams.batch_landmarks`` with the
            association's range limits).

@@ -420,7 +420,7 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     optimum a tighter kernel would move (1.345 left the error 0.8 % above the reference, 3.0 leaves it
     0.1 % above). Bearing-only uses QR factorisation (``SlamParams.factorization``): see there.
 
-    Auto association gates with its own noise (``AssociationParams.gate_sigma_*``), the RMS of the
+    Auto association gates with its own noise (``AssociationParams.gates.sigma_*``), the RMS of the
     residuals at the reference solution, rounded up: :func:`reference_residuals` gives bearing 0.048 rad,
     range 0.237 m (the file states 0.2 rad and 0.63 m), and sets ambiguous sightings aside
     (``reject_ambiguous``). Victoria Park has no held-out part: these two values were set once from the
@@ -462,30 +462,32 @@ def victoria_params(association: str = "known", bearing_only: bool = False, fina
     (:class:`slam._loop_closure.LoopClosureParams` with ``VICTORIA_LOOP_CLOSURE``, set from the odometry's
     overconfidence at the first revisit, see there).
     """
-    from slam.association import AssociationParams
+    from slam.association import AssociationParams, CandidateParams, GateParams
     from slam._loop_closure import LoopClosureParams
     from slam._backend import SlamParams
     gate = {}
     if association == "auto":
         # association noise from the residuals at the reference solution (not the file's 0.2 rad / 0.63 m):
         # bearing RMS 0.048 rad (robust sigma 0.033), range RMS 0.237 m (robust 0.14), rounded up
-        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
-                    gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
+        gate = dict(sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
+                    sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
     elif bearing_only:
         # known ids, bearings only: the same association noise decides when a tree's bearings triangulate
         # it (with the file's 0.2 rad, 3 trees of 151 entered the map and the trajectory stayed dead
         # reckoning, ATE 155 m against 27 m); the factors keep 0.2 rad
-        gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+        gate = dict(sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+    closure = None
     if loop_closure:
         if association != "auto":
             raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
-        gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
+        closure = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
     if backend not in (None, "gtsam", "ekf"):
         raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
     ekf_auto = backend == "ekf" and association == "auto" and not bearing_only   # measured with ranges only
     views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
-    ap = AssociationParams(mode=association, max_range_m=25.0,
-                           min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)
+    ap = AssociationParams(mode=association, max_range_m=25.0, gates=GateParams(probability=0.99, **gate),
+                           candidates=CandidateParams(min_views_range=1 if association == "known" else views),
+                           loop_closure=closure)
     prune = {}
     if association == "auto":
         # end-of-run outlier rounds in the association noise: a sighting whose residual at the batch optimum

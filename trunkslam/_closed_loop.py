@@ -645,7 +645,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
     assoc = replace(params.slam.association, mode="known" if known else "auto")
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
-        assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
+        assoc = replace(assoc, candidates=replace(assoc.candidates,
+                                                  min_parallax_deg=params.bearing_only_min_parallax_deg))
     sp = replace(params.slam, association=assoc, initial_pose=tuple(float(v) for v in run.poses[0]),
                  final_batch=params.final_batch, use_range=params.observation.use_range)
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)

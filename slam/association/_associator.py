@@ -67,7 +67,7 @@ class Associator:
     rejected_candidates : int
         Candidates not promoted because their point fell on a mapped landmark.
     ambiguous_observations : int
-        Observations set aside as ambiguous (``reject_ambiguous``).
+        Observations set aside as ambiguous (``gates.reject_ambiguous``).
     merged : dict
         Recent landmark id -> old landmark id, the loop-closure merges accepted so far.
     registrations : int
@@ -106,8 +106,8 @@ class Associator:
     def motion(self, odo_pose, Q_u):
         """Record one odometry step (dead-reckoned pose after it, its 3x3 covariance): ranged candidate tracks
         then weigh their sightings with the drift of dead reckoning between them (:class:`DriftModel`).
-        Back ends call this from ``predict``; without it the fixed ``ray_heading_sigma_rad_per_m`` and
-        ``relative_pose_sigma_m`` stand in."""
+        Back ends call this from ``predict``; without it the fixed ``candidates.heading_sigma_rad_per_m`` and
+        ``candidates.relative_pose_sigma_m`` stand in."""
         self.tracks.drift.add(odo_pose, Q_u)
 
     def _gate_obs(self, o: Observation) -> Observation:
@@ -184,7 +184,7 @@ class Associator:
         if self._original:      # keep only the gate observations candidate tracks still hold
             live = {id(r.observation) for c in self.tracks.tracks.values() for r in c.rays}
             self._original = {k: v for k, v in self._original.items() if k in live}
-        observations = [self._gate_obs(o) for o in observations]   # association noise (gate_sigma_*)
+        observations = [self._gate_obs(o) for o in observations]   # association noise (gates.sigma_*)
         if serials is None:
             serials = [-1 - i for i in range(len(observations))]      # unique within the frame
         opose = pose.copy() if odo_pose is None else np.asarray(odo_pose, dtype=float).copy()
@@ -242,11 +242,13 @@ class Associator:
         Notes
         -----
         The point is moved to the map frame (:meth:`_to_map`), its covariance widened by
-        ``relative_pose_sigma_m``^2 I when its sightings span several steps without the drift model. In auto
-        mode a point inside the ``new_landmark_gate_probability`` gate (2 dof, covariance C + P_ll) of a mapped
-        landmark within 10 m is that landmark seen again: the track is dropped (``rejected_candidates``).
+        ``candidates.relative_pose_sigma_m``^2 I when its sightings span several steps without the drift
+        model. In auto mode a point inside the ``candidates.new_landmark_gate_probability`` gate (2 dof,
+        covariance C + P_ll) of a mapped landmark within 10 m is that landmark seen again: the track is dropped
+        (``rejected_candidates``).
         """
         p = self.params
+        gate2 = chi2_ppf(p.candidates.new_landmark_gate_probability, 2)
         tracks = self.tracks
         for key in list(tracks.tracks):
             c = tracks.tracks[key]
@@ -257,7 +259,7 @@ class Associator:
                 continue
             xy, cov = ready
             if len({r.step for r in c.rays}) > 1 and not tracks.drift_for(c.rays):
-                cov = cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)   # poses of old sightings drifted
+                cov = cov + (p.candidates.relative_pose_sigma_m ** 2) * np.eye(2)   # poses of old sightings drifted
             xy, cov = self._to_map(xy, cov)
             if not known:
                 # a point on top of a mapped landmark is that landmark seen again, not a new one
@@ -266,7 +268,7 @@ class Associator:
                     d = xy - np.asarray(lxy)
                     if float(d @ d) > 100.0:
                         continue
-                    if float(d @ np.linalg.solve(cov + P_ll, d)) < chi2_ppf(p.new_landmark_gate_probability, 2):
+                    if float(d @ np.linalg.solve(cov + P_ll, d)) < gate2:
                         clash = True
                         break
                 if clash:

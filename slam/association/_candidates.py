@@ -45,6 +45,7 @@ class CandidateTracks:
 
     def __init__(self, params: AssociationParams):
         self.params = params
+        self.cp = params.candidates
         self.tracks: dict[int, Candidate] = {}
         self.next_key = 0
         self.drift = DriftModel()
@@ -63,8 +64,8 @@ class CandidateTracks:
         """:func:`triangulate` of a track's rays, with the drift model where :meth:`drift_for` applies."""
         if self.drift_for(rays):
             return triangulate(rays, iterations, drift=self.drift, anchor=anchor,
-                               heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
-        return triangulate(rays, iterations, heading_sigma_per_m=self.params.ray_heading_sigma_rad_per_m)
+                               heading_sigma_per_m=self.cp.heading_sigma_rad_per_m)
+        return triangulate(rays, iterations, heading_sigma_per_m=self.cp.heading_sigma_rad_per_m)
 
     # ---------------------------------------------------------------- growing
     def add_known(self, step, opose, o: Observation, serial):
@@ -119,7 +120,7 @@ class CandidateTracks:
            P the triangulation's covariance plus the drift since its sightings (:class:`DriftModel` where
            :meth:`drift_for` applies, else ``relative_pose_sigma_m``^2 I); cost d2.
         2. A single bearing-only sighting: the change of world bearing dphi must stay within 3 sigma +
-           ``candidate_bearing_slack_rad`` + baseline / 2 (the parallax of the baseline), and the two rays
+           ``bearing_slack_rad`` + baseline / 2 (the parallax of the baseline), and the two rays
            must not diverge; cost (dphi / s)^2 / 4 + 1.
         """
         p = self.params
@@ -136,10 +137,10 @@ class CandidateTracks:
                 anchor = max(r.step for r in c.rays)
                 S = H_l @ c.cov @ H_l.T + R + self.drift.covariance([step] * len(z), H_l, c.xy, anchor)
             else:
-                P = c.cov + (p.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
+                P = c.cov + (self.cp.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
                 S = H_l @ P @ H_l.T + R
             d2 = float(y @ np.linalg.solve(S, y))
-            return d2 if d2 <= chi2_ppf(p.gate_probability, len(z)) else BIG
+            return d2 if d2 <= chi2_ppf(p.gates.probability, len(z)) else BIG
         # a single bearing-only sighting: compare world bearings, allowing for the parallax of the baseline
         r0 = c.rays[-1]
         phi0 = r0.pose[2] + r0.observation.bearing
@@ -147,7 +148,7 @@ class CandidateTracks:
         dphi = float(wrap_angle(phi1 - phi0))
         base = float(np.linalg.norm(pose[:2] - r0.pose[:2]))
         s = math.hypot(o.sigma_bearing, r0.observation.sigma_bearing)
-        tol = 3.0 * s + p.candidate_bearing_slack_rad + base / 2.0      # parallax <= baseline / 2 m
+        tol = 3.0 * s + self.cp.bearing_slack_rad + base / 2.0      # parallax <= baseline / 2 m
         if abs(dphi) > tol:
             return BIG
         # the two rays must not diverge: their intersection, if any, lies in front of both
@@ -161,8 +162,8 @@ class CandidateTracks:
         return (dphi / s) ** 2 / 4.0 + 1.0
 
     def expire(self, step):
-        """Drop the tracks not seen for more than ``candidate_timeout_steps``."""
-        T = self.params.candidate_timeout_steps
+        """Drop the tracks not seen for more than ``timeout_steps``."""
+        T = self.cp.timeout_steps
         for key in [k for k, c in self.tracks.items() if step - c.last_step > T]:
             del self.tracks[key]
 
@@ -180,13 +181,13 @@ class CandidateTracks:
         4. Bearing-only: parallax of at least ``min_parallax_deg``, every residual within 5 sigma (in front
            of every viewpoint), major-axis sigma at most ``max_init_sigma_m``.
         """
-        p = self.params
+        p, cp = self.params, self.cp
         rays = c.rays
         ranged = [r for r in rays if r.observation.has_range and p.use_range]
         if ranged:
-            if len(rays) < p.min_views_range:
+            if len(rays) < cp.min_views_range:
                 return None
-        elif len(rays) < p.min_views:
+        elif len(rays) < cp.min_views:
             return None
         if not p.use_range:
             rays = [Ray(r.step, r.pose, Observation(r.observation.bearing, r.observation.sigma_bearing,
@@ -203,7 +204,7 @@ class CandidateTracks:
             return xy, cov, c2
 
         got = consistent(rays)
-        if got is None and len(rays) > (p.min_views_range if ranged else p.min_views):
+        if got is None and len(rays) > (cp.min_views_range if ranged else cp.min_views):
             # one bad sighting (an outlier that joined the track) must not poison it: leave one out
             # (every subset for short tracks; for long ones, drop the largest whitened residual once)
             if len(rays) <= 8:
@@ -230,17 +231,17 @@ class CandidateTracks:
             return None
         xy, cov, _ = got
         dist = np.hypot(*(xy[None, :] - np.array([r.pose[:2] for r in rays])).T)
-        if dist.min() < p.min_range_m or dist.max() > p.max_range_m * 1.2:
+        if dist.min() < cp.min_range_m or dist.max() > p.max_range_m * 1.2:
             return None                                             # on top of a viewpoint, or out of range
         if not ranged:
             phi = np.array([math.atan2(xy[1] - r.pose[1], xy[0] - r.pose[0]) for r in rays])
             spread = float(np.ptp(wrap_angle(phi - phi[0])))
-            if math.degrees(spread) < p.min_parallax_deg:
+            if math.degrees(spread) < cp.min_parallax_deg:
                 return None
             for r in rays:                                          # in front of every viewpoint
                 zhat, _, _ = predict_observation(r.pose, xy)
                 if abs(float(wrap_angle(zhat[0] - r.observation.bearing))) > 5 * r.observation.sigma_bearing:
                     return None
-        if not ranged and math.sqrt(max(np.linalg.eigvalsh(cov))) > p.max_init_sigma_m:
+        if not ranged and math.sqrt(max(np.linalg.eigvalsh(cov))) > cp.max_init_sigma_m:
             return None                                             # (a range-bearing sighting constrains)
         return xy, cov

@@ -44,7 +44,7 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
         (taken as zero).
     o : Observation
     probability : float, optional
-        The gate's chi-square probability (default ``params.gate_probability``).
+        The gate's chi-square probability (default ``params.gates.probability``).
 
     Returns
     -------
@@ -61,7 +61,7 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
     PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
     S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
     d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
-    if d2 > chi2_ppf(params.gate_probability if probability is None else probability, len(z)):
+    if d2 > chi2_ppf(params.gates.probability if probability is None else probability, len(z)):
         return d2, None
     return d2, d2 + math.log(np.linalg.det(S))
 
@@ -102,7 +102,7 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
     unmatched : list of int
         The observations left for the candidate tracks (unmatched and not set aside).
     n_aside : int
-        Observations set aside as ambiguous (``reject_ambiguous``).
+        Observations set aside as ambiguous (``gates.reject_ambiguous``).
     """
     unmatched = list(range(len(observations)))
     matches = []
@@ -111,7 +111,7 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
     cost = _cost_matrix(params, pose, P_pose, landmarks, ids, observations)
     gated = np.sum(cost < BIG, axis=1)
     aside = set()
-    if params.reject_ambiguous:
+    if params.gates.reject_ambiguous:
         # inside two gates: which landmark it is cannot be told, so neither gets it
         aside = {int(i) for i in np.flatnonzero(gated >= 2)}
         cost[list(aside), :] = BIG
@@ -121,7 +121,7 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
         if cost[i, j] < BIG:
             matches.append((int(i), ids[j]))
             taken.add(int(i))
-    if params.reject_ambiguous:
+    if params.gates.reject_ambiguous:
         # inside a mapped landmark's gate but not given it (another observation was closer): not a new tree
         # either, or it would start a duplicate of that landmark
         aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
@@ -142,17 +142,17 @@ def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict,
         ``{id: (xy, P_ll, P_xl)}``.
     observations : list of Observation
     probability : float, optional
-        The gate's chi-square probability (default ``gate_probability``).
+        The gate's chi-square probability (default ``gates.probability``).
     online_gate : bool
         Gate as the online association does: the association noise (:func:`association_noise`) in R and,
-        with ``reject_ambiguous``, an observation inside the gates of two or more landmarks gets None.
+        with ``gates.reject_ambiguous``, an observation inside the gates of two or more landmarks gets None.
         False: the observations' own sigmas, no ambiguity rejection.
 
     Returns
     -------
     list
         The landmark id given to each observation, None where it is inside no gate, lost the assignment
-        or (``online_gate`` with ``reject_ambiguous``) was ambiguous.
+        or (``online_gate`` with ``gates.reject_ambiguous``) was ambiguous.
     """
     out = [None] * len(observations)
     ids = list(landmarks)
@@ -161,7 +161,7 @@ def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict,
     pose = np.asarray(pose, dtype=float)
     gate_obs = [association_noise(o, params) for o in observations] if online_gate else list(observations)
     cost = _cost_matrix(params, pose, P_pose, landmarks, ids, gate_obs, probability)
-    if online_gate and params.reject_ambiguous:
+    if online_gate and params.gates.reject_ambiguous:
         # inside two gates: which landmark it is cannot be told, so neither gets it (as assign_to_map)
         cost[np.sum(cost < BIG, axis=1) >= 2, :] = BIG
     for i, j in zip(*linear_sum_assignment(cost)):

@@ -3,46 +3,60 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from slam._loop_closure import LoopClosureParams
 from slam._observations import Observation
 
-__all__ = ["AssociationParams", "association_noise"]
+__all__ = ["AssociationParams", "CandidateParams", "GateParams", "association_noise"]
+
+
+def _probability(owner: str, name: str, p: float):
+    if not 0 < p < 1:
+        raise ValueError(f"{owner}.{name}: expected a probability in (0, 1), got {p}")
 
 
 @dataclass(frozen=True)
-class AssociationParams:
-    """Gating, assignment and landmark-initialisation settings.
+class GateParams:
+    """The gates of mapped landmarks (auto mode).
 
     Parameters
     ----------
-    mode : str
-        "auto" (the association is inferred) or "known" (observations carry landmark ids).
-    max_range_m : float
-        Landmarks predicted farther than this are not matched, metres (the sensor's range).
-    use_range : bool
-        Use observation ranges when present (False: bearings only, whatever the observations carry).
-
-    Gates (mapped landmarks, auto mode):
-
-    gate_probability : float
+    probability : float
         Chi-square gate on the innovation, probability (dof = measurement dimension).
-    gate_sigma_bearing_rad : float, optional
+    sigma_bearing_rad : float, optional
         Bearing sigma used for association only (gates, candidate tracks, triangulation tests; in known
         mode the triangulation tests that decide when a landmark enters), rad; the back end's factors keep
         the observation's own sigma. None: the observation's. For a sensor whose stated noise is far
         looser than its real one, so that the gates are not tens of degrees wide.
-    gate_sigma_range_m : float, optional
+    sigma_range_m : float, optional
         Range sigma used for association only, metres (None: the observation's).
     reject_ambiguous : bool
         An observation inside the gate of two or more mapped landmarks is not associated, and one inside
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
+    """
 
-    Candidate tracks and their promotion to landmarks:
+    probability: float = 0.99
+    sigma_bearing_rad: float | None = None
+    sigma_range_m: float | None = None
+    reject_ambiguous: bool = False
 
+    def __post_init__(self):
+        _probability("GateParams", "probability", self.probability)
+        for name in ("sigma_bearing_rad", "sigma_range_m"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"GateParams.{name}: expected None or a finite value > 0, got {v}")
+
+
+@dataclass(frozen=True)
+class CandidateParams:
+    """Candidate tracks and their promotion to landmarks.
+
+    Parameters
+    ----------
     min_range_m : float
         A triangulated point closer than this to any of its viewpoints is rejected, metres.
     min_views : int
@@ -57,21 +71,65 @@ class AssociationParams:
         Bearing-only: largest standard deviation (major axis) of a triangulated point that may enter the
         map, metres (a sighting with a range always constrains the point). The EKF caps it further
         (``SlamParams.ekf_max_init_sigma_m``).
-    candidate_timeout_steps : int
+    timeout_steps : int
         A candidate not seen for this many steps is dropped, steps.
-    candidate_bearing_slack_rad : float
+    bearing_slack_rad : float
         Single-ray candidates: extra tolerance on the change of world bearing between two sightings, rad.
     relative_pose_sigma_m : float
         Drift of the pose estimate over a candidate's life, added to its triangulation covariance, metres.
-    ray_heading_sigma_rad_per_m : float
+    heading_sigma_rad_per_m : float
         Heading drift of dead reckoning per metre between two sightings of a candidate, rad/m (inflates
         the bearing sigmas of the triangulation).
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted,
         probability.
 
-    Loop closure:
+    Notes
+    -----
+    Ranged candidate tracks are weighed and gated with the drift of dead reckoning between their sightings
+    (:class:`DriftModel`) when the back end reports its odometry (:meth:`Associator.motion`); otherwise, and
+    for bearing-only tracks, ``heading_sigma_rad_per_m`` and ``relative_pose_sigma_m`` stand in.
+    """
 
+    min_range_m: float = 1.0
+    min_views: int = 3
+    min_views_range: int = 3
+    min_parallax_deg: float = 5.0
+    max_init_sigma_m: float = 1.5
+    timeout_steps: int = 40
+    bearing_slack_rad: float = 0.05
+    relative_pose_sigma_m: float = 0.2
+    heading_sigma_rad_per_m: float = 0.003
+    new_landmark_gate_probability: float = 0.999
+
+    def __post_init__(self):
+        _probability("CandidateParams", "new_landmark_gate_probability", self.new_landmark_gate_probability)
+        for name in ("min_views", "min_views_range", "timeout_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"CandidateParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
+        if self.min_views < 2:
+            raise ValueError(f"CandidateParams.min_views: a bearing-only landmark needs >= 2 views, "
+                             f"got {self.min_views}")
+        if not self.max_init_sigma_m > 0:
+            raise ValueError(f"CandidateParams.max_init_sigma_m: expected > 0, got {self.max_init_sigma_m}")
+
+
+@dataclass(frozen=True)
+class AssociationParams:
+    """Data association settings: the sensor, the gates, the candidate tracks, the loop closure.
+
+    Parameters
+    ----------
+    mode : str
+        "auto" (the association is inferred) or "known" (observations carry landmark ids).
+    max_range_m : float
+        Landmarks predicted farther than this are not matched, metres (the sensor's range).
+    use_range : bool
+        Use observation ranges when present (False: bearings only, whatever the observations carry).
+    gates : GateParams
+        The gates of mapped landmarks.
+    candidates : CandidateParams
+        Candidate tracks and their promotion to landmarks.
     loop_closure : LoopClosureParams, optional
         Auto association: loop closure by map-to-map registration (:func:`slam._loop_closure.
         register_landmarks`). Every ``every_steps`` steps, and at each promotion, the landmarks promoted
@@ -80,53 +138,24 @@ class AssociationParams:
         :class:`AssociationResult` and the recent id is an alias of the old one from then on (the back end
         drops it from the landmarks it hands over). Needs the back end to pass ``map_landmarks`` to
         :meth:`Associator.associate` (gtsam does; the EKF refuses the option). None (default): off.
-
-    Notes
-    -----
-    Ranged candidate tracks are weighed and gated with the drift of dead reckoning between their sightings
-    (:class:`DriftModel`) when the back end reports its odometry (:meth:`Associator.motion`); otherwise, and
-    for bearing-only tracks, ``ray_heading_sigma_rad_per_m`` and ``relative_pose_sigma_m`` stand in.
     """
 
     mode: str = "auto"
-    gate_probability: float = 0.99
     max_range_m: float = 30.0
-    min_range_m: float = 1.0
     use_range: bool = True
-    min_views: int = 3
-    min_views_range: int = 3
-    min_parallax_deg: float = 5.0
-    max_init_sigma_m: float = 1.5
-    candidate_timeout_steps: int = 40
-    candidate_bearing_slack_rad: float = 0.05
-    relative_pose_sigma_m: float = 0.2
-    ray_heading_sigma_rad_per_m: float = 0.003
-    new_landmark_gate_probability: float = 0.999
-    gate_sigma_bearing_rad: float | None = None
-    gate_sigma_range_m: float | None = None
-    reject_ambiguous: bool = False
+    gates: GateParams = field(default_factory=GateParams)
+    candidates: CandidateParams = field(default_factory=CandidateParams)
     loop_closure: LoopClosureParams | None = None
 
     def __post_init__(self):
         if self.mode not in ("auto", "known"):
             raise ValueError(f"AssociationParams.mode: expected 'auto' or 'known', got {self.mode!r}")
-        for name in ("gate_probability", "new_landmark_gate_probability"):
-            p = getattr(self, name)
-            if not 0 < p < 1:
-                raise ValueError(f"AssociationParams.{name}: expected a probability in (0, 1), got {p}")
-        for name in ("min_views", "min_views_range", "candidate_timeout_steps"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"AssociationParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
-        if self.min_views < 2:
-            raise ValueError(f"AssociationParams.min_views: a bearing-only landmark needs >= 2 views, "
-                             f"got {self.min_views}")
-        for name in ("gate_sigma_bearing_rad", "gate_sigma_range_m"):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v > 0):
-                raise ValueError(f"AssociationParams.{name}: expected None or a finite value > 0, got {v}")
-        for name in ("max_range_m", "max_init_sigma_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"AssociationParams.{name}: expected > 0, got {getattr(self, name)}")
+        if not self.max_range_m > 0:
+            raise ValueError(f"AssociationParams.max_range_m: expected > 0, got {self.max_range_m}")
+        for name, cls in (("gates", GateParams), ("candidates", CandidateParams)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"AssociationParams.{name}: expected {cls.__name__}, got "
+                                f"{type(getattr(self, name)).__name__}")
         if self.loop_closure is not None and not isinstance(self.loop_closure, LoopClosureParams):
             raise TypeError(f"AssociationParams.loop_closure: expected None or LoopClosureParams, got "
                             f"{type(self.loop_closure).__name__}")
@@ -139,7 +168,7 @@ def association_noise(o: Observation, params: AssociationParams) -> Observation:
     ----------
     o : Observation
     params : AssociationParams
-        ``gate_sigma_bearing_rad`` and ``gate_sigma_range_m`` (None: keep ``o``'s own).
+        ``gates.sigma_bearing_rad`` and ``gates.sigma_range_m`` (None: keep ``o``'s own).
 
     Returns
     -------
@@ -149,10 +178,11 @@ def association_noise(o: Observation, params: AssociationParams) -> Observation:
         association and of the end-of-run stages (``SlamParams.reassociate_online_gate``) use it; the
         factors keep ``o``'s own sigmas.
     """
-    if params.gate_sigma_bearing_rad is None and params.gate_sigma_range_m is None:
+    g = params.gates
+    if g.sigma_bearing_rad is None and g.sigma_range_m is None:
         return o
-    sb = o.sigma_bearing if params.gate_sigma_bearing_rad is None else float(params.gate_sigma_bearing_rad)
+    sb = o.sigma_bearing if g.sigma_bearing_rad is None else float(g.sigma_bearing_rad)
     sr = o.sigma_range
-    if o.has_range and params.gate_sigma_range_m is not None:
-        sr = float(params.gate_sigma_range_m)
+    if o.has_range and g.sigma_range_m is not None:
+        sr = float(g.sigma_range_m)
     return Observation(o.bearing, sb, o.range, sr, o.landmark_id)

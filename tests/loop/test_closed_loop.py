@@ -166,11 +166,11 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     real = cl.make_backend
 
     def spy(name, sp, landmark_ids=None):
-        seen[(name, sp.use_range)] = sp.association.min_parallax_deg
+        seen[(name, sp.use_range)] = sp.association.candidates.min_parallax_deg
         return real(name, sp, landmark_ids=landmark_ids)
 
     monkeypatch.setattr(cl, "make_backend", spy)
-    default = AssociationParams().min_parallax_deg
+    default = AssociationParams().candidates.min_parallax_deg
     for use_range in (False, True):
         p = LoopParams(detector="oracle", oracle=OracleParams(), bearing_only_min_parallax_deg=2.5,
                        observation=ObservationParams(use_range=use_range))
@@ -186,7 +186,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
 def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     """LoopParams.slam reaches make_backend; the loop sets only the run-specific fields."""
     import trunkslam._closed_loop as cl
-    from slam.association import AssociationParams
+    from slam.association import AssociationParams, GateParams
     from slam._backend import SlamParams
 
     seen = {}
@@ -198,13 +198,13 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
 
     monkeypatch.setattr(cl, "make_backend", spy)
     base = SlamParams(huber_k=2.5, prune_min_observations=6, ekf_max_init_sigma_m=0.7,
-                      association=AssociationParams(gate_probability=0.95), initial_pose=(9.0, 9.0, 1.0))
+                      association=AssociationParams(gates=GateParams(probability=0.95)), initial_pose=(9.0, 9.0, 1.0))
     p = LoopParams(detector="oracle", oracle=OracleParams(), association="known", slam=base)
     dets, _ = detect_run(small_run, p, None, progress=False)
     for name in ("gtsam", "ekf"):
         cl.run_backend(name, small_run, dets, p, progress=False)
     for name, sp in seen.items():
-        got = (sp.huber_k, sp.prune_min_observations, sp.ekf_max_init_sigma_m, sp.association.gate_probability,
+        got = (sp.huber_k, sp.prune_min_observations, sp.ekf_max_init_sigma_m, sp.association.gates.probability,
                sp.association.mode, sp.use_range, tuple(sp.initial_pose))
         want = (2.5, 6, 0.7, 0.95, "known", True, tuple(float(v) for v in small_run.poses[0]))
         assert got == want, (name, got, want)

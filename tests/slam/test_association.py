@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend, simulate_world, World2DParams
-from slam.association import predict_observation
+from slam.association import CandidateParams, GateParams, predict_observation
 from slam._backend import compose
 from slam._world2d import run_world
 
@@ -55,7 +55,7 @@ def _b(pose, xy, sigma=SB, rng=None, landmark_id=None, with_range=False, sigma_r
 def test_gate_sigma_keeps_a_neighbours_sighting_apart_and_new_landmarks_keep_the_stated_sigma():
     """A mapped tree at 10 m with a tight covariance and a range-bearing sighting of a tree 1.5 m beside it,
     stated bearing sigma 0.2 rad (40x the real noise, as Victoria Park's): with the stated sigma as gate noise
-    the sighting is matched to the mapped tree (d2 about 0.6); with gate_sigma_bearing_rad = 0.01 rad it is
+    the sighting is matched to the mapped tree (d2 about 0.6); with gates.sigma_bearing_rad = 0.01 rad it is
     not (d2 about 200) and starts a candidate track, which a second sighting promotes with the rays the
     caller gave (stated sigmas), not the association's."""
     from slam.association import Associator
@@ -64,8 +64,8 @@ def test_gate_sigma_keeps_a_neighbours_sighting_apart_and_new_landmarks_keep_the
     P = np.eye(3) * 1e-10
     got = {}
     for gate in (None, 0.01):
-        a = Associator(AssociationParams(mode="auto", min_views_range=2, gate_sigma_bearing_rad=gate,
-                                         gate_sigma_range_m=0.1 if gate else None))
+        a = Associator(AssociationParams(mode="auto", candidates=CandidateParams(min_views_range=2),
+                                         gates=GateParams(sigma_bearing_rad=gate, sigma_range_m=0.1 if gate else None)))
         a._next_landmark_id = 1
         res = [a.associate(k, pose, P, mapped, [_b(pose, tree_b, sigma=0.2, with_range=True, sigma_range=0.6)])
                for k, pose in enumerate((np.zeros(3), np.array([0.5, 0.0, 0.0])))]
@@ -90,10 +90,10 @@ def test_observation_inside_two_gates_is_set_aside_with_reject_ambiguous():
     o = Observation(math.radians(0.5), SB)
     for amb, expect in ((False, 1), (True, 0)):
         from slam.association import Associator
-        A_ = Associator(AssociationParams(mode="auto", reject_ambiguous=amb))
+        A_ = Associator(AssociationParams(mode="auto", gates=GateParams(reject_ambiguous=amb)))
         res = A_.associate(0, np.zeros(3), np.eye(3) * 1e-6, lms, [o])
         got = len(res.matches) + len(res.pending)
-        assert len(res.matches) == expect, f"reject_ambiguous={amb}: matches {res.matches}, expected {expect}"
+        assert len(res.matches) == expect, f"gates.reject_ambiguous={amb}: matches {res.matches}, expected {expect}"
         if amb:
             assert got == 0 and A_.ambiguous_observations == 1, (res, A_.ambiguous_observations)
 
@@ -126,12 +126,12 @@ def test_outlier_rounds_remove_the_inconsistent_sightings_of_kept_landmarks():
 def test_known_mode_gate_sigma_lets_a_triangulated_tree_in_with_the_stated_factor_noise():
     """Known association, bearings only, stated sigma 0.1 rad (real noise 0.5 degree): 20 sightings over
     about 11 degrees of parallax do not triangulate a tree to 1.5 m with the stated sigma, so it stays out;
-    with gate_sigma_bearing_rad = 0.01 it enters, and its factors keep the stated 0.1 rad."""
+    with gates.sigma_bearing_rad = 0.01 it enters, and its factors keep the stated 0.1 rad."""
     tree = np.array([10.0, 4.0])
     got = {}
     for gate in (None, 0.01):
         rng = np.random.default_rng(1)
-        ap = AssociationParams(mode="known", gate_sigma_bearing_rad=gate)
+        ap = AssociationParams(mode="known", gates=GateParams(sigma_bearing_rad=gate))
         b = make_backend("gtsam", SlamParams(association=ap), landmark_ids=[0])
         pose = np.zeros(3)
         for k in range(20):

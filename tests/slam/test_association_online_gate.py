@@ -6,10 +6,11 @@ import math
 import numpy as np
 
 from slam import AssociationParams, Observation
-from slam.association import Associator, predict_observation
+from slam.association import Associator, GateParams, predict_observation
 
 STATED = 0.2                  # rad, a loose stated bearing sigma (Victoria Park's file)
 GATE = 0.05                   # rad, the association noise
+AMBIGUOUS = AssociationParams(mode="auto", gates=GateParams(sigma_bearing_rad=GATE, reject_ambiguous=True))
 
 
 def _mapped(xy, P=np.eye(2) * 1e-4):
@@ -31,7 +32,7 @@ def test_association_noise_keeps_a_false_alarm_out_of_a_neighbours_gate():
     pose = np.zeros(3)
     lms = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.3))}
     obs = [_at(pose, lms[2][0]), _at(pose, lms[1][0], 0.15)]
-    a = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
+    a = Associator(AssociationParams(mode="auto", gates=GateParams(sigma_bearing_rad=GATE)))
     P = np.eye(3) * 1e-10
     loose = a.gnn(pose, P, lms, obs)
     tight = a.gnn(pose, P, lms, obs, online_gate=True)
@@ -46,20 +47,20 @@ def test_reject_ambiguous_sets_a_bearing_between_two_gates_aside():
     lms = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.1))}
     obs = [_at(pose, lms[1][0], 0.05)]
     P = np.eye(3) * 1e-10
-    rej = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, reject_ambiguous=True))
-    keep = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE))
+    rej = Associator(AMBIGUOUS)
+    keep = Associator(AssociationParams(mode="auto", gates=GateParams(sigma_bearing_rad=GATE)))
     assert rej.gnn(pose, P, lms, obs, online_gate=True) == [None]
     got = keep.gnn(pose, P, lms, obs, online_gate=True)
     assert got[0] in (1, 2), f"without reject_ambiguous: got {got}, expected one of the two trees"
     got = rej.gnn(pose, P, lms, obs)
     assert got[0] in (1, 2), f"online_gate=False must not reject: got {got}"
-    far = Associator(AssociationParams(mode="auto", gate_sigma_bearing_rad=GATE, reject_ambiguous=True))
+    far = Associator(AMBIGUOUS)
     lms_far = {1: _mapped(_tree(0.0)), 2: _mapped(_tree(0.5))}
     assert far.gnn(pose, P, lms_far, [_at(pose, lms_far[1][0], 0.01)], online_gate=True) == [1]
 
 
 def test_online_gate_is_the_same_without_association_settings():
-    """With neither gate_sigma_* nor reject_ambiguous set (the 2-D Monte Carlo) the online
+    """With neither gates.sigma_* nor gates.reject_ambiguous set (the 2-D Monte Carlo) the online
     gate gives the same pairings as the observations' own sigmas."""
     rng = np.random.default_rng(3)
     a = Associator(AssociationParams(mode="auto"))
@@ -105,10 +106,10 @@ def test_association_noise_of_the_batch_creation_replaces_only_the_set_sigmas():
     observation's own otherwise; bearing and range untouched."""
     from slam.association import association_noise as _association_noise
     o = Observation(0.3, 0.2, 8.0, 0.63)
-    got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05, gate_sigma_range_m=0.25))
+    got = _association_noise(o, AssociationParams(gates=GateParams(sigma_bearing_rad=0.05, sigma_range_m=0.25)))
     assert (got.bearing, got.sigma_bearing, got.range, got.sigma_range) == (0.3, 0.05, 8.0, 0.25), got
-    got = _association_noise(o, AssociationParams(gate_sigma_bearing_rad=0.05))
+    got = _association_noise(o, AssociationParams(gates=GateParams(sigma_bearing_rad=0.05)))
     assert (got.sigma_bearing, got.sigma_range) == (0.05, 0.63), got
     b = Observation(0.3, 0.2)
-    got = _association_noise(b, AssociationParams(gate_sigma_range_m=0.25))
+    got = _association_noise(b, AssociationParams(gates=GateParams(sigma_range_m=0.25)))
     assert (got.sigma_bearing, got.range, got.sigma_range) == (0.2, None, None), got

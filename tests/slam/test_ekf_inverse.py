@@ -170,8 +170,8 @@ def test_make_backend_returns_the_inverse_depth_filter_when_set():
     b.update([Observation(0.1, 0.01, landmark_id=3)])          # undelayed: in the filter from one bearing
     assert 3 in b.kf.inverse, b.kf.inverse
     a = make_backend("ekf", SlamParams(association=AssociationParams(mode="auto"), ekf_inverse_depth=inv))
-    assert (a.params.association.min_views, a.params.association.min_parallax_deg) == (5, 0.5), \
-        (a.params.association.min_views, a.params.association.min_parallax_deg)
+    c = a.params.association.candidates
+    assert (c.min_views, c.min_parallax_deg) == (5, 0.5), (c.min_views, c.min_parallax_deg)
     plain = make_backend("ekf", SlamParams())
     assert isinstance(plain, EkfSlam) and not isinstance(plain, InverseDepthEkfSlam), type(plain)
     with pytest.raises(ValueError, match="ekf_inverse_depth"):

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
+from slam.association import CandidateParams, GateParams
 
 
 def _known_params(**kw):
-    ap = AssociationParams(mode="known", min_views_range=1, **kw.pop("assoc", {}))
+    ap = AssociationParams(mode="known", candidates=CandidateParams(min_views_range=1),
+                           gates=GateParams(**kw.pop("gates", {})))
     return SlamParams(association=ap, use_range=True, **kw)
 
 
@@ -35,17 +37,17 @@ def _two_frames(params, out=None):
 def test_association_noise_sets_the_update_R():
     """With gate sigmas set, "association" updates with them (R = diag(0.01^2, 0.05^2)), "stated" with the
     observation's (0.2 rad, 0.6 m); the covariance after the match is the Kalman update with that R."""
-    gate = dict(gate_sigma_bearing_rad=0.01, gate_sigma_range_m=0.05)
+    gate = dict(sigma_bearing_rad=0.01, sigma_range_m=0.05)
     for mode, sigmas in (("stated", (0.2, 0.6)), ("association", (0.01, 0.05))):
         out = {"sigmas": sigmas}
-        b = _two_frames(_known_params(assoc=gate, ekf_update_noise=mode), out)
+        b = _two_frames(_known_params(gates=gate, ekf_update_noise=mode), out)
         print(mode, "R", np.diag(b.kf.R), "pose sigma", np.sqrt(np.diag(b.kf.P[:3, :3])))
         np.testing.assert_allclose(np.diag(b.kf.R), np.square(sigmas), rtol=1e-12)
         np.testing.assert_allclose(b.kf.P, out["P"], rtol=1e-7, atol=1e-12)
 
 
 def test_association_noise_without_gate_sigmas_is_the_stated_noise():
-    """No gate_sigma_*: "association" gives the same state and covariance as "stated" to the last bit."""
+    """No gates.sigma_*: "association" gives the same state and covariance as "stated" to the last bit."""
     a = _two_frames(_known_params())
     b = _two_frames(_known_params(ekf_update_noise="association"))
     np.testing.assert_array_equal(a.kf.x, b.kf.x)
@@ -67,11 +69,12 @@ def test_victoria_params_ekf_backend_changes_only_the_ekf_auto_settings():
     from slam._victoria import VICTORIA_EKF_AUTO, victoria_params
     old, new = victoria_params("auto"), victoria_params("auto", backend="ekf")
     assert old == victoria_params("auto", backend="gtsam")
-    assert old.ekf_update_noise == "stated" and old.association.min_views_range == 2
+    assert old.ekf_update_noise == "stated" and old.association.candidates.min_views_range == 2
     assert new.ekf_update_noise == "association" == VICTORIA_EKF_AUTO["ekf_update_noise"]
-    assert new.association.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
+    assert new.association.candidates.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
     assert dataclasses.replace(new, ekf_update_noise="stated",
-                               association=dataclasses.replace(new.association, min_views_range=2)) == old
+                               association=dataclasses.replace(new.association, candidates=dataclasses.replace(
+                                   new.association.candidates, min_views_range=2))) == old
     assert victoria_params("known", backend="ekf") == victoria_params("known")
     assert victoria_params("auto", True, backend="ekf") == victoria_params("auto", True)   # bearing-only: as before
     with pytest.raises(ValueError, match="backend: expected None, 'gtsam' or 'ekf'"):

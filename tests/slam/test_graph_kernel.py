@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam.association import predict_observation
+from slam.association import CandidateParams, predict_observation
 
 SB = math.radians(0.5)
 
@@ -15,8 +15,8 @@ def _run(kernel, wrong_sigmas):
     """Two trees seen from 8 poses 0.5 m apart (exact odometry and bearings); at the last pose tree 0 gets a
     bearing ``wrong_sigmas`` sigma off (a wrong association). Returns tree 0's error after the batch step."""
     trees = np.array([[6.0, 3.0], [8.0, -2.0]])
-    b = make_backend("gtsam", SlamParams(association=AssociationParams(mode="known", min_parallax_deg=2.0),
-                                         robust_kernel=kernel))
+    ap = AssociationParams(mode="known", candidates=CandidateParams(min_parallax_deg=2.0))
+    b = make_backend("gtsam", SlamParams(association=ap, robust_kernel=kernel))
     for k in range(8):
         pose = np.array([0.5 * k, 0.0, 0.0])
         if k:

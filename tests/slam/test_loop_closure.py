@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam.association import predict_observation
+from slam.association import CandidateParams, predict_observation
 from slam._backend import compose
 from slam._loop_closure import LoopClosureParams, fit_se2, register_landmarks
 
@@ -144,7 +144,8 @@ def _drifting_loop(seed=0, heading_bias=0.001):
 
 
 def _run(truth, odo, frames, loop_closure):
-    ap = AssociationParams(mode="auto", max_range_m=10.0, min_views_range=2, loop_closure=loop_closure)
+    ap = AssociationParams(mode="auto", max_range_m=10.0, candidates=CandidateParams(min_views_range=2),
+                           loop_closure=loop_closure)
     b = make_backend("gtsam", SlamParams(association=ap, use_range=True, initial_pose=tuple(truth[0])))
     true_of = {}
     for k, frame in enumerate(frames):

@@ -82,11 +82,11 @@ def test_auto_gate_noise_is_the_residual_rms_at_the_reference():
     poses, lms, _, _ = reference_solution(d)
     rb, rr = reference_residuals(d, poses, lms)
     a = victoria_params("auto").association
-    for name, got, rms in (("bearing", a.gate_sigma_bearing_rad, np.sqrt(np.mean(rb ** 2))),
-                           ("range", a.gate_sigma_range_m, np.sqrt(np.mean(rr ** 2)))):
+    for name, got, rms in (("bearing", a.gates.sigma_bearing_rad, np.sqrt(np.mean(rb ** 2))),
+                           ("range", a.gates.sigma_range_m, np.sqrt(np.mean(rr ** 2)))):
         assert rms <= got <= 1.1 * rms, f"{name}: gate sigma {got}, residual RMS {rms}"
-    assert victoria_params("known").association.gate_sigma_bearing_rad is None
-    assert victoria_params("known", bearing_only=True).association.gate_sigma_bearing_rad == a.gate_sigma_bearing_rad
+    assert victoria_params("known").association.gates.sigma_bearing_rad is None
+    assert victoria_params("known", bearing_only=True).association.gates.sigma_bearing_rad == a.gates.sigma_bearing_rad
 
 
 def _synthetic_odometry(bias_rad_per_step, seed=0, K=1200):
