@@ -1,6 +1,7 @@
 """SLAM with trunk bases as landmarks: observations, data association, EKF, factor graph, metrics."""
 
-from slam._association import AssociationParams, Associator, predict_observation, triangulate
+from slam.association import (AssociationParams, Associator, CandidateParams, GateParams, predict_observation,
+                              triangulate)
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
 from slam._backend import make_backend
 from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams,
@@ -12,7 +13,7 @@ from slam._observations import Observation, ObservationParams, observations_from
 from slam.datasets import World2DParams, simulate_world
 
 __all__ = ["Observation", "ObservationParams", "observations_from_pixels",
-           "AssociationParams", "Associator", "predict_observation", "triangulate",
+           "AssociationParams", "GateParams", "CandidateParams", "Associator", "predict_observation", "triangulate",
            "LoopClosureParams", "Registration", "register_landmarks",
            "Backend", "Estimate", "make_backend", "SlamParams", "StreamParams", "OdometryNoise", "EkfParams",
            "InverseDepthParams", "GraphParams", "EndOfRunParams", "BatchLandmarkParams", "PruneParams",

@@ -170,7 +170,7 @@ class EndOfRunParams:
         In each of those rounds, after the creation: the loops the online association closed are opened
         (:func:`slam.graph._batch.batch_split`; kept closed when the closed graph is jointly consistent
         with the open one), then a loop closure by joint compatibility of landmark pairs
-        (:func:`slam.graph._merge.landmark_pairs_jcbb`): a landmark none of whose sightings lies within
+        (:func:`slam.association.landmark_pairs_jcbb`): a landmark none of whose sightings lies within
         ``merge_gap_steps`` of an older one's is paired with it when at least this many pairs are jointly
         compatible at ``merge_probability`` under the batch optimum's joint covariance. 0: none.
     merge_gap_steps : int

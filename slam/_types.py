@@ -8,7 +8,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from slam._association import predict_observation
+from slam.association import predict_observation
 from slam._observations import Observation, check_observations
 from slam._params import SlamParams
 

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from slam._association import Ray, predict_observation, triangulate
+from slam.association import Ray, predict_observation, triangulate
 
 __all__ = ["SlamEKF", "LINEARISATIONS"]
 

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.stats import chi2
 
-from slam._association import Associator, association_noise
+from slam.association import Associator, association_noise
 from slam._params import SlamParams
 from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, strip_range
 from slam.ekf._filter import SlamEKF
@@ -37,8 +37,7 @@ class EkfSlam:
        for good.
     1. ``predict`` applies :meth:`SlamEKF.predict_odometry`.
     2. ``update`` associates the observations (:class:`slam.Associator`, gating with the joint
-       pose-landmark covariance of the filter; with ``AssociationParams.joint_compatibility`` the
-       landmark-landmark blocks too, :meth:`_landmark_cross`) and applies one sequential update per matched
+       pose-landmark covariance of the filter) and applies one sequential update per matched
        observation.
        When the landmark's position relative to the robot is uncertain compared with its range,
        sigma_rel > f r (f = ``EkfParams.max_relative_sigma_fraction``, sigma_rel from
@@ -49,7 +48,7 @@ class EkfSlam:
        position itself and is not inflated.
        The R of a matched sighting is the observation's stated noise, or with
        ``EkfParams.update_noise="association"`` the association noise
-       (:func:`slam._association.association_noise`: ``AssociationParams.gate_sigma_*`` where set), the
+       (:func:`slam.association.association_noise`: ``AssociationParams.gates.sigma_*`` where set), the
        noise the gate and the triangulation of a new landmark assume: for data whose stated sigmas are
        loose, the filter otherwise takes a fraction of the bearings' information, its pose sigma grows,
        and single sightings then match trees metres away.
@@ -78,8 +77,8 @@ class EkfSlam:
         self.linearisation = params.ekf.linearisation
         self.kf = SlamEKF(np.asarray(params.stream.initial_pose, dtype=float), P0, self.linearisation)
         ap = params.association
-        if ap.max_init_sigma_m > params.ekf.max_init_sigma_m:
-            ap = replace(ap, max_init_sigma_m=params.ekf.max_init_sigma_m)
+        if ap.candidates.max_init_sigma_m > params.ekf.max_init_sigma_m:
+            ap = replace(ap, candidates=replace(ap.candidates, max_init_sigma_m=params.ekf.max_init_sigma_m))
         self.assoc = Associator(ap, landmark_ids)
         self.step = 0
         self._poses = [self.kf.x[:3, 0].copy()]
@@ -109,8 +108,6 @@ class EkfSlam:
         if Q_u is None:
             Q_u = self.params.odometry.covariance(u)
         self._odo = compose(self._odo, u)
-        if self.params.association.tracklets:
-            self.assoc.record_odometry(self._odo, Q_u)  # the tracklets' joint test only
         self.kf.predict_odometry(u, Q_u)
         self.step += 1
         self._poses.append(self.kf.x[:3, 0].copy())
@@ -154,13 +151,6 @@ class EkfSlam:
         kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
         return rays
 
-    def _landmark_cross(self, a, b):
-        """P_{l_a l_b}, the filter's covariance of two mapped landmarks (for the associator's joint
-        compatibility test)."""
-        kf = self.kf
-        ca, cb = kf.index[a], kf.index[b]
-        return kf.P[np.ix_([ca, ca + 1], [cb, cb + 1])]                   # P_ab
-
     def update(self, observations) -> list:
         """Associate and apply one frame of observations; return the landmark id of each (None: pending
         or not used)."""
@@ -177,8 +167,7 @@ class EkfSlam:
         if obs:
             kf = self.kf
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
-                                       self._landmark_table(), obs, serials, self._odo,
-                                       landmark_cross=self._landmark_cross)
+                                       self._landmark_table(), obs, serials, self._odo)
             for i, lid in res.matches:
                 o = obs[i]
                 c = kf.index[lid]

@@ -13,7 +13,7 @@ import numpy as np
 import gtsam
 from gtsam.symbol_shorthand import B, L, X
 
-from slam._association import _chi2_ppf
+from slam.association import chi2_ppf
 from slam._types import landmarks_to_prune, sighting_residuals
 from slam.graph import _covariance as covariance
 
@@ -111,12 +111,11 @@ def global_reassociate(gs, lm):
 
     1. For every frame k and every landmark j within 1.1 x ``max_range_m`` of X(k)*: the joint
        marginal of (X(k), L(j)) rotated to world axes, and for each raw detection o of the frame
-       (all of them, associated or not) the gate of :meth:`slam.Associator._gate_pair`,
+       (all of them, associated or not) the gate of :func:`slam.association.gate_pair`,
        y = z - h(x_k, l_j), S = H P H^T + R, d2 = y^T S^-1 y <= chi2_p(dim z) with
        p = ``EndOfRunParams.reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
        d2 + ln det S (:meth:`slam.Associator.gnn`). The gate is the online stage's: R from the association
-       noise (``AssociationParams.gate_sigma_*``), the
-       pose block scaled by ``gate_pose_sigma_scale``, and with ``reject_ambiguous`` a detection inside
+       noise (``AssociationParams.gates.sigma_*``), and with ``gates.reject_ambiguous`` a detection inside
        the gates of two or more candidate landmarks gets none.
     2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
        pairings; the prior, odometry, landmark-prior and merge factors stay.
@@ -244,4 +243,4 @@ def score(gs, graph, values, n_paired: int) -> float:
     :func:`global_reassociate` and :func:`batch_create` keep a change."""
     n_raw = sum(len(o_k) for o_k, _ in gs._raw.values())
     p = gs.params.end_of_run.reassociate_gate_probability
-    return 2.0 * graph.error(values) + _chi2_ppf(p, 1) * (n_raw - n_paired)
+    return 2.0 * graph.error(values) + chi2_ppf(p, 1) * (n_raw - n_paired)

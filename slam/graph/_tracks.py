@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slam._association import _chi2_ppf
 from slam._end_of_run import BatchLandmarkParams
+from slam.association import chi2_ppf
 from slam._observations import Observation
 
 __all__ = ["BatchTrack", "batch_tracks"]
@@ -238,7 +238,7 @@ def _track_at(ctx, used, centre, tried):
     par = _parallax_deg(poses, steps[members], xy)
     sig = math.sqrt(max(float(np.linalg.eigvalsh(cov)[-1]), 0.0))
     rng = np.hypot(*(xy - poses[steps[members], :2]).T)
-    if (par < p.min_parallax_deg or sig > p.max_sigma_m or chi > _chi2_ppf(p.chi2_probability, m - 2)
+    if (par < p.min_parallax_deg or sig > p.max_sigma_m or chi > chi2_ppf(p.chi2_probability, m - 2)
             or np.any(rng > p.max_range_m * 1.1) or np.any(rng < p.min_range_m)):
         return None
     if half_fov is not None:                                    # detected in enough of the frames in view

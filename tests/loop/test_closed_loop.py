@@ -1,7 +1,5 @@
 import json
-import math
 from dataclasses import replace
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -170,7 +168,7 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     the associator's default."""
     import trunkslam._closed_loop as cl
     from slam import SlamParams
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._observations import ObservationParams
     from trunkslam._oracle import OracleParams
 
@@ -178,11 +176,11 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
     real = cl.make_backend
 
     def spy(name, sp, landmark_ids=None):
-        seen[(name, sp.stream.use_range)] = sp.association.min_parallax_deg
+        seen[(name, sp.stream.use_range)] = sp.association.candidates.min_parallax_deg
         return real(name, sp, landmark_ids=landmark_ids)
 
     monkeypatch.setattr(cl, "make_backend", spy)
-    default = AssociationParams().min_parallax_deg
+    default = AssociationParams().candidates.min_parallax_deg
     for use_range in (False, True):
         p = LoopParams(detector="oracle", oracle=OracleParams(), bearing_only_min_parallax_deg=2.5,
                        observation=ObservationParams(use_range=use_range),
@@ -199,8 +197,8 @@ def test_bearing_only_gtsam_gets_its_own_parallax_threshold(small_run, monkeypat
 def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     """LoopParams.slam reaches make_backend; the loop sets only the run-specific fields."""
     import trunkslam._closed_loop as cl
-    from slam._association import AssociationParams
-    from slam import SlamParams
+    from slam import GateParams, SlamParams
+    from slam.association import AssociationParams
 
     seen = {}
     real = cl.make_backend
@@ -212,56 +210,20 @@ def test_loop_passes_its_slam_params_to_the_back_ends(small_run, monkeypatch):
     monkeypatch.setattr(cl, "make_backend", spy)
     base = SlamParams.closed_loop()
     base = replace(base, graph=replace(base.graph, huber_k=2.5), prune=replace(base.prune, min_observations=6),
-                   ekf=replace(base.ekf, max_init_sigma_m=0.7), association=AssociationParams(gate_probability=0.95),
+                   ekf=replace(base.ekf, max_init_sigma_m=0.7),
+                   association=AssociationParams(gates=GateParams(probability=0.95)),
                    stream=replace(base.stream, initial_pose=(9.0, 9.0, 1.0)))
     p = LoopParams(detector="oracle", oracle=OracleParams(), association="known", slam=base)
     dets, _ = detect_run(small_run, p, None, progress=False)
     for name in ("gtsam", "ekf"):
         cl.run_backend(name, small_run, dets, p, progress=False)
     for name, sp in seen.items():
-        got = (sp.graph.huber_k, sp.prune.min_observations, sp.ekf.max_init_sigma_m, sp.association.gate_probability,
+        got = (sp.graph.huber_k, sp.prune.min_observations, sp.ekf.max_init_sigma_m, sp.association.gates.probability,
                sp.association.mode, sp.stream.use_range, tuple(sp.stream.initial_pose))
         want = (2.5, 6, 0.7, 0.95, "known", True, tuple(float(v) for v in small_run.poses[0]))
         assert got == want, (name, got, want)
     with pytest.raises(TypeError, match="LoopParams.slam"):
         LoopParams(slam={"huber_k": 2.0})
-
-
-def test_camera_fov_is_twice_the_wider_half_angle():
-    from sim import PinholeCamera as CameraModel
-    from trunkslam._closed_loop import camera_fov_deg
-
-    cam = CameraModel.from_fovy(641, 481, 45.0)        # symmetric: fy = 240 / tan(22.5 deg), c_x = 320
-    want = 2 * math.degrees(math.atan(320 / cam.fx))
-    assert abs(camera_fov_deg(cam) - want) < 1e-9, (camera_fov_deg(cam), want)
-    off = CameraModel(641, 481, cam.fx, cam.fy, 100.0, cam.cy)   # principal point 100 px from the left edge
-    want = 2 * math.degrees(math.atan(540 / cam.fx))
-    assert abs(camera_fov_deg(off) - want) < 1e-9, (camera_fov_deg(off), want)
-    with pytest.raises(ValueError, match="camera.cx"):
-        camera_fov_deg(SimpleNamespace(fx=cam.fx, cx=700.0, width=641))    # principal point outside the image
-    with pytest.raises(ValueError, match="camera.fx"):
-        camera_fov_deg(SimpleNamespace(fx=0.0, cx=320.0, width=641))
-
-
-def test_loop_hands_the_camera_fov_to_the_associator(small_run, monkeypatch):
-    """AssociationParams.fov_deg (its visibility tests) is the run camera's, not the 60-degree default."""
-    import trunkslam._closed_loop as cl
-    from trunkslam._closed_loop import camera_fov_deg
-
-    seen = {}
-    real = cl.make_backend
-
-    def spy(name, sp, landmark_ids=None):
-        seen[name] = sp.association.fov_deg
-        return real(name, sp, landmark_ids=landmark_ids)
-
-    monkeypatch.setattr(cl, "make_backend", spy)
-    p = LoopParams(detector="oracle", oracle=OracleParams(), backends=("gtsam",))
-    dets, _ = detect_run(small_run, p, None, progress=False)
-    cl.run_backend("gtsam", small_run, dets, p, progress=False)
-    want = camera_fov_deg(small_run.camera)
-    assert abs(want - 60.0) > 1.0, want                 # the test run's camera is not the default's 60 degrees
-    assert abs(seen["gtsam"] - want) < 1e-12, (seen, want)
 
 
 def test_run_cli_range_bias_option():

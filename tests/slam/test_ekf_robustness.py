@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from slam import AssociationParams, Observation, SlamParams, make_backend
-from slam._association import predict_observation
+from slam.association import predict_observation
 from slam._types import compose
 
 SB = math.radians(0.3)          # bearing sigma, rad
@@ -60,19 +60,3 @@ def test_rangeless_sightings_are_dropped_in_a_range_bearing_stream():
     assert clean.kf.n == 3 + 2 * len(TREES), clean.kf.n
 
 
-def test_landmark_cross_covariance_is_the_filters_block():
-    """The EKF hands the associator's joint compatibility test the filter's own landmark-landmark
-    covariance."""
-    def f(k, pose):
-        rng = np.random.default_rng(500 + k)
-        return [_rb(pose, t, rng) for t in TREES if predict_observation(pose, t, True)[0][1] > 2.0]
-
-    p = SlamParams.ranged(AssociationParams(mode="auto", joint_compatibility=True))
-    b = _drive(p, f, 30)[0]
-    (la, ca), (lb, cb) = list(b.kf.index.items())[:2]
-    got = b._landmark_cross(la, lb)
-    want = b.kf.P[ca:ca + 2, cb:cb + 2]
-    assert np.allclose(got, want, atol=1e-15), (got, want)
-    assert np.max(np.abs(want)) > 1e-6, "the two landmarks should be correlated through the pose"
-    table = b._landmark_table()
-    assert np.allclose(b._landmark_cross(la, la), table[la][1]), (b._landmark_cross(la, la), table[la][1])

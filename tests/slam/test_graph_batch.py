@@ -10,7 +10,7 @@ import pytest
 from slam import (AssociationParams, BatchLandmarkParams, EndOfRunParams, Observation, SlamParams, ate_rmse,
                   dead_reckoning)
 from slam.graph._tracks import batch_tracks
-from slam.graph._merge import landmark_pairs_jcbb
+from slam.association import landmark_pairs_jcbb
 from slam.datasets import run_world
 
 SB = math.radians(0.5)

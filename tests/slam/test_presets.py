@@ -54,20 +54,21 @@ def test_victoria_park_preset():
     with own association and ranges updates in the association noise after 3 ranged views; known
     association buffers iSAM2 updates; bearing-only factors with QR."""
     known, auto = SlamParams.victoria_park("known"), SlamParams.victoria_park("auto")
-    assert known.association.gate_sigma_bearing_rad is None and known.graph.isam_every_steps == 10
-    assert (auto.association.gate_sigma_bearing_rad, auto.association.gate_sigma_range_m) == (0.05, 0.25)
+    assert known.association.gates.sigma_bearing_rad is None and known.graph.isam_every_steps == 10
+    assert (auto.association.gates.sigma_bearing_rad, auto.association.gates.sigma_range_m) == (0.05, 0.25)
     assert (auto.end_of_run.outlier_rounds, auto.prune.outlier_sigma) == (2, 1.0), auto
     assert (known.graph.huber_k, known.graph.relinearize_skip, known.graph.relinearize_threshold) == (3.0, 10, 0.1)
     assert _stages(auto) == (0, 0) and _stages(SlamParams.victoria_park("auto", bearing_only=True)) == (0, 0)
     assert _stages(SlamParams.victoria_park("known", bearing_only=True)) == (2, 3)
     bo = SlamParams.victoria_park("known", bearing_only=True)
-    got = (bo.graph.factorization, bo.ekf.linearisation, bo.association.gate_sigma_bearing_rad)
+    got = (bo.graph.factorization, bo.ekf.linearisation, bo.association.gates.sigma_bearing_rad)
     assert got == ("QR", "invariant", 0.05), got
     ekf = SlamParams.victoria_park("auto", backend="ekf")
     assert ekf.ekf.update_noise == "association" == VICTORIA_EKF_AUTO["update_noise"]
-    assert ekf.association.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
+    assert ekf.association.candidates.min_views_range == 3 == VICTORIA_EKF_AUTO["min_views_range"]
     assert dataclasses.replace(ekf, ekf=EkfParams(linearisation="standard"),
-                               association=dataclasses.replace(ekf.association, min_views_range=2)) == auto
+                               association=dataclasses.replace(ekf.association, candidates=dataclasses.replace(
+                                   ekf.association.candidates, min_views_range=2))) == auto
     assert SlamParams.victoria_park("auto", backend="gtsam") == auto
     assert SlamParams.victoria_park("known", backend="ekf") == known
     assert SlamParams.victoria_park("auto", True, backend="ekf") == SlamParams.victoria_park("auto", True)
