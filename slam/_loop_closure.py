@@ -10,19 +10,14 @@ many (the repetitive structure of a tree grid).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+
+from slam.association._model import chi2_ppf
 
 __all__ = ["LoopClosureParams", "Registration", "register_landmarks", "fit_se2"]
-
-
-@functools.lru_cache(maxsize=None)
-def _chi2_ppf(probability: float, dof: int) -> float:
-    return float(chi2.ppf(probability, dof))
 
 
 @dataclass(frozen=True)
@@ -373,7 +368,7 @@ def _fit_and_test(clique, ia, jb, xy_a, xy_b, Pa, Pb, probability):
         terms = np.einsum("nk,nk->n", r, np.linalg.solve(S, r[..., None])[..., 0])
         c2 = float(terms.sum())
         dof = 2 * len(nodes) - 3
-        if c2 <= _chi2_ppf(probability, dof):
+        if c2 <= chi2_ppf(probability, dof):
             return nodes, theta, t, c2
         nodes.pop(int(np.argmax(terms)))
     return None

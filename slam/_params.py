@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from slam._association import AssociationParams
+from slam.association import AssociationParams, CandidateParams, GateParams
 from slam._end_of_run import BATCH_DETECTION_FRACTION, BatchLandmarkParams, EndOfRunParams, PruneParams
 from slam._loop_closure import LoopClosureParams
 
@@ -171,7 +171,7 @@ class EkfParams:
         measurements do not carry; the bearing-only preset's), "standard" F and H at the latest estimates
         (the ranged preset's).
     max_init_sigma_m : float
-        Cap on ``AssociationParams.max_init_sigma_m``, metres: a bearing-only point is far from Gaussian
+        Cap on ``AssociationParams.candidates.max_init_sigma_m``, metres: a bearing-only point is far from Gaussian
         while its depth is loose, and the filter linearises at it once and for all.
     clone_window_steps : int or None
         The pose of each frame with a sighting held in a candidate track is cloned into the state and kept
@@ -193,8 +193,8 @@ class EkfParams:
         its sightings are kept and used again at the next promotion of the same id. 1: no test.
     update_noise : str
         The measurement noise R of each update: "stated", the observation's own sigmas; "association", the
-        association noise (:func:`slam._association.association_noise`: the ``AssociationParams.
-        gate_sigma_bearing_rad`` / ``gate_sigma_range_m`` that are set replace the stated ones), the noise
+        association noise (:func:`slam.association.association_noise`: the ``AssociationParams.gates.
+        sigma_bearing_rad`` / ``sigma_range_m`` that are set replace the stated ones), the noise
         the gates and a new landmark's triangulation already assume. For data whose stated sigmas are loose
         the filter otherwise takes a fraction of the bearings' information, and its pose sigma and gates
         grow.
@@ -414,18 +414,20 @@ class SlamParams:
             raise ValueError(f"backend: expected None, 'gtsam' or 'ekf', got {backend!r}")
         gate = {}
         if association == "auto":
-            gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
-                        gate_sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
+            gate = dict(sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD,
+                        sigma_range_m=VICTORIA_GATE_SIGMA_RANGE_M, reject_ambiguous=True)
         elif bearing_only:
-            gate = dict(gate_sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+            gate = dict(sigma_bearing_rad=VICTORIA_GATE_SIGMA_BEARING_RAD)
+        closure = None
         if loop_closure:
             if association != "auto":
                 raise ValueError(f"loop_closure: only with association='auto', got {association!r}")
-            gate["loop_closure"] = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
+            closure = LoopClosureParams(**VICTORIA_LOOP_CLOSURE)
         ekf_auto = backend == "ekf" and association == "auto" and not bearing_only
         views = VICTORIA_EKF_AUTO["min_views_range"] if ekf_auto else 2
-        ap = AssociationParams(mode=association, max_range_m=25.0,
-                               min_views_range=1 if association == "known" else views, gate_probability=0.99, **gate)
+        ap = AssociationParams(mode=association, max_range_m=25.0, gates=GateParams(probability=0.99, **gate),
+                               candidates=CandidateParams(min_views_range=1 if association == "known" else views),
+                               loop_closure=closure)
         p = cls.bearing_only(ap) if bearing_only else cls.ranged(ap)
         end = replace(p.end_of_run, final_batch=final_batch)
         prune = p.prune

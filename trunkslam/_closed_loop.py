@@ -24,7 +24,7 @@ from slam._observations import ObservationParams, observations_from_pixels
 from trunkslam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "cut_by_border", "camera_fov_deg", "loop_detector_params", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "cut_by_border", "loop_detector_params", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -289,34 +289,6 @@ def loop_detector_params():
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)))
 
 
-def camera_fov_deg(camera) -> float:
-    """Horizontal field of view of a pinhole camera, degrees.
-
-    Parameters
-    ----------
-    camera : sim.PinholeCamera
-        Any object with ``width`` (px), ``fx`` and ``cx`` (px).
-
-    Returns
-    -------
-    float
-        2 max(atan(c_x / f_x), atan((W - 1 - c_x) / f_x)) in degrees: twice the wider half-angle, so a
-        bearing inside +-fov / 2 may be in the image whichever side the principal point is off to.
-
-    Notes
-    -----
-    Pixel centres run from 0 to W - 1, so the outermost columns are c_x and W - 1 - c_x from the
-    principal point (Hartley and Zisserman 2004, section 6.1). For the simulator's symmetric frustum
-    (``PinholeCamera.from_fovy``) this is 2 atan(((W - 1) / 2) / f_x).
-    """
-    fx, cx, w = float(camera.fx), float(camera.cx), float(camera.width)
-    if not (math.isfinite(fx) and fx > 0):
-        raise ValueError(f"camera.fx: expected a focal length > 0 px, got {camera.fx}")
-    if not (math.isfinite(cx) and 0 <= cx <= w - 1):
-        raise ValueError(f"camera.cx: expected a principal point in [0, {w - 1:g}] px (the image), got {camera.cx}")
-    return 2.0 * math.degrees(max(math.atan2(cx, fx), math.atan2(w - 1 - cx, fx)))
-
-
 def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
     """Whether one side of a detected trunk is the image border.
 
@@ -445,11 +417,11 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
     range). The map is reported with each bias at its prior mean, zero:
 
     1. For each landmark l with sightings (k, z): r = wrap(z_b - h_b(x_k, l)) / sigma_b and, with a range,
-       (z_r - |l - t_k|) / sigma_r (``slam._association.predict_observation``).
+       (z_r - |l - t_k|) / sigma_r (``slam.association.predict_observation``).
     2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
     3. Repeat from the new l.
     """
-    from slam._association import predict_observation
+    from slam.association import predict_observation
 
     P = np.asarray(poses, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3:
@@ -645,12 +617,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     tree_rows = [t for t in run.trees if t.kind == "tree"]
     tree_ids = [int(t.tree_id) for t in tree_rows]
     trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
-    # The associator's field of view is the camera's (AssociationParams.fov_deg, used by its opt-in
-    # visibility tests: the track score's misses and gate_fov_margin_deg), not its 60-degree default:
-    # fov = 2 max(atan(c_x / f_x), atan((W - 1 - c_x) / f_x)), the wider half when the principal point is off centre.
-    assoc = replace(params.slam.association, mode="known" if known else "auto", fov_deg=camera_fov_deg(run.camera))
+    assoc = replace(params.slam.association, mode="known" if known else "auto")
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
-        assoc = replace(assoc, min_parallax_deg=params.bearing_only_min_parallax_deg)
+        assoc = replace(assoc, candidates=replace(assoc.candidates,
+                                                  min_parallax_deg=params.bearing_only_min_parallax_deg))
     sp = replace(params.slam, association=assoc,
                  stream=replace(params.slam.stream, initial_pose=tuple(float(v) for v in run.poses[0]),
                                 use_range=params.observation.use_range),

@@ -180,7 +180,7 @@ def run_world(world: World2D, backend: str, association: str = "known", keep_spu
     finalize : bool
         Call ``finalize()`` at the end.
     """
-    from slam._association import AssociationParams
+    from slam.association import AssociationParams
     from slam._backend import make_backend
     from slam._params import SlamParams
     known = association == "known"

@@ -14,9 +14,8 @@ import numpy as np
 import gtsam
 from gtsam.symbol_shorthand import L, X
 
-from slam._association import _chi2_ppf, association_noise
+from slam.association import association_noise, chi2_ppf, landmark_pairs_jcbb
 from slam.graph import _covariance as covariance
-from slam.graph._merge import landmark_pairs_jcbb
 from slam.graph._reassociate import score
 from slam.graph._tracks import batch_tracks
 
@@ -37,7 +36,7 @@ def tracks_from_detections(gs, values):
                 obs.append(o)
                 sers.append(s)
     bp = replace(gs.params.end_of_run.batch_landmarks, max_range_m=float(ap.max_range_m),
-                 min_range_m=min(float(ap.min_range_m), float(ap.max_range_m) / 2))
+                 min_range_m=min(float(ap.candidates.min_range_m), float(ap.max_range_m) / 2))
     ray_obs = [association_noise(o, ap) for o in obs]
     return steps, obs, sers, batch_tracks(gs._poses_at(values), steps, ray_obs, bp)
 
@@ -64,7 +63,7 @@ def batch_create(gs, lm) -> bool:
     -----
     1. The raw detections of every frame whose serial has no landmark (neither the online association
        nor the global re-association paired them; in the association noise
-       ``AssociationParams.gate_sigma_*``) are grouped at the batch optimum x* into tracks of
+       ``AssociationParams.gates.sigma_*``) are grouped at the batch optimum x* into tracks of
        one point each (:func:`slam.graph._tracks.batch_tracks`: ray voting, one sighting per
        frame, views, parallax, sigma and chi-square tests, ``EndOfRunParams.batch_landmarks`` with the
        association's range limits).
@@ -205,7 +204,7 @@ def batch_split(gs, lm) -> bool:
     for serial, to in move.items():
         gs.assignments[serial] = to
     gs.assoc._next_landmark_id = max(gs.assoc._next_landmark_id, nid)
-    gs._split_kept = rise > _chi2_ppf(gs.params.end_of_run.merge_probability, 2 * len(pieces))
+    gs._split_kept = rise > chi2_ppf(gs.params.end_of_run.merge_probability, 2 * len(pieces))
     return True
 
 def batch_merge(gs, lm) -> bool:
@@ -217,7 +216,7 @@ def batch_merge(gs, lm) -> bool:
     1. The joint covariance of the landmarks at x* (:func:`slam.graph._covariance.banded_covariance`'s S^-1
        when the pose block is banded, else :func:`slam.graph._covariance.dense_covariance`, or
        ``gtsam.Marginals.jointMarginalCovariance`` of all of them beyond ``DENSE_MAX_UNKNOWNS``).
-    2. :func:`slam.graph._merge.landmark_pairs_jcbb`: the (old, new) pairs, new first seen after old and no
+    2. :func:`slam.association.landmark_pairs_jcbb`: the (old, new) pairs, new first seen after old and no
        sighting of new within ``EndOfRunParams.merge_gap_steps`` of one of old, that every largest jointly
        compatible hypothesis holds, at least ``EndOfRunParams.merge_min_pairs`` of them.
     3. Each new landmark's observation factors move to its old one (its variable and prior go); batch
@@ -269,7 +268,7 @@ def batch_merge(gs, lm) -> bool:
         return False
     rise = 2.0 * (g.error(opt) - graph.error(vals))
     gs.batch_merge_log = getattr(gs, "batch_merge_log", []) + [(list(pairs), rise)]
-    if rise > _chi2_ppf(p.end_of_run.merge_probability, 2 * len(pairs)):
+    if rise > chi2_ppf(p.end_of_run.merge_probability, 2 * len(pairs)):
         return False
     gs._batch, gs._batch_graph = opt, g
     for b, a in gone.items():

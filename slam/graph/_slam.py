@@ -10,7 +10,7 @@ import numpy as np
 import gtsam
 from gtsam.symbol_shorthand import B, L, X
 
-from slam._association import Associator
+from slam.association import Associator
 from slam._params import SlamParams
 from slam._types import Estimate, check_odometry, compose, strip_range
 from slam.graph import _covariance as covariance
@@ -69,10 +69,6 @@ class GraphSlam:
     parallax can tell it from the landmark's depth. For the gate, a landmark is moved along the ray by its
     bias (its apparent position) and its covariance widened by sigma_b^2 along the ray.
 
-    With ``association.tracklets`` the associator binds whole tracklets to landmarks: the earlier sightings
-    of a tracklet bound this frame (``AssociationResult.bound``) get their factors on their own poses
-    X(k), k < step (iSAM2 accepts new factors on old keys).
-
     With own association ``finalize`` runs the end-of-run stages (``EndOfRunParams``): the pruning and
     outlier rounds, the global re-association (:func:`slam.graph._reassociate.global_reassociate`), and
     with ``batch_landmark_rounds`` the creation of landmarks from the detections left unpaired
@@ -119,7 +115,6 @@ class GraphSlam:
         self._batch: gtsam.Values | None = None
         self._batch_graph = None
         self._sightings: dict[int, list] = {}          # landmark id -> [(step, Observation, serial)]
-        self._jm = None                                 # iSAM2 joint marginal of the last association
         self.pruned: list[int] = []                     # landmarks dropped by finalize()
         self.outlier_sightings_removed = 0              # sightings cut by finalize() (outlier_rounds)
         self.MERGE_NOISE = gtsam.noiseModel.Isotropic.Sigma(2, MERGE_SIGMA_M)
@@ -199,7 +194,7 @@ class GraphSlam:
         Returns ``({id: (xy, P_ll, P_xl)}, P_pose)`` in world axes (gtsam's Pose2 covariance is in the
         body frame: its blocks are rotated by :func:`slam.graph._covariance.body_to_world`), or ``({}, None)``
         when no landmark
-        is in range. For the current pose the joint marginal is kept (``_jm``) for joint compatibility.
+        is in range.
         """
         current = k is None
         k = self.step if current else k
@@ -210,14 +205,10 @@ class GraphSlam:
             xy = self.isam.calculateEstimatePoint2(L(lid))
             if np.hypot(xy[0] - pose[0], xy[1] - pose[1]) <= rmax:
                 near.append((lid, np.asarray(xy, dtype=float)))
-        if current:
-            self._jm = None
         if not near:
             return {}, None
         keys = gtsam.KeyVector([X(k)] + [L(lid) for lid, _ in near])
         jm = self.isam.jointMarginalCovariance(keys)
-        if current:
-            self._jm = jm                               # landmark-landmark blocks for joint compatibility
         Rw = covariance.body_to_world(pose[2])
         P_pose = Rw @ jm.at(X(k), X(k)) @ Rw.T          # Pose2 covariance: body -> world axes
         table = {}
@@ -248,26 +239,16 @@ class GraphSlam:
                 table = {lid: (None, None, None) for lid in self._landmarks}
                 P_pose = np.zeros((3, 3))
             pose = self._pose_array(self._current)
-            cross = None
-            if self.params.association.mode == "auto" and self._jm is not None:
-                jm = self._jm
-                cross = lambda a, b: jm.at(L(a), L(b))      # P_{l_a l_b}, world frame (Point2)
             mapq = None
             if self.params.association.mode == "auto" and self.params.association.loop_closure is not None:
                 mapq = self._map_landmarks
-            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, cross, mapq)
+            res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, mapq)
             for i, lid in res.matches:
                 self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
-            for lid, rays in res.bound:
-                for r in rays:                  # a tracklet bound to L(j): its earlier sightings, on X(k) k < step
-                    self._add_obs_factors(r.step, lid, r.observation)
-                    self._sightings.setdefault(lid, []).append((r.step, r.observation, r.serial))
-                    self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
-                    self.assignments[r.serial] = lid
             for nl in res.new_landmarks:
                 if nl.landmark_id in self._landmarks:
                     continue

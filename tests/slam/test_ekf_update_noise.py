@@ -6,11 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from slam import AssociationParams, EkfParams, Observation, SlamParams, make_backend
+from slam import AssociationParams, CandidateParams, EkfParams, GateParams, Observation, SlamParams, make_backend
 
 
-def _known_params(update_noise="stated", assoc=None):
-    p = SlamParams.ranged(AssociationParams(mode="known", min_views_range=1, **(assoc or {})))
+def _known_params(update_noise="stated", gates=None):
+    ap = AssociationParams(mode="known", candidates=CandidateParams(min_views_range=1),
+                           gates=GateParams(**(gates or {})))
+    p = SlamParams.ranged(ap)
     return dataclasses.replace(p, ekf=dataclasses.replace(p.ekf, update_noise=update_noise))
 
 
@@ -35,17 +37,17 @@ def _two_frames(params, out=None):
 def test_association_noise_sets_the_update_R():
     """With gate sigmas set, "association" updates with them (R = diag(0.01^2, 0.05^2)), "stated" with the
     observation's (0.2 rad, 0.6 m); the covariance after the match is the Kalman update with that R."""
-    gate = dict(gate_sigma_bearing_rad=0.01, gate_sigma_range_m=0.05)
+    gate = dict(sigma_bearing_rad=0.01, sigma_range_m=0.05)
     for mode, sigmas in (("stated", (0.2, 0.6)), ("association", (0.01, 0.05))):
         out = {"sigmas": sigmas}
-        b = _two_frames(_known_params(mode, assoc=gate), out)
+        b = _two_frames(_known_params(mode, gates=gate), out)
         print(mode, "R", np.diag(b.kf.R), "pose sigma", np.sqrt(np.diag(b.kf.P[:3, :3])))
         np.testing.assert_allclose(np.diag(b.kf.R), np.square(sigmas), rtol=1e-12)
         np.testing.assert_allclose(b.kf.P, out["P"], rtol=1e-7, atol=1e-12)
 
 
 def test_association_noise_without_gate_sigmas_is_the_stated_noise():
-    """No gate_sigma_*: "association" gives the same state and covariance as "stated" to the last bit."""
+    """No gates.sigma_*: "association" gives the same state and covariance as "stated" to the last bit."""
     a = _two_frames(_known_params())
     b = _two_frames(_known_params("association"))
     np.testing.assert_array_equal(a.kf.x, b.kf.x)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from slam._association import _chi2_ppf
+from slam.association._model import chi2_ppf
 
 __all__ = ["landmark_pairs_jcbb"]
 
@@ -64,7 +64,7 @@ def landmark_pairs_jcbb(xy: dict, steps: dict, block, gap_steps: int, probabilit
     if int(gap_steps) < 0:
         raise ValueError(f"gap_steps: expected an integer >= 0, got {gap_steps}")
     ids = sorted(xy)
-    g2 = _chi2_ppf(probability, 2)
+    g2 = chi2_ppf(probability, 2)
     steps = {i: np.sort(np.asarray(steps[i], dtype=np.int64).reshape(-1)) for i in ids}
     if any(steps[i].size == 0 for i in ids):
         raise ValueError("steps: expected at least one sighting step per landmark")
@@ -131,7 +131,7 @@ def landmark_pairs_jcbb(xy: dict, steps: dict, block, gap_steps: int, probabilit
             if a in used or b in used:
                 continue
             H2 = H + [(a, b)]
-            if joint_d2(H2) <= _chi2_ppf(probability, 2 * len(H2)):
+            if joint_d2(H2) <= chi2_ppf(probability, 2 * len(H2)):
                 search(r + 1, H2, used | {a, b})
         search(r + 1, H, used)
 
