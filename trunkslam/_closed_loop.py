@@ -44,33 +44,21 @@ class LoopParams:
     oracle : OracleParams
         Errors of the oracle detector.
     observation : ObservationParams
-        Pixel noise of the base points (-> bearing sigma) and the range. The closed loop's default
-        adds the flat-ground range of the base (``use_range=True``): the camera's mount height and pitch
-        are known, and without it a forward-looking camera triangulates trees ahead of it from a few
-        degrees of parallax, which the heading drift of odometry swamps (measured on ``park``: bearing
-        only, 6 of 20 trees mapped with the oracle; with range, 20 of 20). ``--bearing-only`` turns it off.
-        ``ObservationParams(range_to_axis=True)`` moves the range of a real detector's base from the
-        trunk's foot to its axis (the radius from the trunk's width at the base, :func:`base_width_px`);
-        off by default: measured with edgeflow on ``park`` (600 frames, tuning seeds 1 and 3) it helped
-        (gtsam ATE 0.107 -> 0.105 m and 0.078 -> 0.054 m, EKF 0.235 -> 0.166 m and 0.291 -> 0.218 m), but
-        on ``forest`` (seed 2, 640 frames) gtsam went from 0.34 to 2.12 m (0.82 m with radii capped at
-        0.4 m): its wide detections give wrong widths.
+        Pixel noise of the base points (-> bearing sigma) and the range. The loop's default adds the
+        flat-ground range of each base (``use_range=True``): the camera's mount height and pitch are
+        known, and a forward-looking camera sees a tree ahead over only a few degrees of parallax, which
+        the heading drift of odometry swamps. ``--bearing-only`` turns it off.
+        ``ObservationParams(range_to_axis=True)`` moves a real detector's range from the trunk's foot to
+        its axis (the radius from the trunk's width at the base, :func:`base_width_px`); it is off because
+        wide detections (forest) give wrong radii.
     slam : SlamParams
-        Settings of the back ends (gates, promotion, pruning, EKF and gtsam options). The loop sets the
-        run-specific fields itself: the association mode (from ``association``), ``initial_pose`` (the
-        true first pose), ``final_batch`` and ``use_range`` (from ``observation``), and, for gtsam
-        bearing-only runs, the promotion parallax below. The loop's default gives gtsam a range bias per
-        landmark (``graph.range_bias_sigma_m=0.5``, :meth:`slam.SlamParams.closed_loop`, 2026-12-14): edgeflow's flat-ground ranges are off by a
-        per-tree constant (trees at -4.3, -2.7, +1.6 m on ``park`` seed 1; beyond it the spread is only
-        about 2.5 % of the range). Measured on cached edgeflow detections (gtsam ATE without -> with):
-        ``park`` 600 frames seeds 1 / 3 / 4 0.108 -> 0.086, 0.103 -> 0.076, 0.132 -> 0.101 m (0.25 m: 0.088,
-        0.089, 0.110 m; 1.0 m: 0.085, 0.072 m on seeds 1 / 3); ``forest`` seeds 1 / 3 (640 frames) 0.80 ->
-        1.67 m and 0.37 -> 0.45 m, the revisit closing the loop on both with it (seed 1 without it: not);
-        the 320 x 240 test park of ``tests/loop`` 0.144 -> 0.155 m. ``slam=SlamParams.ranged()`` is the plain
-        graph; bearing-only runs take ``SlamParams.closed_loop(bearing_only=True)``.
-        The EKF is the right-invariant one (``ekf.linearisation="invariant"``, 2026-12-17): on cached
-        edgeflow detections of ``park`` (600 frames) its ATE went from 0.222 to 0.219 m (seed 1) and from
-        0.263 to 0.144 m (seed 3, tuning), and from 0.291 to 0.212 m on held-out seed 2.
+        Settings of the back ends. The loop sets the run-specific fields itself: the association mode
+        (from ``association``), ``initial_pose`` (the true first pose), ``final_batch`` and ``use_range``
+        (from ``observation``), and, for gtsam bearing-only runs, the promotion parallax below. Default
+        :meth:`slam.SlamParams.closed_loop`: a range bias per landmark in the graph (sigma 0.5 m; a
+        detector's flat-ground ranges are off by a per-tree constant when a base is found on a shadow or
+        up the trunk) and the right-invariant EKF. ``SlamParams.ranged()`` is the plain graph; bearing-only
+        runs take ``SlamParams.closed_loop(bearing_only=True)``.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
@@ -81,24 +69,17 @@ class LoopParams:
     bearing_only_min_parallax_deg : float or None
         gtsam, bearing-only runs: the parallax a candidate track needs before it becomes a landmark,
         degrees, in place of the associator's 5 (None: the associator's). A camera looking ahead sees a
-        tree at 8-30 m over at most 4-15 degrees of parallax per pass (``park``, seed 1), and the pass
-        ends when the tree leaves the field of view, so at 5 degrees 8 of 20 trees never entered the map
-        even with true bases and true ids. gtsam re-solves every landmark in its batch step, so a landmark
-        that enters loose is fixed later. Measured with edgeflow on ``park`` (600 frames), gtsam ATE at
-        5 / 4 / 3 / 2 degrees: 0.58 / 0.29 / 0.14 / 0.15 m on seed 1, 0.10 / 0.10 / 0.06 / 0.68 m on seed 3
-        (odometry 0.59 and 0.75 m). The EKF keeps 5 degrees: it linearises a landmark once, at the point
-        it enters with, and at 3 degrees went from 0.55 to 0.94 m on seed 1 (1.45 to 0.58 m on seed 3).
+        tree at 8-30 m over 4-15 degrees of parallax per pass, so at 5 degrees many trees never enter the
+        map; gtsam re-solves every landmark in its batch step, so one that enters loose is fixed later.
+        The EKF keeps 5 degrees: it linearises a landmark once, where it enters.
     border_trunks : tuple of str
         Real detectors: the back ends that are handed the trunks whose one side is the image border
         (``landmarks.SymmetryParams.border_sides``, :func:`cut_by_border`); the others get them dropped
         before the observations are made (the detector's score still counts them). Such a trunk's base is
         the midpoint of its one real side and the border column, so its bearing is biased towards the
-        image centre when the true axis lies further out. Default ``("gtsam",)``: the smoother's robust
-        kernel and batch step absorb the bias and gain from the extra sightings, while the filter cannot
-        undo a biased update. Measured with edgeflow on ``park`` (gtsam / EKF ATE, kept -> dropped for
-        both): tuning seed 1, 600 frames (detector of d0c0824) 0.086 -> 0.091 / 0.288 -> 0.218 m, the 300-frame demo run 0.081 ->
-        0.083 / 0.381 -> 0.290 m (odometry 0.305 m); see docs/JOURNAL.md, "Closed loop", session 7).
-        ``()`` drops them for both (``trunkslam run --drop-border-trunks``).
+        image centre. Default ``("gtsam",)``: the smoother's robust kernel and batch step absorb the bias
+        and gain from the extra sightings, while the filter cannot undo a biased update. ``()`` drops them
+        for both (``trunkslam run --drop-border-trunks``).
     resolve_biased_map : bool
         gtsam with ``slam.graph.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
@@ -107,31 +88,24 @@ class LoopParams:
         The re-solve's range noise, per metre of range (m/m): sigma_r^2 = J_r Sigma_uv J_r^T + (f r)^2 with
         this f in place of ``observation.range_sigma_fraction``. The graph's 0.1 also covers each tree's
         constant range offset (modelled there by the bias variables); what is left once it is removed is
-        about 2.5 % of the range (``park`` seed 1, 2026-12-14), so 0.025: the reported map then follows
-        the ranges more and the bearings' per-tree biases (0.3-0.8 degrees, which at low parallax move a
-        landmark along its ray) less. Measured with edgeflow on ``park`` (600 frames, gtsam map RMSE,
-        tuning seeds 1 / 3, together with ``resolve_to_axis``): 0.352 / 0.391 -> 0.257 / 0.293 m; see the
-        docs/JOURNAL.md, "Closed loop", session 8).
+        about 2.5 % of the range, so 0.025.
     resolve_to_axis : bool
         Real detectors: in the re-solve, move each landmark's ranges from the trunk's foot (the nearest
         point of the trunk, where the base pixel is) to its axis (where the map's tree is) by the median
         over its sightings of the radius each sighting's width gives (``range_to_axis`` of
         :func:`observations_from_pixels`: R = r s / (1 - s), s = sin(alpha / 2), 0 above
         ``observation.max_radius_m``). A tree has one radius, so the median is robust to the wide
-        detections that make the per-sighting correction harmful inside the graph (``forest``, see
-        ``observation`` above). Only the reported map changes; the trajectory does not. Ignored when
-        ``observation.range_to_axis`` already corrects every range.
+        detections that make the per-sighting correction harmful inside the graph. Only the reported map
+        changes; the trajectory does not. Ignored when ``observation.range_to_axis`` already corrects
+        every range.
     detector_params : landmarks.DetectorParams or None
         The real detectors' parameters (None: ``landmarks.DetectorParams()``, the detector's own
-        defaults). Default :func:`loop_detector_params`: the session-8 detector, i.e. the session-9
-        defaults with their three new steps off (the base refinement's ``"surround"`` rule and its
-        5-width cap, the split of touching trunks, the extra tree colours of the colour check). Those
-        steps raise the detector's clean rate and recall (docs/JOURNAL.md, "Detector: grouping and evaluation",
-        session 9), but the loop needs accurate foot rows for its ranges and few repeated false alarms:
-        on the loop's ``park`` tuning seeds (600 frames, edgeflow, gtsam / EKF ATE) 1 / 3 / 4 they gave
-        0.090 -> 0.140, 0.080 -> 0.075, 0.095 -> 0.104 m / 0.223 -> 0.275, 0.125 -> 0.125 m, and the
-        detector's false alarms rose from 0.5 / 7.6 / 1.3 % to 1.2 / 11.3 / 4.1 % (the split, on far
-        park trees); see docs/JOURNAL.md, "Closed loop", session 9).
+        defaults). Default :func:`loop_detector_params`: the detector's defaults with three steps off
+        (the base refinement's ``"surround"`` rule and its 5-width cap, the split of touching trunks,
+        the extra tree colours of the colour check). Those steps raise the detector's clean rate and
+        recall, but the loop needs accurate foot rows for its ranges and few repeated false alarms, and
+        on the loop's tuning seeds they made its trajectories worse and its false alarms more frequent
+        (docs/experiments.md, "Closed loop").
     """
 
     detector: str = "edgeflow"
@@ -255,7 +229,7 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
         s_xy, s_thm, s_thr = (float(noise[k]) for k in ("xy_sigma_per_sqrt_m", "theta_sigma_per_sqrt_m",
                                                         "theta_sigma_per_sqrt_rad"))
     except KeyError as exc:
-        raise ValueError(f"odometry_noise: missing key {exc} (run.json of PROTOCOL.md, written by sim)") from None
+        raise ValueError(f"odometry_noise: missing key {exc} (run.json of docs/formats.md, written by sim)") from None
     d = math.hypot(float(u[0]), float(u[1]))
     var_xy = s_xy ** 2 * d + floor_xy ** 2                                    # Var e_x = s_xy^2 d
     var_th = s_thm ** 2 * d + s_thr ** 2 * abs(float(u[2])) + floor_theta ** 2   # Var e_th
@@ -263,20 +237,18 @@ def odometry_covariance(u, noise: dict, floor_xy: float = 1e-3, floor_theta: flo
 
 
 def loop_detector_params():
-    """The detector configuration of the closed loop: the session-8 detector.
+    """The detector configuration of the closed loop.
 
     Returns
     -------
     landmarks.DetectorParams
-        ``DetectorParams()`` with the base refinement's session 3-8 rule (``BaseParams(rule="mean",
+        ``DetectorParams()`` with the base refinement's mean rule (``BaseParams(rule="mean",
         max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
         and the thesis's colour check (``SymmetryParams(extra_models=())``).
 
     Notes
     -----
-    The detections equal those of the session-8 detector (commit 608faed) bit for bit (``park`` seed 2
-    and ``forest`` seed 8, every 30th frame, checked on 2026-12-20). Why the loop keeps it: see
-    ``LoopParams.detector_params``. References: thesis sections 2.7.5.2 (colour check) and 2.7.5.4
+    Why the loop keeps it: see ``LoopParams.detector_params``. References: thesis sections 2.7.5.2 (colour check) and 2.7.5.4
     (trunk choice and base); the three steps it turns off are not in the thesis.
     """
     from landmarks._base import BaseParams
@@ -310,7 +282,7 @@ def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
     Notes
     -----
     Read off the contours rather than the detector's ``SymmetricPair.border``: the detection JSON of
-    PROTOCOL.md (the loop's cache) keeps the contours but not that flag, so cached and fresh detections
+    docs/formats.md (the loop's cache) keeps the contours but not that flag, so cached and fresh detections
     give the same answer.
     """
     if not isinstance(width_px, (int, np.integer)) or width_px < 2:
@@ -519,7 +491,7 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     params : LoopParams
     out_dir : path, optional
         Real detectors cache their detections as ``out_dir/detections/NNNNNN.json`` (the detection
-        format of PROTOCOL.md); frames already there are read back, so an interrupted run resumes. The
+        format of docs/formats.md); frames already there are read back, so an interrupted run resumes. The
         cache is stamped with a hash of the method, the detector's code (every file of the ``landmarks``
         package), its parameters, the colour model and the run, and emptied when any of them changed.
     color_model : landmarks.ColorModel, optional
@@ -597,7 +569,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
 
     Notes
     -----
-    1. The map frame is anchored at the true first pose (PROTOCOL.md: ATE "first pose anchored at the
+    1. The map frame is anchored at the true first pose (docs/formats.md: ATE "first pose anchored at the
        truth"); the back end knows nothing else of the truth.
     2. Each frame k > 0: ``predict(odometry[k], Q_k)`` with Q_k from :func:`odometry_covariance`.
     3. Each frame: the bases become bearings (and ranges) through the run's camera
@@ -699,7 +671,7 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
     params : LoopParams
     out_dir : path, optional
         Where the outputs go: ``detections/`` (cache), and per back end the SLAM outputs of
-        PROTOCOL.md (``trajectory.tum``, ``landmarks.csv``, ``metrics.json``) in ``out_dir/<backend>/``,
+        docs/formats.md (``trajectory.tum``, ``landmarks.csv``, ``metrics.json``) in ``out_dir/<backend>/``,
         then ``report.md`` and its PNG plots. Nothing is written when None.
     color_model : landmarks.ColorModel, optional
     progress : bool
@@ -735,7 +707,7 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
 
 
 def write_loop_outputs(run, result: LoopResult) -> None:
-    """Write each back end's SLAM outputs (PROTOCOL.md) with the true trajectory beside them as
+    """Write each back end's SLAM outputs (docs/formats.md) with the true trajectory beside them as
     ``ground_truth.tum`` (the reference of its ATE), and the run's summary JSON."""
     from slam._io import write_slam_outputs, write_trajectory_tum
 
