@@ -1,4 +1,4 @@
-"""Victoria Park benchmark of the SLAM back ends (issue 5).
+"""Victoria Park benchmark of the SLAM back ends.
 
 Runs ``trunkslam victoria`` configurations in this process and prints one table: runtime (median of
 ``--repeats``), ms per step, gtsam graph error against the reference (iSAM2 + batch LM over the whole

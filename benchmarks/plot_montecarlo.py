@@ -1,4 +1,4 @@
-"""Plot the per-seed results of ``bench_montecarlo.py --json`` (issue 5's 2-D Monte Carlo).
+"""Plot the per-seed results of ``bench_montecarlo.py --json`` (the 2-D Monte Carlo).
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --json mc.json
     .venv/bin/python benchmarks/plot_montecarlo.py mc.json [more.json ...] --out mc.png

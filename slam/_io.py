@@ -1,4 +1,4 @@
-"""The one writer and reader of the SLAM outputs of PROTOCOL.md: trajectory.tum, landmarks.csv, metrics.json.
+"""The one writer and reader of the SLAM outputs of docs/formats.md: trajectory.tum, landmarks.csv, metrics.json.
 
 Undefined metrics (e.g. the pose NEES without ground truth or covariances) are written as JSON ``null``
 and read back as NaN.
@@ -85,7 +85,7 @@ def read_landmarks_csv(path) -> list[dict]:
 
 
 def write_metrics_json(path, metrics: dict) -> Path:
-    """Write metrics.json with exactly the keys of PROTOCOL.md (NaN -> null)."""
+    """Write metrics.json with exactly the keys of docs/formats.md (NaN -> null)."""
     missing = [k for k in METRIC_KEYS if k not in metrics]
     if missing:
         raise ValueError(f"metrics: missing keys {missing}; metrics.json needs {list(METRIC_KEYS)}")
@@ -103,7 +103,7 @@ def write_metrics_json(path, metrics: dict) -> Path:
 
 
 def read_metrics_json(path) -> dict:
-    """Read metrics.json (null -> NaN); raise ValueError if a key of PROTOCOL.md is missing."""
+    """Read metrics.json (null -> NaN); raise ValueError if a key of docs/formats.md is missing."""
     d = json.loads(Path(path).read_text())
     missing = [k for k in METRIC_KEYS if k not in d]
     if missing:

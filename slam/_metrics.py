@@ -1,4 +1,4 @@
-"""Trajectory and map metrics of a SLAM run (the keys of ``metrics.json`` in PROTOCOL.md)."""
+"""Trajectory and map metrics of a SLAM run (the keys of ``metrics.json`` in docs/formats.md)."""
 
 from __future__ import annotations
 
@@ -164,7 +164,7 @@ def pose_nees(est, cov, true) -> np.ndarray:
 def evaluate_run(poses, true_poses, odometry, landmarks: dict, trees_xy, trees_seen: int,
                  pose_covariances=None, runtime_s: float = float("nan"), radius_m: float = 2.0,
                  rpe_delta_m: float = 10.0):
-    """All metrics of PROTOCOL.md's metrics.json for one run.
+    """All metrics of docs/formats.md's metrics.json for one run.
 
     Parameters
     ----------

@@ -114,7 +114,7 @@ def test_loop_detects_with_its_own_detector_params(small_run, tmp_path, monkeypa
 
     import trunkslam._closed_loop as cl
 
-    p = LoopParams().detector_params            # the default: the session-8 detector
+    p = LoopParams().detector_params            # the default: the loop's own detector configuration
     assert (p.base.rule, p.base.max_rows, p.base.max_rows_px, p.choice.split.enabled, p.symmetry.extra_models) \
         == ("mean", 3.0, 60, False, ()), p
     assert DetectorParams().base.rule != "mean"  # which differs from the detector's own defaults
