@@ -20,7 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PinholeCamera", "pose_to_matrix", "world_to_robot", "robot_to_world"]
+__all__ = ["PinholeCamera", "DISTORTION_MODELS", "pose_to_matrix", "world_to_robot", "robot_to_world"]
+
+#: Lens distortion models of the camera file (ROS ``distortion_model`` names) and their number of
+#: coefficients: OpenCV's (k1, k2, p1, p2, k3), (k1, k2, p1, p2, k3, k4, k5, k6), fisheye (k1, k2, k3, k4).
+DISTORTION_MODELS = {"plumb_bob": 5, "rational_polynomial": 8, "equidistant": 4}
 
 
 def _as_points(points, dim: int, name: str) -> np.ndarray:
@@ -70,6 +74,17 @@ class PinholeCamera:
         Height of the optical centre above the robot origin (on the ground), metres.
     pitch_rad : float
         Downward pitch of the optical axis, radians (positive looks down).
+    distortion_model : str
+        Lens distortion model, a key of :data:`DISTORTION_MODELS` (ROS names).
+    distortion : tuple of float
+        Its coefficients in OpenCV's order; () or all zeros: no distortion (the simulator's camera).
+
+    Notes
+    -----
+    With distortion, :meth:`pixel_rays` undistorts the pixels (``cv2.undistortPoints``, or
+    ``cv2.fisheye.undistortPoints`` for ``equidistant``) and :meth:`project_robot` distorts the
+    projections (``cv2.projectPoints``, ``cv2.fisheye.projectPoints``). Without it both are the plain
+    pinhole formulas.
     """
 
     width: int
@@ -80,8 +95,18 @@ class PinholeCamera:
     cy: float
     height_m: float = 1.0
     pitch_rad: float = 0.0
+    distortion_model: str = "plumb_bob"
+    distortion: tuple = ()
 
     def __post_init__(self):
+        if self.distortion_model not in DISTORTION_MODELS:
+            raise ValueError(f"camera distortion_model: expected one of {list(DISTORTION_MODELS)}, got "
+                             f"{self.distortion_model!r}")
+        d = tuple(float(v) for v in self.distortion)
+        if len(d) not in (0, DISTORTION_MODELS[self.distortion_model]) or not all(math.isfinite(v) for v in d):
+            raise ValueError(f"camera distortion: expected () or {DISTORTION_MODELS[self.distortion_model]} "
+                             f"finite coefficients for {self.distortion_model}, got {self.distortion!r}")
+        object.__setattr__(self, "distortion", d)
         if int(self.width) < 8 or int(self.height) < 8:
             raise ValueError(f"camera size: expected width, height >= 8 px, got {self.width}x{self.height}")
         for name in ("fx", "fy"):
@@ -124,6 +149,18 @@ class PinholeCamera:
                 "height_m": float(self.height_m), "pitch_rad": float(self.pitch_rad)}
 
     @property
+    def distortion_coefficients(self) -> np.ndarray:
+        """The distortion coefficients, zeros filled in to the model's number."""
+        d = np.zeros(DISTORTION_MODELS[self.distortion_model])
+        d[: len(self.distortion)] = self.distortion
+        return d
+
+    @property
+    def distorted(self) -> bool:
+        """True when a distortion coefficient is not zero."""
+        return any(v != 0.0 for v in self.distortion)
+
+    @property
     def K(self) -> np.ndarray:
         """3x3 intrinsic matrix."""
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
@@ -159,7 +196,19 @@ class PinholeCamera:
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(Z > 0, self.fx * Pc[:, 0] / Z + self.cx, np.nan)
             v = np.where(Z > 0, self.fy * Pc[:, 1] / Z + self.cy, np.nan)
-        return np.column_stack([u, v]), Z
+        uv = np.column_stack([u, v])
+        front = Z > 0
+        if self.distorted and np.any(front):
+            import cv2
+
+            obj = (Pc[front] / Z[front, None]).reshape(-1, 1, 3)
+            zero = np.zeros(3)
+            if self.distortion_model == "equidistant":
+                img, _ = cv2.fisheye.projectPoints(obj, zero, zero, self.K, self.distortion_coefficients)
+            else:
+                img, _ = cv2.projectPoints(obj, zero, zero, self.K, self.distortion_coefficients)
+            uv[front] = img.reshape(-1, 2)
+        return uv, Z
 
     def project_world(self, points_world, pose) -> tuple[np.ndarray, np.ndarray]:
         """Project world 3-D points (N, 3) seen from a robot at ``pose`` = (x, y, theta)."""
@@ -170,10 +219,26 @@ class PinholeCamera:
     def pixel_rays(self, uv) -> np.ndarray:
         """Unit ray directions (N, 3) in the robot frame through pixels (N, 2)."""
         p = _as_points(uv, 2, "uv")
-        d_c = np.column_stack([(p[:, 0] - self.cx) / self.fx, (p[:, 1] - self.cy) / self.fy,
-                               np.ones(len(p))])
+        if self.distorted:
+            d_c = np.column_stack([self.undistort(p), np.ones(len(p))])
+        else:
+            d_c = np.column_stack([(p[:, 0] - self.cx) / self.fx, (p[:, 1] - self.cy) / self.fy,
+                                   np.ones(len(p))])
         d_r = d_c @ self.R_robot_cam.T
         return d_r / np.linalg.norm(d_r, axis=1, keepdims=True)
+
+    def undistort(self, uv) -> np.ndarray:
+        """Normalised image coordinates (x/z, y/z) (N, 2) of the rays through the distorted pixels ``uv``."""
+        import cv2
+
+        p = _as_points(uv, 2, "uv").reshape(-1, 1, 2)
+        D = self.distortion_coefficients
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+        if self.distortion_model == "equidistant":
+            out = cv2.fisheye.undistortPoints(p, self.K, D, criteria=crit)
+        else:
+            out = cv2.undistortPoints(p, self.K, D, criteria=crit)
+        return out.reshape(-1, 2).astype(float)
 
     def pixel_bearing(self, uv) -> np.ndarray:
         """Bearing atan2(y_r, x_r) (N,) of the points seen at pixels ``uv``, radians, left positive.

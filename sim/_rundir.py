@@ -5,7 +5,7 @@ float), so poses, odometry and tree geometry round-trip exactly.
 
 Layout::
 
-    RUN/run.json  trees.csv  poses.csv  odometry.csv  frames/NNNNNN.png  masks/NNNNNN.png  labels/NNNNNN.json
+    RUN/run.json  camera.yaml  trees.csv  poses.csv  odometry.csv  frames/NNNNNN.png  masks/NNNNNN.png  labels/NNNNNN.json
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ import cv2
 import numpy as np
 
 from sim._camera import PinholeCamera
+from sim._camera_file import write_camera_yaml
 from sim._layout import TREE_CSV_FIELDS, Tree
 
 __all__ = ["RUN_FORMAT", "Run", "TreeRecord", "read_run", "write_run_json", "write_trees_csv",
-           "write_poses_csv", "write_odometry_csv", "write_frame", "write_mask", "write_labels",
+           "write_poses_csv", "write_odometry_csv", "write_camera_file", "write_frame", "write_mask", "write_labels",
            "frame_name", "prepare_output", "finish_output", "discard_output"]
 
 RUN_FORMAT = "trunkslam-run/1"
@@ -47,6 +48,12 @@ def write_run_json(run_dir, *, frames: int, seed: int, scene: dict, camera: Pinh
     p = Path(run_dir) / "run.json"
     p.write_text(json.dumps(doc, indent=2) + "\n")
     return p
+
+
+def write_camera_file(run_dir, camera: PinholeCamera) -> Path:
+    """Write ``camera.yaml``: the run's camera as a camera file (docs/formats.md), the file a recorded
+    sequence gives with ``--camera``."""
+    return write_camera_yaml(Path(run_dir) / "camera.yaml", camera, camera_name="sim")
 
 
 def write_trees_csv(run_dir, trees) -> Path:

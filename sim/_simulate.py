@@ -92,6 +92,7 @@ def simulate(spec, out_dir, *, frames=None, size=None, seed=None, force=False, p
             rd.write_run_json(tmp, frames=n, seed=spec.seed, scene=spec.to_dict(), camera=world.camera,
                               odometry_noise=world.odometry_noise.to_dict(),
                               extra={"trees_detail": detail})
+            rd.write_camera_file(tmp, world.camera)
         finally:
             world.close()
         return rd.finish_output(tmp, out_dir)

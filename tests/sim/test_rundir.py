@@ -44,7 +44,7 @@ def run_dir(tmp_path_factory):
 
 def test_run_directory_format(run_dir):
     names = sorted(p.name for p in run_dir.iterdir())
-    assert names == ["frames", "labels", "masks", "odometry.csv", "poses.csv", "run.json", "trees.csv"]
+    assert names == ["camera.yaml", "frames", "labels", "masks", "odometry.csv", "poses.csv", "run.json", "trees.csv"]
     meta = json.loads((run_dir / "run.json").read_text())
     assert meta["format"] == "trunkslam-run/1" and meta["frames"] == 4 and meta["seed"] == 1
     assert set(meta["camera"]) == {"width", "height", "fx", "fy", "cx", "cy", "height_m", "pitch_rad"}
@@ -62,6 +62,10 @@ def test_read_run(run_dir):
     run = read_run(run_dir)
     assert run.n_frames == len(run) == 4 and run.seed == 1 and run.scene["name"] == "park"
     assert (run.camera.width, run.camera.height) == (160, 120)
+    from sim import read_camera_yaml
+
+    cam = read_camera_yaml(run_dir / "camera.yaml")
+    assert cam.to_dict() == run.camera.to_dict() and not cam.distorted, f"{cam} != {run.camera}"
     assert run.poses.shape == (4, 3) and run.times.shape == (4,) and run.odometry.shape == (4, 3)
     from scenes import spec_from_dict
 
