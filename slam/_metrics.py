@@ -172,17 +172,32 @@ def evaluate_run(poses, true_poses, odometry, landmarks: dict, trees_xy, trees_s
     landmarks : {id: (xy, cov)}; trees_xy : (K, 2) true trees (or reference landmarks);
     trees_seen : number of true trees observed at least once; pose_covariances : (N, 3, 3) or None;
     runtime_s : wall time of the back end.
+    true_poses and trees_xy may be None (a recorded sequence without ground truth or without a map of
+    its trees): the metrics that need them are NaN.
 
     Returns
     -------
     dict with exactly ``METRIC_KEYS`` (NaN where undefined, e.g. NEES without covariances), and the map
     matching under the private key ``"_match"`` (landmark id -> tree index), for the writers.
     """
+    nan = float("nan")
+    ids = list(landmarks)
+    if true_poses is None:
+        e = _poses(poses, "estimate")
+        n_steps = max(len(e) - 1, 1)
+        out = dict.fromkeys(METRIC_KEYS, nan)
+        out.update({"landmarks": len(ids), "runtime_s": float(runtime_s),
+                    "ms_per_step": float(runtime_s) * 1000.0 / n_steps, "_match": {}})
+        return out
     e, t = _pair(poses, true_poses)
     T = anchor_to_first(e, t)
-    ids = list(landmarks)
     lm_xy = np.array([landmarks[i][0] for i in ids]).reshape(-1, 2)
-    mm = map_metrics(lm_xy, trees_xy, T, radius_m)
+    if trees_xy is None:
+        mm = {"map_rmse_m": nan, "landmarks": len(ids), "spurious_landmarks": nan, "trees_mapped": nan,
+              "match": {}}
+        trees_seen = nan
+    else:
+        mm = map_metrics(lm_xy, trees_xy, T, radius_m)
     odo = dead_reckoning(odometry, t[0])
     nees = (float(np.mean(pose_nees(e, pose_covariances, t))) if pose_covariances is not None
             else float("nan"))
@@ -190,7 +205,7 @@ def evaluate_run(poses, true_poses, odometry, landmarks: dict, trees_xy, trees_s
     out = {"ate_rmse_m": ate_rmse(e, t), "ate_rmse_aligned_m": ate_rmse(e, t, aligned=True),
            "rpe_trans_per_m": rpe_per_metre(e, t, rpe_delta_m), "map_rmse_m": mm["map_rmse_m"],
            "landmarks": mm["landmarks"], "spurious_landmarks": mm["spurious_landmarks"],
-           "trees_seen": int(trees_seen), "trees_mapped": mm["trees_mapped"],
+           "trees_seen": trees_seen if trees_xy is None else int(trees_seen), "trees_mapped": mm["trees_mapped"],
            "odometry_ate_rmse_m": ate_rmse(odo, t), "nees_pose_mean": nees,
            "runtime_s": float(runtime_s), "ms_per_step": float(runtime_s) * 1000.0 / n_steps,
            "distance_m": path_length(t)}

@@ -486,8 +486,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
 
     Parameters
     ----------
-    run : sim.Run
-        From ``sim.read_run``.
+    run : sim.Run or trunkslam.Sequence
+        From ``sim.read_run`` or :func:`trunkslam.read_sequence`.
     params : LoopParams
     out_dir : path, optional
         Real detectors cache their detections as ``out_dir/detections/NNNNNN.json`` (the detection
@@ -510,6 +510,10 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     from tqdm import tqdm
 
     n = run.n_frames
+    labelled = _labelled(run)
+    if params.detector == "oracle" and not labelled:
+        raise ValueError("detector: the oracle reads the true trunks of a simulator run; a recorded sequence "
+                         "has none: choose edgeflow, gabor or asmar")
     rng = np.random.default_rng(params.seed)
     out: list[FrameDetections] = []
     frames = tqdm(range(n), desc=f"detect ({params.detector})", unit="frame", disable=not progress,
@@ -557,10 +561,19 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
                 write_detections(cache, trunks, image=str(run.frame_path(i)), method=params.detector)
         bases = np.array([t.base for t in trunks], dtype=float).reshape(-1, 2)
         out.append(FrameDetections(bases, [None] * len(trunks), trunks, ms))
-        total.add(evaluate_frame(trunks, run.mask(i), run.labels(i)))
+        if labelled:
+            total.add(evaluate_frame(trunks, run.mask(i), run.labels(i)))
     if ms_list:
         total.ms_per_frame = float(np.median(ms_list))
+    if not labelled:
+        return out, {"method": params.detector, "frames": n, "detections": sum(len(d.bases) for d in out),
+                     "ms_per_frame": total.ms_per_frame}
     return out, total.to_dict()
+
+
+def _labelled(run) -> bool:
+    """Whether ``run`` has the simulator's per-frame ground truth (labels and masks)."""
+    return callable(getattr(run, "labels", None)) and callable(getattr(run, "mask", None))
 
 
 def run_backend(name: str, run, detections, params: LoopParams, *, progress: bool = True,
@@ -586,15 +599,17 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     from slam._metrics import evaluate_run
 
     known = params.association == "known"
-    tree_rows = [t for t in run.trees if t.kind == "tree"]
+    tree_rows = [t for t in run.trees if t.kind == "tree"] if run.trees is not None else []
     tree_ids = [int(t.tree_id) for t in tree_rows]
-    trees_xy = np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
+    trees_xy = (np.array([[t.x, t.y] for t in tree_rows], dtype=float).reshape(-1, 2)
+                if run.trees is not None else None)
+    start = run.poses[0] if run.poses is not None else run.start_pose
     assoc = replace(params.slam.association, mode="known" if known else "auto")
     if name == "gtsam" and not params.observation.use_range and params.bearing_only_min_parallax_deg is not None:
         assoc = replace(assoc, candidates=replace(assoc.candidates,
                                                   min_parallax_deg=params.bearing_only_min_parallax_deg))
     sp = replace(params.slam, association=assoc,
-                 stream=replace(params.slam.stream, initial_pose=tuple(float(v) for v in run.poses[0]),
+                 stream=replace(params.slam.stream, initial_pose=tuple(float(v) for v in start),
                                 use_range=params.observation.use_range),
                  end_of_run=replace(params.slam.end_of_run, final_batch=params.final_batch))
     backend = make_backend(name, sp, landmark_ids=tree_ids if known else None)
@@ -650,7 +665,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
                                       est.landmarks, huber_k=sp.graph.huber_k)
     runtime = time.perf_counter() - t0
     seen = set()
-    for k in range(run.n_frames):
+    for k in range(run.n_frames if _labelled(run) else 0):
         seen.update(int(t["tree_id"]) for t in run.labels(k)["trunks"] if t.get("salient"))
     seen &= set(tree_ids)
     m = evaluate_run(est.poses, run.poses, run.odometry[1:], landmarks, trees_xy, len(seen),
@@ -666,7 +681,7 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
 
     Parameters
     ----------
-    run : sim.Run or path
+    run : sim.Run, trunkslam.Sequence or path
         A run directory (``sim.read_run``) or its path.
     params : LoopParams
     out_dir : path, optional
@@ -708,13 +723,15 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
 
 def write_loop_outputs(run, result: LoopResult) -> None:
     """Write each back end's SLAM outputs (docs/formats.md) with the true trajectory beside them as
-    ``ground_truth.tum`` (the reference of its ATE), and the run's summary JSON."""
+    ``ground_truth.tum`` (the reference of its ATE; not for a sequence without ground truth), and the
+    run's summary JSON."""
     from slam._io import write_slam_outputs, write_trajectory_tum
 
     out_dir = Path(result.out_dir)
     for name, r in result.backends.items():
         write_slam_outputs(out_dir / name, run.times, r.poses, r.landmarks, r.n_obs, r.match, r.metrics)
-        write_trajectory_tum(out_dir / name / "ground_truth.tum", run.times, run.poses)
+        if run.poses is not None:
+            write_trajectory_tum(out_dir / name / "ground_truth.tum", run.times, run.poses)
     summary = {"detector": result.params.detector, "association": result.params.association,
                "detector_score": result.detector_score, "timings_ms": result.timings_ms,
                "backends": {n: r.metrics for n, r in result.backends.items()}}

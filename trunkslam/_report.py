@@ -5,6 +5,10 @@
 - ``position_error.png``: position error of each back end and of odometry along the run.
 - ``frames.png``: a few frames with their detections drawn (trunk sides, a diamond at each base) and a
   legend.
+
+A recorded sequence (:func:`write_sequence_report`) has no true trees, and may have no ground truth: its
+report holds the trajectory errors only when a ground truth was given, and the detections per frame
+(``detections.png``) in place of the detector's score.
 """
 
 from __future__ import annotations
@@ -14,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["metrics_table", "landmark_errors", "landmark_table", "write_report", "plot_trajectories",
-           "plot_position_error", "plot_frame_strip"]
+__all__ = ["metrics_table", "landmark_errors", "landmark_table", "write_report", "write_sequence_report",
+           "plot_trajectories", "plot_position_error", "plot_frame_strip", "plot_detections_per_frame"]
 
 _COLOURS = {"truth": "black", "odometry": "tab:gray", "ekf": "tab:blue", "gtsam": "tab:red"}
 
@@ -127,16 +131,20 @@ def plot_trajectories(path, run, result) -> Path:
     from slam._metrics import dead_reckoning
 
     fig, ax = plt.subplots(figsize=(9.5, 7), dpi=110)
-    txy = np.array([[t.x, t.y] for t in run.trees if t.kind == "tree"], dtype=float).reshape(-1, 2)
-    others = [t for t in run.trees if t.kind != "tree"]
-    ax.scatter(txy[:, 0], txy[:, 1], s=40, marker="o", facecolors="none", edgecolors="green", label="true trees")
+    trees = run.trees if run.trees is not None else []       # a recorded sequence has no map of its trees
+    txy = np.array([[t.x, t.y] for t in trees if t.kind == "tree"], dtype=float).reshape(-1, 2)
+    others = [t for t in trees if t.kind != "tree"]
+    if run.trees is not None:
+        ax.scatter(txy[:, 0], txy[:, 1], s=40, marker="o", facecolors="none", edgecolors="green",
+                   label="true trees")
     if others:
         oxy = np.array([[t.x, t.y] for t in others], dtype=float)
         ax.scatter(oxy[:, 0], oxy[:, 1], s=25, marker="s", facecolors="none", edgecolors="olive",
                    label="distractors")
-    P = np.asarray(run.poses)
-    ax.plot(P[:, 0], P[:, 1], color=_COLOURS["truth"], lw=1.5, label="truth")
-    odo = dead_reckoning(np.asarray(run.odometry)[1:], P[0])
+    if run.poses is not None:
+        P = np.asarray(run.poses)
+        ax.plot(P[:, 0], P[:, 1], color=_COLOURS["truth"], lw=1.5, label="truth")
+    odo = dead_reckoning(np.asarray(run.odometry)[1:], P[0] if run.poses is not None else run.start_pose)
     ax.plot(odo[:, 0], odo[:, 1], color=_COLOURS["odometry"], lw=1.0, ls="--", label="odometry only")
     for name, r in result.backends.items():
         c = _COLOURS.get(name, None)
@@ -267,6 +275,88 @@ def write_report(run, result, out_dir=None) -> Path:
         "![trajectories](trajectory.png)",
         "",
         "![position error](position_error.png)",
+        "",
+        "![frames with detections](frames.png)",
+        "",
+        "SLAM outputs (docs/formats.md) per back end: " + ", ".join(f"`{n}/`" for n in result.backends) + ".",
+        ""])
+    p = out_dir / "report.md"
+    p.write_text(text)
+    return p
+
+
+def plot_detections_per_frame(path, run, detections) -> Path:
+    """The number of detections of each frame against time."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 3), dpi=110)
+    ax.step(np.asarray(run.times, float), [len(d.bases) for d in detections], where="mid", color="tab:green")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("detections")
+    ax.set_title("Detections per frame")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def _sequence_table(result, truth: bool) -> str:
+    rows = ([("ATE RMSE, anchored (m)", "ate_rmse_m"), ("ATE RMSE, SE(2)-aligned (m)", "ate_rmse_aligned_m"),
+             ("RPE (m per m)", "rpe_trans_per_m"), ("odometry-only ATE (m)", "odometry_ate_rmse_m"),
+             ("mean pose NEES", "nees_pose_mean"), ("distance (m)", "distance_m")] if truth else [])
+    names = list(result.backends)
+    lines = ["| metric | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for label, key in rows + [("landmarks", "landmarks"), ("back-end ms per frame", "ms_per_step")]:
+        lines.append(f"| {label} | " + " | ".join(_fmt(result.backends[n].metrics.get(key)) for n in names) + " |")
+    sig = []
+    for n in names:
+        C = result.backends[n].pose_covariances
+        sig.append(_fmt(math.sqrt(max(C[-1][0, 0] + C[-1][1, 1], 0.0))) if C is not None else "n/a")
+    lines.append("| final position 1-sigma (m) | " + " | ".join(sig) + " |")
+    return "\n".join(lines)
+
+
+def write_sequence_report(run, result, out_dir=None) -> Path:
+    """Write ``report.md`` of a recorded sequence (:class:`trunkslam.Sequence`); return its path.
+
+    Without ground truth it says that no error can be computed and shows the trajectories, the map, the
+    number of landmarks, each back end's own final position uncertainty and the detections per frame.
+    """
+    out_dir = Path(out_dir if out_dir is not None else result.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    truth = run.poses is not None
+    plot_trajectories(out_dir / "trajectory.png", run, result)
+    if truth:
+        plot_position_error(out_dir / "position_error.png", run, result)
+    plot_detections_per_frame(out_dir / "detections.png", run, result.detections)
+    plot_frame_strip(out_dir / "frames.png", run, result.detections)
+    counts = np.array([len(d.bases) for d in result.detections])
+    t = result.timings_ms
+    text = "\n".join([
+        f"# trunkslam run: sequence `{run.path.name}`, {run.n_frames} frames, detector `{result.params.detector}`",
+        "",
+        ("The errors are against the ground truth given, the estimate anchored at its first pose."
+         if truth else "No ground truth was given: no error can be computed. The trajectories start at the "
+                       "odometry's first pose."),
+        "",
+        _sequence_table(result, truth),
+        "",
+        f"Detections: {int(counts.sum())} on {run.n_frames} frames, {counts.mean():.2f} per frame "
+        f"(min {int(counts.min())}, max {int(counts.max())}); frames without a detection: "
+        f"{int(np.sum(counts == 0))}."
+        + (f" Images outside the odometry's time range, left out: {run.dropped}." if run.dropped else ""),
+        "",
+        "Time per stage (median ms per frame): "
+        + ", ".join(f"{k.replace('_ms_per_frame', '')} {_fmt(v, 1)}" for k, v in t.items()
+                    if k.endswith("_ms_per_frame")) + ".",
+        "",
+        "![trajectories](trajectory.png)",
+        "",
+        *(["![position error](position_error.png)", ""] if truth else []),
+        "![detections per frame](detections.png)",
         "",
         "![frames with detections](frames.png)",
         "",
