@@ -139,3 +139,14 @@ def test_run_cli_refuses_incomplete_sequence_options(tiny_sequence, capsys):
                  str(d / "odom.tum"), "--detector", "oracle", "--out", str(d / "out")]) == 2
     assert "the oracle" in capsys.readouterr().err
     assert not (d / "out").exists()
+
+
+def test_images_outside_the_odometry_are_left_out_and_ground_truth_must_cover_the_rest(tiny_sequence):
+    d = tiny_sequence
+    _write_tum(d / "odom.tum", [10.2, 11.5], [(0.0, 0.0, 0.0), (1.3, 0.0, 0.0)])
+    seq = read_sequence(d / "img", d / "cam.yaml", d / "odom.tum")
+    assert (seq.images, seq.dropped) == (["1.png", "2.png"], 1), (seq.images, seq.dropped)
+    _write_tum(d / "gt.tum", [10.6, 12.0], [(0.0, 0.0, 0.0), (1.4, 0.0, 0.0)])
+    with pytest.raises(ValueError, match=r"gt\.tum spans \[10\.6, 12\.0\] s and does not cover the images' "
+                                         r"\[10\.5, 11\.0\] s"):
+        read_sequence(d / "img", d / "cam.yaml", d / "odom.tum", d / "gt.tum")
