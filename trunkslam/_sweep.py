@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["SweepConfig", "SweepJob", "load_sweep_config", "sweep_jobs", "run_job", "run_sweep",
-           "write_sweep_table", "SWEEP_COLUMNS"]
+           "write_sweep_table", "map_jobs", "SWEEP_COLUMNS"]
 
 SWEEP_COLUMNS = ("scene", "seed", "detector", "pixel_sigma_px", "backend", "frames", "ate_rmse_m",
                  "ate_rmse_aligned_m", "map_rmse_m", "landmarks", "spurious_landmarks", "trees_mapped",
@@ -183,37 +183,41 @@ def run_sweep(cfg: SweepConfig, out_dir, *, jobs: int = 1, dask_address: str | N
        through ``dask.distributed.Client.map``.
     3. Rows come back in job order whatever the executor, so tables from both compare equal.
     """
-    from tqdm import tqdm
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     all_jobs = sweep_jobs(cfg, out / "runs")
     unique = list({_run_dir(j): j for j in all_jobs}.values())
+    map_jobs(simulate_job_run, unique, jobs=jobs, dask_address=dask_address, desc="simulate", unit="run",
+             progress=progress)
+    results = map_jobs(run_job, all_jobs, jobs=jobs, dask_address=dask_address, desc="sweep", unit="job",
+                       progress=progress)
+    rows = [r for rs in results for r in rs]
+    write_sweep_table(out / "sweep.csv", rows)
+    _plot(out / "sweep.png", rows)
+    return rows
+
+
+def map_jobs(fn, items, *, jobs: int = 1, dask_address: str | None = None, desc: str = "jobs",
+             unit: str = "job", progress: bool = True) -> list:
+    """``[fn(x) for x in items]`` with joblib (``jobs`` processes) or on the Dask scheduler ``dask_address``.
+
+    Results come back in the order of ``items`` whatever the executor.
+    """
+    from tqdm import tqdm
+
+    items = list(items)
     if dask_address:
         try:
             from dask.distributed import Client
         except ImportError as exc:
             raise RuntimeError("sweep --dask needs dask.distributed: pip install 'trunkslam[dask]'") from exc
         with Client(dask_address) as client:
-            for f in tqdm(client.map(simulate_job_run, unique, pure=False), desc="simulate (dask)", unit="run",
-                          disable=not progress):
-                f.result()
-            futures = client.map(run_job, all_jobs, pure=False)
-            results = []
-            for f in tqdm(futures, desc="sweep (dask)", unit="job", disable=not progress):
-                results.append(f.result())
-    else:
-        from joblib import Parallel, delayed
+            futures = client.map(fn, items, pure=False)
+            return [f.result() for f in tqdm(futures, desc=f"{desc} (dask)", unit=unit, disable=not progress)]
+    from joblib import Parallel, delayed
 
-        sims = Parallel(n_jobs=jobs, return_as="generator")(delayed(simulate_job_run)(j) for j in unique)
-        for _ in tqdm(sims, total=len(unique), desc="simulate", unit="run", disable=not progress):
-            pass
-        results = Parallel(n_jobs=jobs, return_as="generator")(delayed(run_job)(j) for j in all_jobs)
-        results = list(tqdm(results, total=len(all_jobs), desc="sweep", unit="job", disable=not progress))
-    rows = [r for rs in results for r in rs]
-    write_sweep_table(out / "sweep.csv", rows)
-    _plot(out / "sweep.png", rows)
-    return rows
+    results = Parallel(n_jobs=jobs, return_as="generator")(delayed(fn)(x) for x in items)
+    return list(tqdm(results, total=len(items), desc=desc, unit=unit, disable=not progress))
 
 
 def write_sweep_table(path, rows) -> Path:

@@ -1,0 +1,421 @@
+"""Closed loop over many seeds: per seed, the limit, the oracle's bases, edgeflow and odometry alone.
+
+For one scene (``park``, 600 frames; ``forest``, 640 frames, at 640x480) and a list of seeds, each seed runs
+
+- **limit**: the oracle's bases without noise and the true tree ids, gtsam on the plain graph
+  (``LoopParams(detector="oracle", association="known", backends=("gtsam",), slam=SlamParams.ranged())``,
+  as ``bench_closed_loop.py``);
+- **oracle**: the oracle's bases with 2 px noise and the pipeline's own association, both back ends
+  (the loop's defaults otherwise, the sweep's ``oracle`` job at 2 px);
+- **edgeflow**: the loop's defaults, both back ends;
+- **odometry** alone (the dead-reckoned trajectory of the same run).
+
+Each run's ATE is given in metres and as ratios to odometry and to the limit, with its map RMSE, its spurious
+landmarks and where its error starts to grow (:func:`error_onset`). The summary gives the mean, median and
+worst over the reporting seeds; seeds some choice was tuned on (:data:`TUNING_SEEDS`) and seeds reported on
+before (:data:`EARLIER_SEEDS`) are tabled but kept out of it.
+
+Error onset: the online position error e(t) (the current pose's estimate after each frame) against the
+limit's online error l(t); the onset is the first time from which e > max(factor l, floor) holds for at
+least ``hold`` seconds without a break (defaults 2x, 0.2 m, 5 s). The floor keeps errors of a few
+centimetres, where the limit is near zero, from counting. None when it never happens.
+
+Usage::
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_seeds.py --scene park --seeds 100:110 --jobs 2
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_seeds.py --scene forest --seeds 100:110 --dask tcp://HOST:8786
+
+Renders, detections and each seed's results are kept in ``--out`` (``runs/``, ``detections/``,
+``seeds/``), so a second call resumes where the first stopped; ``--table-only`` rewrites the tables and
+the plot from what is there. Outputs: ``SCENE_seeds.md``, ``.csv``, ``.json`` and ``.png`` in ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCENE_FRAMES = {"park": 600, "forest": 640}
+TUNING_SEEDS = {"park": (1, 3, 4), "forest": (1, 3, 4)}   # seeds the loop's settings were chosen on
+EARLIER_SEEDS = (2, 8, 9)   # seeds whose figures were reported and looked at before
+SIZE = (640, 480)
+ORACLE_PX = 2.0
+RUNS = ("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # compared with the limit
+RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s")
+
+
+@dataclass(frozen=True)
+class OnsetParams:
+    """Where a run's error starts to grow (:func:`error_onset`).
+
+    Parameters
+    ----------
+    factor : float
+        The run's error must exceed this multiple of the limit's, at the same time.
+    floor_m : float
+        ... and this many metres.
+    hold_s : float
+        ... for at least this many seconds without a break.
+    """
+
+    factor: float = 2.0
+    floor_m: float = 0.2
+    hold_s: float = 5.0
+
+    def __post_init__(self):
+        for name, lo in (("factor", 1.0), ("floor_m", 0.0), ("hold_s", 0.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= lo):
+                raise ValueError(f"OnsetParams.{name}: expected a finite number >= {lo}, got {v!r}")
+
+
+def error_onset(times, error, limit_error, params: OnsetParams = OnsetParams()) -> float | None:
+    """The first time from which ``error`` stays above max(factor x ``limit_error``, floor) for ``hold_s``.
+
+    Parameters
+    ----------
+    times : (N,) array
+        Increasing times, seconds.
+    error, limit_error : (N,) array
+        The run's and the limit's position errors at those times, metres.
+    params : OnsetParams
+
+    Returns
+    -------
+    float or None
+        The onset time (seconds, from ``times``), None when the error never stays above for that long.
+
+    Notes
+    -----
+    A stretch above the threshold counts from its first sample to the first sample below it (or to the
+    last sample when the run ends above it), so a stretch that reaches the end of the run counts only if
+    it lasts ``hold_s``.
+    """
+    t, e, lim = (np.asarray(a, dtype=float) for a in (times, error, limit_error))
+    if t.ndim != 1 or e.shape != t.shape or lim.shape != t.shape:
+        raise ValueError(f"error_onset: expected times, error, limit_error of one shape (N,), got "
+                         f"{t.shape}, {e.shape}, {lim.shape}")
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        raise ValueError("error_onset: times must increase strictly")
+    above = e > np.maximum(params.factor * lim, params.floor_m)
+    k = 0
+    while k < len(t):
+        if not above[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < len(t) and above[j + 1]:
+            j += 1
+        end = t[j + 1] if j + 1 < len(t) else t[j]
+        if end - t[k] >= params.hold_s:
+            return float(t[k])
+        k = j + 1
+    return None
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"100:110"`` (100..109), ``"100,101,105"`` or a mix ``"1,3,100:103"`` -> a tuple of distinct seeds."""
+    seeds = []
+    for part in str(text).split(","):
+        part = part.strip()
+        try:
+            if ":" in part:
+                a, b = (int(v) for v in part.split(":"))
+                if b <= a:
+                    raise ValueError
+                seeds.extend(range(a, b))
+            else:
+                seeds.append(int(part))
+        except ValueError:
+            raise ValueError(f"--seeds: expected seeds like '100:110' or '100,101,105', got {text!r} "
+                             f"(in {part!r})") from None
+    if any(s < 0 for s in seeds) or len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds: expected distinct seeds >= 0, got {seeds}")
+    return tuple(seeds)
+
+
+def check_args(args) -> None:
+    """Refuse bad arguments before any work, naming the option, what was expected and what was given."""
+    if args.scene not in SCENE_FRAMES:
+        raise ValueError(f"--scene: expected one of {sorted(SCENE_FRAMES)}, got {args.scene!r}")
+    if args.frames is not None and not 2 <= args.frames <= 100000:
+        raise ValueError(f"--frames: expected an integer in [2, 100000], got {args.frames}")
+    if args.jobs < 1:
+        raise ValueError(f"--jobs: expected a number of processes >= 1, got {args.jobs}")
+    if args.dask is not None and "://" not in args.dask:
+        raise ValueError(f"--dask: expected a scheduler address like tcp://HOST:8786, got {args.dask!r}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out: expected a directory (created if missing), got the file {out}")
+    OnsetParams(args.onset_factor, args.onset_floor, args.onset_hold)
+
+
+# --- the runs of one seed -----------------------------------------------------------------------------------
+
+def _online_error(run, backend_run) -> list:
+    return np.hypot(*(backend_run.online_poses[:, :2] - run.poses[:, :2]).T).tolist()
+
+
+def _summary(backend_run, run) -> dict:
+    m = backend_run.metrics
+    return {"ate_m": m["ate_rmse_m"], "map_rmse_m": m["map_rmse_m"], "spurious": m["spurious_landmarks"],
+            "landmarks": m["landmarks"], "trees_mapped": m["trees_mapped"], "trees_seen": m["trees_seen"],
+            "online_error_m": _online_error(run, backend_run)}
+
+
+def seed_config(scene: str, seed: int, frames: int) -> dict:
+    """What a seed's cached result depends on (it is redone when this differs)."""
+    return {"scene": scene, "seed": int(seed), "frames": int(frames), "size": list(SIZE), "oracle_px": ORACLE_PX}
+
+
+def run_seed(task) -> dict:
+    """Render (unless on disk), detect (cached) and run every configuration of one seed; cache the result.
+
+    ``task`` is ``(scene, seed, frames, out_dir)``. Returns the seed's raw result: per run its metrics and
+    online position error, odometry's ATE, the detector's score, the times.
+    """
+    from dataclasses import replace
+
+    from sim import read_run
+    from slam import SlamParams
+    from trunkslam._closed_loop import LoopParams, detect_run, run_backend
+    from trunkslam._oracle import OracleParams
+    from trunkslam._sweep import SweepJob, simulate_job_run
+
+    scene, seed, frames, out = task
+    out = Path(out)
+    cfg = seed_config(scene, seed, frames)
+    cache = out / "seeds" / f"{scene}_s{seed}_{frames}f.json"
+    if cache.exists():
+        old = json.loads(cache.read_text())
+        if old.get("config") == cfg:
+            return old
+    t0 = time.perf_counter()
+    job = SweepJob(scene, int(seed), "edgeflow", 0.0, ("gtsam", "ekf"), int(frames), SIZE, "auto",
+                   runs_dir=str(out / "runs"))
+    run = read_run(simulate_job_run(job))
+    t_render = time.perf_counter() - t0
+    limit_p = LoopParams(detector="oracle", association="known", backends=("gtsam",), slam=SlamParams.ranged())
+    default_obs = LoopParams().observation
+    oracle_p = LoopParams(detector="oracle", oracle=OracleParams(pixel_sigma_px=ORACLE_PX),
+                          observation=replace(default_obs, pixel_sigma_px=ORACLE_PX), seed=int(seed))
+    edge_p = LoopParams(detector="edgeflow")
+    res = {"config": cfg, "runs": {}}
+    t1 = time.perf_counter()
+    for label, params, backends in (("limit", limit_p, ("gtsam",)), ("oracle", oracle_p, ("gtsam", "ekf")),
+                                    ("edgeflow", edge_p, ("gtsam", "ekf"))):
+        det_dir = out / "detections" / f"{scene}_s{seed}_{frames}f_{label}"
+        dets, score = detect_run(run, params, det_dir if label == "edgeflow" else None, progress=False)
+        if label == "edgeflow":
+            res["detector"] = score
+        for be in backends:
+            r = run_backend(be, run, dets, params, progress=False, record_online=True)
+            res["runs"]["limit" if label == "limit" else f"{label}_{be}"] = _summary(r, run)
+            res["odometry_ate_m"] = r.metrics["odometry_ate_rmse_m"]
+    res["times_s"] = np.asarray(run.times, dtype=float).tolist()
+    res["render_s"] = t_render
+    res["loop_s"] = time.perf_counter() - t1
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, default=float))
+    tmp.replace(cache)
+    return res
+
+
+# --- the table ----------------------------------------------------------------------------------------------
+
+def seed_role(seed: int, tuning: tuple) -> str:
+    """"tuning" (a choice was tuned on it), "earlier" (reported on before) or "reporting"."""
+    return "tuning" if seed in tuning else "earlier" if seed in EARLIER_SEEDS else "reporting"
+
+
+def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams()) -> dict:
+    """One table row from a seed's raw result (:func:`run_seed`): ATE, ratios, map, spurious, onset."""
+    cfg, runs = res["config"], res["runs"]
+    odo, lim = float(res["odometry_ate_m"]), float(runs["limit"]["ate_m"])
+    row = {"scene": cfg["scene"], "seed": int(cfg["seed"]), "role": role, "frames": int(cfg["frames"]),
+           "odometry_ate_m": odo, "limit_ate_m": lim, "limit_over_odometry": lim / odo,
+           "recall": res.get("detector", {}).get("recall"), "false_alarm": res.get("detector", {}).get("false_alarm")}
+    t, lim_err = res["times_s"], runs["limit"]["online_error_m"]
+    for name in RUNS:
+        r = runs[name]
+        ate = float(r["ate_m"])
+        row.update({f"{name}_ate_m": ate, f"{name}_over_odometry": ate / odo, f"{name}_over_limit": ate / lim,
+                    f"{name}_map_rmse_m": r["map_rmse_m"], f"{name}_spurious": int(r["spurious"]),
+                    f"{name}_landmarks": int(r["landmarks"]),
+                    f"{name}_onset_s": error_onset(t, r["online_error_m"], lim_err, onset)})
+    return row
+
+
+COLUMNS = (("scene", "seed", "role", "frames", "odometry_ate_m", "limit_ate_m", "limit_over_odometry")
+           + tuple(f"{n}_{f}" for n in RUNS for f in RUN_FIELDS) + ("recall", "false_alarm"))
+
+
+def summarize(rows: list[dict]) -> dict:
+    """Mean, median and worst (highest, with its seed) of every numeric column over the reporting rows.
+
+    The onset columns give the number of seeds with an onset and, over those, the earliest onset as the
+    worst. Counts of seeds below odometry and of seeds without spurious landmarks are added per run.
+    """
+    rep = [r for r in rows if r["role"] == "reporting"]
+    out = {"seeds": [r["seed"] for r in rep], "n": len(rep), "columns": {}}
+    if not rep:
+        return out
+    for col in COLUMNS[4:]:
+        vals = [(r[col], r["seed"]) for r in rep if r.get(col) is not None]
+        if col.endswith("_onset_s"):
+            out["columns"][col] = {"seeds_with_onset": len(vals),
+                                   "earliest": min(vals)[0] if vals else None,
+                                   "earliest_seed": min(vals)[1] if vals else None}
+            continue
+        if not vals:
+            continue
+        v = np.array([x for x, _ in vals], dtype=float)
+        worst = max(vals)
+        out["columns"][col] = {"mean": float(np.mean(v)), "median": float(np.median(v)), "worst": float(worst[0]),
+                               "worst_seed": worst[1]}
+    for name in RUNS:
+        out[f"{name}_below_odometry"] = sum(r[f"{name}_over_odometry"] < 1 for r in rep)
+        out[f"{name}_no_spurious"] = sum(r[f"{name}_spurious"] == 0 for r in rep)
+    return out
+
+
+def _f(v, fmt="{:.3f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams) -> str:
+    """The per-seed table, the summary over the reporting seeds and the seeds of each role, as Markdown."""
+    head = ("| seed | role | odometry | limit | oracle gtsam (x limit) | oracle EKF (x limit) | edgeflow gtsam "
+            "(x odometry, x limit) | edgeflow EKF (x odometry, x limit) | map RMSE gtsam / EKF | spurious gtsam / EKF "
+            "| onset gtsam / EKF (s) |")
+    lines = [f"# `{scene}`, {rows[0]['frames'] if rows else '?'} frames: the closed loop seed by seed", "",
+             f"Reporting seeds: {', '.join(map(str, summary['seeds'])) or 'none'}. "
+             f"Tuning seeds: {', '.join(map(str, tuning))}; seeds reported on before: "
+             f"{', '.join(map(str, EARLIER_SEEDS))} (both tabled when run, never summarised). ATE in metres; "
+             f"onset: first time the online error stays above max({onset.factor:g}x the limit's, "
+             f"{onset.floor_m:g} m) for {onset.hold_s:g} s ('-': never).", "", head,
+             "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        e, k = "edgeflow_gtsam", "edgeflow_ekf"
+        lines.append(
+            f"| {r['seed']} | {r['role']} | {_f(r['odometry_ate_m'])} | {_f(r['limit_ate_m'])} "
+            f"| {_f(r['oracle_gtsam_ate_m'])} ({_f(r['oracle_gtsam_over_limit'], '{:.2f}')}x) "
+            f"| {_f(r['oracle_ekf_ate_m'])} ({_f(r['oracle_ekf_over_limit'], '{:.2f}')}x) "
+            f"| {_f(r[e + '_ate_m'])} ({_f(r[e + '_over_odometry'], '{:.2f}')}x, {_f(r[e + '_over_limit'], '{:.2f}')}x) "
+            f"| {_f(r[k + '_ate_m'])} ({_f(r[k + '_over_odometry'], '{:.2f}')}x, {_f(r[k + '_over_limit'], '{:.2f}')}x) "
+            f"| {_f(r[e + '_map_rmse_m'])} / {_f(r[k + '_map_rmse_m'])} | {r[e + '_spurious']} / {r[k + '_spurious']} "
+            f"| {_f(r[e + '_onset_s'], '{:.1f}')} / {_f(r[k + '_onset_s'], '{:.1f}')} |")
+    if summary["n"]:
+        lines += ["", f"Over the {summary['n']} reporting seeds (mean / median / worst, seed):", "",
+                  "| quantity | mean | median | worst (seed) |", "|---|---|---|---|"]
+        for col, s in summary["columns"].items():
+            if "mean" in s:
+                lines.append(f"| {col} | {s['mean']:.3f} | {s['median']:.3f} | {s['worst']:.3f} ({s['worst_seed']}) |")
+        lines += ["", "| run | below odometry | no spurious landmark | seeds with an onset (earliest, seed) |",
+                  "|---|---|---|---|"]
+        for name in RUNS:
+            o = summary["columns"].get(f"{name}_onset_s", {})
+            lines.append(f"| {name} | {summary[name + '_below_odometry']} of {summary['n']} "
+                         f"| {summary[name + '_no_spurious']} of {summary['n']} | {o.get('seeds_with_onset', 0)} "
+                         f"({_f(o.get('earliest'), '{:.1f}')} s, {o.get('earliest_seed') or '-'}) |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(path, rows: list[dict]) -> Path:
+    """Per seed, each run's ATE over odometry's (top) and over the limit's (bottom), log scale."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.9 * len(rows) + 3), 6.5), dpi=100, sharex=True)
+    x = np.arange(len(rows))
+    w = 0.8 / len(RUNS)
+    for ax, key, ref in ((axes[0], "over_odometry", "odometry"), (axes[1], "over_limit", "the limit")):
+        for i, name in enumerate(RUNS):
+            ax.bar(x + (i - (len(RUNS) - 1) / 2) * w, [r[f"{name}_{key}"] for r in rows], w,
+                   label=name.replace("_", " "))
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_yscale("log")
+        ax.set_ylabel(f"ATE / {ref}")
+        ax.grid(alpha=0.3, axis="y")
+    axes[0].legend(fontsize=7, ncol=len(RUNS))
+    axes[1].set_xticks(x, [f"{r['seed']}" + ("" if r["role"] == "reporting" else f"\n({r['role']})") for r in rows])
+    axes[1].set_xlabel("seed")
+    scene = rows[0]["scene"] if rows else ""
+    axes[0].set_title(f"{scene}: ATE seed by seed against odometry alone and the limit", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_outputs(out, scene: str, rows: list[dict], tuning: tuple, onset: OnsetParams) -> dict:
+    """Write ``SCENE_seeds.{md,csv,json,png}`` into ``out``; return the summary."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(rows)
+    (out / f"{scene}_seeds.md").write_text(markdown(scene, rows, summary, tuning, onset))
+    with open(out / f"{scene}_seeds.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r.get(k) is None else r[k]) for k in COLUMNS})
+    (out / f"{scene}_seeds.json").write_text(json.dumps(
+        {"scene": scene, "tuning_seeds": list(tuning), "onset": asdict(onset), "rows": rows, "summary": summary},
+        indent=1, default=float))
+    if rows:
+        plot(out / f"{scene}_seeds.png", rows)
+    return summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="park", help=f"one of {sorted(SCENE_FRAMES)}")
+    ap.add_argument("--seeds", default="100:110", help="e.g. 100:110 (100..109) or 100,101,105")
+    ap.add_argument("--frames", type=int, default=None, help="frames per run (default: park 600, forest 640)")
+    ap.add_argument("--jobs", type=int, default=1, help="local processes (joblib)")
+    ap.add_argument("--dask", default=None, help="Dask scheduler address, e.g. tcp://HOST:8786")
+    ap.add_argument("--out", default="runs/bench_seeds")
+    ap.add_argument("--onset-factor", type=float, default=OnsetParams.factor)
+    ap.add_argument("--onset-floor", type=float, default=OnsetParams.floor_m, help="metres")
+    ap.add_argument("--onset-hold", type=float, default=OnsetParams.hold_s, help="seconds")
+    ap.add_argument("--table-only", action="store_true", help="only tabulate the seeds already in --out")
+    args = ap.parse_args(argv)
+    try:
+        seeds = parse_seeds(args.seeds)
+        check_args(args)
+    except ValueError as exc:
+        ap.error(str(exc))
+    onset = OnsetParams(args.onset_factor, args.onset_floor, args.onset_hold)
+    frames = args.frames or SCENE_FRAMES[args.scene]
+    tuning = TUNING_SEEDS[args.scene]
+    out = Path(args.out)
+    tasks = [(args.scene, s, frames, str(out)) for s in seeds]
+    if args.table_only:
+        results = []
+        for s in seeds:
+            p = out / "seeds" / f"{args.scene}_s{s}_{frames}f.json"
+            if p.exists() and json.loads(p.read_text()).get("config") == seed_config(args.scene, s, frames):
+                results.append(json.loads(p.read_text()))
+    else:
+        from trunkslam._sweep import map_jobs
+
+        results = map_jobs(run_seed, tasks, jobs=args.jobs, dask_address=args.dask, desc=f"{args.scene} seeds",
+                           unit="seed")
+    rows = [seed_row(r, seed_role(r["config"]["seed"], tuning), onset) for r in results]
+    write_outputs(out, args.scene, rows, tuning, onset)
+    print((out / f"{args.scene}_seeds.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

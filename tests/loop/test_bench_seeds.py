@@ -1,0 +1,133 @@
+"""benchmarks/bench_seeds.py on synthetic per-seed results: the onset, the table, the summary, the arguments."""
+
+import argparse
+import csv
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_SPEC = importlib.util.spec_from_file_location(
+    "bench_seeds", Path(__file__).resolve().parents[2] / "benchmarks" / "bench_seeds.py")
+bs = importlib.util.module_from_spec(_SPEC)
+sys.modules["bench_seeds"] = bs            # its dataclass looks its module up there
+_SPEC.loader.exec_module(bs)
+
+T = np.arange(0, 20.0, 0.5)          # 40 samples, 0.5 s apart
+
+
+def test_onset_is_the_start_of_the_first_stretch_that_lasts():
+    lim = np.full_like(T, 0.1)
+    err = np.full_like(T, 0.1)
+    err[(T >= 2.0) & (T < 4.0)] = 1.0       # 2 s above: too short for a 5 s hold
+    err[T >= 8.0] = 0.5                      # from 8 s to the end (12 s): lasts
+    got = bs.error_onset(T, err, lim)
+    assert got == pytest.approx(8.0), (got, 8.0)
+    short = bs.error_onset(T, err, lim, bs.OnsetParams(hold_s=1.5))
+    assert short == pytest.approx(2.0), (short, 2.0)
+
+
+def test_onset_needs_both_the_factor_and_the_floor():
+    lim = np.full_like(T, 0.05)
+    err = np.full_like(T, 0.15)              # 3x the limit but under the 0.2 m floor
+    assert bs.error_onset(T, err, lim) is None
+    assert bs.error_onset(T, err, lim, bs.OnsetParams(floor_m=0.1)) == pytest.approx(0.0)
+    lim2 = np.full_like(T, 0.4)
+    err2 = np.full_like(T, 0.7)              # above the floor but under 2x the limit
+    assert bs.error_onset(T, err2, lim2) is None
+    tail = np.where(T >= 17.0, 5.0, 0.0)     # above only for the last 2.5 s
+    assert bs.error_onset(T, tail, np.zeros_like(T)) is None
+
+
+def test_onset_refuses_bad_input():
+    with pytest.raises(ValueError, match="one shape"):
+        bs.error_onset(T, T[:-1], T)
+    with pytest.raises(ValueError, match="increase strictly"):
+        bs.error_onset(T[::-1], T, T)
+    with pytest.raises(ValueError, match="OnsetParams.factor"):
+        bs.OnsetParams(factor=0.5)
+    with pytest.raises(ValueError, match="OnsetParams.hold_s"):
+        bs.OnsetParams(hold_s=float("nan"))
+
+
+def _result(seed, scale, *, jump_at=None):
+    """A synthetic raw result of run_seed: ATE = scale x a fixed ratio per run."""
+    lim_err = np.full_like(T, 0.05)
+    runs = {"limit": {"ate_m": 0.05 * scale, "map_rmse_m": 0.1, "spurious": 0, "landmarks": 20,
+                      "trees_mapped": 20, "trees_seen": 20, "online_error_m": lim_err.tolist()}}
+    for i, name in enumerate(bs.RUNS):
+        err = np.full_like(T, 0.06)
+        if jump_at is not None and name == "edgeflow_gtsam":
+            err[T >= jump_at] = 2.0
+        runs[name] = {"ate_m": 0.05 * scale * (1 + i), "map_rmse_m": 0.2 + i / 10, "spurious": i % 2 + seed % 2,
+                      "landmarks": 20 + i, "trees_mapped": 20, "trees_seen": 20, "online_error_m": err.tolist()}
+    return {"config": bs.seed_config("park", seed, 600), "runs": runs, "odometry_ate_m": 1.0,
+            "detector": {"recall": 0.9, "false_alarm": 0.02}, "times_s": T.tolist()}
+
+
+def test_rows_and_summary_keep_tuning_seeds_out():
+    results = [_result(100, 1.0), _result(101, 2.0, jump_at=6.0), _result(102, 4.0), _result(3, 100.0)]
+    rows = [bs.seed_row(r, bs.seed_role(r["config"]["seed"], bs.TUNING_SEEDS["park"])) for r in results]
+    assert [r["role"] for r in rows] == ["reporting"] * 3 + ["tuning"], [r["role"] for r in rows]
+    r = rows[1]
+    assert r["edgeflow_gtsam_ate_m"] == pytest.approx(0.3), r["edgeflow_gtsam_ate_m"]
+    assert r["edgeflow_gtsam_over_limit"] == pytest.approx(3.0), r["edgeflow_gtsam_over_limit"]
+    assert r["edgeflow_gtsam_over_odometry"] == pytest.approx(0.3), r["edgeflow_gtsam_over_odometry"]
+    assert r["edgeflow_gtsam_onset_s"] == pytest.approx(6.0), r["edgeflow_gtsam_onset_s"]
+    assert rows[0]["edgeflow_gtsam_onset_s"] is None
+    s = bs.summarize(rows)
+    assert s["seeds"] == [100, 101, 102] and s["n"] == 3, s["seeds"]
+    ate = s["columns"]["oracle_gtsam_ate_m"]              # 0.05, 0.10, 0.20: the tuning seed's 5.0 is out
+    assert ate["mean"] == pytest.approx(0.35 / 3), ate
+    assert ate["median"] == pytest.approx(0.10), ate
+    assert (ate["worst"], ate["worst_seed"]) == (pytest.approx(0.20), 102), ate
+    on = s["columns"]["edgeflow_gtsam_onset_s"]
+    assert on == {"seeds_with_onset": 1, "earliest": 6.0, "earliest_seed": 101}, on
+    assert s["edgeflow_ekf_below_odometry"] == 3, s["edgeflow_ekf_below_odometry"]   # ratios 0.2, 0.4, 0.8
+    assert s["oracle_gtsam_no_spurious"] == 2, s["oracle_gtsam_no_spurious"]          # seeds 100 and 102
+    assert bs.seed_role(8, (1, 3, 4)) == "earlier"
+    assert bs.summarize([rows[3]])["n"] == 0
+
+
+def test_outputs_and_the_table_only_rerun(tmp_path):
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    for seed, scale in ((100, 1.0), (101, 2.0), (4, 3.0)):
+        (seeds / f"park_s{seed}_600f.json").write_text(json.dumps(_result(seed, scale)))
+    stale = _result(102, 1.0)
+    stale["config"]["oracle_px"] = 9.0                   # made with other settings: not reused
+    (seeds / "park_s102_600f.json").write_text(json.dumps(stale))
+    assert bs.main(["--scene", "park", "--seeds", "4,100:103", "--out", str(tmp_path), "--table-only"]) == 0
+    with open(tmp_path / "park_seeds.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["seed"], r["role"]) for r in rows] == [("4", "tuning"), ("100", "reporting"), ("101", "reporting")]
+    md = (tmp_path / "park_seeds.md").read_text()
+    assert "Reporting seeds: 100, 101." in md and "Tuning seeds: 1, 3, 4" in md, md[:400]
+    summary = json.loads((tmp_path / "park_seeds.json").read_text())["summary"]
+    assert summary["seeds"] == [100, 101], summary["seeds"]
+    assert (tmp_path / "park_seeds.png").stat().st_size > 1000
+
+
+def test_seed_lists_and_arguments_are_checked(tmp_path):
+    assert bs.parse_seeds("100:103") == (100, 101, 102)
+    assert bs.parse_seeds("1, 3,100:102") == (1, 3, 100, 101)
+    for bad, match in (("a", "--seeds: expected seeds like"), ("5:3", "in '5:3'"), ("1,1", "distinct"),
+                       ("-2", "distinct seeds >= 0")):
+        with pytest.raises(ValueError, match=match):
+            bs.parse_seeds(bad)
+    ok = dict(scene="park", frames=None, jobs=1, dask=None, out=str(tmp_path), onset_factor=2.0, onset_floor=0.2,
+              onset_hold=5.0)
+    bs.check_args(argparse.Namespace(**ok))
+    a_file = tmp_path / "f.txt"
+    a_file.write_text("")
+    for change, match in (({"scene": "urban"}, "--scene: expected one of"), ({"frames": 1}, "--frames"),
+                          ({"jobs": 0}, "--jobs"), ({"dask": "localhost:8786"}, "--dask: expected"),
+                          ({"out": str(a_file)}, "--out: expected a directory"),
+                          ({"onset_floor": -1.0}, "OnsetParams.floor_m")):
+        with pytest.raises(ValueError, match=match):
+            bs.check_args(argparse.Namespace(**{**ok, **change}))
+    with pytest.raises(SystemExit):
+        bs.main(["--scene", "park", "--seeds", "x", "--out", str(tmp_path), "--table-only"])
