@@ -259,8 +259,13 @@ COLUMNS = (("scene", "seed", "role", "frames", "odometry_ate_m", "limit_ate_m", 
            + tuple(f"{n}_{f}" for n in RUNS for f in RUN_FIELDS) + ("recall", "false_alarm"))
 
 
+HIGHER_IS_BETTER = frozenset({"recall"})
+
+
 def summarize(rows: list[dict]) -> dict:
-    """Mean, median and worst (highest, with its seed) of every numeric column over the reporting rows.
+    """Mean, median and worst (with its seed) of every numeric column over the reporting rows.
+
+    The worst is the highest value, except for :data:`HIGHER_IS_BETTER` columns (the lowest).
 
     The onset columns give the number of seeds with an onset and, over those, the earliest onset as the
     worst. Counts of seeds below odometry and of seeds without spurious landmarks are added per run.
@@ -279,7 +284,8 @@ def summarize(rows: list[dict]) -> dict:
         if not vals:
             continue
         v = np.array([x for x, _ in vals], dtype=float)
-        worst = max(vals)
+        sign = -1.0 if col in HIGHER_IS_BETTER else 1.0      # worst: the highest, or the lowest recall
+        worst = vals[int(np.argmax(sign * v))]                # the first such seed on a tie
         out["columns"][col] = {"mean": float(np.mean(v)), "median": float(np.median(v)), "worst": float(worst[0]),
                                "worst_seed": worst[1]}
     for name in RUNS:

@@ -70,6 +70,7 @@ def _result(seed, scale, *, jump_at=None):
 
 def test_rows_and_summary_keep_tuning_seeds_out():
     results = [_result(100, 1.0), _result(101, 2.0, jump_at=6.0), _result(102, 4.0), _result(3, 100.0)]
+    results[1]["detector"]["recall"] = 0.7
     rows = [bs.seed_row(r, bs.seed_role(r["config"]["seed"], bs.TUNING_SEEDS["park"])) for r in results]
     assert [r["role"] for r in rows] == ["reporting"] * 3 + ["tuning"], [r["role"] for r in rows]
     r = rows[1]
@@ -84,6 +85,12 @@ def test_rows_and_summary_keep_tuning_seeds_out():
     assert ate["mean"] == pytest.approx(0.35 / 3), ate
     assert ate["median"] == pytest.approx(0.10), ate
     assert (ate["worst"], ate["worst_seed"]) == (pytest.approx(0.20), 102), ate
+    rec = s["columns"]["recall"]                          # lower is worse
+    assert (rec["worst"], rec["worst_seed"]) == (pytest.approx(0.7), 101), rec
+    sp = s["columns"]["edgeflow_gtsam_spurious"]           # 0, 1, 0
+    assert (sp["worst"], sp["worst_seed"]) == (1.0, 101), sp
+    lm = s["columns"]["oracle_gtsam_landmarks"]            # 20 on every seed: the first seed
+    assert (lm["worst"], lm["worst_seed"]) == (20.0, 100), lm
     on = s["columns"]["edgeflow_gtsam_onset_s"]
     assert on == {"seeds_with_onset": 1, "earliest": 6.0, "earliest_seed": 101}, on
     assert s["edgeflow_ekf_below_odometry"] == 3, s["edgeflow_ekf_below_odometry"]   # ratios 0.2, 0.4, 0.8
