@@ -341,6 +341,7 @@ def plot(path, rows: list[dict]) -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.9 * len(rows) + 3), 6.5), dpi=100, sharex=True)
     x = np.arange(len(rows))
@@ -351,6 +352,9 @@ def plot(path, rows: list[dict]) -> Path:
                    label=name.replace("_", " "))
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_locator(matplotlib.ticker.LogLocator(subs=(2.0, 5.0)))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.set_ylabel(f"ATE / {ref}")
         ax.grid(alpha=0.3, axis="y")
     axes[0].legend(fontsize=7, ncol=len(RUNS))
