@@ -21,10 +21,11 @@ import numpy as np
 from slam import SlamParams, make_backend
 from slam._backend import BACKENDS
 from slam._observations import ObservationParams, observations_from_pixels
+from trunkslam._map_resolve import base_width_px, map_sightings, resolve_landmarks
 from trunkslam._oracle import OracleParams, oracle_detections
 
 __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "cut_by_border", "loop_detector_params", "base_width_px", "resolve_landmarks", "detect_run", "run_backend", "closed_loop"]
+           "odometry_covariance", "cut_by_border", "loop_detector_params", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -292,144 +293,6 @@ def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:
     on_left = len(left) > 0 and bool(np.all(np.abs(left[:, 0]) <= tol_px))
     on_right = len(right) > 0 and bool(np.all(np.abs(right[:, 0] - (width_px - 1)) <= tol_px))
     return on_left or on_right
-
-
-def base_width_px(trunk, rows: int = 5) -> float:
-    """Width of a detected trunk at its base, pixels: median u of the lowest ``rows`` points of its right
-    side contour minus that of its left one (``trunk.width``, the mean over its height, when a side has
-    no points). A tapering trunk is widest at its foot: the mean width was 4 % below it on ``park``."""
-    left, right = np.asarray(trunk.left, dtype=float), np.asarray(trunk.right, dtype=float)
-    if len(left) == 0 or len(right) == 0:
-        return float(trunk.width)
-    w = float(np.median(right[-rows:, 0]) - np.median(left[-rows:, 0]))       # sides ordered top to bottom
-    return w if w >= 0 else float(trunk.width)
-
-
-def map_sightings(assignments, handed, handed_map, ranges_at_axis: bool = False) -> dict:
-    """Each landmark's sightings as the map re-solve uses them (:class:`LoopParams` ``resolve_*``).
-
-    Parameters
-    ----------
-    assignments : dict
-        Observation serial -> landmark id (the back end's ``assignments``).
-    handed : list of (int, Observation)
-        Frame and observation of every serial, as the back end got them (ranges to the trunk's foot
-        unless ``ranges_at_axis``).
-    handed_map : list of Observation
-        The same observations made with the re-solve's settings: the range noise of
-        ``resolve_range_sigma_fraction`` and, with real detections, ranges to the axis.
-    ranges_at_axis : bool
-        The back end's ranges already reach the axis (``observation.range_to_axis``): no offset.
-
-    Returns
-    -------
-    dict
-        Landmark id -> list of (frame, Observation): the back end's bearing, its range moved by the
-        landmark's radius, and the re-solve's range sigma.
-
-    Notes
-    -----
-    1. R_i = r_axis,i - r_foot,i for each ranged sighting i of the landmark (0 where the width gave no
-       radius).
-    2. R = median_i R_i: a tree has one radius, and the median ignores the sightings whose detection was
-       wider than the trunk.
-    3. z_r <- z_r + R, sigma_r <- the re-solve's sigma_r.
-    """
-    if len(handed_map) != len(handed):
-        raise ValueError(f"handed_map: expected one observation per handed one ({len(handed)}), "
-                         f"got {len(handed_map)}")
-    per = {}
-    for serial, lid in assignments.items():
-        per.setdefault(lid, []).append(serial)
-    out = {}
-    for lid, serials in per.items():
-        radii = [handed_map[i].range - handed[i][1].range for i in serials
-                 if handed[i][1].has_range and handed_map[i].has_range]
-        R = 0.0 if ranges_at_axis or not radii else float(np.median(radii))         # 2. one radius per tree
-        s = []
-        for i in serials:
-            k, o = handed[i]
-            m = handed_map[i]
-            if o.has_range and m.has_range:
-                o = replace(o, range=o.range + R, sigma_range=m.sigma_range)       # 3.
-            s.append((k, o))
-        out[lid] = s
-    return out
-
-
-def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 1.345,
-                      iterations: int = 10) -> dict:
-    """Each landmark re-solved from its own sightings at fixed poses, with unbiased ranges.
-
-    Parameters
-    ----------
-    poses : array_like (N, 3)
-        The back end's poses (x, y, theta) of every frame.
-    sightings : dict
-        Landmark id -> list of (frame index, ``slam.Observation``) assigned to it.
-    landmarks : dict
-        Landmark id -> (xy, covariance) from the back end: the starting points; a landmark without
-        sightings, or whose system is singular, is returned unchanged.
-    huber_k : float
-        Huber threshold on the whitened residuals, standard deviations (the graph's default).
-    iterations : int
-        Gauss-Newton iterations at most (stops when the step is below 0.1 mm).
-
-    Returns
-    -------
-    dict
-        Landmark id -> (xy, covariance); the covariance is the back end's (it includes the uncertainty
-        of the poses, which a re-solve at fixed poses would leave out).
-
-    Notes
-    -----
-    Used after gtsam with ``SlamParams.graph.range_bias_sigma_m``: there the per-landmark range biases take the
-    biased trees' pull off the trajectory, but the landmark itself is placed where its bearings'
-    parallax says, and edgeflow's bearings carry per-tree biases too (0.3-0.8 degrees, changing with
-    range). The map is reported with each bias at its prior mean, zero:
-
-    1. For each landmark l with sightings (k, z): r = wrap(z_b - h_b(x_k, l)) / sigma_b and, with a range,
-       (z_r - |l - t_k|) / sigma_r (``slam.association.predict_observation``).
-    2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
-    3. Repeat from the new l.
-    """
-    from slam.association import predict_observation
-
-    P = np.asarray(poses, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
-    if not huber_k > 0:
-        raise ValueError(f"huber_k: expected > 0 standard deviations, got {huber_k}")
-    out = {}
-    for lid, (xy, cov) in landmarks.items():
-        s = sightings.get(lid, [])
-        lm = np.asarray(xy, dtype=float).copy()
-        ok = len(s) > 0
-        for _ in range(int(iterations) if ok else 0):
-            A, y = [], []
-            for k, o in s:
-                if not 0 <= k < len(P):
-                    raise ValueError(f"sightings[{lid}]: frame {k} outside the {len(P)} poses")
-                zhat, _, H_l = predict_observation(P[k], lm, o.has_range)
-                e = [math.atan2(math.sin(o.bearing - zhat[0]), math.cos(o.bearing - zhat[0]))]   # wrapped
-                sg = [o.sigma_bearing]
-                if o.has_range:
-                    e.append(o.range - zhat[1])
-                    sg.append(o.sigma_range)
-                r = np.array(e) / np.array(sg)                                   # whitened residual
-                w = np.sqrt(np.minimum(1.0, huber_k / np.maximum(np.abs(r), 1e-12)))   # sqrt Huber weight
-                A.append(w[:, None] * H_l / np.array(sg)[:, None])
-                y.append(w * r)
-            A, y = np.vstack(A), np.concatenate(y)
-            if np.linalg.cond(A.T @ A) > 1e12:
-                ok = False
-                break
-            dl = np.linalg.solve(A.T @ A, A.T @ y)                              # (A^T A) dl = A^T y
-            lm = lm + dl
-            if np.hypot(*dl) < 1e-4:
-                break
-        out[lid] = (lm if ok else np.asarray(xy, dtype=float), cov)
-    return out
 
 
 @functools.lru_cache(maxsize=1)

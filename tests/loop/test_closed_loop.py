@@ -141,7 +141,7 @@ def test_loop_detects_with_its_own_detector_params(small_run, tmp_path, monkeypa
 
 def test_base_width_is_measured_at_the_foot_of_a_tapering_trunk():
     from landmarks import Trunk
-    from trunkslam._closed_loop import base_width_px
+    from trunkslam._map_resolve import base_width_px
 
     rows = np.arange(100.0, 200.0)                              # top to bottom
     half = 5.0 + 0.05 * (rows - 100.0)                          # 5 px at the top, ~10 px at the foot

@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import B
 from slam import AssociationParams, Observation
 from slam import GraphParams, SlamParams, make_backend
 from slam._types import compose
-from trunkslam._closed_loop import resolve_landmarks
+from trunkslam._map_resolve import resolve_landmarks
 
 TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])
 BIASED = 2                                  # this tree's ranges all read BIAS metres long
@@ -95,7 +95,7 @@ def test_map_sightings_moves_each_landmark_to_its_axis_by_the_median_radius():
     """Ranges measured to a trunk's foot (its near surface) are moved by the landmark's median radius;
     one sighting whose width gave a wrong radius does not move it; the re-solve's sigma replaces the
     back end's; with ranges already at the axis nothing moves."""
-    from trunkslam._closed_loop import map_sightings
+    from trunkslam._map_resolve import map_sightings
 
     R, R_wrong = 0.3, 2.0
     handed, handed_map, assignments = [], [], {}
