@@ -17,7 +17,7 @@ import numpy as np
 
 from sim._camera import DISTORTION_MODELS, PinholeCamera
 
-__all__ = ["read_camera_yaml", "write_camera_yaml"]
+__all__ = ["read_camera_yaml", "read_camera_mount", "write_camera_yaml"]
 
 
 def _fail(p, field, problem, fix):
@@ -53,6 +53,72 @@ def _matrix(p, doc, key, rows, cols, required=True):
     return np.array([_number(p, f"{key}.data[{i}]", v) for i, v in enumerate(data)]).reshape(rows, cols)
 
 
+def _load(p: Path):
+    import yaml
+
+    try:
+        doc = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"camera file {p}: missing; give the path of the calibration YAML (--camera)") from None
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{p}: not valid YAML ({exc}); write the file of docs/formats.md") from None
+    if not isinstance(doc, dict):
+        _fail(p, "(top level)", f"expected a mapping of fields, got {type(doc).__name__}",
+              "write the file of docs/formats.md")
+    return doc
+
+
+def read_camera_mount(path) -> tuple[float, float] | None:
+    """The mount of a camera file that holds only a mount (no ``camera_matrix``), else None.
+
+    Parameters
+    ----------
+    path : path
+        A camera file (docs/formats.md, "Camera file"); one without the calibration's fields takes its
+        intrinsics from elsewhere (a bag's ``sensor_msgs/CameraInfo``).
+
+    Returns
+    -------
+    (height_m, pitch_rad) or None
+        None when the file has a ``camera_matrix``: read it with :func:`read_camera_yaml`.
+    """
+    p = Path(path)
+    doc = _load(p)
+    if "camera_matrix" in doc:
+        return None
+    extra = sorted(set(doc) - {"mount", "camera_name"})
+    if extra:
+        _fail(p, "camera_matrix", f"missing while the file has the calibration's fields {extra}",
+              "give the whole calibration, or only mount: to take the intrinsics from the bag's CameraInfo")
+    return _mount(p, doc)
+
+
+def _mount(p, doc) -> tuple[float, float]:
+    """The ``mount`` of a camera file's document: (height above the ground in metres, pitch in radians)."""
+    mount = doc.get("mount")
+    if not isinstance(mount, dict):
+        _fail(p, "mount", f"missing or not a mapping (got {mount!r})",
+              "add mount: {height_m: <metres above the ground>, pitch_deg: <degrees, positive down>}")
+    unknown = sorted(set(mount) - {"height_m", "pitch_deg", "pitch_rad"})
+    if unknown:
+        _fail(p, "mount", f"unknown keys {unknown}", "give height_m and one of pitch_deg, pitch_rad")
+    if "height_m" not in mount:
+        _fail(p, "mount.height_m", "missing", "add the height of the optical centre above the ground, metres")
+    h = _number(p, "mount.height_m", mount["height_m"])
+    if not h > 0:
+        _fail(p, "mount.height_m", f"expected a positive height in metres, got {h!r}",
+              "measure the optical centre's height above the ground")
+    if ("pitch_deg" in mount) == ("pitch_rad" in mount):
+        _fail(p, "mount", "expected exactly one of pitch_deg and pitch_rad",
+              "give the camera's downward pitch once (degrees or radians, positive looks down)")
+    pitch = (_number(p, "mount.pitch_rad", mount["pitch_rad"]) if "pitch_rad" in mount
+             else math.radians(_number(p, "mount.pitch_deg", mount["pitch_deg"])))
+    if not -math.pi / 2 < pitch < math.pi / 2:
+        _fail(p, "mount pitch", f"expected a pitch within (-90, 90) degrees, got {math.degrees(pitch)!r} degrees",
+              "give the downward pitch of the optical axis (0: level)")
+    return h, pitch
+
+
 def read_camera_yaml(path) -> PinholeCamera:
     """Read a camera file: the intrinsics, the distortion and the mount of the robot's camera.
 
@@ -79,18 +145,8 @@ def read_camera_yaml(path) -> PinholeCamera:
     ``distortion_coefficients``. Already rectified images are described by their projection matrix's
     left 3x3 block as ``camera_matrix`` and zero distortion.
     """
-    import yaml
-
     p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"camera file {p}: missing; give the path of the calibration YAML (--camera)") from None
-    except yaml.YAMLError as exc:
-        raise ValueError(f"{p}: not valid YAML ({exc}); write the file of docs/formats.md") from None
-    if not isinstance(doc, dict):
-        _fail(p, "(top level)", f"expected a mapping of fields, got {type(doc).__name__}",
-              "write the file of docs/formats.md")
+    doc = _load(p)
     size = []
     for key in ("image_width", "image_height"):
         if key not in doc:
@@ -121,27 +177,7 @@ def read_camera_yaml(path) -> PinholeCamera:
     D = _matrix(p, doc, "distortion_coefficients", 1, n).reshape(-1)
     _matrix(p, doc, "rectification_matrix", 3, 3, required=False)
     _matrix(p, doc, "projection_matrix", 3, 4, required=False)
-    mount = doc.get("mount")
-    if not isinstance(mount, dict):
-        _fail(p, "mount", f"missing or not a mapping (got {mount!r})",
-              "add mount: {height_m: <metres above the ground>, pitch_deg: <degrees, positive down>}")
-    unknown = sorted(set(mount) - {"height_m", "pitch_deg", "pitch_rad"})
-    if unknown:
-        _fail(p, "mount", f"unknown keys {unknown}", "give height_m and one of pitch_deg, pitch_rad")
-    if "height_m" not in mount:
-        _fail(p, "mount.height_m", "missing", "add the height of the optical centre above the ground, metres")
-    h = _number(p, "mount.height_m", mount["height_m"])
-    if not h > 0:
-        _fail(p, "mount.height_m", f"expected a positive height in metres, got {h!r}",
-              "measure the optical centre's height above the ground")
-    if ("pitch_deg" in mount) == ("pitch_rad" in mount):
-        _fail(p, "mount", "expected exactly one of pitch_deg and pitch_rad",
-              "give the camera's downward pitch once (degrees or radians, positive looks down)")
-    pitch = (_number(p, "mount.pitch_rad", mount["pitch_rad"]) if "pitch_rad" in mount
-             else math.radians(_number(p, "mount.pitch_deg", mount["pitch_deg"])))
-    if not -math.pi / 2 < pitch < math.pi / 2:
-        _fail(p, "mount pitch", f"expected a pitch within (-90, 90) degrees, got {math.degrees(pitch)!r} degrees",
-              "give the downward pitch of the optical axis (0: level)")
+    h, pitch = _mount(p, doc)
     return PinholeCamera(size[0], size[1], float(fx), float(fy), float(cx), float(cy), h, pitch,
                          distortion_model=model, distortion=tuple(float(d) for d in D))
 

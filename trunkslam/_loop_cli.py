@@ -16,7 +16,7 @@ def register(subparsers) -> None:
     p = run_parser = subparsers.add_parser(
         "run", help="simulate (or reuse) a run, or read a recorded one, detect trunks, run SLAM, write a report",
         description="Simulate a traversal of a scene (or reuse a run directory with --run, or read a recorded "
-                    "sequence with --images, --camera and --odometry), detect the trunks "
+                    "sequence with --images or --bag), detect the trunks "
                     "on every frame, stream odometry and detections through the SLAM back ends and write, "
                     "into --out, each back end's trajectory.tum, ground_truth.tum, landmarks.csv and "
                     "metrics.json (OUT/ekf/, OUT/gtsam/), summary.json, and report.md with its plots.")
@@ -53,21 +53,9 @@ def register(subparsers) -> None:
                    help="real detectors: drop the trunks cut by the image border (one side is the border "
                         "column, so the base is biased) for both back ends; by default only the EKF drops "
                         "them and gtsam keeps them (LoopParams.border_trunks)")
-    g = p.add_argument_group("a recorded sequence (docs/formats.md, \"Recorded sequence\") in place of a "
-                             "simulated run")
-    g.add_argument("--images", default=None, metavar="DIR",
-                   help="folder of the images with its times.csv (image,t); needs --camera and --odometry")
-    g.add_argument("--camera", default=None, metavar="CAMERA.yaml",
-                   help="camera file: the ROS calibration YAML with the camera's mount")
-    g.add_argument("--odometry", default=None, metavar="ODOM.tum",
-                   help="odometry as a TUM trajectory (t x y z qx qy qz qw), interpolated to the image times")
-    g.add_argument("--ground-truth", default=None, metavar="GT.tum",
-                   help="true trajectory as a TUM file (optional): the report's errors are against it")
-    g.add_argument("--odometry-noise", type=float, nargs=3, default=None,
-                   metavar=("XY", "THETA_M", "THETA_RAD"),
-                   help="the odometry's noise the back ends assume: sigma of x, y per sqrt(metre), of the "
-                        "heading per sqrt(metre) and per sqrt(radian turned) (default: the simulator's "
-                        "0.02 0.005 0.02)")
+    from trunkslam._recorded_cli import add_recorded_args
+
+    add_recorded_args(p)
     p.set_defaults(func=_cmd_run)
 
     p = subparsers.add_parser(
@@ -110,7 +98,7 @@ def register(subparsers) -> None:
 
 
 def _scene_args(p, out_help: str) -> None:
-    p.add_argument("--scene", default="park",
+    p.add_argument("--scene", default=None,
                    help="built-in scene name (see `trunkslam scenes`) or a TOML spec path (default park; "
                         "ignored with --run)")
     p.add_argument("--run", default=None, metavar="RUN_DIR",
@@ -143,7 +131,7 @@ def _prepare_run(args, out: Path):
 
     if args.run:
         return read_run(args.run)
-    spec = load_scene(args.scene)           # a bad scene is refused before any work starts
+    spec = load_scene(args.scene or "park")  # a bad scene is refused before any work starts
     size = _size(args.size)
     run_dir = out / "run"
     if (run_dir / "run.json").exists():     # a finished simulation of an interrupted call: reuse it
@@ -206,7 +194,9 @@ def _cmd_run(args) -> int:
 
     params = _loop_params(args)              # bad options are refused before any work starts
     cm = _color_model(args.color_model)
-    sequence = _sequence(args)
+    from trunkslam._recorded_cli import recorded_sequence
+
+    sequence = recorded_sequence(args, progress=not args.quiet)
     out = check_output_dir(args.out)
     if sequence is not None:
         return _run_sequence(sequence, params, out, cm, args.quiet)
@@ -217,38 +207,6 @@ def _cmd_run(args) -> int:
     print(metrics_table(result))
     print(f"\nreport: {report}  ({time.perf_counter() - t0:.1f} s after simulation)")
     return 0
-
-
-def _sequence(args):
-    """The recorded sequence of ``--images`` (checked in full), or None for a simulated run."""
-    seq_opts = {"--camera": args.camera, "--odometry": args.odometry, "--ground-truth": args.ground_truth,
-                "--odometry-noise": args.odometry_noise}
-    if args.images is None:
-        given = [k for k, v in seq_opts.items() if v is not None]
-        if given:
-            raise ValueError(f"{', '.join(given)}: only with --images DIR (a recorded sequence)")
-        return None
-    if args.run is not None:
-        raise ValueError("--images and --run: give one of them, a recorded sequence or a simulator run")
-    missing = [k for k in ("--camera", "--odometry") if seq_opts[k] is None]
-    if missing:
-        raise ValueError(f"--images: also give {' and '.join(missing)} (docs/formats.md, \"Recorded sequence\")")
-    if args.detector == "oracle" or args.association == "known":
-        raise ValueError("--images: the oracle and --association known need the simulator's true trunks; use "
-                         "a real detector (edgeflow, gabor, asmar) with --association auto")
-    from sim import OdometryNoise
-    from trunkslam._sequence import read_sequence
-
-    noise = None
-    if args.odometry_noise is not None:
-        xy, thm, thr = args.odometry_noise
-        if not all(math.isfinite(v) and v >= 0 for v in args.odometry_noise):
-            raise ValueError(f"--odometry-noise: expected three sigmas >= 0, got {args.odometry_noise}")
-        noise = OdometryNoise(xy_sigma_per_sqrt_m=xy, theta_sigma_per_sqrt_m=thm, theta_sigma_per_sqrt_rad=thr)
-    seq = read_sequence(args.images, args.camera, args.odometry, args.ground_truth, noise)
-    if seq.dropped:
-        print(f"{seq.dropped} images outside the odometry's time range are left out", file=sys.stderr)
-    return seq
 
 
 def _run_sequence(seq, params, out: Path, cm, quiet: bool) -> int:

@@ -347,7 +347,13 @@ def write_sequence_report(run, result, out_dir=None) -> Path:
         f"Detections: {int(counts.sum())} on {run.n_frames} frames, {counts.mean():.2f} per frame "
         f"(min {int(counts.min())}, max {int(counts.max())}); frames without a detection: "
         f"{int(np.sum(counts == 0))}."
-        + (f" Images outside the odometry's time range, left out: {run.dropped}." if run.dropped else ""),
+        + (f" Images outside the odometry's time range, left out: {run.dropped}." if run.dropped else "")
+        + (f" Images with the stamp of an earlier image, left out: {run.repeated}." if getattr(run, "repeated", 0)
+           else "")
+        + (f" Images that cannot be decoded, skipped: {len(run.undecodable)} ("
+           + ", ".join(f"`{n}`" for n in run.undecodable[:5])
+           + (f" and {len(run.undecodable) - 5} more" if len(run.undecodable) > 5 else "") + ")."
+           if getattr(run, "undecodable", None) else ""),
         "",
         "Time per stage (median ms per frame): "
         + ", ".join(f"{k.replace('_ms_per_frame', '')} {_fmt(v, 1)}" for k, v in t.items()

@@ -2,8 +2,10 @@
 
 The folder layout and the files are those of docs/formats.md ("Recorded sequence"):
 ``DIR/times.csv`` (``image,t``) names the images in time order, the camera file gives the intrinsics,
-distortion and mount (``sim.read_camera_yaml``), the odometry is a TUM trajectory at its own rate,
-interpolated to the image times, and an optional ground truth is another TUM trajectory.
+distortion and mount (``sim.read_camera_yaml``), the odometry is a TUM trajectory (or a CSV of
+increments) at its own rate, interpolated to the image times, and an optional ground truth is another TUM
+trajectory. A bag (:mod:`trunkslam._bag`) gives its images and odometry through the same
+:func:`assemble_sequence`.
 :class:`Sequence` offers what :func:`trunkslam._closed_loop.closed_loop` reads of a ``sim.Run``
 (camera, times, odometry increments, frames) and None for the simulator's truth it does not have.
 """
@@ -12,12 +14,12 @@ from __future__ import annotations
 
 import csv
 import math
-import struct
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Sequence", "read_sequence", "read_tum_poses", "poses_at", "odometry_increments"]
+__all__ = ["Sequence", "read_sequence", "read_tum_poses", "read_increments_csv", "read_odometry", "poses_at",
+           "odometry_increments", "decode_image", "FolderFrames", "check_frames", "assemble_sequence"]
 
 
 def read_tum_poses(path, what: str = "odometry") -> tuple[np.ndarray, np.ndarray]:
@@ -139,33 +141,128 @@ def _read_times(d: Path):
     return names, np.array(times)
 
 
-def _image_size(p: Path):
-    """(width, height) of an image: from the PNG header, else by decoding it."""
-    with p.open("rb") as f:
-        head = f.read(24)
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
-        return struct.unpack(">II", head[16:24])
+def read_increments_csv(path) -> tuple[np.ndarray, np.ndarray]:
+    """Times and planar poses of an odometry given as increments (docs/formats.md, "Odometry increments").
+
+    Parameters
+    ----------
+    path : path
+        A CSV file with the header ``t,dx,dy,dtheta``: per row its time (s) and the motion (m, m, rad)
+        since the previous row, in the robot frame at the previous row.
+
+    Returns
+    -------
+    t : (N,) array
+        Times, seconds, strictly increasing.
+    poses : (N, 3) array
+        The increments integrated from (0, 0, 0) at the first row's time (whose own increment, a motion
+        from before the file begins, is not used).
+
+    Raises
+    ------
+    ValueError
+        A missing file, another header, a row without 4 numbers, NaN or infinite values, times that do not
+        increase, fewer than 2 rows; the message names the file and the line.
+    """
+    from sim import integrate_odometry
+
+    p = Path(path)
+    try:
+        f = p.open(newline="")
+    except FileNotFoundError:
+        raise ValueError(f"odometry file {p}: missing; give a CSV t,dx,dy,dtheta (increments) or a TUM file") from None
+    with f:
+        reader = csv.reader(f)
+        head = next(reader, None)
+        if head is None or [h.strip() for h in head] != ["t", "dx", "dy", "dtheta"]:
+            raise ValueError(f"{p}:1: expected the header t,dx,dy,dtheta of odometry increments, got "
+                             f"{','.join(head or []) or 'nothing'}; a TUM trajectory needs the extension .tum or .txt")
+        rows, lines = [], []
+        for r in reader:
+            if not r or r[0].lstrip().startswith("#"):
+                continue
+            try:
+                vals = [float(v) for v in r]
+            except ValueError:
+                raise ValueError(f"{p}:{reader.line_num}: expected 4 numbers t,dx,dy,dtheta, got {','.join(r)!r}") from None
+            if len(vals) != 4:
+                raise ValueError(f"{p}:{reader.line_num}: expected 4 numbers t,dx,dy,dtheta, got {len(vals)}")
+            if not all(math.isfinite(v) for v in vals):
+                raise ValueError(f"{p}:{reader.line_num}: NaN or infinite value in the odometry; remove or repair "
+                                 f"the line")
+            if rows and vals[0] <= rows[-1][0]:
+                raise ValueError(f"{p}:{reader.line_num}: the odometry goes back in time (t = {vals[0]!r} after "
+                                 f"{rows[-1][0]!r}); the times must increase strictly")
+            rows.append(vals)
+            lines.append(reader.line_num)
+    if len(rows) < 2:
+        raise ValueError(f"{p}: expected at least 2 rows of odometry increments, got {len(rows)}")
+    a = np.array(rows)
+    inc = a[:, 1:].copy()
+    inc[0] = 0.0
+    return a[:, 0].copy(), integrate_odometry(inc)
+
+
+def read_odometry(path) -> tuple[np.ndarray, np.ndarray]:
+    """Times and planar poses of an odometry file: increments for ``.csv`` (:func:`read_increments_csv`),
+    else a TUM trajectory (:func:`read_tum_poses`)."""
+    if Path(path).suffix.lower() == ".csv":
+        return read_increments_csv(path)
+    return read_tum_poses(path, "odometry")
+
+
+def decode_image(data) -> np.ndarray | None:
+    """BGR uint8 (H, W, 3) of an encoded image (PNG, JPEG, any format OpenCV reads); None when it cannot be
+    decoded, or when a JPEG lacks its end marker (a truncated file, which OpenCV would fill in grey)."""
     import cv2
 
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{p}: not an image OpenCV can read")
-    return img.shape[1], img.shape[0]
+    buf = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else np.asarray(data, np.uint8)
+    if len(buf) >= 2 and buf[0] == 0xFF and buf[1] == 0xD8:        # JPEG: must end in FF D9 (padding aside)
+        tail = np.flatnonzero(buf)
+        if len(tail) < 2 or not (buf[tail[-2]] == 0xFF and buf[tail[-1]] == 0xD9 and tail[-1] - tail[-2] == 1):
+            return None
+    if len(buf) == 0:
+        return None
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+class FolderFrames:
+    """The images of an image folder, by their file names."""
+
+    def __init__(self, path, names):
+        self.path = Path(path)
+        self.names = list(names)
+
+    def label(self, k: int) -> str:
+        """The name by which image k is reported."""
+        return self.names[k]
+
+    def location(self, k: int) -> Path:
+        """Where image k is."""
+        return self.path / self.names[k]
+
+    def read(self, k: int) -> np.ndarray | None:
+        """BGR uint8 of image k, None when it cannot be read or decoded."""
+        try:
+            data = np.fromfile(self.location(k), np.uint8)
+        except OSError:
+            return None
+        return decode_image(data)
 
 
 class Sequence:
-    """A recorded sequence opened for the loop (see :func:`read_sequence`).
+    """A recorded sequence opened for the loop (see :func:`read_sequence`, :func:`trunkslam.read_bag`).
 
     Attributes
     ----------
     path : Path
-        The image folder.
+        The image folder or the bag.
     camera : sim.PinholeCamera
         From the camera file.
     n_frames : int
-        Images within the odometry's time range.
+        Images kept: within the odometry's time range and decodable.
     images : list of str
-        Their file names.
+        Their names: file names in the folder, or ``topic@stamp`` in a bag.
     times : (N,) array
         Their times, seconds.
     odometry : (N, 3) array
@@ -181,6 +278,10 @@ class Sequence:
         Where the estimate starts: the true first pose, else the odometry's.
     dropped : int
         Images left out because they lie outside the odometry's time range.
+    undecodable : list of str
+        Names of the images left out because they could not be decoded.
+    repeated : int
+        Images of a bag left out because an earlier image has the same stamp.
     trees : None
         A recorded sequence has no map of its trees.
     scene : dict
@@ -191,19 +292,24 @@ class Sequence:
 
     trees = None
     seed = 0
+    repeated = 0
 
-    def __init__(self, path, camera, images, times, odometry_poses, odometry_noise, poses=None, dropped=0):
+    def __init__(self, path, camera, frames, index, times, odometry_poses, odometry_noise, poses=None,
+                 dropped=0, undecodable=()):
         self.path = Path(path)
         self.camera = camera
-        self.images = list(images)
+        self._frames = frames
+        self._index = [int(k) for k in index]
+        self.images = [frames.label(k) for k in self._index]
         self.times = np.asarray(times, float)
-        self.n_frames = len(self.images)
+        self.n_frames = len(self._index)
         self.odometry_poses = np.asarray(odometry_poses, float)
         self.odometry = odometry_increments(self.odometry_poses)
         self.odometry_noise = dict(odometry_noise)
         self.poses = None if poses is None else np.asarray(poses, float)
         self.start_pose = (self.poses if self.poses is not None else self.odometry_poses)[0].copy()
         self.dropped = int(dropped)
+        self.undecodable = list(undecodable)
         self.scene = {}
 
     def __len__(self) -> int:
@@ -212,27 +318,112 @@ class Sequence:
     def __repr__(self) -> str:
         return f"Sequence({str(self.path)!r}, frames={self.n_frames}, ground_truth={self.poses is not None})"
 
-    def frame_path(self, i: int) -> Path:
-        """Path of image i."""
+    def _check(self, i):
         if not (isinstance(i, (int, np.integer)) and 0 <= int(i) < self.n_frames):
             raise ValueError(f"frame index: expected an integer in [0, {self.n_frames - 1}], got {i!r}")
-        return self.path / self.images[int(i)]
+        return self._index[int(i)]
+
+    def frame_path(self, i: int):
+        """Where image i is: its file (a folder), or ``BAG:topic@stamp`` (a bag)."""
+        return self._frames.location(self._check(i))
 
     def frame(self, i: int) -> np.ndarray:
         """RGB uint8 (H, W, 3) of image i."""
         import cv2
 
-        p = self.frame_path(i)
-        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        img = self._frames.read(self._check(i))
         if img is None:
-            raise ValueError(f"{p}: missing or unreadable image")
-        if (img.shape[1], img.shape[0]) != (self.camera.width, self.camera.height):
-            raise ValueError(f"{p}: {img.shape[1]}x{img.shape[0]} pixels, the camera file says "
-                             f"{self.camera.width}x{self.camera.height}")
+            raise ValueError(f"{self.frame_path(i)}: missing or unreadable image")
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def read_sequence(images, camera, odometry, ground_truth=None, odometry_noise=None) -> Sequence:
+def check_frames(frames, index, camera, progress: bool = False) -> list[int]:
+    """Decode every image of ``index``; return those that cannot be decoded (the others are checked for size).
+
+    Raises
+    ------
+    ValueError
+        An image whose size differs from the camera file's, naming it.
+    """
+    from tqdm import tqdm
+
+    bad = []
+    for k in tqdm(index, desc="check images", unit="image", disable=not progress, leave=False):
+        img = frames.read(k)
+        if img is None:
+            bad.append(k)
+        elif (img.shape[1], img.shape[0]) != (camera.width, camera.height):
+            raise ValueError(f"{frames.location(k)}: {img.shape[1]}x{img.shape[0]} pixels, the camera file says "
+                             f"{camera.width}x{camera.height}; give the calibration of this camera at this "
+                             f"resolution")
+    return bad
+
+
+def assemble_sequence(path, frames, t_img, camera, odometry, ground_truth=None, odometry_noise=None, *,
+                      image_source: str, progress: bool = False) -> Sequence:
+    """The checks and the interpolation a folder and a bag share.
+
+    Parameters
+    ----------
+    path : path
+        The folder or the bag, for the messages.
+    frames : FolderFrames or a bag's frames
+        ``read(k)`` (BGR or None), ``label(k)``, ``location(k)`` of image k.
+    t_img : (M,) array
+        Image times, strictly increasing.
+    camera : sim.PinholeCamera
+    odometry : (t, poses) or (t, poses, source)
+        The odometry's times and planar poses, with what it came from (for the messages).
+    ground_truth : (t, poses, source), optional
+    odometry_noise : dict or sim.OdometryNoise, optional
+    image_source : str
+        What the image times came from, for the messages.
+    progress : bool
+        A progress bar over the image check.
+
+    Notes
+    -----
+    1. The images within the odometry's time range are kept (refused when none lies there: both ranges
+       are given).
+    2. Every kept image is decoded (:func:`check_frames`): one of another size is refused, one that cannot
+       be decoded is left out and named in ``Sequence.undecodable``.
+    3. The odometry (and the ground truth, which must cover the images) is interpolated to the image times.
+    """
+    from sim import OdometryNoise
+
+    noise = OdometryNoise() if odometry_noise is None else odometry_noise
+    noise = noise.to_dict() if isinstance(noise, OdometryNoise) else dict(noise)
+    t_odo, P_odo, odo_src = odometry
+    t_img = np.asarray(t_img, float)
+    keep = (t_img >= t_odo[0]) & (t_img <= t_odo[-1])
+    if not np.any(keep):
+        raise ValueError(f"images and odometry do not overlap in time: {image_source} spans "
+                         f"[{float(t_img[0])!r}, {float(t_img[-1])!r}] s, {odo_src} spans "
+                         f"[{float(t_odo[0])!r}, {float(t_odo[-1])!r}] s; give both on the same clock")
+    index = list(np.flatnonzero(keep))
+    if len(index) < 2:
+        raise ValueError(f"images: only {len(index)} image lies within the odometry's time range "
+                         f"[{float(t_odo[0])!r}, {float(t_odo[-1])!r}] s; a run needs at least 2")
+    bad = check_frames(frames, index, camera, progress)
+    index = [k for k in index if k not in set(bad)]
+    if len(index) < 2:
+        raise ValueError(f"{path}: {len(bad)} images cannot be decoded (first: "
+                         f"{', '.join(frames.label(k) for k in bad[:3])}) and fewer than 2 are left")
+    t_keep = t_img[index]
+    gt = None
+    if ground_truth is not None:
+        t_gt, P_gt, gt_src = ground_truth
+        if t_keep[0] < t_gt[0] or t_keep[-1] > t_gt[-1]:
+            raise ValueError(f"ground truth {gt_src} spans [{float(t_gt[0])!r}, {float(t_gt[-1])!r}] s and "
+                             f"does not cover the images' [{float(t_keep[0])!r}, {float(t_keep[-1])!r}] s; give a "
+                             f"ground truth of the whole run")
+        gt = poses_at(t_keep, t_gt, P_gt)
+    return Sequence(path, camera, frames, index, t_keep, poses_at(t_keep, t_odo, P_odo), noise, gt,
+                    int(np.sum(~keep)), [frames.label(k) for k in bad])
+
+
+def read_sequence(images, camera, odometry, ground_truth=None, odometry_noise=None, *,
+                  progress: bool = False) -> Sequence:
     """Open a recorded sequence, checking every input before any work.
 
     Parameters
@@ -242,16 +433,20 @@ def read_sequence(images, camera, odometry, ground_truth=None, odometry_noise=No
     camera : path or sim.PinholeCamera
         The camera file (``sim.read_camera_yaml``) or a camera.
     odometry : path
-        The odometry as a TUM trajectory, at its own rate.
+        The odometry at its own rate: a TUM trajectory, or increments for a ``.csv``
+        (:func:`read_odometry`).
     ground_truth : path, optional
         The true trajectory as a TUM file; it must cover the times of the images kept.
     odometry_noise : dict or sim.OdometryNoise, optional
         The odometry's noise model, what the back ends assume (default ``sim.OdometryNoise()``).
+    progress : bool
+        A progress bar over the image check.
 
     Returns
     -------
     Sequence
-        The images within the odometry's time range (the others are counted in ``dropped``).
+        The images within the odometry's time range (the others are counted in ``dropped``) that can be
+        decoded (the others are named in ``undecodable``).
 
     Raises
     ------
@@ -260,37 +455,16 @@ def read_sequence(images, camera, odometry, ground_truth=None, odometry_noise=No
         given); a ground truth that does not cover the images; odometry with NaN or going back in time;
         an image whose size differs from the calibration.
     """
-    from sim import OdometryNoise, PinholeCamera, read_camera_yaml
+    from sim import PinholeCamera, read_camera_yaml
 
     d = Path(images)
     if not d.is_dir():
         raise ValueError(f"images (--images): {d} is not a folder; give the folder of the images and times.csv")
     cam = camera if isinstance(camera, PinholeCamera) else read_camera_yaml(camera)
-    noise = OdometryNoise() if odometry_noise is None else odometry_noise
-    noise = noise.to_dict() if isinstance(noise, OdometryNoise) else dict(noise)
     names, t_img = _read_times(d)
-    t_odo, P_odo = read_tum_poses(odometry, "odometry")
-    keep = (t_img >= t_odo[0]) & (t_img <= t_odo[-1])
-    if not np.any(keep):
-        raise ValueError(f"images and odometry do not overlap in time: {d / 'times.csv'} spans "
-                         f"[{float(t_img[0])!r}, {float(t_img[-1])!r}] s, {odometry} spans "
-                         f"[{float(t_odo[0])!r}, {float(t_odo[-1])!r}] s; give both on the same clock")
-    names = [n for n, k in zip(names, keep) if k]
-    t_img = t_img[keep]
-    if len(names) < 2:
-        raise ValueError(f"images: only {len(names)} image lies within the odometry's time range "
-                         f"[{float(t_odo[0])!r}, {float(t_odo[-1])!r}] s; a run needs at least 2")
-    for n in names:
-        w, h = _image_size(d / n)
-        if (w, h) != (cam.width, cam.height):
-            raise ValueError(f"{d / n}: {w}x{h} pixels, the camera file says {cam.width}x{cam.height}; give the "
-                             f"calibration of this camera at this resolution")
+    t_odo, P_odo = read_odometry(odometry)
     gt = None
     if ground_truth is not None:
-        t_gt, P_gt = read_tum_poses(ground_truth, "ground truth")
-        if t_img[0] < t_gt[0] or t_img[-1] > t_gt[-1]:
-            raise ValueError(f"ground truth {ground_truth} spans [{float(t_gt[0])!r}, {float(t_gt[-1])!r}] s and "
-                             f"does not cover the images' [{float(t_img[0])!r}, {float(t_img[-1])!r}] s; give a "
-                             f"ground truth of the whole run")
-        gt = poses_at(t_img, t_gt, P_gt)
-    return Sequence(d, cam, names, t_img, poses_at(t_img, t_odo, P_odo), noise, gt, int(np.sum(~keep)))
+        gt = (*read_tum_poses(ground_truth, "ground truth"), ground_truth)
+    return assemble_sequence(d, FolderFrames(d, names), t_img, cam, (t_odo, P_odo, odometry), gt,
+                             odometry_noise, image_source=str(d / "times.csv"), progress=progress)

@@ -17,7 +17,8 @@ from trunkslam import __version__
 __all__ = ["build_parser", "main"]
 
 # Packages that contribute subcommands, in the order they appear in ``trunkslam --help``.
-_COMMAND_MODULES = ("scenes._cli", "sim._cli", "landmarks._cli", "slam._cli", "trunkslam._eval_cli", "trunkslam._loop_cli")
+_COMMAND_MODULES = ("scenes._cli", "sim._cli", "landmarks._cli", "slam._cli", "trunkslam._eval_cli", "trunkslam._loop_cli",
+                    "trunkslam._recorded_cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
