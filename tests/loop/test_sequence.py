@@ -150,3 +150,51 @@ def test_images_outside_the_odometry_are_left_out_and_ground_truth_must_cover_th
     with pytest.raises(ValueError, match=r"gt\.tum spans \[10\.6, 12\.0\] s and does not cover the images' "
                                          r"\[10\.5, 11\.0\] s"):
         read_sequence(d / "img", d / "cam.yaml", d / "odom.tum", d / "gt.tum")
+
+
+def test_odometry_increments_give_the_ate_of_the_tum_poses_they_were_made_from(small_run, tmp_path):
+    from trunkslam._sequence import odometry_increments, read_increments_csv
+
+    img = export_sequence(small_run, tmp_path / "seq")
+    t, P = read_tum_poses(tmp_path / "seq" / "odom.tum")
+    inc = odometry_increments(P)
+    inc[0] = (5.0, -3.0, 1.0)                   # the first row's motion, from before the file, is not used
+    with open(tmp_path / "seq" / "odom.csv", "w") as f:
+        f.write("t,dx,dy,dtheta\n" + "".join(f"{ti!r},{a!r},{b!r},{c!r}\n" for ti, (a, b, c) in zip(t.tolist(), inc.tolist())))
+    t2, P2 = read_increments_csv(tmp_path / "seq" / "odom.csv")
+    assert np.array_equal(t2, t) and np.allclose(P2[0], 0.0), P2[0]
+    cam, gt = tmp_path / "seq" / "camera.yaml", tmp_path / "seq" / "gt.tum"
+    a = read_sequence(img, cam, tmp_path / "seq" / "odom.tum", gt, small_run.odometry_noise)
+    b = read_sequence(img, cam, tmp_path / "seq" / "odom.csv", gt, small_run.odometry_noise)
+    np.testing.assert_allclose(b.odometry, a.odometry, rtol=0, atol=1e-12)
+    ra = closed_loop(a, LoopParams(), tmp_path / "out", progress=False)
+    rb = closed_loop(b, LoopParams(), tmp_path / "out", progress=False)     # the detections come from the cache
+    for name in ra.backends:
+        ea, eb = ra.backends[name].metrics["ate_rmse_m"], rb.backends[name].metrics["ate_rmse_m"]
+        assert abs(ea - eb) < 1e-9, (name, ea, eb)
+    (tmp_path / "bad.csv").write_text("t,x,y,theta\n0,0,0,0\n")
+    with pytest.raises(ValueError, match=r"bad\.csv:1: expected the header t,dx,dy,dtheta .*extension \.tum"):
+        read_increments_csv(tmp_path / "bad.csv")
+    (tmp_path / "back.csv").write_text("t,dx,dy,dtheta\n1,0,0,0\n0.5,1,0,0\n")
+    with pytest.raises(ValueError, match=r"back\.csv:3: the odometry goes back in time"):
+        read_increments_csv(tmp_path / "back.csv")
+
+
+def test_a_corrupt_jpeg_is_skipped_named_and_the_run_goes_on(small_run, tmp_path, capsys):
+    import cv2
+
+    img = export_sequence(small_run, tmp_path / "seq")
+    jpeg = cv2.imencode(".jpg", cv2.imread(str(img / "frame_0005.png")))[1].tobytes()
+    (img / "frame_0005.png").unlink()
+    (img / "frame_0005.jpg").write_bytes(jpeg[: len(jpeg) // 2])               # cut off mid-file
+    (img / "frame_0009.png").write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(64))      # a header and nothing
+    times = (img / "times.csv").read_text().replace("frame_0005.png", "frame_0005.jpg")
+    (img / "times.csv").write_text(times)
+    status = main(["run", "--images", str(img), "--camera", str(tmp_path / "seq" / "camera.yaml"), "--odometry",
+                   str(tmp_path / "seq" / "odom.tum"), "--backend", "ekf", "--out", str(tmp_path / "out"), "--quiet"])
+    assert status == 0
+    err = capsys.readouterr().err
+    assert "2 images cannot be decoded and are skipped: frame_0005.jpg, frame_0009.png" in err, err
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "Images that cannot be decoded, skipped: 2 (`frame_0005.jpg`, `frame_0009.png`)" in report, report
+    assert f"{small_run.n_frames - 2} frames" in report.splitlines()[0], report.splitlines()[0]
