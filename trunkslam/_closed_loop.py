@@ -344,7 +344,7 @@ def _open_cache(out_dir, method, color_model, run, detector_params=None):
     return d
 
 
-def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progress: bool = True):
+def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progress: bool = True, view=None):
     """Detect trunks on every frame of a run; score them against the run's ground truth.
 
     Parameters
@@ -362,6 +362,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         one (``lowcontrast``), else the shipped default.
     progress : bool
         Show a progress bar.
+    view : trunkslam._view.RerunView, optional
+        Gets each frame with its detections as soon as they are made (``view.frame``).
 
     Returns
     -------
@@ -390,6 +392,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
             dets = oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon)
             bases = np.array([d.base for d in dets], dtype=float).reshape(-1, 2)
             out.append(FrameDetections(bases, [d.tree_id for d in dets]))
+            if view is not None:
+                view.frame(i, run, None, out[-1])
             N += sum(1 for t in lab["trunks"] if t.get("salient"))
             C += sum(1 for d in dets if d.tree_id is not None)
             F += sum(1 for d in dets if d.tree_id is None)
@@ -410,6 +414,7 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     cache_dir = _open_cache(out_dir, params.detector, color_model, run, params.detector_params)
     for i in frames:
         cache = cache_dir / f"{i:06d}.json" if cache_dir is not None else None
+        img = None
         if cache is not None and cache.exists():
             _, trunks = read_detections(cache)
             ms = 0.0
@@ -424,6 +429,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
                 write_detections(cache, trunks, image=str(run.frame_path(i)), method=params.detector)
         bases = np.array([t.base for t in trunks], dtype=float).reshape(-1, 2)
         out.append(FrameDetections(bases, [None] * len(trunks), trunks, ms))
+        if view is not None:
+            view.frame(i, run, img, out[-1])
         if labelled:
             total.add(evaluate_frame(trunks, run.mask(i), run.labels(i)))
     if ms_list:
@@ -539,7 +546,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
 
 
 def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_model=None,
-                progress: bool = True) -> LoopResult:
+                progress: bool = True, view=None) -> LoopResult:
     """Detect on every frame of a run, run the back ends, write the SLAM outputs and the report.
 
     Parameters
@@ -553,6 +560,8 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
         then ``report.md`` and its PNG plots. Nothing is written when None.
     color_model : landmarks.ColorModel, optional
     progress : bool
+    view : trunkslam._view.RerunView, optional
+        The live view: each frame with its detections, then each back end's trajectory and map.
 
     Returns
     -------
@@ -568,7 +577,7 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    detections, score = detect_run(run, params, out_dir, color_model=color_model, progress=progress)
+    detections, score = detect_run(run, params, out_dir, color_model=color_model, progress=progress, view=view)
     t_det = (time.perf_counter() - t0) * 1e3
     results = {}
     timings = {"detect_ms_per_frame": (float(np.median([d.ms for d in detections if d.ms > 0]))
@@ -577,6 +586,8 @@ def closed_loop(run, params: LoopParams = LoopParams(), out_dir=None, *, color_m
     for name in params.backends:
         r = run_backend(name, run, detections, params, progress=progress)
         results[name] = r
+        if view is not None:
+            view.backend(name, run, r)
         timings[f"{name}_ms_per_frame"] = r.runtime_s * 1e3 / max(run.n_frames, 1)
     result = LoopResult(params, detections, score, results, timings, out_dir)
     if out_dir is not None:

@@ -53,6 +53,11 @@ def register(subparsers) -> None:
                    help="real detectors: drop the trunks cut by the image border (one side is the border "
                         "column, so the base is biased) for both back ends; by default only the EKF drops "
                         "them and gtsam keeps them (LoopParams.border_trunks)")
+    p.add_argument("--view", action="store_true",
+                   help="stream each frame with its detections, the trajectories, the landmarks (2-sigma "
+                        "ellipses) and the true trees to a Rerun viewer (pip install 'trunkslam[view]')")
+    p.add_argument("--view-save", default=None, metavar="FILE.rrd",
+                   help="save the live view's recording to this file (without --view: no viewer is started)")
     from trunkslam._recorded_cli import add_recorded_args
 
     add_recorded_args(p)
@@ -194,27 +199,58 @@ def _cmd_run(args) -> int:
 
     params = _loop_params(args)              # bad options are refused before any work starts
     cm = _color_model(args.color_model)
+    view = _view(args)
     from trunkslam._recorded_cli import recorded_sequence
 
     sequence = recorded_sequence(args, progress=not args.quiet)
     out = check_output_dir(args.out)
     if sequence is not None:
-        return _run_sequence(sequence, params, out, cm, args.quiet)
+        return _run_sequence(sequence, params, out, cm, args, view)
     run = _prepare_run(args, out)
     t0 = time.perf_counter()
-    result = closed_loop(run, params, out, color_model=cm, progress=not args.quiet)
+    view = _start_view(view, args, run)
+    result = closed_loop(run, params, out, color_model=cm, progress=not args.quiet, view=view)
+    if view is not None:
+        view.close()
     report = write_report(run, result, out)
     print(metrics_table(result))
     print(f"\nreport: {report}  ({time.perf_counter() - t0:.1f} s after simulation)")
     return 0
 
 
-def _run_sequence(seq, params, out: Path, cm, quiet: bool) -> int:
+def _view(args):
+    """Check the live view's options and that the Rerun SDK is there, before any work."""
+    if args.view_save is not None:
+        p = Path(args.view_save)
+        if p.suffix != ".rrd" or p.is_dir() or not p.parent.is_dir():
+            raise ValueError(f"--view-save: expected a new or old .rrd file in an existing folder, got {p}")
+    if not (args.view or args.view_save):
+        return None
+    from trunkslam._view import require_rerun
+
+    require_rerun()
+    return True
+
+
+def _start_view(view, args, run):
+    if view is None:
+        return None
+    from trunkslam._view import RerunView
+
+    v = RerunView(spawn=args.view, save=args.view_save)
+    v.start(run)
+    return v
+
+
+def _run_sequence(seq, params, out: Path, cm, args, view=None) -> int:
     from trunkslam._closed_loop import closed_loop
     from trunkslam._report import write_sequence_report
 
     t0 = time.perf_counter()
-    result = closed_loop(seq, params, out, color_model=cm, progress=not quiet)
+    view = _start_view(view, args, seq)
+    result = closed_loop(seq, params, out, color_model=cm, progress=not args.quiet, view=view)
+    if view is not None:
+        view.close()
     report = write_sequence_report(seq, result, out)
     for name, r in result.backends.items():
         m = r.metrics
