@@ -3,8 +3,9 @@
 The toolkit's libraries are the top-level packages ``scenes`` (built-in scene specs), ``sim`` (the
 MuJoCo forest simulator), ``landmarks`` (the trunk detector) and ``slam`` (observations, association,
 EKF and factor-graph back ends, metrics). This package is the application that joins them: the closed
-loop (a simulated or recorded run through detection and both back ends), the oracle detector, the
-detector's score on a run, loop reports, sweeps, and the ``trunkslam`` command.
+loop (a simulated run, an image folder or a ROS bag through detection and both back ends), the oracle
+detector, the detector's score on a run, loop reports, the live view, sweeps, and the ``trunkslam``
+command.
 
 The application's names are imported on first use, so that ``import trunkslam`` (for ``__version__``
 or the command line) does not load MuJoCo or gtsam.
@@ -22,6 +23,8 @@ _LAZY = {
     "closed_loop": "trunkslam._closed_loop",
     "Sequence": "trunkslam._sequence",
     "read_sequence": "trunkslam._sequence",
+    "read_bag": "trunkslam._bag",
+    "export_bag": "trunkslam._bag_export",
     "write_sequence_report": "trunkslam._report",
     "OracleParams": "trunkslam._oracle",
     "oracle_detections": "trunkslam._oracle",
