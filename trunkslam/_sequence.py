@@ -405,7 +405,8 @@ def assemble_sequence(path, frames, t_img, camera, odometry, ground_truth=None, 
         raise ValueError(f"images: only {len(index)} image lies within the odometry's time range "
                          f"[{float(t_odo[0])!r}, {float(t_odo[-1])!r}] s; a run needs at least 2")
     bad = check_frames(frames, index, camera, progress)
-    index = [k for k in index if k not in set(bad)]
+    skip = set(bad)
+    index = [k for k in index if k not in skip]
     if len(index) < 2:
         raise ValueError(f"{path}: {len(bad)} images cannot be decoded (first: "
                          f"{', '.join(frames.label(k) for k in bad[:3])}) and fewer than 2 are left")

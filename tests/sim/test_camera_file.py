@@ -98,3 +98,21 @@ def test_distorted_base_points_give_the_true_bearing_and_range(model, coeffs):
     err_b = np.max(np.abs(cam.pixel_bearing(uv) - bearing))
     err_r = np.max(np.abs(cam.ground_point(uv) - ground[:, :2]))
     assert err_b < 1e-7 and err_r < 1e-5, f"bearing error {err_b} rad, ground error {err_r} m"
+
+
+def test_a_mount_only_file_gives_its_mount_and_a_whole_one_none(tmp_path):
+    from sim import read_camera_mount
+
+    p = tmp_path / "mount.yaml"
+    p.write_text("camera_name: front\nmount: {height_m: 0.8, pitch_deg: 4.0}\n")
+    h, pitch = read_camera_mount(p)
+    assert h == 0.8 and pitch == pytest.approx(math.radians(4.0), abs=1e-15), (h, pitch)
+    (tmp_path / "cam.yaml").write_text(ROS_FILE)
+    assert read_camera_mount(tmp_path / "cam.yaml") is None
+    p.write_text("image_width: 640\nmount: {height_m: 0.8, pitch_deg: 4.0}\n")
+    with pytest.raises(ValueError, match=r"mount\.yaml: camera_matrix: missing while the file has the calibration's "
+                                         r"fields \['image_width'\]"):
+        read_camera_mount(p)
+    p.write_text("mount: {height_m: -1, pitch_deg: 4.0}\n")
+    with pytest.raises(ValueError, match=r"mount\.height_m: expected a positive height"):
+        read_camera_mount(p)
