@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trunkslam._sequence import assemble_sequence, decode_image
+from trunkslam._sequence import assemble_sequence, decode_image, probe_image
 
 __all__ = ["IMAGE_TYPES", "ODOMETRY_TYPES", "POSE_TYPES", "CAMERA_INFO_TYPES", "ENCODINGS", "bag_paths",
            "open_bag", "bag_info", "format_bag_info", "select_topic", "read_pose_topic", "camera_from_info",
@@ -328,6 +328,16 @@ class BagFrames:
         if self.msgtype == "sensor_msgs/msg/CompressedImage":
             return decode_image(np.asarray(msg.data, np.uint8))
         return _decode_raw(msg)
+
+    def probe(self, k: int):
+        """(width, height) of image k, None when it cannot be decoded (:func:`trunkslam._sequence.probe_image`
+        of a CompressedImage; a raw Image's fields against the length of its data)."""
+        msg = self._message(self._order[k])
+        if self.msgtype == "sensor_msgs/msg/CompressedImage":
+            return probe_image(np.asarray(msg.data, np.uint8))
+        h, w, step = int(msg.height), int(msg.width), int(msg.step)
+        ok = h > 0 and w > 0 and step >= w * ENCODINGS[msg.encoding.lower()] and len(msg.data) >= step * h
+        return (w, h) if ok else None
 
 
 def _image_stamps(reader, path, topic: str, msgtype: str):

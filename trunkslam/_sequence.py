@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import csv
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
 
 __all__ = ["Sequence", "read_sequence", "read_tum_poses", "read_increments_csv", "read_odometry", "poses_at",
-           "odometry_increments", "decode_image", "FolderFrames", "check_frames", "assemble_sequence"]
+           "odometry_increments", "decode_image", "probe_image", "FolderFrames", "check_frames", "assemble_sequence"]
 
 
 def read_tum_poses(path, what: str = "odometry") -> tuple[np.ndarray, np.ndarray]:
@@ -211,19 +212,99 @@ def read_odometry(path) -> tuple[np.ndarray, np.ndarray]:
     return read_tum_poses(path, "odometry")
 
 
+_PNG = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _buffer(data) -> np.ndarray:
+    return np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else np.asarray(data, np.uint8)
+
+
+def _is_jpeg(buf) -> bool:
+    return len(buf) >= 2 and buf[0] == 0xFF and buf[1] == 0xD8
+
+
+def _jpeg_ends(buf) -> bool:
+    """Whether a JPEG ends with its end marker FF D9 (zero padding aside): a file cut short does not."""
+    tail = buf[-4096:]
+    nz = np.flatnonzero(tail)
+    return len(nz) >= 2 and tail[nz[-2]] == 0xFF and tail[nz[-1]] == 0xD9 and nz[-1] - nz[-2] == 1
+
+
 def decode_image(data) -> np.ndarray | None:
     """BGR uint8 (H, W, 3) of an encoded image (PNG, JPEG, any format OpenCV reads); None when it cannot be
     decoded, or when a JPEG lacks its end marker (a truncated file, which OpenCV would fill in grey)."""
     import cv2
 
-    buf = np.frombuffer(data, np.uint8) if isinstance(data, (bytes, bytearray, memoryview)) else np.asarray(data, np.uint8)
-    if len(buf) >= 2 and buf[0] == 0xFF and buf[1] == 0xD8:        # JPEG: must end in FF D9 (padding aside)
-        tail = np.flatnonzero(buf)
-        if len(tail) < 2 or not (buf[tail[-2]] == 0xFF and buf[tail[-1]] == 0xD9 and tail[-1] - tail[-2] == 1):
-            return None
-    if len(buf) == 0:
+    buf = _buffer(data)
+    if len(buf) == 0 or (_is_jpeg(buf) and not _jpeg_ends(buf)):
         return None
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+def _png_size(b: memoryview):
+    """(width, height) of a PNG whose chunks are all whole with their CRCs right, from IHDR to IEND."""
+    import zlib
+
+    pos, size, idat = 8, None, False
+    while pos + 12 <= len(b):
+        n = int.from_bytes(b[pos:pos + 4], "big")
+        kind = bytes(b[pos + 4:pos + 8])
+        end = pos + 12 + n
+        if end > len(b) or zlib.crc32(b[pos + 4:pos + 8 + n]) != int.from_bytes(b[end - 4:end], "big"):
+            return None
+        if size is None:
+            if kind != b"IHDR" or n != 13:
+                return None
+            size = struct.unpack(">II", b[pos + 8:pos + 16])
+        idat |= kind == b"IDAT"
+        if kind == b"IEND":
+            return size if idat else None
+        pos = end
+    return None
+
+
+def _jpeg_size(b: memoryview):
+    """(width, height) from a JPEG's frame header (the first SOF marker before the scan)."""
+    i = 2
+    while i + 4 <= len(b):
+        if b[i] != 0xFF:
+            return None
+        m = b[i + 1]
+        if m == 0xFF:
+            i += 1
+        elif m == 0x01 or 0xD0 <= m <= 0xD8:
+            i += 2
+        elif m in _JPEG_SOF:
+            if i + 9 > len(b):
+                return None
+            h, w = struct.unpack(">HH", b[i + 5:i + 9])
+            return w, h
+        elif m == 0xDA:
+            return None
+        else:
+            i += 2 + int.from_bytes(b[i + 2:i + 4], "big")
+    return None
+
+
+def probe_image(data):
+    """(width, height) of an encoded image that can be decoded, None when it cannot; cheaper than decoding.
+
+    A PNG's chunks are checked whole with their CRCs, from IHDR to IEND; a JPEG's end marker and frame
+    header are read and its data decoded at an eighth of its size; any other format is decoded in full.
+    """
+    import cv2
+
+    buf = _buffer(data)
+    b = memoryview(buf)
+    if bytes(b[:8]) == _PNG:
+        return _png_size(b)
+    if _is_jpeg(buf):
+        if not _jpeg_ends(buf) or cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
+            return None
+        return _jpeg_size(b)
+    img = decode_image(buf)
+    return None if img is None else (img.shape[1], img.shape[0])
 
 
 class FolderFrames:
@@ -241,13 +322,21 @@ class FolderFrames:
         """Where image k is."""
         return self.path / self.names[k]
 
-    def read(self, k: int) -> np.ndarray | None:
-        """BGR uint8 of image k, None when it cannot be read or decoded."""
+    def _bytes(self, k: int):
         try:
-            data = np.fromfile(self.location(k), np.uint8)
+            return np.fromfile(self.location(k), np.uint8)
         except OSError:
             return None
-        return decode_image(data)
+
+    def read(self, k: int) -> np.ndarray | None:
+        """BGR uint8 of image k, None when it cannot be read or decoded."""
+        data = self._bytes(k)
+        return None if data is None else decode_image(data)
+
+    def probe(self, k: int):
+        """(width, height) of image k, None when it cannot be read or decoded (:func:`probe_image`)."""
+        data = self._bytes(k)
+        return None if data is None else probe_image(data)
 
 
 class Sequence:
@@ -338,7 +427,8 @@ class Sequence:
 
 
 def check_frames(frames, index, camera, progress: bool = False) -> list[int]:
-    """Decode every image of ``index``; return those that cannot be decoded (the others are checked for size).
+    """Probe every image of ``index`` (``frames.probe``: :func:`probe_image` of its bytes); return those that
+    cannot be decoded (the others are checked for size).
 
     Raises
     ------
@@ -349,11 +439,11 @@ def check_frames(frames, index, camera, progress: bool = False) -> list[int]:
 
     bad = []
     for k in tqdm(index, desc="check images", unit="image", disable=not progress, leave=False):
-        img = frames.read(k)
-        if img is None:
+        size = frames.probe(k)
+        if size is None:
             bad.append(k)
-        elif (img.shape[1], img.shape[0]) != (camera.width, camera.height):
-            raise ValueError(f"{frames.location(k)}: {img.shape[1]}x{img.shape[0]} pixels, the camera file says "
+        elif tuple(size) != (camera.width, camera.height):
+            raise ValueError(f"{frames.location(k)}: {size[0]}x{size[1]} pixels, the camera file says "
                              f"{camera.width}x{camera.height}; give the calibration of this camera at this "
                              f"resolution")
     return bad
@@ -385,7 +475,7 @@ def assemble_sequence(path, frames, t_img, camera, odometry, ground_truth=None, 
     -----
     1. The images within the odometry's time range are kept (refused when none lies there: both ranges
        are given).
-    2. Every kept image is decoded (:func:`check_frames`): one of another size is refused, one that cannot
+    2. Every kept image is probed (:func:`check_frames`): one of another size is refused, one that cannot
        be decoded is left out and named in ``Sequence.undecodable``.
     3. The odometry (and the ground truth, which must cover the images) is interpolated to the image times.
     """

@@ -198,3 +198,17 @@ def test_a_corrupt_jpeg_is_skipped_named_and_the_run_goes_on(small_run, tmp_path
     report = (tmp_path / "out" / "report.md").read_text()
     assert "Images that cannot be decoded, skipped: 2 (`frame_0005.jpg`, `frame_0009.png`)" in report, report
     assert f"{small_run.n_frames - 2} frames" in report.splitlines()[0], report.splitlines()[0]
+
+
+def test_probe_image_sizes_whole_images_and_finds_damaged_ones():
+    import cv2
+
+    from trunkslam._sequence import probe_image
+
+    img = (np.random.default_rng(0).random((30, 50, 3)) * 255).astype(np.uint8)
+    png, jpg, bmp = (cv2.imencode(ext, img)[1].tobytes() for ext in (".png", ".jpg", ".bmp"))
+    assert probe_image(png) == (50, 30) and probe_image(jpg) == (50, 30) and probe_image(bmp) == (50, 30)
+    flipped = bytearray(png)
+    flipped[png.index(b"IDAT") + 10] ^= 0xFF                     # a damaged byte: the chunk's CRC fails
+    for bad in (png[: len(png) - 20], bytes(flipped), jpg[: len(jpg) // 2], b"\xff\xd8\xff" + bytes(40), b"", b"text"):
+        assert probe_image(bad) is None, bad[:16]
