@@ -393,7 +393,7 @@ def read_bag(path, camera, image_topic=None, odom_topic=None, *, ground_truth=No
     2. The odometry and the ground truth are read (:func:`read_pose_topic`), the images' header stamps
        and encodings collected; images are ordered by stamp and a repeated stamp's later images dropped.
     3. :func:`trunkslam._sequence.assemble_sequence`: the overlap of image and odometry times, every image
-       decoded (size checked, undecodable ones left out), the interpolation to the image times.
+       probed (size checked, undecodable ones left out), the interpolation to the image times.
     """
     from sim import PinholeCamera, read_camera_mount, read_camera_yaml
     from trunkslam._sequence import read_tum_poses
