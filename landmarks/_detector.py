@@ -16,6 +16,7 @@ from landmarks._proximity import ProximityParams, group_proximity
 from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks, split_trunks
+from landmarks._verify import VerifyParams, verify_trunks
 
 __all__ = ["Trunk", "DetectorParams", "METHODS", "detect_trunks", "run_detector", "DetectionSteps",
            "to_working_resolution"]
@@ -142,6 +143,14 @@ class DetectorParams:
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
         640x480, the size every pixel parameter (filter scales, 15 px proximity, 30 px symmetry length,
         band widths) is set for. None works at the input size.
+    enlarge : bool
+        An input narrower than ``working_width`` is enlarged to it (True, thesis 2.1 step 1) or
+        worked on at its own size (False, the default; only larger inputs are shrunk). Enlarging
+        adds no detail; it makes every trunk wider in pixels than the grouping's pixel constants
+        expect (on the 416 px vineyard photos, tuning block: F1 0.249 enlarged, 0.303 not).
+    verify : VerifyParams
+        Learned verification of the chosen trunks by their regional attributes
+        (``landmarks._verify``, not in the thesis; ``VerifyParams(enabled=False)`` is the thesis).
     presmooth : float
         When shrinking by a factor s > 1, a Gaussian of sigma = presmooth * (s - 1) input pixels is
         applied first (anti-aliasing; 0.5 (s - 1) is close to the ideal decimation filter for the
@@ -169,7 +178,9 @@ class DetectorParams:
     trim_min_piece: int = 8  # pixels
     trim_relative: float = 0.15  # dimensionless
     working_width: int | None = 640  # pixels
+    enlarge: bool = False
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
+    verify: VerifyParams = VerifyParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -207,6 +218,8 @@ class DetectorParams:
             choice.split.enabled                          True                  False               2.7.5.4
             base.extend                                   True                  False               2.7.5.3
             trim_ends                                     ("edgeflow", "gabor") ()                  2.7.4-2.7.5
+            verify.enabled                                True                  False               2.7.5.2
+            enlarge                                       False                 True                2.1 step 1
             ============================================  ====================  ==================  =============
 
             ``background_model`` is None in both. Every other field keeps its default: either the
@@ -259,6 +272,8 @@ class DetectorParams:
                                 split=SplitParams(enabled=False)),
             base=BaseParams(extend=False),
             trim_ends=(),
+            verify=VerifyParams(enabled=False),
+            enlarge=True,
         )
 
     def __post_init__(self) -> None:
@@ -288,7 +303,8 @@ class DetectionSteps:
     every grouping step and ``work_trunks`` are at the working resolution, ``scale`` = (sx, sy) the
     working size divided by the input size. ``proximity`` holds the contours after proximity
     grouping and contour-end trimming (the input of symmetry grouping), ``untrimmed`` the same
-    before trimming.
+    before trimming. ``chosen`` holds the chosen trunks (pairs) before the learned verification and
+    ``probability`` its probability for each (None when it did not run).
     """
 
     image: np.ndarray
@@ -305,6 +321,8 @@ class DetectionSteps:
     work_image: Any = None
     work_trunks: list = field(default_factory=list)
     scale: tuple = (1.0, 1.0)
+    chosen: list = field(default_factory=list)
+    probability: Any = None
 
 
 def to_working_resolution(rgb: np.ndarray, width: int | None, presmooth: float = 0.5):
@@ -379,7 +397,10 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     rgb_in = check_image(image, "image")
     t = {}
     t0 = time.perf_counter()
-    rgb, scale = to_working_resolution(rgb_in, p.working_width, p.presmooth)  # thesis 2.1 step 1
+    width = p.working_width
+    if width is not None and not p.enlarge and rgb_in.shape[1] < width:
+        width = None  # a narrow input is not enlarged (DetectorParams.enlarge)
+    rgb, scale = to_working_resolution(rgb_in, width, p.presmooth)  # thesis 2.1 step 1
     if method == "asmar":
         I = intensity_of(rgb)
         edges = vertical_canny(I, p.asmar)
@@ -443,6 +464,9 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         chosen = split_trunks(chosen, edges, cdm, p.choice.split, mi, mc, p.symmetry)  # landmarks._trunks
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
+    steps.chosen = chosen
+    if method in p.verify.methods and p.verify.enabled:  # not in the thesis (landmarks._verify)
+        chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
@@ -486,6 +510,8 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        long interior edge line, spanning two touching trunks, is split (``landmarks._trunks.split_trunks``).
     8. Optional, not in the thesis (``params.base.extend``): bases moved down while the region below
        still looks like the trunk (``landmarks._base.extend_bases``).
+    9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned
+       logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
 
     References
     ----------

@@ -369,8 +369,11 @@ def read_rgb(path) -> np.ndarray:
 
 def evaluate_photos(photo_dir, method: str = "edgeflow", *, detector_params=None, color_model=None,
                     limit: int | None = None, progress: bool = False,
-                    params: EvalParams | None = None) -> DetectorScore:
-    """Score a detector on a folder of photos with trunk masks (false alarms are a lower bound)."""
+                    params: EvalParams | None = None, photos=None) -> DetectorScore:
+    """Score a detector on a folder of photos with trunk masks (false alarms are a lower bound).
+
+    ``photos`` (a collection of image stems) scores only those photos, e.g. a validation block;
+    ``limit`` the first N (after ``photos``)."""
     import time
 
     import cv2
@@ -379,6 +382,11 @@ def evaluate_photos(photo_dir, method: str = "edgeflow", *, detector_params=None
     from landmarks._detector import detect_trunks
 
     pairs = _photo_pairs(Path(photo_dir))
+    if photos is not None:
+        wanted = set(photos)
+        pairs = [q for q in pairs if q[0].stem in wanted]
+        if not pairs:
+            raise ValueError(f"photos: none of the {len(wanted)} requested stems is in {photo_dir}")
     if limit is not None:
         pairs = pairs[:limit]
     score = DetectorScore(method=method, false_alarm_lower_bound=True)

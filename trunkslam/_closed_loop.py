@@ -245,7 +245,9 @@ def loop_detector_params():
     landmarks.DetectorParams
         ``DetectorParams()`` with the base refinement's mean rule (``BaseParams(rule="mean",
         max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
-        and the thesis's colour check (``SymmetryParams(extra_models=())``).
+        and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
+        off (``VerifyParams(enabled=False)``) and small frames enlarged to the working width
+        (``enlarge=True``), as the loop was measured with.
 
     Notes
     -----
@@ -257,9 +259,12 @@ def loop_detector_params():
     from landmarks._symmetry import SymmetryParams
     from landmarks._trunks import ChoiceParams, SplitParams
 
+    from landmarks._verify import VerifyParams
+
     return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60),
                           symmetry=replace(SymmetryParams(), extra_models=()),
-                          choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)))
+                          choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
+                          verify=VerifyParams(enabled=False), enlarge=True)
 
 
 def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:

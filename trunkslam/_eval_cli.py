@@ -37,7 +37,7 @@ def register(subparsers) -> None:
     e.add_argument("--limit", type=int, default=None, help="photo folder: score only the first N photos")
     e.add_argument("--photos", default=None,
                    help="photo folder: score only photos whose name's number is in START:STOP (e.g. 4477:4800 "
-                        "for SAM_4477 ... SAM_4799; a validation block)")
+                        "for SAM_4477 ... SAM_4799, 160:240 for K = 160 ... 239; a validation block)")
     e.add_argument("--min-box-height", type=float, default=40.0,
                    help="labels/ folder: a box at least this many pixels tall is a trunk to find (default 40)")
     e.add_argument("--overlays", default=None,
@@ -111,10 +111,8 @@ def _run_eval(args) -> int:
                                               photos=photos, limit=args.limit, overlay_dir=overlay_dir,
                                               progress=True, params=box_params))
         else:
-            if photos is not None:
-                raise ValueError("--photos: applies to a photo folder with labels/ only")
             scores.append(evaluate_photos(path, m, detector_params=detector_params, color_model=model,
-                                          limit=args.limit, progress=True))
+                                          limit=args.limit, progress=True, photos=photos))
     if args.json:
         kind = "run" if is_run else "boxed photos" if boxes else "photos"
         doc = {"path": str(path), "kind": kind,

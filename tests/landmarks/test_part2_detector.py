@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
+from landmarks._verify import VerifyParams
+
 from landmarks import Trunk, detect_trunks, read_detections, write_detections
 from landmarks._detector import DetectorParams, run_detector
 
@@ -174,7 +176,7 @@ def test_other_sizes_work_at_640_and_map_back_to_input_pixels(image, size):
     W, H = size
     s = W / image.shape[1]
     small = cv2.resize(image, (W, H), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-    steps = run_detector(small, method="edgeflow")
+    steps = run_detector(small, method="edgeflow", params=DetectorParams(enlarge=True))
     assert steps.work_image.shape[:2] == (480, 640), steps.work_image.shape
     assert np.allclose(steps.scale, (1 / s, 1 / s)), steps.scale
     trunks = sorted(steps.trunks, key=lambda t: t.base[0])
@@ -185,6 +187,13 @@ def test_other_sizes_work_at_640_and_map_back_to_input_pixels(image, size):
         assert err <= 3.0 * max(s, 1), f"{size}: base {t.base} vs expected {tuple(exp)}: {err:.1f} px"
         assert abs(t.width - w * s) <= 3 * max(s, 1), f"{size}: width {t.width:.1f} vs {w * s}"
         assert t.left[:, 0].max() < small.shape[1] and t.left[:, 1].max() < small.shape[0]
+
+
+def test_a_narrow_input_is_not_enlarged_by_default(image):
+    small = cv2.resize(image, (320, 240), interpolation=cv2.INTER_AREA)
+    steps = run_detector(small, method="edgeflow", params=DetectorParams(verify=VerifyParams(enabled=False)))
+    assert steps.work_image.shape[:2] == (240, 320) and steps.scale == (1.0, 1.0), (steps.work_image.shape, steps.scale)
+    assert len(steps.trunks) >= 1, "no trunk found at the input's own size"
 
 
 def test_working_width_is_checked():

@@ -54,6 +54,8 @@ THESIS_CHANGES = {
     "choice.split.enabled": False,
     "base.extend": False,
     "trim_ends": (),
+    "enlarge": True,
+    "verify.enabled": False,
 }
 
 

@@ -1,0 +1,237 @@
+"""Verification of chosen trunks by their regional attributes, weighed by a learned linear model.
+
+NOT IN THE THESIS as a learned step (on by default; ``VerifyParams(enabled=False)`` is the thesis).
+Section 2.7.5.2 verifies a potential trunk by the regional attributes of the region between its sides
+(its colour against a fixed threshold and fraction). On real photographs a single threshold on one
+attribute separates little: leaves, stones and shadows in the ground pass it as often as trunks do.
+This step measures a few regional attributes of each chosen trunk (its size and place in the image,
+its colour distance, intensity, greenness and texture inside against the bands beside it and the
+region below its base, the straightness and evenness of its sides) and weighs them with a logistic
+model fitted on annotated detections (``benchmarks/train_verifier.py``); a trunk whose probability
+of being a trunk lies below a threshold is dropped.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FEATURES", "VerifyParams", "VerifierModel", "trunk_features", "verify_trunks"]
+
+FEATURES = (
+    "width", "length", "base_v", "top_v", "log_aspect", "strength", "border",
+    "cdm_in", "cdm_out_minus_in", "cdm_below_minus_in",
+    "int_in", "int_in_minus_out", "int_below_minus_in", "int_std_in",
+    "exg_in", "exg_out", "sat_in", "sat_out",
+    "edges_in", "width_cv", "axis_dev",
+)
+_DATA = Path(__file__).resolve().parent / "data"
+
+
+@dataclass(frozen=True)
+class VerifyParams:
+    """Parameters of the learned verification of chosen trunks (not in the thesis).
+
+    Attributes
+    ----------
+    enabled : bool
+        Drop chosen trunks whose probability (the model's) lies below ``threshold`` (False: the
+        thesis, every chosen trunk kept).
+    model : str
+        The model: a file name in ``landmarks/data`` or a path to a JSON file of the format
+        ``trunkslam-verifier/1`` (docs/formats.md).
+    threshold : float
+        Probability below which a trunk is dropped (dimensionless, in [0, 1]).
+    methods : tuple of str
+        Methods the verification applies to (not the Asmar baseline).
+    """
+
+    enabled: bool = True
+    model: str = "verifier_vine_sim.json"
+    threshold: float = 0.2  # probability
+    methods: tuple = ("edgeflow", "gabor")
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= float(self.threshold) <= 1.0):
+            raise ValueError(f"VerifyParams.threshold: expected a probability in [0, 1], got {self.threshold!r}")
+        if not isinstance(self.model, str) or not self.model:
+            raise TypeError(f"VerifyParams.model: expected a file name or path, got {self.model!r}")
+
+
+@dataclass(frozen=True)
+class VerifierModel:
+    """A logistic model over :data:`FEATURES`: p = 1 / (1 + exp(-(b + w . (f - mean) / scale)))."""
+
+    mean: np.ndarray
+    scale: np.ndarray
+    coef: np.ndarray
+    intercept: float
+    provenance: str = ""
+
+    def probability(self, feats: np.ndarray) -> np.ndarray:
+        """Probability of being a trunk for each row of an (n, len(FEATURES)) array."""
+        z = self.intercept + ((np.asarray(feats, float) - self.mean) / self.scale) @ self.coef
+        return 1.0 / (1.0 + np.exp(-z))
+
+    def to_dict(self) -> dict:
+        return {"format": "trunkslam-verifier/1", "features": list(FEATURES), "mean": self.mean.tolist(),
+                "scale": self.scale.tolist(), "coef": self.coef.tolist(), "intercept": float(self.intercept),
+                "provenance": self.provenance}
+
+    def save(self, path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, name_or_path) -> "VerifierModel":
+        """Read a model from ``landmarks/data/NAME`` or a path; ValueError naming what is wrong."""
+        return _load(str(name_or_path))
+
+
+@lru_cache(maxsize=8)
+def _load(name: str) -> VerifierModel:
+    path = Path(name)
+    if not path.is_file():
+        path = _DATA / name
+    if not path.is_file():
+        raise ValueError(f"VerifyParams.model: {name!r} is neither a file nor a model in {_DATA}")
+    d = json.loads(path.read_text())
+    if d.get("format") != "trunkslam-verifier/1":
+        raise ValueError(f"{path}: expected format 'trunkslam-verifier/1', got {d.get('format')!r}")
+    if list(d.get("features", [])) != list(FEATURES):
+        raise ValueError(f"{path}: features {d.get('features')} differ from this version's {list(FEATURES)}; "
+                         "retrain with benchmarks/train_verifier.py")
+    arr = [np.asarray(d[k], dtype=np.float64) for k in ("mean", "scale", "coef")]
+    if any(a.shape != (len(FEATURES),) for a in arr) or np.any(arr[1] <= 0):
+        raise ValueError(f"{path}: mean, scale and coef must have {len(FEATURES)} entries, scale > 0")
+    return VerifierModel(arr[0], arr[1], arr[2], float(d["intercept"]), str(d.get("provenance", "")))
+
+
+def _sides_at(pair, rows: np.ndarray):
+    """Left and right side columns of a pair at the given rows (interpolated along v)."""
+    out = []
+    for c in (pair.left, pair.right):
+        c = np.asarray(c, float)
+        o = np.argsort(c[:, 1], kind="stable")
+        out.append(np.interp(rows, c[o, 1], c[o, 0]))
+    return out
+
+
+def _pixels(rows, lo, hi, W):
+    """Row and column indices of the pixels [lo, hi) of each row, clipped to the image."""
+    lo = np.clip(np.round(lo).astype(int), 0, W)
+    hi = np.clip(np.round(hi).astype(int), 0, W)
+    keep = hi > lo
+    rows, lo, hi = rows[keep], lo[keep], hi[keep]
+    if not len(rows):
+        return None
+    n = hi - lo
+    start = np.repeat(lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n)
+    return np.repeat(rows, n), start + np.arange(int(n.sum()))
+
+
+def _attributes(pix, rgb, cdm, intensity, edges):
+    """Means of colour distance, intensity, excess green, saturation and edges over pixels; NaN if none."""
+    if pix is None:
+        return np.full(5, np.nan), 0.0
+    c = rgb[pix].astype(np.float64)
+    s = c.sum(axis=1) + 1e-3
+    exg = (2 * c[:, 1] - c[:, 0] - c[:, 2]) / s
+    sat = c.max(axis=1) - c.min(axis=1)
+    it = intensity[pix]
+    return np.array([cdm[pix].mean(), it.mean(), exg.mean(), sat.mean(), edges[pix].mean()]), float(it.std())
+
+
+def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndarray,
+                   edges: np.ndarray) -> np.ndarray:
+    """Regional attributes of chosen trunks (one row per pair, the columns of :data:`FEATURES`).
+
+    Parameters
+    ----------
+    pairs : list of SymmetricPair
+        Chosen trunks at the working resolution.
+    image : ndarray (H, W, 3) float32
+        RGB in [0, 1] at the working resolution.
+    cdm, intensity : ndarray (H, W) float32
+        Colour distance map and intensity (part 1), in [0, 1].
+    edges : ndarray (H, W) bool
+        The method's edge map.
+
+    Returns
+    -------
+    ndarray (n, len(FEATURES)) float64
+
+    Notes
+    -----
+    1. Size and place: width and length (top to base) over the image width and height, base and top
+       rows over the height, log(length / width), the symmetry strength, whether a side is the border.
+    2. Up to 48 rows spread between top and base; interior = columns strictly between the sides
+       (one pixel in from each); outside = bands of half the width (at least 3 px) starting two pixels
+       beyond each side; below = the base's interior over max(6, width / 2) rows under the base.
+    3. Means over them of the colour distance map, the intensity, the excess green 2g - r - b of the
+       chromaticities, the saturation (max - min of RGB), the fraction of interior edge pixels
+       (texture), the interior's intensity spread; the coefficient of variation of the row widths and
+       the spread of the axis about its straight fit, over the width. A missing region (outside the
+       image) gives 0 for the differences that need it.
+    """
+    H, W = cdm.shape
+    out = np.zeros((len(pairs), len(FEATURES)))
+    for k, p in enumerate(pairs):
+        top_v, base_v = float(p.top[1]), float(p.base[1])
+        length = max(base_v - top_v, 1.0)
+        w = max(float(p.width), 1.0)
+        rows = np.unique(np.clip(np.round(np.linspace(top_v, base_v, 48)).astype(int), 0, H - 1))
+        ul, ur = _sides_at(p, rows.astype(float))
+        a_in, int_std = _attributes(_pixels(rows, ul + 1, ur, W), image, cdm, intensity, edges)
+        band = np.maximum(3.0, 0.5 * (ur - ul))
+        rr = np.concatenate([rows, rows])
+        lo = np.concatenate([ul - 2 - band, ur + 3])
+        hi = np.concatenate([ul - 2, ur + 3 + band])
+        a_out, _ = _attributes(_pixels(rr, lo, hi, W), image, cdm, intensity, edges)
+        nb = int(max(6, round(w / 2)))
+        brows = np.arange(int(round(base_v)) + 2, int(round(base_v)) + 2 + nb)
+        brows = brows[brows < H]
+        bl, br = _sides_at(p, np.full(len(brows), base_v))
+        a_below, _ = _attributes(_pixels(brows, bl + 1, br, W), image, cdm, intensity, edges)
+        widths = ur - ul
+        axis = 0.5 * (ul + ur)
+        axis_dev = float(np.std(axis - np.polyval(np.polyfit(rows, axis, 1), rows))) / w if len(rows) >= 3 else 0.0
+        f = [w / W, length / H, base_v / H, top_v / H, np.log(length / w), float(p.strength),
+             float(getattr(p, "border", 0) != 0),
+             a_in[0], a_out[0] - a_in[0], a_below[0] - a_in[0],
+             a_in[1], a_in[1] - a_out[1], a_below[1] - a_in[1], int_std,
+             a_in[2], a_out[2], a_in[3], a_out[3],
+             a_in[4], float(np.std(widths) / max(np.mean(widths), 1.0)), axis_dev]
+        out[k] = np.nan_to_num(np.asarray(f, float), nan=0.0)
+    return out
+
+
+def verify_trunks(pairs, image, cdm, intensity, edges, params: VerifyParams | None = None):
+    """Keep the chosen trunks whose learned probability of being a trunk reaches the threshold.
+
+    Parameters
+    ----------
+    pairs : list of SymmetricPair
+    image, cdm, intensity, edges
+        As in :func:`trunk_features`.
+    params : VerifyParams, optional
+
+    Returns
+    -------
+    (list of SymmetricPair, ndarray)
+        The kept pairs (order kept) and the probability of every input pair.
+
+    Notes
+    -----
+    1. Features of every pair (:func:`trunk_features`); 2. probability by the logistic model of
+    ``params.model``; 3. pairs at or above ``params.threshold`` are kept.
+    """
+    p = params or VerifyParams()
+    if not pairs:
+        return [], np.zeros(0)
+    model = VerifierModel.load(p.model)
+    prob = model.probability(trunk_features(pairs, image, cdm, intensity, edges))
+    return [q for q, pr in zip(pairs, prob) if pr >= p.threshold], prob
