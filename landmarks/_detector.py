@@ -147,7 +147,7 @@ class DetectorParams:
         An input narrower than ``working_width`` is enlarged to it (True, thesis 2.1 step 1) or
         worked on at its own size (False, the default; only larger inputs are shrunk). Enlarging
         adds no detail; it makes every trunk wider in pixels than the grouping's pixel constants
-        expect (on the 416 px vineyard photos, tuning block: F1 0.249 enlarged, 0.303 not).
+        expect, and costs the square of the factor in time.
     verify : VerifyParams
         Learned verification of the chosen trunks by their regional attributes
         (``landmarks._verify``, not in the thesis; ``VerifyParams(enabled=False)`` is the thesis).
