@@ -120,29 +120,15 @@ def _sides_at(pair, rows: np.ndarray):
     return out
 
 
-def _pixels(rows, lo, hi, W):
-    """Row and column indices of the pixels [lo, hi) of each row, clipped to the image."""
+def _pixels(rows, lo, hi, group, W):
+    """Row, column and group indices of the pixels [lo, hi) of each row, clipped to the image."""
     lo = np.clip(np.round(lo).astype(int), 0, W)
     hi = np.clip(np.round(hi).astype(int), 0, W)
     keep = hi > lo
-    rows, lo, hi = rows[keep], lo[keep], hi[keep]
-    if not len(rows):
-        return None
+    rows, lo, hi, group = rows[keep], lo[keep], hi[keep], group[keep]
     n = hi - lo
     start = np.repeat(lo - np.concatenate([[0], np.cumsum(n)[:-1]]), n)
-    return np.repeat(rows, n), start + np.arange(int(n.sum()))
-
-
-def _attributes(pix, rgb, cdm, intensity, edges):
-    """Means of colour distance, intensity, excess green, saturation and edges over pixels; NaN if none."""
-    if pix is None:
-        return np.full(5, np.nan), 0.0
-    c = rgb[pix].astype(np.float64)
-    s = c.sum(axis=1) + 1e-3
-    exg = (2 * c[:, 1] - c[:, 0] - c[:, 2]) / s
-    sat = c.max(axis=1) - c.min(axis=1)
-    it = intensity[pix]
-    return np.array([cdm[pix].mean(), it.mean(), exg.mean(), sat.mean(), edges[pix].mean()]), float(it.std())
+    return np.repeat(rows, n), start + np.arange(int(n.sum())), np.repeat(group, n)
 
 
 def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndarray,
@@ -175,34 +161,60 @@ def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndar
        chromaticities, the saturation (max - min of RGB), the fraction of interior edge pixels
        (texture), the interior's intensity spread; the coefficient of variation of the row widths and
        the spread of the axis about its straight fit, over the width. A missing region (outside the
-       image) gives 0 for the differences that need it.
+       image) gives 0 for the differences that need it. The pixels of every region of every pair are
+       gathered once and averaged per region (``np.bincount``).
     """
     H, W = cdm.shape
-    out = np.zeros((len(pairs), len(FEATURES)))
+    n = len(pairs)
+    out = np.zeros((n, len(FEATURES)))
+    if n == 0:
+        return out
+    seg_rows, seg_lo, seg_hi, seg_g = [], [], [], []
+    geom = []
     for k, p in enumerate(pairs):
         top_v, base_v = float(p.top[1]), float(p.base[1])
-        length = max(base_v - top_v, 1.0)
         w = max(float(p.width), 1.0)
         rows = np.unique(np.clip(np.round(np.linspace(top_v, base_v, 48)).astype(int), 0, H - 1))
         ul, ur = _sides_at(p, rows.astype(float))
-        a_in, int_std = _attributes(_pixels(rows, ul + 1, ur, W), image, cdm, intensity, edges)
         band = np.maximum(3.0, 0.5 * (ur - ul))
-        rr = np.concatenate([rows, rows])
-        lo = np.concatenate([ul - 2 - band, ur + 3])
-        hi = np.concatenate([ul - 2, ur + 3 + band])
-        a_out, _ = _attributes(_pixels(rr, lo, hi, W), image, cdm, intensity, edges)
         nb = int(max(6, round(w / 2)))
         brows = np.arange(int(round(base_v)) + 2, int(round(base_v)) + 2 + nb)
         brows = brows[brows < H]
         bl, br = _sides_at(p, np.full(len(brows), base_v))
-        a_below, _ = _attributes(_pixels(brows, bl + 1, br, W), image, cdm, intensity, edges)
+        for g, (r, lo, hi) in enumerate(((rows, ul + 1, ur), (rows, ul - 2 - band, ul - 2), (rows, ur + 3, ur + 3 + band),
+                                         (brows, bl + 1, br))):
+            seg_rows.append(r)
+            seg_lo.append(lo)
+            seg_hi.append(hi)
+            seg_g.append(np.full(len(r), 3 * k + min(g, 1) + (g == 3)))  # 0 in, 1 outside (both bands), 2 below
+        geom.append((top_v, base_v, w, rows, ul, ur))
+    rr, cc, gg = _pixels(np.concatenate(seg_rows), np.concatenate(seg_lo), np.concatenate(seg_hi),
+                         np.concatenate(seg_g), W)
+    c = image[rr, cc].astype(np.float64)
+    tot = c.sum(axis=1) + 1e-3
+    it = intensity[rr, cc].astype(np.float64)
+    vals = (cdm[rr, cc].astype(np.float64), it, (2 * c[:, 1] - c[:, 0] - c[:, 2]) / tot,
+            c.max(axis=1) - c.min(axis=1), edges[rr, cc].astype(np.float64))
+    G = 3 * n
+    cnt = np.bincount(gg, minlength=G).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        means = np.stack([np.bincount(gg, v, minlength=G) / cnt for v in vals], axis=1).reshape(n, 3, 5)
+        var = np.bincount(gg, it * it, minlength=G).reshape(n, 3)[:, 0] / cnt.reshape(n, 3)[:, 0] - means[:, 0, 1] ** 2
+    int_std = np.sqrt(np.maximum(np.nan_to_num(var, nan=0.0), 0.0))
+    for k, (p, (top_v, base_v, w, rows, ul, ur)) in enumerate(zip(pairs, geom)):
+        length = max(base_v - top_v, 1.0)
+        a_in, a_out, a_below = means[k]
         widths = ur - ul
         axis = 0.5 * (ul + ur)
-        axis_dev = float(np.std(axis - np.polyval(np.polyfit(rows, axis, 1), rows))) / w if len(rows) >= 3 else 0.0
+        axis_dev = 0.0
+        if len(rows) >= 3:
+            x = rows - rows.mean()
+            slope = float(x @ (axis - axis.mean()) / (x @ x))
+            axis_dev = float(np.std(axis - axis.mean() - slope * x)) / w
         f = [w / W, length / H, base_v / H, top_v / H, np.log(length / w), float(p.strength),
              float(getattr(p, "border", 0) != 0),
              a_in[0], a_out[0] - a_in[0], a_below[0] - a_in[0],
-             a_in[1], a_in[1] - a_out[1], a_below[1] - a_in[1], int_std,
+             a_in[1], a_in[1] - a_out[1], a_below[1] - a_in[1], int_std[k] if cnt[3 * k] else 0.0,
              a_in[2], a_out[2], a_in[3], a_out[3],
              a_in[4], float(np.std(widths) / max(np.mean(widths), 1.0)), axis_dev]
         out[k] = np.nan_to_num(np.asarray(f, float), nan=0.0)
