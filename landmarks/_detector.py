@@ -14,6 +14,7 @@ from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
 from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
+from landmarks._pyramid import PyramidParams, coarse_widths, merge_levels
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks, split_trunks
 from landmarks._verify import VerifyParams, verify_trunks
@@ -151,6 +152,11 @@ class DetectorParams:
     verify : VerifyParams
         Learned verification of the chosen trunks by their regional attributes
         (``landmarks._verify``, not in the thesis; ``VerifyParams(enabled=False)`` is the thesis).
+    pyramid : PyramidParams
+        Coarse levels for wide trunks (``landmarks._pyramid``, not in the thesis;
+        ``PyramidParams(levels=())`` is the thesis): the detector also runs at a fraction of the
+        working width, within a pixel budget, and the coarse trunks replace the fine ones they
+        overlap. Not applied to ``"asmar"``.
     presmooth : float
         When shrinking by a factor s > 1, a Gaussian of sigma = presmooth * (s - 1) input pixels is
         applied first (anti-aliasing; 0.5 (s - 1) is close to the ideal decimation filter for the
@@ -181,6 +187,7 @@ class DetectorParams:
     enlarge: bool = False
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
     verify: VerifyParams = VerifyParams()
+    pyramid: PyramidParams = PyramidParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -220,6 +227,7 @@ class DetectorParams:
             trim_ends                                     ("edgeflow", "gabor") ()                  2.7.4-2.7.5
             verify.enabled                                True                  False               2.7.5.2
             enlarge                                       False                 True                2.1 step 1
+            pyramid.levels                                (0.5,)                ()                  2.1 step 1
             ============================================  ====================  ==================  =============
 
             ``background_model`` is None in both. Every other field keeps its default: either the
@@ -274,6 +282,7 @@ class DetectorParams:
             trim_ends=(),
             verify=VerifyParams(enabled=False),
             enlarge=True,
+            pyramid=PyramidParams(levels=()),
         )
 
     def __post_init__(self) -> None:
@@ -304,7 +313,8 @@ class DetectionSteps:
     working size divided by the input size. ``proximity`` holds the contours after proximity
     grouping and contour-end trimming (the input of symmetry grouping), ``untrimmed`` the same
     before trimming. ``chosen`` holds the chosen trunks (pairs) before the learned verification and
-    ``probability`` its probability for each (None when it did not run).
+    ``probability`` its probability for each (None when it did not run). ``work_trunks`` are the
+    finest level's; ``trunks`` include the coarse levels' (``DetectorParams.pyramid``).
     """
 
     image: np.ndarray
@@ -469,6 +479,11 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
+    if method != "asmar":  # not in the thesis (landmarks._pyramid)
+        for w in coarse_widths(rgb.shape[:2], p.pyramid):
+            sub = replace(p, working_width=w, pyramid=replace(p.pyramid, levels=()))
+            coarse = run_detector(rgb_in, method=method, color_model=color_model, params=sub).trunks
+            steps.trunks = merge_levels(steps.trunks, coarse, p.pyramid.widen)
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
     steps.timings = t
@@ -512,6 +527,8 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        still looks like the trunk (``landmarks._base.extend_bases``).
     9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned
        logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
+    10. Optional, not in the thesis (``params.pyramid``): steps 0-9 again at a coarser width, within
+        a pixel budget; its trunks replace the finer ones they overlap (``landmarks._pyramid``).
 
     References
     ----------

@@ -246,8 +246,8 @@ def loop_detector_params():
         ``DetectorParams()`` with the base refinement's mean rule (``BaseParams(rule="mean",
         max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
         and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
-        off (``VerifyParams(enabled=False)``) and small frames enlarged to the working width
-        (``enlarge=True``), as the loop was measured with.
+        off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
+        (``enlarge=True``) and one level (``PyramidParams(levels=())``), as the loop was measured with.
 
     Notes
     -----
@@ -259,12 +259,13 @@ def loop_detector_params():
     from landmarks._symmetry import SymmetryParams
     from landmarks._trunks import ChoiceParams, SplitParams
 
+    from landmarks._pyramid import PyramidParams
     from landmarks._verify import VerifyParams
 
     return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
-                          verify=VerifyParams(enabled=False), enlarge=True)
+                          verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))
 
 
 def cut_by_border(trunk, width_px: int, tol_px: float = 0.5) -> bool:

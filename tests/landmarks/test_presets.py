@@ -56,6 +56,7 @@ THESIS_CHANGES = {
     "trim_ends": (),
     "enlarge": True,
     "verify.enabled": False,
+    "pyramid.levels": (),
 }
 
 
