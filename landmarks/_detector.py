@@ -227,7 +227,7 @@ class DetectorParams:
             trim_ends                                     ("edgeflow", "gabor") ()                  2.7.4-2.7.5
             verify.enabled                                True                  False               2.7.5.2
             enlarge                                       False                 True                2.1 step 1
-            pyramid.levels                                (0.5,)                ()                  2.1 step 1
+            pyramid.levels                                (0.5, 0.25)           ()                  2.1 step 1
             ============================================  ====================  ==================  =============
 
             ``background_model`` is None in both. Every other field keeps its default: either the

@@ -5,8 +5,8 @@ NOT IN THE THESIS (``PyramidParams(levels=())`` is the thesis). The grouping's p
 few tens of pixels wide at 640 px. A trunk near the camera, 50-150 px wide, has gnarled, broken sides
 that do not group side to side, while its bark texture gives narrow pairs inside it or along one side.
 At half the resolution its sides are smoother and shorter gaps separate their pieces, so it is found
-whole. Since the coarse level costs a quarter of the pixels of the fine one, it runs only while the
-two together stay within a pixel budget (by default that of one 640 x 480 frame, the thesis's working
+whole. Since a coarse level at half the width costs a quarter of the pixels of the fine one, the levels
+run only while they and the fine one together stay within a pixel budget (by default that of one 640 x 480 frame, the thesis's working
 size): frames of that size keep the single level and its time.
 """
 
@@ -24,8 +24,8 @@ class PyramidParams:
     Attributes
     ----------
     levels : tuple of float
-        Width of each coarse level as a fraction of the working image's width (0.5: half). ``()``
-        is a single level (the thesis).
+        Width of each coarse level as a fraction of the working image's width (0.5: half; by
+        default half and a quarter). ``()`` is a single level (the thesis).
     max_pixels : int
         A level runs only if the working image and every level up to it fit in this many pixels
         (640 x 480 by default: a frame of the thesis's size keeps one level).
@@ -34,7 +34,7 @@ class PyramidParams:
         trunk's sides widened by this fraction of its width on each side, and their rows overlap.
     """
 
-    levels: tuple = (0.5,)
+    levels: tuple = (0.5, 0.25)
     max_pixels: int = 640 * 480  # pixels
     widen: float = 0.25  # of the coarse trunk's width
 

@@ -18,7 +18,8 @@ def _trunk(u, w, v0, v1):
 def test_the_coarse_level_runs_only_within_the_pixel_budget():
     p = PyramidParams()
     assert coarse_widths((480, 640), p) == [], "a 640 x 480 frame must keep one level"
-    assert coarse_widths((416, 416), p) == [208], coarse_widths((416, 416), p)
+    assert coarse_widths((416, 416), p) == [208, 104], coarse_widths((416, 416), p)
+    assert coarse_widths((416, 416), PyramidParams(levels=(0.5,))) == [208]
     assert coarse_widths((416, 416), PyramidParams(levels=())) == []
     with pytest.raises(ValueError, match="levels"):
         PyramidParams(levels=(1.5,))
