@@ -190,11 +190,12 @@ def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndar
         geom.append((top_v, base_v, w, rows, ul, ur))
     rr, cc, gg = _pixels(np.concatenate(seg_rows), np.concatenate(seg_lo), np.concatenate(seg_hi),
                          np.concatenate(seg_g), W)
-    c = image[rr, cc].astype(np.float64)
-    tot = c.sum(axis=1) + 1e-3
-    it = intensity[rr, cc].astype(np.float64)
-    vals = (cdm[rr, cc].astype(np.float64), it, (2 * c[:, 1] - c[:, 0] - c[:, 2]) / tot,
-            c.max(axis=1) - c.min(axis=1), edges[rr, cc].astype(np.float64))
+    flat = rr * W + cc  # 1-D takes are cheaper than 2-D fancy indexing
+    c = np.take(np.asarray(image, np.float32).reshape(-1, 3), flat, axis=0)
+    tot = c.sum(axis=1, dtype=np.float64) + 1e-3
+    it = np.take(intensity.ravel(), flat).astype(np.float64)
+    vals = (np.take(cdm.ravel(), flat), it, (2.0 * c[:, 1] - c[:, 0] - c[:, 2]) / tot,
+            c.max(axis=1) - c.min(axis=1), np.take(edges.ravel(), flat))
     G = 3 * n
     cnt = np.bincount(gg, minlength=G).astype(np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
