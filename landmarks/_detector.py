@@ -14,8 +14,10 @@ from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
 from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
+from landmarks._pyramid import PyramidParams, coarse_widths, merge_levels
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks, split_trunks
+from landmarks._verify import VerifyParams, verify_trunks
 
 __all__ = ["Trunk", "DetectorParams", "METHODS", "detect_trunks", "run_detector", "DetectionSteps",
            "to_working_resolution"]
@@ -142,6 +144,19 @@ class DetectorParams:
         ratio, and the trunks are mapped back to the input's pixels. Thesis 2.1 step 1 resizes to
         640x480, the size every pixel parameter (filter scales, 15 px proximity, 30 px symmetry length,
         band widths) is set for. None works at the input size.
+    enlarge : bool
+        An input narrower than ``working_width`` is enlarged to it (True, thesis 2.1 step 1) or
+        worked on at its own size (False, the default; only larger inputs are shrunk). Enlarging
+        adds no detail; it makes every trunk wider in pixels than the grouping's pixel constants
+        expect, and costs the square of the factor in time.
+    verify : VerifyParams
+        Learned verification of the chosen trunks by their regional attributes
+        (``landmarks._verify``, not in the thesis; ``VerifyParams(enabled=False)`` is the thesis).
+    pyramid : PyramidParams
+        Coarse levels for wide trunks (``landmarks._pyramid``, not in the thesis;
+        ``PyramidParams(levels=())`` is the thesis): the detector also runs at a fraction of the
+        working width, within a pixel budget, and the coarse trunks replace the fine ones they
+        overlap. Not applied to ``"asmar"``.
     presmooth : float
         When shrinking by a factor s > 1, a Gaussian of sigma = presmooth * (s - 1) input pixels is
         applied first (anti-aliasing; 0.5 (s - 1) is close to the ideal decimation filter for the
@@ -169,7 +184,10 @@ class DetectorParams:
     trim_min_piece: int = 8  # pixels
     trim_relative: float = 0.15  # dimensionless
     working_width: int | None = 640  # pixels
+    enlarge: bool = False
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
+    verify: VerifyParams = VerifyParams()
+    pyramid: PyramidParams = PyramidParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -207,6 +225,9 @@ class DetectorParams:
             choice.split.enabled                          True                  False               2.7.5.4
             base.extend                                   True                  False               2.7.5.3
             trim_ends                                     ("edgeflow", "gabor") ()                  2.7.4-2.7.5
+            verify.enabled                                True                  False               2.7.5.2
+            enlarge                                       False                 True                2.1 step 1
+            pyramid.levels                                (0.5, 0.25)           ()                  2.1 step 1
             ============================================  ====================  ==================  =============
 
             ``background_model`` is None in both. Every other field keeps its default: either the
@@ -259,6 +280,9 @@ class DetectorParams:
                                 split=SplitParams(enabled=False)),
             base=BaseParams(extend=False),
             trim_ends=(),
+            verify=VerifyParams(enabled=False),
+            enlarge=True,
+            pyramid=PyramidParams(levels=()),
         )
 
     def __post_init__(self) -> None:
@@ -288,7 +312,9 @@ class DetectionSteps:
     every grouping step and ``work_trunks`` are at the working resolution, ``scale`` = (sx, sy) the
     working size divided by the input size. ``proximity`` holds the contours after proximity
     grouping and contour-end trimming (the input of symmetry grouping), ``untrimmed`` the same
-    before trimming.
+    before trimming. ``chosen`` holds the chosen trunks (pairs) before the learned verification and
+    ``probability`` its probability for each (None when it did not run). ``work_trunks`` are the
+    finest level's; ``trunks`` include the coarse levels' (``DetectorParams.pyramid``).
     """
 
     image: np.ndarray
@@ -305,6 +331,8 @@ class DetectionSteps:
     work_image: Any = None
     work_trunks: list = field(default_factory=list)
     scale: tuple = (1.0, 1.0)
+    chosen: list = field(default_factory=list)
+    probability: Any = None
 
 
 def to_working_resolution(rgb: np.ndarray, width: int | None, presmooth: float = 0.5):
@@ -379,7 +407,10 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     rgb_in = check_image(image, "image")
     t = {}
     t0 = time.perf_counter()
-    rgb, scale = to_working_resolution(rgb_in, p.working_width, p.presmooth)  # thesis 2.1 step 1
+    width = p.working_width
+    if width is not None and not p.enlarge and rgb_in.shape[1] < width:
+        width = None  # a narrow input is not enlarged (DetectorParams.enlarge)
+    rgb, scale = to_working_resolution(rgb_in, width, p.presmooth)  # thesis 2.1 step 1
     if method == "asmar":
         I = intensity_of(rgb)
         edges = vertical_canny(I, p.asmar)
@@ -443,8 +474,16 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
         chosen = split_trunks(chosen, edges, cdm, p.choice.split, mi, mc, p.symmetry)  # landmarks._trunks
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
+    steps.chosen = chosen
+    if method in p.verify.methods and p.verify.enabled:  # not in the thesis (landmarks._verify)
+        chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
+    if method != "asmar":  # not in the thesis (landmarks._pyramid)
+        for w in coarse_widths(rgb.shape[:2], p.pyramid):
+            sub = replace(p, working_width=w, pyramid=replace(p.pyramid, levels=()))
+            coarse = run_detector(rgb_in, method=method, color_model=color_model, params=sub).trunks
+            steps.trunks = merge_levels(steps.trunks, coarse, p.pyramid.widen)
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
     steps.timings = t
@@ -486,6 +525,10 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        long interior edge line, spanning two touching trunks, is split (``landmarks._trunks.split_trunks``).
     8. Optional, not in the thesis (``params.base.extend``): bases moved down while the region below
        still looks like the trunk (``landmarks._base.extend_bases``).
+    9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned
+       logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
+    10. Optional, not in the thesis (``params.pyramid``): steps 0-9 again at a coarser width, within
+        a pixel budget; its trunks replace the finer ones they overlap (``landmarks._pyramid``).
 
     References
     ----------
