@@ -8,7 +8,11 @@ For one scene (``park``, 600 frames; ``forest``, 640 frames, at 640x480) and a l
 - **oracle**: the oracle's bases with 2 px noise and the pipeline's own association, both back ends
   (the loop's defaults otherwise, the sweep's ``oracle`` job at 2 px);
 - **edgeflow**: the loop's defaults, both back ends;
-- **odometry** alone (the dead-reckoned trajectory of the same run).
+- **odometry** alone (the dead-reckoned trajectory of the same run);
+- with ``--oracle-model FILE``, **measured**: the measured oracle, whose errors are drawn from a fitted
+  detector-error model (``OracleParams.measured``, ``benchmarks/fit_error_model.py``), with the pipeline's
+  own association, both back ends; its results are cached per model file, beside the others, and
+  ``SCENE_measured.md`` sets it beside edgeflow seed by seed (does the model predict edgeflow's result?).
 
 Each run's ATE is given in metres and as ratios to odometry and to the limit, with its map RMSE, its spurious
 landmarks and where its error starts to grow (:func:`error_onset`). The summary gives the mean, median and
@@ -49,6 +53,7 @@ EARLIER_SEEDS = (2, 8, 9)   # seeds whose figures were reported and looked at be
 SIZE = (640, 480)
 ORACLE_PX = 2.0
 RUNS = ("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # compared with the limit
+MEASURED_RUNS = ("measured_gtsam", "measured_ekf")   # with --oracle-model
 RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s")
 
 
@@ -230,6 +235,49 @@ def run_seed(task) -> dict:
     return res
 
 
+def measured_cache(out, scene: str, seed: int, frames: int, model_path) -> tuple[Path, str]:
+    """Where a seed's measured-oracle result is cached, and the model file's digest (its first 12 hex)."""
+    import hashlib
+
+    digest = hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:12]
+    return Path(out) / "seeds" / f"{scene}_s{seed}_{frames}f_measured_{digest}.json", digest
+
+
+def run_measured(task) -> dict:
+    """The measured oracle on one seed (both back ends), cached per model file.
+
+    ``task`` is ``(scene, seed, frames, out_dir, model_path)``. Returns ``{"runs": {"measured_gtsam": ...,
+    "measured_ekf": ...}, "detector": score}`` in the form of :func:`run_seed`'s runs.
+    """
+    from sim import read_run
+    from trunkslam._closed_loop import LoopParams, detect_run, run_backend
+    from trunkslam._oracle import OracleParams
+    from trunkslam._sweep import SweepJob, simulate_job_run
+
+    scene, seed, frames, out, model_path = task
+    out = Path(out)
+    cache, digest = measured_cache(out, scene, seed, frames, model_path)
+    cfg = {**seed_config(scene, seed, frames), "model_sha256_12": digest}
+    if cache.exists():
+        old = json.loads(cache.read_text())
+        if old.get("config") == cfg:
+            return old
+    job = SweepJob(scene, int(seed), "edgeflow", 0.0, ("gtsam", "ekf"), int(frames), SIZE, "auto",
+                   runs_dir=str(out / "runs"))
+    run = read_run(simulate_job_run(job))
+    params = LoopParams(detector="oracle", oracle=OracleParams.measured(model_path), seed=int(seed))
+    dets, score = detect_run(run, params, None, progress=False)
+    res = {"config": cfg, "runs": {}, "detector": score}
+    for be in ("gtsam", "ekf"):
+        res["runs"][f"measured_{be}"] = _summary(run_backend(be, run, dets, params, progress=False,
+                                                             record_online=True), run)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    tmp = cache.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, default=float))
+    tmp.replace(cache)
+    return res
+
+
 # --- the table ----------------------------------------------------------------------------------------------
 
 def seed_role(seed: int, tuning: tuple) -> str:
@@ -237,15 +285,15 @@ def seed_role(seed: int, tuning: tuple) -> str:
     return "tuning" if seed in tuning else "earlier" if seed in EARLIER_SEEDS else "reporting"
 
 
-def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams()) -> dict:
+def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams(), runs=RUNS) -> dict:
     """One table row from a seed's raw result (:func:`run_seed`): ATE, ratios, map, spurious, onset."""
-    cfg, runs = res["config"], res["runs"]
+    cfg, runs, names = res["config"], res["runs"], runs
     odo, lim = float(res["odometry_ate_m"]), float(runs["limit"]["ate_m"])
     row = {"scene": cfg["scene"], "seed": int(cfg["seed"]), "role": role, "frames": int(cfg["frames"]),
            "odometry_ate_m": odo, "limit_ate_m": lim, "limit_over_odometry": lim / odo,
            "recall": res.get("detector", {}).get("recall"), "false_alarm": res.get("detector", {}).get("false_alarm")}
-    t, lim_err = res["times_s"], runs["limit"]["online_error_m"]
-    for name in RUNS:
+    t, lim_err = res["times_s"], res["runs"]["limit"]["online_error_m"]
+    for name in names:
         r = runs[name]
         ate = float(r["ate_m"])
         row.update({f"{name}_ate_m": ate, f"{name}_over_odometry": ate / odo, f"{name}_over_limit": ate / lim,
@@ -255,14 +303,19 @@ def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams()) -> dict:
     return row
 
 
-COLUMNS = (("scene", "seed", "role", "frames", "odometry_ate_m", "limit_ate_m", "limit_over_odometry")
-           + tuple(f"{n}_{f}" for n in RUNS for f in RUN_FIELDS) + ("recall", "false_alarm"))
+def columns(runs=RUNS) -> tuple:
+    """The table's columns for these runs."""
+    return (("scene", "seed", "role", "frames", "odometry_ate_m", "limit_ate_m", "limit_over_odometry")
+            + tuple(f"{n}_{f}" for n in runs for f in RUN_FIELDS) + ("recall", "false_alarm"))
+
+
+COLUMNS = columns()
 
 
 HIGHER_IS_BETTER = frozenset({"recall"})
 
 
-def summarize(rows: list[dict]) -> dict:
+def summarize(rows: list[dict], runs=RUNS) -> dict:
     """Mean, median and worst (with its seed) of every numeric column over the reporting rows.
 
     The worst is the highest value, except for :data:`HIGHER_IS_BETTER` columns (the lowest).
@@ -274,7 +327,7 @@ def summarize(rows: list[dict]) -> dict:
     out = {"seeds": [r["seed"] for r in rep], "n": len(rep), "columns": {}}
     if not rep:
         return out
-    for col in COLUMNS[4:]:
+    for col in columns(runs)[4:]:
         vals = [(r[col], r["seed"]) for r in rep if r.get(col) is not None]
         if col.endswith("_onset_s"):
             out["columns"][col] = {"seeds_with_onset": len(vals),
@@ -288,7 +341,7 @@ def summarize(rows: list[dict]) -> dict:
         worst = vals[int(np.argmax(sign * v))]                # the first such seed on a tie
         out["columns"][col] = {"mean": float(np.mean(v)), "median": float(np.median(v)), "worst": float(worst[0]),
                                "worst_seed": worst[1]}
-    for name in RUNS:
+    for name in runs:
         out[f"{name}_below_odometry"] = sum(r[f"{name}_over_odometry"] < 1 for r in rep)
         out[f"{name}_no_spurious"] = sum(r[f"{name}_spurious"] == 0 for r in rep)
     return out
@@ -298,7 +351,7 @@ def _f(v, fmt="{:.3f}"):
     return "-" if v is None else fmt.format(v)
 
 
-def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams) -> str:
+def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams, runs=RUNS) -> str:
     """The per-seed table, the summary over the reporting seeds and the seeds of each role, as Markdown."""
     head = ("| seed | role | odometry | limit | oracle gtsam (x limit) | oracle EKF (x limit) | edgeflow gtsam "
             "(x odometry, x limit) | edgeflow EKF (x odometry, x limit) | map RMSE gtsam / EKF | spurious gtsam / EKF "
@@ -328,7 +381,7 @@ def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: 
                 lines.append(f"| {col} | {s['mean']:.3f} | {s['median']:.3f} | {s['worst']:.3f} ({s['worst_seed']}) |")
         lines += ["", "| run | below odometry | no spurious landmark | seeds with an onset (earliest, seed) |",
                   "|---|---|---|---|"]
-        for name in RUNS:
+        for name in runs:
             o = summary["columns"].get(f"{name}_onset_s", {})
             lines.append(f"| {name} | {summary[name + '_below_odometry']} of {summary['n']} "
                          f"| {summary[name + '_no_spurious']} of {summary['n']} | {o.get('seeds_with_onset', 0)} "
@@ -336,7 +389,7 @@ def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: 
     return "\n".join(lines) + "\n"
 
 
-def plot(path, rows: list[dict]) -> Path:
+def plot(path, rows: list[dict], runs=RUNS) -> Path:
     """Per seed, each run's ATE over odometry's (top) and over the limit's (bottom), log scale."""
     import matplotlib
     matplotlib.use("Agg")
@@ -345,10 +398,10 @@ def plot(path, rows: list[dict]) -> Path:
 
     fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.9 * len(rows) + 3), 6.5), dpi=100, sharex=True)
     x = np.arange(len(rows))
-    w = 0.8 / len(RUNS)
+    w = 0.8 / len(runs)
     for ax, key, ref in ((axes[0], "over_odometry", "odometry"), (axes[1], "over_limit", "the limit")):
-        for i, name in enumerate(RUNS):
-            ax.bar(x + (i - (len(RUNS) - 1) / 2) * w, [r[f"{name}_{key}"] for r in rows], w,
+        for i, name in enumerate(runs):
+            ax.bar(x + (i - (len(runs) - 1) / 2) * w, [r[f"{name}_{key}"] for r in rows], w,
                    label=name.replace("_", " "))
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.set_yscale("log")
@@ -357,7 +410,7 @@ def plot(path, rows: list[dict]) -> Path:
         ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.set_ylabel(f"ATE / {ref}")
         ax.grid(alpha=0.3, axis="y")
-    axes[0].legend(fontsize=7, ncol=len(RUNS))
+    axes[0].legend(fontsize=7, ncol=len(runs))
     axes[1].set_xticks(x, [f"{r['seed']}" + ("" if r["role"] == "reporting" else f"\n({r['role']})") for r in rows])
     axes[1].set_xlabel("seed")
     scene = rows[0]["scene"] if rows else ""
@@ -368,22 +421,53 @@ def plot(path, rows: list[dict]) -> Path:
     return Path(path)
 
 
-def write_outputs(out, scene: str, rows: list[dict], tuning: tuple, onset: OnsetParams) -> dict:
-    """Write ``SCENE_seeds.{md,csv,json,png}`` into ``out``; return the summary."""
+def measured_markdown(scene: str, rows: list[dict], summary: dict, model: str) -> str:
+    """Edgeflow beside the measured oracle, seed by seed, and their means, medians and worst seeds."""
+    head = ("| seed | role | edgeflow gtsam ATE | measured gtsam ATE | edgeflow EKF ATE | measured EKF ATE "
+            "| map RMSE gtsam, edgeflow / measured | spurious gtsam, edgeflow / measured "
+            "| spurious EKF, edgeflow / measured |")
+    lines = [f"# `{scene}`: edgeflow beside the measured oracle ({model})", "",
+             f"Reporting seeds: {', '.join(map(str, summary['seeds'])) or 'none'}. ATE in metres.", "", head,
+             "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        lines.append(f"| {r['seed']} | {r['role']} | {_f(r['edgeflow_gtsam_ate_m'])} | {_f(r['measured_gtsam_ate_m'])} "
+                     f"| {_f(r['edgeflow_ekf_ate_m'])} | {_f(r['measured_ekf_ate_m'])} "
+                     f"| {_f(r['edgeflow_gtsam_map_rmse_m'])} / {_f(r['measured_gtsam_map_rmse_m'])} "
+                     f"| {r['edgeflow_gtsam_spurious']} / {r['measured_gtsam_spurious']} "
+                     f"| {r['edgeflow_ekf_spurious']} / {r['measured_ekf_spurious']} |")
+    if summary["n"]:
+        lines += ["", "| quantity (reporting seeds) | edgeflow mean / median / worst (seed) | measured mean / median / "
+                  "worst (seed) |", "|---|---|---|"]
+        for be in ("gtsam", "ekf"):
+            for f in ("ate_m", "over_limit", "map_rmse_m", "spurious"):
+                a, b = (summary["columns"].get(f"{k}_{be}_{f}") for k in ("edgeflow", "measured"))
+                if a and b:
+                    cell = lambda c: f"{c['mean']:.3f} / {c['median']:.3f} / {c['worst']:.3f} ({c['worst_seed']})"
+                    lines.append(f"| {be} {f} | {cell(a)} | {cell(b)} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out, scene: str, rows: list[dict], tuning: tuple, onset: OnsetParams, runs=RUNS,
+                  model: str | None = None) -> dict:
+    """Write ``SCENE_seeds.{md,csv,json,png}`` into ``out`` (and ``SCENE_measured.md`` with a measured
+    model); return the summary."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarize(rows)
-    (out / f"{scene}_seeds.md").write_text(markdown(scene, rows, summary, tuning, onset))
+    summary = summarize(rows, runs)
+    cols = columns(runs)
+    (out / f"{scene}_seeds.md").write_text(markdown(scene, rows, summary, tuning, onset, runs))
+    if model is not None:
+        (out / f"{scene}_measured.md").write_text(measured_markdown(scene, rows, summary, model))
     with open(out / f"{scene}_seeds.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for r in rows:
-            w.writerow({k: ("" if r.get(k) is None else r[k]) for k in COLUMNS})
+            w.writerow({k: ("" if r.get(k) is None else r[k]) for k in cols})
     (out / f"{scene}_seeds.json").write_text(json.dumps(
         {"scene": scene, "tuning_seeds": list(tuning), "onset": asdict(onset), "rows": rows, "summary": summary},
         indent=1, default=float))
     if rows:
-        plot(out / f"{scene}_seeds.png", rows)
+        plot(out / f"{scene}_seeds.png", rows, runs)
     return summary
 
 
@@ -399,10 +483,17 @@ def main(argv=None) -> int:
     ap.add_argument("--onset-floor", type=float, default=OnsetParams.floor_m, help="metres")
     ap.add_argument("--onset-hold", type=float, default=OnsetParams.hold_s, help="seconds")
     ap.add_argument("--table-only", action="store_true", help="only tabulate the seeds already in --out")
+    ap.add_argument("--oracle-model", default=None, metavar="JSON",
+                    help="also run the measured oracle drawn from this detector-error model "
+                         "(benchmarks/fit_error_model.py), both back ends, beside edgeflow")
     args = ap.parse_args(argv)
     try:
         seeds = parse_seeds(args.seeds)
         check_args(args)
+        if args.oracle_model is not None:
+            from trunkslam._error_model import load_error_model
+
+            load_error_model(args.oracle_model)            # a bad model file is refused before any run
     except ValueError as exc:
         ap.error(str(exc))
     onset = OnsetParams(args.onset_factor, args.onset_floor, args.onset_hold)
@@ -421,8 +512,22 @@ def main(argv=None) -> int:
 
         results = map_jobs(run_seed, tasks, jobs=args.jobs, dask_address=args.dask, desc=f"{args.scene} seeds",
                            unit="seed")
-    rows = [seed_row(r, seed_role(r["config"]["seed"], tuning), onset) for r in results]
-    write_outputs(out, args.scene, rows, tuning, onset)
+    runs = RUNS
+    if args.oracle_model is not None:
+        runs = RUNS + MEASURED_RUNS
+        mtasks = [(args.scene, r["config"]["seed"], frames, str(out), args.oracle_model) for r in results]
+        if args.table_only:
+            caches = [measured_cache(*t[3:4], args.scene, t[1], frames, args.oracle_model)[0] for t in mtasks]
+            measured = [json.loads(p.read_text()) if p.exists() else None for p in caches]
+        else:
+            from trunkslam._sweep import map_jobs
+
+            measured = map_jobs(run_measured, mtasks, jobs=args.jobs, dask_address=args.dask,
+                                desc=f"{args.scene} measured oracle", unit="seed")
+        results = [{**r, "runs": {**r["runs"], **m["runs"]}} for r, m in zip(results, measured) if m is not None]
+    rows = [seed_row(r, seed_role(r["config"]["seed"], tuning), onset, runs) for r in results]
+    write_outputs(out, args.scene, rows, tuning, onset, runs,
+                  None if args.oracle_model is None else Path(args.oracle_model).name)
     print((out / f"{args.scene}_seeds.md").read_text())
     return 0
 

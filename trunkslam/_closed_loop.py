@@ -385,9 +385,15 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         C = F = N = 0
         size = (run.camera.width, run.camera.height)
         horizon = run.camera.cy - run.camera.fy * math.tan(run.camera.pitch_rad)
+        measured = None
+        if params.oracle.model is not None:     # errors drawn from the measured detector-error model
+            from trunkslam._oracle_measured import MeasuredOracle
+
+            measured = MeasuredOracle(params.oracle.model, run.camera, rng)
         for i in frames:
             lab = run.labels(i)
-            dets = oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon)
+            dets = (measured.frame(lab, run.poses[i]) if measured is not None else
+                    oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon))
             bases = np.array([d.base for d in dets], dtype=float).reshape(-1, 2)
             out.append(FrameDetections(bases, [d.tree_id for d in dets]))
             N += sum(1 for t in lab["trunks"] if t.get("salient"))

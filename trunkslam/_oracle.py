@@ -31,14 +31,39 @@ class OracleParams:
     salient_only : bool
         Report only salient trunks (the detector evaluation's ground truth); otherwise every trunk whose
         base is visible.
+    model : trunkslam.DetectorErrorModel or None
+        The measured detector-error model (:meth:`measured`): the errors are drawn from it frame after
+        frame (``trunkslam._oracle_measured.MeasuredOracle``) in place of the three simple ones above,
+        which must then stay 0, and from every labelled trunk whose base projects into the image
+        (``salient_only`` does not apply). None: the simple oracle.
     """
 
     pixel_sigma_px: float = 0.0
     dropout: float = 0.0
     false_alarms_per_frame: float = 0.0
     salient_only: bool = True
+    model: object = None
+
+    @classmethod
+    def measured(cls, model) -> "OracleParams":
+        """The measured oracle: errors drawn from a :class:`trunkslam.DetectorErrorModel` (a fitted model, or
+        the path of its ``trunkslam-detector-errors/1`` file)."""
+        from pathlib import Path
+
+        from trunkslam._error_model import load_error_model
+
+        return cls(model=load_error_model(model) if isinstance(model, (str, Path)) else model)
 
     def __post_init__(self):
+        if self.model is not None:
+            from trunkslam._error_model import DetectorErrorModel
+
+            if not isinstance(self.model, DetectorErrorModel):
+                raise TypeError(f"OracleParams.model: expected trunkslam.DetectorErrorModel or None, got "
+                                f"{type(self.model).__name__}")
+            if self.pixel_sigma_px or self.dropout or self.false_alarms_per_frame:
+                raise ValueError("OracleParams: a measured model replaces pixel_sigma_px, dropout and "
+                                 "false_alarms_per_frame; leave them 0 (OracleParams.measured(model))")
         if not (math.isfinite(self.pixel_sigma_px) and self.pixel_sigma_px >= 0):
             raise ValueError(f"OracleParams.pixel_sigma_px: expected >= 0 pixels, got {self.pixel_sigma_px}")
         if not 0.0 <= self.dropout < 1.0:

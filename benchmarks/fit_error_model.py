@@ -1,0 +1,187 @@
+"""Measure the edgeflow detector's errors on rendered runs and fit the detector-error model.
+
+For one scene and a list of (tuning) seeds: render each run (unless on disk), detect its trunks with the
+closed loop's detector configuration (cached), measure every sighting, split, false alarm and merge
+(``trunkslam._error_stats``), fit the model (``trunkslam._error_model``) and write into ``--out``:
+
+- ``SCENE_error_model.json``: the model (``trunkslam-detector-errors/1``, docs/formats.md), what
+  ``trunkslam run --detector oracle --oracle-model FILE`` and ``bench_seeds.py --oracle-model`` draw from;
+- ``SCENE_error_stats.json``: the binned statistics (quantiles 50/90/99 of du, dv, |e|, |e| / width by range
+  and by width, the fraction beyond half a width, misses, false alarms, splits, merges) with the model's own
+  quantiles beside the measured ones;
+- ``SCENE_errors.png``: du and dv against range, the measured quantiles 1/50/99 per bin and the model's.
+
+Usage::
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/fit_error_model.py --scene park --seeds 1:10 --frames 160 \\
+        --out runs/error_model
+
+``--scene park,forest`` pools both scenes into one model (``park+forest_error_model.json``). Seeds from
+100 up are the reporting seeds and are refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_seeds import SIZE, parse_seeds  # noqa: E402
+
+REPORTING_FROM = 100      # seeds >= this are kept for reporting: never fitted on
+SCENES = ("park", "forest")
+
+
+def run_name(scene: str, seed: int, frames: int) -> str:
+    return f"{scene}_s{seed}_{frames}f"
+
+
+def measure_seed(scene: str, seed: int, frames: int, out: Path, run_index: int):
+    """Render (unless on disk), detect (cached) and measure one run; return its ErrorRecords."""
+    from sim import read_run, simulate
+    from trunkslam._closed_loop import LoopParams, detect_run
+    from trunkslam._error_stats import measure_detection_errors
+
+    d = out / "runs" / run_name(scene, seed, frames)
+    if not (d / "run.json").exists():
+        simulate(scene, d, frames=frames, size=SIZE, seed=seed, force=True, progress=False)
+    run = read_run(d)
+    det_dir = out / "detections" / d.name
+    dets, _ = detect_run(run, LoopParams(detector="edgeflow"), det_dir, progress=False)
+    return measure_detection_errors(run, [f.trunks for f in dets], run_index=run_index)
+
+
+def model_check(model, stats: dict, rng) -> dict:
+    """The model's quantiles of du, dv and |e| per range bin, beside the measured ones (salient class)."""
+    from trunkslam._error_model import draw_mixture
+
+    rows = []
+    for m, row in zip(model.salient.mixtures, stats["base_error"]["salient"]["by_range"]):
+        x = draw_mixture(m, 20000, rng)
+        e = np.hypot(x[:, 0], x[:, 1])
+        q = lambda a: [float(v) for v in np.percentile(a, [50, 90, 99])]
+        rows.append({"lo": row["lo"], "hi": row["hi"], "model_abs_du": q(np.abs(x[:, 0])),
+                     "model_abs_dv": q(np.abs(x[:, 1])), "model_abs_e": q(e),
+                     "measured_abs_du": [row["abs_du"][k] for k in ("q50", "q90", "q99")],
+                     "measured_abs_dv": [row["abs_dv"][k] for k in ("q50", "q90", "q99")],
+                     "measured_abs_e": [row["abs_e"][k] for k in ("q50", "q90", "q99")]})
+    return {"salient_by_range": rows}
+
+
+def plot(path, rec, model, title: str) -> Path:
+    """du and dv of the salient detections against range; measured and model quantiles 1/50/99 per bin."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from trunkslam._error_model import draw_mixture
+
+    s = rec.sightings
+    d = s["salient"] & s["detected"]
+    edges = np.asarray(model.salient.range_bins_m)
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    rng = np.random.default_rng(0)
+    draws = [draw_mixture(m, 20000, rng) for m in model.salient.mixtures]
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), dpi=100)
+    for ax, axis, name in ((axes[0], 0, "du"), (axes[1], 1, "dv")):
+        err = s[name][d]
+        ax.scatter(s["range_m"][d], err, s=3, alpha=0.25, color="0.4", label="detections")
+        b = np.clip(np.searchsorted(edges, s["range_m"][d], side="right") - 1, 0, len(mid) - 1)
+        for q, ls in ((1, ":"), (50, "-"), (99, "--")):
+            meas = [np.percentile(err[b == i], q) if np.sum(b == i) >= 5 else np.nan for i in range(len(mid))]
+            mod = [np.percentile(x[:, axis], q) for x in draws]
+            ax.plot(mid, meas, "o", ls=ls, color="C0", label=f"measured q{q}")
+            ax.plot(mid, mod, "s", ls=ls, color="C3", mfc="none", label=f"model q{q}")
+        ax.set_yscale("symlog", linthresh=2.0)
+        ax.set_xlabel("range (m)")
+        ax.set_ylabel(f"{name} = detected - true base (px)" + ("; < 0: up the trunk" if name == "dv" else ""))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2)
+    w = s["width_px"][d]
+    beyond = np.hypot(s["du"][d], s["dv"][d]) >= 0.5 * w
+    b = np.clip(np.searchsorted(edges, s["range_m"][d], side="right") - 1, 0, len(mid) - 1)
+    meas = [beyond[b == i].mean() if np.sum(b == i) >= 5 else np.nan for i in range(len(mid))]
+    wmed = [np.median(w[b == i]) if np.sum(b == i) >= 5 else np.nan for i in range(len(mid))]
+    mod = [np.mean(np.hypot(x[:, 0], x[:, 1]) >= 0.5 * wm) if np.isfinite(wm) else np.nan
+           for x, wm in zip(draws, wmed)]
+    miss = [np.mean(~s["detected"][s["salient"] & (np.clip(np.searchsorted(edges, s["range_m"], side="right") - 1,
+                                                            0, len(mid) - 1) == i)]) for i in range(len(mid))]
+    axes[2].plot(mid, meas, "o-", color="C0", label="beyond half a width, measured")
+    axes[2].plot(mid, mod, "s--", color="C3", mfc="none", label="beyond half the median width, model")
+    axes[2].plot(mid, miss, "^-", color="C2", label="missed (salient)")
+    axes[2].set_xlabel("range (m)")
+    axes[2].set_ylabel("fraction")
+    axes[2].set_ylim(0, 1)
+    axes[2].grid(alpha=0.3)
+    axes[2].legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="park", help="park, forest, or park,forest (one model over both)")
+    ap.add_argument("--seeds", default="1:10", help="tuning seeds, e.g. 1:10 (1..9); seeds >= 100 are refused")
+    ap.add_argument("--frames", type=int, nargs="+", default=[160],
+                    help="frames per run (one value, or one per scene of --scene)")
+    ap.add_argument("--out", default="runs/error_model", help="folder of the runs, detections and outputs")
+    args = ap.parse_args(argv)
+    scenes = tuple(s.strip() for s in args.scene.split(","))
+    try:
+        seeds = parse_seeds(args.seeds)
+        if any(s not in SCENES for s in scenes):
+            raise ValueError(f"--scene: expected park, forest or park,forest, got {args.scene!r}")
+        if any(s >= REPORTING_FROM for s in seeds):
+            raise ValueError(f"--seeds: seeds from {REPORTING_FROM} up are the reporting seeds; fit on tuning seeds "
+                             f"only, got {seeds}")
+        if len(args.frames) not in (1, len(scenes)) or min(args.frames) < 2:
+            raise ValueError(f"--frames: expected one count >= 2, or one per scene, got {args.frames}")
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out: expected a directory, got the file {out}")
+    except ValueError as exc:
+        ap.error(str(exc))
+    from tqdm import tqdm
+
+    from trunkslam._error_model import fit_error_model, save_error_model
+    from trunkslam._error_stats import error_statistics, merge_records
+
+    frames = dict(zip(scenes, args.frames * len(scenes) if len(args.frames) == 1 else args.frames))
+    tasks = [(sc, s) for s in seeds for sc in scenes]
+    out.mkdir(parents=True, exist_ok=True)
+    recs = [measure_seed(sc, s, frames[sc], out, i) for i, (sc, s) in enumerate(tqdm(tasks, desc="runs", unit="run"))]
+    rec = merge_records(recs)
+    tag = "+".join(scenes)
+    source = (f"edgeflow (closed-loop configuration) on {tag}, seeds {', '.join(map(str, seeds))}, "
+              + ", ".join(f"{sc} {frames[sc]} frames" for sc in scenes) + f" per run, {SIZE[0]}x{SIZE[1]}")
+    model = fit_error_model(rec, source=source)
+    stats = error_statistics(rec)
+    stats["model_check"] = model_check(model, stats, np.random.default_rng(0))
+    stats["source"] = source
+    save_error_model(model, out / f"{tag}_error_model.json")
+    (out / f"{tag}_error_stats.json").write_text(json.dumps(stats, indent=1))
+    plot(out / f"{tag}_errors.png", rec, model, f"edgeflow base errors, {tag}, tuning seeds {args.seeds}")
+    o, fa, mi = stats["base_error"]["salient"]["by_range"], stats["false_alarms"], stats["misses"]
+    print(f"{source}\n{int(rec.sightings['salient'].sum())} salient sightings; misses {mi['rate']:.3f} "
+          f"(stay {mi['stay_missed']}); false alarms {fa['per_frame']:.3f} per frame, recur (world) "
+          f"{fa['recurs_world']}; splits {stats['splits']['per_detection']}; merges "
+          f"{stats['merges']['per_close_pair']} per close pair")
+    for row, m in zip(o, model.salient.mixtures):
+        print(f"  {row['lo']:g}-{row['hi']:g} m: n {row['du']['n']}, |e| q50/q90/q99 {row['abs_e']['q50']}/"
+              f"{row['abs_e']['q90']}/{row['abs_e']['q99']} px, beyond half width {row['beyond_half_width']}; "
+              f"wide weight {m.weight_wide:.2f}, core sigma {m.core_sigma[0]:.2f}/{m.core_sigma[1]:.2f}, "
+              f"wide mean dv {m.wide_mean[1]:.1f} sigma {m.wide_sigma[0]:.1f}/{m.wide_sigma[1]:.1f}")
+    print(f"outputs: {out / (tag + '_error_model.json')}, {tag}_error_stats.json, {tag}_errors.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
