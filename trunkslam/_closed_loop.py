@@ -396,8 +396,9 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
                     oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon))
             bases = np.array([d.base for d in dets], dtype=float).reshape(-1, 2)
             out.append(FrameDetections(bases, [d.tree_id for d in dets]))
-            N += sum(1 for t in lab["trunks"] if t.get("salient"))
-            C += sum(1 for d in dets if d.tree_id is not None)
+            salient = {int(t["tree_id"]) for t in lab["trunks"] if t.get("salient")}
+            N += len(salient)
+            C += sum(1 for d in dets if d.tree_id in salient)     # of other trunks: ignored, as in the protocol
             F += sum(1 for d in dets if d.tree_id is None)
         score = {"method": "oracle", "frames": n, "N": N, "C": C, "F": F, "M": max(N - C, 0),
                  "recall": C / N if N else None, "false_alarm": F / (C + F) if C + F else None}

@@ -37,6 +37,10 @@ def register(subparsers) -> None:
                    help="oracle: probability of missing a trunk in a frame (default 0)")
     p.add_argument("--oracle-false-alarms", type=float, default=0.0, metavar="N",
                    help="oracle: mean number of false alarms per frame (default 0)")
+    p.add_argument("--oracle-model", default=None, metavar="JSON",
+                   help="oracle: draw the errors from this measured detector-error model "
+                        "(trunkslam-detector-errors/1, benchmarks/fit_error_model.py) in place of the "
+                        "--oracle-* errors; --pixel-sigma is then only what the back ends assume")
     p.add_argument("--color-model", default=None, metavar="JSON",
                    help="colour model JSON (default: the scene's packaged model if it has one, else the "
                         "shipped one)")
@@ -170,6 +174,18 @@ def _loop_params(args):
     oracle_sigma = args.pixel_sigma if (args.pixel_sigma is not None and args.detector == "oracle") else 0.0
     from dataclasses import replace
 
+    model = getattr(args, "oracle_model", None)
+    if model is not None:
+        if args.detector != "oracle":
+            raise ValueError(f"--oracle-model: needs --detector oracle, got --detector {args.detector}")
+        if args.oracle_dropout or args.oracle_false_alarms:
+            raise ValueError("--oracle-model: the model gives the misses and false alarms; drop --oracle-dropout "
+                             "and --oracle-false-alarms")
+        oracle = OracleParams.measured(model)
+    else:
+        oracle = OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
+                              false_alarms_per_frame=args.oracle_false_alarms)
+
     obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     slam = SlamParams.closed_loop(bearing_only=args.bearing_only)
@@ -185,8 +201,7 @@ def _loop_params(args):
         from slam._loop_closure import LoopClosureParams
         slam = replace(slam, association=replace(slam.association, loop_closure=LoopClosureParams()))
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
-                      oracle=OracleParams(pixel_sigma_px=oracle_sigma, dropout=args.oracle_dropout,
-                                          false_alarms_per_frame=args.oracle_false_alarms),
+                      oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
