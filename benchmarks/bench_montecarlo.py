@@ -12,6 +12,15 @@ started at the truth), gtsam and the EKF with their own association, the EKF wit
 
 Config names (``--configs``): back end and association mode, ``gtsam/auto``, ``ekf/auto``, ``ekf/known`` (the
 default set) or ``gtsam/known``, each with the default settings of a bearing-only stream.
+
+**The measured detector's errors** (``--detector-model FILE``, a ``trunkslam-detector-errors/1`` model fitted by
+``benchmarks/fit_error_model.py``): the same worlds, but each frame's detections are drawn by the measured
+oracle (:class:`trunkslam.MeasuredOracle`: misses, base errors with their heavy tail and persistence, false
+alarms that recur on the ground, splits, merges) and turned into bearings (and, with ``--ranges``, flat-ground
+ranges) through a camera, as the closed loop does (:func:`measured_world`). The limit stays that of the world's
+own clean bearings; with ``--ranges`` the back ends take their range-bearing settings (``SlamParams.ranged``).
+
+    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --detector-model park_error_model.json --ranges
 """
 
 from __future__ import annotations
@@ -71,12 +80,65 @@ def limit_ate(w) -> float:
     return ate_rmse(est, w.poses)
 
 
-def run_backend(w, name, mode):
-    """One back end over world ``w`` with the default settings of that association mode. Returns ATE, NEES,
-    s, landmarks."""
+def world_camera(w, model):
+    """The camera of the measured worlds: the model's image size, the world's horizontal field of view, the
+    simulator's mount (1.0 m, pitched down 5 degrees)."""
+    from sim import PinholeCamera
+
+    width, height = model.image_size
+    f = (width / 2.0) / math.tan(math.radians(w.params.fov_deg) / 2.0)
+    return PinholeCamera(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0, 1.0, math.radians(5.0))
+
+
+def measured_world(w, model, seed: int, use_range: bool, radius_m: float = 0.2):
+    """World ``w`` with its detections drawn from the measured detector-error model.
+
+    Notes
+    -----
+    1. Each frame, the trees the world's sensor sees (inside its field of view and range) become labels: the
+       projection of the tree's ground point through :func:`world_camera` (the axis at the ground), the range,
+       the image width 2 f radius / range (``radius_m``), fully visible, salient when the base lies in the
+       image (the 2-D world has no occlusion, so the model's "other" class never arises).
+    2. :class:`trunkslam.MeasuredOracle` draws that frame's detections from the model at the true pose
+       (``numpy.random.default_rng(seed)``).
+    3. The drawn bases become observations through the same camera
+       (``slam.observations_from_pixels``, the closed loop's 2 px pixel sigma; with ``use_range`` the
+       flat-ground range, sigma 10 % of it, as the closed loop): a base displaced by dv pixels gives a range off
+       by about r^2 dv / (f h) and a bearing off by about du / f. False alarms and splits carry no id.
+    """
+    from slam import ObservationParams, observations_from_pixels
+    from slam.datasets._world2d import World2D
+    from trunkslam._oracle_measured import MeasuredOracle
+
+    cam = world_camera(w, model)
+    oracle = MeasuredOracle(model, cam, np.random.default_rng(seed))
+    obs_p = ObservationParams(pixel_sigma_px=2.0, use_range=use_range)
+    half = math.radians(w.params.fov_deg) / 2
+    frames = []
+    for pose in w.poses:
+        x, y, th = pose
+        d = w.trees - pose[:2]
+        c, sn = math.cos(th), math.sin(th)
+        xr, yr = c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]
+        r, b = np.hypot(xr, yr), np.arctan2(yr, xr)
+        vis = np.flatnonzero((np.abs(b) <= half) & (r <= w.params.max_range_m) & (r >= w.params.min_range_m))
+        uv, _ = cam.project_robot(np.column_stack([xr[vis], yr[vis], np.zeros(len(vis))]))
+        trunks = [{"tree_id": int(j), "base_uv": [float(uv[i, 0]), float(uv[i, 1])], "range": float(r[j]),
+                   "width_px": 2.0 * cam.fx * radius_m / float(r[j]), "visible_fraction": 1.0, "salient": True}
+                  for i, j in enumerate(vis) if np.all(np.isfinite(uv[i]))]
+        dets = oracle.frame({"trunks": trunks}, pose)
+        bases = np.array([dd.base for dd in dets], dtype=float).reshape(-1, 2)
+        frames.append(observations_from_pixels(bases, cam, obs_p, landmark_ids=[dd.tree_id for dd in dets]))
+    return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, w.params)
+
+
+def run_backend(w, name, mode, ranged: bool = False):
+    """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
+    ``ranged``). Returns ATE, NEES, s, landmarks."""
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
-    b = make_backend(name, SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0])))
+    preset = SlamParams.ranged if ranged else SlamParams.bearing_only
+    b = make_backend(name, preset(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
     t0 = time.perf_counter()
     b.update(frame(0))
@@ -105,17 +167,34 @@ def main(argv=None):
     ap.add_argument("--configs", nargs="*", default=["gtsam/auto", "ekf/auto", "ekf/known"],
                     help="back end/association pairs: gtsam or ekf, auto (own association) or known "
                          "(default: gtsam/auto ekf/auto ekf/known)")
+    ap.add_argument("--detector-model", default=None, metavar="JSON",
+                    help="draw the detections from this measured detector-error model (trunkslam-detector-errors/1) "
+                         "through a camera, in place of the world's own bearings")
+    ap.add_argument("--ranges", action="store_true",
+                    help="with --detector-model: flat-ground ranges as well as bearings (range-bearing settings)")
     a = ap.parse_args(argv)
     configs = {c: _config(c) for c in a.configs}          # checked before any run
+    model = None
+    if a.ranges and a.detector_model is None:
+        ap.error("--ranges: only with --detector-model (the world's own detections are bearings)")
+    if a.detector_model is not None:
+        from trunkslam._error_model import load_error_model
+
+        try:
+            model = load_error_model(a.detector_model)
+        except ValueError as exc:
+            ap.error(f"--detector-model: {exc}")
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
     for seed in range(s0, s1):
         w = simulate_world(seed, World2DParams())
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
+        if model is not None:
+            w = measured_world(w, model, seed, a.ranges)
         for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode)
+            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
