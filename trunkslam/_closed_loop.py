@@ -387,7 +387,7 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
         horizon = run.camera.cy - run.camera.fy * math.tan(run.camera.pitch_rad)
         measured = None
         if params.oracle.model is not None:     # errors drawn from the measured detector-error model
-            from trunkslam._oracle_measured import MeasuredOracle
+            from trunkslam._oracle_measured import MeasuredOracle, as_trunks
 
             measured = MeasuredOracle(params.oracle.model, run.camera, rng)
         for i in frames:
@@ -395,7 +395,8 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
             dets = (measured.frame(lab, run.poses[i]) if measured is not None else
                     oracle_detections(lab, size, params.oracle, rng=rng, horizon_v=horizon))
             bases = np.array([d.base for d in dets], dtype=float).reshape(-1, 2)
-            out.append(FrameDetections(bases, [d.tree_id for d in dets]))
+            out.append(FrameDetections(bases, [d.tree_id for d in dets],
+                                       None if measured is None else as_trunks(dets)))
             salient = {int(t["tree_id"]) for t in lab["trunks"] if t.get("salient")}
             N += len(salient)
             C += sum(1 for d in dets if d.tree_id in salient)     # of other trunks: ignored, as in the protocol

@@ -75,10 +75,12 @@ class OracleParams:
 
 @dataclass(frozen=True)
 class OracleDetection:
-    """One oracle base point: pixel (u, v) and the true tree id (None for a false alarm)."""
+    """One oracle base point: pixel (u, v), the true tree id (None for a false alarm) and, from the measured
+    oracle, the trunk's image width in pixels (None: not given)."""
 
     base: tuple
     tree_id: int | None
+    width_px: float | None = None
 
 
 def oracle_detections(labels: dict, image_size, params: OracleParams = OracleParams(), *,

@@ -14,7 +14,7 @@ from trunkslam._error_model import DetectorErrorModel, Mixture
 from trunkslam._error_stats import close_pairs
 from trunkslam._oracle import OracleDetection
 
-__all__ = ["MeasuredOracle", "markov_next"]
+__all__ = ["MeasuredOracle", "markov_next", "as_trunks"]
 
 
 def markov_next(prev: bool | None, marginal: float, stay: float) -> float:
@@ -103,7 +103,7 @@ class MeasuredOracle:
         cand = [t for t in labels["trunks"] if t.get("base_uv") is not None
                 and 0 <= float(t["base_uv"][0]) <= W - 1 and 0 <= float(t["base_uv"][1]) <= H - 1]
         out = self._merges(cand)
-        merged = {tid for d in out for tid in d[1]}
+        merged = {tid for _, ids, _ in out for tid in ids}
         true, extra = [], []
         for t in cand:
             tid = int(t["tree_id"])
@@ -113,13 +113,13 @@ class MeasuredOracle:
             det = self._detect(t)
             if det is None:
                 continue
-            true.append(OracleDetection(det, tid))
+            true.append(OracleDetection(det, tid, float(t["width_px"])))
             sp = self.model.splits
             if t.get("salient") and self.rng.random() < sp.per_detection:
                 off = (np.asarray(sp.mean_over_width) + np.asarray(sp.sigma_over_width)
                        * self.rng.standard_normal(2)) * float(t["width_px"])
                 extra.append(OracleDetection(tuple(float(c) for c in np.asarray(t["base_uv"], float) + off), None))
-        true = [OracleDetection(b, ids[0]) for b, ids in out] + true
+        true = [OracleDetection(b, ids[0], w) for b, ids, w in out] + true
         fa = self._false_alarms(pose)
         self._k += 1
         return true + extra + fa
@@ -142,7 +142,9 @@ class MeasuredOracle:
             e = np.asarray(m.core_mean) + np.asarray(m.core_sigma) * self.rng.standard_normal(2)
             first = ta if float(ta["width_px"]) >= float(tb["width_px"]) else tb
             second = tb if first is ta else ta
-            out.append((tuple(float(c) for c in mid + e), (int(first["tree_id"]), int(second["tree_id"]))))
+            span = abs(float(ta["base_uv"][0]) - float(tb["base_uv"][0])) + 0.5 * (float(ta["width_px"])
+                                                                              + float(tb["width_px"]))
+            out.append((tuple(float(c) for c in mid + e), (int(first["tree_id"]), int(second["tree_id"])), span))
         return out
 
     def _detect(self, t):
@@ -208,3 +210,20 @@ class MeasuredOracle:
                     kept.append(xy[j])
         self._ghosts = np.array(kept, dtype=float).reshape(-1, 2)
         return out
+
+
+def as_trunks(detections) -> list:
+    """The measured oracle's detections as ``landmarks.Trunk`` objects, so that the closed loop treats them as
+    it treats a detector's: each is a vertical segment 40 px tall above its base, its side contours one
+    width apart at the base (the label's ``width_px``, the span of both trunks for a merge, 0 for a false
+    alarm or a split). The width is what moves the reported map's ranges from the foot to the axis
+    (``LoopParams.resolve_to_axis``) and what tells a trunk cut by the image border (``cut_by_border``)."""
+    from landmarks import Trunk
+
+    out = []
+    for d in detections:
+        u, v = d.base
+        h = 0.5 * (d.width_px or 0.0)
+        out.append(Trunk(base=(u, v), top=(u, v - 40.0), left=[[u - h, v - 40.0], [u - h, v]],
+                         right=[[u + h, v - 40.0], [u + h, v]], width=2.0 * h, score=1.0))
+    return out
