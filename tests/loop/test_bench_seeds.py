@@ -138,3 +138,33 @@ def test_seed_lists_and_arguments_are_checked(tmp_path):
             bs.check_args(argparse.Namespace(**{**ok, **change}))
     with pytest.raises(SystemExit):
         bs.main(["--scene", "park", "--seeds", "x", "--out", str(tmp_path), "--table-only"])
+
+
+def test_the_measured_oracle_column_and_its_side_by_side_table(tmp_path):
+    from trunkslam._error_model import save_error_model
+
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    model = tmp_path / "m.json"
+    model.write_text(json.dumps({"format": "other/1"}))
+    with pytest.raises(SystemExit):                      # a bad model file is refused before any run
+        bs.main(["--scene", "park", "--seeds", "100", "--out", str(tmp_path), "--table-only",
+                 "--oracle-model", str(model)])
+    spec = importlib.util.spec_from_file_location("tem", Path(__file__).with_name("test_error_model.py"))
+    tem = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tem)
+    save_error_model(tem._model(), model)
+    for seed, scale in ((100, 1.0), (101, 2.0)):
+        (seeds / f"park_s{seed}_600f.json").write_text(json.dumps(_result(seed, scale)))
+        base = _result(seed, scale)["runs"]["edgeflow_gtsam"]
+        measured = {"measured_gtsam": {**base, "ate_m": 0.5 * seed / 100}, "measured_ekf": {**base, "spurious": 7}}
+        path, digest = bs.measured_cache(tmp_path, "park", seed, 600, model)
+        path.write_text(json.dumps({"config": {**bs.seed_config("park", seed, 600), "model_sha256_12": digest},
+                                    "runs": measured}))
+    assert bs.main(["--scene", "park", "--seeds", "100:102", "--out", str(tmp_path), "--table-only",
+                    "--oracle-model", str(model)]) == 0
+    summary = json.loads((tmp_path / "park_seeds.json").read_text())["summary"]
+    ate = summary["columns"]["measured_gtsam_ate_m"]
+    assert ate["mean"] == pytest.approx(0.5025) and ate["worst_seed"] == 101, ate
+    md = (tmp_path / "park_measured.md").read_text()
+    assert "| 101 | reporting | 0.300 | 0.505 |" in md and "| gtsam ate_m |" in md, md
