@@ -9,7 +9,9 @@ closed loop's detector configuration (cached), measure every sighting, split, fa
 - ``SCENE_error_stats.json``: the binned statistics (quantiles 50/90/99 of du, dv, |e|, |e| / width by range
   and by width, the fraction beyond half a width, misses, false alarms, splits, merges) with the model's own
   quantiles beside the measured ones;
-- ``SCENE_errors.png``: du and dv against range, the measured quantiles 1/50/99 per bin and the model's.
+- ``SCENE_errors.png``: du and dv against range, the measured quantiles 1/50/99 per bin and the model's; the
+  fraction beyond half a width and the miss rate against range; where the false alarms lie in the image and
+  which of them recur.
 
 Usage::
 
@@ -87,7 +89,7 @@ def plot(path, rec, model, title: str) -> Path:
     mid = 0.5 * (edges[:-1] + edges[1:])
     rng = np.random.default_rng(0)
     draws = [draw_mixture(m, 20000, rng) for m in model.salient.mixtures]
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), dpi=100)
+    fig, axes = plt.subplots(1, 4, figsize=(20, 4.6), dpi=100)
     for ax, axis, name in ((axes[0], 0, "du"), (axes[1], 1, "dv")):
         err = s[name][d]
         ax.scatter(s["range_m"][d], err, s=3, alpha=0.25, color="0.4", label="detections")
@@ -119,6 +121,19 @@ def plot(path, rec, model, title: str) -> Path:
     axes[2].set_ylim(0, 1)
     axes[2].grid(alpha=0.3)
     axes[2].legend(fontsize=7)
+    fa = rec.false_alarms
+    W, H = rec.image_size
+    rw = fa["recurs_world"].astype(bool)
+    axes[3].scatter(fa["u"][~rw], fa["v"][~rw], s=6, color="0.5", label=f"false alarm ({int((~rw).sum())})")
+    axes[3].scatter(fa["u"][rw], fa["v"][rw], s=8, color="C3",
+                    label=f"recurs in the next frame on the same ground point ({int(rw.sum())})")
+    axes[3].set_xlim(0, W - 1)
+    axes[3].set_ylim(H - 1, 0)
+    axes[3].set_aspect("equal")
+    axes[3].set_xlabel("u (px)")
+    axes[3].set_ylabel("v (px)")
+    axes[3].set_title(f"false alarms: {len(fa['u']) / max(rec.frames, 1):.3f} per frame", fontsize=9)
+    axes[3].legend(fontsize=7, loc="upper right")
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path)

@@ -229,15 +229,23 @@ class MergeModel:
         Probability that a close pair is merged in a frame.
     close_gap_px : float
         A close pair: gap at the bases |u1 - u2| - (w1 + w2) / 2 below this, pixels.
+    offset_mean_px, offset_sigma_px : tuple of 2 floats
+        Mean and standard deviation of the merged detection's base (du, dv) from the midpoint of the two
+        true bases, pixels.
     """
 
     per_close_pair: float
     close_gap_px: float
+    offset_mean_px: tuple = (0.0, 0.0)
+    offset_sigma_px: tuple = (1.0, 1.0)
 
     def __post_init__(self):
         _check_prob("MergeModel.per_close_pair", (self.per_close_pair,))
         if not (math.isfinite(self.close_gap_px) and self.close_gap_px > 0):
             raise ValueError(f"MergeModel.close_gap_px: expected a positive gap in pixels, got {self.close_gap_px!r}")
+        if len(self.offset_sigma_px) != 2 or min(self.offset_sigma_px) <= 0 or len(self.offset_mean_px) != 2:
+            raise ValueError(f"MergeModel.offset_mean_px, offset_sigma_px: expected two numbers each, the sigmas "
+                             f"positive, got {self.offset_mean_px!r}, {self.offset_sigma_px!r}")
 
 
 @dataclass(frozen=True)
@@ -428,7 +436,8 @@ def fit_error_model(rec: ErrorRecords, params: ErrorStatsParams = ErrorStatsPara
        the recurrences' spread about it (1.4826 MAD, pooled over u and v), and the grid of where they appear
        (with one count added per cell, so that no cell is impossible).
     5. Splits: the rate per detected salient trunk, the offset's mean and sigma over the trunk's width.
-       Merges: merged close pairs over close pairs.
+       Merges: merged close pairs over close pairs, and the mean and sigma of the merged base's offset from
+       the midpoint of the two true bases.
     """
     if not isinstance(rec, ErrorRecords):
         raise TypeError(f"rec: expected ErrorRecords (measure_detection_errors), got {type(rec).__name__}")
@@ -473,7 +482,10 @@ def fit_error_model(rec: ErrorRecords, params: ErrorStatsParams = ErrorStatsPara
     else:
         mean_w, sig_w = (0.0, 0.0), (0.5, 0.5)
     splits = SplitModel(min(len(sp["du"]) / n_det, 1.0) if n_det else 0.0, mean_w, sig_w)
-    merges = MergeModel(rec.merges / rec.close_pairs if rec.close_pairs else 0.0, float(params.close_gap_px))
+    mo = np.array(rec.merge_offsets, dtype=float).reshape(-1, 2)
+    merges = MergeModel(rec.merges / rec.close_pairs if rec.close_pairs else 0.0, float(params.close_gap_px),
+                        *((tuple(map(float, mo.mean(axis=0))), tuple(float(max(v, SIGMA_FLOOR_PX)) for v in mo.std(axis=0)))
+                          if len(mo) >= 2 else ((0.0, 0.0), (1.0, 1.0))))
     return DetectorErrorModel(salient, other, misses, false_alarms, splits, merges, (W, H), source)
 
 
@@ -514,7 +526,7 @@ def _section(d: dict, key: str, cls, path):
         raise ValueError(f"{path}: missing or malformed section {key!r} (docs/formats.md, detector-error model)")
     sec = d[key]
     names = {f.name for f in dataclasses.fields(cls)}
-    missing = sorted(n for n in names if n not in sec and n not in ("n",))
+    missing = sorted(n for n in names if n not in sec)
     extra = sorted(set(sec) - names)
     if missing or extra:
         raise ValueError(f"{path}: section {key!r}: missing keys {missing}, unknown keys {extra}")

@@ -45,7 +45,7 @@ class ErrorStatsParams:
         within this many pixels (or one trunk width) of the trunk's base v.
     """
 
-    range_bins_m: tuple = (0.0, 4.0, 8.0, 12.0, 16.0, 20.0, 30.0)
+    range_bins_m: tuple = (0.0, 4.0, 8.0, 12.0, 16.0, 20.0, 30.0, 45.0)
     width_bins_px: tuple = (0.0, 6.0, 10.0, 15.0, 25.0, 40.0, 80.0)
     visibility_bins: tuple = (0.5, 0.75, 0.9, 1.0)
     recur_px: float = 15.0
@@ -95,6 +95,8 @@ class ErrorRecords:
     close_pairs, merges : int
         Close pairs of salient trunks (:func:`close_pairs`), and those merged into one detection (one of
         the two without a detection of its own, both covered by one detection), frame by frame.
+    merge_offsets : list of (float, float)
+        Each merge's detected base minus the midpoint of the two true bases, pixels.
     image_size : tuple of int
         (width, height) of the images, pixels.
     """
@@ -105,6 +107,7 @@ class ErrorRecords:
     frames: int = 0
     close_pairs: int = 0
     merges: int = 0
+    merge_offsets: list = field(default_factory=list)
     image_size: tuple = (0, 0)
 
 
@@ -227,8 +230,12 @@ def measure_detection_errors(run, detections_per_frame, params: ErrorStatsParams
             ta, tb = sal[a], sal[b]
             if int(ta["tree_id"]) in by_tree and int(tb["tree_id"]) in by_tree:
                 continue                                       # both found on their own: no merge
-            rec.merges += any(all(abs(u - float(t["base_uv"][0])) <= hw and abs(v - float(t["base_uv"][1]))
-                                  <= max(params.merge_v_px, 2 * hw) for t in (ta, tb)) for u, v, hw in spans)
+            cover = [(u, v) for u, v, hw in spans if all(abs(u - float(t["base_uv"][0])) <= hw and abs(
+                v - float(t["base_uv"][1])) <= max(params.merge_v_px, 2 * hw) for t in (ta, tb))]
+            if cover:
+                rec.merges += 1
+                mid = 0.5 * (np.asarray(ta["base_uv"], float) + np.asarray(tb["base_uv"], float))
+                rec.merge_offsets.append((cover[0][0] - mid[0], cover[0][1] - mid[1]))
     rec.frames = run.n_frames
     for i, (uv, xy) in enumerate(fa_frames):
         nxt = fa_frames[i + 1][0] if i + 1 < len(fa_frames) else None
@@ -281,6 +288,7 @@ def merge_records(parts) -> ErrorRecords:
     out.frames = sum(p.frames for p in parts)
     out.close_pairs = sum(p.close_pairs for p in parts)
     out.merges = sum(p.merges for p in parts)
+    out.merge_offsets = [o for p in parts for o in p.merge_offsets]
     return out
 
 
@@ -376,6 +384,8 @@ def error_statistics(rec: ErrorRecords, params: ErrorStatsParams = ErrorStatsPar
                      "per_detection": len(rec.splits["frame"]) / det_sal if det_sal else None,
                      "du_over_width": _quantiles(rec.splits["du"] / np.maximum(rec.splits["width_px"], 1e-9)),
                      "dv_over_width": _quantiles(rec.splits["dv"] / np.maximum(rec.splits["width_px"], 1e-9))}
+    mo = np.array(rec.merge_offsets, dtype=float).reshape(-1, 2)
     out["merges"] = {"count": rec.merges, "close_pairs": rec.close_pairs,
-                     "per_close_pair": rec.merges / rec.close_pairs if rec.close_pairs else None}
+                     "per_close_pair": rec.merges / rec.close_pairs if rec.close_pairs else None,
+                     "du_from_midpoint": _quantiles(mo[:, 0]), "dv_from_midpoint": _quantiles(mo[:, 1])}
     return out

@@ -63,7 +63,7 @@ class MeasuredOracle:
        ``salient`` or ``other`` of the model).
     2. Merges: each close pair of salient candidates (:func:`trunkslam._error_stats.close_pairs`) is, with
        probability ``merges.per_close_pair``, reported as one detection at the midpoint of the two bases
-       plus the core error of its range bin, with the id of the wider trunk.
+       plus the merge's offset (``offset_mean_px``, ``offset_sigma_px``), with the id of the wider trunk.
     3. Detection: a salient trunk is missed with the probability of its range and visible fraction, as a
        Markov chain over frames (:func:`markov_next` with ``misses.stay_missed``); another trunk is detected
        with its class's probability per range bin.
@@ -138,8 +138,8 @@ class MeasuredOracle:
             used.update((a, b))
             ta, tb = sal[a], sal[b]
             mid = 0.5 * (np.asarray(ta["base_uv"], float) + np.asarray(tb["base_uv"], float))
-            m = self.model.salient.mixture(min(float(ta["range"]), float(tb["range"])))
-            e = np.asarray(m.core_mean) + np.asarray(m.core_sigma) * self.rng.standard_normal(2)
+            mm = self.model.merges
+            e = np.asarray(mm.offset_mean_px) + np.asarray(mm.offset_sigma_px) * self.rng.standard_normal(2)
             first = ta if float(ta["width_px"]) >= float(tb["width_px"]) else tb
             second = tb if first is ta else ta
             span = abs(float(ta["base_uv"][0]) - float(tb["base_uv"][0])) + 0.5 * (float(ta["width_px"])

@@ -232,6 +232,7 @@ def test_measurement_of_a_tiny_run_finds_the_errors_the_split_the_merge_and_the_
     assert (s["du"][0], s["dv"][0]) == (0.5, 2.0), (s["du"][0], s["dv"][0], "expected (0.5, 2.0)")
     assert len(rec.splits["du"]) == 1 and rec.splits["dv"][0] == pytest.approx(-30.0), rec.splits
     assert (rec.close_pairs, rec.merges) == (2, 1), (rec.close_pairs, rec.merges, "expected (2, 1)")
+    assert rec.merge_offsets == [(0.0, 0.0)], (rec.merge_offsets, "the merged base sits at the midpoint")
     fa = rec.false_alarms
     assert list(fa["frame"]) == [0, 1] and list(fa["has_next"]) == [True, False], fa
     assert bool(fa["recurs_world"][0]) and bool(fa["recurs_image"][0]), fa
