@@ -19,7 +19,9 @@ Usage::
         --out runs/error_model
 
 ``--scene park,forest`` pools both scenes into one model (``park+forest_error_model.json``). Seeds from
-100 up are the reporting seeds and are refused.
+100 up are the reporting seeds and are refused. ``--check`` then runs the closed loop on each fitted run
+twice, with edgeflow's detections and with the measured oracle drawn from the new model, and writes the
+two side by side (``SCENE_check.md``): how well the model reproduces the detector on the runs it was fitted on.
 """
 
 from __future__ import annotations
@@ -141,6 +143,33 @@ def plot(path, rec, model, title: str) -> Path:
     return Path(path)
 
 
+def check_runs(tasks, frames, out: Path, model_path: Path) -> str:
+    """Closed loop (gtsam and EKF) with edgeflow and with the measured oracle on each fitted run, as Markdown."""
+    from sim import read_run
+    from trunkslam._closed_loop import LoopParams, detect_run, run_backend
+    from trunkslam._oracle import OracleParams
+
+    lines = ["| run | edgeflow gtsam ATE / map / spurious | measured gtsam ATE / map / spurious | edgeflow EKF ATE "
+             "| measured EKF ATE | odometry |", "|---|---|---|---|---|---|"]
+    for sc, seed in tasks:
+        name = run_name(sc, seed, frames[sc])
+        run = read_run(out / "runs" / name)
+        res = {}
+        for label, params, det_dir in (
+                ("edgeflow", LoopParams(detector="edgeflow"), out / "detections" / name),
+                ("measured", LoopParams(detector="oracle", oracle=OracleParams.measured(model_path), seed=seed), None)):
+            dets, _ = detect_run(run, params, det_dir, progress=False)
+            for be in ("gtsam", "ekf"):
+                res[label, be] = run_backend(be, run, dets, params, progress=False).metrics
+        g = lambda k, be: (f"{res[k, be]['ate_rmse_m']:.3f} / {res[k, be]['map_rmse_m']:.3f} / "
+                           f"{res[k, be]['spurious_landmarks']}")
+        lines.append(f"| {name} | {g('edgeflow', 'gtsam')} | {g('measured', 'gtsam')} "
+                     f"| {res['edgeflow', 'ekf']['ate_rmse_m']:.3f} | {res['measured', 'ekf']['ate_rmse_m']:.3f} "
+                     f"| {res['edgeflow', 'ekf']['odometry_ate_rmse_m']:.3f} |")
+        print(lines[-1], flush=True)
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="park", help="park, forest, or park,forest (one model over both)")
@@ -148,6 +177,9 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, nargs="+", default=[160],
                     help="frames per run (one value, or one per scene of --scene)")
     ap.add_argument("--out", default="runs/error_model", help="folder of the runs, detections and outputs")
+    ap.add_argument("--check", action="store_true",
+                    help="then run the closed loop on each fitted run with edgeflow and with the measured oracle "
+                         "(SCENE_check.md)")
     args = ap.parse_args(argv)
     scenes = tuple(s.strip() for s in args.scene.split(","))
     try:
@@ -195,6 +227,10 @@ def main(argv=None) -> int:
               f"wide weight {m.weight_wide:.2f}, core sigma {m.core_sigma[0]:.2f}/{m.core_sigma[1]:.2f}, "
               f"wide mean dv {m.wide_mean[1]:.1f} sigma {m.wide_sigma[0]:.1f}/{m.wide_sigma[1]:.1f}")
     print(f"outputs: {out / (tag + '_error_model.json')}, {tag}_error_stats.json, {tag}_errors.png")
+    if args.check:
+        md = check_runs(tasks, frames, out, out / f"{tag}_error_model.json")
+        (out / f"{tag}_check.md").write_text(f"# The measured oracle beside edgeflow on the fitted runs ({source})\n\n"
+                                            + md)
     return 0
 
 
