@@ -224,8 +224,9 @@ def main(argv=None) -> int:
     for row, m in zip(o, model.salient.mixtures):
         print(f"  {row['lo']:g}-{row['hi']:g} m: n {row['du']['n']}, |e| q50/q90/q99 {row['abs_e']['q50']}/"
               f"{row['abs_e']['q90']}/{row['abs_e']['q99']} px, beyond half width {row['beyond_half_width']}; "
-              f"wide weight {m.weight_wide:.2f}, core sigma {m.core_sigma[0]:.2f}/{m.core_sigma[1]:.2f}, "
-              f"wide mean dv {m.wide_mean[1]:.1f} sigma {m.wide_sigma[0]:.1f}/{m.wide_sigma[1]:.1f}")
+              f"weights {'/'.join(f'{w:.2f}' for w in m.weights)}, core sigma {m.sigmas[0][0]:.2f}/{m.sigmas[0][1]:.2f}, "
+              f"wide mean dv {'/'.join(f'{mu[1]:.1f}' for mu in m.means[1:])} sigma dv "
+              f"{'/'.join(f'{sd[1]:.1f}' for sd in m.sigmas[1:])}")
     print(f"outputs: {out / (tag + '_error_model.json')}, {tag}_error_stats.json, {tag}_errors.png")
     if args.check:
         md = check_runs(tasks, frames, out, out / f"{tag}_error_model.json")

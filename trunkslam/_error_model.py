@@ -2,9 +2,9 @@
 
 The model (file format ``trunkslam-detector-errors/1`` of docs/formats.md; :func:`save_error_model` writes
 it, :func:`load_error_model` reads it) holds, for the salient trunks and separately for the other trunks
-whose base projects into the image, per range bin: the detection probability and a two-component mixture
-of the base error (du, dv) in pixels, a narrow core and a wide component, each a diagonal Gaussian with
-its own mean; the frame-to-frame persistence of the component and of the error; the salient trunks' miss
+whose base projects into the image, per range bin: the detection probability and a mixture of the base
+error (du, dv) in pixels, a narrow core and two wide components (in practice one up the trunk, one below
+the axis), each a diagonal Gaussian with its own mean; the frame-to-frame persistence of the component and of the error; the salient trunks' miss
 rate by range and visible fraction and its persistence; false alarms as structures on the ground that are
 born, recur and die; splits and merges.
 
@@ -12,7 +12,8 @@ Why a core + wide mixture and not a Student-t: the detector's displaced bases ar
 up the trunk has dv < 0, a foot in front of a thick trunk's axis dv > 0) and they stay displaced for the
 same tree over many frames. A mixture component has its own mean, so the asymmetric tail is kept, and its
 membership is a state that can persist from frame to frame (a Markov chain); a Student-t is symmetric
-about one centre and has no such state.
+about one centre and has no such state. Two wide components rather than one: on ``park`` the displaced
+bases lie mostly below the axis and a single wide Gaussian gave the tail up the trunk as much weight.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ import numpy as np
 from trunkslam._error_stats import ErrorRecords, ErrorStatsParams, bin_index, consecutive_pairs
 
 __all__ = ["ERROR_MODEL_FORMAT", "Mixture", "BaseErrorModel", "MissModel", "FalseAlarmModel", "SplitModel",
-           "MergeModel", "DetectorErrorModel", "fit_mixture", "fit_error_model", "save_error_model",
-           "load_error_model", "draw_mixture"]
+           "MergeModel", "DetectorErrorModel", "fit_mixture", "responsibilities", "fit_error_model",
+           "save_error_model", "load_error_model", "draw_mixture"]
 
 ERROR_MODEL_FORMAT = "trunkslam-detector-errors/1"
 SIGMA_FLOOR_PX = 0.3        # no component narrower than this (pixels): rounding of the labels
@@ -37,34 +38,42 @@ MIN_BIN_SAMPLES = 40        # fewer detections in a range bin: the bin takes the
 
 @dataclass(frozen=True)
 class Mixture:
-    """A two-component diagonal Gaussian mixture of the base error (du, dv), pixels.
+    """A diagonal Gaussian mixture of the base error (du, dv), pixels: a core and one or more wide components.
 
     Parameters
     ----------
-    weight_wide : float
-        Weight of the wide component, in [0, 1].
-    core_mean, core_sigma, wide_mean, wide_sigma : tuple of 2 floats
+    weights : tuple of float
+        Weight of each component, the core first; they sum to 1.
+    means, sigmas : tuple of (float, float)
         Mean and standard deviation of (du, dv) in each component, pixels (sigmas > 0).
     n : int
         Detections the fit was made on.
     """
 
-    weight_wide: float
-    core_mean: tuple
-    core_sigma: tuple
-    wide_mean: tuple
-    wide_sigma: tuple
+    weights: tuple
+    means: tuple
+    sigmas: tuple
     n: int = 0
 
     def __post_init__(self):
-        if not (math.isfinite(self.weight_wide) and 0.0 <= self.weight_wide <= 1.0):
-            raise ValueError(f"Mixture.weight_wide: expected a weight in [0, 1], got {self.weight_wide!r}")
-        for name in ("core_mean", "core_sigma", "wide_mean", "wide_sigma"):
-            v = getattr(self, name)
-            if len(v) != 2 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in v):
-                raise ValueError(f"Mixture.{name}: expected two finite numbers (du, dv) in pixels, got {v!r}")
-            if name.endswith("sigma") and min(v) <= 0:
-                raise ValueError(f"Mixture.{name}: expected positive standard deviations, got {v!r}")
+        k = len(self.weights)
+        if k < 2 or len(self.means) != k or len(self.sigmas) != k:
+            raise ValueError(f"Mixture: expected >= 2 components (a core and wide ones) with one weight, mean and "
+                             f"sigma each, got {len(self.weights)}, {len(self.means)}, {len(self.sigmas)}")
+        _check_prob("Mixture.weights", self.weights)
+        if abs(sum(self.weights) - 1.0) > 1e-6:
+            raise ValueError(f"Mixture.weights: expected weights summing to 1, got {sum(self.weights)}")
+        for name in ("means", "sigmas"):
+            for v in getattr(self, name):
+                if len(v) != 2 or not all(isinstance(c, (int, float)) and math.isfinite(c) for c in v):
+                    raise ValueError(f"Mixture.{name}: expected pairs of finite numbers (du, dv) in pixels, got {v!r}")
+                if name == "sigmas" and min(v) <= 0:
+                    raise ValueError(f"Mixture.sigmas: expected positive standard deviations, got {v!r}")
+
+    @property
+    def weight_wide(self) -> float:
+        """The weight of all wide components together."""
+        return float(1.0 - self.weights[0])
 
 
 @dataclass(frozen=True)
@@ -81,8 +90,8 @@ class BaseErrorModel:
     mixtures : tuple of Mixture
         The base error per bin.
     stay_wide : float
-        Probability that a trunk whose base was in the wide component stays there in its next detection
-        (consecutive frames).
+        Probability that a trunk whose base was in a wide component stays in a wide one in its next detection
+        (consecutive frames); the measured oracle keeps it in the same one.
     rho : tuple of 2 floats
         Lag-1 correlation of the standardised error (du, dv) between consecutive detections of a trunk in
         the same component.
@@ -288,29 +297,33 @@ def _robust_sigma(x) -> np.ndarray:
     return 1.4826 * np.median(np.abs(x - np.median(x, axis=0)), axis=0)
 
 
-def fit_mixture(x, *, max_iter: int = 200, tol: float = 1e-7) -> Mixture:
+def fit_mixture(x, *, n_wide: int = 2, max_iter: int = 300, tol: float = 1e-7) -> Mixture:
     """Fit the core + wide mixture to base errors by EM.
 
     Parameters
     ----------
     x : (N, 2) array
         Base errors (du, dv), pixels; N >= 2.
+    n_wide : int
+        Wide components beside the core (default 2: bases found up the trunk, dv < 0, and below its axis,
+        dv > 0, are not symmetric, and one wide Gaussian would give both tails the same weight).
     max_iter, tol : int, float
         EM iterations at most, and the change of the mean log-likelihood that stops them.
 
     Returns
     -------
     Mixture
-        The core is the component started at the median; the wide one is kept at least as wide on each
-        axis (so that the two cannot trade places).
+        The core first; each wide component kept at least as wide as the core on each axis (so that they
+        cannot trade places).
 
     Notes
     -----
-    1. Start: the core at the median with the robust sigma (1.4826 MAD), the wide component at the mean
-       with three times the sample's sigma, weight 0.2.
+    1. Start: the core at the median with the robust sigma s0 (1.4826 MAD); the errors outside the core
+       (beyond 3 s0 on an axis) split at the median dv into n_wide groups by dv, each wide component at its
+       group's mean and spread (at least 2 s0), weight 0.2 in all.
     2. E step: responsibilities r_ik = w_k N(x_i; mu_k, diag s_k^2) / sum_j (...).
     3. M step: w_k = mean r_ik, mu_k = sum r_ik x_i / sum r_ik, s_k^2 = sum r_ik (x_i - mu_k)^2 / sum r_ik,
-       floored at 0.3 px; the wide component's sigma raised to the core's where it is narrower.
+       floored at 0.3 px; a wide component's sigma raised to the core's where it is narrower.
     4. Stop when the mean log-likelihood changes by less than ``tol``.
 
     References
@@ -321,47 +334,53 @@ def fit_mixture(x, *, max_iter: int = 200, tol: float = 1e-7) -> Mixture:
     if x.ndim != 2 or x.shape[1] != 2 or len(x) < 2 or not np.all(np.isfinite(x)):
         raise ValueError(f"fit_mixture: expected an (N, 2) array of finite base errors (du, dv) with N >= 2, got "
                          f"shape {x.shape}")
-    mu = np.array([np.median(x, axis=0), x.mean(axis=0)])
+    if not isinstance(n_wide, int) or n_wide < 1:
+        raise ValueError(f"fit_mixture: n_wide: expected an integer >= 1, got {n_wide!r}")
+    med = np.median(x, axis=0)
     s0 = np.maximum(_robust_sigma(x), SIGMA_FLOOR_PX)
-    sd = np.array([s0, np.maximum(3.0 * x.std(axis=0), 2.0 * s0)])
-    w = np.array([0.8, 0.2])
+    out = x[np.any(np.abs(x - med) > 3 * s0, axis=1)]
+    if len(out) < 2 * n_wide:
+        out = x
+    groups = np.array_split(out[np.argsort(out[:, 1])], n_wide)
+    mu = np.array([med] + [g.mean(axis=0) if len(g) else x.mean(axis=0) for g in groups])
+    sd = np.array([s0] + [np.maximum(g.std(axis=0) if len(g) > 1 else x.std(axis=0), 2 * s0) for g in groups])
+    w = np.array([0.8] + [0.2 / n_wide] * n_wide)
     prev = -np.inf
     for _ in range(max_iter):
-        z = (x[:, None, :] - mu[None]) / sd[None]                        # (N, 2 comps, 2 axes)
+        z = (x[:, None, :] - mu[None]) / sd[None]                        # (N, K, 2)
         logp = np.log(w)[None] - 0.5 * np.sum(z ** 2, axis=2) - np.sum(np.log(sd), axis=1)[None] - math.log(2 * math.pi)
         top = logp.max(axis=1, keepdims=True)
         ll = top[:, 0] + np.log(np.exp(logp - top).sum(axis=1))
         r = np.exp(logp - ll[:, None])                                    # E step
         nk = r.sum(axis=0) + 1e-12
-        w = np.clip(nk / len(x), 1e-6, 1 - 1e-6)                          # M step
+        w = np.clip(nk / len(x), 1e-6, 1.0)                               # M step
+        w = w / w.sum()
         mu = (r.T @ x) / nk[:, None]
         sd = np.sqrt(np.maximum(np.einsum("nk,nkd->kd", r, (x[:, None, :] - mu[None]) ** 2) / nk[:, None],
                                 SIGMA_FLOOR_PX ** 2))
-        sd[1] = np.maximum(sd[1], sd[0])                                  # the wide one stays the wider
+        sd[1:] = np.maximum(sd[1:], sd[0])                                # the wide ones stay the wider
         if abs(ll.mean() - prev) < tol:
             break
         prev = ll.mean()
-    return Mixture(float(w[1]), tuple(map(float, mu[0])), tuple(map(float, sd[0])), tuple(map(float, mu[1])),
-                   tuple(map(float, sd[1])), int(len(x)))
+    return Mixture(tuple(map(float, w)), tuple(tuple(map(float, m)) for m in mu),
+                   tuple(tuple(map(float, v)) for v in sd), int(len(x)))
 
 
-def wide_responsibility(m: Mixture, x) -> np.ndarray:
-    """Posterior probability that each error (N, 2) comes from the wide component of ``m``."""
+def responsibilities(m: Mixture, x) -> np.ndarray:
+    """Posterior probability (N, K) of each component of ``m`` for each error (N, 2)."""
     x = np.asarray(x, dtype=float).reshape(-1, 2)
-    out = []
-    for w, mu, sd in ((1.0 - m.weight_wide, m.core_mean, m.core_sigma), (m.weight_wide, m.wide_mean, m.wide_sigma)):
-        z = (x - np.asarray(mu)) / np.asarray(sd)
-        out.append(math.log(max(w, 1e-300)) - 0.5 * np.sum(z ** 2, axis=1) - float(np.sum(np.log(sd))))
-    a, b = out
-    return 1.0 / (1.0 + np.exp(np.clip(a - b, -700, 700)))
+    mu, sd = np.asarray(m.means), np.asarray(m.sigmas)
+    z = (x[:, None, :] - mu[None]) / sd[None]
+    logp = np.log(np.maximum(np.asarray(m.weights), 1e-300))[None] - 0.5 * np.sum(z ** 2, axis=2) - np.sum(np.log(sd), axis=1)[None]
+    logp -= logp.max(axis=1, keepdims=True)
+    p = np.exp(logp)
+    return p / p.sum(axis=1, keepdims=True)
 
 
 def draw_mixture(m: Mixture, n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` independent errors (n, 2) drawn from the mixture, pixels."""
-    wide = rng.random(n) < m.weight_wide
-    mu = np.where(wide[:, None], m.wide_mean, m.core_mean)
-    sd = np.where(wide[:, None], m.wide_sigma, m.core_sigma)
-    return mu + sd * rng.standard_normal((n, 2))
+    c = rng.choice(len(m.weights), size=n, p=np.asarray(m.weights) / np.sum(m.weights))
+    return np.asarray(m.means)[c] + np.asarray(m.sigmas)[c] * rng.standard_normal((n, 2))
 
 
 def _fit_class(s: dict, sel: np.ndarray, edges) -> BaseErrorModel:
@@ -379,22 +398,21 @@ def _fit_class(s: dict, sel: np.ndarray, edges) -> BaseErrorModel:
         d = m & s["detected"]
         probs.append(float(d.sum() / m.sum()) if m.any() else float(det.sum() / sel.sum()))
         mixtures.append(fit_mixture(e[d]) if d.sum() >= MIN_BIN_SAMPLES else pooled)
-    wide = np.zeros(len(e), dtype=bool)
+    comp = np.zeros(len(e), dtype=int)
     z = np.zeros_like(e)
     for i in range(len(edges) - 1):
         d = det & (b == i)
         if not d.any():
             continue
         mx = mixtures[i]
-        wide[d] = wide_responsibility(mx, e[d]) > 0.5
-        mu = np.where(wide[d][:, None], mx.wide_mean, mx.core_mean)
-        sd = np.where(wide[d][:, None], mx.wide_sigma, mx.core_sigma)
-        z[d] = (e[d] - mu) / sd
+        comp[d] = np.argmax(responsibilities(mx, e[d]), axis=1)
+        z[d] = (e[d] - np.asarray(mx.means)[comp[d]]) / np.asarray(mx.sigmas)[comp[d]]
+    wide = comp > 0
     idx = np.flatnonzero(det)
     pairs = idx[consecutive_pairs(s["run"][idx], s["frame"][idx], s["tree_id"][idx])]
     was_wide = wide[pairs[:, 0]]
     stay = float(wide[pairs[was_wide, 1]].mean()) if was_wide.any() else 0.0
-    same = pairs[wide[pairs[:, 0]] == wide[pairs[:, 1]]]
+    same = pairs[comp[pairs[:, 0]] == comp[pairs[:, 1]]]
     rho = []
     for axis in (0, 1):
         a, c = z[same[:, 0], axis], z[same[:, 1], axis]
@@ -428,7 +446,7 @@ def fit_error_model(rec: ErrorRecords, params: ErrorStatsParams = ErrorStatsPara
        the core + wide mixture (:func:`fit_mixture`; a bin with fewer than 40 detections takes the class's
        pooled fit).
     2. Each detection is put in the component of higher responsibility; over consecutive detections of a
-       tree, stay_wide = P(wide at k + 1 | wide at k), and rho the lag-1 correlation of the standardised
+       tree, stay_wide = P(a wide one at k + 1 | a wide one at k), and rho the lag-1 correlation of the standardised
        errors (e - mu_c) / s_c of pairs in the same component.
     3. Misses of salient trunks: the rate per range x visible-fraction bin (an empty cell takes the class's
        rate), and P(missed at k + 1 | missed at k).

@@ -67,10 +67,11 @@ class MeasuredOracle:
     3. Detection: a salient trunk is missed with the probability of its range and visible fraction, as a
        Markov chain over frames (:func:`markov_next` with ``misses.stay_missed``); another trunk is detected
        with its class's probability per range bin.
-    4. Base error: the trunk's component (core or wide) follows a Markov chain (``stay_wide``) with the
-       bin's ``weight_wide`` as its stationary probability; the standardised error z follows an AR(1),
-       z_k = rho z_(k-1) + sqrt(1 - rho^2) n_k, while the trunk stays in one component from one frame to
-       the next (fresh otherwise); e = mu_c + s_c z.
+    4. Base error: whether the trunk's base is displaced (in a wide component) follows a Markov chain
+       (``stay_wide``) with the bin's wide weight as its stationary probability; a displaced base keeps its
+       wide component, a newly displaced one draws it by the wide weights. The standardised error z follows
+       an AR(1), z_k = rho z_(k-1) + sqrt(1 - rho^2) n_k, while the trunk stays in one component from one
+       frame to the next (fresh otherwise); e = mu_c + s_c z.
     5. Splits: a detected salient trunk gets a second detection (no id) with probability
        ``splits.per_detection``, its offset drawn in units of the trunk's width.
     6. False alarms: structures on the ground. Each one of the last frame recurs with probability
@@ -90,7 +91,7 @@ class MeasuredOracle:
             raise ValueError(f"model: measured on {model.image_size[0]}x{model.image_size[1]} images, the camera's "
                              f"are {size[0]}x{size[1]}; fit a model on runs of this image size")
         self.model, self.camera, self.rng = model, camera, rng
-        self._trees: dict = {}          # tree id -> (frame, detected, wide, z)
+        self._trees: dict = {}          # tree id -> (frame, detected, component, z)
         self._ghosts = np.zeros((0, 2))   # world (x, y) of the false alarms of the last frame
         self._k = 0
 
@@ -163,20 +164,27 @@ class MeasuredOracle:
             i = int(np.clip(np.searchsorted(cls.range_bins_m, r, side="right") - 1, 0, len(cls.detect_prob) - 1))
             detected = self.rng.random() < cls.detect_prob[i]
         if not detected:
-            self._trees[tid] = (self._k, False, False, None)
+            self._trees[tid] = (self._k, False, None, None)
             return None
         m: Mixture = cls.mixture(r)
         was_on = seen and prev[1]
-        wide = self.rng.random() < markov_next(prev[2] if was_on else None, m.weight_wide, cls.stay_wide)
+        prev_c = prev[2] if was_on else None              # the component of the last detection, 0 the core
+        wide = self.rng.random() < markov_next(None if prev_c is None else prev_c > 0, m.weight_wide, cls.stay_wide)
+        k = len(m.weights)
+        if not wide:
+            c = 0
+        elif prev_c is not None and 0 < prev_c < k:
+            c = prev_c                                    # a displaced base stays displaced the same way
+        else:
+            c = 1 + int(self.rng.choice(k - 1, p=np.asarray(m.weights[1:]) / max(sum(m.weights[1:]), 1e-300)))
         n = self.rng.standard_normal(2)
-        if was_on and prev[2] == wide and prev[3] is not None:
+        if prev_c == c and prev[3] is not None:
             rho = np.asarray(cls.rho)
             z = rho * prev[3] + np.sqrt(1.0 - rho ** 2) * n        # AR(1) within one component
         else:
             z = n
-        mu, sd = (m.wide_mean, m.wide_sigma) if wide else (m.core_mean, m.core_sigma)
-        e = np.asarray(mu) + np.asarray(sd) * z
-        self._trees[tid] = (self._k, True, wide, z)
+        e = np.asarray(m.means[c]) + np.asarray(m.sigmas[c]) * z
+        self._trees[tid] = (self._k, True, c, z)
         return tuple(float(c) for c in np.asarray(t["base_uv"], float) + e)
 
     def _false_alarms(self, pose) -> list[OracleDetection]:

@@ -16,7 +16,7 @@ from trunkslam._oracle_measured import MeasuredOracle, markov_next
 
 CAM = PinholeCamera.from_fovy(640, 480, 50.0, height_m=1.0, pitch_rad=0.087)
 EDGES = (0.0, 10.0, 30.0)
-CORE = Mixture(0.25, (0.5, 1.0), (1.0, 0.8), (0.0, -12.0), (5.0, 20.0))
+CORE = Mixture((0.75, 0.15, 0.10), ((0.5, 1.0), (0.0, -25.0), (0.0, 8.0)), ((1.0, 0.8), (5.0, 12.0), (3.0, 4.0)))
 
 
 def _model(**kw) -> DetectorErrorModel:
@@ -44,17 +44,15 @@ def test_the_mixture_fit_recovers_a_known_core_and_wide_component():
     rng = np.random.default_rng(3)
     x = draw_mixture(CORE, 8000, rng)
     m = fit_mixture(x)
-    assert m.weight_wide == pytest.approx(0.25, abs=0.03), (m.weight_wide, 0.25)
-    assert np.allclose(m.core_sigma, CORE.core_sigma, rtol=0.1), (m.core_sigma, CORE.core_sigma)
-    assert np.allclose(m.core_mean, CORE.core_mean, atol=0.1), (m.core_mean, CORE.core_mean)
-    assert np.allclose(m.wide_sigma, CORE.wide_sigma, rtol=0.1), (m.wide_sigma, CORE.wide_sigma)
-    assert m.wide_mean[1] == pytest.approx(-12.0, abs=1.5), (m.wide_mean, CORE.wide_mean)
+    assert np.allclose(m.weights, CORE.weights, atol=0.03), (m.weights, CORE.weights)
+    assert np.allclose(m.means, CORE.means, atol=1.5), (m.means, CORE.means)
+    assert np.allclose(m.sigmas, CORE.sigmas, rtol=0.15), (m.sigmas, CORE.sigmas)
 
 
 def test_the_fit_of_a_plain_gaussian_keeps_the_wide_component_at_least_as_wide():
     x = np.random.default_rng(0).normal(0.0, 2.0, (3000, 2))
     m = fit_mixture(x)
-    assert all(w >= c for w, c in zip(m.wide_sigma, m.core_sigma)), (m.wide_sigma, m.core_sigma)
+    assert np.all(np.asarray(m.sigmas[1:]) >= np.asarray(m.sigmas[0])), m.sigmas
     q = np.percentile(np.abs(draw_mixture(m, 20000, np.random.default_rng(1))), 99)
     assert q == pytest.approx(np.percentile(np.abs(x), 99), rel=0.1), (q, np.percentile(np.abs(x), 99))
 
@@ -108,9 +106,8 @@ def test_the_measured_oracle_reproduces_the_model_and_the_fit_recovers_it():
     assert fit.misses.rate[1][0] == pytest.approx(0.2, abs=0.025), (fit.misses.rate, "0.1 near, 0.2 far")
     assert fit.misses.stay_missed == pytest.approx(0.6, abs=0.06), (fit.misses.stay_missed, 0.6)
     m = fit.salient.mixtures[0]
-    assert m.weight_wide == pytest.approx(0.25, abs=0.05), (m.weight_wide, 0.25)
-    assert np.allclose(m.core_sigma, CORE.core_sigma, rtol=0.15), (m.core_sigma, CORE.core_sigma)
-    assert np.allclose(m.wide_sigma, CORE.wide_sigma, rtol=0.2), (m.wide_sigma, CORE.wide_sigma)
+    assert np.allclose(m.weights, CORE.weights, atol=0.04), (m.weights, CORE.weights)
+    assert np.allclose(m.sigmas, CORE.sigmas, rtol=0.2), (m.sigmas, CORE.sigmas)
     assert fit.salient.stay_wide == pytest.approx(0.8, abs=0.07), (fit.salient.stay_wide, 0.8)
     assert np.allclose(fit.salient.rho, (0.6, 0.5), atol=0.08), (fit.salient.rho, (0.6, 0.5))
     assert fit.other.detect_prob[1] == pytest.approx(0.4, abs=0.03), (fit.other.detect_prob, 0.4)
@@ -124,7 +121,7 @@ def test_the_measured_oracle_reproduces_the_model_and_the_fit_recovers_it():
 
 
 def test_false_alarms_recur_splits_and_merges_at_the_model_rates():
-    narrow = replace(CORE, weight_wide=0.0)
+    narrow = replace(CORE, weights=(1.0, 0.0, 0.0))
     model = _model(salient=BaseErrorModel(EDGES, (1.0, 1.0), (narrow, narrow), stay_wide=0.5, rho=(0.0, 0.0)),
                    misses=MissModel(EDGES, (0.5, 1.0), ((0.0,), (0.0,)), stay_missed=0.0))
     model = replace(model, false_alarms=replace(model.false_alarms, grid_prob=(0.0, 0.0, 0.0, 1.0)))
@@ -166,7 +163,9 @@ def test_bad_model_files_are_refused_with_the_file_and_field(tmp_path):
              ({**good, "splits": {**good["splits"], "per_detection": 1.5}}, "SplitModel.per_detection"),
              ({**good, "false_alarms": {**good["false_alarms"], "extra": 1}}, "unknown keys \\['extra'\\]"),
              ({**good, "salient": {**good["salient"], "mixtures": good["salient"]["mixtures"][:1]}}, "one per range"),
-             ({**good, "image_size": [640]}, "image_size")]
+             ({**good, "image_size": [640]}, "image_size"),
+             ({**good, "other": {**good["other"], "mixtures": [{**good["other"]["mixtures"][0], "weights": [0.5, 0.2, 0.2]}]
+                                 * 2}}, "Mixture.weights")]
     for i, (d, msg) in enumerate(cases):
         p = tmp_path / f"bad{i}.json"
         p.write_text(json.dumps(d))
@@ -187,8 +186,10 @@ def test_bad_parameters_are_refused():
         OracleParams(model="m.json")
     with pytest.raises(ValueError, match="measured on 640x480"):
         MeasuredOracle(_model(), PinholeCamera.from_fovy(320, 240, 50.0), np.random.default_rng(0))
-    with pytest.raises(ValueError, match="weight_wide"):
-        replace(CORE, weight_wide=1.5)
+    with pytest.raises(ValueError, match="summing to 1"):
+        replace(CORE, weights=(0.5, 0.2, 0.2))
+    with pytest.raises(ValueError, match=">= 2 components"):
+        Mixture((1.0,), ((0.0, 0.0),), ((1.0, 1.0),))
     with pytest.raises(ValueError, match="summing to 1"):
         FalseAlarmModel(0.5, 0.5, 1.0, (1, 2), (0.2, 0.2))
     with pytest.raises(ValueError, match="range_bins_m"):
