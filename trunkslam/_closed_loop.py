@@ -24,8 +24,8 @@ from slam._observations import ObservationParams, observations_from_pixels
 from trunkslam._map_resolve import base_width_px, map_sightings, resolve_landmarks
 from trunkslam._oracle import OracleParams, oracle_detections
 
-__all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult",
-           "odometry_covariance", "cut_by_border", "loop_detector_params", "detect_run", "run_backend", "closed_loop"]
+__all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResult", "odometry_covariance",
+           "cut_by_border", "within_range", "loop_detector_params", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 
@@ -99,6 +99,15 @@ class LoopParams:
         detections that make the per-sighting correction harmful inside the graph. Only the reported map
         changes; the trajectory does not. Ignored when ``observation.range_to_axis`` already corrects
         every range.
+    max_detection_range_m : float or None
+        Detections whose flat-ground range exceeds this, or that have none (a base at or above the
+        horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
+        trees are a few metres apart, a far tree has neighbours behind and in front of it within a degree
+        of its bearing, and its flat-ground range, whose error grows like r^2 / (f h), cannot tell them
+        apart: a far sighting paired with the wrong one of them bends the trajectory, and far sightings
+        of two trees start one candidate track. A base displaced up the trunk also reads as a far one.
+        The trees are seen again when nearer. Own association with ranges only: with the true ids
+        (``association="known"``) or bearings only every detection is handed over.
     detector_params : landmarks.DetectorParams or None
         The real detectors' parameters (None: ``landmarks.DetectorParams()``, the detector's own
         defaults). Default :func:`loop_detector_params`: the detector's defaults with three steps off
@@ -124,6 +133,7 @@ class LoopParams:
     resolve_range_sigma_fraction: float = 0.025
     resolve_to_axis: bool = True
     border_trunks: tuple = ("gtsam",)
+    max_detection_range_m: float | None = 20.0
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
 
     def __post_init__(self):
@@ -141,6 +151,10 @@ class LoopParams:
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
+        r = self.max_detection_range_m
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r)
+                              or r <= 0):
+            raise ValueError(f"max_detection_range_m: expected None or a positive number of metres, got {r!r}")
         from landmarks._detector import DetectorParams
 
         if self.detector_params is not None and not isinstance(self.detector_params, DetectorParams):
@@ -434,6 +448,26 @@ def detect_run(run, params: LoopParams, out_dir=None, *, color_model=None, progr
     return out, total.to_dict()
 
 
+def within_range(observations, max_range_m):
+    """Indices of the observations with a range of at most ``max_range_m`` metres (None: all of them).
+
+    Parameters
+    ----------
+    observations : list of slam.Observation
+    max_range_m : float or None
+
+    Returns
+    -------
+    list of int or None
+        None when ``max_range_m`` is None (nothing is dropped); else the indices, in order, of the
+        observations that carry a range <= ``max_range_m`` (one without a range, a base at or above the
+        horizon, is dropped with the far ones).
+    """
+    if max_range_m is None:
+        return None
+    return [j for j, o in enumerate(observations) if o.range is not None and o.range <= max_range_m]
+
+
 def _labelled(run) -> bool:
     """Whether ``run`` has the simulator's per-frame ground truth (labels and masks)."""
     return callable(getattr(run, "labels", None)) and callable(getattr(run, "mask", None))
@@ -511,11 +545,15 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
+        near = (within_range(obs, params.max_detection_range_m)
+                if params.observation.use_range and not known else None)
+        if near is not None:
+            obs = [obs[j] for j in near]
         handed.extend((k, o) for o in obs)
         if resolve:
             mw = [base_width_px(t) for t in trunks] if trunks is not None and map_obs.range_to_axis else None
-            handed_map.extend(observations_from_pixels(bases, run.camera, map_obs, landmark_ids=ids,
-                                                       widths_px=mw))
+            mo = observations_from_pixels(bases, run.camera, map_obs, landmark_ids=ids, widths_px=mw)
+            handed_map.extend(mo if near is None else [mo[j] for j in near])
         backend.update(obs)
     if record_online:
         online.append(backend.current_pose())

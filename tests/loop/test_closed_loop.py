@@ -4,6 +4,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from slam import SlamParams
 from slam._io import read_trajectory_tum
 from slam._metrics import ate_rmse
 from trunkslam._closed_loop import LoopParams, closed_loop, detect_run, odometry_covariance
@@ -335,3 +336,61 @@ def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
         LoopParams(border_trunks=False)
     with pytest.raises(ValueError, match="border_trunks: expected a tuple of back-end names"):
         LoopParams(border_trunks=("ekf", "orb"))
+
+
+def test_within_range_keeps_the_near_ranged_observations():
+    from slam import Observation
+    from trunkslam._closed_loop import within_range
+
+    obs = [Observation(0.1, 0.01, 5.0, 0.5), Observation(0.2, 0.01, 25.0, 2.5), Observation(0.3, 0.01),
+           Observation(0.4, 0.01, 20.0, 2.0)]
+    assert within_range(obs, 20.0) == [0, 3], within_range(obs, 20.0)
+    assert within_range(obs, None) is None
+    assert within_range([], 20.0) == []
+    for bad in (0.0, -1.0, float("nan"), True, "20"):
+        with pytest.raises(ValueError, match="max_detection_range_m: expected None or a positive number"):
+            LoopParams(max_detection_range_m=bad)
+
+
+def test_far_detections_are_not_handed_to_the_back_ends_with_own_association(small_run, monkeypatch):
+    """LoopParams.max_detection_range_m: a base whose flat-ground range exceeds it, or above the horizon,
+    does not reach the back end with own association and ranges; known association gets every one."""
+    import trunkslam._closed_loop as cl
+    from trunkslam._closed_loop import FrameDetections
+
+    cam = small_run.camera
+    rows = np.arange(cam.height - 1, 0, -1, dtype=float)
+    r = np.linalg.norm(cam.ground_point(np.column_stack([np.full(rows.size, 205.0), rows])), axis=1)
+    v_near = float(rows[np.argmax(r > 6.0)])
+    v_far = float(rows[np.argmax(r > 21.0)])
+    r_far = float(r[np.argmax(r > 21.0)])
+    assert r_far < 29.0, r_far                                   # ranged (ObservationParams.max_range_m 30)
+    near, far = _bar_trunk(100, 120, v0=v_near - 40, v1=v_near), _bar_trunk(200, 210, v0=v_far - 30, v1=v_far)
+    sky = _bar_trunk(250, 260, v0=5, v1=20)                     # a base above the horizon: no range
+    dets = [FrameDetections(np.array([near.base, far.base, sky.base]), [None, None, None], [near, far, sky])
+            for _ in range(small_run.n_frames)]
+    handed = []
+    real = cl.make_backend
+
+    def spy(name, sp, landmark_ids=None):
+        b = real(name, sp, landmark_ids=landmark_ids)
+        update = b.update
+        b.update = lambda obs: (handed.append(len(obs)), update(obs))[1]
+        return b
+
+    monkeypatch.setattr(cl, "make_backend", spy)
+    for limit, want in ((20.0, 1), (r_far + 0.5, 2), (None, 3)):
+        handed.clear()
+        cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", max_detection_range_m=limit),
+                       progress=False)
+        assert set(handed) == {want}, (limit, sorted(set(handed)), want)
+    handed.clear()
+    bearing_only = replace(LoopParams().observation, use_range=False)
+    cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", observation=bearing_only,
+                                                      slam=SlamParams.closed_loop(bearing_only=True)), progress=False)
+    assert set(handed) == {3}, sorted(set(handed))
+    ids = [int(t.tree_id) for t in small_run.trees if t.kind == "tree"][:3]
+    known = [FrameDetections(d.bases, ids, None) for d in dets]
+    handed.clear()
+    cl.run_backend("ekf", small_run, known, LoopParams(detector="oracle", association="known"), progress=False)
+    assert set(handed) == {3}, sorted(set(handed))
