@@ -10,6 +10,9 @@ For one scene (``park``, 600 frames; ``forest``, 640 frames, at 640x480) and a l
 - **edgeflow**: the loop's defaults, both back ends;
 - **odometry** alone (the dead-reckoned trajectory of the same run).
 
+The own-association runs (oracle, edgeflow) take the scene's preset of the loop, :data:`SCENE_LOOP_PRESET`
+(``LoopParams.dense_stand()`` on ``forest``).
+
 Each run's ATE is given in metres and as ratios to odometry and to the limit, with its map RMSE, its spurious
 landmarks and where its error starts to grow (:func:`error_onset`). The summary gives the mean, median and
 worst over the reporting seeds; seeds some choice was tuned on (:data:`TUNING_SEEDS`) and seeds reported on
@@ -48,6 +51,8 @@ TUNING_SEEDS = {"park": (1, 3, 4), "forest": (1, 3, 4)}   # seeds the loop's set
 EARLIER_SEEDS = (2, 8, 9)   # seeds whose figures were reported and looked at before
 SIZE = (640, 480)
 ORACLE_PX = 2.0
+# the loop's preset per scene for the own-association runs (``LoopParams.dense_stand`` for the dense forest)
+SCENE_LOOP_PRESET = {"park": "default", "forest": "dense_stand"}
 RUNS = ("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # compared with the limit
 RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s")
 
@@ -173,7 +178,19 @@ def _summary(backend_run, run) -> dict:
 
 def seed_config(scene: str, seed: int, frames: int) -> dict:
     """What a seed's cached result depends on (it is redone when this differs)."""
-    return {"scene": scene, "seed": int(seed), "frames": int(frames), "size": list(SIZE), "oracle_px": ORACLE_PX}
+    cfg = {"scene": scene, "seed": int(seed), "frames": int(frames), "size": list(SIZE), "oracle_px": ORACLE_PX}
+    preset = SCENE_LOOP_PRESET.get(scene, "default")
+    if preset != "default":
+        cfg["loop_preset"] = preset
+    return cfg
+
+
+def loop_params(scene: str, **fields):
+    """``LoopParams(**fields)`` with the scene's preset (:data:`SCENE_LOOP_PRESET`)."""
+    from trunkslam._closed_loop import LoopParams
+
+    make = LoopParams.dense_stand if SCENE_LOOP_PRESET.get(scene, "default") == "dense_stand" else LoopParams
+    return make(**fields)
 
 
 def run_seed(task) -> dict:
@@ -205,9 +222,9 @@ def run_seed(task) -> dict:
     t_render = time.perf_counter() - t0
     limit_p = LoopParams(detector="oracle", association="known", backends=("gtsam",), slam=SlamParams.ranged())
     default_obs = LoopParams().observation
-    oracle_p = LoopParams(detector="oracle", oracle=OracleParams(pixel_sigma_px=ORACLE_PX),
-                          observation=replace(default_obs, pixel_sigma_px=ORACLE_PX), seed=int(seed))
-    edge_p = LoopParams(detector="edgeflow")
+    oracle_p = loop_params(scene, detector="oracle", oracle=OracleParams(pixel_sigma_px=ORACLE_PX),
+                           observation=replace(default_obs, pixel_sigma_px=ORACLE_PX), seed=int(seed))
+    edge_p = loop_params(scene, detector="edgeflow")
     res = {"config": cfg, "runs": {}}
     t1 = time.perf_counter()
     for label, params, backends in (("limit", limit_p, ("gtsam",)), ("oracle", oracle_p, ("gtsam", "ekf")),

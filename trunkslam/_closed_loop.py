@@ -28,6 +28,7 @@ __all__ = ["DETECTORS", "LoopParams", "FrameDetections", "BackendRun", "LoopResu
            "cut_by_border", "within_range", "loop_detector_params", "detect_run", "run_backend", "closed_loop"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
+DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,9 @@ class LoopParams:
         apart: a far sighting paired with the wrong one of them bends the trajectory, and far sightings
         of two trees start one candidate track. A base displaced up the trunk also reads as a far one.
         The trees are seen again when nearer. Own association with ranges only: with the true ids
-        (``association="known"``) or bearings only every detection is handed over.
+        (``association="known"``) or bearings only every detection is handed over. Off by default: in a
+        sparse stand far sightings are unambiguous and carry information the loop needs;
+        :meth:`dense_stand` turns it on at 20 m.
     detector_params : landmarks.DetectorParams or None
         The real detectors' parameters (None: ``landmarks.DetectorParams()``, the detector's own
         defaults). Default :func:`loop_detector_params`: the detector's defaults with three steps off
@@ -133,8 +136,25 @@ class LoopParams:
     resolve_range_sigma_fraction: float = 0.025
     resolve_to_axis: bool = True
     border_trunks: tuple = ("gtsam",)
-    max_detection_range_m: float | None = 20.0
+    max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
+
+    @classmethod
+    def dense_stand(cls, **overrides) -> LoopParams:
+        """The loop's configuration for a dense stand (trees a few metres apart, as in ``forest``): the
+        defaults with ``max_detection_range_m`` 20 m, so that far sightings, which cannot tell a tree from
+        its neighbours on nearly the same ray, do not reach the back ends.
+
+        Parameters
+        ----------
+        **overrides
+            Any other ``LoopParams`` field (``detector``, ``oracle``, ``observation``, ...).
+
+        Returns
+        -------
+        LoopParams
+        """
+        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, **overrides})
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (

@@ -379,6 +379,8 @@ def test_far_detections_are_not_handed_to_the_back_ends_with_own_association(sma
         return b
 
     monkeypatch.setattr(cl, "make_backend", spy)
+    assert LoopParams().max_detection_range_m is None
+    assert LoopParams.dense_stand(detector="edgeflow").max_detection_range_m == 20.0
     for limit, want in ((20.0, 1), (r_far + 0.5, 2), (None, 3)):
         handed.clear()
         cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", max_detection_range_m=limit),
@@ -386,11 +388,13 @@ def test_far_detections_are_not_handed_to_the_back_ends_with_own_association(sma
         assert set(handed) == {want}, (limit, sorted(set(handed)), want)
     handed.clear()
     bearing_only = replace(LoopParams().observation, use_range=False)
-    cl.run_backend("ekf", small_run, dets, LoopParams(detector="edgeflow", observation=bearing_only,
-                                                      slam=SlamParams.closed_loop(bearing_only=True)), progress=False)
+    cl.run_backend("ekf", small_run, dets, LoopParams.dense_stand(detector="edgeflow", observation=bearing_only,
+                                                                  slam=SlamParams.closed_loop(bearing_only=True)),
+                   progress=False)
     assert set(handed) == {3}, sorted(set(handed))
     ids = [int(t.tree_id) for t in small_run.trees if t.kind == "tree"][:3]
     known = [FrameDetections(d.bases, ids, None) for d in dets]
     handed.clear()
-    cl.run_backend("ekf", small_run, known, LoopParams(detector="oracle", association="known"), progress=False)
+    cl.run_backend("ekf", small_run, known, LoopParams.dense_stand(detector="oracle", association="known"),
+                   progress=False)
     assert set(handed) == {3}, sorted(set(handed))
