@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 SCENE_FRAMES = {"park": 600, "forest": 640}
-TUNING_SEEDS = {"park": (1, 3, 4), "forest": (1, 3, 4)}   # seeds the loop's settings were chosen on
+TUNING_SEEDS = {"park": tuple(range(1, 10)), "forest": tuple(range(1, 10))}   # seeds the settings and models were chosen or fitted on
 EARLIER_SEEDS = (2, 8, 9)   # seeds whose figures were reported and looked at before
 SIZE = (640, 480)
 ORACLE_PX = 2.0

@@ -112,7 +112,7 @@ def test_outputs_and_the_table_only_rerun(tmp_path):
         rows = list(csv.DictReader(fh))
     assert [(r["seed"], r["role"]) for r in rows] == [("4", "tuning"), ("100", "reporting"), ("101", "reporting")]
     md = (tmp_path / "park_seeds.md").read_text()
-    assert "Reporting seeds: 100, 101." in md and "Tuning seeds: 1, 3, 4" in md, md[:400]
+    assert "Reporting seeds: 100, 101." in md and "Tuning seeds: 1, 2, 3, 4, 5, 6, 7, 8, 9;" in md, md[:400]
     summary = json.loads((tmp_path / "park_seeds.json").read_text())["summary"]
     assert summary["seeds"] == [100, 101], summary["seeds"]
     assert (tmp_path / "park_seeds.png").stat().st_size > 1000
