@@ -57,6 +57,10 @@ def register(subparsers) -> None:
                    help="real detectors: drop the trunks cut by the image border (one side is the border "
                         "column, so the base is biased) for both back ends; by default only the EKF drops "
                         "them and gtsam keeps them (LoopParams.border_trunks)")
+    p.add_argument("--max-detection-range", type=float, default=None, metavar="M",
+                   help="own association with ranges: hand the back ends only detections within M metres of "
+                        "flat-ground range (20 for a dense stand such as forest: LoopParams.dense_stand(); "
+                        "default: every detection)")
     p.add_argument("--view", action="store_true",
                    help="stream each frame with its detections, the trajectories, the landmarks (2-sigma "
                         "ellipses) and the true trees to a Rerun viewer (pip install 'trunkslam[view]')")
@@ -196,6 +200,7 @@ def _loop_params(args):
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
+                      max_detection_range_m=getattr(args, "max_detection_range", None),
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 

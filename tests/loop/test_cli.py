@@ -47,6 +47,19 @@ def test_drop_border_trunks_help_says_what_it_drops():
     assert action.help.startswith("real detectors: drop the trunks cut by the image border"), action.help
 
 
+
+def test_max_detection_range_reaches_the_loop_and_is_checked():
+    from trunkslam._closed_loop import LoopParams
+    from trunkslam._loop_cli import _loop_params
+
+    parser = build_parser()
+    args = parser.parse_args(["run", "--out", "x", "--max-detection-range", "20"])
+    p = _loop_params(args)
+    assert p.max_detection_range_m == 20.0 == LoopParams.dense_stand().max_detection_range_m, p.max_detection_range_m
+    assert _loop_params(parser.parse_args(["run", "--out", "x"])).max_detection_range_m is None
+    with pytest.raises(ValueError, match="max_detection_range_m: expected None or a positive number of metres"):
+        _loop_params(parser.parse_args(["run", "--out", "x", "--max-detection-range", "-3"]))
+
 @pytest.fixture()
 def blocker(tmp_path):
     f = tmp_path / "afile"
