@@ -18,7 +18,7 @@ import importlib
 __version__ = "0.1.0"
 
 _LAZY = {
-    "LoopParams": "trunkslam._closed_loop",
+    "LoopParams": "trunkslam._loop_params",
     "LoopResult": "trunkslam._closed_loop",
     "closed_loop": "trunkslam._closed_loop",
     "Sequence": "trunkslam._sequence",

@@ -1,0 +1,207 @@
+"""The closed loop's settings: :class:`LoopParams`, its dense-stand preset and the loop's detector configuration."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from slam import SlamParams
+from slam._backend import BACKENDS
+from slam._observations import ObservationParams
+from trunkslam._oracle import OracleParams
+
+__all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "LoopParams", "loop_detector_params"]
+
+DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
+DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """What a closed-loop run does.
+
+    Parameters
+    ----------
+    detector : str
+        "edgeflow", "gabor", "asmar" (``landmarks.detect_trunks`` methods) or "oracle" (ground truth).
+    backends : tuple of str
+        Back ends to run, each of ``slam.BACKENDS``.
+    association : str
+        "auto" (the back ends associate) or "known" (true tree ids are handed over; oracle only).
+    oracle : OracleParams
+        Errors of the oracle detector.
+    observation : ObservationParams
+        Pixel noise of the base points (-> bearing sigma) and the range. The loop's default adds the
+        flat-ground range of each base (``use_range=True``): the camera's mount height and pitch are
+        known, and a forward-looking camera sees a tree ahead over only a few degrees of parallax, which
+        the heading drift of odometry swamps. ``--bearing-only`` turns it off.
+        ``ObservationParams(range_to_axis=True)`` moves a real detector's range from the trunk's foot to
+        its axis (the radius from the trunk's width at the base, :func:`base_width_px`); it is off because
+        wide detections (forest) give wrong radii.
+    slam : SlamParams
+        Settings of the back ends. The loop sets the run-specific fields itself: the association mode
+        (from ``association``), ``initial_pose`` (the true first pose), ``final_batch`` and ``use_range``
+        (from ``observation``), and, for gtsam bearing-only runs, the promotion parallax below. Default
+        :meth:`slam.SlamParams.closed_loop`: a range bias per landmark in the graph (sigma 0.5 m; a
+        detector's flat-ground ranges are off by a per-tree constant when a base is found on a shadow or
+        up the trunk) and the right-invariant EKF. ``SlamParams.ranged()`` is the plain graph; bearing-only
+        runs take ``SlamParams.closed_loop(bearing_only=True)``.
+    seed : int
+        Seed of the oracle's noise.
+    odometry_floor_xy_m, odometry_floor_theta_rad : float
+        Floors of the per-step odometry sigmas handed to the back ends (metres, radians): the
+        simulator's noise is zero for a step of zero length, a filter must never be told that.
+    final_batch : bool
+        gtsam: batch Levenberg-Marquardt at the end of the run.
+    bearing_only_min_parallax_deg : float or None
+        gtsam, bearing-only runs: the parallax a candidate track needs before it becomes a landmark,
+        degrees, in place of the associator's 5 (None: the associator's). A camera looking ahead sees a
+        tree at 8-30 m over 4-15 degrees of parallax per pass, so at 5 degrees many trees never enter the
+        map; gtsam re-solves every landmark in its batch step, so one that enters loose is fixed later.
+        The EKF keeps 5 degrees: it linearises a landmark once, where it enters.
+    border_trunks : tuple of str
+        Real detectors: the back ends that are handed the trunks whose one side is the image border
+        (``landmarks.SymmetryParams.border_sides``, :func:`cut_by_border`); the others get them dropped
+        before the observations are made (the detector's score still counts them). Such a trunk's base is
+        the midpoint of its one real side and the border column, so its bearing is biased towards the
+        image centre. Default ``("gtsam",)``: the smoother's robust kernel and batch step absorb the bias
+        and gain from the extra sightings, while the filter cannot undo a biased update. ``()`` drops them
+        for both (``trunkslam run --drop-border-trunks``).
+    resolve_biased_map : bool
+        gtsam with ``slam.graph.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
+        smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
+        whose depth follows its bearings' parallax once its range bias is free.
+    resolve_range_sigma_fraction : float
+        The re-solve's range noise, per metre of range (m/m): sigma_r^2 = J_r Sigma_uv J_r^T + (f r)^2 with
+        this f in place of ``observation.range_sigma_fraction``. The graph's 0.1 also covers each tree's
+        constant range offset (modelled there by the bias variables); what is left once it is removed is
+        about 2.5 % of the range, so 0.025.
+    resolve_to_axis : bool
+        Real detectors: in the re-solve, move each landmark's ranges from the trunk's foot (the nearest
+        point of the trunk, where the base pixel is) to its axis (where the map's tree is) by the median
+        over its sightings of the radius each sighting's width gives (``range_to_axis`` of
+        :func:`observations_from_pixels`: R = r s / (1 - s), s = sin(alpha / 2), 0 above
+        ``observation.max_radius_m``). A tree has one radius, so the median is robust to the wide
+        detections that make the per-sighting correction harmful inside the graph. Only the reported map
+        changes; the trajectory does not. Ignored when ``observation.range_to_axis`` already corrects
+        every range.
+    max_detection_range_m : float or None
+        Detections whose flat-ground range exceeds this, or that have none (a base at or above the
+        horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
+        trees are a few metres apart, a far tree has neighbours behind and in front of it within a degree
+        of its bearing, and its flat-ground range, whose error grows like r^2 / (f h), cannot tell them
+        apart: a far sighting paired with the wrong one of them bends the trajectory, and far sightings
+        of two trees start one candidate track. A base displaced up the trunk also reads as a far one.
+        The trees are seen again when nearer. Own association with ranges only: with the true ids
+        (``association="known"``) or bearings only every detection is handed over. Off by default: in a
+        sparse stand far sightings are unambiguous and carry information the loop needs;
+        :meth:`dense_stand` turns it on at 20 m.
+    detector_params : landmarks.DetectorParams or None
+        The real detectors' parameters (None: ``landmarks.DetectorParams()``, the detector's own
+        defaults). Default :func:`loop_detector_params`: the detector's defaults with three steps off
+        (the base refinement's ``"surround"`` rule and its 5-width cap, the split of touching trunks,
+        the extra tree colours of the colour check). Those steps raise the detector's clean rate and
+        recall, but the loop needs accurate foot rows for its ranges and few repeated false alarms, and
+        on the loop's tuning seeds they made its trajectories worse and its false alarms more frequent
+        (docs/experiments.md, "Closed loop").
+    """
+
+    detector: str = "edgeflow"
+    backends: tuple = ("ekf", "gtsam")
+    association: str = "auto"
+    oracle: OracleParams = field(default_factory=OracleParams)
+    observation: ObservationParams = field(default_factory=lambda: ObservationParams(use_range=True))
+    slam: SlamParams = field(default_factory=SlamParams.closed_loop)
+    seed: int = 0
+    odometry_floor_xy_m: float = 1e-3
+    odometry_floor_theta_rad: float = 1e-4
+    final_batch: bool = True
+    bearing_only_min_parallax_deg: float | None = 3.0
+    resolve_biased_map: bool = True
+    resolve_range_sigma_fraction: float = 0.025
+    resolve_to_axis: bool = True
+    border_trunks: tuple = ("gtsam",)
+    max_detection_range_m: float | None = None
+    detector_params: Any = field(default_factory=lambda: loop_detector_params())
+
+    @classmethod
+    def dense_stand(cls, **overrides) -> LoopParams:
+        """The loop's configuration for a dense stand (trees a few metres apart, as in ``forest``): the
+        defaults with ``max_detection_range_m`` 20 m, so that far sightings, which cannot tell a tree from
+        its neighbours on nearly the same ray, do not reach the back ends.
+
+        Parameters
+        ----------
+        **overrides
+            Any other ``LoopParams`` field (``detector``, ``oracle``, ``observation``, ...).
+
+        Returns
+        -------
+        LoopParams
+        """
+        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, **overrides})
+
+    def __post_init__(self):
+        if self.bearing_only_min_parallax_deg is not None and not (
+                math.isfinite(self.bearing_only_min_parallax_deg) and self.bearing_only_min_parallax_deg > 0):
+            raise ValueError(f"bearing_only_min_parallax_deg: expected a positive angle in degrees or None, "
+                             f"got {self.bearing_only_min_parallax_deg}")
+        if not isinstance(self.slam, SlamParams):
+            raise TypeError(f"LoopParams.slam: expected slam.SlamParams, got {type(self.slam).__name__}")
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector: expected one of {DETECTORS}, got {self.detector!r}")
+        if not (math.isfinite(self.resolve_range_sigma_fraction) and self.resolve_range_sigma_fraction >= 0):
+            raise ValueError(f"resolve_range_sigma_fraction: expected a finite fraction >= 0 of the range "
+                             f"(metres per metre), got {self.resolve_range_sigma_fraction}")
+        if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
+            raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
+                             f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
+        r = self.max_detection_range_m
+        if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r)
+                              or r <= 0):
+            raise ValueError(f"max_detection_range_m: expected None or a positive number of metres, got {r!r}")
+        from landmarks._detector import DetectorParams
+
+        if self.detector_params is not None and not isinstance(self.detector_params, DetectorParams):
+            raise TypeError(f"LoopParams.detector_params: expected landmarks.DetectorParams or None, got "
+                            f"{type(self.detector_params).__name__}")
+        bad = [b for b in self.backends if b not in BACKENDS]
+        if not self.backends or bad:
+            raise ValueError(f"backends: expected a non-empty subset of {BACKENDS}, got {tuple(self.backends)}")
+        if self.association not in ("auto", "known"):
+            raise ValueError(f"association: expected 'auto' or 'known', got {self.association!r}")
+        if self.association == "known" and self.detector != "oracle":
+            raise ValueError("association='known' needs detector='oracle': only the oracle knows which tree "
+                             "a detection belongs to; use association='auto' with a real detector")
+
+
+def loop_detector_params():
+    """The detector configuration of the closed loop.
+
+    Returns
+    -------
+    landmarks.DetectorParams
+        ``DetectorParams()`` with the base refinement's mean rule (``BaseParams(rule="mean",
+        max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
+        and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
+        off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
+        (``enlarge=True``) and one level (``PyramidParams(levels=())``), as the loop was measured with.
+
+    Notes
+    -----
+    Why the loop keeps it: see ``LoopParams.detector_params``. References: thesis sections 2.7.5.2 (colour check) and 2.7.5.4
+    (trunk choice and base); the three steps it turns off are not in the thesis.
+    """
+    from landmarks._base import BaseParams
+    from landmarks._detector import DetectorParams
+    from landmarks._symmetry import SymmetryParams
+    from landmarks._trunks import ChoiceParams, SplitParams
+
+    from landmarks._pyramid import PyramidParams
+    from landmarks._verify import VerifyParams
+
+    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60),
+                          symmetry=replace(SymmetryParams(), extra_models=()),
+                          choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
+                          verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))
