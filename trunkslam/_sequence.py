@@ -23,6 +23,19 @@ __all__ = ["Sequence", "read_sequence", "read_tum_poses", "read_increments_csv",
            "odometry_increments", "decode_image", "probe_image", "FolderFrames", "check_frames", "assemble_sequence"]
 
 
+def _row_numbers(fields, text: str, where: str, n: int, spec: str, what: str) -> list[float]:
+    """The n finite numbers of one line of a trajectory file, or a ValueError naming ``where`` (file:line)."""
+    try:
+        vals = [float(x) for x in fields]
+    except ValueError:
+        raise ValueError(f"{where}: expected {n} numbers {spec}, got {text!r}") from None
+    if len(vals) != n:
+        raise ValueError(f"{where}: expected {n} numbers {spec}, got {len(vals)}")
+    if not all(math.isfinite(x) for x in vals):
+        raise ValueError(f"{where}: NaN or infinite value in the {what}; remove or repair the line")
+    return vals
+
+
 def read_tum_poses(path, what: str = "odometry") -> tuple[np.ndarray, np.ndarray]:
     """Times and planar poses of a TUM trajectory (``t x y z qx qy qz qw`` per line).
 
@@ -56,15 +69,8 @@ def read_tum_poses(path, what: str = "odometry") -> tuple[np.ndarray, np.ndarray
     for n, line in enumerate(text.splitlines(), 1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
-        v = line.replace(",", " ").split()
-        try:
-            vals = [float(x) for x in v]
-        except ValueError:
-            raise ValueError(f"{p}:{n}: expected 8 numbers 't x y z qx qy qz qw', got {line.strip()!r}") from None
-        if len(vals) != 8:
-            raise ValueError(f"{p}:{n}: expected 8 numbers 't x y z qx qy qz qw', got {len(vals)}")
-        if not all(math.isfinite(x) for x in vals):
-            raise ValueError(f"{p}:{n}: NaN or infinite value in the {what}; remove or repair the line")
+        vals = _row_numbers(line.replace(",", " ").split(), line.strip(), f"{p}:{n}", 8,
+                            "'t x y z qx qy qz qw'", what)
         if math.hypot(*vals[4:8]) < 1e-9:
             raise ValueError(f"{p}:{n}: the quaternion (qx qy qz qw) is zero; write a unit quaternion")
         rows.append(vals)
@@ -182,15 +188,7 @@ def read_increments_csv(path) -> tuple[np.ndarray, np.ndarray]:
         for r in reader:
             if not r or r[0].lstrip().startswith("#"):
                 continue
-            try:
-                vals = [float(v) for v in r]
-            except ValueError:
-                raise ValueError(f"{p}:{reader.line_num}: expected 4 numbers t,dx,dy,dtheta, got {','.join(r)!r}") from None
-            if len(vals) != 4:
-                raise ValueError(f"{p}:{reader.line_num}: expected 4 numbers t,dx,dy,dtheta, got {len(vals)}")
-            if not all(math.isfinite(v) for v in vals):
-                raise ValueError(f"{p}:{reader.line_num}: NaN or infinite value in the odometry; remove or repair "
-                                 f"the line")
+            vals = _row_numbers(r, ",".join(r), f"{p}:{reader.line_num}", 4, "t,dx,dy,dtheta", "odometry")
             if rows and vals[0] <= rows[-1][0]:
                 raise ValueError(f"{p}:{reader.line_num}: the odometry goes back in time (t = {vals[0]!r} after "
                                  f"{rows[-1][0]!r}); the times must increase strictly")

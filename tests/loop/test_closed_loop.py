@@ -308,15 +308,10 @@ def test_cut_by_border_finds_the_border_side():
         cut_by_border(_bar_trunk(100, 120), 320.0)
 
 
-def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
-    """LoopParams.border_trunks names the back ends that get the border-cut trunks (default: gtsam only)."""
+def _count_handed_observations(monkeypatch) -> list:
+    """The number of observations each back-end update gets, appended to the returned list as the loop runs."""
     import trunkslam._closed_loop as cl
-    from trunkslam._closed_loop import FrameDetections
 
-    v = float(small_run.camera.height - 20)
-    inner, border = _bar_trunk(100, 120, v1=v), _bar_trunk(0, 12, v1=v)
-    dets = [FrameDetections(np.array([inner.base, border.base]), [None, None], [inner, border])
-            for _ in range(small_run.n_frames)]
     handed = []
     real = cl.make_backend
 
@@ -327,6 +322,19 @@ def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
         return b
 
     monkeypatch.setattr(cl, "make_backend", spy)
+    return handed
+
+
+def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
+    """LoopParams.border_trunks names the back ends that get the border-cut trunks (default: gtsam only)."""
+    import trunkslam._closed_loop as cl
+    from trunkslam._closed_loop import FrameDetections
+
+    v = float(small_run.camera.height - 20)
+    inner, border = _bar_trunk(100, 120, v1=v), _bar_trunk(0, 12, v1=v)
+    dets = [FrameDetections(np.array([inner.base, border.base]), [None, None], [inner, border])
+            for _ in range(small_run.n_frames)]
+    handed = _count_handed_observations(monkeypatch)
     for name, keep, want in (("ekf", ("ekf",), 2), ("ekf", (), 1), ("ekf", LoopParams().border_trunks, 1),
                              ("gtsam", LoopParams().border_trunks, 2), ("gtsam", (), 1)):
         handed.clear()
@@ -369,16 +377,7 @@ def test_far_detections_are_not_handed_to_the_back_ends_with_own_association(sma
     sky = _bar_trunk(250, 260, v0=5, v1=20)                     # a base above the horizon: no range
     dets = [FrameDetections(np.array([near.base, far.base, sky.base]), [None, None, None], [near, far, sky])
             for _ in range(small_run.n_frames)]
-    handed = []
-    real = cl.make_backend
-
-    def spy(name, sp, landmark_ids=None):
-        b = real(name, sp, landmark_ids=landmark_ids)
-        update = b.update
-        b.update = lambda obs: (handed.append(len(obs)), update(obs))[1]
-        return b
-
-    monkeypatch.setattr(cl, "make_backend", spy)
+    handed = _count_handed_observations(monkeypatch)
     assert LoopParams().max_detection_range_m is None
     assert LoopParams.dense_stand(detector="edgeflow").max_detection_range_m == 20.0
     for limit, want in ((20.0, 1), (r_far + 0.5, 2), (None, 3)):
