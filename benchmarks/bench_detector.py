@@ -6,6 +6,13 @@ frame and the load average, because the machine is shared.
 
     .venv/bin/python benchmarks/bench_detector.py speed [--photos DIR | --run RUN] [--frames 60]
 
+Total: the whole detector (``landmarks.detect_trunks`` with its defaults: both parts, the verification, the
+coarse levels when they fit) per 640x480 frame, median wall time and process CPU time over --frames frames
+spread over each run, one line per run, with the load average beside it (the 150 ms budget is a median over
+a run on a quiet machine):
+
+    .venv/bin/python benchmarks/bench_detector.py total --runs RUN[,RUN...] [--frames 60]
+
 Edge following: on the held-out (odd K) cherry photographs at their native size, for every row of
 the annotated trunk (mask colour (128, 0, 0), largest connected component) each side (the leftmost and
 rightmost trunk pixel) counts as followed if an edge pixel of the map lies within --tol px of it in
@@ -365,6 +372,26 @@ def compare(args) -> int:
     return 1 if bad else 0
 
 
+def total(args) -> None:
+    import statistics
+
+    from landmarks import detect_trunks
+
+    for run in args.runs.split(","):
+        _, _, frames = _frames_from_run(run, args.frames)
+        detect_trunks(frames[0])   # warm-up: imports, the packaged models, OpenCV's thread pool
+        load0 = os.getloadavg()[0]
+        wall, cpu = [], []
+        for f in frames:
+            t0, c0 = time.perf_counter(), time.process_time()
+            detect_trunks(f)
+            wall.append(1000 * (time.perf_counter() - t0))
+            cpu.append(1000 * (time.process_time() - c0))
+        print(f"{Path(run).name}: {len(frames)} frames, wall median {statistics.median(wall):6.1f} ms "
+              f"(p90 {np.percentile(wall, 90):6.1f}), process CPU median {statistics.median(cpu):6.1f} ms; "
+              f"load average {load0:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="mode", required=True)
@@ -389,6 +416,9 @@ def main(argv=None) -> int:
     g.add_argument("--frames", type=int, default=20)
     g.add_argument("--repeat", type=int, default=2)
     g.add_argument("--method", default="edgeflow")
+    t = sub.add_parser("total", help="the whole detector's time per frame over simulator runs")
+    t.add_argument("--runs", required=True, help="comma-separated simulator run directories")
+    t.add_argument("--frames", type=int, default=60, help="frames per run, spread over the run")
     k = sub.add_parser("compare")
     k.add_argument("--ref", default="HEAD", help="commit whose landmarks/ is the reference (default HEAD)")
     k.add_argument("--runs", required=True, help="comma-separated simulator run directories")
@@ -400,6 +430,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.mode == "compare":
         return compare(args)
+    if args.mode == "total":
+        total(args)
+        return 0
     if args.mode == "grouping":
         grouping(args)
         return 0
