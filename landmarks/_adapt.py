@@ -48,6 +48,8 @@ class AdaptParams:
     std_floor: float = 6.0  # grey levels (0-255)
     inflate: float = 1.0  # dimensionless
     share: float = 0.3  # mixing weight
+    mode: str = "add"
+    ground: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= float(self.min_probability) <= 1.0:
@@ -62,6 +64,41 @@ class AdaptParams:
             raise ValueError(f"AdaptParams.inflate: expected a finite number >= 1, got {self.inflate!r}")
         if not 0.0 < float(self.share) < 1.0:
             raise ValueError(f"AdaptParams.share: expected a weight strictly between 0 and 1, got {self.share!r}")
+
+
+def _gauss(x: np.ndarray, params) -> tuple:
+    mu = x.mean(axis=0)
+    cov = np.cov(x, rowvar=False) * params.inflate
+    ev, vec = np.linalg.eigh(0.5 * (cov + cov.T))
+    return mu, (vec * np.maximum(ev, params.std_floor ** 2)) @ vec.T
+
+
+def ground_pixels(pairs, image: np.ndarray) -> np.ndarray:
+    """RGB (0-255) beside and below each pair: bands of one width beside its lower half, two pixels
+    out from its sides, and the rows under its base (one width tall, three widths wide), 5x5 median."""
+    H, W = image.shape[:2]
+    u8 = cv2.medianBlur(np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8), 5)
+    R, L, Hh = [], [], []
+    for p in pairs:
+        w = max(float(p.width), 3.0)
+        top, base = float(p.top[1]), float(p.base[1])
+        rows = np.arange(max(int(0.5 * (top + base)), 0), min(int(base), H - 1) + 1)
+        if rows.size:
+            ul, ur = _sides_at(p, rows.astype(float))
+            R += [rows, rows]
+            L += [ul - 2 - w, ur + 3]
+            Hh += [ul - 2, ur + 3 + w]
+        brows = np.arange(int(base) + 2, min(int(base) + 2 + int(max(w, 6)), H))
+        if brows.size:
+            c = float(p.base[0])
+            R.append(brows)
+            L.append(np.full(brows.size, c - 1.5 * w))
+            Hh.append(np.full(brows.size, c + 1.5 * w))
+    if not R:
+        return np.zeros((0, 3))
+    rows = np.concatenate(R)
+    rr, cc, _ = _pixels(rows, np.concatenate(L), np.concatenate(Hh), np.zeros(len(rows), int), W)
+    return u8[rr, cc].astype(np.float64)
 
 
 def bark_pixels(pairs, image: np.ndarray) -> np.ndarray:
@@ -132,11 +169,21 @@ def adapt_color_model(pairs, probability, image: np.ndarray, model: ColorModel,
     conf = [q for q, pr in zip(pairs, prob) if pr >= params.min_probability]
     x = bark_pixels(conf, image)
     if x.shape[0] < params.min_pixels:
-        return model
-    mu = x.mean(axis=0)
-    cov = np.cov(x, rowvar=False) * params.inflate
-    ev, vec = np.linalg.eigh(0.5 * (cov + cov.T))
-    cov = (vec * np.maximum(ev, params.std_floor ** 2)) @ vec.T
-    w = np.append(np.asarray(model.weights) * (1.0 - params.share), params.share)
-    return ColorModel(w / w.sum(), np.vstack([model.means, mu]), np.concatenate([model.covariances, cov[None]]),
-                      {"adapted": f"one component from {x.shape[0]} pixels of {len(conf)} confident trunks"})
+        return model, None
+    mu, cov = _gauss(x, params)
+    prov = {"adapted": f"one component from {x.shape[0]} pixels of {len(conf)} confident trunks"}
+    if params.mode == "keep":
+        tree = model
+    elif params.mode == "replace":
+        tree = ColorModel(np.ones(1), mu[None], cov[None], prov)
+    else:
+        w = np.append(np.asarray(model.weights) * (1.0 - params.share), params.share)
+        tree = ColorModel(w / w.sum(), np.vstack([model.means, mu]), np.concatenate([model.covariances, cov[None]]),
+                          prov)
+    bg = None
+    if params.ground:
+        g = ground_pixels(conf, image)
+        if g.shape[0] >= params.min_pixels:
+            gm, gc = _gauss(g, params)
+            bg = ColorModel(np.ones(1), gm[None], gc[None], {"adapted": "ground beside and below"})
+    return tree, bg

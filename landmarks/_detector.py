@@ -414,11 +414,13 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
 
         base_model = ColorModel.default() if color_model is None else color_model
         prob = first.probability if first.probability is not None else np.ones(len(first.chosen))
-        adapted = adapt_color_model(first.chosen, prob, first.work_image, base_model, p.adapt)
-        if adapted is base_model:
+        adapted, ground = adapt_color_model(first.chosen, prob, first.work_image, base_model, p.adapt)
+        if adapted is base_model and ground is None:
             return first
-        second = run_detector(rgb_in, method=method, color_model=adapted,
-                              params=replace(p, adapt=replace(p.adapt, enabled=False)), all_stages=all_stages)
+        p2 = replace(p, adapt=replace(p.adapt, enabled=False))
+        if ground is not None:
+            p2 = replace(p2, background_model=ground)
+        second = run_detector(rgb_in, method=method, color_model=adapted, params=p2, all_stages=all_stages)
         second.timings = {**second.timings, "first_pass_ms": first.timings["total_ms"],
                           "total_ms": first.timings["total_ms"] + second.timings["total_ms"]}
         return second
