@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from landmarks._adapt import AdaptParams, adapt_color_model
 from landmarks._asmar import AsmarParams, intensity_of, vertical_canny
 from landmarks._base import BaseParams, extend_bases
 from landmarks._continuity import ContinuityParams, group_continuity
@@ -189,7 +188,6 @@ class DetectorParams:
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
     verify: VerifyParams = VerifyParams()
     pyramid: PyramidParams = PyramidParams()
-    adapt: AdaptParams = AdaptParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -407,23 +405,6 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     if not isinstance(p, DetectorParams):
         raise TypeError(f"params: expected a DetectorParams, got {type(p).__name__}")
     rgb_in = check_image(image, "image")
-    if method != "asmar" and p.adapt.enabled:  # not in the thesis (landmarks._adapt)
-        first = run_detector(rgb_in, method=method, color_model=color_model,
-                             params=replace(p, adapt=replace(p.adapt, enabled=False)), all_stages=all_stages)
-        from landmarks._color import ColorModel
-
-        base_model = ColorModel.default() if color_model is None else color_model
-        prob = first.probability if first.probability is not None else np.ones(len(first.chosen))
-        adapted, ground = adapt_color_model(first.chosen, prob, first.work_image, base_model, p.adapt)
-        if adapted is base_model and ground is None:
-            return first
-        p2 = replace(p, adapt=replace(p.adapt, enabled=False))
-        if ground is not None:
-            p2 = replace(p2, background_model=ground)
-        second = run_detector(rgb_in, method=method, color_model=adapted, params=p2, all_stages=all_stages)
-        second.timings = {**second.timings, "first_pass_ms": first.timings["total_ms"],
-                          "total_ms": first.timings["total_ms"] + second.timings["total_ms"]}
-        return second
     t = {}
     t0 = time.perf_counter()
     width = p.working_width
