@@ -22,7 +22,7 @@ from typing import Any
 __all__ = [
     "SceneSpec", "AreaSpec", "TreesSpec", "CanopySpec", "DistractorsSpec", "UndergrowthSpec",
     "GroundSpec", "SkySpec", "LightingSpec", "CameraSpec", "TraversalSpec", "OdometrySpec",
-    "SPECIES", "list_scenes", "load_scene", "spec_from_dict",
+    "CoverSpec", "SensorSpec", "SPECIES", "list_scenes", "load_scene", "spec_from_dict",
 ]
 
 #: Bark looks the texture generator knows (``sim/_textures.py``).
@@ -46,6 +46,11 @@ def _pair(default, lo, hi, doc, unit=""):
 def _xy(default, lo, hi, doc, unit=""):
     """An ``[x, y]`` pair of floats, each within [lo, hi]."""
     return field(default=default, metadata={"kind": "xy", "range": (lo, hi), "doc": doc, "unit": unit})
+
+
+def _triple(default, lo, hi, doc, unit=""):
+    """An ``[a, b, c]`` triple of floats, each within [lo, hi]."""
+    return field(default=default, metadata={"kind": "triple", "range": (lo, hi), "doc": doc, "unit": unit})
 
 
 def _choice(default, choices, doc):
@@ -79,6 +84,9 @@ class TreesSpec:
     taper: tuple = _pair((0.5, 0.75), 0.1, 1.0, "top radius / ground radius")
     max_lean_deg: float = _f(6.0, 0.0, 15.0, "largest lean of a trunk from the vertical", "deg")
     clear_path_m: float = _f(1.5, 0.0, 20.0, "keep trunk axes at least this far from the path", "m")
+    near_path_count: int = _i(0, 0, 500, "extra trees beside the path, inside clear_path_m (wide in the image)")
+    near_path_m: tuple = _pair((0.5, 1.0), 0.05, 20.0, "near-path trees: gap from the path to the trunk's "
+                               "surface", "m")
     species: dict = field(default_factory=lambda: {"beech": 1.0},
                           metadata={"kind": "weights", "choices": SPECIES, "range": (0.0, 1000.0),
                                     "doc": "relative weights of bark looks"})
@@ -92,6 +100,9 @@ class CanopySpec:
     start_fraction: tuple = _pair((0.6, 0.75), 0.1, 1.0, "crown bottom as a fraction of trunk height")
     radius_m: tuple = _pair((1.8, 3.2), 0.3, 10.0, "crown radius", "m")
     branches: tuple = _pair((2.0, 4.0), 0.0, 12.0, "number of visible branches per tree")
+    low_branches: tuple = _pair((0.0, 0.0), 0.0, 12.0, "number of branches and fork arms per tree below "
+                                "the crown")
+    low_branch_height_m: tuple = _pair((0.5, 2.0), 0.1, 20.0, "height where a low branch leaves the trunk", "m")
 
 
 @dataclass(frozen=True)
@@ -116,6 +127,17 @@ class UndergrowthSpec:
     near_trunk_fraction: float = _f(0.5, 0.0, 1.0, "fraction placed against a trunk")
     bush_radius_m: tuple = _pair((0.3, 0.8), 0.05, 5.0, "bush radius", "m")
     rock_radius_m: tuple = _pair((0.15, 0.45), 0.05, 3.0, "rock radius", "m")
+
+
+@dataclass(frozen=True)
+class CoverSpec:
+    """Grass or dry litter growing around trunk feet, hiding their bottom centimetres."""
+
+    foot_fraction: float = _f(0.0, 0.0, 1.0, "fraction of trees with a tuft around the foot (0 = none)")
+    height_m: tuple = _pair((0.05, 0.2), 0.01, 1.0, "tuft height", "m")
+    blades: int = _i(40, 4, 400, "blades per tuft")
+    spread_m: float = _f(0.1, 0.0, 1.0, "blades stand up to this far out from the trunk's surface", "m")
+    look: str = _choice("grass", ("grass", "dry"), "grass: greens; dry: straw and brown litter")
 
 
 @dataclass(frozen=True)
@@ -191,10 +213,27 @@ class OdometrySpec:
     scale_error: float = _f(0.0, -0.2, 0.2, "systematic translation scale error (0.01 = reads 1 % long)")
 
 
+@dataclass(frozen=True)
+class SensorSpec:
+    """Camera and sensor effects on the rendered image (``sim/_sensor.py``); every default is off."""
+
+    defocus_px: float = _f(0.0, 0.0, 10.0, "defocus blur: radius of the blur disk", "px")
+    motion_blur_px: float = _f(0.0, 0.0, 40.0, "motion blur: length of the blur line", "px")
+    motion_blur_deg: float = _f(0.0, -180.0, 180.0, "motion blur direction from the image u axis", "deg")
+    vignetting: float = _f(0.0, 0.0, 1.0, "fraction of the brightness lost in the image corners")
+    exposure_gain: float = _f(1.0, 0.1, 8.0, "exposure: linear gain on the image (1 = as rendered)")
+    white_balance: tuple = _triple((1.0, 1.0, 1.0), 0.2, 5.0, "white balance: gains on r, g, b")
+    read_noise_dn: float = _f(0.0, 0.0, 50.0, "read noise: standard deviation", "DN")
+    shot_noise_dn: float = _f(0.0, 0.0, 10.0, "photon noise: variance per DN of signal (DN per electron)", "DN")
+    gamma: float = _f(1.0, 0.2, 5.0, "tone curve x^(1/gamma) (1 = as rendered)")
+    jpeg_quality: int = _i(0, 0, 100, "JPEG compression quality (0 = none)")
+
+
 _SECTIONS = {
     "area": AreaSpec, "trees": TreesSpec, "canopy": CanopySpec, "distractors": DistractorsSpec,
     "undergrowth": UndergrowthSpec, "ground": GroundSpec, "sky": SkySpec, "lighting": LightingSpec,
-    "camera": CameraSpec, "traversal": TraversalSpec, "odometry": OdometrySpec,
+    "camera": CameraSpec, "traversal": TraversalSpec, "odometry": OdometrySpec, "cover": CoverSpec,
+    "sensor": SensorSpec,
 }
 _TOP = ("name", "description", "seed")
 
@@ -217,6 +256,8 @@ class SceneSpec:
     camera: CameraSpec = field(default_factory=CameraSpec)
     traversal: TraversalSpec = field(default_factory=TraversalSpec)
     odometry: OdometrySpec = field(default_factory=OdometrySpec)
+    cover: CoverSpec = field(default_factory=CoverSpec)
+    sensor: SensorSpec = field(default_factory=SensorSpec)
     source: str = field(default="<dict>", compare=False)
 
     def to_dict(self) -> dict:
@@ -281,6 +322,11 @@ def _check_value(f: dataclasses.Field, v, key: str, source: str):
         if not (isinstance(v, (list, tuple)) and len(v) == 2 and all(_num(x) and lo <= x <= hi for x in v)):
             raise _bad(source, key, f"[x, y] with each in [{lo}, {hi}]", v)
         return (float(v[0]), float(v[1]))
+    if kind == "triple":
+        lo, hi = md["range"]
+        if not (isinstance(v, (list, tuple)) and len(v) == 3 and all(_num(x) and lo <= x <= hi for x in v)):
+            raise _bad(source, key, f"[a, b, c] with each in [{lo}, {hi}]", v)
+        return tuple(float(x) for x in v)
     if kind == "choice":
         if v not in md["choices"]:
             raise _bad(source, key, f"one of {list(md['choices'])}", v)

@@ -56,10 +56,10 @@ class Tree:
 class Blob:
     """An ellipsoid (crown part, bush, rock) or a capsule (branch) for the MJCF."""
 
-    kind: str                 # "crown", "bush", "rock", "branch"
+    kind: str                 # "crown", "bush", "rock", "branch", "blade" (ground cover at a trunk foot)
     pos: tuple
-    size: tuple               # ellipsoid half-axes, or (radius, half-length) for a branch
-    owner: int = -1           # tree_id for crowns/branches
+    size: tuple               # ellipsoid half-axes, (radius, half-length) for a branch, box half-sizes for a blade
+    owner: int = -1           # tree_id for crowns, branches and blades
     quat: tuple = (1.0, 0.0, 0.0, 0.0)
     material: int = 0
 
@@ -110,7 +110,7 @@ def _place(rng, n, sample, ok, what: str, hint: str, max_misses=3000):
     return acc
 
 
-def make_layout(spec, path, rng: np.random.Generator) -> Layout:
+def make_layout(spec, path, rng: np.random.Generator, rng_content: np.random.Generator | None = None) -> Layout:
     """Place the trees and everything else of a scene.
 
     Parameters
@@ -119,6 +119,10 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
     path : sim._traverse.Path2D
         Trunks keep ``trees.clear_path_m`` from it; undergrowth and distractors keep 0.8 m.
     rng : numpy.random.Generator
+    rng_content : numpy.random.Generator, optional
+        The stream of the optional content (near-path trees, low branches, ground cover); needed only
+        when the spec asks for some. ``rng`` draws exactly what it drew without them until the
+        near-path trees' own shapes, so scenes without them keep their layout.
 
     Notes
     -----
@@ -131,6 +135,11 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
        below the crown, up and out into it.
     4. Distractors, bushes and rocks as configured (see ``DistractorsSpec``, ``UndergrowthSpec``);
        ``near_trunk_fraction`` of the bushes and rocks sit against a trunk on its path side.
+    5. Optional content, from ``rng_content``: ``trees.near_path_count`` trees beside the path (a
+       point of the path, a side, a gap ``near_path_m`` from the path to the trunk's surface; they
+       follow the other trees' ids and shapes), ``canopy.low_branches`` branches and fork arms per
+       tree (:func:`_low_branches`) and tufts of blades around ``cover.foot_fraction`` of the trunk
+       feet (:func:`_tufts`).
     """
     tr = spec.trees
     ax, ay = spec.area.size_m[0] / 2.0, spec.area.size_m[1] / 2.0
@@ -174,6 +183,8 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
                      f"lower trees.count or trees.min_spacing_m, or enlarge area.size_m "
                      f"(min_spacing_m = {tr.min_spacing_m}, area {spec.area.size_m[0]} x {spec.area.size_m[1]} m)")
 
+    if tr.near_path_count:
+        pos = list(pos) + _near_path(spec, path, pos, _need(rng_content, "trees.near_path_count"))
     cp = spec.canopy
     for i, (x, y, r) in enumerate(pos):
         h = rng.uniform(*tr.height_m)
@@ -304,4 +315,85 @@ def make_layout(spec, path, rng: np.random.Generator) -> Layout:
                 lay.blobs.append(Blob("rock", (x, y, hz * 0.35), (r, r * rng.uniform(0.6, 1.0), hz),
                                       quat=_quat_z_to((rng.normal(0, .15), rng.normal(0, .15), 1.0)),
                                       material=int(rng.integers(0, 2))))
+    if cp.low_branches[1] > 0:
+        lay.blobs += _low_branches(spec, lay.trees, _need(rng_content, "canopy.low_branches"))
+    if spec.cover.foot_fraction > 0:
+        lay.blobs += _tufts(spec.cover, lay.trees, _need(rng_content, "cover.foot_fraction"))
     return lay
+
+
+def _need(rng, key):
+    if rng is None:
+        raise ValueError(f"rng_content: expected a numpy Generator when {key} is not 0, got None")
+    return rng
+
+
+def _near_path(spec, path, pos, rng) -> list:
+    """(x, y, radius) of the near-path trees: beside a random point of the path, on a random side,
+    the trunk's surface a gap in ``trees.near_path_m`` from the path, apart from every other trunk."""
+    tr = spec.trees
+    d_path = np.gradient(path.xy, axis=0)
+
+    def sample():
+        k = int(rng.integers(len(path.xy)))
+        t = d_path[k] / max(np.linalg.norm(d_path[k]), 1e-12)
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        r = rng.uniform(*tr.radius_m)
+        off = r + rng.uniform(*tr.near_path_m)
+        return (path.xy[k, 0] - side * t[1] * off, path.xy[k, 1] + side * t[0] * off, r)
+
+    def ok(p, acc):
+        q = np.asarray(list(pos) + acc).reshape(-1, 3)
+        if len(q) and np.any(np.hypot(q[:, 0] - p[0], q[:, 1] - p[1]) < np.maximum(tr.min_spacing_m,
+                                                                                p[2] + q[:, 2] + 0.3)):
+            return False
+        return path.distance_to(p[:2])[0] >= p[2] + tr.near_path_m[0] - 1e-9
+
+    return _place(rng, tr.near_path_count, sample, ok, f"{spec.source}: trees.near_path_count",
+                  "lower trees.near_path_count or trees.min_spacing_m, or lengthen the path")
+
+
+def _low_branches(spec, trees, rng) -> list:
+    """Branches below the crown: from a height in ``canopy.low_branch_height_m`` (below the trunk's
+    top), out and up at 15-75 degrees, 0.4-1.6 m long, 0.3-0.7 of the trunk's radius there; the steep
+    thick ones read as the arms of a fork."""
+    cp = spec.canopy
+    out = []
+    for t in trees:
+        for _ in range(int(round(rng.uniform(*cp.low_branches)))):
+            z0 = min(rng.uniform(*cp.low_branch_height_m), 0.9 * t.height)
+            a0 = rng.uniform(0, 2 * math.pi)
+            el = math.radians(rng.uniform(15, 75))
+            L = rng.uniform(0.4, 1.6)
+            d = np.array([math.cos(a0) * math.cos(el), math.sin(a0) * math.cos(el), math.sin(el)])
+            rb = max(0.015, rng.uniform(0.3, 0.7) * float(t.radius_at(z0)))
+            mid = t.axis_point(z0)[0] + d * L / 2
+            out.append(Blob("branch", tuple(mid), (rb, L / 2), owner=t.tree_id, quat=_quat_z_to(d)))
+    return out
+
+
+def _tufts(cover, trees, rng) -> list:
+    """Blades (thin boxes) around the feet of ``cover.foot_fraction`` of the trees: ``cover.blades``
+    per tuft, all around the trunk, standing up to ``cover.spread_m`` out from its surface, each of a
+    height in ``cover.height_m``, 0.8-2 cm wide, tilted up to 30 degrees; ``material`` picks a colour of
+    the ``cover.look`` palette (``sim._mjcf``)."""
+    out = []
+    for t in trees:
+        if rng.uniform() >= cover.foot_fraction:
+            continue
+        h_tuft = rng.uniform(*cover.height_m)
+        for _ in range(cover.blades):
+            a = rng.uniform(0, 2 * math.pi)
+            rr = t.radius + rng.uniform(-0.01, 1.0) * cover.spread_m
+            h = h_tuft * rng.uniform(0.6, 1.0)
+            tilt, tilt_az = math.radians(30.0) * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            d = np.array([math.sin(tilt) * math.cos(tilt_az), math.sin(tilt) * math.sin(tilt_az), math.cos(tilt)])
+            foot = np.array([t.x + rr * math.cos(a), t.y + rr * math.sin(a), 0.0])
+            half = (rng.uniform(0.004, 0.01), 0.0015, h / 2)
+            yaw = rng.uniform(0, math.pi) / 2           # the blade's face turned about its own axis
+            w0, x0, y0, z0 = _quat_z_to(d)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            q = (w0 * cy - z0 * sy, x0 * cy + y0 * sy, y0 * cy - x0 * sy, z0 * cy + w0 * sy)
+            out.append(Blob("blade", tuple(foot + d * h / 2), half, owner=t.tree_id, quat=q,
+                            material=int(rng.integers(0, 4))))
+    return out

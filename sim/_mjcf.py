@@ -20,6 +20,9 @@ GROUP_GROUND, GROUP_TRUNK, GROUP_CROWN, GROUP_DISTRACTOR, GROUP_UNDERGROWTH = 0,
 TRUNK_SEGMENTS = 24     # vertices around a ring
 TRUNK_RINGS = 6         # rings from the ground to the top
 
+#: Blade colours of the ground cover (``cover.look``): four per look.
+COVER_COLOURS = {"grass": ((0.30, 0.45, 0.14), (0.40, 0.52, 0.18), (0.22, 0.36, 0.10), (0.55, 0.58, 0.30)),
+                 "dry": ((0.62, 0.55, 0.36), (0.50, 0.42, 0.28), (0.70, 0.64, 0.45), (0.42, 0.38, 0.22))}
 _FOLIAGE = ((0.22, 0.38, 0.12), (0.28, 0.42, 0.14), (0.18, 0.32, 0.12))
 _SKY = {"clear": ((0.35, 0.55, 0.85), (0.78, 0.86, 0.95)),
         "overcast": ((0.70, 0.72, 0.75), (0.82, 0.83, 0.85)),
@@ -106,6 +109,7 @@ class Mjcf:
     assets: dict
     trunk_geoms: dict          # tree_id -> geom name
     extent: float
+    cover_geoms: dict = None   # geom name -> tree_id whose foot the blade stands at
 
 
 def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) -> Mjcf:
@@ -130,7 +134,9 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
     3. Sun: a directional light with optional shadows. Ambient light comes from the headlight
        (ambient = ``lighting.ambient``, a faint 0.06 diffuse): MuJoCo's shadows also remove a light's
        own ambient term, which left shadows pitch black.
-    4. Camera: on a mocap body at the robot pose, ``height_m`` up, pitched down by ``pitch_deg``
+    4. Ground cover: each blade a thin box of a ``cover.look`` colour (``COVER_COLOURS``), in the
+       undergrowth group; ``cover_geoms`` maps its name to the tree at whose foot it stands.
+    5. Camera: on a mocap body at the robot pose, ``height_m`` up, pitched down by ``pitch_deg``
        (``xyaxes`` = camera x = robot -y, camera y = (sin p, 0, cos p)); MuJoCo looks along -z.
     """
     assets: dict = {}
@@ -197,7 +203,8 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
         mat_xml.append(f'<material name="sign{k}" rgba="{_rgba(c)}" specular="0.3"/>')
 
     body = []
-    trunk_geoms = {}
+    trunk_geoms, cover_geoms = {}, {}
+    cover_rgb = COVER_COLOURS[spec.cover.look]
     for t in layout.trees:
         V, Nn, T, F = trunk_mesh(t)
         mname = f"trunk{t.tree_id}"
@@ -223,6 +230,11 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
         elif b.kind == "bush":
             body.append(f'<geom name="bush_{i}" type="ellipsoid" size="{_fmt(b.size)}" pos="{_fmt(b.pos)}" '
                         f'material="foliage{b.material}" group="{GROUP_UNDERGROWTH}"/>')
+        elif b.kind == "blade":
+            cover_geoms[f"blade_{i}"] = b.owner
+            body.append(f'<geom name="blade_{i}" type="box" size="{_fmt(b.size)}" pos="{_fmt(b.pos)}" '
+                        f'quat="{_fmt(b.quat)}" rgba="{_rgba(cover_rgb[b.material % 4])}" '
+                        f'group="{GROUP_UNDERGROWTH}"/>')
         elif b.kind == "rock":
             body.append(f'<geom name="rock_{i}" type="ellipsoid" size="{_fmt(b.size)}" pos="{_fmt(b.pos)}" '
                         f'quat="{_fmt(b.quat)}" material="rock{b.material % 2}" group="{GROUP_UNDERGROWTH}"/>')
@@ -303,4 +315,4 @@ def build_mjcf(spec, layout, rng: np.random.Generator, width: int, height: int) 
   </worldbody>
 </mujoco>
 """
-    return Mjcf(xml, assets, trunk_geoms, extent)
+    return Mjcf(xml, assets, trunk_geoms, extent, cover_geoms)

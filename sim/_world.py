@@ -13,6 +13,7 @@ from sim._camera import PinholeCamera, world_to_robot
 from sim._gl import import_mujoco, make_renderer
 from sim._layout import Layout, make_layout
 from sim._mjcf import TRUNK_SEGMENTS, build_mjcf
+from sim._sensor import apply_sensor, sensor_is_identity, sensor_rng
 from sim._traverse import OdometryNoise, Path2D, make_path
 
 __all__ = ["World", "build_world", "trunk_labels", "silhouette_mask", "SALIENT_MIN_WIDTH_PX",
@@ -30,6 +31,12 @@ def _streams(seed: int):
     """Independent generators for layout, textures and odometry from one seed."""
     ss = np.random.SeedSequence(int(seed))
     return [np.random.default_rng(s) for s in ss.spawn(3)]
+
+
+def _content_stream(seed: int) -> np.random.Generator:
+    """The generator of the optional scene content (near-path trees, low branches, ground cover): the
+    fourth child of ``SeedSequence(seed)``, so the three streams above stay as they were."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
 
 
 def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = TRUNK_SEGMENTS) -> tuple[np.ndarray, tuple] | None:
@@ -94,7 +101,8 @@ def silhouette_mask(tree, camera: PinholeCamera, pose, segments: int = TRUNK_SEG
     return canvas.astype(bool), (u0, v0)
 
 
-def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: int = 0) -> dict:
+def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: int = 0,
+                 cover: np.ndarray | None = None) -> dict:
     """Ground truth of one frame from its trunk mask (docs/formats.md ``labels/*.json``).
 
     Parameters
@@ -106,6 +114,8 @@ def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: in
     camera : PinholeCamera
     pose : (x, y, theta)
     frame : int
+    cover : (H, W) uint16, optional
+        tree_id + 1 on pixels of the ground cover at that tree's foot (``cover.foot_fraction``), else 0.
 
     Notes
     -----
@@ -120,7 +130,9 @@ def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: in
        highest in front of the camera; null only if the whole axis is behind the camera.
     4. ``visible_fraction`` = visible_px / area of the unoccluded silhouette within the image
        (:func:`silhouette_mask`), at most 1.
-    5. ``base_visible``: base_uv inside the image and some mask pixel within 3 px of it.
+    5. ``base_visible``: base_uv inside the image and some mask pixel within 3 px of it; a pixel of the
+       tree's own ground cover counts as its mask there (a foot hidden in its tuft is where the
+       trunk meets the ground, and is scored as visible).
     6. ``salient``: width_px >= 6, bbox height >= 40 px, visible_fraction >= 0.5, base_visible.
     7. ``bearing`` = atan2(y_r, x_r) and ``range`` = hypot(x_r, y_r) of the axis at the ground.
     """
@@ -177,6 +189,12 @@ def trunk_labels(mask: np.ndarray, trees, camera: PinholeCamera, pose, frame: in
         if base_uv is not None and 0 <= base_uv[0] <= W - 1 and 0 <= base_uv[1] <= H - 1:
             d2 = (us + xs - base_uv[0]) ** 2 + (vs + ys - base_uv[1]) ** 2
             base_vis = bool(d2.min() <= BASE_VISIBLE_PX ** 2)
+            if not base_vis and cover is not None:
+                r = int(math.ceil(BASE_VISIBLE_PX))
+                bu, bv = int(round(base_uv[0])), int(round(base_uv[1]))
+                vv, uu = np.mgrid[max(0, bv - r):min(H, bv + r + 1), max(0, bu - r):min(W, bu + r + 1)]
+                near = (uu - base_uv[0]) ** 2 + (vv - base_uv[1]) ** 2 <= BASE_VISIBLE_PX ** 2
+                base_vis = bool(np.any(cover[vv[near], uu[near]] == lab))
         xr = world_to_robot(base_w[:, :2], pose)[0]
         salient = (width >= SALIENT_MIN_WIDTH_PX and (bbox[3] - bbox[1] + 1) >= SALIENT_MIN_HEIGHT_PX
                    and vis_frac >= SALIENT_MIN_VISIBLE_FRACTION and base_vis)
@@ -215,6 +233,7 @@ class World:
     _renderer: object = None
     _lut: np.ndarray = None
     _option: object = None
+    _cover_lut: np.ndarray = None
 
     @property
     def trees(self) -> list:
@@ -256,6 +275,8 @@ class World:
         sigma = float(self.spec.camera.blur_sigma_px)
         if sigma > 0:   # optical blur instead of (CPU-costly) multisampling; the mask stays geometric
             rgb = cv2.GaussianBlur(rgb, (0, 0), sigma)
+        if not sensor_is_identity(self.spec.sensor):
+            rgb = apply_sensor(rgb, self.spec.sensor, sensor_rng(self.seed, int(frame)))
         r.enable_segmentation_rendering()
         try:
             seg = r.render()
@@ -265,8 +286,10 @@ class World:
 
         objid, objtype = seg[..., 0], seg[..., 1]
         is_geom = objtype == int(mujoco.mjtObj.mjOBJ_GEOM)
-        mask = np.where(is_geom, self._lut[np.clip(objid, 0, len(self._lut) - 1)], 0).astype(np.uint16)
-        lab = trunk_labels(mask, self.layout.trees, self.camera, pose, frame) if labels else None
+        ids = np.clip(objid, 0, len(self._lut) - 1)
+        mask = np.where(is_geom, self._lut[ids], 0).astype(np.uint16)
+        cover = np.where(is_geom, self._cover_lut[ids], 0).astype(np.uint16) if self._cover_lut is not None else None
+        lab = trunk_labels(mask, self.layout.trees, self.camera, pose, frame, cover) if labels else None
         return rgb, mask, lab
 
     def close(self):
@@ -301,7 +324,8 @@ def build_world(spec, seed: int | None = None, size=None) -> World:
     Notes
     -----
     1. Three independent random streams from ``SeedSequence(seed).spawn(3)``: layout, textures,
-       odometry.
+       odometry; a fourth (``spawn_key=(3,)``) for the optional content; the sensor noise of frame i
+       from ``spawn_key=(4, i)`` (``sim._sensor.sensor_rng``).
     2. Path -> layout (trunks keep clear of the path) -> textures and MJCF -> ``MjModel`` ->
        ``mujoco.Renderer`` (backend from :func:`sim._gl.select_backend`).
     3. A lookup table maps geom ids to tree_id + 1 for trunk geoms, 0 otherwise.
@@ -316,7 +340,7 @@ def build_world(spec, seed: int | None = None, size=None) -> World:
     rng_layout, rng_tex, rng_odo = _streams(seed)
     tv = spec.traversal
     path = make_path(tv.path, tv.size_m, tv.clockwise)
-    layout = make_layout(spec, path, rng_layout)
+    layout = make_layout(spec, path, rng_layout, _content_stream(seed))
     cam = spec.camera
     camera = PinholeCamera.from_fovy(cam.width, cam.height, cam.fovy_deg, cam.height_m,
                                      math.radians(cam.pitch_deg))
@@ -327,6 +351,11 @@ def build_world(spec, seed: int | None = None, size=None) -> World:
     lut = np.zeros(model.ngeom, np.uint16)
     for tid, name in mj.trunk_geoms.items():
         lut[model.geom(name).id] = tid + 1
+    cover_lut = None
+    if mj.cover_geoms:
+        cover_lut = np.zeros(model.ngeom, np.uint16)
+        for name, tid in mj.cover_geoms.items():
+            cover_lut[model.geom(name).id] = tid + 1
     renderer = make_renderer(model, cam.height, cam.width)
     sc = renderer.scene
     sc.flags[mujoco.mjtRndFlag.mjRND_FOG] = bool(spec.sky.fog)
@@ -334,4 +363,4 @@ def build_world(spec, seed: int | None = None, size=None) -> World:
     sc.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = True
     option = mujoco.MjvOption()
     option.geomgroup[:] = 1          # MuJoCo shows only groups 0-2 by default; ours use 0-4
-    return World(spec, seed, camera, layout, path, rng_odo, model, data, renderer, lut, option)
+    return World(spec, seed, camera, layout, path, rng_odo, model, data, renderer, lut, option, cover_lut)
