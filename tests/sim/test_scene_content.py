@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from scenes import load_scene, spec_from_dict
-from sim import build_world, make_path
+from sim import build_world, make_path, trajectory
 from sim._layout import make_layout
 from sim._mjcf import build_mjcf
 from sim._world import _content_stream, _streams
@@ -102,7 +102,8 @@ def test_orchard_loads_lays_out_and_renders():
     with build_world(spec, size=(96, 72)) as w:
         assert len(w.layout.trees) == spec.trees.count + spec.trees.near_path_count
         assert any(b.kind == "blade" for b in w.layout.blobs)
-        rgb, mask, lab = w.render(w.path.xy[0].tolist() + [0.0], 2)
+        _, poses = trajectory(w.spec.traversal, w.path)
+        rgb, mask, lab = w.render(poses[40], 2)
     assert rgb.shape == (72, 96, 3) and rgb.std() > 5 and lab["frame"] == 2 and mask.any()
     # at 640 x 480 the nearest trunks are 50-150 px wide: 2 r fx / gap with fx = 240 / tan(25 deg)
     fx = 240 / math.tan(math.radians(25))
