@@ -9,7 +9,7 @@ went through ``sim._sensor.apply_sensor`` with the renderer's own per-frame nois
 stage follows the render, so such a copy holds the frames a render with that ``[sensor]`` table would
 have written (masks and labels are shared through symbolic links). ``score`` runs
 ``trunkslam eval-detector RUN --method M --frames 0:300:10 --json`` on runs and prints a Markdown table
-of recall, false alarm and clean (mean and worst over the runs of a group, and the pooled counts).
+of recall, false alarm and clean (pooled over the runs of a group, and the mean, median and worst run).
 
     MUJOCO_GL=egl nice -n 5 .venv/bin/python benchmarks/bench_sim_realism.py render orchard --seed 100 \
         --out R/orchard_s100          # or: trunkslam simulate --scene orchard --seed 100 --out R/orchard_s100
@@ -29,6 +29,7 @@ import glob
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -120,13 +121,22 @@ def cmd_render(args) -> int:
     return 0
 
 
-def _score(run: str, method: str, frames: str) -> dict:
+def _score(run: str, method: str, frames: str, cache: str | None = None) -> dict:
+    key = None
+    if cache:
+        key = Path(cache) / f"{Path(run).resolve().as_posix().strip('/').replace('/', '_')}_{method}_{frames.replace(':', '-')}.json"
+        if key.is_file():
+            return json.loads(key.read_text())
     cmd = [str(Path(sys.executable).parent / "trunkslam"), "eval-detector", run, "--method", method,
            "--frames", frames, "--json"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed: {res.stderr.strip()[-400:]}")
-    return json.loads(res.stdout)["methods"][method]
+    out = json.loads(res.stdout)["methods"][method]
+    if key is not None:
+        key.parent.mkdir(parents=True, exist_ok=True)
+        key.write_text(json.dumps(out))
+    return out
 
 
 def cmd_score(args) -> int:
@@ -134,20 +144,22 @@ def cmd_score(args) -> int:
     for g in args.group:
         label, _, pattern = g.partition("=")
         runs = sorted(glob.glob(pattern)) or [pattern]
-        per = [_score(r, args.method, args.frames) for r in runs]
+        per = [_score(r, args.method, args.frames, args.cache) for r in runs]
         N = sum(p["N"] for p in per)
         C = sum(p["C"] for p in per)
         F = sum(p["F"] for p in per)
         clean = sum(p["clean"] for p in per)
         rec = [p["recall"] for p in per]
         fa = [p["false_alarm"] for p in per]
-        rows.append((label, len(runs), N, C / N if N else float("nan"), min(rec), F / (C + F) if C + F else 0.0,
-                     max(fa), clean / C if C else float("nan")))
+        rows.append((label, len(runs), N, C / N if N else float("nan"), statistics.mean(rec), statistics.median(rec),
+                     min(rec), F / (C + F) if C + F else 0.0, statistics.mean(fa), max(fa),
+                     clean / C if C else float("nan")))
         print(f"{label}: {len(runs)} runs, N={N}, recall {rows[-1][3]:.3f}", file=sys.stderr)
-    lines = ["| runs | seeds | N | recall (pooled) | recall (worst) | false alarm (pooled) | false alarm (worst) "
-             "| clean |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| runs | seeds | N | recall pooled / mean / median / worst | false alarm pooled / mean / worst | clean |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.3f} | {r[6]:.3f} | {r[7]:.3f} |")
+        lines.append(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.3f} / {r[4]:.3f} / {r[5]:.3f} / {r[6]:.3f} "
+                     f"| {r[7]:.3f} / {r[8]:.3f} / {r[9]:.3f} | {r[10]:.3f} |")
     text = "\n".join(lines)
     print(text)
     if args.md:
@@ -177,6 +189,7 @@ def main(argv=None) -> int:
     b.add_argument("--method", default="edgeflow", help="detector method (default edgeflow)")
     b.add_argument("--frames", default="0:300:10", help="frames scored, START:STOP:STEP")
     b.add_argument("--md", help="also write the table to this file")
+    b.add_argument("--cache", help="keep each run's scores in this folder and reuse them")
     args = ap.parse_args(argv)
     return {"render": cmd_render, "sensor": cmd_sensor, "score": cmd_score}[args.cmd](args)
 
