@@ -11,6 +11,7 @@ from scenes import load_scene, spec_from_dict
 from sim import build_world, make_path, trajectory
 from sim._layout import make_layout
 from sim._mjcf import build_mjcf
+from sim._sensor import apply_sensor, sensor_rng
 from sim._world import _content_stream, _streams
 
 #: sha256 (first 16 hex digits) of the MJCF text of each built-in scene at 64 x 48, the models whose
@@ -47,12 +48,16 @@ def test_effects_stated_off_render_the_same_pixels_as_left_out():
             out.append(w.render(pose, 3))
     assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])
     assert out[0][2] == out[1][2]
-    d["sensor"] = {"read_noise_dn": 3.0}
-    with build_world(spec_from_dict(d, source="on.toml"), size=(96, 72)) as w:
+    d["sensor"] = {"read_noise_dn": 3.0, "jpeg_quality": 80, "white_balance": [1.1, 1.0, 0.9]}
+    on = spec_from_dict(d, source="on.toml")
+    with build_world(on, size=(96, 72)) as w:
         noisy = w.render(pose, 3)
     assert np.array_equal(noisy[1], out[0][1]), "the sensor stage changes the image, not the mask"
+    # the stage follows the render: the same as applying it to the frame rendered without it
+    again = apply_sensor(out[0][0], on.sensor, sensor_rng(on.seed, 3))
+    assert np.array_equal(noisy[0], again)
     diff = noisy[0].astype(float) - out[0][0]
-    assert 2.0 < diff.std() < 4.0, diff.std()
+    assert np.abs(diff).mean() > 2.0, np.abs(diff).mean()
 
 
 def _one_tree(**extra):
