@@ -6,6 +6,7 @@ from sim._gl import select_backend
 from sim._layout import Tree
 from sim._rundir import (Run, TreeRecord, read_run, write_frame, write_labels, write_mask,
                          write_odometry_csv, write_poses_csv, write_run_json, write_trees_csv)
+from sim._sensor import apply_sensor, sensor_rng
 from sim._simulate import simulate
 from sim._traverse import (OdometryNoise, integrate_odometry, make_path, relative_motion,
                            simulate_odometry, trajectory)
@@ -17,5 +18,5 @@ __all__ = [
     "read_run", "Run", "TreeRecord", "write_run_json", "write_trees_csv", "write_poses_csv",
     "write_odometry_csv", "write_frame", "write_mask", "write_labels",
     "trajectory", "make_path", "relative_motion", "OdometryNoise", "simulate_odometry",
-    "integrate_odometry", "select_backend",
+    "integrate_odometry", "select_backend", "apply_sensor", "sensor_rng",
 ]
