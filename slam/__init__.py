@@ -7,6 +7,7 @@ from slam._backend import make_backend
 from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams,
                           OdometryNoise, PruneParams, SlamParams, StreamParams)
 from slam._types import Backend, Estimate
+from slam._consistency import ConsistencyParams, consistency
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,
                            rpe_per_metre)
 from slam._observations import Observation, ObservationParams, observations_from_pixels
@@ -18,4 +19,4 @@ __all__ = ["Observation", "ObservationParams", "observations_from_pixels",
            "Backend", "Estimate", "make_backend", "SlamParams", "StreamParams", "OdometryNoise", "EkfParams",
            "InverseDepthParams", "GraphParams", "EndOfRunParams", "BatchLandmarkParams", "PruneParams",
            "ate_rmse", "rpe_per_metre", "map_metrics", "pose_nees", "dead_reckoning", "evaluate_run",
-           "World2DParams", "simulate_world"]
+           "World2DParams", "simulate_world", "ConsistencyParams", "consistency"]

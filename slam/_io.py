@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from slam._consistency import CONSISTENCY_KEYS
 from slam._metrics import METRIC_KEYS
 
 __all__ = ["write_trajectory_tum", "read_trajectory_tum", "write_landmarks_csv", "read_landmarks_csv",
@@ -85,7 +86,8 @@ def read_landmarks_csv(path) -> list[dict]:
 
 
 def write_metrics_json(path, metrics: dict) -> Path:
-    """Write metrics.json with exactly the keys of docs/formats.md (NaN -> null)."""
+    """Write metrics.json with the keys of docs/formats.md (NaN -> null): every key of ``METRIC_KEYS``, and
+    those of ``CONSISTENCY_KEYS`` that ``metrics`` holds (the verdict of :func:`slam.consistency`)."""
     missing = [k for k in METRIC_KEYS if k not in metrics]
     if missing:
         raise ValueError(f"metrics: missing keys {missing}; metrics.json needs {list(METRIC_KEYS)}")
@@ -97,6 +99,16 @@ def write_metrics_json(path, metrics: dict) -> Path:
         else:
             v = float(v)
             out[k] = v if math.isfinite(v) else None
+    for k in CONSISTENCY_KEYS:
+        if k in metrics:
+            v = metrics[k]
+            if isinstance(v, str):
+                out[k] = v
+            elif k == "consistency_reasons":
+                out[k] = [str(r) for r in v]
+            else:
+                v = float(v)
+                out[k] = (int(v) if k == "residual_dof" else v) if math.isfinite(v) else None
     path = Path(path)
     path.write_text(json.dumps(out, indent=2) + "\n")
     return path

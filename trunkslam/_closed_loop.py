@@ -333,7 +333,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     3. Each frame: the bases become bearings (and ranges) through the run's camera
        (``observations_from_pixels``, with each real detection's width at its base for the foot -> axis
        range correction), with the true tree ids in known-association mode, and go to ``update``.
-    4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``.
+    4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``, and the
+       consistency verdict (``slam.consistency``) added to the metrics.
 
     With ``record_online`` the estimate of the current pose after each frame's update is kept too
     (``BackendRun.online_poses``): what the robot believed at that moment, before any smoothing by
@@ -341,6 +342,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     """
     from tqdm import tqdm
 
+    from slam._consistency import consistency
     from slam._metrics import evaluate_run
 
     known = params.association == "known"
@@ -419,6 +421,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     seen &= set(tree_ids)
     m = evaluate_run(est.poses, run.poses, run.odometry[1:], landmarks, trees_xy, len(seen),
                      pose_covariances=est.pose_covariances, runtime_s=runtime)
+    m.update(consistency(backend, m["nees_pose_mean"]))
     match = {lid: tree_ids[j] for lid, j in m.pop("_match").items()}
     return BackendRun(name, est.poses, landmarks, est.n_obs, est.pose_covariances, m, match, runtime,
                       np.array(online) if record_online else None)

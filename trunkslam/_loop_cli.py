@@ -213,7 +213,7 @@ def _color_model(path):
 
 def _cmd_run(args) -> int:
     from trunkslam._closed_loop import closed_loop
-    from trunkslam._report import metrics_table, write_report
+    from trunkslam._report import consistency_warnings, metrics_table, write_report
 
     from scenes._outdir import check_output_dir
 
@@ -234,6 +234,8 @@ def _cmd_run(args) -> int:
         view.close()
     report = write_report(run, result, out)
     print(metrics_table(result))
+    for line in consistency_warnings(result):
+        print(line, file=sys.stderr)
     print(f"\nreport: {report}  ({time.perf_counter() - t0:.1f} s after simulation)")
     return 0
 
@@ -264,7 +266,7 @@ def _start_view(view, args, run):
 
 def _run_sequence(seq, params, out: Path, cm, args, view=None) -> int:
     from trunkslam._closed_loop import closed_loop
-    from trunkslam._report import write_sequence_report
+    from trunkslam._report import consistency_warnings, write_sequence_report
 
     t0 = time.perf_counter()
     view = _start_view(view, args, seq)
@@ -276,6 +278,8 @@ def _run_sequence(seq, params, out: Path, cm, args, view=None) -> int:
         m = r.metrics
         ate = "" if seq.poses is None else f", ATE {m['ate_rmse_m']:.3f} m"
         print(f"{name}: {m['landmarks']} landmarks{ate}")
+    for line in consistency_warnings(result):
+        print(line, file=sys.stderr)
     print(f"\nreport: {report}  ({time.perf_counter() - t0:.1f} s)")
     return 0
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["metrics_table", "landmark_errors", "landmark_table", "write_report", "write_sequence_report",
+__all__ = ["consistency_lines", "consistency_warnings", "metrics_table", "landmark_errors", "landmark_table", "write_report", "write_sequence_report",
            "plot_trajectories", "plot_position_error", "plot_frame_strip", "plot_detections_per_frame"]
 
 _COLOURS = {"truth": "black", "odometry": "tab:gray", "ekf": "tab:blue", "gtsam": "tab:red"}
@@ -30,6 +30,33 @@ def _fmt(v, digits=3):
     if isinstance(v, (int, np.integer)):
         return str(int(v))
     return f"{float(v):.{digits}f}"
+
+
+def consistency_lines(result) -> list[str]:
+    """One line per back end: "consistent" or "INCONSISTENT: the estimate diverged or its noise model is
+    wrong", with the residual statistic, the NEES and their bounds (``slam.consistency``)."""
+    lines = []
+    for name, r in result.backends.items():
+        m = r.metrics
+        if "consistency" not in m:
+            continue
+        figures = (f"residuals {_fmt(m['residual_chi2_per_dof'], 2)} per degree of freedom "
+                   f"({m['residual_dof']} dof, bound {_fmt(m['residual_chi2_upper'], 2)})")
+        if math.isfinite(float(m.get("nees_pose_upper", float("nan")))):
+            figures += f", mean pose NEES {_fmt(m['nees_pose_mean'], 2)} (bound {_fmt(m['nees_pose_upper'], 2)})"
+        if m["consistency"] == "consistent":
+            lines.append(f"- `{name}`: consistent: {figures}.")
+        else:
+            lines.append(f"- `{name}`: **INCONSISTENT: the estimate diverged or its noise model is wrong; do not "
+                         f"trust its trajectory and map**: {figures}.")
+    return lines
+
+
+def consistency_warnings(result) -> list[str]:
+    """The warning lines of the back ends whose run is inconsistent (for stderr)."""
+    return [f"warning: {name}: the estimate is inconsistent with its noise model ("
+            + "; ".join(r.metrics.get("consistency_reasons", [])) + "); its trajectory and map are not to be trusted"
+            for name, r in result.backends.items() if r.metrics.get("consistency") == "inconsistent"]
 
 
 def metrics_table(result) -> str:
@@ -269,6 +296,10 @@ def write_report(run, result, out_dir=None) -> Path:
         f"# trunkslam run: scene `{scene}`, {run.n_frames} frames, detector `{result.params.detector}`, "
         f"association `{result.params.association}`",
         "",
+        "Consistency of each back end with its own noise model (docs/formats.md, `consistency`):",
+        "",
+        *consistency_lines(result),
+        "",
         metrics_table(result),
         "",
         landmark_table(run, result),
@@ -337,6 +368,10 @@ def write_sequence_report(run, result, out_dir=None) -> Path:
     t = result.timings_ms
     text = "\n".join([
         f"# trunkslam run: sequence `{run.path.name}`, {run.n_frames} frames, detector `{result.params.detector}`",
+        "",
+        "Consistency of each back end with its own noise model (docs/formats.md, `consistency`):",
+        "",
+        *consistency_lines(result),
         "",
         ("The errors are against the ground truth given, the estimate anchored at its first pose."
          if truth else "No ground truth was given: no error can be computed. The trajectories start at the "

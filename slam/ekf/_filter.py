@@ -102,6 +102,8 @@ class SlamEKF(ExtendedKalmanFilter):
         self.N = _null_rows(self.x[:2, 0], True)          # unobservable subspace (Notes); x_{0|-1} = x0
         self.index = {}                                    # landmark id -> column of l_x in x
         self.clones = {}                                   # step -> column of the cloned pose's x
+        self.nis_total = 0.0                               # sum of the NIS of every update (slam._consistency)
+        self.nis_rows = 0                                  # and their measurement rows
 
     @property
     def n(self) -> int:
@@ -191,7 +193,10 @@ class SlamEKF(ExtendedKalmanFilter):
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
         yv = self.y[:, 0]
-        return float(yv @ self.SI @ yv)
+        nis = float(yv @ self.SI @ yv)
+        self.nis_total += nis
+        self.nis_rows += len(yv)
+        return nis
 
     def _owners(self):
         """Position columns (x column of each 2-vector) and the heading column that owns each (Notes, 4):

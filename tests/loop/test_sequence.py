@@ -77,6 +77,7 @@ def test_sequence_without_ground_truth_says_no_error_can_be_computed(small_run, 
     assert "no error can be computed" in report and "Detections:" in report, report
     m = json.loads((tmp_path / "out" / "ekf" / "metrics.json").read_text())
     assert m["ate_rmse_m"] is None and m["landmarks"] == len(res.backends["ekf"].landmarks) > 0, m
+    assert m["consistency"] in report and m["residual_dof"] > 0 and m["nees_pose_upper"] is None, m
     assert not (tmp_path / "out" / "ekf" / "ground_truth.tum").exists()
     t, P = read_tum_poses(tmp_path / "out" / "ekf" / "trajectory.tum")
     assert len(t) == seq.n_frames and np.allclose(P[0], seq.start_pose, atol=1e-6), P[0]
