@@ -2,10 +2,10 @@
 
 Without ground truth (a robot's own recording) the evidence is the back end's own factors: the factor graph's
 whitened residuals at its optimum, and the EKF's normalised innovations of the updates it made. With ground
-truth the pose NEES is judged as well. Each statistic is compared with its chi-square bound, widened by a
-tolerance: the models of real detections are approximate, and a healthy run sits somewhat above 1 per degree
-of freedom; a diverged one (odometry noise told far too small, an unmodelled heading bias, wrong
-associations believed) is many times above it.
+truth the pose NEES is judged as well. Each statistic is compared with its one-sided chi-square bound: a run
+whose noise model holds lies below it 99 times in 100 (a statistic far below it, about 0.3 per degree of
+freedom on the closed loop, says the stated noise is pessimistic); a diverged run (odometry noise told far too
+small, an unmodelled heading bias, wrong associations believed) lies above it.
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ class ConsistencyParams:
         in 100).
     residual_tolerance : float
         The residual statistic (chi-square per degree of freedom) may exceed its chi-square bound by this
-        factor before the run is called inconsistent (dimensionless). Healthy runs on rendered detections sit
-        up to about 2.5 per degree of freedom (robust kernels, bases off the foot, pixel noise that is not
-        Gaussian).
+        factor before the run is called inconsistent (dimensionless; 1: the bound itself). The closed loop's
+        healthy runs sit at about 0.3 per degree of freedom (its range sigma, 10 % of the range, is
+        pessimistic), its diverged forest runs above 1.
     nees_tolerance : float
         The mean pose NEES may exceed the 3-degree-of-freedom chi-square bound by this factor
         (dimensionless). The poses of one run are strongly correlated, so their mean varies far more than
@@ -43,7 +43,7 @@ class ConsistencyParams:
     """
 
     probability: float = 0.99
-    residual_tolerance: float = 3.0
+    residual_tolerance: float = 1.0
     nees_tolerance: float = 1.0
 
     def __post_init__(self):

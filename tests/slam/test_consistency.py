@@ -64,10 +64,11 @@ def test_an_unmodelled_heading_bias_is_inconsistent_without_ground_truth(name):
 
 @pytest.mark.parametrize("name", ["ekf", "gtsam"])
 def test_odometry_noise_told_100_times_too_small_is_inconsistent(name):
-    """The odometry sigmas told 100x too small: the pose NEES is far above its bound."""
+    """The odometry sigmas told 100x too small: the pose NEES is far above its bound, and so are the back end's
+    own residuals (no truth needed)."""
     c = _verdict(name, _world(3), odometry_scale=0.01)
     assert c["consistency"] == "inconsistent", f"{name}: {c}, expected inconsistent"
-    assert any("NEES" in r for r in c["consistency_reasons"]), c["consistency_reasons"]
+    assert len(c["consistency_reasons"]) == 2 and "NEES" in c["consistency_reasons"][1], c["consistency_reasons"]
 
 
 def test_residual_statistic_counts_the_rows_of_the_updates():
@@ -101,5 +102,6 @@ def test_consistency_params_are_checked():
         ConsistencyParams(probability=1.5)
     with pytest.raises(ValueError, match="residual_tolerance"):
         ConsistencyParams(residual_tolerance=0.5)
+    assert ConsistencyParams().residual_tolerance == 1.0
     with pytest.raises(TypeError, match="ConsistencyParams"):
         consistency(None, params={"probability": 0.99})
