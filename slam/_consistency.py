@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 from scipy.stats import chi2
 
 __all__ = ["ConsistencyParams", "residual_statistic", "consistency", "CONSISTENCY_KEYS"]
