@@ -19,6 +19,8 @@ oracle (:class:`trunkslam.MeasuredOracle`: misses, base errors with their heavy 
 alarms that recur on the ground, splits, merges) and turned into bearings (and, with ``--ranges``, flat-ground
 ranges) through a camera, as the closed loop does (:func:`measured_world`). The limit stays that of the world's
 own clean bearings; with ``--ranges`` the back ends take their range-bearing settings (``SlamParams.ranged``).
+Without a model, ``--ranges`` gives the world's own detections a range of sigma 10 % of the range
+(:func:`ranged_world`).
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --detector-model park_error_model.json --ranges
 """
@@ -132,6 +134,30 @@ def measured_world(w, model, seed: int, use_range: bool, radius_m: float = 0.2):
     return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, w.params)
 
 
+def ranged_world(w, seed: int, fraction: float = 0.1):
+    """World ``w`` with a range on each of its own detections: the true range plus N(0, (``fraction`` r)^2),
+    sigma ``fraction`` of the measured range; a spurious detection gets a range uniform in the sensor's
+    interval [``min_range_m``, ``max_range_m``]. The bearings, misses and false alarms stay those of ``w``
+    (the ranges are drawn with ``numpy.random.default_rng((seed, 1))``)."""
+    from slam.datasets._world2d import World2D
+    from slam._observations import Observation
+
+    rng = np.random.default_rng((seed, 1))
+    p = w.params
+    frames = []
+    for pose, frame in zip(w.poses, w.frames):
+        out = []
+        for o in frame:
+            if o.landmark_id is None:
+                r = float(rng.uniform(p.min_range_m, p.max_range_m))
+            else:
+                r_true = float(np.hypot(*(w.trees[o.landmark_id] - pose[:2])))
+                r = max(r_true + float(rng.normal(0.0, fraction * r_true)), p.min_range_m)
+            out.append(Observation(o.bearing, o.sigma_bearing, r, fraction * r, landmark_id=o.landmark_id))
+        frames.append(out)
+    return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, p)
+
+
 def run_backend(w, name, mode, ranged: bool = False):
     """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
     ``ranged``). Returns ATE, NEES, s, landmarks."""
@@ -171,12 +197,12 @@ def main(argv=None):
                     help="draw the detections from this measured detector-error model (trunkslam-detector-errors/1) "
                          "through a camera, in place of the world's own bearings")
     ap.add_argument("--ranges", action="store_true",
-                    help="with --detector-model: flat-ground ranges as well as bearings (range-bearing settings)")
+                    help="ranges as well as bearings (range-bearing settings): with --detector-model the flat-ground "
+                         "ranges of the drawn bases, without it the world's own detections with a range of "
+                         "sigma 10 %% of the range")
     a = ap.parse_args(argv)
     configs = {c: _config(c) for c in a.configs}          # checked before any run
     model = None
-    if a.ranges and a.detector_model is None:
-        ap.error("--ranges: only with --detector-model (the world's own detections are bearings)")
     if a.detector_model is not None:
         from trunkslam._error_model import load_error_model
 
@@ -192,6 +218,8 @@ def main(argv=None):
              "limit": limit_ate(w)}
         if model is not None:
             w = measured_world(w, model, seed, a.ranges)
+        elif a.ranges:
+            w = ranged_world(w, seed)
         for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
             ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges)
