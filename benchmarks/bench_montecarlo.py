@@ -158,18 +158,13 @@ def ranged_world(w, seed: int, fraction: float = 0.1):
     return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, p)
 
 
-def run_backend(w, name, mode, ranged: bool = False, track_search=None):
+def run_backend(w, name, mode, ranged: bool = False):
     """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
     ``ranged``). Returns ATE, NEES, s, landmarks."""
     known = mode == "known"
     ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
     preset = SlamParams.ranged if ranged else SlamParams.bearing_only
-    params = preset(ap, initial_pose=tuple(w.poses[0]))
-    if track_search is not None:
-        from dataclasses import replace
-
-        params = replace(params, end_of_run=replace(params.end_of_run, track_search=track_search))
-    b = make_backend(name, params)
+    b = make_backend(name, preset(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
     t0 = time.perf_counter()
     b.update(frame(0))
@@ -205,9 +200,6 @@ def main(argv=None):
                     help="ranges as well as bearings (range-bearing settings): with --detector-model the flat-ground "
                          "ranges of the drawn bases, without it the world's own detections with a range of "
                          "sigma 10 %% of the range")
-    ap.add_argument("--track-search", action="store_true",
-                    help="gtsam with own association: the end-of-run search over whole tracks "
-                         "(slam.graph._track_search, TrackSearchParams(trim_sigma=3.0))")
     a = ap.parse_args(argv)
     configs = {c: _config(c) for c in a.configs}          # checked before any run
     model = None
@@ -230,12 +222,7 @@ def main(argv=None):
             w = ranged_world(w, seed)
         for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
-            ts = None
-            if a.track_search:
-                from slam.graph._track_search import TrackSearchParams
-
-                ts = TrackSearchParams(trim_sigma=3.0)
-            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges, track_search=ts)
+            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

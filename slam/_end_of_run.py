@@ -177,10 +177,6 @@ class EndOfRunParams:
         That gap, steps.
     merge_probability : float
         The chi-square probability of that test (and of the check of the error after the merge).
-    track_search : TrackSearchParams or None
-        Own association, last: the search over whole tracks by the score with misses
-        (:func:`slam.graph._track_search.track_search`: merge, split, switch, extension, birth and death
-        moves, Oh, Russell and Sastry 2009); None: none.
     """
 
     final_batch: bool = True
@@ -195,7 +191,6 @@ class EndOfRunParams:
     merge_min_pairs: int = 3
     merge_gap_steps: int = 50
     merge_probability: float = 0.99
-    track_search: object = None
 
     def __post_init__(self):
         for name in ("outlier_rounds", "reassociate_rounds", "batch_landmark_rounds", "merge_min_pairs",

@@ -16,7 +16,6 @@ from slam._types import Estimate, check_odometry, compose, strip_range
 from slam.graph import _covariance as covariance
 from slam.graph._batch import batch_create, batch_merge, batch_split, restore, snapshot
 from slam.graph._reassociate import global_reassociate, prune
-from slam.graph._track_search import track_search
 
 __all__ = ["GraphSlam"]
 
@@ -342,8 +341,6 @@ class GraphSlam:
                         break
                     if self.params.end_of_run.reassociate_rounds > 0:
                         global_reassociate(self, lm)
-            if self.params.end_of_run.track_search is not None:
-                track_search(self, lm, self.params.end_of_run.track_search)
 
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""
