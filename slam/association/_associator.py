@@ -18,7 +18,7 @@ import numpy as np
 from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
-from slam.association._gating import assign_to_map, nearest_neighbours
+from slam.association._gating import assign_to_map, bearing_fallback, nearest_neighbours
 from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
@@ -45,12 +45,24 @@ class AssociationResult:
     pending : observation indices held in candidate tracks.
     merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
         (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
+    bearing_only : set of int
+        Indices, among ``matches``, of observations whose range failed the gate while their bearing passed
+        (``gates.range_outlier="bearing"``): the back end uses their bearing only.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
     merges: list = field(default_factory=list)
+    bearing_only: set = field(default_factory=set)
+
+    def observation(self, i: int, observations) -> Observation:
+        """``observations[i]`` as the back end is to use it: without its range when ``i`` is in
+        ``bearing_only``."""
+        o = observations[i]
+        if i not in self.bearing_only or not o.has_range:
+            return o
+        return Observation(o.bearing, o.sigma_bearing, landmark_id=o.landmark_id)
 
 
 class Associator:
@@ -206,6 +218,16 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
+        if p.gates.range_outlier != "new" and p.use_range:
+            # right bearing, range off (a displaced base): the landmark seen again, not a new tree
+            extra = bearing_fallback(p, pose, P_pose, landmarks, observations, unmatched, matches)
+            gone = {i for i, _ in extra}
+            unmatched = [i for i in unmatched if i not in gone]
+            if p.gates.range_outlier == "bearing":
+                matches = matches + extra
+                result.bearing_only = gone
+            else:
+                n_aside += len(extra)
         result.matches.extend(matches)
         self.ambiguous_observations += n_aside
         for i, lid in result.matches:

@@ -8,7 +8,9 @@ from dataclasses import dataclass, field
 from slam._loop_closure import LoopClosureParams
 from slam._observations import Observation
 
-__all__ = ["AssociationParams", "CandidateParams", "GateParams", "association_noise"]
+__all__ = ["AssociationParams", "CandidateParams", "GateParams", "RANGE_OUTLIER", "association_noise"]
+
+RANGE_OUTLIER = ("new", "aside", "bearing")   # GateParams.range_outlier
 
 
 def _probability(owner: str, name: str, p: float):
@@ -36,15 +38,25 @@ class GateParams:
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
+    range_outlier : str
+        What becomes of a ranged observation that no landmark's gate takes but whose bearing alone falls in
+        the gate of a mapped landmark not paired this frame (a base displaced up or down the trunk gives a
+        flat-ground range metres off while its bearing is right): "new" (it starts or extends a candidate
+        track, like any unmatched one), "aside" (it is set aside: neither matched nor pending) or "bearing"
+        (it is paired with that landmark, nearest in bearing, with its range dropped:
+        ``AssociationResult.bearing_only``).
     """
 
     probability: float = 0.99
     sigma_bearing_rad: float | None = None
     sigma_range_m: float | None = None
     reject_ambiguous: bool = False
+    range_outlier: str = "new"
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
+        if self.range_outlier not in RANGE_OUTLIER:
+            raise ValueError(f"GateParams.range_outlier: expected one of {RANGE_OUTLIER}, got {self.range_outlier!r}")
         for name in ("sigma_bearing_rad", "sigma_range_m"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
