@@ -293,6 +293,8 @@ class Associator:
                     if float(d @ np.linalg.solve(cov + P_ll, d)) < gate2:
                         clash = True
                         break
+                if not clash and p.candidates.bearing_clash:
+                    clash = any(self._bearings_fit(c.rays, lxy, P_ll) for lxy, P_ll, _ in landmarks.values())
                 if clash:
                     del tracks.tracks[key]
                     self.rejected_candidates += 1
@@ -308,6 +310,37 @@ class Associator:
                 self._first_seen[lid] = min(r.step for r in c.rays)
                 self._local_cov[lid] = np.asarray(cov, dtype=float)
             del tracks.tracks[key]
+
+    def _bearings_fit(self, rays, lxy, P_ll) -> bool:
+        """Whether the bearings of a candidate's sightings (odometry frame) fit a mapped landmark at ``lxy``
+        (map frame, covariance ``P_ll``): sum of (b_i - h_i)^2 / (s_b^2 + (a d_i)^2 + u_i^T P_ll u_i / r_i^2) under
+        chi2(``new_landmark_gate_probability``, n), a = ``candidates.heading_sigma_rad_per_m``, d_i the path from
+        the sighting to the current pose, u_i the unit normal of the ray (``candidates.bearing_clash``)."""
+        po, pm = self._opose, self._pose
+        lxy = np.asarray(lxy, dtype=float)
+        d = lxy - pm[:2]
+        if float(d @ d) > (self.params.max_range_m * 1.2) ** 2:
+            return False
+        cm, sm = math.cos(pm[2]), math.sin(pm[2])
+        m = np.array([cm * d[0] + sm * d[1], -sm * d[0] + cm * d[1]])     # robot frame
+        co, so = math.cos(po[2]), math.sin(po[2])
+        lo = po[:2] + np.array([co * m[0] - so * m[1], so * m[0] + co * m[1]])   # odometry frame
+        Ra = np.array([[math.cos(po[2] - pm[2]), -math.sin(po[2] - pm[2])],
+                       [math.sin(po[2] - pm[2]), math.cos(po[2] - pm[2])]])
+        P = Ra @ np.asarray(P_ll, dtype=float) @ Ra.T
+        a = self.params.candidates.heading_sigma_rad_per_m
+        d2 = 0.0
+        for r in rays:
+            v = lo - r.pose[:2]
+            q = float(v @ v)
+            if q < self.params.candidates.min_range_m ** 2:
+                return False
+            n = np.array([-v[1], v[0]]) / q                 # d bearing / d l
+            y = r.observation.bearing - (math.atan2(v[1], v[0]) - r.pose[2])
+            y = math.atan2(math.sin(y), math.cos(y))
+            s2 = r.observation.sigma_bearing ** 2 + (a * float(np.hypot(*(r.pose[:2] - po[:2])))) ** 2 + float(n @ P @ n)
+            d2 += y * y / s2
+        return d2 < chi2_ppf(self.params.candidates.new_landmark_gate_probability, len(rays))
 
     # ---------------------------------------------------------------- loop closure
     def _register(self, step, P_pose, map_landmarks):

@@ -95,6 +95,11 @@ class CandidateParams:
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted,
         probability.
+    bearing_clash : bool
+        A ready candidate whose bearings alone fit a mapped landmark (chi-square over its sightings at
+        ``new_landmark_gate_probability``, the landmark's covariance and the heading drift in each bearing's
+        sigma) is that landmark seen again and is not inserted, whatever its ranges say (a base found up or
+        down the trunk gives ranges metres off, consistently over the frames it stays displaced).
 
     Notes
     -----
@@ -113,6 +118,7 @@ class CandidateParams:
     relative_pose_sigma_m: float = 0.2
     heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
+    bearing_clash: bool = False
 
     def __post_init__(self):
         _probability("CandidateParams", "new_landmark_gate_probability", self.new_landmark_gate_probability)
