@@ -18,7 +18,7 @@ import numpy as np
 from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
-from slam.association._gating import assign_to_map, bearing_fallback, nearest_neighbours
+from slam.association._gating import assign_to_map, nearest_neighbours
 from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
@@ -45,24 +45,12 @@ class AssociationResult:
     pending : observation indices held in candidate tracks.
     merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
         (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
-    bearing_only : set of int
-        Indices, among ``matches``, of observations whose range failed the gate while their bearing passed
-        (``gates.range_outlier="bearing"``): the back end uses their bearing only.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
     merges: list = field(default_factory=list)
-    bearing_only: set = field(default_factory=set)
-
-    def observation(self, i: int, observations) -> Observation:
-        """``observations[i]`` as the back end is to use it: without its range when ``i`` is in
-        ``bearing_only``."""
-        o = observations[i]
-        if i not in self.bearing_only or not o.has_range:
-            return o
-        return Observation(o.bearing, o.sigma_bearing, landmark_id=o.landmark_id)
 
 
 class Associator:
@@ -218,16 +206,6 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
-        if p.gates.range_outlier != "new" and p.use_range:
-            # right bearing, range off (a displaced base): the landmark seen again, not a new tree
-            extra = bearing_fallback(p, pose, P_pose, landmarks, observations, unmatched, matches)
-            gone = {i for i, _ in extra}
-            unmatched = [i for i in unmatched if i not in gone]
-            if p.gates.range_outlier == "bearing":
-                matches = matches + extra
-                result.bearing_only = gone
-            else:
-                n_aside += len(extra)
         result.matches.extend(matches)
         self.ambiguous_observations += n_aside
         for i, lid in result.matches:
@@ -293,8 +271,6 @@ class Associator:
                     if float(d @ np.linalg.solve(cov + P_ll, d)) < gate2:
                         clash = True
                         break
-                if not clash and p.candidates.bearing_clash:
-                    clash = any(self._bearings_fit(c.rays, lxy, P_ll) for lxy, P_ll, _ in landmarks.values())
                 if clash:
                     del tracks.tracks[key]
                     self.rejected_candidates += 1
@@ -310,37 +286,6 @@ class Associator:
                 self._first_seen[lid] = min(r.step for r in c.rays)
                 self._local_cov[lid] = np.asarray(cov, dtype=float)
             del tracks.tracks[key]
-
-    def _bearings_fit(self, rays, lxy, P_ll) -> bool:
-        """Whether the bearings of a candidate's sightings (odometry frame) fit a mapped landmark at ``lxy``
-        (map frame, covariance ``P_ll``): sum of (b_i - h_i)^2 / (s_b^2 + (a d_i)^2 + u_i^T P_ll u_i / r_i^2) under
-        chi2(``new_landmark_gate_probability``, n), a = ``candidates.heading_sigma_rad_per_m``, d_i the path from
-        the sighting to the current pose, u_i the unit normal of the ray (``candidates.bearing_clash``)."""
-        po, pm = self._opose, self._pose
-        lxy = np.asarray(lxy, dtype=float)
-        d = lxy - pm[:2]
-        if float(d @ d) > (self.params.max_range_m * 1.2) ** 2:
-            return False
-        cm, sm = math.cos(pm[2]), math.sin(pm[2])
-        m = np.array([cm * d[0] + sm * d[1], -sm * d[0] + cm * d[1]])     # robot frame
-        co, so = math.cos(po[2]), math.sin(po[2])
-        lo = po[:2] + np.array([co * m[0] - so * m[1], so * m[0] + co * m[1]])   # odometry frame
-        Ra = np.array([[math.cos(po[2] - pm[2]), -math.sin(po[2] - pm[2])],
-                       [math.sin(po[2] - pm[2]), math.cos(po[2] - pm[2])]])
-        P = Ra @ np.asarray(P_ll, dtype=float) @ Ra.T
-        a = self.params.candidates.heading_sigma_rad_per_m
-        d2 = 0.0
-        for r in rays:
-            v = lo - r.pose[:2]
-            q = float(v @ v)
-            if q < self.params.candidates.min_range_m ** 2:
-                return False
-            n = np.array([-v[1], v[0]]) / q                 # d bearing / d l
-            y = r.observation.bearing - (math.atan2(v[1], v[0]) - r.pose[2])
-            y = math.atan2(math.sin(y), math.cos(y))
-            s2 = r.observation.sigma_bearing ** 2 + (a * float(np.hypot(*(r.pose[:2] - po[:2])))) ** 2 + float(n @ P @ n)
-            d2 += y * y / s2
-        return d2 < chi2_ppf(self.params.candidates.new_landmark_gate_probability, len(rays))
 
     # ---------------------------------------------------------------- loop closure
     def _register(self, step, P_pose, map_landmarks):

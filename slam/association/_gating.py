@@ -16,7 +16,7 @@ from slam._observations import Observation
 from slam.association._model import chi2_ppf, predict_observation, residual, z_and_R
 from slam.association._params import AssociationParams, association_noise
 
-__all__ = ["BIG", "assign_to_map", "bearing_fallback", "gate_pair", "gateable", "nearest_neighbours"]
+__all__ = ["BIG", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours"]
 
 BIG = 1e12                   # cost of a forbidden pairing in an assignment matrix
 MIN_GATING_RANGE_M = 0.25    # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
@@ -127,46 +127,6 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
         aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
     unmatched = [i for i in unmatched if i not in taken and i not in aside]
     return matches, unmatched, len(aside)
-
-
-def bearing_fallback(params: AssociationParams, pose, P_pose, landmarks: dict, observations, unmatched,
-                     matches) -> list:
-    """The unmatched ranged observations whose bearing alone gates a mapped landmark left unpaired this frame.
-
-    Parameters
-    ----------
-    params : AssociationParams
-    pose, P_pose : ndarray
-        Current pose (3,) and its covariance (3, 3).
-    landmarks : dict
-        ``{id: (xy, P_ll, P_xl)}``.
-    observations : list of Observation
-        With the association noise already applied.
-    unmatched : list of int
-        The observations :func:`assign_to_map` left over.
-    matches : list of (observation index, landmark id)
-        The frame's pairings so far (their landmarks are not offered again).
-
-    Returns
-    -------
-    list of (observation index, landmark id)
-        One-to-one pairings by global nearest neighbour on the bearing-only cost, inside the bearing gate
-        (``gates.probability``, 1 dof).
-
-    Notes
-    -----
-    A base found up or down the trunk gives a flat-ground range metres off, so the ranged gate rejects a
-    sighting whose bearing is right; without this it would start a candidate track, and so a duplicate of
-    the tree. ``gates.range_outlier`` decides what the caller does with these pairings.
-    """
-    taken = {lid for _, lid in matches}
-    rows = [i for i in unmatched if observations[i].has_range]
-    ids = [lid for lid in landmarks if lid not in taken]
-    if not (rows and ids):
-        return []
-    bearing = [Observation(observations[i].bearing, observations[i].sigma_bearing) for i in rows]
-    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, bearing)
-    return [(rows[int(a)], ids[int(b)]) for a, b in zip(*linear_sum_assignment(cost)) if cost[a, b] < BIG]
 
 
 def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict, observations, probability=None,

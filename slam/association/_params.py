@@ -8,9 +8,7 @@ from dataclasses import dataclass, field
 from slam._loop_closure import LoopClosureParams
 from slam._observations import Observation
 
-__all__ = ["AssociationParams", "CandidateParams", "GateParams", "RANGE_OUTLIER", "association_noise"]
-
-RANGE_OUTLIER = ("new", "aside", "bearing")   # GateParams.range_outlier
+__all__ = ["AssociationParams", "CandidateParams", "GateParams", "association_noise"]
 
 
 def _probability(owner: str, name: str, p: float):
@@ -38,25 +36,15 @@ class GateParams:
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
-    range_outlier : str
-        What becomes of a ranged observation that no landmark's gate takes but whose bearing alone falls in
-        the gate of a mapped landmark not paired this frame (a base displaced up or down the trunk gives a
-        flat-ground range metres off while its bearing is right): "new" (it starts or extends a candidate
-        track, like any unmatched one), "aside" (it is set aside: neither matched nor pending) or "bearing"
-        (it is paired with that landmark, nearest in bearing, with its range dropped:
-        ``AssociationResult.bearing_only``).
     """
 
     probability: float = 0.99
     sigma_bearing_rad: float | None = None
     sigma_range_m: float | None = None
     reject_ambiguous: bool = False
-    range_outlier: str = "new"
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
-        if self.range_outlier not in RANGE_OUTLIER:
-            raise ValueError(f"GateParams.range_outlier: expected one of {RANGE_OUTLIER}, got {self.range_outlier!r}")
         for name in ("sigma_bearing_rad", "sigma_range_m"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -95,11 +83,6 @@ class CandidateParams:
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted,
         probability.
-    bearing_clash : bool
-        A ready candidate whose bearings alone fit a mapped landmark (chi-square over its sightings at
-        ``new_landmark_gate_probability``, the landmark's covariance and the heading drift in each bearing's
-        sigma) is that landmark seen again and is not inserted, whatever its ranges say (a base found up or
-        down the trunk gives ranges metres off, consistently over the frames it stays displaced).
 
     Notes
     -----
@@ -118,7 +101,6 @@ class CandidateParams:
     relative_pose_sigma_m: float = 0.2
     heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
-    bearing_clash: bool = False
 
     def __post_init__(self):
         _probability("CandidateParams", "new_landmark_gate_probability", self.new_landmark_gate_probability)

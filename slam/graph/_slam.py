@@ -244,9 +244,8 @@ class GraphSlam:
                 mapq = self._map_landmarks
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, mapq)
             for i, lid in res.matches:
-                o = res.observation(i, obs)
-                self._add_obs_factors(self.step, lid, o)                         # 3. observation factor
-                self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
+                self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
+                self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
