@@ -11,10 +11,17 @@ from slam._backend import BACKENDS
 from slam._observations import ObservationParams
 from trunkslam._oracle import OracleParams
 
-__all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "LoopParams", "loop_detector_params"]
+__all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "dense_stand_slam", "LoopParams", "loop_detector_params"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
+
+
+def dense_stand_slam() -> SlamParams:
+    """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` without
+    the graph's range bias per landmark."""
+    p = SlamParams.closed_loop()
+    return replace(p, graph=replace(p.graph, range_bias_sigma_m=None))
 
 
 @dataclass(frozen=True)
@@ -129,7 +136,10 @@ class LoopParams:
     def dense_stand(cls, **overrides) -> LoopParams:
         """The loop's configuration for a dense stand (trees a few metres apart, as in ``forest``): the
         defaults with ``max_detection_range_m`` 20 m, so that far sightings, which cannot tell a tree from
-        its neighbours on nearly the same ray, do not reach the back ends.
+        its neighbours on nearly the same ray, do not reach the back ends, and without the graph's range
+        bias per landmark (``slam.graph.range_bias_sigma_m`` None, :data:`dense_stand_slam`): among close
+        trees a landmark's free bias lets its depth follow whichever tree its sightings came from, while
+        the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs).
 
         Parameters
         ----------
@@ -140,7 +150,7 @@ class LoopParams:
         -------
         LoopParams
         """
-        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, **overrides})
+        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(), **overrides})
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
