@@ -57,10 +57,14 @@ def register(subparsers) -> None:
                    help="real detectors: drop the trunks cut by the image border (one side is the border "
                         "column, so the base is biased) for both back ends; by default only the EKF drops "
                         "them and gtsam keeps them (LoopParams.border_trunks)")
+    p.add_argument("--loop-preset", choices=("default", "dense-stand"), default="default",
+                   help="the loop's settings: default (LoopParams()) or dense-stand (LoopParams.dense_stand(), for "
+                        "stands whose trees are a few metres apart such as forest: only detections within 20 m "
+                        "go to the back ends, and the graph has no range bias per landmark); the options below "
+                        "change either")
     p.add_argument("--max-detection-range", type=float, default=None, metavar="M",
                    help="own association with ranges: hand the back ends only detections within M metres of "
-                        "flat-ground range (20 for a dense stand such as forest: LoopParams.dense_stand(); "
-                        "default: every detection)")
+                        "flat-ground range (default: every detection; 20 with --loop-preset dense-stand)")
     p.add_argument("--view", action="store_true",
                    help="stream each frame with its detections, the trajectories, the landmarks (2-sigma "
                         "ellipses) and the true trees to a Rerun viewer (pip install 'trunkslam[view]')")
@@ -165,6 +169,7 @@ def _prepare_run(args, out: Path):
 def _loop_params(args):
     from slam import SlamParams
     from trunkslam._closed_loop import LoopParams
+    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M
     from trunkslam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
@@ -185,7 +190,13 @@ def _loop_params(args):
 
     obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
+    dense = getattr(args, "loop_preset", "default") == "dense-stand"
     slam = SlamParams.closed_loop(bearing_only=args.bearing_only)
+    if dense:                                   # LoopParams.dense_stand(): no range bias per landmark
+        slam = replace(slam, graph=replace(slam.graph, range_bias_sigma_m=None))
+    max_range = getattr(args, "max_detection_range", None)
+    if dense and max_range is None:
+        max_range = DENSE_STAND_MAX_RANGE_M
     rb = getattr(args, "range_bias_sigma", None)
     if rb is not None:
         if not (math.isfinite(rb) and rb >= 0):
@@ -200,7 +211,7 @@ def _loop_params(args):
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
-                      max_detection_range_m=getattr(args, "max_detection_range", None),
+                      max_detection_range_m=max_range,
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 

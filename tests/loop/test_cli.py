@@ -131,3 +131,22 @@ def test_repeatability_command_titles_its_report_in_words(small_run, tmp_path, c
     want = f"# Repeatability of the gabor detector: scene testpark, seed {small_run.seed}, 40 frames"
     assert first == want, (first, want)
     assert (out / "repeatability.png").stat().st_size > 0
+
+
+def test_loop_preset_dense_stand_gives_the_presets_settings():
+    from trunkslam._closed_loop import LoopParams
+    from trunkslam._loop_cli import _loop_params
+
+    parser = build_parser()
+    dense = _loop_params(parser.parse_args(["run", "--out", "x", "--loop-preset", "dense-stand"]))
+    want = LoopParams.dense_stand()
+    assert dense.max_detection_range_m == want.max_detection_range_m, (dense.max_detection_range_m,
+                                                                      want.max_detection_range_m)
+    assert dense.slam == want.slam, "--loop-preset dense-stand: the back ends' settings differ from the preset's"
+    default = _loop_params(parser.parse_args(["run", "--out", "x"]))
+    assert default.slam == LoopParams().slam and default.max_detection_range_m is None
+    wider = _loop_params(parser.parse_args(["run", "--out", "x", "--loop-preset", "dense-stand",
+                                            "--max-detection-range", "30"]))
+    assert wider.max_detection_range_m == 30.0 and wider.slam == want.slam, wider.max_detection_range_m
+    with pytest.raises(SystemExit):
+        parser.parse_args(["run", "--out", "x", "--loop-preset", "sparse"])
