@@ -27,6 +27,13 @@ limit's online error l(t); the onset is the first time from which e > max(factor
 least ``hold`` seconds without a break (defaults 2x, 0.2 m, 5 s). The floor keeps errors of a few
 centimetres, where the limit is near zero, from counting. None when it never happens.
 
+Revisit (:func:`revisit_frame`, from the true poses of the seed's render in ``--out/runs/``): the first
+frame within 2 m of a pose at least 20 m of path earlier, heading within 45 degrees of it (the camera sees
+again what it saw then; the crossing of a figure eight does not count). Per run, the online error before it
+is the mean over the 2 s before that frame, the error after it the mean over the 2 s that start 2 s after it
+(the time to see the earlier trees again and pair them); the revisit lowers the error when after < before
+(:class:`RevisitParams`). Without a render on disk, or a path that never returns, the columns are empty.
+
 Usage::
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_seeds.py --scene park --seeds 100:110 --jobs 2
@@ -42,13 +49,15 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from error_events import OnsetParams, RevisitParams, error_onset, revisit_errors, revisit_frame  # noqa: E402
 
 SCENE_FRAMES = {"park": 600, "forest": 640}
 TUNING_SEEDS = {"park": tuple(range(1, 10)), "forest": tuple(range(1, 10))}   # seeds the settings and models were chosen or fitted on
@@ -59,76 +68,18 @@ ORACLE_PX = 2.0
 SCENE_LOOP_PRESET = {"park": "default", "forest": "dense_stand"}
 RUNS = ("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # compared with the limit
 MEASURED_RUNS = ("measured_gtsam", "measured_ekf")   # with --oracle-model
-RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s")
+RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s",
+              "revisit_before_m", "revisit_after_m", "revisit_lowers")
 
 
-@dataclass(frozen=True)
-class OnsetParams:
-    """Where a run's error starts to grow (:func:`error_onset`).
+def seed_revisit(out, scene: str, seed: int, frames: int, params: RevisitParams = RevisitParams()) -> int | None:
+    """The revisit frame of a seed's render in ``out/runs/`` (None when it is not on disk)."""
+    run_dir = Path(out) / "runs" / f"{scene}_s{seed}_{frames}f_{SIZE[0]}x{SIZE[1]}"
+    if not (run_dir / "poses.csv").exists():
+        return None
+    from sim import read_run
 
-    Parameters
-    ----------
-    factor : float
-        The run's error must exceed this multiple of the limit's, at the same time.
-    floor_m : float
-        ... and this many metres.
-    hold_s : float
-        ... for at least this many seconds without a break.
-    """
-
-    factor: float = 2.0
-    floor_m: float = 0.2
-    hold_s: float = 5.0
-
-    def __post_init__(self):
-        for name, lo in (("factor", 1.0), ("floor_m", 0.0), ("hold_s", 0.0)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= lo):
-                raise ValueError(f"OnsetParams.{name}: expected a finite number >= {lo}, got {v!r}")
-
-
-def error_onset(times, error, limit_error, params: OnsetParams = OnsetParams()) -> float | None:
-    """The first time from which ``error`` stays above max(factor x ``limit_error``, floor) for ``hold_s``.
-
-    Parameters
-    ----------
-    times : (N,) array
-        Increasing times, seconds.
-    error, limit_error : (N,) array
-        The run's and the limit's position errors at those times, metres.
-    params : OnsetParams
-
-    Returns
-    -------
-    float or None
-        The onset time (seconds, from ``times``), None when the error never stays above for that long.
-
-    Notes
-    -----
-    A stretch above the threshold counts from its first sample to the first sample below it (or to the
-    last sample when the run ends above it), so a stretch that reaches the end of the run counts only if
-    it lasts ``hold_s``.
-    """
-    t, e, lim = (np.asarray(a, dtype=float) for a in (times, error, limit_error))
-    if t.ndim != 1 or e.shape != t.shape or lim.shape != t.shape:
-        raise ValueError(f"error_onset: expected times, error, limit_error of one shape (N,), got "
-                         f"{t.shape}, {e.shape}, {lim.shape}")
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        raise ValueError("error_onset: times must increase strictly")
-    above = e > np.maximum(params.factor * lim, params.floor_m)
-    k = 0
-    while k < len(t):
-        if not above[k]:
-            k += 1
-            continue
-        j = k
-        while j + 1 < len(t) and above[j + 1]:
-            j += 1
-        end = t[j + 1] if j + 1 < len(t) else t[j]
-        if end - t[k] >= params.hold_s:
-            return float(t[k])
-        k = j + 1
-    return None
+    return revisit_frame(read_run(run_dir).poses, params)
 
 
 def parse_seeds(text: str) -> tuple[int, ...]:
@@ -302,14 +253,17 @@ def seed_role(seed: int, tuning: tuple) -> str:
     return "tuning" if seed in tuning else "earlier" if seed in EARLIER_SEEDS else "reporting"
 
 
-def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams(), runs=RUNS) -> dict:
-    """One table row from a seed's raw result (:func:`run_seed`): ATE, ratios, map, spurious, onset."""
+def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams(), runs=RUNS, revisit: int | None = None,
+             revisit_params: RevisitParams = RevisitParams()) -> dict:
+    """One table row from a seed's raw result (:func:`run_seed`): ATE, ratios, map, spurious, onset, and
+    the errors around the ``revisit`` frame (:func:`seed_revisit`; None: no revisit)."""
     cfg, runs, names = res["config"], res["runs"], runs
     odo, lim = float(res["odometry_ate_m"]), float(runs["limit"]["ate_m"])
     row = {"scene": cfg["scene"], "seed": int(cfg["seed"]), "role": role, "frames": int(cfg["frames"]),
            "odometry_ate_m": odo, "limit_ate_m": lim, "limit_over_odometry": lim / odo,
            "recall": res.get("detector", {}).get("recall"), "false_alarm": res.get("detector", {}).get("false_alarm")}
     t, lim_err = res["times_s"], res["runs"]["limit"]["online_error_m"]
+    row["revisit_s"] = None if revisit is None else float(t[revisit])
     for name in names:
         r = runs[name]
         ate = float(r["ate_m"])
@@ -317,13 +271,16 @@ def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams(), runs=RUNS
                     f"{name}_map_rmse_m": r["map_rmse_m"], f"{name}_spurious": int(r["spurious"]),
                     f"{name}_landmarks": int(r["landmarks"]),
                     f"{name}_onset_s": error_onset(t, r["online_error_m"], lim_err, onset)})
+        before, after = revisit_errors(t, r["online_error_m"], revisit, revisit_params)
+        row.update({f"{name}_revisit_before_m": before, f"{name}_revisit_after_m": after,
+                    f"{name}_revisit_lowers": None if before is None or after is None else bool(after < before)})
     return row
 
 
 def columns(runs=RUNS) -> tuple:
     """The table's columns for these runs."""
     return (("scene", "seed", "role", "frames", "odometry_ate_m", "limit_ate_m", "limit_over_odometry")
-            + tuple(f"{n}_{f}" for n in runs for f in RUN_FIELDS) + ("recall", "false_alarm"))
+            + tuple(f"{n}_{f}" for n in runs for f in RUN_FIELDS) + ("recall", "false_alarm", "revisit_s"))
 
 
 COLUMNS = columns()
@@ -338,7 +295,8 @@ def summarize(rows: list[dict], runs=RUNS) -> dict:
     The worst is the highest value, except for :data:`HIGHER_IS_BETTER` columns (the lowest).
 
     The onset columns give the number of seeds with an onset and, over those, the earliest onset as the
-    worst. Counts of seeds below odometry and of seeds without spurious landmarks are added per run.
+    worst. The revisit columns give the number of seeds on which the revisit lowers the error, out of those
+    with a revisit. Counts of seeds below odometry and of seeds without spurious landmarks are added per run.
     """
     rep = [r for r in rows if r["role"] == "reporting"]
     out = {"seeds": [r["seed"] for r in rep], "n": len(rep), "columns": {}}
@@ -351,7 +309,10 @@ def summarize(rows: list[dict], runs=RUNS) -> dict:
                                    "earliest": min(vals)[0] if vals else None,
                                    "earliest_seed": min(vals)[1] if vals else None}
             continue
-        if not vals:
+        if col.endswith("_revisit_lowers"):
+            out["columns"][col] = {"seeds_lowered": sum(bool(x) for x, _ in vals), "seeds_with_revisit": len(vals)}
+            continue
+        if not vals or col == "revisit_s":
             continue
         v = np.array([x for x, _ in vals], dtype=float)
         sign = -1.0 if col in HIGHER_IS_BETTER else 1.0      # worst: the highest, or the lowest recall
@@ -368,17 +329,27 @@ def _f(v, fmt="{:.3f}"):
     return "-" if v is None else fmt.format(v)
 
 
-def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams, runs=RUNS) -> str:
+def _revisit_cell(r: dict, name: str) -> str:
+    b, a = r[name + "_revisit_before_m"], r[name + "_revisit_after_m"]
+    return "-" if b is None or a is None else f"{b:.2f} -> {a:.2f}"
+
+
+def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams, runs=RUNS,
+             revisit: RevisitParams = RevisitParams()) -> str:
     """The per-seed table, the summary over the reporting seeds and the seeds of each role, as Markdown."""
     head = ("| seed | role | odometry | limit | oracle gtsam (x limit) | oracle EKF (x limit) | edgeflow gtsam "
             "(x odometry, x limit) | edgeflow EKF (x odometry, x limit) | map RMSE gtsam / EKF | spurious gtsam / EKF "
-            "| onset gtsam / EKF (s) |")
+            "| onset gtsam / EKF (s) | revisit (s) | error before -> after the revisit, gtsam / EKF |")
     lines = [f"# `{scene}`, {rows[0]['frames'] if rows else '?'} frames: the closed loop seed by seed", "",
              f"Reporting seeds: {', '.join(map(str, summary['seeds'])) or 'none'}. "
              f"Tuning seeds: {', '.join(map(str, tuning))}; seeds reported on before: "
              f"{', '.join(map(str, EARLIER_SEEDS))} (both tabled when run, never summarised). ATE in metres; "
              f"onset: first time the online error stays above max({onset.factor:g}x the limit's, "
-             f"{onset.floor_m:g} m) for {onset.hold_s:g} s ('-': never).", "", head,
+             f"{onset.floor_m:g} m) for {onset.hold_s:g} s ('-': never). Revisit: the first frame within "
+             f"{revisit.radius_m:g} m and {revisit.max_heading_deg:g} deg of a true pose {revisit.min_path_m:g} m "
+             f"of path earlier; the online error before it is the mean over the {revisit.window_s:g} s before, "
+             f"after it the mean over {revisit.window_s:g} s from {revisit.settle_s:g} s after ('-': no revisit or "
+             f"no render on disk).", "", head,
              "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         e, k = "edgeflow_gtsam", "edgeflow_ekf"
@@ -389,20 +360,27 @@ def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: 
             f"| {_f(r[e + '_ate_m'])} ({_f(r[e + '_over_odometry'], '{:.2f}')}x, {_f(r[e + '_over_limit'], '{:.2f}')}x) "
             f"| {_f(r[k + '_ate_m'])} ({_f(r[k + '_over_odometry'], '{:.2f}')}x, {_f(r[k + '_over_limit'], '{:.2f}')}x) "
             f"| {_f(r[e + '_map_rmse_m'])} / {_f(r[k + '_map_rmse_m'])} | {r[e + '_spurious']} / {r[k + '_spurious']} "
-            f"| {_f(r[e + '_onset_s'], '{:.1f}')} / {_f(r[k + '_onset_s'], '{:.1f}')} |")
+            f"| {_f(r[e + '_onset_s'], '{:.1f}')} / {_f(r[k + '_onset_s'], '{:.1f}')} "
+            f"| {_f(r.get('revisit_s'), '{:.1f}')} | {_revisit_cell(r, e)} / {_revisit_cell(r, k)} |")
     if summary["n"]:
         lines += ["", f"Over the {summary['n']} reporting seeds (mean / median / worst, seed):", "",
                   "| quantity | mean | median | worst (seed) |", "|---|---|---|---|"]
         for col, s in summary["columns"].items():
             if "mean" in s:
                 lines.append(f"| {col} | {s['mean']:.3f} | {s['median']:.3f} | {s['worst']:.3f} ({s['worst_seed']}) |")
-        lines += ["", "| run | below odometry | no spurious landmark | seeds with an onset (earliest, seed) |",
-                  "|---|---|---|---|"]
+        lines += ["", "| run | below odometry | no spurious landmark | seeds with an onset (earliest, seed) "
+                  "| the revisit lowers the error |", "|---|---|---|---|---|"]
         for name in runs:
             o = summary["columns"].get(f"{name}_onset_s", {})
+            v = summary["columns"].get(f"{name}_revisit_lowers", {})
             lines.append(f"| {name} | {summary[name + '_below_odometry']} of {summary['n']} "
                          f"| {summary[name + '_no_spurious']} of {summary['n']} | {o.get('seeds_with_onset', 0)} "
-                         f"({_f(o.get('earliest'), '{:.1f}')} s, {o.get('earliest_seed') or '-'}) |")
+                         f"({_f(o.get('earliest'), '{:.1f}')} s, {o.get('earliest_seed') or '-'}) "
+                         f"| {v.get('seeds_lowered', 0)} of {summary['n']} |")
+        for name, label in (("edgeflow_gtsam", "edgeflow gtsam"), ("edgeflow_ekf", "edgeflow EKF")):
+            v = summary["columns"].get(f"{name}_revisit_lowers", {})
+            lines.append(f"\n{label}: the revisit lowers the error on {v.get('seeds_lowered', 0)} of {summary['n']} "
+                         f"seeds ({v.get('seeds_with_revisit', 0)} with a revisit).")
     return "\n".join(lines) + "\n"
 
 
@@ -465,14 +443,14 @@ def measured_markdown(scene: str, rows: list[dict], summary: dict, model: str) -
 
 
 def write_outputs(out, scene: str, rows: list[dict], tuning: tuple, onset: OnsetParams, runs=RUNS,
-                  model: str | None = None) -> dict:
+                  model: str | None = None, revisit: RevisitParams = RevisitParams()) -> dict:
     """Write ``SCENE_seeds.{md,csv,json,png}`` into ``out`` (and ``SCENE_measured.md`` with a measured
     model); return the summary."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize(rows, runs)
     cols = columns(runs)
-    (out / f"{scene}_seeds.md").write_text(markdown(scene, rows, summary, tuning, onset, runs))
+    (out / f"{scene}_seeds.md").write_text(markdown(scene, rows, summary, tuning, onset, runs, revisit))
     if model is not None:
         (out / f"{scene}_measured.md").write_text(measured_markdown(scene, rows, summary, model))
     with open(out / f"{scene}_seeds.csv", "w", newline="") as fh:
@@ -481,7 +459,8 @@ def write_outputs(out, scene: str, rows: list[dict], tuning: tuple, onset: Onset
         for r in rows:
             w.writerow({k: ("" if r.get(k) is None else r[k]) for k in cols})
     (out / f"{scene}_seeds.json").write_text(json.dumps(
-        {"scene": scene, "tuning_seeds": list(tuning), "onset": asdict(onset), "rows": rows, "summary": summary},
+        {"scene": scene, "tuning_seeds": list(tuning), "onset": asdict(onset), "revisit": asdict(revisit),
+         "rows": rows, "summary": summary},
         indent=1, default=float))
     if rows:
         plot(out / f"{scene}_seeds.png", rows, runs)
@@ -542,7 +521,8 @@ def main(argv=None) -> int:
             measured = map_jobs(run_measured, mtasks, jobs=args.jobs, dask_address=args.dask,
                                 desc=f"{args.scene} measured oracle", unit="seed")
         results = [{**r, "runs": {**r["runs"], **m["runs"]}} for r, m in zip(results, measured) if m is not None]
-    rows = [seed_row(r, seed_role(r["config"]["seed"], tuning), onset, runs) for r in results]
+    rows = [seed_row(r, seed_role(r["config"]["seed"], tuning), onset, runs,
+                     seed_revisit(out, args.scene, r["config"]["seed"], frames)) for r in results]
     write_outputs(out, args.scene, rows, tuning, onset, runs,
                   None if args.oracle_model is None else Path(args.oracle_model).name)
     print((out / f"{args.scene}_seeds.md").read_text())

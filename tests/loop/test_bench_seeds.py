@@ -168,3 +168,53 @@ def test_the_measured_oracle_column_and_its_side_by_side_table(tmp_path):
     assert ate["mean"] == pytest.approx(0.5025) and ate["worst_seed"] == 101, ate
     md = (tmp_path / "park_measured.md").read_text()
     assert "| 101 | reporting | 0.300 | 0.505 |" in md and "| gtsam ate_m |" in md, md
+
+
+def _circle(laps, n_per_lap=200, radius=5.0):
+    """A circle driven anticlockwise from (radius, 0), heading along the path, ``laps`` times."""
+    a = np.linspace(0.0, 2 * np.pi * laps, int(n_per_lap * laps), endpoint=False)
+    return np.column_stack([radius * np.cos(a), radius * np.sin(a), a + np.pi / 2])
+
+
+def test_the_revisit_is_where_the_path_returns_to_its_start():
+    P = _circle(1.5)                              # 31.4 m per lap, 0.157 m per frame
+    k = bs.revisit_frame(P)
+    # first frame within 2 m of frame 0 with 20 m of path behind: the chord 2 m = arc 2.01 m before the start
+    expected = int(np.ceil(200 * (1 - 2 * np.arcsin(0.2) / (2 * np.pi))))
+    assert k == expected, (k, expected)
+    assert bs.revisit_frame(_circle(0.9)) is None           # never comes back
+    line = np.column_stack([np.linspace(0, 50, 200), np.zeros(200), np.zeros(200)])
+    assert bs.revisit_frame(line) is None
+    still = np.zeros((50, 3))                                  # standing still: no path behind, no revisit
+    assert bs.revisit_frame(still) is None
+    x = np.linspace(0.0, 30.0, 151)                            # 30 m out along x, then the same way back
+    there_and_back = np.vstack([np.column_stack([x, 0 * x, 0 * x]), np.column_stack([x[::-1], 0 * x, 0 * x + np.pi])])
+    assert bs.revisit_frame(there_and_back) is None, "the way back faces the other way: no revisit"
+    k = bs.revisit_frame(there_and_back, bs.RevisitParams(max_heading_deg=180.0))
+    assert k == 196, (k, 196)     # x = 21 m on the way back: 2 m from x = 19 m on the way out, 11 + 9 m of path later
+
+
+def test_the_errors_around_the_revisit_and_the_table_column(tmp_path):
+    err = np.where(T < 10.0, 1.0, 0.2)                 # drops at 10 s
+    before, after = bs.revisit_errors(T, err, 20)       # revisit at 10 s: [8, 10) and [12, 14)
+    assert (before, after) == (pytest.approx(1.0), pytest.approx(0.2)), (before, after)
+    assert bs.revisit_errors(T, err, 0) == (None, pytest.approx(1.0))
+    assert bs.revisit_errors(T, err, None) == (None, None)
+    with pytest.raises(ValueError, match="a frame in"):
+        bs.revisit_errors(T, err, 40)
+    with pytest.raises(ValueError, match="RevisitParams.radius_m"):
+        bs.RevisitParams(radius_m=-1.0)
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        bs.revisit_frame(np.zeros((5, 2)))
+    res = _result(100, 1.0, jump_at=12.0)               # edgeflow gtsam 0.06 m before, 2.0 m after
+    row = bs.seed_row(res, "reporting", revisit=20)
+    assert row["revisit_s"] == pytest.approx(10.0), row["revisit_s"]
+    assert row["edgeflow_gtsam_revisit_lowers"] is False and row["edgeflow_ekf_revisit_lowers"] is False, row
+    res2 = _result(101, 1.0)
+    res2["runs"]["edgeflow_ekf"]["online_error_m"] = err.tolist()
+    rows = [row, bs.seed_row(res2, "reporting", revisit=20), bs.seed_row(_result(102, 1.0), "reporting")]
+    s = bs.summarize(rows)
+    assert s["columns"]["edgeflow_ekf_revisit_lowers"] == {"seeds_lowered": 1, "seeds_with_revisit": 2}, s["columns"]
+    md = bs.markdown("park", rows, s, (1,), bs.OnsetParams())
+    assert "edgeflow EKF: the revisit lowers the error on 1 of 3 seeds (2 with a revisit)." in md, md
+    assert "| 10.0 | 0.06 -> 2.00 / 0.06 -> 0.06 |" in md and "| - | - / - |" in md, md
