@@ -194,7 +194,7 @@ def test_the_revisit_is_where_the_path_returns_to_its_start():
     assert k == 196, (k, 196)     # x = 21 m on the way back: 2 m from x = 19 m on the way out, 11 + 9 m of path later
 
 
-def test_the_errors_around_the_revisit_and_the_table_column(tmp_path):
+def test_the_errors_around_the_revisit_and_the_table_column():
     err = np.where(T < 10.0, 1.0, 0.2)                 # drops at 10 s
     before, after = bs.revisit_errors(T, err, 20)       # revisit at 10 s: [8, 10) and [12, 14)
     assert (before, after) == (pytest.approx(1.0), pytest.approx(0.2)), (before, after)
