@@ -26,7 +26,7 @@ IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 ODOMETRY_TYPES = ("nav_msgs/msg/Odometry",)
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped")
 CAMERA_INFO_TYPES = ("sensor_msgs/msg/CameraInfo",)
-ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}   # raw image encodings -> channels
+ENCODINGS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}   # raw image encodings -> channels
 
 _INSTALL = "pip install 'trunkslam[bag]' (or pip install rosbags)"
 
@@ -273,8 +273,7 @@ def _decode_raw(msg) -> np.ndarray | None:
     enc = msg.encoding.lower()
     if enc == "bgr8":
         return a.copy()
-    code = {"rgb8": cv2.COLOR_RGB2BGR, "rgba8": cv2.COLOR_RGBA2BGR, "bgra8": cv2.COLOR_BGRA2BGR,
-            "mono8": cv2.COLOR_GRAY2BGR}[enc]
+    code = {"rgb8": cv2.COLOR_RGB2BGR, "rgba8": cv2.COLOR_RGBA2BGR, "bgra8": cv2.COLOR_BGRA2BGR}[enc]
     return cv2.cvtColor(np.ascontiguousarray(a), code)
 
 
@@ -330,14 +329,16 @@ class BagFrames:
         return _decode_raw(msg)
 
     def probe(self, k: int):
-        """(width, height) of image k, None when it cannot be decoded (:func:`trunkslam._sequence.probe_image`
-        of a CompressedImage; a raw Image's fields against the length of its data)."""
+        """(width, height, channels) of image k, None when it cannot be decoded
+        (:func:`trunkslam._sequence.probe_image` of a CompressedImage; a raw Image's fields against the length
+        of its data)."""
         msg = self._message(self._order[k])
         if self.msgtype == "sensor_msgs/msg/CompressedImage":
             return probe_image(np.asarray(msg.data, np.uint8))
         h, w, step = int(msg.height), int(msg.width), int(msg.step)
-        ok = h > 0 and w > 0 and step >= w * ENCODINGS[msg.encoding.lower()] and len(msg.data) >= step * h
-        return (w, h) if ok else None
+        ch = ENCODINGS[msg.encoding.lower()]
+        ok = h > 0 and w > 0 and step >= w * ch and len(msg.data) >= step * h
+        return (w, h, ch) if ok else None
 
 
 def _image_stamps(reader, path, topic: str, msgtype: str):
@@ -348,6 +349,11 @@ def _image_stamps(reader, path, topic: str, msgtype: str):
         msg = reader.deserialize(raw, c.msgtype)
         record.append(t)
         stamps.append(_stamp(msg))
+        if msgtype == "sensor_msgs/msg/Image" and msg.encoding.lower().startswith("mono"):
+            raise ValueError(f"bag {path}: {topic}: message {k}: grayscale image (encoding {msg.encoding!r}); "
+                             f"the detector needs colour (RGB) images, since the tree colour distance map and "
+                             f"the colour check (thesis 2.2, 2.7.5.2) are computed from each pixel's colour. "
+                             f"Give the camera's colour topic (one of {', '.join(ENCODINGS)}, or compressed)")
         if msgtype == "sensor_msgs/msg/Image" and msg.encoding.lower() not in ENCODINGS:
             raise ValueError(f"bag {path}: {topic}: message {k}: image encoding {msg.encoding!r} is not read; "
                              f"expected one of {', '.join(ENCODINGS)} (or a CompressedImage topic)")

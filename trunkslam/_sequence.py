@@ -240,8 +240,11 @@ def decode_image(data) -> np.ndarray | None:
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)
 
 
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}   # IHDR colour type -> channels (grey, RGB, palette, grey+alpha, RGBA)
+
+
 def _png_size(b: memoryview):
-    """(width, height) of a PNG whose chunks are all whole with their CRCs right, from IHDR to IEND."""
+    """(width, height, channels) of a PNG whose chunks are all whole with their CRCs right, from IHDR to IEND."""
     import zlib
 
     pos, size, idat = 8, None, False
@@ -254,7 +257,7 @@ def _png_size(b: memoryview):
         if size is None:
             if kind != b"IHDR" or n != 13:
                 return None
-            size = struct.unpack(">II", b[pos + 8:pos + 16])
+            size = (*struct.unpack(">II", b[pos + 8:pos + 16]), _PNG_CHANNELS.get(b[pos + 17], 3))
         idat |= kind == b"IDAT"
         if kind == b"IEND":
             return size if idat else None
@@ -263,7 +266,7 @@ def _png_size(b: memoryview):
 
 
 def _jpeg_size(b: memoryview):
-    """(width, height) from a JPEG's frame header (the first SOF marker before the scan)."""
+    """(width, height, channels) from a JPEG's frame header (the first SOF marker before the scan)."""
     i = 2
     while i + 4 <= len(b):
         if b[i] != 0xFF:
@@ -274,10 +277,10 @@ def _jpeg_size(b: memoryview):
         elif m == 0x01 or 0xD0 <= m <= 0xD8:
             i += 2
         elif m in _JPEG_SOF:
-            if i + 9 > len(b):
+            if i + 10 > len(b):
                 return None
             h, w = struct.unpack(">HH", b[i + 5:i + 9])
-            return w, h
+            return w, h, int(b[i + 9])                     # Nf: the frame's number of components
         elif m == 0xDA:
             return None
         else:
@@ -286,7 +289,8 @@ def _jpeg_size(b: memoryview):
 
 
 def probe_image(data):
-    """(width, height) of an encoded image that can be decoded, None when it cannot; cheaper than decoding.
+    """(width, height, channels) of an encoded image that can be decoded, None when it cannot; cheaper than
+    decoding. One or two channels are a grey image (with alpha).
 
     A PNG's chunks are checked whole with their CRCs, from IHDR to IEND; a JPEG's end marker and frame
     header are read and its data decoded at an eighth of its size; any other format is decoded in full.
@@ -301,8 +305,10 @@ def probe_image(data):
         if not _jpeg_ends(buf) or cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
             return None
         return _jpeg_size(b)
-    img = decode_image(buf)
-    return None if img is None else (img.shape[1], img.shape[0])
+    if decode_image(buf) is None:
+        return None
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    return img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2]
 
 
 class FolderFrames:
@@ -332,7 +338,7 @@ class FolderFrames:
         return None if data is None else decode_image(data)
 
     def probe(self, k: int):
-        """(width, height) of image k, None when it cannot be read or decoded (:func:`probe_image`)."""
+        """(width, height, channels) of image k, None when it cannot be read or decoded (:func:`probe_image`)."""
         data = self._bytes(k)
         return None if data is None else probe_image(data)
 
@@ -431,7 +437,9 @@ def check_frames(frames, index, camera, progress: bool = False) -> list[int]:
     Raises
     ------
     ValueError
-        An image whose size differs from the camera file's, naming it.
+        An image whose size differs from the camera file's, or a grey one, naming it: the detector needs
+        colour, since the tree colour distance map and the colour check (thesis 2.2, 2.7.5.2) are computed
+        from each pixel's colour (the rule of ``trunkslam detect``).
     """
     from tqdm import tqdm
 
@@ -440,10 +448,15 @@ def check_frames(frames, index, camera, progress: bool = False) -> list[int]:
         size = frames.probe(k)
         if size is None:
             bad.append(k)
-        elif tuple(size) != (camera.width, camera.height):
+        elif tuple(size[:2]) != (camera.width, camera.height):
             raise ValueError(f"{frames.location(k)}: {size[0]}x{size[1]} pixels, the camera file says "
                              f"{camera.width}x{camera.height}; give the calibration of this camera at this "
                              f"resolution")
+        elif size[2] < 3:
+            raise ValueError(f"{frames.location(k)}: grayscale image ({size[2]} channel"
+                             f"{'s' if size[2] > 1 else ''}); the detector needs colour (RGB) images, since the "
+                             f"tree colour distance map and the colour check (thesis 2.2, 2.7.5.2) are computed "
+                             f"from each pixel's colour. Record the camera's colour images.")
     return bad
 
 

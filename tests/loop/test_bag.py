@@ -86,7 +86,7 @@ def _write_bag(path, *, image_times=(10.0, 10.5, 11.0), odom=((9.0, 0, 0, 0), (1
         ts = get_typestore(Stores.ROS2_HUMBLE)
         writer, ser = Writer(path, version=8), ts.serialize_cdr
     M = _Messages(ts)
-    ch = {"rgb8": 3, "mono8": 1, "mono16": 2}[encoding]
+    ch = {"rgb8": 3, "mono8": 1, "mono16": 2, "bayer_rggb8": 1}[encoding]
     with writer:
         ctype = "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image"
         ci = writer.add_connection("/cam/image", ctype, typestore=ts)
@@ -111,8 +111,8 @@ def cam(tmp_path):
     return write_camera_yaml(tmp_path / "cam.yaml", PinholeCamera(W, H, 20.0, 20.0, 7.5, 5.5, 1.0, 0.05))
 
 
-def test_ros1_and_mono8_bags_read_back(tmp_path, cam):
-    seq = read_bag(_write_bag(tmp_path / "a.bag", encoding="mono8", fmt="ros1"), cam)
+def test_ros1_bags_read_back(tmp_path, cam):
+    seq = read_bag(_write_bag(tmp_path / "a.bag", fmt="ros1"), cam)
     assert seq.n_frames == 3 and seq.images[1] == "/cam/image@10.500000000", seq.images
     img = seq.frame(2)
     assert img.shape == (H, W, 3) and np.all(img == 80), (img.shape, np.unique(img))
@@ -126,7 +126,10 @@ def test_ros1_and_mono8_bags_read_back(tmp_path, cam):
      r"/odom \(nav_msgs/Odometry\)"),
     ({}, ["--image-topic", "/odom"], r"--image-topic /odom is of type nav_msgs/Odometry, which trunkslam does not "
                                      r"read as the image"),
-    ({"encoding": "mono16"}, [], r"/cam/image: message 0: image encoding 'mono16' is not read"),
+    ({"encoding": "bayer_rggb8"}, [], r"/cam/image: message 0: image encoding 'bayer_rggb8' is not read"),
+    ({"encoding": "mono8"}, [], r"/cam/image: message 0: grayscale image \(encoding 'mono8'\); the detector needs "
+                                r"colour \(RGB\) images"),
+    ({"encoding": "mono16"}, [], r"/cam/image: message 0: grayscale image \(encoding 'mono16'\)"),
     ({"odom": ((9.0, 0, 0, 0), (10.2, math.nan, 0, 0), (12.0, 1, 0, 0))}, [],
      r"/odom: message 1 \(stamp 10\.2 s\): NaN or infinite value in the odometry"),
     ({"odom": ((9.0, 0, 0, 0), (12.0, 1, 0, 0), (11.0, 2, 0, 0))}, [],
@@ -146,6 +149,16 @@ def test_images_of_another_size_than_the_calibration_are_refused(tmp_path):
     bag = _write_bag(tmp_path / "b")
     cam = write_camera_yaml(tmp_path / "c.yaml", PinholeCamera(32, 24, 20.0, 20.0, 15.5, 11.5, 1.0, 0.05))
     with pytest.raises(ValueError, match=r"/cam/image@10\.000000000: 16x12 pixels, the camera file says 32x24"):
+        read_bag(bag, cam)
+
+
+def test_grey_compressed_frames_are_refused_like_grey_image_files(tmp_path, cam):
+    import cv2
+
+    grey = [cv2.imencode(ext, np.full((H, W), 60, np.uint8))[1].tobytes() for ext in (".png", ".jpg", ".png")]
+    bag = _write_bag(tmp_path / "b", compressed=grey)
+    with pytest.raises(ValueError, match=r"/cam/image@10\.000000000: grayscale image \(1 channel\); the detector "
+                                         r"needs colour \(RGB\) images"):
         read_bag(bag, cam)
 
 

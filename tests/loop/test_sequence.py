@@ -120,6 +120,8 @@ def test_odometry_is_interpolated_to_the_image_times(tiny_sequence):
      r"odom\.tum:3: the odometry goes back in time"),
     (lambda d: __import__("cv2").imwrite(str(d / "img" / "1.png"), np.zeros((24, 32, 3), np.uint8)),
      r"1\.png: 32x24 pixels, the camera file says 16x12"),
+    (lambda d: __import__("cv2").imwrite(str(d / "img" / "1.png"), np.full((12, 16), 90, np.uint8)),
+     r"1\.png: grayscale image \(1 channel\); the detector needs colour \(RGB\) images"),
     (lambda d: (d / "img" / "times.csv").unlink(), r"times\.csv: missing"),
     (lambda d: (d / "cam.yaml").write_text((d / "cam.yaml").read_text().replace("image_height", "height")),
      r"cam\.yaml: image_height: missing"),
@@ -208,7 +210,11 @@ def test_probe_image_sizes_whole_images_and_finds_damaged_ones():
 
     img = (np.random.default_rng(0).random((30, 50, 3)) * 255).astype(np.uint8)
     png, jpg, bmp = (cv2.imencode(ext, img)[1].tobytes() for ext in (".png", ".jpg", ".bmp"))
-    assert probe_image(png) == (50, 30) and probe_image(jpg) == (50, 30) and probe_image(bmp) == (50, 30)
+    for data in (png, jpg, bmp):
+        assert probe_image(data) == (50, 30, 3), (probe_image(data), data[:4])
+    for ext in (".png", ".jpg", ".bmp"):                       # grey files: one channel (a BMP is read by OpenCV)
+        grey = cv2.imencode(ext, img[..., 0])[1].tobytes()
+        assert probe_image(grey) == (50, 30, 1), (ext, probe_image(grey))
     flipped = bytearray(png)
     flipped[png.index(b"IDAT") + 10] ^= 0xFF                     # a damaged byte: the chunk's CRC fails
     for bad in (png[: len(png) - 20], bytes(flipped), jpg[: len(jpg) // 2], b"\xff\xd8\xff" + bytes(40), b"", b"text"):
