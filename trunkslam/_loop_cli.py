@@ -169,7 +169,7 @@ def _prepare_run(args, out: Path):
 def _loop_params(args):
     from slam import SlamParams
     from trunkslam._closed_loop import LoopParams
-    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M
+    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, dense_stand_slam
     from trunkslam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
@@ -191,9 +191,7 @@ def _loop_params(args):
     obs = replace(LoopParams().observation, use_range=not args.bearing_only,   # the loop's defaults, changed
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     dense = getattr(args, "loop_preset", "default") == "dense-stand"
-    slam = SlamParams.closed_loop(bearing_only=args.bearing_only)
-    if dense:                                   # LoopParams.dense_stand(): no range bias per landmark
-        slam = replace(slam, graph=replace(slam.graph, range_bias_sigma_m=None))
+    slam = dense_stand_slam(args.bearing_only) if dense else SlamParams.closed_loop(bearing_only=args.bearing_only)
     max_range = getattr(args, "max_detection_range", None)
     if dense and max_range is None:
         max_range = DENSE_STAND_MAX_RANGE_M

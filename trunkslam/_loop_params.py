@@ -17,10 +17,10 @@ DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
 
 
-def dense_stand_slam() -> SlamParams:
-    """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` without
-    the graph's range bias per landmark."""
-    p = SlamParams.closed_loop()
+def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
+    """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` (of a
+    bearing-only stream with ``bearing_only``) without the graph's range bias per landmark."""
+    p = SlamParams.closed_loop(bearing_only=bearing_only)
     return replace(p, graph=replace(p.graph, range_bias_sigma_m=None))
 
 

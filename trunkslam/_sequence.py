@@ -305,10 +305,8 @@ def probe_image(data):
         if not _jpeg_ends(buf) or cv2.imdecode(buf, cv2.IMREAD_REDUCED_GRAYSCALE_8) is None:
             return None
         return _jpeg_size(b)
-    if decode_image(buf) is None:
-        return None
-    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-    return img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2]
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if len(buf) else None   # one decode: size and channels
+    return None if img is None else (img.shape[1], img.shape[0], 1 if img.ndim == 2 else img.shape[2])
 
 
 class FolderFrames:
