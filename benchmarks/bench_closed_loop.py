@@ -3,8 +3,9 @@
 1. ``park``, N frames (default 600) at 640x480: edgeflow + gtsam and EKF against the limit of the same
    run (oracle detector, no noise, known association, gtsam with the final batch step) and against
    odometry alone; map RMSE, spurious landmarks, the worst landmarks; the same detections bearing-only.
-2. ``forest`` with its revisit: the online (not smoothed) gtsam position error just before the robot
-   comes back to where it has been, and after it re-observes those trunks.
+2. ``forest`` with its revisit, with the forest preset (``LoopParams.dense_stand()``): the online (not
+   smoothed) gtsam position error just before the robot comes back to where it has been, and after it
+   re-observes those trunks (``error_events.revisit_frame`` / ``revisit_errors``, as in ``bench_seeds.py``).
 3. Time per frame of the whole loop, rendering included.
 
 Usage::
@@ -20,10 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def _sim(scene, out: Path, frames, seed):
@@ -83,39 +88,25 @@ def part_park(args):
     (out / f"park_s{args.seed}_summary.json").write_text(json.dumps(res, indent=1, default=float))
 
 
-def _revisit_frame(poses, min_gap=100, radius=2.0, max_heading_deg=45.0):
-    """First frame within ``radius`` m of a pose at least ``min_gap`` frames older, heading the same way.
-
-    The heading condition keeps the crossing of a figure eight (same place, other direction, other
-    trees in view) from counting as a revisit: the camera must see again what it saw then.
-    """
-    P = np.asarray(poses)
-    for k in range(min_gap, len(P)):
-        old = P[: k - min_gap]
-        d = np.hypot(*(old[:, :2] - P[k, :2]).T)
-        dth = np.abs(np.arctan2(np.sin(old[:, 2] - P[k, 2]), np.cos(old[:, 2] - P[k, 2])))
-        if len(d) and np.any((d < radius) & (dth < np.radians(max_heading_deg))):
-            return k
-    return None
-
-
 def part_forest(args):
+    from error_events import RevisitParams, revisit_errors, revisit_frame
     from trunkslam._closed_loop import LoopParams, detect_run, run_backend
 
     out = Path(args.out)
     run, _ = _sim("forest", out / f"forest_s{args.seed}", args.forest_frames, args.seed)
-    k = _revisit_frame(run.poses)
+    revisit = RevisitParams()
+    k = revisit_frame(run.poses, revisit)
     if k is None:
         print("forest: the traversal never revisits a place; nothing to measure")
         return
-    params = LoopParams(detector=args.detector, backends=("gtsam",))
+    params = LoopParams.dense_stand(detector=args.detector, backends=("gtsam",))
     dets, score = detect_run(run, params, out / f"forest_s{args.seed}_{args.detector}")
     r = run_backend("gtsam", run, dets, params, record_online=True)
     err = np.hypot(*(r.online_poses[:, :2] - run.poses[:, :2]).T)
-    before = float(np.median(err[max(k - 10, 0):k]))
-    after = float(np.median(err[k + 10:k + 40])) if k + 40 <= len(err) else float(np.median(err[k:]))
+    before, after = revisit_errors(run.times, err, k, revisit)
     res = {"scene": "forest", "seed": args.seed, "frames": run.n_frames, "revisit_frame": k,
-           "online_error_before_m": before, "online_error_after_m": after, "closed": after < before,
+           "revisit": asdict(revisit), "online_error_before_m": before, "online_error_after_m": after,
+           "closed": None if before is None or after is None else after < before,
            "final_ate_m": r.metrics["ate_rmse_m"], "odometry_ate_m": r.metrics["odometry_ate_rmse_m"],
            "detector": score}
     import matplotlib
