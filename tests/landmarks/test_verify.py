@@ -94,3 +94,69 @@ def test_shipped_model_loads_and_the_thesis_preset_does_not_verify():
     m = VerifierModel.load(VerifyParams().model)
     assert m.coef.shape == (len(FEATURES),) and "train_verifier" in m.provenance, m.provenance
     assert DetectorParams().verify.enabled and not DetectorParams.thesis().verify.enabled
+
+
+def _maps(rgb):
+    inten = (rgb @ np.array([0.299, 0.587, 0.114])).astype(np.float32)
+    return inten, np.zeros(rgb.shape[:2], bool)
+
+
+def test_vertical_texture_fraction_separates_a_furrowed_bar_from_a_speckled_blob():
+    """Bark furrows run along the trunk: the gradient energy inside a striped bar lies across the rows;
+    inside a clod of random speckle it is split between both directions."""
+    rng = np.random.default_rng(5)
+    rgb = np.broadcast_to(SOIL, (H, W, 3)).copy()
+    cols = np.arange(30, 50)
+    rgb[10:161, 30:50] = BARK + 0.08 * np.sin(cols * 2.0)[None, :, None]  # vertical furrows
+    rgb[50:161, 100:120] = BARK + rng.normal(0, 0.08, (111, 20, 1))  # speckle
+    rgb = np.clip(rgb, 0, 1).astype(np.float32)
+    inten, edges = _maps(rgb)
+    cdm = np.full((H, W), 0.5, np.float32)
+    X = trunk_features([_pair(30, 49, 20, 150), _pair(100, 119, 60, 150)], rgb, cdm, inten, edges)
+    bar, blob = (dict(zip(FEATURES, x)) for x in X)
+    assert bar["vfrac_in"] > 0.9, f"furrowed bar: vertical fraction {bar['vfrac_in']:.3f}, expected > 0.9"
+    assert 0.3 < blob["vfrac_in"] < 0.7, f"speckled blob: vertical fraction {blob['vfrac_in']:.3f}, expected near 0.5"
+    assert bar["grad_in"] > 0 and blob["grad_in"] > 0, (bar["grad_in"], blob["grad_in"])
+
+
+def test_the_region_above_tells_a_trunk_going_on_from_a_clod_that_ends():
+    """The pair of the left bar covers the bar's lower half (the trunk goes on above its top); the
+    right pair covers a whole clod, with soil above it."""
+    rgb = np.broadcast_to(SOIL, (H, W, 3)).copy()
+    rgb[10:151, 30:50] = BARK
+    rgb[110:151, 100:120] = BARK
+    rgb = rgb.astype(np.float32)
+    inten, edges = _maps(rgb)
+    cdm = np.full((H, W), 0.8, np.float32)
+    cdm[10:151, 30:50] = 0.1
+    cdm[110:151, 100:120] = 0.1
+    X = trunk_features([_pair(30, 49, 90, 150), _pair(100, 119, 110, 150)], rgb, cdm, inten, edges)
+    trunk, clod = (dict(zip(FEATURES, x)) for x in X)
+    for name in ("cdm_above_minus_in", "int_above_minus_in"):
+        assert abs(trunk[name]) < 0.02, f"{name} of the trunk going on: {trunk[name]:.3f}, expected 0"
+    assert clod["cdm_above_minus_in"] > 0.6, f"clod: cdm above - in {clod['cdm_above_minus_in']:.3f}, expected 0.7"
+    want = float((SOIL - BARK) @ np.array([0.299, 0.587, 0.114]))
+    assert abs(clod["int_above_minus_in"] - want) < 0.02, f"clod: {clod['int_above_minus_in']:.3f}, expected {want:.3f}"
+
+
+def test_context_flags_a_narrow_pair_beside_a_wide_trunk_and_one_stacked_on_a_trunk():
+    rgb = np.broadcast_to(SOIL, (H, W, 3)).astype(np.float32)
+    inten, edges = _maps(rgb)
+    cdm = np.full((H, W), 0.5, np.float32)
+    wide, narrow, above, far = _pair(40, 79, 60, 190), _pair(84, 91, 70, 170), _pair(50, 65, 10, 55), _pair(140, 150, 60, 190)
+    X = trunk_features([wide, narrow, above, far], rgb, cdm, inten, edges)
+    f = [dict(zip(FEATURES, x)) for x in X]
+    got = [(q["beside_wider"], q["lower_near"], q["stacked_on"]) for q in f]
+    assert got == [(0, 0, 0), (1, 1, 0), (0, 0, 1), (0, 0, 0)], f"(beside_wider, lower_near, stacked_on): {got}"
+    assert f[0]["width_rel"] == 1.0 and abs(f[1]["width_rel"] - 8 / 40) < 1e-9, (f[0]["width_rel"], f[1]["width_rel"])
+    assert f[3]["near_dist"] < 10.0 and f[2]["near_dist"] == 10.0, (f[3]["near_dist"], f[2]["near_dist"])
+
+
+def test_a_model_of_the_previous_attribute_list_is_refused_with_the_way_out(tmp_path):
+    d = _green_model().to_dict()
+    n_old = 21
+    d.update(features=d["features"][:n_old], mean=d["mean"][:n_old], scale=d["scale"][:n_old], coef=d["coef"][:n_old])
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="retrain with benchmarks/train_verifier.py"):
+        VerifierModel.load(str(path))
