@@ -6,9 +6,12 @@ Section 2.7.5.2 verifies a potential trunk by the regional attributes of the reg
 attribute separates little: leaves, stones and shadows in the ground pass it as often as trunks do.
 This step measures a few regional attributes of each chosen trunk (its size and place in the image,
 its colour distance, intensity, greenness and texture inside against the bands beside it and the
-region below its base, the straightness and evenness of its sides) and weighs them with a logistic
-model fitted on annotated detections (``benchmarks/train_verifier.py``); a trunk whose probability
-of being a trunk lies below a threshold is dropped.
+regions below its base and above its top, the orientation of its texture (bark furrows run along the
+trunk), the straightness and evenness of its sides, and its place among the other chosen trunks of
+the image: a narrow pair beside a wider trunk or one sitting on a trunk's top is often a second
+detection of it) and weighs them with a logistic model fitted on annotated detections
+(``benchmarks/train_verifier.py``); a trunk whose probability of being a trunk lies below a threshold
+is dropped. The detector verifies each of its levels (``landmarks._pyramid``) before merging them.
 """
 
 from __future__ import annotations
