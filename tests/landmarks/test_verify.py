@@ -160,3 +160,35 @@ def test_a_model_of_the_previous_attribute_list_is_refused_with_the_way_out(tmp_
     path.write_text(json.dumps(d))
     with pytest.raises(ValueError, match="retrain with benchmarks/train_verifier.py"):
         VerifierModel.load(str(path))
+
+
+def test_training_counts_a_coarse_trunk_that_would_replace_a_correct_one_as_a_false_alarm():
+    """benchmarks/train_verifier.py labels each level alone; a coarse trunk the rule ignores but that
+    clashes with a correct finer trunk is a false alarm, one that clashes with nothing stays out."""
+    import importlib.util
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from landmarks._detector import Trunk
+    from landmarks._evaluate import FrameResult
+
+    spec = importlib.util.spec_from_file_location(
+        "train_verifier", Path(__file__).resolve().parents[2] / "benchmarks" / "train_verifier.py")
+    tv = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tv)
+    rgb, cdm, inten, edges, _ = _scene()
+    stages = SimpleNamespace(image=rgb, cdm=cdm, intensity=inten)
+
+    def level(pairs):
+        return SimpleNamespace(chosen=pairs, trunks=[Trunk.from_pair(p) for p in pairs], stages=stages, edges=edges)
+
+    fine = level([_pair(30, 49, 20, 150)])
+    coarse = level([_pair(25, 54, 10, 150), _pair(100, 119, 20, 150)])
+
+    def scorer(trunks):  # the fine bar is correct, every other trunk ignored
+        ok = [i for i, t in enumerate(trunks) if abs(t.base[0] - 39.5) < 1 and t.width < 25]
+        return FrameResult(correct=ok)
+
+    X, y = tv._level_labels([fine, coarse], scorer, 0.25)
+    assert X.shape == (2, len(FEATURES)) and y.tolist() == [1.0, 0.0], f"labels {y.tolist()}, expected [1, 0]"
+    assert abs(X[1, FEATURES.index("width")] - 30 / W) < 1e-9, "the second sample must be the clashing coarse trunk"
