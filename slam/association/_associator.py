@@ -19,7 +19,7 @@ from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
 from slam.association._gating import MIN_WIDTH_SIGHTINGS, assign_to_map, nearest_neighbours, width_fallback
-from slam.association._model import chi2_ppf
+from slam.association._model import chi2_ppf, predict_observation, residual
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
 
@@ -220,9 +220,10 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
-        if p.gates.width_ratio is not None and p.use_range:
+        if (p.gates.width_ratio is not None or p.candidates.width_clash_ratio is not None) and p.use_range:
             for i, lid in matches:
                 self._add_diameter(lid, observations[i])
+        if p.gates.width_ratio is not None and p.use_range:
             # a range too long for the width it is seen under: the landmark seen again, its base up the trunk
             got = width_fallback(p, pose, P_pose, landmarks, observations, unmatched, matches, self.diameters())
             gone = {i for i, _, _, _ in got}
@@ -306,6 +307,8 @@ class Associator:
                     if float(d @ np.linalg.solve(cov + P_ll, d)) < gate2:
                         clash = True
                         break
+                if not clash and p.candidates.width_clash_ratio is not None and p.use_range:
+                    clash = self._width_clash(c.rays, landmarks) is not None
                 if clash:
                     del tracks.tracks[key]
                     self.rejected_candidates += 1
@@ -314,7 +317,7 @@ class Associator:
                 self._next_landmark_id += 1
             else:
                 lid = c.key
-            if not known and p.gates.width_ratio is not None:
+            if not known and (p.gates.width_ratio is not None or p.candidates.width_clash_ratio is not None):
                 for r in c.rays:
                     self._add_diameter(lid, r.observation)
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
@@ -324,6 +327,56 @@ class Associator:
                 self._first_seen[lid] = min(r.step for r in c.rays)
                 self._local_cov[lid] = np.asarray(cov, dtype=float)
             del tracks.tracks[key]
+
+    def _width_clash(self, rays, landmarks):
+        """The mapped landmark whose sightings with bases up the trunk a ready candidate's are
+        (``candidates.width_clash_ratio``), None if none.
+
+        Notes
+        -----
+        1. The candidate's diameter D_c: the median of alpha r over its ranged sightings with a width (at
+           least ``MIN_WIDTH_SIGHTINGS``).
+        2. For each mapped landmark with a diameter D and D_c > ``width_clash_ratio`` D, moved to the
+           odometry frame of the candidate's rays (the inverse of :meth:`_to_map`): each sighting with a width
+           is compared with it at the width's range, z = (b, D / alpha), R = diag(sigma_b^2 + (a d)^2,
+           (``gates.width_range_sigma_fraction`` D / alpha)^2) with a = ``heading_sigma_rad_per_m`` and d
+           the distance from the last sighting, S = H_l (P_ll + ``relative_pose_sigma_m``^2 I) H_l^T + R.
+        3. The first landmark whose summed d2 is within chi2_0.99(2 n).
+        """
+        p = self.params
+        got = [(r, r.observation.angular_width) for r in rays
+               if r.observation.has_range and r.observation.angular_width is not None]
+        if len(got) < MIN_WIDTH_SIGHTINGS:
+            return None
+        D_c = float(np.median([a * r.observation.range for r, a in got]))          # 1.
+        po, pm = self._opose, self._pose
+        a_ = po[2] - pm[2]
+        Ra = np.array([[math.cos(a_), -math.sin(a_)], [math.sin(a_), math.cos(a_)]])   # map -> odometry axes
+        t_last = np.asarray(rays[-1].pose[:2], dtype=float)
+        diam = self.diameters()
+        gate = chi2_ppf(0.99, 2 * len(got))
+        for lid, D in diam.items():
+            if lid not in landmarks or not D_c > p.candidates.width_clash_ratio * D:
+                continue
+            lxy, P_ll, _ = landmarks[lid]
+            lo = po[:2] + Ra @ (np.asarray(lxy, dtype=float) - pm[:2])             # 2. odometry frame
+            if float(np.hypot(*(lo - t_last))) > p.max_range_m * 1.1:
+                continue
+            P = Ra @ np.asarray(P_ll, dtype=float) @ Ra.T + p.candidates.relative_pose_sigma_m ** 2 * np.eye(2)
+            d2 = 0.0
+            for r, a in got:
+                zhat, _, H_l = predict_observation(r.pose, lo, True)
+                r_w = D / a
+                sb = math.hypot(r.observation.sigma_bearing,
+                                p.candidates.heading_sigma_rad_per_m * float(np.hypot(*(r.pose[:2] - t_last))))
+                R = np.diag([sb ** 2, (p.gates.width_range_sigma_fraction * r_w) ** 2])
+                y = residual(np.array([r.observation.bearing, r_w]), zhat)
+                d2 += float(y @ np.linalg.solve(H_l @ P @ H_l.T + R, y))
+                if d2 > gate:
+                    break
+            if d2 <= gate:                                                          # 3.
+                return lid
+        return None
 
     # ---------------------------------------------------------------- loop closure
     def _register(self, step, P_pose, map_landmarks):

@@ -104,6 +104,11 @@ class CandidateParams:
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted,
         probability.
+    width_clash_ratio : float or None
+        Ranged candidates whose sightings carry angular widths: one whose median diameter alpha r exceeds
+        a mapped landmark's (``Associator.diameters``) by more than this factor, and whose sightings with
+        their ranges replaced by the widths' ranges D / alpha fit that landmark, is that landmark seen with
+        its bases up the trunk, not a tree behind it: it is dropped (``rejected_candidates``). None: off.
 
     Notes
     -----
@@ -122,9 +127,14 @@ class CandidateParams:
     relative_pose_sigma_m: float = 0.2
     heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
+    width_clash_ratio: float | None = None
 
     def __post_init__(self):
         _probability("CandidateParams", "new_landmark_gate_probability", self.new_landmark_gate_probability)
+        w = self.width_clash_ratio
+        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w)
+                              or w <= 1):
+            raise ValueError(f"CandidateParams.width_clash_ratio: expected None or a factor > 1, got {w!r}")
         for name in ("min_views", "min_views_range", "timeout_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CandidateParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
