@@ -331,9 +331,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
        truth"); the back end knows nothing else of the truth.
     2. Each frame k > 0: ``predict(odometry[k], Q_k)`` with Q_k from :func:`odometry_covariance`.
     3. Each frame: the bases become bearings (and ranges) through the run's camera
-       (``observations_from_pixels``, with each real detection's width at its base: the observation's
-       angular width and the foot -> axis range correction), with the true tree ids in known-association
-       mode, and go to ``update``.
+       (``observations_from_pixels``, with each real detection's width at its base for the foot -> axis
+       range correction), with the true tree ids in known-association mode, and go to ``update``.
     4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``, and the
        consistency verdict (``slam.consistency``) added to the metrics.
 
@@ -392,7 +391,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             if trunks is not None and name not in params.border_trunks:
                 keep = [j for j, t in enumerate(trunks) if not cut_by_border(t, int(run.camera.width))]
                 bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
-        widths = [base_width_px(t) for t in trunks] if trunks is not None else None   # angular widths, axis ranges
+        use_widths = trunks is not None and params.observation.range_to_axis   # only the correction needs them
+        widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,
                                        widths_px=widths)
         near = (within_range(obs, params.max_detection_range_m)
@@ -401,7 +401,8 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             obs = [obs[j] for j in near]
         handed.extend((k, o) for o in obs)
         if resolve:
-            mo = observations_from_pixels(bases, run.camera, map_obs, landmark_ids=ids, widths_px=widths)
+            mw = [base_width_px(t) for t in trunks] if trunks is not None and map_obs.range_to_axis else None
+            mo = observations_from_pixels(bases, run.camera, map_obs, landmark_ids=ids, widths_px=mw)
             handed_map.extend(mo if near is None else [mo[j] for j in near])
         backend.update(obs)
     if record_online:

@@ -11,15 +11,15 @@ loops (``AssociationParams.loop_closure``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
-from slam.association._gating import MIN_WIDTH_SIGHTINGS, assign_to_map, nearest_neighbours, width_fallback
-from slam.association._model import chi2_ppf, predict_observation, residual
+from slam.association._gating import assign_to_map, nearest_neighbours
+from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
 
@@ -45,25 +45,12 @@ class AssociationResult:
     pending : observation indices held in candidate tracks.
     merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
         (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
-    width_ranges : dict
-        Observation index (among ``matches``) -> (range, sigma) of the observations paired through their
-        width (``gates.width_ratio``): the back end uses that range in place of theirs.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
     merges: list = field(default_factory=list)
-    width_ranges: dict = field(default_factory=dict)
-
-    def observation(self, i: int, observations) -> Observation:
-        """``observations[i]`` as the back end is to use it: with its width's range where ``i`` is in
-        ``width_ranges``."""
-        o = observations[i]
-        if i not in self.width_ranges or not o.has_range:
-            return o
-        r, s = self.width_ranges[i]
-        return replace(o, range=r, sigma_range=s)
 
 
 class Associator:
@@ -101,7 +88,6 @@ class Associator:
         self._promoted: dict[int, int] = {}        # landmark id -> step it entered the map (loop closure)
         self._first_seen: dict[int, int] = {}      # landmark id -> step of its first sighting
         self._local_cov: dict[int, np.ndarray] = {}   # landmark id -> covariance at promotion (local)
-        self._diameters: dict[int, list] = {}     # landmark id -> diameters alpha r of its sightings, metres
         self.merged: dict[int, int] = {}
         self.registrations = 0
         self.last_registration = None
@@ -220,16 +206,6 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
-        if (p.gates.width_ratio is not None or p.candidates.width_clash_ratio is not None) and p.use_range:
-            for i, lid in matches:
-                self._add_diameter(lid, observations[i])
-        if p.gates.width_ratio is not None and p.use_range:
-            # a range too long for the width it is seen under: the landmark seen again, its base up the trunk
-            got = width_fallback(p, pose, P_pose, landmarks, observations, unmatched, matches, self.diameters())
-            gone = {i for i, _, _, _ in got}
-            unmatched = [i for i in unmatched if i not in gone]
-            matches = matches + [(i, lid) for i, lid, _, _ in got]
-            result.width_ranges = {i: (r, s) for i, _, r, s in got}
         result.matches.extend(matches)
         self.ambiguous_observations += n_aside
         for i, lid in result.matches:
@@ -242,18 +218,6 @@ class Associator:
         if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
             result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
-
-    def _add_diameter(self, lid, o: Observation):
-        """Record the diameter alpha r that ranged sighting ``o`` with an angular width gives landmark ``lid``."""
-        if o.has_range and o.angular_width is not None:
-            self._diameters.setdefault(lid, []).append(o.angular_width * o.range)
-
-    def diameters(self) -> dict:
-        """Landmark id -> its diameter, metres: the median of the diameters alpha r of its sightings paired
-        through the ranged gate or at promotion (``gates.width_ratio``), for the landmarks with at least
-        ``MIN_WIDTH_SIGHTINGS`` of them. The median ignores the detections wider than their trunk and the
-        bases found up it."""
-        return {lid: float(np.median(d)) for lid, d in self._diameters.items() if len(d) >= MIN_WIDTH_SIGHTINGS}
 
     def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects
@@ -307,8 +271,6 @@ class Associator:
                     if float(d @ np.linalg.solve(cov + P_ll, d)) < gate2:
                         clash = True
                         break
-                if not clash and p.candidates.width_clash_ratio is not None and p.use_range:
-                    clash = self._width_clash(c.rays, landmarks) is not None
                 if clash:
                     del tracks.tracks[key]
                     self.rejected_candidates += 1
@@ -317,9 +279,6 @@ class Associator:
                 self._next_landmark_id += 1
             else:
                 lid = c.key
-            if not known and (p.gates.width_ratio is not None or p.candidates.width_clash_ratio is not None):
-                for r in c.rays:
-                    self._add_diameter(lid, r.observation)
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
             self._last_seen[lid] = step
             if not known:
@@ -327,56 +286,6 @@ class Associator:
                 self._first_seen[lid] = min(r.step for r in c.rays)
                 self._local_cov[lid] = np.asarray(cov, dtype=float)
             del tracks.tracks[key]
-
-    def _width_clash(self, rays, landmarks):
-        """The mapped landmark whose sightings with bases up the trunk a ready candidate's are
-        (``candidates.width_clash_ratio``), None if none.
-
-        Notes
-        -----
-        1. The candidate's diameter D_c: the median of alpha r over its ranged sightings with a width (at
-           least ``MIN_WIDTH_SIGHTINGS``).
-        2. For each mapped landmark with a diameter D and D_c > ``width_clash_ratio`` D, moved to the
-           odometry frame of the candidate's rays (the inverse of :meth:`_to_map`): each sighting with a width
-           is compared with it at the width's range, z = (b, D / alpha), R = diag(sigma_b^2 + (a d)^2,
-           (``gates.width_range_sigma_fraction`` D / alpha)^2) with a = ``heading_sigma_rad_per_m`` and d
-           the distance from the last sighting, S = H_l (P_ll + ``relative_pose_sigma_m``^2 I) H_l^T + R.
-        3. The first landmark whose summed d2 is within chi2_0.99(2 n).
-        """
-        p = self.params
-        got = [(r, r.observation.angular_width) for r in rays
-               if r.observation.has_range and r.observation.angular_width is not None]
-        if len(got) < MIN_WIDTH_SIGHTINGS:
-            return None
-        D_c = float(np.median([a * r.observation.range for r, a in got]))          # 1.
-        po, pm = self._opose, self._pose
-        a_ = po[2] - pm[2]
-        Ra = np.array([[math.cos(a_), -math.sin(a_)], [math.sin(a_), math.cos(a_)]])   # map -> odometry axes
-        t_last = np.asarray(rays[-1].pose[:2], dtype=float)
-        diam = self.diameters()
-        gate = chi2_ppf(0.99, 2 * len(got))
-        for lid, D in diam.items():
-            if lid not in landmarks or not D_c > p.candidates.width_clash_ratio * D:
-                continue
-            lxy, P_ll, _ = landmarks[lid]
-            lo = po[:2] + Ra @ (np.asarray(lxy, dtype=float) - pm[:2])             # 2. odometry frame
-            if float(np.hypot(*(lo - t_last))) > p.max_range_m * 1.1:
-                continue
-            P = Ra @ np.asarray(P_ll, dtype=float) @ Ra.T + p.candidates.relative_pose_sigma_m ** 2 * np.eye(2)
-            d2 = 0.0
-            for r, a in got:
-                zhat, _, H_l = predict_observation(r.pose, lo, True)
-                r_w = D / a
-                sb = math.hypot(r.observation.sigma_bearing,
-                                p.candidates.heading_sigma_rad_per_m * float(np.hypot(*(r.pose[:2] - t_last))))
-                R = np.diag([sb ** 2, (p.gates.width_range_sigma_fraction * r_w) ** 2])
-                y = residual(np.array([r.observation.bearing, r_w]), zhat)
-                d2 += float(y @ np.linalg.solve(H_l @ P @ H_l.T + R, y))
-                if d2 > gate:
-                    break
-            if d2 <= gate:                                                          # 3.
-                return lid
-        return None
 
     # ---------------------------------------------------------------- loop closure
     def _register(self, step, P_pose, map_landmarks):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 from slam._loop_closure import LoopClosureParams
 from slam._observations import Observation
@@ -36,36 +36,15 @@ class GateParams:
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
-    width_ratio : float or None
-        Ranged observations with an ``angular_width`` alpha: a tree has one diameter, and each mapped
-        landmark keeps the median D of the diameters alpha r its sightings gave. An observation that no
-        gate took, whose own alpha r exceeds a landmark's D by more than this factor (its range too long
-        for the width it is seen under: a base found up the trunk), is gated again against that landmark
-        with its range replaced by the width's range D / alpha (sigma ``width_range_sigma_fraction`` of
-        it), and, inside that gate, paired with it so (global nearest neighbour over such pairings) instead
-        of starting a candidate track behind the tree. None: off.
-    width_range_sigma_fraction : float
-        Standard deviation of the width's range D / alpha, fraction of it (the spread of a detector's
-        widths, about 25 % of the range on ``forest``).
     """
 
     probability: float = 0.99
     sigma_bearing_rad: float | None = None
     sigma_range_m: float | None = None
     reject_ambiguous: bool = False
-    width_ratio: float | None = None
-    width_range_sigma_fraction: float = 0.3
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
-        w = self.width_ratio
-        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w)
-                              or w <= 1):
-            raise ValueError(f"GateParams.width_ratio: expected None or a factor > 1, got {w!r}")
-        f = self.width_range_sigma_fraction
-        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
-            raise ValueError(f"GateParams.width_range_sigma_fraction: expected a positive fraction of the "
-                             f"range, got {f!r}")
         for name in ("sigma_bearing_rad", "sigma_range_m"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -104,11 +83,6 @@ class CandidateParams:
     new_landmark_gate_probability : float
         A triangulated candidate this close (chi-square, 2 dof) to a mapped landmark is not inserted,
         probability.
-    width_clash_ratio : float or None
-        Ranged candidates whose sightings carry angular widths: one whose median diameter alpha r exceeds
-        a mapped landmark's (``Associator.diameters``) by more than this factor, and whose sightings with
-        their ranges replaced by the widths' ranges D / alpha fit that landmark, is that landmark seen with
-        its bases up the trunk, not a tree behind it: it is dropped (``rejected_candidates``). None: off.
 
     Notes
     -----
@@ -127,14 +101,9 @@ class CandidateParams:
     relative_pose_sigma_m: float = 0.2
     heading_sigma_rad_per_m: float = 0.003
     new_landmark_gate_probability: float = 0.999
-    width_clash_ratio: float | None = None
 
     def __post_init__(self):
         _probability("CandidateParams", "new_landmark_gate_probability", self.new_landmark_gate_probability)
-        w = self.width_clash_ratio
-        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w)
-                              or w <= 1):
-            raise ValueError(f"CandidateParams.width_clash_ratio: expected None or a factor > 1, got {w!r}")
         for name in ("min_views", "min_views_range", "timeout_steps"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"CandidateParams.{name}: expected an integer >= 1, got {getattr(self, name)}")
@@ -216,4 +185,4 @@ def association_noise(o: Observation, params: AssociationParams) -> Observation:
     sr = o.sigma_range
     if o.has_range and g.sigma_range_m is not None:
         sr = float(g.sigma_range_m)
-    return replace(o, sigma_bearing=sb, sigma_range=sr)
+    return Observation(o.bearing, sb, o.range, sr, o.landmark_id)

@@ -130,30 +130,3 @@ def test_range_to_axis_ignores_a_width_too_wide_for_one_trunk():
     thin = observations_from_pixels(uv, cam, p, widths_px=[20.0])[0].range      # R ~ 0.2 m
     assert wide == pytest.approx(foot), (wide, foot)
     assert 0.1 < thin - foot < 0.4, (thin, foot)
-
-
-def test_a_width_gives_the_angle_the_trunk_subtends():
-    """A trunk of radius 0.3 m at 12 m: the observation's angular width is the angle between its tangents,
-    2 asin(R / d) (to the pixel quantisation of the width); none without widths, for a width of 0 or NaN."""
-    cam = _camera()
-    axis, R = np.array([12.0, 1.5]), 0.3
-    d = float(np.hypot(*axis))
-    foot = axis * (d - R) / d
-    uv, _ = cam.project_robot(np.array([[foot[0], foot[1], 0.0]]))
-    b, half = math.atan2(axis[1], axis[0]), math.asin(R / d)
-    v = float(uv[0, 1])
-    width = _u_at_bearing(cam, v, b - half) - _u_at_bearing(cam, v, b + half)
-    p = ObservationParams(use_range=True)
-    o = observations_from_pixels(uv, cam, p, widths_px=[width])[0]
-    assert o.angular_width == pytest.approx(2 * half, rel=1e-3), (o.angular_width, 2 * half)
-    assert observations_from_pixels(uv, cam, p)[0].angular_width is None
-    got = observations_from_pixels(np.vstack([uv, uv]), cam, p, widths_px=[0.0, float("nan")])
-    assert [g.angular_width for g in got] == [None, None], got
-
-
-def test_bad_angular_widths_raise():
-    for bad in (0.0, -0.1, math.pi, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match=r"Observation.angular_width: expected a finite angle in \(0, pi\)"):
-            Observation(0.0, 0.01, angular_width=bad)
-    with pytest.raises(TypeError, match="Observation.angular_width: expected a float in radians or None, got str"):
-        Observation(0.0, 0.01, angular_width="0.1")
