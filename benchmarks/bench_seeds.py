@@ -129,7 +129,7 @@ def _summary(backend_run, run) -> dict:
     m = backend_run.metrics
     return {"ate_m": m["ate_rmse_m"], "map_rmse_m": m["map_rmse_m"], "spurious": m["spurious_landmarks"],
             "landmarks": m["landmarks"], "trees_mapped": m["trees_mapped"], "trees_seen": m["trees_seen"],
-            "online_error_m": _online_error(run, backend_run)}
+            "unresolved": m.get("unresolved_landmarks", 0), "online_error_m": _online_error(run, backend_run)}
 
 
 def seed_config(scene: str, seed: int, frames: int) -> dict:

@@ -19,7 +19,7 @@ import numpy as np
 
 from slam import make_backend
 from slam._observations import observations_from_pixels
-from trunkslam._map_resolve import base_width_px, map_sightings, resolve_landmarks
+from trunkslam._map_resolve import base_width_px, map_sightings, resolve_landmarks, short_range_landmarks
 from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, DETECTORS, LoopParams, loop_detector_params  # noqa: F401
 from trunkslam._oracle import oracle_detections
 
@@ -333,8 +333,11 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     3. Each frame: the bases become bearings (and ranges) through the run's camera
        (``observations_from_pixels``, with each real detection's width at its base for the foot -> axis
        range correction), with the true tree ids in known-association mode, and go to ``update``.
-    4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances, ``slam.evaluate_run``, and the
-       consistency verdict (``slam.consistency``) added to the metrics.
+    4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances; gtsam with range biases: the
+       map re-solved (:func:`resolve_landmarks`) and the landmarks whose ranges are too short
+       (:func:`short_range_landmarks`, ``LoopParams.resolve_max_short_range_m``) left out of it.
+    5. ``slam.evaluate_run``, the consistency verdict (``slam.consistency``) and ``unresolved_landmarks``
+       (the landmarks left out in 4) added to the metrics.
 
     With ``record_online`` the estimate of the current pose after each frame's update is kept too
     (``BackendRun.online_poses``): what the robot believed at that moment, before any smoothing by
@@ -414,6 +417,9 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         landmarks = resolve_landmarks(est.poses, map_sightings(backend.assignments, handed, handed_map,
                                                                params.observation.range_to_axis),
                                       est.landmarks, huber_k=sp.graph.huber_k)
+    unresolved = (short_range_landmarks(backend.range_biases(), params.resolve_max_short_range_m)
+                  if resolve and params.resolve_max_short_range_m is not None else [])
+    landmarks = {lid: v for lid, v in landmarks.items() if lid not in set(unresolved)}
     runtime = time.perf_counter() - t0
     seen = set()
     for k in range(run.n_frames if _labelled(run) else 0):
@@ -422,6 +428,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     m = evaluate_run(est.poses, run.poses, run.odometry[1:], landmarks, trees_xy, len(seen),
                      pose_covariances=est.pose_covariances, runtime_s=runtime)
     m.update(consistency(backend, m["nees_pose_mean"]))
+    m["unresolved_landmarks"] = len(unresolved)
     match = {lid: tree_ids[j] for lid, j in m.pop("_match").items()}
     return BackendRun(name, est.poses, landmarks, est.n_obs, est.pose_covariances, m, match, runtime,
                       np.array(online) if record_online else None)

@@ -93,6 +93,15 @@ class LoopParams:
         detections that make the per-sighting correction harmful inside the graph. Only the reported map
         changes; the trajectory does not. Ignored when ``observation.range_to_axis`` already corrects
         every range.
+    resolve_max_short_range_m : float or None
+        gtsam with ``slam.graph.range_bias_sigma_m``: a landmark whose range bias at the graph's optimum is
+        below minus this, metres (its ranges shorter than its distance: bases found below the trunk's foot,
+        on its shadow or on the ground in front of it), is not resolved. Such a base is a point on the
+        ground nearer the camera, which the bearings see as well, so neither the ranges nor the parallax
+        place the tree. The landmark stays in the graph, and the trajectory keeps its sightings, but it is
+        left out of the reported map and counted in ``metrics.json``'s ``unresolved_landmarks``. A
+        positive bias (a base up the trunk, a foot hidden behind something) leaves the bearings on the
+        trunk's axis and is not judged. None: every landmark is reported.
     max_detection_range_m : float or None
         Detections whose flat-ground range exceeds this, or that have none (a base at or above the
         horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
@@ -128,6 +137,7 @@ class LoopParams:
     resolve_biased_map: bool = True
     resolve_range_sigma_fraction: float = 0.025
     resolve_to_axis: bool = True
+    resolve_max_short_range_m: float | None = 0.5
     border_trunks: tuple = ("gtsam",)
     max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
@@ -164,6 +174,10 @@ class LoopParams:
         if not (math.isfinite(self.resolve_range_sigma_fraction) and self.resolve_range_sigma_fraction >= 0):
             raise ValueError(f"resolve_range_sigma_fraction: expected a finite fraction >= 0 of the range "
                              f"(metres per metre), got {self.resolve_range_sigma_fraction}")
+        m = self.resolve_max_short_range_m
+        if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m)
+                              or m < 0):
+            raise ValueError(f"resolve_max_short_range_m: expected None or a number of metres >= 0, got {m!r}")
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")

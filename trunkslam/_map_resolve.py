@@ -3,7 +3,8 @@
 After gtsam with a range bias per landmark, a landmark's depth follows its bearings' parallax; the map
 reported is each landmark re-solved with unbiased ranges (:func:`resolve_landmarks`), from the sightings
 :func:`map_sightings` gathers, the ranges moved from the trunk's foot to its axis by the radius the
-detections' widths give (:func:`base_width_px`).
+detections' widths give (:func:`base_width_px`). A landmark whose ranges the graph found too short
+(:func:`short_range_landmarks`) is not resolved and stays out of that map.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["base_width_px", "map_sightings", "resolve_landmarks"]
+__all__ = ["base_width_px", "map_sightings", "resolve_landmarks", "short_range_landmarks"]
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -152,3 +153,37 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
                 break
         out[lid] = (lm if ok else np.asarray(xy, dtype=float), cov)
     return out
+
+
+def short_range_landmarks(biases: dict, max_short_m: float) -> list:
+    """The landmarks whose ranges are shorter than their distance by more than ``max_short_m``.
+
+    Parameters
+    ----------
+    biases : dict
+        Landmark id -> range bias b at the graph's optimum, metres (its ranged sightings are predicted as
+        |l - t| + b; the back end's ``range_biases``).
+    max_short_m : float
+        Largest shortfall kept, metres (>= 0).
+
+    Returns
+    -------
+    list
+        The ids with b < -max_short_m, sorted: landmarks that are not resolved
+        (``LoopParams.resolve_max_short_range_m``).
+
+    Notes
+    -----
+    A base found below the trunk's foot (on the trunk's shadow, on the ground in front of it) is a
+    ground point nearer the camera: its flat-ground range is short, and its bearing follows that point
+    too, so the landmark's position, from the ranges or from the parallax, is the point's and not the
+    tree's. The graph's bias absorbs only what the ranges disagree with the bearings, so the test is one
+    sided: a base up the trunk leaves the bearings on the axis.
+    """
+    if not (isinstance(max_short_m, (int, float)) and not isinstance(max_short_m, bool)
+            and math.isfinite(max_short_m) and max_short_m >= 0):
+        raise ValueError(f"max_short_m: expected a number of metres >= 0, got {max_short_m!r}")
+    bad = [b for b in biases.values() if not math.isfinite(float(b))]
+    if bad:
+        raise ValueError(f"biases: expected finite range biases in metres, got {bad[0]}")
+    return sorted(lid for lid, b in biases.items() if float(b) < -max_short_m)

@@ -342,6 +342,14 @@ class GraphSlam:
                     if self.params.end_of_run.reassociate_rounds > 0:
                         global_reassociate(self, lm)
 
+    def range_biases(self) -> dict:
+        """{landmark id: b} the range bias of each landmark of the map that has one (``GraphParams.range_bias_sigma_m``;
+        its ranged sightings are predicted as |l - t| + b), metres, at the current values (the batch optimum
+        after ``finalize``). Empty without range biases."""
+        vals = self.values()
+        return {lid: float(vals.atDouble(B(lid))) for lid in sorted(self._biased & self._landmarks)
+                if vals.exists(B(lid))}
+
     def refine(self, iterations: int = 5) -> None:
         """Extra iSAM2 updates without new factors (each one more relinearisation and solve)."""
         self._flush()

@@ -397,3 +397,40 @@ def test_far_detections_are_not_handed_to_the_back_ends_with_own_association(sma
     cl.run_backend("ekf", small_run, known, LoopParams.dense_stand(detector="oracle", association="known"),
                    progress=False)
     assert set(handed) == {3}, sorted(set(handed))
+
+
+def test_landmarks_with_short_ranges_are_left_out_of_the_map(small_run, monkeypatch):
+    """gtsam with range biases: a landmark whose bias is below -resolve_max_short_range_m leaves the
+    reported map and is counted in unresolved_landmarks; its sightings stay in the graph (same
+    trajectory); with the limit off every landmark is reported."""
+    import trunkslam._closed_loop as cl
+
+    shortest = {}
+    real = cl.make_backend
+
+    def spy(name, sp, landmark_ids=None):
+        be = real(name, sp, landmark_ids=landmark_ids)
+        if name == "gtsam":
+            biases = be.range_biases
+
+            def short():                                       # the first landmark reads 2 m short
+                b = biases()
+                shortest["id"] = min(b)
+                return {**b, min(b): -2.0}
+            be.range_biases = short
+        return be
+
+    monkeypatch.setattr(cl, "make_backend", spy)
+    p = LoopParams(detector="oracle", oracle=OracleParams(pixel_sigma_px=1.0), seed=2)
+    dets, _ = detect_run(small_run, p, None, progress=False)
+    cut = cl.run_backend("gtsam", small_run, dets, p, progress=False)
+    full = cl.run_backend("gtsam", small_run, dets, replace(p, resolve_max_short_range_m=None), progress=False)
+    assert full.metrics["landmarks"] >= 2, full.metrics
+    assert shortest["id"] in full.landmarks and shortest["id"] not in cut.landmarks, (shortest, sorted(cut.landmarks))
+    assert sorted(cut.landmarks) == sorted(set(full.landmarks) - {shortest["id"]}), (sorted(cut.landmarks),
+                                                                                     sorted(full.landmarks))
+    assert cut.metrics["unresolved_landmarks"] == 1 and full.metrics["unresolved_landmarks"] == 0
+    assert cut.metrics["landmarks"] == full.metrics["landmarks"] - 1, (cut.metrics, full.metrics)
+    np.testing.assert_allclose(cut.poses, full.poses, err_msg="the trajectory changed with the map's limit")
+    ekf = cl.run_backend("ekf", small_run, dets, p, progress=False)
+    assert ekf.metrics["unresolved_landmarks"] == 0, ekf.metrics

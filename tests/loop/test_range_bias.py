@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import B
 from slam import AssociationParams, Observation
 from slam import GraphParams, SlamParams, make_backend
 from slam._types import compose
-from trunkslam._map_resolve import resolve_landmarks
+from trunkslam._map_resolve import resolve_landmarks, short_range_landmarks
 
 TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])
 BIASED = 2                                  # this tree's ranges all read BIAS metres long
@@ -17,9 +17,10 @@ BIAS = 1.5
 SIGMA_B, SIGMA_R = 0.005, 0.15              # bearing (rad) and range (m) noise of the sightings
 
 
-def _drive(range_bias_sigma_m, seed=3, steps=160):
+def _drive(range_bias_sigma_m, seed=3, steps=160, bias=BIAS):
     """A 2-D robot on a circle of radius 5 m around the biased tree, twice, seeing every tree within 20 m
-    with bearing and range (known association); returns the back end, the true poses and its estimate."""
+    with bearing and range (known association), the biased tree's ranges ``bias`` metres long; returns
+    the back end, the true poses and its estimate."""
     rng = np.random.default_rng(seed)
     sp = SlamParams.ranged(AssociationParams(mode="known"), initial_pose=(5.0, 0.0, math.pi / 2))
     sp = replace(sp, graph=replace(sp.graph, range_bias_sigma_m=range_bias_sigma_m))
@@ -40,7 +41,7 @@ def _drive(range_bias_sigma_m, seed=3, steps=160):
             if r > 20.0:
                 continue
             b = math.atan2(dy, dx) - x[2] + rng.normal(0, SIGMA_B)
-            z = r + rng.normal(0, SIGMA_R) + (BIAS if j == BIASED else 0.0)
+            z = r + rng.normal(0, SIGMA_R) + (bias if j == BIASED else 0.0)
             obs.append(Observation(b, SIGMA_B, z, SIGMA_R, landmark_id=j))
         be.update(obs)
     be.finalize()
@@ -126,3 +127,36 @@ def test_loop_params_check_the_resolve_range_fraction():
     for bad in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="resolve_range_sigma_fraction"):
             LoopParams(resolve_range_sigma_fraction=bad)
+
+
+def test_range_biases_name_the_landmark_whose_ranges_are_short():
+    """A tree whose ranges all read 1.5 m short (bases found on the ground in front of it) is the one
+    landmark below -0.5 m; the same tree read 1.5 m long is not judged; without biases there are none."""
+    be, _, _ = _drive(0.5, bias=-BIAS)
+    b = be.range_biases()
+    assert sorted(b) == list(range(len(TREES))), f"biases of {sorted(b)}, expected every tree"
+    assert abs(b[BIASED] + BIAS) < 0.3, f"bias of the short tree {b[BIASED]:.2f} m, expected {-BIAS}"
+    assert short_range_landmarks(b, 0.5) == [BIASED], f"unresolved {short_range_landmarks(b, 0.5)} from {b}"
+    long_be, _, _ = _drive(0.5, bias=BIAS)
+    assert short_range_landmarks(long_be.range_biases(), 0.5) == [], long_be.range_biases()
+    plain, _, _ = _drive(None)
+    assert plain.range_biases() == {}, plain.range_biases()
+
+
+def test_short_range_landmarks_checks_its_inputs():
+    assert short_range_landmarks({1: -0.6, 2: -0.4, 3: 2.0, 4: -3.0}, 0.5) == [1, 4]
+    assert short_range_landmarks({}, 0.0) == []
+    for bad in (-0.1, float("nan"), True, "0.5"):
+        with pytest.raises(ValueError, match="max_short_m: expected a number of metres >= 0"):
+            short_range_landmarks({1: -1.0}, bad)
+    with pytest.raises(ValueError, match="biases: expected finite range biases"):
+        short_range_landmarks({1: float("nan")}, 0.5)
+
+
+def test_loop_params_check_the_short_range_limit():
+    from trunkslam._closed_loop import LoopParams
+
+    assert LoopParams().resolve_max_short_range_m == 0.5 and LoopParams(resolve_max_short_range_m=None)
+    for bad in (-0.1, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="resolve_max_short_range_m"):
+            LoopParams(resolve_max_short_range_m=bad)
