@@ -19,7 +19,8 @@ import numpy as np
 
 from slam import make_backend
 from slam._observations import observations_from_pixels
-from trunkslam._map_resolve import base_width_px, map_sightings, resolve_landmarks, short_range_landmarks
+from trunkslam._map_resolve import (base_width_px, map_sightings, rangeless_landmarks, resolve_landmarks,
+                                   short_range_landmarks)
 from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, DETECTORS, LoopParams, loop_detector_params  # noqa: F401
 from trunkslam._oracle import oracle_detections
 
@@ -334,8 +335,9 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
        (``observations_from_pixels``, with each real detection's width at its base for the foot -> axis
        range correction), with the true tree ids in known-association mode, and go to ``update``.
     4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances; gtsam with range biases: the
-       map re-solved (:func:`resolve_landmarks`) and the landmarks whose ranges are too short
-       (:func:`short_range_landmarks`, ``LoopParams.resolve_max_short_range_m``) left out of it.
+       map re-solved (:func:`resolve_landmarks`) and the landmarks it cannot resolve left out of it: ranges
+       too short (:func:`short_range_landmarks`, ``LoopParams.resolve_max_short_range_m``), too few ranged
+       sightings (:func:`rangeless_landmarks`, ``LoopParams.resolve_min_ranged_fraction``).
     5. ``slam.evaluate_run``, the consistency verdict (``slam.consistency``) and ``unresolved_landmarks``
        (the landmarks left out in 4) added to the metrics.
 
@@ -413,13 +415,17 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     backend.finalize()
     est = backend.estimate(pose_covariances=True)
     landmarks = est.landmarks
+    unresolved = set()
     if resolve:
-        landmarks = resolve_landmarks(est.poses, map_sightings(backend.assignments, handed, handed_map,
-                                                               params.observation.range_to_axis),
-                                      est.landmarks, huber_k=sp.graph.huber_k)
-    unresolved = (short_range_landmarks(backend.range_biases(), params.resolve_max_short_range_m)
-                  if resolve and params.resolve_max_short_range_m is not None else [])
-    landmarks = {lid: v for lid, v in landmarks.items() if lid not in set(unresolved)}
+        sightings = map_sightings(backend.assignments, handed, handed_map, params.observation.range_to_axis)
+        landmarks = resolve_landmarks(est.poses, sightings, est.landmarks, huber_k=sp.graph.huber_k)
+        if params.resolve_max_short_range_m is not None:
+            unresolved |= set(short_range_landmarks(backend.range_biases(), params.resolve_max_short_range_m))
+        if params.resolve_min_ranged_fraction is not None:
+            unresolved |= set(rangeless_landmarks({lid: sightings.get(lid, []) for lid in landmarks},
+                                                  params.resolve_min_ranged_fraction))
+    unresolved &= set(landmarks)
+    landmarks = {lid: v for lid, v in landmarks.items() if lid not in unresolved}
     runtime = time.perf_counter() - t0
     seen = set()
     for k in range(run.n_frames if _labelled(run) else 0):

@@ -102,6 +102,12 @@ class LoopParams:
         left out of the reported map and counted in ``metrics.json``'s ``unresolved_landmarks``. A
         positive bias (a base up the trunk, a foot hidden behind something) leaves the bearings on the
         trunk's axis and is not judged. None: every landmark is reported.
+    resolve_min_ranged_fraction : float or None
+        gtsam with ``slam.graph.range_bias_sigma_m``, ranged runs: a landmark fewer than this fraction of whose
+        sightings have a range (bases at or above the horizon or beyond ``observation.max_range_m``: a
+        crown, a hidden foot, a false alarm in the canopy) is not resolved either: placed by parallax alone,
+        from sightings not known to be of one trunk's foot. Left out of the map and counted with the
+        above. None: not judged.
     max_detection_range_m : float or None
         Detections whose flat-ground range exceeds this, or that have none (a base at or above the
         horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
@@ -138,6 +144,7 @@ class LoopParams:
     resolve_range_sigma_fraction: float = 0.025
     resolve_to_axis: bool = True
     resolve_max_short_range_m: float | None = 0.5
+    resolve_min_ranged_fraction: float | None = 0.5
     border_trunks: tuple = ("gtsam",)
     max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
@@ -178,6 +185,9 @@ class LoopParams:
         if m is not None and (isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m)
                               or m < 0):
             raise ValueError(f"resolve_max_short_range_m: expected None or a number of metres >= 0, got {m!r}")
+        f = self.resolve_min_ranged_fraction
+        if f is not None and (isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 <= f <= 1):
+            raise ValueError(f"resolve_min_ranged_fraction: expected None or a fraction in [0, 1], got {f!r}")
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")

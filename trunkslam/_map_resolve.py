@@ -4,7 +4,8 @@ After gtsam with a range bias per landmark, a landmark's depth follows its beari
 reported is each landmark re-solved with unbiased ranges (:func:`resolve_landmarks`), from the sightings
 :func:`map_sightings` gathers, the ranges moved from the trunk's foot to its axis by the radius the
 detections' widths give (:func:`base_width_px`). A landmark whose ranges the graph found too short
-(:func:`short_range_landmarks`) is not resolved and stays out of that map.
+(:func:`short_range_landmarks`), or most of whose sightings had no range (:func:`rangeless_landmarks`), is not
+resolved and stays out of that map.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["base_width_px", "map_sightings", "resolve_landmarks", "short_range_landmarks"]
+__all__ = ["base_width_px", "map_sightings", "rangeless_landmarks", "resolve_landmarks", "short_range_landmarks"]
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -187,3 +188,36 @@ def short_range_landmarks(biases: dict, max_short_m: float) -> list:
     if bad:
         raise ValueError(f"biases: expected finite range biases in metres, got {bad[0]}")
     return sorted(lid for lid, b in biases.items() if float(b) < -max_short_m)
+
+
+def rangeless_landmarks(sightings: dict, min_ranged_fraction: float) -> list:
+    """The landmarks fewer than ``min_ranged_fraction`` of whose sightings have a range.
+
+    Parameters
+    ----------
+    sightings : dict
+        Landmark id -> list of (frame, ``slam.Observation``) (:func:`map_sightings`).
+    min_ranged_fraction : float
+        Smallest fraction of ranged sightings kept, in [0, 1].
+
+    Returns
+    -------
+    list
+        The ids below it, sorted (a landmark without sightings is not judged): landmarks that are not
+        resolved (``LoopParams.resolve_min_ranged_fraction``).
+
+    Notes
+    -----
+    In a ranged stream a sighting has no range when its base is at or above the horizon or beyond the
+    ranging limit (``ObservationParams.max_range_m``): a crown, a trunk whose foot was hidden, a false
+    alarm in the canopy. A landmark made mostly of those is placed by its bearings' parallax alone, and
+    its sightings are not known to be of one trunk's foot.
+    """
+    f = min_ranged_fraction
+    if not (isinstance(f, (int, float)) and not isinstance(f, bool) and 0 <= f <= 1):
+        raise ValueError(f"min_ranged_fraction: expected a fraction in [0, 1], got {f!r}")
+    out = []
+    for lid, s in sightings.items():
+        if s and sum(1 for _, o in s if o.has_range) < f * len(s):
+            out.append(lid)
+    return sorted(out)

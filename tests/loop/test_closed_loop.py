@@ -424,7 +424,8 @@ def test_landmarks_with_short_ranges_are_left_out_of_the_map(small_run, monkeypa
     p = LoopParams(detector="oracle", oracle=OracleParams(pixel_sigma_px=1.0), seed=2)
     dets, _ = detect_run(small_run, p, None, progress=False)
     cut = cl.run_backend("gtsam", small_run, dets, p, progress=False)
-    full = cl.run_backend("gtsam", small_run, dets, replace(p, resolve_max_short_range_m=None), progress=False)
+    full = cl.run_backend("gtsam", small_run, dets, replace(p, resolve_max_short_range_m=None,
+                                                            resolve_min_ranged_fraction=None), progress=False)
     assert full.metrics["landmarks"] >= 2, full.metrics
     assert shortest["id"] in full.landmarks and shortest["id"] not in cut.landmarks, (shortest, sorted(cut.landmarks))
     assert sorted(cut.landmarks) == sorted(set(full.landmarks) - {shortest["id"]}), (sorted(cut.landmarks),

@@ -9,7 +9,7 @@ from gtsam.symbol_shorthand import B
 from slam import AssociationParams, Observation
 from slam import GraphParams, SlamParams, make_backend
 from slam._types import compose
-from trunkslam._map_resolve import resolve_landmarks, short_range_landmarks
+from trunkslam._map_resolve import rangeless_landmarks, resolve_landmarks, short_range_landmarks
 
 TREES = np.array([[4.0, 9.0], [-6.0, -7.0], [0.5, 0.0]])
 BIASED = 2                                  # this tree's ranges all read BIAS metres long
@@ -160,3 +160,23 @@ def test_loop_params_check_the_short_range_limit():
     for bad in (-0.1, float("nan"), float("inf"), True):
         with pytest.raises(ValueError, match="resolve_max_short_range_m"):
             LoopParams(resolve_max_short_range_m=bad)
+
+
+def test_rangeless_landmarks_are_those_seen_mostly_without_a_range():
+    """A landmark most of whose sightings have no range (bases at or above the horizon) is named; one
+    with half or more ranged, or without sightings, is not."""
+    ranged, bare = Observation(0.1, 0.01, 8.0, 0.4), Observation(0.1, 0.01)
+    s = {1: [(0, bare)] * 5 + [(1, ranged)] * 2,          # 2 of 7 ranged
+         2: [(0, bare)] * 3 + [(1, ranged)] * 3,          # half
+         3: [(0, ranged)] * 4, 4: []}
+    assert rangeless_landmarks(s, 0.5) == [1], rangeless_landmarks(s, 0.5)
+    assert rangeless_landmarks(s, 0.0) == [] and rangeless_landmarks(s, 1.0) == [1, 2]
+    for bad in (-0.1, 1.5, float("nan"), None):
+        with pytest.raises(ValueError, match="min_ranged_fraction: expected a fraction in"):
+            rangeless_landmarks(s, bad)
+    from trunkslam._closed_loop import LoopParams
+
+    assert LoopParams().resolve_min_ranged_fraction == 0.5
+    for bad in (-0.1, 1.5, float("nan"), True):
+        with pytest.raises(ValueError, match="resolve_min_ranged_fraction"):
+            LoopParams(resolve_min_ranged_fraction=bad)
