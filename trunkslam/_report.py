@@ -63,7 +63,8 @@ def metrics_table(result) -> str:
     """The metrics of every back end and the detector's scores as a Markdown table."""
     rows = [("ATE RMSE, anchored (m)", "ate_rmse_m"), ("ATE RMSE, SE(2)-aligned (m)", "ate_rmse_aligned_m"),
             ("RPE (m per m)", "rpe_trans_per_m"), ("map RMSE (m)", "map_rmse_m"), ("landmarks", "landmarks"),
-            ("spurious landmarks", "spurious_landmarks"), ("trees seen", "trees_seen"),
+            ("spurious landmarks", "spurious_landmarks"), ("unresolved landmarks", "unresolved_landmarks"),
+            ("trees seen", "trees_seen"),
             ("trees mapped", "trees_mapped"), ("odometry-only ATE (m)", "odometry_ate_rmse_m"),
             ("mean pose NEES", "nees_pose_mean"), ("back-end ms per frame", "ms_per_step"),
             ("distance (m)", "distance_m")]
