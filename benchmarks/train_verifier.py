@@ -102,7 +102,7 @@ def _level_labels(levels, scorer, widen: float):
             disp = np.array([any(id(q) in good for q in clashes(merged, t, widen)) for t in st.trunks], bool)
         out.append(_labelled(st, res, disp))
         good |= {id(st.trunks[i]) for i in res.correct}
-        merged = list(st.trunks) if k == 0 else merge_levels(merged, st.trunks, widen)
+        merged = list(st.trunks) if k == 0 else merge_levels(merged, st.trunks, widen)[0]
     return np.concatenate([q[0] for q in out]), np.concatenate([q[1] for q in out])
 
 

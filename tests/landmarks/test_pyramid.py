@@ -28,7 +28,8 @@ def test_the_coarse_level_runs_only_within_the_pixel_budget():
 def test_a_coarse_trunk_replaces_the_fine_pieces_it_covers_and_keeps_the_others():
     fine = [_trunk(100, 12, 50, 120), _trunk(135, 10, 60, 150), _trunk(300, 20, 40, 200)]
     coarse = [_trunk(120, 60, 40, 200)]
-    out = merge_levels(fine, coarse)
+    out, prob = merge_levels(fine, coarse)
+    assert prob is None
     bases = [t.base[0] for t in out]
     assert bases == [120, 300], f"bases {bases}: expected the coarse trunk at 120 and the far one at 300"
 
