@@ -45,7 +45,7 @@ class PyramidParams:
     levels: tuple = (0.5, 0.25)
     max_pixels: int = 640 * 480  # pixels
     widen: float = 0.25  # of the coarse trunk's width
-    margin: float = 0.0  # probability
+    margin: float = -0.1  # probability
 
     def __post_init__(self) -> None:
         if not isinstance(self.levels, tuple) or not all(0.0 < float(x) < 1.0 for x in self.levels):
@@ -82,7 +82,7 @@ def coarse_widths(work_shape, params: PyramidParams) -> list[int]:
 
 
 def merge_levels(fine: list, coarse: list, widen: float = 0.25, fine_probability=None,
-                 coarse_probability=None, margin: float = 0.0):
+                 coarse_probability=None, margin: float = PyramidParams.margin):
     """Join the trunks of a fine and a coarse level (both in the input's pixels).
 
     Parameters
