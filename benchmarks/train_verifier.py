@@ -6,7 +6,8 @@ verification sees them before the levels are merged); every chosen trunk of a le
 attributes of ``landmarks._verify.trunk_features`` and a label from the set's scoring rule
 (docs/formats.md) applied to that level's trunks: correct (1) or false alarm (0); a coarse trunk that
 would replace a correct trunk of the finer levels without being correct itself is a false alarm too
-(kept, it costs that trunk). Detections the rule ignores (a box
+(kept and rated above it, less ``PyramidParams.margin``, it costs that trunk: the label rates it down, so
+that the merge keeps the finer one; the merge's rule does not change the labels). Detections the rule ignores (a box
 under the height threshold, a trunk that is not salient, an unannotated part of a cherry photo) are
 left out. A logistic regression (scikit-learn, standardised features, L2) is fitted with the three
 sources weighted equally, and written as ``trunkslam-verifier/1`` JSON with its provenance.

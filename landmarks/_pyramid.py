@@ -8,7 +8,8 @@ that do not group side to side, while its bark texture gives narrow pairs inside
 At half the resolution its sides are smoother and shorter gaps separate their pieces, so it is found
 whole. Since a coarse level at half the width costs a quarter of the pixels of the fine one, the levels
 run only while they and the fine one together stay within a pixel budget (by default that of one 640 x 480 frame, the thesis's working
-size): frames of that size keep the single level and its time.
+size): frames of that size keep the single level and its time. When the learned verification rates the
+trunks of each level, of a coarse trunk and the finer ones it clashes with the better rated are kept.
 """
 
 from __future__ import annotations
