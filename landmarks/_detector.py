@@ -534,7 +534,7 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
     10. Optional, not in the thesis (``params.pyramid``): steps 0-9 again at a coarser width, within
         a pixel budget; its trunks replace the finer ones they overlap, when verified only those they
-        are rated at least as high as (``landmarks._pyramid``).
+        are rated at least as high as, within ``params.pyramid.margin`` (``landmarks._pyramid``).
 
     References
     ----------

@@ -1,5 +1,5 @@
 """A coarser level of the detector for wide trunks: its trunks replace the finer level's overlapping ones
-(when the learned verification rates them, only those rated at least as high).
+(when the learned verification rates them, only those rated at least as high, within a margin).
 
 NOT IN THE THESIS (``PyramidParams(levels=())`` is the thesis). The grouping's pixel constants (the
 15 px proximity, the 30 px symmetry length, the band widths, the 5-width base cap) are set for trunks a
