@@ -6,8 +6,7 @@ verification sees them before the levels are merged); every chosen trunk of a le
 attributes of ``landmarks._verify.trunk_features`` and a label from the set's scoring rule
 (docs/formats.md) applied to that level's trunks: correct (1) or false alarm (0); a coarse trunk that
 would replace a correct trunk of the finer levels without being correct itself is a false alarm too
-(kept and rated above it, less ``PyramidParams.margin``, it costs that trunk: the label rates it down, so
-that the merge keeps the finer one; the merge's rule does not change the labels). Detections the rule ignores (a box
+(kept, it costs that trunk). Detections the rule ignores (a box
 under the height threshold, a trunk that is not salient, an unannotated part of a cherry photo) are
 left out. A logistic regression (scikit-learn, standardised features, L2) is fitted with the three
 sources weighted equally, and written as ``trunkslam-verifier/1`` JSON with its provenance.
@@ -103,7 +102,7 @@ def _level_labels(levels, scorer, widen: float):
             disp = np.array([any(id(q) in good for q in clashes(merged, t, widen)) for t in st.trunks], bool)
         out.append(_labelled(st, res, disp))
         good |= {id(st.trunks[i]) for i in res.correct}
-        merged = list(st.trunks) if k == 0 else merge_levels(merged, st.trunks, widen)[0]
+        merged = list(st.trunks) if k == 0 else merge_levels(merged, st.trunks, widen)
     return np.concatenate([q[0] for q in out]), np.concatenate([q[1] for q in out])
 
 

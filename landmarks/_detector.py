@@ -313,9 +313,8 @@ class DetectionSteps:
     working size divided by the input size. ``proximity`` holds the contours after proximity
     grouping and contour-end trimming (the input of symmetry grouping), ``untrimmed`` the same
     before trimming. ``chosen`` holds the chosen trunks (pairs) before the learned verification and
-    ``probability`` its probability for each (None when it did not run), ``trunk_probability`` that of
-    each of ``trunks`` (None likewise). ``work_trunks`` are the finest level's; ``trunks`` include the
-    coarse levels' (``DetectorParams.pyramid``).
+    ``probability`` its probability for each (None when it did not run). ``work_trunks`` are the
+    finest level's; ``trunks`` include the coarse levels' (``DetectorParams.pyramid``).
     """
 
     image: np.ndarray
@@ -334,7 +333,6 @@ class DetectionSteps:
     scale: tuple = (1.0, 1.0)
     chosen: list = field(default_factory=list)
     probability: Any = None
-    trunk_probability: Any = None
 
 
 def to_working_resolution(rgb: np.ndarray, width: int | None, presmooth: float = 0.5):
@@ -479,16 +477,13 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     steps.chosen = chosen
     if method in p.verify.methods and p.verify.enabled:  # not in the thesis (landmarks._verify)
         chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
-        steps.trunk_probability = steps.probability[steps.probability >= p.verify.threshold]  # order kept
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     if method != "asmar":  # not in the thesis (landmarks._pyramid)
         for w in coarse_widths(rgb.shape[:2], p.pyramid):
             sub = replace(p, working_width=w, pyramid=replace(p.pyramid, levels=()))
-            coarse = run_detector(rgb_in, method=method, color_model=color_model, params=sub)
-            steps.trunks, steps.trunk_probability = merge_levels(
-                steps.trunks, coarse.trunks, p.pyramid.widen, steps.trunk_probability, coarse.trunk_probability,
-                p.pyramid.margin)
+            coarse = run_detector(rgb_in, method=method, color_model=color_model, params=sub).trunks
+            steps.trunks = merge_levels(steps.trunks, coarse, p.pyramid.widen)
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
     steps.timings = t
@@ -533,8 +528,7 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
     9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned
        logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
     10. Optional, not in the thesis (``params.pyramid``): steps 0-9 again at a coarser width, within
-        a pixel budget; its trunks replace the finer ones they overlap, when verified only those they
-        are rated at least as high as, within ``params.pyramid.margin`` (``landmarks._pyramid``).
+        a pixel budget; its trunks replace the finer ones they overlap (``landmarks._pyramid``).
 
     References
     ----------

@@ -1,5 +1,5 @@
 """Coarse levels of the detector (landmarks._pyramid, not in the thesis): the pixel budget, the merge of
-levels (the better rated of clashing trunks kept), and a wide drawn trunk with bark texture found whole, as one trunk."""
+levels, and a wide drawn trunk with bark texture found whole, as one trunk."""
 
 from __future__ import annotations
 
@@ -28,33 +28,10 @@ def test_the_coarse_level_runs_only_within_the_pixel_budget():
 def test_a_coarse_trunk_replaces_the_fine_pieces_it_covers_and_keeps_the_others():
     fine = [_trunk(100, 12, 50, 120), _trunk(135, 10, 60, 150), _trunk(300, 20, 40, 200)]
     coarse = [_trunk(120, 60, 40, 200)]
-    out, prob = merge_levels(fine, coarse)
-    assert prob is None
+    out = merge_levels(fine, coarse)
     bases = [t.base[0] for t in out]
     assert bases == [120, 300], f"bases {bases}: expected the coarse trunk at 120 and the far one at 300"
 
-
-def test_a_coarse_trunk_rated_lower_than_the_fine_one_it_clashes_with_leaves_it_in_place():
-    fine = [_trunk(110, 14, 50, 190), _trunk(300, 20, 40, 200)]
-    coarse = [_trunk(120, 60, 40, 200)]
-    out, prob = merge_levels(fine, coarse, fine_probability=[0.8, 0.5], coarse_probability=[0.6], margin=0.0)
-    got = [(t.base[0], t.width) for t in out]
-    assert got == [(110, 14), (300, 20)], f"trunks {got}: expected the fine ones kept, the coarse one dropped"
-    assert np.allclose(prob, [0.8, 0.5]), f"probabilities {prob}, expected [0.8, 0.5]"
-    out, prob = merge_levels(fine, coarse, fine_probability=[0.5, 0.4], coarse_probability=[0.7], margin=0.0)
-    got = [(t.base[0], t.width) for t in out]
-    assert got == [(120, 60), (300, 20)], f"trunks {got}: expected the coarse trunk in place of the fine one"
-    assert np.allclose(prob, [0.7, 0.4]), f"probabilities {prob}, expected [0.7, 0.4]"
-    out, _ = merge_levels(fine, coarse, fine_probability=[0.65, 0.4], coarse_probability=[0.6], margin=-0.1)
-    assert [t.width for t in out] == [60, 20], "within the margin below the fine one, the coarse trunk replaces it"
-    out, none = merge_levels(fine, coarse)
-    assert [t.width for t in out] == [60, 20] and none is None, "unrated, the coarse trunk always replaces"
-    with pytest.raises(ValueError, match="both fine_probability and coarse_probability"):
-        merge_levels(fine, coarse, fine_probability=[0.5, 0.4])
-    with pytest.raises(ValueError, match="one probability per trunk"):
-        merge_levels(fine, coarse, fine_probability=[0.5], coarse_probability=[0.7])
-    with pytest.raises(ValueError, match="margin"):
-        PyramidParams(margin=1.5)
 
 
 def test_clashes_names_the_fine_trunks_a_coarse_one_replaces():
