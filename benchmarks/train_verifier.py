@@ -1,12 +1,8 @@
 """Fit the learned verification of chosen trunks (``landmarks._verify``) on annotated detections.
 
-The detector runs with the verification off on the tuning part of each annotated set, each of its
-levels alone (the input's own width and the coarse levels of ``landmarks._pyramid``, as the
-verification sees them before the levels are merged); every chosen trunk of a level gets the regional
-attributes of ``landmarks._verify.trunk_features`` and a label from the set's scoring rule
-(docs/formats.md) applied to that level's trunks: correct (1) or false alarm (0); a coarse trunk that
-would replace a correct trunk of the finer levels without being correct itself is a false alarm too
-(kept, it costs that trunk). Detections the rule ignores (a box
+The detector runs with the verification off on the tuning part of each annotated set; every chosen
+trunk gets the regional attributes of ``landmarks._verify.trunk_features`` and a label from the set's
+scoring rule (docs/formats.md): correct (1) or false alarm (0); detections the rule ignores (a box
 under the height threshold, a trunk that is not salient, an unannotated part of a cherry photo) are
 left out. A logistic regression (scikit-learn, standardised features, L2) is fitted with the three
 sources weighted equally, and written as ``trunkslam-verifier/1`` JSON with its provenance.
@@ -18,8 +14,8 @@ sources weighted equally, and written as ``trunkslam-verifier/1`` JSON with its 
 The shipped model (``landmarks/data/verifier_vine_sim.json``): vineyard SAM_4477..SAM_4833, cherry
 K 0..159, simulator seeds 1 and 2 of park, forest and lowcontrast (``trunkslam simulate --scene S
 --frames 150 --seed N``, every 5th frame, ``--step 5``); the validation and held-out blocks of the
-photo sets are never read here. Its threshold (``VerifyParams.threshold``) was chosen by
-cross-validation on the tuning blocks (folds of 40 consecutive photo numbers). The features of each sample are cached under --cache (keyed by the detector
+photo sets are never read here. Its threshold (``VerifyParams.threshold``) was chosen on the
+validation blocks (vineyard 4834:4980, cherry 160:240). The features of each sample are cached under --cache (keyed by the detector
 parameters), so refits with another C are quick.
 """
 
@@ -52,58 +48,15 @@ def _block(spec: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-def _labelled(steps, result, displaces=None) -> tuple[np.ndarray, np.ndarray]:
-    """Features of the chosen trunks of one detection and their labels (1 correct, 0 false alarm).
-
-    ``steps`` is a detection of a single level (no coarse levels), so its ``trunks`` are its
-    ``chosen`` in order and the scorer's indices are those of ``chosen``. ``displaces`` (one bool per
-    trunk, optional) marks the trunks of a coarse level that would replace a correct trunk of the
-    finer levels: those not correct themselves are false alarms, even where the rule ignores them."""
+def _labelled(steps, result) -> tuple[np.ndarray, np.ndarray]:
+    """Features of the chosen trunks of one detection and their labels (1 correct, 0 false alarm)."""
     from landmarks._verify import trunk_features
 
     st = steps.stages
     X = trunk_features(steps.chosen, st.image, st.cdm, st.intensity, steps.edges)
-    correct = set(result.correct)
-    extra = set(np.flatnonzero(displaces).tolist()) if displaces is not None else set()
-    keep = sorted(correct | set(result.false_alarm) | extra)
-    y = np.array([1.0 if d in correct else 0.0 for d in keep])
+    keep = sorted(set(result.correct) | set(result.false_alarm))
+    y = np.array([1.0 if d in set(result.correct) else 0.0 for d in keep])
     return X[keep].reshape(-1, X.shape[1]), y
-
-
-def _levels(rgb, cm, params):
-    """The detections of each level the detector runs on an image (its own width, then the coarse ones).
-
-    The verification runs on each level's chosen trunks before the levels are merged, so each level
-    is a sample of its own, scored alone."""
-    from dataclasses import replace
-
-    from landmarks._detector import coarse_widths, run_detector
-
-    single = replace(params, pyramid=replace(params.pyramid, levels=()))
-    fine = run_detector(rgb, method="edgeflow", color_model=cm, params=single)
-    out = [fine]
-    for w in coarse_widths(fine.work_image.shape[:2], params.pyramid):
-        out.append(run_detector(rgb, method="edgeflow", color_model=cm, params=replace(single, working_width=w)))
-    return out
-
-
-def _level_labels(levels, scorer, widen: float):
-    """Features and labels of every level of one image (:func:`_labelled`), with the displacing test.
-
-    A coarse trunk displaces when it clashes (``landmarks._pyramid.clashes``) with a trunk of the
-    finer levels merged so far (verification off) that its own level's scoring found correct."""
-    from landmarks._pyramid import clashes, merge_levels
-
-    out, merged, good = [], [], set()
-    for k, st in enumerate(levels):
-        res = scorer(st.trunks)
-        disp = None
-        if k:
-            disp = np.array([any(id(q) in good for q in clashes(merged, t, widen)) for t in st.trunks], bool)
-        out.append(_labelled(st, res, disp))
-        good |= {id(st.trunks[i]) for i in res.correct}
-        merged = list(st.trunks) if k == 0 else merge_levels(merged, st.trunks, widen)
-    return np.concatenate([q[0] for q in out]), np.concatenate([q[1] for q in out])
 
 
 def _samples(a):
@@ -153,9 +106,9 @@ def collect(a, params):
     """Features and labels of every sample, cached per sample."""
     from tqdm import tqdm
 
-    from landmarks._verify import FEATURES
+    from landmarks._detector import run_detector
 
-    tag = hashlib.sha1((repr(params) + repr(FEATURES) + "per level, displacing").encode()).hexdigest()[:10]
+    tag = hashlib.sha1(repr(params).encode()).hexdigest()[:10]
     cache = Path(a.cache) / tag
     cache.mkdir(parents=True, exist_ok=True)
     X, y, src = [], [], []
@@ -166,7 +119,8 @@ def collect(a, params):
             Xi, yi = z["X"], z["y"]
         else:
             rgb, scorer, cm = load()
-            Xi, yi = _level_labels(_levels(rgb, cm, params), scorer, params.pyramid.widen)
+            steps = run_detector(rgb, method="edgeflow", color_model=cm, params=params)
+            Xi, yi = _labelled(steps, scorer(steps.trunks))
             np.savez(f, X=Xi, y=yi)
         X.append(Xi)
         y.append(yi)

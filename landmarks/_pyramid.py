@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["PyramidParams", "clashes", "coarse_widths", "merge_levels"]
+__all__ = ["PyramidParams", "coarse_widths", "merge_levels"]
 
 
 @dataclass(frozen=True)
@@ -91,15 +91,9 @@ def merge_levels(fine: list, coarse: list, widen: float = 0.25) -> list:
     """
     out = list(fine)
     for t in coarse:
-        clash = clashes(out, t, widen)
+        lo = t.base[0] - (0.5 + widen) * t.width
+        hi = t.base[0] + (0.5 + widen) * t.width
+        clash = [q for q in out if lo <= q.base[0] <= hi and q.top[1] <= t.base[1] and q.base[1] >= t.top[1]]
         out = [q for q in out if not any(q is c for c in clash)] + [t]
     out.sort(key=lambda q: q.base[0])
     return out
-
-
-def clashes(trunks: list, t, widen: float = 0.25) -> list:
-    """The trunks a coarse trunk ``t`` replaces: base u within t's sides widened by ``widen`` t.width on
-    each side, rows [top, base] overlapping t's (the rule of :func:`merge_levels`)."""
-    lo = t.base[0] - (0.5 + widen) * t.width
-    hi = t.base[0] + (0.5 + widen) * t.width
-    return [q for q in trunks if lo <= q.base[0] <= hi and q.top[1] <= t.base[1] and q.base[1] >= t.top[1]]

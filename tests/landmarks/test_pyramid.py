@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from landmarks._detector import DetectorParams, Trunk, run_detector
-from landmarks._pyramid import PyramidParams, clashes, coarse_widths, merge_levels
+from landmarks._pyramid import PyramidParams, coarse_widths, merge_levels
 
 
 def _trunk(u, w, v0, v1):
@@ -31,15 +31,6 @@ def test_a_coarse_trunk_replaces_the_fine_pieces_it_covers_and_keeps_the_others(
     out = merge_levels(fine, coarse)
     bases = [t.base[0] for t in out]
     assert bases == [120, 300], f"bases {bases}: expected the coarse trunk at 120 and the far one at 300"
-
-
-
-def test_clashes_names_the_fine_trunks_a_coarse_one_replaces():
-    fine = [_trunk(100, 12, 50, 120), _trunk(135, 10, 60, 150), _trunk(300, 20, 40, 200), _trunk(125, 10, 250, 300)]
-    got = [t.base[0] for t in clashes(fine, _trunk(120, 60, 40, 200))]
-    assert got == [100, 135], f"clashing bases {got}: expected 100 and 135 (300 lies beside, 125 below the rows)"
-    assert [t.base[0] for t in clashes(fine, _trunk(120, 60, 40, 200), widen=0.0)] == [100, 135]
-    assert clashes(fine, _trunk(120, 20, 40, 200), widen=0.0) == [], "a narrow coarse trunk reaches neither"
 
 
 def _wide_bar_image(seed=1, jag=1.5):
