@@ -1,6 +1,7 @@
 """Fit the learned verification of chosen trunks (``landmarks._verify``) on annotated detections.
 
-The detector runs with the verification off on the tuning part of each annotated set; every chosen
+The detector runs with the verification off and a single level (the input's own width, no coarse
+levels of ``landmarks._pyramid``) on the tuning part of each annotated set; every chosen
 trunk gets the regional attributes of ``landmarks._verify.trunk_features`` and a label from the set's
 scoring rule (docs/formats.md): correct (1) or false alarm (0); detections the rule ignores (a box
 under the height threshold, a trunk that is not salient, an unannotated part of a cherry photo) are
@@ -164,7 +165,10 @@ def main(argv=None) -> int:
     out = Path(a.out)
     if out.exists() and out.is_dir():
         raise ValueError(f"--out: {out} is a folder; give a .json file")
-    params = replace(DetectorParams(), verify=replace(DetectorParams().verify, enabled=False))
+    # One level, the input's own width, as the shipped model was fitted: the features are those of
+    # ``steps.chosen`` and the labels index ``steps.trunks``, the same list only without coarse levels.
+    base = DetectorParams()
+    params = replace(base, verify=replace(base.verify, enabled=False), pyramid=replace(base.pyramid, levels=()))
     X, y, src = collect(a, params)
     if len(np.unique(y)) < 2:
         raise ValueError("need both correct detections and false alarms to fit; add samples")
