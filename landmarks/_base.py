@@ -14,6 +14,9 @@ differs in colour from the image beside the trunk at the same row, on both sides
 look like its surroundings; below the foot, litter lies between the prolonged sides and beside
 them alike). Neither test is in the thesis; the thesis's band statistics (2.6.2, 2.7.2) compare a
 contour's two sides, which is what the second rule does row by row with the whole interior.
+Optionally (``foot_search``), before prolonging, the base first moves up to where the region between
+the sides leaves the bark's colour: side contours that run on past the foot down the edges of the
+trunk's own cast shadow (a camera facing the sun) end on the shadow, whose interior is ground-coloured.
 """
 
 from __future__ import annotations
@@ -91,6 +94,20 @@ class BaseParams:
     surround_offset : int
         Gap between a side and its strip (pixels): the left strip is columns
         [floor(u_l) - o - s + 1, floor(u_l) - o], the right one [ceil(u_r) + o, ceil(u_r) + o + s - 1].
+    foot_search : float
+        Before prolonging, look for the foot in the sides' lowest rows: at most this multiple of the
+        trunk's width (and at most ``foot_search_px``) above the base (widths; 0: off). Scanning down
+        these rows, the base moves to the last row before the first ``foot_run`` rows whose interior
+        leaves the bark's colour: fewer than ``color_fraction`` of its pixels below
+        ``color_threshold`` in the colour distance map, and its mean colour distance above the
+        reference rows' by more than ``foot_rise``. Where it moves, the sides are not prolonged.
+    foot_search_px : int
+        Absolute bound on the rows searched for the foot (pixels).
+    foot_rise : float
+        Smallest rise of a row's interior mean colour distance over the reference rows' for the row
+        to leave the bark's colour (grey levels of the 0..255 scale).
+    foot_run : int
+        Consecutive rows that must leave the bark's colour to mark the foot (rows).
     surround_mu : float
         With rule ``"surround"``, a row also fails if its interior mean differs from the reference
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
@@ -118,6 +135,10 @@ class BaseParams:
     surround_min_px: int = 3  # pixels
     surround_offset: int = 1  # pixels
     surround_mu: float = 45.0  # grey levels (0..255 scale)
+    foot_search: float = 0.0  # widths (0: off)
+    foot_search_px: int = 20  # pixels
+    foot_rise: float = 48.0  # grey levels (0..255 scale)
+    foot_run: int = 2  # rows
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -128,7 +149,12 @@ class BaseParams:
             raise ValueError(f"BaseParams.surround_mu: expected a number >= 0 (grey levels; 0 = off), got {self.surround_mu!r}")
         if not (np.isfinite(self.surround_width) and self.surround_width > 0):
             raise ValueError(f"BaseParams.surround_width: expected a positive fraction of the width, got {self.surround_width!r}")
-        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px"):
+        if not (np.isfinite(self.foot_search) and self.foot_search >= 0):
+            raise ValueError(f"BaseParams.foot_search: expected a number >= 0 (widths; 0 = off), got {self.foot_search!r}")
+        if not (np.isfinite(self.foot_rise) and self.foot_rise >= 0):
+            raise ValueError(f"BaseParams.foot_rise: expected a number >= 0 (grey levels), got {self.foot_rise!r}")
+        for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px",
+                     "foot_search_px", "foot_run"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
@@ -182,6 +208,41 @@ class _Block:
         return np.where(n > 0, s / np.maximum(n, 1), np.nan)  # mean = (S(b + 1) - S(a)) / n
 
 
+def _foot_cut(t, cdm: np.ndarray, intensity: np.ndarray, p: BaseParams):
+    """The trunk cut at the foot found in its sides' lowest rows (see ``BaseParams.foot_search``), or None."""
+    L, R = t.left, t.right
+    W = cdm.shape[1]
+    vb = int(np.floor(max(L[-1, 1], R[-1, 1])))
+    top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
+    width = max(t.width, 1.0)
+    n_up = min(int(np.floor(p.foot_search * width)), p.foot_search_px, vb - top_v - p.ref_rows)
+    if n_up < p.foot_run:
+        return None
+    tables = (row_table(L), row_table(R))
+    rows = np.arange(vb - n_up - p.ref_rows + 1, vb + 1)  # reference rows, then the rows searched
+    ul, ur = np.interp(rows, *tables[0]), np.interp(rows, *tables[1])
+    a, b = _row_interiors(rows, ul, ur, p.margin, W)
+    ok = b >= a
+    if not ok[: p.ref_rows].any():
+        return None
+    blk = _Block(cdm, intensity, p.color_threshold, int(rows[0]), int(rows[-1]), int(a[ok].min()), int(b[ok].max()))
+    m = blk.means(np.arange(rows.size), a, b)
+    w_ref = np.maximum(b[: p.ref_rows] - a[: p.ref_rows] + 1, 0)
+    mu_c = float(np.nansum(m[0, : p.ref_rows] * w_ref) / w_ref.sum())  # reference colour distance
+    rc, tree = m[0, p.ref_rows :], m[2, p.ref_rows :]
+    leaves = (tree < p.color_fraction) & ((rc - mu_c) * 255.0 > p.foot_rise)  # NaN (empty row): False
+    run = np.convolve(leaves.astype(np.int64), np.ones(p.foot_run, np.int64), "valid")
+    start = np.flatnonzero(run >= p.foot_run)
+    if not start.size:
+        return None
+    v_new = int(rows[p.ref_rows + start[0]]) - 1  # the last row before the run
+    L2, R2 = L[L[:, 1] <= v_new + 0.5], R[R[:, 1] <= v_new + 0.5]
+    if L2.shape[0] < 2 or R2.shape[0] < 2:
+        return None
+    base = (float((np.interp(v_new, *tables[0]) + np.interp(v_new, *tables[1])) / 2), float(v_new))
+    return replace(t, left=L2, right=R2, base=base)
+
+
 def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None,
                  image: np.ndarray | None = None) -> list:
     """Prolong each trunk's sides below its base while the region still looks like the trunk.
@@ -232,6 +293,15 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     4. The extension stops at the first ``stop_run`` consecutive failing rows, at the image's
        bottom, or after min(max_rows x width, max_rows_px) rows; the new bottom row is the last
        passing row (no change if none passes).
+
+    With ``foot_search`` > 0, a step 0 comes first: over n = min(foot_search x width,
+    foot_search_px) rows ending at v_b, with mu_c from the ``ref_rows`` rows above them, a row leaves
+    the bark's colour if fewer than ``color_fraction`` of its interior pixels lie below
+    ``color_threshold`` and its interior mean colour distance exceeds mu_c by more than ``foot_rise``
+    (grey levels). At the first ``foot_run`` such rows in a row, the sides are cut to the row above
+    them, the base is the midpoint of the sides there, and steps 1-4 are skipped for that trunk. This
+    catches sides that follow the edges of the trunk's own cast shadow down past the foot: the shadow
+    is ground seen darker, not bark.
     """
     p = params or BaseParams()
     if not isinstance(p, BaseParams):
@@ -255,6 +325,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     ends = end_directions([t.left for t in pairs] + [t.right for t in pairs], "bottom", n=p.end_fit)  # step 1
     out = []
     for i, t in enumerate(pairs):
+        if p.foot_search > 0:  # step 0
+            cut = _foot_cut(t, cdm, intensity, p)
+            if cut is not None:
+                out.append(cut)
+                continue
         L, R = t.left, t.right
         d_l, d_r = ends[i], ends[K + i]
         lines = [None if d_l[1] <= 1e-6 else (L[-1], d_l[0] / d_l[1]),  # the side's line, if downward

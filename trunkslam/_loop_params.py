@@ -216,8 +216,9 @@ def loop_detector_params():
     Returns
     -------
     landmarks.DetectorParams
-        ``DetectorParams()`` with the base refinement's mean rule (``BaseParams(rule="mean",
-        max_rows=3.0, max_rows_px=60)``), no split of touching trunks (``SplitParams(enabled=False)``)
+        ``DetectorParams()`` with the base refinement's mean rule and its search for the foot
+        (``BaseParams(rule="mean", max_rows=3.0, max_rows_px=60, foot_search=1.0)``: sides that run
+        down a trunk's cast shadow are cut where the shadow begins), no split of touching trunks (``SplitParams(enabled=False)``)
         and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
         off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
         (``enlarge=True``) and one level (``PyramidParams(levels=())``), as the loop was measured with.
@@ -235,7 +236,7 @@ def loop_detector_params():
     from landmarks._pyramid import PyramidParams
     from landmarks._verify import VerifyParams
 
-    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60),
+    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=1.0),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
                           verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))

@@ -134,3 +134,49 @@ def test_surround_rule_needs_the_image_and_its_params_are_checked():
                      (dict(surround_min_px=0), "surround_min_px"), (dict(surround_offset=-1), "surround_offset")):
         with pytest.raises(ValueError, match=f"BaseParams.{name}"):
             BaseParams(**kw)
+
+
+def _bar_with_cast_shadow(foot=150, shadow_rows=8):
+    """A textured bark bar on lit grass whose own hard shadow lies below its foot, as wide as the bar
+    (a camera facing the sun): the shadow is ground, darker than the grass beside it, not bark-coloured."""
+    rng = np.random.default_rng(11)
+    grass, shadow = np.array([0.30, 0.42, 0.18]), np.array([0.12, 0.17, 0.08])
+    rgb = np.broadcast_to(FOG, (H, W, 3)).copy()
+    rgb[foot + 1 :] = _textured((H - foot - 1, W), grass, rng, sd=0.02)
+    rgb[foot + 1 : foot + 1 + shadow_rows, U0 : U1 + 1] = _textured((shadow_rows, U1 - U0 + 1), shadow, rng, sd=0.02)
+    rgb[10 : foot + 1, U0 : U1 + 1] = _textured((foot - 9, U1 - U0 + 1), BARK, rng, sd=0.02)
+    tree = np.zeros((H, W), bool)
+    tree[10 : foot + 1, U0 : U1 + 1] = True
+    return rgb.astype(np.float32), tree
+
+
+LOOP_BASE = BaseParams(rule="mean", max_rows=3.0, max_rows_px=60)  # the closed loop's rule, without the foot search
+
+
+def test_foot_search_puts_the_base_at_the_foot_where_the_sides_ran_down_the_trunks_shadow():
+    rgb, tree = _bar_with_cast_shadow(foot=150, shadow_rows=8)
+    cdm, inten = _maps(rgb, tree)
+    t = _pair(157)  # the sides follow the shadow's edges 7 rows past the foot
+    (e,) = extend_bases([t], cdm, inten, BaseParams(**{**LOOP_BASE.__dict__, "foot_search": 1.0}), image=rgb)
+    assert abs(e.base[1] - 150) <= 1, f"foot search: base row {e.base[1]}, expected 150 (the foot) within 1 px"
+    assert abs(e.base[0] - 65) <= 1, f"base u {e.base[0]}, expected 65 within 1 px"
+    assert e.left[-1, 1] <= 151 and e.right[-1, 1] <= 151, (
+        f"the sides should be cut at the foot, got bottom rows {e.left[-1, 1]}, {e.right[-1, 1]}")
+    (m,) = extend_bases([t], cdm, inten, LOOP_BASE, image=rgb)
+    assert m.base[1] >= 157, f"without the foot search the base should stay on the shadow (row >= 157), got {m.base[1]}"
+
+
+def test_foot_search_leaves_bark_alone_and_its_params_are_checked():
+    # no shadow: the sides stop 4 rows above the foot on bark; the search finds nothing and the
+    # extension runs to the foot as it does without it
+    rgb, tree = _bar_with_cast_shadow(foot=150, shadow_rows=0)
+    cdm, inten = _maps(rgb, tree)
+    t = _pair(146)
+    (e,) = extend_bases([t], cdm, inten, BaseParams(**{**LOOP_BASE.__dict__, "foot_search": 1.0}), image=rgb)
+    (m,) = extend_bases([t], cdm, inten, LOOP_BASE, image=rgb)
+    assert abs(e.base[1] - 150) <= 1, f"foot search on bark: base row {e.base[1]}, expected 150 within 1 px"
+    assert e.base[1] == m.base[1], f"foot search changed a base on bark: {e.base[1]} against {m.base[1]}"
+    for kw, name in ((dict(foot_search=-1.0), "foot_search"), (dict(foot_rise=float("nan")), "foot_rise"),
+                     (dict(foot_search_px=0), "foot_search_px"), (dict(foot_run=0), "foot_run")):
+        with pytest.raises(ValueError, match=f"BaseParams.{name}"):
+            BaseParams(**kw)
