@@ -169,7 +169,7 @@ def _prepare_run(args, out: Path):
 def _loop_params(args):
     from slam import SlamParams
     from trunkslam._closed_loop import LoopParams
-    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, dense_stand_slam
+    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, dense_stand_slam, loop_detector_params
     from trunkslam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
@@ -210,6 +210,7 @@ def _loop_params(args):
                       oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
                       max_detection_range_m=max_range,
+                      detector_params=LoopParams.dense_stand().detector_params if dense else loop_detector_params(),
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 

@@ -126,7 +126,10 @@ class LoopParams:
         the extra tree colours of the colour check). Those steps raise the detector's clean rate and
         recall, but the loop needs accurate foot rows for its ranges and few repeated false alarms, and
         on the loop's tuning seeds they made its trajectories worse and its false alarms more frequent
-        (docs/experiments.md, "Closed loop").
+        (docs/experiments.md, "Closed loop"); and with one step on: the base refinement's search for the
+        foot (``BaseParams.foot_search``), which cuts sides that ran down a trunk's cast shadow where the
+        region leaves the bark's colour (a camera facing the sun; the shadow's flat-ground ranges are
+        metres short).
     """
 
     detector: str = "edgeflow"
@@ -157,6 +160,8 @@ class LoopParams:
         bias per landmark (``slam.graph.range_bias_sigma_m`` None, :data:`dense_stand_slam`): among close
         trees a landmark's free bias lets its depth follow whichever tree its sightings came from, while
         the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs).
+        Its detector has no search for the foot (``loop_detector_params(foot_search=0.0)``): under a canopy no
+        hard cast shadow lies below a foot, and the rows the search cuts there are bark.
 
         Parameters
         ----------
@@ -167,7 +172,8 @@ class LoopParams:
         -------
         LoopParams
         """
-        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(), **overrides})
+        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(),
+                      "detector_params": loop_detector_params(foot_search=0.0), **overrides})
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -210,14 +216,20 @@ class LoopParams:
                              "a detection belongs to; use association='auto' with a real detector")
 
 
-def loop_detector_params():
+def loop_detector_params(foot_search: float = 1.0):
     """The detector configuration of the closed loop.
+
+    Parameters
+    ----------
+    foot_search : float
+        ``BaseParams.foot_search`` of the base refinement: how far up the sides' lowest rows the foot is
+        looked for (trunk widths; 0: off, as :meth:`LoopParams.dense_stand` has it).
 
     Returns
     -------
     landmarks.DetectorParams
         ``DetectorParams()`` with the base refinement's mean rule and its search for the foot
-        (``BaseParams(rule="mean", max_rows=3.0, max_rows_px=60, foot_search=1.0)``: sides that run
+        (``BaseParams(rule="mean", max_rows=3.0, max_rows_px=60, foot_search=foot_search)``: sides that run
         down a trunk's cast shadow are cut where the shadow begins), no split of touching trunks (``SplitParams(enabled=False)``)
         and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
         off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
@@ -228,6 +240,9 @@ def loop_detector_params():
     Why the loop keeps it: see ``LoopParams.detector_params``. References: thesis sections 2.7.5.2 (colour check) and 2.7.5.4
     (trunk choice and base); the three steps it turns off are not in the thesis.
     """
+    if not (isinstance(foot_search, (int, float)) and not isinstance(foot_search, bool)
+            and math.isfinite(foot_search) and foot_search >= 0):
+        raise ValueError(f"foot_search: expected a number of trunk widths >= 0 (0 = off), got {foot_search!r}")
     from landmarks._base import BaseParams
     from landmarks._detector import DetectorParams
     from landmarks._symmetry import SymmetryParams
@@ -236,7 +251,7 @@ def loop_detector_params():
     from landmarks._pyramid import PyramidParams
     from landmarks._verify import VerifyParams
 
-    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=1.0),
+    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search)),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
                           verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))

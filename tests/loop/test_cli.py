@@ -143,8 +143,11 @@ def test_loop_preset_dense_stand_gives_the_presets_settings():
     assert dense.max_detection_range_m == want.max_detection_range_m, (dense.max_detection_range_m,
                                                                       want.max_detection_range_m)
     assert dense.slam == want.slam, "--loop-preset dense-stand: the back ends' settings differ from the preset's"
+    assert dense.detector_params == want.detector_params, "--loop-preset dense-stand: the detector differs from the preset's"
     default = _loop_params(parser.parse_args(["run", "--out", "x"]))
     assert default.slam == LoopParams().slam and default.max_detection_range_m is None
+    assert default.detector_params == LoopParams().detector_params != want.detector_params, (
+        "the default loop and the dense stand should differ in their detector (the search for the foot)")
     wider = _loop_params(parser.parse_args(["run", "--out", "x", "--loop-preset", "dense-stand",
                                             "--max-detection-range", "30"]))
     assert wider.max_detection_range_m == 30.0 and wider.slam == want.slam, wider.max_detection_range_m
