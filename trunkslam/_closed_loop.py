@@ -19,7 +19,8 @@ import numpy as np
 
 from slam import make_backend
 from slam._observations import observations_from_pixels
-from trunkslam._map_resolve import (base_width_px, map_sightings, rangeless_landmarks, resolve_landmarks,
+from trunkslam._map_resolve import (base_width_px, few_sighting_landmarks, landmark_sightings, map_sightings,
+                                   range_residual_landmarks, rangeless_landmarks, resolve_landmarks,
                                    short_range_landmarks)
 from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, DETECTORS, LoopParams, loop_detector_params  # noqa: F401
 from trunkslam._oracle import oracle_detections
@@ -337,7 +338,9 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
     4. ``finalize`` (gtsam: batch LM), ``estimate`` with pose covariances; gtsam with range biases: the
        map re-solved (:func:`resolve_landmarks`) and the landmarks it cannot resolve left out of it: ranges
        too short (:func:`short_range_landmarks`, ``LoopParams.resolve_max_short_range_m``), too few ranged
-       sightings (:func:`rangeless_landmarks`, ``LoopParams.resolve_min_ranged_fraction``).
+       sightings (:func:`rangeless_landmarks`, ``LoopParams.resolve_min_ranged_fraction``). Any back end: too
+       few sightings (:func:`few_sighting_landmarks`, ``LoopParams.resolve_min_sightings``), ranges that
+       miss the estimate (:func:`range_residual_landmarks`, ``LoopParams.resolve_max_range_residual_m``).
     5. ``slam.evaluate_run``, the consistency verdict (``slam.consistency``) and ``unresolved_landmarks``
        (the landmarks left out in 4) added to the metrics.
 
@@ -424,6 +427,14 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         if params.resolve_min_ranged_fraction is not None:
             unresolved |= set(rangeless_landmarks({lid: sightings.get(lid, []) for lid in landmarks},
                                                   params.resolve_min_ranged_fraction))
+    if params.resolve_min_sightings is not None or params.resolve_max_range_residual_m is not None:
+        own = landmark_sightings(backend.assignments, handed)
+        if params.resolve_min_sightings is not None:
+            unresolved |= set(few_sighting_landmarks({lid: own.get(lid, []) for lid in landmarks},
+                                                     params.resolve_min_sightings))
+        if params.resolve_max_range_residual_m is not None:
+            unresolved |= set(range_residual_landmarks(est.poses, own, est.landmarks,
+                                                       params.resolve_max_range_residual_m))
     unresolved &= set(landmarks)
     landmarks = {lid: v for lid, v in landmarks.items() if lid not in unresolved}
     runtime = time.perf_counter() - t0

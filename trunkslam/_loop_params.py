@@ -15,6 +15,8 @@ __all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "dense_stand_slam", "LoopPara
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
+DENSE_STAND_MIN_SIGHTINGS = 8    # LoopParams.dense_stand(): landmarks seen fewer times are not resolved
+DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |range residual| above this, metres
 
 
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
@@ -108,6 +110,17 @@ class LoopParams:
         crown, a hidden foot, a false alarm in the canopy) is not resolved either: placed by parallax alone,
         from sightings not known to be of one trunk's foot. Left out of the map and counted with the
         above. None: not judged.
+    resolve_min_sightings : int or None
+        Any back end, ranged or not: a landmark with fewer sightings than this at the end of the run (a
+        recurring false alarm, a short run of displaced bases, a piece split off a tree) is left out of
+        the reported map and counted in ``unresolved_landmarks`` (:func:`few_sighting_landmarks`); it stays
+        in the back end. None (the default): not judged.
+    resolve_max_range_residual_m : float or None
+        Any back end, ranged runs: a landmark the median of whose absolute range residuals at the back end's
+        final estimate exceeds this, metres (:func:`range_residual_landmarks`: its sightings came from two
+        trees on nearly one ray, or from bases displaced by different amounts, and it sits between them),
+        is left out of the reported map the same way. Measured on the back end's own map (in a dense stand,
+        without the graph's range bias). None (the default): not judged.
     max_detection_range_m : float or None
         Detections whose flat-ground range exceeds this, or that have none (a base at or above the
         horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
@@ -145,6 +158,8 @@ class LoopParams:
     resolve_to_axis: bool = True
     resolve_max_short_range_m: float | None = 0.5
     resolve_min_ranged_fraction: float | None = 0.5
+    resolve_min_sightings: int | None = None
+    resolve_max_range_residual_m: float | None = None
     border_trunks: tuple = ("gtsam",)
     max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
@@ -157,6 +172,8 @@ class LoopParams:
         bias per landmark (``slam.graph.range_bias_sigma_m`` None, :data:`dense_stand_slam`): among close
         trees a landmark's free bias lets its depth follow whichever tree its sightings came from, while
         the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs).
+        Its reported maps leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``) and
+        those whose ranges miss them by more than 0.8 m in the median (``resolve_max_range_residual_m``).
 
         Parameters
         ----------
@@ -167,7 +184,9 @@ class LoopParams:
         -------
         LoopParams
         """
-        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(), **overrides})
+        return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(),
+                      "resolve_min_sightings": DENSE_STAND_MIN_SIGHTINGS,
+                      "resolve_max_range_residual_m": DENSE_STAND_MAX_RANGE_RESIDUAL_M, **overrides})
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (
@@ -188,6 +207,15 @@ class LoopParams:
         f = self.resolve_min_ranged_fraction
         if f is not None and (isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 <= f <= 1):
             raise ValueError(f"resolve_min_ranged_fraction: expected None or a fraction in [0, 1], got {f!r}")
+        n = self.resolve_min_sightings
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            raise ValueError(f"resolve_min_sightings: expected None or an integer number of sightings >= 1, "
+                             f"got {n!r}")
+        e = self.resolve_max_range_residual_m
+        if e is not None and (isinstance(e, bool) or not isinstance(e, (int, float)) or not math.isfinite(e)
+                              or e <= 0):
+            raise ValueError(f"resolve_max_range_residual_m: expected None or a positive number of metres, "
+                             f"got {e!r}")
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")

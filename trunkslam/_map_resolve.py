@@ -5,7 +5,9 @@ reported is each landmark re-solved with unbiased ranges (:func:`resolve_landmar
 :func:`map_sightings` gathers, the ranges moved from the trunk's foot to its axis by the radius the
 detections' widths give (:func:`base_width_px`). A landmark whose ranges the graph found too short
 (:func:`short_range_landmarks`), or most of whose sightings had no range (:func:`rangeless_landmarks`), is not
-resolved and stays out of that map.
+resolved and stays out of that map. In a dense stand, where the graph has no range bias and the map is
+the back end's own, a landmark seen fewer than a few times (:func:`few_sighting_landmarks`), or whose
+ranges disagree with its position (:func:`range_residual_landmarks`), stays out of it as well.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["base_width_px", "map_sightings", "rangeless_landmarks", "resolve_landmarks", "short_range_landmarks"]
+__all__ = ["base_width_px", "few_sighting_landmarks", "landmark_sightings", "map_sightings", "range_residual_landmarks",
+           "rangeless_landmarks", "resolve_landmarks", "short_range_landmarks"]
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -219,5 +222,105 @@ def rangeless_landmarks(sightings: dict, min_ranged_fraction: float) -> list:
     out = []
     for lid, s in sightings.items():
         if s and sum(1 for _, o in s if o.has_range) < f * len(s):
+            out.append(lid)
+    return sorted(out)
+
+
+def landmark_sightings(assignments, handed) -> dict:
+    """Each landmark's sightings as the back end got them.
+
+    Parameters
+    ----------
+    assignments : dict
+        Observation serial -> landmark id (the back end's ``assignments``).
+    handed : list of (int, Observation)
+        Frame and observation of every serial.
+
+    Returns
+    -------
+    dict
+        Landmark id -> list of (frame, Observation), in serial order.
+    """
+    out = {}
+    for serial in sorted(assignments):
+        if not 0 <= serial < len(handed):
+            raise ValueError(f"assignments: serial {serial} outside the {len(handed)} handed observations")
+        out.setdefault(assignments[serial], []).append(handed[serial])
+    return out
+
+
+def few_sighting_landmarks(sightings: dict, min_sightings: int) -> list:
+    """The landmarks seen fewer than ``min_sightings`` times.
+
+    Parameters
+    ----------
+    sightings : dict
+        Landmark id -> list of (frame, ``slam.Observation``) (:func:`landmark_sightings`).
+    min_sightings : int
+        Fewest sightings kept (>= 1).
+
+    Returns
+    -------
+    list
+        The ids below it, sorted (``LoopParams.resolve_min_sightings``).
+
+    Notes
+    -----
+    At 0.2 m a frame a tree in view is seen tens of times; a landmark made of a handful of sightings is a
+    false alarm that recurred, a short run of one tree's displaced bases, or a tree split off the landmark
+    that holds the rest of its sightings.
+    """
+    n = min_sightings
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"min_sightings: expected an integer >= 1, got {n!r}")
+    return sorted(lid for lid, s in sightings.items() if len(s) < n)
+
+
+def range_residual_landmarks(poses, sightings: dict, landmarks: dict, max_residual_m: float) -> list:
+    """The landmarks whose ranges disagree with their estimated position by more than ``max_residual_m``.
+
+    Parameters
+    ----------
+    poses : array_like (N, 3)
+        The back end's poses (x, y, theta) of every frame.
+    sightings : dict
+        Landmark id -> list of (frame, ``slam.Observation``) (:func:`landmark_sightings`).
+    landmarks : dict
+        Landmark id -> (xy, covariance), the back end's estimate.
+    max_residual_m : float
+        Largest median absolute range residual kept, metres (> 0).
+
+    Returns
+    -------
+    list
+        The ids above it, sorted (a landmark without a ranged sighting is not judged;
+        ``LoopParams.resolve_max_range_residual_m``).
+
+    Notes
+    -----
+    1. e_i = z_r,i - |l - t_k(i)| for each ranged sighting i of landmark l, at the back end's poses.
+    2. The landmark is not resolved when median_i |e_i| > ``max_residual_m``.
+
+    A landmark of one trunk's feet leaves residuals of the range noise (a few decimetres at 10 m). One
+    whose sightings came from two trees on nearly the same ray, or from bases displaced up or down the
+    trunk by different amounts, sits between them, and half of its ranges miss it by metres.
+    """
+    from slam.association import predict_observation
+
+    P = np.asarray(poses, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    m = max_residual_m
+    if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m <= 0:
+        raise ValueError(f"max_residual_m: expected a positive number of metres, got {m!r}")
+    out = []
+    for lid, (xy, _) in landmarks.items():
+        e = []
+        for k, o in sightings.get(lid, []):
+            if not 0 <= k < len(P):
+                raise ValueError(f"sightings[{lid}]: frame {k} outside the {len(P)} poses")
+            if o.has_range:
+                e.append(o.range - predict_observation(P[k], np.asarray(xy, dtype=float), True)[0][1])   # 1.
+        if e and float(np.median(np.abs(e))) > m:                                   # 2.
             out.append(lid)
     return sorted(out)
