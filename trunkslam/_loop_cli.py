@@ -60,7 +60,8 @@ def register(subparsers) -> None:
     p.add_argument("--loop-preset", choices=("default", "dense-stand"), default="default",
                    help="the loop's settings: default (LoopParams()) or dense-stand (LoopParams.dense_stand(), for "
                         "stands whose trees are a few metres apart such as forest: only detections within 20 m "
-                        "go to the back ends, and the graph has no range bias per landmark); the options below "
+                        "go to the back ends, the graph has no range bias per landmark, and the maps leave out "
+                        "landmarks seen fewer than 8 times or whose ranges miss them by over 0.8 m); the options below "
                         "change either")
     p.add_argument("--max-detection-range", type=float, default=None, metavar="M",
                    help="own association with ranges: hand the back ends only detections within M metres of "
@@ -192,6 +193,9 @@ def _loop_params(args):
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     dense = getattr(args, "loop_preset", "default") == "dense-stand"
     slam = dense_stand_slam(args.bearing_only) if dense else SlamParams.closed_loop(bearing_only=args.bearing_only)
+    preset = LoopParams.dense_stand() if dense else LoopParams()
+    map_rules = {"resolve_min_sightings": preset.resolve_min_sightings,          # the preset's map rules
+                 "resolve_max_range_residual_m": preset.resolve_max_range_residual_m}
     max_range = getattr(args, "max_detection_range", None)
     if dense and max_range is None:
         max_range = DENSE_STAND_MAX_RANGE_M
@@ -209,7 +213,7 @@ def _loop_params(args):
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
-                      max_detection_range_m=max_range,
+                      max_detection_range_m=max_range, **map_rules,
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 

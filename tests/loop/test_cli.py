@@ -143,8 +143,11 @@ def test_loop_preset_dense_stand_gives_the_presets_settings():
     assert dense.max_detection_range_m == want.max_detection_range_m, (dense.max_detection_range_m,
                                                                       want.max_detection_range_m)
     assert dense.slam == want.slam, "--loop-preset dense-stand: the back ends' settings differ from the preset's"
+    got = (dense.resolve_min_sightings, dense.resolve_max_range_residual_m)
+    assert got == (want.resolve_min_sightings, want.resolve_max_range_residual_m) == (8, 0.8), got
     default = _loop_params(parser.parse_args(["run", "--out", "x"]))
     assert default.slam == LoopParams().slam and default.max_detection_range_m is None
+    assert default.resolve_min_sightings is None and default.resolve_max_range_residual_m is None
     wider = _loop_params(parser.parse_args(["run", "--out", "x", "--loop-preset", "dense-stand",
                                             "--max-detection-range", "30"]))
     assert wider.max_detection_range_m == 30.0 and wider.slam == want.slam, wider.max_detection_range_m
