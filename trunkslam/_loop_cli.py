@@ -60,7 +60,8 @@ def register(subparsers) -> None:
     p.add_argument("--loop-preset", choices=("default", "dense-stand"), default="default",
                    help="the loop's settings: default (LoopParams()) or dense-stand (LoopParams.dense_stand(), for "
                         "stands whose trees are a few metres apart such as forest: only detections within 20 m "
-                        "go to the back ends, and the graph has no range bias per landmark); the options below "
+                        "go to the back ends, the graph has no range bias per landmark, and the maps leave out "
+                        "landmarks seen fewer than 8 times or whose ranges miss them by over 0.8 m); the options below "
                         "change either")
     p.add_argument("--max-detection-range", type=float, default=None, metavar="M",
                    help="own association with ranges: hand the back ends only detections within M metres of "
@@ -169,7 +170,7 @@ def _prepare_run(args, out: Path):
 def _loop_params(args):
     from slam import SlamParams
     from trunkslam._closed_loop import LoopParams
-    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, dense_stand_slam, loop_detector_params
+    from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, dense_stand_slam
     from trunkslam._oracle import OracleParams
 
     backends = ("ekf", "gtsam") if args.backend == "both" else (args.backend,)
@@ -192,6 +193,9 @@ def _loop_params(args):
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     dense = getattr(args, "loop_preset", "default") == "dense-stand"
     slam = dense_stand_slam(args.bearing_only) if dense else SlamParams.closed_loop(bearing_only=args.bearing_only)
+    preset = LoopParams.dense_stand() if dense else LoopParams()
+    map_rules = {"resolve_min_sightings": preset.resolve_min_sightings,          # the preset's map rules
+                 "resolve_max_range_residual_m": preset.resolve_max_range_residual_m}
     max_range = getattr(args, "max_detection_range", None)
     if dense and max_range is None:
         max_range = DENSE_STAND_MAX_RANGE_M
@@ -209,8 +213,8 @@ def _loop_params(args):
     return LoopParams(detector=args.detector, backends=backends, association=args.association,
                       oracle=oracle,
                       observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
-                      max_detection_range_m=max_range,
-                      detector_params=LoopParams.dense_stand().detector_params if dense else loop_detector_params(),
+                      max_detection_range_m=max_range, **map_rules,
+                      detector_params=preset.detector_params,
                       **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 
