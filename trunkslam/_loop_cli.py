@@ -193,9 +193,7 @@ def _loop_params(args):
                   **({} if args.pixel_sigma is None else {"pixel_sigma_px": max(args.pixel_sigma, 0.25)}))
     dense = getattr(args, "loop_preset", "default") == "dense-stand"
     slam = dense_stand_slam(args.bearing_only) if dense else SlamParams.closed_loop(bearing_only=args.bearing_only)
-    preset = LoopParams.dense_stand() if dense else LoopParams()
-    map_rules = {"resolve_min_sightings": preset.resolve_min_sightings,          # the preset's map rules
-                 "resolve_max_range_residual_m": preset.resolve_max_range_residual_m}
+    preset = LoopParams.dense_stand() if dense else LoopParams()   # every setting no option below changes
     max_range = getattr(args, "max_detection_range", None)
     if dense and max_range is None:
         max_range = DENSE_STAND_MAX_RANGE_M
@@ -210,12 +208,11 @@ def _loop_params(args):
                              f"apply merges), got --backend {args.backend} --association {args.association}")
         from slam._loop_closure import LoopClosureParams
         slam = replace(slam, association=replace(slam.association, loop_closure=LoopClosureParams()))
-    return LoopParams(detector=args.detector, backends=backends, association=args.association,
-                      oracle=oracle,
-                      observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
-                      max_detection_range_m=max_range, **map_rules,
-                      detector_params=preset.detector_params,
-                      **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
+    return replace(preset, detector=args.detector, backends=backends, association=args.association,
+                   oracle=oracle,
+                   observation=obs, slam=slam, seed=args.seed or 0, final_batch=not args.no_batch,
+                   max_detection_range_m=max_range,
+                   **({"border_trunks": ()} if getattr(args, "drop_border_trunks", False) else {}))
 
 
 def _color_model(path):
