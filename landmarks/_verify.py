@@ -20,8 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from landmarks._verify_shape import SHAPE_FEATURES, shape_features
-
 __all__ = ["FEATURES", "VerifyParams", "VerifierModel", "trunk_features", "verify_trunks"]
 
 FEATURES = (
@@ -30,8 +28,7 @@ FEATURES = (
     "int_in", "int_in_minus_out", "int_below_minus_in", "int_std_in",
     "exg_in", "exg_out", "sat_in", "sat_out",
     "edges_in", "width_cv", "axis_dev",
-) + SHAPE_FEATURES
-_N_REGIONAL = 21  # the attributes before the gradient shape
+)
 _DATA = Path(__file__).resolve().parent / "data"
 
 
@@ -221,8 +218,7 @@ def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndar
              a_in[1], a_in[1] - a_out[1], a_below[1] - a_in[1], int_std[k] if cnt[3 * k] else 0.0,
              a_in[2], a_out[2], a_in[3], a_out[3],
              a_in[4], float(np.std(widths) / max(np.mean(widths), 1.0)), axis_dev]
-        out[k, :_N_REGIONAL] = np.nan_to_num(np.asarray(f, float), nan=0.0)
-    out[:, _N_REGIONAL:] = shape_features(pairs, intensity)  # landmarks._verify_shape
+        out[k] = np.nan_to_num(np.asarray(f, float), nan=0.0)
     return out
 
 
