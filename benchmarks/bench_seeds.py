@@ -7,6 +7,9 @@ For one scene (``park``, 600 frames; ``forest``, 640 frames, at 640x480) and a l
   as ``bench_closed_loop.py``);
 - **oracle**: the oracle's bases with 2 px noise and the pipeline's own association, both back ends
   (the loop's defaults otherwise, the sweep's ``oracle`` job at 2 px);
+- **oracle, true ids** (``oracle_known_gtsam``): the same bases (the same noise draw) with the true tree ids,
+  gtsam with the oracle run's settings otherwise: the oracle run against it is what the own association
+  costs, it against the limit what the 2 px of noise cost;
 - **edgeflow**: the loop's defaults, both back ends;
 - **odometry** alone (the dead-reckoned trajectory of the same run);
 - with ``--oracle-model FILE``, **measured**: the measured oracle, whose errors are drawn from a fitted
@@ -66,7 +69,7 @@ SIZE = (640, 480)
 ORACLE_PX = 2.0
 # the loop's preset per scene for the own-association runs (``LoopParams.dense_stand`` for the dense forest)
 SCENE_LOOP_PRESET = {"park": "default", "forest": "dense_stand"}
-RUNS = ("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # compared with the limit
+RUNS = ("oracle_known_gtsam", "oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")   # against the limit
 MEASURED_RUNS = ("measured_gtsam", "measured_ekf")   # with --oracle-model
 RUN_FIELDS = ("ate_m", "over_odometry", "over_limit", "map_rmse_m", "spurious", "landmarks", "onset_s",
               "revisit_before_m", "revisit_after_m", "revisit_lowers")
@@ -167,10 +170,9 @@ def run_seed(task) -> dict:
     out = Path(out)
     cfg = seed_config(scene, seed, frames)
     cache = out / "seeds" / f"{scene}_s{seed}_{frames}f.json"
-    if cache.exists():
-        old = json.loads(cache.read_text())
-        if old.get("config") == cfg:
-            return old
+    old = json.loads(cache.read_text()) if cache.exists() else None
+    if old is not None and old.get("config") == cfg and all(n in old["runs"] for n in RUNS):
+        return old
     t0 = time.perf_counter()
     job = SweepJob(scene, int(seed), "edgeflow", 0.0, ("gtsam", "ekf"), int(frames), SIZE, "auto",
                    runs_dir=str(out / "runs"))
@@ -180,22 +182,33 @@ def run_seed(task) -> dict:
     default_obs = LoopParams().observation
     oracle_p = loop_params(scene, detector="oracle", oracle=OracleParams(pixel_sigma_px=ORACLE_PX),
                            observation=replace(default_obs, pixel_sigma_px=ORACLE_PX), seed=int(seed))
+    known_p = replace(oracle_p, association="known")
     edge_p = loop_params(scene, detector="edgeflow")
-    res = {"config": cfg, "runs": {}}
+    if old is not None and old.get("config") == cfg:   # made before a run was added: only the missing runs
+        res, todo = old, {n for n in RUNS if n not in old["runs"]}
+    else:
+        res, todo = {"config": cfg, "runs": {}}, {"limit", *RUNS}
     t1 = time.perf_counter()
-    for label, params, backends in (("limit", limit_p, ("gtsam",)), ("oracle", oracle_p, ("gtsam", "ekf")),
-                                    ("edgeflow", edge_p, ("gtsam", "ekf"))):
+    for label, params, names in (("limit", limit_p, {"gtsam": "limit"}),
+                                 ("oracle", oracle_p, {"gtsam": "oracle_gtsam", "ekf": "oracle_ekf"}),
+                                 ("edgeflow", edge_p, {"gtsam": "edgeflow_gtsam", "ekf": "edgeflow_ekf"})):
+        known = {"oracle_known_gtsam": known_p} if label == "oracle" else {}
+        if not todo & ({*names.values()} | set(known)):
+            continue
         det_dir = out / "detections" / f"{scene}_s{seed}_{frames}f_{label}"
         dets, score = detect_run(run, params, det_dir if label == "edgeflow" else None, progress=False)
         if label == "edgeflow":
             res["detector"] = score
-        for be in backends:
-            r = run_backend(be, run, dets, params, progress=False, record_online=True)
-            res["runs"]["limit" if label == "limit" else f"{label}_{be}"] = _summary(r, run)
+        jobs = [(be, params, name) for be, name in names.items()] + [("gtsam", p, n) for n, p in known.items()]
+        for be, p, name in jobs:
+            if name not in todo:
+                continue
+            r = run_backend(be, run, dets, p, progress=False, record_online=True)   # known: the same draw's ids
+            res["runs"][name] = _summary(r, run)
             res["odometry_ate_m"] = r.metrics["odometry_ate_rmse_m"]
     res["times_s"] = np.asarray(run.times, dtype=float).tolist()
-    res["render_s"] = t_render
-    res["loop_s"] = time.perf_counter() - t1
+    res.setdefault("render_s", t_render)
+    res["loop_s"] = res.get("loop_s", 0.0) + time.perf_counter() - t1
     cache.parent.mkdir(parents=True, exist_ok=True)
     tmp = cache.with_suffix(".tmp")
     tmp.write_text(json.dumps(res, default=float))
@@ -265,6 +278,9 @@ def seed_row(res: dict, role: str, onset: OnsetParams = OnsetParams(), runs=RUNS
     t, lim_err = res["times_s"], res["runs"]["limit"]["online_error_m"]
     row["revisit_s"] = None if revisit is None else float(t[revisit])
     for name in names:
+        if name not in runs:      # a cached result made before the run was added (--table-only)
+            row.update({f"{name}_{f}": None for f in RUN_FIELDS})
+            continue
         r = runs[name]
         ate = float(r["ate_m"])
         row.update({f"{name}_ate_m": ate, f"{name}_over_odometry": ate / odo, f"{name}_over_limit": ate / lim,
@@ -320,7 +336,8 @@ def summarize(rows: list[dict], runs=RUNS) -> dict:
         out["columns"][col] = {"mean": float(np.mean(v)), "median": float(np.median(v)), "worst": float(worst[0]),
                                "worst_seed": worst[1]}
     for name in runs:
-        out[f"{name}_below_odometry"] = sum(r[f"{name}_over_odometry"] < 1 for r in rep)
+        out[f"{name}_below_odometry"] = sum(r[f"{name}_over_odometry"] is not None and r[f"{name}_over_odometry"] < 1
+                                            for r in rep)
         out[f"{name}_no_spurious"] = sum(r[f"{name}_spurious"] == 0 for r in rep)
     return out
 
@@ -334,10 +351,16 @@ def _revisit_cell(r: dict, name: str) -> str:
     return "-" if b is None or a is None else f"{b:.2f} -> {a:.2f}"
 
 
+def _known_cell(r: dict) -> str:
+    a = r.get("oracle_known_gtsam_ate_m")
+    return "-" if a is None else f"{a:.3f} ({r['oracle_known_gtsam_over_limit']:.2f}x)"
+
+
 def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: OnsetParams, runs=RUNS,
              revisit: RevisitParams = RevisitParams()) -> str:
     """The per-seed table, the summary over the reporting seeds and the seeds of each role, as Markdown."""
-    head = ("| seed | role | odometry | limit | oracle gtsam (x limit) | oracle EKF (x limit) | edgeflow gtsam "
+    head = ("| seed | role | odometry | limit | oracle gtsam, true ids (x limit) | oracle gtsam (x limit) "
+            "| oracle EKF (x limit) | edgeflow gtsam "
             "(x odometry, x limit) | edgeflow EKF (x odometry, x limit) | map RMSE gtsam / EKF | spurious gtsam / EKF "
             "| onset gtsam / EKF (s) | revisit (s) | error before -> after the revisit, gtsam / EKF |")
     lines = [f"# `{scene}`, {rows[0]['frames'] if rows else '?'} frames: the closed loop seed by seed", "",
@@ -355,6 +378,7 @@ def markdown(scene: str, rows: list[dict], summary: dict, tuning: tuple, onset: 
         e, k = "edgeflow_gtsam", "edgeflow_ekf"
         lines.append(
             f"| {r['seed']} | {r['role']} | {_f(r['odometry_ate_m'])} | {_f(r['limit_ate_m'])} "
+            f"| {_known_cell(r)} "
             f"| {_f(r['oracle_gtsam_ate_m'])} ({_f(r['oracle_gtsam_over_limit'], '{:.2f}')}x) "
             f"| {_f(r['oracle_ekf_ate_m'])} ({_f(r['oracle_ekf_over_limit'], '{:.2f}')}x) "
             f"| {_f(r[e + '_ate_m'])} ({_f(r[e + '_over_odometry'], '{:.2f}')}x, {_f(r[e + '_over_limit'], '{:.2f}')}x) "
@@ -396,7 +420,8 @@ def plot(path, rows: list[dict], runs=RUNS) -> Path:
     w = 0.8 / len(runs)
     for ax, key, ref in ((axes[0], "over_odometry", "odometry"), (axes[1], "over_limit", "the limit")):
         for i, name in enumerate(runs):
-            ax.bar(x + (i - (len(runs) - 1) / 2) * w, [r[f"{name}_{key}"] for r in rows], w,
+            ax.bar(x + (i - (len(runs) - 1) / 2) * w, [np.nan if r.get(f"{name}_{key}") is None else r[f"{name}_{key}"]
+                                                       for r in rows], w,
                    label=name.replace("_", " "))
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.set_yscale("log")

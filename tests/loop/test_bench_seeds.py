@@ -58,12 +58,14 @@ def _result(seed, scale, *, jump_at=None):
     lim_err = np.full_like(T, 0.05)
     runs = {"limit": {"ate_m": 0.05 * scale, "map_rmse_m": 0.1, "spurious": 0, "landmarks": 20,
                       "trees_mapped": 20, "trees_seen": 20, "online_error_m": lim_err.tolist()}}
-    for i, name in enumerate(bs.RUNS):
+    for i, name in enumerate(("oracle_gtsam", "oracle_ekf", "edgeflow_gtsam", "edgeflow_ekf")):
         err = np.full_like(T, 0.06)
         if jump_at is not None and name == "edgeflow_gtsam":
             err[T >= jump_at] = 2.0
         runs[name] = {"ate_m": 0.05 * scale * (1 + i), "map_rmse_m": 0.2 + i / 10, "spurious": i % 2 + seed % 2,
                       "landmarks": 20 + i, "trees_mapped": 20, "trees_seen": 20, "online_error_m": err.tolist()}
+    runs["oracle_known_gtsam"] = {**runs["oracle_gtsam"], "ate_m": 0.05 * scale * 1.2}
+    assert set(runs) == {"limit", *bs.RUNS}, sorted(runs)
     return {"config": bs.seed_config("park", seed, 600), "runs": runs, "odometry_ate_m": 1.0,
             "detector": {"recall": 0.9, "false_alarm": 0.02}, "times_s": T.tolist()}
 
@@ -116,6 +118,23 @@ def test_outputs_and_the_table_only_rerun(tmp_path):
     summary = json.loads((tmp_path / "park_seeds.json").read_text())["summary"]
     assert summary["seeds"] == [100, 101], summary["seeds"]
     assert (tmp_path / "park_seeds.png").stat().st_size > 1000
+
+
+def test_the_true_ids_column_and_results_made_before_it(tmp_path):
+    seeds = tmp_path / "seeds"
+    seeds.mkdir()
+    older = _result(101, 2.0)
+    del older["runs"]["oracle_known_gtsam"]              # a seed cached before the run was added
+    (seeds / "park_s100_600f.json").write_text(json.dumps(_result(100, 1.0)))
+    (seeds / "park_s101_600f.json").write_text(json.dumps(older))
+    assert bs.main(["--scene", "park", "--seeds", "100:102", "--out", str(tmp_path), "--table-only"]) == 0
+    md = (tmp_path / "park_seeds.md").read_text()
+    assert "| 100 | reporting | 1.000 | 0.050 | 0.060 (1.20x) | 0.050 (1.00x) |" in md, md
+    assert "| 101 | reporting | 1.000 | 0.100 | - | 0.100 (1.00x) |" in md, md
+    summary = json.loads((tmp_path / "park_seeds.json").read_text())["summary"]
+    known = summary["columns"]["oracle_known_gtsam_over_limit"]   # the one seed that has it
+    assert known["mean"] == pytest.approx(1.2) and known["worst_seed"] == 100, known
+    assert summary["oracle_known_gtsam_below_odometry"] == 1, summary["oracle_known_gtsam_below_odometry"]
 
 
 def test_seed_lists_and_arguments_are_checked(tmp_path):
