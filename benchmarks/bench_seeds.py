@@ -9,7 +9,8 @@ For one scene (``park``, 600 frames; ``forest``, 640 frames, at 640x480) and a l
   (the loop's defaults otherwise, the sweep's ``oracle`` job at 2 px);
 - **oracle, true ids** (``oracle_known_gtsam``): the same bases (the same noise draw) with the true tree ids,
   gtsam with the oracle run's settings otherwise: the oracle run against it is what the own association
-  costs, it against the limit what the 2 px of noise cost;
+  costs, it against the limit what the 2 px of noise cost (with the true ids every detection is handed over:
+  ``max_detection_range_m`` of the forest's preset applies to the own association only);
 - **edgeflow**: the loop's defaults, both back ends;
 - **odometry** alone (the dead-reckoned trajectory of the same run);
 - with ``--oracle-model FILE``, **measured**: the measured oracle, whose errors are drawn from a fitted
