@@ -214,3 +214,45 @@ def test_twenty_percent_false_alarms_never_become_landmarks(name, seed):
     w = _ranged(w, seed)
     b, tree_of = _run(name, w, ranged=True)
     _check(name, b, tree_of, w, must=_seen(w, 10), may=_seen(w), tol_m=0.5, max_ate_m=0.15)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_ekf_ranges_only_to_place_a_tree_whose_bases_sit_up_its_trunk(seed):
+    """Ranged, EKF. The tree at (15, 2) of the crossing world has its base 15 px up the trunk in a third of its
+    sightings (their flat-ground ranges 30-60 % long, some inside the gate). With
+    ``EkfParams.range_sightings`` = 3 (the first three sightings' ranges place a landmark, later ones update
+    with their bearings) its landmark ends within 0.15 m of the tree and nearer to it than the filter that
+    updates with every range. Every tree seen 10 times is mapped, each landmark of one tree, within 2 m: the
+    tree at (28, -2), first seen 25 m away and passed at 14 m, keeps the depth its first three ranges gave it
+    (1.5 m long on seed 1)."""
+    trees = np.array([[15.0, 2.0], [25.0, 6.0]] + SIDE)
+    w = _ranged(_world(seed, trees, _straight((0.0, 0.0), (14.0, 0.0))), seed, lifted={0: (1 / 3, 15.0)})
+    err = {}
+    for n in (None, 3):
+        p = _params(w, ranged=True)
+        b = make_backend("ekf", replace(p, ekf=replace(p.ekf, range_sightings=n)))
+        tree_of = []
+        for k in range(len(w.poses)):
+            if k:
+                b.predict(w.odometry[k - 1])
+            tree_of += [None if o.landmark_id is None or _ambiguous(w, k, o) else o.landmark_id
+                        for o in w.frames[k]]
+            b.update(w.observations(k, known=False))
+        b.finalize()
+        xy = np.array([v[0] for v in b.estimate().landmarks.values()])
+        err[n] = float(np.min(np.hypot(*(xy - trees[0]).T)))
+        if n == 3:
+            _check("ekf", b, tree_of, w, must=_seen(w, 10), may=_seen(w), tol_m=2.0, max_ate_m=0.15)
+    print(f"seed {seed}: lifted tree's landmark {err[3]:.3f} m from it with range_sightings=3, "
+          f"{err[None]:.3f} m with every range")
+    assert err[3] <= 0.15, f"lifted tree's landmark {err[3]:.3f} m from it, expected <= 0.15 m"
+    assert err[3] < err[None], f"range_sightings=3: {err[3]:.3f} m, expected below every range's {err[None]:.3f} m"
+
+
+def test_ekf_range_sightings_is_checked():
+    from slam import EkfParams
+
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="range_sightings"):
+            EkfParams(range_sightings=bad)
+    assert EkfParams(range_sightings=1).range_sightings == 1 and EkfParams().range_sightings is None
