@@ -203,13 +203,6 @@ class EkfParams:
         (:class:`slam.ekf.InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D) with these
         settings: a landmark enters from its first bearing as (anchor, direction, inverse depth) and is
         converted to (x, y) once its depth is linear enough.
-    range_sightings : int or None
-        Range-bearing streams: a landmark's first this many sightings (those it is initialised from count)
-        update the filter with their ranges; its later sightings update it with their bearings only, their
-        ranges still used to associate them (:class:`slam.ekf.EkfSlam`, Notes, 2). A detector's flat-ground
-        range from a base found above or below the trunk's foot is metres off, and a filter keeps what such
-        an update did; once the ranges have placed the landmark, the bearings refine it. None: every
-        sighting's range is used.
     """
 
     linearisation: str = "invariant"
@@ -220,13 +213,8 @@ class EkfParams:
     init_gate_probability: float = 0.99
     update_noise: str = "stated"
     inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
-    range_sightings: int | None = None
 
     def __post_init__(self):
-        n = self.range_sightings
-        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise ValueError(f"EkfParams.range_sightings: expected None (every range) or an integer number of "
-                             f"sightings >= 1, got {n!r}")
         if self.linearisation not in ("standard", "invariant"):
             raise ValueError(f"EkfParams.linearisation: expected 'standard' or 'invariant', got "
                              f"{self.linearisation!r}")

@@ -17,18 +17,13 @@ DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
 DENSE_STAND_MIN_SIGHTINGS = 8    # LoopParams.dense_stand(): landmarks seen fewer times are not resolved
 DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |range residual| above this, metres
-DENSE_STAND_EKF_RANGE_SIGHTINGS = 3      # LoopParams.dense_stand(): the EKF's ranged updates per landmark
 
 
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
     """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` (of a
-    bearing-only stream with ``bearing_only``) without the graph's range bias per landmark, and an EKF whose
-    landmarks take the ranges of their first 3 sightings only (``slam.EkfParams.range_sightings``: the
-    ranges place a landmark, the later bearings refine it, and a range from a base found up or down the
-    trunk later on does not move it)."""
+    bearing-only stream with ``bearing_only``) without the graph's range bias per landmark."""
     p = SlamParams.closed_loop(bearing_only=bearing_only)
-    return replace(p, graph=replace(p.graph, range_bias_sigma_m=None),
-                   ekf=replace(p.ekf, range_sightings=DENSE_STAND_EKF_RANGE_SIGHTINGS))
+    return replace(p, graph=replace(p.graph, range_bias_sigma_m=None))
 
 
 @dataclass(frozen=True)
@@ -179,8 +174,7 @@ class LoopParams:
         its neighbours on nearly the same ray, do not reach the back ends, and without the graph's range
         bias per landmark (``slam.graph.range_bias_sigma_m`` None, :data:`dense_stand_slam`): among close
         trees a landmark's free bias lets its depth follow whichever tree its sightings came from, while
-        the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs);
-        its EKF updates each landmark with the ranges of its first 3 sightings and with bearings after them.
+        the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs).
         Its detector has no search for the foot (``loop_detector_params(foot_search=0.0)``): under a canopy no
         hard cast shadow lies below a foot, and the rows the search cuts there are bark. Its reported maps
         leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``) and those whose ranges

@@ -52,10 +52,6 @@ class EkfSlam:
        noise the gate and the triangulation of a new landmark assume: for data whose stated sigmas are
        loose, the filter otherwise takes a fraction of the bearings' information, its pose sigma grows,
        and single sightings then match trees metres away.
-       With ``EkfParams.range_sightings`` = N, a sighting of a landmark that already has N sightings
-       (those it was initialised from count) updates with its bearing only: z = b, R = sigma_b^2. Its range
-       has still taken part in the gate. The first ranges place the landmark and the bearings refine it, so
-       that a range from a base found up or down the trunk later on, metres off, does not move it.
     3. It initialises the landmarks promoted from candidate tracks. With a clone window > 0
        (``EkfParams.clone_window_steps``) the pose of every frame with a sighting held in a candidate
        track has been cloned into the state, and a promoted landmark is initialised from all its sightings
@@ -105,7 +101,6 @@ class EkfSlam:
         gi = params.ekf.init_gate_probability                     # Notes, 3; 1: no test
         self._init_gate = None if gi >= 1 else float(gi)
         self._assoc_noise = params.ekf.update_noise == "association"   # Notes, 2: R of the updates
-        self._range_sightings = params.ekf.range_sightings              # Notes, 2: ranges that update
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
@@ -177,8 +172,7 @@ class EkfSlam:
                 o = obs[i]
                 c = kf.index[lid]
                 cols = np.array([0, 1, 2, c, c + 1])
-                with_range = o.has_range and (self._range_sightings is None
-                                              or self.n_obs.get(lid, 0) < self._range_sightings)   # Notes, 2
+                with_range = o.has_range
                 H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l]
                 no = association_noise(o, self.params.association) if self._assoc_noise else o   # Notes, 2
                 if with_range:

@@ -48,9 +48,7 @@ def test_dense_stand_runs_the_graph_without_the_range_bias_and_keeps_the_cut():
     p = LoopParams.dense_stand(detector="edgeflow")
     assert p.slam.graph.range_bias_sigma_m is None, p.slam.graph.range_bias_sigma_m
     assert LoopParams().slam.graph.range_bias_sigma_m == 0.5, LoopParams().slam.graph.range_bias_sigma_m
-    assert p.max_detection_range_m == 20.0, p.max_detection_range_m
-    assert p.slam.ekf == replace(SlamParams.closed_loop().ekf, range_sightings=3), p.slam.ekf
-    assert LoopParams().slam.ekf.range_sightings is None, LoopParams().slam.ekf
+    assert p.max_detection_range_m == 20.0 and p.slam.ekf == SlamParams.closed_loop().ekf, p
     own = SlamParams.closed_loop(bearing_only=True)
     assert LoopParams.dense_stand(slam=own).slam is own, "an explicit slam= must win over the preset's"
 
