@@ -33,8 +33,8 @@ class LinkingParams:
     ----------
     min_length : int
         Contours with fewer pixels than this are discarded (pixels). The thesis says "shorter than a
-        certain threshold" without a number; 10 px keeps bark-texture fragments out while keeping
-        the pieces of a broken trunk edge that continuity grouping (2.7.2) joins again.
+        certain threshold" without a number; 6 px keeps the pieces of a trunk side broken by leaves,
+        shadow or bark, which continuity grouping (2.7.2) joins again.
     bridge_gap : int
         Vertical gaps of up to this many rows in an edge are bridged before linking (pixels; 0 = off,
         the thesis's literal linking): a morphological closing of the edge map with a
@@ -46,7 +46,7 @@ class LinkingParams:
         Width of the closing rectangle (pixels, odd): 3 also bridges dashes offset by one column.
     """
 
-    min_length: int = 10  # pixels
+    min_length: int = 6  # pixels
     bridge_gap: int = 2  # pixels
     bridge_width: int = 1  # pixels
 

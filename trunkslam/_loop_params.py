@@ -259,7 +259,8 @@ def loop_detector_params(foot_search: float = 1.0):
         ``DetectorParams()`` with the base refinement's mean rule and its search for the foot
         (``BaseParams(rule="mean", max_rows=3.0, max_rows_px=60, foot_search=foot_search)``: sides that run
         down a trunk's cast shadow are cut where the shadow begins), no split of touching trunks (``SplitParams(enabled=False)``)
-        and the thesis's colour check (``SymmetryParams(extra_models=())``); the learned verification
+        and the thesis's colour check (``SymmetryParams(extra_models=())``); contours of at least 10 px
+        (``LinkingParams(min_length=10)``); the learned verification
         off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
         (``enlarge=True``) and one level (``PyramidParams(levels=())``), as the loop was measured with.
 
@@ -273,6 +274,7 @@ def loop_detector_params(foot_search: float = 1.0):
         raise ValueError(f"foot_search: expected a number of trunk widths >= 0 (0 = off), got {foot_search!r}")
     from landmarks._base import BaseParams
     from landmarks._detector import DetectorParams
+    from landmarks._linking import LinkingParams
     from landmarks._symmetry import SymmetryParams
     from landmarks._trunks import ChoiceParams, SplitParams
 
@@ -281,5 +283,6 @@ def loop_detector_params(foot_search: float = 1.0):
 
     return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search)),
                           symmetry=replace(SymmetryParams(), extra_models=()),
+                          linking=replace(LinkingParams(), min_length=10),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
                           verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))

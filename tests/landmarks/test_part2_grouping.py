@@ -73,6 +73,17 @@ def test_linking_bridges_short_vertical_gaps_only_when_asked():
         LinkingParams(bridge_gap=-1)
 
 
+def test_linking_keeps_the_pieces_of_a_broken_side_by_default():
+    e = np.zeros((120, 60), bool)
+    for v0 in range(10, 110, 12):  # a side broken by leaves: 7 px pieces, 5 px gaps (wider than the bridge)
+        e[v0 : v0 + 7, 30] = True
+    e[20, 10] = e[21, 11] = e[22, 12] = True  # a 3 px fleck
+    cs = link_edges(e)
+    assert len(cs) == 9, f"expected the 9 pieces of the side kept at the default length, got {len(cs)}"
+    assert all(np.all(c[:, 0] == 30) for c in cs), "a fleck shorter than the default length was kept"
+    assert link_edges(e, LinkingParams(min_length=10)) == [], "pieces of 7 px are shorter than 10 px"
+
+
 def test_linking_rejects_bad_input():
     with pytest.raises(ValueError, match="2-D"):
         link_edges(np.zeros((3, 3, 3), bool))
