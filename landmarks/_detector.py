@@ -214,6 +214,7 @@ class DetectorParams:
             stages.edgeflow.min_strength                  0.05                  0.0                 2.4.2 step 3
             stages.edgeflow.min_strength_ratio            0.15                  0.0                 2.4.2 step 3
             linking.bridge_gap                            2                     0                   2.7.1
+            linking.min_length                            6                     10                  2.7.1 (no number)
             symmetry.color_fraction                       0.7                   0.8                 2.7.5.2
             symmetry.max_interior                         0.4                   1.0 (off)           2.7.5.2
             symmetry.border_sides                         True                  False               2.7.5
@@ -235,7 +236,7 @@ class DetectorParams:
             Eq. 2.27, the 1/10 selection, the 0.4 colour threshold, o = 1 and w = 3 of 2.6.2, the
             Gabor bank of 2.3.1, the 640 px width of 2.1 step 1), or it gives none and the default is
             the implementation's choice (the Perona-Malik constants, the hysteresis thresholds, the
-            DooG scales, the pruning ratio, the linking length, the "minimal" differences of
+            DooG scales, the pruning ratio, the "minimal" differences of
             2.7.5.4, the ratio of its last heuristic).
 
         Notes
@@ -273,7 +274,7 @@ class DetectorParams:
         )
         return cls(
             stages=stages,
-            linking=LinkingParams(bridge_gap=0),
+            linking=LinkingParams(min_length=10, bridge_gap=0),
             symmetry=SymmetryParams(color_fraction=0.8, max_interior=1.0, border_sides=False, extra_models=(),
                                     side_roles=False),
             choice=ChoiceParams(side_roles=False, min_overlap=0.0, apply_base_rule=True,

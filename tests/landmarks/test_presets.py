@@ -43,6 +43,7 @@ THESIS_CHANGES = {
     "stages.edgeflow.min_strength": 0.0,
     "stages.edgeflow.min_strength_ratio": 0.0,
     "linking.bridge_gap": 0,
+    "linking.min_length": 10,
     "symmetry.color_fraction": 0.8,
     "symmetry.max_interior": 1.0,
     "symmetry.border_sides": False,
