@@ -31,6 +31,10 @@ class Observation:
         Standard deviation of ``range``, metres (> 0); required when ``range`` is given.
     landmark_id : int or None
         The landmark's id when the caller knows the association (known-association mode), else None.
+    angular_width : float or None
+        Angle the trunk subtends at its base, radians, in (0, pi); None when not measured. A tree has one
+        diameter D, seen under about D / d at distance d, so a sighting whose width and range give another
+        diameter than the landmark's other sightings is a suspect one (``GraphParams.width_outlier_ratio``).
     """
 
     bearing: float
@@ -38,6 +42,7 @@ class Observation:
     range: float | None = None
     sigma_range: float | None = None
     landmark_id: int | None = None
+    angular_width: float | None = None
 
     def __post_init__(self):
         b, s = float(self.bearing), float(self.sigma_bearing)
@@ -66,6 +71,16 @@ class Observation:
                 raise TypeError(f"Observation.landmark_id: expected an int or None, got "
                                 f"{type(self.landmark_id).__name__} {self.landmark_id!r}")
             object.__setattr__(self, "landmark_id", int(self.landmark_id))
+
+        if self.angular_width is not None:
+            a = self.angular_width
+            if isinstance(a, bool) or not isinstance(a, (int, float, np.floating, np.integer)):
+                raise TypeError(f"Observation.angular_width: expected a float in radians or None, got "
+                                f"{type(a).__name__} {a!r}")
+            if not (math.isfinite(float(a)) and 0 < float(a) < math.pi):
+                raise ValueError(f"Observation.angular_width: expected a finite angle in (0, pi) radians or "
+                                 f"None, got {a}")
+            object.__setattr__(self, "angular_width", float(a))
 
     @property
     def has_range(self) -> bool:
@@ -158,7 +173,8 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
     landmark_ids : sequence of int, optional
         Known landmark ids, one per base (known-association mode).
     widths_px : sequence of float, optional
-        Width of each trunk at its base, pixels (NaN: unknown); used with ``params.range_to_axis``.
+        Width of each trunk at its base, pixels (NaN or 0: unknown): each observation's
+        ``angular_width``, and with ``params.range_to_axis`` the foot -> axis range correction.
 
     Returns
     -------
@@ -175,8 +191,9 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
        The ray through the base is nearly parallel to the ground far away, so dr/dv grows like r^2 / (f h):
        the range is much less certain than the bearing and worse with distance. Bases at or above the
        horizon, or farther than ``max_range_m``, keep a bearing only.
-    4. With ``range_to_axis`` and a width w: the trunk subtends alpha = |b(u - w/2, v) - b(u + w/2, v)|;
-       a cylinder of radius R whose axis is at distance d is seen under sin(alpha / 2) = R / d, and the
+    4. With a width w: the trunk subtends alpha = |b(u - w/2, v) - b(u + w/2, v)|, the observation's
+       ``angular_width`` (None for w NaN or 0).
+    5. With ``range_to_axis`` and a width w: a cylinder of radius R whose axis is at distance d is seen under sin(alpha / 2) = R / d, and the
        base point is its nearest point, at r = d - R, so R = r s / (1 - s) with s = sin(alpha / 2), and
        the range becomes r + R, unless R > ``max_radius_m``. (The error of R, about 5 % of R, is left out
        of sigma_r: a centimetre.)
@@ -223,6 +240,10 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
     sigma_b = np.hypot(s_u * db_du, s_v * db_dv)          # sqrt(J Sigma_uv J^T), Sigma_uv = diag(s_u^2, s_v^2)
     sigma_b = np.maximum(sigma_b, 1e-9)
 
+    alpha = None
+    if widths_px is not None:
+        half = np.where(np.isfinite(widths_px), widths_px, 0.0)[:, None] * np.array([0.5, 0.0])
+        alpha = np.abs(wrap(camera.pixel_bearing(uv - half) - camera.pixel_bearing(uv + half)))
     r = sigma_r = None
     if params.use_range:
         r = np.linalg.norm(camera.ground_point(uv), axis=1)
@@ -234,8 +255,6 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
                           + (params.range_sigma_fraction * r) ** 2)      # J_r Sigma_uv J_r^T + (k r)^2
         sigma_r = np.maximum(sigma_r, params.min_range_sigma_m)
         if params.range_to_axis and widths_px is not None:
-            half = np.where(np.isfinite(widths_px), widths_px, 0.0)[:, None] * np.array([0.5, 0.0])
-            alpha = np.abs(wrap(camera.pixel_bearing(uv - half) - camera.pixel_bearing(uv + half)))
             s_half = np.sin(np.minimum(alpha, np.pi / 2) / 2)
             R = r * s_half / (1.0 - s_half)                              # d = r + R, R = r s / (1 - s)
             r = r + np.where(R <= params.max_radius_m, R, 0.0)               # wider: not one trunk's width
@@ -246,5 +265,6 @@ def observations_from_pixels(bases_uv, camera, params: ObservationParams = Obser
         ri = si = None
         if r is not None and np.isfinite(r[i]) and np.isfinite(sigma_r[i]) and 0 < r[i] <= params.max_range_m:
             ri, si = float(r[i]), float(sigma_r[i])
-        out.append(Observation(float(b[i]), float(sigma_b[i]), ri, si, lid))
+        ai = float(alpha[i]) if alpha is not None and 0 < alpha[i] < math.pi else None
+        out.append(Observation(float(b[i]), float(sigma_b[i]), ri, si, lid, ai))
     return out

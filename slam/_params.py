@@ -267,6 +267,17 @@ class GraphParams:
         One range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is then a
         bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam.graph.GraphSlam`).
         None: no bias, one bearing-range factor per sighting.
+    width_outlier_ratio : float or None
+        A ranged sighting with an ``angular_width`` gives its tree's diameter as width x range; when that is
+        more than this ratio (dimensionless, > 1) above or below the median of the landmark's earlier
+        sightings' diameters (at least ``width_outlier_min_sightings`` of them), its bearing sigma is
+        multiplied by ``width_outlier_sigma_scale``: a detection whose width is off (a shadow edge or a
+        neighbour's contour in it) or whose range is off (a base found up the trunk) is also one whose
+        bearing is off. None: every sighting keeps its sigma.
+    width_outlier_sigma_scale : float
+        Factor (>= 1) on the bearing sigma of such a sighting.
+    width_outlier_min_sightings : int
+        Earlier sightings with a diameter a landmark needs before its median is trusted.
     """
 
     huber_k: float = 1.345
@@ -276,6 +287,9 @@ class GraphParams:
     isam_every_steps: int = 1
     factorization: str = "CHOLESKY"
     range_bias_sigma_m: float | None = None
+    width_outlier_ratio: float | None = None         # dimensionless (> 1)
+    width_outlier_sigma_scale: float = 3.0           # dimensionless (>= 1)
+    width_outlier_min_sightings: int = 3
 
     def __post_init__(self):
         if not self.huber_k > 0:
@@ -292,6 +306,15 @@ class GraphParams:
         if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
             raise ValueError(f"GraphParams.range_bias_sigma_m: expected None or a positive number of metres, "
                              f"got {rb}")
+        wr = self.width_outlier_ratio
+        if wr is not None and not (math.isfinite(float(wr)) and float(wr) > 1):
+            raise ValueError(f"GraphParams.width_outlier_ratio: expected None or a ratio > 1, got {wr}")
+        if not (math.isfinite(float(self.width_outlier_sigma_scale)) and float(self.width_outlier_sigma_scale) >= 1):
+            raise ValueError(f"GraphParams.width_outlier_sigma_scale: expected a factor >= 1, got "
+                             f"{self.width_outlier_sigma_scale}")
+        if int(self.width_outlier_min_sightings) < 1:
+            raise ValueError(f"GraphParams.width_outlier_min_sightings: expected an integer >= 1, got "
+                             f"{self.width_outlier_min_sightings}")
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,8 +33,7 @@ def _inflated(rays, heading_sigma_per_m):
         d = float(np.hypot(*(np.asarray(r.pose[:2]) - t_last)))
         o = r.observation
         s = math.hypot(o.sigma_bearing, heading_sigma_per_m * d)      # sigma_eff^2 = sigma_b^2 + (a d)^2
-        out.append(Ray(r.step, r.pose, Observation(o.bearing, s, o.range, o.sigma_range, o.landmark_id),
-                       r.serial))
+        out.append(Ray(r.step, r.pose, replace(o, sigma_bearing=s), r.serial))
     return out
 
 

@@ -6,6 +6,9 @@ Keys: ``X(i)`` is the pose of frame i, ``L(j)`` landmark j, ``B(j)`` the range b
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
+
 import numpy as np
 import gtsam
 from gtsam.symbol_shorthand import B, L, X
@@ -94,6 +97,8 @@ class GraphSlam:
         if params.graph.range_bias_sigma_m is not None:
             self.RANGE_BIAS_PRIOR = gtsam.noiseModel.Isotropic.Sigma(1, params.graph.range_bias_sigma_m)
         self._biased: set[int] = set()                  # landmarks with a range-bias variable B(j)
+        self._diameters: dict[int, list] = {}           # landmark id -> diameters of its sightings, metres
+        self.width_outliers = 0                         # sightings whose bearing sigma the width widened
         isam_params = gtsam.ISAM2Params()
         isam_params.setRelinearizeThreshold(params.graph.relinearize_threshold)
         isam_params.relinearizeSkip = params.graph.relinearize_skip
@@ -149,10 +154,12 @@ class GraphSlam:
     def _add_obs_factors(self, step, lid, o):
         """Add the factor(s) of one sighting to the pending graph: :meth:`_obs_factor`, or with
         ``range_bias_sigma_m`` and a range, a bearing factor and a range factor with the landmark's bias
-        B(j) (created at its first ranged sighting, with its prior)."""
+        B(j) (created at its first ranged sighting, with its prior); the sighting first goes through
+        :meth:`_width_weighted`. Returns the observation the factors were made from."""
+        o = self._width_weighted(lid, o)
         if self.params.graph.range_bias_sigma_m is None or not o.has_range:
             self._new_factors.add(self._obs_factor(step, lid, o))
-            return
+            return o
         if lid not in self._biased:
             self._biased.add(lid)
             self._new_values.insert(B(lid), 0.0)
@@ -162,6 +169,34 @@ class GraphSlam:
         self._new_factors.add(gtsam.BearingFactor2D(X(step), L(lid), gtsam.Rot2(o.bearing), b_noise))
         self._new_factors.add(gtsam.RangeFactorWithTransformBias2D(X(step), L(lid), B(lid), o.range, r_noise,
                                                                    gtsam.Pose2()))   # r = |l - t| + b
+        return o
+
+    def _width_weighted(self, lid, o):
+        """The sighting ``o`` of landmark ``lid``, its bearing sigma widened when its diameter is off.
+
+        Notes
+        -----
+        1. Without ``GraphParams.width_outlier_ratio``, a range or an ``angular_width``: ``o`` unchanged.
+        2. Its diameter D = 2 r sin(alpha / 2) / (1 - sin(alpha / 2)) (the cylinder of
+           :func:`slam.observations_from_pixels` step 5; about alpha r) is compared with the median D_med of
+           the landmark's earlier ones (at least ``width_outlier_min_sightings``); then D is recorded.
+        3. max(D / D_med, D_med / D) > ``width_outlier_ratio``: sigma_b x ``width_outlier_sigma_scale``.
+        """
+        g = self.params.graph
+        if g.width_outlier_ratio is None or not o.has_range or o.angular_width is None:
+            return o
+        s = math.sin(min(o.angular_width, math.pi / 2) / 2)
+        d = 2.0 * o.range * s / (1.0 - s)
+        seen = self._diameters.setdefault(lid, [])
+        widen = False
+        if len(seen) >= int(g.width_outlier_min_sightings):
+            med = float(np.median(seen))
+            widen = max(d / med, med / d) > g.width_outlier_ratio
+        seen.append(d)
+        if not widen:
+            return o
+        self.width_outliers += 1
+        return replace(o, sigma_bearing=o.sigma_bearing * g.width_outlier_sigma_scale)
 
     def _pose_array(self, pose):
         return np.array([pose.x(), pose.y(), pose.theta()])
@@ -244,8 +279,8 @@ class GraphSlam:
                 mapq = self._map_landmarks
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, mapq)
             for i, lid in res.matches:
-                self._add_obs_factors(self.step, lid, obs[i])                    # 3. observation factor
-                self._sightings.setdefault(lid, []).append((self.step, obs[i], serials[i]))
+                o = self._add_obs_factors(self.step, lid, obs[i])                # 3. observation factor
+                self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -257,8 +292,8 @@ class GraphSlam:
                     self._new_factors.add(gtsam.PriorFactorPoint2(L(nl.landmark_id), gtsam.Point2(*nl.xy),
                                                                   self.LANDMARK_PRIOR_NOISE))
                 for r in nl.rays:
-                    self._add_obs_factors(r.step, nl.landmark_id, r.observation)
-                    self._sightings.setdefault(nl.landmark_id, []).append((r.step, r.observation, r.serial))
+                    o = self._add_obs_factors(r.step, nl.landmark_id, r.observation)
+                    self._sightings.setdefault(nl.landmark_id, []).append((r.step, o, r.serial))
                     self.assignments[r.serial] = nl.landmark_id
                     if r.step == self.step:
                         out[serials.index(r.serial)] = nl.landmark_id
