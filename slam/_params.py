@@ -21,6 +21,7 @@ from slam._loop_closure import LoopClosureParams
 __all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "EkfParams", "GraphParams", "EndOfRunParams",
            "PruneParams", "BatchLandmarkParams", "SlamParams", "BATCH_DETECTION_FRACTION"]
 
+CLOSED_LOOP_WIDTH_OUTLIER_RATIO = 1.5     # SlamParams.closed_loop(): GraphParams.width_outlier_ratio
 VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
 VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
 VICTORIA_PRUNE_OUTLIER_SIGMA = 1.0         # auto: residual cut at the batch optimum, in the file's sigmas
@@ -288,7 +289,7 @@ class GraphParams:
     factorization: str = "CHOLESKY"
     range_bias_sigma_m: float | None = None
     width_outlier_ratio: float | None = None         # dimensionless (> 1)
-    width_outlier_sigma_scale: float = 3.0           # dimensionless (>= 1)
+    width_outlier_sigma_scale: float = 10.0          # dimensionless (>= 1)
     width_outlier_min_sightings: int = 3
 
     def __post_init__(self):
@@ -393,9 +394,12 @@ class SlamParams:
     def closed_loop(cls, bearing_only: bool = False) -> SlamParams:
         """The simulated closed loop's detections: :meth:`ranged` (or :meth:`bearing_only`) with a range bias
         per landmark in the graph (0.5 m: a detector's flat-ground ranges are off by a per-tree constant, a
-        base found above or below the foot) and the right-invariant EKF."""
+        base found above or below the foot), the bearing weight from the width's consistency
+        (``GraphParams.width_outlier_ratio`` 1.5: a detection whose width x range is off its tree's diameter
+        carries most of the bearings' error tail) and the right-invariant EKF."""
         p = cls.bearing_only() if bearing_only else cls.ranged()
-        return replace(p, graph=replace(p.graph, range_bias_sigma_m=0.5), ekf=replace(p.ekf, linearisation="invariant"))
+        g = replace(p.graph, range_bias_sigma_m=0.5, width_outlier_ratio=CLOSED_LOOP_WIDTH_OUTLIER_RATIO)
+        return replace(p, graph=g, ekf=replace(p.ekf, linearisation="invariant"))
 
     @classmethod
     def victoria_park(cls, association: str = "known", bearing_only: bool = False, final_batch: bool = True,
