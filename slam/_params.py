@@ -21,6 +21,7 @@ from slam._loop_closure import LoopClosureParams
 __all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "EkfParams", "GraphParams", "EndOfRunParams",
            "PruneParams", "BatchLandmarkParams", "SlamParams", "BATCH_DETECTION_FRACTION"]
 
+CLOSED_LOOP_WIDTH_OUTLIER_RATIO = 1.5     # SlamParams.closed_loop(): GraphParams.width_outlier_ratio
 VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
 VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
 VICTORIA_PRUNE_OUTLIER_SIGMA = 1.0         # auto: residual cut at the batch optimum, in the file's sigmas
@@ -267,6 +268,17 @@ class GraphParams:
         One range-bias variable per landmark, b_j ~ N(0, sigma^2), metres; a ranged sighting is then a
         bearing factor and a range factor predicting |l_j - t_k| + b_j (:class:`slam.graph.GraphSlam`).
         None: no bias, one bearing-range factor per sighting.
+    width_outlier_ratio : float or None
+        A ranged sighting with an ``angular_width`` gives its tree's diameter as width x range; when that is
+        more than this ratio (dimensionless, > 1) above or below the median of the landmark's earlier
+        sightings' diameters (at least ``width_outlier_min_sightings`` of them), its bearing sigma is
+        multiplied by ``width_outlier_sigma_scale``: a detection whose width is off (a shadow edge or a
+        neighbour's contour in it) or whose range is off (a base found up the trunk) is also one whose
+        bearing is off. None: every sighting keeps its sigma.
+    width_outlier_sigma_scale : float
+        Factor (>= 1) on the bearing sigma of such a sighting.
+    width_outlier_min_sightings : int
+        Earlier sightings with a diameter a landmark needs before its median is trusted.
     """
 
     huber_k: float = 1.345
@@ -276,6 +288,9 @@ class GraphParams:
     isam_every_steps: int = 1
     factorization: str = "CHOLESKY"
     range_bias_sigma_m: float | None = None
+    width_outlier_ratio: float | None = None         # dimensionless (> 1)
+    width_outlier_sigma_scale: float = 10.0          # dimensionless (>= 1)
+    width_outlier_min_sightings: int = 3
 
     def __post_init__(self):
         if not self.huber_k > 0:
@@ -292,6 +307,15 @@ class GraphParams:
         if rb is not None and not (math.isfinite(float(rb)) and float(rb) > 0):
             raise ValueError(f"GraphParams.range_bias_sigma_m: expected None or a positive number of metres, "
                              f"got {rb}")
+        wr = self.width_outlier_ratio
+        if wr is not None and not (math.isfinite(float(wr)) and float(wr) > 1):
+            raise ValueError(f"GraphParams.width_outlier_ratio: expected None or a ratio > 1, got {wr}")
+        if not (math.isfinite(float(self.width_outlier_sigma_scale)) and float(self.width_outlier_sigma_scale) >= 1):
+            raise ValueError(f"GraphParams.width_outlier_sigma_scale: expected a factor >= 1, got "
+                             f"{self.width_outlier_sigma_scale}")
+        if int(self.width_outlier_min_sightings) < 1:
+            raise ValueError(f"GraphParams.width_outlier_min_sightings: expected an integer >= 1, got "
+                             f"{self.width_outlier_min_sightings}")
 
 
 @dataclass(frozen=True)
@@ -370,9 +394,12 @@ class SlamParams:
     def closed_loop(cls, bearing_only: bool = False) -> SlamParams:
         """The simulated closed loop's detections: :meth:`ranged` (or :meth:`bearing_only`) with a range bias
         per landmark in the graph (0.5 m: a detector's flat-ground ranges are off by a per-tree constant, a
-        base found above or below the foot) and the right-invariant EKF."""
+        base found above or below the foot), the bearing weight from the width's consistency
+        (``GraphParams.width_outlier_ratio`` 1.5: a detection whose width x range is off its tree's diameter
+        carries most of the bearings' error tail) and the right-invariant EKF."""
         p = cls.bearing_only() if bearing_only else cls.ranged()
-        return replace(p, graph=replace(p.graph, range_bias_sigma_m=0.5), ekf=replace(p.ekf, linearisation="invariant"))
+        g = replace(p.graph, range_bias_sigma_m=0.5, width_outlier_ratio=CLOSED_LOOP_WIDTH_OUTLIER_RATIO)
+        return replace(p, graph=g, ekf=replace(p.ekf, linearisation="invariant"))
 
     @classmethod
     def victoria_park(cls, association: str = "known", bearing_only: bool = False, final_batch: bool = True,
