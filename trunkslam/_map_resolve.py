@@ -65,9 +65,7 @@ def map_sightings(assignments, handed, handed_map, ranges_at_axis: bool = False)
     if len(handed_map) != len(handed):
         raise ValueError(f"handed_map: expected one observation per handed one ({len(handed)}), "
                          f"got {len(handed_map)}")
-    per = {}
-    for serial, lid in assignments.items():
-        per.setdefault(lid, []).append(serial)
+    per = landmark_sightings(assignments, range(len(handed)))                    # lid -> its serials
     out = {}
     for lid, serials in per.items():
         radii = [handed_map[i].range - handed[i][1].range for i in serials
