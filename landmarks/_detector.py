@@ -15,6 +15,7 @@ from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
 from landmarks._pruning import PruningParams, prune_contours, trim_contour_ends
 from landmarks._pyramid import PyramidParams, coarse_widths, merge_levels
+from landmarks._stacks import StackParams, add_stacked, stacked_pairs
 from landmarks._symmetry import SymmetricPair, SymmetryParams, group_symmetry
 from landmarks._trunks import ChoiceParams, choose_trunks, split_trunks
 from landmarks._verify import VerifyParams, verify_trunks
@@ -166,6 +167,10 @@ class DetectorParams:
         Methods whose contour ends are cut where neither side differs, before symmetry grouping
         (an addition to the thesis, see ``landmarks._pruning.trim_contour_ends``): it stops the edges
         that run on past a trunk's end, which put bases several pixels low.
+    stacks : StackParams
+        Trunks made of stacked pairs of short side pieces, added after the trunk choice where no
+        chosen trunk is (``landmarks._stacks``, not in the thesis; ``StackParams(enabled=False)`` is
+        the thesis). Not applied to ``"asmar"``.
     """
 
     stages: Any = None
@@ -188,6 +193,7 @@ class DetectorParams:
     presmooth: float = 0.5  # dimensionless (Gaussian sigma per unit of shrink factor - 1)
     verify: VerifyParams = VerifyParams()
     pyramid: PyramidParams = PyramidParams()
+    stacks: StackParams = StackParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -229,6 +235,7 @@ class DetectorParams:
             verify.enabled                                True                  False               2.7.5.2
             enlarge                                       False                 True                2.1 step 1
             pyramid.levels                                (0.5, 0.25)           ()                  2.1 step 1
+            stacks.enabled                                True                  False               2.7.5
             ============================================  ====================  ==================  =============
 
             ``background_model`` is None in both. Every other field keeps its default: either the
@@ -284,6 +291,7 @@ class DetectorParams:
             verify=VerifyParams(enabled=False),
             enlarge=True,
             pyramid=PyramidParams(levels=()),
+            stacks=StackParams(enabled=False),
         )
 
     def __post_init__(self) -> None:
@@ -473,6 +481,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     chosen = choose_trunks(steps.symmetric, choice)  # 2.7.5.4
     if method != "asmar" and method in p.choice.split.methods and p.choice.split.enabled:  # not in the thesis
         chosen = split_trunks(chosen, edges, cdm, p.choice.split, mi, mc, p.symmetry)  # landmarks._trunks
+    if method != "asmar" and p.stacks.enabled:  # not in the thesis (landmarks._stacks)
+        chosen = add_stacked(chosen, stacked_pairs(steps.continuity, steps.proximity, cdm_check, mi, mc, p.stacks, p.symmetry), p.choice)
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
     steps.chosen = chosen

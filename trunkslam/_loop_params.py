@@ -263,7 +263,8 @@ def loop_detector_params(foot_search: float = 1.0):
         and the thesis's colour check (``SymmetryParams(extra_models=())``); contours of at least 10 px
         (``LinkingParams(min_length=10)``); the learned verification
         off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
-        (``enlarge=True``) and one level (``PyramidParams(levels=())``), as the loop was measured with.
+        (``enlarge=True``), one level (``PyramidParams(levels=())``) and no stacked trunks
+        (``StackParams(enabled=False)``), as the loop was measured with.
 
     Notes
     -----
@@ -280,10 +281,12 @@ def loop_detector_params(foot_search: float = 1.0):
     from landmarks._trunks import ChoiceParams, SplitParams
 
     from landmarks._pyramid import PyramidParams
+    from landmarks._stacks import StackParams
     from landmarks._verify import VerifyParams
 
     return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search)),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           linking=replace(LinkingParams(), min_length=10),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
-                          verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()))
+                          verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()),
+                          stacks=StackParams(enabled=False))
