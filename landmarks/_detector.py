@@ -534,6 +534,9 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        also accepts the colours of ``params.symmetry.extra_models`` (not in the thesis).
     7. Trunk choice (2.7.5.4); not in the thesis (``params.choice.split``, edgeflow): a trunk with a
        long interior edge line, spanning two touching trunks, is split (``landmarks._trunks.split_trunks``).
+       Not in the thesis (``params.stacks``): short pieces of the continuity step's contours paired
+       across a trunk and stacked over the rows make trunks of their own, added where no chosen trunk
+       is (``landmarks._stacks``).
     8. Optional, not in the thesis (``params.base.extend``): bases moved down while the region below
        still looks like the trunk (``landmarks._base.extend_bases``).
     9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned

@@ -78,11 +78,11 @@ class StackParams:
     min_overlap_rows: float = 4.0  # pixels
     max_width: float = 0.25  # fraction of the image width
     max_gap: float = 1.0  # dimensionless (of the shorter vote's rows)
-    side_tol: float = 0.1  # widths
-    side_tol_px: float = 2.0  # pixels
+    side_tol: float = 0.25  # widths
+    side_tol_px: float = 3.0  # pixels
     min_vote_rows: float = 0.25  # widths
     width_tol: float = 0.25  # dimensionless
-    min_votes: int = 3
+    min_votes: int = 2
     min_cover: float = 0.5  # dimensionless
     min_aspect: float = 3.0  # dimensionless
 
@@ -113,6 +113,15 @@ def _line_fits(contours: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     suv = np.bincount(g, dv * (allc[:, 0] - mu[g]))
     b = np.where(svv > 1e-9, suv / np.where(svv > 1e-9, svv, 1.0), 0.0)
     return mu - b * mv, b
+
+
+class _LineTable:
+    """u of lines u = a + b v at every integer row of [v_lo, v_hi], as ``ExtendedTable.u`` holds a
+    contour's extended u (what :func:`landmarks._symmetry_checks._color_fractions` reads)."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, v_lo: int, v_hi: int):
+        self.v_lo = int(v_lo)
+        self.u = a[:, None] + b[:, None] * np.arange(self.v_lo, int(v_hi) + 1, dtype=np.float64)[None, :]
 
 
 def piece_votes(contours: list[np.ndarray], cdm: np.ndarray, mask_intensity: np.ndarray | None,
@@ -188,12 +197,9 @@ def piece_votes(contours: list[np.ndarray], cdm: np.ndarray, mask_intensity: np.
         return empty
     r0 = np.ceil(lo[pi, pj]).astype(np.int64)
     r1 = np.floor(hi[pi, pj]).astype(np.int64)
-    sub = [contours[k] for k in piece]
-    used = np.unique(np.concatenate([pi, pj]))
-    remap = np.full(piece.size, -1, np.int64)
-    remap[used] = np.arange(used.size)
-    table = ExtendedTable([sub[k] for k in used])
-    frac = _color_fractions(remap[pi], remap[pj], r0, r1, table, tree_row_counts(cdm, sp.color_threshold))
+    # the region between the two lines over the common rows (the colour check of 2.7.5.2)
+    table = _LineTable(a, b, int(r0.min()), int(r1.max()))
+    frac = _color_fractions(pi, pj, r0, r1, table, tree_row_counts(cdm, sp.color_threshold))
     keep = frac >= sp.color_fraction
     pi, pj, r0, r1 = pi[keep], pj[keep], r0[keep], r1[keep]
     v = vm[pi, pj]
@@ -217,10 +223,11 @@ def stack_votes(votes: dict, params: StackParams | None = None) -> list[np.ndarr
 
     Notes
     -----
-    Two votes a (upper middle row) and b agree when the gap between their common rows is at most
-    ``max_gap`` times the larger width, b's axis lies within ``axis_tol`` of that width of a's axis
-    prolonged to b's middle row along their mean slope, and their widths differ by at most
-    ``width_tol`` of the larger. A stack is a connected set of agreeing votes (union-find).
+    Two votes a and b agree when the gap between their common rows is at most ``max_gap`` of the
+    shorter one's rows, each side of b (the axis -/+ half the width) lies within ``side_tol`` of the
+    larger width plus ``side_tol_px`` of a's side prolonged to b's middle row along their mean
+    slope, and their widths differ by at most
+    ``width_tol`` of the larger. A stack is a connected set of agreeing votes.
     """
     p = params or StackParams()
     n = votes["v"].size
@@ -247,24 +254,19 @@ def stack_votes(votes: dict, params: StackParams | None = None) -> list[np.ndarr
     return [np.flatnonzero(lab == g) for g in np.flatnonzero(sizes >= p.min_votes)]
 
 
-def _side(contours: list[np.ndarray], ids: np.ndarray, support: np.ndarray) -> tuple[np.ndarray, list[int]]:
-    """One side of a stack: its pieces, most supported (then longest) first, each kept unless it
-    shares more than half of its rows with a piece kept before; joined in row order."""
-    order = sorted(set(ids.tolist()), key=lambda k: (-int(support[ids == k].sum()), -contours[k].shape[0]))
+def _side(contours: list[np.ndarray], ids: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """One side of a stack: its pieces, those in the most votes (then the longest) first, each kept
+    unless it shares more than half of its rows with a piece kept before; joined in row order."""
+    k, n = np.unique(ids, return_counts=True)
+    order = sorted(zip(k.tolist(), n.tolist()), key=lambda q: (-q[1], -contours[q[0]].shape[0]))
     kept: list[int] = []
-    for k in order:
-        t0, t1 = contours[k][0, 1], contours[k][-1, 1]
-        shared = sum(max(0.0, min(t1, contours[q][-1, 1]) - max(t0, contours[q][0, 1])) for q in kept)
+    for q, _ in order:
+        t0, t1 = contours[q][0, 1], contours[q][-1, 1]
+        shared = sum(max(0.0, min(t1, contours[r][-1, 1]) - max(t0, contours[r][0, 1])) for r in kept)
         if shared <= 0.5 * (t1 - t0):
-            kept.append(k)
-    c = np.concatenate([contours[k] for k in kept])
+            kept.append(q)
+    c = np.concatenate([contours[q] for q in kept])
     return c[np.lexsort((c[:, 0], c[:, 1]))], kept
-
-
-def _lies_on(c: np.ndarray, own: set) -> bool:
-    """More than half of the contour's (rounded) pixels are among ``own``."""
-    px = np.round(c).astype(np.int64).tolist()
-    return sum((a, b) in own for a, b in px) > 0.5 * len(px)
 
 
 def _rows_covered(contours: list[np.ndarray], ids: list[int]) -> float:
@@ -289,8 +291,7 @@ def stacked_pairs(pieces: list[np.ndarray], contours: list[np.ndarray], cdm: np.
     pieces : list of ndarray (N, 2)
         The contours the pieces are taken from ((u, v) pixels, top to bottom).
     contours : list of ndarray (N, 2)
-        The contours symmetry grouping takes, for the interior test (those lying on a stack's
-        pieces excluded).
+        The contours symmetry grouping takes, for the interior test.
     cdm : ndarray (H, W)
         Colour distance map in [0, 1].
     mask_intensity, mask_cdm : ndarray (H, W) int8 or None
@@ -329,9 +330,8 @@ def stacked_pairs(pieces: list[np.ndarray], contours: list[np.ndarray], cdm: np.
     stacks = stack_votes(votes, p)
     cand = []
     for g in stacks:
-        support = np.ones(g.size)
-        L, lk = _side(pieces, votes["i"][g], support)
-        R, rk = _side(pieces, votes["j"][g], support)
+        L, lk = _side(pieces, votes["i"][g])
+        R, rk = _side(pieces, votes["j"][g])
         span = max(L[-1, 1], R[-1, 1]) - min(L[0, 1], R[0, 1])
         need = max(p.min_cover * span, sp.min_longer)
         if span < p.min_aspect * float(np.median(votes["w"][g])):
@@ -343,36 +343,29 @@ def stacked_pairs(pieces: list[np.ndarray], contours: list[np.ndarray], cdm: np.
         cand.append((L, R))
     if not cand:
         return []
+    # every candidate's joined sides at once: constraints 1-7, then the interior test against the
+    # symmetry's input (its contours on a stack's sides lie within the margin of them)
+    two = [c for LR in cand for c in LR]
+    ii, jj = np.arange(0, len(two), 2), np.arange(1, len(two), 2)
+    table = ExtendedTable(two)
+    ok, mb = pair_measures(two, ii, jj, contour_features(two, sp.end_fit), table, sp)
+    keep = np.flatnonzero(ok)
+    if keep.size and sp.max_interior < 1.0 and contours:
+        cs = two + list(contours)
+        mu = np.array([c[:, 0].mean() for c in cs])
+        tops = np.array([c[0] for c in cs])
+        bots = np.array([c[-1] for c in cs])
+        keep = keep[~_interior_rejects(cs, ii[keep], jj[keep], mb["r0"][keep], mb["r1"][keep], mu, tops, bots, table, sp)]
     out = []
     counts = tree_row_counts(cdm, sp.color_threshold)
-    mu_all = np.array([c[:, 0].mean() for c in contours])
-    t_all = np.array([c[0, 1] for c in contours])
-    b_all = np.array([c[-1, 1] for c in contours])
-    for k, (L, R) in enumerate(cand):
-        ii, jj = np.array([0]), np.array([1])
-        two = [L, R]
-        table = ExtendedTable(two)
-        ok, mb = pair_measures(two, ii, jj, contour_features(two, sp.end_fit), table, sp)
-        if not ok[0]:
-            continue
-        if sp.max_interior < 1.0:
-            near = np.flatnonzero((mu_all > L[:, 0].min()) & (mu_all < R[:, 0].max()) & (t_all < mb["r1"][0])
-                                  & (b_all > mb["r0"][0]))
-            own = {(int(a), int(b)) for a, b in np.round(np.concatenate([L, R])).astype(np.int64).tolist()}
-            others = [contours[q] for q in near.tolist() if not _lies_on(contours[q], own)]
-            if others:
-                cs = two + others
-                mu = np.array([c[:, 0].mean() for c in cs])
-                tops = np.array([c[0] for c in cs])
-                bots = np.array([c[-1] for c in cs])
-                if _interior_rejects(cs, ii, jj, mb["r0"], mb["r1"], mu, tops, bots, table, sp)[0]:
-                    continue
+    for k in keep.tolist():
+        L, R = cand[k]
         if not verify_pair(L, R, cdm, mask_intensity, mask_cdm, sp, counts=counts):
             continue
         vb = float(max(L[-1, 1], R[-1, 1]))
         vt = float(min(L[0, 1], R[0, 1]))
         ul, ur = _extended_u(L, np.array([vt, vb])), _extended_u(R, np.array([vt, vb]))
-        out.append(SymmetricPair(L, R, -2 - 2 * k, -3 - 2 * k, float(mb["S"][0]), float(mb["d_d"][0]),
+        out.append(SymmetricPair(L, R, -2 - 2 * k, -3 - 2 * k, float(mb["S"][k]), float(mb["d_d"][k]),
                                  (float((ul[1] + ur[1]) / 2), vb), (float((ul[0] + ur[0]) / 2), vt)))
     out.sort(key=lambda t: -t.strength)
     return out
