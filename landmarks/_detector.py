@@ -482,7 +482,8 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     if method != "asmar" and method in p.choice.split.methods and p.choice.split.enabled:  # not in the thesis
         chosen = split_trunks(chosen, edges, cdm, p.choice.split, mi, mc, p.symmetry)  # landmarks._trunks
     if method != "asmar" and p.stacks.enabled:  # not in the thesis (landmarks._stacks)
-        chosen = add_stacked(chosen, stacked_pairs(steps.continuity, steps.proximity, cdm_check, mi, mc, p.stacks, p.symmetry), p.choice)
+        stacked = stacked_pairs(steps.continuity, steps.proximity, cdm_check, mi, mc, p.stacks, p.symmetry)
+        chosen = add_stacked(chosen, stacked, p.choice)
     if method != "asmar" and p.base.extend:
         chosen = extend_bases(chosen, cdm, stages.intensity, p.base, image=stages.image)  # not in the thesis (landmarks._base)
     steps.chosen = chosen

@@ -2,15 +2,16 @@
 
 NOT IN THE THESIS as a step; it applies the symmetry of section 2.7.5 to the pieces that continuity
 grouping (2.7.2) leaves apart. On a trunk under leaves, in shadow against shadowed soil or with
-gnarled sides, the edge pixels lie along both sides but in pieces of 10-25 rows, and no side reaches
-the 30 px that symmetry grouping asks of the longer contour (constraint 4). Bridging every gap before
-linking joins clutter as much as sides. Here a piece is joined to the pieces above and below it on
+gnarled sides, the edge pixels lie along both sides but in pieces of 10-25 rows: no side reaches the
+30 px that symmetry grouping asks of the longer contour (constraint 4), and the Gabor pruning of
+2.7.3 drops most of the pieces as weak. Here a piece is joined to the pieces above and below it on
 its side only when a partner piece on the other side supports each of them: every left / right pair
-of pieces that overlap in rows, face each other with the polarities of a trunk's sides (tables
-2.5-2.7) and hold tree colours between them votes for an axis and a width at its rows; piece pairs
-stacked over the rows whose votes agree form a trunk, whose joined sides then pass the same
-constraints 1-7, interior test and colour check as any pair. The stacked trunks come after the trunk
-choice and only where no chosen trunk is.
+of pieces (contours after continuity grouping) that overlap in rows, face each other with the
+polarities of a trunk's sides (tables 2.5-2.7) and hold tree colours between them votes for an axis
+and a width at its rows; piece pairs stacked over the rows whose votes agree form a trunk, whose
+joined sides then pass the same constraints 1-7, interior test and colour check as any pair. The
+stacked trunks come after the trunk choice and only where no chosen trunk is; the base refinement
+and the learned verification then treat them as any chosen trunk.
 """
 
 from __future__ import annotations
@@ -309,9 +310,9 @@ def stacked_pairs(pieces: list[np.ndarray], contours: list[np.ndarray], cdm: np.
     Notes
     -----
     1. Votes of the piece pairs (:func:`piece_votes`) and their stacks (:func:`stack_votes`).
-    2. Each side of a stack: its pieces without row overlaps (the most supported kept), joined in
-       row order; each side's pieces cover at least ``min_cover`` of the stack's rows and
-       ``SymmetryParams.min_longer`` rows.
+    2. Each side of a stack: its pieces without row overlaps (those in the most votes kept), joined
+       in row order; each side's pieces cover at least ``min_cover`` of the stack's rows and
+       ``SymmetryParams.min_longer`` rows, and the stack is at least ``min_aspect`` widths tall.
     3. The joined sides pass the symbolic rules and constraints 1-7 (2.7.5.1), the interior test
        (``SymmetryParams.max_interior``, against the input's other contours) and the regional
        verification of 2.7.5.2 (colour check, tables 2.5-2.7); strength by Eq. 2.27; base and top
