@@ -58,6 +58,7 @@ THESIS_CHANGES = {
     "enlarge": True,
     "verify.enabled": False,
     "pyramid.levels": (),
+    "stacks.enabled": False,
 }
 
 
