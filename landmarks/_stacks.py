@@ -88,8 +88,8 @@ class StackParams:
     min_aspect: float = 3.0  # dimensionless
 
     def __post_init__(self) -> None:
-        for name in ("min_rows", "max_lean", "min_aspect", "min_overlap_rows", "max_gap", "side_tol", "side_tol_px", "width_tol",
-                     "min_vote_rows"):
+        for name in ("min_rows", "max_lean", "min_aspect", "min_overlap_rows", "max_gap", "side_tol", "side_tol_px",
+                     "width_tol", "min_vote_rows"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"StackParams.{name}: expected a finite number >= 0, got {v!r}")
@@ -356,7 +356,8 @@ def stacked_pairs(pieces: list[np.ndarray], contours: list[np.ndarray], cdm: np.
         mu = np.array([c[:, 0].mean() for c in cs])
         tops = np.array([c[0] for c in cs])
         bots = np.array([c[-1] for c in cs])
-        keep = keep[~_interior_rejects(cs, ii[keep], jj[keep], mb["r0"][keep], mb["r1"][keep], mu, tops, bots, table, sp)]
+        inside = _interior_rejects(cs, ii[keep], jj[keep], mb["r0"][keep], mb["r1"][keep], mu, tops, bots, table, sp)
+        keep = keep[~inside]
     out = []
     counts = tree_row_counts(cdm, sp.color_threshold)
     for k in keep.tolist():

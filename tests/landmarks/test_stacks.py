@@ -14,6 +14,7 @@ from landmarks._stacks import StackParams, add_stacked, piece_votes, stack_votes
 from landmarks._symmetry import SymmetricPair
 
 H, W = 200, 160
+SYMMETRY_LONGER = 30.0  # SymmetryParams().min_longer, pixels
 
 
 def _side(u: float, v0: int, v1: int) -> np.ndarray:
@@ -49,14 +50,15 @@ def _broken_bar():
 def test_a_bar_whose_sides_are_broken_pieces_is_found_as_one_trunk():
     regions, pieces = _broken_bar()
     cdm, mask = _maps(regions)
-    assert max(p[-1, 1] - p[0, 1] for p in pieces) < SymmetryLonger, "the drawn pieces must be shorter than 30 px"
+    assert max(p[-1, 1] - p[0, 1] for p in pieces) < SYMMETRY_LONGER, "the drawn pieces must be shorter than 30 px"
     votes = piece_votes(pieces, cdm, mask, mask)
     assert votes["i"].size == 7, f"{votes['i'].size} votes: expected one per drawn pair of pieces"
     out = stacked_pairs(pieces, pieces, cdm, mask, mask)
     assert len(out) == 1, f"{len(out)} stacked trunks: expected 1"
     t = out[0]
     assert abs(t.width - 24.0) <= 2.0, f"width {t.width:.1f} px, expected 24 +- 2"
-    assert abs(t.base[1] - 163.0) <= 1.0 and abs(t.top[1] - 30.0) <= 1.0, f"rows {t.top[1]}..{t.base[1]}, expected 30..163"
+    assert abs(t.base[1] - 163.0) <= 1.0 and abs(t.top[1] - 30.0) <= 1.0, \
+        f"rows {t.top[1]}..{t.base[1]}, expected 30..163"
     assert 60.0 <= t.base[0] <= 90.0, f"base u {t.base[0]:.1f}: expected on the bar (60..90)"
     assert t.left_id <= -2 and t.right_id <= -2, (t.left_id, t.right_id)
 
@@ -147,6 +149,3 @@ def test_the_thesis_preset_and_the_loop_have_no_stacked_trunks():
     assert DetectorParams.thesis().stacks.enabled is False
     assert loop_detector_params().stacks.enabled is False
     assert LoopParams.dense_stand().detector_params.stacks.enabled is False
-
-
-SymmetryLonger = 30.0  # SymmetryParams().min_longer, pixels
