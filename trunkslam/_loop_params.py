@@ -22,9 +22,10 @@ DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |ran
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
     """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` (of a
     bearing-only stream with ``bearing_only``) without the graph's range bias per landmark or the bearing
-    weight from the width's consistency (measured in parks only)."""
+    weight from the width's consistency or the width gate (measured in parks only)."""
     p = SlamParams.closed_loop(bearing_only=bearing_only)
-    return replace(p, graph=replace(p.graph, range_bias_sigma_m=None, width_outlier_ratio=None))
+    a = replace(p.association, gates=replace(p.association.gates, width_ratio=None))
+    return replace(p, association=a, graph=replace(p.graph, range_bias_sigma_m=None, width_outlier_ratio=None))
 
 
 @dataclass(frozen=True)

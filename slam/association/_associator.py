@@ -11,14 +11,14 @@ loops (``AssociationParams.loop_closure``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
-from slam.association._gating import assign_to_map, nearest_neighbours
+from slam.association._gating import MIN_WIDTH_SIGHTINGS, assign_to_map, nearest_neighbours, width_fallback
 from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
@@ -45,12 +45,25 @@ class AssociationResult:
     pending : observation indices held in candidate tracks.
     merges : list of (recent landmark id, old landmark id) accepted by the loop-closure registration
         (``AssociationParams.loop_closure``): the two are one tree; the recent id is not used again.
+    width_ranges : dict
+        Observation index (among ``matches``) -> (range, sigma) of the observations paired through their
+        width (``gates.width_ratio``): the back end uses that range in place of theirs.
     """
 
     matches: list = field(default_factory=list)
     new_landmarks: list = field(default_factory=list)
     pending: list = field(default_factory=list)
     merges: list = field(default_factory=list)
+    width_ranges: dict = field(default_factory=dict)
+
+    def observation(self, i: int, observations) -> Observation:
+        """``observations[i]`` as the back end is to use it: with its width's range where ``i`` is in
+        ``width_ranges``."""
+        o = observations[i]
+        if i not in self.width_ranges or not o.has_range:
+            return o
+        r, s = self.width_ranges[i]
+        return replace(o, range=r, sigma_range=s)
 
 
 class Associator:
@@ -88,6 +101,7 @@ class Associator:
         self._promoted: dict[int, int] = {}        # landmark id -> step it entered the map (loop closure)
         self._first_seen: dict[int, int] = {}      # landmark id -> step of its first sighting
         self._local_cov: dict[int, np.ndarray] = {}   # landmark id -> covariance at promotion (local)
+        self._diameters: dict[int, list] = {}     # landmark id -> diameters alpha r of its sightings, metres
         self.merged: dict[int, int] = {}
         self.registrations = 0
         self.last_registration = None
@@ -206,6 +220,15 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
+        if p.gates.width_ratio is not None and p.use_range:
+            for i, lid in matches:
+                self._add_diameter(lid, observations[i])
+            # a range too long for the width it is seen under: the landmark seen again, its base up the trunk
+            got = width_fallback(p, pose, P_pose, landmarks, observations, unmatched, matches, self.diameters())
+            gone = {i for i, _, _, _ in got}
+            unmatched = [i for i in unmatched if i not in gone]
+            matches = matches + [(i, lid) for i, lid, _, _ in got]
+            result.width_ranges = {i: (r, s) for i, _, r, s in got}
         result.matches.extend(matches)
         self.ambiguous_observations += n_aside
         for i, lid in result.matches:
@@ -218,6 +241,18 @@ class Associator:
         if lc is not None and map_landmarks is not None and (result.new_landmarks or step % lc.every_steps == 0):
             result.merges = self._register(step, P_pose_in, map_landmarks)
         return result
+
+    def _add_diameter(self, lid, o: Observation):
+        """Record the diameter alpha r that ranged sighting ``o`` with an angular width gives landmark ``lid``."""
+        if o.has_range and o.angular_width is not None:
+            self._diameters.setdefault(lid, []).append(o.angular_width * o.range)
+
+    def diameters(self) -> dict:
+        """Landmark id -> its diameter, metres: the median of the diameters alpha r of its sightings paired
+        through the ranged gate or at promotion (``gates.width_ratio``), for the landmarks with at least
+        ``MIN_WIDTH_SIGHTINGS`` of them. The median ignores the detections wider than their trunk and the
+        bases found up it."""
+        return {lid: float(np.median(d)) for lid, d in self._diameters.items() if len(d) >= MIN_WIDTH_SIGHTINGS}
 
     def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects
@@ -279,6 +314,9 @@ class Associator:
                 self._next_landmark_id += 1
             else:
                 lid = c.key
+            if not known and p.gates.width_ratio is not None:
+                for r in c.rays:
+                    self._add_diameter(lid, r.observation)
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
             self._last_seen[lid] = step
             if not known:

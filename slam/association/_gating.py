@@ -8,6 +8,7 @@ the pairings inside their gates are assigned one-to-one by global nearest neighb
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -16,10 +17,12 @@ from slam._observations import Observation
 from slam.association._model import chi2_ppf, predict_observation, residual, z_and_R
 from slam.association._params import AssociationParams, association_noise
 
-__all__ = ["BIG", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours"]
+__all__ = ["BIG", "MIN_WIDTH_SIGHTINGS", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours",
+           "width_fallback"]
 
 BIG = 1e12                   # cost of a forbidden pairing in an assignment matrix
 MIN_GATING_RANGE_M = 0.25    # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
+MIN_WIDTH_SIGHTINGS = 3      # a landmark's diameter is the median of at least this many sightings' diameters
 
 
 def gateable(params: AssociationParams, pose, xy) -> bool:
@@ -127,6 +130,67 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
         aside |= {int(i) for i in np.flatnonzero(gated >= 1) if int(i) not in taken}
     unmatched = [i for i in unmatched if i not in taken and i not in aside]
     return matches, unmatched, len(aside)
+
+
+def width_fallback(params: AssociationParams, pose, P_pose, landmarks: dict, observations, unmatched, matches,
+                   diameters: dict) -> list:
+    """The unmatched observations whose range is too long for their width, paired with the width's range.
+
+    Parameters
+    ----------
+    params : AssociationParams
+        ``gates.width_ratio`` (not None) and ``gates.width_range_sigma_fraction``.
+    pose, P_pose : ndarray
+        Current pose (3,) and its covariance (3, 3).
+    landmarks : dict
+        ``{id: (xy, P_ll, P_xl)}``.
+    observations : list of Observation
+        With the association noise already applied.
+    unmatched : list of int
+        The observations :func:`assign_to_map` left over.
+    matches : list of (observation index, landmark id)
+        The frame's pairings so far (their landmarks are not offered again).
+    diameters : dict
+        Landmark id -> its diameter D, metres (landmarks without one are not offered).
+
+    Returns
+    -------
+    list of (observation index, landmark id, range r_w, sigma of r_w)
+        One-to-one pairings by global nearest neighbour on the cost of :func:`gate_pair`.
+
+    Notes
+    -----
+    1. Candidates: unmatched observations with a range r and an angular width alpha; landmarks not paired
+       this frame, with a diameter D, gateable.
+    2. A pairing is tried only when alpha r > ``width_ratio`` D: the observation's range implies a trunk too
+       thick for this landmark, as a base found up the trunk does (its flat-ground range metres too long,
+       its width unchanged), while a farther tree has a range and width of its own.
+    3. The observation with r_w = D / alpha (a cylinder of diameter D at distance d is seen under about
+       D / d) and sigma ``width_range_sigma_fraction`` r_w, through the landmark's gate.
+    """
+    g = params.gates
+    taken = {lid for _, lid in matches}
+    rows = [i for i in unmatched if observations[i].has_range and observations[i].angular_width is not None]
+    ids = [lid for lid in landmarks if lid not in taken and lid in diameters
+           and gateable(params, pose, landmarks[lid][0])]
+    if not (rows and ids):
+        return []
+    cost = np.full((len(rows), len(ids)), BIG)
+    ranges = np.zeros((len(rows), len(ids)))
+    for a, i in enumerate(rows):
+        o = observations[i]
+        for b, lid in enumerate(ids):
+            D = diameters[lid]
+            if not o.angular_width * o.range > g.width_ratio * D:        # 2. range too long for its width
+                continue
+            r_w = D / o.angular_width                                    # 3. the width's range
+            ow = replace(o, range=r_w, sigma_range=g.width_range_sigma_fraction * r_w)
+            xy, P_ll, P_xl = landmarks[lid]
+            _, c = gate_pair(params, pose, P_pose, xy, P_ll, P_xl, ow)
+            if c is not None:
+                cost[a, b], ranges[a, b] = c, r_w
+    return [(rows[int(a)], ids[int(b)], float(ranges[a, b]), g.width_range_sigma_fraction * float(ranges[a, b]))
+            for a, b in zip(*linear_sum_assignment(cost)) if cost[a, b] < BIG]
 
 
 def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict, observations, probability=None,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from slam._loop_closure import LoopClosureParams
 from slam._observations import Observation
@@ -36,15 +36,36 @@ class GateParams:
         the gate of a mapped landmark that the assignment gave to another observation does not start or
         extend a candidate track: both are set aside (neither matched nor pending), so an ambiguous
         sighting can neither merge two trees nor split one.
+    width_ratio : float or None
+        Ranged observations with an ``angular_width`` alpha: a tree has one diameter, and each mapped
+        landmark keeps the median D of the diameters alpha r its sightings gave. An observation that no
+        gate took, whose own alpha r exceeds a landmark's D by more than this factor (its range too long
+        for the width it is seen under: a base found up the trunk), is gated again against that landmark
+        with its range replaced by the width's range D / alpha (sigma ``width_range_sigma_fraction`` of
+        it), and, inside that gate, paired with it so (global nearest neighbour over such pairings) instead
+        of starting a candidate track behind the tree. None: off.
+    width_range_sigma_fraction : float
+        Standard deviation of the width's range D / alpha, fraction of it (the spread of a detector's
+        widths, about 25 % of the range on ``forest``).
     """
 
     probability: float = 0.99
     sigma_bearing_rad: float | None = None
     sigma_range_m: float | None = None
     reject_ambiguous: bool = False
+    width_ratio: float | None = None
+    width_range_sigma_fraction: float = 0.3
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
+        w = self.width_ratio
+        if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w)
+                              or w <= 1):
+            raise ValueError(f"GateParams.width_ratio: expected None or a factor > 1, got {w!r}")
+        f = self.width_range_sigma_fraction
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
+            raise ValueError(f"GateParams.width_range_sigma_fraction: expected a positive fraction of the "
+                             f"range, got {f!r}")
         for name in ("sigma_bearing_rad", "sigma_range_m"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
@@ -185,4 +206,4 @@ def association_noise(o: Observation, params: AssociationParams) -> Observation:
     sr = o.sigma_range
     if o.has_range and g.sigma_range_m is not None:
         sr = float(g.sigma_range_m)
-    return Observation(o.bearing, sb, o.range, sr, o.landmark_id)
+    return replace(o, sigma_bearing=sb, sigma_range=sr)

@@ -6,7 +6,7 @@ Used by the tests and the Monte Carlo benchmark to exercise the back ends withou
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -88,7 +88,7 @@ class World2D:
         for o in self.frames[k]:
             if o.landmark_id is None and not keep_spurious:
                 continue
-            out.append(o if known else Observation(o.bearing, o.sigma_bearing, o.range, o.sigma_range))
+            out.append(o if known else replace(o, landmark_id=None))
         return out
 
 

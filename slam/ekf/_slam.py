@@ -169,7 +169,7 @@ class EkfSlam:
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
                                        self._landmark_table(), obs, serials, self._odo)
             for i, lid in res.matches:
-                o = obs[i]
+                o = res.observation(i, obs)
                 c = kf.index[lid]
                 cols = np.array([0, 1, 2, c, c + 1])
                 with_range = o.has_range

@@ -278,6 +278,8 @@ class GraphSlam:
             if self.params.association.mode == "auto" and self.params.association.loop_closure is not None:
                 mapq = self._map_landmarks
             res = self.assoc.associate(self.step, pose, P_pose, table, obs, serials, self._odo, mapq)
+            if res.width_ranges:                    # paired through their width: the width's range
+                obs = [res.observation(i, obs) for i in range(len(obs))]
             for i, lid in res.matches:
                 o = self._add_obs_factors(self.step, lid, obs[i])                # 3. observation factor
                 self._sightings.setdefault(lid, []).append((self.step, o, serials[i]))

@@ -186,3 +186,37 @@ def test_gnn_gives_each_observation_the_nearest_landmark_inside_its_gate_one_to_
     got = a.gnn(pose, np.eye(3) * 1e-8, lms, obs)
     assert got == [4, 7, None, None], f"gnn: got {got}, expected [4, 7, None, None]"
     assert a.gnn(pose, np.eye(3) * 1e-8, {}, obs) == [None] * 4, "gnn without landmarks: expected no pairing"
+
+
+def test_a_range_too_long_for_its_width_is_paired_through_the_width():
+    """A mapped tree at 10 m whose sightings give it a diameter of 0.5 m (angular width 0.05 rad at 10 m).
+    With ``width_ratio`` 1.5: a sighting on its bearing at 16 m under the same width (implied diameter
+    0.8 m, a base found up the trunk) is paired with it at the width's range 10 m; one at 16 m under
+    0.03 rad (a 0.48 m trunk at 16 m: a tree behind) starts a candidate track; without ``width_ratio`` both do."""
+    from slam.association import Associator
+
+    lms = {0: (np.array([10.0, 0.0]), np.eye(2) * 0.01, np.zeros((3, 2)))}
+    right = Observation(0.0, SB, 10.0, 1.0, angular_width=0.05)
+    lifted, behind = Observation(0.0, SB, 16.0, 1.6, angular_width=0.05), Observation(0.0, SB, 16.0, 1.6,
+                                                                                         angular_width=0.03)
+    for ratio in (None, 1.5):
+        a = Associator(AssociationParams(gates=GateParams(width_ratio=ratio)))
+        for k in range(3):
+            res = a.associate(k, np.zeros(3), np.eye(3) * 1e-6, lms, [right])
+            assert res.matches == [(0, 0)] and not res.width_ranges, res
+        res = a.associate(3, np.zeros(3), np.eye(3) * 1e-6, lms, [lifted, behind])
+        if ratio is None:
+            assert (res.matches, res.pending) == ([], [0, 1]), (res.matches, res.pending)
+            continue
+        assert a.diameters() == {0: pytest.approx(0.5)}, a.diameters()
+        assert (res.matches, res.pending) == ([(0, 0)], [1]), (res.matches, res.pending)
+        o = res.observation(0, [lifted, behind])
+        assert o.range == pytest.approx(10.0) and o.sigma_range == pytest.approx(3.0), o
+        assert res.observation(1, [lifted, behind]) is behind
+
+
+def test_bad_width_gate_settings_raise():
+    with pytest.raises(ValueError, match="GateParams.width_ratio: expected None or a factor > 1, got 1.0"):
+        GateParams(width_ratio=1.0)
+    with pytest.raises(ValueError, match="GateParams.width_range_sigma_fraction: expected a positive fraction"):
+        GateParams(width_range_sigma_fraction=0.0)

@@ -44,35 +44,46 @@ def _world(seed, trees, poses, **kw):
     return simulate_world(seed, World2DParams(**base), trees=np.asarray(trees, float), poses=poses)
 
 
-def _ranged(w, seed, lifted=None):
+def _ranged(w, seed, lifted=None, radii=None):
     """World ``w`` seen through :data:`CAMERA`: each sighting's base pixel with 2 px noise becomes a bearing
     and a flat-ground range (:func:`slam.observations_from_pixels`); a false alarm is a pixel drawn uniformly
     below the horizon, no farther than the world's range.
 
     ``lifted``: {tree index: (fraction, dv px)}, that fraction of the tree's sightings (drawn) has its base
     ``dv`` pixels up the trunk (v - dv).
+    ``radii``: each tree's trunk radius, metres: a sighting then carries the trunk's width at its base, the
+    image of its diameter across the line of sight (the same up the trunk: a cylinder) times a factor
+    exp(N(0, 0.2)), drawn apart from the pixel noise; a false alarm's width is drawn uniformly in 4-40 px.
     """
     rng = np.random.default_rng(seed)
+    wrng = np.random.default_rng(seed + 1000)
     lifted = lifted or {}
     frames = []
     for pose, frame in zip(w.poses, w.frames):
-        uv, ids = [], []
+        uv, ids, widths = [], [], []
         c, s = math.cos(pose[2]), math.sin(pose[2])
         for o in frame:
             if o.landmark_id is None:
                 v_far = CAMERA.project_robot(np.array([[w.params.max_range_m, 0.0, 0.0]]))[0][0, 1]
                 uv.append([rng.uniform(0, CAMERA.width - 1), rng.uniform(v_far, CAMERA.height - 1)])
                 ids.append(None)
+                widths.append(wrng.uniform(4.0, 40.0))
                 continue
             d = w.trees[o.landmark_id] - pose[:2]
-            p, _ = CAMERA.project_robot(np.array([[c * d[0] + s * d[1], -s * d[0] + c * d[1], 0.0]]))
+            p_r = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], 0.0])
+            p, _ = CAMERA.project_robot(p_r[None, :])
             q = p[0] + rng.normal(0.0, PIXELS.pixel_sigma_px, 2)
             frac, dv = lifted.get(o.landmark_id, (0.0, 0.0))
             if rng.random() < frac:
                 q[1] -= dv
             uv.append(q)
             ids.append(o.landmark_id)
-        frames.append(observations_from_pixels(np.array(uv).reshape(-1, 2), CAMERA, PIXELS, landmark_ids=ids))
+            if radii is not None:
+                side = radii[o.landmark_id] * np.array([-p_r[1], p_r[0], 0.0]) / np.hypot(p_r[0], p_r[1])
+                e, _ = CAMERA.project_robot(np.array([p_r - side, p_r + side]))
+                widths.append(abs(e[0, 0] - e[1, 0]) * math.exp(wrng.normal(0.0, 0.2)))
+        frames.append(observations_from_pixels(np.array(uv).reshape(-1, 2), CAMERA, PIXELS, landmark_ids=ids,
+                                               widths_px=widths if radii is not None else None))
     return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, w.params)
 
 
@@ -81,7 +92,8 @@ def _params(w, ranged):
     ap = AssociationParams(mode="auto", max_range_m=w.params.max_range_m)
     if ranged:
         p = SlamParams.closed_loop()
-        return replace(p, association=ap, stream=replace(p.stream, initial_pose=tuple(w.poses[0])))
+        return replace(p, association=replace(p.association, mode="auto", max_range_m=w.params.max_range_m),
+                       stream=replace(p.stream, initial_pose=tuple(w.poses[0])))
     return SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0]))
 
 
@@ -214,3 +226,30 @@ def test_twenty_percent_false_alarms_never_become_landmarks(name, seed):
     w = _ranged(w, seed)
     b, tree_of = _run(name, w, ranged=True)
     _check(name, b, tree_of, w, must=_seen(w, 10), may=_seen(w), tol_m=0.5, max_ate_m=0.15)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("name", NAMES)
+def test_a_tree_whose_bases_sit_30_px_up_the_trunk_in_a_third_of_its_sightings(name, seed):
+    """Ranged, with each sighting's width at its base (trunk radii 0.15-0.35 m, widths off by a factor
+    exp(N(0, 0.2))). A tree at (18, 1.5), radius 0.3 m, has its base found 30 px up the trunk in a third of
+    its sightings over a 15 m drive along +x: their flat-ground ranges read metres too long (at 10 m 15.6 m,
+    at 16 m 39 m or above the horizon) while their width stays the trunk's. One landmark within 0.5 m of it
+    and none other within 3 m, every landmark within 1 m of a tree (so none behind it; the side trees seen
+    10 times or more mapped), ATE <= 0.15 m."""
+    trees = np.array([[18.0, 1.5]] + SIDE)
+    radii = [0.3, 0.15, 0.25, 0.35, 0.2]
+    w = _ranged(_world(seed, trees, _straight((0.0, 0.0), (15.0, 0.0))), seed, lifted={0: (1 / 3, 30.0)},
+                radii=radii)
+    n_lifted = sum(o.landmark_id == 0 and (not o.has_range or o.range > 1.3 * np.hypot(*(trees[0] - w.poses[k, :2])))
+                   for k, f in enumerate(w.frames) for o in f)      # too long, or beyond 30 m: bearing only
+    n_seen = sum(o.landmark_id == 0 for f in w.frames for o in f)
+    assert 0.2 < n_lifted / n_seen < 0.4, f"lifted sightings {n_lifted} of {n_seen}, expected a third"
+    b, tree_of = _run(name, w, ranged=True)
+    _check(name, b, tree_of, w, must=[0] + _seen(w, 10)[1:], may=_seen(w), tol_m=1.0, max_ate_m=0.15)
+    est = b.estimate()
+    xy = np.array([l[0] for l in est.landmarks.values()]).reshape(-1, 2)
+    d = np.hypot(*(xy - trees[0]).T)          # the map frame starts at the first true pose
+    print(f"{name}: distances to the lifted tree {np.round(np.sort(d), 2)}")
+    assert np.sum(d < 3.0) == 1 and d.min() <= 0.5, \
+        f"{name}: landmarks within 3 m of the lifted tree at {np.round(d[d < 3.0], 2)} m, expected one within 0.5 m"
