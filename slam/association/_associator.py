@@ -18,7 +18,7 @@ import numpy as np
 from slam._loop_closure import register_landmarks
 from slam._observations import Observation
 from slam.association._candidates import CandidateTracks
-from slam.association._gating import MIN_WIDTH_SIGHTINGS, assign_to_map, nearest_neighbours, width_fallback
+from slam.association._gating import assign_to_map, nearest_neighbours, width_fallback
 from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
@@ -250,9 +250,10 @@ class Associator:
     def diameters(self) -> dict:
         """Landmark id -> its diameter, metres: the median of the diameters alpha r of its sightings paired
         through the ranged gate or at promotion (``gates.width_ratio``), for the landmarks with at least
-        ``MIN_WIDTH_SIGHTINGS`` of them. The median ignores the detections wider than their trunk and the
-        bases found up it."""
-        return {lid: float(np.median(d)) for lid, d in self._diameters.items() if len(d) >= MIN_WIDTH_SIGHTINGS}
+        ``gates.width_min_sightings`` of them. The median ignores the detections wider than their trunk and
+        the bases found up it."""
+        n = self.params.gates.width_min_sightings
+        return {lid: float(np.median(d)) for lid, d in self._diameters.items() if len(d) >= n}
 
     def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects

@@ -17,12 +17,10 @@ from slam._observations import Observation
 from slam.association._model import chi2_ppf, predict_observation, residual, z_and_R
 from slam.association._params import AssociationParams, association_noise
 
-__all__ = ["BIG", "MIN_WIDTH_SIGHTINGS", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours",
-           "width_fallback"]
+__all__ = ["BIG", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours", "width_fallback"]
 
 BIG = 1e12                   # cost of a forbidden pairing in an assignment matrix
 MIN_GATING_RANGE_M = 0.25    # a landmark this close to the robot is not matched (bearing Jacobian ~ 1/r)
-MIN_WIDTH_SIGHTINGS = 3      # a landmark's diameter is the median of at least this many sightings' diameters
 
 
 def gateable(params: AssociationParams, pose, xy) -> bool:

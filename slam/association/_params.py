@@ -47,6 +47,10 @@ class GateParams:
     width_range_sigma_fraction : float
         Standard deviation of the width's range D / alpha, fraction of it (the spread of a detector's
         widths, about 25 % of the range on ``forest``).
+    width_min_sightings : int
+        A landmark has a diameter D (and is offered to ``width_ratio``) once at least this many of its ranged
+        sightings with a width were paired with it; fewer, as a track of false alarms that entered the map
+        has, are not enough to tell one trunk's width.
     """
 
     probability: float = 0.99
@@ -55,6 +59,7 @@ class GateParams:
     reject_ambiguous: bool = False
     width_ratio: float | None = None
     width_range_sigma_fraction: float = 0.3
+    width_min_sightings: int = 5
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
@@ -66,6 +71,9 @@ class GateParams:
         if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
             raise ValueError(f"GateParams.width_range_sigma_fraction: expected a positive fraction of the "
                              f"range, got {f!r}")
+        n = self.width_min_sightings
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ValueError(f"GateParams.width_min_sightings: expected an integer >= 1, got {n!r}")
         for name in ("sigma_bearing_rad", "sigma_range_m"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
