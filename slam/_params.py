@@ -22,7 +22,7 @@ __all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "EkfParams", "
            "PruneParams", "BatchLandmarkParams", "SlamParams", "BATCH_DETECTION_FRACTION"]
 
 CLOSED_LOOP_WIDTH_OUTLIER_RATIO = 1.5     # SlamParams.closed_loop(): GraphParams.width_outlier_ratio
-CLOSED_LOOP_WIDTH_GATE_RATIO = 1.2        # SlamParams.closed_loop(): GateParams.width_ratio
+CLOSED_LOOP_WIDTH_GATE_RATIO = 1.5        # SlamParams.closed_loop(): GateParams.width_ratio
 VICTORIA_GATE_SIGMA_BEARING_RAD = 0.05     # residual RMS at the reference: 0.048 rad
 VICTORIA_GATE_SIGMA_RANGE_M = 0.25         # residual RMS at the reference: 0.237 m
 VICTORIA_PRUNE_OUTLIER_SIGMA = 1.0         # auto: residual cut at the batch optimum, in the file's sigmas
@@ -397,7 +397,7 @@ class SlamParams:
         per landmark in the graph (0.5 m: a detector's flat-ground ranges are off by a per-tree constant, a
         base found above or below the foot), the bearing weight from the width's consistency
         (``GraphParams.width_outlier_ratio`` 1.5: a detection whose width x range is off its tree's diameter
-        carries most of the bearings' error tail), the width gate (``GateParams.width_ratio`` 1.2: a ranged
+        carries most of the bearings' error tail), the width gate (``GateParams.width_ratio`` 1.5: a ranged
         sighting no gate took whose range is too long for the width it is seen under, a base found up the
         trunk, is paired with the landmark its width fits, at the width's range, instead of starting a
         landmark behind the tree) and the right-invariant EKF."""

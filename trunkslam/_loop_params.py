@@ -56,8 +56,10 @@ class LoopParams:
         (from ``observation``), and, for gtsam bearing-only runs, the promotion parallax below. Default
         :meth:`slam.SlamParams.closed_loop`: a range bias per landmark in the graph (sigma 0.5 m; a
         detector's flat-ground ranges are off by a per-tree constant when a base is found on a shadow or
-        up the trunk) and the right-invariant EKF. ``SlamParams.ranged()`` is the plain graph; bearing-only
-        runs take ``SlamParams.closed_loop(bearing_only=True)``.
+        up the trunk), the bearing weight and the gate from each detection's width (a base found up the
+        trunk paired with its tree at the range its width gives) and the right-invariant EKF.
+        ``SlamParams.ranged()`` is the plain graph; bearing-only runs take
+        ``SlamParams.closed_loop(bearing_only=True)``.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float

@@ -49,8 +49,7 @@ class GateParams:
         widths, about 25 % of the range on ``forest``).
     width_min_sightings : int
         A landmark has a diameter D (and is offered to ``width_ratio``) once at least this many of its ranged
-        sightings with a width were paired with it; fewer, as a track of false alarms that entered the map
-        has, are not enough to tell one trunk's width.
+        sightings with a width were paired with it: the median of fewer does not tell one trunk's width.
     """
 
     probability: float = 0.99
@@ -59,7 +58,7 @@ class GateParams:
     reject_ambiguous: bool = False
     width_ratio: float | None = None
     width_range_sigma_fraction: float = 0.3
-    width_min_sightings: int = 5
+    width_min_sightings: int = 3
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)

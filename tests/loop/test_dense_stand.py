@@ -51,7 +51,7 @@ def test_dense_stand_runs_the_graph_without_the_range_bias_or_the_width_gate_and
     gates = p.slam.association.gates
     assert gates.width_ratio is None, f"dense stand's width gate: {gates.width_ratio}, expected None"
     park = LoopParams().slam.association.gates.width_ratio
-    assert park == 1.2, f"the park's width gate: {park}, expected 1.2"
+    assert park == 1.5, f"the park's width gate: {park}, expected 1.5"
     assert p.max_detection_range_m == 20.0 and p.slam.ekf == SlamParams.closed_loop().ekf, p
     own = SlamParams.closed_loop(bearing_only=True)
     assert LoopParams.dense_stand(slam=own).slam is own, "an explicit slam= must win over the preset's"

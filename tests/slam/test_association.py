@@ -193,7 +193,7 @@ def test_a_range_too_long_for_its_width_is_paired_through_the_width():
     With ``width_ratio`` 1.5: a sighting on its bearing at 16 m under the same width (implied diameter
     0.8 m, a base found up the trunk) is paired with it at the width's range 10 m; one at 16 m under
     0.03 rad (a 0.48 m trunk at 16 m: a tree behind) starts a candidate track; without ``width_ratio`` both do.
-    The landmark has its diameter only from its fifth sighting with a width (``width_min_sightings``)."""
+    The landmark has its diameter only from its third sighting with a width (``width_min_sightings``)."""
     from slam.association import Associator
 
     lms = {0: (np.array([10.0, 0.0]), np.eye(2) * 0.01, np.zeros((3, 2)))}
@@ -202,11 +202,11 @@ def test_a_range_too_long_for_its_width_is_paired_through_the_width():
                                                                                          angular_width=0.03)
     for ratio in (None, 1.5):
         a = Associator(AssociationParams(gates=GateParams(width_ratio=ratio)))
-        for k in range(5):
-            assert a.diameters() == {}, f"diameters after {k} sightings: {a.diameters()}, expected none before 5"
+        for k in range(3):
+            assert a.diameters() == {}, f"diameters after {k} sightings: {a.diameters()}, expected none before 3"
             res = a.associate(k, np.zeros(3), np.eye(3) * 1e-6, lms, [right])
             assert res.matches == [(0, 0)] and not res.width_ranges, res
-        res = a.associate(5, np.zeros(3), np.eye(3) * 1e-6, lms, [lifted, behind])
+        res = a.associate(3, np.zeros(3), np.eye(3) * 1e-6, lms, [lifted, behind])
         if ratio is None:
             assert (res.matches, res.pending) == ([], [0, 1]), (res.matches, res.pending)
             continue
