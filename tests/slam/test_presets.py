@@ -45,7 +45,10 @@ def test_closed_loop_preset(bearing_only):
     p = SlamParams.closed_loop(bearing_only=bearing_only)
     base = SlamParams.bearing_only() if bearing_only else SlamParams.ranged()
     assert p.graph.range_bias_sigma_m == 0.5 and p.ekf.linearisation == "invariant", p
-    assert dataclasses.replace(p, graph=base.graph, ekf=base.ekf) == base
+    assert p.association.gates.width_ratio == 1.5, p.association.gates
+    assert dataclasses.replace(p, graph=base.graph, ekf=base.ekf, association=base.association) == base
+    assert dataclasses.replace(p.association, gates=dataclasses.replace(p.association.gates, width_ratio=None)) \
+        == base.association
 
 
 def test_victoria_park_preset():

@@ -234,7 +234,8 @@ def test_a_tree_whose_bases_sit_30_px_up_the_trunk_in_a_third_of_its_sightings(n
     """Ranged, with each sighting's width at its base (trunk radii 0.15-0.35 m, widths off by a factor
     exp(N(0, 0.2))). A tree at (18, 1.5), radius 0.3 m, has its base found 30 px up the trunk in a third of
     its sightings over a 15 m drive along +x: their flat-ground ranges read metres too long (at 10 m 15.6 m,
-    at 16 m 39 m or above the horizon) while their width stays the trunk's. One landmark within 0.5 m of it
+    at 16 m 39 m or above the horizon) while their width stays the trunk's, which the closed loop's preset
+    (its width gate, ``GateParams.width_ratio``) pairs with the tree. One landmark within 0.5 m of it
     and none other within 3 m, every landmark within 1 m of a tree (so none behind it; the side trees seen
     10 times or more mapped), ATE <= 0.15 m."""
     trees = np.array([[18.0, 1.5]] + SIDE)
