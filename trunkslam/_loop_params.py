@@ -22,9 +22,10 @@ DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |ran
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
     """The back ends' settings of :meth:`LoopParams.dense_stand`: :meth:`slam.SlamParams.closed_loop` (of a
     bearing-only stream with ``bearing_only``) without the graph's range bias per landmark or the bearing
-    weight from the width's consistency (measured in parks only)."""
+    weight from the width's consistency or the width gate (measured in parks only)."""
     p = SlamParams.closed_loop(bearing_only=bearing_only)
-    return replace(p, graph=replace(p.graph, range_bias_sigma_m=None, width_outlier_ratio=None))
+    a = replace(p.association, gates=replace(p.association.gates, width_ratio=None))
+    return replace(p, association=a, graph=replace(p.graph, range_bias_sigma_m=None, width_outlier_ratio=None))
 
 
 @dataclass(frozen=True)
@@ -55,8 +56,10 @@ class LoopParams:
         (from ``observation``), and, for gtsam bearing-only runs, the promotion parallax below. Default
         :meth:`slam.SlamParams.closed_loop`: a range bias per landmark in the graph (sigma 0.5 m; a
         detector's flat-ground ranges are off by a per-tree constant when a base is found on a shadow or
-        up the trunk) and the right-invariant EKF. ``SlamParams.ranged()`` is the plain graph; bearing-only
-        runs take ``SlamParams.closed_loop(bearing_only=True)``.
+        up the trunk), the bearing weight and the gate from each detection's width (a base found up the
+        trunk paired with its tree at the range its width gives) and the right-invariant EKF.
+        ``SlamParams.ranged()`` is the plain graph; bearing-only runs take
+        ``SlamParams.closed_loop(bearing_only=True)``.
     seed : int
         Seed of the oracle's noise.
     odometry_floor_xy_m, odometry_floor_theta_rad : float
