@@ -2,7 +2,12 @@
 
 Two vertical sides (u = 40 left, u = 70 right) around a tree-coloured region, so that the geometry and
 the colour check accept the pair; only the polarities written into the intensity and colour masks
-change. The expected decisions are the printed tables, copied here from the thesis.
+change. The expected decisions are the printed tables, copied here from the thesis. Table 2.5 is read
+with rows = S1 (the left side), as the text of 2.7.5.2 reads it (a trunk's left side negative and its right
+side positive in the colour mask are accepted, a positive left side rejected); table 2.7 with rows = the
+intensity decision, columns = the colour decision (its corner label "Intensity/Color"). As printed, the
+intensity decision's accept and reject rows of table 2.7 are the same: only an indeterminate intensity side
+changes the outcome.
 """
 
 from __future__ import annotations
