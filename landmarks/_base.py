@@ -17,6 +17,10 @@ contour's two sides, which is what the second rule does row by row with the whol
 Optionally (``foot_search``), before prolonging, the base first moves up to where the region between
 the sides leaves the bark's colour: side contours that run on past the foot down the edges of the
 trunk's own cast shadow (a camera facing the sun) end on the shadow, whose interior is ground-coloured.
+Optionally (``ground_cut``), after prolonging, the base moves up to where the region between the sides
+stops looking like the bark above it and looks like the ground beside it instead: a side that runs on
+down the edge of a neighbouring trunk, or an extension that crossed into litter of the bark's brightness,
+ends on ground.
 """
 
 from __future__ import annotations
@@ -108,6 +112,25 @@ class BaseParams:
         to leave the bark's colour (grey levels of the 0..255 scale).
     foot_run : int
         Consecutive rows that must leave the bark's colour to mark the foot (rows).
+    ground_cut : float
+        After prolonging, look for ground between the sides' lowest rows: in the rows the
+        extension added and at most this multiple of the trunk's width (and at most
+        ``ground_cut_px``) above them (widths; 0: off). Scanning
+        down these rows, the base moves to the last row before the first ``ground_cut_run`` rows
+        whose interior's mean RGB lies more than ``ground_cut_rgb`` from that of the ``ref_rows``
+        rows above them (the bark) and less than ``ground_cut_strip`` from the mean RGB of one of
+        the strips beside the sides (``surround_width``, ``surround_min_px``, ``surround_offset``):
+        what lies between the sides there is what lies beside them.
+    ground_cut_px : int
+        Absolute bound on the rows searched for ground (pixels).
+    ground_cut_rgb : float
+        Smallest RGB distance (RGB in [0, 1]) of a row's interior mean colour from the bark's for
+        the row to be ground.
+    ground_cut_strip : float
+        Largest RGB distance (RGB in [0, 1]) of a row's interior mean colour from the nearer side
+        strip's for the row to be ground.
+    ground_cut_run : int
+        Consecutive ground rows that mark the foot (rows).
     surround_mu : float
         With rule ``"surround"``, a row also fails if its interior mean differs from the reference
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
@@ -139,6 +162,11 @@ class BaseParams:
     foot_search_px: int = 20  # pixels
     foot_rise: float = 48.0  # grey levels (0..255 scale)
     foot_run: int = 2  # rows
+    ground_cut: float = 0.0  # widths (0: off)
+    ground_cut_px: int = 60  # pixels
+    ground_cut_rgb: float = 0.09  # RGB distance, RGB in [0, 1]
+    ground_cut_strip: float = 0.10  # RGB distance, RGB in [0, 1]
+    ground_cut_run: int = 3  # rows
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -151,10 +179,16 @@ class BaseParams:
             raise ValueError(f"BaseParams.surround_width: expected a positive fraction of the width, got {self.surround_width!r}")
         if not (np.isfinite(self.foot_search) and self.foot_search >= 0):
             raise ValueError(f"BaseParams.foot_search: expected a number >= 0 (widths; 0 = off), got {self.foot_search!r}")
+        if not (np.isfinite(self.ground_cut) and self.ground_cut >= 0):
+            raise ValueError(f"BaseParams.ground_cut: expected a number >= 0 (widths; 0 = off), got {self.ground_cut!r}")
+        for name in ("ground_cut_rgb", "ground_cut_strip"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val >= 0):
+                raise ValueError(f"BaseParams.{name}: expected a number >= 0 (RGB distance), got {val!r}")
         if not (np.isfinite(self.foot_rise) and self.foot_rise >= 0):
             raise ValueError(f"BaseParams.foot_rise: expected a number >= 0 (grey levels), got {self.foot_rise!r}")
         for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px",
-                     "foot_search_px", "foot_run"):
+                     "foot_search_px", "foot_run", "ground_cut_px", "ground_cut_run"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
@@ -231,16 +265,68 @@ def _foot_cut(t, cdm: np.ndarray, intensity: np.ndarray, p: BaseParams):
     mu_c = float(np.nansum(m[0, : p.ref_rows] * w_ref) / w_ref.sum())  # reference colour distance
     rc, tree = m[0, p.ref_rows :], m[2, p.ref_rows :]
     leaves = (tree < p.color_fraction) & ((rc - mu_c) * 255.0 > p.foot_rise)  # NaN (empty row): False
-    run = np.convolve(leaves.astype(np.int64), np.ones(p.foot_run, np.int64), "valid")
-    start = np.flatnonzero(run >= p.foot_run)
-    if not start.size:
+    start = _first_run(leaves, p.foot_run)
+    if start is None:
         return None
-    v_new = int(rows[p.ref_rows + start[0]]) - 1  # the last row before the run
-    L2, R2 = L[L[:, 1] <= v_new + 0.5], R[R[:, 1] <= v_new + 0.5]
+    return _cut_at(t, int(rows[p.ref_rows + start]) - 1, tables)  # the last row before the run
+
+
+def _cut_at(t, v_new: int, tables):
+    """The trunk with its sides cut below row v_new and its base at their midpoint there (None if a side
+    keeps fewer than 2 points)."""
+    L2, R2 = t.left[t.left[:, 1] <= v_new + 0.5], t.right[t.right[:, 1] <= v_new + 0.5]
     if L2.shape[0] < 2 or R2.shape[0] < 2:
         return None
     base = (float((np.interp(v_new, *tables[0]) + np.interp(v_new, *tables[1])) / 2), float(v_new))
     return replace(t, left=L2, right=R2, base=base)
+
+
+def _first_run(flags: np.ndarray, n: int) -> int | None:
+    """Index of the first of ``n`` consecutive True flags, or None."""
+    run = np.convolve(flags.astype(np.int64), np.ones(n, np.int64), "valid")
+    start = np.flatnonzero(run >= n)
+    return int(start[0]) if start.size else None
+
+
+def _bottom(t) -> int:
+    return int(np.floor(max(t.left[-1, 1], t.right[-1, 1])))
+
+
+def _ground_cut(t, v_sides: int, cdm: np.ndarray, intensity: np.ndarray, rgb: np.ndarray, p: BaseParams):
+    """The trunk cut where ground begins between its sides' lowest rows (see ``BaseParams.ground_cut``), or
+    None. ``v_sides``: the bottom row of the sides before they were prolonged."""
+    L, R = t.left, t.right
+    W = cdm.shape[1]
+    vb = _bottom(t)
+    top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
+    width = max(t.width, 1.0)
+    n_up = min(int(min(p.ground_cut * width, p.ground_cut_px)) + max(vb - v_sides, 0), vb - top_v - p.ref_rows)
+    if n_up < p.ground_cut_run:
+        return None
+    tables = (row_table(L), row_table(R))
+    rows = np.arange(vb - n_up - p.ref_rows + 1, vb + 1)  # reference rows, then the rows searched
+    ul, ur = np.interp(rows, *tables[0]), np.interp(rows, *tables[1])
+    a, b = _row_interiors(rows, ul, ur, p.margin, W)
+    w_ref = np.maximum(b[: p.ref_rows] - a[: p.ref_rows] + 1, 0)
+    if w_ref.sum() == 0:
+        return None
+    s_px = max(p.surround_min_px, int(round(p.surround_width * width)))
+    fl, cr = np.floor(ul).astype(np.int64), np.ceil(ur).astype(np.int64)
+    sla, slb = np.maximum(fl - p.surround_offset - s_px + 1, 0), np.minimum(fl - p.surround_offset, W - 1)
+    sra, srb = np.maximum(cr + p.surround_offset, 0), np.minimum(cr + p.surround_offset + s_px - 1, W - 1)
+    lo, hi = np.concatenate([a, sla, sra]), np.concatenate([b, slb, srb])
+    ok = hi >= lo
+    blk = _Block(cdm, intensity, p.color_threshold, int(rows[0]), int(rows[-1]), int(lo[ok].min()), int(hi[ok].max()),
+                 rgb)
+    r = np.arange(rows.size)
+    m = blk.means(r, a, b)[3:]  # (3, rows): the interior's mean RGB
+    ref = np.nansum(m[:, : p.ref_rows] * w_ref, axis=1) / w_ref.sum()  # the bark's
+    m = m[:, p.ref_rows :]
+    d_bark = np.sqrt(((m - ref[:, None]) ** 2).sum(axis=0))
+    d_side = np.fmin(*(np.sqrt(((m - blk.means(r, s0, s1)[3:, p.ref_rows :]) ** 2).sum(axis=0))
+                       for s0, s1 in ((sla, slb), (sra, srb))))  # NaN where the strip is empty: left out
+    start = _first_run((d_bark > p.ground_cut_rgb) & (d_side < p.ground_cut_strip), p.ground_cut_run)  # NaN: False
+    return None if start is None else _cut_at(t, int(rows[p.ref_rows + start]) - 1, tables)
 
 
 def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: BaseParams | None = None,
@@ -302,6 +388,17 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     them, the base is the midpoint of the sides there, and steps 1-4 are skipped for that trunk. This
     catches sides that follow the edges of the trunk's own cast shadow down past the foot: the shadow
     is ground seen darker, not bark.
+
+    5. With ``ground_cut`` > 0, last: over the rows the extension added and the n = min(ground_cut x
+       width, ground_cut_px) rows above them (the sides' own lowest rows), with c_ref the mean RGB of the interior of the ``ref_rows`` rows above them, a
+       row is ground if ||m(v) - c_ref|| > ``ground_cut_rgb`` (it is not the bark above) and
+       min(||m(v) - s_l(v)||, ||m(v) - s_r(v)||) < ``ground_cut_strip`` (it is what lies beside the
+       trunk; m, s_l, s_r as in step 3's surround rule). At the first ``ground_cut_run`` ground rows in a
+       row, the sides are cut to the row above them and the base is the midpoint of the sides there.
+       This catches a side that runs on past the foot down the edge of a nearer trunk beside it, or an
+       extension that crossed the foot into litter as bright as the bark: between the sides lies ground,
+       of another colour than the bark and of the colour beside it. A row unlike the bark and unlike
+       what is beside it (a tuft at the foot, a patch of moss) is not ground.
     """
     p = params or BaseParams()
     if not isinstance(p, BaseParams):
@@ -314,9 +411,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
     surround = p.rule != "mean"
     rgb = None
-    if surround:
-        if image is None:
+    if surround or p.ground_cut > 0:
+        if image is None and surround:
             raise ValueError(f"image: BaseParams.rule {p.rule!r} needs the RGB image (or use rule='mean')")
+        if image is None:
+            raise ValueError("image: BaseParams.ground_cut > 0 needs the RGB image (or use ground_cut=0)")
         rgb = np.asarray(image)
         if rgb.shape != cdm.shape + (3,):
             raise ValueError(f"image: expected an (H, W, 3) RGB image of the maps' size {cdm.shape}, got {rgb.shape}")
@@ -436,4 +535,6 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         ub = np.array([vnew])
         base = (float((u_side(L, 0, ub)[0] + u_side(R, 1, ub)[0]) / 2), vnew)  # midpoint of the sides at the new bottom
         out.append(replace(t, left=L2, right=R2, base=base))
+    if p.ground_cut > 0:  # step 5
+        out = [_ground_cut(t, min(_bottom(t0), _bottom(t)), cdm, intensity, rgb, p) or t for t0, t in zip(pairs, out)]
     return out

@@ -180,3 +180,60 @@ def test_foot_search_leaves_bark_alone_and_its_params_are_checked():
                      (dict(foot_search_px=0), "foot_search_px"), (dict(foot_run=0), "foot_run")):
         with pytest.raises(ValueError, match=f"BaseParams.{name}"):
             BaseParams(**kw)
+
+
+LITTER = np.array([0.55, 0.36, 0.16])  # orange leaf litter, about as bright as grey bark
+GREY_BARK = np.array([0.40, 0.40, 0.40])
+
+
+def _bar_beside_a_nearer_trunk(foot=150, near_foot=175, tree_litter=True):
+    """Grey bark (columns U0..U1, rows 10..foot) on litter, with a nearer brown trunk touching its right side
+    whose foot lies lower (rows 10..near_foot): the right side contour runs on down the nearer trunk's edge.
+    With ``tree_litter`` the litter is tree-coloured in the colour distance map, as bark is."""
+    rng = np.random.default_rng(5)
+    rgb = np.broadcast_to(FOG, (H, W, 3)).copy()
+    rgb[foot + 1 :] = _textured((H - foot - 1, W), LITTER, rng, sd=0.02)
+    rgb[10 : near_foot + 1, U1 + 1 : U1 + 31] = _textured((near_foot - 9, 30), BARK, rng, sd=0.02)
+    rgb[10 : foot + 1, U0 : U1 + 1] = _textured((foot - 9, U1 - U0 + 1), GREY_BARK, rng, sd=0.02)
+    tree = np.zeros((H, W), bool)
+    tree[10:, U0:] = True  # bark and litter alike tree-coloured: the colour distance tells nothing
+    if not tree_litter:
+        tree[foot + 1 :] = False
+    return rgb.astype(np.float32), tree
+
+
+LOOP_GROUND = BaseParams(**{**LOOP_BASE.__dict__, "ground_cut": 3.0})  # the dense stand's base stage
+
+
+def test_ground_cut_puts_the_base_at_the_foot_where_a_side_ran_down_a_nearer_trunk():
+    rgb, tree = _bar_beside_a_nearer_trunk(foot=150, near_foot=175)
+    cdm, inten = _maps(rgb, tree)
+    t = _pair(175)  # both sides reach row 175, the nearer trunk's foot, 25 rows past this one's
+    (m,) = extend_bases([t], cdm, inten, LOOP_BASE, image=rgb)
+    assert m.base[1] >= 175, f"without the ground cut the base should stay at row >= 175, got {m.base[1]}"
+    (e,) = extend_bases([t], cdm, inten, LOOP_GROUND, image=rgb)
+    assert abs(e.base[1] - 150) <= 1, f"ground cut: base row {e.base[1]}, expected 150 (the foot) within 1 px"
+    assert abs(e.base[0] - 65) <= 1, f"base u {e.base[0]}, expected 65 within 1 px"
+    assert e.left[-1, 1] <= 151 and e.right[-1, 1] <= 151, (
+        f"the sides should be cut at the foot, got bottom rows {e.left[-1, 1]}, {e.right[-1, 1]}")
+
+
+def test_ground_cut_leaves_a_foot_in_its_tuft_and_its_params_are_checked():
+    # the foot's lowest 6 rows hidden in a green tuft wider than the trunk: unlike the bark, but unlike the
+    # litter beside it too, so it is not ground and the base stays at the foot
+    rgb, tree = _bar_beside_a_nearer_trunk(foot=150, near_foot=150, tree_litter=False)
+    rng = np.random.default_rng(9)
+    rgb[145:151, U0 - 4 : U1 + 5] = _textured((6, U1 - U0 + 9), np.array([0.25, 0.45, 0.15]), rng, sd=0.02)
+    cdm, inten = _maps(rgb, tree)
+    t = _pair(150)
+    (e,) = extend_bases([t], cdm, inten, LOOP_GROUND, image=rgb)
+    (m,) = extend_bases([t], cdm, inten, LOOP_BASE, image=rgb)
+    assert e.base[1] == m.base[1] and abs(e.base[1] - 150) <= 1, (
+        f"ground cut moved a base at its tufted foot: {e.base[1]} against {m.base[1]} without it, expected 150")
+    with pytest.raises(ValueError, match="ground_cut"):
+        extend_bases([t], cdm, inten, LOOP_GROUND)  # needs the image
+    for kw, name in ((dict(ground_cut=-1.0), "ground_cut"), (dict(ground_cut_rgb=float("nan")), "ground_cut_rgb"),
+                     (dict(ground_cut_strip=-0.1), "ground_cut_strip"), (dict(ground_cut_px=0), "ground_cut_px"),
+                     (dict(ground_cut_run=0), "ground_cut_run")):
+        with pytest.raises(ValueError, match=f"BaseParams.{name}"):
+            BaseParams(**kw)
