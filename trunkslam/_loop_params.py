@@ -17,6 +17,7 @@ DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
 DENSE_STAND_MIN_SIGHTINGS = 8    # LoopParams.dense_stand(): landmarks seen fewer times are not resolved
 DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |range residual| above this, metres
+DENSE_STAND_GROUND_CUT = 3.0   # LoopParams.dense_stand(): BaseParams.ground_cut of its detector, trunk widths
 
 
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
@@ -177,7 +178,11 @@ class LoopParams:
         trees a landmark's free bias lets its depth follow whichever tree its sightings came from, while
         the plain ranges hold it (and gtsam's end-of-run re-association, which needs unbiased ranges, runs).
         Its detector has no search for the foot (``loop_detector_params(foot_search=0.0)``): under a canopy no
-        hard cast shadow lies below a foot, and the rows the search cuts there are bark. Its reported maps
+        hard cast shadow lies below a foot, and the rows the search cuts there are bark. It has the base
+        refinement's ground cut instead (``loop_detector_params(ground_cut=3.0)``): among close trunks a side
+        often runs on past the foot down the edge of a nearer trunk beside it, and litter as bright as the
+        bark lets the extension cross the foot; the cut moves such a base up to where the region between the
+        sides turns from the bark's colour to that of the ground beside them. Its reported maps
         leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``) and those whose ranges
         miss them by more than 0.8 m in the median (``resolve_max_range_residual_m``).
 
@@ -191,7 +196,7 @@ class LoopParams:
         LoopParams
         """
         return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(),
-                      "detector_params": loop_detector_params(foot_search=0.0),
+                      "detector_params": loop_detector_params(foot_search=0.0, ground_cut=DENSE_STAND_GROUND_CUT),
                       "resolve_min_sightings": DENSE_STAND_MIN_SIGHTINGS,
                       "resolve_max_range_residual_m": DENSE_STAND_MAX_RANGE_RESIDUAL_M, **overrides})
 
@@ -245,7 +250,7 @@ class LoopParams:
                              "a detection belongs to; use association='auto' with a real detector")
 
 
-def loop_detector_params(foot_search: float = 1.0):
+def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0):
     """The detector configuration of the closed loop.
 
     Parameters
@@ -253,6 +258,9 @@ def loop_detector_params(foot_search: float = 1.0):
     foot_search : float
         ``BaseParams.foot_search`` of the base refinement: how far up the sides' lowest rows the foot is
         looked for (trunk widths; 0: off, as :meth:`LoopParams.dense_stand` has it).
+    ground_cut : float
+        ``BaseParams.ground_cut`` of the base refinement: how far up the sides' lowest rows ground between
+        them is looked for after the extension (trunk widths; 0: off; :meth:`LoopParams.dense_stand`: 3).
 
     Returns
     -------
@@ -273,6 +281,9 @@ def loop_detector_params(foot_search: float = 1.0):
     if not (isinstance(foot_search, (int, float)) and not isinstance(foot_search, bool)
             and math.isfinite(foot_search) and foot_search >= 0):
         raise ValueError(f"foot_search: expected a number of trunk widths >= 0 (0 = off), got {foot_search!r}")
+    if not (isinstance(ground_cut, (int, float)) and not isinstance(ground_cut, bool)
+            and math.isfinite(ground_cut) and ground_cut >= 0):
+        raise ValueError(f"ground_cut: expected a number of trunk widths >= 0 (0 = off), got {ground_cut!r}")
     from landmarks._base import BaseParams
     from landmarks._detector import DetectorParams
     from landmarks._linking import LinkingParams
@@ -282,7 +293,8 @@ def loop_detector_params(foot_search: float = 1.0):
     from landmarks._pyramid import PyramidParams
     from landmarks._verify import VerifyParams
 
-    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search)),
+    return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search),
+                                        ground_cut=float(ground_cut)),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           linking=replace(LinkingParams(), min_length=10),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),

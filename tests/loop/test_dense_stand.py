@@ -5,11 +5,12 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from slam import Observation, SlamParams, make_backend
 from slam.association import predict_observation
 from slam._types import compose
-from trunkslam._loop_params import LoopParams, dense_stand_slam
+from trunkslam._loop_params import LoopParams, dense_stand_slam, loop_detector_params
 
 SB = math.radians(0.3)          # bearing sigma, rad
 
@@ -51,6 +52,14 @@ def test_dense_stand_runs_the_graph_without_the_range_bias_and_keeps_the_cut():
     assert p.max_detection_range_m == 20.0 and p.slam.ekf == SlamParams.closed_loop().ekf, p
     own = SlamParams.closed_loop(bearing_only=True)
     assert LoopParams.dense_stand(slam=own).slam is own, "an explicit slam= must win over the preset's"
+
+
+def test_dense_stand_detector_cuts_bases_at_the_ground_and_the_default_loop_does_not():
+    dense, park = LoopParams.dense_stand().detector_params.base, LoopParams().detector_params.base
+    assert (dense.ground_cut, dense.foot_search) == (3.0, 0.0), (dense.ground_cut, dense.foot_search)
+    assert (park.ground_cut, park.foot_search) == (0.0, 1.0), (park.ground_cut, park.foot_search)
+    with pytest.raises(ValueError, match="ground_cut"):
+        loop_detector_params(ground_cut=-1.0)
 
 
 def test_false_alarms_stay_out_of_the_dense_stand_map():
