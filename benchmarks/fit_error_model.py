@@ -1,7 +1,8 @@
 """Measure the edgeflow detector's errors on rendered runs and fit the detector-error model.
 
 For one scene and a list of (tuning) seeds: render each run (unless on disk), detect its trunks with the
-closed loop's detector configuration (cached), measure every sighting, split, false alarm and merge
+closed loop's detector configuration of the scene's preset (``bench_seeds.SCENE_LOOP_PRESET``:
+``LoopParams.dense_stand()`` on ``forest``, cached), measure every sighting, split, false alarm and merge
 (``trunkslam._error_stats``), fit the model (``trunkslam._error_model``) and write into ``--out``:
 
 - ``SCENE_error_model.json``: the model (``trunkslam-detector-errors/1``, docs/formats.md), what
@@ -35,7 +36,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_seeds import SIZE, parse_seeds  # noqa: E402
+from bench_seeds import SCENE_LOOP_PRESET, SIZE, loop_params, parse_seeds  # noqa: E402
 
 REPORTING_FROM = 100      # seeds >= this are kept for reporting: never fitted on
 SCENES = ("park", "forest")
@@ -48,7 +49,7 @@ def run_name(scene: str, seed: int, frames: int) -> str:
 def measure_seed(scene: str, seed: int, frames: int, out: Path, run_index: int):
     """Render (unless on disk), detect (cached) and measure one run; return its ErrorRecords."""
     from sim import read_run, simulate
-    from trunkslam._closed_loop import LoopParams, detect_run
+    from trunkslam._closed_loop import detect_run
     from trunkslam._error_stats import measure_detection_errors
 
     d = out / "runs" / run_name(scene, seed, frames)
@@ -56,7 +57,7 @@ def measure_seed(scene: str, seed: int, frames: int, out: Path, run_index: int):
         simulate(scene, d, frames=frames, size=SIZE, seed=seed, force=True, progress=False)
     run = read_run(d)
     det_dir = out / "detections" / d.name
-    dets, _ = detect_run(run, LoopParams(detector="edgeflow"), det_dir, progress=False)
+    dets, _ = detect_run(run, loop_params(scene, detector="edgeflow"), det_dir, progress=False)
     return measure_detection_errors(run, [f.trunks for f in dets], run_index=run_index)
 
 
@@ -146,7 +147,7 @@ def plot(path, rec, model, title: str) -> Path:
 def check_runs(tasks, frames, out: Path, model_path: Path) -> str:
     """Closed loop (gtsam and EKF) with edgeflow and with the measured oracle on each fitted run, as Markdown."""
     from sim import read_run
-    from trunkslam._closed_loop import LoopParams, detect_run, run_backend
+    from trunkslam._closed_loop import detect_run, run_backend
     from trunkslam._oracle import OracleParams
 
     lines = ["| run | edgeflow gtsam ATE / map / spurious | measured gtsam ATE / map / spurious | edgeflow EKF ATE "
@@ -156,8 +157,9 @@ def check_runs(tasks, frames, out: Path, model_path: Path) -> str:
         run = read_run(out / "runs" / name)
         res = {}
         for label, params, det_dir in (
-                ("edgeflow", LoopParams(detector="edgeflow"), out / "detections" / name),
-                ("measured", LoopParams(detector="oracle", oracle=OracleParams.measured(model_path), seed=seed), None)):
+                ("edgeflow", loop_params(sc, detector="edgeflow"), out / "detections" / name),
+                ("measured", loop_params(sc, detector="oracle", oracle=OracleParams.measured(model_path), seed=seed),
+                 None)):
             dets, _ = detect_run(run, params, det_dir, progress=False)
             for be in ("gtsam", "ekf"):
                 res[label, be] = run_backend(be, run, dets, params, progress=False).metrics
@@ -207,8 +209,9 @@ def main(argv=None) -> int:
     recs = [measure_seed(sc, s, frames[sc], out, i) for i, (sc, s) in enumerate(tqdm(tasks, desc="runs", unit="run"))]
     rec = merge_records(recs)
     tag = "+".join(scenes)
-    source = (f"edgeflow (closed-loop configuration) on {tag}, seeds {', '.join(map(str, seeds))}, "
-              + ", ".join(f"{sc} {frames[sc]} frames" for sc in scenes) + f" per run, {SIZE[0]}x{SIZE[1]}")
+    presets = ", ".join(f"{sc} {SCENE_LOOP_PRESET.get(sc, 'default')}" for sc in scenes)
+    source = (f"edgeflow (closed-loop detector of the loop preset: {presets}) on {tag}, seeds "
+              f"{', '.join(map(str, seeds))}, " + ", ".join(f"{sc} {frames[sc]} frames" for sc in scenes) + f" per run, {SIZE[0]}x{SIZE[1]}")
     model = fit_error_model(rec, source=source)
     stats = error_statistics(rec)
     stats["model_check"] = model_check(model, stats, np.random.default_rng(0))
