@@ -211,7 +211,8 @@ def main(argv=None) -> int:
     tag = "+".join(scenes)
     presets = ", ".join(f"{sc} {SCENE_LOOP_PRESET.get(sc, 'default')}" for sc in scenes)
     source = (f"edgeflow (closed-loop detector of the loop preset: {presets}) on {tag}, seeds "
-              f"{', '.join(map(str, seeds))}, " + ", ".join(f"{sc} {frames[sc]} frames" for sc in scenes) + f" per run, {SIZE[0]}x{SIZE[1]}")
+              f"{', '.join(map(str, seeds))}, " + ", ".join(f"{sc} {frames[sc]} frames" for sc in scenes)
+              + f" per run, {SIZE[0]}x{SIZE[1]}")
     model = fit_error_model(rec, source=source)
     stats = error_statistics(rec)
     stats["model_check"] = model_check(model, stats, np.random.default_rng(0))
