@@ -267,6 +267,11 @@ class DetectorParams:
            (``base_from_extended``).
         6. Trunk choice (2.7.5.4): heuristic 2 on any shared row, heuristic 3 on any shared contour,
            the base rule with half the longest trunk's length.
+        7. Edge-mask tables 2.5-2.7 (2.7.5.2): table 2.5 with rows = the left side S1, as the text
+           reads (a negative left side and a positive right side accept; a positive left side
+           rejects); table 2.7 with rows = the intensity decision, columns = the colour decision. As
+           printed, 2.7 rejects a pair only when its colour decision is unknown, or a colour reject
+           meets an intensity unknown (``landmarks._symmetry_checks``).
         """
         from landmarks._color import CDMParams
         from landmarks._edgeflow import EdgeFlowParams
