@@ -242,20 +242,31 @@ class _Block:
         return np.where(n > 0, s / np.maximum(n, 1), np.nan)  # mean = (S(b + 1) - S(a)) / n
 
 
+def _bottom(t) -> int:
+    """The trunk's lowest row: the lower of its sides' last points."""
+    return int(np.floor(max(t.left[-1, 1], t.right[-1, 1])))
+
+
+def _lowest_rows(t, n_up: int, p: BaseParams, W: int):
+    """The ``ref_rows`` reference rows and the ``n_up`` rows searched above trunk ``t``'s bottom row: the
+    sides' row tables, the rows, the sides' columns and the interiors' column ranges in each."""
+    tables = (row_table(t.left), row_table(t.right))
+    rows = np.arange(_bottom(t) - n_up - p.ref_rows + 1, _bottom(t) + 1)  # reference rows, then the rows searched
+    ul, ur = np.interp(rows, *tables[0]), np.interp(rows, *tables[1])
+    a, b = _row_interiors(rows, ul, ur, p.margin, W)
+    return tables, rows, ul, ur, a, b
+
+
 def _foot_cut(t, cdm: np.ndarray, intensity: np.ndarray, p: BaseParams):
     """The trunk cut at the foot found in its sides' lowest rows (see ``BaseParams.foot_search``), or None."""
-    L, R = t.left, t.right
     W = cdm.shape[1]
-    vb = int(np.floor(max(L[-1, 1], R[-1, 1])))
-    top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
+    vb = _bottom(t)
+    top_v = int(np.ceil(max(t.left[0, 1], t.right[0, 1])))
     width = max(t.width, 1.0)
     n_up = min(int(np.floor(p.foot_search * width)), p.foot_search_px, vb - top_v - p.ref_rows)
     if n_up < p.foot_run:
         return None
-    tables = (row_table(L), row_table(R))
-    rows = np.arange(vb - n_up - p.ref_rows + 1, vb + 1)  # reference rows, then the rows searched
-    ul, ur = np.interp(rows, *tables[0]), np.interp(rows, *tables[1])
-    a, b = _row_interiors(rows, ul, ur, p.margin, W)
+    tables, rows, _, _, a, b = _lowest_rows(t, n_up, p, W)
     ok = b >= a
     if not ok[: p.ref_rows].any():
         return None
@@ -288,25 +299,17 @@ def _first_run(flags: np.ndarray, n: int) -> int | None:
     return int(start[0]) if start.size else None
 
 
-def _bottom(t) -> int:
-    return int(np.floor(max(t.left[-1, 1], t.right[-1, 1])))
-
-
 def _ground_cut(t, v_sides: int, cdm: np.ndarray, intensity: np.ndarray, rgb: np.ndarray, p: BaseParams):
     """The trunk cut where ground begins between its sides' lowest rows (see ``BaseParams.ground_cut``), or
     None. ``v_sides``: the bottom row of the sides before they were prolonged."""
-    L, R = t.left, t.right
     W = cdm.shape[1]
     vb = _bottom(t)
-    top_v = int(np.ceil(max(L[0, 1], R[0, 1])))
+    top_v = int(np.ceil(max(t.left[0, 1], t.right[0, 1])))
     width = max(t.width, 1.0)
     n_up = min(int(min(p.ground_cut * width, p.ground_cut_px)) + max(vb - v_sides, 0), vb - top_v - p.ref_rows)
     if n_up < p.ground_cut_run:
         return None
-    tables = (row_table(L), row_table(R))
-    rows = np.arange(vb - n_up - p.ref_rows + 1, vb + 1)  # reference rows, then the rows searched
-    ul, ur = np.interp(rows, *tables[0]), np.interp(rows, *tables[1])
-    a, b = _row_interiors(rows, ul, ur, p.margin, W)
+    tables, rows, ul, ur, a, b = _lowest_rows(t, n_up, p, W)
     w_ref = np.maximum(b[: p.ref_rows] - a[: p.ref_rows] + 1, 0)
     if w_ref.sum() == 0:
         return None
@@ -390,8 +393,9 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
     is ground seen darker, not bark.
 
     5. With ``ground_cut`` > 0, last: over the rows the extension added and the n = min(ground_cut x
-       width, ground_cut_px) rows above them (the sides' own lowest rows), with c_ref the mean RGB of the interior of the ``ref_rows`` rows above them, a
-       row is ground if ||m(v) - c_ref|| > ``ground_cut_rgb`` (it is not the bark above) and
+       width, ground_cut_px) rows above them (the sides' own lowest rows), with c_ref the mean RGB of
+       the interior of the ``ref_rows`` rows above them, a row is ground if ||m(v) - c_ref|| >
+       ``ground_cut_rgb`` (it is not the bark above) and
        min(||m(v) - s_l(v)||, ||m(v) - s_r(v)||) < ``ground_cut_strip`` (it is what lies beside the
        trunk; m, s_l, s_r as in step 3's surround rule). At the first ``ground_cut_run`` ground rows in a
        row, the sides are cut to the row above them and the base is the midpoint of the sides there.
