@@ -131,6 +131,15 @@ class BaseParams:
         strip's for the row to be ground.
     ground_cut_run : int
         Consecutive ground rows that mark the foot (rows).
+    trace : float
+        After prolonging, follow the trunk further down while its sides' edges and its bark continue
+        (``landmarks._foot_trace.trace_feet``): at most this multiple of the trunk's width (and at most
+        ``trace_px``) below the sides' bottom (widths; 0: off).
+    trace_px : int
+        Absolute bound on the rows followed (pixels).
+    trace_ratio : float
+        A row below is trunk if its interior's mean colour lies nearer the bark's (the reference rows')
+        than this multiple of its distance from the nearer strip beside the sides.
     surround_mu : float
         With rule ``"surround"``, a row also fails if its interior mean differs from the reference
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
@@ -167,6 +176,9 @@ class BaseParams:
     ground_cut_rgb: float = 0.09  # RGB distance, RGB in [0, 1]
     ground_cut_strip: float = 0.10  # RGB distance, RGB in [0, 1]
     ground_cut_run: int = 3  # rows
+    trace: float = 0.0  # widths (0: off)
+    trace_px: int = 150  # pixels
+    trace_ratio: float = 1.5  # ratio of RGB distances
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -185,10 +197,14 @@ class BaseParams:
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0):
                 raise ValueError(f"BaseParams.{name}: expected a number >= 0 (RGB distance), got {val!r}")
+        for name in ("trace", "trace_ratio"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val >= 0):
+                raise ValueError(f"BaseParams.{name}: expected a number >= 0, got {val!r}")
         if not (np.isfinite(self.foot_rise) and self.foot_rise >= 0):
             raise ValueError(f"BaseParams.foot_rise: expected a number >= 0 (grey levels), got {self.foot_rise!r}")
         for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px",
-                     "foot_search_px", "foot_run", "ground_cut_px", "ground_cut_run"):
+                     "foot_search_px", "foot_run", "ground_cut_px", "ground_cut_run", "trace_px"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")
@@ -415,11 +431,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
     surround = p.rule != "mean"
     rgb = None
-    if surround or p.ground_cut > 0:
+    if surround or p.ground_cut > 0 or p.trace > 0:
         if image is None and surround:
             raise ValueError(f"image: BaseParams.rule {p.rule!r} needs the RGB image (or use rule='mean')")
         if image is None:
-            raise ValueError("image: BaseParams.ground_cut > 0 needs the RGB image (or use ground_cut=0)")
+            raise ValueError("image: BaseParams.ground_cut > 0 and BaseParams.trace > 0 need the RGB image")
         rgb = np.asarray(image)
         if rgb.shape != cdm.shape + (3,):
             raise ValueError(f"image: expected an (H, W, 3) RGB image of the maps' size {cdm.shape}, got {rgb.shape}")
@@ -539,6 +555,10 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         ub = np.array([vnew])
         base = (float((u_side(L, 0, ub)[0] + u_side(R, 1, ub)[0]) / 2), vnew)  # midpoint of the sides at the new bottom
         out.append(replace(t, left=L2, right=R2, base=base))
-    if p.ground_cut > 0:  # step 5
+    if p.trace > 0:  # step 5
+        from landmarks._foot_trace import trace_feet
+
+        out = trace_feet(pairs, out, intensity, rgb, p)
+    if p.ground_cut > 0:  # step 6
         out = [_ground_cut(t, min(_bottom(t0), _bottom(t)), cdm, intensity, rgb, p) or t for t0, t in zip(pairs, out)]
     return out
