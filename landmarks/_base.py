@@ -132,9 +132,10 @@ class BaseParams:
     ground_cut_run : int
         Consecutive ground rows that mark the foot (rows).
     trace : float
-        After prolonging, follow the trunk further down while its sides' edges and its bark continue
-        (``landmarks._foot_trace.trace_feet``): at most this multiple of the trunk's width (and at most
-        ``trace_px``) below the sides' bottom (widths; 0: off).
+        On the detector's final trunks (after the verification and the merge of levels, in the input's
+        pixels), follow each trunk down past its sides' bottom while the region between them stays nearer
+        the bark's colour than the ground's (``landmarks._foot_trace.trace_feet``): at most this multiple of
+        the trunk's width (and at most ``trace_px``) below the sides' bottom (widths; 0: off).
     trace_px : int
         Absolute bound on the rows followed (pixels).
     trace_ratio : float
@@ -176,7 +177,7 @@ class BaseParams:
     ground_cut_rgb: float = 0.09  # RGB distance, RGB in [0, 1]
     ground_cut_strip: float = 0.10  # RGB distance, RGB in [0, 1]
     ground_cut_run: int = 3  # rows
-    trace: float = 0.0  # widths (0: off)
+    trace: float = 3.0  # widths (0: off)
     trace_px: int = 150  # pixels
     trace_ratio: float = 1.5  # ratio of RGB distances
 
@@ -431,11 +432,11 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         raise ValueError(f"cdm, intensity: expected two (H, W) maps of one shape, got {cdm.shape} and {intensity.shape}")
     surround = p.rule != "mean"
     rgb = None
-    if surround or p.ground_cut > 0 or p.trace > 0:
+    if surround or p.ground_cut > 0:
         if image is None and surround:
             raise ValueError(f"image: BaseParams.rule {p.rule!r} needs the RGB image (or use rule='mean')")
         if image is None:
-            raise ValueError("image: BaseParams.ground_cut > 0 and BaseParams.trace > 0 need the RGB image")
+            raise ValueError("image: BaseParams.ground_cut > 0 needs the RGB image (or use ground_cut=0)")
         rgb = np.asarray(image)
         if rgb.shape != cdm.shape + (3,):
             raise ValueError(f"image: expected an (H, W, 3) RGB image of the maps' size {cdm.shape}, got {rgb.shape}")
@@ -555,10 +556,6 @@ def extend_bases(pairs: list, cdm: np.ndarray, intensity: np.ndarray, params: Ba
         ub = np.array([vnew])
         base = (float((u_side(L, 0, ub)[0] + u_side(R, 1, ub)[0]) / 2), vnew)  # midpoint of the sides at the new bottom
         out.append(replace(t, left=L2, right=R2, base=base))
-    if p.trace > 0:  # step 5
-        from landmarks._foot_trace import trace_feet
-
-        out = trace_feet(pairs, out, intensity, rgb, p)
-    if p.ground_cut > 0:  # step 6
+    if p.ground_cut > 0:  # step 5
         out = [_ground_cut(t, min(_bottom(t0), _bottom(t)), cdm, intensity, rgb, p) or t for t0, t in zip(pairs, out)]
     return out

@@ -38,26 +38,22 @@ def _row_means(image: np.ndarray, rows: np.ndarray, a: np.ndarray, b: np.ndarray
     return np.where((n > 0)[:, None], sm / np.maximum(n, 1)[:, None], np.nan), np.maximum(n, 0)
 
 
-def trace_feet(pairs: list, current: list, intensity: np.ndarray, image: np.ndarray, p) -> list:
+def trace_feet(trunks: list, image: np.ndarray, p) -> list:
     """Follow each trunk below its sides' bottom while its sides and bark continue (``BaseParams.trace``).
 
     Parameters
     ----------
-    pairs : list of SymmetricPair
-        Chosen trunks before the base refinement, working resolution.
-    current : list of SymmetricPair
-        The same trunks after the base refinement's extension (one per pair).
-    intensity : ndarray (H, W) float in [0, 1]
-        Smoothed intensity of part 1.
+    trunks : list of Trunk (or SymmetricPair)
+        The detector's trunks, in the image's pixels.
     image : ndarray (H, W, 3) float in [0, 1]
-        The RGB image at the working resolution.
+        The RGB image.
     p : BaseParams
 
     Returns
     -------
-    list of SymmetricPair
-        ``current``, except where the trace ends below a current trunk's bottom: there the pair's sides
-        with the added rows (one pixel per row on each side's fitted end line), the base their midpoint.
+    list
+        The same trunks; where the trace ends below a trunk's bottom, its sides hold the added rows (one
+        pixel per row on each side's fitted end line) and its base is their midpoint there.
 
     Notes
     -----
@@ -72,25 +68,35 @@ def trace_feet(pairs: list, current: list, intensity: np.ndarray, image: np.ndar
        largest sigma x c over the columns within r = max(``trace_reach_px``, ``trace_reach`` x w) of its
        line is at least ``trace_edge`` x c_ref; the bark continues if the interior's mean RGB lies
        within ``trace_rgb`` of m_ref. The row is trunk if the bark continues and at least one side does.
-    4. The trace ends at the first ``stop_run`` rows in a row that are not trunk; the new bottom is the
-       last trunk row before them. Only a trunk whose new bottom lies below its current one (after the
-       extension) changes.
+    4. The new bottom is the row that maximises the running sum of +1 per trunk row and -1 per other row
+       (the change from trunk to ground); a trunk whose sum stays <= 0 keeps its base.
     """
-    H, W = intensity.shape
-    K = len(pairs)
+    H, W = image.shape[:2]
+    K = len(trunks)
     if K == 0:
         return []
-    ends = end_directions([t.left for t in pairs] + [t.right for t in pairs], "bottom", n=p.end_fit)
+    ends = end_directions([t.left for t in trunks] + [t.right for t in trunks], "bottom", n=p.end_fit)
     out = []
-    for i, (t, cur) in enumerate(zip(pairs, current)):
+    tops = np.array([t.top for t in trunks], np.float64).reshape(-1, 2)
+    widths = np.array([t.width for t in trunks], np.float64)
+    for i, t in enumerate(trunks):
         L, R = t.left, t.right
         d_l, d_r = ends[i], ends[K + i]
         width = max(float(t.width), 1.0)
         vb = int(np.floor(max(L[-1, 1], R[-1, 1])))
         n = int(min(p.trace * width, p.trace_px, H - 1 - vb))
+        # a trunk standing on another detection (its top below this one's bottom, on its line) is not traced
+        if d_l[1] > 1e-6 and d_r[1] > 1e-6:
+            du = (d_l[0] / d_l[1] + d_r[0] / d_r[1]) / 2
+            dv = tops[:, 1] - t.base[1]
+            u_line = t.base[0] + dv * du
+            under = (dv > -width) & (dv <= n) & (np.abs(tops[:, 0] - u_line) < np.maximum(widths, width))
+            under[i] = False
+            if under.any():
+                n = min(n, max(int(np.floor(tops[under, 1].min())) - vb - 1, 0))
         v_top = int(np.ceil(max(L[0, 1], R[0, 1])))
         if d_l[1] <= 1e-6 or d_r[1] <= 1e-6 or n < p.stop_run or vb - v_top < 2:
-            out.append(cur)
+            out.append(t)
             continue
         tl, tr = row_table(L), row_table(R)
         ref = np.arange(max(vb - p.ref_rows + 1, v_top), vb + 1)
@@ -105,7 +111,7 @@ def trace_feet(pairs: list, current: list, intensity: np.ndarray, image: np.ndar
         ul_b, ur_b = side_u(0, below.astype(float)), side_u(1, below.astype(float))
         m_ref, n_ref = _row_means(image, ref, *_interior(ul_r, ur_r, p.margin, W))
         if n_ref.sum() == 0:
-            out.append(cur)
+            out.append(t)
             continue
         bark = np.nansum(m_ref * n_ref[:, None], axis=0) / n_ref.sum()
         m_b, _ = _row_means(image, below, *_interior(ul_b, ur_b, p.margin, W))
@@ -120,12 +126,9 @@ def trace_feet(pairs: list, current: list, intensity: np.ndarray, image: np.ndar
         score = np.cumsum(np.where(good, 1, -1))
         best = int(np.argmax(score))  # the first row of the largest cumulative score
         if score[best] <= 0:
-            out.append(cur)
+            out.append(t)
             continue
         v_new = int(below[best])
-        if v_new <= max(cur.left[-1, 1], cur.right[-1, 1]):
-            out.append(cur)
-            continue
         new = np.arange(vb + 1, v_new + 1).astype(np.float64)
         L2 = np.concatenate([L, np.column_stack([np.round(side_u(0, new)), new])])
         R2 = np.concatenate([R, np.column_stack([np.round(side_u(1, new)), new])])

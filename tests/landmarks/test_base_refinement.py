@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from landmarks._base import BaseParams, extend_bases
+from landmarks._foot_trace import trace_feet
 from landmarks._symmetry import SymmetricPair
 
 H, W = 220, 140
@@ -260,10 +261,9 @@ TRACE = BaseParams(trace=3.0)
 def test_trace_puts_the_base_at_the_ground_line_where_the_contours_stop_above_a_shadow_band():
     rgb, tree = _bar_across_a_shadow_band(foot=150, band=(136, 140))
     cdm, inten = _maps(rgb, tree)
-    t = _pair(130)  # the side contours stop 20 rows above the foot
-    (e,) = extend_bases([t], cdm, inten, BaseParams(), image=rgb)
-    assert e.base[1] < 140, f"without the trace the extension should stop at the shadow band (row < 140), got {e.base[1]}"
-    (f,) = extend_bases([t], cdm, inten, TRACE, image=rgb)
+    (e,) = extend_bases([_pair(130)], cdm, inten, BaseParams(), image=rgb)  # the contours stop 20 rows above the foot
+    assert e.base[1] < 140, f"the extension should stop at the shadow band (row < 140), got {e.base[1]}"
+    (f,) = trace_feet([e], rgb, TRACE)
     assert abs(f.base[1] - 150) <= 2, f"trace: base row {f.base[1]}, expected 150 (the ground line) within 2 px"
     assert abs(f.base[0] - 65) <= 1, f"base u {f.base[0]}, expected 65 within 1 px"
     assert f.left[-1, 1] == f.base[1] and f.right[-1, 1] == f.base[1], (
@@ -272,14 +272,10 @@ def test_trace_puts_the_base_at_the_ground_line_where_the_contours_stop_above_a_
 
 def test_trace_leaves_a_base_at_its_foot_and_its_params_are_checked():
     rgb, tree = _bar_across_a_shadow_band(foot=150, band=(60, 64))
-    cdm, inten = _maps(rgb, tree)
     t = _pair(150)  # the contours reach the foot: below it lies soil, as beside it
-    (f,) = extend_bases([t], cdm, inten, TRACE, image=rgb)
+    (f,) = trace_feet([t], rgb, TRACE)
     assert abs(f.base[1] - 150) <= 1, f"trace below a base at its foot: row {f.base[1]}, expected 150 within 1 px"
-    (off,) = extend_bases([t], cdm, inten, BaseParams(extend=False, trace=3.0), image=rgb)
-    assert off.base == t.base, f"extend=False (the thesis) must keep the contours' base, got {off.base} for {t.base}"
-    with pytest.raises(ValueError, match="trace > 0 need the RGB image"):
-        extend_bases([t], cdm, inten, BaseParams(rule="mean", trace=3.0))
+    assert trace_feet([], rgb, TRACE) == []
     for kw, name in ((dict(trace=-1.0), "trace"), (dict(trace_ratio=float("nan")), "trace_ratio"),
                      (dict(trace_px=0), "trace_px")):
         with pytest.raises(ValueError, match=f"BaseParams.{name}"):
