@@ -131,16 +131,6 @@ class BaseParams:
         strip's for the row to be ground.
     ground_cut_run : int
         Consecutive ground rows that mark the foot (rows).
-    trace : float
-        On the detector's final trunks (after the verification and the merge of levels, in the input's
-        pixels), follow each trunk down past its sides' bottom while the region between them stays nearer
-        the bark's colour than the ground's (``landmarks._foot_trace.trace_feet``): at most this multiple of
-        the trunk's width (and at most ``trace_px``) below the sides' bottom (widths; 0: off).
-    trace_px : int
-        Absolute bound on the rows followed (pixels).
-    trace_ratio : float
-        A row below is trunk if its interior's mean colour lies nearer the bark's (the reference rows')
-        than this multiple of its distance from the nearer strip beside the sides.
     surround_mu : float
         With rule ``"surround"``, a row also fails if its interior mean differs from the reference
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
@@ -177,9 +167,6 @@ class BaseParams:
     ground_cut_rgb: float = 0.09  # RGB distance, RGB in [0, 1]
     ground_cut_strip: float = 0.10  # RGB distance, RGB in [0, 1]
     ground_cut_run: int = 3  # rows
-    trace: float = 3.0  # widths (0: off)
-    trace_px: int = 150  # pixels
-    trace_ratio: float = 1.5  # ratio of RGB distances
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -198,14 +185,10 @@ class BaseParams:
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0):
                 raise ValueError(f"BaseParams.{name}: expected a number >= 0 (RGB distance), got {val!r}")
-        for name in ("trace", "trace_ratio"):
-            val = getattr(self, name)
-            if not (np.isfinite(val) and val >= 0):
-                raise ValueError(f"BaseParams.{name}: expected a number >= 0, got {val!r}")
         if not (np.isfinite(self.foot_rise) and self.foot_rise >= 0):
             raise ValueError(f"BaseParams.foot_rise: expected a number >= 0 (grey levels), got {self.foot_rise!r}")
         for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px",
-                     "foot_search_px", "foot_run", "ground_cut_px", "ground_cut_run", "trace_px"):
+                     "foot_search_px", "foot_run", "ground_cut_px", "ground_cut_run"):
             val = getattr(self, name)
             if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
                 raise ValueError(f"BaseParams.{name}: expected an integer >= 1, got {val!r}")

@@ -10,7 +10,6 @@ import numpy as np
 
 from landmarks._asmar import AsmarParams, intensity_of, vertical_canny
 from landmarks._base import BaseParams, extend_bases
-from landmarks._foot_trace import trace_feet
 from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
@@ -499,11 +498,9 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     if method != "asmar":  # not in the thesis (landmarks._pyramid)
         for w in coarse_widths(rgb.shape[:2], p.pyramid):
-            sub = replace(p, working_width=w, pyramid=replace(p.pyramid, levels=()), base=replace(p.base, trace=0.0))
+            sub = replace(p, working_width=w, pyramid=replace(p.pyramid, levels=()))
             coarse = run_detector(rgb_in, method=method, color_model=color_model, params=sub).trunks
             steps.trunks = merge_levels(steps.trunks, coarse, p.pyramid.widen)
-    if method != "asmar" and p.base.extend and p.base.trace > 0:  # not in the thesis (landmarks._foot_trace)
-        steps.trunks = trace_feet(steps.trunks, rgb_in, p.base)
     t["choice_ms"] = (time.perf_counter() - t1) * 1e3
     t["total_ms"] = (time.perf_counter() - t0) * 1e3
     steps.timings = t

@@ -270,7 +270,7 @@ def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0):
     landmarks.DetectorParams
         ``DetectorParams()`` with the base refinement's mean rule and its search for the foot
         (``BaseParams(rule="mean", max_rows=3.0, max_rows_px=60, foot_search=foot_search)``: sides that run
-        down a trunk's cast shadow are cut where the shadow begins; no trace of the trunk past that, ``trace=0``), no split of touching trunks (``SplitParams(enabled=False)``)
+        down a trunk's cast shadow are cut where the shadow begins), no split of touching trunks (``SplitParams(enabled=False)``)
         and the thesis's colour check (``SymmetryParams(extra_models=())``); contours of at least 10 px
         (``LinkingParams(min_length=10)``); the learned verification
         off (``VerifyParams(enabled=False)``), small frames enlarged to the working width
@@ -299,7 +299,7 @@ def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0):
     from landmarks._verify import VerifyParams
 
     return DetectorParams(base=replace(BaseParams(), rule="mean", max_rows=3.0, max_rows_px=60, foot_search=float(foot_search),
-                                        ground_cut=float(ground_cut), trace=0.0),
+                                        ground_cut=float(ground_cut)),
                           symmetry=replace(SymmetryParams(), extra_models=()),
                           linking=replace(LinkingParams(), min_length=10),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from landmarks._base import BaseParams, extend_bases
-from landmarks._foot_trace import trace_feet
 from landmarks._symmetry import SymmetricPair
 
 H, W = 220, 140
@@ -236,47 +235,5 @@ def test_ground_cut_leaves_a_foot_in_its_tuft_and_its_params_are_checked():
     for kw, name in ((dict(ground_cut=-1.0), "ground_cut"), (dict(ground_cut_rgb=float("nan")), "ground_cut_rgb"),
                      (dict(ground_cut_strip=-0.1), "ground_cut_strip"), (dict(ground_cut_px=0), "ground_cut_px"),
                      (dict(ground_cut_run=0), "ground_cut_run")):
-        with pytest.raises(ValueError, match=f"BaseParams.{name}"):
-            BaseParams(**kw)
-
-
-SOIL = np.array([0.30, 0.24, 0.20])  # dark soil with clods
-
-
-def _bar_across_a_shadow_band(foot=150, band=(136, 140)):
-    """A light bark bar (rows 10..foot) on textured soil, with a shadow band (a hose's, a wire's) that darkens
-    bark and soil alike across rows ``band``: below the band the bark goes on to the foot."""
-    rng = np.random.default_rng(13)
-    rgb = _textured((H, W), SOIL, rng, sd=0.06)
-    rgb[10 : foot + 1, U0 : U1 + 1] = _textured((foot - 9, U1 - U0 + 1), np.array([0.62, 0.60, 0.52]), rng, sd=0.03)
-    rgb[band[0] : band[1] + 1] *= 0.35
-    tree = np.zeros((H, W), bool)
-    tree[10 : foot + 1, U0 : U1 + 1] = True
-    return rgb.astype(np.float32), tree
-
-
-TRACE = BaseParams(trace=3.0)
-
-
-def test_trace_puts_the_base_at_the_ground_line_where_the_contours_stop_above_a_shadow_band():
-    rgb, tree = _bar_across_a_shadow_band(foot=150, band=(136, 140))
-    cdm, inten = _maps(rgb, tree)
-    (e,) = extend_bases([_pair(130)], cdm, inten, BaseParams(), image=rgb)  # the contours stop 20 rows above the foot
-    assert e.base[1] < 140, f"the extension should stop at the shadow band (row < 140), got {e.base[1]}"
-    (f,) = trace_feet([e], rgb, TRACE)
-    assert abs(f.base[1] - 150) <= 2, f"trace: base row {f.base[1]}, expected 150 (the ground line) within 2 px"
-    assert abs(f.base[0] - 65) <= 1, f"base u {f.base[0]}, expected 65 within 1 px"
-    assert f.left[-1, 1] == f.base[1] and f.right[-1, 1] == f.base[1], (
-        f"the sides should reach the new base row {f.base[1]}, got {f.left[-1, 1]}, {f.right[-1, 1]}")
-
-
-def test_trace_leaves_a_base_at_its_foot_and_its_params_are_checked():
-    rgb, tree = _bar_across_a_shadow_band(foot=150, band=(60, 64))
-    t = _pair(150)  # the contours reach the foot: below it lies soil, as beside it
-    (f,) = trace_feet([t], rgb, TRACE)
-    assert abs(f.base[1] - 150) <= 1, f"trace below a base at its foot: row {f.base[1]}, expected 150 within 1 px"
-    assert trace_feet([], rgb, TRACE) == []
-    for kw, name in ((dict(trace=-1.0), "trace"), (dict(trace_ratio=float("nan")), "trace_ratio"),
-                     (dict(trace_px=0), "trace_px")):
         with pytest.raises(ValueError, match=f"BaseParams.{name}"):
             BaseParams(**kw)
