@@ -10,7 +10,6 @@ import numpy as np
 
 from landmarks._asmar import AsmarParams, intensity_of, vertical_canny
 from landmarks._base import BaseParams, extend_bases
-from landmarks._foot import FootParams, foot_hidden
 from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
@@ -59,10 +58,6 @@ class Trunk:
         Mean horizontal distance between the sides (pixels, delta_d of Eq. 2.27).
     score : float
         Symmetry strength S of the pair (Eq. 2.27, dimensionless).
-    foot_hidden : bool
-        The rows below the base are unlike the ground beside the trunk's lowest rows
-        (``landmarks._foot.foot_hidden``; not in the thesis): the base is likely the bottom of the trunk's
-        visible part, above a foot hidden by something nearer. False when the test is off.
     """
 
     base: tuple[float, float]
@@ -71,7 +66,6 @@ class Trunk:
     right: np.ndarray = field(repr=False)
     width: float
     score: float
-    foot_hidden: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "base", _as_uv(self.base, "base"))
@@ -86,13 +80,10 @@ class Trunk:
         if not np.isfinite(s):
             raise ValueError(f"Trunk.score: expected a finite number, got {self.score!r}")
         object.__setattr__(self, "score", s)
-        if not isinstance(self.foot_hidden, (bool, np.bool_)):
-            raise TypeError(f"Trunk.foot_hidden: expected a bool, got {type(self.foot_hidden).__name__}")
-        object.__setattr__(self, "foot_hidden", bool(self.foot_hidden))
 
     def to_dict(self) -> dict:
-        """The trunk as in ``trunkslam-detections/1`` (docs/formats.md; ``foot_hidden`` only when true)."""
-        out = {
+        """The trunk as in ``trunkslam-detections/1`` (docs/formats.md)."""
+        return {
             "base": [self.base[0], self.base[1]],
             "top": [self.top[0], self.top[1]],
             "width": self.width,
@@ -100,9 +91,6 @@ class Trunk:
             "left": self.left.tolist(),
             "right": self.right.tolist(),
         }
-        if self.foot_hidden:
-            out["foot_hidden"] = True
-        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> "Trunk":
@@ -112,10 +100,7 @@ class Trunk:
         missing = [k for k in ("base", "top", "width", "score", "left", "right") if k not in d]
         if missing:
             raise ValueError(f"Trunk.from_dict: missing field(s) {missing}; see docs/formats.md 'Detections'")
-        hidden = d.get("foot_hidden", False)
-        if not isinstance(hidden, bool):
-            raise ValueError(f"Trunk.from_dict: foot_hidden: expected true or false, got {hidden!r}")
-        return cls(d["base"], d["top"], d["left"], d["right"], d["width"], d["score"], hidden)
+        return cls(d["base"], d["top"], d["left"], d["right"], d["width"], d["score"])
 
     @classmethod
     def from_pair(cls, p: SymmetricPair) -> "Trunk":
@@ -186,10 +171,6 @@ class DetectorParams:
         Trunks made of stacked pairs of short side pieces, added after the trunk choice where no
         chosen trunk is (``landmarks._stacks``, not in the thesis; ``StackParams(enabled=False)`` is
         the thesis). Not applied to ``"asmar"``.
-    foot : FootParams
-        The hidden-foot test on the final trunks (``landmarks._foot``, not in the thesis; off by
-        default, ``FootParams(rgb=0)``): ``Trunk.foot_hidden`` marks a base whose rows below are unlike
-        the ground beside the trunk's lowest rows. Not applied to ``"asmar"``.
     """
 
     stages: Any = None
@@ -213,7 +194,6 @@ class DetectorParams:
     verify: VerifyParams = VerifyParams()
     pyramid: PyramidParams = PyramidParams()
     stacks: StackParams = StackParams()
-    foot: FootParams = FootParams()
 
     @classmethod
     def default(cls) -> "DetectorParams":
@@ -416,7 +396,7 @@ def _map_back(t: Trunk, scale: tuple) -> Trunk:
     def back(a):
         return (np.asarray(a, dtype=np.float64) + 0.5) / k - 0.5
 
-    return Trunk(back(t.base), back(t.top), back(t.left), back(t.right), t.width / sx, t.score, t.foot_hidden)
+    return Trunk(back(t.base), back(t.top), back(t.left), back(t.right), t.width / sx, t.score)
 
 
 def _check_method(method: str) -> str:
@@ -515,9 +495,6 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     if method in p.verify.methods and p.verify.enabled:  # not in the thesis (landmarks._verify)
         chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
-    if method != "asmar" and p.foot.enabled:  # not in the thesis (landmarks._foot)
-        steps.work_trunks = [replace(q, foot_hidden=foot_hidden(q.left, q.right, stages.image, p.foot))
-                             for q in steps.work_trunks]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     if method != "asmar":  # not in the thesis (landmarks._pyramid)
         for w in coarse_widths(rgb.shape[:2], p.pyramid):
@@ -570,8 +547,6 @@ def detect_trunks(image, *, method: str = "edgeflow", color_model=None, params: 
        still looks like the trunk (``landmarks._base.extend_bases``).
     9. Optional, not in the thesis (``params.verify``): trunks whose regional attributes a learned
        logistic model finds unlike a trunk's are dropped (``landmarks._verify.verify_trunks``).
-       Optional, not in the thesis (``params.foot``): each trunk's ``foot_hidden`` flag
-       (``landmarks._foot.foot_hidden``).
     10. Optional, not in the thesis (``params.pyramid``): steps 0-9 again at a coarser width, within
         a pixel budget; its trunks replace the finer ones they overlap (``landmarks._pyramid``).
 

@@ -399,9 +399,6 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
             if trunks is not None and name not in params.border_trunks:
                 keep = [j for j, t in enumerate(trunks) if not cut_by_border(t, int(run.camera.width))]
                 bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
-            if trunks is not None and name not in params.hidden_foot_trunks:
-                keep = [j for j, t in enumerate(trunks) if not getattr(t, "foot_hidden", False)]
-                bases, trunks = bases[keep].reshape(-1, 2), [trunks[j] for j in keep]
         use_widths = trunks is not None          # the angular widths, and the foot -> axis correction
         widths = [base_width_px(t) for t in trunks] if use_widths else None
         obs = observations_from_pixels(bases, run.camera, params.observation, landmark_ids=ids,

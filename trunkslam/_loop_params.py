@@ -18,7 +18,6 @@ DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther 
 DENSE_STAND_MIN_SIGHTINGS = 8    # LoopParams.dense_stand(): landmarks seen fewer times are not resolved
 DENSE_STAND_MAX_RANGE_RESIDUAL_M = 0.8   # LoopParams.dense_stand(): median |range residual| above this, metres
 DENSE_STAND_GROUND_CUT = 3.0   # LoopParams.dense_stand(): BaseParams.ground_cut of its detector, trunk widths
-DENSE_STAND_HIDDEN_FOOT = 0.25   # LoopParams.dense_stand(): FootParams.rgb of its detector, RGB distance (RGB in [0, 1])
 
 
 def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
@@ -83,14 +82,6 @@ class LoopParams:
         image centre. Default ``("gtsam",)``: the smoother's robust kernel and batch step absorb the bias
         and gain from the extra sightings, while the filter cannot undo a biased update. ``()`` drops them
         for both (``trunkslam run --drop-border-trunks``).
-    hidden_foot_trunks : tuple of str
-        Real detectors: the back ends that are handed the trunks flagged ``foot_hidden``
-        (``landmarks.Trunk.foot_hidden``, set by the detector's hidden-foot test, ``landmarks.FootParams``,
-        which only :meth:`dense_stand`'s detector runs); the others get them dropped before the
-        observations are made. Such a base is likely the bottom of the trunk's visible part above a foot
-        hidden by a bush, a rock or a nearer trunk, and its flat-ground range is metres long. Default
-        ``("ekf",)``: dropped for gtsam, whose graph otherwise makes a second landmark of a tree behind it
-        from such sightings.
     resolve_biased_map : bool
         gtsam with ``slam.graph.range_bias_sigma_m``: report each landmark re-solved from its sightings at the
         smoothed poses with unbiased ranges (:func:`resolve_landmarks`) instead of the graph's landmark,
@@ -178,7 +169,6 @@ class LoopParams:
     resolve_min_sightings: int | None = None
     resolve_max_range_residual_m: float | None = None
     border_trunks: tuple = ("gtsam",)
-    hidden_foot_trunks: tuple = ("ekf",)
     max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
 
@@ -209,8 +199,7 @@ class LoopParams:
         LoopParams
         """
         return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(),
-                      "detector_params": loop_detector_params(foot_search=0.0, ground_cut=DENSE_STAND_GROUND_CUT,
-                                                              hidden_foot=DENSE_STAND_HIDDEN_FOOT),
+                      "detector_params": loop_detector_params(foot_search=0.0, ground_cut=DENSE_STAND_GROUND_CUT),
                       "resolve_min_sightings": DENSE_STAND_MIN_SIGHTINGS,
                       "resolve_max_range_residual_m": DENSE_STAND_MAX_RANGE_RESIDUAL_M, **overrides})
 
@@ -242,11 +231,9 @@ class LoopParams:
                               or e <= 0):
             raise ValueError(f"resolve_max_range_residual_m: expected None or a positive number of metres, "
                              f"got {e!r}")
-        for name in ("border_trunks", "hidden_foot_trunks"):
-            val = getattr(self, name)
-            if isinstance(val, (str, bool)) or not isinstance(val, tuple) or any(b not in BACKENDS for b in val):
-                raise ValueError(f"{name}: expected a tuple of back-end names from {BACKENDS} (the back ends "
-                                 f"that are handed those trunks; () for none), got {val!r}")
+        if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
+            raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
+                             f"that get border-cut trunks; () for none), got {self.border_trunks!r}")
         r = self.max_detection_range_m
         if r is not None and (isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r)
                               or r <= 0):
@@ -266,7 +253,7 @@ class LoopParams:
                              "a detection belongs to; use association='auto' with a real detector")
 
 
-def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0, hidden_foot: float = 0.0):
+def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0):
     """The detector configuration of the closed loop.
 
     Parameters
@@ -277,10 +264,6 @@ def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0, hidd
     ground_cut : float
         ``BaseParams.ground_cut`` of the base refinement: how far up the sides' lowest rows ground between
         them is looked for after the extension (trunk widths; 0: off; :meth:`LoopParams.dense_stand`: 3).
-    hidden_foot : float
-        ``FootParams.rgb`` of the hidden-foot test (``landmarks._foot``): how far (RGB distance, RGB in
-        [0, 1]) the rows below a base may differ from the ground beside the trunk's lowest rows before the
-        trunk is flagged ``foot_hidden`` (0: off; :meth:`LoopParams.dense_stand`: 0.25).
 
     Returns
     -------
@@ -305,12 +288,8 @@ def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0, hidd
     if not (isinstance(ground_cut, (int, float)) and not isinstance(ground_cut, bool)
             and math.isfinite(ground_cut) and ground_cut >= 0):
         raise ValueError(f"ground_cut: expected a number of trunk widths >= 0 (0 = off), got {ground_cut!r}")
-    if not (isinstance(hidden_foot, (int, float)) and not isinstance(hidden_foot, bool)
-            and math.isfinite(hidden_foot) and hidden_foot >= 0):
-        raise ValueError(f"hidden_foot: expected an RGB distance >= 0 (0 = off), got {hidden_foot!r}")
     from landmarks._base import BaseParams
     from landmarks._detector import DetectorParams
-    from landmarks._foot import FootParams
     from landmarks._linking import LinkingParams
     from landmarks._symmetry import SymmetryParams
     from landmarks._trunks import ChoiceParams, SplitParams
@@ -325,4 +304,4 @@ def loop_detector_params(foot_search: float = 1.0, ground_cut: float = 0.0, hidd
                           linking=replace(LinkingParams(), min_length=10),
                           choice=replace(ChoiceParams(), split=replace(SplitParams(), enabled=False)),
                           verify=VerifyParams(enabled=False), enlarge=True, pyramid=PyramidParams(levels=()),
-                          stacks=StackParams(enabled=False), foot=FootParams(rgb=float(hidden_foot)))
+                          stacks=StackParams(enabled=False))

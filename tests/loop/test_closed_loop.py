@@ -346,28 +346,6 @@ def test_border_trunks_can_be_kept_from_the_back_ends(small_run, monkeypatch):
         LoopParams(border_trunks=("ekf", "orb"))
 
 
-def test_hidden_foot_trunks_are_dropped_for_the_back_ends_not_named(small_run, monkeypatch):
-    """LoopParams.hidden_foot_trunks names the back ends that get the trunks flagged foot_hidden (default: the
-    EKF only); gtsam gets them dropped."""
-    from dataclasses import replace
-
-    import trunkslam._closed_loop as cl
-    from trunkslam._closed_loop import FrameDetections
-
-    v = float(small_run.camera.height - 20)
-    seen, hidden = _bar_trunk(100, 120, v1=v), replace(_bar_trunk(200, 220, v1=v), foot_hidden=True)
-    dets = [FrameDetections(np.array([seen.base, hidden.base]), [None, None], [seen, hidden])
-            for _ in range(small_run.n_frames)]
-    handed = _count_handed_observations(monkeypatch)
-    default = LoopParams().hidden_foot_trunks
-    for name, keep, want in (("ekf", default, 2), ("gtsam", default, 1), ("ekf", (), 1), ("gtsam", ("gtsam",), 2)):
-        handed.clear()
-        cl.run_backend(name, small_run, dets, LoopParams(detector="edgeflow", hidden_foot_trunks=keep), progress=False)
-        assert set(handed) == {want}, (name, keep, sorted(set(handed)), want)
-    with pytest.raises(ValueError, match="hidden_foot_trunks: expected a tuple of back-end names"):
-        LoopParams(hidden_foot_trunks="gtsam")
-
-
 def test_within_range_keeps_the_near_ranged_observations():
     from slam import Observation
     from trunkslam._closed_loop import within_range

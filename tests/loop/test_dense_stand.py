@@ -64,12 +64,6 @@ def test_dense_stand_detector_cuts_bases_at_the_ground_and_the_default_loop_does
     assert (park.ground_cut, park.foot_search) == (0.0, 1.0), (park.ground_cut, park.foot_search)
     with pytest.raises(ValueError, match="ground_cut"):
         loop_detector_params(ground_cut=-1.0)
-    dense_foot = LoopParams.dense_stand().detector_params.foot
-    park_foot = LoopParams().detector_params.foot
-    assert dense_foot.enabled and dense_foot.rgb == 0.25, dense_foot
-    assert not park_foot.enabled and park_foot == loop_detector_params().foot, park_foot
-    with pytest.raises(ValueError, match="hidden_foot"):
-        loop_detector_params(hidden_foot=float("nan"))
 
 
 def test_false_alarms_stay_out_of_the_dense_stand_map():
