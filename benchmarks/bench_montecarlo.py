@@ -23,6 +23,13 @@ Without a model, ``--ranges`` gives the world's own detections a range of sigma 
 (:func:`ranged_world`).
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --detector-model park_error_model.json --ranges
+
+**Trunk widths** (``--widths``): the same worlds (the same bearings, misses and false alarms), each tree given a
+trunk radius of 0.15-0.35 m and each sighting an angular width with the log-width error measured on ``park``
+(``World2DParams.width_sigma_log``, ``width_rho``; ``benchmarks/width_noise.py``); ``--width-gate SIGMA`` has
+the own-association runs use them (``GateParams.width_sigma_log``). Runs with the true ids do not use widths.
+
+    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --widths --width-gate 0.19
 """
 
 from __future__ import annotations
@@ -42,6 +49,7 @@ import gtsam                                                    # noqa: E402
 from gtsam.symbol_shorthand import L, X                         # noqa: E402
 from scipy.stats import chi2                                    # noqa: E402
 
+from slam.association import GateParams                        # noqa: E402
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
 
@@ -158,11 +166,12 @@ def ranged_world(w, seed: int, fraction: float = 0.1):
     return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, p)
 
 
-def run_backend(w, name, mode, ranged: bool = False):
+def run_backend(w, name, mode, ranged: bool = False, width_gate=None):
     """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
-    ``ranged``). Returns ATE, NEES, s, landmarks."""
+    ``ranged``; ``width_gate``: ``GateParams.width_sigma_log``). Returns ATE, NEES, s, landmarks."""
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m,
+                           gates=GateParams(width_sigma_log=width_gate))
     preset = SlamParams.ranged if ranged else SlamParams.bearing_only
     b = make_backend(name, preset(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
@@ -200,7 +209,16 @@ def main(argv=None):
                     help="ranges as well as bearings (range-bearing settings): with --detector-model the flat-ground "
                          "ranges of the drawn bases, without it the world's own detections with a range of "
                          "sigma 10 %% of the range")
+    ap.add_argument("--widths", action="store_true",
+                    help="trees with trunk radii 0.15-0.35 m and sightings with angular widths (the log-width "
+                         "noise measured on park); the bearings stay those of the same seed without")
+    ap.add_argument("--width-gate", type=float, default=None, metavar="SIGMA",
+                    help="own-association runs use the widths: GateParams.width_sigma_log = SIGMA (natural log; "
+                         "needs --widths)")
     a = ap.parse_args(argv)
+    if a.width_gate is not None and not (a.widths and a.width_gate > 0):
+        ap.error(f"--width-gate: expected a sigma > 0 together with --widths, got {a.width_gate} "
+                 f"{'with' if a.widths else 'without'} --widths")
     configs = {c: _config(c) for c in a.configs}          # checked before any run
     model = None
     if a.detector_model is not None:
@@ -213,7 +231,7 @@ def main(argv=None):
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
     for seed in range(s0, s1):
-        w = simulate_world(seed, World2DParams())
+        w = simulate_world(seed, World2DParams(trunk_radius_m=(0.15, 0.35) if a.widths else None))
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
         if model is not None:
@@ -222,7 +240,7 @@ def main(argv=None):
             w = ranged_world(w, seed)
         for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges)
+            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges, width_gate=a.width_gate)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl

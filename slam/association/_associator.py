@@ -22,6 +22,7 @@ from slam.association._gating import assign_to_map, nearest_neighbours, width_fa
 from slam.association._model import chi2_ppf
 from slam.association._params import AssociationParams, association_noise
 from slam.association._triangulation import Ray
+from slam.association._width import log_diameter, log_diameter_samples
 
 __all__ = ["AssociationResult", "Associator", "NewLandmark"]
 
@@ -102,6 +103,7 @@ class Associator:
         self._first_seen: dict[int, int] = {}      # landmark id -> step of its first sighting
         self._local_cov: dict[int, np.ndarray] = {}   # landmark id -> covariance at promotion (local)
         self._diameters: dict[int, list] = {}     # landmark id -> diameters alpha r of its sightings, metres
+        self._log_d: dict[int, list] = {}         # landmark id -> ln D of its bearing-only sightings (widths)
         self.merged: dict[int, int] = {}
         self.registrations = 0
         self.last_registration = None
@@ -219,7 +221,11 @@ class Associator:
             self.tracks.expire(step)
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
-        matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations)
+        matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations,
+                                                    self.log_diameters())
+        if p.gates.width_sigma_log is not None:
+            for i, lid in matches:
+                self._add_log_diameter(lid, landmarks[lid][0], Ray(step, pose, observations[i], -1))
         if p.gates.width_ratio is not None and p.use_range:
             for i, lid in matches:
                 self._add_diameter(lid, observations[i])
@@ -247,6 +253,22 @@ class Associator:
         if o.has_range and o.angular_width is not None:
             self._diameters.setdefault(lid, []).append(o.angular_width * o.range)
 
+    def _add_log_diameter(self, lid, xy, *rays):
+        """Record ln D = ln alpha + ln |xy - t| of bearing-only sightings ``rays`` of landmark ``lid`` at ``xy``
+        (``gates.width_sigma_log``)."""
+        rays = [r for r in rays if not (self.params.use_range and r.observation.has_range)]
+        got = log_diameter_samples(xy, rays)
+        if got.size:
+            self._log_d.setdefault(lid, []).extend(got.tolist())
+
+    def log_diameters(self) -> dict:
+        """Landmark id -> (ln D, variance) from its bearing-only sightings with a width
+        (:func:`slam.association._width.log_diameter`); empty without ``gates.width_sigma_log``."""
+        s = self.params.gates.width_sigma_log
+        if s is None:
+            return {}
+        return {lid: log_diameter(v, s) for lid, v in self._log_d.items() if v}
+
     def diameters(self) -> dict:
         """Landmark id -> its diameter, metres: the median of the diameters alpha r of its sightings paired
         through the ranged gate or at promotion (``gates.width_ratio``), for the landmarks with at least
@@ -257,8 +279,10 @@ class Associator:
 
     def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
         """Gating and global nearest neighbour of one frame, without side effects
-        (:func:`slam.association.nearest_neighbours` with this associator's parameters)."""
-        return nearest_neighbours(self.params, pose, P_pose, landmarks, observations, probability, online_gate)
+        (:func:`slam.association.nearest_neighbours` with this associator's parameters and, with
+        ``gates.width_sigma_log``, its landmarks' diameters)."""
+        return nearest_neighbours(self.params, pose, P_pose, landmarks, observations, probability, online_gate,
+                                  self.log_diameters())
 
     # ---------------------------------------------------------------- promotion
     def _to_map(self, xy, cov):
@@ -294,6 +318,7 @@ class Associator:
             if ready is None:
                 continue
             xy, cov = ready
+            xy_odo = xy
             if len({r.step for r in c.rays}) > 1 and not tracks.drift_for(c.rays):
                 cov = cov + (p.candidates.relative_pose_sigma_m ** 2) * np.eye(2)   # poses of old sightings drifted
             xy, cov = self._to_map(xy, cov)
@@ -318,6 +343,8 @@ class Associator:
             if not known and p.gates.width_ratio is not None:
                 for r in c.rays:
                     self._add_diameter(lid, r.observation)
+            if not known and p.gates.width_sigma_log is not None:
+                self._add_log_diameter(lid, xy_odo, *c.rays)      # rays and point in the odometry frame
             result.new_landmarks.append(NewLandmark(lid, xy, cov, self._factor_rays(c.rays)))
             self._last_seen[lid] = step
             if not known:

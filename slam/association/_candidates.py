@@ -19,6 +19,7 @@ from slam.association._gating import BIG
 from slam.association._model import chi2_ppf, predict_observation, residual, wrap_angle, z_and_R
 from slam.association._params import AssociationParams
 from slam.association._triangulation import DriftModel, Ray, triangulate
+from slam.association._width import log_diameter, log_diameter_samples, width_row
 
 __all__ = ["Candidate", "CandidateTracks"]
 
@@ -122,6 +123,11 @@ class CandidateTracks:
         2. A single bearing-only sighting: the change of world bearing dphi must stay within 3 sigma +
            ``bearing_slack_rad`` + baseline / 2 (the parallax of the baseline), and the two rays
            must not diverge; cost (dphi / s)^2 / 4 + 1.
+        3. With ``gates.width_sigma_log`` and a bearing-only ``o`` with an ``angular_width``: in 1, the
+           log-width row against the track's ln D (:func:`slam.association._width.width_row`, the distance's
+           variance from P) adds a degree of freedom; in 2, the log-width change y = ln alpha - ln alpha_0
+           must stay within 3 s_w, s_w^2 = 2 sigma_log^2 + (baseline / 2)^2 (the distance changes by at most
+           the baseline, and a tree closer than 2 m is not tracked), and adds (y / s_w)^2 to the cost.
         """
         p = self.params
         ur = self._use_range(o)
@@ -140,7 +146,14 @@ class CandidateTracks:
                 P = c.cov + (self.cp.relative_pose_sigma_m ** 2) * np.eye(2)     # triangulation + local pose drift
                 S = H_l @ P @ H_l.T + R
             d2 = float(y @ np.linalg.solve(S, y))
-            return d2 if d2 <= chi2_ppf(p.gates.probability, len(z)) else BIG
+            dof = len(z)
+            sw = p.gates.width_sigma_log
+            if sw is not None and not ur and o.angular_width is not None:
+                w = width_row(pose, c.xy, o, log_diameter(log_diameter_samples(c.xy, c.rays), sw), sw)
+                if w is not None:                    # the log-width row (its correlation with the bearing's left out)
+                    d2 += w[0] ** 2 / (w[3] + float(w[2] @ c.cov @ w[2]))
+                    dof += 1
+            return d2 if d2 <= chi2_ppf(p.gates.probability, dof) else BIG
         # a single bearing-only sighting: compare world bearings, allowing for the parallax of the baseline
         r0 = c.rays[-1]
         phi0 = r0.pose[2] + r0.observation.bearing
@@ -159,7 +172,16 @@ class CandidateTracks:
             s0, s1 = np.linalg.solve(A, pose[:2] - r0.pose[:2])      # t0 + s0 u0 = t1 + s1 u1
             if (s0 < 0 or s1 < 0) and abs(dphi) > 3.0 * s:
                 return BIG
-        return (dphi / s) ** 2 / 4.0 + 1.0
+        cost = (dphi / s) ** 2 / 4.0 + 1.0
+        sw = p.gates.width_sigma_log
+        a0 = r0.observation.angular_width
+        if sw is not None and o.angular_width is not None and a0 is not None:
+            s_w2 = 2.0 * sw ** 2 + (base / 2.0) ** 2
+            y2 = math.log(o.angular_width / a0) ** 2 / s_w2
+            if y2 > 9.0:
+                return BIG
+            cost += y2
+        return cost
 
     def expire(self, step):
         """Drop the tracks not seen for more than ``timeout_steps``."""
@@ -180,6 +202,9 @@ class CandidateTracks:
         3. Not on top of a viewpoint (``min_range_m``) nor beyond 1.2 ``max_range_m``.
         4. Bearing-only: parallax of at least ``min_parallax_deg``, every residual within 5 sigma (in front
            of every viewpoint), major-axis sigma at most ``max_init_sigma_m``.
+        5. Auto mode with ``gates.width_sigma_log``: in 2, a bearing-only track's log-diameters ln D_i
+           (:func:`slam.association._width.log_diameter_samples` at its point) must agree,
+           sum (ln D_i - mean)^2 / sigma_log^2 within chi2_0.999(n - 1): one tree has one diameter.
         """
         p, cp = self.params, self.cp
         rays = c.rays
@@ -194,6 +219,9 @@ class CandidateTracks:
                                                       landmark_id=r.observation.landmark_id), r.serial)
                     for r in rays]
 
+        sw = p.gates.width_sigma_log
+        width = sw is not None and p.mode == "auto" and not ranged
+
         def consistent(rs):
             xy, cov, c2 = self.triangulate(rs)
             if xy is None:
@@ -201,6 +229,10 @@ class CandidateTracks:
             dof = sum(2 if r.observation.has_range else 1 for r in rs) - 2
             if dof > 0 and c2 > chi2_ppf(0.999, dof):
                 return None
+            if width:                                            # 5. one tree, one diameter
+                ld = log_diameter_samples(xy, rs)
+                if ld.size >= 2 and float(np.sum((ld - ld.mean()) ** 2)) > chi2_ppf(0.999, ld.size - 1) * sw ** 2:
+                    return None
             return xy, cov, c2
 
         got = consistent(rays)

@@ -16,6 +16,7 @@ from scipy.optimize import linear_sum_assignment
 from slam._observations import Observation
 from slam.association._model import chi2_ppf, predict_observation, residual, z_and_R
 from slam.association._params import AssociationParams, association_noise
+from slam.association._width import width_row
 
 __all__ = ["BIG", "assign_to_map", "gate_pair", "gateable", "nearest_neighbours", "width_fallback"]
 
@@ -31,7 +32,8 @@ def gateable(params: AssociationParams, pose, xy) -> bool:
     return MIN_GATING_RANGE_M ** 2 <= r2 <= (params.max_range_m * 1.1) ** 2
 
 
-def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observation, probability=None):
+def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observation, probability=None,
+              log_diameter=None):
     """Chi-square gate of one observation against one mapped landmark.
 
     Parameters
@@ -46,6 +48,10 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
     o : Observation
     probability : float, optional
         The gate's chi-square probability (default ``params.gates.probability``).
+    log_diameter : tuple (float, float), optional
+        The landmark's ln D and its variance: with ``gates.width_sigma_log``, a bearing-only ``o`` with an
+        ``angular_width`` gets its log-width row (:func:`slam.association._width.width_row`), one more
+        degree of freedom.
 
     Returns
     -------
@@ -59,30 +65,37 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
     zhat, H_x, H_l = predict_observation(pose, xy, ur)
     z, R = z_and_R(o, ur)
     y = residual(z, zhat)
+    sw = params.gates.width_sigma_log
+    w = None if (sw is None or ur) else width_row(pose, xy, o, log_diameter, sw)
+    if w is not None:                                             # the log-width row
+        y, H_x, H_l = np.append(y, w[0]), np.vstack([H_x, w[1]]), np.vstack([H_l, w[2]])
+        R = np.diag([R[0, 0], w[3]])
     PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
     S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
     d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
-    if d2 > chi2_ppf(params.gates.probability if probability is None else probability, len(z)):
+    if d2 > chi2_ppf(params.gates.probability if probability is None else probability, len(y)):
         return d2, None
     return d2, d2 + math.log(np.linalg.det(S))
 
 
-def _cost_matrix(params, pose, P_pose, landmarks, ids, observations, probability=None):
+def _cost_matrix(params, pose, P_pose, landmarks, ids, observations, probability=None, diameters=None):
     """Assignment costs (observations x landmarks), ``BIG`` outside the gates or for a landmark that is not
-    gateable."""
+    gateable; ``diameters`` {id: (ln D, variance)} for the log-width rows."""
     cost = np.full((len(observations), len(ids)), BIG)
+    diameters = diameters or {}
     for j, lid in enumerate(ids):
         xy, P_ll, P_xl = landmarks[lid]
         if not gateable(params, pose, xy):
             continue                        # out of range, or so close that h(x) is singular
         for i, o in enumerate(observations):
-            _, cost_ij = gate_pair(params, pose, P_pose, xy, P_ll, P_xl, o, probability)
+            _, cost_ij = gate_pair(params, pose, P_pose, xy, P_ll, P_xl, o, probability, diameters.get(lid))
             if cost_ij is not None:
                 cost[i, j] = cost_ij
     return cost
 
 
-def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids: list, observations):
+def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids: list, observations,
+                  diameters=None):
     """Match a frame's observations to the mapped landmarks: gates, then global nearest neighbour.
 
     Parameters
@@ -96,6 +109,8 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
         The landmark ids, in the order of the assignment's columns.
     observations : list of Observation
         With the association noise already applied.
+    diameters : dict, optional
+        Landmark id -> (ln D, variance), the log-width rows of the gates (``gates.width_sigma_log``).
 
     Returns
     -------
@@ -109,7 +124,7 @@ def assign_to_map(params: AssociationParams, pose, P_pose, landmarks: dict, ids:
     matches = []
     if not (ids and observations):
         return matches, unmatched, 0
-    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, observations)
+    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, observations, diameters=diameters)
     gated = np.sum(cost < BIG, axis=1)
     aside = set()
     if params.gates.reject_ambiguous:
@@ -192,7 +207,7 @@ def width_fallback(params: AssociationParams, pose, P_pose, landmarks: dict, obs
 
 
 def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict, observations, probability=None,
-                       online_gate: bool = False) -> list:
+                       online_gate: bool = False, diameters=None) -> list:
     """Gating and global nearest neighbour of one frame, without state (the end-of-run re-association).
 
     Parameters
@@ -209,6 +224,8 @@ def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict,
         Gate as the online association does: the association noise (:func:`association_noise`) in R and,
         with ``gates.reject_ambiguous``, an observation inside the gates of two or more landmarks gets None.
         False: the observations' own sigmas, no ambiguity rejection.
+    diameters : dict, optional
+        Landmark id -> (ln D, variance), the log-width rows of the gates (``gates.width_sigma_log``).
 
     Returns
     -------
@@ -222,7 +239,7 @@ def nearest_neighbours(params: AssociationParams, pose, P_pose, landmarks: dict,
         return out
     pose = np.asarray(pose, dtype=float)
     gate_obs = [association_noise(o, params) for o in observations] if online_gate else list(observations)
-    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, gate_obs, probability)
+    cost = _cost_matrix(params, pose, P_pose, landmarks, ids, gate_obs, probability, diameters)
     if online_gate and params.gates.reject_ambiguous:
         # inside two gates: which landmark it is cannot be told, so neither gets it (as assign_to_map)
         cost[np.sum(cost < BIG, axis=1) >= 2, :] = BIG

@@ -50,6 +50,12 @@ class GateParams:
     width_min_sightings : int
         A landmark has a diameter D (and is offered to ``width_ratio``) once at least this many of its ranged
         sightings with a width were paired with it: the median of fewer does not tell one trunk's width.
+    width_sigma_log : float or None
+        Bearing-only sightings with an ``angular_width`` alpha: each landmark and each triangulated candidate
+        track keeps ln D = ln alpha + ln d of its sightings (d the estimated distance), and a sighting's
+        log-width residual ln alpha - (ln D - ln d), sigma this (natural log) plus the estimate's own,
+        is one more degree of freedom of its gates against landmarks and tracks; a track whose ln D disagree
+        (chi-square over its sightings at 99.9 %) is not promoted. None (default): widths not used.
     """
 
     probability: float = 0.99
@@ -59,6 +65,7 @@ class GateParams:
     width_ratio: float | None = None
     width_range_sigma_fraction: float = 0.3
     width_min_sightings: int = 3
+    width_sigma_log: float | None = None
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)
@@ -73,7 +80,7 @@ class GateParams:
         n = self.width_min_sightings
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"GateParams.width_min_sightings: expected an integer >= 1, got {n!r}")
-        for name in ("sigma_bearing_rad", "sigma_range_m"):
+        for name in ("sigma_bearing_rad", "sigma_range_m", "width_sigma_log"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"GateParams.{name}: expected None or a finite value > 0, got {v}")

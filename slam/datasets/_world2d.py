@@ -1,4 +1,5 @@
-"""A 2-D world without images: random forests, a loop trajectory, noisy odometry and bearings.
+"""A 2-D world without images: random forests, a loop trajectory, noisy odometry and bearings (optionally with
+each trunk's angular width).
 
 Used by the tests and the Monte Carlo benchmark to exercise the back ends without rendering.
 """
@@ -47,6 +48,25 @@ class World2DParams:
         Probability that a visible tree is not detected.
     spurious_fraction : float
         Spurious detections per frame ~ Poisson(spurious_fraction * true detections), uniform in the FOV.
+    trunk_radius_m : tuple of float, optional
+        (low, high): each tree gets a trunk radius R uniform in it, metres, and each sighting an
+        ``angular_width`` 2 asin(R / d) exp(e) at distance d. None (default): no radii, no widths.
+    width_sigma_log : float
+        Standard deviation of the log-width error e of one sighting (natural log).
+    width_rho : float
+        Correlation of a tree's log-width errors between consecutive steps (AR(1): rho^gap over a gap of
+        steps), in [0, 1).
+    false_alarm_width_px : tuple of float
+        (low, high): a spurious detection's width, uniform in pixels of an ``image_width_px`` wide image with
+        the field of view ``fov_deg``.
+    image_width_px : int
+        Width of that image, pixels.
+
+    Notes
+    -----
+    The radii and the width errors come from their own random stream (``numpy.random.default_rng((seed,
+    2))``): a world with widths has the same forest, odometry, bearings, misses and false alarms as the
+    same seed without.
     """
 
     n_trees: int = 50
@@ -62,6 +82,27 @@ class World2DParams:
     bearing_sigma_deg: float = 0.5
     p_miss: float = 0.1
     spurious_fraction: float = 0.2
+    trunk_radius_m: tuple | None = None
+    width_sigma_log: float = 0.19
+    width_rho: float = 0.62
+    false_alarm_width_px: tuple = (4.0, 40.0)
+    image_width_px: int = 640
+
+    def __post_init__(self):
+        r = self.trunk_radius_m
+        if r is not None and not (len(r) == 2 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in r)
+                                  and 0 < r[0] <= r[1]):
+            raise ValueError(f"World2DParams.trunk_radius_m: expected None or (low, high) with 0 < low <= high "
+                             f"metres, got {r!r}")
+        if not (math.isfinite(self.width_sigma_log) and self.width_sigma_log >= 0):
+            raise ValueError(f"World2DParams.width_sigma_log: expected a finite sigma >= 0, got "
+                             f"{self.width_sigma_log!r}")
+        if not 0 <= self.width_rho < 1:
+            raise ValueError(f"World2DParams.width_rho: expected a correlation in [0, 1), got {self.width_rho!r}")
+        fa = self.false_alarm_width_px
+        if not (len(fa) == 2 and 0 < fa[0] <= fa[1]):
+            raise ValueError(f"World2DParams.false_alarm_width_px: expected (low, high) with 0 < low <= high "
+                             f"pixels, got {fa!r}")
 
 
 @dataclass
@@ -72,7 +113,8 @@ class World2D:
     ----------
     trees : (T, 2) true tree positions; poses : (N+1, 3) true poses; odometry : (N, 3) noisy odometry;
     true_odometry : (N, 3); frames : list (N+1) of lists of Observation with the true ``landmark_id``
-    (None for a spurious detection); params : World2DParams.
+    (None for a spurious detection); params : World2DParams; radii : (T,) trunk radii, metres, or None
+    (no widths).
     """
 
     trees: np.ndarray
@@ -81,6 +123,7 @@ class World2D:
     true_odometry: np.ndarray
     frames: list
     params: World2DParams
+    radii: np.ndarray | None = None
 
     def observations(self, k: int, known: bool, keep_spurious: bool = True) -> list:
         """Frame k's observations: with ids (``known``) or anonymous; spurious ones optional."""
@@ -140,6 +183,7 @@ def simulate_world(seed: int, params: World2DParams = World2DParams(), trees=Non
                                       rng.normal(0, 1, n) * s_th])
     sb = math.radians(params.bearing_sigma_deg)
     half = math.radians(params.fov_deg) / 2
+    widths = _Widths(seed, params, len(trees))
     frames = []
     for k in range(n + 1):
         x, y, th = poses[k]
@@ -151,13 +195,57 @@ def simulate_world(seed: int, params: World2DParams = World2DParams(), trees=Non
         for j in vis:
             if rng.random() < params.p_miss:
                 continue
-            obs.append(Observation(float(b[j] + rng.normal(0, sb)), sb, landmark_id=int(j)))
+            obs.append(Observation(float(b[j] + rng.normal(0, sb)), sb, landmark_id=int(j),
+                                   angular_width=widths.tree(k, int(j), float(r[j]))))
         n_sp = rng.poisson(params.spurious_fraction * len(obs)) if obs else 0
         for _ in range(n_sp):
-            obs.append(Observation(float(rng.uniform(-half, half)), sb))
+            obs.append(Observation(float(rng.uniform(-half, half)), sb, angular_width=widths.false_alarm()))
         order = rng.permutation(len(obs))
         frames.append([obs[i] for i in order])
-    return World2D(trees, poses, odo, true_odo, frames, params)
+    return World2D(trees, poses, odo, true_odo, frames, params, widths.radii)
+
+
+class _Widths:
+    """Trunk radii and each sighting's angular width (``World2DParams.trunk_radius_m``).
+
+    Notes
+    -----
+    1. Radii uniform in ``trunk_radius_m`` (``numpy.random.default_rng((seed, 2))``).
+    2. A tree's log-width error follows an AR(1) over the steps it is seen at: e_k = rho^g e_prev +
+       sqrt(1 - rho^(2 g)) sigma n_k after a gap of g steps, e_first = sigma n (``width_sigma_log``,
+       ``width_rho``); its width is 2 asin(R / d) exp(e_k) at its true distance d.
+    3. A spurious detection's width is uniform in ``false_alarm_width_px`` over the focal length
+       (``image_width_px`` / 2) / tan(``fov_deg`` / 2).
+    Without ``trunk_radius_m`` every width is None and no number is drawn.
+    """
+
+    def __init__(self, seed, params: World2DParams, n_trees: int):
+        self.params = params
+        self.on = params.trunk_radius_m is not None
+        self.radii = None
+        if not self.on:
+            return
+        self.rng = np.random.default_rng((seed, 2))
+        self.radii = self.rng.uniform(*params.trunk_radius_m, n_trees)
+        self.f_px = (params.image_width_px / 2.0) / math.tan(math.radians(params.fov_deg) / 2.0)
+        self.state: dict[int, tuple] = {}            # tree -> (step last seen, its error then)
+
+    def tree(self, k: int, j: int, d: float):
+        """Width of tree ``j`` seen at step ``k`` from distance ``d``, radians (None without widths)."""
+        if not self.on:
+            return None
+        s, prev = self.params.width_sigma_log, self.state.get(j)
+        if prev is None:
+            e = s * self.rng.normal()
+        else:
+            a = self.params.width_rho ** (k - prev[0])
+            e = a * prev[1] + math.sqrt(1.0 - a * a) * s * self.rng.normal()
+        self.state[j] = (k, e)
+        return min(2.0 * math.asin(min(self.radii[j] / d, 1.0)) * math.exp(e), 3.0)
+
+    def false_alarm(self):
+        """Width of a spurious detection, radians (None without widths)."""
+        return float(self.rng.uniform(*self.params.false_alarm_width_px)) / self.f_px if self.on else None
 
 
 def run_world(world: World2D, backend: str, association: str = "known", keep_spurious=None, params=None,
