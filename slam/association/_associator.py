@@ -277,12 +277,14 @@ class Associator:
         n = self.params.gates.width_min_sightings
         return {lid: float(np.median(d)) for lid, d in self._diameters.items() if len(d) >= n}
 
-    def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False):
+    def gnn(self, pose, P_pose, landmarks, observations, probability=None, online_gate: bool = False,
+            diameters=None):
         """Gating and global nearest neighbour of one frame, without side effects
         (:func:`slam.association.nearest_neighbours` with this associator's parameters and, with
-        ``gates.width_sigma_log``, its landmarks' diameters)."""
+        ``gates.width_sigma_log``, the landmarks' ``diameters`` {id: (ln D, variance)}, by default its own
+        :meth:`log_diameters`)."""
         return nearest_neighbours(self.params, pose, P_pose, landmarks, observations, probability, online_gate,
-                                  self.log_diameters())
+                                  self.log_diameters() if diameters is None else diameters)
 
     # ---------------------------------------------------------------- promotion
     def _to_map(self, xy, cov):

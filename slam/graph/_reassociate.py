@@ -13,7 +13,8 @@ import numpy as np
 import gtsam
 from gtsam.symbol_shorthand import B, L, X
 
-from slam.association import chi2_ppf
+from slam.association import Ray, chi2_ppf
+from slam.association._width import log_diameter, log_diameter_samples
 from slam._types import landmarks_to_prune, sighting_residuals
 from slam.graph import _covariance as covariance
 
@@ -116,7 +117,8 @@ def global_reassociate(gs, lm):
        p = ``EndOfRunParams.reassociate_gate_probability``; one-to-one per frame by ``linear_sum_assignment`` on
        d2 + ln det S (:meth:`slam.Associator.gnn`). The gate is the online stage's: R from the association
        noise (``AssociationParams.gates.sigma_*``), and with ``gates.reject_ambiguous`` a detection inside
-       the gates of two or more candidate landmarks gets none.
+       the gates of two or more candidate landmarks gets none. With ``gates.width_sigma_log`` each landmark's
+       ln D is that of its present bearing-only sightings at x* (:func:`log_diameters_at`).
     2. The observation factors (keys (X, L)) of the batch graph are replaced by those of the new
        pairings; the prior, odometry, landmark-prior and merge factors stay.
     3. Landmarks :func:`slam._types.landmarks_to_prune` rejects on the new pairings at x* (too few
@@ -151,6 +153,7 @@ def global_reassociate(gs, lm):
             return                                  # singular at the optimum: keep it as it is
         lms = {lid: np.asarray(vals.atPoint2(L(lid)), dtype=float) for lid in gs._landmarks}
         poses = gs._poses_at(vals)
+        diam = log_diameters_at(gs, poses, lms)
         new_assign = {}                             # serial -> lid
         new_sightings: dict[int, list] = {}
         fixed = {s for s in gs._factor_lid}       # sightings on a merged alias: not re-decided
@@ -181,7 +184,8 @@ def global_reassociate(gs, lm):
             P_pose = Rw @ blk(X(k), X(k)) @ Rw.T
             table = {lid: (lms[lid], blk(L(lid), L(lid)), Rw @ blk(X(k), L(lid))) for lid in near}
             got = gs.assoc.gnn(pose, P_pose, table, [obs[i] for i in free],
-                                 gs.params.end_of_run.reassociate_gate_probability, online_gate=True)
+                                 gs.params.end_of_run.reassociate_gate_probability, online_gate=True,
+                                 diameters=diam)
             for i, lid in zip(free, got):
                 if lid is not None:
                     new_assign[serials[i]] = lid
@@ -236,6 +240,23 @@ def global_reassociate(gs, lm):
         fixed_s = {lid: [e for e in gs._sightings.get(lid, []) if e[2] in fixed] for lid in gs._landmarks}
         gs._sightings = {lid: fixed_s.get(lid, []) + new_sightings.get(lid, []) for lid in gs._landmarks}
         gs.n_obs = {lid: len(s) for lid, s in gs._sightings.items()}
+
+def log_diameters_at(gs, poses, lms):
+    """Landmark id -> (ln D, variance) of its present bearing-only sightings with a width, at poses ``poses``
+    and points ``lms`` (:func:`slam.association._width.log_diameter`); None without ``gates.width_sigma_log``."""
+    ap = gs.params.association
+    sw = ap.gates.width_sigma_log
+    if sw is None:
+        return None
+    out = {}
+    for lid, xy in lms.items():
+        rays = [Ray(k, poses[k], o, serial) for k, o, serial in gs._sightings.get(lid, [])
+                if not (ap.use_range and o.has_range)]
+        got = log_diameter(log_diameter_samples(xy, rays), sw)
+        if got is not None:
+            out[lid] = got
+    return out
+
 
 def score(gs, graph, values, n_paired: int) -> float:
     """J = 2 E(x) + chi2_p(1) x (detections left unpaired), p = ``EndOfRunParams.reassociate_gate_probability``, E the
