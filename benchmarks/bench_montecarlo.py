@@ -212,6 +212,9 @@ def main(argv=None):
     ap.add_argument("--widths", action="store_true",
                     help="trees with trunk radii 0.15-0.35 m and sightings with angular widths (the log-width "
                          "noise measured on park); the bearings stay those of the same seed without")
+    ap.add_argument("--width-noise", type=float, nargs=2, default=None, metavar=("SIGMA", "RHO"),
+                    help="with --widths: the world's log-width sigma and frame-to-frame correlation (default "
+                         "World2DParams', measured on park)")
     ap.add_argument("--width-gate", type=float, default=None, metavar="SIGMA",
                     help="own-association runs use the widths: GateParams.width_sigma_log = SIGMA (natural log; "
                          "needs --widths)")
@@ -219,6 +222,13 @@ def main(argv=None):
     if a.width_gate is not None and not (a.widths and a.width_gate > 0):
         ap.error(f"--width-gate: expected a sigma > 0 together with --widths, got {a.width_gate} "
                  f"{'with' if a.widths else 'without'} --widths")
+    if a.width_noise is not None and not a.widths:
+        ap.error("--width-noise: needs --widths")
+    wkw = {} if a.width_noise is None else {"width_sigma_log": a.width_noise[0], "width_rho": a.width_noise[1]}
+    try:
+        world_params = World2DParams(trunk_radius_m=(0.15, 0.35) if a.widths else None, **wkw)
+    except ValueError as exc:
+        ap.error(f"--width-noise: {exc}")
     configs = {c: _config(c) for c in a.configs}          # checked before any run
     model = None
     if a.detector_model is not None:
@@ -231,7 +241,7 @@ def main(argv=None):
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
     for seed in range(s0, s1):
-        w = simulate_world(seed, World2DParams(trunk_radius_m=(0.15, 0.35) if a.widths else None))
+        w = simulate_world(seed, world_params)
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
         if model is not None:
