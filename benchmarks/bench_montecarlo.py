@@ -26,10 +26,11 @@ Without a model, ``--ranges`` gives the world's own detections a range of sigma 
 
 **Trunk widths** (``--widths``): the same worlds (the same bearings, misses and false alarms), each tree given a
 trunk radius of 0.15-0.35 m and each sighting an angular width with the log-width error measured on ``park``
-(``World2DParams.width_sigma_log``, ``width_rho``; ``benchmarks/width_noise.py``); ``--width-gate SIGMA`` has
-the own-association runs use them (``GateParams.width_sigma_log``). Runs with the true ids do not use widths.
+(``World2DParams.width_sigma_log``, ``width_rho``; ``benchmarks/width_noise.py``). The own-association runs use
+them as the library does by default (``GateParams.width_sigma_log``; ``--width-gate SIGMA`` sets it, ``--width-gate
+0`` turns it off); runs with the true ids do not use widths.
 
-    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --widths --width-gate 0.19
+    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --widths
 """
 
 from __future__ import annotations
@@ -168,10 +169,11 @@ def ranged_world(w, seed: int, fraction: float = 0.1):
 
 def run_backend(w, name, mode, ranged: bool = False, width_gate=None):
     """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
-    ``ranged``; ``width_gate``: ``GateParams.width_sigma_log``). Returns ATE, NEES, s, landmarks."""
+    ``ranged``; ``width_gate``: ``GateParams.width_sigma_log``, None its default, 0 off). Returns ATE, NEES, s,
+    landmarks."""
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m,
-                           gates=GateParams(width_sigma_log=width_gate))
+    gates = GateParams() if width_gate is None else GateParams(width_sigma_log=width_gate or None)
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, gates=gates)
     preset = SlamParams.ranged if ranged else SlamParams.bearing_only
     b = make_backend(name, preset(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
@@ -216,11 +218,11 @@ def main(argv=None):
                     help="with --widths: the world's log-width sigma and frame-to-frame correlation (default "
                          "World2DParams', measured on park)")
     ap.add_argument("--width-gate", type=float, default=None, metavar="SIGMA",
-                    help="own-association runs use the widths: GateParams.width_sigma_log = SIGMA (natural log; "
-                         "needs --widths)")
+                    help="with --widths: GateParams.width_sigma_log of the own-association runs, natural log "
+                         "(default the library's; 0: the widths not used)")
     a = ap.parse_args(argv)
-    if a.width_gate is not None and not (a.widths and a.width_gate > 0):
-        ap.error(f"--width-gate: expected a sigma > 0 together with --widths, got {a.width_gate} "
+    if a.width_gate is not None and not (a.widths and a.width_gate >= 0):
+        ap.error(f"--width-gate: expected a sigma >= 0 together with --widths, got {a.width_gate} "
                  f"{'with' if a.widths else 'without'} --widths")
     if a.width_noise is not None and not a.widths:
         ap.error("--width-noise: needs --widths")

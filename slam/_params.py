@@ -400,10 +400,12 @@ class SlamParams:
         carries most of the bearings' error tail), the width gate (``GateParams.width_ratio`` 1.5: a ranged
         sighting no gate took whose range is too long for the width it is seen under, a base found up the
         trunk, is paired with the landmark its width fits, at the width's range, instead of starting a
-        landmark behind the tree) and the right-invariant EKF."""
+        landmark behind the tree) and the right-invariant EKF. Its bearing-only sightings do not use their widths
+        in the gates (``GateParams.width_sigma_log`` None)."""
         p = cls.bearing_only() if bearing_only else cls.ranged()
         g = replace(p.graph, range_bias_sigma_m=0.5, width_outlier_ratio=CLOSED_LOOP_WIDTH_OUTLIER_RATIO)
-        a = replace(p.association, gates=replace(p.association.gates, width_ratio=CLOSED_LOOP_WIDTH_GATE_RATIO))
+        a = replace(p.association, gates=replace(p.association.gates, width_ratio=CLOSED_LOOP_WIDTH_GATE_RATIO,
+                                                 width_sigma_log=None))
         return replace(p, graph=g, association=a, ekf=replace(p.ekf, linearisation="invariant"))
 
     @classmethod

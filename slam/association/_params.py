@@ -55,7 +55,9 @@ class GateParams:
         track keeps ln D = ln alpha + ln d of its sightings (d the estimated distance), and a sighting's
         log-width residual ln alpha - (ln D - ln d), sigma this (natural log) plus the estimate's own,
         is one more degree of freedom of its gates against landmarks and tracks; a track whose ln D disagree
-        (chi-square over its sightings at 99.9 %) is not promoted. None (default): widths not used.
+        (chi-square over its sightings at 99.9 %) is not promoted. None: widths not used. The default is the
+        spread of ln(alpha d / D) of edgeflow's detections against their trees on ``park``
+        (``benchmarks/width_noise.py``); a sighting without a width, or with a range, is gated as before.
     """
 
     probability: float = 0.99
@@ -65,7 +67,7 @@ class GateParams:
     width_ratio: float | None = None
     width_range_sigma_fraction: float = 0.3
     width_min_sightings: int = 3
-    width_sigma_log: float | None = None
+    width_sigma_log: float | None = 0.19             # natural log
 
     def __post_init__(self):
         _probability("GateParams", "probability", self.probability)

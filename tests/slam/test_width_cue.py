@@ -82,6 +82,14 @@ def test_world_width_parameters_are_checked(kw, match):
         World2DParams(**kw)
 
 
+def test_widths_are_used_by_default_but_not_by_the_closed_loop():
+    from slam import SlamParams
+    assert GateParams().width_sigma_log == pytest.approx(0.19)
+    for bearing_only in (False, True):
+        got = SlamParams.closed_loop(bearing_only=bearing_only).association.gates.width_sigma_log
+        assert got is None, f"closed_loop(bearing_only={bearing_only}): width_sigma_log {got}, expected None"
+
+
 def test_width_sigma_is_checked():
     with pytest.raises(ValueError, match="GateParams.width_sigma_log: expected None or a finite value > 0"):
         GateParams(width_sigma_log=0.0)
@@ -121,7 +129,8 @@ def test_the_width_row_gates_out_the_nearer_tree_on_the_same_ray():
     o = Observation(math.atan2(0.72, 10.0), math.radians(0.5), angular_width=0.4 / 10.0)    # the far tree
     on = AssociationParams(gates=GateParams(width_sigma_log=0.19))
     ld = (math.log(0.4), 0.19 ** 2 / 5)
-    for params, expect_near in ((AssociationParams(), True), (on, False)):
+    off = AssociationParams(gates=GateParams(width_sigma_log=None))
+    for params, expect_near in ((off, True), (on, False)):
         _, c_near = gate_pair(params, pose, P, near, P_l, None, o, log_diameter=ld)
         _, c_far = gate_pair(params, pose, P, far, P_l, None, o, log_diameter=ld)
         assert c_far is not None, "the far tree must stay inside its gate"
@@ -133,7 +142,8 @@ def test_ranged_sightings_get_no_width_row():
     o = Observation(0.0, 0.01, 5.0, 0.5, angular_width=0.4 / 10.0)
     on = AssociationParams(gates=GateParams(width_sigma_log=0.19))
     args = (pose, P, np.array([5.0, 0.0]), 0.01 * np.eye(2), None, o)
-    assert gate_pair(on, *args, log_diameter=(math.log(0.4), 0.01)) == gate_pair(AssociationParams(), *args)
+    off = AssociationParams(gates=GateParams(width_sigma_log=None))
+    assert gate_pair(on, *args, log_diameter=(math.log(0.4), 0.01)) == gate_pair(off, *args)
 
 
 def test_the_width_keeps_two_trees_on_nearly_one_ray_apart():
