@@ -45,10 +45,12 @@ def test_closed_loop_preset(bearing_only):
     p = SlamParams.closed_loop(bearing_only=bearing_only)
     base = SlamParams.bearing_only() if bearing_only else SlamParams.ranged()
     assert p.graph.range_bias_sigma_m == 0.5 and p.ekf.linearisation == "invariant", p
-    assert p.association.gates.width_ratio == 1.5, p.association.gates
+    assert p.association.gates.width_ratio == 1.5 and p.association.gates.width_sigma_log is None, \
+        p.association.gates
     assert dataclasses.replace(p, graph=base.graph, ekf=base.ekf, association=base.association) == base
-    assert dataclasses.replace(p.association, gates=dataclasses.replace(p.association.gates, width_ratio=None)) \
-        == base.association
+    gates = dataclasses.replace(p.association.gates, width_ratio=None,
+                                width_sigma_log=base.association.gates.width_sigma_log)
+    assert dataclasses.replace(p.association, gates=gates) == base.association
 
 
 def test_victoria_park_preset():
