@@ -175,7 +175,7 @@ class CandidateTracks:
         cost = (dphi / s) ** 2 / 4.0 + 1.0
         sw = p.gates.width_sigma_log
         a0 = r0.observation.angular_width
-        if sw is not None and o.angular_width is not None and a0 is not None:
+        if sw is not None and not ur and o.angular_width is not None and a0 is not None:
             s_w2 = 2.0 * sw ** 2 + (base / 2.0) ** 2
             y2 = math.log(o.angular_width / a0) ** 2 / s_w2
             if y2 > 9.0:
