@@ -23,6 +23,14 @@ Without a model, ``--ranges`` gives the world's own detections a range of sigma 
 (:func:`ranged_world`).
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --detector-model park_error_model.json --ranges
+
+**Trunk widths** (``--widths``): the same worlds (the same bearings, misses and false alarms), each tree given a
+trunk radius of 0.15-0.35 m and each sighting an angular width with the log-width error measured on ``park``
+(``World2DParams.width_sigma_log``, ``width_rho``; ``benchmarks/width_noise.py``). The own-association runs use
+them as the library does by default (``GateParams.width_sigma_log``; ``--width-gate SIGMA`` sets it, ``--width-gate
+0`` turns it off); runs with the true ids do not use widths.
+
+    .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --widths
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ import gtsam                                                    # noqa: E402
 from gtsam.symbol_shorthand import L, X                         # noqa: E402
 from scipy.stats import chi2                                    # noqa: E402
 
+from slam.association import GateParams                        # noqa: E402
 from slam import (AssociationParams, SlamParams, make_backend, simulate_world, World2DParams,  # noqa: E402
                   ate_rmse, dead_reckoning, pose_nees)
 
@@ -158,11 +167,13 @@ def ranged_world(w, seed: int, fraction: float = 0.1):
     return World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, p)
 
 
-def run_backend(w, name, mode, ranged: bool = False):
+def run_backend(w, name, mode, ranged: bool = False, width_gate=None):
     """One back end over world ``w`` with the default settings of that association mode (range-bearing ones with
-    ``ranged``). Returns ATE, NEES, s, landmarks."""
+    ``ranged``; ``width_gate``: ``GateParams.width_sigma_log``, None its default, 0 off). Returns ATE, NEES, s,
+    landmarks."""
     known = mode == "known"
-    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m)
+    gates = GateParams() if width_gate is None else GateParams(width_sigma_log=width_gate or None)
+    ap = AssociationParams(mode=mode, max_range_m=w.params.max_range_m, gates=gates)
     preset = SlamParams.ranged if ranged else SlamParams.bearing_only
     b = make_backend(name, preset(ap, initial_pose=tuple(w.poses[0])))
     frame = lambda k: w.observations(k, known, keep_spurious=not known)
@@ -200,7 +211,26 @@ def main(argv=None):
                     help="ranges as well as bearings (range-bearing settings): with --detector-model the flat-ground "
                          "ranges of the drawn bases, without it the world's own detections with a range of "
                          "sigma 10 %% of the range")
+    ap.add_argument("--widths", action="store_true",
+                    help="trees with trunk radii 0.15-0.35 m and sightings with angular widths (the log-width "
+                         "noise measured on park); the bearings stay those of the same seed without")
+    ap.add_argument("--width-noise", type=float, nargs=2, default=None, metavar=("SIGMA", "RHO"),
+                    help="with --widths: the world's log-width sigma and frame-to-frame correlation (default "
+                         "World2DParams', measured on park)")
+    ap.add_argument("--width-gate", type=float, default=None, metavar="SIGMA",
+                    help="with --widths: GateParams.width_sigma_log of the own-association runs, natural log "
+                         "(default the library's; 0: the widths not used)")
     a = ap.parse_args(argv)
+    if a.width_gate is not None and not (a.widths and a.width_gate >= 0):
+        ap.error(f"--width-gate: expected a sigma >= 0 together with --widths, got {a.width_gate} "
+                 f"{'with' if a.widths else 'without'} --widths")
+    if a.width_noise is not None and not a.widths:
+        ap.error("--width-noise: needs --widths")
+    wkw = {} if a.width_noise is None else {"width_sigma_log": a.width_noise[0], "width_rho": a.width_noise[1]}
+    try:
+        world_params = World2DParams(trunk_radius_m=(0.15, 0.35) if a.widths else None, **wkw)
+    except ValueError as exc:
+        ap.error(f"--width-noise: {exc}")
     configs = {c: _config(c) for c in a.configs}          # checked before any run
     model = None
     if a.detector_model is not None:
@@ -213,7 +243,7 @@ def main(argv=None):
     s0, s1 = (int(v) for v in a.seeds.split(":"))
     rows = []
     for seed in range(s0, s1):
-        w = simulate_world(seed, World2DParams())
+        w = simulate_world(seed, world_params)
         r = {"seed": seed, "odometry": ate_rmse(dead_reckoning(w.odometry, w.poses[0]), w.poses),
              "limit": limit_ate(w)}
         if model is not None:
@@ -222,7 +252,7 @@ def main(argv=None):
             w = ranged_world(w, seed)
         for c, (name, mode) in configs.items():
             key = c.replace("/", "_")
-            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges)
+            ate, nees, dt, nl = run_backend(w, name, mode, ranged=a.ranges, width_gate=a.width_gate)
             r[key] = ate
             r[f"{key}_s"] = dt
             r[f"{key}_landmarks"] = nl
