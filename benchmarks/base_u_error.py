@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cache_pairs import run_detection_pairs  # noqa: E402
 
 RANGE_BINS_M = (0.0, 8.0, 12.0, 16.0, 20.0, 30.0, 60.0)
 WIDTH_BINS_PX = (0.0, 10.0, 15.0, 25.0, 40.0, 1000.0)
@@ -77,13 +79,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("pairs", nargs="+", help="RUN_DIR:DETECTIONS_DIR, one per run (a loop cache's detections/)")
     args = ap.parse_args(argv)
-    pairs = []
-    for p in args.pairs:
-        run_dir, sep, det_dir = p.partition(":")
-        if not sep or not (Path(run_dir) / "run.json").exists() or not Path(det_dir).is_dir():
-            raise SystemExit(f"pairs: expected RUN_DIR:DETECTIONS_DIR with RUN_DIR/run.json and a folder of "
-                             f"detection files, got {p!r}")
-        pairs.append((Path(run_dir), Path(det_dir)))
+    pairs = run_detection_pairs(args.pairs)
     parts = [measure(r, d, i) for i, (r, d) in enumerate(pairs)]
     d = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     border = d["border"].astype(bool)

@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cache_pairs import run_detection_pairs  # noqa: E402
 
 CLASSES = ("below the foot", "nearer trunk", "own trunk", "not a tree", "mixed")
 
@@ -103,12 +105,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.step < 1 or not a.max_range > 0 or not a.off > 0:
         raise SystemExit(f"--step {a.step}, --max-range {a.max_range}, --off {a.off}: expected positive numbers")
-    pairs = []
-    for p in a.pairs:
-        run_dir, sep, det_dir = p.partition(":")
-        if not sep or not Path(run_dir).is_dir() or not Path(det_dir).is_dir():
-            raise SystemExit(f"pair {p!r}: expected RUN:DETECTIONS, two existing directories")
-        pairs.append((Path(run_dir), Path(det_dir)))
+    pairs = run_detection_pairs(a.pairs)
     total = Counter()
     cols = ("matched", "displaced", *CLASSES, "false alarms")
     print("| run | " + " | ".join(cols) + " |")

@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cache_pairs import run_detection_pairs  # noqa: E402
 
 CHANGES = ("cur", "u", "v", "nofa", "ids")
 FIELDS = ("ate_rmse_m", "odometry_ate_rmse_m", "map_rmse_m", "spurious_landmarks", "landmarks")
@@ -108,12 +110,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="JSON file for every result (optional)")
     a = ap.parse_args(argv)
     variants = [(v, parse_variant(v)) for v in a.variants.split(",")]
-    pairs = []
-    for p in a.pairs:
-        run_dir, sep, det_dir = p.partition(":")
-        if not sep or not Path(run_dir).is_dir() or not Path(det_dir).is_dir():
-            raise SystemExit(f"pair {p!r}: expected RUN:DETECTIONS, two existing directories")
-        pairs.append((Path(run_dir), Path(det_dir)))
+    pairs = run_detection_pairs(a.pairs)
     if a.out is not None and not Path(a.out).parent.is_dir():
         raise SystemExit(f"--out {a.out!r}: its folder does not exist; create it first")
 
