@@ -136,19 +136,6 @@ class BaseParams:
         rows' mean by ``surround_mu`` or more in the colour distance map or the intensity (grey
         levels of the 0..255 scale; 0: off): a guard against gross changes only, such as the
         trunk's own shadow on the grass below the foot, which differs from the lit grass beside it.
-    widen : float
-        Last, widen each side outward at the base by at most this multiple of the trunk's width while
-        the columns beside it keep the colour between the sides rather than that of the strip beyond
-        them; the base u goes to the middle of the widened sides and the width to their distance
-        (widths; 0: off; ``landmarks._base_widen.widen_bases``).
-    widen_rows : float
-        Rows above the base that the widening looks at (widths).
-    widen_strip : float
-        Width of the strip beyond a column that the column's colour is compared with (widths, at
-        least 3 px).
-    widen_tol : float
-        A column within this RGB distance of the interior's colour keeps the widening going even
-        where the strip beyond it is of that colour too (RGB distance, RGB in [0, 1]).
     """
 
     extend: bool = True
@@ -180,10 +167,6 @@ class BaseParams:
     ground_cut_rgb: float = 0.09  # RGB distance, RGB in [0, 1]
     ground_cut_strip: float = 0.10  # RGB distance, RGB in [0, 1]
     ground_cut_run: int = 3  # rows
-    widen: float = 0.0  # widths (0: off)
-    widen_rows: float = 2.0  # widths
-    widen_strip: float = 0.5  # widths
-    widen_tol: float = 0.06  # RGB distance, RGB in [0, 1]
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -202,14 +185,6 @@ class BaseParams:
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0):
                 raise ValueError(f"BaseParams.{name}: expected a number >= 0 (RGB distance), got {val!r}")
-        if not (np.isfinite(self.widen) and self.widen >= 0):
-            raise ValueError(f"BaseParams.widen: expected a number >= 0 (widths; 0 = off), got {self.widen!r}")
-        if not (np.isfinite(self.widen_tol) and self.widen_tol >= 0):
-            raise ValueError(f"BaseParams.widen_tol: expected a number >= 0 (RGB distance), got {self.widen_tol!r}")
-        for name in ("widen_rows", "widen_strip"):
-            val = getattr(self, name)
-            if not (np.isfinite(val) and val > 0):
-                raise ValueError(f"BaseParams.{name}: expected a positive number (widths), got {val!r}")
         if not (np.isfinite(self.foot_rise) and self.foot_rise >= 0):
             raise ValueError(f"BaseParams.foot_rise: expected a number >= 0 (grey levels), got {self.foot_rise!r}")
         for name in ("ref_rows", "stop_run", "max_rows_px", "end_fit", "band_width", "surround_min_px",

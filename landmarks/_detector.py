@@ -10,7 +10,6 @@ import numpy as np
 
 from landmarks._asmar import AsmarParams, intensity_of, vertical_canny
 from landmarks._base import BaseParams, extend_bases
-from landmarks._base_widen import widen_bases
 from landmarks._continuity import ContinuityParams, group_continuity
 from landmarks._linking import LinkingParams, link_edges
 from landmarks._proximity import ProximityParams, group_proximity
@@ -495,8 +494,6 @@ def run_detector(image, *, method: str = "edgeflow", color_model=None, params: D
     steps.chosen = chosen
     if method in p.verify.methods and p.verify.enabled:  # not in the thesis (landmarks._verify)
         chosen, steps.probability = verify_trunks(chosen, stages.image, cdm, stages.intensity, edges, p.verify)
-    if method != "asmar" and p.base.extend and p.base.widen > 0:  # not in the thesis (landmarks._base_widen)
-        chosen = widen_bases(chosen, stages.image, p.base)
     steps.work_trunks = [Trunk.from_pair(q) for q in chosen]
     steps.trunks = [_map_back(q, scale) for q in steps.work_trunks]
     if method != "asmar":  # not in the thesis (landmarks._pyramid)
