@@ -226,6 +226,9 @@ def main(argv=None):
                  f"{'with' if a.widths else 'without'} --widths")
     if a.width_noise is not None and not a.widths:
         ap.error("--width-noise: needs --widths")
+    if a.widths and a.detector_model is not None:
+        ap.error("--widths with --detector-model: the detector-error model draws bases without widths, so the "
+                 "widths would be dropped; run one or the other")
     wkw = {} if a.width_noise is None else {"width_sigma_log": a.width_noise[0], "width_rho": a.width_noise[1]}
     try:
         world_params = World2DParams(trunk_radius_m=(0.15, 0.35) if a.widths else None, **wkw)
