@@ -9,7 +9,7 @@ quantiles and the robust spread (1.4826 MAD) and standard deviation of e = ln(al
 bin, and the lag-1 correlation of e between consecutive frames of one tree (persistence of a track's width
 error), which the 2-D Monte Carlo's width model (``World2DParams.width_sigma_log``, ``width_rho``) takes.
 
-    .venv/bin/python benchmarks/width_noise.py --run RUN_DIR DET_DIR [--run RUN_DIR DET_DIR ...] --json out.json
+    .venv/bin/python benchmarks/width_noise.py RUN_DIR:DET_DIR [RUN_DIR:DET_DIR ...] --json out.json
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _cache_pairs import run_detection_pairs  # noqa: E402
 
 
 def measure(run_dir: Path, det_dir: Path):
@@ -82,17 +84,14 @@ def summary(e) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", nargs=2, action="append", required=True, metavar=("RUN_DIR", "DET_DIR"),
-                    help="a run directory and its cached detections (OUT/detections/NAME/detections)")
+    ap.add_argument("pairs", nargs="+", help="RUN_DIR:DET_DIR, a run directory and its cached detections "
+                                             "(OUT/detections/NAME/detections)")
     ap.add_argument("--json", help="write the summary here")
     a = ap.parse_args(argv)
-    for run_dir, det_dir in a.run:
-        if not (Path(run_dir) / "run.json").exists() or not Path(det_dir).is_dir():
-            ap.error(f"--run: expected a run directory with run.json and a detections directory, got "
-                     f"{run_dir} {det_dir}")
+    pairs = run_detection_pairs(a.pairs)
     rows = []
-    for n, (run_dir, det_dir) in enumerate(a.run):
-        rows += [(1000 * n + t, k, d, e, s) for t, k, d, e, s in measure(Path(run_dir), Path(det_dir))]
+    for n, (run_dir, det_dir) in enumerate(pairs):
+        rows += [(1000 * n + t, k, d, e, s) for t, k, d, e, s in measure(run_dir, det_dir)]
     e = np.array([r[3] for r in rows])
     dist = np.array([r[2] for r in rows])
     out = {"all": summary(e), "salient": summary([r[3] for r in rows if r[4]]), "by_range": {}}
