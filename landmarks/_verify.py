@@ -28,6 +28,7 @@ FEATURES = (
     "int_in", "int_in_minus_out", "int_below_minus_in", "int_std_in",
     "exg_in", "exg_out", "sat_in", "sat_out",
     "edges_in", "width_cv", "axis_dev",
+    "lab_side_foot",
 )
 _DATA = Path(__file__).resolve().parent / "data"
 
@@ -218,7 +219,46 @@ def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndar
              a_in[1], a_in[1] - a_out[1], a_below[1] - a_in[1], int_std[k] if cnt[3 * k] else 0.0,
              a_in[2], a_out[2], a_in[3], a_out[3],
              a_in[4], float(np.std(widths) / max(np.mean(widths), 1.0)), axis_dev]
-        out[k] = np.nan_to_num(np.asarray(f, float), nan=0.0)
+        out[k, :len(f)] = np.nan_to_num(np.asarray(f, float), nan=0.0)
+    out[:, -1] = _foot_contrast(pairs, image, geom)
+    return out
+
+
+def _lab_mean(image, rows, lo, hi):
+    """Mean CIELAB colour of the pixels [lo, hi) of the given rows (clipped to the image); None if empty."""
+    import cv2
+
+    H, W = image.shape[:2]
+    keep = (rows >= 0) & (rows < H)
+    rr, cc, _ = _pixels(rows[keep], lo[keep], hi[keep], np.zeros(int(keep.sum()), int), W)
+    if len(rr) == 0:
+        return None
+    px = np.ascontiguousarray(np.asarray(image, np.float32)[rr, cc].reshape(-1, 1, 3))
+    return cv2.cvtColor(px, cv2.COLOR_RGB2LAB).reshape(-1, 3).mean(axis=0)
+
+
+def _foot_contrast(pairs, image, geom) -> np.ndarray:
+    """Colour distance (CIELAB, L* a* b* units) between each trunk's interior and the ground beside its foot.
+
+    The interior is that of :func:`trunk_features` (its rows between top and base, between the sides); the
+    ground beside the foot is the two strips one width wide, two pixels beyond each side, from one width
+    above the base to ``max(6, width)`` rows below it (the sides below the base prolonged straight down).
+    The distance is between the mean colours, the two strips' means averaged; 0 when a region lies outside
+    the image. Soil of the bark's own brown gives a small distance, a trunk standing on it a larger one
+    where light, moisture or grass set the ground apart.
+    """
+    out = np.zeros(len(pairs))
+    for k, (p, (top_v, base_v, w, rows, ul, ur)) in enumerate(zip(pairs, geom)):
+        inner = _lab_mean(image, rows, ul + 1, ur)
+        if inner is None:
+            continue
+        nb = int(max(6, round(w)))
+        sr = np.arange(int(round(base_v - w)), int(round(base_v)) + 2 + nb)
+        sl, srr = _sides_at(p, np.clip(sr, top_v, base_v).astype(float))
+        side = [m for m in (_lab_mean(image, sr, sl - 2 - w, sl - 2), _lab_mean(image, sr, srr + 3, srr + 3 + w))
+                if m is not None]
+        if side:
+            out[k] = float(np.linalg.norm(np.mean(side, axis=0) - inner))
     return out
 
 

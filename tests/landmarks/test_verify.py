@@ -56,6 +56,32 @@ def test_features_measure_size_place_colour_and_the_ground_below():
     assert green["exg_in"] > f["exg_in"] + 0.3, f"excess green: leaf {green['exg_in']:.3f}, bark {f['exg_in']:.3f}"
 
 
+def _lab(rgb):
+    import cv2
+
+    return cv2.cvtColor(np.asarray(rgb, np.float32).reshape(1, 1, 3), cv2.COLOR_RGB2LAB).reshape(3)
+
+
+def test_foot_contrast_is_the_colour_distance_to_the_ground_beside_the_foot():
+    rgb, cdm, inten, edges, pairs = _scene()
+    # a pair drawn over bare soil (columns 65..74): its interior is the ground's colour
+    X = trunk_features(pairs + [_pair(65, 74, 20, 150)], rgb, cdm, inten, edges)
+    col = FEATURES.index("lab_side_foot")
+    want = float(np.linalg.norm(_lab(BARK) - _lab(SOIL)))
+    assert abs(X[0, col] - want) < 2.0, f"bark bar on soil: got {X[0, col]:.2f}, expected {want:.2f} (L*a*b*)"
+    assert X[2, col] < 2.0, f"soil between the sides: got {X[2, col]:.2f}, expected about 0"
+    # the same bark bar standing on soil of its own colour below row 120 has no contrast at its foot
+    rgb2 = rgb.copy()
+    rgb2[120:, :] = BARK
+    X2 = trunk_features(pairs[:1], rgb2, cdm, inten, edges)
+    assert X2[0, col] < 0.3 * want, f"bark on bark-brown soil: got {X2[0, col]:.2f}, expected under {0.3 * want:.2f}"
+    # bark-brown soil only straight below the base does not count: the ground beside the foot does
+    rgb3 = rgb.copy()
+    rgb3[151:, 30:50] = BARK
+    X3 = trunk_features(pairs[:1], rgb3, cdm, inten, edges)
+    assert abs(X3[0, col] - want) < 2.0, f"bark-brown below the base only: got {X3[0, col]:.2f}, expected {want:.2f}"
+
+
 def _green_model(threshold_feature="exg_in"):
     coef = np.zeros(len(FEATURES))
     coef[FEATURES.index(threshold_feature)] = -5.0
