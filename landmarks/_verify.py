@@ -6,7 +6,8 @@ Section 2.7.5.2 verifies a potential trunk by the regional attributes of the reg
 attribute separates little: leaves, stones and shadows in the ground pass it as often as trunks do.
 This step measures a few regional attributes of each chosen trunk (its size and place in the image,
 its colour distance, intensity, greenness and texture inside against the bands beside it and the
-region below its base, the straightness and evenness of its sides) and weighs them with a logistic
+region below its base, its colour against the ground beside its foot, the straightness and evenness of
+its sides) and weighs them with a logistic
 model fitted on annotated detections (``benchmarks/train_verifier.py``); a trunk whose probability
 of being a trunk lies below a threshold is dropped.
 """
@@ -164,6 +165,9 @@ def trunk_features(pairs, image: np.ndarray, cdm: np.ndarray, intensity: np.ndar
        the spread of the axis about its straight fit, over the width. A missing region (outside the
        image) gives 0 for the differences that need it. The pixels of every region of every pair are
        gathered once and averaged per region (``np.bincount``).
+    4. The CIELAB distance between the interior's mean colour and the ground's beside the foot
+       (:func:`_foot_contrast`): soil of the bark's own brown, where the colour model rates both alike,
+       gives a small one.
     """
     H, W = cdm.shape
     n = len(pairs)
