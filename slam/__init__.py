@@ -4,8 +4,8 @@ from slam.association import (AssociationParams, Associator, CandidateParams, Ga
                               triangulate)
 from slam._loop_closure import LoopClosureParams, Registration, register_landmarks
 from slam._backend import make_backend
-from slam._params import (BatchLandmarkParams, EkfParams, EndOfRunParams, GraphParams, InverseDepthParams,
-                          OdometryNoise, PruneParams, SlamParams, StreamParams)
+from slam._params import (BatchLandmarkParams, DiameterParams, EkfParams, EndOfRunParams, GraphParams,
+                          InverseDepthParams, OdometryNoise, PruneParams, SlamParams, StreamParams)
 from slam._types import Backend, Estimate
 from slam._consistency import ConsistencyParams, consistency
 from slam._metrics import (ate_rmse, dead_reckoning, evaluate_run, map_metrics, pose_nees,
@@ -17,6 +17,7 @@ __all__ = ["Observation", "ObservationParams", "observations_from_pixels",
            "AssociationParams", "GateParams", "CandidateParams", "Associator", "predict_observation", "triangulate",
            "LoopClosureParams", "Registration", "register_landmarks",
            "Backend", "Estimate", "make_backend", "SlamParams", "StreamParams", "OdometryNoise", "EkfParams",
-           "InverseDepthParams", "GraphParams", "EndOfRunParams", "BatchLandmarkParams", "PruneParams",
+           "InverseDepthParams", "DiameterParams", "GraphParams", "EndOfRunParams", "BatchLandmarkParams",
+           "PruneParams",
            "ate_rmse", "rpe_per_metre", "map_metrics", "pose_nees", "dead_reckoning", "evaluate_run",
            "World2DParams", "simulate_world", "ConsistencyParams", "consistency"]

@@ -18,7 +18,8 @@ from slam.association import AssociationParams, CandidateParams, GateParams
 from slam._end_of_run import BATCH_DETECTION_FRACTION, BatchLandmarkParams, EndOfRunParams, PruneParams
 from slam._loop_closure import LoopClosureParams
 
-__all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "EkfParams", "GraphParams", "EndOfRunParams",
+__all__ = ["OdometryNoise", "StreamParams", "InverseDepthParams", "DiameterParams", "EkfParams", "GraphParams",
+           "EndOfRunParams",
            "PruneParams", "BatchLandmarkParams", "SlamParams", "BATCH_DETECTION_FRACTION"]
 
 CLOSED_LOOP_WIDTH_OUTLIER_RATIO = 1.5     # SlamParams.closed_loop(): GraphParams.width_outlier_ratio
@@ -161,6 +162,56 @@ class InverseDepthParams:
 
 
 @dataclass(frozen=True)
+class DiameterParams:
+    """A trunk's diameter as a third state of each EKF landmark, x_j = (x, y, ln D) (bearing-only streams whose
+    sightings carry an ``angular_width``).
+
+    Parameters
+    ----------
+    prior_m : float
+        Median of the diameter prior of a new landmark, metres (exp of the prior's mean of ln D).
+    prior_sigma_log : float
+        Standard deviation of that prior's ln D (natural log).
+    sigma_log : float or None
+        Standard deviation of one sighting's log-width error ln alpha - (ln D - ln d), natural log. None: the
+        association's ``GateParams.width_sigma_log``.
+    correlation : float
+        Correlation of a tree's log-width errors between consecutive sightings (an AR(1) process, in [0, 1)):
+        the filter updates with R = sigma_log^2 (1 + rho) / (1 - rho), the variance of white noise carrying
+        as much information per sighting as the correlated sequence does over a long track.
+    """
+
+    prior_m: float = 0.41
+    prior_sigma_log: float = 0.36
+    sigma_log: float | None = None
+    correlation: float = 0.62
+
+    def __post_init__(self):
+        for name in ("prior_m", "prior_sigma_log"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"DiameterParams.{name}: expected a finite value > 0, got {v!r}")
+        s = self.sigma_log
+        if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float))
+                              or not (math.isfinite(s) and s > 0)):
+            raise ValueError(f"DiameterParams.sigma_log: expected None or a finite sigma > 0 (natural log), got {s!r}")
+        r = self.correlation
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not 0 <= r < 1:
+            raise ValueError(f"DiameterParams.correlation: expected a correlation in [0, 1), got {r!r}")
+
+    @property
+    def prior_log(self) -> float:
+        """ln of ``prior_m``, the prior's mean of ln D."""
+        return math.log(self.prior_m)
+
+    def variance(self, sigma_log: float) -> float:
+        """R of one sighting's log-width row: sigma^2 (1 + rho) / (1 - rho), sigma ``sigma_log`` or the given
+        one when it is None."""
+        s = sigma_log if self.sigma_log is None else self.sigma_log
+        return s ** 2 * (1.0 + self.correlation) / (1.0 - self.correlation)
+
+
+@dataclass(frozen=True)
 class EkfParams:
     """Settings of the EKF back end.
 
@@ -205,6 +256,12 @@ class EkfParams:
         (:class:`slam.ekf.InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D) with these
         settings: a landmark enters from its first bearing as (anchor, direction, inverse depth) and is
         converted to (x, y) once its depth is linear enough.
+    diameter : DiameterParams or None
+        On a bearing-only stream, each landmark carries ln D of its trunk as a third state: a sighting with an
+        ``angular_width`` alpha is one more measurement row ln alpha = ln D - ln d (d the distance from the
+        robot), which refines the depth and the diameter together, and the association's log-width gate
+        (``GateParams.width_sigma_log``) uses that state with its covariance (:class:`slam.ekf.EkfSlam`,
+        Notes). None: landmarks are points; streams with ranges never carry it.
     """
 
     linearisation: str = "invariant"
@@ -215,6 +272,7 @@ class EkfParams:
     init_gate_probability: float = 0.99
     update_noise: str = "stated"
     inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
+    diameter: DiameterParams | None = None
 
     def __post_init__(self):
         if self.linearisation not in ("standard", "invariant"):
@@ -238,6 +296,8 @@ class EkfParams:
                              f"{self.update_noise!r}")
         if not isinstance(self.inverse_depth, InverseDepthParams):
             raise TypeError(f"EkfParams.inverse_depth: expected InverseDepthParams, got {self.inverse_depth!r}")
+        if self.diameter is not None and not isinstance(self.diameter, DiameterParams):
+            raise TypeError(f"EkfParams.diameter: expected None or DiameterParams, got {self.diameter!r}")
 
 
 @dataclass(frozen=True)

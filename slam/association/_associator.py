@@ -160,7 +160,7 @@ class Associator:
 
     # ---------------------------------------------------------------- main entry
     def associate(self, step, pose, P_pose, landmarks, observations, serials=None,
-                  odo_pose=None, map_landmarks=None) -> AssociationResult:
+                  odo_pose=None, map_landmarks=None, diameters=None) -> AssociationResult:
         """Associate one frame of observations.
 
         Parameters
@@ -185,6 +185,11 @@ class Associator:
         map_landmarks : callable, optional
             ``map_landmarks()`` -> ``{id: xy (2,)}`` of every mapped landmark (not only those in range), for
             the loop-closure registration (``loop_closure``); called only when the test runs.
+        diameters : dict, optional
+            The back end's own ln D of its landmarks for the log-width rows of the gates
+            (``gates.width_sigma_log``): ``{id: (ln D, variance, cross)}``, cross (5,) the covariance of ln D
+            with (pose x, y, theta, l_x, l_y). None: the associator's estimates from the landmarks' sightings
+            (:meth:`log_diameters`).
 
         Returns
         -------
@@ -222,7 +227,7 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations,
-                                                    self.log_diameters())
+                                                    self.log_diameters() if diameters is None else diameters)
         if p.gates.width_sigma_log is not None:
             for i, lid in matches:
                 self._add_log_diameter(lid, landmarks[lid][0], Ray(step, pose, observations[i], -1))

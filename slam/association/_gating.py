@@ -48,10 +48,11 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
     o : Observation
     probability : float, optional
         The gate's chi-square probability (default ``params.gates.probability``).
-    log_diameter : tuple (float, float), optional
+    log_diameter : tuple, optional
         The landmark's ln D and its variance: with ``gates.width_sigma_log``, a bearing-only ``o`` with an
         ``angular_width`` gets its log-width row (:func:`slam.association._width.width_row`), one more
-        degree of freedom.
+        degree of freedom. A third value, the covariance (5,) of ln D with (pose x, y, theta, l_x, l_y) (a
+        back end whose state holds ln D), enters S with the rest of the joint covariance.
 
     Returns
     -------
@@ -67,11 +68,28 @@ def gate_pair(params: AssociationParams, pose, P_pose, xy, P_ll, P_xl, o: Observ
     y = residual(z, zhat)
     sw = params.gates.width_sigma_log
     w = None if (sw is None or ur) else width_row(pose, xy, o, log_diameter, sw)
+    if w is not None and len(log_diameter) > 2:                   # ln D in the back end's state
+        y = np.append(y, w[0])
+        H = np.zeros((2, 6))
+        H[0, :3], H[0, 3:5] = H_x[0], H_l[0]
+        H[1, :3], H[1, 3:5], H[1, 5] = w[1], w[2], 1.0
+        P6 = np.zeros((6, 6))
+        P6[:3, :3], P6[3:5, 3:5], P6[5, 5] = P_pose, P_ll, log_diameter[1]
+        if P_xl is not None:
+            P6[:3, 3:5], P6[3:5, :3] = P_xl, np.transpose(P_xl)
+        P6[5, :5] = P6[:5, 5] = log_diameter[2]
+        S = H @ P6 @ H.T + np.diag([R[0, 0], sw ** 2])                # H P H^T + R over (pose, l, ln D)
+        return _gate(params, y, S, probability)
     if w is not None:                                             # the log-width row
         y, H_x, H_l = np.append(y, w[0]), np.vstack([H_x, w[1]]), np.vstack([H_l, w[2]])
         R = np.diag([R[0, 0], w[3]])
     PxlHl = (H_x @ P_xl @ H_l.T) if P_xl is not None else 0.0
     S = H_x @ P_pose @ H_x.T + H_l @ P_ll @ H_l.T + PxlHl + np.transpose(PxlHl) + R   # H P H^T + R
+    return _gate(params, y, S, probability)
+
+
+def _gate(params, y, S, probability):
+    """(d2, cost) of an innovation y with covariance S (:func:`gate_pair`, Returns)."""
     d2 = float(y @ np.linalg.solve(S, y))                         # Mahalanobis y^T S^-1 y
     if d2 > chi2_ppf(params.gates.probability if probability is None else probability, len(y)):
         return d2, None

@@ -18,6 +18,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
 from slam.association import Ray, predict_observation, triangulate
+from slam.ekf._diameter import width_measurement
 
 __all__ = ["SlamEKF", "LINEARISATIONS"]
 
@@ -82,6 +83,8 @@ class SlamEKF(ExtendedKalmanFilter):
        at the new estimate: P <- A P A^T, A = T(x+)^-1 T(x) = I + sum_p e_p (J (p+ - p)) e_theta(p)^T
        (:meth:`_retract`). N is then the nullspace at the current estimate.
     In "standard" mode N is kept the same way, the subspace the filter would have to respect.
+    3. A landmark may carry the log-diameter ln D of its trunk (``diameter``: id -> column): invariant to both
+       motions (its rows of N are zero) and additive in "invariant" mode.
 
     References
     ----------
@@ -102,6 +105,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.N = _null_rows(self.x[:2, 0], True)          # unobservable subspace (Notes); x_{0|-1} = x0
         self.index = {}                                    # landmark id -> column of l_x in x
         self.clones = {}                                   # step -> column of the cloned pose's x
+        self.diameter = {}                                 # landmark id -> column of its ln D (Notes, 3)
         self.nis_total = 0.0                               # sum of the NIS of every update (slam._consistency)
         self.nis_rows = 0                                  # and their measurement rows
 
@@ -310,6 +314,7 @@ class SlamEKF(ExtendedKalmanFilter):
         self.N = self.N[keep]
         self.index = {lid: int(k - shift[k]) for lid, k in self.index.items()}
         self.clones = {st: int(k - shift[k]) for st, k in self.clones.items()}
+        self.diameter = {lid: int(k - shift[k]) for lid, k in self.diameter.items() if not drop[k]}
         self.dim_x = self.n
 
     def add_clone(self, step):
@@ -328,9 +333,10 @@ class SlamEKF(ExtendedKalmanFilter):
         Parameters
         ----------
         landmark_id : int
-        xy : ndarray, shape (2,)
-            World position (triangulated relative to the current pose estimate).
-        cov_rel : ndarray, shape (2, 2)
+        xy : ndarray, shape (2,) or (3,)
+            World position (triangulated relative to the current pose estimate); a third value is the
+            landmark's ln D (Notes of the class, 3).
+        cov_rel : ndarray, shape (2, 2) or (3, 3)
             Its uncertainty relative to the robot (triangulation / range-bearing noise), world axes.
 
         Notes
@@ -342,18 +348,41 @@ class SlamEKF(ExtendedKalmanFilter):
         position as independent of the pose error, which holds for a sighting from the current pose
         (range-bearing) but not for a point triangulated from earlier poses: their drift is part of the
         pose error too. :meth:`add_landmark_from_sightings` is the consistent way for those.
-        N_l = G_x N_r.
+        N_l = G_x N_r. With ln D the rows of G_x get a zero row for it (the diameter does not move with
+        the pose).
         """
+        xy = np.asarray(xy, dtype=float)
         t = self.x[:2, 0]
         th = float(self.x[2, 0])
         c, s = math.cos(th), math.sin(th)
-        d = np.asarray(xy, dtype=float) - t
+        d = xy[:2] - t
         m = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])     # m = R^T (xy - t)
         G_x = np.array([[1.0, 0.0, -s * m[0] - c * m[1]],
                         [0.0, 1.0, c * m[0] - s * m[1]]])             # G_x = dg/dx_r
+        if len(xy) == 3:
+            G_x = np.vstack([G_x, np.zeros(3)])                       # ln D: no pose dependence
         P_lx = G_x @ self.P[:3, :]                                    # P_l* = G_x P_r*  (2, n)
         P_ll = G_x @ self.P[:3, :3] @ G_x.T + cov_rel                 # P_ll = G_x P_rr G_x^T + G_m S_m G_m^T
         self.index[landmark_id] = self._append(xy, P_lx, P_ll, G_x @ self.N[:3])   # N_l = G_x N_r
+        if len(xy) == 3:
+            self.diameter[landmark_id] = self.index[landmark_id] + 2
+
+    def add_diameter(self, landmark_id, log_d: float, var: float):
+        """Give a mapped landmark the state ln D ~ N(log_d, var), uncorrelated with the rest (a prior)."""
+        self.diameter[landmark_id] = self._append([log_d], np.zeros((1, self.n)), np.array([[var]]))
+
+    def diameter_columns(self, col, landmark_id):
+        """The state columns (pose at col..col+2, l_x, l_y, ln D) of a landmark's log-width row."""
+        c = self.index[landmark_id]
+        return np.array([col, col + 1, col + 2, c, c + 1, self.diameter[landmark_id]])
+
+    def update_width(self, col, landmark_id, angular_width: float, R: float) -> float:
+        """EKF update by one log-width row ln alpha = ln D - ln d seen from the pose at col..col+2
+        (:func:`slam.ekf._diameter.width_measurement`); returns the NIS."""
+        cols = self.diameter_columns(col, landmark_id)
+        h, H = width_measurement(self.x[cols[:3], 0], self.x[cols[3:5], 0], float(self.x[cols[5], 0]))
+        self.z = np.array([math.log(angular_width)])
+        return self.update_residual(np.array([math.log(angular_width) - h]), np.array([[R]]), H[None, :], cols)
 
     def add_landmark_from_sightings(self, landmark_id, sightings, iterations: int = 5, nis_gate: float | None = None):
         """Initialise a landmark from sightings made at poses in the state, and use all of them.
@@ -496,5 +525,8 @@ class SlamEKF(ExtendedKalmanFilter):
         return math.sqrt(max(float(np.max(np.linalg.eigvalsh(P_rel))), 0.0))
 
     def remove_landmark(self, landmark_id):
-        """Marginalise a landmark out of the state: drop its rows of x and rows/columns of P."""
-        self._remove([(self.index.pop(landmark_id), 2)])
+        """Marginalise a landmark out of the state: drop its rows of x and rows/columns of P (and its ln D)."""
+        spans = [(self.index.pop(landmark_id), 2)]
+        if landmark_id in self.diameter:
+            spans.append((self.diameter.pop(landmark_id), 1))
+        self._remove(spans)

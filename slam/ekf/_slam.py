@@ -11,6 +11,7 @@ from scipy.stats import chi2
 from slam.association import Associator, association_noise
 from slam._params import SlamParams
 from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, strip_range
+from slam.ekf._diameter import fuse_widths
 from slam.ekf._filter import SlamEKF
 
 __all__ = ["EkfSlam"]
@@ -66,6 +67,16 @@ class EkfSlam:
        (``refused_inits``); with known association its sightings are kept and added to those of the next
        promotion of the same id.
     4. Clones older than the window are marginalised out (dropped from x and P).
+    5. With ``EkfParams.diameter`` on a bearing-only stream (and a log-width sigma, its own or
+       ``GateParams.width_sigma_log``), a landmark promoted from sightings with an ``angular_width`` alpha
+       carries ln D: inserted relative to the pose, (l, ln D) is the triangulated point and the diameter prior
+       fused with the sightings' log-widths ln alpha_i = ln D - ln |l - t_i| (:func:`slam.ekf._diameter.
+       fuse_widths`, the viewpoints held fixed relative to the point); initialised from clones, ln D gets the
+       prior and then one log-width update from each sighting's pose in the state. Each later matched
+       sighting with a width is one more update by its log-width row after its bearing
+       (:meth:`SlamEKF.update_width`, R from ``DiameterParams.variance``), so depth and diameter are refined
+       together and their covariance keeps what the earlier pairings implied; the association's log-width
+       gate uses this ln D with its covariance with the pose and the point.
 
     The trajectory is the filtered pose of each frame.
     """
@@ -101,6 +112,12 @@ class EkfSlam:
         gi = params.ekf.init_gate_probability                     # Notes, 3; 1: no test
         self._init_gate = None if gi >= 1 else float(gi)
         self._assoc_noise = params.ekf.update_noise == "association"   # Notes, 2: R of the updates
+        dp = params.ekf.diameter                                  # Notes, 5: ln D in the state
+        sw = None if dp is None else (params.association.gates.width_sigma_log if dp.sigma_log is None
+                                      else dp.sigma_log)
+        self._diam = dp if (sw is not None and not params.stream.use_range) else None
+        self._diam_R = None if self._diam is None else dp.variance(sw)
+        self._pose_assoc = self.kf.x[:3, 0].copy()               # the pose the association used this frame
 
     def predict(self, odometry, covariance=None) -> None:
         """Odometry prediction; see :meth:`SlamEKF.predict_odometry`."""
@@ -117,6 +134,49 @@ class EkfSlam:
         """{id: (xy, P_ll, P_xl)} of the mapped landmarks, for the associator."""
         kf = self.kf
         return {lid: (kf.x[c:c + 2, 0], kf.P[c:c + 2, c:c + 2], kf.P[:3, c:c + 2]) for lid, c in kf.index.items()}
+
+    def _diameter_table(self):
+        """{id: (ln D, variance, cross)} of the landmarks with ln D in the state, cross (5,) its covariance
+        with (pose, l), for the association's log-width gates; the others as the associator estimates them."""
+        kf = self.kf
+        out = dict(self.assoc.log_diameters())
+        for lid, cd in kf.diameter.items():
+            c = kf.index[lid]
+            out[lid] = (float(kf.x[cd, 0]), float(kf.P[cd, cd]), kf.P[cd, [0, 1, 2, c, c + 1]].copy())
+        return out
+
+    def _viewpoints(self, rays):
+        """The positions of rays (odometry frame) in the map frame of this frame's association (the
+        associator's odometry -> map transform through the pose it was given)."""
+        po, pm = self._odo, self._pose_assoc
+        a = pm[2] - po[2]
+        Ra = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        return np.array([pm[:2] + Ra @ (np.asarray(r.pose[:2], dtype=float) - po[:2]) for r in rays]).reshape(-1, 2)
+
+    def _add_relative(self, nl, rays):
+        """Insert a promoted landmark relative to the current pose (Notes, 3), with ln D (Notes, 5) when the
+        diameter is a state and its sightings have widths."""
+        kf = self.kf
+        wide = [r for r in rays if r.observation.angular_width is not None] if self._diam is not None else []
+        if not wide:
+            kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
+            return
+        dp = self._diam
+        s, P = fuse_widths(nl.xy, nl.cov, self._viewpoints(wide),
+                           [math.log(r.observation.angular_width) for r in wide], dp.prior_log,
+                           dp.prior_sigma_log ** 2, self._diam_R)
+        kf.add_landmark(nl.landmark_id, s, P)
+
+    def _add_widths(self, lid, sightings):
+        """Give a landmark initialised from its sightings ln D: the prior, then one log-width update per
+        sighting with a width from its pose in the state (Notes, 5)."""
+        wide = [(c, o) for c, o in sightings if o.angular_width is not None] if self._diam is not None else []
+        if not wide:
+            return
+        kf = self.kf
+        kf.add_diameter(lid, self._diam.prior_log, self._diam.prior_sigma_log ** 2)
+        for c, o in wide:
+            kf.update_width(c, lid, o.angular_width, self._diam_R)
 
     def _insert(self, nl) -> list | None:
         """Initialise a promoted landmark from its sightings with poses in the state, else relative.
@@ -147,8 +207,9 @@ class EkfSlam:
                 return None
             if nis is not None:
                 self.init_nis.append(nis)
+                self._add_widths(nl.landmark_id, sightings)
                 return rays
-        kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
+        self._add_relative(nl, rays)
         return rays
 
     def update(self, observations) -> list:
@@ -166,8 +227,10 @@ class EkfSlam:
         out = [None] * len(obs)
         if obs:
             kf = self.kf
+            self._pose_assoc = kf.x[:3, 0].copy()
             res = self.assoc.associate(self.step, kf.x[:3, 0].copy(), kf.P[:3, :3].copy(),
-                                       self._landmark_table(), obs, serials, self._odo)
+                                       self._landmark_table(), obs, serials, self._odo,
+                                       diameters=self._diameter_table() if self._diam is not None else None)
             for i, lid in res.matches:
                 o = res.observation(i, obs)
                 c = kf.index[lid]
@@ -189,6 +252,8 @@ class EkfSlam:
                 y, S = kf.innovation(z, R, H, cols)
                 kf.z = z.copy()
                 kf.update_residual(y, R, H, cols)
+                if lid in kf.diameter and o.angular_width is not None and not with_range:   # Notes, 5
+                    kf.update_width(0, lid, o.angular_width, self._diam_R * max(ratio, 1.0) ** 8)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -227,6 +292,12 @@ class EkfSlam:
         self.n_obs.pop(lid, None)
         for _, _, serial in self._sightings.pop(lid, []):
             self.assignments.pop(serial, None)
+
+    def diameters(self) -> dict:
+        """Landmark id -> (diameter D m, sigma of ln D) of the landmarks with ln D in the state."""
+        kf = self.kf
+        return {lid: (math.exp(float(kf.x[c, 0])), math.sqrt(max(float(kf.P[c, c]), 0.0)))
+                for lid, c in kf.diameter.items()}
 
     def current_pose(self) -> np.ndarray:
         """The filtered pose of the latest frame (x, y, theta), O(1)."""

@@ -1,0 +1,112 @@
+"""A trunk's diameter as a third state of the EKF's landmarks: the log-width row, a new landmark's ln D, and its
+convergence on a small world with widths."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from slam import AssociationParams, DiameterParams, EkfParams, SlamParams, World2DParams, make_backend, simulate_world
+from slam.ekf import SlamEKF
+from slam.ekf._diameter import fuse_widths, width_measurement
+
+
+def test_width_row_jacobian_matches_finite_differences():
+    pose, xy, ld = np.array([1.0, -2.0, 0.4]), np.array([7.0, 3.0]), math.log(0.5)
+    h, H = width_measurement(pose, xy, ld)
+    assert h == pytest.approx(ld - math.log(math.hypot(6.0, 5.0)), abs=1e-12)
+    x0 = np.r_[pose, xy, ld]
+    num = np.empty(6)
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = 1e-6
+        num[k] = (width_measurement((x0 + e)[:3], (x0 + e)[3:5], (x0 + e)[5])[0]
+                  - width_measurement((x0 - e)[:3], (x0 - e)[3:5], (x0 - e)[5])[0]) / 2e-6
+    assert np.allclose(H, num, atol=1e-8), f"analytic {H}, numerical {num}"
+
+
+def test_one_bearing_and_width_put_the_landmark_at_D_over_alpha_with_the_prior_spread():
+    """A point with no depth information (a huge sigma along the ray) and one width: the depth is D0 / alpha and its
+    relative sigma the prior's and the row's in quadrature, correlated with ln D."""
+    D0, s0, R = 0.41, 0.36, 0.19 ** 2
+    alpha = 0.041                                              # 10 m for D0
+    cov = np.diag([400.0 ** 2, 0.01 ** 2])                    # along x: nothing known
+    s, P = fuse_widths([25.0, 0.0], cov, [[0.0, 0.0]], [math.log(alpha)], math.log(D0), s0 ** 2, R, iterations=20)
+    assert s[0] == pytest.approx(D0 / alpha, rel=0.02), f"depth {s[0]}, expected {D0 / alpha}"
+    assert s[2] == pytest.approx(math.log(D0), abs=0.02), f"ln D {s[2]}"
+    rel = math.sqrt(P[0, 0]) / s[0]
+    want = math.sqrt(s0 ** 2 + R)
+    assert rel == pytest.approx(want, rel=0.05), f"depth sigma {rel:.3f} of the depth, expected {want:.3f}"
+    corr = P[0, 2] / math.sqrt(P[0, 0] * P[2, 2])
+    assert corr > 0.8, f"depth and ln D must be correlated (a thicker tree is farther), got {corr:.2f}"
+
+
+def test_a_filter_landmark_with_ln_d_is_updated_and_removed_with_it():
+    kf = SlamEKF([0.0, 0.0, 0.0], np.diag([1e-6, 1e-6, 1e-8]))
+    kf.add_landmark(3, [10.0, 0.0, math.log(0.3)], np.diag([4.0, 0.01, 0.36 ** 2]))
+    kf.add_landmark(4, [5.0, 5.0], np.eye(2))
+    assert kf.diameter == {3: 5} and kf.n == 8
+    before = kf.P[5, 5]
+    kf.update_width(0, 3, 0.5 / 10.0, 0.05 ** 2)              # a tree of 0.5 m at 10 m
+    assert kf.P[5, 5] < before and kf.x[5, 0] > math.log(0.3), f"ln D {kf.x[5, 0]}, var {kf.P[5, 5]} -> ?"
+    kf.remove_landmark(3)
+    assert kf.diameter == {} and kf.n == 5 and kf.index == {4: 3}
+
+
+def _drive(seed, diameter, n_steps=120):
+    """A straight drive past three trees of 0.3, 0.5 and 0.7 m at known association (Euclidean EKF)."""
+    trees = np.array([[12.0, 4.0], [18.0, -5.0], [26.0, 3.0]])
+    poses = np.column_stack([np.linspace(0.0, 24.0, n_steps), np.zeros(n_steps), np.zeros(n_steps)])
+    wp = World2DParams(fov_deg=120.0, max_range_m=30.0, p_miss=0.0, spurious_fraction=0.0, trunk_radius_m=(0.15, 0.35))
+    w = simulate_world(seed, wp, trees=trees, poses=poses)
+    ap = AssociationParams(mode="known", max_range_m=30.0)
+    p = SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0]))
+    p = replace(p, ekf=replace(p.ekf, update_noise="association", diameter=diameter))   # the Euclidean EKF
+    b = make_backend("ekf", p, landmark_ids=range(3))
+    b.update(w.observations(0, True))
+    for k, u in enumerate(w.odometry):
+        b.predict(u)
+        b.update(w.observations(k + 1, True))
+    return w, b
+
+
+def test_the_diameter_converges_to_the_truth_on_a_small_world():
+    w, b = _drive(2, DiameterParams())
+    got = b.diameters()
+    assert set(got) == {0, 1, 2}, f"landmarks with ln D: {sorted(got)}"
+    for j, (D, s) in got.items():
+        true = 2.0 * w.radii[j]
+        assert abs(math.log(D / true)) < max(3.0 * s, 0.1), f"tree {j}: D {D:.3f} +- {s:.3f} (ln), truth {true:.3f}"
+        assert s < 0.2, f"tree {j}: sigma ln D {s:.3f} after {b.n_obs[j]} sightings"
+
+
+def test_streams_without_widths_are_left_as_they_were():
+    trees = np.array([[12.0, 4.0], [18.0, -5.0]])
+    poses = np.column_stack([np.linspace(0.0, 10.0, 40), np.zeros(40), np.zeros(40)])
+    w = simulate_world(1, World2DParams(fov_deg=120.0, max_range_m=30.0, p_miss=0.0, spurious_fraction=0.0),
+                       trees=trees, poses=poses)
+    out = []
+    for d in (None, DiameterParams()):
+        p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=30.0))
+        b = make_backend("ekf", replace(p, ekf=replace(p.ekf, diameter=d)))
+        b.update(w.observations(0, False))
+        for k, u in enumerate(w.odometry):
+            b.predict(u)
+            b.update(w.observations(k + 1, False))
+        assert b.diameters() == {}
+        out.append(b.estimate().poses)
+    assert np.array_equal(out[0], out[1]), "without widths the diameter state must change nothing"
+
+
+@pytest.mark.parametrize("kw, match", [({"prior_m": 0.0}, "prior_m"), ({"prior_sigma_log": -1.0}, "prior_sigma_log"),
+                                       ({"sigma_log": 0.0}, "sigma_log"), ({"correlation": 1.0}, "correlation"),
+                                       ({"correlation": True}, "correlation")])
+def test_diameter_params_are_checked(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DiameterParams(**kw)
+
+
+def test_ekf_params_refuse_a_diameter_of_the_wrong_type():
+    with pytest.raises(TypeError, match="EkfParams.diameter"):
+        EkfParams(diameter=0.41)
