@@ -75,6 +75,13 @@ class InverseDepthEKF(SlamEKF):
        (their rows of the unobservable subspace, 1 and 0 in the rotation, do not depend on the estimate).
     4. Conversion: p = a + m / rho, J = dp/dy = [I, m_perp / rho, -m / rho^2] (m_perp = (-sin phi, cos phi));
        the 4 rows become 2: P_p* = J P_y*, P_pp = J P_yy J^T, N_p = J N_y (Civera et al. 2008, Sec. VI).
+    5. With a diameter (``add_inverse(..., diameter=...)``) the landmark carries ln D as well (a fifth state,
+       in ``diameter``), and its first sighting's angular width alpha sets the depth: ln D ~ N(mu_D, s_D^2)
+       (the prior), rho = alpha / D, so P_rho,lnD = -rho s_D^2 and P_rho,rho = rho^2 (s_D^2 + R_w) (R_w the
+       variance of the log-width row), in place of the wide prior on rho. A later width is the row
+       h = ln D - ln d = ln D - ln |q| + ln rho: dh/dt = rho g2, dh/da = -rho g2, dh/dphi = -g2 . m_perp,
+       dh/drho = 1 / rho - g2 . (a - t), dh/dlnD = 1, g2 = q / |q|^2. Conversion keeps ln D (J gets a third
+       row for it).
 
     References
     ----------
@@ -113,18 +120,59 @@ class InverseDepthEKF(SlamEKF):
         super()._remove(spans)
         self.inverse = inverse
 
-    def add_inverse(self, landmark_id, col, obs, rho0: float, sigma_rho: float):
-        """Append an inverse-depth landmark from one bearing seen from the pose in columns col..col+2 (Notes, 1)."""
+    def add_inverse(self, landmark_id, col, obs, rho0: float, sigma_rho: float, diameter=None):
+        """Append an inverse-depth landmark from one bearing seen from the pose in columns col..col+2 (Notes, 1);
+        ``diameter`` (mu_D, s_D^2, R_w) with an ``obs.angular_width``: with ln D, its depth from the width
+        (Notes, 5)."""
         pose = self.x[col:col + 3, 0]
         phi = math.atan2(math.sin(pose[2] + obs.bearing), math.cos(pose[2] + obs.bearing))
-        G = np.zeros((4, 3))
+        wide = diameter is not None and obs.angular_width is not None
+        k = 5 if wide else 4
+        G = np.zeros((k, 3))
         G[0, 0] = G[1, 1] = G[2, 2] = 1.0                                      # a = t, phi = theta + z
         P_cross = G @ self.P[col:col + 3, :]                                   # P_y* = G P_c*
-        P_new = G @ self.P[col:col + 3, col:col + 3] @ G.T + np.diag([0.0, 0.0, obs.sigma_bearing ** 2,
-                                                                      sigma_rho ** 2])
-        self.inverse[landmark_id] = self._append([pose[0], pose[1], phi, rho0], P_cross, P_new,
-                                                 G @ self.N[col:col + 3])
+        P_new = G @ self.P[col:col + 3, col:col + 3] @ G.T
+        P_new[2, 2] += obs.sigma_bearing ** 2
+        y = [pose[0], pose[1], phi, rho0]
+        if wide:                                                               # Notes, 5: rho = alpha / D
+            mu, vd, rw = diameter
+            rho = max(obs.angular_width * math.exp(-mu), self.min_rho)
+            y = [pose[0], pose[1], phi, rho, mu]
+            P_new[3, 3] += rho ** 2 * (vd + rw)
+            P_new[3, 4] = P_new[4, 3] = -rho * vd
+            P_new[4, 4] += vd
+        else:
+            P_new[3, 3] += sigma_rho ** 2
+        self.inverse[landmark_id] = self._append(y, P_cross, P_new, G @ self.N[col:col + 3])
+        if wide:
+            self.diameter[landmark_id] = self.inverse[landmark_id] + 4
         return self.inverse[landmark_id]
+
+    def inverse_width_jacobian(self, col, landmark_id):
+        """Predicted log-width ln D - ln d of an inverse-depth landmark with ln D from the pose at columns
+        col..col+2 and dh/d[pose, y, ln D] (1, 8), Notes 5."""
+        c, cd = self.inverse[landmark_id], self.diameter[landmark_id]
+        t = self.x[col:col + 2, 0]
+        a, phi, rho = self.x[c:c + 2, 0], float(self.x[c + 2, 0]), max(float(self.x[c + 3, 0]), 1e-9)
+        m = np.array([math.cos(phi), math.sin(phi)])
+        q = m - rho * (t - a)
+        qq = max(float(q @ q), 1e-18)
+        g2 = q / qq                                                            # d ln|q| / dq
+        H = np.zeros((1, 8))
+        H[0, 0:2] = rho * g2                                                   # dh/dt
+        H[0, 3:5] = -rho * g2                                                  # dh/da
+        H[0, 5] = -g2 @ np.array([-m[1], m[0]])                                # dh/dphi
+        H[0, 6] = 1.0 / rho - g2 @ (a - t)                                     # dh/drho
+        H[0, 7] = 1.0                                                          # dh/dlnD
+        return float(self.x[cd, 0]) - 0.5 * math.log(qq) + math.log(rho), H
+
+    def update_inverse_width(self, col, landmark_id, angular_width: float, R: float) -> float:
+        """EKF update by the log-width row of an inverse-depth landmark with ln D (Notes, 5); returns the NIS."""
+        h, H = self.inverse_width_jacobian(col, landmark_id)
+        c = self.inverse[landmark_id]
+        cols = np.r_[np.arange(col, col + 3), np.arange(c, c + 4), self.diameter[landmark_id]]
+        self.z = np.array([math.log(angular_width)])
+        return self.update_residual(np.array([math.log(angular_width) - h]), np.array([[R]]), H, cols)
 
     def inverse_jacobian(self, col, landmark_id):
         """Predicted bearing of an inverse-depth landmark from the pose at columns col..col+2 and dh/d[pose, y]
@@ -182,14 +230,23 @@ class InverseDepthEKF(SlamEKF):
         return 4.0 * sigma_d * abs(cos_a) / n1
 
     def convert(self, landmark_id):
-        """Replace an inverse-depth landmark by its (x, y) point, same id (Notes, 4)."""
+        """Replace an inverse-depth landmark by its (x, y) point, same id (Notes, 4); ln D is kept (Notes, 5)."""
         p, J, cols = self.inverse_point(landmark_id)
+        spans = [(self.inverse[landmark_id], 4)]
+        cd = self.diameter.pop(landmark_id, None)
+        if cd is not None:                                                     # (p, ln D) from (y, ln D)
+            J = np.vstack([np.hstack([J, np.zeros((2, 1))]), np.eye(1, 5, 4)])
+            cols = np.r_[cols, cd]
+            p = np.r_[p, self.x[cd, 0]]
+            spans.append((cd, 1))
         P_cross = J @ self.P[cols, :]                                          # P_p* = J P_y*
         P_new = J @ self.P[np.ix_(cols, cols)] @ J.T                           # P_pp = J P_yy J^T
         N_new = J @ self.N[cols]
-        c = self.inverse.pop(landmark_id)
+        self.inverse.pop(landmark_id)
         self.index[landmark_id] = self._append(p, P_cross, P_new, N_new)
-        self._remove([(c, 4)])
+        if cd is not None:
+            self.diameter[landmark_id] = self.index[landmark_id] + 2
+        self._remove(spans)
 
 
 class InverseDepthEkfSlam(EkfSlam):
@@ -217,6 +274,9 @@ class InverseDepthEkfSlam(EkfSlam):
        when the point is loose relative to the robot, ``EkfParams.max_relative_sigma_fraction``).
     2. After the frame every inverse-depth landmark whose linearity index is below
        ``convert_linearity`` is converted to (x, y) (:meth:`InverseDepthEKF.convert`).
+    3. With ``EkfParams.diameter`` (and a log-width sigma), a landmark first seen with an ``angular_width``
+       carries ln D: its depth from the width and the diameter prior (:class:`InverseDepthEKF`, Notes 5), and
+       each later width is one more update after the bearing, before and after its conversion.
     """
 
     def __init__(self, params: SlamParams, landmark_ids=None, inverse: InverseDepthParams | None = None):
@@ -243,6 +303,8 @@ class InverseDepthEkfSlam(EkfSlam):
         self._sigma_rho = 1.0 / R if inverse.sigma_inverse_depth is None else inverse.sigma_inverse_depth
         self._rho0 = max(self._rho0, inverse.min_inverse_depth)
         self.conversions = 0
+        d = self._diam                                          # Notes, 3 (EkfSlam's, Notes 5)
+        self._diam_init = None if d is None else (d.prior_log, d.prior_sigma_log ** 2, self._diam_R)
 
     def _update_point(self, lid, o, col=0):
         """Bearing update of a converted (x, y) landmark from the pose at col..col+2, as in
@@ -263,11 +325,17 @@ class InverseDepthEkfSlam(EkfSlam):
         kf.update_residual(y, R, H, cols)
 
     def _use(self, lid, o, col=0):
-        """Apply one sighting of a landmark in the filter from the pose at col (0: the robot)."""
-        if lid in self.kf.inverse:
-            self.kf.update_inverse(col, lid, o)
+        """Apply one sighting of a landmark in the filter from the pose at col (0: the robot), and its width
+        when the landmark carries ln D (Notes, 3)."""
+        kf = self.kf
+        if lid in kf.inverse:
+            kf.update_inverse(col, lid, o)
+            if lid in kf.diameter and o.angular_width is not None:
+                kf.update_inverse_width(col, lid, o.angular_width, self._diam_R)
         else:
             self._update_point(lid, o, col)
+            if lid in kf.diameter and o.angular_width is not None:
+                kf.update_width(col, lid, o.angular_width, self._diam_R)
 
     def _record(self, lid, step, o, serial):
         self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
@@ -287,7 +355,7 @@ class InverseDepthEkfSlam(EkfSlam):
             if lid in kf.index or lid in kf.inverse:
                 self._use(lid, o)
             else:                                               # Notes, 1: undelayed initialisation
-                kf.add_inverse(lid, 0, o, self._rho0, self._sigma_rho)
+                kf.add_inverse(lid, 0, o, self._rho0, self._sigma_rho, diameter=self._diam_init)
             out[i] = lid
             self._record(lid, self.step, o, serials[i])
         if self.inv.convert_linearity > 0:                      # Notes, 2

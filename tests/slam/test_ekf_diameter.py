@@ -110,3 +110,39 @@ def test_diameter_params_are_checked(kw, match):
 def test_ekf_params_refuse_a_diameter_of_the_wrong_type():
     with pytest.raises(TypeError, match="EkfParams.diameter"):
         EkfParams(diameter=0.41)
+
+
+def test_an_inverse_depth_landmark_from_one_width_starts_at_D_over_alpha_with_its_covariance():
+    from slam import Observation
+    from slam.ekf import InverseDepthEKF
+
+    kf = InverseDepthEKF([0.0, 0.0, 0.0], np.diag([1e-6, 1e-6, 1e-8]), "invariant")
+    mu, vd, rw = math.log(0.41), 0.36 ** 2, 0.19 ** 2
+    c = kf.add_inverse(7, 0, Observation(0.0, 0.01, angular_width=0.041), 0.1, 0.05, diameter=(mu, vd, rw))
+    assert kf.diameter == {7: c + 4}
+    rho = kf.x[c + 3, 0]
+    assert 1.0 / rho == pytest.approx(10.0, rel=1e-9), f"depth {1 / rho}, expected D0 / alpha = 10 m"
+    rel = math.sqrt(kf.P[c + 3, c + 3]) / rho
+    assert rel == pytest.approx(math.sqrt(vd + rw), rel=1e-9), f"sigma_rho / rho {rel}"
+    assert kf.P[c + 3, c + 4] == pytest.approx(-rho * vd), "rho = alpha / D: a thicker tree is farther"
+
+
+def test_inverse_depth_width_row_jacobian_matches_finite_differences():
+    from slam import Observation
+    from slam.ekf import InverseDepthEKF
+
+    kf = InverseDepthEKF([0.0, 0.0, 0.0], np.diag([1e-6, 1e-6, 1e-8]))
+    c = kf.add_inverse(1, 0, Observation(0.3, 0.01, angular_width=0.05), 0.1, 0.05, diameter=(math.log(0.4), 0.1, 0.04))
+    kf.x[0:3, 0] = [2.0, -1.0, 0.2]                            # the robot moved: parallax
+    cols = np.r_[0, 1, 2, np.arange(c, c + 5)]
+
+    def h(x):
+        t, a, phi, rho, ld = x[:2], x[3:5], x[5], x[6], x[7]
+        p = a + np.array([math.cos(phi), math.sin(phi)]) / rho
+        return ld - math.log(math.hypot(*(p - t)))
+
+    x0 = kf.x[cols, 0].copy()
+    got, H = kf.inverse_width_jacobian(0, 1)
+    assert got == pytest.approx(h(x0), abs=1e-12)
+    num = np.array([(h(x0 + e) - h(x0 - e)) / 2e-7 for e in np.eye(8) * 1e-7])
+    assert np.allclose(H[0], num, atol=1e-6), f"analytic {H[0]}, numerical {num}"
