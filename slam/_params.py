@@ -272,7 +272,7 @@ class EkfParams:
     init_gate_probability: float = 0.99
     update_noise: str = "stated"
     inverse_depth: InverseDepthParams = field(default_factory=InverseDepthParams)
-    diameter: DiameterParams | None = None
+    diameter: DiameterParams | None = field(default_factory=DiameterParams)
 
     def __post_init__(self):
         if self.linearisation not in ("standard", "invariant"):

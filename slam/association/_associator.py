@@ -75,6 +75,10 @@ class Associator:
     params : AssociationParams
     landmark_ids : iterable of int, optional
         Known-association mode: the ids the caller may use; any other id raises ValueError.
+    depth_from_widths : bool
+        The back end takes a new bearing-only landmark's depth from its sightings' widths (a diameter in its
+        state): candidate tracks whose sightings all carry an ``angular_width`` are promoted without the
+        parallax and sigma tests (:meth:`CandidateTracks.ready`, Notes 6).
 
     Attributes
     ----------
@@ -88,12 +92,15 @@ class Associator:
         Loop-closure tests run; ``last_registration`` the last :class:`slam.Registration` computed.
     """
 
-    def __init__(self, params: AssociationParams = AssociationParams(), landmark_ids=None):
+    def __init__(self, params: AssociationParams = AssociationParams(), landmark_ids=None,
+                 depth_from_widths: bool = False):
         if not isinstance(params, AssociationParams):
             raise TypeError(f"params: expected AssociationParams, got {type(params).__name__}")
+        if not isinstance(depth_from_widths, bool):
+            raise TypeError(f"depth_from_widths: expected a bool, got {depth_from_widths!r}")
         self.params = params
         self.allowed_ids = None if landmark_ids is None else frozenset(int(i) for i in landmark_ids)
-        self.tracks = CandidateTracks(params)
+        self.tracks = CandidateTracks(params, depth_from_widths)
         self._next_landmark_id = 0
         self.rejected_candidates = 0
         self.ambiguous_observations = 0

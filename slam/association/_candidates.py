@@ -42,10 +42,14 @@ class CandidateTracks:
     Parameters
     ----------
     params : AssociationParams
+    depth_from_widths : bool
+        Bearing-only tracks whose sightings all carry a width are promoted without the parallax and sigma
+        tests (:meth:`ready`, Notes 6).
     """
 
-    def __init__(self, params: AssociationParams):
+    def __init__(self, params: AssociationParams, depth_from_widths: bool = False):
         self.params = params
+        self.depth_from_widths = depth_from_widths
         self.cp = params.candidates
         self.tracks: dict[int, Candidate] = {}
         self.next_key = 0
@@ -205,6 +209,10 @@ class CandidateTracks:
         5. Auto mode with ``gates.width_sigma_log``: in 2, a bearing-only track's log-diameters ln D_i
            (:func:`slam.association._width.log_diameter_samples` at its point) must agree,
            sum (ln D_i - mean)^2 / sigma_log^2 within chi2_0.999(n - 1): one tree has one diameter.
+        6. With ``depth_from_widths``, auto mode, a bearing-only track whose sightings all carry an
+           ``angular_width`` that fails 4 only for its parallax or its sigma is tried again without both: the
+           back end fuses the point's covariance (long along the ray when the parallax is small) with a
+           diameter prior and the widths, which give the depth to about the prior's spread.
         """
         p, cp = self.params, self.cp
         rays = c.rays
@@ -262,18 +270,20 @@ class CandidateTracks:
         if got is None:
             return None
         xy, cov, _ = got
+        waive = (self.depth_from_widths and not ranged and p.mode == "auto"
+                 and all(r.observation.angular_width is not None for r in c.rays))
         dist = np.hypot(*(xy[None, :] - np.array([r.pose[:2] for r in rays])).T)
         if dist.min() < cp.min_range_m or dist.max() > p.max_range_m * 1.2:
             return None                                             # on top of a viewpoint, or out of range
         if not ranged:
             phi = np.array([math.atan2(xy[1] - r.pose[1], xy[0] - r.pose[0]) for r in rays])
             spread = float(np.ptp(wrap_angle(phi - phi[0])))
-            if math.degrees(spread) < cp.min_parallax_deg:
-                return None
+            if math.degrees(spread) < cp.min_parallax_deg and not waive:
+                return None                                         # (6: the widths give the depth)
             for r in rays:                                          # in front of every viewpoint
                 zhat, _, _ = predict_observation(r.pose, xy)
                 if abs(float(wrap_angle(zhat[0] - r.observation.bearing))) > 5 * r.observation.sigma_bearing:
                     return None
-        if not ranged and math.sqrt(max(np.linalg.eigvalsh(cov))) > cp.max_init_sigma_m:
+        if not ranged and not waive and math.sqrt(max(np.linalg.eigvalsh(cov))) > cp.max_init_sigma_m:
             return None                                             # (a range-bearing sighting constrains)
         return xy, cov

@@ -76,7 +76,9 @@ class EkfSlam:
        sighting with a width is one more update by its log-width row after its bearing
        (:meth:`SlamEKF.update_width`, R from ``DiameterParams.variance``), so depth and diameter are refined
        together and their covariance keeps what the earlier pairings implied; the association's log-width
-       gate uses this ln D with its covariance with the pose and the point.
+       gate uses this ln D with its covariance with the pose and the point. The depth being the widths' as
+       well, candidate tracks whose sightings all have widths are promoted without waiting for parallax
+       (:class:`slam.Associator`, ``depth_from_widths``).
 
     The trajectory is the filtered pose of each frame.
     """
@@ -90,7 +92,11 @@ class EkfSlam:
         ap = params.association
         if ap.candidates.max_init_sigma_m > params.ekf.max_init_sigma_m:
             ap = replace(ap, candidates=replace(ap.candidates, max_init_sigma_m=params.ekf.max_init_sigma_m))
-        self.assoc = Associator(ap, landmark_ids)
+        dp = params.ekf.diameter                                  # Notes, 5: ln D in the state
+        sw = None if dp is None else (ap.gates.width_sigma_log if dp.sigma_log is None else dp.sigma_log)
+        self._diam = dp if (sw is not None and not params.stream.use_range) else None
+        self._diam_R = None if self._diam is None else dp.variance(sw)
+        self.assoc = Associator(ap, landmark_ids, depth_from_widths=self._diam is not None)
         self.step = 0
         self._poses = [self.kf.x[:3, 0].copy()]
         self._pose_covs = [self.kf.P[:3, :3].copy()]
@@ -112,11 +118,6 @@ class EkfSlam:
         gi = params.ekf.init_gate_probability                     # Notes, 3; 1: no test
         self._init_gate = None if gi >= 1 else float(gi)
         self._assoc_noise = params.ekf.update_noise == "association"   # Notes, 2: R of the updates
-        dp = params.ekf.diameter                                  # Notes, 5: ln D in the state
-        sw = None if dp is None else (params.association.gates.width_sigma_log if dp.sigma_log is None
-                                      else dp.sigma_log)
-        self._diam = dp if (sw is not None and not params.stream.use_range) else None
-        self._diam_R = None if self._diam is None else dp.variance(sw)
         self._pose_assoc = self.kf.x[:3, 0].copy()               # the pose the association used this frame
 
     def predict(self, odometry, covariance=None) -> None:
