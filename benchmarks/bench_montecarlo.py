@@ -28,7 +28,9 @@ Without a model, ``--ranges`` gives the world's own detections a range of sigma 
 trunk radius of 0.15-0.35 m and each sighting an angular width with the log-width error measured on ``park``
 (``World2DParams.width_sigma_log``, ``width_rho``; ``benchmarks/width_noise.py``). The own-association runs use
 them as the library does by default (``GateParams.width_sigma_log``; ``--width-gate SIGMA`` sets it, ``--width-gate
-0`` turns it off); runs with the true ids do not use widths.
+0`` turns it off), and the EKF, with its own association or the true ids, keeps each landmark's diameter in its
+state (``EkfParams.diameter``, on by default on bearing-only streams: the widths give new landmarks their depth);
+gtsam's runs with the true ids do not use widths.
 
     .venv/bin/python benchmarks/bench_montecarlo.py --seeds 100:150 --widths
 """

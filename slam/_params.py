@@ -261,7 +261,11 @@ class EkfParams:
         ``angular_width`` alpha is one more measurement row ln alpha = ln D - ln d (d the distance from the
         robot), which refines the depth and the diameter together, and the association's log-width gate
         (``GateParams.width_sigma_log``) uses that state with its covariance (:class:`slam.ekf.EkfSlam`,
-        Notes). None: landmarks are points; streams with ranges never carry it.
+        Notes 5). As the widths give a new landmark its depth (to about the prior's spread), candidate tracks
+        whose sightings all carry a width are promoted without waiting for parallax; with known association
+        an inverse-depth landmark takes its first depth alpha / D from them (:class:`slam.ekf.InverseDepthEKF`,
+        Notes 5). None: landmarks are points; streams with ranges never carry it, nor do sightings without
+        widths.
     """
 
     linearisation: str = "invariant"

@@ -146,3 +146,36 @@ def test_inverse_depth_width_row_jacobian_matches_finite_differences():
     assert got == pytest.approx(h(x0), abs=1e-12)
     num = np.array([(h(x0 + e) - h(x0 - e)) / 2e-7 for e in np.eye(8) * 1e-7])
     assert np.allclose(H[0], num, atol=1e-6), f"analytic {H[0]}, numerical {num}"
+
+
+def _head_on(diameter, widths=True):
+    """Own association, driving head-on at a tree 12 m ahead: its bearings have no parallax."""
+    trees = np.array([[12.0, 0.0], [6.0, 30.0]])
+    poses = np.column_stack([np.linspace(0.0, 2.0, 11), np.zeros(11), np.zeros(11)])
+    wp = World2DParams(fov_deg=60.0, max_range_m=20.0, p_miss=0.0, spurious_fraction=0.0,
+                       trunk_radius_m=(0.205, 0.205) if widths else None)
+    w = simulate_world(3, wp, trees=trees, poses=poses)
+    p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=20.0))
+    b = make_backend("ekf", replace(p, ekf=replace(p.ekf, diameter=diameter)))
+    b.update(w.observations(0, False))
+    for k, u in enumerate(w.odometry):
+        b.predict(u)
+        b.update(w.observations(k + 1, False))
+    return w, b
+
+
+def test_a_tree_seen_head_on_enters_the_map_from_its_widths_only():
+    _, plain = _head_on(None)
+    assert plain.estimate().landmarks == {}, "without the diameter no parallax means no landmark"
+    _, nowidth = _head_on(DiameterParams(), widths=False)
+    assert nowidth.estimate().landmarks == {}, "sightings without widths must wait for parallax as before"
+    w, b = _head_on(DiameterParams())
+    lms = b.estimate().landmarks
+    assert len(lms) == 1, f"landmarks {lms}"
+    (xy, P), = lms.values()
+    d_true = 12.0 - w.poses[-1][0]
+    d = float(np.hypot(*(xy - w.poses[-1][:2])))
+    assert abs(d - d_true) < 0.5 * d_true, f"depth {d:.2f} m, truth {d_true:.2f} m"
+    assert abs(xy[1]) < 0.3, f"off the ray: {xy}"
+    sigma_depth = math.sqrt(P[0, 0])
+    assert 0.15 * d < sigma_depth < 0.6 * d, f"depth sigma {sigma_depth:.2f} m at {d:.2f} m: the prior's spread"
