@@ -75,6 +75,10 @@ class Associator:
     params : AssociationParams
     landmark_ids : iterable of int, optional
         Known-association mode: the ids the caller may use; any other id raises ValueError.
+    depth_from_widths : bool
+        The back end takes a new bearing-only landmark's depth from its sightings' widths (a diameter in its
+        state): candidate tracks whose sightings all carry an ``angular_width`` are promoted without the
+        parallax and sigma tests (:meth:`CandidateTracks.ready`, Notes 6).
 
     Attributes
     ----------
@@ -88,12 +92,15 @@ class Associator:
         Loop-closure tests run; ``last_registration`` the last :class:`slam.Registration` computed.
     """
 
-    def __init__(self, params: AssociationParams = AssociationParams(), landmark_ids=None):
+    def __init__(self, params: AssociationParams = AssociationParams(), landmark_ids=None,
+                 depth_from_widths: bool = False):
         if not isinstance(params, AssociationParams):
             raise TypeError(f"params: expected AssociationParams, got {type(params).__name__}")
+        if not isinstance(depth_from_widths, bool):
+            raise TypeError(f"depth_from_widths: expected a bool, got {depth_from_widths!r}")
         self.params = params
         self.allowed_ids = None if landmark_ids is None else frozenset(int(i) for i in landmark_ids)
-        self.tracks = CandidateTracks(params)
+        self.tracks = CandidateTracks(params, depth_from_widths)
         self._next_landmark_id = 0
         self.rejected_candidates = 0
         self.ambiguous_observations = 0
@@ -160,7 +167,7 @@ class Associator:
 
     # ---------------------------------------------------------------- main entry
     def associate(self, step, pose, P_pose, landmarks, observations, serials=None,
-                  odo_pose=None, map_landmarks=None) -> AssociationResult:
+                  odo_pose=None, map_landmarks=None, diameters=None) -> AssociationResult:
         """Associate one frame of observations.
 
         Parameters
@@ -185,6 +192,11 @@ class Associator:
         map_landmarks : callable, optional
             ``map_landmarks()`` -> ``{id: xy (2,)}`` of every mapped landmark (not only those in range), for
             the loop-closure registration (``loop_closure``); called only when the test runs.
+        diameters : dict, optional
+            The back end's own ln D of its landmarks for the log-width rows of the gates
+            (``gates.width_sigma_log``): ``{id: (ln D, variance, cross)}``, cross (5,) the covariance of ln D
+            with (pose x, y, theta, l_x, l_y). None: the associator's estimates from the landmarks' sightings
+            (:meth:`log_diameters`).
 
         Returns
         -------
@@ -222,7 +234,7 @@ class Associator:
             return result
         # ---------------- auto: gate + GNN against mapped landmarks
         matches, unmatched, n_aside = assign_to_map(p, pose, P_pose, landmarks, ids, observations,
-                                                    self.log_diameters())
+                                                    self.log_diameters() if diameters is None else diameters)
         if p.gates.width_sigma_log is not None:
             for i, lid in matches:
                 self._add_log_diameter(lid, landmarks[lid][0], Ray(step, pose, observations[i], -1))
