@@ -20,8 +20,8 @@ import numpy as np
 from slam import make_backend
 from slam._observations import observations_from_pixels
 from trunkslam._map_resolve import (base_width_px, few_sighting_landmarks, landmark_sightings, map_sightings,
-                                   range_residual_landmarks, rangeless_landmarks, resolve_landmarks,
-                                   short_range_landmarks)
+                                   parallax_landmarks, range_residual_landmarks, rangeless_landmarks,
+                                   resolve_landmarks, shadowed_landmarks, short_range_landmarks)
 from trunkslam._loop_params import DENSE_STAND_MAX_RANGE_M, DETECTORS, LoopParams, loop_detector_params  # noqa: F401
 from trunkslam._oracle import oracle_detections
 
@@ -340,7 +340,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
        too short (:func:`short_range_landmarks`, ``LoopParams.resolve_max_short_range_m``), too few ranged
        sightings (:func:`rangeless_landmarks`, ``LoopParams.resolve_min_ranged_fraction``). Any back end: too
        few sightings (:func:`few_sighting_landmarks`, ``LoopParams.resolve_min_sightings``), ranges that
-       miss the estimate (:func:`range_residual_landmarks`, ``LoopParams.resolve_max_range_residual_m``).
+       miss the estimate (:func:`range_residual_landmarks`, ``LoopParams.resolve_max_range_residual_m``);
+       of the others, those whose bearings alone place them elsewhere (:func:`parallax_landmarks`,
+       ``LoopParams.resolve_parallax``) and the displaced copies of a nearer landmark
+       (:func:`shadowed_landmarks`, ``LoopParams.resolve_shadowed``).
     5. ``slam.evaluate_run``, the consistency verdict (``slam.consistency``) and ``unresolved_landmarks``
        (the landmarks left out in 4) added to the metrics.
 
@@ -427,14 +430,21 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         if params.resolve_min_ranged_fraction is not None:
             unresolved |= set(rangeless_landmarks({lid: sightings.get(lid, []) for lid in landmarks},
                                                   params.resolve_min_ranged_fraction))
-    if params.resolve_min_sightings is not None or params.resolve_max_range_residual_m is not None:
-        own = landmark_sightings(backend.assignments, handed)
-        if params.resolve_min_sightings is not None:
-            unresolved |= set(few_sighting_landmarks({lid: own.get(lid, []) for lid in landmarks},
-                                                     params.resolve_min_sightings))
-        if params.resolve_max_range_residual_m is not None:
-            unresolved |= set(range_residual_landmarks(est.poses, own, est.landmarks,
-                                                       params.resolve_max_range_residual_m))
+    own = landmark_sightings(backend.assignments, handed)
+    if params.resolve_min_sightings is not None:
+        unresolved |= set(few_sighting_landmarks({lid: own.get(lid, []) for lid in landmarks},
+                                                 params.resolve_min_sightings))
+    if params.resolve_max_range_residual_m is not None:
+        unresolved |= set(range_residual_landmarks(est.poses, own, est.landmarks,
+                                                   params.resolve_max_range_residual_m))
+    kept = {lid: v for lid, v in landmarks.items() if lid not in unresolved}     # the map as reported so far
+    if params.resolve_parallax is not None:
+        unresolved |= set(parallax_landmarks(est.poses, own, kept, params.resolve_parallax.max_shift_sigma,
+                                             params.resolve_parallax.min_shift_m, huber_k=sp.graph.huber_k))
+    if params.resolve_shadowed is not None:
+        sh = params.resolve_shadowed
+        unresolved |= set(shadowed_landmarks(est.poses, own, kept, math.radians(sh.bearing_sigma_deg),
+                                             sh.max_bearing_chi2, sh.min_range_excess_m, sh.co_sighting_deg))
     unresolved &= set(landmarks)
     landmarks = {lid: v for lid, v in landmarks.items() if lid not in unresolved}
     runtime = time.perf_counter() - t0

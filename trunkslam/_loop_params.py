@@ -11,7 +11,8 @@ from slam._backend import BACKENDS
 from slam._observations import ObservationParams
 from trunkslam._oracle import OracleParams
 
-__all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "dense_stand_slam", "LoopParams", "loop_detector_params"]
+__all__ = ["DETECTORS", "DENSE_STAND_MAX_RANGE_M", "dense_stand_slam", "LoopParams", "loop_detector_params",
+           "ParallaxParams", "ShadowParams"]
 
 DETECTORS = ("edgeflow", "gabor", "asmar", "oracle")
 DENSE_STAND_MAX_RANGE_M = 20.0   # LoopParams.dense_stand(): detections farther than this are not handed over
@@ -27,6 +28,65 @@ def dense_stand_slam(bearing_only: bool = False) -> SlamParams:
     p = SlamParams.closed_loop(bearing_only=bearing_only)
     a = replace(p.association, gates=replace(p.association.gates, width_ratio=None))
     return replace(p, association=a, graph=replace(p.graph, range_bias_sigma_m=None, width_outlier_ratio=None))
+
+
+def _check_number(name: str, v, zero_ok: bool, unit: str):
+    if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+            or (v < 0 if zero_ok else v <= 0)):
+        raise ValueError(f"{name}: expected a finite number of {unit} {'>= 0' if zero_ok else '> 0'}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class ShadowParams:
+    """The end-of-run test of a landmark B against a nearer landmark A whose displaced copy it is
+    (:func:`trunkslam._map_resolve.shadowed_landmarks`): B is left out of the reported map.
+
+    Parameters
+    ----------
+    bearing_sigma_deg : float
+        Bearing sigma of the test, degrees: the detector's bearing error with the uncertainty of the
+        smoothed poses and of A's position.
+    max_bearing_chi2 : float
+        B's bearings fit A when the mean of their squared residuals at A's position, over
+        ``bearing_sigma_deg`` squared, is at most this (dimensionless).
+    min_range_excess_m : float
+        B's ranges must exceed A's predicted ones by at least this in the median, metres: B is read behind A.
+    co_sighting_deg : float
+        A and B sighted in one frame with bearings closer than this, degrees, are two trees and are not judged.
+    """
+
+    bearing_sigma_deg: float = 1.0
+    max_bearing_chi2: float = 5.0
+    min_range_excess_m: float = 1.0
+    co_sighting_deg: float = 3.0
+
+    def __post_init__(self):
+        _check_number("ShadowParams.bearing_sigma_deg", self.bearing_sigma_deg, False, "degrees")
+        _check_number("ShadowParams.max_bearing_chi2", self.max_bearing_chi2, False, "squared sigmas")
+        _check_number("ShadowParams.min_range_excess_m", self.min_range_excess_m, True, "metres")
+        _check_number("ShadowParams.co_sighting_deg", self.co_sighting_deg, False, "degrees")
+
+
+@dataclass(frozen=True)
+class ParallaxParams:
+    """The end-of-run test of a landmark against its bearings' parallax
+    (:func:`trunkslam._map_resolve.parallax_landmarks`): a landmark whose bearings alone place it farther
+    than both limits from its estimate is left out of the reported map.
+
+    Parameters
+    ----------
+    max_shift_sigma : float
+        Largest shift to the bearing-only position, in standard deviations of that position along the shift.
+    min_shift_m : float
+        Shifts up to this many metres are kept whatever their sigma.
+    """
+
+    max_shift_sigma: float = 5.0
+    min_shift_m: float = 1.0
+
+    def __post_init__(self):
+        _check_number("ParallaxParams.max_shift_sigma", self.max_shift_sigma, False, "standard deviations")
+        _check_number("ParallaxParams.min_shift_m", self.min_shift_m, True, "metres")
 
 
 @dataclass(frozen=True)
@@ -126,6 +186,19 @@ class LoopParams:
         trees on nearly one ray, or from bases displaced by different amounts, and it sits between them),
         is left out of the reported map the same way. Measured on the back end's own map (in a dense stand,
         without the graph's range bias). None (the default): not judged.
+    resolve_shadowed : ShadowParams or None
+        Any back end, ranged runs: at the end of the run, a landmark B whose sightings' bearings point at a
+        nearer landmark A over the whole run's parallax, whose ranges are longer than A's predicted ones,
+        and which is never sighted in one frame with A near A's bearing, is a run of A's tree's sightings
+        whose bases were found up the trunk (a foot hidden by a bush or a rock, sides that stopped on the
+        bark), which the association did not pair with A: B is left out of the reported map and counted in
+        ``unresolved_landmarks`` (:func:`shadowed_landmarks`). None (the default): not judged.
+    resolve_parallax : ParallaxParams or None
+        Any back end, ranged runs: a landmark whose bearings alone, at the end of the run's poses, place it
+        farther from its estimate than ``ParallaxParams`` allows (a tree whose bases were found up the trunk
+        in most of its sightings, its ranges all long by a similar fraction, so that they agree with the
+        landmark they place behind the trunk) is left out of the reported map the same way
+        (:func:`parallax_landmarks`). None (the default): not judged.
     max_detection_range_m : float or None
         Detections whose flat-ground range exceeds this, or that have none (a base at or above the
         horizon), are not handed to the back ends, metres (None: every detection is). In a stand whose
@@ -168,6 +241,8 @@ class LoopParams:
     resolve_min_ranged_fraction: float | None = 0.5
     resolve_min_sightings: int | None = None
     resolve_max_range_residual_m: float | None = None
+    resolve_shadowed: ShadowParams | None = None
+    resolve_parallax: ParallaxParams | None = None
     border_trunks: tuple = ("gtsam",)
     max_detection_range_m: float | None = None
     detector_params: Any = field(default_factory=lambda: loop_detector_params())
@@ -231,6 +306,12 @@ class LoopParams:
                               or e <= 0):
             raise ValueError(f"resolve_max_range_residual_m: expected None or a positive number of metres, "
                              f"got {e!r}")
+        if self.resolve_shadowed is not None and not isinstance(self.resolve_shadowed, ShadowParams):
+            raise TypeError(f"LoopParams.resolve_shadowed: expected ShadowParams or None, got "
+                            f"{type(self.resolve_shadowed).__name__}")
+        if self.resolve_parallax is not None and not isinstance(self.resolve_parallax, ParallaxParams):
+            raise TypeError(f"LoopParams.resolve_parallax: expected ParallaxParams or None, got "
+                            f"{type(self.resolve_parallax).__name__}")
         if isinstance(self.border_trunks, (str, bool)) or any(b not in BACKENDS for b in self.border_trunks):
             raise ValueError(f"border_trunks: expected a tuple of back-end names from {BACKENDS} (the back ends "
                              f"that get border-cut trunks; () for none), got {self.border_trunks!r}")

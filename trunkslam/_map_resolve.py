@@ -18,7 +18,8 @@ from dataclasses import replace
 import numpy as np
 
 __all__ = ["base_width_px", "few_sighting_landmarks", "landmark_sightings", "map_sightings", "range_residual_landmarks",
-           "rangeless_landmarks", "resolve_landmarks", "short_range_landmarks"]
+           "parallax_landmarks",
+           "rangeless_landmarks", "resolve_landmarks", "shadowed_landmarks", "short_range_landmarks"]
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -118,8 +119,6 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
     2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
     3. Repeat from the new l.
     """
-    from slam.association import predict_observation
-
     P = np.asarray(poses, dtype=float)
     if P.ndim != 2 or P.shape[1] != 3:
         raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
@@ -127,34 +126,43 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
         raise ValueError(f"huber_k: expected > 0 standard deviations, got {huber_k}")
     out = {}
     for lid, (xy, cov) in landmarks.items():
-        s = sightings.get(lid, [])
-        lm = np.asarray(xy, dtype=float).copy()
-        ok = len(s) > 0
-        for _ in range(int(iterations) if ok else 0):
-            A, y = [], []
-            for k, o in s:
-                if not 0 <= k < len(P):
-                    raise ValueError(f"sightings[{lid}]: frame {k} outside the {len(P)} poses")
-                zhat, _, H_l = predict_observation(P[k], lm, o.has_range)
-                e = [math.atan2(math.sin(o.bearing - zhat[0]), math.cos(o.bearing - zhat[0]))]   # wrapped
-                sg = [o.sigma_bearing]
-                if o.has_range:
-                    e.append(o.range - zhat[1])
-                    sg.append(o.sigma_range)
-                r = np.array(e) / np.array(sg)                                   # whitened residual
-                w = np.sqrt(np.minimum(1.0, huber_k / np.maximum(np.abs(r), 1e-12)))   # sqrt Huber weight
-                A.append(w[:, None] * H_l / np.array(sg)[:, None])
-                y.append(w * r)
-            A, y = np.vstack(A), np.concatenate(y)
-            if np.linalg.cond(A.T @ A) > 1e12:
-                ok = False
-                break
-            dl = np.linalg.solve(A.T @ A, A.T @ y)                              # (A^T A) dl = A^T y
-            lm = lm + dl
-            if np.hypot(*dl) < 1e-4:
-                break
-        out[lid] = (lm if ok else np.asarray(xy, dtype=float), cov)
+        lm, _ = _solve_landmark(P, sightings.get(lid, []), xy, huber_k, iterations, lid)
+        out[lid] = (np.asarray(xy, dtype=float) if lm is None else lm, cov)
     return out
+
+
+def _solve_landmark(P, s, xy, huber_k: float, iterations: int, lid):
+    """One landmark's Huber-weighted Gauss-Newton solve from its sightings ``s`` at fixed poses ``P``
+    (:func:`resolve_landmarks`'s steps): its position and its information matrix J^T J (whitened), or
+    (None, None) without sightings or when the system is singular."""
+    from slam.association import predict_observation
+
+    lm = np.asarray(xy, dtype=float).copy()
+    if not s:
+        return None, None
+    for _ in range(int(iterations)):
+        A, y = [], []
+        for k, o in s:
+            if not 0 <= k < len(P):
+                raise ValueError(f"sightings[{lid}]: frame {k} outside the {len(P)} poses")
+            zhat, _, H_l = predict_observation(P[k], lm, o.has_range)
+            e = [math.atan2(math.sin(o.bearing - zhat[0]), math.cos(o.bearing - zhat[0]))]   # wrapped
+            sg = [o.sigma_bearing]
+            if o.has_range:
+                e.append(o.range - zhat[1])
+                sg.append(o.sigma_range)
+            r = np.array(e) / np.array(sg)                                       # whitened residual
+            w = np.sqrt(np.minimum(1.0, huber_k / np.maximum(np.abs(r), 1e-12)))   # sqrt Huber weight
+            A.append(w[:, None] * H_l / np.array(sg)[:, None])
+            y.append(w * r)
+        A, y = np.vstack(A), np.concatenate(y)
+        if np.linalg.cond(A.T @ A) > 1e12:
+            return None, None
+        dl = np.linalg.solve(A.T @ A, A.T @ y)                                  # (A^T A) dl = A^T y
+        lm = lm + dl
+        if np.hypot(*dl) < 1e-4:
+            break
+    return lm, A.T @ A
 
 
 def short_range_landmarks(biases: dict, max_short_m: float) -> list:
@@ -320,5 +328,160 @@ def range_residual_landmarks(poses, sightings: dict, landmarks: dict, max_residu
             if o.has_range:
                 e.append(o.range - predict_observation(P[k], np.asarray(xy, dtype=float), True)[0][1])   # 1.
         if e and float(np.median(np.abs(e))) > m:                                   # 2.
+            out.append(lid)
+    return sorted(out)
+
+
+def shadowed_landmarks(poses, sightings: dict, landmarks: dict, bearing_sigma_rad: float, max_bearing_chi2: float,
+                       min_range_excess_m: float, co_sighting_deg: float) -> dict:
+    """The landmarks made of a nearer landmark's sightings with ranges too long, each with that landmark.
+
+    Parameters
+    ----------
+    poses : array_like (N, 3)
+        The back end's poses (x, y, theta) of every frame, at the end of the run.
+    sightings : dict
+        Landmark id -> list of (frame, ``slam.Observation``) (:func:`landmark_sightings`).
+    landmarks : dict
+        Landmark id -> (xy, covariance), the back end's estimate: the landmarks judged, and those they are
+        judged against.
+    bearing_sigma_rad : float
+        Bearing sigma of the test, radians (> 0): the detector's bearing error with the poses' and the
+        landmark's uncertainty.
+    max_bearing_chi2 : float
+        Largest mean of e_i^2 / ``bearing_sigma_rad``^2 over B's sightings at A's position (> 0).
+    min_range_excess_m : float
+        Smallest median of B's ranges minus A's predicted ones, metres (>= 0).
+    co_sighting_deg : float
+        A and B sighted in one frame with bearings closer than this, degrees (> 0), are two trees.
+
+    Returns
+    -------
+    dict
+        B id -> A id for each landmark B judged a displaced copy of the nearer landmark A, sorted by B.
+
+    Notes
+    -----
+    A trunk whose foot a bush or a rock hides, or whose sides stop on the bark above it, is found with its
+    base up the trunk: its flat-ground range is long, its bearing the trunk's. A run of such sightings that
+    the association did not pair with the tree's landmark A forms a landmark B behind it, on the rays
+    through A. For each ordered pair (B, A), with B's sightings i at frames k(i):
+
+    1. e_i = wrap(z_b,i - h_b(x_k(i), A)).
+    2. B's bearings fit A: chi2 = mean_i e_i^2 / sigma^2 <= ``max_bearing_chi2``, over the whole run's
+       parallax (a real tree behind A leaves A's rays as the robot moves sideways).
+    3. B is read behind A: median_i (z_r,i - |A - t_k(i)|) over B's ranged sightings >=
+       ``min_range_excess_m`` (a landmark without ranged sightings is not judged).
+    4. No frame holds a sighting of A and one of B within ``co_sighting_deg`` of each other: one trunk gives
+       one detection a frame, two trees on nearly one ray give two.
+    5. The pairs that pass, by increasing chi2: B is taken as A's copy unless B or A is already taken as
+       a copy or B already stands as another one's A (a copy does not hide a third landmark).
+    """
+    P = np.asarray(poses, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    for name, v, zero_ok in (("bearing_sigma_rad", bearing_sigma_rad, False),
+                             ("max_bearing_chi2", max_bearing_chi2, False),
+                             ("min_range_excess_m", min_range_excess_m, True),
+                             ("co_sighting_deg", co_sighting_deg, False)):
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                or (v < 0 if zero_ok else v <= 0)):
+            raise ValueError(f"{name}: expected a finite {'number >= 0' if zero_ok else 'positive number'}, "
+                             f"got {v!r}")
+    per = {}
+    for lid, s in sightings.items():
+        if lid not in landmarks or not s:
+            continue
+        k = np.array([f for f, _ in s], dtype=int)
+        if k.min() < 0 or k.max() >= len(P):
+            raise ValueError(f"sightings[{lid}]: a frame outside the {len(P)} poses")
+        per[lid] = (k, np.array([o.bearing for _, o in s]),
+                    np.array([o.range if o.has_range else np.nan for _, o in s]))
+    co = math.radians(co_sighting_deg)
+    pairs = []
+    for b, (k, z, r) in per.items():
+        t, ranged = P[k], np.isfinite(r)
+        if not ranged.any():
+            continue
+        for a, (ka, za, _) in per.items():
+            if a == b:
+                continue
+            d = np.asarray(landmarks[a][0], dtype=float)[None, :] - t[:, :2]
+            if np.median(r[ranged] - np.hypot(d[ranged, 0], d[ranged, 1])) < min_range_excess_m:   # 3.
+                continue
+            e = z - (np.arctan2(d[:, 1], d[:, 0]) - t[:, 2])
+            e = np.arctan2(np.sin(e), np.cos(e))                                     # 1.
+            chi2 = float(np.mean(e * e)) / bearing_sigma_rad ** 2
+            if chi2 > max_bearing_chi2:                                              # 2.
+                continue
+            if any(np.min(np.abs(np.angle(np.exp(1j * (z[k == f][:, None] - za[ka == f][None, :]))))) < co
+                   for f in np.intersect1d(k, ka)):                                  # 4.
+                continue
+            pairs.append((chi2, b, a))
+    out = {}
+    for _, b, a in sorted(pairs):                                                    # 5.
+        if b in out or a in out or b in out.values():
+            continue
+        out[b] = a
+    return dict(sorted(out.items()))
+
+
+def parallax_landmarks(poses, sightings: dict, landmarks: dict, max_shift_sigma: float, min_shift_m: float,
+                       huber_k: float = 1.345) -> list:
+    """The landmarks whose bearings alone place them far from where their ranges hold them.
+
+    Parameters
+    ----------
+    poses : array_like (N, 3)
+        The back end's poses (x, y, theta) of every frame, at the end of the run.
+    sightings : dict
+        Landmark id -> list of (frame, ``slam.Observation``) (:func:`landmark_sightings`).
+    landmarks : dict
+        Landmark id -> (xy, covariance), the back end's estimate.
+    max_shift_sigma : float
+        Largest shift kept, in standard deviations of the bearing-only position along the shift (> 0).
+    min_shift_m : float
+        Shifts up to this many metres are kept whatever their sigma (>= 0).
+    huber_k : float
+        Huber threshold of the bearing-only solve, standard deviations (the graph's default).
+
+    Returns
+    -------
+    list
+        The ids whose shift exceeds both, sorted (a landmark whose bearings alone do not fix a position is
+        not judged).
+
+    Notes
+    -----
+    A tree whose bases were found up the trunk in most of its sightings (a bush or a rock before its foot)
+    reads a few tens of per cent long every time; its landmark sits metres behind the trunk, its ranges
+    agree with it (:func:`range_residual_landmarks` does not see it), and only the parallax of its bearings
+    disagrees:
+
+    1. l_b = the landmark re-solved from its sightings' bearings alone at the poses (Huber, Gauss-Newton
+       from the estimate; :func:`resolve_landmarks`'s steps), with information matrix J^T J.
+    2. d = l_b - l, u = d / |d|, sigma = sqrt(u^T (J^T J)^-1 u).
+    3. The landmark is left out when |d| > ``min_shift_m`` and |d| > ``max_shift_sigma`` sigma.
+    """
+    P = np.asarray(poses, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    for name, v, zero_ok in (("max_shift_sigma", max_shift_sigma, False), ("min_shift_m", min_shift_m, True)):
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                or (v < 0 if zero_ok else v <= 0)):
+            raise ValueError(f"{name}: expected a finite {'number >= 0' if zero_ok else 'positive number'}, "
+                             f"got {v!r}")
+    out = []
+    for lid, (xy, _) in landmarks.items():
+        s = [(k, replace(o, range=None, sigma_range=None)) for k, o in sightings.get(lid, [])]
+        lb, info = _solve_landmark(P, s, xy, huber_k, 15, lid)                        # 1.
+        if lb is None:
+            continue
+        d = lb - np.asarray(xy, dtype=float)
+        n = float(np.hypot(*d))
+        if n <= min_shift_m:
+            continue
+        u = d / n
+        if n > max_shift_sigma * math.sqrt(float(u @ np.linalg.solve(info, u))):       # 2., 3.
             out.append(lid)
     return sorted(out)
