@@ -56,7 +56,7 @@ class ShadowParams:
     """
 
     bearing_sigma_deg: float = 1.0
-    max_bearing_chi2: float = 5.0
+    max_bearing_chi2: float = 3.0
     min_range_excess_m: float = 1.0
     co_sighting_deg: float = 3.0
 
@@ -261,8 +261,10 @@ class LoopParams:
         often runs on past the foot down the edge of a nearer trunk beside it, and litter as bright as the
         bark lets the extension cross the foot; the cut moves such a base up to where the region between the
         sides turns from the bark's colour to that of the ground beside them. Its reported maps
-        leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``) and those whose ranges
-        miss them by more than 0.8 m in the median (``resolve_max_range_residual_m``).
+        leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``), those whose ranges
+        miss them by more than 0.8 m in the median (``resolve_max_range_residual_m``), those whose bearings
+        alone place them elsewhere (``resolve_parallax``) and the displaced copies of a nearer landmark
+        (``resolve_shadowed``): a tree's sightings whose bases were found up the trunk, read behind it.
 
         Parameters
         ----------
@@ -276,7 +278,8 @@ class LoopParams:
         return cls(**{"max_detection_range_m": DENSE_STAND_MAX_RANGE_M, "slam": dense_stand_slam(),
                       "detector_params": loop_detector_params(foot_search=0.0, ground_cut=DENSE_STAND_GROUND_CUT),
                       "resolve_min_sightings": DENSE_STAND_MIN_SIGHTINGS,
-                      "resolve_max_range_residual_m": DENSE_STAND_MAX_RANGE_RESIDUAL_M, **overrides})
+                      "resolve_max_range_residual_m": DENSE_STAND_MAX_RANGE_RESIDUAL_M,
+                      "resolve_shadowed": ShadowParams(), "resolve_parallax": ParallaxParams(), **overrides})
 
     def __post_init__(self):
         if self.bearing_only_min_parallax_deg is not None and not (

@@ -10,7 +10,7 @@ from trunkslam._loop_params import LoopParams, ParallaxParams, ShadowParams
 from trunkslam._map_resolve import parallax_landmarks, resolve_landmarks, shadowed_landmarks
 
 SIGMA_B, SIGMA_R = 0.005, 0.3
-SHADOW = dict(bearing_sigma_rad=math.radians(1.0), max_bearing_chi2=5.0, min_range_excess_m=1.0, co_sighting_deg=3.0)
+SHADOW = dict(bearing_sigma_rad=math.radians(1.0), max_bearing_chi2=3.0, min_range_excess_m=1.0, co_sighting_deg=3.0)
 
 
 def _sight(pose, xy, rng, range_factor=1.0):
@@ -73,7 +73,7 @@ def test_a_real_tree_behind_another_on_a_nearly_shared_ray_stays():
 
 
 def test_a_copy_does_not_hide_a_third_landmark():
-    """Landmark 2 is a copy of tree 1 (its ranges 30 % long); a real tree 3 stands 1.5 m behind where that
+    """Landmark 2 is a copy of tree 1 (its ranges 30 % long); a real tree 3 stands 1.2 m behind where that
     copy sits, a little off the copy's rays, never sighted with either. Alone with the copy, tree 3 would be
     taken as the copy's copy; with tree 1 there, the copy is decided first (its bearings fit tree 1 best)
     and a landmark taken as a copy does not stand as another one's tree: tree 3 stays."""
@@ -83,7 +83,7 @@ def test_a_copy_does_not_hide_a_third_landmark():
          2: [(k, _sight(poses[k], tree, rng, 1.3)) for k in range(60) if k % 3 == 1]}
     lms = _solved(poses, s, {1: tree, 2: tree * 1.3})
     u = (lms[2][0] - [6.0, 0.0]) / np.hypot(*(lms[2][0] - [6.0, 0.0]))
-    third = lms[2][0] + 1.5 * u + [0.0, 0.2]
+    third = lms[2][0] + 1.2 * u + [0.0, 0.1]
     s[3] = [(k, _sight(poses[k], third, rng)) for k in range(60) if k % 3 == 2]
     lms.update(_solved(poses, {3: s[3]}, {3: third}))
     alone = shadowed_landmarks(poses, {2: s[2], 3: s[3]}, {2: lms[2], 3: lms[3]}, **SHADOW)
@@ -134,6 +134,8 @@ def test_the_rules_check_their_parameters():
 
 def test_loop_params_check_the_copy_rules():
     assert LoopParams().resolve_shadowed is None and LoopParams().resolve_parallax is None
+    d = LoopParams.dense_stand()
+    assert (d.resolve_shadowed, d.resolve_parallax) == (ShadowParams(), ParallaxParams()), d
     for field, bad in (("bearing_sigma_deg", 0.0), ("max_bearing_chi2", -1.0), ("min_range_excess_m", -0.1),
                        ("co_sighting_deg", float("nan")), ("bearing_sigma_deg", True)):
         with pytest.raises(ValueError, match=f"ShadowParams.{field}: expected a finite number"):
