@@ -341,7 +341,7 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
        sightings (:func:`rangeless_landmarks`, ``LoopParams.resolve_min_ranged_fraction``). Any back end: too
        few sightings (:func:`few_sighting_landmarks`, ``LoopParams.resolve_min_sightings``), ranges that
        miss the estimate (:func:`range_residual_landmarks`, ``LoopParams.resolve_max_range_residual_m``);
-       of the others, those whose bearings alone place them elsewhere (:func:`parallax_landmarks`,
+       gtsam, of the others, those whose bearings alone place them elsewhere (:func:`parallax_landmarks`,
        ``LoopParams.resolve_parallax``) and the displaced copies of a nearer landmark
        (:func:`shadowed_landmarks`, ``LoopParams.resolve_shadowed``).
     5. ``slam.evaluate_run``, the consistency verdict (``slam.consistency``) and ``unresolved_landmarks``
@@ -438,10 +438,11 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         unresolved |= set(range_residual_landmarks(est.poses, own, est.landmarks,
                                                    params.resolve_max_range_residual_m))
     kept = {lid: v for lid, v in landmarks.items() if lid not in unresolved}     # the map as reported so far
-    if params.resolve_parallax is not None:
+    smoothed = name == "gtsam"              # the EKF's poses are each the filter's at its time, not smoothed
+    if smoothed and params.resolve_parallax is not None:
         unresolved |= set(parallax_landmarks(est.poses, own, kept, params.resolve_parallax.max_shift_sigma,
                                              params.resolve_parallax.min_shift_m, huber_k=sp.graph.huber_k))
-    if params.resolve_shadowed is not None:
+    if smoothed and params.resolve_shadowed is not None:
         sh = params.resolve_shadowed
         unresolved |= set(shadowed_landmarks(est.poses, own, kept, math.radians(sh.bearing_sigma_deg),
                                              sh.max_bearing_chi2, sh.min_range_excess_m, sh.co_sighting_deg))

@@ -187,14 +187,14 @@ class LoopParams:
         is left out of the reported map the same way. Measured on the back end's own map (in a dense stand,
         without the graph's range bias). None (the default): not judged.
     resolve_shadowed : ShadowParams or None
-        Any back end, ranged runs: at the end of the run, a landmark B whose sightings' bearings point at a
+        gtsam, ranged runs: at the end of the run, at its smoothed poses, a landmark B whose sightings' bearings point at a
         nearer landmark A over the whole run's parallax, whose ranges are longer than A's predicted ones,
         and which is never sighted in one frame with A near A's bearing, is a run of A's tree's sightings
         whose bases were found up the trunk (a foot hidden by a bush or a rock, sides that stopped on the
         bark), which the association did not pair with A: B is left out of the reported map and counted in
         ``unresolved_landmarks`` (:func:`shadowed_landmarks`). None (the default): not judged.
     resolve_parallax : ParallaxParams or None
-        Any back end, ranged runs: a landmark whose bearings alone, at the end of the run's poses, place it
+        gtsam, ranged runs: a landmark whose bearings alone, at the run's smoothed poses, place it
         farther from its estimate than ``ParallaxParams`` allows (a tree whose bases were found up the trunk
         in most of its sightings, its ranges all long by a similar fraction, so that they agree with the
         landmark they place behind the trunk) is left out of the reported map the same way
@@ -264,7 +264,8 @@ class LoopParams:
         leave out the landmarks seen fewer than 8 times (``resolve_min_sightings``), those whose ranges
         miss them by more than 0.8 m in the median (``resolve_max_range_residual_m``), those whose bearings
         alone place them elsewhere (``resolve_parallax``) and the displaced copies of a nearer landmark
-        (``resolve_shadowed``): a tree's sightings whose bases were found up the trunk, read behind it.
+        (``resolve_shadowed``): a tree's sightings whose bases were found up the trunk, read behind it
+        (these two gtsam's only: they need the smoothed poses; the EKF's are each the filter's at its time).
 
         Parameters
         ----------
