@@ -430,7 +430,10 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         if params.resolve_min_ranged_fraction is not None:
             unresolved |= set(rangeless_landmarks({lid: sightings.get(lid, []) for lid in landmarks},
                                                   params.resolve_min_ranged_fraction))
-    own = landmark_sightings(backend.assignments, handed)
+    smoothed = name == "gtsam"              # the EKF's poses are each the filter's at its time, not smoothed
+    copies = smoothed and (params.resolve_parallax is not None or params.resolve_shadowed is not None)
+    if copies or params.resolve_min_sightings is not None or params.resolve_max_range_residual_m is not None:
+        own = landmark_sightings(backend.assignments, handed)
     if params.resolve_min_sightings is not None:
         unresolved |= set(few_sighting_landmarks({lid: own.get(lid, []) for lid in landmarks},
                                                  params.resolve_min_sightings))
@@ -438,7 +441,6 @@ def run_backend(name: str, run, detections, params: LoopParams, *, progress: boo
         unresolved |= set(range_residual_landmarks(est.poses, own, est.landmarks,
                                                    params.resolve_max_range_residual_m))
     kept = {lid: v for lid, v in landmarks.items() if lid not in unresolved}     # the map as reported so far
-    smoothed = name == "gtsam"              # the EKF's poses are each the filter's at its time, not smoothed
     if smoothed and params.resolve_parallax is not None:
         unresolved |= set(parallax_landmarks(est.poses, own, kept, params.resolve_parallax.max_shift_sigma,
                                              params.resolve_parallax.min_shift_m, huber_k=sp.graph.huber_k))

@@ -61,8 +61,9 @@ def register(subparsers) -> None:
                    help="the loop's settings: default (LoopParams()) or dense-stand (LoopParams.dense_stand(), for "
                         "stands whose trees are a few metres apart such as forest: only detections within 20 m "
                         "go to the back ends, the graph has no range bias per landmark, and the maps leave out "
-                        "landmarks seen fewer than 8 times or whose ranges miss them by over 0.8 m); the options below "
-                        "change either")
+                        "landmarks seen fewer than 8 times or whose ranges miss them by over 0.8 m, and gtsam's "
+                        "those whose bearings alone place them elsewhere or that copy a nearer landmark); the "
+                        "options below change either")
     p.add_argument("--max-detection-range", type=float, default=None, metavar="M",
                    help="own association with ranges: hand the back ends only detections within M metres of "
                         "flat-ground range (default: every detection; 20 with --loop-preset dense-stand)")

@@ -7,7 +7,9 @@ detections' widths give (:func:`base_width_px`). A landmark whose ranges the gra
 (:func:`short_range_landmarks`), or most of whose sightings had no range (:func:`rangeless_landmarks`), is not
 resolved and stays out of that map. In a dense stand, where the graph has no range bias and the map is
 the back end's own, a landmark seen fewer than a few times (:func:`few_sighting_landmarks`), or whose
-ranges disagree with its position (:func:`range_residual_landmarks`), stays out of it as well.
+ranges disagree with its position (:func:`range_residual_landmarks`), stays out of it as well; and, judged at
+the end of the run with the whole run's parallax, one whose bearings alone place it elsewhere
+(:func:`parallax_landmarks`), or that is a displaced copy of a nearer landmark (:func:`shadowed_landmarks`).
 """
 
 from __future__ import annotations
