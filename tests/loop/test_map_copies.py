@@ -1,6 +1,7 @@
 """The forest map's end-of-run rules: a displaced copy of a nearer landmark, and a landmark its own bearings
 place elsewhere, left out of the reported map; real trees on nearly shared rays kept."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -147,3 +148,66 @@ def test_loop_params_check_the_copy_rules():
         LoopParams(resolve_shadowed=5.0)
     with pytest.raises(TypeError, match="resolve_parallax: expected ParallaxParams or None"):
         LoopParams(resolve_parallax={"max_shift_sigma": 5.0})
+
+
+
+def _scenarios():
+    """The small ranged 2-D worlds of ``tests/slam/test_scenarios.py`` (its camera, pixel noise and helpers)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    if "slam_scenarios" not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            "slam_scenarios", Path(__file__).resolve().parents[1] / "slam" / "test_scenarios.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["slam_scenarios"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["slam_scenarios"]
+
+
+@pytest.mark.parametrize("seed", [2, 3, 5, 7])
+def test_gtsam_own_association_with_a_third_of_a_trees_ranges_40_percent_long_maps_it_once(seed):
+    """gtsam with its own association and the dense stand's back-end settings, on a ranged 2-D world seen
+    through the simulator's camera (2 px of noise): a 15 m drive along +x past a tree at (14, 3), with the
+    four trees beside the path of the scenario tests (one, at (12, 5), 2.8 m from it). In the middle third
+    of the frames the tree's ranges read 40 % long (bases found up the trunk), and the association makes a
+    second landmark of some of them, 1-2.5 m behind the tree. The copy rule leaves it out: one landmark
+    within 2.5 m of the tree, and every other tree seen keeps its own."""
+    from slam import make_backend
+    from slam.datasets import World2D
+    from trunkslam._loop_params import dense_stand_slam
+    from trunkslam._map_resolve import landmark_sightings
+
+    sc = _scenarios()
+    trees = np.array([[14.0, 3.0]] + sc.SIDE)
+    w = sc._ranged(sc._world(seed, trees, sc._straight((0.0, 0.0), (15.0, 0.0))), seed)
+    n = len(w.poses)
+    frames = [[replace(o, range=o.range * 1.4, sigma_range=o.sigma_range * 1.4)
+               if o.landmark_id == 0 and o.has_range and n // 3 <= k < 2 * n // 3 else o for o in f]
+              for k, f in enumerate(w.frames)]
+    w = World2D(w.trees, w.poses, w.odometry, w.true_odometry, frames, w.params)
+    p = dense_stand_slam()
+    p = replace(p, association=replace(p.association, mode="auto", max_range_m=w.params.max_range_m),
+                stream=replace(p.stream, initial_pose=tuple(w.poses[0])))
+    b = make_backend("gtsam", p)
+    handed = []
+    for k in range(n):
+        if k:
+            b.predict(w.odometry[k - 1])
+        obs = w.observations(k, known=False)
+        handed += [(k, o) for o in obs]
+        b.update(obs)
+    b.finalize()
+    est = b.estimate()
+    own = landmark_sightings(b.assignments, handed)
+    near = lambda lms: sorted(l for l, (xy, _) in lms.items() if np.hypot(*(xy - trees[0])) < 2.5)
+    before = near(est.landmarks)
+    got = shadowed_landmarks(est.poses, own, est.landmarks, **SHADOW)
+    kept = {l: v for l, v in est.landmarks.items() if l not in got}
+    print(f"seed {seed}: within 2.5 m of the tree {before}, copies {got}, kept {near(kept)}")
+    assert len(before) == 2, f"expected the tree and its copy within 2.5 m of it, got landmarks {before}"
+    assert len(near(kept)) == 1, f"expected one landmark within 2.5 m of the tree, got {near(kept)} (copies {got})"
+    for j in sc._seen(w, 10)[1:]:
+        d = min(np.hypot(*(xy - trees[j])) for xy, _ in kept.values())
+        assert d < 1.0, f"tree {j} at {trees[j]} lost its landmark: nearest kept one {d:.2f} m away"
