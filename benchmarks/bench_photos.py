@@ -1,8 +1,10 @@
 """The detector's targets on the real photographs, per block of photos and per method.
 
 Vineyard (``../shared/data/vine``, every trunk boxed, the box rule of docs/formats.md, boxes >= 40 px):
-recall, precision, F1 and clean. Cherry (``../shared/data/cherry``, the centre trunk masked): the
-annotated trunk found (recall) and its base clean; false alarms are a lower bound there. The photos are
+recall, precision, F1 and clean. Cherry (``../shared/data/cherry``, the centre trunk masked, in one or more
+pieces): recall and clean over the mask's pieces, and per photo the annotated trunk found (a correct
+detection on any piece) and its base clean (of the found ones: a clean detection on the piece holding the
+trunk's lowest row); false alarms are a lower bound there. The photos are
 split by blocks of photo numbers (neighbours are near-duplicate views); the blocks are fixed:
 
     vine   tuning SAM_4477..SAM_4833 (4477:4834), validation 4834:4980, held-out 4980:5150
@@ -15,7 +17,7 @@ with ``DetectorParams.thesis()``).
     .venv/bin/python benchmarks/bench_photos.py [--sets vine,cherry] [--blocks tuning,validation,held-out] \
         [--methods edgeflow,asmar,thesis] [--json out.json] [--md out.md]
 
-Targets: vine recall >= 0.80, precision >= 0.70, clean >= 0.80; cherry found >= 90 %, clean >= 70 %;
+Targets: vine recall >= 0.80, precision >= 0.70, clean >= 0.80; cherry photos found >= 90 %, base clean >= 70 %;
 asmar's F1 at least 0.10 below edgeflow's.
 """
 
@@ -65,9 +67,10 @@ def score_block(kind: str, folder: Path, block: str, method: str):
 def _row(kind, block, s) -> str:
     if kind == "vine":
         return (f"| vine | {block} | {s.method} | {s.frames} | {s.N} | {s.recall:.3f} | {s.precision:.3f} | "
-                f"{s.f1:.3f} | {s.clean_rate:.3f} | {s.ms_per_frame:.0f} |")
+                f"{s.f1:.3f} | {s.clean_rate:.3f} | - | - | {s.ms_per_frame:.0f} |")
     return (f"| cherry | {block} | {s.method} | {s.frames} | {s.N} | {s.recall:.3f} | >= {s.precision:.3f}* | "
-            f"{s.f1:.3f}* | {s.clean_rate:.3f} | {s.ms_per_frame:.0f} |")
+            f"{s.f1:.3f}* | {s.clean_rate:.3f} | {s.photo_found_rate:.3f} | {s.photo_base_clean_rate:.3f} | "
+            f"{s.ms_per_frame:.0f} |")
 
 
 def main(argv=None) -> int:
@@ -90,8 +93,8 @@ def main(argv=None) -> int:
     for out in (a.json, a.md):
         if out is not None and Path(out).is_dir():
             raise SystemExit(f"{out}: is a folder; give a file")
-    lines = ["| set | block | method | photos | N | recall (found) | precision | F1 | clean | ms/photo |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| set | block | method | photos | N | recall | precision | F1 | clean | photos found | base clean | ms/photo |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     doc = {}
     for kind in sets:
         folder = Path(a.data) / kind
@@ -104,7 +107,9 @@ def main(argv=None) -> int:
                 lines.append(_row(kind, block, s))
                 doc.setdefault(kind, {}).setdefault(block, {})[method] = s.to_dict()
                 print(lines[-1], flush=True)
-    table = "\n".join(lines) + "\n\n* cherry: only the centre trunk is masked; precision and F1 are lower bounds.\n"
+    table = "\n".join(lines) + ("\n\n* cherry: only the centre trunk is masked; precision and F1 are lower bounds. N, recall "
+                                "and clean count the mask's pieces; photos found and base clean count the photos "
+                                "(docs/formats.md).\n")
     print(table)
     if a.md:
         Path(a.md).write_text(table)

@@ -51,7 +51,10 @@ class EvalParams:
 
 @dataclass
 class FrameResult:
-    """Counts of one frame and the assignment (detection index -> tree_id, or -1)."""
+    """Counts of one frame and the assignment (detection index -> tree_id, or -1).
+
+    ``clean_trees`` lists the trunks whose assigned detection is clean; ``base_tree`` (photo folders
+    only, else -1) is the salient component holding the annotated trunk's base, its lowest."""
 
     N: int = 0
     C: int = 0
@@ -62,6 +65,8 @@ class FrameResult:
     assigned: list = field(default_factory=list)
     correct: list = field(default_factory=list)
     false_alarm: list = field(default_factory=list)
+    clean_trees: list = field(default_factory=list)
+    base_tree: int = -1
 
 
 @dataclass
@@ -78,6 +83,9 @@ class DetectorScore:
     noisy: int = 0
     false_alarm_lower_bound: bool = False
     ms_per_frame: float = float("nan")
+    photos_annotated: int = 0
+    photos_found: int = 0
+    photos_base_clean: int = 0
 
     def add(self, r: FrameResult) -> None:
         self.frames += 1
@@ -87,6 +95,10 @@ class DetectorScore:
         self.M += r.M
         self.clean += r.clean
         self.noisy += r.noisy
+        if r.base_tree >= 0:  # a photo of one annotated trunk, masked in one or more pieces
+            self.photos_annotated += 1
+            self.photos_found += r.C > 0
+            self.photos_base_clean += r.base_tree in r.clean_trees
 
     @property
     def recall(self) -> float:
@@ -114,9 +126,20 @@ class DetectorScore:
     def clean_rate(self) -> float:
         return self.clean / self.C if self.C else float("nan")
 
+    @property
+    def photo_found_rate(self) -> float:
+        """Photo folders: the share of the photos whose annotated trunk has a correct detection on any piece."""
+        return self.photos_found / self.photos_annotated if self.photos_annotated else float("nan")
+
+    @property
+    def photo_base_clean_rate(self) -> float:
+        """Photo folders: of the photos whose trunk is found, the share whose base piece has a clean detection."""
+        return self.photos_base_clean / self.photos_found if self.photos_found else float("nan")
+
     def to_dict(self) -> dict:
         d = asdict(self)
-        for k in ("recall", "false_alarm", "miss", "precision", "f1", "clean_rate"):
+        for k in ("recall", "false_alarm", "miss", "precision", "f1", "clean_rate", "photo_found_rate",
+                  "photo_base_clean_rate"):
             v = getattr(self, k)
             d[k] = None if not np.isfinite(v) else float(v)
         if not np.isfinite(d["ms_per_frame"]):
@@ -254,6 +277,7 @@ def evaluate_frame(detections, mask: np.ndarray, labels: dict, params: EvalParam
             dist = float(np.hypot(*(base - np.asarray(t["base_uv"], dtype=np.float64))))
             if dist < float(t["width_px"]) / 2.0:  # clean: |d.base - k.base_uv| < width_px / 2
                 res.clean += 1
+                res.clean_trees.append(tid)
             else:
                 res.noisy += 1
     for d in range(len(dets)):
@@ -319,9 +343,11 @@ def evaluate_photo_frame(detections, trunk_mask: np.ndarray, params: EvalParams 
     lab, labels = photo_ground_truth(trunk_mask, p)
     res = evaluate_frame(detections, lab, labels, p)
     dets = list(detections)
+    sal = [t for t in labels["trunks"] if t["salient"]]
+    if sal:  # the annotated trunk's base: the lowest row of its lowest salient piece
+        res.base_tree = max(sal, key=lambda t: t["base_uv"][1])["tree_id"]
     if not res.false_alarm:
         return res
-    sal = [t for t in labels["trunks"] if t["salient"]]
     ids = [t["tree_id"] for t in sal]
     O = overlap_matrix([dets[d] for d in res.false_alarm], lab, ids, p) if ids else np.zeros((len(res.false_alarm), 0))
     kept = []
@@ -431,6 +457,9 @@ def format_table(scores) -> str:
         ("frames", lambda s: f"{s.frames}"),
         ("ms/frame", lambda s: f"{s.ms_per_frame:.0f}" if s.ms_per_frame == s.ms_per_frame else "n/a"),
     ]
+    if any(s.photos_annotated for s in scores):  # photo folders with masks: the trunk per photo
+        rows += [("photos found", lambda s: f"{s.photos_found} ({_pct(s.photo_found_rate)})"),
+                 ("base clean", lambda s: f"{s.photos_base_clean} ({_pct(s.photo_base_clean_rate)})")]
     w0 = max(len(r[0]) for r in rows)
     cols = [[f(s) for _, f in rows] for s in scores]
     widths = [max(len(s.method), *(len(c) for c in col)) for s, col in zip(scores, cols)]

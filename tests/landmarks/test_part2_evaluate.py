@@ -10,6 +10,7 @@ import pytest
 from landmarks._evaluate import (
     DetectorScore,
     EvalParams,
+    FrameResult,
     evaluate_frame,
     evaluate_photo_frame,
     overlap_matrix,
@@ -92,6 +93,35 @@ def test_photo_variant_counts_false_alarms_only_near_annotations():
     ]
     r = evaluate_photo_frame(dets, tm)
     assert (r.N, r.C, r.F, r.M, r.clean) == (1, 1, 2, 0, 1), r
+
+
+def test_a_trunk_masked_in_two_pieces_is_found_per_photo_and_its_base_judged_on_the_lower_piece():
+    tm = np.zeros((300, 200), bool)
+    tm[30:121, 80:111] = True  # upper piece, bottom row 120
+    tm[131:251, 82:113] = True  # lower piece (a branch crosses rows 121..130), the trunk's base at row 250
+    cases = {  # detections -> (pieces correct, photos found, base clean)
+        "upper piece only": ([((95.0, 120.0), (95.0, 40.0))], 1, 1, 0),
+        "base of the lower piece": ([((97.0, 249.0), (97.0, 140.0))], 1, 1, 1),
+        "lower piece, base 40 px up": ([((97.0, 210.0), (97.0, 140.0))], 1, 1, 0),
+        "nothing": ([], 0, 0, 0),
+    }
+    s = DetectorScore(method="x")
+    for name, (dets, C, found, clean) in cases.items():
+        r = evaluate_photo_frame(dets, tm)
+        one = DetectorScore(method="x")
+        one.add(r)
+        got = (r.N, r.C, one.photos_annotated, one.photos_found, one.photos_base_clean)
+        assert got == (2, C, 1, found, clean), f"{name}: (N, C, photos, found, base clean) {got}, expected {(2, C, 1, found, clean)}"
+        s.add(r)
+    assert (s.photo_found_rate, s.photo_base_clean_rate) == (0.75, 1 / 3), (s.photo_found_rate, s.photo_base_clean_rate)
+    assert np.isnan(DetectorScore().photo_found_rate) and np.isnan(DetectorScore().photo_base_clean_rate)
+
+
+def test_frames_of_a_run_count_no_photos():
+    s = DetectorScore(method="x")
+    s.add(FrameResult(N=2, C=1))
+    assert s.photos_annotated == 0 and np.isnan(s.photo_found_rate)
+    assert s.to_dict()["photo_found_rate"] is None
 
 
 CHERRY = Path(__file__).resolve().parents[3] / "shared" / "data" / "cherry"
