@@ -11,7 +11,7 @@ from scipy.stats import chi2
 from slam.association import Associator, association_noise
 from slam._params import SlamParams
 from slam._types import Estimate, check_odometry, compose, landmarks_to_prune, strip_range
-from slam.ekf._diameter import fuse_widths
+from slam.ekf._diameter import triangulate_widths
 from slam.ekf._filter import SlamEKF
 
 __all__ = ["EkfSlam"]
@@ -69,9 +69,13 @@ class EkfSlam:
     4. Clones older than the window are marginalised out (dropped from x and P).
     5. With ``EkfParams.diameter`` on a bearing-only stream (and a log-width sigma, its own or
        ``GateParams.width_sigma_log``), a landmark promoted from sightings with an ``angular_width`` alpha
-       carries ln D: inserted relative to the pose, (l, ln D) is the triangulated point and the diameter prior
-       fused with the sightings' log-widths ln alpha_i = ln D - ln |l - t_i| (:func:`slam.ekf._diameter.
-       fuse_widths`, the viewpoints held fixed relative to the point); initialised from clones, ln D gets the
+       carries ln D: inserted relative to the pose, (l, ln D) is the joint solution of the sightings' bearings,
+       their log-widths ln alpha_i = ln D - ln |l - t_i| and the diameter prior (:func:`slam.ekf._diameter.
+       triangulate_widths`, the viewpoints held fixed relative to the current pose, started from the track's
+       triangulated point and from the point at D / alpha along the last ray, its covariance widened by
+       ``candidates.relative_pose_sigma_m`` as the track's): at low parallax the bearings' own depth minimum
+       may lie metres short with a covariance computed there, so the triangulated point is not taken as a
+       Gaussian prior. Initialised from clones, ln D gets the
        prior and then one log-width update from each sighting's pose in the state. Each later matched
        sighting with a width is one more update by its log-width row after its bearing
        (:meth:`SlamEKF.update_width`, R from ``DiameterParams.variance``), so depth and diameter are refined
@@ -158,14 +162,27 @@ class EkfSlam:
         """Insert a promoted landmark relative to the current pose (Notes, 3), with ln D (Notes, 5) when the
         diameter is a state and its sightings have widths."""
         kf = self.kf
-        wide = [r for r in rays if r.observation.angular_width is not None] if self._diam is not None else []
-        if not wide:
+        if self._diam is None or all(r.observation.angular_width is None for r in rays):
             kf.add_landmark(nl.landmark_id, nl.xy, nl.cov)
             return
-        dp = self._diam
-        s, P = fuse_widths(nl.xy, nl.cov, self._viewpoints(wide),
-                           [math.log(r.observation.angular_width) for r in wide], dp.prior_log,
-                           dp.prior_sigma_log ** 2, self._diam_R)
+        dp, cp = self._diam, self.params.association.candidates
+        t = self._viewpoints(rays)
+        a = self._pose_assoc[2] - self._odo[2]                       # odometry -> map rotation
+        phi = np.array([r.pose[2] + r.observation.bearing + a for r in rays])
+        sig = np.hypot([r.observation.sigma_bearing for r in rays],
+                       cp.heading_sigma_rad_per_m * np.hypot(*(t - t[-1]).T))   # as the track's triangulation
+        la = np.array([math.nan if r.observation.angular_width is None else math.log(r.observation.angular_width)
+                       for r in rays])
+        depth = math.exp(dp.prior_log - float(np.nanmean(la)))      # D / alpha at the prior's D
+        start = t[-1] + depth * np.array([math.cos(phi[-1]), math.sin(phi[-1])])
+        s, P = triangulate_widths(t, phi, sig, la, dp.prior_log, dp.prior_sigma_log ** 2, self._diam_R,
+                                  [np.asarray(nl.xy, dtype=float), start])
+        if s is None:                                                # no solution in front: the point, the prior
+            s = np.r_[nl.xy, dp.prior_log]
+            P = np.zeros((3, 3))
+            P[:2, :2], P[2, 2] = nl.cov, dp.prior_sigma_log ** 2
+        elif len({r.step for r in rays}) > 1:
+            P[:2, :2] += cp.relative_pose_sigma_m ** 2 * np.eye(2)  # the local drift, as at the track's promotion
         kf.add_landmark(nl.landmark_id, s, P)
 
     def _add_widths(self, lid, sightings):

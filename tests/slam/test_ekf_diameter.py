@@ -9,7 +9,7 @@ import pytest
 
 from slam import AssociationParams, DiameterParams, EkfParams, SlamParams, World2DParams, make_backend, simulate_world
 from slam.ekf import SlamEKF
-from slam.ekf._diameter import fuse_widths, width_measurement
+from slam.ekf._diameter import triangulate_widths, width_measurement
 
 
 def test_width_row_jacobian_matches_finite_differences():
@@ -27,12 +27,11 @@ def test_width_row_jacobian_matches_finite_differences():
 
 
 def test_one_bearing_and_width_put_the_landmark_at_D_over_alpha_with_the_prior_spread():
-    """A point with no depth information (a huge sigma along the ray) and one width: the depth is D0 / alpha and its
-    relative sigma the prior's and the row's in quadrature, correlated with ln D."""
+    """One bearing and one width: the depth is D0 / alpha and its relative sigma the prior's and the row's in
+    quadrature, correlated with ln D."""
     D0, s0, R = 0.41, 0.36, 0.19 ** 2
     alpha = 0.041                                              # 10 m for D0
-    cov = np.diag([400.0 ** 2, 0.01 ** 2])                    # along x: nothing known
-    s, P = fuse_widths([25.0, 0.0], cov, [[0.0, 0.0]], [math.log(alpha)], math.log(D0), s0 ** 2, R, iterations=20)
+    s, P = triangulate_widths([[0.0, 0.0]], [0.0], [0.01], [math.log(alpha)], math.log(D0), s0 ** 2, R, [[25.0, 0.0]])
     assert s[0] == pytest.approx(D0 / alpha, rel=0.02), f"depth {s[0]}, expected {D0 / alpha}"
     assert s[2] == pytest.approx(math.log(D0), abs=0.02), f"ln D {s[2]}"
     rel = math.sqrt(P[0, 0]) / s[0]
@@ -40,6 +39,49 @@ def test_one_bearing_and_width_put_the_landmark_at_D_over_alpha_with_the_prior_s
     assert rel == pytest.approx(want, rel=0.05), f"depth sigma {rel:.3f} of the depth, expected {want:.3f}"
     corr = P[0, 2] / math.sqrt(P[0, 0] * P[2, 2])
     assert corr > 0.8, f"depth and ln D must be correlated (a thicker tree is farther), got {corr:.2f}"
+
+
+def _short_rays(depth_true=15.0, depth_short=4.0):
+    """Three viewpoints 0.3 m apart driving at a tree 15 m ahead and 1 m aside, whose bearings (each within one
+    sigma of 0.5 degree of the truth) cross 4 m along the last ray, and widths of a 0.41 m tree at its true
+    distances."""
+    t = np.array([[0.0, 0.0], [0.3, 0.0], [0.6, 0.0]])
+    tree = np.array([depth_true, 1.0])
+    short = t[-1] + depth_short * (tree - t[-1]) / np.hypot(*(tree - t[-1]))
+    phi = np.array([math.atan2(*(short - ti)[::-1]) for ti in t])
+    true_phi = np.array([math.atan2(*(tree - ti)[::-1]) for ti in t])
+    assert np.max(np.abs(phi - true_phi)) < math.radians(0.5)
+    la = np.log(0.41 / np.hypot(*(tree - t).T))
+    return t, phi, la, tree, short
+
+
+def test_a_low_parallax_track_takes_its_depth_from_the_widths_not_the_bearings_short_crossing():
+    t, phi, la, tree, short = _short_rays()
+    sig = np.full(3, math.radians(0.5))
+    along = t[-1] + 0.41 / math.exp(la[-1]) * np.array([math.cos(phi[-1]), math.sin(phi[-1])])
+    for starts in ([short], [short, along]):
+        s, P = triangulate_widths(t, phi, sig, la, math.log(0.41), 0.36 ** 2, 0.19 ** 2, starts)
+        d = float(np.hypot(*(s[:2] - t[-1])))
+        want = float(np.hypot(*(tree - t[-1])))
+        assert abs(d - want) < 0.25 * want, f"depth {d:.2f} m from {len(starts)} start(s), truth {want:.2f} m"
+        u = (s[:2] - t[-1]) / d
+        sd = math.sqrt(u @ P[:2, :2] @ u)
+        assert sd > 0.15 * d, f"depth sigma {sd:.2f} m at {d:.2f} m: the widths' spread, not the crossing's"
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(bearings=[0.0]), "one row each"),
+    (dict(sigmas=[0.01, 0.0, 0.01]), "sigmas > 0"),
+    (dict(R=0.0), "variances > 0"),
+    (dict(starts=[]), "at least one finite point"),
+])
+def test_triangulate_widths_checks_its_inputs(kw, match):
+    t, phi, la, _, short = _short_rays()
+    args = dict(viewpoints=t, bearings=phi, sigmas=[0.01] * 3, log_alpha=la, prior_log=math.log(0.41),
+                prior_var=0.13, R=0.04, starts=[short])
+    args.update(kw)
+    with pytest.raises(ValueError, match=match):
+        triangulate_widths(**args)
 
 
 def test_a_filter_landmark_with_ln_d_is_updated_and_removed_with_it():
@@ -179,3 +221,26 @@ def test_a_tree_seen_head_on_enters_the_map_from_its_widths_only():
     assert abs(xy[1]) < 0.3, f"off the ray: {xy}"
     sigma_depth = math.sqrt(P[0, 0])
     assert 0.15 * d < sigma_depth < 0.6 * d, f"depth sigma {sigma_depth:.2f} m at {d:.2f} m: the prior's spread"
+
+
+def test_a_track_whose_bearings_cross_short_enters_the_filter_at_its_widths_depth():
+    """Own association, three sightings 0.3 m apart whose bearings cross 4 m ahead of a tree 15 m away: the
+    landmark enters near 15 m (the widths' depth), not at the crossing."""
+    from slam import Observation
+    from slam.association import Ray, triangulate
+
+    t, phi, la, tree, _ = _short_rays()
+    sb = math.radians(0.5)
+    obs = [Observation(float(b), sb, angular_width=float(math.exp(a))) for b, a in zip(phi, la)]
+    xy, _, _ = triangulate([Ray(k, np.r_[t[k], 0.0], Observation(o.bearing, sb), k) for k, o in enumerate(obs)])
+    assert np.hypot(*(xy - t[-1])) < 6.0, f"the bearings alone must cross short, got {xy}"
+    b = make_backend("ekf", SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=20.0)))
+    b.update([obs[0]])
+    for o in obs[1:]:
+        b.predict([0.3, 0.0, 0.0], np.diag([1e-6, 1e-6, 1e-8]))
+        b.update([o])
+    lms = b.estimate().landmarks
+    assert len(lms) == 1, f"landmarks {lms}"
+    (l, _), = lms.values()
+    d, want = float(np.hypot(*(l - t[-1]))), float(np.hypot(*(tree - t[-1])))
+    assert abs(d - want) < 0.25 * want, f"depth {d:.2f} m, truth {want:.2f} m"
