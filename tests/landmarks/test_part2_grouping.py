@@ -292,6 +292,117 @@ def test_base_is_taken_from_the_extended_contours_when_one_side_stops_early():
     assert r.base == (55.0, 120.0), r.base  # the raw midpoint, 20 px too high
 
 
+# ------------------------------------------------------------------ batch geometry, contour-end trimming
+
+
+def test_pair_measures_of_a_pair_do_not_depend_on_the_other_pairs_and_ok_is_constraints_1_to_7():
+    rng = np.random.default_rng(3)
+    cs = []
+    for _ in range(12):  # quasi-vertical, slightly curved contours of various lengths and slants
+        u0, v0 = rng.uniform(50, 550), rng.integers(10, 200)
+        n = int(rng.integers(25, 250))
+        v = np.arange(v0, v0 + n, dtype=float)
+        u = np.round(u0 + rng.uniform(-0.25, 0.25) * (v - v0) + 3 * np.sin((v - v0) / 40.0))
+        cs.append(np.column_stack([u, v]))
+    ii, jj = np.nonzero(np.triu(np.ones((12, 12), bool), 1))
+    p = SymmetryParams()
+    ok, mb = pair_measures(cs, ii, jj, contour_features(cs), ExtendedTable(cs), p)
+    for q, (i, j) in enumerate(zip(ii, jj)):
+        passes, m = measures(cs[i], cs[j])
+        for k in ("theta_oa", "Ss", "proj1", "proj2", "L_s", "d_d", "AR", "d_e", "d_sk", "d_al", "S"):
+            assert mb[k][q] == pytest.approx(m[k], rel=1e-9, abs=1e-9), f"pair {i, j} {k}: all pairs {mb[k][q]} vs alone {m[k]}"
+        want = (not m["separated"] and m["junction_L"] and m["theta_oa"] < p.max_opening
+                and m["Ss"] > p.min_axis_segment and m["d_d"] > p.min_distance
+                and max(m["l1"], m["l2"]) > p.min_longer and min(m["l1"], m["l2"]) >= p.min_length_ratio * max(m["l1"], m["l2"])
+                and min(m["proj1"], m["proj2"]) >= p.min_projection and m["AR"] > p.min_aspect)
+        assert bool(ok[q]) == passes == want, f"pair {i, j}: ok {ok[q]}, alone {passes}, constraints 1-7 {want}"
+    assert ok.any() and not ok.all(), f"the random pairs should include passing and failing ones: {ok.sum()} of {ok.size}"
+
+
+def _trim_map(noise_rows=(), leak=0.0):
+    """A dark bar (value 0.3) on a background of 0.95 ending at row 119; optional noisy rows below."""
+    m = np.full((200, 100), 0.95)
+    m[20:120, 40:60] = 0.3
+    for r in noise_rows:
+        m[r, 40:50] = 0.85  # a patch of darker ground right of the contour at u = 39 only
+    if leak:
+        m[120:123, 40:60] = 0.95 - leak  # smoothing leak just below the bar
+    return m
+
+
+def test_trimming_removes_an_isolated_noisy_run_past_the_end():
+    from landmarks._pruning import trim_contour_ends
+
+    c = vline(39, 20, 160)  # the left side of the bar, run on 40 rows past its end
+    m = _trim_map(noise_rows=range(130, 134))
+    plain = trim_contour_ends([c], [m], threshold=0.04)[0]
+    assert plain[-1, 1] == 133, f"without min_piece the noisy rows 130-133 are kept: end {plain[-1, 1]}, expected 133"
+    t = trim_contour_ends([c], [m], threshold=0.04, min_piece=8)[0]
+    assert t[0, 1] == 20 and t[-1, 1] == 119, f"trimmed to rows {t[0, 1]}..{t[-1, 1]}, expected 20..119"
+
+
+def test_trimming_relative_threshold_removes_a_smoothing_leak():
+    from landmarks._pruning import trim_contour_ends
+
+    c = vline(39, 20, 160)
+    m = _trim_map(leak=0.08)
+    plain = trim_contour_ends([c], [m], threshold=0.04)[0]
+    assert plain[-1, 1] == 122, f"absolute threshold alone keeps the 3 leak rows: end {plain[-1, 1]}, expected 122"
+    t = trim_contour_ends([c], [m], threshold=0.04, relative=0.15)[0]
+    assert t[-1, 1] == 119, f"with relative = 0.15 of the median contrast (0.65): end {t[-1, 1]}, expected 119"
+
+
+def test_a_pair_enclosing_another_boundary_is_rejected_so_a_thin_trunk_with_a_broken_side_survives():
+    # trunk A: left side full height, right side broken (upper half only); trunk B 20 px to the right
+    cs = [vline(100, 0, 200), vline(110, 0, 100), vline(130, 0, 200), vline(140, 0, 200)]
+    geo = dict(use_color=False, use_masks=False, side_roles=False)  # the thesis's per-contour selection
+    literal = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(max_interior=1.0, **geo))}
+    assert (0, 1) not in literal and (2, 3) in literal, (
+        f"thesis rule: A's left side prefers the long pair spanning both trunks, so A is lost; got {literal}")
+    pairs = {(q.left_id, q.right_id) for q in group_symmetry(cs, params=SymmetryParams(**geo))}
+    assert pairs == {(0, 1), (2, 3)}, f"with max_interior 0.5 expected A (0, 1) and B (2, 3), got {pairs}"
+
+
+def test_two_touching_trunks_sharing_a_side_contour_are_both_kept_with_side_roles():
+    # trunk A between u = 100 (rows 0-150) and 112, trunk B between 112 and 126 (rows 0-200): the
+    # contour at 112 is A's right side and B's left side; B's pair is the stronger (Eq. 2.27)
+    cs = [vline(100, 0, 150), vline(112, 0, 200), vline(126, 0, 200)]
+    geo = dict(use_color=False, use_masks=False)
+
+    def trunks(side_roles):
+        pairs = group_symmetry(cs, params=SymmetryParams(side_roles=side_roles, **geo))
+        chosen = choose_trunks(pairs, ChoiceParams(side_roles=side_roles))
+        return {(q.left_id, q.right_id) for q in pairs}, {(q.left_id, q.right_id) for q in chosen}
+
+    pairs, chosen = trunks(False)
+    assert pairs == {(1, 2)} and chosen == {(1, 2)}, (
+        f"thesis: one maximum per contour, so A (0, 1) is not within 1/10 of contour 1's best; got pairs "
+        f"{pairs}, trunks {chosen}")
+    pairs, chosen = trunks(True)
+    assert pairs == {(0, 1), (1, 2)} and chosen == {(0, 1), (1, 2)}, (
+        f"side roles: contour 1's best as a right side is A, as a left side B; expected both trunks, got pairs "
+        f"{pairs}, trunks {chosen}")
+    pairs = group_symmetry(cs, params=SymmetryParams(side_roles=True, **geo))
+    only_sym = {(q.left_id, q.right_id) for q in choose_trunks(pairs, ChoiceParams(side_roles=False))}
+    assert len(only_sym) == 1, f"heuristic 3 on any common contour rejects the smaller again, got {only_sym}"
+
+
+def test_proximity_does_not_merge_the_two_sides_of_a_narrow_trunk():
+    from landmarks._proximity import ProximityParams
+
+    left, right = vline(40, 10, 110), vline(50, 10, 110)  # the sides of a 10 px wide trunk
+    cdm = np.full((130, 120), 0.8, np.float32)
+    cdm[:, 41:] = 0.1  # tree-coloured right of the left side: the right side (a faint intensity edge
+    # against a tree-coloured background) is weak in the colour distance map (test 1)
+    m = np.zeros(cdm.shape, np.int8)
+    m[:, 40] = -1  # the map decreases to the right at the left side ...
+    m[:, 50] = 1  # ... and increases at the right side: opposite polarities in both masks
+    literal = group_proximity([left, right], cdm, m, m, ProximityParams(table="literal"))
+    assert len(literal) == 1, f"printed table 2.4 accepts (reject, reject): expected the sides merged, got {len(literal)}"
+    text = group_proximity([left, right], cdm, m, m)
+    assert len(text) == 2, f"text reading of table 2.4: expected both sides kept, got {len(text)} contour(s)"
+
+
 # ------------------------------------------------------------------ border trunks, overlap
 
 
