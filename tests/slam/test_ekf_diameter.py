@@ -12,6 +12,14 @@ from slam.ekf import SlamEKF
 from slam.ekf._diameter import triangulate_widths, width_measurement
 
 
+def _replay(b, w, known: bool):
+    """Feed the world's frames to back end ``b``: frame 0's sightings, then each odometry step and its frame."""
+    b.update(w.observations(0, known))
+    for k, u in enumerate(w.odometry):
+        b.predict(u)
+        b.update(w.observations(k + 1, known))
+
+
 def test_width_row_jacobian_matches_finite_differences():
     pose, xy, ld = np.array([1.0, -2.0, 0.4]), np.array([7.0, 3.0]), math.log(0.5)
     h, H = width_measurement(pose, xy, ld)
@@ -106,10 +114,7 @@ def _drive(seed, diameter, n_steps=120):
     p = SlamParams.bearing_only(ap, initial_pose=tuple(w.poses[0]))
     p = replace(p, ekf=replace(p.ekf, update_noise="association", diameter=diameter))   # the Euclidean EKF
     b = make_backend("ekf", p, landmark_ids=range(3))
-    b.update(w.observations(0, True))
-    for k, u in enumerate(w.odometry):
-        b.predict(u)
-        b.update(w.observations(k + 1, True))
+    _replay(b, w, known=True)
     return w, b
 
 
@@ -132,10 +137,7 @@ def test_streams_without_widths_are_left_as_they_were():
     for d in (None, DiameterParams()):
         p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=30.0))
         b = make_backend("ekf", replace(p, ekf=replace(p.ekf, diameter=d)))
-        b.update(w.observations(0, False))
-        for k, u in enumerate(w.odometry):
-            b.predict(u)
-            b.update(w.observations(k + 1, False))
+        _replay(b, w, known=False)
         assert b.diameters() == {}
         out.append(b.estimate().poses)
     assert np.array_equal(out[0], out[1]), "without widths the diameter state must change nothing"
@@ -199,10 +201,7 @@ def _head_on(diameter, widths=True):
     w = simulate_world(3, wp, trees=trees, poses=poses)
     p = SlamParams.bearing_only(AssociationParams(mode="auto", max_range_m=20.0))
     b = make_backend("ekf", replace(p, ekf=replace(p.ekf, diameter=diameter)))
-    b.update(w.observations(0, False))
-    for k, u in enumerate(w.odometry):
-        b.predict(u)
-        b.update(w.observations(k + 1, False))
+    _replay(b, w, known=False)
     return w, b
 
 
