@@ -12,7 +12,7 @@ A back end is fed one frame at a time::
 
 from __future__ import annotations
 
-from slam.ekf import EkfSlam, InverseDepthEkfSlam, InverseDepthOwnEkfSlam, resolve_inverse_depth
+from slam.ekf import EkfSlam, InverseDepthEkfSlam, resolve_inverse_depth
 from slam.graph import GraphSlam
 from slam._params import SlamParams
 from slam._types import Backend
@@ -28,9 +28,9 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
     Parameters
     ----------
     name : str
-        "ekf" (filterpy EKF-SLAM; on bearing-only streams its inverse-depth landmarks with known
-        association, or with own association for the landmarks promoted with widths,
-        :func:`slam.ekf.resolve_inverse_depth`) or "gtsam" (iSAM2 factor graph).
+        "ekf" (filterpy EKF-SLAM; the inverse-depth EKF of :mod:`slam.ekf._inverse` with known association
+        on bearing-only streams, :func:`slam.ekf.resolve_inverse_depth`) or "gtsam" (iSAM2 factor
+        graph).
     params : SlamParams, optional
         Defaults to ``SlamParams()``.
     landmark_ids : iterable of int, optional
@@ -52,9 +52,7 @@ def make_backend(name: str, params: SlamParams | None = None, landmark_ids=None)
                              "the loop-closure registration (a filter cannot re-key past sightings); use "
                              "backend 'gtsam' or loop_closure=None")
         inverse = resolve_inverse_depth(params)     # None: the Euclidean EKF
-        if inverse is not None and params.association.mode == "known":
-            return InverseDepthEkfSlam(params, landmark_ids, inverse=inverse)
         if inverse is not None:
-            return InverseDepthOwnEkfSlam(params, landmark_ids, inverse=inverse)
+            return InverseDepthEkfSlam(params, landmark_ids, inverse=inverse)
         return EkfSlam(params, landmark_ids)
     return GraphSlam(params, landmark_ids)

@@ -112,8 +112,7 @@ class StreamParams:
 
 @dataclass(frozen=True)
 class InverseDepthParams:
-    """Settings of the inverse-depth landmarks of the EKF on bearing-only streams (with known association,
-    and with its own association for landmarks promoted with widths).
+    """Settings of the inverse-depth landmarks (the EKF with known association on bearing-only streams).
 
     Parameters
     ----------
@@ -134,14 +133,7 @@ class InverseDepthParams:
         ray and the current one; Civera et al. 2008, Sec. VI, switch at 10 %). 0: never converted.
     report_max_relative_sigma : float
         ``estimate()`` lists an unconverted landmark as a map point only if sigma_rho / rho is below this
-        (its depth known to that fraction); the others stay in the filter but are not reported. With own
-        association every unconverted landmark is reported (its depth is the widths').
-    own_association : bool
-        With own association on a bearing-only stream with the diameter state (``EkfParams.diameter``) and
-        the stated noise, a landmark promoted from sightings with widths enters in inverse depth anchored at
-        the promoting pose, from the joint solution of its bearings, widths and the diameter prior
-        (:class:`slam.ekf.InverseDepthOwnEkfSlam`), and is converted like the others; landmarks without
-        widths enter as (x, y). False: the Euclidean EKF with own association.
+        (its depth known to that fraction); the others stay in the filter but are not reported.
     """
 
     initial_inverse_depth: float | None = None
@@ -149,7 +141,6 @@ class InverseDepthParams:
     min_inverse_depth: float = 0.01
     convert_linearity: float = 0.1
     report_max_relative_sigma: float = 0.3
-    own_association: bool = True
 
     def __post_init__(self):
         for name in ("sigma_inverse_depth", "min_inverse_depth"):
@@ -165,9 +156,6 @@ class InverseDepthParams:
         if not (math.isfinite(self.convert_linearity) and self.convert_linearity >= 0):
             raise ValueError(f"InverseDepthParams.convert_linearity: expected a finite value >= 0, got "
                              f"{self.convert_linearity}")
-        if not isinstance(self.own_association, bool):
-            raise TypeError(f"InverseDepthParams.own_association: expected True or False, got "
-                            f"{self.own_association!r}")
         if not self.report_max_relative_sigma > 0:
             raise ValueError(f"InverseDepthParams.report_max_relative_sigma: expected > 0, got "
                              f"{self.report_max_relative_sigma}")
@@ -267,9 +255,7 @@ class EkfParams:
         Known association on a bearing-only stream with the stated noise: the inverse-depth EKF
         (:class:`slam.ekf.InverseDepthEkfSlam`; Civera, Davison and Montiel 2008, in 2-D) with these
         settings: a landmark enters from its first bearing as (anchor, direction, inverse depth) and is
-        converted to (x, y) once its depth is linear enough. Own association, likewise with the diameter
-        state and ``InverseDepthParams.own_association``: the landmarks promoted with widths enter in inverse
-        depth at the promoting pose (:class:`slam.ekf.InverseDepthOwnEkfSlam`).
+        converted to (x, y) once its depth is linear enough.
     diameter : DiameterParams or None
         On a bearing-only stream, each landmark carries ln D of its trunk as a third state: a sighting with an
         ``angular_width`` alpha is one more measurement row ln alpha = ln D - ln d (d the distance from the

@@ -8,8 +8,7 @@ where its Euclidean position is not, so it constrains the heading from its first
 wait is needed. Once its depth is well determined (the linearity index of Civera et al. 2008, Sec. VI,
 below a threshold) it is converted to an ordinary (x, y) landmark of :class:`slam.ekf.SlamEKF`.
 
-The EKF with known association on bearing-only streams (:func:`resolve_inverse_depth`); the filter also
-holds the landmarks promoted with widths under own association (:mod:`slam.ekf._inverse_own`).
+The EKF with known association on bearing-only streams (:func:`resolve_inverse_depth`).
 """
 
 from __future__ import annotations
@@ -36,30 +35,20 @@ def resolve_inverse_depth(params: SlamParams) -> "InverseDepthParams | None":
     Returns
     -------
     InverseDepthParams or None
-        ``params.ekf.inverse_depth`` on a bearing-only stream (``use_range`` False) whose updates use the
-        stated noise (``EkfParams.update_noise`` "stated"), with known association (every landmark starts
-        in inverse depth, :class:`InverseDepthEkfSlam`), or with own association when
-        ``InverseDepthParams.own_association`` is True and ``EkfParams.diameter`` is set (the landmarks
-        promoted with widths start in inverse depth, :class:`slam.ekf.InverseDepthOwnEkfSlam`); otherwise
-        None.
+        ``params.ekf.inverse_depth`` with known association on a bearing-only stream (``use_range`` False)
+        whose updates use the stated noise (``EkfParams.update_noise`` "stated"); otherwise None.
 
     Notes
     -----
     A bearing-only point is close to Gaussian in inverse depth at low parallax, where its Euclidean
     position is not (Civera, Davison and Montiel 2008), so it constrains the heading from its first
-    sightings. With own association a landmark enters only once its candidate track is promoted: without
-    widths after enough parallax, as (x, y); with widths at once, its depth known to the diameter prior's
-    spread, in inverse depth.
+    sightings. With own association the Euclidean EKF is used: the landmarks would enter sooner with wide
+    depth gates, and the wrong pairings the filter cannot undo would get more chances.
     """
     if not isinstance(params, SlamParams):
         raise TypeError(f"params: expected SlamParams, got {type(params).__name__}")
-    if params.stream.use_range or params.ekf.update_noise != "stated":
-        return None
-    inv = params.ekf.inverse_depth
-    if params.association.mode == "known":
-        return inv
-    if params.association.mode == "auto" and inv.own_association and params.ekf.diameter is not None:
-        return inv
+    if params.association.mode == "known" and not params.stream.use_range and params.ekf.update_noise == "stated":
+        return params.ekf.inverse_depth
     return None
 
 
@@ -93,11 +82,6 @@ class InverseDepthEKF(SlamEKF):
        h = ln D - ln d = ln D - ln |q| + ln rho: dh/dt = rho g2, dh/da = -rho g2, dh/dphi = -g2 . m_perp,
        dh/drho = 1 / rho - g2 . (a - t), dh/dlnD = 1, g2 = q / |q|^2. Conversion keeps ln D (J gets a third
        row for it).
-    6. From a point relative to the pose (``add_inverse_relative``): l - t with ln D, covariance C relative
-       to the robot (t, theta), gives y = (t, phi, rho, ln D), phi = atan2(l - t), rho = 1 / |l - t|;
-       d(phi, rho)/d(l - t) = [[-m_y, m_x] / r^2, -m^T / r^3] (m = l - t, r = |m|), P_y* = G P_r*, P_yy =
-       G P_rr G^T + blockdiag(0, J C J^T), G the 5 x 3 matrix with the identity on top (phi turns with the
-       heading).
 
     References
     ----------
@@ -163,25 +147,6 @@ class InverseDepthEKF(SlamEKF):
         if wide:
             self.diameter[landmark_id] = self.inverse[landmark_id] + 4
         return self.inverse[landmark_id]
-
-    def add_inverse_relative(self, landmark_id, s, cov_rel):
-        """Append an inverse-depth landmark with ln D anchored at the robot's pose from a point and its ln D,
-        s = (l, ln D), with covariance ``cov_rel`` (3, 3) relative to the pose, world axes (Notes, 6)."""
-        s = np.asarray(s, dtype=float)
-        t = self.x[:2, 0].copy()
-        m = s[:2] - t
-        q = max(float(m @ m), 1e-18)
-        r = math.sqrt(q)
-        J = np.array([[-m[1] / q, m[0] / q, 0.0], [-m[0] / r ** 3, -m[1] / r ** 3, 0.0], [0.0, 0.0, 1.0]])
-        G = np.zeros((5, 3))
-        G[0, 0] = G[1, 1] = G[2, 2] = 1.0                                      # a = t, phi moves with theta
-        P_new = G @ self.P[:3, :3] @ G.T
-        P_new[2:, 2:] += J @ np.asarray(cov_rel, dtype=float) @ J.T           # (phi, rho, ln D) from (l - t, ln D)
-        y = [t[0], t[1], math.atan2(m[1], m[0]), max(1.0 / r, self.min_rho), float(s[2])]
-        c = self._append(y, G @ self.P[:3, :], P_new, G @ self.N[:3])
-        self.inverse[landmark_id] = c
-        self.diameter[landmark_id] = c + 4
-        return c
 
     def inverse_width_jacobian(self, col, landmark_id):
         """Predicted log-width ln D - ln d of an inverse-depth landmark with ln D from the pose at columns

@@ -183,11 +183,7 @@ class EkfSlam:
             P[:2, :2], P[2, 2] = nl.cov, dp.prior_sigma_log ** 2
         elif len({r.step for r in rays}) > 1:
             P[:2, :2] += cp.relative_pose_sigma_m ** 2 * np.eye(2)  # the local drift, as at the track's promotion
-        self._add_with_diameter(nl.landmark_id, s, P)
-
-    def _add_with_diameter(self, lid, s, P):
-        """Append a landmark (l, ln D) = s with covariance P relative to the current pose."""
-        self.kf.add_landmark(lid, s, P)
+        kf.add_landmark(nl.landmark_id, s, P)
 
     def _add_widths(self, lid, sightings):
         """Give a landmark initialised from its sightings ln D: the prior, then one log-width update per
@@ -234,31 +230,6 @@ class EkfSlam:
         self._add_relative(nl, rays)
         return rays
 
-    def _update_match(self, lid, o):
-        """Update the filter by one matched sighting of a landmark (Notes, 2), and by its width (Notes, 5)."""
-        kf = self.kf
-        c = kf.index[lid]
-        cols = np.array([0, 1, 2, c, c + 1])
-        with_range = o.has_range
-        H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l]
-        no = association_noise(o, self.params.association) if self._assoc_noise else o   # Notes, 2
-        if with_range:
-            z = np.array([o.bearing, o.range])
-            R = np.diag([no.sigma_bearing ** 2, no.sigma_range ** 2])
-        else:
-            z = np.array([o.bearing])
-            R = np.array([[no.sigma_bearing ** 2]])
-        r_lm = max(math.hypot(*(kf.x[c:c + 2, 0] - kf.x[:2, 0])), 1e-9)
-        ratio = kf.relative_sigma(lid) / (self._max_rel_fraction * r_lm)   # sigma_rel / (f r)
-        if ratio > 1.0 and not with_range:
-            R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
-            self.downweighted_updates += 1
-        y, S = kf.innovation(z, R, H, cols)
-        kf.z = z.copy()
-        kf.update_residual(y, R, H, cols)
-        if lid in kf.diameter and o.angular_width is not None and not with_range:   # Notes, 5
-            kf.update_width(0, lid, o.angular_width, self._diam_R * max(ratio, 1.0) ** 8)
-
     def update(self, observations) -> list:
         """Associate and apply one frame of observations; return the landmark id of each (None: pending
         or not used)."""
@@ -280,7 +251,27 @@ class EkfSlam:
                                        diameters=self._diameter_table() if self._diam is not None else None)
             for i, lid in res.matches:
                 o = res.observation(i, obs)
-                self._update_match(lid, o)
+                c = kf.index[lid]
+                cols = np.array([0, 1, 2, c, c + 1])
+                with_range = o.has_range
+                H = kf.observation_jacobian(cols, with_range)       # dh/d[x_r, l]
+                no = association_noise(o, self.params.association) if self._assoc_noise else o   # Notes, 2
+                if with_range:
+                    z = np.array([o.bearing, o.range])
+                    R = np.diag([no.sigma_bearing ** 2, no.sigma_range ** 2])
+                else:
+                    z = np.array([o.bearing])
+                    R = np.array([[no.sigma_bearing ** 2]])
+                r_lm = max(math.hypot(*(kf.x[c:c + 2, 0] - kf.x[:2, 0])), 1e-9)
+                ratio = kf.relative_sigma(lid) / (self._max_rel_fraction * r_lm)   # sigma_rel / (f r)
+                if ratio > 1.0 and not with_range:
+                    R = R * ratio ** 8                 # R' = R (sigma_rel / (f r))^8: see Notes, 2
+                    self.downweighted_updates += 1
+                y, S = kf.innovation(z, R, H, cols)
+                kf.z = z.copy()
+                kf.update_residual(y, R, H, cols)
+                if lid in kf.diameter and o.angular_width is not None and not with_range:   # Notes, 5
+                    kf.update_width(0, lid, o.angular_width, self._diam_R * max(ratio, 1.0) ** 8)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
@@ -288,7 +279,7 @@ class EkfSlam:
             used_now = set()
             refused_now = False
             for nl in res.new_landmarks:
-                if self._in_filter(nl.landmark_id):
+                if nl.landmark_id in kf.index:
                     continue
                 rays = self._insert(nl)
                 if rays is None:                                    # refused (Notes, 3)
@@ -312,10 +303,6 @@ class EkfSlam:
         for j, i in enumerate(keep):
             out_all[i] = out[j]
         return out_all
-
-    def _in_filter(self, lid) -> bool:
-        """Whether a landmark is in the state."""
-        return lid in self.kf.index
 
     def _delete(self, lid):
         """Marginalise a landmark out of the state and forget its sightings (they no longer count)."""

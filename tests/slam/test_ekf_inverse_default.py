@@ -19,7 +19,7 @@ def _params(mode="known", use_range=False, **kw):
 
 def test_inverse_depth_with_known_association_on_bearing_only_streams():
     assert resolve_inverse_depth(_params("known")) == InverseDepthParams()
-    assert resolve_inverse_depth(_params("auto", diameter=None)) is None  # own association, no widths: Euclidean
+    assert resolve_inverse_depth(_params("auto")) is None                 # own association: Euclidean
     assert resolve_inverse_depth(_params("known", use_range=True)) is None
     assert resolve_inverse_depth(_params("known", update_noise="association")) is None
 
@@ -27,7 +27,7 @@ def test_inverse_depth_with_known_association_on_bearing_only_streams():
 def test_make_backend_follows_the_resolution():
     assert type(make_backend("ekf", _params("known"))) is InverseDepthEkfSlam
     assert type(make_backend("ekf", _params("known", update_noise="association"))) is EkfSlam
-    assert type(make_backend("ekf", _params("auto", diameter=None))) is EkfSlam
+    assert type(make_backend("ekf", _params("auto"))) is EkfSlam
     assert type(make_backend("ekf", _params("known", use_range=True))) is EkfSlam
 
 
