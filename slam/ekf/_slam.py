@@ -271,7 +271,8 @@ class EkfSlam:
                 kf.z = z.copy()
                 kf.update_residual(y, R, H, cols)
                 if lid in kf.diameter and o.angular_width is not None and not with_range:   # Notes, 5
-                    kf.update_width(0, lid, o.angular_width, self._diam_R * max(ratio, 1.0) ** 8)  # inflated as the bearing
+                    R_w = self._diam_R * max(ratio, 1.0) ** 8      # inflated as the bearing's R (Notes, 2)
+                    kf.update_width(0, lid, o.angular_width, R_w)
                 out[i] = lid
                 self.n_obs[lid] = self.n_obs.get(lid, 0) + 1
                 self.assignments[serials[i]] = lid
