@@ -137,13 +137,17 @@ class DetectorScore:
         return self.photos_base_clean / self.photos_found if self.photos_found else float("nan")
 
     def to_dict(self) -> dict:
+        """The counts and rates as JSON-ready values (NaN as None); the per-photo ones only for photo folders."""
         d = asdict(self)
-        for k in ("recall", "false_alarm", "miss", "precision", "f1", "clean_rate", "photo_found_rate",
-                  "photo_base_clean_rate"):
+        photo = ("photos_annotated", "photos_found", "photos_base_clean", "photo_found_rate", "photo_base_clean_rate")
+        for k in ("recall", "false_alarm", "miss", "precision", "f1", "clean_rate") + photo[3:]:
             v = getattr(self, k)
             d[k] = None if not np.isfinite(v) else float(v)
         if not np.isfinite(d["ms_per_frame"]):
             d["ms_per_frame"] = None
+        if not self.photos_annotated:  # frames of a run, or boxed photos: no one-trunk-per-photo figures
+            for k in photo:
+                del d[k]
         return d
 
 

@@ -121,7 +121,9 @@ def test_frames_of_a_run_count_no_photos():
     s = DetectorScore(method="x")
     s.add(FrameResult(N=2, C=1))
     assert s.photos_annotated == 0 and np.isnan(s.photo_found_rate)
-    assert s.to_dict()["photo_found_rate"] is None
+    assert not {k for k in s.to_dict() if k.startswith("photo")}, s.to_dict()
+    s.add(FrameResult(N=1, C=0, base_tree=0))
+    assert s.to_dict()["photo_found_rate"] == 0.0 and s.to_dict()["photo_base_clean_rate"] is None, s.to_dict()
 
 
 CHERRY = Path(__file__).resolve().parents[3] / "shared" / "data" / "cherry"
