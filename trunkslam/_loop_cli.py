@@ -52,7 +52,8 @@ def register(subparsers) -> None:
                         "0: the plain graph, no range biases)")
     p.add_argument("--loop-closure", action="store_true",
                    help="gtsam, auto association: add the loop closure by map registration "
-                        "(slam.LoopClosureParams defaults; off by default)")
+                        "(slam.LoopClosureParams defaults; off by default; in a dense stand such as forest "
+                        "its defaults merge wrong trees of the grid: leave it off there)")
     p.add_argument("--drop-border-trunks", action="store_true",
                    help="real detectors: drop the trunks cut by the image border (one side is the border "
                         "column, so the base is biased) for both back ends; by default only the EKF drops "
