@@ -19,9 +19,26 @@ from dataclasses import replace
 
 import numpy as np
 
-__all__ = ["base_width_px", "few_sighting_landmarks", "landmark_sightings", "map_sightings", "range_residual_landmarks",
-           "parallax_landmarks",
-           "rangeless_landmarks", "resolve_landmarks", "shadowed_landmarks", "short_range_landmarks"]
+__all__ = ["base_width_px", "few_sighting_landmarks", "landmark_sightings", "map_sightings", "parallax_landmarks",
+           "range_residual_landmarks", "rangeless_landmarks", "resolve_landmarks", "shadowed_landmarks",
+           "short_range_landmarks"]
+
+
+def _as_poses(poses) -> np.ndarray:
+    """``poses`` as a float (N, 3) array of (x, y, theta); ValueError naming the shape otherwise."""
+    P = np.asarray(poses, dtype=float)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    return P
+
+
+def _check_limits(*limits):
+    """Each (name, value, zero_ok): a finite number, > 0 (>= 0 with zero_ok); ValueError naming it otherwise."""
+    for name, v, zero_ok in limits:
+        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                or (v < 0 if zero_ok else v <= 0)):
+            raise ValueError(f"{name}: expected a finite {'number >= 0' if zero_ok else 'positive number'}, "
+                             f"got {v!r}")
 
 
 def base_width_px(trunk, rows: int = 5) -> float:
@@ -121,9 +138,7 @@ def resolve_landmarks(poses, sightings: dict, landmarks: dict, huber_k: float = 
     2. Huber weights w = min(1, k / |r|); Gauss-Newton step dl = argmin |sqrt(w) (r - H_l dl)|^2.
     3. Repeat from the new l.
     """
-    P = np.asarray(poses, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    P = _as_poses(poses)
     if not huber_k > 0:
         raise ValueError(f"huber_k: expected > 0 standard deviations, got {huber_k}")
     out = {}
@@ -315,9 +330,7 @@ def range_residual_landmarks(poses, sightings: dict, landmarks: dict, max_residu
     """
     from slam.association import predict_observation
 
-    P = np.asarray(poses, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
+    P = _as_poses(poses)
     m = max_residual_m
     if isinstance(m, bool) or not isinstance(m, (int, float)) or not math.isfinite(m) or m <= 0:
         raise ValueError(f"max_residual_m: expected a positive number of metres, got {m!r}")
@@ -379,17 +392,9 @@ def shadowed_landmarks(poses, sightings: dict, landmarks: dict, bearing_sigma_ra
     5. The pairs that pass, by increasing chi2: B is taken as A's copy unless B or A is already taken as
        a copy or B already stands as another one's A (a copy does not hide a third landmark).
     """
-    P = np.asarray(poses, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
-    for name, v, zero_ok in (("bearing_sigma_rad", bearing_sigma_rad, False),
-                             ("max_bearing_chi2", max_bearing_chi2, False),
-                             ("min_range_excess_m", min_range_excess_m, True),
-                             ("co_sighting_deg", co_sighting_deg, False)):
-        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                or (v < 0 if zero_ok else v <= 0)):
-            raise ValueError(f"{name}: expected a finite {'number >= 0' if zero_ok else 'positive number'}, "
-                             f"got {v!r}")
+    P = _as_poses(poses)
+    _check_limits(("bearing_sigma_rad", bearing_sigma_rad, False), ("max_bearing_chi2", max_bearing_chi2, False),
+                  ("min_range_excess_m", min_range_excess_m, True), ("co_sighting_deg", co_sighting_deg, False))
     per = {}
     for lid, s in sightings.items():
         if lid not in landmarks or not s:
@@ -465,14 +470,8 @@ def parallax_landmarks(poses, sightings: dict, landmarks: dict, max_shift_sigma:
     2. d = l_b - l, u = d / |d|, sigma = sqrt(u^T (J^T J)^-1 u).
     3. The landmark is left out when |d| > ``min_shift_m`` and |d| > ``max_shift_sigma`` sigma.
     """
-    P = np.asarray(poses, dtype=float)
-    if P.ndim != 2 or P.shape[1] != 3:
-        raise ValueError(f"poses: expected an array of shape (N, 3), got shape {P.shape}")
-    for name, v, zero_ok in (("max_shift_sigma", max_shift_sigma, False), ("min_shift_m", min_shift_m, True)):
-        if (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
-                or (v < 0 if zero_ok else v <= 0)):
-            raise ValueError(f"{name}: expected a finite {'number >= 0' if zero_ok else 'positive number'}, "
-                             f"got {v!r}")
+    P = _as_poses(poses)
+    _check_limits(("max_shift_sigma", max_shift_sigma, False), ("min_shift_m", min_shift_m, True))
     out = []
     for lid, (xy, _) in landmarks.items():
         s = [(k, replace(o, range=None, sigma_range=None)) for k, o in sightings.get(lid, [])]
